@@ -1,0 +1,1 @@
+"""The robot: its MJCF description, the motion representation, datasets and motion libraries."""

@@ -1,0 +1,39 @@
+"""RobotMDM: text-to-motion for a 20-DoF bipedal robot, with a Warp simulator in the loop.
+
+The repository root is the ``robotmdm`` package: ``kernels/``, ``robot/``, ``learn/`` and
+``render/`` are installed as ``robotmdm.kernels`` etc. (a plain top-level ``kernels`` would be
+shadowed by Hugging Face's ``kernels`` distribution, which ``transformers`` installs), and
+``cli.py`` is the top-level module behind the ``robotmdm`` console script.
+"""
+
+from setuptools import setup
+
+SUBPACKAGES = ["kernels", "robot", "learn", "render"]
+
+setup(
+    name="robotmdm",
+    version="0.1.0",
+    description="Text-to-motion for a bipedal robot: PPO tracking, critic, MDM and RobotMDM fine-tuning",
+    python_requires=">=3.10",
+    packages=[f"robotmdm.{p}" for p in SUBPACKAGES],
+    package_dir={f"robotmdm.{p}": p for p in SUBPACKAGES},
+    package_data={"robotmdm.robot": ["assets/*.xml"]},
+    py_modules=["cli"],
+    install_requires=[
+        # Our simulator, FK, collision checks and renderer are Warp kernels (CPU and CUDA).
+        "warp-lang>=1.19,<1.20",
+        # Reference engines that load the same MJCF: MuJoCo C (parity tests, CPU baseline) and
+        # Newton's SolverMuJoCo (GPU throughput baseline).
+        "mujoco>=4.0,<4.1",
+        "newton>=1.8,<1.9",
+        # Learning: PPO, critic, diffusion model, evaluator.
+        "torch>=2.9,<2.15",
+        "numpy>=1.26,<3",
+        # Progress bars for every long job.
+        "tqdm>=4.66,<5",
+    ],
+    extras_require={
+        "test": ["pytest>=8,<10", "ruff>=0.6,<1"],
+    },
+    entry_points={"console_scripts": ["robotmdm=cli:main"]},
+)

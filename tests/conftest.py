@@ -1,0 +1,47 @@
+"""Shared test fixtures. Every test runs on the CPU; tests marked ``cuda`` skip without a GPU."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "cuda: needs a CUDA device (skipped without one)")
+    config.addinivalue_line("markers", "slow: longer end-to-end test (still CPU, still in CI)")
+
+
+def _cuda_available() -> bool:
+    try:
+        import warp as wp
+
+        wp.config.quiet = True
+        wp.init()
+        return wp.is_cuda_available()
+    except Exception:  # pragma: no cover - warp missing or broken
+        return False
+
+
+def pytest_collection_modifyitems(config, items):
+    if _cuda_available():
+        return
+    skip = pytest.mark.skip(reason="no CUDA device")
+    for item in items:
+        if "cuda" in item.keywords:
+            item.add_marker(skip)
+
+
+@pytest.fixture(scope="session")
+def robot():
+    from robotmdm.robot.description import load_robot
+
+    return load_robot()
+
+
+def warp_devices() -> list[str]:
+    """Devices every kernel test runs on: always 'cpu', plus 'cuda:0' where present."""
+    return ["cpu"] + (["cuda:0"] if _cuda_available() else [])
