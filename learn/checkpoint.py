@@ -1,0 +1,102 @@
+"""Checkpoints with a JSON card beside them.
+
+``save_checkpoint(path, kind, state, card)`` writes ``path`` (a torch file) and ``path.json``
+(the card: kind, format version, config, data hash, steps, wall time, device, metrics, and the
+SHA-256 of the torch file) atomically, the torch file first and the card last, so a card always
+describes a complete file. ``load_checkpoint`` checks the card, the hash, the kind and the
+version, and reports any problem as one :class:`InputError` line naming the file.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_file
+
+CHECKPOINT_VERSION = 1
+
+
+def card_path(path: str | Path) -> Path:
+    path = Path(path)
+    return path.with_name(path.name + ".json")
+
+
+def save_checkpoint(path: str | Path, kind: str, state: dict[str, Any], card: dict[str, Any]) -> Path:
+    """Write ``state`` (tensors, numbers, strings, nested dicts) and its card atomically.
+
+    ``card`` should hold at least ``config``; ``kind``, ``version``, ``sha256``, ``saved_at`` are
+    added here.
+    """
+    path = Path(path)
+    buf = io.BytesIO()
+    torch.save({"kind": kind, "version": CHECKPOINT_VERSION, "state": state}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+    full = dict(card)
+    full.update(
+        kind=kind,
+        version=CHECKPOINT_VERSION,
+        file=path.name,
+        bytes=path.stat().st_size,
+        sha256=sha256_file(path),
+        saved_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    )
+    atomic_write_json(card_path(path), full)
+    return path
+
+
+def read_card(path: str | Path) -> dict[str, Any]:
+    cp = card_path(path)
+    if not cp.is_file():
+        raise InputError(f"{cp}: checkpoint card missing (the checkpoint may be incomplete)")
+    try:
+        return json.loads(cp.read_text())
+    except json.JSONDecodeError as err:
+        raise InputError(f"{cp}: checkpoint card is not valid JSON ({err.msg})") from None
+
+
+def load_checkpoint(
+    path: str | Path, kind: str, map_location: str | torch.device = "cpu", verify_hash: bool = True
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Load and verify a checkpoint of the given ``kind``. Returns (state, card)."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: checkpoint not found")
+    card = read_card(path)
+    if card.get("kind") != kind:
+        raise InputError(f"{path}: is a {card.get('kind')!r} checkpoint, expected {kind!r}")
+    if int(card.get("version", -1)) != CHECKPOINT_VERSION:
+        raise InputError(
+            f"{path}: checkpoint version {card.get('version')} is not supported (expected {CHECKPOINT_VERSION})"
+        )
+    if verify_hash and sha256_file(path) != card.get("sha256"):
+        raise InputError(f"{path}: checkpoint is corrupt or truncated (SHA-256 does not match its card)")
+    try:
+        blob = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # torch raises many types for damaged files
+        raise InputError(f"{path}: cannot read checkpoint ({type(err).__name__})") from None
+    if not isinstance(blob, dict) or blob.get("kind") != kind or "state" not in blob:
+        raise InputError(f"{path}: not a {kind!r} checkpoint")
+    return blob["state"], card
+
+
+def check_shapes(path: str | Path, module: torch.nn.Module, state_dict: dict[str, torch.Tensor]) -> None:
+    """Raise one InputError line if ``state_dict`` does not fit ``module`` (names or shapes)."""
+    own = module.state_dict()
+    missing = sorted(set(own) - set(state_dict))
+    extra = sorted(set(state_dict) - set(own))
+    if missing or extra:
+        raise InputError(
+            f"{path}: parameters do not match the model (missing {missing[:3]}, unexpected {extra[:3]})"
+        )
+    for k, v in own.items():
+        if tuple(v.shape) != tuple(state_dict[k].shape):
+            raise InputError(
+                f"{path}: parameter {k} has shape {tuple(state_dict[k].shape)}, model expects {tuple(v.shape)}"
+            )
