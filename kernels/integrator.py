@@ -1,0 +1,259 @@
+"""Semi-implicit Euler with implicit velocity terms (MuJoCo's ``implicitfast``), one Warp module.
+
+One physics step of length dt, per world (one thread per world for the dynamics):
+
+    tau    = actuators(q, qd, q_target)                     (kernels/actuators.py, eqs. 1-3)
+    K_d    = diag(kd_eff + damping + kd_lim)                 velocity derivatives, hinges only
+    K_l    = diag(ke_lim)  for hinges beyond a limit, else 0
+    (M + dt K_d + dt^2 K_l) qdd = tau + f_applied + tau_lim - bias(q, qd) - dt K_l qd      (4)
+    qd'    = qd + dt qdd                                                                (5)
+    q'     = q + dt qd'  (hinges, root position);  quat' = quat * exp(dt w_body' / 2)     (6)
+
+(4) is the linearisation of the forces at the end of the step in the velocity (damping, PD
+velocity term: as implicitfast, whose D = d qfrc / d qd is diagonal here) and, for the joint-limit
+springs, in the position q + dt qd' as well, which makes the stiff limit springs stable at any dt.
+``bias`` (kernels/dynamics.py) holds Coriolis, centrifugal, gravity (from the MJCF, (0, 0, -9.81)
+m/s^2, ``model.gravity``), the passive damping force damping * qd and minus the external body
+wrenches; M holds the armature. With dt = 0, (4) is the explicit forward dynamics, MuJoCo's
+``mj_forward`` ``qacc``.
+
+Joint limits: one-sided penalty springs, active only beyond a limit:
+    tau_lim = ke_lim (lower - q) - kd_lim qd   if q < lower
+    tau_lim = ke_lim (upper - q) - kd_lim qd   if q > upper
+with ke_lim = ``model.joint_limit_ke`` [N m/rad], kd_lim = ``model.joint_limit_kd`` [N m s/rad].
+
+Phases (each graph capturable: no host syncs, no allocations):
+
+1. :func:`robotmdm.kernels.dynamics.compute_body_kinematics` (state_in): body_q / body_qd /
+   body_com_world, which contact and observations read.
+2. Contact hook: ``contact_fn(model, state_in)`` adds contact wrenches into
+   ``state_in.body_f_ext`` (the caller zeroes it, ``state_in.clear_forces()``, and may add
+   disturbance wrenches before calling step).
+3. :func:`compute_dynamics_and_integrate`: actuators, CRBA + RNEA, Cholesky solve of (4),
+   integration (5)-(6) into state_out.
+
+:func:`step` runs the three; then swap ``state_in, state_out``. Note that after step the body_*
+fields of state_out are not updated yet (the next step's phase 1 does it); call
+``compute_body_kinematics(model, state_out)`` if you need them at once.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from robotmdm.kernels.actuators import compute_actuator_torques
+from robotmdm.kernels.dynamics import (
+    cholesky_solve_world,
+    compute_body_kinematics,
+    mass_matrix_and_bias_world,
+)
+
+# Forward simulation only (PPO needs no gradients): skipping the adjoints halves the compile time.
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.kernel
+def dynamics_integrate_kernel(
+    dt: float,
+    limit_ke: float,
+    limit_kd: float,
+    # Model:
+    body_parent: wp.array(dtype=wp.int32),
+    joint_axis: wp.array(dtype=wp.vec3),
+    joint_anchor: wp.array(dtype=wp.vec3),
+    joint_lower: wp.array(dtype=float),
+    joint_upper: wp.array(dtype=float),
+    gravity: wp.array(dtype=wp.vec3),
+    body_mass: wp.array2d(dtype=float),
+    body_inertia: wp.array2d(dtype=wp.vec3),
+    body_iquat: wp.array2d(dtype=wp.quat),
+    joint_damping: wp.array2d(dtype=float),
+    joint_armature: wp.array2d(dtype=float),
+    dof_kd: wp.array2d(dtype=float),
+    # State in:
+    root_pos_in: wp.array(dtype=wp.vec3),
+    root_quat_in: wp.array(dtype=wp.quat),
+    root_lin_vel_in: wp.array(dtype=wp.vec3),
+    root_ang_vel_in: wp.array(dtype=wp.vec3),
+    joint_q_in: wp.array2d(dtype=float),
+    joint_qd_in: wp.array2d(dtype=float),
+    body_q_in: wp.array2d(dtype=wp.transform),
+    body_qd_in: wp.array2d(dtype=wp.spatial_vector),
+    body_com_world_in: wp.array2d(dtype=wp.vec3),
+    body_f_ext_in: wp.array2d(dtype=wp.spatial_vector),
+    joint_tau_in: wp.array2d(dtype=float),
+    dof_f_applied_in: wp.array2d(dtype=float),
+    # Scratch:
+    dof_ang: wp.array2d(dtype=wp.vec3),
+    dof_lin: wp.array2d(dtype=wp.vec3),
+    body_vec: wp.array3d(dtype=wp.vec3),
+    body_cmass: wp.array2d(dtype=float),
+    body_cinertia: wp.array2d(dtype=wp.mat33),
+    system: wp.array3d(dtype=float),
+    # State out:
+    mass_matrix_out: wp.array3d(dtype=float),
+    bias_out: wp.array2d(dtype=float),
+    qacc_out: wp.array2d(dtype=float),
+    root_pos_out: wp.array(dtype=wp.vec3),
+    root_quat_out: wp.array(dtype=wp.quat),
+    root_lin_vel_out: wp.array(dtype=wp.vec3),
+    root_ang_vel_out: wp.array(dtype=wp.vec3),
+    joint_q_out: wp.array2d(dtype=float),
+    joint_qd_out: wp.array2d(dtype=float),
+):
+    worldid = wp.tid()
+    D = mass_matrix_out.shape[1]
+    mass_matrix_and_bias_world(
+        worldid,
+        body_parent,
+        joint_axis,
+        joint_anchor,
+        gravity,
+        body_mass,
+        body_inertia,
+        body_iquat,
+        joint_damping,
+        joint_armature,
+        root_lin_vel_in,
+        root_ang_vel_in,
+        joint_qd_in,
+        body_q_in,
+        body_qd_in,
+        body_com_world_in,
+        body_f_ext_in,
+        dof_ang,
+        dof_lin,
+        body_vec,
+        body_cmass,
+        body_cinertia,
+        mass_matrix_out,
+        bias_out,
+    )
+
+    # System matrix and right-hand side of (4).
+    for i in range(D):
+        for j in range(D):
+            system[worldid, i, j] = mass_matrix_out[worldid, i, j]
+        qacc_out[worldid, i] = dof_f_applied_in[worldid, i] - bias_out[worldid, i]
+    dw = worldid % joint_damping.shape[0]
+    for jointid in range(D - 6):
+        dofid = jointid + 6
+        q = joint_q_in[worldid, jointid]
+        qd = joint_qd_in[worldid, jointid]
+        kd = dof_kd[worldid, jointid] + joint_damping[dw, jointid]
+        rhs = joint_tau_in[worldid, jointid]
+        lower = joint_lower[jointid]
+        upper = joint_upper[jointid]
+        ke = 0.0
+        if q < lower:
+            ke = limit_ke
+            kd += limit_kd
+            rhs += limit_ke * (lower - q) - limit_kd * qd
+        elif q > upper:
+            ke = limit_ke
+            kd += limit_kd
+            rhs += limit_ke * (upper - q) - limit_kd * qd
+        rhs -= dt * ke * qd
+        system[worldid, dofid, dofid] = system[worldid, dofid, dofid] + dt * kd + dt * dt * ke
+        qacc_out[worldid, dofid] = qacc_out[worldid, dofid] + rhs
+
+    cholesky_solve_world(worldid, system, qacc_out)
+
+    # Integration (5)-(6).
+    v = root_lin_vel_in[worldid] + dt * wp.vec3(qacc_out[worldid, 0], qacc_out[worldid, 1], qacc_out[worldid, 2])
+    w = root_ang_vel_in[worldid] + dt * wp.vec3(qacc_out[worldid, 3], qacc_out[worldid, 4], qacc_out[worldid, 5])
+    root_lin_vel_out[worldid] = v
+    root_ang_vel_out[worldid] = w
+    root_pos_out[worldid] = root_pos_in[worldid] + dt * v
+    rot = root_quat_in[worldid]
+    speed = wp.length(w)
+    if speed > 1.0e-9:
+        rot = rot * wp.quat_from_axis_angle(w / speed, speed * dt)
+    root_quat_out[worldid] = wp.normalize(rot)
+    for jointid in range(D - 6):
+        qd_new = joint_qd_in[worldid, jointid] + dt * qacc_out[worldid, jointid + 6]
+        joint_qd_out[worldid, jointid] = qd_new
+        joint_q_out[worldid, jointid] = joint_q_in[worldid, jointid] + dt * qd_new
+
+
+def compute_dynamics_and_integrate(model, state_in, state_out, control, dt: float) -> None:
+    """Phase 3 of :func:`step`: actuator torques (into ``state_out.joint_tau``), M and bias (into
+    ``state_out.mass_matrix`` / ``.bias``), solve (4) (``state_out.qacc``) and integrate into
+    ``state_out``. Needs ``compute_body_kinematics(model, state_in)`` first. ``state_in`` and
+    ``state_out`` must be different objects. Graph capturable."""
+    if state_in is state_out:
+        raise ValueError("compute_dynamics_and_integrate: state_in and state_out must differ")
+    compute_actuator_torques(model, state_in, control, tau_out=state_out.joint_tau)
+    wp.launch(
+        dynamics_integrate_kernel,
+        dim=model.world_count,
+        inputs=[
+            float(dt),
+            model.joint_limit_ke,
+            model.joint_limit_kd,
+            model.body_parent,
+            model.joint_axis,
+            model.joint_anchor,
+            model.joint_lower,
+            model.joint_upper,
+            model.gravity,
+            model.body_mass,
+            model.body_inertia,
+            model.body_iquat,
+            model.joint_damping,
+            model.joint_armature,
+            model.scratch_dof_kd,
+            state_in.root_pos,
+            state_in.root_quat,
+            state_in.root_lin_vel,
+            state_in.root_ang_vel,
+            state_in.joint_q,
+            state_in.joint_qd,
+            state_in.body_q,
+            state_in.body_qd,
+            state_in.body_com_world,
+            state_in.body_f_ext,
+            state_out.joint_tau,
+            control.dof_f_applied,
+            model.scratch_dof_ang,
+            model.scratch_dof_lin,
+            model.scratch_body_vec,
+            model.scratch_body_mass,
+            model.scratch_body_inertia,
+            model.scratch_mass,
+        ],
+        outputs=[
+            state_out.mass_matrix,
+            state_out.bias,
+            state_out.qacc,
+            state_out.root_pos,
+            state_out.root_quat,
+            state_out.root_lin_vel,
+            state_out.root_ang_vel,
+            state_out.joint_q,
+            state_out.joint_qd,
+        ],
+        device=model.device,
+    )
+
+
+def step(model, state_in, state_out, control, dt: float, contact_fn=None) -> None:
+    """Advance every world by one physics step of ``dt`` [s] from ``state_in`` into ``state_out``.
+
+    Args:
+        model: :class:`robotmdm.kernels.sim_model.Model`.
+        state_in: current state; its body_* fields are recomputed and its ``body_f_ext`` is used
+            as given (zero it and add disturbances before calling).
+        state_out: receives the next state (a different State of the same model).
+        control: joint targets (and optional generalised forces); its delay buffer advances.
+        dt: step length [s] (the MJCF's is ``model.timestep`` = 0.004).
+        contact_fn: optional ``contact_fn(model, state_in)`` run between the body kinematics and
+            the dynamics; it must ADD its wrenches into ``state_in.body_f_ext`` (force [N],
+            torque about the body frame origin [N m], world frame). None: no contact.
+
+    Graph capturable (if contact_fn is). Swap the states afterwards.
+    """
+    compute_body_kinematics(model, state_in)
+    if contact_fn is not None:
+        contact_fn(model, state_in)
+    compute_dynamics_and_integrate(model, state_in, state_out, control, dt)

@@ -1,0 +1,82 @@
+"""Small helpers shared by the Warp kernels: device selection, float types, quaternion layout.
+
+Numpy code and motion files store quaternions as (w, x, y, z), as MuJoCo does; Warp's ``wp.quat``
+is (x, y, z, w). The conversion happens here, at the numpy boundary, and nowhere else.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import warp as wp
+
+wp.config.quiet = True
+
+wp_float = wp.float32
+"""Warp scalar type of every kernel array (positions [m], angles [rad], ...)."""
+np_float = np.float32
+"""The numpy dtype matching :data:`wp_float`."""
+
+_initialised = False
+
+
+def init_warp() -> None:
+    """Initialise Warp once, quietly."""
+    global _initialised
+    if not _initialised:
+        wp.config.quiet = True
+        wp.init()
+        _initialised = True
+
+
+def cuda_available() -> bool:
+    init_warp()
+    return bool(wp.is_cuda_available())
+
+
+def resolve_device(device: str | wp.context.Device | None = "cpu") -> wp.context.Device:
+    """The Warp device for ``device``: a name ('cpu', 'cuda', 'cuda:0'), a device, or None.
+
+    None picks 'cuda:0' where CUDA is present, else 'cpu'.
+    """
+    init_warp()
+    if device is None:
+        device = "cuda:0" if wp.is_cuda_available() else "cpu"
+    return wp.get_device(device)
+
+
+def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (w, x, y, z) -> (x, y, z, w)."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
+
+
+def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """(..., 4) quaternions (x, y, z, w) -> (w, x, y, z)."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 3:4], q[..., 0:3]], axis=-1)
+
+
+def transforms_from_numpy(pos: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
+    """Positions (..., 3) and (w, x, y, z) quaternions (..., 4) -> Warp transform rows (..., 7),
+    laid out (px, py, pz, qx, qy, qz, qw) as ``wp.transform``."""
+    pos = np.asarray(pos, dtype=np_float)
+    quat = wxyz_to_xyzw(np.asarray(quat_wxyz, dtype=np_float))
+    return np.ascontiguousarray(np.concatenate([pos, quat], axis=-1), dtype=np_float)
+
+
+def transforms_to_numpy(tf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Warp transform rows (..., 7) -> positions (..., 3) and (w, x, y, z) quaternions (..., 4)."""
+    tf = np.asarray(tf)
+    return tf[..., 0:3].copy(), xyzw_to_wxyz(tf[..., 3:7])
+
+
+def as_batch(x: np.ndarray, last: int, what: str) -> np.ndarray:
+    """``x`` as a float (N, last) array; a single row (last,) becomes (1, last)."""
+    from robotmdm.robot.errors import InputError
+
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim == 1:
+        a = a[None]
+    if a.ndim != 2 or a.shape[1] != last:
+        raise InputError(f"{what}: expected shape (N, {last}), got {tuple(np.shape(x))}")
+    return a

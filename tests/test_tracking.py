@@ -1,0 +1,69 @@
+"""Tracking task: RSI puts the robot on the reference, rewards peak there, clips switch, falls end."""
+
+import numpy as np
+import pytest
+import torch
+from conftest import warp_devices
+
+from robotmdm.robot import motion as M
+
+
+def _standing_clip(robot, n=60, joint_offset=0.0):
+    st = M.MotionStates(
+        np.tile(robot.default_root_pos, (n, 1)),
+        np.tile(robot.default_root_quat, (n, 1)),
+        np.tile(robot.default_joint_pos + joint_offset, (n, 1)),
+        np.zeros((n, robot.joint_count)),
+        30.0,
+    )
+    return M.features_from_states(st)
+
+
+@pytest.fixture(scope="module", params=warp_devices())
+def env(request, robot):
+    from robotmdm.kernels.rollout import RolloutConfig
+    from robotmdm.kernels.tracking import TrackingConfig
+    from robotmdm.learn.tracking_env import TrackingEnv, TrackingEnvConfig
+
+    clips = [_standing_clip(robot), _standing_clip(robot, 30, 0.05)]
+    cfg = TrackingEnvConfig(
+        rollout=RolloutConfig(world_count=4, device=request.param, randomize=False),
+        task=TrackingConfig(max_episode_steps=1000),
+    )
+    return TrackingEnv(clips, 30.0, cfg)
+
+
+def test_rsi_matches_reference_and_reward_is_high(env, robot):
+    obs = env.reset()
+    assert obs.shape == (4, env.num_obs)
+    q = obs[:, 6 : 6 + robot.joint_count]
+    window0 = obs[:, env.window_slice][:, M.JOINT_POS]
+    torch.testing.assert_close(q, window0)
+    gravity = obs[:, :3]
+    torch.testing.assert_close(gravity, torch.tensor([[0.0, 0.0, -1.0]]).expand(4, 3), atol=1e-5, rtol=0)
+    _, reward, dones, info = env.step(torch.zeros(4, robot.joint_count))
+    assert not dones.any()
+    assert float(reward.min()) > 0.85  # on the reference, every exp term is near its weight
+
+
+def test_clip_switch_and_timeout_flags(env, robot):
+    env.reset()
+    clip_len_s = {0: 59 / 30.0, 1: 29 / 30.0}
+    for _ in range(60):  # 1.2 s: every world passes the end of a clip at least once
+        env.step(torch.zeros(4, robot.joint_count))
+    t = env.task.views["time"].cpu().numpy()
+    c = env.task.views["clip"].cpu().numpy()
+    assert all(0.0 <= t[i] <= clip_len_s[int(c[i])] + 1e-4 for i in range(4))
+    assert int(env.task.views["error_count"].min()) > 0
+
+
+def test_fall_terminates(env, robot):
+    env.reset()
+    # Knock every world over: put the root on its side, 10 cm above the ground.
+    st = env.rollout.state
+    quat = np.tile(np.array([np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)], np.float32), (4, 1))  # xyzw, 90 deg about x
+    st.root_quat.assign(quat)
+    st.root_pos.assign(np.tile(np.array([0.0, 0.0, 0.2], np.float32), (4, 1)))
+    _, reward, dones, info = env.step(torch.zeros(4, robot.joint_count))
+    assert dones.all() and not info["time_outs"].any()
+    assert float(info["episode"]["fall_rate"]) == 1.0
