@@ -1,0 +1,342 @@
+"""Rendered frames -> captions, mp4 videos, side-by-side grids, PNG stills and contact sheets.
+
+Entry point: :func:`render_frames` (a motion or simulated states -> (n, H, W, 3) uint8 RGB) and
+:func:`render_to_file` (the ``robotmdm render`` command). Encoding goes through OpenCV: H.264
+('avc1') when the local OpenCV build can write it, else MPEG-4 Part 2 ('mp4v'); the written file
+is re-opened and its frame count checked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from robotmdm.render.camera import Cameras, follow_cameras
+from robotmdm.render.raycast import Lighting, render_images
+from robotmdm.render.scene import as_states, build_scene, self_colliding_bodies
+from robotmdm.robot.description import RobotDescription, load_robot
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import atomic_write_bytes
+from robotmdm.robot.motion import Motion, MotionStates
+
+VIDEO_EXTENSIONS = (".mp4",)
+IMAGE_EXTENSIONS = (".png",)
+_WORKING_CODEC: dict[str, str] = {}
+
+
+@dataclass
+class RenderConfig:
+    """Options of the headless renderer (``robotmdm render``)."""
+
+    width: int = 640
+    """Image width [px]."""
+    height: int = 360
+    """Image height [px]."""
+    fps: float | None = None
+    """Output frame rate [Hz]; None keeps the motion's rate (frames are resampled otherwise)."""
+    camera_distance: float = 2.2
+    """Distance from the camera to its target on the character [m]."""
+    camera_azimuth: float = 45.0
+    """Camera direction about +z seen from the target, 0 = from +x (the start heading) [deg]."""
+    camera_elevation: float = 15.0
+    """Camera elevation above the target [deg]."""
+    camera_height: float = 0.4
+    """Height of the look-at point above the ground [m]."""
+    camera_smoothing: float = 0.5
+    """Time constant of the camera's zero-phase follow filter [s]; 0 follows rigidly."""
+    fov_y: float = 40.0
+    """Vertical field of view [deg]."""
+    body_rgb: dict | None = None
+    """{body name: (r, g, b)} colours in [0, 1]; other bodies keep the MJCF's shape_rgba."""
+    highlight_collisions: bool = True
+    """Draw bodies in self-collision in red (paper Fig. 5)."""
+    ghost_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Shift of the ghost (reference) motion [m]: zero overlays it, (0, 0.6, 0) puts it beside."""
+    ghost_rgba: tuple[float, float, float, float] = (0.35, 0.75, 1.0, 0.35)
+    """Colour and opacity of the ghost."""
+    caption: bool = True
+    """Draw the caption line (prompt, model, Realism, time) at the bottom."""
+    lighting: Lighting = field(default_factory=Lighting)
+    """Sun, ground checker and sky."""
+    device: str | None = None
+    """Warp device ('cpu', 'cuda:0'); None = Warp's default."""
+
+    def validate(self) -> None:
+        if self.width < 8 or self.height < 8:
+            raise InputError(f"--width/--height: at least 8 pixels, got {self.width}x{self.height}")
+        if self.fps is not None and not self.fps > 0:
+            raise InputError(f"--fps: must be positive, got {self.fps}")
+        if not self.camera_distance > 0:
+            raise InputError(f"--camera-distance: must be positive, got {self.camera_distance}")
+
+
+@dataclass
+class Caption:
+    """Text of the caption line; empty fields are left out."""
+
+    prompt: str = ""
+    model: str = ""
+    realism: float | None = None
+
+    def text(self, t: float) -> str:
+        parts = [f'"{self.prompt}"' if self.prompt else "", self.model]
+        if self.realism is not None:
+            parts.append(f"Realism {self.realism:.2f}")
+        parts.append(f"t = {t:5.2f} s")
+        return "  |  ".join(p for p in parts if p)
+
+    @classmethod
+    def from_motion(cls, motion: Motion | MotionStates, model: str = "", realism: float | None = None) -> Caption:
+        if not isinstance(motion, Motion):
+            return cls(model=model, realism=realism)
+        meta = motion.meta or {}
+        realism = realism if realism is not None else meta.get("realism")
+        return cls(
+            prompt=motion.texts[0] if motion.texts else "",
+            model=model or str(meta.get("model", "")),
+            realism=float(realism) if realism is not None else None,
+        )
+
+
+def resample_states(states: MotionStates, fps: float) -> MotionStates:
+    """Linear resampling of positions and joints to ``fps`` (quaternions by normalised lerp)."""
+    if fps == states.fps or states.n_frames < 2:
+        return states
+    n = states.n_frames
+    t_in = np.arange(n) / states.fps
+    t_out = np.arange(int(np.floor((n - 1) / states.fps * fps + 1e-9)) + 1) / fps
+    i0 = np.clip(np.searchsorted(t_in, t_out, side="right") - 1, 0, n - 2)
+    w = ((t_out - t_in[i0]) * states.fps)[:, None]
+    lerp = lambda x: (1 - w) * x[i0] + w * x[i0 + 1]
+    q0, q1 = states.root_quat[i0], states.root_quat[i0 + 1]
+    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
+    q = (1 - w) * q0 + w * q1
+    return MotionStates(
+        root_pos=lerp(states.root_pos),
+        root_quat=q / np.linalg.norm(q, axis=-1, keepdims=True),
+        joint_pos=lerp(states.joint_pos),
+        joint_vel=lerp(states.joint_vel),
+        fps=float(fps),
+    )
+
+
+def cameras_for(states: MotionStates, config: RenderConfig) -> Cameras:
+    return follow_cameras(
+        states.root_pos,
+        states.fps,
+        distance=config.camera_distance,
+        azimuth_deg=config.camera_azimuth,
+        elevation_deg=config.camera_elevation,
+        target_height=config.camera_height,
+        smoothing_s=config.camera_smoothing,
+        fov_y_deg=config.fov_y,
+    )
+
+
+def render_frames(
+    source: Motion | MotionStates,
+    config: RenderConfig | None = None,
+    ghost: Motion | MotionStates | None = None,
+    caption: Caption | None = None,
+    frames: np.ndarray | list[int] | None = None,
+    robot: RobotDescription | None = None,
+    with_ids: bool = False,
+) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """Render a motion (or simulated states) to RGB frames, shape (k, H, W, 3) uint8.
+
+    Args:
+        ghost: a reference motion drawn translucent (``config.ghost_offset`` places it).
+        caption: the caption line; by default taken from the motion's texts and meta.
+        frames: indices of the frames to draw (after resampling to ``config.fps``); all by default.
+        with_ids: also return the shape index seen at each pixel (k, H, W), -1 for background.
+    """
+    config = config or RenderConfig()
+    config.validate()
+    robot = robot or load_robot()
+    states = as_states(source)
+    ghost_states = as_states(ghost) if ghost is not None else None
+    if config.fps is not None:
+        states = resample_states(states, config.fps)
+        ghost_states = resample_states(ghost_states, config.fps) if ghost_states is not None else None
+    idx = np.arange(states.n_frames) if frames is None else np.asarray(frames, dtype=np.int64)
+    if idx.size and (idx.min() < 0 or idx.max() >= states.n_frames):
+        raise InputError(f"--frame: frames 0..{states.n_frames - 1} exist, asked for {idx.min()}..{idx.max()}")
+    cams = cameras_for(states, config)[idx]
+    sub = lambda s: MotionStates(s.root_pos[idx], s.root_quat[idx], s.joint_pos[idx], s.joint_vel[idx], s.fps)
+    picked = sub(states)
+    highlight = self_colliding_bodies(robot, picked) if config.highlight_collisions else None
+    ghost_sub = None
+    if ghost_states is not None:
+        gidx = np.minimum(idx, ghost_states.n_frames - 1)
+        ghost_sub = MotionStates(
+            ghost_states.root_pos[gidx],
+            ghost_states.root_quat[gidx],
+            ghost_states.joint_pos[gidx],
+            ghost_states.joint_vel[gidx],
+            ghost_states.fps,
+        )
+    scene = build_scene(
+        robot,
+        picked,
+        body_rgb=config.body_rgb,
+        highlight=highlight,
+        ghost=ghost_sub,
+        ghost_offset=config.ghost_offset,
+        ghost_rgba=config.ghost_rgba,
+    )
+    images, ids = render_images(
+        scene, cams, config.width, config.height, config.lighting, config.device, with_ids=with_ids
+    )
+    if config.caption:
+        caption = caption or Caption.from_motion(source)
+        for k, i in enumerate(idx):
+            draw_text(images[k], caption.text(float(i) / states.fps), "bottom")
+    return (images, ids) if with_ids else images
+
+
+# ----------------------------------------------------------------------------------------------
+# Text, layouts, files
+# ----------------------------------------------------------------------------------------------
+def draw_text(image: np.ndarray, text: str, where: str = "bottom") -> np.ndarray:
+    """Draw one line of white text on a darkened band, in place on an RGB image (bottom or top)."""
+    import cv2
+
+    h = image.shape[0]
+    scale = max(0.3, h / 720.0)
+    thick = max(1, round(h / 500))
+    (_, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, thick)
+    margin = max(3, h // 90)
+    band = th + base + 2 * margin
+    rows = slice(h - band, h) if where == "bottom" else slice(0, band)
+    image[rows] = (image[rows].astype(np.uint16) * 2 // 5).astype(np.uint8)
+    y = h - margin - base if where == "bottom" else margin + th
+    cv2.putText(image, text, (margin, y), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), thick, cv2.LINE_AA)
+    return image
+
+
+def grid(videos: list[np.ndarray], labels: list[str] | None = None, columns: int | None = None) -> np.ndarray:
+    """Tile several clips (each (n_i, H, W, 3), same H, W) side by side, a label on each tile.
+
+    Shorter clips hold their last frame. Returns (max n_i, rows H, columns W, 3).
+    """
+    if not videos:
+        raise ValueError("grid: no videos")
+    h, w = videos[0].shape[1:3]
+    if any(v.shape[1:] != videos[0].shape[1:] for v in videos):
+        raise ValueError("grid: every clip needs the same image size")
+    cols = columns or len(videos)
+    rows = -(-len(videos) // cols)
+    n = max(v.shape[0] for v in videos)
+    out = np.full((n, rows * h, cols * w, 3), 255, dtype=np.uint8)
+    for k, v in enumerate(videos):
+        r, c = divmod(k, cols)
+        tile = np.concatenate([v, np.repeat(v[-1:], n - v.shape[0], axis=0)]) if v.shape[0] < n else v
+        tile = tile.copy()
+        if labels is not None and k < len(labels) and labels[k]:
+            for f in tile:
+                draw_text(f, labels[k], "top")
+        out[:, r * h : (r + 1) * h, c * w : (c + 1) * w] = tile
+    return out
+
+
+def contact_sheet(frames: np.ndarray, gap: int = 4) -> np.ndarray:
+    """A horizontal strip of frames (k, H, W, 3) with white gaps: (H, k W + (k - 1) gap, 3)."""
+    k, h, w, _ = frames.shape
+    out = np.full((h, k * w + (k - 1) * gap, 3), 255, dtype=np.uint8)
+    for i in range(k):
+        out[:, i * (w + gap) : i * (w + gap) + w] = frames[i]
+    return out
+
+
+def write_png(image: np.ndarray, path: str | Path) -> Path:
+    """Write an RGB image as PNG (atomically: temporary file then rename)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise OSError(f"{path}: PNG encoding failed")
+    return atomic_write_bytes(path, buf.tobytes())
+
+
+def write_video(frames: np.ndarray, path: str | Path, fps: float, codecs: tuple[str, ...] = ("avc1", "mp4v")) -> str:
+    """Encode RGB frames (n, H, W, 3) to an mp4, trying each FourCC in turn; returns the one used.
+
+    The file is written beside ``path`` and renamed into place once it re-opens with the right
+    frame count, so a failed encode never leaves a broken video behind.
+    """
+    import cv2
+
+    path = Path(path)
+    if path.suffix.lower() not in VIDEO_EXTENSIONS:
+        raise InputError(f"{path}: video output must be one of {', '.join(VIDEO_EXTENSIONS)}")
+    n, h, w, _ = frames.shape
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+    # Try first the codec that worked last time in this process (a failing 'avc1' logs noisily).
+    codecs = tuple(sorted(codecs, key=lambda c: c != _WORKING_CODEC.get("fourcc")))
+    for fourcc in codecs:
+        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc), float(fps), (w, h))
+        if not writer.isOpened():
+            writer.release()
+            continue
+        for f in frames:
+            writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
+        writer.release()
+        if video_frame_count(tmp) == n:
+            tmp.replace(path)
+            _WORKING_CODEC["fourcc"] = fourcc
+            return fourcc
+    tmp.unlink(missing_ok=True)
+    raise OSError(f"{path}: OpenCV could not write an mp4 with any of {', '.join(codecs)}")
+
+
+def video_frame_count(path: str | Path) -> int:
+    """Number of frames OpenCV decodes from a video file (0 if it does not open)."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    if not cap.isOpened():
+        return 0
+    count = 0
+    while cap.read()[0]:
+        count += 1
+    cap.release()
+    return count
+
+
+def render_to_file(
+    source: Motion | MotionStates,
+    out: str | Path,
+    config: RenderConfig | None = None,
+    ghost: Motion | MotionStates | None = None,
+    caption: Caption | None = None,
+    frame: int | None = None,
+    sheet_frames: int = 6,
+) -> Path:
+    """``robotmdm render``: an .mp4 of the whole motion, or a .png: the still at ``frame`` if given,
+    else a contact sheet of ``sheet_frames`` evenly spaced frames."""
+    config = config or RenderConfig()
+    out = Path(out)
+    ext = out.suffix.lower()
+    if ext not in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS:
+        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use .mp4 or .png")
+    if ext in VIDEO_EXTENSIONS:
+        if frame is not None:
+            raise InputError("--frame: only for .png output")
+        images = render_frames(source, config, ghost=ghost, caption=caption)
+        fps = config.fps or as_states(source).fps
+        write_video(images, out, fps)
+        return out
+    if frame is not None:
+        write_png(render_frames(source, config, ghost=ghost, caption=caption, frames=[frame])[0], out)
+        return out
+    if sheet_frames < 1:
+        raise InputError(f"--sheet: at least one frame, got {sheet_frames}")
+    n = as_states(source).n_frames
+    if config.fps is not None:
+        n = resample_states(as_states(source), config.fps).n_frames
+    idx = np.unique(np.linspace(0, n - 1, sheet_frames).round().astype(int))
+    write_png(contact_sheet(render_frames(source, config, ghost=ghost, caption=caption, frames=idx)), out)
+    return out
