@@ -1,0 +1,305 @@
+"""The two import pipelines: a HumanML3D folder or a folder of BVH files -> a robot dataset.
+
+read (per file; a bad file is reported by name and skipped, the rest goes on) -> canonical
+keypoints at 30 fps -> batched retargeting (robot/mocap/retarget.py) -> sub-clips by caption
+ranges -> motions shorter than ``min_seconds`` dropped -> mirrored copies (robot/mirror.py) ->
+``robot.dataset.write_dataset``. The summary reports clips in and kept, hours, mean keypoint error
+after retargeting [cm], joint-limit hits and foot skating of the source and of the robot [cm/s].
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.mirror import mirror_caption, mirror_features
+from robotmdm.robot.mocap.retarget import RetargetConfig, retarget_clips
+from robotmdm.robot.motion import MOTION_FPS
+
+DEFECT_LIMIT_FRAC = 0.05
+"""A clip whose solve clamped more than this fraction of joint-frames gets the 'joint_limits' defect."""
+DEFECT_SKATE_CM_S = 5.0
+"""A clip whose planted feet slide faster than this [cm/s] gets the 'foot_skate' defect."""
+
+
+@dataclass
+class ImportConfig:
+    """Settings of both import pipelines."""
+
+    min_seconds: float = 2.0
+    """Motions shorter than this are dropped [s]."""
+    mirror: bool = True
+    """Add a left/right mirrored copy of every clip that the source does not mirror already."""
+    units: str = "auto"
+    """BVH length unit: auto, m, cm, mm, inch, cmu (0.056 m) or metres per unit."""
+    up_axis: str = "auto"
+    """BVH up axis: auto, x, y, z (optionally signed)."""
+    progress: bool = True
+    """tqdm progress bars."""
+    retarget: RetargetConfig = field(default_factory=RetargetConfig)
+    """IK settings."""
+
+
+@dataclass
+class ImportSummary:
+    source: str
+    out: Path | None = None
+    clips_in: int = 0
+    clips_kept: int = 0
+    hours: float = 0.0
+    keypoint_error_cm: float = float("nan")
+    limit_hits: int = 0
+    limit_hit_frac: float = 0.0
+    skate_source_cm_s: float = float("nan")
+    skate_robot_cm_s: float = float("nan")
+    dropped_short: int = 0
+    skipped: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    retargeted_seconds: float = 0.0
+
+    def as_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["out"] = str(self.out) if self.out else None
+        return d
+
+    def text(self) -> str:
+        lines = [
+            f"{self.source} import -> {self.out}",
+            f"  clips in             {self.clips_in}",
+            f"  clips kept           {self.clips_kept} ({self.dropped_short} shorter than the minimum dropped)",
+            f"  hours                {self.hours:.3f}",
+            f"  keypoint error       {self.keypoint_error_cm:.2f} cm (mean, after retargeting)",
+            f"  joint-limit hits     {self.limit_hits} joint-frames ({100 * self.limit_hit_frac:.2f} %)",
+            f"  foot skate           {self.skate_source_cm_s:.2f} cm/s source -> "
+            f"{self.skate_robot_cm_s:.2f} cm/s robot",
+            f"  retargeting speed    {self.retargeted_seconds / max(self.seconds, 1e-9):.1f} clip-seconds per second",
+            f"  skipped files        {len(self.skipped)}",
+        ]
+        lines += [f"    {s}" for s in self.skipped[:20]]
+        if len(self.skipped) > 20:
+            lines.append(f"    ... and {len(self.skipped) - 20} more")
+        return "\n".join(lines)
+
+
+@dataclass
+class _Source:
+    clip_id: str
+    keypoints: np.ndarray
+    groups: list[tuple[int, int, list[str]]]
+    """(frame0, frame1, captions) sub-clips."""
+    split: str
+    source: str
+    params: dict
+    mirror_groups: list[tuple[int, int, list[str]]] | None = None
+    mirror_id: str | None = None
+
+
+def _tqdm(iterable=None, **kw):
+    from tqdm import tqdm
+
+    return tqdm(iterable, **kw)
+
+
+def _run(sources: list[_Source], summary: ImportSummary, family: str, out: Path, cfg: ImportConfig, info: dict):
+    from robotmdm.robot.dataset import Clip, write_dataset
+
+    t0 = time.perf_counter()
+    total = sum(len(s.keypoints) for s in sources)
+    bar = _tqdm(total=total, desc="retargeting", unit="frame", disable=not cfg.progress)
+    results = []
+    # Feed the solver clip batches so the bar moves; retarget_clips batches internally too.
+    chunk: list[_Source] = []
+    frames = 0
+    for i, s in enumerate(sources):
+        chunk.append(s)
+        frames += len(s.keypoints)
+        if frames >= cfg.retarget.batch_frames or i == len(sources) - 1:
+            results += retarget_clips([c.keypoints for c in chunk], cfg=cfg.retarget)
+            bar.update(frames)
+            chunk, frames = [], 0
+    bar.close()
+    summary.seconds = time.perf_counter() - t0
+    summary.retargeted_seconds = total / cfg.retarget.fps
+    clips = []
+    min_frames = int(np.ceil(cfg.min_seconds * cfg.retarget.fps))
+    w = np.array([r.metrics["frames"] for r in results], dtype=np.float64)
+    if len(results):
+        mean = lambda k: float(np.average([r.metrics[k] for r in results], weights=w))
+        summary.keypoint_error_cm = mean("keypoint_error_cm")
+        summary.limit_hits = int(sum(r.metrics["limit_hits"] for r in results))
+        summary.limit_hit_frac = mean("limit_hit_frac")
+        summary.skate_source_cm_s = mean("skate_source_cm_s")
+        summary.skate_robot_cm_s = mean("skate_robot_cm_s")
+    for s, r in zip(sources, results):
+        defects = []
+        if r.metrics["limit_hit_frac"] > DEFECT_LIMIT_FRAC:
+            defects.append("joint_limits")
+        if r.metrics["skate_robot_cm_s"] > DEFECT_SKATE_CM_S:
+            defects.append("foot_skate")
+        variants = [(s.clip_id, r.features, s.groups, False)]
+        if s.mirror_groups is not None:
+            variants.append((s.mirror_id, mirror_features(r.features), s.mirror_groups, True))
+        for cid, feats, groups, mirrored in variants:
+            for f0, f1, caps in groups:
+                if f1 - f0 < min_frames:
+                    summary.dropped_short += 1
+                    continue
+                sub = f"{cid}" if (f0, f1) == (0, len(feats)) else f"{cid}_{f0}_{f1}"
+                meta = {
+                    "family": family,
+                    "params": dict(
+                        s.params, mirrored=mirrored, start_s=f0 / cfg.retarget.fps, end_s=f1 / cfg.retarget.fps
+                    ),
+                    "defects": list(defects),
+                    "source": s.source,
+                    "clip_id": sub,
+                    "retarget": {
+                        k: r.metrics[k] for k in ("keypoint_error_cm", "limit_hit_frac", "skate_robot_cm_s", "scale")
+                    },
+                }
+                clips.append(
+                    Clip(np.ascontiguousarray(feats[f0:f1], dtype=np.float32), list(caps), s.split, meta, MOTION_FPS)
+                )
+    summary.clips_kept = len(clips)
+    summary.hours = sum(c.features.shape[0] for c in clips) / cfg.retarget.fps / 3600.0
+    if not clips:
+        first = f"; first problem: {summary.skipped[0]}" if summary.skipped else ""
+        raise InputError(f"{summary.source}: no clips kept ({len(summary.skipped)} files skipped{first})")
+    info = dict(info, retarget=dataclasses.asdict(cfg.retarget), summary=summary.as_dict())
+    summary.out = write_dataset(out, clips, info)
+    return summary
+
+
+# ----------------------------------------------------------------------------------------------
+# HumanML3D
+# ----------------------------------------------------------------------------------------------
+def import_humanml3d(src: str | Path, out: str | Path, cfg: ImportConfig | None = None) -> ImportSummary:
+    """Import a HumanML3D folder (new_joints/, texts/, split files) into a dataset at ``out``."""
+    from robotmdm.robot.mocap.humanml3d import load_joints, scan_humanml3d, subclips
+
+    cfg = cfg or ImportConfig()
+    fps = cfg.retarget.fps
+    items, problems = scan_humanml3d(src)
+    summary = ImportSummary(source=f"HumanML3D {src}", skipped=list(problems))
+    summary.clips_in = len(items) + sum(1 for p in problems if p.endswith("skipped"))
+    by_id = {it.clip_id: it for it in items}
+    sources: list[_Source] = []
+    for it in _tqdm(items, desc="reading", unit="clip", disable=not cfg.progress):
+        if it.mirrored and it.clip_id[1:] in by_id:
+            continue  # made from its original by mirror_features below
+        try:
+            kp = load_joints(it, fps)
+        except InputError as err:
+            summary.skipped.append(str(err))
+            continue
+        groups = subclips(it, len(kp), fps)
+        s = _Source(it.clip_id, kp, groups, it.split, str(it.joints_path), {"mirrored_source": it.mirrored})
+        twin = by_id.get("M" + it.clip_id)
+        if twin is not None:
+            s.mirror_id, s.mirror_groups = twin.clip_id, subclips(twin, len(kp), fps)
+        elif cfg.mirror and not it.mirrored:
+            s.mirror_id = "M" + it.clip_id
+            s.mirror_groups = [(a, b, [mirror_caption(c) for c in caps]) for a, b, caps in groups]
+        sources.append(s)
+    info = {"source": "humanml3d", "src": str(src)}
+    return _run(sources, summary, "humanml3d", Path(out), cfg, info)
+
+
+# ----------------------------------------------------------------------------------------------
+# BVH
+# ----------------------------------------------------------------------------------------------
+_HEADER = {"file", "filename", "name", "path", "clip", "motion"}
+
+
+def read_captions(path: str | Path) -> dict[str, tuple[list[str], str | None]]:
+    """CSV/TSV side file: ``file, caption[, split]`` rows -> {file stem: (captions, split)}.
+
+    Several rows for one file give several captions; a caption cell may also hold several
+    captions separated by ``|``. A first row whose first cell is ``file``/``name``/... is a header.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: captions file not found")
+    text = path.read_text(errors="replace")
+    first = text.splitlines()[0] if text.strip() else ""
+    delim = "\t" if path.suffix.lower() == ".tsv" or "\t" in first else ","
+    out: dict[str, tuple[list[str], str | None]] = {}
+    for n, row in enumerate(csv.reader(text.splitlines(), delimiter=delim)):
+        if not row or not any(c.strip() for c in row):
+            continue
+        if n == 0 and row[0].strip().lower() in _HEADER:
+            continue
+        if len(row) < 2 or not row[1].strip():
+            raise InputError(f"{path}: line {n + 1}: expected 'file{delim!r}caption[{delim!r}split]'")
+        stem = Path(row[0].strip()).stem
+        split = row[2].strip().lower() if len(row) > 2 and row[2].strip() else None
+        if split is not None and split not in ("train", "val", "test"):
+            raise InputError(f"{path}: line {n + 1}: split must be train, val or test, got {split!r}")
+        caps, old_split = out.get(stem, ([], None))
+        caps += [c.strip() for c in row[1].split("|") if c.strip()]
+        out[stem] = (caps, split or old_split)
+    if not out:
+        raise InputError(f"{path}: no captions")
+    return out
+
+
+def import_bvh(
+    src_dir: str | Path,
+    captions: str | Path,
+    out: str | Path,
+    mapping: str | Path | None = None,
+    cfg: ImportConfig | None = None,
+) -> ImportSummary:
+    """Import every ``*.bvh`` under ``src_dir`` with captions from a CSV/TSV side file."""
+    from robotmdm.robot.mocap.bvh import bvh_keypoints, parse_bvh
+    from robotmdm.robot.mocap.keypoints import load_mapping
+
+    cfg = cfg or ImportConfig()
+    src_dir = Path(src_dir)
+    if not src_dir.is_dir():
+        raise InputError(f"{src_dir}: BVH folder not found")
+    files = sorted(src_dir.rglob("*.bvh"))
+    if not files:
+        raise InputError(f"{src_dir}: empty folder, no .bvh files")
+    caps = read_captions(captions)
+    user_map, opts = (None, {})
+    if mapping is not None:
+        user_map, opts = load_mapping(mapping)
+    units = opts.get("units", cfg.units)
+    up = opts.get("up_axis", cfg.up_axis)
+    summary = ImportSummary(source=f"BVH {src_dir}", clips_in=len(files))
+    stems = {f.stem for f in files}
+    for stem in sorted(set(caps) - stems):
+        summary.skipped.append(f"{captions}: captions for {stem!r} but no {stem}.bvh in {src_dir}")
+    sources: list[_Source] = []
+    fps = cfg.retarget.fps
+    for f in _tqdm(files, desc="reading", unit="file", disable=not cfg.progress):
+        if f.stem not in caps:
+            summary.skipped.append(f"{f}: no caption in {captions}, skipped")
+            continue
+        try:
+            kp, kinfo = bvh_keypoints(parse_bvh(f), user_map, units, up, fps)
+        except InputError as err:
+            summary.skipped.append(f"{err}, skipped")
+            continue
+        texts, split = caps[f.stem]
+        params = {k: kinfo[k] for k in ("mapping", "metres_per_unit", "source_fps")}
+        groups = [(0, len(kp), texts)]
+        s = _Source(f.stem, kp, groups, split or "train", str(f), params)
+        if cfg.mirror:
+            s.mirror_id = "M" + f.stem
+            s.mirror_groups = [(0, len(kp), [mirror_caption(t) for t in texts])]
+        sources.append(s)
+    info = {
+        "source": "bvh",
+        "src": str(src_dir),
+        "captions": str(captions),
+        "mapping": str(mapping) if mapping else None,
+    }
+    return _run(sources, summary, "bvh", Path(out), cfg, info)
