@@ -180,13 +180,14 @@ def test_torque_speed_envelope(robot, device):
     model = build_model(robot, 1, device)
     s, control = model.state(), model.control()
     J = robot.joint_count
+    KP_LEG, KD_LEG = float(robot.actuator_kp[4]), float(robot.actuator_kd[4])
     # Leg joint 0 (33.5 N m, 21 rad/s) and arm joint 10 (7 N m, 4.8 rad/s) in several regimes.
     cases = {  # joint: (target - q, qd, expected torque)
         0: (10.0, 10.5, 33.5 * 0.5),  # motoring at half the no-load speed: half the peak
         1: (10.0, -10.0, 33.5),  # braking: full peak torque
         2: (10.0, 25.0, 0.0),  # beyond the no-load speed, motoring: no torque
         3: (-10.0, 25.0, -33.5),  # beyond the no-load speed, braking: full peak
-        4: (0.01, 0.2, 40 * 0.01 - 1.0 * 0.2),  # inside the envelope: plain PD
+        4: (0.01, 0.2, KP_LEG * 0.01 - KD_LEG * 0.2),  # inside the envelope: plain PD
         10: (-5.0, -2.4, -7.0 * 0.5),
         11: (0.0, 3.0, -0.3 * 3.0),  # pure damping opposes motion: braking, unclipped
         12: (5.0, 0.0, 7.0),  # at rest: peak torque
@@ -202,7 +203,7 @@ def test_torque_speed_envelope(robot, device):
     for j, (_, _, expected) in cases.items():
         assert tau[j] == pytest.approx(expected, rel=1e-5, abs=1e-5), (j, tau[j], expected)
     kd_eff = model.scratch_dof_kd.numpy()[0]
-    assert kd_eff[0] == 0.0 and kd_eff[4] == pytest.approx(1.0)  # clipped: no implicit PD damping
+    assert kd_eff[0] == 0.0 and kd_eff[4] == pytest.approx(KD_LEG)  # clipped: no implicit PD damping
 
 
 @pytest.mark.parametrize("device", DEVICES)

@@ -25,7 +25,7 @@
   <default>
     <joint damping="0.2" armature="0.012" limited="true"/>
     <geom contype="1" conaffinity="1" condim="3" friction="0.8 0.02 0.01" rgba="0.75 0.77 0.80 1"/>
-    <position kp="40" kv="1.0" forcerange="-33.5 33.5" user="21 0"/>
+    <position kp="100" kv="2.0" forcerange="-33.5 33.5" user="21 0"/>
     <default class="arm">
       <joint damping="0.1" armature="0.005"/>
       <position kp="8" kv="0.3" forcerange="-7 7" user="4.8 1"/>

@@ -1,0 +1,354 @@
+"""Simulator throughput: our Warp kernels vs Newton's SolverMuJoCo vs MuJoCo C, plus a robustness run.
+
+world-steps/s = physics steps x worlds / s; env-steps/s = policy steps (decimation 5) x worlds / s.
+Both engines load robot/assets/biped.xml, run dt = 4 ms with decimation 5 and capture the policy
+step in a CUDA graph on GPU. MuJoCo C (``mj_step``, one thread, CPU) is the CPU reference.
+
+Robustness: 10^6 world-steps with random actions, full randomisation and pushes; reports the NaN
+resets (target 0) and device memory before / after.
+
+Writes docs/bench/sim_throughput.json (one record per engine, device, card, world count) and
+prints a table. CPU smoke run: ``python bench/sim_throughput.py --device cpu --quick``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_OUT = ROOT / "docs" / "bench" / "sim_throughput.json"
+GPU_WORLDS = (1024, 4096, 16384)
+CPU_WORLDS = (1, 16, 64)
+
+
+@dataclass
+class BenchConfig:
+    """Command-line configuration of the benchmark."""
+
+    device: str
+    """'cpu' or 'cuda' (or 'cuda:N')."""
+    worlds: list[int]
+    """World counts to time."""
+    steps: int
+    """Policy steps timed per measurement (after warm-up)."""
+    decimation: int = 5
+    """Physics steps per policy step."""
+    dt: float = 0.004
+    """Physics timestep [s]."""
+    robustness_world_steps: int = 1_000_000
+    """World-steps of the robustness run (0 skips it)."""
+    newton: bool = True
+    """Also time Newton's SolverMuJoCo."""
+    out: Path = DEFAULT_OUT
+    """JSON output path."""
+
+
+def _device_name(device: str) -> str:
+    import warp as wp
+
+    d = wp.get_device(device)
+    if d.is_cuda:
+        return str(d.name)
+    return platform.processor() or platform.machine()
+
+
+def _memory_mb(device: str) -> float | None:
+    import warp as wp
+
+    d = wp.get_device(device)
+    if d.is_cuda:
+        try:
+            return float(wp.get_mempool_used_mem_current(d)) / 2**20
+        except Exception:
+            return None
+    try:
+        import resource
+
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    except Exception:  # pragma: no cover - non-Unix
+        return None
+
+
+def bench_ours(cfg: BenchConfig, world_count: int) -> dict:
+    import warp as wp
+
+    from robotmdm.kernels.rollout import Rollout, RolloutConfig
+
+    sim = Rollout(
+        RolloutConfig(
+            world_count=world_count, dt=cfg.dt, decimation=cfg.decimation, device=cfg.device, randomize=True, seed=0
+        )
+    )
+    targets = wp.array(
+        np.tile(sim.robot.default_joint_pos, (world_count, 1)).astype(np.float32), dtype=wp.float32, device=sim.device
+    )
+    for _ in range(2):  # compile, capture the graph
+        sim.step(targets)
+    wp.synchronize_device(sim.device)
+    t0 = time.perf_counter()
+    for _ in range(cfg.steps):
+        sim.step(targets)
+    wp.synchronize_device(sim.device)
+    elapsed = time.perf_counter() - t0
+    env_steps = cfg.steps * world_count / elapsed
+    return {
+        "engine": "robotmdm-warp",
+        "world_steps_per_s": env_steps * cfg.decimation,
+        "env_steps_per_s": env_steps,
+        "nan_resets": int(sim.nan_reset_total.numpy()[0]),
+        "cuda_graph": bool(sim.device.is_cuda and sim.config.cuda_graph),
+    }
+
+
+def bench_newton(cfg: BenchConfig, world_count: int) -> dict:
+    import newton
+    import warp as wp
+
+    from robotmdm.robot.description import MJCF_PATH
+
+    if not wp.get_device(cfg.device).is_cuda:
+        raise RuntimeError("skipped on CPU: SolverMuJoCo's Warp backend is a GPU path")
+    robot = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
+    robot.add_mjcf(str(MJCF_PATH))
+    scene = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+    scene.replicate(robot, world_count)  # the MJCF brings its own floor plane
+    model = scene.finalize(device=cfg.device)
+    solver = newton.solvers.SolverMuJoCo(model)
+    s0, s1 = model.state(), model.state()
+    control = model.control()
+    newton.eval_fk(model, model.joint_q, model.joint_qd, s0)
+
+    def policy_step():
+        nonlocal s0, s1
+        for _ in range(cfg.decimation):
+            s0.clear_forces()
+            solver.step(s0, s1, control, None, cfg.dt)
+            s0, s1 = s1, s0
+
+    policy_step()  # compile
+    graph = None
+    if cfg.decimation % 2 == 0:
+        with wp.ScopedCapture(device=cfg.device) as cap:
+            policy_step()
+        graph = cap.graph
+    else:
+        # Odd decimation swaps the states: capture two policy steps so the buffers line up.
+        with wp.ScopedCapture(device=cfg.device) as cap:
+            policy_step()
+            policy_step()
+        graph = cap.graph
+    per_launch = 1 if cfg.decimation % 2 == 0 else 2
+    launches = max(cfg.steps // per_launch, 1)
+    wp.capture_launch(graph)
+    wp.synchronize_device(cfg.device)
+    t0 = time.perf_counter()
+    for _ in range(launches):
+        wp.capture_launch(graph)
+    wp.synchronize_device(cfg.device)
+    elapsed = time.perf_counter() - t0
+    env_steps = launches * per_launch * world_count / elapsed
+    return {
+        "engine": "newton-SolverMuJoCo",
+        "world_steps_per_s": env_steps * cfg.decimation,
+        "env_steps_per_s": env_steps,
+        "cuda_graph": True,
+    }
+
+
+def bench_mujoco_c(cfg: BenchConfig) -> dict:
+    import mujoco
+
+    from robotmdm.robot.description import load_robot
+
+    robot = load_robot()
+    m = robot.mujoco_model()
+    m.opt.timestep = cfg.dt
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    rng = np.random.default_rng(0)
+    physics_steps = cfg.steps * cfg.decimation
+    t0 = time.perf_counter()
+    for i in range(physics_steps):
+        if i % cfg.decimation == 0:
+            d.ctrl[:] = robot.default_joint_pos + rng.normal(0.0, 0.05, robot.joint_count)
+        mujoco.mj_step(m, d)
+    elapsed = time.perf_counter() - t0
+    return {
+        "engine": "mujoco-C-mj_step",
+        "world_steps_per_s": physics_steps / elapsed,
+        "env_steps_per_s": physics_steps / elapsed / cfg.decimation,
+        "threads": 1,
+    }
+
+
+def robustness(cfg: BenchConfig, world_count: int) -> dict:
+    """Random actions around the keyframe, full randomisation with pushes; count NaN resets."""
+    import warp as wp
+
+    from robotmdm.kernels.randomization import RandomizationConfig
+    from robotmdm.kernels.rollout import Rollout, RolloutConfig
+
+    mem_before = _memory_mb(cfg.device)
+    sim = Rollout(
+        RolloutConfig(
+            world_count=world_count,
+            dt=cfg.dt,
+            decimation=cfg.decimation,
+            device=cfg.device,
+            randomize=True,
+            randomization=RandomizationConfig(push=True),
+            seed=1,
+        )
+    )
+    policy_steps = max(cfg.robustness_world_steps // (world_count * cfg.decimation), 1)
+    rng = np.random.default_rng(0)
+    lo, hi = sim.robot.joint_range[:, 0], sim.robot.joint_range[:, 1]
+    # A few pre-drawn action sets on the device, cycled, so the loop has no host transfers.
+    bank = [
+        wp.array(rng.uniform(lo, hi, (world_count, sim.robot.joint_count)).astype(np.float32), device=sim.device)
+        for _ in range(8)
+    ]
+    episode = 250  # reset every world every 5 s so fallen robots stand up again
+    t0 = time.perf_counter()
+    for i in range(policy_steps):
+        sim.step(bank[i % len(bank)])
+        if (i + 1) % episode == 0:
+            sim.reset(np.arange(world_count))
+    wp.synchronize_device(sim.device)
+    elapsed = time.perf_counter() - t0
+    return {
+        "engine": "robotmdm-warp-robustness",
+        "world_steps": policy_steps * world_count * cfg.decimation,
+        "world_steps_per_s": policy_steps * world_count * cfg.decimation / elapsed,
+        "env_steps_per_s": policy_steps * world_count / elapsed,
+        "nan_resets": int(sim.nan_reset_total.numpy()[0]),
+        "pushes": int(sim.randomization.push_count.numpy().sum()),
+        "memory_mb_before": mem_before,
+        "memory_mb_after": _memory_mb(cfg.device),
+    }
+
+
+def run(cfg: BenchConfig) -> list[dict]:
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    card = _device_name(cfg.device)
+    records: list[dict] = []
+
+    def add(rec: dict, world_count: int) -> None:
+        rec.update({"device": cfg.device, "card": card, "world_count": world_count})
+        records.append(rec)
+        rate = rec.get("world_steps_per_s")
+        print(
+            f"  {rec['engine']:<26} W={world_count:<6} " + (f"{rate:>14,.0f} world-steps/s" if rate else rec["skipped"])
+        )
+
+    for w in cfg.worlds:
+        add(bench_ours(cfg, w), w)
+        if cfg.newton:
+            try:
+                add(bench_newton(cfg, w), w)
+            except Exception as err:  # report and go on: Newton is only the baseline
+                add({"engine": "newton-SolverMuJoCo", "skipped": f"{type(err).__name__}: {err}"}, w)
+    # The CPU reference runs on the host whatever the device.
+    add(bench_mujoco_c(cfg), 1)
+    if cfg.robustness_world_steps > 0:
+        add(robustness(cfg, max(cfg.worlds)), max(cfg.worlds))
+
+    # Ratio to Newton at the same device and world count.
+    newton_rate = {
+        r["world_count"]: r["world_steps_per_s"]
+        for r in records
+        if r["engine"] == "newton-SolverMuJoCo" and "world_steps_per_s" in r
+    }
+    for r in records:
+        if "world_steps_per_s" in r and r["world_count"] in newton_rate:
+            r["ratio_vs_newton"] = r["world_steps_per_s"] / newton_rate[r["world_count"]]
+        else:
+            r.setdefault("ratio_vs_newton", None)
+    return records
+
+
+def print_table(records: list[dict]) -> None:
+    head = f"{'engine':<26}{'device':<8}{'worlds':>8}{'world-steps/s':>16}{'env-steps/s':>14}{'vs newton':>11}  note"
+    print(head)
+    print("-" * len(head))
+    for r in records:
+        ws, es, ratio = r.get("world_steps_per_s"), r.get("env_steps_per_s"), r.get("ratio_vs_newton")
+        note = r.get("skipped", "")
+        if "nan_resets" in r:
+            note = f"nan resets {r['nan_resets']}" + (
+                f", {r['world_steps']:,} world-steps" if "world_steps" in r else ""
+            )
+        if "memory_mb_after" in r and r["memory_mb_after"] is not None:
+            note += f", mem {r['memory_mb_before']:.0f} -> {r['memory_mb_after']:.0f} MB"
+        print(
+            f"{r['engine']:<26}{r['device']:<8}{r['world_count']:>8}"
+            f"{(f'{ws:,.0f}' if ws else '-'):>16}{(f'{es:,.0f}' if es else '-'):>14}"
+            f"{(f'{ratio:.2f}' if ratio else '-'):>11}  {note}"
+        )
+
+
+def parse_args(argv: list[str] | None = None) -> BenchConfig:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda where present)")
+    p.add_argument("--worlds", type=int, nargs="+", default=None, help="world counts (default per device)")
+    p.add_argument("--steps", type=int, default=None, help="policy steps per measurement")
+    p.add_argument("--quick", action="store_true", help="tiny budget (CPU smoke run)")
+    p.add_argument("--no-newton", action="store_true", help="skip Newton's SolverMuJoCo")
+    p.add_argument("--robustness-world-steps", type=int, default=None, help="0 skips the robustness run")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON output")
+    a = p.parse_args(argv)
+    import warp as wp
+
+    wp.config.quiet = True
+    device = a.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
+    if device == "cuda":
+        device = "cuda:0"
+    gpu = device.startswith("cuda")
+    worlds = a.worlds or (list(GPU_WORLDS) if gpu else list(CPU_WORLDS))
+    steps = a.steps or (20 if a.quick else (200 if gpu else 50))
+    rob = a.robustness_world_steps
+    if rob is None:
+        rob = 20_000 if a.quick else 1_000_000
+    if a.quick and a.worlds is None and not gpu:
+        worlds = [1, 16]
+    return BenchConfig(
+        device=device, worlds=worlds, steps=steps, robustness_world_steps=rob, newton=not a.no_newton, out=a.out
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    sys.path.insert(0, str(ROOT.parent))
+    cfg = parse_args(argv)
+    print(f"sim throughput on {cfg.device}: worlds {cfg.worlds}, {cfg.steps} policy steps each")
+    records = run(cfg)
+    print()
+    print_table(records)
+    from robotmdm.robot.fileio import atomic_write_json
+
+    cfg.out.parent.mkdir(parents=True, exist_ok=True)
+    existing = []
+    if cfg.out.is_file():
+        try:
+            existing = [r for r in json.loads(cfg.out.read_text()) if r.get("device") != cfg.device]
+        except (ValueError, AttributeError):
+            existing = []
+    atomic_write_json(cfg.out, existing + records)
+    print(f"\nwrote {cfg.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
