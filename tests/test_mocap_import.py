@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_mocap_bvh import CMU, write_walk
 
 import cli
 from robotmdm.robot.dataset import load_dataset
@@ -11,7 +12,6 @@ from robotmdm.robot.mirror import mirror_features
 from robotmdm.robot.mocap.importer import ImportConfig, import_humanml3d
 from robotmdm.robot.mocap.keypoints import SMPL22_INDEX
 from robotmdm.robot.mocap.synthetic import robot_source
-from tests.test_mocap_bvh import CMU, write_walk
 
 
 def _smpl(kp_zup: np.ndarray) -> np.ndarray:

@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from tests.conftest import warp_devices
+from conftest import warp_devices
 
 BOX_XML = """
 <mujoco model="box">

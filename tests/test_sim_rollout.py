@@ -4,8 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from tests.conftest import warp_devices
+from conftest import warp_devices
 
 
 def _sim(robot, device, world_count=4, randomize=True, seed=0, **kw):

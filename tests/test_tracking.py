@@ -40,7 +40,8 @@ def test_rsi_matches_reference_and_reward_is_high(env, robot):
     window0 = obs[:, env.window_slice][:, M.JOINT_POS]
     torch.testing.assert_close(q, window0)
     gravity = obs[:, :3]
-    torch.testing.assert_close(gravity, torch.tensor([[0.0, 0.0, -1.0]]).expand(4, 3), atol=1e-5, rtol=0)
+    expected = torch.tensor([[0.0, 0.0, -1.0]], device=gravity.device).expand(4, 3)
+    torch.testing.assert_close(gravity, expected, atol=1e-5, rtol=0)
     _, reward, dones, info = env.step(torch.zeros(4, robot.joint_count))
     assert not dones.any()
     assert float(reward.min()) > 0.85  # on the reference, every exp term is near its weight

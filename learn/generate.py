@@ -1,0 +1,134 @@
+"""Text -> motion: sample the trained MDM with classifier-free guidance and write motion files.
+
+Sampling (DDPM ancestral by default, DDIM on request) starts from x_T ~ N(0, I) in the normalised
+feature space, calls the guided x_0 prediction x0 = x0_u + s (x0_c - x0_u) at every step
+(:meth:`MDM.guided_x0`) and the scheduler's posterior step, and de-normalises the result.
+Each motion's meta holds the prompt, seed, guidance, steps, checkpoint and the fraction of frames
+with a joint position outside the robot's joint range (``joint_limit_violation``).
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from robotmdm.learn.diffusion import DiffusionScheduler
+from robotmdm.learn.mdm import MDM
+from robotmdm.learn.text_encoder import TextEmbedder, check_texts
+from robotmdm.learn.train_mdm import load_mdm
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import JOINT_POS, Motion
+
+
+def joint_limit_violation(features: np.ndarray, joint_range: np.ndarray) -> float:
+    """Fraction of frames in which any joint position lies outside joint_range (j, 2) [rad]."""
+    q = np.asarray(features)[:, JOINT_POS]
+    outside = (q < joint_range[:, 0]) | (q > joint_range[:, 1])
+    return float(outside.any(axis=1).mean()) if q.shape[0] else 0.0
+
+
+@torch.no_grad()
+def sample_motions(
+    model: MDM,
+    scheduler: DiffusionScheduler,
+    text_emb: torch.Tensor,
+    n_frames: int,
+    guidance: float = 2.5,
+    generator: torch.Generator | None = None,
+    steps: int | None = None,
+    sampler: str | None = None,
+) -> torch.Tensor:
+    """Sample B motions of ``n_frames`` for text embeddings (B, 384). Returns de-normalised (B, n, 47)."""
+    dev = text_emb.device
+    B = text_emb.shape[0]
+    mask = torch.ones(B, n_frames, dtype=torch.bool, device=dev)
+    gdev = generator.device if generator is not None else dev
+    scheduler.set_timesteps(steps)
+    x = torch.randn((B, n_frames, model.config.feature_dim), generator=generator, device=gdev).to(dev)
+    for t in scheduler.timesteps.tolist():
+        tt = torch.full((B,), t, dtype=torch.long, device=dev)
+        x0 = model.guided_x0(x, tt, text_emb, mask, guidance)
+        if gdev != dev:  # the step's noise comes from the generator's device
+            x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
+        else:
+            x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
+    return model.normalizer.denormalize(x)
+
+
+def generate(
+    model_ckpt: str | Path,
+    prompts: Sequence[str],
+    seconds: float = 10.0,
+    samples: int = 1,
+    seed: int = 0,
+    guidance: float = 2.5,
+    device: str = "cpu",
+    text_cache: str | Path | None = None,
+    steps: int | None = None,
+    sampler: str | None = None,
+    use_ema: bool = True,
+    batch_size: int = 64,
+    allow_encoder: bool = True,
+) -> list[Motion]:
+    """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
+
+    ``text_cache``: embedding cache file (default: the one written by training beside the checkpoint).
+    """
+    prompts = check_texts(prompts, "prompt")
+    if not prompts:
+        raise InputError("generate: give at least one prompt")
+    if samples < 1:
+        raise InputError(f"samples must be >= 1, got {samples}")
+    if not np.isfinite(guidance):
+        raise InputError(f"guidance must be finite, got {guidance}")
+    model, scheduler, card = load_mdm(model_ckpt, device, use_ema=use_ema)
+    fps = model.config.fps
+    n_frames = int(round(seconds * fps))
+    if not 1 <= n_frames <= model.config.max_frames:
+        raise InputError(f"seconds must be in (0, {model.config.max_frames / fps:g}] for this model, got {seconds}")
+    cache = text_cache if text_cache is not None else str(model_ckpt) + ".texts.npz"
+    emb = TextEmbedder(cache, allow_encoder=allow_encoder).embed(prompts, "prompt")
+    text = torch.from_numpy(np.repeat(emb, samples, axis=0)).to(device)
+    g = torch.Generator().manual_seed(seed)
+    chunks = [
+        sample_motions(model, scheduler, text[i : i + batch_size], n_frames, guidance, g, steps, sampler)
+        for i in range(0, text.shape[0], batch_size)
+    ]
+    feats = torch.cat(chunks).cpu().numpy().astype(np.float32)
+    from robotmdm.robot.description import load_robot
+
+    joint_range = load_robot().joint_range
+    motions = []
+    for k, f in enumerate(feats):
+        prompt = prompts[k // samples]
+        meta = {
+            "prompt": prompt,
+            "sample": k % samples,
+            "seed": seed,
+            "guidance": guidance,
+            "steps": int(len(scheduler.timesteps)),
+            "sampler": sampler or scheduler.config.sampler,
+            "checkpoint": str(model_ckpt),
+            "checkpoint_steps": card.get("steps"),
+            "joint_limit_violation": joint_limit_violation(f, joint_range),
+        }
+        motions.append(Motion(features=f, fps=fps, texts=[prompt], meta=meta))
+    return motions
+
+
+def _slug(text: str, n: int = 40) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")[:n] or "motion"
+
+
+def save_motions(motions: Sequence[Motion], out_dir: str | Path) -> list[Path]:
+    """Write ``NNN_<prompt>_<sample>.npz`` files atomically; returns the paths."""
+    out_dir = Path(out_dir)
+    paths = []
+    for i, m in enumerate(motions):
+        name = f"{i:03d}_{_slug(m.meta.get('prompt', ''))}_{m.meta.get('sample', 0)}.npz"
+        paths.append(m.save(out_dir / name))
+    return paths

@@ -1,0 +1,127 @@
+"""Rollout storage for on-policy learning, and generalised advantage estimation (GAE)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import torch
+
+
+def compute_gae(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    dones: torch.Tensor,
+    last_values: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimation (Schulman et al. 2016) over a (T, N) rollout.
+
+    rewards, values, dones: (T, N); last_values: (N,), V(s_T) of the observation after the last
+    step. ``dones[t]`` means the episode ended with transition t (s_{t+1} belongs to a new episode),
+    so nothing flows back across it:
+
+        delta_t = r_t + gamma V(s_{t+1}) (1 - done_t) - V(s_t)
+        A_t     = delta_t + gamma lambda (1 - done_t) A_{t+1},     A_T = 0
+        R_t     = A_t + V(s_t)                                  (the TD(lambda) return)
+
+    Time-outs are handled by the caller (PPO adds gamma V(s_t) to the reward of a truncated
+    transition before it gets here). Returns (advantages, returns), both (T, N), in rewards' dtype.
+    """
+    num_steps = rewards.shape[0]
+    not_done = 1.0 - dones.to(rewards.dtype)
+    values = values.to(rewards.dtype)
+    next_values = torch.cat([values[1:], last_values.to(rewards.dtype).unsqueeze(0)], dim=0)
+    deltas = rewards + gamma * next_values * not_done - values
+    advantages = torch.zeros_like(rewards)
+    a_next = torch.zeros_like(rewards[0])
+    for t in reversed(range(num_steps)):  # A_t = delta_t + gamma lambda (1 - done_t) A_{t+1}
+        a_next = deltas[t] + gamma * lam * not_done[t] * a_next
+        advantages[t] = a_next
+    return advantages, advantages + values
+
+
+@dataclass
+class Batch:
+    """One minibatch of flattened transitions."""
+
+    observations: torch.Tensor
+    actions: torch.Tensor
+    values: torch.Tensor
+    advantages: torch.Tensor
+    returns: torch.Tensor
+    log_probs: torch.Tensor
+    mu: torch.Tensor
+    sigma: torch.Tensor
+
+
+class RolloutStorage:
+    """Fixed-size (num_steps, num_envs) buffers for one rollout of the current policy.
+
+    Observations are stored as the policy saw them (already normalised).
+    """
+
+    def __init__(self, num_envs: int, num_steps: int, num_obs: int, num_actions: int, device="cpu"):
+        self.num_envs, self.num_steps, self.device = num_envs, num_steps, torch.device(device)
+        z = lambda *s: torch.zeros(num_steps, num_envs, *s, device=self.device)  # noqa: E731
+        self.observations = z(num_obs)
+        self.actions = z(num_actions)
+        self.mu = z(num_actions)
+        self.sigma = z(num_actions)
+        self.rewards = z()
+        self.dones = z()
+        self.values = z()
+        self.log_probs = z()
+        self.advantages = z()
+        self.returns = z()
+        self.step = 0
+
+    def add(self, obs, actions, rewards, dones, values, log_probs, mu, sigma) -> None:
+        if self.step >= self.num_steps:
+            raise RuntimeError("RolloutStorage is full: call clear() after update()")
+        t = self.step
+        self.observations[t].copy_(obs)
+        self.actions[t].copy_(actions)
+        self.rewards[t].copy_(rewards)
+        self.dones[t].copy_(dones)
+        self.values[t].copy_(values)
+        self.log_probs[t].copy_(log_probs)
+        self.mu[t].copy_(mu)
+        self.sigma[t].copy_(sigma)
+        self.step += 1
+
+    def clear(self) -> None:
+        self.step = 0
+
+    def compute_returns(self, last_values: torch.Tensor, gamma: float, lam: float, normalize: bool = True) -> None:
+        """GAE over the whole rollout (see :func:`compute_gae`); optionally standardise advantages."""
+        adv, ret = compute_gae(self.rewards, self.values, self.dones, last_values, gamma, lam)
+        self.returns.copy_(ret)
+        if normalize:  # A <- (A - mean A) / (std A + 1e-8), over the whole rollout
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        self.advantages.copy_(adv)
+
+    def minibatches(self, num_mini_batches: int, num_epochs: int) -> Iterator[Batch]:
+        """``num_epochs`` passes over a fresh random permutation, in ``num_mini_batches`` chunks."""
+        n = self.num_envs * self.num_steps
+        size = n // num_mini_batches
+        flat = lambda x: x.flatten(0, 1)  # noqa: E731
+        fields = [
+            flat(x)
+            for x in (
+                self.observations,
+                self.actions,
+                self.values,
+                self.advantages,
+                self.returns,
+                self.log_probs,
+                self.mu,
+                self.sigma,
+            )
+        ]
+        for _ in range(num_epochs):
+            perm = torch.randperm(n, device=self.device)
+            for i in range(num_mini_batches):
+                idx = perm[i * size : (i + 1) * size]
+                yield Batch(*(f[idx] for f in fields))

@@ -1,0 +1,340 @@
+"""Training of the MDM denoiser on a motion dataset (RobotMDM Sec. 3, Eq. 6).
+
+Per step: sample clips and one of their captions, crop to ``max_frames``, normalise, draw d ~ U{0..T-1}
+and eps ~ N(0, I), noise M_d = sqrt(alpha_bar_d) M_0 + sqrt(1 - alpha_bar_d) eps, drop the caption with
+probability ``cond_drop_prob`` (classifier-free guidance), and minimise
+
+    L_MDM = || M_0 - p(M_d, d, c) ||^2                                    (Eq. 6)
+
+averaged over valid frames only (padding is masked), plus an optional velocity-consistency term
+``velocity_weight * L_vel``: the predicted joint velocities against the central differences of the
+predicted joint positions, in units of the training set's joint-velocity std.
+
+Captions are embedded by the frozen sentence encoder through a cache file (``text_cache``), so a
+machine without the encoder trains from a shipped cache (``allow_encoder=False``).
+
+Long runs: wall-clock budget (``minutes``), tqdm, atomic checkpoints every ``checkpoint_minutes`` and
+at the end (with a JSON card), exact resume (model, EMA, optimiser, step, both RNG states), seed.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
+from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.mdm import EMA, MDM, MDMConfig
+from robotmdm.learn.text_encoder import TextEmbedder
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import JOINT_POS, JOINT_VEL, pad_motions
+
+CHECKPOINT_KIND = "mdm"
+
+
+@dataclass
+class TrainMDMConfig:
+    """``robotmdm train-mdm``: train the text-to-motion diffusion model."""
+
+    dataset: str = ""
+    """Dataset folder (robot/dataset.py format); its 'train' split is used."""
+    out: str = "checkpoints/mdm.pt"
+    """Checkpoint file (a JSON card is written beside it); resumed from when it exists."""
+    text_cache: str | None = None
+    """Caption embedding cache (.npz); default: '<out>.texts.npz'."""
+    allow_encoder: bool = True
+    """Run the sentence encoder for captions missing from the cache (False on machines without it)."""
+    minutes: float | None = 10.0
+    """Wall-clock budget of this invocation [min]; None: no limit (then set max_steps)."""
+    max_steps: int | None = None
+    """Stop at this total step count (counted across resumes); None: budget only."""
+    batch_size: int = 64
+    """Motions per step."""
+    lr: float = 1e-4
+    """AdamW learning rate (MDM: 1e-4)."""
+    weight_decay: float = 0.0
+    """AdamW weight decay."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip (0: off)."""
+    ema_decay: float = 0.9999
+    """EMA decay of the weights used for generation."""
+    velocity_weight: float = 0.0
+    """Weight of the velocity-consistency term (0: plain Eq. 6)."""
+    checkpoint_minutes: float = 5.0
+    """Checkpoint period [min]."""
+    seed: int = 0
+    """Seed of weights, batches, noise and dropout."""
+    device: str = "cpu"
+    """Torch device."""
+    resume: bool = True
+    """Continue from ``out`` when it exists (False: start over and overwrite)."""
+    model: MDMConfig = field(default_factory=MDMConfig)
+    """Denoiser shape."""
+    diffusion: SchedulerConfig = field(default_factory=SchedulerConfig)
+    """Noise schedule (50 steps)."""
+
+
+@dataclass
+class TrainClip:
+    """One training motion: normalised later; ``captions`` non-empty."""
+
+    features: np.ndarray
+    captions: list[str]
+
+
+@dataclass
+class LossOutput:
+    """Result of :func:`training_loss`; every tensor is part of the autograd graph."""
+
+    loss: torch.Tensor
+    """Total loss L_MDM + velocity_weight * L_vel (scalar)."""
+    l_mdm: torch.Tensor
+    """Eq. 6 averaged over the valid frames and columns of the batch (scalar)."""
+    l_mdm_per_sample: torch.Tensor
+    """Eq. 6 per motion, shape (B,)."""
+    l_vel: torch.Tensor
+    """Velocity-consistency term (scalar, 0 when its weight is 0)."""
+    x0_pred: torch.Tensor
+    """Predicted clean motion p(M_d, d, c), normalised, shape (B, n, 47)."""
+    x_t: torch.Tensor
+    """Noised input M_d, normalised, shape (B, n, 47)."""
+    t: torch.Tensor
+    """Diffusion steps d, shape (B,)."""
+
+
+def training_loss(
+    model: MDM,
+    scheduler: DiffusionScheduler,
+    x0: torch.Tensor,
+    text_emb: torch.Tensor,
+    mask: torch.Tensor,
+    generator: torch.Generator | None = None,
+    t: torch.Tensor | None = None,
+    noise: torch.Tensor | None = None,
+    keep_cond: torch.Tensor | None = None,
+    velocity_weight: float = 0.0,
+) -> LossOutput:
+    """L_MDM (Eq. 6) of one batch of normalised motions ``x0`` (B, n, 47) with mask (B, n).
+
+    ``t``, ``noise`` and ``keep_cond`` are drawn from ``generator`` when not given (keep_cond with
+    the model's ``cond_drop_prob``; pass all True for purely conditional fine-tuning).
+    """
+    B, dev = x0.shape[0], x0.device
+    T = scheduler.num_train_timesteps
+    gdev = generator.device if generator is not None else dev  # draw where the generator lives
+    if t is None:
+        t = torch.randint(0, T, (B,), generator=generator, device=gdev).to(dev)
+    if noise is None:
+        noise = torch.randn(x0.shape, generator=generator, device=gdev, dtype=x0.dtype).to(dev)
+    if keep_cond is None:
+        keep_cond = (torch.rand(B, generator=generator, device=gdev) >= model.config.cond_drop_prob).to(dev)
+    m = mask.to(x0.dtype)[..., None]
+    x_t = scheduler.add_noise(x0, noise, t) * m
+    x0_pred = model(x_t, t, text_emb, mask, keep_cond)
+    # Eq. 6 on valid frames: sum over frames and columns / (valid frames x columns).
+    sq = ((x0 - x0_pred) ** 2 * m).sum(dim=(1, 2))
+    count = (m.sum(dim=(1, 2)) * x0.shape[-1]).clamp(min=1.0)
+    per_sample = sq / count
+    l_mdm = sq.sum() / count.sum()
+    l_vel = velocity_consistency(model, x0_pred, mask) if velocity_weight > 0 else x0.new_zeros(())
+    return LossOutput(l_mdm + velocity_weight * l_vel, l_mdm, per_sample, l_vel, x0_pred, x_t, t)
+
+
+def velocity_consistency(model: MDM, x0_pred: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """mean_t || (qd_t - (q_{t+1} - q_{t-1}) fps / 2) / std_qd ||^2 over frames with both neighbours valid."""
+    x = model.normalizer.denormalize(x0_pred)
+    q, qd = x[..., JOINT_POS], x[..., JOINT_VEL]
+    fd = (q[:, 2:] - q[:, :-2]) * (model.config.fps / 2.0)
+    std = model.normalizer.std[JOINT_VEL]
+    res = ((qd[:, 1:-1] - fd) / std) ** 2
+    valid = (mask[:, 2:] & mask[:, 1:-1] & mask[:, :-2]).to(res.dtype)[..., None]
+    return (res * valid).sum() / (valid.sum() * res.shape[-1]).clamp(min=1.0)
+
+
+def clips_from_dataset(dataset_dir: str | Path, split: str = "train") -> tuple[list[TrainClip], str]:
+    """The clips of one split of a dataset folder and the dataset's data hash."""
+    try:
+        from robotmdm.robot.dataset import load_dataset
+    except ImportError:
+        raise InputError("robotmdm.robot.dataset is not available in this checkout") from None
+    ds = load_dataset(dataset_dir)
+    clips = [TrainClip(np.asarray(c.features, np.float32), list(c.captions)) for c in ds.split(split)]
+    return clips, str(ds.data_hash)
+
+
+def clips_hash(clips: list[TrainClip]) -> str:
+    h = hashlib.sha256()
+    for c in clips:
+        h.update(np.ascontiguousarray(c.features, dtype=np.float32).tobytes())
+        h.update("\x1f".join(c.captions).encode())
+    return h.hexdigest()
+
+
+class _Batcher:
+    """Random batches of (cropped clip, caption embedding index), drawn from one torch.Generator."""
+
+    def __init__(self, clips: list[TrainClip], caption_index: list[list[int]], max_frames: int):
+        self.clips, self.caption_index, self.max_frames = clips, caption_index, max_frames
+
+    def sample(self, batch_size: int, g: torch.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        ids = torch.randint(0, len(self.clips), (batch_size,), generator=g).tolist()
+        u = torch.rand(batch_size, 2, generator=g).numpy()
+        motions, caps = [], []
+        for b, i in enumerate(ids):
+            f = self.clips[i].features
+            start = int(u[b, 0] * (f.shape[0] - self.max_frames + 1)) if f.shape[0] > self.max_frames else 0
+            motions.append(f[start : start + self.max_frames])
+            opts = self.caption_index[i]
+            caps.append(opts[min(int(u[b, 1] * len(opts)), len(opts) - 1)])
+        x, mask = pad_motions(motions)
+        return x, mask, np.asarray(caps)
+
+
+def _validate(config: TrainMDMConfig) -> None:
+    if config.batch_size < 1:
+        raise InputError(f"batch_size must be >= 1, got {config.batch_size}")
+    if config.minutes is None and config.max_steps is None:
+        raise InputError("give a budget: minutes or max_steps")
+    if config.minutes is not None and config.minutes < 0:
+        raise InputError(f"minutes must be >= 0, got {config.minutes}")
+    if config.lr <= 0:
+        raise InputError(f"lr must be positive, got {config.lr}")
+    config.diffusion.validate()
+
+
+def load_mdm(
+    path: str | Path, device: str | torch.device = "cpu", use_ema: bool = True
+) -> tuple[MDM, DiffusionScheduler, dict[str, Any]]:
+    """Load a trained denoiser (EMA weights by default), its scheduler and card; model in eval mode."""
+    state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
+    model = MDM(MDMConfig.from_dict(state["model_config"]))
+    weights = state["ema"]["model"] if use_ema else state["model"]
+    check_shapes(path, model, weights)
+    model.load_state_dict(weights)
+    scheduler = DiffusionScheduler(SchedulerConfig(**state["diffusion_config"]))
+    return model.to(device).eval(), scheduler, card
+
+
+def train_mdm(
+    config: TrainMDMConfig,
+    clips: list[TrainClip] | None = None,
+    embedder: TextEmbedder | None = None,
+    data_hash: str | None = None,
+) -> dict[str, Any]:
+    """Train (or resume) MDM; returns {'path', 'steps', 'wall_time_s', 'losses' (this run), 'loss'}.
+
+    ``clips`` overrides ``config.dataset`` (tests, other callers); ``embedder`` overrides the cache.
+    """
+    _validate(config)
+    if clips is None:
+        if not config.dataset:
+            raise InputError("train-mdm: no dataset given")
+        clips, data_hash = clips_from_dataset(config.dataset)
+    clips = [c for c in clips if c.captions]
+    if not clips:
+        raise InputError(f"{config.dataset or 'clips'}: no training clips with captions")
+    data_hash = data_hash or clips_hash(clips)
+    out = Path(config.out)
+    device = torch.device(config.device)
+    if embedder is None:
+        cache = config.text_cache or str(out) + ".texts.npz"
+        embedder = TextEmbedder(cache, allow_encoder=config.allow_encoder)
+
+    # Captions -> one embedding table; each clip keeps the indices of its captions.
+    unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
+    row = {c: i for i, c in enumerate(unique)}
+    text_table = torch.from_numpy(embedder.embed(unique, "caption")).to(device)
+    batcher = _Batcher(clips, [[row[c] for c in clip.captions] for clip in clips], config.model.max_frames)
+
+    torch.manual_seed(config.seed)
+    model = MDM(config.model)
+    model.normalizer.fit([c.features for c in clips])
+    model.to(device)
+    scheduler = DiffusionScheduler(config.diffusion)
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    ema = EMA(model, config.ema_decay)
+    g = torch.Generator().manual_seed(config.seed)
+    step, wall_prev = 0, 0.0
+
+    if config.resume and out.is_file():
+        state, card = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
+        if state["model_config"] != config.model.to_dict() or state["diffusion_config"] != asdict(config.diffusion):
+            raise InputError(f"{out}: model or diffusion config differs from the checkpoint (use --no-resume)")
+        if state["data_hash"] != data_hash:
+            raise InputError(f"{out}: was trained on other data (hash {state['data_hash'][:12]}); use --no-resume")
+        check_shapes(out, model, state["model"])
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        opt.load_state_dict(state["optimizer"])
+        step, wall_prev = int(state["step"]), float(state["wall_time_s"])
+        g.set_state(state["rng"]["generator"])
+        torch.set_rng_state(state["rng"]["torch"])
+
+    def checkpoint(loss: float | None) -> None:
+        st = {
+            "model": model.state_dict(),
+            "ema": ema.state_dict(),
+            "optimizer": opt.state_dict(),
+            "step": step,
+            "wall_time_s": wall_prev + time.monotonic() - t0,
+            "rng": {"generator": g.get_state(), "torch": torch.get_rng_state()},
+            "model_config": config.model.to_dict(),
+            "diffusion_config": asdict(config.diffusion),
+            "data_hash": data_hash,
+        }
+        card = {
+            "config": asdict(config),
+            "data_hash": data_hash,
+            "steps": step,
+            "wall_time_s": st["wall_time_s"],
+            "device": str(device),
+            "train_clips": len(clips),
+            "metrics": {"loss": loss},
+        }
+        save_checkpoint(out, CHECKPOINT_KIND, st, card)
+
+    t0 = time.monotonic()
+    last_ckpt = t0
+    budget_s = None if config.minutes is None else config.minutes * 60.0
+    losses: list[float] = []
+    model.train()
+    bar = tqdm(total=config.max_steps, initial=step, desc="train-mdm", unit="step", disable=None)
+    while (config.max_steps is None or step < config.max_steps) and (
+        budget_s is None or time.monotonic() - t0 < budget_s
+    ):
+        x, mask, caps = batcher.sample(config.batch_size, g)
+        x = model.normalizer.normalize(torch.from_numpy(x).to(device))
+        mask_t = torch.from_numpy(mask).to(device)
+        x = x * mask_t[..., None]
+        text = text_table[torch.from_numpy(caps).to(device)]
+        out_loss = training_loss(model, scheduler, x, text, mask_t, g, velocity_weight=config.velocity_weight)
+        opt.zero_grad(set_to_none=True)
+        out_loss.loss.backward()
+        if config.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        opt.step()
+        ema.update(model)
+        step += 1
+        losses.append(float(out_loss.loss.detach()))
+        bar.update(1)
+        bar.set_postfix(loss=f"{losses[-1]:.4f}", refresh=False)
+        if time.monotonic() - last_ckpt >= config.checkpoint_minutes * 60.0:
+            checkpoint(float(np.mean(losses[-100:])))
+            last_ckpt = time.monotonic()
+    bar.close()
+    final_loss = float(np.mean(losses[-100:])) if losses else None
+    checkpoint(final_loss)
+    return {
+        "path": out,
+        "steps": step,
+        "wall_time_s": wall_prev + time.monotonic() - t0,
+        "losses": losses,
+        "loss": final_loss,
+    }

@@ -1,0 +1,316 @@
+"""MDM denoiser, training and generation on tiny synthetic clips (no sentence encoder needed:
+caption embeddings come from a precomputed cache, as on the GPU machine)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import cli
+from robotmdm.learn.checkpoint import card_path, read_card
+from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.generate import generate, joint_limit_violation, save_motions
+from robotmdm.learn.mdm import EMA, MDM, MDMConfig
+from robotmdm.learn.text_encoder import EMBED_DIM, EmbeddingCache
+from robotmdm.learn.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, Motion
+
+CAPTIONS = ["a robot waves", "a robot walks forward", "a robot turns left", "a robot squats"]
+PROMPTS = ["a robot waves", "dance happily"]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny models run fastest, and reproducibly, on one thread (OpenMP spinning on a shared 2-core box)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+TINY = MDMConfig(d_model=64, num_layers=2, num_heads=4, ff_dim=128, dropout=0.0, max_frames=90)
+
+
+def synthetic_clips(n_frames=(60, 75, 90, 66), seed=0) -> list[TrainClip]:
+    rng = np.random.default_rng(seed)
+    clips = []
+    for k, (cap, n) in enumerate(zip(CAPTIONS, n_frames)):
+        t = np.arange(n) / 30.0
+        f = np.zeros((n, FEATURE_DIM), np.float32)
+        f[:, 0] = 0.45 + 0.02 * np.sin(2 * np.pi * 0.5 * t)
+        phase = rng.uniform(0, 2 * np.pi, 20)
+        q = 0.3 * np.sin(2 * np.pi * (0.5 + 0.25 * k) * t[:, None] + phase)
+        f[:, JOINT_POS] = q
+        f[:, JOINT_VEL] = np.gradient(q, 1 / 30.0, axis=0)
+        clips.append(TrainClip(f, [cap]))
+    return clips
+
+
+def fake_cache(path, texts=CAPTIONS + PROMPTS, seed=0) -> EmbeddingCache:
+    rng = np.random.default_rng(seed)
+    v = rng.normal(size=(len(texts), EMBED_DIM)).astype(np.float32)
+    cache = EmbeddingCache(path)
+    cache.put(texts, v / np.linalg.norm(v, axis=1, keepdims=True))
+    cache.save()
+    return cache
+
+
+def tiny_config(tmp_path, **kw) -> TrainMDMConfig:
+    base = dict(
+        out=str(tmp_path / "mdm.pt"),
+        text_cache=str(tmp_path / "texts.npz"),
+        allow_encoder=False,
+        minutes=None,
+        max_steps=10,
+        batch_size=8,
+        lr=1e-3,
+        ema_decay=0.99,
+        model=TINY,
+        diffusion=SchedulerConfig(num_train_timesteps=50),
+    )
+    base.update(kw)
+    return TrainMDMConfig(**base)
+
+
+def test_forward_shapes_mask_and_guidance():
+    torch.manual_seed(0)
+    model = MDM(TINY).eval()
+    x = torch.randn(3, 40, FEATURE_DIM)
+    mask = torch.ones(3, 40, dtype=torch.bool)
+    mask[1, 25:] = False
+    c = torch.randn(3, EMBED_DIM)
+    t = torch.tensor([0, 10, 49])
+    out = model(x, t, c, mask)
+    assert out.shape == (3, 40, FEATURE_DIM)
+    assert torch.all(out[1, 25:] == 0)
+    # Padded frames do not influence the valid ones.
+    x2 = x.clone()
+    x2[1, 25:] = 100.0
+    torch.testing.assert_close(model(x2, t, c, mask)[1, :25], out[1, :25])
+    # Guidance: s = 1 is the conditional prediction, s = 0 the unconditional one.
+    torch.testing.assert_close(model.guided_x0(x, t, c, mask, 1.0), out)
+    uncond = model(x, t, c, mask, keep_cond=torch.zeros(3, dtype=torch.bool))
+    torch.testing.assert_close(model.guided_x0(x, t, c, mask, 0.0), uncond, atol=1e-5, rtol=1e-5)
+    g = model.guided_x0(x, t, c, mask, 3.0)
+    torch.testing.assert_close(g, uncond + 3.0 * (out - uncond), atol=1e-5, rtol=1e-5)
+
+
+def test_training_loss_masks_padding_and_is_differentiable():
+    torch.manual_seed(0)
+    model = MDM(TINY)
+    sched = DiffusionScheduler(SchedulerConfig())
+    x0 = torch.randn(2, 30, FEATURE_DIM)
+    mask = torch.ones(2, 30, dtype=torch.bool)
+    mask[0, 20:] = False
+    x0[0, 20:] = 0
+    out = training_loss(
+        model, sched, x0, torch.randn(2, EMBED_DIM), mask, torch.Generator().manual_seed(0), velocity_weight=0.5
+    )
+    assert out.x0_pred.shape == x0.shape and out.l_mdm_per_sample.shape == (2,)
+    out.loss.backward()
+    assert model.input_proj.weight.grad is not None
+    ref = ((x0[0, :20] - out.x0_pred[0, :20]) ** 2).mean()
+    torch.testing.assert_close(out.l_mdm_per_sample[0], ref)
+
+
+def test_ema_tracks_weights():
+    net = torch.nn.Linear(2, 2)
+    ema = EMA(net, decay=0.5)
+    ema.num_updates = 10**6  # past the warm-up: decay 0.5
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+    before = ema.model.weight.clone()
+    ema.update(net)
+    torch.testing.assert_close(ema.model.weight, 0.5 * before + 0.5)
+
+
+def test_overfits_tiny_dataset(tmp_path):
+    fake_cache(tmp_path / "texts.npz")
+    torch.manual_seed(0)
+    res = train_mdm(tiny_config(tmp_path, max_steps=300, batch_size=16, lr=2e-3), clips=synthetic_clips())
+    first, last = np.mean(res["losses"][:20]), np.mean(res["losses"][-20:])
+    assert last < first / 5, (first, last)
+
+
+def test_checkpoint_round_trip_and_exact_resume(tmp_path):
+    fake_cache(tmp_path / "texts.npz")
+    clips = synthetic_clips()
+    a = tiny_config(tmp_path / "a", max_steps=6, text_cache=str(tmp_path / "texts.npz"))
+    train_mdm(a, clips=clips)
+    b = tiny_config(tmp_path / "b", max_steps=3, text_cache=str(tmp_path / "texts.npz"))
+    train_mdm(b, clips=clips)
+    b.max_steps = 6
+    res = train_mdm(b, clips=clips)
+    assert res["steps"] == 6 and len(res["losses"]) == 3
+    ma, _, card = load_mdm(a.out, use_ema=False)
+    mb, _, _ = load_mdm(b.out, use_ema=False)
+    for (k, pa), pb in zip(ma.state_dict().items(), mb.state_dict().values()):
+        torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=k)
+    ea, _, _ = load_mdm(a.out)
+    eb, _, _ = load_mdm(b.out)
+    torch.testing.assert_close(ea.output_proj.weight, eb.output_proj.weight, rtol=0, atol=0)
+    assert card["steps"] == 6 and card["config"]["model"]["d_model"] == 64 and "data_hash" in card
+    assert card["metrics"]["loss"] > 0
+    # Normalisation statistics travel with the checkpoint.
+    assert torch.all(ma.normalizer.std > 0) and not torch.all(ma.normalizer.mean == 0)
+    # A different dataset refuses to resume.
+    with pytest.raises(InputError, match="other data"):
+        train_mdm(b, clips=synthetic_clips(seed=1))
+
+
+def test_generate_shapes_meta_and_files(tmp_path):
+    fake_cache(tmp_path / "texts.npz")
+    cfg = tiny_config(tmp_path, max_steps=5)
+    train_mdm(cfg, clips=synthetic_clips())
+    motions = generate(
+        cfg.out, PROMPTS, seconds=2.5, samples=2, seed=3, guidance=2.5, text_cache=cfg.text_cache, allow_encoder=False
+    )
+    assert len(motions) == 4
+    for m in motions:
+        assert m.features.shape == (75, FEATURE_DIM) and m.features.dtype == np.float32
+        assert np.all(np.isfinite(m.features))
+        assert 0.0 <= m.meta["joint_limit_violation"] <= 1.0
+    assert [m.meta["prompt"] for m in motions] == [PROMPTS[0]] * 2 + [PROMPTS[1]] * 2
+    again = generate(
+        cfg.out, PROMPTS, seconds=2.5, samples=2, seed=3, guidance=2.5, text_cache=cfg.text_cache, allow_encoder=False
+    )
+    np.testing.assert_array_equal(again[3].features, motions[3].features)
+    assert not np.allclose(motions[0].features, motions[1].features)
+    paths = save_motions(motions, tmp_path / "gen")
+    back = Motion.load(paths[2])
+    assert back.texts == [PROMPTS[1]] and back.meta["prompt"] == PROMPTS[1]
+    np.testing.assert_allclose(back.features, motions[2].features)
+    ddim = generate(
+        cfg.out, PROMPTS[:1], seconds=1.0, steps=10, sampler="ddim", text_cache=cfg.text_cache, allow_encoder=False
+    )
+    assert ddim[0].features.shape == (30, FEATURE_DIM) and ddim[0].meta["steps"] == 10
+
+
+def test_generate_bad_inputs(tmp_path):
+    fake_cache(tmp_path / "texts.npz")
+    cfg = tiny_config(tmp_path, max_steps=1)
+    train_mdm(cfg, clips=synthetic_clips())
+    kw = dict(text_cache=cfg.text_cache, allow_encoder=False, seconds=2.0)
+    with pytest.raises(InputError, match="empty"):
+        generate(cfg.out, ["  "], **kw)
+    with pytest.raises(InputError, match="seconds"):
+        generate(cfg.out, PROMPTS, **{**kw, "seconds": 20.0})
+    with pytest.raises(InputError, match="not in the embedding cache"):
+        generate(cfg.out, ["never seen"], **kw)
+    with pytest.raises(InputError, match="not found"):
+        generate(tmp_path / "missing.pt", PROMPTS, **kw)
+
+
+def test_joint_limit_violation():
+    rng = np.array([[-1.0, 1.0]] * 20)
+    f = np.zeros((4, FEATURE_DIM))
+    f[1, 7] = 1.5
+    f[3, 26] = -2.0
+    assert joint_limit_violation(f, rng) == 0.5
+
+
+def _tiny_dataset(tmp_path):
+    ds = pytest.importorskip("robotmdm.robot.dataset", reason="robot/dataset.py (write_dataset) not available yet")
+    clips = []
+    for k, c in enumerate(synthetic_clips()):
+        clips.append(
+            ds.Clip(features=c.features, captions=c.captions, split="train" if k < 3 else "test", meta={}, fps=30.0)
+        )
+    out = tmp_path / "ds"
+    ds.write_dataset(out, clips, {"name": "tiny"})
+    return out
+
+
+TINY_FLAGS = ["--d-model", "64", "--layers", "2", "--heads", "4", "--ff-dim", "128", "--max-frames", "90"]
+
+
+def test_cli_train_and_generate_end_to_end(tmp_path, capsys):
+    data = _tiny_dataset(tmp_path)
+    fake_cache(tmp_path / "texts.npz")
+    ckpt = tmp_path / "mdm.pt"
+    code = cli.main(
+        [
+            "train-mdm",
+            "--dataset",
+            str(data),
+            "--out",
+            str(ckpt),
+            "--minutes",
+            "0.05",
+            "--max-steps",
+            "5",
+            "--batch-size",
+            "4",
+            "--text-cache",
+            str(tmp_path / "texts.npz"),
+            "--no-encoder",
+            *TINY_FLAGS,
+        ]
+    )
+    assert code == 0 and ckpt.is_file() and card_path(ckpt).is_file()
+    assert read_card(ckpt)["steps"] == 5
+    code = cli.main(
+        [
+            "generate",
+            "--checkpoint",
+            str(ckpt),
+            "--prompt",
+            PROMPTS[0],
+            "--prompt",
+            PROMPTS[1],
+            "--seconds",
+            "2",
+            "--samples",
+            "1",
+            "--out",
+            str(tmp_path / "gen"),
+            "--text-cache",
+            str(tmp_path / "texts.npz"),
+            "--no-encoder",
+        ]
+    )
+    assert code == 0
+    files = sorted((tmp_path / "gen").glob("*.npz"))
+    assert len(files) == 2 and Motion.load(files[0]).n_frames == 60
+
+
+def test_cli_bad_inputs(tmp_path, capsys):
+    fake_cache(tmp_path / "texts.npz")
+    code = cli.main(
+        ["generate", "--checkpoint", str(tmp_path / "nope.pt"), "--prompt", "wave", "--out", str(tmp_path / "gen")]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "checkpoint not found" in err and len(err.strip().splitlines()) == 1
+    cfg = tiny_config(tmp_path, max_steps=1)
+    train_mdm(cfg, clips=synthetic_clips())
+    code = cli.main(
+        [
+            "generate",
+            "--checkpoint",
+            cfg.out,
+            "--prompt",
+            "",
+            "--out",
+            str(tmp_path / "gen"),
+            "--text-cache",
+            cfg.text_cache,
+            "--no-encoder",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and "empty" in err and len(err.strip().splitlines()) == 1
+    code = cli.main(
+        [
+            "train-mdm",
+            "--dataset",
+            str(tmp_path / "no_such_dataset"),
+            "--out",
+            str(tmp_path / "x.pt"),
+            "--max-steps",
+            "1",
+        ]
+    )
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1

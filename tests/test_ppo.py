@@ -1,0 +1,270 @@
+"""PPO: hand-computed GAE, a point mass that must reach its target, exact resume, budget and cards."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+from robotmdm.learn.checkpoint import load_checkpoint, read_card
+from robotmdm.learn.ppo import (
+    PPO,
+    ActorCritic,
+    EmpiricalNormalizer,
+    OnPolicyRunner,
+    PolicyConfig,
+    PPOConfig,
+    RolloutStorage,
+    RunnerConfig,
+    VecEnv,
+    compute_gae,
+    latest_checkpoint,
+    load_policy,
+)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small networks: one intra-op thread is fastest, and robust on a loaded 2-core machine."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+class PointMass:
+    """Batched 1-D point mass: obs (target - x, v), action = acceleration in [-1, 1] (x 2 m/s^2).
+
+    v <- v + 2 a dt,  x <- x + v dt (dt 0.1 s);  r = -|target - x|;  40-step episodes ending in a
+    time-out; initial step counters are staggered so that resets are spread over time.
+    """
+
+    num_obs, num_actions, device, horizon, dt = 2, 1, torch.device("cpu"), 40, 0.1
+
+    def __init__(self, num_envs: int = 256, seed: int = 0):
+        self.num_envs = num_envs
+        self.gen = torch.Generator().manual_seed(seed)
+        self.x = torch.zeros(num_envs)
+        self.v = torch.zeros(num_envs)
+        self.goal = torch.zeros(num_envs)
+        self.t = torch.zeros(num_envs, dtype=torch.long)
+
+    def _reset(self, ids: torch.Tensor) -> None:
+        n = int(ids.numel())
+        self.x[ids] = torch.rand(n, generator=self.gen) * 2 - 1
+        self.goal[ids] = torch.rand(n, generator=self.gen) * 2 - 1
+        self.v[ids] = 0.0
+        self.t[ids] = 0
+
+    def obs(self) -> torch.Tensor:
+        return torch.stack([self.goal - self.x, self.v], dim=-1)
+
+    def reset(self) -> torch.Tensor:
+        self._reset(torch.arange(self.num_envs))
+        self.t = torch.randint(0, self.horizon, (self.num_envs,), generator=self.gen)
+        return self.obs()
+
+    def step(self, actions):
+        a = actions[:, 0].clamp(-1.0, 1.0)
+        self.v = self.v + 2.0 * a * self.dt
+        self.x = self.x + self.v * self.dt
+        self.t += 1
+        dist = (self.goal - self.x).abs()
+        rewards = -dist
+        dones = self.t >= self.horizon
+        infos = {"time_outs": dones.clone()}
+        if bool(dones.any()):
+            infos["episode"] = {"final_distance": float(dist[dones].mean())}
+            self._reset(dones.nonzero().squeeze(-1))
+        return self.obs(), rewards, dones, infos
+
+    def state_dict(self):
+        return {"x": self.x, "v": self.v, "goal": self.goal, "t": self.t, "gen": self.gen.get_state()}
+
+    def load_state_dict(self, s):
+        self.x, self.v, self.goal, self.t = s["x"].clone(), s["v"].clone(), s["goal"].clone(), s["t"].clone()
+        self.gen.set_state(s["gen"])
+
+
+def _config(tmp_path, **kw) -> RunnerConfig:
+    base = dict(
+        seed=1,
+        num_steps_per_env=16,
+        max_iterations=60,
+        save_interval=1000,
+        log_dir=str(tmp_path),
+        progress=False,
+        tensorboard=False,
+        ppo=PPOConfig(gamma=0.95, entropy_coef=0.0, learning_rate=3e-3, num_mini_batches=4, num_learning_epochs=5),
+        policy=PolicyConfig(actor_hidden=(32, 32), critic_hidden=(32, 32), init_noise_std=0.5),
+    )
+    base.update(kw)
+    return RunnerConfig(**base)
+
+
+def final_distance(policy: ActorCritic, num_envs: int = 512, seed: int = 123) -> float:
+    env = PointMass(num_envs, seed)
+    env._reset(torch.arange(num_envs))
+    obs, infos = env.obs(), {}
+    for _ in range(env.horizon):  # every episode ends at the last step (time-out)
+        obs, _, _, infos = env.step(policy.policy(obs))
+    return infos["episode"]["final_distance"]
+
+
+# ---------------------------------------------------------------------------------------------
+# GAE
+# ---------------------------------------------------------------------------------------------
+def test_gae_hand_computed():
+    """3 steps, 2 envs, gamma 0.5, lambda 0.5 (gamma lambda = 0.25); env 0 ends at t = 1."""
+    rewards = torch.tensor([[1.0, 0.0], [2.0, 1.0], [3.0, 1.0]])
+    values = torch.tensor([[0.5, 1.0], [1.0, 1.0], [2.0, 0.0]])
+    dones = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
+    last_values = torch.tensor([4.0, 2.0])
+    adv, ret = compute_gae(rewards, values, dones, last_values, gamma=0.5, lam=0.5)
+    # env 0:  delta_2 = 3 + 0.5*4 - 2 = 3;          A_2 = 3
+    #         delta_1 = 2 + 0 (done) - 1 = 1;       A_1 = 1 + 0 (done) = 1
+    #         delta_0 = 1 + 0.5*1 - 0.5 = 1;        A_0 = 1 + 0.25*1 = 1.25
+    # env 1:  delta_2 = 1 + 0.5*2 - 0 = 2;          A_2 = 2
+    #         delta_1 = 1 + 0.5*0 - 1 = 0;          A_1 = 0 + 0.25*2 = 0.5
+    #         delta_0 = 0 + 0.5*1 - 1 = -0.5;       A_0 = -0.5 + 0.25*0.5 = -0.375
+    expected_adv = torch.tensor([[1.25, -0.375], [1.0, 0.5], [3.0, 2.0]])
+    torch.testing.assert_close(adv, expected_adv)
+    torch.testing.assert_close(ret, expected_adv + values)  # R = A + V: [[1.75, 0.625], [2, 1.5], [5, 2]]
+
+
+def test_gae_lambda_one_is_discounted_return():
+    """lambda = 1, no dones: R_t = sum_k gamma^k r_{t+k} + gamma^(T-t) V(s_T)."""
+    r = torch.tensor([[1.0], [2.0], [3.0], [4.0]])
+    _, ret = compute_gae(r, torch.rand(4, 1), torch.zeros(4, 1), torch.tensor([10.0]), gamma=0.9, lam=1.0)
+    g = 0.9
+    expected = [
+        1 + g * 2 + g**2 * 3 + g**3 * 4 + g**4 * 10,
+        2 + g * 3 + g**2 * 4 + g**3 * 10,
+        3 + g * 4 + g**2 * 10,
+        4 + g * 10,
+    ]
+    torch.testing.assert_close(ret[:, 0], torch.tensor(expected))
+
+
+def test_time_out_bootstrap():
+    """A time-out adds gamma V(s_t) to the stored reward; a failure does not."""
+    ac = ActorCritic(2, 1, PolicyConfig(actor_hidden=(8,), critic_hidden=(8,), normalize_obs=False))
+    alg = PPO(ac, PPOConfig(gamma=0.9), num_envs=2, num_steps=1)
+    obs = torch.randn(2, 2)
+    alg.act(obs)
+    v = ac.value(obs).detach()
+    alg.process_env_step(torch.ones(2), torch.ones(2), {"time_outs": torch.tensor([True, False])})
+    torch.testing.assert_close(alg.storage.rewards[0], torch.tensor([1.0 + 0.9 * float(v[0]), 1.0]))
+
+
+def test_normalizer_merge_matches_full_batch():
+    x = torch.randn(1000, 3, dtype=torch.float64) * 3 + 1
+    a, b, full = EmpiricalNormalizer(3), EmpiricalNormalizer(3), EmpiricalNormalizer(3)
+    a.update(x[:300])
+    a.update(x[300:310])
+    b.update(x[310:])
+    a.merge(b.mean, b.var, b.count)
+    full.update(x)
+    torch.testing.assert_close(a.mean, x.mean(0))
+    torch.testing.assert_close(a.var, x.var(0, unbiased=False))
+    torch.testing.assert_close(full.var, a.var)
+    assert float(a.count) == 1000
+    assert abs(float(a(x.float()).std(0).mean()) - 1.0) < 1e-3
+
+
+def test_storage_minibatches_cover_rollout():
+    st = RolloutStorage(num_envs=4, num_steps=3, num_obs=2, num_actions=1)
+    for t in range(3):
+        z = torch.zeros(4)
+        st.add(torch.full((4, 2), float(t)), torch.zeros(4, 1), z, z, z, z, torch.zeros(4, 1), torch.ones(4, 1))
+    batches = list(st.minibatches(num_mini_batches=3, num_epochs=2))
+    assert len(batches) == 6 and all(b.observations.shape == (4, 2) for b in batches)
+    assert sorted(torch.cat([b.observations[:, 0] for b in batches[:3]]).tolist()) == [0.0] * 4 + [1.0] * 4 + [2.0] * 4
+
+
+# ---------------------------------------------------------------------------------------------
+# learning, resume, budget, checkpoints
+# ---------------------------------------------------------------------------------------------
+def test_point_mass_env_is_a_vec_env():
+    assert isinstance(PointMass(4), VecEnv)
+
+
+def test_ppo_solves_point_mass(tmp_path):
+    env = PointMass(256, seed=0)
+    runner = OnPolicyRunner(env, _config(tmp_path, max_iterations=25))
+    before = final_distance(runner.actor_critic)
+    summary = runner.learn()
+    after = final_distance(runner.actor_critic)
+    # Untrained: ~0.67 (mean |U(-1,1) - U(-1,1)|); a trained policy stops on the target.
+    assert before > 0.4
+    assert after < 0.05, (before, after, summary["metrics"])
+    assert summary["metrics"]["mean_return"] > -8.0  # 40 steps of -|d|; untrained about -30
+    assert summary["stopped_by"] == "max_iterations" and summary["iterations"] == 25
+    rows = (tmp_path / "progress.csv").read_text().splitlines()
+    assert len(rows) == 26 and "episode/final_distance" in rows[0]
+    # The frozen policy loads from the final checkpoint and acts identically.
+    frozen = load_policy(summary["checkpoint"])
+    obs = torch.randn(5, 2)
+    torch.testing.assert_close(frozen.policy(obs), runner.actor_critic.policy(obs), rtol=0, atol=0)
+
+
+def test_exact_resume(tmp_path):
+    """k iterations + save + load + k iterations == 2k iterations, bit for bit."""
+    k = 3
+    small = dict(num_steps_per_env=8)
+    one = OnPolicyRunner(PointMass(64, seed=5), _config(tmp_path / "one", max_iterations=2 * k, **small))
+    one.learn()
+
+    first = OnPolicyRunner(PointMass(64, seed=5), _config(tmp_path / "two", max_iterations=k, **small))
+    ckpt = first.learn()["checkpoint"]
+    torch.manual_seed(999)  # disturb every RNG: the checkpoint must restore them
+    second = OnPolicyRunner(PointMass(64, seed=77), _config(tmp_path / "two", max_iterations=2 * k, **small))
+    card = second.load(ckpt)
+    assert card["iterations"] == k and second.iteration == k
+    second.learn()
+
+    assert second.iteration == one.iteration == 2 * k
+    a, b = one.alg.state_dict(), second.alg.state_dict()
+    for name, t in a["model"].items():
+        assert torch.equal(t, b["model"][name]), name
+    assert a["learning_rate"] == b["learning_rate"]
+    assert torch.equal(one.obs, second.obs)
+    rows = (tmp_path / "two" / "progress.csv").read_text().splitlines()
+    assert len(rows) == 1 + 2 * k  # the resumed run appends to the same log
+
+
+def test_budget_stops_and_checkpoints(tmp_path):
+    cfg = _config(tmp_path, max_iterations=10_000, minutes=0.5 / 60.0)
+    t0 = __import__("time").monotonic()
+    summary = OnPolicyRunner(PointMass(32), cfg).learn()
+    assert __import__("time").monotonic() - t0 < 20.0
+    assert summary["stopped_by"] == "budget" and 1 <= summary["iterations"] < 10_000
+    path = latest_checkpoint(tmp_path)
+    assert path is not None and str(path) == summary["checkpoint"]
+    card = read_card(path)
+    assert card["stopped_by"] == "budget" and card["iterations"] == summary["iterations"]
+    assert card["config"]["minutes"] == pytest.approx(0.5 / 60.0)
+    assert card["steps"] == summary["iterations"] * 32 * cfg.num_steps_per_env
+    assert math.isfinite(card["wall_time_s"]) and "kl" in card["metrics"]
+    state, _ = load_checkpoint(path, "ppo_policy")
+    assert state["iteration"] == summary["iterations"]
+
+
+def test_card_has_config_and_dataset_hash(tmp_path):
+    cfg = _config(tmp_path, max_iterations=2, save_interval=1, dataset_hash="sha256:abc")
+    OnPolicyRunner(PointMass(16), cfg).learn()
+    assert sorted(p.name for p in tmp_path.glob("model_*.pt")) == ["model_000001.pt", "model_000002.pt"]
+    card = read_card(tmp_path / "model_000002.pt")
+    assert card["dataset_hash"] == "sha256:abc" and card["kind"] == "ppo_policy"
+    assert card["config"]["ppo"] == dataclasses.asdict(cfg.ppo)
+    assert card["config"]["policy"]["actor_hidden"] == [32, 32]
+
+
+def test_resume_rejects_wrong_env(tmp_path):
+    from robotmdm.robot.errors import InputError
+
+    path = OnPolicyRunner(PointMass(16), _config(tmp_path, max_iterations=1)).learn()["checkpoint"]
+    with pytest.raises(InputError, match="environments"):
+        OnPolicyRunner(PointMass(8), _config(tmp_path, max_iterations=1)).load(path)
