@@ -65,9 +65,10 @@ class TrackingConfig:
     """Tracking-task configuration."""
 
     window_frames: int = 6
-    """K: reference frames in the window m_t (the current one and K - 1 ahead)."""
-    window_stride: int = 2
-    """Spacing of the window frames, in motion frames (2 at 30 fps = 67 ms; window spans 0.33 s)."""
+    """Reference frames in the window m_t: the current one and the next 5 (the critic's K = 5)."""
+    window_stride: int = 1
+    """Spacing of the window frames, in motion frames (1 at 30 fps: the window spans 0.17 s), the
+    consecutive frames the critic v(m_t) of learn/critic.py sees."""
     action_scale: float = 0.25
     """PD target = q_ref + action_scale * a [rad]."""
     max_episode_steps: int = 500
@@ -80,6 +81,14 @@ class TrackingConfig:
     """Extra root height at reference-state initialisation [m], avoids starting in penetration."""
     seed: int = 0
     """Seed of the per-world clip and frame sampling."""
+    rsi_random_frame: bool = True
+    """RSI at a uniformly random frame of the new clip (training); False: at its first frame
+    (evaluation: Table 3 tracks whole motions)."""
+    rsi_random_heading: bool = True
+    """RSI with a heading =U(-pi, pi); False: heading 0 (evaluation, rendering)."""
+    auto_reset: bool = True
+    """Reset terminated / timed-out worlds by RSI inside step(); False: they keep simulating and
+    stay flagged (single-motion tracking)."""
 
     @property
     def obs_dim(self) -> int:
@@ -366,7 +375,11 @@ def reset_done_kernel(
     fps: float,
     seed: int,
     height_clearance: float,
+    random_frame: int,
+    random_heading: int,
     # Inputs:
+    fixed_clip: wp.array(dtype=wp.int32),
+    use_fixed_clip: int,
     terminated: wp.array(dtype=wp.int32),
     time_out: wp.array(dtype=wp.int32),
     force_all: int,
@@ -397,11 +410,17 @@ def reset_done_kernel(
     rng = wp.rand_init(seed, worldid * 7919 + counter)
     rng_counter_io[worldid] = counter + 1
     c = wp.randi(rng, 0, clip_count)
+    if use_fixed_clip != 0:
+        c = fixed_clip[worldid]
     length = clip_len[c]
     start = clip_start[c]
     frame = wp.randi(rng, 0, wp.max(length - 1, 1))
-    t = float(frame) / fps
     psi = wp.randf(rng, -3.14159265, 3.14159265)
+    if random_frame == 0:
+        frame = 0
+    if random_heading == 0:
+        psi = 0.0
+    t = float(frame) / fps
     clip_io[worldid] = c
     time_io[worldid] = t
     episode_step_io[worldid] = 0
@@ -487,6 +506,7 @@ class TrackingTask:
         self.time = wp.zeros(W, dtype=wp.float32, device=d)
         self.episode_step = wp.zeros(W, dtype=wp.int32, device=d)
         self.rng_counter = wp.zeros(W, dtype=wp.int32, device=d)
+        self._fixed_clip = wp.zeros(W, dtype=wp.int32, device=d)
         upper = np.zeros(J, dtype=np.int32)
         upper[rollout.robot.upper_body_dofs] = 1
         self.is_upper = wp.array(upper, dtype=wp.int32, device=d)
@@ -544,7 +564,19 @@ class TrackingTask:
         )
         self._observe(compute_reward=1)
         wp.copy(self.prev_action, self.action)
-        self._reset(force_all=0)
+        if cfg.auto_reset:
+            self._reset(force_all=0)
+            self._observe(compute_reward=0)
+
+    def start_clips(self, clip_ids) -> None:
+        """Put world i at the first frame of clip ``clip_ids[i]`` (heading 0, at the origin), then
+        observe. For evaluation and rendering: the RSI sampling is bypassed."""
+        ids = np.asarray(clip_ids, dtype=np.int32).reshape(-1)
+        if ids.shape[0] != self.world_count or ids.min() < 0 or ids.max() >= self.refs.count:
+            raise InputError(f"start_clips: need {self.world_count} clip ids in [0, {self.refs.count})")
+        self._fixed_clip.assign(ids)
+        self.rollout.state.root_pos.zero_()
+        self._reset(force_all=1, fixed=True)
         self._observe(compute_reward=0)
 
     def clear_errors(self) -> None:
@@ -597,7 +629,7 @@ class TrackingTask:
             device=ro.device,
         )
 
-    def _reset(self, force_all: int) -> None:
+    def _reset(self, force_all: int, fixed: bool = False) -> None:
         cfg, ro, refs, st = self.config, self.rollout, self.refs, self.rollout.state
         wp.launch(
             reset_done_kernel,
@@ -610,6 +642,10 @@ class TrackingTask:
                 refs.fps,
                 cfg.seed,
                 cfg.rsi_height_clearance,
+                int(cfg.rsi_random_frame and not fixed),
+                int(cfg.rsi_random_heading and not fixed),
+                self._fixed_clip,
+                int(fixed),
                 self.terminated,
                 self.time_out,
                 force_all,

@@ -117,6 +117,14 @@ class PolicyConfig:
     """Initial action standard deviation (state-independent, learned as log-std)."""
     normalize_obs: bool = True
     """Normalise observations with running mean/std (updated during rollouts)."""
+    motion_encoder_start: int = -1
+    """First observation column of the reference window m_t. When >= 0, obs[:, start:] goes
+    through a motion encoder (a VMP-like latent, trained with the policy) whose output replaces
+    it at the input of the actor and of the value MLP; -1: plain MLPs on the whole observation."""
+    motion_encoder_hidden: tuple[int, ...] = (256,)
+    """Hidden layer widths of the motion encoder."""
+    motion_latent_dim: int = 64
+    """Size of the motion latent."""
 
 
 class ActorCritic(nn.Module):
@@ -132,8 +140,18 @@ class ActorCritic(nn.Module):
         self.config = cfg
         self.num_obs, self.num_actions = num_obs, num_actions
         self.obs_normalizer: nn.Module = EmpiricalNormalizer(num_obs) if cfg.normalize_obs else nn.Identity()
-        self.actor = MLP(num_obs, num_actions, tuple(cfg.actor_hidden), cfg.activation, out_gain=0.01)
-        self.critic = MLP(num_obs, 1, tuple(cfg.critic_hidden), cfg.activation)
+        start = int(cfg.motion_encoder_start)
+        if not -1 <= start < num_obs:
+            raise ValueError(f"motion_encoder_start {start} outside the {num_obs} observation columns")
+        self.motion_encoder: nn.Module | None = None
+        trunk_in = num_obs
+        if start >= 0:
+            self.motion_encoder = MLP(
+                num_obs - start, cfg.motion_latent_dim, tuple(cfg.motion_encoder_hidden), cfg.activation
+            )
+            trunk_in = start + cfg.motion_latent_dim
+        self.actor = MLP(trunk_in, num_actions, tuple(cfg.actor_hidden), cfg.activation, out_gain=0.01)
+        self.critic = MLP(trunk_in, 1, tuple(cfg.critic_hidden), cfg.activation)
         self.log_std = nn.Parameter(torch.full((num_actions,), float(torch.log(torch.tensor(cfg.init_noise_std)))))
 
     def normalize(self, obs: torch.Tensor) -> torch.Tensor:
@@ -143,15 +161,22 @@ class ActorCritic(nn.Module):
         if isinstance(self.obs_normalizer, EmpiricalNormalizer):
             self.obs_normalizer.update(obs)
 
+    def _trunk_input(self, nobs: torch.Tensor) -> torch.Tensor:
+        """Normalised observation with the reference window replaced by its motion latent."""
+        if self.motion_encoder is None:
+            return nobs
+        start = self.config.motion_encoder_start
+        return torch.cat([nobs[..., :start], self.motion_encoder(nobs[..., start:])], dim=-1)
+
     def distribution(self, nobs: torch.Tensor) -> Normal:
-        mu = self.actor(nobs)
+        mu = self.actor(self._trunk_input(nobs))
         return Normal(mu, self.log_std.exp().expand_as(mu))
 
     def value(self, nobs: torch.Tensor) -> torch.Tensor:
         """V(s), shape (batch,)."""
-        return self.critic(nobs).squeeze(-1)
+        return self.critic(self._trunk_input(nobs)).squeeze(-1)
 
     @torch.no_grad()
     def policy(self, obs: torch.Tensor) -> torch.Tensor:
         """Deterministic action (the mean) for raw observations: what the frozen controller runs."""
-        return self.actor(self.normalize(obs))
+        return self.actor(self._trunk_input(self.normalize(obs)))
