@@ -145,3 +145,116 @@ def test_captions_mention_side():
     g = _clip("wave_one_hand", 0)
     side = g.meta["params"]["side"]
     assert all(side in c for c in g.captions)
+
+
+# ----------------------------------------------------------------------------------------------
+# Captions: varied, grounded in the parameters, never revealing a defect.
+# ----------------------------------------------------------------------------------------------
+def _words(text):
+    return set(text.replace(",", " ").split())
+
+
+def _spec_captions(name, index, defective):
+    """Captions of one clip without solving its root (the expensive part): as in ``generate_clip``."""
+    from robotmdm.robot.library import caption_spec
+
+    fam = FAMILIES[name]
+    rng = np.random.default_rng([index, 12345])
+    lo = max(2.0, fam.min_duration)
+    duration = float(rng.uniform(lo, max(lo, min(10.0, fam.max_duration))))
+    t = np.arange(int(round(duration * 30))) / 30.0
+    spec = fam.generate(rng, t, bool(defective and fam.can_be_defective))
+    return spec, caption_spec(fam, spec, t.shape[0] / 30.0, rng)
+
+
+def test_captions_varied_on_moderate_build():
+    # 400 clips (about 13 per family) give ~1,580 captions; measured with seed 0: 1,467 unique
+    # captions, and all 400 clips have a caption no other clip has. Captions draw subject, frame
+    # and clauses per caption, so collisions come mostly from the short, subject-free frames; the
+    # bounds leave ~15% / 10% margin for vocabulary edits while failing for slot-poor templates
+    # (the old templates gave 222 unique captions for all 3600 clips of the default build).
+    clips = build_library(LibraryConfig(seed=0, n_clips=400, workers=2))
+    caps = [c for clip in clips for c in clip.captions]
+    counts = {}
+    for c in caps:
+        counts[c] = counts.get(c, 0) + 1
+    assert all(3 <= len(c.captions) <= 5 and len(set(c.captions)) == len(c.captions) for c in clips)
+    assert all(len(c.split()) <= 25 and "{" not in c and "}" not in c and "  " not in c for c in caps)
+    assert len(counts) >= 1250, len(counts)
+    own = sum(any(counts[c] == 1 for c in clip.captions) for clip in clips)
+    assert own >= 0.9 * len(clips), own
+
+
+def test_caption_words_follow_parameter_bins():
+    from robotmdm.robot.library.base import SPEED_ADJECTIVES, SPEED_ADVERBS
+    from robotmdm.robot.library.locomotion import WALK_VERBS
+
+    vocab = {
+        lv: set().union(*(_words(p) for p in SPEED_ADVERBS[lv] + SPEED_ADJECTIVES[lv] + WALK_VERBS[lv]))
+        for lv in ("slow", "fast")
+    }
+    only = {"slow": vocab["slow"] - vocab["fast"], "fast": vocab["fast"] - vocab["slow"]}
+    assert only["slow"] and only["fast"]
+    seen = {"slow": 0, "fast": 0}
+    for i in range(90):
+        spec, caps = _spec_captions("walk_forward", i, False)
+        level = spec.params["speed"]
+        if level == "normal":
+            continue
+        other = "fast" if level == "slow" else "slow"
+        words = set().union(*(_words(c) for c in caps))
+        assert words & only[level], (level, caps)  # every caption template of a walk names the speed
+        assert not words & only[other], (level, caps)
+        seen[level] += 1
+    assert seen["slow"] >= 10 and seen["fast"] >= 10
+    # Sides, turn angles and counts are grounded too.
+    for i in range(20):
+        spec, caps = _spec_captions("side_step", i, False)
+        side, other = spec.params["side"], "right" if spec.params["side"] == "left" else "left"
+        assert all(side in c and other not in c for c in caps)
+    small = [c for i in range(60) for c in _spec_captions("turn_in_place", i, False)[1]]
+    assert any("quarter" in c or "90 degrees" in c for c in small) and any("half" in c for c in small)
+    reps = {}
+    for i in range(40):
+        spec, caps = _spec_captions("squat", i, False)
+        reps.setdefault(spec.params["reps"], set()).update(caps)
+    assert any("once" in c or "one squat" in c or "single" in c for c in reps.get(1, {"once"}))
+    assert not any("once" in c for k, cs in reps.items() if k > 1 for c in cs)
+
+
+def _binomial_tail(k: int, n: int, p: float) -> float:
+    """P(X >= k) for X ~ Binomial(n, p)."""
+    from math import exp, lgamma, log
+
+    def log_pmf(j):
+        return lgamma(n + 1) - lgamma(j + 1) - lgamma(n - j + 1) + j * log(p) + (n - j) * log(1 - p)
+
+    return sum(exp(log_pmf(j)) for j in range(k, n + 1))
+
+
+@pytest.mark.parametrize("name", [n for n, f in sorted(FAMILIES.items()) if f.can_be_defective])
+def test_defective_captions_share_the_vocabulary(name):
+    # 150 clean and 150 defective clips of the family (fixed seeds). Under a shared caption
+    # distribution, a word's share of defective occurrences is Binomial(N_w, p), p = the defective
+    # share of all words. A word that appears k times, all (or almost all) in one variant, is flagged
+    # when P(X >= k) < 1e-6 in either direction: a word used >= ~20 times and only by one variant
+    # (like "quickly" for fast waves) fails, while chance imbalances of rare words (the seconds of a
+    # duration) cannot reach that level; with ~300 words per family the family-wise false-alarm
+    # rate is < 1e-3, and the seeds are fixed, so the test cannot flake.
+    n = 150
+    counts = {True: {}, False: {}}
+    for defective in (False, True):
+        for i in range(n):
+            spec, caps = _spec_captions(name, 2 * i + int(defective), defective)
+            assert bool(spec.defects) == defective
+            for c in caps:
+                for w in c.replace(",", " ").split():
+                    counts[defective][w] = counts[defective].get(w, 0) + 1
+    total = {d: sum(v.values()) for d, v in counts.items()}
+    p = total[True] / (total[True] + total[False])
+    for w in set(counts[True]) | set(counts[False]):
+        k_def, k_ok = counts[True].get(w, 0), counts[False].get(w, 0)
+        n_w = k_def + k_ok
+        assert _binomial_tail(k_def, n_w, p) > 1e-6, (name, w, k_def, k_ok)
+        assert _binomial_tail(k_ok, n_w, 1 - p) > 1e-6, (name, w, k_def, k_ok)
+    assert min(total.values()) > 3 * n * 5  # enough words for the test to have power

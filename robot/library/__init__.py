@@ -1,7 +1,9 @@
 """The procedural, text-annotated motion library (DESIGN.md: the dataset the paper trains on).
 
 ``build_library(LibraryConfig(...)) -> list[Clip]`` draws clips from more than 25 motion families
-(``FAMILIES``), each with parameters and paraphrased captions. Several families mix feasible and
+(``FAMILIES``), each with parameters and paraphrased captions grounded in them (subject, frame
+and optional clauses drawn per caption; speed, side, counts, turn angles and duration from the
+clip). Several families mix feasible and
 infeasible variants under the same captions; a fraction of clips carries retargeting-like
 artifacts. Each clip's family, parameters and defects are recorded in ``clip.meta``.
 
@@ -17,7 +19,15 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from robotmdm.robot.library import gestures, locomotion, whole_body  # noqa: F401  (register families)
-from robotmdm.robot.library.base import FAMILIES, Family, Solved, Spec, finalize, render_captions
+from robotmdm.robot.library.base import (
+    FAMILIES,
+    Family,
+    Solved,
+    Spec,
+    duration_words,
+    finalize,
+    render_captions,
+)
 from robotmdm.robot.library.defects import ARTIFACT_KINDS, DEFECT_KINDS, add_foot_sliding, add_jitter
 from robotmdm.robot.motion import MOTION_FPS
 
@@ -30,6 +40,7 @@ __all__ = [
     "LibraryConfig",
     "Spec",
     "build_library",
+    "caption_spec",
     "generate_clip",
     "split_of",
 ]
@@ -132,9 +143,7 @@ def generate_clip(
     if artifact == "foot_sliding":
         solved.features, extra = add_foot_sliding(rng, solved.states)
         defects.append("foot_sliding")
-    variant = list(fam.templates)[0] if len(fam.templates) == 1 else spec.variant
-    templates = fam.templates.get(variant, fam.templates[list(fam.templates)[0]])
-    captions = render_captions(rng, templates, spec.words)
+    captions = caption_spec(fam, spec, n / config.fps, rng)
     meta = {
         "family": fam.name,
         "kind": fam.kind,
@@ -145,6 +154,14 @@ def generate_clip(
         "duration": n / config.fps,
     }
     return GeneratedClip(solved, captions, meta)
+
+
+def caption_spec(family: str | Family, spec: Spec, duration: float, rng: np.random.Generator) -> list[str]:
+    """3-5 captions of a generated spec lasting ``duration`` [s] (the last draws of a clip's rng)."""
+    fam = FAMILIES[family] if isinstance(family, str) else family
+    variant = list(fam.templates)[0] if len(fam.templates) == 1 else spec.variant
+    templates = fam.templates.get(variant, fam.templates[list(fam.templates)[0]])
+    return render_captions(rng, templates, duration_words(duration) | spec.words)
 
 
 def _make_clip(args):

@@ -10,6 +10,7 @@ collision point on z = 0 (plus a ballistic height during the flight phase of a j
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -170,7 +171,7 @@ class Spec:
     joint_pos: np.ndarray
     """Joint angles [rad], shape (n, 20)."""
     templates: list[str]
-    """Caption templates for this variant (3-5), formatted with ``words``."""
+    """Unused (kept for compatibility): captions come from ``Family.templates``."""
     params: dict[str, Any]
     """The sampled parameters (JSON-able)."""
     stance: np.ndarray | None = None
@@ -181,8 +182,8 @@ class Spec:
     """Root yaw added on top of the stance-foot heading (the feet pivot with it) [rad], shape (n,)."""
     flight_height: np.ndarray | None = None
     """Extra root height during flight [m], shape (n,)."""
-    words: dict[str, str] = field(default_factory=dict)
-    """Slot fillers for the caption templates, e.g. {"side": "left"}."""
+    words: dict[str, Any] = field(default_factory=dict)
+    """Slot fillers for the caption templates: a string or a list of alternatives, e.g. {"side": "left"}."""
     defects: list[str] = field(default_factory=list)
     """Defects this variant injects (see ``defects.py``)."""
     variant: str = "default"
@@ -197,7 +198,7 @@ class Family:
     """'locomotion', 'gesture' or 'whole_body'."""
     generate: Callable[[np.random.Generator, np.ndarray, bool], Spec]
     templates: dict[str, list[str]]
-    """Caption templates per variant (3-5 each): feasible and infeasible variants share them."""
+    """Caption templates per variant (3-10 each, see :func:`expand`): feasible and infeasible variants share them."""
     can_be_defective: bool = False
     """Whether the family has infeasible variants under the same captions."""
     min_duration: float = 2.0
@@ -211,8 +212,8 @@ def register(family: Family) -> Family:
     if family.name in FAMILIES:
         raise ValueError(f"duplicate motion family {family.name!r}")
     for variant, temps in family.templates.items():
-        if not 3 <= len(temps) <= 6:
-            raise ValueError(f"family {family.name}/{variant}: needs 3-6 caption templates")
+        if not 3 <= len(temps) <= 10:
+            raise ValueError(f"family {family.name}/{variant}: needs 3-10 caption templates")
     FAMILIES[family.name] = family
     return family
 
@@ -222,28 +223,180 @@ def pick(rng: np.random.Generator, options):
     return options[int(rng.integers(len(options)))]
 
 
-SIDE_WORDS = {"left": "left", "right": "right"}
+# ----------------------------------------------------------------------------------------------
+# Captions.
+#
+# A template is a short sentence with slots in braces, expanded innermost first:
+#   {key}      a slot filler from the clip's words: a string, or a list of alternatives (one drawn);
+#   {a|b|}     inline alternatives, one drawn (an empty one makes the phrase optional).
+# Every caption also draws a subject with matching possessive and reflexive pronouns
+# ({subj}, {poss}, {refl}; all third person singular, so verbs always take -s).
+# Grounded slots (speed, side, counts, angles, duration) come from the clip's parameters; families
+# with infeasible variants only ground words in parameters drawn the same way in both variants, so
+# the caption distribution never reveals a defect.
+# ----------------------------------------------------------------------------------------------
+SUBJECTS = (
+    ("a person", "their", "themselves"),
+    ("the person", "their", "themselves"),
+    ("someone", "their", "themselves"),
+    ("a man", "his", "himself"),
+    ("the man", "his", "himself"),
+    ("a woman", "her", "herself"),
+    ("the woman", "her", "herself"),
+    ("a figure", "its", "itself"),
+    ("the figure", "its", "itself"),
+    ("a character", "its", "itself"),
+    ("the character", "its", "itself"),
+    ("a robot", "its", "itself"),
+    ("the robot", "its", "itself"),
+    ("a humanoid", "its", "itself"),
+    ("a small robot", "its", "itself"),
+)
+"""(subject, possessive, reflexive) triples."""
+
+_ONES = "zero one two three four five six seven eight nine ten eleven twelve thirteen fourteen fifteen sixteen \
+seventeen eighteen nineteen".split()
+_TENS = "twenty thirty forty fifty sixty seventy eighty ninety".split()
+
+
+def number_word(k: int) -> str:
+    """English number word for 0 <= k < 100 (digits beyond)."""
+    k = int(k)
+    if k < 20:
+        return _ONES[max(k, 0)]
+    if k < 100:
+        return _TENS[k // 10 - 2] + ("" if k % 10 == 0 else "-" + _ONES[k % 10])
+    return str(k)
+
+
+def times_words(k: int) -> list[str]:
+    """Alternatives for "k times": once, twice, three times, ... (and vaguer forms for k > 3)."""
+    k = int(k)
+    if k <= 1:
+        return ["once", "one time", "a single time"]
+    if k == 2:
+        return ["twice", "two times"]
+    out = [f"{number_word(k)} times"]
+    out += ["a few times", f"about {number_word(k)} times"] if k <= 5 else ["many times", "over and over"]
+    return out
+
+
+def count_words(k: int, noun: str, plural: str | None = None) -> list[str]:
+    """Alternatives for "k nouns": "one squat", "three squats", "a few squats"."""
+    k = int(k)
+    plural = plural or noun + "s"
+    if k <= 1:
+        return [f"one {noun}", f"a single {noun}"]
+    out = [f"{number_word(k)} {plural}"]
+    if k == 2:
+        out.append(f"a couple of {plural}")
+    elif k <= 5:
+        out.append(f"a few {plural}")
+    else:
+        out += [f"many {plural}", f"about {number_word(k)} {plural}"]
+    return out
+
+
+SPEED_ADVERBS = {
+    "slow": ["slowly", "at a slow pace", "leisurely", "unhurriedly", "at an easy pace", "gently"],
+    "normal": ["steadily", "at a normal pace", "at a steady pace", "at an even pace", "at a moderate pace"],
+    "fast": ["quickly", "briskly", "at a fast pace", "at a brisk pace", "hurriedly", "swiftly"],
+}
+"""Adverbs per speed bin; the bins share no word (tests rely on it)."""
+SPEED_ADJECTIVES = {
+    "slow": ["slow", "careful", "unhurried", "leisurely"],
+    "normal": ["steady", "regular", "even", "measured"],
+    "fast": ["quick", "brisk", "fast", "hurried"],
+}
+
+
+def speed_words(level: str) -> dict[str, list[str]]:
+    """Slots for a speed bin 'slow' / 'normal' / 'fast': {speed} adverb, {adj} adjective, {pace} noun phrase."""
+    pace = {"slow": "a slow pace", "normal": "a normal pace", "fast": "a fast pace"}[level]
+    return {"speed": SPEED_ADVERBS[level], "adj": SPEED_ADJECTIVES[level], "pace": [pace], "level": [level]}
+
+
+def tempo_level(value: float, lo: float, hi: float, inverse: bool = False) -> str:
+    """Speed bin of a parameter drawn in [lo, hi] (tertiles); ``inverse`` for periods (longer = slower)."""
+    s = (value - lo) / max(hi - lo, 1e-9)
+    s = 1.0 - s if inverse else s
+    return "slow" if s < 1 / 3 else ("normal" if s < 2 / 3 else "fast")
 
 
 def side_words(side: str) -> dict[str, str]:
+    """{side} and {other} ('left' / 'right')."""
     other = "right" if side == "left" else "left"
     return {"side": side, "other": other}
 
 
-def speed_words(level: str) -> dict[str, str]:
-    """Adverbs for slow / normal / fast."""
-    return {
-        "slow": {"speed": "slowly", "pace": "a slow pace", "adj": "slow"},
-        "normal": {"speed": "steadily", "pace": "a normal pace", "adj": "steady"},
-        "fast": {"speed": "quickly", "pace": "a fast pace", "adj": "quick"},
-    }[level]
+def duration_words(duration: float) -> dict[str, list[str]]:
+    """{dur}: how long the clip lasts [s], e.g. "briefly", "for about six seconds"."""
+    secs = number_word(int(round(duration)))
+    about = [f"for about {secs} seconds", f"for {secs} seconds or so", f"for roughly {secs} seconds"]
+    if duration < 4.0:
+        vague = ["briefly", "for a moment", "for a short moment", "for a couple of seconds"]
+    elif duration < 7.0:
+        vague = ["for a few seconds", "for a while", "for several seconds"]
+    else:
+        vague = ["for a long time", "for a long while", "for many seconds"]
+    return {"dur": vague + about, "secs": [secs]}
 
 
-def render_captions(rng: np.random.Generator, templates: list[str], words: dict[str, str]) -> list[str]:
-    """3 to all of the templates, distinct, in random order, with the slots filled."""
-    k = int(rng.integers(3, len(templates) + 1))
-    order = rng.permutation(len(templates))[:k]
-    return [templates[i].format(**words) for i in order]
+def turn_words(angle: float) -> list[str]:
+    """Alternatives for a total turn of ``angle`` [rad] (>= 0): "a quarter turn", "about 180 degrees"."""
+    deg = float(np.degrees(angle))
+    near = int(round(deg / 45.0)) * 45
+    out = [f"about {near} degrees"] if near > 0 else []
+    if deg < 60:
+        out += ["a little", "slightly", "a bit"]
+    elif deg < 135:
+        out += ["a quarter turn", "about a quarter of a turn"]
+    elif deg < 225:
+        out += ["half a turn", "halfway around"]
+    elif deg < 315:
+        out += ["three quarters of a turn", "most of the way around"]
+    elif deg < 500:
+        out += ["a full turn", "all the way around", "one full circle"]
+    else:
+        out += ["more than a full turn", "around more than once"]
+    return out
+
+
+_SLOT = re.compile(r"\{([^{}]*)\}")
+
+
+def expand(rng: np.random.Generator, template: str, words: dict[str, Any]) -> str:
+    """Fill a template's slots (innermost first) and tidy the spaces."""
+    text = template
+    for _ in range(64):
+        m = _SLOT.search(text)
+        if m is None:
+            break
+        body = m.group(1)
+        if "|" in body:
+            fill = pick(rng, body.split("|"))
+        else:
+            value = words[body]
+            fill = value if isinstance(value, str) else pick(rng, list(value))
+        text = text[: m.start()] + fill + text[m.end() :]
+    text = re.sub(r"\s+", " ", text).strip()
+    return re.sub(r" ([,.])", r"\1", text).strip(" ,")
+
+
+def render_captions(rng: np.random.Generator, templates: list[str], words: dict[str, Any]) -> list[str]:
+    """3 to 5 distinct captions from distinct templates, in random order, each with its own subject."""
+    k = int(rng.integers(3, min(5, len(templates)) + 1))
+    out: list[str] = []
+    for i in rng.permutation(len(templates)):
+        for _ in range(4):  # a repeated sentence draws again
+            subj, poss, refl = SUBJECTS[int(rng.integers(len(SUBJECTS)))]
+            text = expand(rng, templates[i], {"subj": subj, "poss": poss, "refl": refl} | dict(words))
+            if text not in out:
+                out.append(text)
+                break
+        if len(out) == k:
+            break
+    return out
 
 
 # ----------------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from robotmdm.robot.library.base import (
     RIGHT_ARM,
     Family,
     Spec,
+    count_words,
     envelope,
     keyframes,
     mirror_joints,
@@ -30,7 +31,10 @@ from robotmdm.robot.library.base import (
     pick,
     register,
     side_words,
+    speed_words,
     standing,
+    tempo_level,
+    times_words,
 )
 
 REST_R = np.array([0.0, -0.12, 0.0, -0.3])
@@ -82,10 +86,14 @@ register(
         _idle,
         {
             "default": [
-                "a person stands still",
-                "someone is standing idle, waiting",
-                "the character stands in place doing nothing",
-                "a person waits quietly while standing",
+                "{subj} stands still {dur}",
+                "{subj} is standing idle, waiting{| {dur}}",
+                "{subj} stands in place doing nothing",
+                "{subj} waits quietly while standing{| {dur}}",
+                "{subj} stands relaxed with {poss} arms at {poss} sides",
+                "standing still {dur}, {subj} sways slightly",
+                "{subj} idles on the spot, glancing around a little",
+                "{subj} stands and breathes calmly{| {dur}}",
             ]
         },
     )
@@ -115,7 +123,9 @@ def _wave(both: bool):
             q[:, [L_SH_PITCH, L_SH_ROLL, L_SH_YAW, L_ELBOW]] = arm * np.array([1, -1, -1, 1])
         q = mirror_joints(q) if side == "left" else q
         params = {"side": side, "freq": freq, "amplitude": amp}
-        return Spec(q, [], params, words=side_words(side), defects=defects, variant="fast" if defective else "ok")
+        # Captions: the side and the duration only (frequency and amplitude differ between variants).
+        words = side_words(side) | {"greet": ["hello", "goodbye", "hi", "to someone"]}
+        return Spec(q, [], params, words=words, defects=defects, variant="fast" if defective else "ok")
 
     return generate
 
@@ -127,11 +137,14 @@ register(
         _wave(False),
         {
             "default": [
-                "a person waves with the {side} hand",
-                "someone waves hello using their {side} arm",
-                "the character raises its {side} hand and waves",
-                "a person greets someone by waving the {side} hand",
-                "waving goodbye with the {side} hand",
+                "{subj} waves with the {side} hand{| {dur}}",
+                "{subj} waves {greet} using {poss} {side} arm",
+                "{subj} raises {poss} {side} hand and waves{|, then lowers it}",
+                "{subj} greets someone by waving the {side} hand",
+                "waving {greet} with the {side} hand",
+                "{subj} is waving {poss} {side} hand above {poss} shoulder",
+                "{subj} lifts the {side} arm, waves {greet} {dur} and puts it down",
+                "standing still, {subj} waves {poss} {side} hand{| cheerfully}",
             ]
         },
         can_be_defective=True,
@@ -145,10 +158,14 @@ register(
         _wave(True),
         {
             "default": [
-                "a person waves with both hands",
-                "someone waves both arms above their head",
-                "the character waves enthusiastically with two hands",
-                "a person raises both hands and waves",
+                "{subj} waves with both hands{| {dur}}",
+                "{subj} waves both arms above {poss} head",
+                "{subj} waves enthusiastically with two hands",
+                "{subj} raises both hands and waves{|, then lowers them}",
+                "{subj} is waving {greet} with both arms {dur}",
+                "waving {greet} with both hands raised",
+                "{subj} lifts both arms and waves them {dur}",
+                "standing in place, {subj} waves with both hands{| cheerfully}",
             ]
         },
         can_be_defective=True,
@@ -182,17 +199,30 @@ def _raise_arms(rng, t, defective):
         q[:, [L_SH_PITCH, L_SH_ROLL, L_SH_YAW, L_ELBOW]] = arm * np.array([1, -1, -1, 1])
     else:
         q = _one_side(q, side)
-    words = {"style": style, "arms": "both arms" if both else f"the {side} arm", "side": side}
+    words = {
+        "style": {
+            "forward": ["forward", "in front", "straight out in front"],
+            "sideways": ["sideways", "out to the side" + ("s" if both else "")],
+            "overhead": ["overhead", "above {poss} head", "up over {poss} head"],
+        }[style],
+        "arms": ["both arms", "both hands", "the two arms"] if both else [f"the {side} arm", f"{{poss}} {side} arm"],
+        "them": "them" if both else "it",
+        "side": side,
+    }
     params = {"style": style, "both": both, "side": side}
     templates_key = "both" if both else "one"
     return Spec(q, [], params, words=words, defects=defects, variant=templates_key)
 
 
 _RAISE = [
-    "a person raises {arms} {style}",
-    "someone lifts {arms} {style} and then lowers them",
-    "the character puts {arms} up {style}",
-    "a person slowly raises {arms} {style} and holds",
+    "{subj} raises {arms} {style}",
+    "{subj} lifts {arms} {style} and then lowers {them}",
+    "{subj} puts {arms} up {style}{| {dur}}",
+    "{subj} slowly raises {arms} {style} and holds",
+    "{subj} is holding {arms} {style} {dur}",
+    "raising {arms} {style}, then bringing {them} back down",
+    "{subj} stretches {arms} {style} and holds {them} there {dur}",
+    "{subj} lifts {arms} {style} before returning to a neutral stance",
 ]
 register(Family("raise_arms", "gesture", _raise_arms, {"default": _RAISE}, can_be_defective=True, min_duration=4.0))
 
@@ -214,7 +244,12 @@ def _clap(rng, t, defective):
     q[:, R_ELBOW] += elbow_span * env * close
     q[:, [L_SH_PITCH, L_SH_ROLL, L_SH_YAW, L_ELBOW]] = q[:, RIGHT_ARM] * np.array([1, -1, -1, 1])
     defects = ["self_collision"] if defective else []
-    return Spec(q, [], {"freq": freq}, defects=defects, variant="through" if defective else "ok")
+    # Captions: the clapping rate and count (drawn alike in both variants).
+    claps = max(1, int(freq * max(t_out - t_in - 2 * rise, 0.0)))
+    words = speed_words(tempo_level(freq, 0.9, 1.4)) | {"times": times_words(claps)}
+    return Spec(
+        q, [], {"freq": freq, "claps": claps}, defects=defects, words=words, variant="through" if defective else "ok"
+    )
 
 
 register(
@@ -224,10 +259,14 @@ register(
         _clap,
         {
             "default": [
-                "a person claps their hands",
-                "someone applauds, clapping in front of the chest",
-                "the character claps a few times",
-                "a person is clapping hands together",
+                "{subj} claps {poss} hands {speed}",
+                "{subj} applauds, clapping in front of the chest",
+                "{subj} claps {times}",
+                "{subj} is clapping hands together {speed}",
+                "{subj} claps {poss} hands {times} at {pace}",
+                "clapping {speed} {dur}",
+                "{subj} brings {poss} hands together {times}, then lowers {poss} arms",
+                "{subj} applauds {speed} {dur}",
             ]
         },
         can_be_defective=True,
@@ -268,6 +307,7 @@ def _punch(kind: str):
         ) * np.array([1, -1, -1, 1])
         q = _one_side(q, side)
         params = {"side": side, "strike_time": strike, "count": count}
+        # Captions: the side only (strike time and count differ between variants).
         return Spec(q, [], params, words=side_words(side), defects=defects)
 
     return generate
@@ -280,10 +320,14 @@ register(
         _punch("jab"),
         {
             "default": [
-                "a person throws a jab with the {side} hand",
-                "someone punches straight forward with their {side} fist",
-                "the character boxes, jabbing with the {side} arm",
-                "a person punches ahead using the {side} hand",
+                "{subj} throws a jab with the {side} hand",
+                "{subj} punches straight forward with {poss} {side} fist",
+                "{subj} boxes, jabbing with the {side} arm{| {dur}}",
+                "{subj} punches ahead using the {side} hand",
+                "{subj} is jabbing with {poss} {side} fist, the {other} fist up in guard",
+                "from a boxing guard, {subj} jabs with the {side} hand",
+                "jabbing forward with the {side} arm {dur}",
+                "{subj} raises {poss} fists and throws {side} jabs{|, then relaxes}",
             ]
         },
         can_be_defective=True,
@@ -297,10 +341,14 @@ register(
         _punch("uppercut"),
         {
             "default": [
-                "a person throws an uppercut with the {side} hand",
-                "someone punches upward with their {side} fist",
-                "the character does a {side} uppercut",
-                "a person swings the {side} fist up in an uppercut",
+                "{subj} throws an uppercut with the {side} hand",
+                "{subj} punches upward with {poss} {side} fist",
+                "{subj} does {side} uppercuts{| {dur}}",
+                "{subj} swings the {side} fist up in an uppercut",
+                "{subj} is throwing uppercuts with the {side} arm, the {other} fist in guard",
+                "from a boxing guard, {subj} punches up with the {side} hand",
+                "throwing {side} uppercuts {dur}",
+                "{subj} raises {poss} fists and uppercuts with the {side}{|, then relaxes}",
             ]
         },
         can_be_defective=True,
@@ -329,8 +377,20 @@ def _head(kind: str):
         else:  # look around: slow scans left and right, a glance up or down
             freq, amp = float(rng.uniform(0.12, 0.22)), float(rng.uniform(0.7, 1.1))
             env = envelope(t, t_in, t_out, min(1.2, 0.45 * (t_out - t_in)))
-            q[:, HEAD_YAW] = amp * env * osc(t, freq, float(rng.choice([0.0, np.pi])))
-            q[:, NECK_PITCH] = float(rng.uniform(-0.2, 0.2)) * env
+            phase = float(rng.choice([0.0, np.pi]))
+            q[:, HEAD_YAW] = amp * env * osc(t, freq, phase)
+            pitch = float(rng.uniform(-0.2, 0.2))
+            q[:, NECK_PITCH] = pitch * env
+            first = "left" if phase == 0.0 else "right"  # head yaw > 0 turns to the left
+            words = {
+                "first": first,
+                "then": "right" if first == "left" else "left",
+                "wide": ["widely", "far"] if amp > 0.9 else ["a little", "gently"],
+                "glance": ["up", "upwards"] if pitch < -0.07 else (["down", "downwards"] if pitch > 0.07 else "ahead"),
+                "speed": ["slowly", "calmly"] if freq < 0.17 else ["curiously", "attentively"],
+            }
+            return Spec(q, [], {"freq": freq, "amplitude": amp, "first": first, "pitch": pitch}, words=words)
+        # Captions: the duration only (frequency and amplitude differ between variants).
         return Spec(q, [], {"freq": freq, "amplitude": amp}, defects=defects)
 
     return generate
@@ -343,10 +403,14 @@ register(
         _head("nod"),
         {
             "default": [
-                "a person nods their head",
-                "someone nods yes",
-                "the character nods in agreement",
-                "a person bobs the head up and down",
+                "{subj} nods {poss} head{| {dur}}",
+                "{subj} nods yes",
+                "{subj} nods in agreement",
+                "{subj} bobs the head up and down",
+                "{subj} is nodding {poss} head {dur}",
+                "standing still, {subj} nods{| several times}",
+                "nodding the head up and down {dur}",
+                "{subj} agrees by nodding, keeping {poss} arms at {poss} sides",
             ]
         },
         can_be_defective=True,
@@ -359,10 +423,14 @@ register(
         _head("shake"),
         {
             "default": [
-                "a person shakes their head",
-                "someone shakes the head to say no",
-                "the character turns its head from side to side, disagreeing",
-                "a person shakes their head no",
+                "{subj} shakes {poss} head{| {dur}}",
+                "{subj} shakes the head to say no",
+                "{subj} turns {poss} head from side to side, disagreeing",
+                "{subj} shakes {poss} head no",
+                "{subj} is shaking {poss} head {dur}",
+                "standing still, {subj} shakes {poss} head{| in disagreement}",
+                "shaking the head from side to side {dur}",
+                "{subj} refuses by shaking {poss} head, arms at {poss} sides",
             ]
         },
         can_be_defective=True,
@@ -375,10 +443,14 @@ register(
         _head("look"),
         {
             "default": [
-                "a person looks around",
-                "someone glances to the left and to the right",
-                "the character looks around curiously",
-                "a person turns their head to look around the room",
+                "{subj} looks around {speed}",
+                "{subj} glances to the {first} and then to the {then}",
+                "{subj} looks around{| {dur}}, turning {poss} head {wide}",
+                "{subj} turns {poss} head to look around the room",
+                "{subj} looks {first} first, then {then}, glancing {glance}",
+                "looking around {speed}, first to the {first}",
+                "{subj} is looking around {dur}, head turning {wide}",
+                "standing still, {subj} scans the room from {first} to {then}",
             ]
         },
         min_duration=3.0,
@@ -405,7 +477,16 @@ def _swim(rng, t, defective):
         q[:, L_SH_ROLL] = 0.12 + 1.2 * env * sweep
         q[:, [R_ELBOW, L_ELBOW]] = (-0.3 - 0.6 * env * sweep)[:, None]
     defects = ["too_fast"] if defective else []
-    return Spec(q, [], {"style": style, "freq": freq}, defects=defects)
+    # Captions: the stroke style only (the stroke rate differs between variants).
+    words = {
+        "stroke": ["front crawl", "crawl", "freestyle"] if style == "crawl" else ["breaststroke", "breast stroke"],
+        "motion": (
+            ["circling the arms one after the other", "alternating arm circles"]
+            if style == "crawl"
+            else ["sweeping both arms out and back", "pushing both arms forward and apart"]
+        ),
+    }
+    return Spec(q, [], {"style": style, "freq": freq}, defects=defects, words=words)
 
 
 register(
@@ -415,10 +496,14 @@ register(
         _swim,
         {
             "default": [
-                "a person makes swimming strokes with the arms",
-                "someone pretends to swim, moving the arms in circles",
-                "the character mimes swimming while standing",
-                "a person does swimming motions with both arms",
+                "{subj} makes {stroke} swimming strokes with the arms",
+                "{subj} pretends to swim, {motion}",
+                "{subj} mimes swimming {stroke} while standing",
+                "{subj} does {stroke} motions with both arms{| {dur}}",
+                "{subj} is miming {stroke} {dur}",
+                "standing in place, {subj} swims {stroke} in the air with {poss} arms",
+                "swimming motions with the arms, {motion}",
+                "{subj} imitates a swimmer, {motion}",
             ]
         },
         can_be_defective=True,
@@ -452,10 +537,12 @@ def _dumbbell(rng, t, defective):
     q[:, RIGHT_ARM] = arm
     if both:
         q[:, [L_SH_PITCH, L_SH_ROLL, L_SH_YAW, L_ELBOW]] = arm * np.array([1, -1, -1, 1])
-        words = {"arms": "both arms", "side": side, "hands": "both hands"}
+        words = {"arms": ["both arms", "two arms"], "side": side, "hands": ["both hands", "two hands"]}
     else:
         q = _one_side(q, side)
-        words = {"arms": f"the {side} arm", "side": side, "hands": f"the {side} hand"}
+        words = {"arms": [f"the {side} arm", f"{{poss}} {side} arm"], "side": side, "hands": f"the {side} hand"}
+    # Captions: arms and repetitions (drawn alike in both variants).
+    words |= {"times": times_words(count), "reps": count_words(count, "rep")}
     return Spec(q, [], {"both": both, "side": side, "reps": count}, words=words, defects=defects)
 
 
@@ -466,10 +553,14 @@ register(
         _dumbbell,
         {
             "default": [
-                "a person lifts a dumbbell overhead with {hands}",
-                "someone does overhead presses using {arms}",
-                "the character pushes a weight above its head with {hands}",
-                "a person presses a dumbbell up over the head",
+                "{subj} lifts a dumbbell overhead with {hands}",
+                "{subj} does overhead presses using {arms}",
+                "{subj} pushes a weight above {poss} head with {hands}",
+                "{subj} presses a dumbbell up over the head {times}",
+                "{subj} does {reps} of overhead presses with {arms}",
+                "{subj} is lifting a weight overhead with {hands} {dur}",
+                "pressing a dumbbell overhead {times} with {arms}",
+                "{subj} raises {hands} above {poss} head {times}, then lowers {poss} arms",
             ]
         },
         can_be_defective=True,
@@ -501,10 +592,14 @@ register(
         _cross_arms,
         {
             "default": [
-                "a person crosses their arms",
-                "someone folds both arms over the chest",
-                "the character stands with arms crossed",
-                "a person crosses the arms in front of the body",
+                "{subj} crosses {poss} arms",
+                "{subj} folds both arms over the chest{| {dur}}",
+                "{subj} stands with arms crossed {dur}",
+                "{subj} crosses the arms in front of the body",
+                "{subj} is standing with folded arms {dur}",
+                "{subj} crosses {poss} arms and then lets them drop",
+                "arms crossed over the chest, {subj} waits {dur}",
+                "{subj} folds {poss} arms, holds them, then uncrosses them",
             ]
         },
         can_be_defective=True,

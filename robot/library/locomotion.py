@@ -21,14 +21,19 @@ from robotmdm.robot.library.base import (
     STAND_LEG,
     Family,
     Spec,
+    count_words,
     ease,
     leg_ik,
     neutral_pose,
+    number_word,
     pick,
     ramp,
     register,
     side_words,
     speed_words,
+    tempo_level,
+    times_words,
+    turn_words,
 )
 
 SPEEDS = {
@@ -116,6 +121,43 @@ def gait(
     return q, stance, lift
 
 
+WALK_VERBS = {
+    "slow": ["strolls", "ambles", "walks slowly", "walks leisurely"],
+    "normal": ["walks", "walks steadily", "walks along"],
+    "fast": ["walks briskly", "hurries", "strides quickly", "walks quickly"],
+}
+
+
+def _n_steps(t: np.ndarray, step_time: float, pre: float = 0.4, post: float = 0.4) -> int:
+    """Number of steps :func:`gait` takes in the clip."""
+    duration = t[-1] + (t[1] - t[0] if t.shape[0] > 1 else 0.0)
+    return max(int((duration - pre - post) / step_time), 0)
+
+
+def _travel(n_steps: int) -> float:
+    """Body displacement of :func:`gait` in units of one full step (sum_k (g_k + g_{k+1}) / 2)."""
+    ks = np.arange(n_steps + 1)
+    gain = np.clip(np.minimum(ks, n_steps - ks) / 1.5, 0.0, 1.0)
+    return float(0.5 * (gain[:-1] + gain[1:]).sum())
+
+
+def _step_words(n_steps: int, lead: int) -> dict:
+    """{nsteps} ("ten steps"), {times} and {lead} (the first swing foot)."""
+    return {
+        "nsteps": count_words(n_steps, "step"),
+        "times": times_words(n_steps),
+        "lead": "left" if lead == 0 else "right",
+    }
+
+
+def _distance_words(d: float) -> list[str]:
+    if d < 0.5:
+        return ["a short distance", "a little way"]
+    if d < 1.5:
+        return ["about a meter", "a meter or so", "a short way"]
+    return ["a few meters", "some distance", f"about {number_word(int(round(d)))} meters"]
+
+
 def _speed(rng, level):
     (t0, t1), (a0, a1) = SPEEDS[level]
     return float(rng.uniform(t0, t1)), float(rng.uniform(a0, a1))
@@ -131,8 +173,13 @@ def _walk(direction: float):
         tilt = np.zeros((t.shape[0], 3))
         tilt[:, 1] = 0.08 * direction * stride / 0.14 * ramp(t, 0.3, 1.0)  # lean into the walk
         q[:, :10] = leg_ik(_feet_from(q), q[:, [0, 5]], tilt)
-        words = speed_words(level)
-        return Spec(q, [], {"speed": level, "step_time": step_time, "stride": stride}, stance, tilt, words=words)
+        n_steps = _n_steps(t, step_time)
+        dist = stride * _travel(n_steps)
+        words = speed_words(level) | _step_words(n_steps, lead)
+        words |= {"walkverb": WALK_VERBS[level], "dist": _distance_words(dist)}
+        words["dir"] = ["forward", "forwards", "ahead"] if direction > 0 else ["backward", "backwards", "in reverse"]
+        params = {"speed": level, "step_time": step_time, "stride": stride, "lead": lead, "distance": dist}
+        return Spec(q, [], params, stance, tilt, words=words)
 
     return generate
 
@@ -162,11 +209,14 @@ register(
         _walk(1.0),
         {
             "default": [
-                "a person walks forward {speed}",
-                "someone walks straight ahead at {pace}",
-                "the character takes a few {adj} steps forward",
-                "a person is walking forwards {speed}",
-                "walking ahead {speed}",
+                "{subj} walks {dir} {speed}{| and then stops| before coming to a stop}",
+                "{subj} walks straight ahead at {pace}{| {dur}}",
+                "{subj} takes {nsteps} {dir} {speed}",
+                "{subj} is walking {dir} {speed} {dur}",
+                "{subj} {walkverb} {dir}, starting with the {lead} foot",
+                "{subj} {walkverb} {dir} {dist}{|, swinging {poss} arms}",
+                "walking {dir} {speed}{| for {nsteps}}",
+                "with {adj} steps, {subj} walks {dir} {dist}{| and stops}",
             ]
         },
         min_duration=2.5,
@@ -179,10 +229,14 @@ register(
         _walk(-1.0),
         {
             "default": [
-                "a person walks backward {speed}",
-                "someone steps backwards at {pace}",
-                "the character retreats with {adj} steps back",
-                "a person is walking in reverse {speed}",
+                "{subj} walks {dir} {speed}{| and then stops| before coming to a stop}",
+                "{subj} steps backwards at {pace}{| {dur}}",
+                "{subj} retreats with {nsteps}, moving {speed}",
+                "{subj} is walking {dir} {speed} {dur}",
+                "{subj} {walkverb} {dir}, starting with the {lead} foot",
+                "{subj} backs up {dist} {speed}",
+                "walking {dir} with {adj} steps{|, arms swinging}",
+                "{subj} {walkverb} {dir} {dist}{| and then stands still}",
             ]
         },
         min_duration=2.5,
@@ -215,7 +269,13 @@ def _side_step(crouch: bool):
             q[:, [L_SH_PITCH, R_SH_PITCH]] = -0.6
             q[:, [13, 17]] = -1.2
         params = {"side": side, "step_time": step_time, "stride": stride, "leg": leg}
-        return Spec(q, [], params, stance, tilt, words=side_words(side))
+        words = side_words(side) | speed_words(tempo_level(step_time, 0.45, 0.65, inverse=True))
+        words |= _step_words(_n_steps(t, step_time), 0 if sgn > 0 else 1)
+        words["size"] = ["small", "short", "little"] if stride < 0.05 else (["wide", "big"] if stride > 0.06 else "")
+        deep = leg < 0.285
+        words["depth"] = ["deep", "very low"] if deep else ["low", "half"]
+        words["low"] = ["very low", "deeply"] if deep else ["low", "slightly"]
+        return Spec(q, [], params, stance, tilt, words=words)
 
     return generate
 
@@ -227,10 +287,14 @@ register(
         _side_step(False),
         {
             "default": [
-                "a person side steps to the {side}",
-                "someone shuffles sideways towards the {side}",
-                "the character steps laterally to its {side}",
-                "a person moves to the {side} with side steps",
+                "{subj} side steps to the {side} {speed}",
+                "{subj} shuffles sideways towards the {side}{| {dur}}",
+                "{subj} steps laterally to {poss} {side} with {size} {adj} steps",
+                "{subj} moves to the {side}, taking {nsteps} sideways",
+                "{subj} is stepping sideways to the {side} {speed}",
+                "sidestepping to the {side} {speed}{| and then stopping}",
+                "{subj} takes {size} steps to the {side}, keeping {poss} arms at {poss} sides",
+                "facing forward, {subj} shuffles {speed} to the {side}",
             ]
         },
         min_duration=2.5,
@@ -243,10 +307,14 @@ register(
         _side_step(True),
         {
             "default": [
-                "a person sneakily crouches while moving laterally to the {side}",
-                "someone sneaks sideways to the {side} in a crouch",
-                "crouching low, a person creeps to the {side}",
-                "the character moves sideways to the {side} with bent knees, sneaking",
+                "{subj} sneakily crouches while moving laterally to the {side}",
+                "{subj} sneaks sideways to the {side} in a {depth} crouch",
+                "crouching {low}, {subj} creeps {speed} to the {side}",
+                "{subj} moves sideways to the {side} with bent knees, sneaking {speed}",
+                "{subj} is creeping to the {side} in a crouch, arms held in front",
+                "{subj} hunches over and shuffles to {poss} {side} {dur}",
+                "bent {low}, {subj} takes {nsteps} sideways to the {side}",
+                "{subj} sneaks {speed} to the {side}, crouched with {poss} hands forward",
             ]
         },
         min_duration=2.5,
@@ -262,7 +330,13 @@ def _turn(rng, t, defective):
     q, stance, _ = gait(
         t, np.array([0.0, 0.0, sgn * per_step]), step_time, 0.035, lead=0 if sgn > 0 else 1, arm_swing=0.0
     )
-    return Spec(q, [], {"side": side, "yaw_per_step": per_step}, stance, words=side_words(side))
+    n_steps = _n_steps(t, step_time)
+    total = per_step * _travel(n_steps)
+    words = side_words(side) | speed_words(tempo_level(step_time, 0.45, 0.6, inverse=True))
+    words |= _step_words(n_steps, 0 if sgn > 0 else 1) | {"turn": turn_words(total)}
+    words["rot"] = "counterclockwise" if sgn > 0 else "clockwise"
+    params = {"side": side, "yaw_per_step": per_step, "step_time": step_time, "total_yaw": total}
+    return Spec(q, [], params, stance, words=words)
 
 
 register(
@@ -272,10 +346,14 @@ register(
         _turn,
         {
             "default": [
-                "a person turns to the {side} on the spot",
-                "someone turns around towards their {side}",
-                "standing in place, a person rotates to the {side}",
-                "the character turns {side} in place with small steps",
+                "{subj} turns to the {side} on the spot",
+                "{subj} turns {turn} to the {side} on the spot",
+                "standing in place, {subj} rotates {turn} to the {side}",
+                "{subj} turns {side} in place with {nsteps}",
+                "{subj} is turning to {poss} {side} {speed}",
+                "{subj} pivots {turn} towards the {side} with small steps",
+                "turning {turn} to the {side} while stepping in place",
+                "{subj} turns {rot} on the spot {speed}",
             ]
         },
         min_duration=2.5,
@@ -290,9 +368,26 @@ def _circle(rng, t, defective):
     stride = float(rng.uniform(0.07, 0.11))
     radius = float(rng.uniform(0.4, 1.2))
     q, stance, _ = gait(t, np.array([stride, 0.0, sgn * stride / radius]), step_time, 0.045, lead=0 if sgn > 0 else 1)
-    params = {"side": side, "stride": stride, "radius": radius}
-    words = side_words(side) | {"dir": "counterclockwise" if sgn > 0 else "clockwise"}
+    arc = stride / radius * _travel(_n_steps(t, step_time))
+    params = {"side": side, "stride": stride, "radius": radius, "step_time": step_time, "arc": arc}
+    words = side_words(side) | speed_words(tempo_level(step_time, 0.45, 0.6, inverse=True))
+    words["rot"] = "counterclockwise" if sgn > 0 else "clockwise"
+    words["size"] = ["small", "tight"] if radius < 0.7 else (["wide", "large", "big"] if radius > 0.95 else "")
+    words["arc"] = _arc_words(arc)
     return Spec(q, [], params, stance, words=words)
+
+
+def _arc_words(angle: float) -> list[str]:
+    deg = float(np.degrees(angle))
+    if deg < 135:
+        return ["a short arc", "a gentle curve", "a curved path"]
+    if deg < 225:
+        return ["half a circle", "a semicircle"]
+    if deg < 315:
+        return ["most of a circle", "three quarters of a circle"]
+    if deg < 450:
+        return ["a full circle", "one complete circle"]
+    return ["more than a full circle", "over one full circle"]
 
 
 register(
@@ -302,10 +397,14 @@ register(
         _circle,
         {
             "default": [
-                "a person walks in a circle to the {side}",
-                "someone walks around in a {dir} circle",
-                "the character circles {dir}, turning {side} as it walks",
-                "a person walks along a curved path bending to the {side}",
+                "{subj} walks in a {size} circle to the {side}",
+                "{subj} walks around in a {rot} circle",
+                "{subj} circles {rot}, turning {side} while walking",
+                "{subj} walks along {arc}, bending to the {side}",
+                "{subj} follows a {size} curved path to the {side} {speed}",
+                "{subj} is walking {rot} along {arc}",
+                "walking {speed} in a {size} {rot} loop",
+                "{subj} walks {rot}, tracing {arc} to {poss} {side}",
             ]
         },
         min_duration=4.0,
@@ -327,7 +426,7 @@ def _march(stomp: bool):
             np.zeros(3),
             step_time,
             height,
-            lead=int(rng.integers(2)),
+            lead=(lead := int(rng.integers(2))),
             arm_swing=0.0,
             drop=0.35 if stomp else 0.0,
             sway=0.05,
@@ -336,7 +435,15 @@ def _march(stomp: bool):
         lift = q[:, 3] - q[:, 8]
         q[:, L_SH_PITCH] = 0.25 * lift
         q[:, R_SH_PITCH] = -0.25 * lift
-        return Spec(q, [], {"step_time": step_time, "height": height}, stance, defects=defects)
+        # Captions: only the step time, the lead foot and the count (drawn alike in both variants).
+        n_steps = _n_steps(t, step_time)
+        words = speed_words(tempo_level(step_time, 0.45, 0.7, inverse=True)) | _step_words(n_steps, lead)
+        if stomp:
+            words["lift"] = (
+                ["a little", "slightly"] if height < 0.09 else (["high", "well up"] if height > 0.11 else "")
+            )
+        params = {"step_time": step_time, "height": height, "lead": lead}
+        return Spec(q, [], params, stance, defects=defects, words=words)
 
     return generate
 
@@ -348,10 +455,14 @@ register(
         _march(False),
         {
             "default": [
-                "a person marches in place",
-                "someone marches on the spot lifting their knees",
-                "the character stomps its knees up and down without moving",
-                "a person is marching in place with high knees",
+                "{subj} marches in place{| {speed}}",
+                "{subj} marches on the spot lifting {poss} knees",
+                "{subj} lifts {poss} knees up and down {speed} without moving",
+                "{subj} is marching in place with high knees",
+                "{subj} marches {speed} on the spot, starting with the {lead} leg",
+                "{subj} takes {nsteps} in place, pumping {poss} arms",
+                "marching on the spot {dur}",
+                "{subj} raises {poss} knees one after the other at {pace}",
             ]
         },
         can_be_defective=True,
@@ -364,10 +475,14 @@ register(
         _march(True),
         {
             "default": [
-                "a person stomps their feet",
-                "someone angrily stamps their feet on the ground",
-                "the character stomps in place",
-                "a person stamps the ground hard, one foot after the other",
+                "{subj} stomps {poss} feet{| {speed}}",
+                "{subj} angrily stamps {poss} feet on the ground",
+                "{subj} stomps in place {dur}",
+                "{subj} stamps the ground hard, one foot after the other",
+                "{subj} stamps {poss} feet {times}, starting with the {lead} foot",
+                "{subj} is stomping {speed} on the spot, lifting {poss} feet {lift}",
+                "stomping {poss} feet {speed}",
+                "{subj} throws a tantrum, stamping {poss} feet {times}",
             ]
         },
     )
@@ -393,7 +508,7 @@ def _spin(rng, t, defective):
             params,
             np.zeros(n, dtype=np.int64),
             extra_yaw=extra,
-            words=side_words(side),
+            words=_spin_words(side),
             defects=["too_fast_spin"],
             variant="pirouette",
         )
@@ -403,7 +518,12 @@ def _spin(rng, t, defective):
         t, np.array([0.0, 0.0, sgn * per_step]), step_time, 0.04, lead=0 if sgn > 0 else 1, arm_swing=0.0
     )
     q[:, [11, 15]] = np.array([0.5, -0.5]) * ramp(t, 0.0, 0.5)[:, None]  # arms out
-    return Spec(q, [], {"side": side, "yaw_per_step": per_step}, stance, words=side_words(side))
+    return Spec(q, [], {"side": side, "yaw_per_step": per_step}, stance, words=_spin_words(side))
+
+
+def _spin_words(side: str) -> dict:
+    """Captions of both spin variants: only the side (and the clip duration)."""
+    return side_words(side) | {"rot": "counterclockwise" if side == "left" else "clockwise"}
 
 
 def _feet_stand(n):
@@ -419,10 +539,14 @@ register(
         _spin,
         {
             "default": [
-                "a person spins around to the {side}",
-                "someone spins in a full circle turning {side}",
-                "the character twirls around on the spot",
-                "a person does a spin towards the {side}",
+                "{subj} spins around to the {side}",
+                "{subj} spins around, turning {side}",
+                "{subj} twirls around on the spot{| {dur}}",
+                "{subj} does a spin towards the {side}",
+                "{subj} stands and spins {rot}{| on the spot}",
+                "{subj} is spinning to {poss} {side}",
+                "spinning around {rot}{| in place}",
+                "{subj} pirouettes to the {side}",
             ]
         },
         can_be_defective=True,

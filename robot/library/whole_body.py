@@ -21,6 +21,7 @@ from robotmdm.robot.library.base import (
     Family,
     Spec,
     bump,
+    count_words,
     envelope,
     keyframes,
     leg_ik,
@@ -30,7 +31,10 @@ from robotmdm.robot.library.base import (
     pick,
     register,
     side_words,
+    speed_words,
     standing_feet,
+    tempo_level,
+    times_words,
 )
 
 G = 9.81
@@ -78,7 +82,9 @@ def _kick(rng, t, defective):
     if side == "left":
         stance[:] = 1
     params = {"side": side, "height": height, "duration": dur, "count": count}
-    return Spec(q, [], params, stance, words=side_words(side), defects=defects)
+    # Captions: the side only (height, speed and count differ between variants).
+    words = side_words(side) | {"leg": ["leg", "foot"]}
+    return Spec(q, [], params, stance, words=words, defects=defects)
 
 
 register(
@@ -88,10 +94,14 @@ register(
         _kick,
         {
             "default": [
-                "a person kicks forward with the {side} leg",
-                "someone does a front kick using their {side} foot",
-                "the character kicks ahead with its {side} leg",
-                "a person kicks the air in front with the {side} foot",
+                "{subj} kicks forward with the {side} {leg}",
+                "{subj} does a front kick using {poss} {side} foot",
+                "{subj} kicks ahead with {poss} {side} leg{| {dur}}",
+                "{subj} kicks the air in front with the {side} foot",
+                "{subj} shifts {poss} weight to the {other} foot and kicks with the {side}",
+                "standing on the {other} leg, {subj} kicks forward with the {side}",
+                "kicking forward with the {side} {leg}, arms out for balance",
+                "{subj} is doing front kicks with the {side} leg {dur}",
             ]
         },
         can_be_defective=True,
@@ -117,7 +127,13 @@ def _squat(rng, t, defective):
     q = neutral_pose(n)
     q[:, :10] = leg_ik(feet, np.zeros((n, 2)), tilt)
     q[:, [L_SH_PITCH, R_SH_PITCH]] = (-1.4 * down)[:, None]
-    return Spec(q, [], {"depth": depth, "reps": count}, tilt=tilt)
+    words = {
+        "times": times_words(count),
+        "reps": count_words(count, "squat"),
+        "deep": ["shallow", "half", "small"] if depth < 0.125 else (["deep", "low", "full"] if depth > 0.145 else ""),
+        "tempo": speed_words(tempo_level(rep, 1.6, 2.4, inverse=True))["speed"],
+    }
+    return Spec(q, [], {"depth": depth, "reps": count, "rep_time": rep}, tilt=tilt, words=words)
 
 
 register(
@@ -127,10 +143,14 @@ register(
         _squat,
         {
             "default": [
-                "a person does squats",
-                "someone squats down and stands back up",
-                "the character bends its knees into a squat and rises",
-                "a person performs a few squats with arms forward",
+                "{subj} does {reps}",
+                "{subj} squats down and stands back up {times}",
+                "{subj} bends {poss} knees into a {deep} squat and rises",
+                "{subj} performs {deep} squats {tempo} with arms forward",
+                "{subj} is doing {reps} {tempo}",
+                "squatting {times} with {poss} arms stretched forward",
+                "{subj} lowers {refl} into a {deep} squat {times}",
+                "{subj} does {deep} squats {tempo}, arms out in front",
             ]
         },
         min_duration=2.5,
@@ -166,7 +186,19 @@ def _sit(rng, t, defective):
     tilt[:, 1] = lean * s
     q[:, :10] = leg_ik(feet, np.zeros((n, 2)), tilt)
     variant = "midair" if defective else "squat"
-    return Spec(q, [], {"stand_up": stand_up, "leg": target_leg}, tilt=tilt, defects=defects, variant=variant)
+    # Captions: whether it stands up again (drawn alike in both variants).
+    words = {
+        "after": (
+            ["and then stands back up", "before getting up again", "and rises again"]
+            if stand_up
+            else ["and stays seated", "and remains sitting", "and stays down"]
+        ),
+        "then": ["then stands back up", "then gets up again"] if stand_up else ["then stays seated", "then stays down"],
+        "then_ing": ["then standing back up", "then getting up again"] if stand_up else ["then staying seated"],
+    }
+    return Spec(
+        q, [], {"stand_up": stand_up, "leg": target_leg}, tilt=tilt, defects=defects, words=words, variant=variant
+    )
 
 
 register(
@@ -176,10 +208,14 @@ register(
         _sit,
         {
             "default": [
-                "a person sits down",
-                "someone lowers themselves into a seated position",
-                "the character sits down slowly",
-                "a person takes a seat",
+                "{subj} sits down {after}",
+                "{subj} lowers {refl} into a seated position{| {after}}",
+                "{subj} sits down slowly",
+                "{subj} takes a seat {after}",
+                "{subj} bends {poss} knees and sits, {then}",
+                "sitting down from a standing position, {then_ing}",
+                "{subj} is sitting down{| with {poss} arms forward}",
+                "{subj} squats down to sit {after}",
             ]
         },
         can_be_defective=True,
@@ -209,6 +245,7 @@ def _tilted(rng, t, kind, defective):
         feet[:, :, 0] = (0.05 * angle * s)[:, None]  # hips back
         q[:, [L_SH_PITCH, R_SH_PITCH]] = (0.15 * s)[:, None]
         params = {"angle": angle}
+        words = {"deep": ["slightly", "a little"] if angle < 0.53 else (["deeply", "low"] if angle > 0.67 else "")}
     else:  # lean back
         if defective:
             angle, shift = float(rng.uniform(0.85, 1.1)), float(rng.uniform(0.06, 0.09))
@@ -219,8 +256,11 @@ def _tilted(rng, t, kind, defective):
         feet[:, :, 0] = (shift * s)[:, None]  # feet forward puts the pelvis behind them
         q[:, [L_SH_ROLL, R_SH_ROLL]] = np.array([0.12, -0.12]) + np.array([0.3, -0.3]) * s[:, None]
         params = {"angle": angle, "shift": shift}
+        words = {}  # captions: the count only (the angle differs between variants)
     q[:, :10] = leg_ik(feet, np.zeros((n, 2)), tilt)
-    return Spec(q, [], params, tilt=tilt, defects=defects)
+    words |= {"times": times_words(count), "count": count_words(count, "time")}
+    params["count"] = count
+    return Spec(q, [], params, tilt=tilt, defects=defects, words=words)
 
 
 register(
@@ -230,10 +270,14 @@ register(
         lambda rng, t, d: _tilted(rng, t, "bow", d),
         {
             "default": [
-                "a person bows",
-                "someone bows forward politely",
-                "the character bends at the waist in a bow",
-                "a person takes a bow",
+                "{subj} bows {deep}",
+                "{subj} bows forward politely {times}",
+                "{subj} bends {deep} at the waist in a bow",
+                "{subj} takes a bow{| and straightens up}",
+                "{subj} bows {deep} {times}, then stands up straight",
+                "bowing {deep} {times}",
+                "{subj} is bowing politely{| to someone}",
+                "{subj} leans forward {deep} in a bow and returns to standing",
             ]
         },
         min_duration=2.5,
@@ -246,10 +290,14 @@ register(
         lambda rng, t, d: _tilted(rng, t, "lean", d),
         {
             "default": [
-                "a person leans back",
-                "someone leans backwards and comes back up",
-                "the character tilts its upper body back",
-                "a person bends backward",
+                "{subj} leans back{| {times}}",
+                "{subj} leans backwards and comes back up {times}",
+                "{subj} tilts {poss} upper body back",
+                "{subj} bends backward {times}",
+                "{subj} is leaning back {dur}",
+                "leaning backwards {times} with {poss} arms slightly out",
+                "{subj} arches {poss} back {times}, then straightens up",
+                "{subj} stretches by leaning back{| {dur}}",
             ]
         },
         can_be_defective=True,
@@ -280,7 +328,10 @@ def _balance(rng, t, defective):
     if side == "left":  # mirror: the right foot stands, the left is lifted
         q = mirror_joints(q)
         stance[:] = 1
-    words = side_words(side)
+    # Captions: the lifted foot and its height (drawn alike in both variants).
+    words = side_words(side) | {
+        "high": ["slightly", "a little"] if height < 0.105 else (["high", "well up"] if height > 0.125 else "")
+    }
     return Spec(q, [], {"side": side, "height": height}, stance, words=words, defects=defects)
 
 
@@ -291,10 +342,14 @@ register(
         _balance,
         {
             "default": [
-                "a person balances on one leg, lifting the {side} foot",
-                "someone stands on one foot with the {side} leg raised",
-                "the character lifts its {side} leg and balances",
-                "a person holds a one-legged stance, {side} knee up",
+                "{subj} balances on one leg, lifting the {side} foot {high}",
+                "{subj} stands on one foot with the {side} leg raised{| {dur}}",
+                "{subj} lifts {poss} {side} leg {high} and balances",
+                "{subj} holds a one-legged stance, {side} knee up",
+                "{subj} is balancing on the {other} foot {dur}",
+                "standing on the {other} leg, {subj} raises the {side} foot {high}",
+                "balancing on the {other} foot with arms out {dur}",
+                "{subj} raises the {side} knee {high}, arms spread, then puts the foot down",
             ]
         },
         can_be_defective=True,
@@ -337,7 +392,7 @@ def _jumps(jacks: bool):
             q[:, R_SH_ROLL] = -0.12 - 1.1 * open_
         q[:, :10] = leg_ik(feet, np.zeros((n, 2)))
         stance = np.where(air, -1, 0).astype(np.int64)
-        words = {}
+        words = {}  # captions: the duration only (height and count differ between variants)
         params = {"height": height, "count": count, "flight_time": flight}
         return Spec(q, [], params, stance, flight_height=z, words=words, defects=defects)
 
@@ -351,10 +406,14 @@ register(
         _jumps(True),
         {
             "default": [
-                "a person does jumping jacks",
-                "someone jumps while spreading arms and legs",
-                "the character performs star jumps",
-                "a person hops, opening and closing arms and legs",
+                "{subj} does jumping jacks{| {dur}}",
+                "{subj} jumps while spreading arms and legs",
+                "{subj} performs star jumps",
+                "{subj} hops, opening and closing arms and legs",
+                "{subj} is doing jumping jacks {dur}",
+                "jumping jacks, arms going up and down {dur}",
+                "{subj} jumps, swinging {poss} arms up and {poss} feet apart",
+                "{subj} exercises with jumping jacks{|, then stops}",
             ]
         },
         can_be_defective=True,
@@ -368,10 +427,14 @@ register(
         _jumps(False),
         {
             "default": [
-                "a person jumps up in place",
-                "someone hops straight up",
-                "the character jumps on the spot",
-                "a person jumps into the air with both feet",
+                "{subj} jumps up in place{| {dur}}",
+                "{subj} hops straight up",
+                "{subj} jumps on the spot",
+                "{subj} jumps into the air with both feet",
+                "{subj} is jumping up and down {dur}",
+                "{subj} bends {poss} knees and jumps straight up{|, then lands}",
+                "jumping in place with both feet {dur}",
+                "{subj} crouches, jumps and lands on the same spot",
             ]
         },
         can_be_defective=True,
@@ -397,11 +460,15 @@ def _dance(rng, t, defective):
     q[:, [R_ELBOW, L_ELBOW]] = (-0.3 - 0.8 * env)[:, None]
     q[:, 19] = 0.3 * env * osc(t, freq)
     style = pick(rng, ["sway", "groove"])
+    # Captions: the hip-sway tempo and the style (drawn alike in both variants).
+    words = speed_words(tempo_level(freq, 0.4, 0.6))
+    words["style"] = ["sways", "sways gently"] if style == "sway" else ["grooves", "bops"]
     return Spec(
         q,
         [],
         {"freq": freq, "arm_freq": arm_freq, "style": style},
         tilt=tilt,
+        words=words,
         defects=["too_fast"] if defective else [],
     )
 
@@ -413,10 +480,14 @@ register(
         _dance,
         {
             "default": [
-                "a person dances, swaying the hips",
-                "someone sways from side to side to music",
-                "the character grooves in place, moving its arms",
-                "a person does a little dance on the spot",
+                "{subj} dances, swaying the hips {speed}",
+                "{subj} {style} from side to side to music",
+                "{subj} {style} in place, moving {poss} arms",
+                "{subj} does a little dance on the spot{| {dur}}",
+                "{subj} is dancing {speed} {dur}",
+                "dancing in place, hips swaying at {pace}",
+                "{subj} {style} to a {adj} beat, arms held up",
+                "{subj} dances {speed}, turning {poss} head with the rhythm",
             ]
         },
         can_be_defective=True,
