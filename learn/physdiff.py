@@ -1,0 +1,105 @@
+"""PhysDiff baseline (Yuan et al. 2023, "PhysDiff: Physics-Guided Human Motion Diffusion Model"), as
+RobotMDM's Table 2 runs it: MDM sampling with one physics projection step.
+
+Sampling is :func:`learn.generate.sample_motions` (classifier-free guidance, DDPM or DDIM), except at
+the projection timesteps d in ``project_at``:
+
+1. x0^ = guided x_0 prediction at d (normalised), de-normalised to robot features M^;
+2. projection: M~ = P(M^), the motion the tracking policy actually performs when it tracks M^ in
+   simulation on the nominal robot (no pushes, no domain randomisation), at the same frame rate;
+3. x0^ <- normalise(M~), and the reverse step x_d -> x_{prev} continues from the projected x_0.
+
+P is a plain callable (B, n, 47) features -> (B, n, 47) features; :func:`policy_projection` builds
+it from a tracking policy with :func:`learn.track.simulate_tracking`. Any other callable (a test
+stand-in) works the same way.
+
+Default projection step: d = 1, the second-to-last of the 50 steps. PhysDiff found late projections
+the most effective; one step before the end lets the last denoising step smooth the simulated motion
+(step 0 would return the simulation output itself).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+
+from robotmdm.learn.diffusion import DiffusionScheduler
+from robotmdm.learn.mdm import MDM
+from robotmdm.robot.errors import InputError
+
+Projection = Callable[[np.ndarray], np.ndarray]
+"""(B, n, 47) float32 robot features -> (B, n, 47): the physically projected motions."""
+
+DEFAULT_PROJECT_AT = (1,)
+"""Diffusion timesteps d at which the x_0 prediction is projected (one step, as Table 2's PhysDiff row)."""
+
+
+def policy_projection(policy, fps: float, config=None) -> Projection:
+    """Projection by simulated tracking: ``policy`` a ``ppo_policy`` checkpoint path or a loaded ActorCritic.
+
+    ``config``: a :class:`learn.track.TrackConfig` (default: nominal robot, no randomisation or pushes).
+    Loads the policy once; each call simulates every motion of the batch in its own world.
+    """
+    from robotmdm.learn.track import TrackConfig, simulate_tracking
+
+    cfg = config or TrackConfig(randomize=False)
+    if cfg.randomize:
+        raise InputError("PhysDiff projection: tracking must run without randomisation (config.randomize=False)")
+    if not isinstance(policy, torch.nn.Module):
+        from robotmdm.learn.ppo.runner import load_policy
+
+        policy = load_policy(policy, device=cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
+
+    def project(features: np.ndarray) -> np.ndarray:
+        results = simulate_tracking(policy, [np.asarray(f, np.float32) for f in features], fps, cfg)
+        return np.stack([np.asarray(r.features, np.float32)[: features.shape[1]] for r in results])
+
+    return project
+
+
+@torch.no_grad()
+def sample_physdiff(
+    model: MDM,
+    scheduler: DiffusionScheduler,
+    text_emb: torch.Tensor,
+    n_frames: int,
+    project: Projection,
+    project_at: Sequence[int] = DEFAULT_PROJECT_AT,
+    guidance: float = 2.5,
+    generator: torch.Generator | None = None,
+    steps: int | None = None,
+    sampler: str | None = None,
+) -> torch.Tensor:
+    """Sample B motions with physics projections at the timesteps ``project_at``; de-normalised (B, n, 47).
+
+    Without projections (``project_at`` empty) the result equals :func:`learn.generate.sample_motions`
+    for the same generator state.
+    """
+    dev = text_emb.device
+    B = text_emb.shape[0]
+    mask = torch.ones(B, n_frames, dtype=torch.bool, device=dev)
+    gdev = generator.device if generator is not None else dev
+    scheduler.set_timesteps(steps)
+    schedule = scheduler.timesteps.tolist()
+    missing = sorted(set(int(d) for d in project_at) - set(schedule))
+    if missing:
+        raise InputError(f"PhysDiff: projection timesteps {missing} are not in the sampling schedule {schedule[:5]}...")
+    project_at = set(int(d) for d in project_at)
+    x = torch.randn((B, n_frames, model.config.feature_dim), generator=generator, device=gdev).to(dev)
+    for t in schedule:
+        tt = torch.full((B,), t, dtype=torch.long, device=dev)
+        x0 = model.guided_x0(x, tt, text_emb, mask, guidance)
+        if t in project_at:
+            # Steps 1-3 of the module docstring: de-normalise, simulate, re-normalise.
+            feats = model.normalizer.denormalize(x0).float().cpu().numpy()
+            sim = np.asarray(project(feats), np.float32)
+            if sim.shape != feats.shape:
+                raise InputError(f"PhysDiff: projection returned shape {sim.shape}, expected {feats.shape}")
+            x0 = model.normalizer.normalize(torch.from_numpy(sim).to(dev, x0.dtype))
+        if gdev != dev:
+            x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
+        else:
+            x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
+    return model.normalizer.denormalize(x)

@@ -1,0 +1,298 @@
+"""RobotMDM fine-tuning (Eq. 7) on tiny synthetic clips with a hand-made critic whose value is higher
+for smaller joint velocities: Realism must rise, L_MDM stay bounded, resume be exact, the CLI work."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+import torch
+
+import cli
+from robotmdm.learn.checkpoint import read_card, save_checkpoint
+from robotmdm.learn.critic import MotionCritic, load_critic, realism_per_motion
+from robotmdm.learn.diffusion import SchedulerConfig
+from robotmdm.learn.finetune import FinetuneConfig, finetune, finetune_loss
+from robotmdm.learn.generate import sample_motions
+from robotmdm.learn.mdm import MDMConfig
+from robotmdm.learn.text_encoder import EMBED_DIM, EmbeddingCache
+from robotmdm.learn.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, pad_motions
+
+CAPTIONS = ["a robot waves", "a robot walks forward", "a robot turns left", "a robot squats"]
+TINY = MDMConfig(d_model=64, num_layers=2, num_heads=4, ff_dim=128, dropout=0.0, max_frames=90)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def synthetic_clips(n_clips=4, n_frames=(60, 75, 90, 66), seed=0, captions=CAPTIONS) -> list[TrainClip]:
+    """Sinusoidal joint motions (frequency rising with the clip index) with consistent velocities."""
+    rng = np.random.default_rng(seed)
+    clips = []
+    for k in range(n_clips):
+        n = n_frames[k % len(n_frames)]
+        t = np.arange(n) / 30.0
+        f = np.zeros((n, FEATURE_DIM), np.float32)
+        f[:, 0] = 0.45 + 0.02 * np.sin(2 * np.pi * 0.5 * t)
+        phase = rng.uniform(0, 2 * np.pi, 20)
+        q = 0.3 * np.sin(2 * np.pi * (0.5 + 0.25 * (k % 4)) * t[:, None] + phase)
+        f[:, JOINT_POS] = q
+        f[:, JOINT_VEL] = np.gradient(q, 1 / 30.0, axis=0)
+        clips.append(TrainClip(f, [captions[k % len(captions)]]))
+    return clips
+
+
+def fake_cache(path, texts, seed=0) -> EmbeddingCache:
+    rng = np.random.default_rng(seed)
+    texts = list(dict.fromkeys(texts))
+    v = rng.normal(size=(len(texts), EMBED_DIM)).astype(np.float32)
+    cache = EmbeddingCache(path)
+    cache.put(texts, v / np.linalg.norm(v, axis=1, keepdims=True))
+    cache.save()
+    return cache
+
+
+def velocity_critic(future_frames: int = 2, scale: float = 1.0) -> MotionCritic:
+    """v(m) = 1 - (scale / 20 W) sum_{frames, joints} [elu(qd) + elu(-qd)]: symmetric, convex, maximal at qd = 0.
+
+    elu(x) + elu(-x) = |x| + exp(-|x|) - 1 >= 0, so v is highest for motions whose joints stand still.
+    """
+    critic = MotionCritic(future_frames, hidden=(2 * 20 * (future_frames + 1),), activation="elu")
+    w = critic.window
+    lin, out = critic.mlp[0], critic.mlp[2]
+    with torch.no_grad():
+        lin.weight.zero_()
+        lin.bias.zero_()
+        k = 0
+        for f in range(w):
+            for j in range(JOINT_VEL.start, JOINT_VEL.stop):
+                lin.weight[k, f * FEATURE_DIM + j] = 1.0
+                lin.weight[k + 1, f * FEATURE_DIM + j] = -1.0
+                k += 2
+        out.weight.fill_(-scale / (20 * w))
+        out.bias.fill_(1.0)
+    return critic.eval().requires_grad_(False)
+
+
+def save_critic(path, critic: MotionCritic):
+    state = {"model": critic.state_dict(), "arch": critic.arch()}
+    return save_checkpoint(path, "motion_critic", state, {"config": {"hand_made": "velocity"}})
+
+
+def train_base(tmp_path, clips, steps=150, **kw) -> TrainMDMConfig:
+    cfg = TrainMDMConfig(
+        out=str(tmp_path / "mdm.pt"),
+        text_cache=str(tmp_path / "texts.npz"),
+        allow_encoder=False,
+        minutes=None,
+        max_steps=steps,
+        batch_size=16,
+        lr=2e-3,
+        ema_decay=0.9,
+        model=TINY,
+        diffusion=SchedulerConfig(num_train_timesteps=50),
+        **kw,
+    )
+    train_mdm(cfg, clips=clips)
+    return cfg
+
+
+def ft_config(tmp_path, base: TrainMDMConfig, critic_path, **kw) -> FinetuneConfig:
+    d = dict(
+        mdm=base.out,
+        critic=str(critic_path),
+        out=str(tmp_path / "robotmdm.pt"),
+        text_cache=base.text_cache,
+        allow_encoder=False,
+        minutes=None,
+        max_steps=40,
+        lr=1e-3,
+        beta=0.005,
+        batch_size=16,
+        ema_decay=0.5,
+        progress=False,
+    )
+    d.update(kw)
+    return FinetuneConfig(**d)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    """A tiny MDM trained on synthetic clips, a velocity critic file and the caption cache."""
+    torch.set_num_threads(1)
+    tmp = tmp_path_factory.mktemp("ft")
+    clips = synthetic_clips()
+    fake_cache(tmp / "texts.npz", CAPTIONS)
+    base = train_base(tmp, clips)
+    save_critic(tmp / "critic.pt", velocity_critic())
+    return tmp, clips, base
+
+
+def _eval_batch(model, clips, table, seed=0):
+    x, mask = pad_motions([c.features for c in clips])
+    mask_t = torch.from_numpy(mask)
+    x = model.normalizer.normalize(torch.from_numpy(x)) * mask_t[..., None]
+    g = torch.Generator().manual_seed(seed)
+    t = torch.randint(0, 50, (len(clips),), generator=g)
+    noise = torch.randn(x.shape, generator=g)
+    return x, mask_t, table, t, noise
+
+
+@torch.no_grad()
+def _scores(path, clips, critic, emb):
+    """(L_MDM, predicted Realism, generated Realism) of a checkpoint on fixed inputs."""
+    model, sched, _ = load_mdm(path)
+    x, mask, text, t, noise = _eval_batch(model, clips, emb)
+    keep = torch.ones(len(clips), dtype=torch.bool)
+    out = training_loss(model, sched, x, text, mask, t=t, noise=noise, keep_cond=keep)
+    pred = realism_per_motion(critic, model.normalizer.denormalize(out.x0_pred), mask).mean()
+    gen_text = emb.repeat_interleave(2, 0)
+    gen = sample_motions(model, sched, gen_text, 60, 2.5, torch.Generator().manual_seed(1), steps=10)
+    return float(out.l_mdm), float(pred), float(realism_per_motion(critic, gen).mean())
+
+
+def test_finetune_loss_is_eq7():
+    torch.manual_seed(0)
+    from robotmdm.learn.diffusion import DiffusionScheduler
+    from robotmdm.learn.mdm import MDM
+
+    model = MDM(TINY)
+    sched = DiffusionScheduler(SchedulerConfig())
+    critic = velocity_critic()
+    clips = synthetic_clips()
+    x, mask = pad_motions([c.features for c in clips])
+    x, mask = torch.from_numpy(x), torch.from_numpy(mask)
+    emb = torch.randn(4, EMBED_DIM)
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    res = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g())
+    ref = training_loss(model, sched, x, emb, mask, g())
+    torch.testing.assert_close(res.l_mdm, ref.l_mdm)
+    feats = model.normalizer.denormalize(ref.x0_pred)
+    # Hand sum over every valid window (frames t .. t + 2 all valid) of motion b.
+    total = 0.0
+    for b in range(4):
+        n = int(mask[b].sum())
+        total += sum(float(critic(feats[b, s : s + 3]).detach()) for s in range(n - 2))
+    assert float(res.critic_term.detach()) == pytest.approx(total / 4, rel=1e-5)
+    assert float(res.loss.detach()) == pytest.approx(float(ref.l_mdm.detach()) - 0.01 * total / 4, rel=1e-5)
+    res.loss.backward()
+    assert model.output_proj.weight.grad is not None
+    assert all(p.grad is None for p in critic.parameters())
+
+
+def test_finetune_raises_realism_and_keeps_l_mdm_bounded(trained):
+    tmp, clips, base = trained
+    critic = load_critic(tmp / "critic.pt")
+    cache = EmbeddingCache(base.text_cache)
+    emb = torch.from_numpy(np.stack([cache.get(c) for c in CAPTIONS]))
+    l0, p0, g0 = _scores(base.out, clips, critic, emb)
+    cfg = ft_config(tmp / "run", base, tmp / "critic.pt", max_steps=60)
+    res = finetune(cfg, clips=clips)
+    assert res["steps"] == 60 and len(res["log"]) == 60
+    l1, p1, g1 = _scores(cfg.out, clips, critic, emb)
+    assert p1 > p0 + 0.1, (p0, p1)  # predicted motions move more gently
+    assert g1 > g0 + 0.1, (g0, g1)  # and so do the generated ones
+    # ... while still fitting the data: L_MDM (normalised units, data variance ~1) grows by < 0.05.
+    assert l1 < l0 + 0.05, (l0, l1)
+    log = res["log"]
+    assert np.mean([r["realism"] for r in log[-10:]]) > np.mean([r["realism"] for r in log[:10]])
+    card = read_card(cfg.out)
+    assert card["kind"] == "mdm" and card["finetuned_from"]["path"] == base.out
+    assert card["critic"]["sha256"] and card["steps"] == 60
+    assert {"l_mdm", "critic_term", "realism", "loss"} <= set(card["metrics"])
+    with open(cfg.out + ".csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 60 and set(rows[0]) >= {"step", "l_mdm", "critic_term", "realism"}
+
+
+def test_resume_is_exact(trained):
+    tmp, clips, base = trained
+    a = ft_config(tmp / "a", base, tmp / "critic.pt", max_steps=6, ema_decay=0.9)
+    finetune(a, clips=clips)
+    b = ft_config(tmp / "b", base, tmp / "critic.pt", max_steps=3, ema_decay=0.9)
+    finetune(b, clips=clips)
+    b.max_steps = 6
+    res = finetune(b, clips=clips)
+    assert res["steps"] == 6 and len(res["log"]) == 3
+    for use_ema in (False, True):
+        ma, _, _ = load_mdm(a.out, use_ema=use_ema)
+        mb, _, _ = load_mdm(b.out, use_ema=use_ema)
+        for (k, pa), pb in zip(ma.state_dict().items(), mb.state_dict().values()):
+            torch.testing.assert_close(pa, pb, rtol=0, atol=0, msg=k)
+    with open(a.out + ".csv", newline="") as fa, open(b.out + ".csv", newline="") as fb:
+        ra, rb = list(csv.DictReader(fa)), list(csv.DictReader(fb))
+    assert [r["l_mdm"] for r in ra] == [r["l_mdm"] for r in rb] and len(rb) == 6
+    # Another critic refuses to resume.
+    save_critic(tmp / "critic2.pt", velocity_critic(scale=2.0))
+    b.critic = str(tmp / "critic2.pt")
+    b.max_steps = 7
+    with pytest.raises(InputError, match="another critic"):
+        finetune(b, clips=clips)
+
+
+def test_bad_inputs(trained, tmp_path):
+    tmp, clips, base = trained
+    with pytest.raises(InputError, match="critic"):
+        finetune(FinetuneConfig(mdm=base.out, critic="", max_steps=1), clips=clips)
+    with pytest.raises(InputError, match="not found"):
+        finetune(ft_config(tmp_path, base, tmp_path / "nope.pt", max_steps=1), clips=clips)
+    with pytest.raises(InputError, match="beta"):
+        finetune(ft_config(tmp_path, base, tmp / "critic.pt", beta=-1.0), clips=clips)
+    with pytest.raises(InputError, match="motion_critic"):
+        finetune(ft_config(tmp_path, base, base.out, max_steps=1), clips=clips)
+
+
+def _write_dataset(path, clips, test_every=4):
+    from robotmdm.robot.dataset import Clip, write_dataset
+
+    rows = [
+        Clip(c.features, c.captions, "test" if (k % test_every == test_every - 1) else "train", {}, 30.0)
+        for k, c in enumerate(clips)
+    ]
+    return write_dataset(path, rows, {"name": "tiny"})
+
+
+def test_cli_finetune_and_generate_end_to_end(trained, tmp_path, capsys):
+    tmp, clips, base = trained
+    data = _write_dataset(tmp_path / "ds", clips + synthetic_clips(seed=1))
+    out = tmp_path / "robotmdm.pt"
+    args = ["finetune", "--mdm", base.out, "--critic", str(tmp / "critic.pt"), "--dataset", str(data)]
+    args += ["--out", str(out), "--text-cache", base.text_cache, "--no-encoder", "--max-steps", "3"]
+    args += ["--batch-size", "4", "--minutes", "1"]
+    assert cli.main(args) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert read_card(out)["steps"] == 3
+    code = cli.main(
+        ["generate", "--checkpoint", str(out), "--prompt", CAPTIONS[0], "--seconds", "1", "--steps", "5"]
+        + ["--out", str(tmp_path / "gen"), "--text-cache", base.text_cache, "--no-encoder"]
+    )
+    assert code == 0 and len(list((tmp_path / "gen").glob("*.npz"))) == 1
+    # A missing critic is one error line with status 2.
+    bad = list(args)
+    bad[bad.index("--critic") + 1] = str(tmp_path / "missing.pt")
+    bad[bad.index("--out") + 1] = str(tmp_path / "other.pt")
+    assert cli.main(bad) == 2
+    err = capsys.readouterr().err
+    assert "not found" in err and len(err.strip().splitlines()) == 1
+
+
+def test_cli_embed_texts(tmp_path, capsys):
+    data = _write_dataset(tmp_path / "ds", synthetic_clips())
+    fake_cache(tmp_path / "full.npz", CAPTIONS + ["dance happily", "unused"])
+    out = tmp_path / "ship.npz"
+    code = cli.main(
+        ["embed-texts", "--dataset", str(data), "--prompt", "dance happily", "--cache", str(tmp_path / "full.npz")]
+        + ["--out", str(out)]
+    )
+    assert code == 0
+    shipped = EmbeddingCache(out)
+    assert len(shipped) == 5 and "dance happily" in shipped and "unused" not in shipped
+    assert cli.main(["embed-texts", "--out", str(out)]) == 2
