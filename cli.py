@@ -52,10 +52,14 @@ def _add_robot(sub) -> None:
 @command("render")
 def _render(args: argparse.Namespace) -> int:
     from robotmdm.render.video import Caption, RenderConfig, render_to_file
+    from robotmdm.robot.errors import InputError
     from robotmdm.robot.motion import Motion
 
     motion = Motion.load(args.motion)
+    if args.sim and args.ghost:
+        raise InputError("--ghost: not with --sim (the reference motion is the ghost)")
     ghost = Motion.load(args.ghost) if args.ghost else None
+    offset = None if args.ghost_offset is None else (0.0, args.ghost_offset, 0.0)
     config = RenderConfig(
         width=args.width,
         height=args.height,
@@ -64,11 +68,19 @@ def _render(args: argparse.Namespace) -> int:
         camera_azimuth=args.camera_azimuth,
         camera_elevation=args.camera_elevation,
         highlight_collisions=not args.no_highlight,
-        ghost_offset=(0.0, args.ghost_offset, 0.0),
+        ghost_offset=offset or (0.0, 0.0, 0.0),
         caption=not args.no_caption,
         device=args.device,
     )
     caption = Caption.from_motion(motion, model=args.model or "")
+    if args.sim:
+        from robotmdm.render.compare import render_tracked_to_file
+
+        out = render_tracked_to_file(
+            motion, args.sim, args.out, config, caption, frame=args.frame, sheet_frames=args.sheet, ghost_offset=offset
+        )
+        print(f"wrote {out}")
+        return 0
     out = render_to_file(
         motion, args.out, config, ghost=ghost, caption=caption, frame=args.frame, sheet_frames=args.sheet
     )
@@ -81,7 +93,13 @@ def _export_usd(args: argparse.Namespace) -> int:
     from robotmdm.render.usd_export import export_usd
     from robotmdm.robot.motion import Motion
 
-    print(f"wrote {export_usd(Motion.load(args.motion), args.out)}")
+    motion = Motion.load(args.motion)
+    if args.sim:
+        from robotmdm.render.compare import export_tracked_usd
+
+        print(f"wrote {export_tracked_usd(motion, args.sim, args.out, device=args.device)}")
+        return 0
+    print(f"wrote {export_usd(motion, args.out)}")
     return 0
 
 
@@ -91,6 +109,41 @@ def _export_csv(args: argparse.Namespace) -> int:
     from robotmdm.robot.motion import Motion
 
     print(f"wrote {export_csv(Motion.load(args.motion), args.out, rate_hz=args.rate)}")
+    return 0
+
+
+@command("figures")
+def _figures(args: argparse.Namespace) -> int:
+    from robotmdm.render.figures import make_figures
+
+    for path in make_figures(args.out, realism=args.realism, table2=args.table2, table3=args.table3):
+        print(f"wrote {path}")
+    return 0
+
+
+@command("compare")
+def _compare(args: argparse.Namespace) -> int:
+    from robotmdm.render.compare import CompareConfig, compare
+    from robotmdm.render.video import RenderConfig
+
+    config = CompareConfig(
+        prompt=args.prompt,
+        out=args.out,
+        mdm=args.mdm,
+        robotmdm=args.robotmdm,
+        policy=args.policy,
+        critic=args.critic,
+        seed=args.seed,
+        seconds=args.seconds,
+        guidance=args.guidance,
+        steps=args.steps,
+        text_cache=args.text_cache,
+        allow_encoder=not args.no_encoder,
+        torch_device=args.torch_device,
+        render=RenderConfig(width=args.width, height=args.height, device=args.device),
+    )
+    summary = compare(config)
+    print(f"wrote {summary['video']}")
     return 0
 
 
@@ -107,7 +160,10 @@ def _add_render(sub) -> None:
     r.add_argument("--frame", type=int, default=None, help="for .png: render this one frame")
     r.add_argument("--sheet", type=int, default=6, help="for .png without --frame: frames in the contact sheet")
     r.add_argument("--ghost", default=None, help="reference motion (.npz) drawn as a translucent ghost")
-    r.add_argument("--ghost-offset", type=float, default=0.0, help="sideways shift of the ghost [m]")
+    r.add_argument(
+        "--ghost-offset", type=float, default=None, help="sideways shift of the ghost [m] (default 0, with --sim 0.6)"
+    )
+    r.add_argument("--sim", default=None, metavar="POLICY", help="render the motion as tracked by this policy in sim")
     r.add_argument("--model", default=None, help="model name for the caption (default: the motion's meta)")
     r.add_argument("--no-highlight", action="store_true", help="do not draw self-colliding bodies in red")
     r.add_argument("--no-caption", action="store_true", help="no caption line")
@@ -116,11 +172,39 @@ def _add_render(sub) -> None:
     u = sub.add_parser("export-usd", help="export a motion as a time-sampled USD stage")
     u.add_argument("--motion", required=True, help="motion file (.npz)")
     u.add_argument("--out", required=True, help="output .usda or .usd")
+    u.add_argument("--sim", default=None, metavar="POLICY", help="export the motion as tracked by this policy in sim")
+    u.add_argument("--device", default=None, help="simulation device for --sim (cpu, cuda:0; default: CUDA if any)")
 
     c = sub.add_parser("export-csv", help="export joint positions and velocities as CSV")
     c.add_argument("--motion", required=True, help="motion file (.npz)")
     c.add_argument("--out", required=True, help="output .csv")
     c.add_argument("--rate", type=float, default=50.0, help="sample rate [Hz] (default: the 50 Hz control rate)")
+
+    f = sub.add_parser("figures", help="paper Fig. 3 (Realism histogram + CCDF) and Tables 2/3 from evaluation JSON")
+    f.add_argument("--realism", default=None, help='JSON {"sets": {"MDM": [values], "RobotMDM": [...]}}')
+    f.add_argument("--table2", default=None, help="Table 2 JSON (schema: render/figures.py)")
+    f.add_argument("--table3", default=None, help="Table 3 JSON (schema: render/figures.py)")
+    f.add_argument("--out", required=True, help="output folder (fig3_realism.png, table2.md, table3.md)")
+
+    m = sub.add_parser("compare", help="MDM vs RobotMDM for one prompt and seed: kinematic and simulated, a grid video")
+    m.add_argument("--prompt", required=True, help="text prompt")
+    m.add_argument("--out", required=True, help="output .mp4 (a .json summary is written beside it)")
+    m.add_argument("--mdm", default="checkpoints/mdm.pt", help="MDM checkpoint (default: checkpoints/mdm.pt)")
+    m.add_argument(
+        "--robotmdm", default="checkpoints/robotmdm.pt", help="RobotMDM checkpoint (default: checkpoints/robotmdm.pt)"
+    )
+    m.add_argument("--policy", default=None, help="tracking policy: adds the simulated row")
+    m.add_argument("--critic", default=None, help="motion critic: adds Realism to the labels")
+    m.add_argument("--seed", type=int, default=0, help="sampling seed, the same for both models")
+    m.add_argument("--seconds", type=float, default=5.0, help="motion length [s]")
+    m.add_argument("--guidance", type=float, default=2.5, help="classifier-free guidance scale s")
+    m.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
+    m.add_argument("--text-cache", default=None, help="embedding cache .npz (default: <checkpoint>.texts.npz)")
+    m.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
+    m.add_argument("--width", type=int, default=480, help="tile width [px]")
+    m.add_argument("--height", type=int, default=270, help="tile height [px]")
+    m.add_argument("--torch-device", default="cpu", help="torch device of the models (cpu, cuda)")
+    m.add_argument("--device", default=None, help="Warp device of renderer and simulator (default: Warp's default)")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -351,6 +435,298 @@ def _add_dataset_import(s) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
+# RobotMDM: fine-tuning, Table 2, text-embedding cache
+# ----------------------------------------------------------------------------------------------
+@command("finetune")
+def _finetune(args: argparse.Namespace) -> int:
+    from robotmdm.learn.finetune import FinetuneConfig, finetune
+
+    config = FinetuneConfig(
+        mdm=args.mdm,
+        critic=args.critic,
+        dataset=args.dataset,
+        out=args.out,
+        text_cache=args.text_cache,
+        allow_encoder=not args.no_encoder,
+        minutes=args.minutes,
+        max_steps=args.max_steps,
+        lr=args.lr,
+        beta=args.beta,
+        batch_size=args.batch_size,
+        ema_decay=args.ema_decay,
+        checkpoint_minutes=args.checkpoint_minutes,
+        seed=args.seed,
+        device=args.device,
+        resume=not args.no_resume,
+    )
+    res = finetune(config)
+    m = res["metrics"]
+    print(f"wrote {res['path']} ({res['steps']} steps, L_MDM {m['l_mdm']}, realism {m['realism']})")
+    return 0
+
+
+@command("evaluate table2")
+def _evaluate_table2(args: argparse.Namespace) -> int:
+    from robotmdm.learn.table2 import Table2Config, evaluate_table2
+
+    config = Table2Config(
+        dataset=args.dataset,
+        mdm=args.mdm,
+        robotmdm=args.robotmdm,
+        critic=args.critic,
+        evaluator=args.evaluator,
+        policy=args.policy,
+        out=args.out,
+        text_cache=args.text_cache,
+        allow_encoder=not args.no_encoder,
+        replications=args.replications,
+        max_motions=args.max_motions,
+        mm_texts=args.mm_texts,
+        mm_generations=args.mm_generations,
+        guidance=args.guidance,
+        steps=args.steps,
+        physdiff_timestep=args.physdiff_timestep,
+        batch_size=args.batch_size,
+        seed=args.seed,
+        device=args.device,
+    )
+    res = evaluate_table2(config)
+    for path in res["paths"]:
+        print(f"wrote {path}")
+    return 0
+
+
+@command("embed-texts")
+def _embed_texts(args: argparse.Namespace) -> int:
+    from robotmdm.learn.text_encoder import precompute_embeddings
+    from robotmdm.robot.dataset import load_dataset
+
+    texts = (load_dataset(args.dataset).captions() if args.dataset else []) + list(args.prompt or [])
+    if not texts:
+        from robotmdm.robot.errors import InputError
+
+        raise InputError("embed-texts: give --dataset and/or --prompt")
+    path = precompute_embeddings(texts, args.out, cache=args.cache)
+    print(f"wrote {path} ({len(set(texts))} texts)")
+    return 0
+
+
+def _evaluate_subparsers(sub):
+    """The subparsers of ``robotmdm evaluate``, created by whichever section asks first (cached on ``sub``)."""
+    s = getattr(sub, "_evaluate_s", None)
+    if s is None:
+        p = sub.add_parser("evaluate", help="evaluation tables (Table 2, tracking)")
+        s = p.add_subparsers(dest="evaluate_cmd", required=True, parser_class=_Parser)
+        sub._evaluate_s = s
+    return s
+
+
+def _add_robotmdm(sub) -> None:
+    f = sub.add_parser("finetune", help="RobotMDM: fine-tune MDM with the frozen critic (Eq. 7)")
+    f.add_argument("--mdm", required=True, help="starting MDM checkpoint (from train-mdm)")
+    f.add_argument("--critic", required=True, help="frozen motion-critic checkpoint")
+    f.add_argument("--dataset", required=True, help="dataset folder (its 'train' split is used)")
+    f.add_argument("--out", default="checkpoints/robotmdm.pt", help="output checkpoint; resumed when it exists")
+    f.add_argument("--text-cache", default=None, help="caption embedding cache .npz (default: <mdm>.texts.npz)")
+    f.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
+    f.add_argument("--minutes", type=float, default=10.0, help="wall-clock budget [min]")
+    f.add_argument("--max-steps", type=int, default=None, help="stop at this total step count")
+    f.add_argument("--lr", type=float, default=1e-5, help="AdamW learning rate")
+    f.add_argument("--beta", type=float, default=0.001, help="weight of the critic term (paper: 0.001)")
+    f.add_argument("--batch-size", type=int, default=256, help="motions per step (paper: 256)")
+    f.add_argument("--ema-decay", type=float, default=0.9999, help="EMA decay of the weights")
+    f.add_argument("--checkpoint-minutes", type=float, default=5.0, help="checkpoint period [min]")
+    f.add_argument("--seed", type=int, default=0, help="random seed")
+    f.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    f.add_argument("--no-resume", action="store_true", help="start over even if --out exists")
+
+    t = _evaluate_subparsers(sub).add_parser("table2", help="Table 2: Dataset, MDM, PhysDiff, RobotMDM metrics")
+    t.add_argument("--dataset", required=True, help="dataset folder (its 'test' split is used)")
+    t.add_argument("--mdm", required=True, help="MDM checkpoint")
+    t.add_argument("--robotmdm", required=True, help="fine-tuned RobotMDM checkpoint")
+    t.add_argument("--critic", required=True, help="motion-critic checkpoint (Realism)")
+    t.add_argument("--evaluator", required=True, help="text/motion evaluator checkpoint")
+    t.add_argument("--policy", default=None, help="tracking policy for the PhysDiff row (omitted: 'not run')")
+    t.add_argument("--out", default="runs/table2", help="output prefix: <out>.md and <out>.json")
+    t.add_argument("--text-cache", default=None, help="caption embedding cache .npz (default: <mdm>.texts.npz)")
+    t.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
+    t.add_argument("--replications", type=int, default=20, help="replications R for the 95%% intervals")
+    t.add_argument("--max-motions", type=int, default=None, help="use at most this many test clips")
+    t.add_argument("--mm-texts", type=int, default=100, help="captions for MultiModality")
+    t.add_argument("--mm-generations", type=int, default=30, help="generations per caption for MultiModality")
+    t.add_argument("--guidance", type=float, default=2.5, help="classifier-free guidance scale")
+    t.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
+    t.add_argument("--physdiff-timestep", type=int, default=1, help="diffusion step of the PhysDiff projection")
+    t.add_argument("--batch-size", type=int, default=256, help="motions per generation batch")
+    t.add_argument("--seed", type=int, default=0, help="random seed")
+    t.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+
+    e = sub.add_parser(
+        "embed-texts", help="precompute the text-embedding cache to ship to a machine without the encoder"
+    )
+    e.add_argument("--dataset", default=None, help="dataset folder whose captions to embed")
+    e.add_argument("--prompt", action="append", default=None, help="extra prompt (repeat for several)")
+    e.add_argument("--cache", default=None, help="existing cache .npz to read first (and update)")
+    e.add_argument("--out", required=True, help="output cache .npz holding exactly these texts")
+
+
+# ----------------------------------------------------------------------------------------------
+# tracking controller (PPO) and critic (Alg. 1)
+# ----------------------------------------------------------------------------------------------
+DEFAULT_POLICY = "checkpoints/policy.pt"
+
+
+@command("train-policy")
+def _train_policy(args: argparse.Namespace) -> int:
+    from robotmdm.learn.train_policy import TrainPolicyConfig, train_policy
+
+    cfg = TrainPolicyConfig(
+        dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds, device=args.device,
+        seed=args.seed, minutes=args.minutes, max_iterations=args.max_iterations, resume=not args.no_resume,
+        randomize=not args.no_randomize, max_clips=args.max_clips,
+    )  # fmt: skip
+    res = train_policy(cfg)
+    print(
+        f"wrote {res['checkpoint']} ({res['iterations']} iterations, {res['env_steps']} env steps, "
+        f"stopped by {res['stopped_by']}, mean return {res['metrics'].get('mean_return', float('nan')):.3g})"
+    )
+    return 0
+
+
+@command("train-critic")
+def _train_critic(args: argparse.Namespace) -> int:
+    import json
+
+    from robotmdm.learn.train_policy import TrainCriticConfig, train_motion_critic
+
+    cfg = TrainCriticConfig(
+        policy=args.policy, dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds,
+        rollout_steps=args.rollout_steps, device=args.device, seed=args.seed, minutes=args.minutes,
+        max_iterations=args.max_iterations, resume=not args.no_resume, max_clips=args.max_clips,
+        validate_clips=args.validate_clips,
+    )  # fmt: skip
+    print(json.dumps(train_motion_critic(cfg), indent=2, default=str))
+    return 0
+
+
+@command("track")
+def _track(args: argparse.Namespace) -> int:
+    from robotmdm.learn.track import TrackConfig, simulate_tracking
+    from robotmdm.robot.motion import Motion
+
+    motion = Motion.load(args.motion)
+    cfg = TrackConfig(device=args.device, randomize=args.randomize, seed=args.seed, seconds=args.seconds)
+    res = simulate_tracking(args.policy, [motion.features], motion.fps, cfg)[0]
+    line = ", ".join(f"{k} {v:.3f}" for k, v in res.errors.items())
+    fell = f"at {res.fall_time_s:.2f} s" if res.fell else "no"
+    print(f"{args.motion}: {line}; fell {fell}; mean reward {res.mean_reward:.3f}")
+    if args.critic:
+        from robotmdm.learn.critic import load_critic, realism
+
+        print(f"Realism {realism(load_critic(args.critic), motion.features):.3f}")
+    if args.out:
+        meta = {**motion.meta, "simulated_with": str(args.policy), "tracking_errors": res.errors, "fell": res.fell}
+        print(f"wrote {Motion(res.features, motion.fps, motion.texts, meta).save(args.out)}")
+    return 0
+
+
+@command("evaluate tracking")
+def _evaluate_tracking(args: argparse.Namespace) -> int:
+    import json
+
+    from robotmdm.learn.track import EvaluateTrackingConfig, evaluate_tracking
+    from robotmdm.robot.fileio import atomic_write_json
+
+    motions, fps = _motion_set(args)
+    cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, randomize=args.randomize,
+                                 device=args.device, seed=args.seed)  # fmt: skip
+    res = evaluate_tracking(args.policy, motions, fps, cfg)
+    res["policy"] = str(args.policy)
+    text = json.dumps(res, indent=2)
+    print(text)
+    if args.out:
+        print(f"wrote {atomic_write_json(args.out, res)}")
+    return 0
+
+
+def _motion_set(args: argparse.Namespace):
+    """Motions from --motions DIR (.npz files) or a dataset split (--dataset DIR --split NAME)."""
+    from pathlib import Path
+
+    from robotmdm.robot.errors import InputError
+    from robotmdm.robot.motion import Motion
+
+    if args.motions:
+        files = sorted(Path(args.motions).glob("*.npz"))
+        if not files:
+            raise InputError(f"{args.motions}: no .npz motion files")
+        ms = [Motion.load(f) for f in files]
+        fps = {m.fps for m in ms}
+        if len(fps) != 1:
+            raise InputError(f"{args.motions}: motions have several frame rates {sorted(fps)}")
+        return [m.features for m in ms], fps.pop()
+    from robotmdm.robot.dataset import load_dataset
+
+    clips = load_dataset(args.dataset).split(args.split)
+    if not clips:
+        raise InputError(f"{args.dataset}: split {args.split!r} is empty")
+    return [c.features for c in clips], float(clips[0].fps)
+
+
+def _add_controller(sub) -> None:
+    t = sub.add_parser("train-policy", help="train the PPO tracking controller in the Warp simulator")
+    t.add_argument("--dataset", default="runs/dataset", help="dataset folder (robotmdm dataset build)")
+    t.add_argument("--split", default="train", help="split to track")
+    t.add_argument("--out", default="runs/policy", help="checkpoint folder (resumed when it holds checkpoints)")
+    t.add_argument("--worlds", type=int, default=4096, help="parallel simulated worlds")
+    t.add_argument("--minutes", type=float, default=None, help="wall-clock budget [min]")
+    t.add_argument("--max-iterations", type=int, default=3000, help="total PPO iterations")
+    t.add_argument("--max-clips", type=int, default=None, help="use only the first N clips")
+    t.add_argument("--no-resume", action="store_true", help="start afresh even if checkpoints exist")
+    t.add_argument("--no-randomize", action="store_true", help="no domain randomisation or pushes")
+    t.add_argument("--device", default=None, help="cpu or cuda:0 (default: CUDA where present)")
+    t.add_argument("--seed", type=int, default=0, help="random seed")
+
+    c = sub.add_parser("train-critic", help="train the motion critic v(m) on rollouts of the frozen policy (Alg. 1)")
+    c.add_argument("--policy", default="runs/policy", help="policy checkpoint or folder (newest checkpoint)")
+    c.add_argument("--dataset", default="runs/dataset", help="dataset folder")
+    c.add_argument("--split", default="train", help="split the rollouts track")
+    c.add_argument("--out", default="runs/critic", help="critic checkpoint folder")
+    c.add_argument("--worlds", type=int, default=4096, help="parallel simulated worlds")
+    c.add_argument("--rollout-steps", type=int, default=64, help="policy steps recorded per iteration")
+    c.add_argument("--minutes", type=float, default=None, help="wall-clock budget [min]")
+    c.add_argument("--max-iterations", type=int, default=300, help="critic iterations")
+    c.add_argument("--max-clips", type=int, default=None, help="use only the first N clips")
+    c.add_argument("--validate-clips", type=int, default=256, help="held-out clips for Spearman/AUC (0: skip)")
+    c.add_argument("--no-resume", action="store_true", help="start afresh")
+    c.add_argument("--device", default=None, help="cpu or cuda:0")
+    c.add_argument("--seed", type=int, default=0, help="random seed")
+
+    k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
+    k.add_argument("--motion", required=True, help="motion file (.npz)")
+    k.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint (default {DEFAULT_POLICY})")
+    k.add_argument("--critic", default=None, help="critic checkpoint: also print the motion's Realism")
+    k.add_argument("--seconds", type=float, default=None, help="simulate this long (default: the motion's length)")
+    k.add_argument("--randomize", action="store_true", help="domain randomisation and pushes while tracking")
+    k.add_argument("--out", default=None, help="write the simulated motion (.npz)")
+    k.add_argument("--device", default=None, help="cpu or cuda:0")
+    k.add_argument("--seed", type=int, default=0, help="random seed")
+
+    e = _evaluate_subparsers(sub).add_parser("tracking", help="Table 3: tracking errors and falls, 95%% intervals")
+    e.add_argument("--policy", default=DEFAULT_POLICY, help="policy checkpoint")
+    src = e.add_mutually_exclusive_group()
+    src.add_argument("--motions", default=None, help="folder of generated motion files (.npz)")
+    src.add_argument("--dataset", default="runs/dataset", help="dataset folder (with --split)")
+    e.add_argument("--split", default="test", help="dataset split")
+    e.add_argument("--episodes", type=int, default=2048, help="simulated episodes (parallel worlds)")
+    e.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
+    e.add_argument("--randomize", action="store_true", help="domain randomisation and pushes")
+    e.add_argument("--out", default=None, help="write the results as JSON")
+    e.add_argument("--device", default=None, help="cpu or cuda:0")
+    e.add_argument("--seed", type=int, default=0, help="random seed")
+
+
+# ----------------------------------------------------------------------------------------------
 # profile
 # ----------------------------------------------------------------------------------------------
 @command("profile")
@@ -376,9 +752,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     _add_robot(sub)
     _add_profile(sub)
+    _add_controller(sub)
     _add_dataset(sub)
     _add_render(sub)
     _add_mdm(sub)
+    _add_robotmdm(sub)
     return parser
 
 

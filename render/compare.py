@@ -1,0 +1,288 @@
+"""Simulated tracking in pictures: ``render --sim`` / ``export-usd --sim`` and ``robotmdm compare``.
+
+* :func:`track_motion`: one motion tracked by the frozen policy in simulation
+  (``learn.track.simulate_tracking``), the simulated states with the five Table-3 errors.
+* :func:`render_tracked_to_file` (``robotmdm render --sim POLICY``): the simulated robot, with the
+  reference motion as a translucent ghost beside it, the tracking errors in the caption.
+* :func:`export_tracked_usd` (``robotmdm export-usd --sim POLICY``): the simulated trajectory as a
+  USD stage; the layer's meta holds the errors, the fall and the policy.
+* :func:`compare` (``robotmdm compare``): MDM vs RobotMDM for one prompt and seed. Both models
+  sample from the same seed (``learn.generate.generate``); the grid video has the kinematic
+  motions on top and, with a policy, their simulated tracking below (reference as ghost). Each
+  tile is labelled with the model, the Realism (with a critic, ``learn.critic.realism``) and the
+  tracking errors; a JSON summary with the same numbers is written beside the video.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from robotmdm.render.video import (
+    Caption,
+    RenderConfig,
+    grid,
+    render_frames,
+    render_to_file,
+    write_video,
+)
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.motion import Motion
+
+SIM_GHOST_OFFSET = (0.0, 0.6, 0.0)
+"""Where the reference ghost stands next to the simulated robot [m] (0.6 m to its left)."""
+
+ERROR_LABELS = {
+    "root_lin_vel_mps": ("v", "m/s", 2),
+    "root_ang_vel_radps": ("w", "rad/s", 2),
+    "root_rot_deg": ("rot", "deg", 1),
+    "upper_dof_deg": ("up", "deg", 1),
+    "lower_dof_deg": ("low", "deg", 1),
+}
+"""Short caption label, unit and decimals of each Table-3 tracking error."""
+
+
+def require_file(path: str | Path | None, flag: str, what: str, hint: str = "") -> Path:
+    """``path`` as a Path if it is a file, else an InputError naming the flag and the file."""
+    if path is None:
+        raise InputError(f"{flag}: {what} not given")
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{flag} {p}: {what} not found" + (f" ({hint})" if hint else ""))
+    return p
+
+
+def errors_text(errors: dict[str, float], fell: bool = False, fall_time_s: float | None = None) -> str:
+    """One caption line of the tracking errors, e.g. 'v 0.12 m/s  w 0.30 rad/s  rot 8.5 deg ...'."""
+    parts = []
+    for key, (label, unit, digits) in ERROR_LABELS.items():
+        if key in errors:
+            parts.append(f"{label} {errors[key]:.{digits}f} {unit}")
+    if fell:
+        parts.append("FELL" + (f" at {fall_time_s:.1f} s" if fall_time_s is not None else ""))
+    return "  ".join(parts)
+
+
+@dataclass
+class TrackCaption(Caption):
+    """A caption with a leading line of extra text (e.g. the tracking errors)."""
+
+    extra: str = ""
+
+    def text(self, t: float) -> str:
+        base = super().text(t)
+        return f"{self.extra}  |  {base}" if self.extra else base
+
+
+def track_motions(policy: str | Path, motions: list[Motion], device: str | None = None, seed: int = 0) -> list:
+    """Simulate each motion with the frozen tracking policy (checkpoint path or ActorCritic), all in
+    parallel worlds, nominal robot (no randomisation). Returns ``learn.track.TrackResult`` per motion."""
+    from robotmdm.learn.track import TrackConfig, simulate_tracking
+
+    if isinstance(policy, (str, Path)):
+        require_file(policy, "--sim/--policy", "tracking policy checkpoint", "train one with the PPO tracking command")
+    if not motions:
+        raise InputError("track_motions: no motions")
+    fps = {float(m.fps) for m in motions}
+    if len(fps) != 1:
+        raise InputError(f"track_motions: all motions need the same frame rate, got {sorted(fps)}")
+    return simulate_tracking(
+        policy if not isinstance(policy, Path) else str(policy),
+        [np.asarray(m.features) for m in motions],
+        fps.pop(),
+        TrackConfig(device=device, seed=seed),
+    )
+
+
+def track_motion(policy: str | Path, motion: Motion, device: str | None = None, seed: int = 0):
+    """One motion tracked in simulation, see :func:`track_motions`."""
+    return track_motions(policy, [motion], device, seed)[0]
+
+
+def tracked_meta(motion: Motion, result, policy) -> dict:
+    """The motion's meta plus what the simulation gave: errors, fall, policy."""
+    return (motion.meta or {}) | {
+        "simulated": True,
+        "policy": str(policy),
+        "tracking_errors": dict(result.errors),
+        "fell": bool(result.fell),
+        "fall_time_s": result.fall_time_s,
+    }
+
+
+def render_tracked_to_file(
+    motion: Motion,
+    policy: str | Path,
+    out: str | Path,
+    config: RenderConfig | None = None,
+    caption: Caption | None = None,
+    frame: int | None = None,
+    sheet_frames: int = 6,
+    ghost_offset: tuple[float, float, float] | None = None,
+) -> Path:
+    """``robotmdm render --sim POLICY``: simulate ``motion`` with the policy and render the simulated
+    robot (.mp4 or .png as :func:`render_to_file`), the reference motion a translucent ghost beside
+    it (``ghost_offset``, default :data:`SIM_GHOST_OFFSET`), the tracking errors in the caption."""
+    config = dataclasses.replace(config or RenderConfig())
+    config.validate()
+    config.ghost_offset = tuple(ghost_offset) if ghost_offset is not None else SIM_GHOST_OFFSET
+    ext = Path(out).suffix.lower()
+    if ext not in (".mp4", ".png"):  # fail before the simulation
+        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use .mp4 or .png")
+    result = track_motion(policy, motion, device=config.device)
+    base = caption or Caption.from_motion(motion)
+    model = f"{base.model} (simulated)" if base.model else "simulated"
+    cap = TrackCaption(base.prompt, model, base.realism, errors_text(result.errors, result.fell, result.fall_time_s))
+    return render_to_file(result.states, out, config, ghost=motion, caption=cap, frame=frame, sheet_frames=sheet_frames)
+
+
+def export_tracked_usd(motion: Motion, policy: str | Path, out: str | Path, device: str | None = None) -> Path:
+    """``robotmdm export-usd --sim POLICY``: the simulated trajectory of ``motion`` as a USD stage."""
+    from robotmdm.render.usd_export import USD_EXTENSIONS, export_usd
+
+    if Path(out).suffix.lower() not in USD_EXTENSIONS:  # fail before the simulation
+        raise InputError(f"--out {out}: unknown extension {Path(out).suffix or '(none)'!r}; use .usda or .usd")
+    result = track_motion(policy, motion, device=device)
+    return export_usd(result.states, out, texts=motion.texts, meta=tracked_meta(motion, result, policy))
+
+
+# ----------------------------------------------------------------------------------------------
+# MDM vs RobotMDM
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class CompareConfig:
+    """``robotmdm compare``: MDM vs RobotMDM for one prompt and seed."""
+
+    prompt: str
+    """Text prompt both models generate from."""
+    out: str
+    """Output video (.mp4); a JSON summary is written beside it (same name, .json)."""
+    mdm: str = "checkpoints/mdm.pt"
+    """MDM checkpoint (from ``train-mdm``)."""
+    robotmdm: str = "checkpoints/robotmdm.pt"
+    """RobotMDM checkpoint (from ``finetune``)."""
+    policy: str | None = None
+    """Tracking policy checkpoint; None: no simulated row."""
+    critic: str | None = None
+    """Motion-critic checkpoint; None: no Realism in the labels."""
+    seed: int = 0
+    """Sampling seed, the same for both models."""
+    seconds: float = 5.0
+    """Motion length [s]."""
+    guidance: float = 2.5
+    """Classifier-free guidance scale s."""
+    steps: int | None = None
+    """Sampling steps (None: every diffusion step)."""
+    text_cache: str | None = None
+    """Caption-embedding cache (None: each checkpoint's own ``<ckpt>.texts.npz``)."""
+    allow_encoder: bool = True
+    """Load the sentence encoder for prompts missing from the cache."""
+    torch_device: str = "cpu"
+    """Torch device of the diffusion models and the critic."""
+    render: RenderConfig = field(default_factory=lambda: RenderConfig(width=480, height=270))
+    """Renderer settings of each tile (``render.device`` also runs the simulation)."""
+
+
+def _label(name: str, kind: str, realism: float | None) -> str:
+    return f"{name} {kind}" + (f"  Realism {realism:.2f}" if realism is not None else "")
+
+
+def compare(config: CompareConfig) -> dict:
+    """Generate, score, simulate and render MDM vs RobotMDM; returns the summary written as JSON.
+
+    Tiles (columns MDM, RobotMDM): top row the kinematic motions, bottom row (with a policy) the
+    simulated robot with its reference as a ghost. Every checkpoint is checked before any work.
+    """
+    from robotmdm.learn.generate import generate
+
+    out = Path(config.out)
+    if out.suffix.lower() != ".mp4":
+        raise InputError(f"--out {out}: compare writes an .mp4 video")
+    if not config.seconds > 0:
+        raise InputError(f"--seconds: must be positive, got {config.seconds}")
+    config.render.validate()
+    models = {
+        "MDM": require_file(config.mdm, "--mdm", "MDM checkpoint", "train one with `robotmdm train-mdm`"),
+        "RobotMDM": require_file(
+            config.robotmdm, "--robotmdm", "RobotMDM checkpoint", "fine-tune one with `robotmdm finetune`"
+        ),
+    }
+    policy = require_file(config.policy, "--policy", "tracking policy checkpoint") if config.policy else None
+    critic_path = require_file(config.critic, "--critic", "critic checkpoint") if config.critic else None
+
+    motions: dict[str, Motion] = {}
+    for name, ckpt in models.items():
+        (m,) = generate(
+            ckpt,
+            [config.prompt],
+            seconds=config.seconds,
+            samples=1,
+            seed=config.seed,
+            guidance=config.guidance,
+            device=config.torch_device,
+            text_cache=config.text_cache,
+            steps=config.steps,
+            allow_encoder=config.allow_encoder,
+        )
+        m.meta["model"] = name
+        motions[name] = m
+
+    realism: dict[str, float | None] = dict.fromkeys(models)
+    if critic_path is not None:
+        from robotmdm.learn.critic import load_critic
+        from robotmdm.learn.critic import realism as realism_of
+
+        critic = load_critic(critic_path, config.torch_device)
+        realism = {name: realism_of(critic, m.features) for name, m in motions.items()}
+
+    tracked = {}
+    if policy is not None:
+        results = track_motions(policy, list(motions.values()), device=config.render.device, seed=config.seed)
+        tracked = dict(zip(motions, results, strict=True))
+
+    tiles, labels = [], []
+    for name, m in motions.items():
+        cap = Caption(prompt=config.prompt, model="", realism=None)
+        tiles.append(render_frames(m, config.render, caption=cap))
+        labels.append(_label(name, "kinematic", realism[name]))
+    if tracked:
+        sim_config = dataclasses.replace(config.render, ghost_offset=SIM_GHOST_OFFSET)
+        for name, r in tracked.items():
+            cap = TrackCaption(extra=errors_text(r.errors, r.fell, r.fall_time_s))
+            tiles.append(render_frames(r.states, sim_config, ghost=motions[name], caption=cap))
+            labels.append(_label(name, "simulated", realism[name]))
+    video = grid(tiles, labels, columns=len(motions))
+    fps = config.render.fps or next(iter(motions.values())).fps
+    write_video(video, out, fps)
+
+    summary = {
+        "prompt": config.prompt,
+        "seed": config.seed,
+        "seconds": config.seconds,
+        "video": str(out),
+        "models": {
+            name: {
+                "checkpoint": str(models[name]),
+                "realism": realism[name],
+                "joint_limit_violation": motions[name].meta.get("joint_limit_violation"),
+                **(
+                    {
+                        "tracking_errors": dict(tracked[name].errors),
+                        "fell": bool(tracked[name].fell),
+                        "fall_time_s": tracked[name].fall_time_s,
+                    }
+                    if name in tracked
+                    else {}
+                ),
+            }
+            for name in motions
+        },
+        "policy": str(policy) if policy is not None else None,
+        "critic": str(critic_path) if critic_path is not None else None,
+    }
+    atomic_write_json(out.with_suffix(".json"), summary)
+    return summary
