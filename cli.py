@@ -583,7 +583,7 @@ def _train_policy(args: argparse.Namespace) -> int:
     cfg = TrainPolicyConfig(
         dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds, device=args.device,
         seed=args.seed, minutes=args.minutes, max_iterations=args.max_iterations, resume=not args.no_resume,
-        randomize=not args.no_randomize, max_clips=args.max_clips,
+        randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init,
     )  # fmt: skip
     res = train_policy(cfg)
     print(
@@ -606,6 +606,15 @@ def _train_critic(args: argparse.Namespace) -> int:
         validate_clips=args.validate_clips,
     )  # fmt: skip
     print(json.dumps(train_motion_critic(cfg), indent=2, default=str))
+    return 0
+
+
+@command("export-policy")
+def _export_policy(args: argparse.Namespace) -> int:
+    from robotmdm.learn.ppo.runner import export_policy
+
+    path = export_policy(args.checkpoint, args.out)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return 0
 
 
@@ -668,8 +677,10 @@ def _motion_set(args: argparse.Namespace):
     from robotmdm.robot.dataset import load_dataset
 
     clips = load_dataset(args.dataset).split(args.split)
+    if getattr(args, "clean_only", False):
+        clips = [c for c in clips if not c.meta.get("defects")]
     if not clips:
-        raise InputError(f"{args.dataset}: split {args.split!r} is empty")
+        raise InputError(f"{args.dataset}: split {args.split!r} has no (clean) clips")
     return [c.features for c in clips], float(clips[0].fps)
 
 
@@ -683,6 +694,7 @@ def _add_controller(sub) -> None:
     t.add_argument("--max-iterations", type=int, default=3000, help="total PPO iterations")
     t.add_argument("--max-clips", type=int, default=None, help="use only the first N clips")
     t.add_argument("--no-resume", action="store_true", help="start afresh even if checkpoints exist")
+    t.add_argument("--init", default=None, help="warm start from this policy checkpoint when --out holds none")
     t.add_argument("--no-randomize", action="store_true", help="no domain randomisation or pushes")
     t.add_argument("--device", default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=int, default=0, help="random seed")
@@ -702,6 +714,10 @@ def _add_controller(sub) -> None:
     c.add_argument("--device", default=None, help="cpu or cuda:0")
     c.add_argument("--seed", type=int, default=0, help="random seed")
 
+    x = sub.add_parser("export-policy", help="write a slim policy checkpoint (weights only) to ship or warm-start")
+    x.add_argument("checkpoint", help="full ppo_policy checkpoint (runs/policy/model_XXXXXX.pt)")
+    x.add_argument("--out", default=DEFAULT_POLICY, help=f"slim checkpoint (default {DEFAULT_POLICY})")
+
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")
     k.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint (default {DEFAULT_POLICY})")
@@ -718,6 +734,7 @@ def _add_controller(sub) -> None:
     src.add_argument("--motions", default=None, help="folder of generated motion files (.npz)")
     src.add_argument("--dataset", default="runs/dataset", help="dataset folder (with --split)")
     e.add_argument("--split", default="test", help="dataset split")
+    e.add_argument("--clean-only", action="store_true", help="only dataset clips without injected defects")
     e.add_argument("--episodes", type=int, default=2048, help="simulated episodes (parallel worlds)")
     e.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
     e.add_argument("--randomize", action="store_true", help="domain randomisation and pushes")

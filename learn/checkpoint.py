@@ -92,9 +92,7 @@ def check_shapes(path: str | Path, module: torch.nn.Module, state_dict: dict[str
     missing = sorted(set(own) - set(state_dict))
     extra = sorted(set(state_dict) - set(own))
     if missing or extra:
-        raise InputError(
-            f"{path}: parameters do not match the model (missing {missing[:3]}, unexpected {extra[:3]})"
-        )
+        raise InputError(f"{path}: parameters do not match the model (missing {missing[:3]}, unexpected {extra[:3]})")
     for k, v in own.items():
         if tuple(v.shape) != tuple(state_dict[k].shape):
             raise InputError(

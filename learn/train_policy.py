@@ -31,9 +31,7 @@ def _default_runner():
     from robotmdm.learn.ppo.networks import PolicyConfig
     from robotmdm.learn.ppo.runner import RunnerConfig
 
-    return RunnerConfig(
-        num_steps_per_env=24, save_interval=50, policy=PolicyConfig(motion_encoder_start=PROPRIO_DIM)
-    )
+    return RunnerConfig(num_steps_per_env=24, save_interval=50, policy=PolicyConfig(motion_encoder_start=PROPRIO_DIM))
 
 
 @dataclass
@@ -58,6 +56,9 @@ class TrainPolicyConfig:
     """Total PPO iterations (counting resumed ones)."""
     resume: bool = True
     """Continue from the newest checkpoint in ``out`` when there is one."""
+    init: str | None = None
+    """Warm start from this policy checkpoint (e.g. the shipped checkpoints/policy.pt) when ``out``
+    holds no checkpoint: weights and normaliser are loaded, the optimiser starts afresh."""
     randomize: bool = True
     """Domain randomisation and pushes (kernels/randomization.py)."""
     max_clips: int | None = None
@@ -105,13 +106,14 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
         dataset_hash=ds.data_hash,
     )  # fmt: skip
     runner = OnPolicyRunner(env, rcfg)
-    resumed = None
-    if cfg.resume:
-        resumed = latest_checkpoint(cfg.out)
-        if resumed is not None:
-            runner.load(resumed)
+    resumed = latest_checkpoint(cfg.out) if cfg.resume else None
+    if resumed is not None:
+        runner.load(resumed)
+    elif cfg.init is not None:
+        runner.warm_start(cfg.init)
     summary = runner.learn()
     summary["resumed_from"] = str(resumed) if resumed else None
+    summary["warm_start"] = cfg.init if resumed is None else None
     summary["clips"] = len(clips)
     return summary
 

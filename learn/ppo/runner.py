@@ -29,6 +29,7 @@ from robotmdm.learn.ppo.algorithm import PPO, PPOConfig
 from robotmdm.learn.ppo.env_api import VecEnv
 from robotmdm.learn.ppo.networks import ActorCritic, PolicyConfig
 from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import sha256_file
 
 CHECKPOINT_KIND = "ppo_policy"
 
@@ -303,6 +304,23 @@ class OnPolicyRunner:
         self.last_checkpoint = save_checkpoint(path, CHECKPOINT_KIND, state, card)
         return self.last_checkpoint
 
+    def warm_start(self, path: str | Path) -> dict[str, Any]:
+        """Start from the weights (and observation normaliser) of a full or slim checkpoint; the
+        optimiser and the episodes start afresh, the iteration and step counters continue."""
+        state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=self.device)
+        arch = state["arch"]
+        if (arch["num_obs"], arch["num_actions"]) != (self.env.num_obs, self.env.num_actions):
+            raise InputError(
+                f"{path}: checkpoint is for {arch['num_obs']} observations / {arch['num_actions']} actions, "
+                f"the environment has {self.env.num_obs} / {self.env.num_actions}"
+            )
+        check_shapes(path, self.actor_critic, state["alg"]["model"])
+        self.actor_critic.load_state_dict(state["alg"]["model"])
+        self.iteration = int(state["iteration"])
+        self.env_steps = int(state["env_steps"])
+        self.wall_time_s = float(state["wall_time_s"])
+        return card
+
     def load(self, path: str | Path) -> dict[str, Any]:
         """Restore everything :meth:`save` wrote; the next ``learn`` continues exactly. Returns the card."""
         state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=self.device)
@@ -335,6 +353,27 @@ class OnPolicyRunner:
         self.last_metrics = dict(card.get("metrics", {}))
         self.last_checkpoint = Path(path)
         return card
+
+
+def export_policy(src: str | Path, dst: str | Path) -> Path:
+    """Write a slim ``ppo_policy`` checkpoint: the actor-critic weights (observation normaliser
+    included), its architecture and counters, without the optimiser, RNG and rollout buffers.
+
+    This is what the project ships (a few MB) and what :func:`load_policy` and a warm start
+    (``train-policy --init``) read; exact resume needs the full checkpoint.
+    """
+    state, card = load_checkpoint(src, CHECKPOINT_KIND)
+    slim = {
+        "alg": {"model": state["alg"]["model"]},
+        "arch": state["arch"],
+        "iteration": int(state["iteration"]),
+        "env_steps": int(state["env_steps"]),
+        "wall_time_s": float(state["wall_time_s"]),
+    }
+    card = {k: v for k, v in card.items() if k not in ("kind", "version", "file", "bytes", "sha256", "saved_at")}
+    card["exported_from"] = {"file": Path(src).name, "sha256": sha256_file(src)}
+    card["slim"] = True
+    return save_checkpoint(dst, CHECKPOINT_KIND, slim, card)
 
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> ActorCritic:
