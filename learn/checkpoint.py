@@ -51,6 +51,15 @@ def save_checkpoint(path: str | Path, kind: str, state: dict[str, Any], card: di
     return path
 
 
+def update_card(path: str | Path, **fields: Any) -> dict[str, Any]:
+    """Add or replace fields of a checkpoint's card (e.g. validation metrics computed after the
+    save); the checkpoint file and its hash are untouched."""
+    card = read_card(path)
+    card.update(fields)
+    atomic_write_json(card_path(path), card)
+    return card
+
+
 def read_card(path: str | Path) -> dict[str, Any]:
     cp = card_path(path)
     if not cp.is_file():

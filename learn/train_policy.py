@@ -96,11 +96,15 @@ def _env(clips, fps, task: TrackingConfig, worlds: int, device, randomize: bool,
 
 def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     """Train (or continue training) the tracking policy; returns the runner's summary."""
+    from robotmdm.learn import distributed as ddp
     from robotmdm.learn.ppo.runner import OnPolicyRunner, latest_checkpoint
 
     cfg = config
+    ctx, dev = ddp.init_distributed(cfg.device)
+    # Several processes (torchrun): one GPU and its own worlds (seed + rank) per rank, learn/distributed.py.
+    device = str(dev) if ctx.enabled else cfg.device
     ds, clips, fps = _clips(cfg.dataset, cfg.split, cfg.max_clips)
-    env = _env(clips, fps, cfg.task, cfg.worlds, cfg.device, cfg.randomize, cfg.seed)
+    env = _env(clips, fps, cfg.task, cfg.worlds, device, cfg.randomize, cfg.seed + ctx.rank)
     rcfg = dataclasses.replace(
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
         dataset_hash=ds.data_hash,
@@ -200,7 +204,10 @@ def train_motion_critic(config: TrainCriticConfig) -> dict[str, Any]:
         **result.metrics,
     }  # fmt: skip
     if cfg.validate_clips > 0:
+        from robotmdm.learn.checkpoint import update_card
+
         summary["validation"] = validate_critic(result.critic, ac, ds, cfg, fps)
+        update_card(result.checkpoint, validation=summary["validation"])
     return summary
 
 
