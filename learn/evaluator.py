@@ -8,6 +8,11 @@ MultiModality (learn/metrics.py), after Guo et al. 2022's co-embedding evaluator
 - Loss: Guo et al.'s contrastive margin loss on Euclidean distances,
       L = mean_i d(t_i, m_i)^2 + mean_{i != j, c_i != c_j} max(0, margin - d(t_i, m_j))^2,
   with every in-batch mismatched pair as a negative (pairs that share a caption are excluded).
+
+Several GPUs (``torchrun``, learn/distributed.py): each rank embeds its rows of the same global batch;
+the embeddings of all ranks are gathered (detached) and each rank evaluates the global loss with its own
+rows live, so its gradient is its rows' part of dL/dtheta; scaled by W and averaged by DDP, the parts sum
+to the gradient of the global-batch loss.
 """
 
 from __future__ import annotations
@@ -22,11 +27,12 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from robotmdm.learn import distributed as ddp
 from robotmdm.learn import metrics
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
 from robotmdm.learn.mdm import Normalizer
 from robotmdm.learn.text_encoder import EMBED_DIM, TextEmbedder
-from robotmdm.learn.train_mdm import TrainClip, _Batcher, clips_from_dataset, clips_hash
+from robotmdm.learn.train_mdm import TrainClip, _Batcher, _out_of_time, clips_from_dataset, clips_hash, embed_captions
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, pad_motions
 
@@ -124,6 +130,32 @@ def contrastive_margin_loss(
     return pos.mean() + neg_term
 
 
+class _PairEncoder(nn.Module):
+    """Both encoders behind one ``forward``, the call DDP synchronises."""
+
+    def __init__(self, evaluator: Evaluator):
+        super().__init__()
+        self.evaluator = evaluator
+
+    def forward(self, text_emb: torch.Tensor, x: torch.Tensor, mask: torch.Tensor):
+        return self.evaluator.encode_text(text_emb), self.evaluator.encode_motion(x, mask)
+
+
+def _global_loss(
+    tz: torch.Tensor, mz: torch.Tensor, caps: torch.Tensor, margin: float, ctx: ddp.DistContext
+) -> torch.Tensor:
+    """The margin loss of the global batch from this rank's live embeddings and the others' detached ones,
+    scaled by W (DDP averages the ranks' gradients). ``caps``: the global batch's caption ids."""
+    B, W = caps.shape[0], ctx.world_size
+    rows = [ddp.shard_indices(B, r, W) for r in range(W)]
+    tz_all = ddp.all_gather_rows(tz, [len(r) for r in rows])
+    mz_all = ddp.all_gather_rows(mz, [len(r) for r in rows])
+    tz_all[ctx.rank], mz_all[ctx.rank] = tz, mz
+    order = torch.from_numpy(np.concatenate(rows)).to(caps.device)
+    loss = contrastive_margin_loss(torch.cat(tz_all), torch.cat(mz_all), caps[order], margin)
+    return loss * W
+
+
 @dataclass
 class TrainEvaluatorConfig:
     """``robotmdm train-evaluator``: train the text/motion evaluator on the dataset."""
@@ -183,13 +215,15 @@ def train_evaluator(
     if not clips:
         raise InputError(f"{config.dataset or 'clips'}: no training clips with captions")
     data_hash = data_hash or clips_hash(clips)
-    out, device = Path(config.out), torch.device(config.device)
+    out = Path(config.out)
+    ctx, device = ddp.init_distributed(config.device)
+    ddp.check_batch(config.batch_size, ctx)
     embedder = embedder or TextEmbedder(
         config.text_cache or str(out) + ".texts.npz", allow_encoder=config.allow_encoder
     )
     unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
     row = {c: i for i, c in enumerate(unique)}
-    text_table = torch.from_numpy(embedder.embed(unique, "caption")).to(device)
+    text_table = torch.from_numpy(embed_captions(embedder, unique, ctx)).to(device)
     batcher = _Batcher(clips, [[row[c] for c in clip.captions] for clip in clips], config.model.max_frames)
 
     torch.manual_seed(config.seed)
@@ -208,10 +242,14 @@ def train_evaluator(
         step, wall_prev = int(state["step"]), float(state["wall_time_s"])
         g.set_state(state["rng"]["generator"])
         torch.set_rng_state(state["rng"]["torch"])
+    net = ddp.wrap_ddp(_PairEncoder(model), ctx, device) if ctx.enabled else None
+    shard = torch.from_numpy(ddp.shard_indices(config.batch_size, ctx.rank, ctx.world_size)).to(device)
 
     t0 = time.monotonic()
 
     def checkpoint(loss: float | None) -> None:
+        if not ctx.is_main:
+            return
         wall = wall_prev + time.monotonic() - t0
         st = {
             "model": model.state_dict(),
@@ -235,17 +273,23 @@ def train_evaluator(
     last_ckpt, losses = t0, []
     budget_s = None if config.minutes is None else config.minutes * 60.0
     model.train()
-    bar = tqdm(total=config.max_steps, initial=step, desc="train-evaluator", unit="step", disable=None)
-    while (config.max_steps is None or step < config.max_steps) and (
-        budget_s is None or time.monotonic() - t0 < budget_s
-    ):
+    bar = tqdm(
+        total=config.max_steps, initial=step, desc="train-evaluator", unit="step", disable=None if ctx.is_main else True
+    )
+    while (config.max_steps is None or step < config.max_steps) and not _out_of_time(budget_s, t0, ctx):
         x, mask, caps = batcher.sample(config.batch_size, g)
         caps_t = torch.from_numpy(caps).to(device)
-        tz = model.encode_text(text_table[caps_t])
-        mz = model.encode_motion(torch.from_numpy(x).to(device), torch.from_numpy(mask).to(device))
-        loss = contrastive_margin_loss(tz, mz, caps_t, config.model.margin)
+        if net is not None:  # this rank's rows of the global batch
+            x_t, mask_t = torch.from_numpy(x).to(device), torch.from_numpy(mask).to(device)
+            tz, mz = net(text_table[caps_t[shard]], x_t[shard], mask_t[shard])
+            scaled = _global_loss(tz, mz, caps_t, config.model.margin, ctx)
+            loss = scaled.detach() / ctx.world_size
+        else:
+            tz = model.encode_text(text_table[caps_t])
+            mz = model.encode_motion(torch.from_numpy(x).to(device), torch.from_numpy(mask).to(device))
+            scaled = loss = contrastive_margin_loss(tz, mz, caps_t, config.model.margin)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        scaled.backward()
         opt.step()
         step += 1
         losses.append(float(loss.detach()))
@@ -256,6 +300,7 @@ def train_evaluator(
     bar.close()
     final = float(np.mean(losses[-100:])) if losses else None
     checkpoint(final)
+    ddp.barrier()  # the checkpoint exists for every rank once this returns
     return {"path": out, "steps": step, "losses": losses, "loss": final}
 
 

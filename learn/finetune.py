@@ -20,6 +20,10 @@ Checkpoints are of kind 'mdm' with the same state layout as train-mdm's, so :fun
 ``robotmdm generate`` load them unchanged; the card adds ``finetuned_from`` (path, SHA-256 and steps
 of the starting checkpoint) and ``critic`` (path and SHA-256). Exact resume: model, EMA, optimiser,
 step counter and both RNG states.
+
+Several GPUs (``torchrun``): as train-mdm (learn/distributed.py), each rank takes its rows of the same
+global batch and its random numbers; the shard's L_MDM and critic term are reweighted to their share of
+the global means, DDP averages the gradients, and rank 0 keeps the EMA, the log and the checkpoints.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
 from robotmdm.learn.critic import MotionCritic, load_critic, realism_per_motion, window_values
 from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
@@ -43,8 +48,12 @@ from robotmdm.learn.train_mdm import (
     CHECKPOINT_KIND,
     TrainClip,
     _Batcher,
+    _out_of_time,
     clips_from_dataset,
     clips_hash,
+    draw_step_noise,
+    embed_captions,
+    loss_counts,
     training_loss,
 )
 from robotmdm.robot.errors import InputError
@@ -215,7 +224,8 @@ def finetune(
         raise InputError(f"{config.dataset or 'clips'}: no training clips with captions")
     data_hash = data_hash or clips_hash(clips)
     out, start_path = Path(config.out), Path(config.mdm)
-    device = torch.device(config.device)
+    ctx, device = ddp.init_distributed(config.device)
+    ddp.check_batch(config.batch_size, ctx)
 
     model, scheduler, start_state, start_card = _load_start(start_path, device)
     if critic is None:
@@ -226,7 +236,7 @@ def finetune(
         embedder = TextEmbedder(config.text_cache or str(start_path) + ".texts.npz", allow_encoder=config.allow_encoder)
     unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
     row = {c: i for i, c in enumerate(unique)}
-    text_table = torch.from_numpy(embedder.embed(unique, "caption")).to(device)
+    text_table = torch.from_numpy(embed_captions(embedder, unique, ctx)).to(device)
     batcher = _Batcher(clips, [[row[c] for c in clip.captions] for clip in clips], model.config.max_frames)
     too_short = [i for i, c in enumerate(clips) if min(c.features.shape[0], model.config.max_frames) < critic.window]
     if too_short:
@@ -258,9 +268,14 @@ def finetune(
         step, wall_prev = int(state["step"]), float(state["wall_time_s"])
         g.set_state(state["rng"]["generator"])
         torch.set_rng_state(state["rng"]["torch"])
-        _truncate_log(log_path, step)
-    elif log_path.is_file():
+        if ctx.is_main:
+            _truncate_log(log_path, step)
+    elif log_path.is_file() and ctx.is_main:
         log_path.unlink()
+    net = ddp.wrap_ddp(model, ctx, device)  # the model itself for one process
+    if ctx.enabled and not ctx.is_main:  # own dropout stream per rank
+        torch.manual_seed(config.seed + 7919 * ctx.rank + step)
+    shard = torch.from_numpy(ddp.shard_indices(config.batch_size, ctx.rank, ctx.world_size)).to(device)
 
     t0 = time.monotonic()
     rows: list[dict[str, float]] = []
@@ -273,6 +288,8 @@ def finetune(
 
     def checkpoint() -> None:
         nonlocal unlogged
+        if not ctx.is_main:
+            return
         _append_log(log_path, unlogged)
         unlogged = []
         wall = wall_prev + time.monotonic() - t0
@@ -305,30 +322,54 @@ def finetune(
     budget_s = None if config.minutes is None else config.minutes * 60.0
     model.train()
     bar = tqdm(
-        total=config.max_steps, initial=step, desc="finetune", unit="step", disable=None if config.progress else True
+        total=config.max_steps,
+        initial=step,
+        desc="finetune",
+        unit="step",
+        disable=None if config.progress and ctx.is_main else True,
     )
     keep_all = torch.ones(config.batch_size, dtype=torch.bool, device=device) if config.conditional_only else None
-    while (config.max_steps is None or step < config.max_steps) and (
-        budget_s is None or time.monotonic() - t0 < budget_s
-    ):
+    while (config.max_steps is None or step < config.max_steps) and not _out_of_time(budget_s, t0, ctx):
         x, mask, caps = batcher.sample(config.batch_size, g)
         mask_t = torch.from_numpy(mask).to(device)
         x = model.normalizer.normalize(torch.from_numpy(x).to(device)) * mask_t[..., None]
         text = text_table[torch.from_numpy(caps).to(device)]
-        res = finetune_loss(model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all)
+        if ctx.enabled:  # the global batch's random numbers, then this rank's rows
+            p_drop = None if config.conditional_only else model.config.cond_drop_prob
+            rn = draw_step_noise(g, x, scheduler.num_train_timesteps, p_drop)
+            keep = keep_all if rn.keep_cond is None else rn.keep_cond
+            assert keep is not None
+            res = finetune_loss(
+                net, scheduler, critic, x[shard], text[shard], mask_t[shard], config.beta, t=rn.t[shard],
+                noise=rn.noise[shard], keep_cond=keep[shard],
+            )  # fmt: skip
+            # Shares of the global means: L_MDM over valid frames x columns, the critic term and the
+            # Realism over motions (every clip is longer than the critic's window, so no motion is NaN).
+            w_mdm = ddp.shard_weight(loss_counts(mask_t[shard], x.shape[-1])[0], loss_counts(mask_t, x.shape[-1])[0], 1)
+            w_b = ddp.shard_weight(float(shard.numel()), float(config.batch_size), 1)
+            parts = torch.stack([res.l_mdm * w_mdm, res.critic_term * w_b, res.realism * w_b])
+            loss = ctx.world_size * (parts[0] - config.beta * parts[1])
+            l_mdm, critic_term, realism = ddp.all_reduce_sum(parts.detach().clone()).tolist()
+            total = l_mdm - config.beta * critic_term
+        else:
+            res = finetune_loss(model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all)
+            loss = res.loss
+            total, l_mdm = float(res.loss.detach()), float(res.l_mdm.detach())
+            critic_term, realism = float(res.critic_term.detach()), float(res.realism.detach())
         opt.zero_grad(set_to_none=True)
-        res.loss.backward()
+        loss.backward()
         if config.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
         opt.step()
-        ema.update(model)
+        if ctx.is_main:
+            ema.update(model)
         step += 1
         r = {
             "step": step,
-            "loss": float(res.loss.detach()),
-            "l_mdm": float(res.l_mdm.detach()),
-            "critic_term": float(res.critic_term.detach()),
-            "realism": float(res.realism.detach()),
+            "loss": total,
+            "l_mdm": l_mdm,
+            "critic_term": critic_term,
+            "realism": realism,
             "wall_time_s": wall_prev + time.monotonic() - t0,
         }
         rows.append(r)
@@ -340,6 +381,7 @@ def finetune(
             last_ckpt = time.monotonic()
     bar.close()
     checkpoint()
+    ddp.barrier()  # the checkpoint exists for every rank once this returns
     return {
         "path": out,
         "steps": step,

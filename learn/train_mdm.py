@@ -15,6 +15,11 @@ machine without the encoder trains from a shipped cache (``allow_encoder=False``
 
 Long runs: wall-clock budget (``minutes``), tqdm, atomic checkpoints every ``checkpoint_minutes`` and
 at the end (with a JSON card), exact resume (model, EMA, optimiser, step, both RNG states), seed.
+
+Several GPUs (``torchrun --nproc-per-node N``, learn/distributed.py): every rank draws the same global
+batch and its noise, steps and caption-drop mask from the seeded generator, keeps its shard of the rows,
+and DDP averages the gradients of the shard losses weighted by :func:`shard_weight`, so the update equals
+one process's with the same global batch. EMA, checkpoints and logs live on rank 0.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
 from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.mdm import EMA, MDM, MDMConfig
@@ -158,6 +164,64 @@ def velocity_consistency(model: MDM, x0_pred: torch.Tensor, mask: torch.Tensor) 
     return (res * valid).sum() / (valid.sum() * res.shape[-1]).clamp(min=1.0)
 
 
+@dataclass
+class StepNoise:
+    """The random numbers of one training step for the whole (global) batch."""
+
+    t: torch.Tensor
+    """Diffusion steps d, shape (B,)."""
+    noise: torch.Tensor
+    """eps, shape of the batch (B, n, 47)."""
+    keep_cond: torch.Tensor | None
+    """Caption kept (True) or dropped, shape (B,); None when not drawn."""
+
+
+def draw_step_noise(
+    g: torch.Generator, x0: torch.Tensor, num_timesteps: int, cond_drop_prob: float | None
+) -> StepNoise:
+    """t, eps and (unless ``cond_drop_prob`` is None) the caption mask, drawn from ``g`` in the order and
+    on the device :func:`training_loss` draws them, so a caller that slices them draws the same numbers."""
+    B, dev, gdev = x0.shape[0], x0.device, g.device
+    t = torch.randint(0, num_timesteps, (B,), generator=g, device=gdev).to(dev)
+    noise = torch.randn(x0.shape, generator=g, device=gdev, dtype=x0.dtype).to(dev)
+    keep = None
+    if cond_drop_prob is not None:
+        keep = (torch.rand(B, generator=g, device=gdev) >= cond_drop_prob).to(dev)
+    return StepNoise(t, noise, keep)
+
+
+def loss_counts(mask: torch.Tensor, feature_dim: int) -> tuple[float, float]:
+    """Denominators of Eq. 6 and of the velocity term for a batch mask (B, n): (valid frames x columns,
+    frames with both neighbours valid x joints), as :func:`training_loss` and :func:`velocity_consistency`
+    use them (clamped at 1)."""
+    frames = float(mask.sum()) * feature_dim
+    inner = (mask[:, 2:] & mask[:, 1:-1] & mask[:, :-2]).sum()
+    width = JOINT_VEL.stop - JOINT_VEL.start
+    return max(frames, 1.0), max(float(inner) * width, 1.0)
+
+
+def shard_loss(out: LossOutput, mask: torch.Tensor, idx: torch.Tensor, world_size: int, velocity_weight: float):
+    """This rank's share of the global-batch loss: its Eq. 6 and velocity terms reweighted by
+    :func:`distributed.shard_weight` with the global denominators (``mask`` is the global mask)."""
+    D = out.x0_pred.shape[-1]
+    frames_all, vel_all = loss_counts(mask, D)
+    frames, vel = loss_counts(mask[idx], D)
+    share = out.l_mdm * ddp.shard_weight(frames, frames_all, world_size)
+    if velocity_weight > 0:
+        share = share + velocity_weight * out.l_vel * ddp.shard_weight(vel, vel_all, world_size)
+    return share
+
+
+def embed_captions(embedder: TextEmbedder, unique: list[str], ctx: ddp.DistContext) -> np.ndarray:
+    """Caption embeddings; in a process group rank 0 goes first (it may run the encoder and write the
+    cache), the others then read the cache."""
+    if not ctx.enabled:
+        return embedder.embed(unique, "caption")
+    table = embedder.embed(unique, "caption") if ctx.is_main else None
+    ddp.barrier()
+    return table if table is not None else embedder.embed(unique, "caption")
+
+
 def clips_from_dataset(dataset_dir: str | Path, split: str = "train") -> tuple[list[TrainClip], str]:
     """The clips of one split of a dataset folder and the dataset's data hash."""
     try:
@@ -195,6 +259,12 @@ class _Batcher:
             caps.append(opts[min(int(u[b, 1] * len(opts)), len(opts) - 1)])
         x, mask = pad_motions(motions)
         return x, mask, np.asarray(caps)
+
+
+def _out_of_time(budget_s: float | None, t0: float, ctx: ddp.DistContext) -> bool:
+    """Whether the wall-clock budget is spent; in a process group rank 0 decides for all."""
+    spent = budget_s is not None and time.monotonic() - t0 >= budget_s
+    return ddp.agree(spent) if ctx.enabled and budget_s is not None else spent
 
 
 def _validate(config: TrainMDMConfig) -> None:
@@ -242,7 +312,8 @@ def train_mdm(
         raise InputError(f"{config.dataset or 'clips'}: no training clips with captions")
     data_hash = data_hash or clips_hash(clips)
     out = Path(config.out)
-    device = torch.device(config.device)
+    ctx, device = ddp.init_distributed(config.device)
+    ddp.check_batch(config.batch_size, ctx)
     if embedder is None:
         cache = config.text_cache or str(out) + ".texts.npz"
         embedder = TextEmbedder(cache, allow_encoder=config.allow_encoder)
@@ -250,7 +321,7 @@ def train_mdm(
     # Captions -> one embedding table; each clip keeps the indices of its captions.
     unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
     row = {c: i for i, c in enumerate(unique)}
-    text_table = torch.from_numpy(embedder.embed(unique, "caption")).to(device)
+    text_table = torch.from_numpy(embed_captions(embedder, unique, ctx)).to(device)
     batcher = _Batcher(clips, [[row[c] for c in clip.captions] for clip in clips], config.model.max_frames)
 
     torch.manual_seed(config.seed)
@@ -276,8 +347,14 @@ def train_mdm(
         step, wall_prev = int(state["step"]), float(state["wall_time_s"])
         g.set_state(state["rng"]["generator"])
         torch.set_rng_state(state["rng"]["torch"])
+    net = ddp.wrap_ddp(model, ctx, device)  # the model itself for one process
+    if ctx.enabled and not ctx.is_main:  # own dropout stream per rank (rank 0 keeps the checkpointed one)
+        torch.manual_seed(config.seed + 7919 * ctx.rank + step)
+    shard = torch.from_numpy(ddp.shard_indices(config.batch_size, ctx.rank, ctx.world_size)).to(device)
 
     def checkpoint(loss: float | None) -> None:
+        if not ctx.is_main:
+            return
         st = {
             "model": model.state_dict(),
             "ema": ema.state_dict(),
@@ -305,24 +382,38 @@ def train_mdm(
     budget_s = None if config.minutes is None else config.minutes * 60.0
     losses: list[float] = []
     model.train()
-    bar = tqdm(total=config.max_steps, initial=step, desc="train-mdm", unit="step", disable=None)
-    while (config.max_steps is None or step < config.max_steps) and (
-        budget_s is None or time.monotonic() - t0 < budget_s
-    ):
+    bar = tqdm(
+        total=config.max_steps, initial=step, desc="train-mdm", unit="step", disable=None if ctx.is_main else True
+    )
+    while (config.max_steps is None or step < config.max_steps) and not _out_of_time(budget_s, t0, ctx):
         x, mask, caps = batcher.sample(config.batch_size, g)
         x = model.normalizer.normalize(torch.from_numpy(x).to(device))
         mask_t = torch.from_numpy(mask).to(device)
         x = x * mask_t[..., None]
         text = text_table[torch.from_numpy(caps).to(device)]
-        out_loss = training_loss(model, scheduler, x, text, mask_t, g, velocity_weight=config.velocity_weight)
+        if ctx.enabled:  # the global batch's random numbers, then this rank's rows
+            rn = draw_step_noise(g, x, scheduler.num_train_timesteps, model.config.cond_drop_prob)
+            assert rn.keep_cond is not None
+            out_loss = training_loss(
+                net, scheduler, x[shard], text[shard], mask_t[shard], t=rn.t[shard], noise=rn.noise[shard],
+                keep_cond=rn.keep_cond[shard], velocity_weight=config.velocity_weight,
+            )  # fmt: skip
+            loss = shard_loss(out_loss, mask_t, shard, ctx.world_size, config.velocity_weight)
+        else:
+            out_loss = training_loss(model, scheduler, x, text, mask_t, g, velocity_weight=config.velocity_weight)
+            loss = out_loss.loss
         opt.zero_grad(set_to_none=True)
-        out_loss.loss.backward()
+        loss.backward()
         if config.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
         opt.step()
-        ema.update(model)
+        if ctx.is_main:
+            ema.update(model)
         step += 1
-        losses.append(float(out_loss.loss.detach()))
+        if ctx.enabled:  # the global loss: the mean of the shares
+            losses.append(float(ddp.all_reduce_mean(loss.detach().clone())))
+        else:
+            losses.append(float(loss.detach()))
         bar.update(1)
         bar.set_postfix(loss=f"{losses[-1]:.4f}", refresh=False)
         if time.monotonic() - last_ckpt >= config.checkpoint_minutes * 60.0:
@@ -331,6 +422,7 @@ def train_mdm(
     bar.close()
     final_loss = float(np.mean(losses[-100:])) if losses else None
     checkpoint(final_loss)
+    ddp.barrier()  # the checkpoint exists for every rank once this returns
     return {
         "path": out,
         "steps": step,

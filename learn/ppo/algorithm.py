@@ -2,6 +2,11 @@
 
 Per iteration the runner calls ``act(obs)`` and ``process_env_step(rewards, dones, infos)`` for
 ``num_steps`` steps, then ``compute_returns(last_obs)`` and ``update() -> dict``.
+
+In a torch.distributed process group (learn/distributed.py, rsl_rl's multi-GPU scheme) every rank
+holds its own rollout; the observation normaliser folds in the batch moments of all ranks, the
+gradients are averaged over ranks per minibatch before the clip and the step, and the adaptive
+schedule uses the KL averaged over ranks, so the parameters and the learning rate stay identical.
 """
 
 from __future__ import annotations
@@ -12,7 +17,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from robotmdm.learn.ppo.networks import ActorCritic
+from robotmdm.learn import distributed as ddp
+from robotmdm.learn.ppo.networks import ActorCritic, EmpiricalNormalizer
 from robotmdm.learn.ppo.storage import RolloutStorage
 
 
@@ -77,7 +83,10 @@ class PPO:
         """Sample a ~ pi(. | s) for raw observations; remembers what the storage needs."""
         ac = self.actor_critic
         if update_normalizer:
-            ac.update_normalizer(obs)
+            if ddp.context().enabled and isinstance(ac.obs_normalizer, EmpiricalNormalizer):
+                ac.obs_normalizer.merge(*ddp.all_reduce_moments(obs))  # the moments of all ranks' batches
+            else:
+                ac.update_normalizer(obs)
         nobs = ac.normalize(obs)
         dist = ac.distribution(nobs)
         actions = dist.sample()
@@ -156,6 +165,7 @@ class PPO:
                     .sum(-1)
                     .mean()
                 )
+                kl = ddp.all_reduce_mean(kl.clone())  # the same KL, hence the same LR, on every rank
             if cfg.schedule == "adaptive" and cfg.desired_kl > 0:
                 if kl > 2.0 * cfg.desired_kl:
                     self.learning_rate = max(cfg.min_learning_rate, self.learning_rate / 1.5)
@@ -177,6 +187,7 @@ class PPO:
 
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            ddp.all_reduce_grads(ac.parameters())  # mean over ranks (no-op for one process)
             nn.utils.clip_grad_norm_(ac.parameters(), cfg.max_grad_norm)
             self.optimizer.step()
 

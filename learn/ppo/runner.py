@@ -7,6 +7,14 @@ on (model, optimiser, normaliser, learning rate, torch/numpy/python RNG states, 
 observation, episode trackers, iteration and step counters, and the environment's own
 ``state_dict`` when it has one), so ``k`` iterations, save, load, ``k`` more iterations gives the
 same parameters bit for bit as ``2k`` iterations in one go (on CPU).
+
+In a torch.distributed process group (``torchrun``, learn/distributed.py) each rank drives its own
+environment and samples its own actions (torch/numpy/python seeded with ``seed + rank``), starts from
+rank 0's networks and keeps them equal through PPO's synchronised update; rank 0 alone writes the
+CSV, TensorBoard events and checkpoints, and all ranks stop together (rank 0 checks the budget). On
+resume every rank loads the networks, optimiser and learning rate; the environment state, observation,
+episode trackers and RNG states in the checkpoint are rank 0's, so the other ranks start fresh
+episodes with RNGs seeded from ``seed + rank`` and the iteration.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
 from robotmdm.learn.ppo.algorithm import PPO, PPOConfig
 from robotmdm.learn.ppo.env_api import VecEnv
@@ -139,9 +148,14 @@ class OnPolicyRunner:
     def __init__(self, env: VecEnv, config: RunnerConfig):
         self.env, self.cfg = env, config
         self.device = torch.device(getattr(env, "device", "cpu"))
+        self.dist = ddp.context()
         seed_everything(config.seed)
         ac = ActorCritic(env.num_obs, env.num_actions, config.policy)
         self.alg = PPO(ac, config.ppo, env.num_envs, config.num_steps_per_env, self.device)
+        if self.dist.enabled:
+            ddp.broadcast_module(ac)  # rank 0's networks everywhere
+            if not self.dist.is_main:  # own action noise and minibatch order per rank (rank 0: as one process)
+                seed_everything(config.seed + self.dist.rank)
         self.log_dir = Path(config.log_dir)
         self.iteration = 0
         self.env_steps = 0
@@ -171,14 +185,18 @@ class OnPolicyRunner:
         budget_s = None if cfg.minutes is None else 60.0 * cfg.minutes
         if self.obs is None:
             self.obs = self.env.reset().to(self.device)
-        csv_log = _CsvLog(self.log_dir / "progress.csv")
-        writer = self._tensorboard()
+        main = self.dist.is_main
+        csv_log = _CsvLog(self.log_dir / "progress.csv") if main else None
+        writer = self._tensorboard() if main else None
         self.stopped_by = None  # unknown in the periodic checkpoints
         stopped_by = "max_iterations"
-        bar = tqdm(total=cfg.max_iterations, initial=self.iteration, disable=not cfg.progress, desc="ppo")
+        bar = tqdm(total=cfg.max_iterations, initial=self.iteration, disable=not (cfg.progress and main), desc="ppo")
         try:
             while self.iteration < cfg.max_iterations:
-                if budget_s is not None and time.monotonic() - start >= budget_s:
+                spent = budget_s is not None and time.monotonic() - start >= budget_s
+                if self.dist.enabled and budget_s is not None:
+                    spent = ddp.agree(spent)  # rank 0 decides, all stop together
+                if spent:
                     stopped_by = "budget"
                     break
                 t0 = time.monotonic()
@@ -193,7 +211,8 @@ class OnPolicyRunner:
                     **row,
                 }
                 self.last_metrics = row
-                csv_log.write(row)
+                if csv_log is not None:
+                    csv_log.write(row)
                 if writer is not None:
                     for k, v in row.items():
                         writer.add_scalar(k, v, self.iteration)
@@ -207,6 +226,7 @@ class OnPolicyRunner:
                 writer.close()
         self.stopped_by = stopped_by
         self.save()  # always (again) at the end, with the reason it stopped
+        ddp.barrier()  # the checkpoint exists for every rank once this returns
         return {
             "iterations": self.iteration,
             "env_steps": self.env_steps,
@@ -269,6 +289,9 @@ class OnPolicyRunner:
     def save(self, path: str | Path | None = None) -> Path:
         """Atomic checkpoint + card (default ``log_dir/model_<iteration>.pt``)."""
         path = Path(path) if path is not None else self.log_dir / f"model_{self.iteration:06d}.pt"
+        if not self.dist.is_main:  # rank 0 writes; the others only know where
+            self.last_checkpoint = path
+            return path
         env_state = self.env.state_dict() if hasattr(self.env, "state_dict") else None
         state = {
             "alg": self.alg.state_dict(),
@@ -344,6 +367,16 @@ class OnPolicyRunner:
         self._ep_length = state["ep_length"].to(self.device)
         self._recent_returns = deque(state["recent_returns"], maxlen=100)
         self._recent_lengths = deque(state["recent_lengths"], maxlen=100)
+        if self.dist.enabled and not self.dist.is_main:  # rank 0's episodes and RNG streams: start afresh
+            self._ep_return.zero_()
+            self._ep_length.zero_()
+            self._recent_returns.clear()
+            self._recent_lengths.clear()
+            self.obs = None
+            seed_everything(self.cfg.seed + self.dist.rank + 7919 * self.iteration)
+            self.last_metrics = dict(card.get("metrics", {}))
+            self.last_checkpoint = Path(path)
+            return card
         if state.get("env") is not None and hasattr(self.env, "load_state_dict"):
             self.env.load_state_dict(state["env"])
             self.obs = state["obs"].to(self.device)
