@@ -238,7 +238,10 @@ def robustness(cfg: BenchConfig, world_count: int) -> dict:
     }
 
 
-def run(cfg: BenchConfig) -> list[dict]:
+def run(cfg: BenchConfig, save=None) -> list[dict]:
+    """All measurements; ``save(records)`` is called after each one, so a run cut short by a time
+    limit still leaves its results. Order: ours at every world count, the robustness run, MuJoCo
+    C, then Newton (its model build for thousands of worlds is the slowest part)."""
     import warp as wp
 
     wp.config.quiet = True
@@ -246,27 +249,48 @@ def run(cfg: BenchConfig) -> list[dict]:
     card = _device_name(cfg.device)
     records: list[dict] = []
 
-    def add(rec: dict, world_count: int) -> None:
-        rec.update({"device": cfg.device, "card": card, "world_count": world_count})
+    def add(rec: dict, world_count: int, setup_s: float) -> None:
+        rec.update({"device": cfg.device, "card": card, "world_count": world_count, "wall_s": setup_s})
         records.append(rec)
         rate = rec.get("world_steps_per_s")
         print(
-            f"  {rec['engine']:<26} W={world_count:<6} " + (f"{rate:>14,.0f} world-steps/s" if rate else rec["skipped"])
+            f"  {rec['engine']:<26} W={world_count:<6} "
+            + (f"{rate:>14,.0f} world-steps/s" if rate else rec["skipped"])
+            + f"  ({setup_s:.0f} s)",
+            flush=True,
         )
+        _add_ratios(records)
+        if save is not None:
+            save(records)
+
+    def timed(fn, *args):
+        t0 = time.perf_counter()
+        try:
+            rec = fn(*args)
+        except Exception as err:  # report and go on: one failed engine must not lose the others
+            rec = {"engine": getattr(fn, "engine", fn.__name__), "skipped": f"{type(err).__name__}: {err}"}
+        return rec, time.perf_counter() - t0
 
     for w in cfg.worlds:
-        add(bench_ours(cfg, w), w)
-        if cfg.newton:
-            try:
-                add(bench_newton(cfg, w), w)
-            except Exception as err:  # report and go on: Newton is only the baseline
-                add({"engine": "newton-SolverMuJoCo", "skipped": f"{type(err).__name__}: {err}"}, w)
-    # The CPU reference runs on the host whatever the device.
-    add(bench_mujoco_c(cfg), 1)
+        rec, dt = timed(bench_ours, cfg, w)
+        add(rec, w, dt)
     if cfg.robustness_world_steps > 0:
-        add(robustness(cfg, max(cfg.worlds)), max(cfg.worlds))
+        rec, dt = timed(robustness, cfg, max(cfg.worlds))
+        add(rec, max(cfg.worlds), dt)
+    # The CPU reference runs on the host whatever the device.
+    rec, dt = timed(bench_mujoco_c, cfg)
+    add(rec, 1, dt)
+    if cfg.newton:
+        for w in cfg.worlds:
+            rec, dt = timed(bench_newton, cfg, w)
+            if "skipped" in rec:
+                rec["engine"] = "newton-SolverMuJoCo"
+            add(rec, w, dt)
+    return records
 
-    # Ratio to Newton at the same device and world count.
+
+def _add_ratios(records: list[dict]) -> None:
+    """Ratio to Newton at the same device and world count (None where Newton has no number)."""
     newton_rate = {
         r["world_count"]: r["world_steps_per_s"]
         for r in records
@@ -276,8 +300,7 @@ def run(cfg: BenchConfig) -> list[dict]:
         if "world_steps_per_s" in r and r["world_count"] in newton_rate:
             r["ratio_vs_newton"] = r["world_steps_per_s"] / newton_rate[r["world_count"]]
         else:
-            r.setdefault("ratio_vs_newton", None)
-    return records
+            r["ratio_vs_newton"] = None
 
 
 def print_table(records: list[dict]) -> None:
@@ -330,22 +353,19 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
 
 
 def main(argv: list[str] | None = None) -> int:
-    sys.path.insert(0, str(ROOT.parent))
-    cfg = parse_args(argv)
-    print(f"sim throughput on {cfg.device}: worlds {cfg.worlds}, {cfg.steps} policy steps each")
-    records = run(cfg)
-    print()
-    print_table(records)
     from robotmdm.robot.fileio import atomic_write_json
 
-    cfg.out.parent.mkdir(parents=True, exist_ok=True)
+    cfg = parse_args(argv)
+    print(f"sim throughput on {cfg.device}: worlds {cfg.worlds}, {cfg.steps} policy steps each", flush=True)
     existing = []
-    if cfg.out.is_file():
+    if cfg.out.is_file():  # keep the records of other devices (e.g. the CPU run beside a GPU run)
         try:
             existing = [r for r in json.loads(cfg.out.read_text()) if r.get("device") != cfg.device]
         except (ValueError, AttributeError):
             existing = []
-    atomic_write_json(cfg.out, existing + records)
+    records = run(cfg, save=lambda recs: atomic_write_json(cfg.out, existing + recs))
+    print()
+    print_table(records)
     print(f"\nwrote {cfg.out}")
     return 0
 
