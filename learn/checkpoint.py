@@ -2,9 +2,12 @@
 
 ``save_checkpoint(path, kind, state, card)`` writes ``path`` (a torch file) and ``path.json``
 (the card: kind, format version, config, data hash, steps, wall time, device, metrics, and the
-SHA-256 of the torch file) atomically, the torch file first and the card last, so a card always
-describes a complete file. ``load_checkpoint`` checks the card, the hash, the kind and the
-version, and reports any problem as one :class:`InputError` line naming the file.
+SHA-256 of the torch file) atomically, the torch file first and the card last. The torch file
+also carries a copy of the card and a random ``save_id``, so a job killed between the two writes
+is recognised on load (a complete torch file whose ``save_id`` differs from the card's is a newer
+save: its card is rewritten from the embedded copy) and not mistaken for corruption.
+``load_checkpoint`` checks the card, the hash, the kind and the version, and reports any problem
+as one :class:`InputError` line naming the file.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import io
 import json
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -35,20 +39,26 @@ def save_checkpoint(path: str | Path, kind: str, state: dict[str, Any], card: di
     added here.
     """
     path = Path(path)
-    buf = io.BytesIO()
-    torch.save({"kind": kind, "version": CHECKPOINT_VERSION, "state": state}, buf)
-    atomic_write_bytes(path, buf.getvalue())
     full = dict(card)
     full.update(
         kind=kind,
         version=CHECKPOINT_VERSION,
         file=path.name,
-        bytes=path.stat().st_size,
-        sha256=sha256_file(path),
+        save_id=uuid.uuid4().hex,
         saved_at=time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     )
-    atomic_write_json(card_path(path), full)
+    buf = io.BytesIO()
+    blob = {"kind": kind, "version": CHECKPOINT_VERSION, "state": state, "card": json.dumps(full, default=str)}
+    torch.save(blob, buf)
+    atomic_write_bytes(path, buf.getvalue())
+    _write_card(path, full)
     return path
+
+
+def _write_card(path: Path, card: dict[str, Any]) -> dict[str, Any]:
+    full = dict(card, bytes=path.stat().st_size, sha256=sha256_file(path))
+    atomic_write_json(card_path(path), full)
+    return full
 
 
 def update_card(path: str | Path, **fields: Any) -> dict[str, Any]:
@@ -77,15 +87,13 @@ def load_checkpoint(
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: checkpoint not found")
-    card = read_card(path)
+    card = _read_or_repair_card(path) if verify_hash else read_card(path)
     if card.get("kind") != kind:
         raise InputError(f"{path}: is a {card.get('kind')!r} checkpoint, expected {kind!r}")
     if int(card.get("version", -1)) != CHECKPOINT_VERSION:
         raise InputError(
             f"{path}: checkpoint version {card.get('version')} is not supported (expected {CHECKPOINT_VERSION})"
         )
-    if verify_hash and sha256_file(path) != card.get("sha256"):
-        raise InputError(f"{path}: checkpoint is corrupt or truncated (SHA-256 does not match its card)")
     try:
         blob = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # torch raises many types for damaged files
@@ -93,6 +101,30 @@ def load_checkpoint(
     if not isinstance(blob, dict) or blob.get("kind") != kind or "state" not in blob:
         raise InputError(f"{path}: not a {kind!r} checkpoint")
     return blob["state"], card
+
+
+def _read_or_repair_card(path: Path) -> dict[str, Any]:
+    """The card, verified against the file's SHA-256; after a kill between the torch write and
+    the card write, the card is rebuilt from the copy inside the (complete, newer) torch file."""
+    cp = card_path(path)
+    card = read_card(path) if cp.is_file() else None
+    if card is not None and sha256_file(path) == card.get("sha256"):
+        return card
+    embedded = _embedded_card(path)
+    if embedded is None or (card is not None and embedded.get("save_id") == card.get("save_id")):
+        if card is None:
+            raise InputError(f"{cp}: checkpoint card missing (the checkpoint may be incomplete)")
+        raise InputError(f"{path}: checkpoint is corrupt or truncated (SHA-256 does not match its card)")
+    return _write_card(path, embedded)
+
+
+def _embedded_card(path: Path) -> dict[str, Any] | None:
+    """The card saved inside a torch checkpoint, or None when the file cannot be read."""
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        return json.loads(blob["card"]) if isinstance(blob, dict) and "card" in blob else None
+    except Exception:  # a truncated or damaged file: the caller reports it
+        return None
 
 
 def check_shapes(path: str | Path, module: torch.nn.Module, state_dict: dict[str, torch.Tensor]) -> None:

@@ -9,9 +9,7 @@ from robotmdm.robot.errors import InputError
 
 def test_round_trip(tmp_path):
     net = torch.nn.Linear(3, 2)
-    p = save_checkpoint(
-        tmp_path / "m.pt", "critic", {"model": net.state_dict(), "step": 7}, {"config": {"a": 1}}
-    )
+    p = save_checkpoint(tmp_path / "m.pt", "critic", {"model": net.state_dict(), "step": 7}, {"config": {"a": 1}})
     state, card = load_checkpoint(p, "critic")
     assert state["step"] == 7 and card["config"] == {"a": 1} and card["kind"] == "critic"
     torch.testing.assert_close(state["model"]["weight"], net.weight.detach())
@@ -32,9 +30,31 @@ def test_truncated_and_wrong_kind(tmp_path):
 
 
 def test_shape_mismatch(tmp_path):
-    p = save_checkpoint(
-        tmp_path / "m.pt", "mdm", {"model": torch.nn.Linear(3, 2).state_dict()}, {"config": {}}
-    )
+    p = save_checkpoint(tmp_path / "m.pt", "mdm", {"model": torch.nn.Linear(3, 2).state_dict()}, {"config": {}})
     state, _ = load_checkpoint(p, "mdm")
     with pytest.raises(InputError, match="has shape"):
         check_shapes(p, torch.nn.Linear(4, 2), state["model"])
+
+
+def test_kill_between_torch_write_and_card_write_is_recovered(tmp_path, monkeypatch):
+    import robotmdm.learn.checkpoint as ck
+
+    p = save_checkpoint(tmp_path / "m.pt", "mdm", {"step": 1}, {"config": {}})
+    old_card = read_card(p)
+    # Simulate a kill after the new torch file landed but before its card was written.
+    monkeypatch.setattr(ck, "_write_card", lambda path, card: card)
+    save_checkpoint(p, "mdm", {"step": 2}, {"config": {}})
+    monkeypatch.undo()
+    assert read_card(p)["save_id"] == old_card["save_id"]  # the card still describes the old file
+    state, card = load_checkpoint(p, "mdm")
+    assert state["step"] == 2 and card["save_id"] != old_card["save_id"]
+    assert read_card(p)["sha256"] == card["sha256"]  # the card was rebuilt
+
+
+def test_tampered_file_with_same_save_is_corrupt(tmp_path):
+    p = save_checkpoint(tmp_path / "m.pt", "mdm", {"w": torch.ones(10)}, {"config": {}})
+    card = read_card(p)
+    card["sha256"] = "0" * 64  # the card no longer matches, but the file is the same save
+    card_path(p).write_text(__import__("json").dumps(card))
+    with pytest.raises(InputError, match="corrupt or truncated"):
+        load_checkpoint(p, "mdm")
