@@ -762,6 +762,52 @@ def _add_profile(sub) -> None:
 
 
 # ----------------------------------------------------------------------------------------------
+# pipeline and demo
+# ----------------------------------------------------------------------------------------------
+@command("pipeline")
+def _pipeline(args: argparse.Namespace) -> int:
+    from robotmdm.learn.pipeline import preset, run_pipeline
+
+    summary = run_pipeline(preset(args.config), args.out or f"runs/pipeline_{args.config}",
+                           minutes_per_stage=args.minutes_per_stage, resume=args.resume)  # fmt: skip
+    return 0 if summary["finished"] or summary["stopped"] else 1  # stopped on a budget: --resume continues
+
+
+@command("demo")
+def _demo(args: argparse.Namespace) -> int:
+    from robotmdm.learn.demo import DemoConfig, run_demo
+
+    cfg = DemoConfig(prompt=args.prompt, out=args.out, seconds=args.seconds, seed=args.seed, mdm=args.mdm,
+                     robotmdm=args.robotmdm, policy=args.policy, critic=args.critic, width=args.width,
+                     height=args.height, steps=args.steps)  # fmt: skip
+    run_demo(cfg)
+    return 0
+
+
+def _add_pipeline(sub) -> None:
+    from robotmdm.learn.demo import DEMO_PROMPT
+
+    p = sub.add_parser("pipeline", help="every stage (dataset ... figures) into one run folder, resumable")
+    p.add_argument("--config", required=True, choices=("tiny", "full"), help="preset: tiny (CPU smoke) or full (GPU)")
+    p.add_argument("--out", default=None, help="run folder (default: runs/pipeline_<config>)")
+    p.add_argument("--minutes-per-stage", type=float, default=None, help="wall-clock budget of each training stage")
+    p.add_argument("--resume", action="store_true", help="continue a stage that was stopped or interrupted")
+
+    d = sub.add_parser("demo", help="MDM vs RobotMDM for one prompt: Realism, tracking errors, video and USD")
+    d.add_argument("--prompt", default=DEMO_PROMPT, help=f"text prompt (default: {DEMO_PROMPT!r})")
+    d.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
+    d.add_argument("--seconds", type=float, default=4.0, help="motion length [s]")
+    d.add_argument("--seed", type=int, default=0, help="sampling seed, the same for both models")
+    d.add_argument("--mdm", default="checkpoints/mdm.pt", help="MDM checkpoint")
+    d.add_argument("--robotmdm", default="checkpoints/robotmdm.pt", help="RobotMDM checkpoint")
+    d.add_argument("--policy", default=DEFAULT_POLICY, help="tracking policy checkpoint")
+    d.add_argument("--critic", default="checkpoints/critic.pt", help="motion-critic checkpoint")
+    d.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
+    d.add_argument("--width", type=int, default=320, help="video tile width [px]")
+    d.add_argument("--height", type=int, default=180, help="video tile height [px]")
+
+
+# ----------------------------------------------------------------------------------------------
 # parser and entry point
 # ----------------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
@@ -774,6 +820,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_render(sub)
     _add_mdm(sub)
     _add_robotmdm(sub)
+    _add_pipeline(sub)
     return parser
 
 

@@ -1,0 +1,753 @@
+"""``robotmdm pipeline``: every stage of RobotMDM in order, into one run folder, resumable.
+
+Stages (each reads the files of the ones before it and writes its own under ``RUN_DIR``)::
+
+    dataset     robot/dataset.build_dataset              -> dataset/
+    policy      learn/train_policy.train_policy           -> policy/model_*.pt, policy.pt (slim export)
+    critic      learn/train_policy.train_motion_critic    -> critic/critic_*.pt, critic.pt (copy of the last)
+    texts       learn/text_encoder.precompute_embeddings  -> texts.npz (every caption + the demo prompt)
+    mdm         learn/train_mdm.train_mdm                 -> mdm.pt (+ mdm.pt.texts.npz)
+    evaluator   learn/evaluator.train_evaluator           -> evaluator.pt
+    robotmdm    learn/finetune.finetune                   -> robotmdm.pt (+ robotmdm.pt.texts.npz)
+    evaluation  Table 2 (learn/table2), Table 3 on generated motions (learn/track.evaluate_tracking),
+                Realism of the generated motions          -> eval/table2.json|md, table3.json, realism.json
+    figures     render/figures.make_figures               -> figures/fig3_realism.png, table2.md, table3.md
+
+Bookkeeping: ``RUN_DIR/pipeline.json`` holds the preset and its config (a run folder belongs to one
+config; budgets may change between calls). After a stage finishes, ``RUN_DIR/stages/<stage>.json``
+(the stage-done marker) is written atomically with its outputs and their SHA-256; a stage whose marker
+is present and whose outputs still hash to it is skipped; an output whose hash differs (or a checkpoint
+whose hash differs from its card) stops the pipeline with one line naming the file (exit 2), never
+reused. A stage without a marker but with files is partial: ``--resume`` continues it with the stage's
+own resume (same output paths, ``resume=True``). With a wall-clock budget (``--minutes-per-stage``,
+and the preset's ``total_minutes`` for the whole call) a stage that runs out of time keeps its
+checkpoint and the pipeline stops, saying that ``--resume`` continues; ``full`` is meant to be run
+as a series of such calls (one per 10-minute GPU session).
+
+At the end (also when stopped early) a summary table (stage, status, wall time, key metric) is
+printed and written atomically to ``RUN_DIR/summary.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from robotmdm.learn.demo import DEMO_PROMPT
+from robotmdm.learn.evaluator import EvaluatorConfig, TrainEvaluatorConfig
+from robotmdm.learn.finetune import FinetuneConfig
+from robotmdm.learn.mdm import MDMConfig
+from robotmdm.learn.table2 import Table2Config
+from robotmdm.learn.track import EvaluateTrackingConfig
+from robotmdm.learn.train_mdm import TrainMDMConfig
+from robotmdm.learn.train_policy import TrainCriticConfig, TrainPolicyConfig
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_file
+from robotmdm.robot.library import LibraryConfig
+
+STAGES = ("dataset", "policy", "critic", "texts", "mdm", "evaluator", "robotmdm", "evaluation", "figures")
+"""Stage names in the order they run."""
+
+PIPELINE_FORMAT = 1
+
+
+@dataclass
+class TextStageConfig:
+    """The text-embedding stage."""
+
+    cache: str | None = None
+    """Existing embedding cache (.npz) read first (a machine without the encoder needs every caption in it)."""
+    allow_encoder: bool = True
+    """Run the sentence encoder for texts missing from ``cache``."""
+    extra_prompts: tuple[str, ...] = (DEMO_PROMPT,)
+    """Prompts embedded besides the dataset's captions (the demo's default prompt)."""
+
+
+@dataclass
+class EvaluationStageConfig:
+    """Table 2, Table 3 on generated motions, and the Realism of generated motions (Fig. 3)."""
+
+    table2: Table2Config = field(default_factory=Table2Config)
+    """Table 2 settings; dataset, checkpoints, policy, out and text cache are set by the pipeline."""
+    motions_per_model: int = 10000
+    """Generated motions per model for Table 3 and Fig. 3 (paper: 10,000 of 10 s), from test captions."""
+    seconds: float = 10.0
+    """Length of each generated motion [s] (capped at the model's max_frames)."""
+    guidance: float = 2.5
+    """Classifier-free guidance scale."""
+    steps: int | None = None
+    """Sampling steps (None: all diffusion steps)."""
+    device: str = "cpu"
+    """Torch device of the diffusion models and the critic."""
+    tracking: EvaluateTrackingConfig = field(default_factory=EvaluateTrackingConfig)
+    """Table 3 protocol (paper: 2048 episodes of 30 s)."""
+
+
+@dataclass
+class PipelineConfig:
+    """One preset of ``robotmdm pipeline``: every stage's own config, nested.
+
+    The pipeline sets each stage's paths (dataset, out, policy, critic, mdm, text cache), its seed
+    (``seed``), ``resume=True`` and its budget (``minutes``, from ``--minutes-per-stage`` or the stage's
+    own value, capped by what is left of ``total_minutes``); every other field is used as given.
+    """
+
+    name: str = "tiny"
+    """Preset name (recorded in pipeline.json)."""
+    seed: int = 0
+    """Seed of every stage."""
+    total_minutes: float | None = None
+    """Wall-clock budget of one call of the whole pipeline [min]; None: none."""
+    torch_threads: int | None = None
+    """torch.set_num_threads for this process (None: torch's default)."""
+    dataset: LibraryConfig = field(default_factory=LibraryConfig)
+    """Procedural motion library (robot/library)."""
+    policy: TrainPolicyConfig = field(default_factory=TrainPolicyConfig)
+    """PPO tracking controller."""
+    critic: TrainCriticConfig = field(default_factory=TrainCriticConfig)
+    """Motion critic v(m) (Alg. 1)."""
+    texts: TextStageConfig = field(default_factory=TextStageConfig)
+    """Caption embeddings."""
+    mdm: TrainMDMConfig = field(default_factory=TrainMDMConfig)
+    """Motion diffusion model."""
+    evaluator: TrainEvaluatorConfig = field(default_factory=TrainEvaluatorConfig)
+    """Text/motion evaluator of Table 2."""
+    finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
+    """RobotMDM fine-tuning (Eq. 7)."""
+    evaluation: EvaluationStageConfig = field(default_factory=EvaluationStageConfig)
+    """Tables 2 and 3 and Fig. 3."""
+
+
+# ----------------------------------------------------------------------------------------------
+# Presets
+# ----------------------------------------------------------------------------------------------
+def tiny_config() -> PipelineConfig:
+    """Everything on the CPU in a few minutes on 2 cores: 240 library clips (Table 2's R-precision
+    needs 32 test clips; the simulated stages use only the first 32 train clips), tiny networks,
+    a few iterations each. Numbers are smoke-test numbers, not results."""
+    from robotmdm.learn.diffusion import SchedulerConfig
+    from robotmdm.learn.ppo.networks import PolicyConfig
+    from robotmdm.learn.ppo.runner import RunnerConfig
+
+    tiny_mdm = MDMConfig(d_model=32, num_layers=1, num_heads=2, ff_dim=64, dropout=0.0, max_frames=60)
+    runner = RunnerConfig(
+        num_steps_per_env=16,
+        save_interval=1,
+        tensorboard=False,
+        policy=PolicyConfig(
+            actor_hidden=(64, 64),
+            critic_hidden=(64, 64),
+            motion_encoder_start=66,
+            motion_encoder_hidden=(32,),
+            motion_latent_dim=16,
+        ),
+    )
+    return PipelineConfig(
+        name="tiny",
+        torch_threads=1,
+        dataset=LibraryConfig(n_clips=240, max_duration=6.0, workers=2),
+        policy=TrainPolicyConfig(worlds=8, device="cpu", minutes=None, max_iterations=16, max_clips=32, runner=runner),
+        critic=TrainCriticConfig(
+            worlds=8, rollout_steps=16, device="cpu", minutes=None, max_iterations=3, max_clips=32, validate_clips=8
+        ),
+        mdm=TrainMDMConfig(
+            minutes=None,
+            max_steps=2000,
+            batch_size=16,
+            lr=1e-3,
+            ema_decay=0.99,
+            checkpoint_minutes=0.05,
+            model=tiny_mdm,
+            diffusion=SchedulerConfig(num_train_timesteps=10),
+        ),
+        evaluator=TrainEvaluatorConfig(
+            minutes=None,
+            max_steps=200,
+            batch_size=16,
+            lr=1e-3,
+            checkpoint_minutes=0.05,
+            model=EvaluatorConfig(hidden=32, embed_dim=32, max_frames=60),
+        ),
+        finetune=FinetuneConfig(
+            minutes=None, max_steps=100, lr=1e-4, batch_size=8, ema_decay=0.99, checkpoint_minutes=0.05, progress=False
+        ),
+        evaluation=EvaluationStageConfig(
+            table2=Table2Config(replications=2, mm_texts=4, mm_generations=10, batch_size=64, progress=False),
+            motions_per_model=8,
+            seconds=2.0,
+            tracking=EvaluateTrackingConfig(episodes=8, episode_seconds=2.0, device="cpu", progress=False),
+        ),
+    )
+
+
+def full_config() -> PipelineConfig:
+    """The GPU configuration of the shipped checkpoints: 3,600 clips, 4096 worlds, full-size models.
+
+    Every training stage has an 8-minute budget and the whole call 9 minutes, so each call fits a
+    10-minute GPU session; run ``robotmdm pipeline --config full --resume`` until it reports done.
+    The GPU machine has no sentence encoder: put the cache made here (``robotmdm embed-texts``) at
+    ``texts.cache`` (default ``checkpoints/texts.npz``) before the texts stage.
+    """
+    cuda = "cuda:0"
+    return PipelineConfig(
+        name="full",
+        total_minutes=9.0,
+        dataset=LibraryConfig(n_clips=3600, workers=8),
+        policy=TrainPolicyConfig(worlds=4096, device=cuda, minutes=8.0, max_iterations=3000),
+        critic=TrainCriticConfig(worlds=4096, rollout_steps=64, device=cuda, minutes=8.0, max_iterations=300),
+        texts=TextStageConfig(cache="checkpoints/texts.npz", allow_encoder=True),
+        mdm=TrainMDMConfig(minutes=8.0, max_steps=200_000, batch_size=256, device="cuda", checkpoint_minutes=2.0),
+        evaluator=TrainEvaluatorConfig(minutes=8.0, max_steps=20_000, batch_size=256, device="cuda"),
+        finetune=FinetuneConfig(minutes=8.0, max_steps=50_000, batch_size=256, device="cuda", checkpoint_minutes=2.0),
+        evaluation=EvaluationStageConfig(
+            table2=Table2Config(replications=20, batch_size=1024, device="cuda"),
+            motions_per_model=10_000,
+            seconds=10.0,
+            device="cuda",
+            tracking=EvaluateTrackingConfig(episodes=2048, episode_seconds=30.0, device=cuda),
+        ),
+    )
+
+
+PRESETS: dict[str, Callable[[], PipelineConfig]] = {"tiny": tiny_config, "full": full_config}
+
+
+def preset(name: str) -> PipelineConfig:
+    if name not in PRESETS:
+        raise InputError(f"--config {name}: unknown preset; presets: {', '.join(PRESETS)}")
+    return PRESETS[name]()
+
+
+# ----------------------------------------------------------------------------------------------
+# Run folder bookkeeping
+# ----------------------------------------------------------------------------------------------
+def _strip_budgets(obj: Any) -> Any:
+    """The config without its budget fields (those may change between the calls of one run)."""
+    if isinstance(obj, dict):
+        skip = {"minutes", "total_minutes", "progress", "torch_threads"}
+        return {k: _strip_budgets(v) for k, v in obj.items() if k not in skip}
+    if isinstance(obj, list | tuple):
+        return [_strip_budgets(v) for v in obj]
+    return obj
+
+
+def config_hash(config: PipelineConfig) -> str:
+    text = json.dumps(_strip_budgets(asdict(config)), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@dataclass
+class StageOutcome:
+    """What a stage run returns to the pipeline."""
+
+    outputs: dict[str, Path]
+    """Files the later stages use (recorded with their SHA-256 in the marker)."""
+    metric: str
+    """One short line for the summary."""
+    partial: bool = False
+    """True when the stage stopped on its budget before its own end."""
+    message: str = ""
+    """For a partial stage: where it stopped."""
+
+
+@dataclass
+class RunDir:
+    """Paths inside one run folder."""
+
+    root: Path
+
+    @property
+    def dataset(self) -> Path:
+        return self.root / "dataset"
+
+    @property
+    def policy_dir(self) -> Path:
+        return self.root / "policy"
+
+    @property
+    def policy(self) -> Path:
+        return self.root / "policy.pt"
+
+    @property
+    def critic_dir(self) -> Path:
+        return self.root / "critic"
+
+    @property
+    def critic(self) -> Path:
+        return self.root / "critic.pt"
+
+    @property
+    def texts(self) -> Path:
+        return self.root / "texts.npz"
+
+    @property
+    def mdm(self) -> Path:
+        return self.root / "mdm.pt"
+
+    @property
+    def evaluator(self) -> Path:
+        return self.root / "evaluator.pt"
+
+    @property
+    def robotmdm(self) -> Path:
+        return self.root / "robotmdm.pt"
+
+    @property
+    def eval_dir(self) -> Path:
+        return self.root / "eval"
+
+    @property
+    def figures(self) -> Path:
+        return self.root / "figures"
+
+    def marker(self, stage: str) -> Path:
+        return self.root / "stages" / f"{stage}.json"
+
+    def partial_files(self, stage: str) -> list[Path]:
+        """Files that show a stage was started (used to require --resume)."""
+        globs = {
+            "policy": [(self.policy_dir, "model_*.pt")],
+            "critic": [(self.critic_dir, "critic_*.pt")],
+            "mdm": [(self.root, "mdm.pt")],
+            "evaluator": [(self.root, "evaluator.pt")],
+            "robotmdm": [(self.root, "robotmdm.pt")],
+        }.get(stage, [])
+        return sorted(p for folder, pat in globs for p in folder.glob(pat))
+
+
+def _rel(run: RunDir, p: Path) -> str:
+    try:
+        return str(Path(p).resolve().relative_to(run.root.resolve()))
+    except ValueError:
+        return str(p)
+
+
+def verify_checkpoint_file(path: Path) -> None:
+    """One InputError line if a checkpoint's file does not hash to its card (truncated or corrupt)."""
+    from robotmdm.learn.checkpoint import card_path, read_card
+
+    if not card_path(path).is_file():
+        return  # not a checkpoint with a card (or one whose card was never written: ignored by its stage)
+    card = read_card(path)
+    if sha256_file(path) != card.get("sha256"):
+        raise InputError(
+            f"{path}: checkpoint is corrupt or truncated (SHA-256 does not match its card); "
+            f"delete it (and {card_path(path).name}) to retrain that stage"
+        )
+
+
+def _check_marker(run: RunDir, stage: str) -> dict | None:
+    """The stage-done marker if present and every output still hashes to it; None if absent."""
+    mpath = run.marker(stage)
+    if not mpath.is_file():
+        return None
+    try:
+        marker = json.loads(mpath.read_text())
+        outputs = marker["outputs"]
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError):
+        raise InputError(f"{mpath}: stage marker is not valid; delete it to rerun stage {stage!r}") from None
+    for rel, digest in outputs.items():
+        p = run.root / rel
+        if not p.is_file():
+            raise InputError(f"{p}: output of finished stage {stage!r} is missing; delete {mpath} to rerun the stage")
+        if sha256_file(p) != digest:
+            raise InputError(
+                f"{p}: corrupt or truncated (SHA-256 differs from the one recorded when stage {stage!r} finished); "
+                f"delete it and {mpath} to rerun the stage"
+            )
+    return marker
+
+
+def _write_marker(run: RunDir, stage: str, outcome: StageOutcome, wall_s: float, chash: str) -> None:
+    outputs = {}
+    for p in outcome.outputs.values():
+        verify_checkpoint_file(p)
+        outputs[_rel(run, p)] = sha256_file(p)
+    atomic_write_json(
+        run.marker(stage),
+        {
+            "stage": stage,
+            "status": "done",
+            "outputs": outputs,
+            "metric": outcome.metric,
+            "wall_time_s": wall_s,
+            "config_sha256": chash,
+            "finished_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        },
+    )
+
+
+def _copy_checkpoint(src: Path, dst: Path) -> Path:
+    """Copy a checkpoint and its card atomically (file first, card last)."""
+    from robotmdm.learn.checkpoint import card_path
+
+    verify_checkpoint_file(src)
+    atomic_write_bytes(dst, Path(src).read_bytes())
+    atomic_write_bytes(card_path(dst), card_path(src).read_bytes())
+    return dst
+
+
+def _copy_file(src: Path, dst: Path) -> Path:
+    return atomic_write_bytes(dst, Path(src).read_bytes())
+
+
+# ----------------------------------------------------------------------------------------------
+# Stages
+# ----------------------------------------------------------------------------------------------
+def _fmt(x: Any, digits: int = 3) -> str:
+    try:
+        return f"{float(x):.{digits}g}"
+    except (TypeError, ValueError):
+        return "n/a"
+
+
+def _stage_dataset(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.robot.dataset import build_dataset, read_manifest
+
+    lib = dataclasses.replace(cfg.dataset, seed=cfg.seed)
+    out, _, _ = build_dataset(run.dataset, lib, progress=False)
+    m = read_manifest(out)
+    files = {name: out / name for name in ("motions.npz", "clips.json", "manifest.json")}
+    return StageOutcome(files, f"{m['n_clips']} clips, {m['hours']:.2f} h")
+
+
+def _stage_policy(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.learn.ppo.runner import export_policy, latest_checkpoint
+    from robotmdm.learn.train_policy import train_policy
+
+    for p in run.partial_files("policy"):
+        verify_checkpoint_file(p)
+    c = dataclasses.replace(
+        cfg.policy, dataset=str(run.dataset), out=str(run.policy_dir), seed=cfg.seed, minutes=minutes, resume=True
+    )
+    res = train_policy(c)
+    metric = f"mean return {_fmt(res['metrics'].get('mean_return'))}, {res['iterations']} it"
+    if res["stopped_by"] == "budget" and res["iterations"] < c.max_iterations:
+        return StageOutcome(
+            {}, metric, True, f"iteration {res['iterations']}/{c.max_iterations}, checkpoint {res['checkpoint']}"
+        )
+    last = latest_checkpoint(run.policy_dir)
+    assert last is not None
+    export_policy(last, run.policy)
+    return StageOutcome({"policy": run.policy}, metric)
+
+
+def _stage_critic(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.learn.ppo.runner import latest_checkpoint
+    from robotmdm.learn.train_policy import train_motion_critic
+
+    for p in run.partial_files("critic"):
+        verify_checkpoint_file(p)
+    c = dataclasses.replace(
+        cfg.critic, policy=str(run.policy), dataset=str(run.dataset), out=str(run.critic_dir), seed=cfg.seed,
+        minutes=minutes, resume=True,
+    )  # fmt: skip
+    res = train_motion_critic(c)
+    val = res.get("validation") or {}
+    metric = f"explained var {_fmt(res.get('explained_variance'))}, spearman {_fmt(val.get('spearman'))}"
+    if res["stopped_by"] == "budget" and res["iterations"] < c.max_iterations:
+        return StageOutcome(
+            {}, metric, True, f"iteration {res['iterations']}/{c.max_iterations}, checkpoint {res['checkpoint']}"
+        )
+    last = latest_checkpoint(run.critic_dir, prefix="critic_")
+    assert last is not None
+    _copy_checkpoint(last, run.critic)
+    return StageOutcome({"critic": run.critic}, metric)
+
+
+def _stage_texts(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.learn.text_encoder import TextEmbedder, check_texts
+    from robotmdm.robot.dataset import load_dataset
+
+    texts = list(dict.fromkeys(load_dataset(run.dataset).captions() + list(cfg.texts.extra_prompts)))
+    texts = list(dict.fromkeys(check_texts(texts, "caption")))
+    source = cfg.texts.cache
+    if source is not None and not Path(source).is_file():
+        if not cfg.texts.allow_encoder:
+            raise InputError(f"{source}: text-embedding cache not found (and the encoder is disabled)")
+        source = None
+    # Read the source cache into memory (it is never written), embed the rest, export exactly these texts.
+    embedder = TextEmbedder(None, allow_encoder=cfg.texts.allow_encoder)
+    if source is not None:
+        embedder.cache.merge_file(source)
+    embedder.embed(texts, "caption")
+    embedder.cache.export(run.texts, texts)
+    return StageOutcome({"texts": run.texts}, f"{len(texts)} texts")
+
+
+def _steps_outcome(res: dict, max_steps: int | None, out: Path, outputs: dict[str, Path], metric: str):
+    if max_steps is not None and res["steps"] < max_steps:
+        return StageOutcome({}, metric, True, f"step {res['steps']}/{max_steps}, checkpoint {out}")
+    return StageOutcome(outputs, metric)
+
+
+def _stage_mdm(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.learn.train_mdm import train_mdm
+
+    if run.mdm.is_file():
+        verify_checkpoint_file(run.mdm)
+    c = dataclasses.replace(
+        cfg.mdm, dataset=str(run.dataset), out=str(run.mdm), text_cache=str(run.texts), allow_encoder=False,
+        seed=cfg.seed, minutes=minutes, resume=True,
+    )  # fmt: skip
+    res = train_mdm(c)
+    shipped = _copy_file(run.texts, run.root / "mdm.pt.texts.npz")  # generate's default cache
+    return _steps_outcome(
+        res, c.max_steps, run.mdm, {"mdm": run.mdm, "texts": shipped}, f"loss {_fmt(res['loss'])}, {res['steps']} steps"
+    )
+
+
+def _stage_evaluator(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.learn.evaluator import train_evaluator
+
+    if run.evaluator.is_file():
+        verify_checkpoint_file(run.evaluator)
+    c = dataclasses.replace(
+        cfg.evaluator, dataset=str(run.dataset), out=str(run.evaluator), text_cache=str(run.texts),
+        allow_encoder=False, seed=cfg.seed, minutes=minutes, resume=True,
+    )  # fmt: skip
+    res = train_evaluator(c)
+    return _steps_outcome(
+        res, c.max_steps, run.evaluator, {"evaluator": run.evaluator}, f"loss {_fmt(res['loss'])}, {res['steps']} steps"
+    )
+
+
+def _stage_robotmdm(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.learn.finetune import finetune
+
+    if run.robotmdm.is_file():
+        verify_checkpoint_file(run.robotmdm)
+    c = dataclasses.replace(
+        cfg.finetune, mdm=str(run.mdm), critic=str(run.critic), dataset=str(run.dataset), out=str(run.robotmdm),
+        text_cache=str(run.texts), allow_encoder=False, seed=cfg.seed, minutes=minutes, resume=True,
+    )  # fmt: skip
+    res = finetune(c)
+    shipped = _copy_file(run.texts, run.root / "robotmdm.pt.texts.npz")
+    m = res["metrics"]
+    metric = f"L_MDM {_fmt(m.get('l_mdm'))}, realism {_fmt(m.get('realism'))}, {res['steps']} steps"
+    return _steps_outcome(res, c.max_steps, run.robotmdm, {"robotmdm": run.robotmdm, "texts": shipped}, metric)
+
+
+def _stage_evaluation(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    import numpy as np
+
+    from robotmdm.kernels.tracking import ERROR_TERMS
+    from robotmdm.learn.critic import load_critic, realism_per_motion
+    from robotmdm.learn.generate import generate
+    from robotmdm.learn.table2 import evaluate_table2
+    from robotmdm.learn.track import evaluate_tracking
+    from robotmdm.learn.train_mdm import load_mdm
+    from robotmdm.robot.dataset import load_dataset
+    from robotmdm.robot.motion import pad_motions
+
+    e = cfg.evaluation
+    run.eval_dir.mkdir(parents=True, exist_ok=True)
+    t2 = dataclasses.replace(
+        e.table2, dataset=str(run.dataset), mdm=str(run.mdm), robotmdm=str(run.robotmdm), critic=str(run.critic),
+        evaluator=str(run.evaluator), policy=str(run.policy), out=str(run.eval_dir / "table2"),
+        text_cache=str(run.texts), allow_encoder=False, seed=cfg.seed,
+    )  # fmt: skip
+    table2 = evaluate_table2(t2)
+
+    # Table 3 and Fig. 3: motions generated from test captions (cycled), tracked in simulation.
+    test = load_dataset(run.dataset).split("test")
+    captions = [c.captions[0] for c in test if c.captions]
+    if not captions:
+        raise InputError(f"{run.dataset}: the test split has no captions")
+    prompts = [captions[k % len(captions)] for k in range(e.motions_per_model)]
+    critic = load_critic(run.critic, e.device)
+    rows, sets = {}, {}
+    for name, ckpt in (("MDM", run.mdm), ("RobotMDM", run.robotmdm)):
+        model, _, _ = load_mdm(ckpt, "cpu")
+        seconds = min(e.seconds, model.config.max_frames / model.config.fps)
+        # generate() takes distinct prompts; duplicates come back through the repeat below.
+        unique = list(dict.fromkeys(prompts))
+        counts = [prompts.count(p) for p in unique]
+        motions = []
+        for p, k in zip(unique, counts, strict=True):
+            motions += generate(
+                ckpt, [p], seconds=seconds, samples=k, seed=cfg.seed, guidance=e.guidance, device=e.device,
+                text_cache=run.texts, steps=e.steps, allow_encoder=False,
+            )  # fmt: skip
+        feats = [m.features for m in motions]
+        x, mask = pad_motions(feats)
+        import torch
+
+        with torch.no_grad():
+            r = realism_per_motion(critic, torch.from_numpy(x).to(e.device), torch.from_numpy(mask).to(e.device))
+        sets[name] = [float(v) for v in r.cpu().numpy() if np.isfinite(v)]
+        track = dataclasses.replace(e.tracking, seed=cfg.seed)
+        res = evaluate_tracking(run.policy, feats, motions[0].fps, track)
+        rows[name] = {k: res[k] for k in (*ERROR_TERMS, "fall_rate")}
+    note = (
+        f"{e.motions_per_model} generated motions of {seconds:g} s per model from test captions, "
+        f"{e.tracking.episodes} episodes of {e.tracking.episode_seconds:g} s"
+        + (", randomised" if e.tracking.randomize else "")
+    )
+    table3 = atomic_write_json(run.eval_dir / "table3.json", {"rows": rows, "note": note, "policy": str(run.policy)})
+    realism = atomic_write_json(run.eval_dir / "realism.json", {"sets": sets})
+    outputs = {"table2_json": run.eval_dir / "table2.json", "table3": table3, "realism": realism}
+    r2 = table2["rows"]
+
+    def cell(row: str, col: str) -> str:
+        v = r2.get(row, {})
+        v = v.get(col) if isinstance(v, dict) else None
+        return _fmt(v[0] if isinstance(v, list | tuple) else (v or {}).get("mean") if isinstance(v, dict) else v)
+
+    metric = (
+        f"Realism MDM {_fmt(np.mean(sets['MDM']))} / RobotMDM {_fmt(np.mean(sets['RobotMDM']))}; "
+        f"falls {_fmt(rows['MDM']['fall_rate']['mean'], 2)} / {_fmt(rows['RobotMDM']['fall_rate']['mean'], 2)}; "
+        f"R@3 {cell('MDM', 'r_precision_top3')} / {cell('RobotMDM', 'r_precision_top3')}"
+    )
+    return StageOutcome(outputs, metric)
+
+
+def _stage_figures(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.render.figures import make_figures
+
+    paths = make_figures(
+        run.figures,
+        realism=run.eval_dir / "realism.json",
+        table2=run.eval_dir / "table2.json",
+        table3=run.eval_dir / "table3.json",
+    )
+    return StageOutcome({p.name: p for p in paths}, f"{len(paths)} files in {_rel(run, run.figures)}/")
+
+
+STAGE_FUNCTIONS: dict[str, Callable[[PipelineConfig, RunDir, float | None], StageOutcome]] = {
+    "dataset": _stage_dataset,
+    "policy": _stage_policy,
+    "critic": _stage_critic,
+    "texts": _stage_texts,
+    "mdm": _stage_mdm,
+    "evaluator": _stage_evaluator,
+    "robotmdm": _stage_robotmdm,
+    "evaluation": _stage_evaluation,
+    "figures": _stage_figures,
+}
+BUDGETED = {"policy", "critic", "mdm", "evaluator", "robotmdm"}
+"""Stages with a wall-clock budget and their own resume."""
+
+
+def _stage_minutes(cfg: PipelineConfig, stage: str) -> float | None:
+    own = {"policy": cfg.policy, "critic": cfg.critic, "mdm": cfg.mdm, "evaluator": cfg.evaluator}
+    if stage == "robotmdm":
+        return cfg.finetune.minutes
+    return own[stage].minutes if stage in own else None
+
+
+# ----------------------------------------------------------------------------------------------
+# The pipeline
+# ----------------------------------------------------------------------------------------------
+def _open_run(cfg: PipelineConfig, run: RunDir) -> str:
+    """Create or check RUN_DIR/pipeline.json; returns the config hash."""
+    chash = config_hash(cfg)
+    meta_path = run.root / "pipeline.json"
+    if meta_path.is_file():
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise InputError(f"{meta_path}: not valid JSON; choose a new --out") from None
+        if meta.get("config_sha256") != chash:
+            raise InputError(
+                f"{run.root}: holds a run of another configuration (preset {meta.get('preset')!r}); "
+                f"choose a new --out for preset {cfg.name!r}"
+            )
+    else:
+        run.root.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(
+            meta_path,
+            {"format": PIPELINE_FORMAT, "preset": cfg.name, "config_sha256": chash, "config": asdict(cfg)},
+        )
+    return chash
+
+
+def run_pipeline(
+    config: PipelineConfig,
+    out: str | Path,
+    minutes_per_stage: float | None = None,
+    resume: bool = False,
+    stages: tuple[str, ...] = STAGES,
+    echo: Callable[[str], None] = print,
+) -> dict[str, Any]:
+    """Run (or continue) the pipeline into ``out``; returns the summary written to ``out/summary.json``.
+
+    ``minutes_per_stage`` replaces every budgeted stage's own ``minutes``; ``resume`` lets a stage
+    with partial outputs continue (without it such a stage is an error); ``stages`` stops early
+    after the named ones (tests).
+    """
+    cfg = config
+    if minutes_per_stage is not None and not minutes_per_stage > 0:
+        raise InputError(f"--minutes-per-stage: must be positive, got {minutes_per_stage}")
+    unknown = [s for s in stages if s not in STAGES]
+    if unknown:
+        raise InputError(f"unknown stage(s) {', '.join(unknown)}; stages: {', '.join(STAGES)}")
+    if cfg.torch_threads is not None:
+        import torch
+
+        torch.set_num_threads(cfg.torch_threads)
+    run = RunDir(Path(out))
+    chash = _open_run(cfg, run)
+    t_start = time.monotonic()
+    rows: list[dict[str, Any]] = []
+    stopped: str | None = None
+    for stage in STAGES:
+        if stage not in stages:
+            continue
+        marker = _check_marker(run, stage)
+        if marker is not None:
+            rows.append({"stage": stage, "status": "skipped", "wall_time_s": 0.0, "metric": marker.get("metric", "")})
+            continue
+        if stage in BUDGETED and not resume:
+            started = run.partial_files(stage)
+            if started:
+                raise InputError(
+                    f"{started[-1]}: stage {stage!r} was started and not finished; pass --resume to continue it"
+                )
+        minutes = minutes_per_stage if minutes_per_stage is not None else _stage_minutes(cfg, stage)
+        if cfg.total_minutes is not None:
+            left = cfg.total_minutes - (time.monotonic() - t_start) / 60.0
+            if left < 0.25:
+                stopped = f"the call's budget of {cfg.total_minutes:g} min is spent before stage {stage!r}"
+                break
+            if stage in BUDGETED:
+                minutes = left if minutes is None else min(minutes, left)
+        echo(f"pipeline: stage {stage} ...")
+        t0 = time.monotonic()
+        outcome = STAGE_FUNCTIONS[stage](cfg, run, minutes if stage in BUDGETED else None)
+        wall = time.monotonic() - t0
+        if outcome.partial:
+            rows.append({"stage": stage, "status": "partial", "wall_time_s": wall, "metric": outcome.metric})
+            stopped = f"stage {stage!r} ran out of its budget at {outcome.message}"
+            break
+        _write_marker(run, stage, outcome, wall, chash)
+        rows.append({"stage": stage, "status": "done", "wall_time_s": wall, "metric": outcome.metric})
+    finished = stopped is None and all(s in stages for s in STAGES)
+    summary = {
+        "preset": cfg.name,
+        "run_dir": str(run.root),
+        "finished": finished,
+        "stopped": stopped,
+        "wall_time_s": time.monotonic() - t_start,
+        "stages": rows,
+    }
+    atomic_write_json(run.root / "summary.json", summary)
+    echo(summary_text(summary))
+    if stopped is not None:
+        echo(f"pipeline: stopped: {stopped}; run again with --resume to continue")
+    return summary
+
+
+def summary_text(summary: dict[str, Any]) -> str:
+    """The summary as a small fixed-width table."""
+    lines = [f"{'stage':<11} {'status':<8} {'wall [s]':>9}  key metric"]
+    for r in summary["stages"]:
+        lines.append(f"{r['stage']:<11} {r['status']:<8} {r['wall_time_s']:>9.1f}  {r['metric']}")
+    lines.append(f"{'total':<11} {'':<8} {summary['wall_time_s']:>9.1f}  {summary['run_dir']}")
+    return "\n".join(lines)

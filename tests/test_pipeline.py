@@ -1,0 +1,209 @@
+"""``robotmdm pipeline`` on the ``tiny`` preset: presets, kill -9 and resume, corrupt files, budgets.
+
+Reliability (issue 7, item 6): an uninterrupted run and a run killed with SIGKILL in the middle of the
+MDM stage (as soon as its first periodic checkpoint card appears) and restarted with ``--resume`` end
+with bit-identical parameters of every final checkpoint: policy, critic, MDM (weights and EMA),
+evaluator, RobotMDM (weights and EMA). This holds because the stages before the kill (dataset, PPO on
+the CPU, critic, texts) are deterministic for a seed and the stages from the kill on resume exactly
+(model, EMA, optimiser, step and RNG states in the checkpoint).
+
+Not covered bit for bit, on purpose: a kill inside the *policy* or *critic* stage. Their networks,
+optimiser, normaliser and RNG states resume exactly, but the simulator restarts its episodes by RSI
+on resume (the environment has no state_dict), so the rollouts after the resume differ from an
+uninterrupted run; the later stages then differ too. ``test_budget_partial_stage_resumes`` checks that
+such a stage stops on its budget, refuses to continue without ``--resume`` and completes with it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+import cli
+from robotmdm.learn.pipeline import STAGES, full_config, preset, run_pipeline, tiny_config
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _cmd(out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-c", "import sys, cli; sys.exit(cli.main(sys.argv[1:]))", "pipeline", "--config",
+            "tiny", "--out", str(out), *extra]  # fmt: skip
+
+
+def _env() -> dict[str, str]:
+    return {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+
+
+def _run(out: Path, *extra: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(_cmd(out, *extra), cwd=REPO, env=_env(), capture_output=True, text=True, timeout=timeout)
+
+
+PARAMS = {
+    "policy.pt": [("alg", "model")],
+    "critic.pt": [("model",)],
+    "mdm.pt": [("model",), ("ema",)],
+    "evaluator.pt": [("model",)],
+    "robotmdm.pt": [("model",), ("ema",)],
+}
+
+
+def _flatten(prefix: str, x, out: dict[str, torch.Tensor]) -> None:
+    if isinstance(x, torch.Tensor):
+        out[prefix] = x
+    elif isinstance(x, dict):
+        for k, v in x.items():
+            _flatten(f"{prefix}.{k}", v, out)
+
+
+def _params(path: Path) -> dict[str, torch.Tensor]:
+    """Every parameter tensor of a final checkpoint (weights, and EMA weights where kept)."""
+    state = torch.load(path, weights_only=True)["state"]
+    out: dict[str, torch.Tensor] = {}
+    for keys in PARAMS[path.name]:
+        d = state
+        for k in keys:
+            d = d[k]
+        _flatten("/".join(keys), d, out)
+    return out
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("pipeline") / "run"
+    r = _run(out)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return out
+
+
+def test_presets_are_typed_configs():
+    tiny, full = tiny_config(), full_config()
+    assert preset("tiny") == tiny and tiny.policy.device == "cpu" and tiny.mdm.device == "cpu"
+    assert full.policy.worlds == 4096 and full.critic.worlds == 4096
+    assert full.mdm.model.d_model == 256 and full.mdm.model.max_frames == 300
+    # Each training stage's budget and the whole call fit one 10-minute GPU call.
+    assert full.total_minutes is not None and full.total_minutes < 10
+    for stage in (full.policy, full.critic, full.mdm, full.evaluator, full.finetune):
+        assert stage.minutes is not None and stage.minutes <= full.total_minutes
+    with pytest.raises(SystemExit) as err:
+        cli.build_parser().parse_args(["pipeline", "--config", "nope"])
+    assert err.value.code == 2
+
+
+@pytest.mark.slow
+def test_tiny_pipeline_end_to_end(uninterrupted):
+    summary = json.loads((uninterrupted / "summary.json").read_text())
+    assert summary["finished"] and [r["stage"] for r in summary["stages"]] == list(STAGES)
+    assert all(r["status"] == "done" for r in summary["stages"])
+    for name in ("fig3_realism.png", "table2.md", "table3.md"):
+        assert (uninterrupted / "figures" / name).is_file()
+    t3 = json.loads((uninterrupted / "eval" / "table3.json").read_text())
+    assert set(t3["rows"]) == {"MDM", "RobotMDM"} and "lower_dof_deg" in t3["rows"]["MDM"]
+    for stage in STAGES:
+        assert json.loads((uninterrupted / "stages" / f"{stage}.json").read_text())["status"] == "done"
+    # A second call skips every stage.
+    r = _run(uninterrupted, "--resume")
+    assert r.returncode == 0, r.stderr[-2000:]
+    again = json.loads((uninterrupted / "summary.json").read_text())
+    assert all(row["status"] == "skipped" for row in again["stages"])
+
+
+@pytest.mark.slow
+def test_kill_during_mdm_and_resume_equals_uninterrupted(uninterrupted, tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen(_cmd(out), cwd=REPO, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    card = out / "mdm.pt.json"
+    deadline = time.monotonic() + 300
+    try:
+        while not card.is_file():
+            assert proc.poll() is None, "the pipeline ended before the MDM stage's first checkpoint"
+            assert time.monotonic() < deadline, "no MDM checkpoint within 300 s"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    assert not (out / "stages" / "mdm.json").exists(), "killed after the MDM stage finished: not mid-stage"
+    assert json.loads((out / "stages" / "texts.json").read_text())["status"] == "done"
+
+    r = _run(out)  # without --resume a started stage is an error
+    assert r.returncode == 2 and "--resume" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+    r = _run(out, "--resume")
+    assert r.returncode == 0, r.stderr[-2000:]
+    summary = json.loads((out / "summary.json").read_text())
+    status = {row["stage"]: row["status"] for row in summary["stages"]}
+    assert summary["finished"]
+    assert all(status[s] == "skipped" for s in ("dataset", "policy", "critic", "texts"))
+    assert all(status[s] == "done" for s in ("mdm", "evaluator", "robotmdm", "evaluation", "figures"))
+    steps = json.loads((out / "mdm.pt.json").read_text())["steps"]
+    assert steps == tiny_config().mdm.max_steps
+    for name in PARAMS:
+        a, b = _params(uninterrupted / name), _params(out / name)
+        assert a.keys() == b.keys() and a, name
+        for k in a:
+            assert torch.equal(a[k], b[k]), f"{name}: {k} differs after kill -9 and resume"
+
+
+@pytest.mark.slow
+def test_corrupt_or_truncated_checkpoint_is_detected(uninterrupted, tmp_path, capsys):
+    # A finished stage's output that no longer matches its marker.
+    run = tmp_path / "run"
+    shutil.copytree(uninterrupted, run)
+    data = (run / "robotmdm.pt").read_bytes()
+    (run / "robotmdm.pt").write_bytes(data[: len(data) // 2])
+    assert cli.main(["pipeline", "--config", "tiny", "--out", str(run), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "robotmdm.pt" in err[0] and "corrupt or truncated" in err[0]
+
+    # A partial stage's checkpoint (no marker yet) that does not match its card.
+    (run / "robotmdm.pt").write_bytes(data)
+    (run / "stages" / "mdm.json").unlink()
+    mdm = (run / "mdm.pt").read_bytes()
+    (run / "mdm.pt").write_bytes(mdm[:-100] + bytes(100))
+    assert cli.main(["pipeline", "--config", "tiny", "--out", str(run), "--resume"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "mdm.pt" in err[0] and "corrupt or truncated" in err[0]
+
+
+def test_budget_partial_stage_resumes(tmp_path, capsys):
+    """A stage out of budget stops the pipeline with a --resume message; without --resume a started stage
+    is an error (exit 2); with it the stage completes (dataset and policy stages only, to stay fast)."""
+    cfg, out = tiny_config(), tmp_path / "run"
+    lines: list[str] = []
+    s = run_pipeline(cfg, out, minutes_per_stage=1e-4, stages=("dataset", "policy"), echo=lines.append)
+    assert not s["finished"] and [r["status"] for r in s["stages"]] == ["done", "partial"]
+    assert "--resume" in lines[-1] and "policy" in lines[-1]
+    assert json.loads((out / "summary.json").read_text())["stages"][1]["status"] == "partial"
+    assert not (out / "stages" / "policy.json").exists() and list((out / "policy").glob("model_*.pt"))
+    assert cli.main(["pipeline", "--config", "tiny", "--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    s = run_pipeline(cfg, out, resume=True, stages=("dataset", "policy"), echo=lines.append)
+    assert [r["status"] for r in s["stages"]] == ["skipped", "done"]
+    card = json.loads((out / "policy.pt.json").read_text())
+    assert card["iterations"] == cfg.policy.max_iterations
+
+
+def test_other_config_in_run_dir_is_refused(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "pipeline.json").write_text(json.dumps({"preset": "full", "config_sha256": "x"}))
+    assert cli.main(["pipeline", "--config", "tiny", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "another configuration" in err[0]
