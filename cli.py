@@ -13,6 +13,13 @@ from collections.abc import Callable
 COMMANDS: dict[str, Callable[[argparse.Namespace], int | None]] = {}
 
 
+def _shipped(name: str) -> str:
+    """A shipped checkpoint (repository's checkpoints/), whatever the working folder."""
+    from pathlib import Path
+
+    return str(Path(__file__).resolve().parent / "checkpoints" / name)
+
+
 def command(name: str):
     def register(fn):
         COMMANDS[name] = fn
@@ -189,9 +196,9 @@ def _add_render(sub) -> None:
     m = sub.add_parser("compare", help="MDM vs RobotMDM for one prompt and seed: kinematic and simulated, a grid video")
     m.add_argument("--prompt", required=True, help="text prompt")
     m.add_argument("--out", required=True, help="output .mp4 (a .json summary is written beside it)")
-    m.add_argument("--mdm", default="checkpoints/mdm.pt", help="MDM checkpoint (default: checkpoints/mdm.pt)")
+    m.add_argument("--mdm", default=_shipped("mdm.pt"), help="MDM checkpoint (default: checkpoints/mdm.pt)")
     m.add_argument(
-        "--robotmdm", default="checkpoints/robotmdm.pt", help="RobotMDM checkpoint (default: checkpoints/robotmdm.pt)"
+        "--robotmdm", default=_shipped("robotmdm.pt"), help="RobotMDM checkpoint (default: checkpoints/robotmdm.pt)"
     )
     m.add_argument("--policy", default=None, help="tracking policy: adds the simulated row")
     m.add_argument("--critic", default=None, help="motion critic: adds Realism to the labels")
@@ -573,7 +580,7 @@ def _add_robotmdm(sub) -> None:
 # ----------------------------------------------------------------------------------------------
 # tracking controller (PPO) and critic (Alg. 1)
 # ----------------------------------------------------------------------------------------------
-DEFAULT_POLICY = "checkpoints/policy.pt"
+DEFAULT_POLICY = _shipped("policy.pt")
 
 
 @command("train-policy")
@@ -798,10 +805,10 @@ def _add_pipeline(sub) -> None:
     d.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
     d.add_argument("--seconds", type=float, default=4.0, help="motion length [s]")
     d.add_argument("--seed", type=int, default=0, help="sampling seed, the same for both models")
-    d.add_argument("--mdm", default="checkpoints/mdm.pt", help="MDM checkpoint")
-    d.add_argument("--robotmdm", default="checkpoints/robotmdm.pt", help="RobotMDM checkpoint")
+    d.add_argument("--mdm", default=_shipped("mdm.pt"), help="MDM checkpoint")
+    d.add_argument("--robotmdm", default=_shipped("robotmdm.pt"), help="RobotMDM checkpoint")
     d.add_argument("--policy", default=DEFAULT_POLICY, help="tracking policy checkpoint")
-    d.add_argument("--critic", default="checkpoints/critic.pt", help="motion-critic checkpoint")
+    d.add_argument("--critic", default=_shipped("critic.pt"), help="motion-critic checkpoint")
     d.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
     d.add_argument("--width", type=int, default=320, help="video tile width [px]")
     d.add_argument("--height", type=int, default=180, help="video tile height [px]")

@@ -26,6 +26,15 @@ from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_
 
 CHECKPOINT_VERSION = 1
 
+SHIPPED_DIR = Path(__file__).resolve().parents[1] / "checkpoints"
+"""The checkpoints the repository ships (policy, critic, MDM, RobotMDM, evaluator), found from
+the package's own location so that commands run from any folder use them by default."""
+
+
+def shipped(name: str) -> str:
+    """Path of a shipped checkpoint, e.g. ``shipped("policy.pt")``."""
+    return str(SHIPPED_DIR / name)
+
 
 def card_path(path: str | Path) -> Path:
     path = Path(path)

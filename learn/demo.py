@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from robotmdm.learn.checkpoint import shipped
 from robotmdm.robot.errors import InputError
 
 DEMO_PROMPT = "a person who performed a right-handed uppercut"
@@ -43,13 +44,13 @@ class DemoConfig:
     """Motion length [s]."""
     seed: int = 0
     """Sampling seed, the same for both models."""
-    mdm: str = "checkpoints/mdm.pt"
+    mdm: str = shipped("mdm.pt")
     """MDM checkpoint."""
-    robotmdm: str = "checkpoints/robotmdm.pt"
+    robotmdm: str = shipped("robotmdm.pt")
     """RobotMDM checkpoint."""
-    policy: str = "checkpoints/policy.pt"
+    policy: str = shipped("policy.pt")
     """Tracking policy checkpoint."""
-    critic: str = "checkpoints/critic.pt"
+    critic: str = shipped("critic.pt")
     """Motion-critic checkpoint (Realism)."""
     guidance: float = 2.5
     """Classifier-free guidance scale."""

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robotmdm.learn.checkpoint import shipped
 from robotmdm.render.video import (
     Caption,
     RenderConfig,
@@ -161,9 +162,9 @@ class CompareConfig:
     """Text prompt both models generate from."""
     out: str
     """Output video (.mp4); a JSON summary is written beside it (same name, .json)."""
-    mdm: str = "checkpoints/mdm.pt"
+    mdm: str = shipped("mdm.pt")
     """MDM checkpoint (from ``train-mdm``)."""
-    robotmdm: str = "checkpoints/robotmdm.pt"
+    robotmdm: str = shipped("robotmdm.pt")
     """RobotMDM checkpoint (from ``finetune``)."""
     policy: str | None = None
     """Tracking policy checkpoint; None: no simulated row."""
