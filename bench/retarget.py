@@ -70,7 +70,7 @@ def main() -> None:
             "python": platform.python_version(),
             "load_avg_1min": os.getloadavg()[0],
         },
-        "config": {"iterations": cfg.iterations, "batch_frames": cfg.batch_frames},
+        "config": {"iterations": cfg.iterations, "batch_frames": cfg.batch_frames, "chunk_frames": cfg.chunk_frames},
     }
     rows = [("synthetic (robot FK x2.1)", synth)]
     env = os.environ.get("ROBOTMDM_SHARED_DATA")

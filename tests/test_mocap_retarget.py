@@ -91,3 +91,53 @@ def test_contacts_are_pinned_and_grounded(robot):
     # on contact frames the robot stands on the floor: the contact sole, or a lower swinging one
     low = sole[r.contacts.any(axis=1)].min(axis=1)
     assert np.abs(low).max() < 2e-3
+
+
+def test_block_lm_step_matches_dense_normal_equations(robot):
+    """The block-eliminated LM step of solve_ik equals the dense damped solve with autograd's Jacobian."""
+    from robotmdm.robot.mocap.retarget import _lm_step, _Problem
+
+    rng = np.random.default_rng(3)
+    fk = TorchFK(robot, torch.float64)
+    n, nk, nj = 3, len(fk.kp_body), robot.joint_count
+    cfg = RetargetConfig()
+    q = torch.tensor(rng.uniform(-0.4, 0.4, (n, nj)))
+    rq = rng.normal(size=(n, 4))
+    root_r = torch.tensor(quat_to_matrix(rq / np.linalg.norm(rq, axis=1, keepdims=True)))
+    root_x = torch.tensor(rng.normal(size=(n, 3)))
+    tg = torch.tensor(rng.normal(scale=0.3, size=(n, nk, 3)))
+    wk = torch.tensor(rng.uniform(0.5, 20.0, (n, nk, 3)))
+    wf = torch.tensor(rng.uniform(0.0, 0.05, (n, 2)))
+    prior = torch.tensor(rng.normal(scale=1e-3, size=(n, nj)))
+    lam, w_q = 0.05, cfg.w_smooth + cfg.w_rest
+    prob = _Problem(fk, tg, wk, wf, cfg)
+    step = _lm_step(
+        fk, prob.cols(slice(None)), root_x.T, root_r.permute(1, 2, 0), q.T, prior.T, lam, w_q
+    ).T  # (n, 6 + J)
+    x_t, z_t = prob.x_t, prob.z_t
+    up = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    for i in range(n):
+
+        def model(p, i=i):
+            w = p[3:6]
+            k = torch.zeros(3, 3, dtype=p.dtype)
+            k[0, 1], k[0, 2], k[1, 2] = -w[2], w[1], -w[0]
+            k = k - k.T
+            r = torch.linalg.matrix_exp(k) @ root_r[i]
+            bx, br, _, _ = fk.forward((root_x[i] + p[:3])[None], r[None], (q[i] + p[6:])[None])
+            kp = fk.keypoints(bx, br)[0].reshape(-1)
+            soles = [br[0, b, :, 2] for b in fk.feet]
+            return torch.cat([kp, r[:, 0], r[:, 2]] + soles)
+
+        p0 = torch.zeros(6 + nj, dtype=torch.float64)
+        jac = torch.autograd.functional.jacobian(model, p0)
+        res = torch.cat([tg[i].reshape(-1), x_t[i], z_t[i], up, up]) - model(p0)
+        w = torch.cat(
+            [wk[i].reshape(-1), torch.full((6,), cfg.w_torso, dtype=torch.float64), wf[i].repeat_interleave(3)]
+        )
+        h = jac.T @ (w[:, None] * jac)
+        g = jac.T @ (w * res)
+        g[6:] += prior[i]
+        reg = torch.cat([torch.zeros(6, dtype=torch.float64), torch.full((nj,), w_q, dtype=torch.float64)])
+        h = h + torch.diag(lam * torch.diagonal(h) + reg + 1e-6)
+        np.testing.assert_allclose(step[i].numpy(), torch.linalg.solve(h, g).numpy(), rtol=1e-7, atol=1e-10)

@@ -19,7 +19,11 @@
    of the neighbouring frames of the same clip at the current iterate (a Jacobi sweep of the
    temporal coupling), and a weak pull w_r to the rest pose for unobservable joints. Joint limits
    are bounds: q is clamped after each step (a projected step); clamps of the last step count as
-   joint-limit hits.
+   joint-limit hits. No residual involves hinges of two root subtrees (legs, arms, neck), so the
+   normal matrix is block-arrow shaped (root 6 x 6 coupled to per-subtree blocks of <= 5 hinges):
+   each step eliminates the blocks (Schur complement on the root) instead of a dense 26 x 26 solve,
+   with the Jacobian built analytically, frames-last (every op runs over contiguous rows of frames),
+   and J^T W J, J^T W r from one batched matmul per chunk of ``chunk_frames`` frames.
 4. Root height from the ground: on contact frames the lowest sole point of the feet in contact is
    put on z = 0, in between the correction is interpolated, and no sole ends below the ground.
 """
@@ -73,6 +77,8 @@ class RetargetConfig:
     """A foot slower than this can be in contact [m/s]."""
     batch_frames: int = 16384
     """Frames solved together (whole clips are kept in one batch)."""
+    chunk_frames: int = 512
+    """Frames of one batch whose normal equations are formed and solved at once (cache-sized)."""
     fps: float = MOTION_FPS
     """Frame rate of the keypoints and of the output [Hz]."""
     dtype: str = "float32"
@@ -135,7 +141,18 @@ class TorchFK:
     """Differentiable batched forward kinematics of a :class:`RobotDescription` in torch.
 
     R_b = R_p R_frame,b R(a, q);  x_b = x_p + R_p t_b + R_p R_frame,b (c - R(a, q) c), with
-    R(a, q) = I + sin q [a]x + (1 - cos q) [a]x^2 (Rodrigues).
+    R(a, q) = I + sin q [a]x + (1 - cos q) [a]x^2 (Rodrigues). The local factors
+    M_b = R_frame,b R(a, q) = F + sin q F[a]x + (1 - cos q) F[a]x^2 and
+    u_b = t_b - sin q F[a]x c - (1 - cos q) F[a]x^2 c are formed for all hinges at once; the
+    chain products R_b = R_p M_b, x_b = x_p + R_p u_b run one tree depth at a time. Since
+    R(a, q) a = a and x_b = c_w - R_b c, the hinge's world axis is R_b a and its anchor x_b + R_b c.
+
+    The work is done frames-last (:meth:`forward_soa`: (..., N) tensors) so that every elementwise
+    op runs over long contiguous rows of frames; :meth:`forward` is the frames-first view of it.
+
+    For the IK the hinges are grouped in blocks, one per subtree hanging from the root (a leg, an
+    arm, the neck): no residual depends on hinges of two blocks, so the normal equations are
+    block-arrow shaped (the root's 6 x 6 coupled to each block, blocks not coupled to each other).
     """
 
     def __init__(self, robot: RobotDescription, dtype=torch.float32):
@@ -147,6 +164,8 @@ class TorchFK:
         self.nj = robot.joint_count
         self.nb = robot.body_count
         self.parent = [int(p) for p in robot.body_parent]
+        if self.nb != self.nj + 1 or any(not 0 <= self.parent[b] < b for b in range(1, self.nb)):
+            raise ValueError("TorchFK expects joint j to move body j + 1 and parents before children")
         self.frame_r = f(quat_to_matrix(robot.body_quat))
         self.body_t = f(robot.body_pos)
         self.axis = f(robot.joint_axis)
@@ -157,28 +176,39 @@ class TorchFK:
         k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
         self.k1 = k
         self.k2 = k @ k
+        fr = self.frame_r[1:]
+        # Frames-last constants: (J, 3, 3, 1) and (J, 3, 1).
+        self.m_f, self.m_k1, self.m_k2 = fr[..., None], (fr @ self.k1)[..., None], (fr @ self.k2)[..., None]
+        self.u_t = self.body_t[1:, :, None]
+        self.u_k1 = fr @ self.k1 @ self.anchor[..., None]
+        self.u_k2 = fr @ self.k2 @ self.anchor[..., None]
         self.lo = f(robot.joint_range[:, 0])
         self.hi = f(robot.joint_range[:, 1])
         self.kp_body = [robot.body_index(ROBOT_KEYPOINTS[n][0]) for n in KEYPOINTS]
         self.kp_off = f([ROBOT_KEYPOINTS[n][1] for n in KEYPOINTS])
         # ancestor[b, j]: hinge j moves body b (j's body is b or one of its ancestors).
         anc = np.zeros((self.nb, self.nj), dtype=bool)
+        depth = np.zeros(self.nb, dtype=int)
         for b in range(self.nb):
             c = b
             while c > 0:
                 anc[b, c - 1] = True
+                depth[b] += 1
                 c = self.parent[c]
         self.ancestor = torch.as_tensor(anc)
         self.kp_mask = f(anc[self.kp_body])
-        # Sparse (keypoint, hinge) pairs where the hinge moves the keypoint.
-        pk, pj = np.nonzero(anc[self.kp_body])
-        self.pair_k = torch.as_tensor(pk)
-        self.pair_j = torch.as_tensor(pj)
-        rows = (pk[:, None] * 3 + np.arange(3)[None]).reshape(-1)
-        cols = np.repeat(pj, 3)
-        self.pair_flat = torch.as_tensor(rows * (6 + self.nj) + 6 + cols)
         self.feet = [int(b) for b in robot.foot_bodies]
         self.foot_mask = f(anc[self.feet])
+        # Tree levels: the hinges of the bodies of depth d and their parents' positions in level d - 1.
+        self.levels = []
+        prev = np.array([0])
+        for d in range(1, int(depth.max()) + 1):
+            bodies = np.flatnonzero(depth == d)
+            pos = {int(b): i for i, b in enumerate(prev)}
+            self.levels.append((torch.as_tensor(bodies - 1), torch.as_tensor([pos[self.parent[b]] for b in bodies])))
+            prev = bodies
+        self.level_inv = torch.as_tensor(np.argsort(np.argsort(depth, kind="stable"), kind="stable"))
+        self._blocks(anc)
         corners = []
         for fb in self.feet:
             s = [i for i in range(robot.shape_count) if robot.shape_body[i] == fb]
@@ -193,24 +223,72 @@ class TorchFK:
             corners.append(np.array(pts))
         self.foot_corners = f(np.stack(corners))  # (2, C, 3)
 
+    def _blocks(self, anc: np.ndarray) -> None:
+        """Hinge blocks (one per subtree of the root), padded to ``blk_size`` slots.
+
+        blk_joint (C, m): hinge of each slot (nj = padding); blk_kp (C, P): keypoints on the block's
+        bodies (K = padding); blk_foot (C, F): feet in the block (len(feet) = padding); blk_kp_mask
+        (C, P, m, 1, 1): the slot's hinge moves the keypoint; blk_foot_mask likewise for the soles;
+        root_kp: keypoints on the root body; blk_slot (J,): each hinge's slot in the (C * m) layout.
+        """
+        top = [b for b in range(1, self.nb) if self.parent[b] == 0]
+        blocks = [[b - 1 for b in range(1, self.nb) if anc[b, t - 1]] for t in top]
+        m = max(len(b) for b in blocks)
+        kps = [[k for k, b in enumerate(self.kp_body) if b > 0 and anc[b, blk[0]]] for blk in blocks]
+        feet = [[i for i, b in enumerate(self.feet) if anc[b, blk[0]]] for blk in blocks]
+        p = max(max(len(k) for k in kps), 1)
+        nf = max(max(len(x) for x in feet), 1)
+        nk, nj = len(self.kp_body), self.nj
+        bj = np.full((len(blocks), m), nj)
+        bk = np.full((len(blocks), p), nk)
+        bf = np.full((len(blocks), nf), len(self.feet))
+        slot = np.zeros(nj, dtype=int)
+        for c, blk in enumerate(blocks):
+            bj[c, : len(blk)] = blk
+            bk[c, : len(kps[c])] = kps[c]
+            bf[c, : len(feet[c])] = feet[c]
+            slot[blk] = c * m + np.arange(len(blk))
+        anc_pad = np.zeros((self.nb, nj + 1), dtype=bool)
+        anc_pad[:, :nj] = anc
+        kp_body_pad = np.array(self.kp_body + [0])
+        feet_pad = np.array(self.feet + [0])
+        mask = lambda bodies: torch.as_tensor(anc_pad[bodies[..., None], bj[:, None, :]], dtype=self.dtype)
+        self.blk_joint = torch.as_tensor(bj.reshape(-1))
+        self.blk_kp = torch.as_tensor(bk.reshape(-1))
+        self.blk_foot = torch.as_tensor(bf.reshape(-1))
+        self.blk_kp_mask = mask(kp_body_pad[bk])[..., None, None]
+        self.blk_foot_mask = mask(feet_pad[bf])[..., None, None]
+        self.blk_real = torch.as_tensor(bj < nj)
+        self.root_kp = torch.as_tensor([k for k, b in enumerate(self.kp_body) if b == 0])
+        self.blk_slot = torch.as_tensor(slot)
+        self.blk_shape = (len(blocks), m, p, nf)
+
+    def forward_soa(self, root_pos, root_r, q):
+        """Frames-last FK: root_pos (3, N), root_r (3, 3, N), q (J, N) -> body origins (B, 3, N),
+        rotations (B, 3, 3, N), hinge world axes and anchors (J, 3, N)."""
+        s, c1 = torch.sin(q), 1.0 - torch.cos(q)
+        m_loc = self.m_f + s[:, None, None] * self.m_k1 + c1[:, None, None] * self.m_k2  # (J, 3, 3, N)
+        u_loc = self.u_t - s[:, None] * self.u_k1 - c1[:, None] * self.u_k2  # (J, 3, N)
+        xs, rs = [root_pos[None]], [root_r[None]]
+        for joints, parents in self.levels:
+            rp, xp = rs[-1].index_select(0, parents), xs[-1].index_select(0, parents)
+            rs.append(_mm(rp, m_loc.index_select(0, joints)))
+            xs.append(xp + _mv(rp, u_loc.index_select(0, joints)))
+        bx = torch.cat(xs).index_select(0, self.level_inv)
+        br = torch.cat(rs).index_select(0, self.level_inv)
+        axes = _mv(br[1:], self.axis[..., None])
+        anchors = bx[1:] + _mv(br[1:], self.anchor[..., None])
+        return bx, br, axes, anchors
+
     def forward(self, root_pos, root_r, q):
         """Body origins (N, B, 3), rotations (N, B, 3, 3), hinge world axes and anchors (N, J, 3)."""
-        eye = torch.eye(3, dtype=self.dtype)
-        xs, rs, axes, anchors = [root_pos], [root_r], [], []
-        s, c = torch.sin(q), torch.cos(q)
-        for j in range(self.nj):
-            b = j + 1
-            p = self.parent[b]
-            rp, xp = rs[p], xs[p]
-            rf = rp @ self.frame_r[b]
-            rq = eye + s[:, j, None, None] * self.k1[j] + (1.0 - c[:, j, None, None]) * self.k2[j]
-            base = xp + rp @ self.body_t[b]
-            anchor_w = base + rf @ self.anchor[j]
-            xs.append(anchor_w - (rf @ rq) @ self.anchor[j])
-            rs.append(rf @ rq)
-            axes.append(rf @ self.axis[j])
-            anchors.append(anchor_w)
-        return torch.stack(xs, 1), torch.stack(rs, 1), torch.stack(axes, 1), torch.stack(anchors, 1)
+        bx, br, ax, an = self.forward_soa(root_pos.T, root_r.permute(1, 2, 0), q.T)
+        return bx.permute(2, 0, 1), br.permute(3, 0, 1, 2), ax.permute(2, 0, 1), an.permute(2, 0, 1)
+
+    def keypoints_soa(self, body_x, body_r):
+        """Frames-last keypoint positions (K, 3, N) from (B, 3, N) and (B, 3, 3, N)."""
+        idx = torch.as_tensor(self.kp_body)
+        return body_x.index_select(0, idx) + _mv(body_r.index_select(0, idx), self.kp_off[..., None])
 
     def keypoints(self, body_x, body_r):
         """Keypoint positions (N, K, 3)."""
@@ -224,6 +302,16 @@ class TorchFK:
         r = body_r[:, self.feet]
         z = x[..., None, 2] + torch.einsum("nfj,fcj->nfc", r[:, :, 2, :], self.foot_corners)
         return z.min(dim=-1).values
+
+
+def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Frames-last matrix product: (..., i, j, N) x (..., j, k, N) -> (..., i, k, N)."""
+    return (a[..., :, :, None, :] * b[..., None, :, :, :]).sum(-3)
+
+
+def _mv(a: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Frames-last matrix-vector product: (..., i, j, N) x (..., j, N) -> (..., i, N)."""
+    return (a * v[..., None, :, :]).sum(-2)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -319,32 +407,6 @@ def pin_targets(targets: np.ndarray, contacts: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------------------------
 # IK
 # ----------------------------------------------------------------------------------------------
-def _skew(v: torch.Tensor) -> torch.Tensor:
-    z = torch.zeros_like(v[..., 0])
-    return torch.stack(
-        [
-            torch.stack([z, -v[..., 2], v[..., 1]], -1),
-            torch.stack([v[..., 2], z, -v[..., 0]], -1),
-            torch.stack([-v[..., 1], v[..., 0], z], -1),
-        ],
-        -2,
-    )
-
-
-def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    a0, a1, a2 = a.unbind(-1)
-    b0, b1, b2 = b.unbind(-1)
-    return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
-
-
-def _expmap(w: torch.Tensor) -> torch.Tensor:
-    angle = w.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    k = _skew(w / angle)
-    a = angle[..., None]
-    eye = torch.eye(3, dtype=w.dtype)
-    return eye + torch.sin(a) * k + (1.0 - torch.cos(a)) * (k @ k)
-
-
 def _frame_from_targets(tg: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Target torso x (forward) and z (up) axes from the hip line and the spine, (N, 3) each."""
     y = tg[:, KP["left_hip"]] - tg[:, KP["right_hip"]]
@@ -356,6 +418,142 @@ def _frame_from_targets(tg: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return x, z
 
 
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Frames-last cross product of (..., 3, N) vectors."""
+    a0, a1, a2 = a.unbind(-2)
+    b0, b1, b2 = b.unbind(-2)
+    return torch.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -2)
+
+
+def _rot_cols(d: torch.Tensor) -> torch.Tensor:
+    """Columns e_i x d of the rotation Jacobian -[d]x of points/directions d (..., 3, N): (..., 3, 3, N)."""
+    dx, dy, dz = d.unbind(-2)
+    z = torch.zeros_like(dx)
+    return torch.stack(
+        [torch.stack([z, -dz, dy], -2), torch.stack([dz, z, -dx], -2), torch.stack([-dy, dx, z], -2)], -3
+    )
+
+
+def _expmap(w: torch.Tensor) -> torch.Tensor:
+    """Frames-last exp([w]x) (3, 3, N) of rotation vectors w (3, N) (Rodrigues)."""
+    angle = w.norm(dim=0, keepdim=True).clamp_min(1e-12)
+    k = _rot_cols(w / angle)  # [u]x: row i is e_i x u
+    eye = torch.eye(3, dtype=w.dtype)[..., None]
+    return eye + torch.sin(angle) * k + (1.0 - torch.cos(angle)) * _mm(k, k)
+
+
+def _solve_spd(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Frames-last X with a X = b for small SPD matrices a (..., m, m, N), b (..., m, r, N).
+
+    Gauss-Jordan elimination without pivoting (stable for SPD matrices), vectorised over frames:
+    m steps of a few tensor ops instead of one LAPACK call per matrix.
+    """
+    m = a.shape[-2]
+    aug = torch.cat([a, b], -2)
+    for j in range(m):
+        row = aug[..., j : j + 1, :, :] / aug[..., j : j + 1, j : j + 1, :]
+        aug = aug - aug[..., :, j : j + 1, :] * row
+        aug[..., j : j + 1, :, :] = row
+    return aug[..., m:, :]
+
+
+class _Problem:
+    """Targets and square-root weights of :func:`solve_ik`, frames-last, in TorchFK's block layout.
+
+    Root rows: keypoints on the root body (per-axis weights) and the torso x/z axes (w_torso).
+    Block rows: the block's keypoints (padded, zero weight) and the sole normals of its feet.
+    """
+
+    def __init__(self, fk: TorchFK, tg: torch.Tensor, wk: torch.Tensor, wf: torch.Tensor, cfg: RetargetConfig):
+        n, dt = tg.shape[0], fk.dtype
+        nc, _m, p, nf = fk.blk_shape
+        x_t, z_t = _frame_from_targets(tg)
+        self.x_t, self.z_t = x_t, z_t
+        tg_s = tg.permute(1, 2, 0)  # (K, 3, N)
+        sw = wk.permute(1, 2, 0).sqrt()
+        pad = lambda t: torch.cat([t, torch.zeros_like(t[:1])])
+        self.tg_root = torch.cat([tg_s.index_select(0, fk.root_kp), torch.stack([x_t.T, z_t.T])])
+        self.sw_root = torch.cat(
+            [sw.index_select(0, fk.root_kp), torch.full((2, 3, n), cfg.w_torso, dtype=dt).sqrt()]
+        )  # (K0 + 2, 3, N)
+        self.tg_blk = pad(tg_s).index_select(0, fk.blk_kp).view(nc, p, 3, n)
+        swf = pad(wf.T.sqrt()).index_select(0, fk.blk_foot).view(nc, nf, 1, n).expand(nc, nf, 3, n)
+        self.sw_blk = torch.cat([pad(sw).index_select(0, fk.blk_kp).view(nc, p, 3, n), swf], 1)  # (C, P + F, 3, N)
+
+    def cols(self, sl: slice) -> tuple:
+        return tuple(t[..., sl] for t in (self.tg_root, self.sw_root, self.tg_blk, self.sw_blk))
+
+
+def _lm_step(fk: TorchFK, pb: tuple, root_x, root_r, q, prior, lam: float, w_q: float) -> torch.Tensor:
+    """One damped least-squares step (t, w, q) of N frames, frames-last (6 + J, N), by block elimination.
+
+    Rows J_r (one per residual coordinate) are built as columns [dt: e_i | dw: e_i x d | dq_s: a_s x (p - c_s)]
+    (dt = 0 and d = v for directions). The normal matrix H + lambda diag(H) + (w_s + w_r) I_q, with
+    H = J^T W J, is block-arrow shaped: [[A, B_1 .. B_C], [B_c^T, D_c]] with A the root's 6 x 6 and
+    D_c one hinge block. With X_c = D_c^-1 [B_c^T | g_c]: (A - sum_c B_c X_c,B) d_root =
+    g_root - sum_c B_c X_c,g and d_c = X_c,g - X_c,B d_root, the same step as the dense solve.
+    ``prior`` (J, N) = w_s (qbar - q) + w_r (q0 - q) is the smoothness and rest-pull gradient and
+    ``w_q`` = w_s + w_r their curvature.
+    """
+    tg_root, sw_root, tg_blk, sw_blk = pb
+    n, dt = q.shape[-1], fk.dtype
+    nc, m, p, nf = fk.blk_shape
+    bx, br, ax, an = fk.forward_soa(root_x, root_r, q)
+    kp = fk.keypoints_soa(bx, br)  # (K, 3, N)
+    eye = torch.eye(3, dtype=dt)[..., None].expand(3, 3, n)
+    # Root rows: points on the root body, then the torso x and z axes (root_r columns 0 and 2).
+    k0 = len(fk.root_kp)
+    kp0 = kp.index_select(0, fk.root_kp)
+    v0 = root_r[:, [0, 2]].transpose(0, 1)  # (2, 3, N)
+    e0 = _rot_cols(torch.cat([kp0 - root_x, v0]))  # (K0 + 2, 3, 3, N)
+    t0 = torch.cat([eye.expand(k0, 3, 3, n), torch.zeros(2, 3, 3, n, dtype=dt)])
+    j0 = torch.cat([t0, e0], 1) * sw_root[:, None]  # (R0, 6, 3, N), weighted
+    r0 = (tg_root - torch.cat([kp0, v0])) * sw_root  # (R0, 3, N)
+    a = (j0[:, :, None] * j0[:, None]).sum((0, 3))  # (6, 6, N)
+    g_r = (j0 * r0[:, None]).sum((0, 2))  # (6, N)
+    # Block rows: the keypoints of each block, the sole normals (body z axes) of its feet.
+    pad = lambda t: torch.cat([t, torch.zeros_like(t[:1])])
+    ax_b = pad(ax).index_select(0, fk.blk_joint).view(nc, 1, m, 3, n)
+    an_b = pad(an).index_select(0, fk.blk_joint).view(nc, 1, m, 3, n)
+    kp_b = pad(kp).index_select(0, fk.blk_kp).view(nc, p, 3, n)
+    feet = torch.as_tensor(fk.feet + fk.feet[:1])
+    sole = br.index_select(0, feet)[:, :, 2].index_select(0, fk.blk_foot).view(nc, nf, 3, n)
+    jq = torch.cat(
+        [
+            _cross(ax_b, kp_b[:, :, None] - an_b) * fk.blk_kp_mask,
+            _cross(ax_b, sole[:, :, None]) * fk.blk_foot_mask,
+        ],
+        1,
+    )  # (C, P + F, m, 3, N)
+    tb = torch.cat([eye.expand(nc, p, 3, 3, n), torch.zeros(nc, nf, 3, 3, n, dtype=dt)], 1)
+    eb = _rot_cols(torch.cat([kp_b - root_x, sole], 1))
+    up = torch.zeros(3, 1, dtype=dt)
+    up[2] = 1.0
+    rb = torch.cat([tg_blk - kp_b, up - sole], 1)  # (C, P + F, 3, N)
+    # [J_c | r_c], weighted, as rows (block, frame): one batched matmul gives H_c = J_c^T W J_c
+    # and g_c = J_c^T W r_c together.
+    jb = torch.cat([tb, eb, jq, rb[:, :, None]], 2) * sw_blk[:, :, None]  # (C, P + F, 7 + m, 3, N)
+    jt = jb.permute(0, 4, 1, 3, 2).reshape(nc * n, (p + nf) * 3, 7 + m)
+    hg = (jt.transpose(1, 2) @ jt[..., : 6 + m]).view(nc, n, 7 + m, 6 + m).permute(0, 2, 3, 1).contiguous()
+    h_b, g_b = hg[:, : 6 + m], hg[:, 6 + m]  # (C, 6 + m, 6 + m, N), (C, 6 + m, N)
+    a = a + h_b[:, :6, :6].sum(0)
+    g_r = g_r + g_b[:, :6].sum(0)
+    bm = h_b[:, :6, 6:]  # (C, 6, m, N)
+    d = h_b[:, 6:, 6:].contiguous()  # (C, m, m, N)
+    reg = torch.where(fk.blk_real, w_q + 1e-6, 1.0).to(dt)  # padding slots: identity, zero gradient
+    dg = d.diagonal(dim1=1, dim2=2)  # (C, N, m) view
+    dg.mul_(1.0 + lam).add_(reg[:, None])
+    ag = a.diagonal(dim1=0, dim2=1)
+    ag.mul_(1.0 + lam).add_(1e-6)
+    g_q = g_b[:, 6:] + pad(prior).index_select(0, fk.blk_joint).view(nc, m, n)
+    x = _solve_spd(d, torch.cat([bm.transpose(1, 2), g_q[:, :, None]], 2))  # (C, m, 7, N)
+    s = a - _mm(bm, x[:, :, :6]).sum(0)
+    rhs = g_r - _mv(bm, x[:, :, 6]).sum(0)
+    d_root = _solve_spd(s, rhs[:, None])[:, 0]  # (6, N)
+    d_blk = x[:, :, 6] - _mv(x[:, :, :6], d_root)  # (C, m, N)
+    return torch.cat([d_root, d_blk.reshape(nc * m, n).index_select(0, fk.blk_slot)])
+
+
 def solve_ik(
     fk: TorchFK,
     targets: np.ndarray,
@@ -365,93 +563,61 @@ def solve_ik(
     cfg: RetargetConfig,
 ) -> dict[str, np.ndarray]:
     """Batched LM over N frames. targets (N, K, 3); kp_weight (N, K, 3); foot_flat (N, 2) weights;
-    clip_start (N,) bool, True on the first frame of each clip (no smoothing across clips)."""
+    clip_start (N,) bool, True on the first frame of each clip (no smoothing across clips).
+
+    Each iteration takes qbar from the current iterate of all frames, then steps the frames in
+    chunks of ``cfg.chunk_frames`` (independent given qbar; a chunk's temporaries stay in cache)."""
     dt = fk.dtype
     tg = torch.as_tensor(targets, dtype=dt)
-    wk = torch.as_tensor(kp_weight, dtype=dt).reshape(len(tg), -1)
-    wf = torch.as_tensor(foot_flat, dtype=dt)
-    n, nk, nj = tg.shape[0], tg.shape[1], fk.nj
+    n, nj = tg.shape[0], fk.nj
+    prob = _Problem(fk, tg, torch.as_tensor(kp_weight, dtype=dt), torch.as_tensor(foot_flat, dtype=dt), cfg)
     first = torch.as_tensor(clip_start)
     last = torch.cat([first[1:], torch.tensor([True])])
-    x_t, z_t = _frame_from_targets(tg)
-    root_x = tg[:, KP["pelvis"]].clone()
-    root_r = torch.stack([x_t, torch.cross(z_t, x_t, dim=-1), z_t], dim=-1)
-    q0 = torch.zeros(nj, dtype=dt).clamp(fk.lo, fk.hi)
-    q = torch.zeros(n, nj, dtype=dt)
-    names = fk.robot.joint_names
-    for j, name in enumerate(names):
+    x_t, z_t = prob.x_t, prob.z_t
+    root_x = tg[:, KP["pelvis"]].T.contiguous()  # (3, N)
+    root_r = torch.stack([x_t, torch.cross(z_t, x_t, dim=-1), z_t], dim=-1).permute(1, 2, 0).contiguous()
+    lo, hi = fk.lo[:, None], fk.hi[:, None]
+    q0 = torch.zeros(nj, 1, dtype=dt).clamp(lo, hi)
+    q = torch.zeros(nj, n, dtype=dt)
+    for j, name in enumerate(fk.robot.joint_names):
         if name.endswith("knee"):
-            q[:, j] = 0.3
+            q[j] = 0.3
         elif name.endswith("elbow"):
-            q[:, j] = -0.3
-    q = q.clamp(fk.lo, fk.hi)
-    up = torch.tensor([0.0, 0.0, 1.0], dtype=dt).expand(n, 3)
-    w_tor = torch.full((n, 6), cfg.w_torso, dtype=dt)
-    w_all = torch.cat([wk, w_tor, wf.repeat_interleave(3, dim=1)], dim=1)
-    eye3 = torch.eye(3, dtype=dt).expand(n, 3, 3)
-    clamped = torch.zeros(n, nj, dtype=torch.bool)
+            q[j] = -0.3
+    q = q.clamp(lo, hi)
+    clamped = torch.zeros(nj, n, dtype=torch.bool)
     lams = np.geomspace(cfg.damping_start, cfg.damping_end, 4)
-    for it in range(cfg.iterations + 1):
-        bx, br, ax, an = fk.forward(root_x, root_r, q)
-        kp = fk.keypoints(bx, br)
-        if it == cfg.iterations:
-            break
-        # Residuals r = target - current, Jacobian of the current value.
-        d = kp - root_x[:, None]
-        jk_t = eye3[:, None].expand(n, nk, 3, 3)
-        jk_w = -_skew(d)
-        j_kp = torch.zeros(n, nk * 3 * (6 + nj), dtype=dt)
-        jq = _cross(ax[:, fk.pair_j], kp[:, fk.pair_k] - an[:, fk.pair_j])
-        j_kp[:, fk.pair_flat] = jq.reshape(n, -1)
-        j_kp = j_kp.reshape(n, nk, 3, 6 + nj)
-        j_kp[..., :3] = jk_t
-        j_kp[..., 3:6] = jk_w
-        j_kp = j_kp.reshape(n, nk * 3, 6 + nj)
-        r_kp = (tg - kp).reshape(n, nk * 3)
-        tor_rows, tor_res = [], []
-        for axis_i, target in ((0, x_t), (2, z_t)):
-            v = root_r[:, :, axis_i]
-            tor_rows.append(torch.cat([torch.zeros(n, 3, 3, dtype=dt), -_skew(v), torch.zeros(n, 3, nj, dtype=dt)], -1))
-            tor_res.append(target - v)
-        for fi, fb in enumerate(fk.feet):
-            v = br[:, fb, :, 2]
-            jq = _cross(ax, v[:, None].expand(n, nj, 3)) * fk.foot_mask[fi][None, :, None]
-            tor_rows.append(torch.cat([torch.zeros(n, 3, 3, dtype=dt), -_skew(v), jq.permute(0, 2, 1)], -1))
-            tor_res.append(up - v)
-        jac = torch.cat([j_kp] + tor_rows, dim=1)
-        res = torch.cat([r_kp] + tor_res, dim=1)
-        jw = jac * w_all[..., None]
-        h = jac.transpose(1, 2) @ jw
-        g = (jw * res[..., None]).sum(1)
+    chunk = max(int(cfg.chunk_frames), 1)
+    for it in range(cfg.iterations):
         # Smoothness: qbar = mean of the neighbours in the same clip; rest pull.
-        q_prev = torch.where(first[:, None], q, torch.roll(q, 1, 0))
-        q_next = torch.where(last[:, None], q, torch.roll(q, -1, 0))
-        qbar = 0.5 * (q_prev + q_next)
+        q_prev = torch.where(first, q, torch.roll(q, 1, 1))
+        q_next = torch.where(last, q, torch.roll(q, -1, 1))
+        prior = cfg.w_smooth * (0.5 * (q_prev + q_next) - q) + cfg.w_rest * (q0 - q)
         lam = float(lams[min(it, 3)])
-        diag = torch.diagonal(h, dim1=1, dim2=2)
-        reg = torch.zeros(n, 6 + nj, dtype=dt)
-        reg[:, 6:] = cfg.w_smooth + cfg.w_rest
-        h = h + torch.diag_embed(lam * diag + reg + 1e-6)
-        g[:, 6:] += cfg.w_smooth * (qbar - q) + cfg.w_rest * (q0 - q)
-        chol, info = torch.linalg.cholesky_ex(h)
-        if bool((info != 0).any()):
-            step = torch.linalg.solve(h, g[..., None])[..., 0]
-        else:
-            step = torch.cholesky_solve(g[..., None], chol)[..., 0]
-        step = step.clamp(-cfg.max_step, cfg.max_step)
-        root_x = root_x + step[:, :3]
-        root_r = _expmap(step[:, 3:6]) @ root_r
-        q_new = q + step[:, 6:]
-        q = q_new.clamp(fk.lo, fk.hi)
-        clamped = (q_new - q).abs() > 1e-3
-    sole = fk.sole_height(bx, br)
+        new_x, new_r, new_q = torch.empty_like(root_x), torch.empty_like(root_r), torch.empty_like(q)
+        for a in range(0, n, chunk):
+            sl = slice(a, min(a + chunk, n))
+            step = _lm_step(
+                fk, prob.cols(sl), root_x[:, sl], root_r[..., sl], q[:, sl], prior[:, sl], lam,
+                cfg.w_smooth + cfg.w_rest,
+            )  # fmt: skip
+            step = step.clamp(-cfg.max_step, cfg.max_step)
+            new_x[:, sl] = root_x[:, sl] + step[:3]
+            new_r[..., sl] = _mm(_expmap(step[3:6]), root_r[..., sl])
+            q_new = q[:, sl] + step[6:]
+            new_q[:, sl] = q_new.clamp(lo, hi)
+            clamped[:, sl] = (q_new - new_q[:, sl]).abs() > 1e-3
+        root_x, root_r, q = new_x, new_r, new_q
+    bx, br, _, _ = fk.forward_soa(root_x, root_r, q)
+    kp = fk.keypoints_soa(bx, br)
+    sole = fk.sole_height(bx.permute(2, 0, 1), br.permute(3, 0, 1, 2))
     return {
-        "root_pos": root_x.double().numpy(),
-        "root_r": root_r.double().numpy(),
-        "joint_pos": q.double().numpy(),
-        "keypoints": kp.double().numpy(),
+        "root_pos": root_x.T.double().numpy(),
+        "root_r": root_r.permute(2, 0, 1).double().numpy(),
+        "joint_pos": q.T.double().numpy(),
+        "keypoints": kp.permute(2, 0, 1).double().numpy(),
         "sole": sole.double().numpy(),
-        "clamped": clamped.numpy(),
+        "clamped": clamped.T.numpy(),
     }
 
 
