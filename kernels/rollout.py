@@ -364,9 +364,9 @@ class Rollout:
             device=d,
         )
         self.randomization.resample(self._world_mask)
-        self._forget_worlds(self._world_mask)
+        self.forget_worlds(self._world_mask)
         wp.launch(_masked_fill_kernel, dim=self.world_count, inputs=[self._world_mask, 0, self.nan_reset], device=d)
-        self._refresh_observables()
+        self.refresh_observables()
 
     def step(self, targets=None) -> None:
         """One policy step: ``decimation`` physics steps with PD targets ``targets`` [rad] (W, J).
@@ -511,17 +511,17 @@ class Rollout:
                 outputs=[self.nan_reset, self.nan_reset_count, self.nan_reset_total],
                 device=self.device,
             )
-            self._forget_worlds(self.nan_reset)
-        self._refresh_observables()
+            self.forget_worlds(self.nan_reset)
+        self.refresh_observables()
 
-    def _forget_worlds(self, mask) -> None:
+    def forget_worlds(self, mask) -> None:
         """Friction anchors and action-delay history of the masked worlds start afresh."""
         from robotmdm.kernels.actuators import reset_target_history
 
         self.contact.reset_worlds(mask)
         reset_target_history(self.control, mask)
 
-    def _refresh_observables(self) -> None:
+    def refresh_observables(self) -> None:
         """Body kinematics, ground-contact flags and self-collision of the current state."""
         from robotmdm.kernels import dynamics
 

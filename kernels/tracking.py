@@ -667,5 +667,5 @@ class TrackingTask:
             device=ro.device,
         )
         ro.randomization.resample(self.reset_mask)
-        ro._forget_worlds(self.reset_mask)
-        ro._refresh_observables()
+        ro.forget_worlds(self.reset_mask)
+        ro.refresh_observables()
