@@ -237,8 +237,11 @@ class OnPolicyRunner:
 
     def _iteration(self) -> dict[str, float]:
         env, alg = self.env, self.alg
-        term_sums: dict[str, float] = {}
+        # Logging state stays on the device during the rollout and reaches the host once per
+        # iteration (a .item() or .tolist() per step would synchronise the GPU every step).
+        term_sums: dict[str, Any] = {}
         term_counts: dict[str, int] = {}
+        ended_steps, return_steps, length_steps = [], [], []
         obs = self.obs
         assert obs is not None
         for _ in range(self.cfg.num_steps_per_env):
@@ -250,16 +253,22 @@ class OnPolicyRunner:
             self._ep_return += rewards
             self._ep_length += 1
             ended = dones.bool()
-            if bool(ended.any()):
-                self._recent_returns.extend(self._ep_return[ended].tolist())
-                self._recent_lengths.extend(self._ep_length[ended].tolist())
-                self._ep_return[ended] = 0.0
-                self._ep_length[ended] = 0.0
+            ended_steps.append(ended)
+            return_steps.append(self._ep_return.clone())
+            length_steps.append(self._ep_length.clone())
+            self._ep_return.masked_fill_(ended, 0.0)
+            self._ep_length.masked_fill_(ended, 0.0)
             for group in ("episode", "log"):
                 for k, v in (infos.get(group) or {}).items():
                     name = f"{group}/{k}"
-                    term_sums[name] = term_sums.get(name, 0.0) + _scalar(v)
+                    value = v.detach().double().mean() if isinstance(v, torch.Tensor) else float(v)
+                    term_sums[name] = term_sums.get(name, 0.0) + value
                     term_counts[name] = term_counts.get(name, 0) + 1
+        masks = torch.stack(ended_steps).cpu()
+        returns, lengths = torch.stack(return_steps).cpu(), torch.stack(length_steps).cpu()
+        for t in range(masks.shape[0]):  # step-major, environment order: as the episodes ended
+            self._recent_returns.extend(returns[t][masks[t]].tolist())
+            self._recent_lengths.extend(lengths[t][masks[t]].tolist())
         self.obs = obs
         self.env_steps += env.num_envs * self.cfg.num_steps_per_env
         alg.compute_returns(obs)
@@ -273,7 +282,7 @@ class OnPolicyRunner:
             "mean_step_reward": mean_reward,
             **metrics,
         }
-        row.update({k: term_sums[k] / term_counts[k] for k in term_sums})
+        row.update({k: _scalar(term_sums[k]) / term_counts[k] for k in term_sums})
         return row
 
     def _tensorboard(self):
