@@ -25,8 +25,7 @@ from tqdm import tqdm
 from robotmdm.kernels.rollout import RolloutConfig
 from robotmdm.kernels.tracking import ERROR_TERMS, TrackingConfig
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states
-from robotmdm.robot.rotations import quat_normalize
+from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, resample_states
 
 
 @dataclass
@@ -142,23 +141,19 @@ def simulate_tracking(
     if was_active.any():
         err_at_end[was_active] = v["error_sum"].cpu().numpy()[was_active]
         count_at_end[was_active] = v["error_count"].cpu().numpy()[was_active]
-    t_policy = np.arange(steps + 1) * dt
     arrays = {k: np.stack(x, axis=1) for k, x in rec.items()}  # (W, steps + 1, ...)
     results = []
     for i, m in enumerate(motions):
         n = m.shape[0] if cfg.seconds is None else int(round(cfg.seconds * fps)) + 1
-        t = np.arange(n) / fps
-
-        def interp(a, t=t):
-            return np.stack([np.interp(t, t_policy, a[:, c]) for c in range(a.shape[1])], axis=1)
-
-        states = MotionStates(
-            root_pos=interp(arrays["root_pos"][i]),
-            root_quat=quat_normalize(interp(_hemisphere(arrays["root_quat"][i]))),
-            joint_pos=interp(arrays["joint_q"][i]),
-            joint_vel=interp(arrays["joint_qd"][i]),
-            fps=fps,
+        at_policy_rate = MotionStates(
+            root_pos=arrays["root_pos"][i],
+            root_quat=arrays["root_quat"][i],
+            joint_pos=arrays["joint_q"][i],
+            joint_vel=arrays["joint_qd"][i],
+            fps=1.0 / dt,
         )
+        s = resample_states(at_policy_rate, fps)
+        states = MotionStates(s.root_pos[:n], s.root_quat[:n], s.joint_pos[:n], s.joint_vel[:n], fps)
         fell = fell_step[i] >= 0
         errors = {name: float(err_at_end[i, c] / max(count_at_end[i], 1)) for c, name in enumerate(ERROR_TERMS)}
         results.append(
@@ -172,15 +167,6 @@ def simulate_tracking(
             )
         )
     return results
-
-
-def _hemisphere(q: np.ndarray) -> np.ndarray:
-    """Flip quaternions into one hemisphere along a trajectory so that interpolation is smooth."""
-    q = q.copy()
-    for k in range(1, q.shape[0]):
-        if np.dot(q[k], q[k - 1]) < 0.0:
-            q[k] = -q[k]
-    return q
 
 
 @dataclass

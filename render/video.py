@@ -19,7 +19,7 @@ from robotmdm.render.scene import as_states, build_scene, self_colliding_bodies
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes
-from robotmdm.robot.motion import Motion, MotionStates
+from robotmdm.robot.motion import Motion, MotionStates, resample_states
 
 VIDEO_EXTENSIONS = (".mp4",)
 IMAGE_EXTENSIONS = (".png",)
@@ -98,28 +98,6 @@ class Caption:
             model=model or str(meta.get("model", "")),
             realism=float(realism) if realism is not None else None,
         )
-
-
-def resample_states(states: MotionStates, fps: float) -> MotionStates:
-    """Linear resampling of positions and joints to ``fps`` (quaternions by normalised lerp)."""
-    if fps == states.fps or states.n_frames < 2:
-        return states
-    n = states.n_frames
-    t_in = np.arange(n) / states.fps
-    t_out = np.arange(int(np.floor((n - 1) / states.fps * fps + 1e-9)) + 1) / fps
-    i0 = np.clip(np.searchsorted(t_in, t_out, side="right") - 1, 0, n - 2)
-    w = ((t_out - t_in[i0]) * states.fps)[:, None]
-    lerp = lambda x: (1 - w) * x[i0] + w * x[i0 + 1]
-    q0, q1 = states.root_quat[i0], states.root_quat[i0 + 1]
-    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
-    q = (1 - w) * q0 + w * q1
-    return MotionStates(
-        root_pos=lerp(states.root_pos),
-        root_quat=q / np.linalg.norm(q, axis=-1, keepdims=True),
-        joint_pos=lerp(states.joint_pos),
-        joint_vel=lerp(states.joint_vel),
-        fps=float(fps),
-    )
 
 
 def cameras_for(states: MotionStates, config: RenderConfig) -> Cameras:

@@ -146,9 +146,7 @@ def states_from_features(
     dt = 1.0 / fps
     psi = start_yaw + np.concatenate([[0.0], np.cumsum(f[:-1, ROOT_YAW_RATE]) * dt])
     step_world = rotate_z(f[:-1, ROOT_VEL_XY], psi[:-1]) * dt
-    xy = np.asarray(start_xy, dtype=np.float64) + np.concatenate(
-        [np.zeros((1, 2)), np.cumsum(step_world, axis=0)]
-    )
+    xy = np.asarray(start_xy, dtype=np.float64) + np.concatenate([np.zeros((1, 2)), np.cumsum(step_world, axis=0)])
     root_pos = np.concatenate([xy, f[:, ROOT_HEIGHT : ROOT_HEIGHT + 1]], axis=1)
     root_quat = quat_mul(quat_from_yaw(psi), quat_from_rotvec(f[:, ROOT_ROT]))
     return MotionStates(
@@ -201,6 +199,31 @@ def resample_features(features: np.ndarray, fps_in: float, fps_out: float) -> np
     t_in = np.arange(n) / fps_in
     cols = [np.interp(t_out, t_in, features[:, c]) for c in range(features.shape[1])]
     return np.stack(cols, axis=1).astype(np.float32)
+
+
+def resample_states(states: MotionStates, fps: float) -> MotionStates:
+    """Linear resampling of positions and joints to ``fps`` (quaternions by normalised lerp)."""
+    if fps == states.fps or states.n_frames < 2:
+        return states
+    n = states.n_frames
+    t_in = np.arange(n) / states.fps
+    t_out = np.arange(int(np.floor((n - 1) / states.fps * fps + 1e-9)) + 1) / fps
+    i0 = np.clip(np.searchsorted(t_in, t_out, side="right") - 1, 0, n - 2)
+    w = ((t_out - t_in[i0]) * states.fps)[:, None]
+
+    def lerp(x):
+        return (1 - w) * x[i0] + w * x[i0 + 1]
+
+    q0, q1 = states.root_quat[i0], states.root_quat[i0 + 1]
+    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
+    q = (1 - w) * q0 + w * q1
+    return MotionStates(
+        root_pos=lerp(states.root_pos),
+        root_quat=q / np.linalg.norm(q, axis=-1, keepdims=True),
+        joint_pos=lerp(states.joint_pos),
+        joint_vel=lerp(states.joint_vel),
+        fps=float(fps),
+    )
 
 
 @dataclass
