@@ -625,6 +625,15 @@ def _export_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("export-model")
+def _export_model(args: argparse.Namespace) -> int:
+    from robotmdm.learn.export import export_slim
+
+    path = export_slim(args.checkpoint, args.out, args.dtype)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
 @command("track")
 def _track(args: argparse.Namespace) -> int:
     from robotmdm.learn.track import TrackConfig, simulate_tracking
@@ -725,6 +734,11 @@ def _add_controller(sub) -> None:
     x.add_argument("checkpoint", help="full ppo_policy checkpoint (runs/policy/model_XXXXXX.pt)")
     x.add_argument("--out", default=DEFAULT_POLICY, help=f"slim checkpoint (default {DEFAULT_POLICY})")
 
+    x = sub.add_parser("export-model", help="slim MDM / RobotMDM / evaluator checkpoint (weights only) to ship")
+    x.add_argument("checkpoint", help="training checkpoint (train-mdm, finetune or train-evaluator)")
+    x.add_argument("--out", required=True, help="slim checkpoint to write (a .json card beside it)")
+    x.add_argument("--dtype", default="float16", help="storage dtype of the parameters: float16, bfloat16, float32")
+
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")
     k.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint (default {DEFAULT_POLICY})")
@@ -773,11 +787,16 @@ def _add_profile(sub) -> None:
 # ----------------------------------------------------------------------------------------------
 @command("pipeline")
 def _pipeline(args: argparse.Namespace) -> int:
-    from robotmdm.learn.pipeline import preset, run_pipeline
+    import dataclasses
 
-    summary = run_pipeline(preset(args.config), args.out or f"runs/pipeline_{args.config}",
-                           minutes_per_stage=args.minutes_per_stage, resume=args.resume)  # fmt: skip
-    return 0 if summary["finished"] or summary["stopped"] else 1  # stopped on a budget: --resume continues
+    from robotmdm.learn.pipeline import STAGES, preset, run_pipeline
+
+    stages = STAGES if args.stages is None else tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    config = dataclasses.replace(preset(args.config), finish_on_budget=args.finish_on_budget)
+    summary = run_pipeline(config, args.out or f"runs/pipeline_{args.config}",
+                           minutes_per_stage=args.minutes_per_stage, resume=args.resume, stages=stages)  # fmt: skip
+    del summary  # printed by run_pipeline; a stop on a budget is not an error (--resume continues)
+    return 0
 
 
 @command("demo")
@@ -799,6 +818,12 @@ def _add_pipeline(sub) -> None:
     p.add_argument("--out", default=None, help="run folder (default: runs/pipeline_<config>)")
     p.add_argument("--minutes-per-stage", type=float, default=None, help="wall-clock budget of each training stage")
     p.add_argument("--resume", action="store_true", help="continue a stage that was stopped or interrupted")
+    p.add_argument("--stages", default=None, help="comma-separated subset of stages to run (default: all)")
+    p.add_argument(
+        "--finish-on-budget",
+        action="store_true",
+        help="a training stage that runs out of its budget ends there (instead of partial, for --resume)",
+    )
 
     d = sub.add_parser("demo", help="MDM vs RobotMDM for one prompt: Realism, tracking errors, video and USD")
     d.add_argument("--prompt", default=DEMO_PROMPT, help=f"text prompt (default: {DEMO_PROMPT!r})")

@@ -30,6 +30,7 @@ from tqdm import tqdm
 from robotmdm.learn import distributed as ddp
 from robotmdm.learn import metrics
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
+from robotmdm.learn.export import refuse_slim_resume
 from robotmdm.learn.mdm import Normalizer
 from robotmdm.learn.text_encoder import EMBED_DIM, TextEmbedder
 from robotmdm.learn.train_mdm import TrainClip, _Batcher, _out_of_time, clips_from_dataset, clips_hash, embed_captions
@@ -235,6 +236,7 @@ def train_evaluator(
     step, wall_prev = 0, 0.0
     if config.resume and out.is_file():
         state, _ = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
+        refuse_slim_resume(out, state)
         if state["model_config"] != asdict(config.model) or state["data_hash"] != data_hash:
             raise InputError(f"{out}: config or data differ from the checkpoint (use --no-resume)")
         model.load_state_dict(state["model"])

@@ -42,6 +42,7 @@ from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
 from robotmdm.learn.critic import MotionCritic, load_critic, realism_per_motion, window_values
 from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.export import refuse_slim_resume
 from robotmdm.learn.mdm import EMA, MDM, MDMConfig
 from robotmdm.learn.text_encoder import TextEmbedder
 from robotmdm.learn.train_mdm import (
@@ -252,6 +253,7 @@ def finetune(
 
     if config.resume and out.is_file():
         state, card = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
+        refuse_slim_resume(out, state)
         ft = state.get("finetune")
         if ft is None:
             raise InputError(f"{out}: is not a fine-tuning checkpoint (use --no-resume to overwrite it)")

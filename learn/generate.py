@@ -3,6 +3,8 @@
 Sampling (DDPM ancestral by default, DDIM on request) starts from x_T ~ N(0, I) in the normalised
 feature space, calls the guided x_0 prediction x0 = x0_u + s (x0_c - x0_u) at every step
 (:meth:`MDM.guided_x0`) and the scheduler's posterior step, and de-normalises the result.
+Motions of different lengths share one padded batch: the denoiser's key-padding mask keeps padded
+frames out of every attention, so the padding never influences a motion's valid frames.
 Each motion's meta holds the prompt, seed, guidance, steps, checkpoint and the fraction of frames
 with a joint position outside the robot's joint range (``joint_limit_violation``).
 """
@@ -31,6 +33,26 @@ def joint_limit_violation(features: np.ndarray, joint_range: np.ndarray) -> floa
     return float(outside.any(axis=1).mean()) if q.shape[0] else 0.0
 
 
+def check_lengths(lengths: Sequence[int] | np.ndarray | None, batch: int, n_frames: int) -> np.ndarray:
+    """Motion lengths as an int64 array (B,), each in [1, n_frames]; None: every motion has n_frames."""
+    if lengths is None:
+        return np.full(batch, n_frames, dtype=np.int64)
+    arr = np.asarray(lengths)
+    if arr.shape != (batch,):
+        raise InputError(f"lengths: expected {batch} motion lengths (one per text embedding), got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise InputError(f"lengths: expected integer frame counts, got dtype {arr.dtype}")
+    if arr.size and (arr.min() < 1 or arr.max() > n_frames):
+        raise InputError(f"lengths must be in [1, {n_frames}] frames, got {arr.min()}..{arr.max()}")
+    return arr.astype(np.int64)
+
+
+def frame_mask(lengths: np.ndarray, n_frames: int, device: torch.device | str) -> torch.Tensor:
+    """Key-padding mask (B, n_frames) bool: mask[b, f] = f < lengths[b] (True on valid frames)."""
+    frames = torch.arange(n_frames, device=device)
+    return frames[None, :] < torch.from_numpy(lengths).to(device)[:, None]
+
+
 @torch.no_grad()
 def sample_motions(
     model: MDM,
@@ -41,14 +63,28 @@ def sample_motions(
     generator: torch.Generator | None = None,
     steps: int | None = None,
     sampler: str | None = None,
+    lengths: Sequence[int] | np.ndarray | None = None,
+    x_T: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """Sample B motions of ``n_frames`` for text embeddings (B, 384). Returns de-normalised (B, n, 47)."""
+    """Sample B motions for text embeddings ``text_emb`` (B, 384) in one padded batch of ``n_frames``.
+
+    ``lengths``: (B,) ints in [1, n_frames], motion b has ``lengths[b]`` valid frames (None: all
+    ``n_frames``); the denoiser's key-padding mask hides the rest. ``x_T``: (B, n_frames, 47) initial
+    noise in the normalised space (None: drawn from ``generator``). Returns de-normalised (B, n_frames, 47)
+    features, zero on padded frames f >= lengths[b].
+    """
     dev = text_emb.device
     B = text_emb.shape[0]
-    mask = torch.ones(B, n_frames, dtype=torch.bool, device=dev)
+    mask = frame_mask(check_lengths(lengths, B, n_frames), n_frames, dev)
     gdev = generator.device if generator is not None else dev
     scheduler.set_timesteps(steps)
-    x = torch.randn((B, n_frames, model.config.feature_dim), generator=generator, device=gdev).to(dev)
+    shape = (B, n_frames, model.config.feature_dim)
+    if x_T is None:
+        x = torch.randn(shape, generator=generator, device=gdev).to(dev)
+    elif tuple(x_T.shape) == shape:
+        x = x_T.to(dev)
+    else:
+        raise InputError(f"x_T: expected initial noise of shape {shape}, got {tuple(x_T.shape)}")
     for t in scheduler.timesteps.tolist():
         tt = torch.full((B,), t, dtype=torch.long, device=dev)
         x0 = model.guided_x0(x, tt, text_emb, mask, guidance)
@@ -56,7 +92,7 @@ def sample_motions(
             x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
         else:
             x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
-    return model.normalizer.denormalize(x)
+    return torch.where(mask[..., None], model.normalizer.denormalize(x), 0.0)
 
 
 def generate(

@@ -9,9 +9,11 @@ the projection timesteps d in ``project_at``:
    simulation on the nominal robot (no pushes, no domain randomisation), at the same frame rate;
 3. x0^ <- normalise(M~), and the reverse step x_d -> x_{prev} continues from the projected x_0.
 
-P is a plain callable (B, n, 47) features -> (B, n, 47) features; :func:`policy_projection` builds
-it from a tracking policy with :func:`learn.track.simulate_tracking`. Any other callable (a test
-stand-in) works the same way.
+P is a plain callable: a list of B motions (n_i, 47), each cropped to its own length, -> the list of
+the B projected motions (n_i, 47); :func:`policy_projection` builds it from a tracking policy with
+:func:`learn.track.simulate_tracking`. Any other callable (a test stand-in) works the same way.
+Motions of different lengths share one padded batch (key-padding mask, as
+:func:`learn.generate.sample_motions`); padded frames keep the denoiser's x_0 at a projection.
 
 Default projection step: d = 1, the second-to-last of the 50 steps. PhysDiff found late projections
 the most effective; one step before the end lets the last denoising step smooth the simulated motion
@@ -26,11 +28,12 @@ import numpy as np
 import torch
 
 from robotmdm.learn.diffusion import DiffusionScheduler
+from robotmdm.learn.generate import check_lengths, frame_mask
 from robotmdm.learn.mdm import MDM
 from robotmdm.robot.errors import InputError
 
-Projection = Callable[[np.ndarray], np.ndarray]
-"""(B, n, 47) float32 robot features -> (B, n, 47): the physically projected motions."""
+Projection = Callable[[list[np.ndarray]], list[np.ndarray]]
+"""B float32 robot motions (n_i, 47) -> the B physically projected motions (n_i, 47), in order."""
 
 DEFAULT_PROJECT_AT = (1,)
 """Diffusion timesteps d at which the x_0 prediction is projected (one step, as Table 2's PhysDiff row)."""
@@ -40,7 +43,7 @@ def policy_projection(policy, fps: float, config=None) -> Projection:
     """Projection by simulated tracking: ``policy`` a ``ppo_policy`` checkpoint path or a loaded ActorCritic.
 
     ``config``: a :class:`learn.track.TrackConfig` (default: nominal robot, no randomisation or pushes).
-    Loads the policy once; each call simulates every motion of the batch in its own world.
+    Loads the policy once; each call simulates every motion of the list in its own world.
     """
     from robotmdm.learn.track import TrackConfig, simulate_tracking
 
@@ -52,11 +55,27 @@ def policy_projection(policy, fps: float, config=None) -> Projection:
 
         policy = load_policy(policy, device=cfg.device or ("cuda" if torch.cuda.is_available() else "cpu"))
 
-    def project(features: np.ndarray) -> np.ndarray:
-        results = simulate_tracking(policy, [np.asarray(f, np.float32) for f in features], fps, cfg)
-        return np.stack([np.asarray(r.features, np.float32)[: features.shape[1]] for r in results])
+    def project(motions: list[np.ndarray]) -> list[np.ndarray]:
+        motions = [np.asarray(m, np.float32) for m in motions]
+        results = simulate_tracking(policy, motions, fps, cfg)
+        return [np.asarray(r.features, np.float32)[: len(m)] for r, m in zip(results, motions)]
 
     return project
+
+
+def _project_padded(project: Projection, features: np.ndarray, lengths: np.ndarray) -> np.ndarray:
+    """Project each motion of ``features`` (B, n, 47) cropped to its ``lengths[b]`` frames; padded back
+    to (B, n, 47) with zeros on frames f >= lengths[b]."""
+    sim = project([f[:n] for f, n in zip(features, lengths)])
+    if len(sim) != len(lengths):
+        raise InputError(f"PhysDiff: projection returned {len(sim)} motions, expected {len(lengths)}")
+    out = np.zeros_like(features)
+    for b, (s, n) in enumerate(zip(sim, lengths)):
+        s, want = np.asarray(s, np.float32), (int(n), features.shape[2])
+        if s.shape != want:
+            raise InputError(f"PhysDiff: projection returned shape {s.shape} for motion {b}, expected {want}")
+        out[b, :n] = s
+    return out
 
 
 @torch.no_grad()
@@ -71,15 +90,18 @@ def sample_physdiff(
     generator: torch.Generator | None = None,
     steps: int | None = None,
     sampler: str | None = None,
+    lengths: Sequence[int] | np.ndarray | None = None,
 ) -> torch.Tensor:
     """Sample B motions with physics projections at the timesteps ``project_at``; de-normalised (B, n, 47).
 
-    Without projections (``project_at`` empty) the result equals :func:`learn.generate.sample_motions`
-    for the same generator state.
+    ``text_emb``: (B, 384); ``lengths``: (B,) ints in [1, n_frames] (None: all ``n_frames``), padded
+    frames f >= lengths[b] of the result are zero. Without projections (``project_at`` empty) the result
+    equals :func:`learn.generate.sample_motions` for the same generator state and lengths.
     """
     dev = text_emb.device
     B = text_emb.shape[0]
-    mask = torch.ones(B, n_frames, dtype=torch.bool, device=dev)
+    lens = check_lengths(lengths, B, n_frames)
+    mask = frame_mask(lens, n_frames, dev)
     gdev = generator.device if generator is not None else dev
     scheduler.set_timesteps(steps)
     schedule = scheduler.timesteps.tolist()
@@ -92,14 +114,12 @@ def sample_physdiff(
         tt = torch.full((B,), t, dtype=torch.long, device=dev)
         x0 = model.guided_x0(x, tt, text_emb, mask, guidance)
         if t in project_at:
-            # Steps 1-3 of the module docstring: de-normalise, simulate, re-normalise.
-            feats = model.normalizer.denormalize(x0).float().cpu().numpy()
-            sim = np.asarray(project(feats), np.float32)
-            if sim.shape != feats.shape:
-                raise InputError(f"PhysDiff: projection returned shape {sim.shape}, expected {feats.shape}")
-            x0 = model.normalizer.normalize(torch.from_numpy(sim).to(dev, x0.dtype))
+            # Steps 1-3 of the module docstring: de-normalise, simulate each motion over its valid frames,
+            # re-normalise there; padded frames keep the denoiser's x_0.
+            sim = _project_padded(project, model.normalizer.denormalize(x0).float().cpu().numpy(), lens)
+            x0 = torch.where(mask[..., None], model.normalizer.normalize(torch.from_numpy(sim).to(dev, x0.dtype)), x0)
         if gdev != dev:
             x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
         else:
             x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
-    return model.normalizer.denormalize(x)
+    return torch.where(mask[..., None], model.normalizer.denormalize(x), 0.0)

@@ -9,9 +9,17 @@ Stages (each reads the files of the ones before it and writes its own under ``RU
     mdm         learn/train_mdm.train_mdm                 -> mdm.pt (+ mdm.pt.texts.npz)
     evaluator   learn/evaluator.train_evaluator           -> evaluator.pt
     robotmdm    learn/finetune.finetune                   -> robotmdm.pt (+ robotmdm.pt.texts.npz)
-    evaluation  Table 2 (learn/table2), Table 3 on generated motions (learn/track.evaluate_tracking),
-                Realism of the generated motions          -> eval/table2.json|md, table3.json, realism.json
+    table2      learn/table2.evaluate_table2              -> eval/table2.json|md
+    table3      Table 3 on generated motions (learn/track.evaluate_tracking) and their Realism (Fig. 3)
+                                                          -> eval/table3.json, eval/realism.json
     figures     render/figures.make_figures               -> figures/fig3_realism.png, table2.md, table3.md
+    export      slim exports to ship (learn/export.py)    -> ship/{policy,critic,mdm,robotmdm,evaluator}.pt
+
+``--stages`` runs a subset (in this order); every stage it names needs the stages of
+:data:`REQUIRES` either in the subset or already done in the run folder. Disjoint subsets can run
+at the same time in one run folder (e.g. ``policy,critic`` beside ``mdm`` and ``evaluator`` on one
+GPU: the simulator leaves most of the card idle); each call writes its own markers and
+``summary.json`` holds the last call's view of every stage.
 
 Bookkeeping: ``RUN_DIR/pipeline.json`` holds the preset and its config (a run folder belongs to one
 config; budgets may change between calls). After a stage finishes, ``RUN_DIR/stages/<stage>.json``
@@ -39,6 +47,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from robotmdm.learn.checkpoint import shipped
 from robotmdm.learn.demo import DEMO_PROMPT
 from robotmdm.learn.evaluator import EvaluatorConfig, TrainEvaluatorConfig
 from robotmdm.learn.finetune import FinetuneConfig
@@ -51,8 +60,25 @@ from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_file
 from robotmdm.robot.library import LibraryConfig
 
-STAGES = ("dataset", "policy", "critic", "texts", "mdm", "evaluator", "robotmdm", "evaluation", "figures")
+STAGES = (
+    "dataset", "policy", "critic", "texts", "mdm", "evaluator", "robotmdm", "table2", "table3", "figures", "export",
+)  # fmt: skip
 """Stage names in the order they run."""
+
+REQUIRES: dict[str, tuple[str, ...]] = {
+    "dataset": (),
+    "policy": ("dataset",),
+    "critic": ("dataset", "policy"),
+    "texts": ("dataset",),
+    "mdm": ("dataset", "texts"),
+    "evaluator": ("dataset", "texts"),
+    "robotmdm": ("dataset", "texts", "mdm", "critic"),
+    "table2": ("dataset", "texts", "policy", "critic", "mdm", "evaluator", "robotmdm"),
+    "table3": ("dataset", "texts", "policy", "critic", "mdm", "robotmdm"),
+    "figures": ("table2", "table3"),
+    "export": ("policy", "critic", "mdm", "evaluator", "robotmdm"),
+}
+"""The stages whose outputs each stage reads."""
 
 PIPELINE_FORMAT = 1
 
@@ -83,6 +109,8 @@ class EvaluationStageConfig:
     """Classifier-free guidance scale."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps)."""
+    batch_size: int = 64
+    """Motions per generation batch (and per critic batch)."""
     device: str = "cpu"
     """Torch device of the diffusion models and the critic."""
     tracking: EvaluateTrackingConfig = field(default_factory=EvaluateTrackingConfig)
@@ -104,6 +132,9 @@ class PipelineConfig:
     """Seed of every stage."""
     total_minutes: float | None = None
     """Wall-clock budget of one call of the whole pipeline [min]; None: none."""
+    finish_on_budget: bool = False
+    """A training stage stopped by its budget is finished with what it has (its outputs are written and
+    later stages run) instead of partial; ``--finish-on-budget``. Not part of the run's identity."""
     torch_threads: int | None = None
     """torch.set_num_threads for this process (None: torch's default)."""
     dataset: LibraryConfig = field(default_factory=LibraryConfig)
@@ -190,7 +221,10 @@ def full_config() -> PipelineConfig:
     """The GPU configuration of the shipped checkpoints: 3,600 clips, 4096 worlds, full-size models.
 
     Every training stage has an 8-minute budget and the whole call 9 minutes, so each call fits a
-    10-minute GPU session; run ``robotmdm pipeline --config full --resume`` until it reports done.
+    10-minute GPU session; run ``robotmdm pipeline --config full --resume`` until it reports done
+    (or give each call a ``--stages`` subset, ``--minutes-per-stage`` and ``--finish-on-budget``, as
+    bench/gpu_pipeline.sh does). The policy warm-starts from the shipped one (``policy.init``; it was
+    trained from scratch for 812 PPO iterations); set ``init=None`` to start from scratch.
     The GPU machine has no sentence encoder: put the cache made here (``robotmdm embed-texts``) at
     ``texts.cache`` (default ``checkpoints/texts.npz``) before the texts stage.
     """
@@ -199,16 +233,17 @@ def full_config() -> PipelineConfig:
         name="full",
         total_minutes=9.0,
         dataset=LibraryConfig(n_clips=3600, workers=8),
-        policy=TrainPolicyConfig(worlds=4096, device=cuda, minutes=8.0, max_iterations=3000),
+        policy=TrainPolicyConfig(worlds=4096, device=cuda, minutes=8.0, max_iterations=3000, init=shipped("policy.pt")),
         critic=TrainCriticConfig(worlds=4096, rollout_steps=64, device=cuda, minutes=8.0, max_iterations=300),
         texts=TextStageConfig(cache="checkpoints/texts.npz", allow_encoder=True),
         mdm=TrainMDMConfig(minutes=8.0, max_steps=200_000, batch_size=256, device="cuda", checkpoint_minutes=2.0),
         evaluator=TrainEvaluatorConfig(minutes=8.0, max_steps=20_000, batch_size=256, device="cuda"),
         finetune=FinetuneConfig(minutes=8.0, max_steps=50_000, batch_size=256, device="cuda", checkpoint_minutes=2.0),
         evaluation=EvaluationStageConfig(
-            table2=Table2Config(replications=20, batch_size=1024, device="cuda"),
+            table2=Table2Config(replications=20, mm_generations=10, batch_size=1024, device="cuda"),
             motions_per_model=10_000,
             seconds=10.0,
+            batch_size=1024,
             device="cuda",
             tracking=EvaluateTrackingConfig(episodes=2048, episode_seconds=30.0, device=cuda),
         ),
@@ -230,7 +265,7 @@ def preset(name: str) -> PipelineConfig:
 def _strip_budgets(obj: Any) -> Any:
     """The config without its budget fields (those may change between the calls of one run)."""
     if isinstance(obj, dict):
-        skip = {"minutes", "total_minutes", "progress", "torch_threads"}
+        skip = {"minutes", "total_minutes", "progress", "torch_threads", "finish_on_budget"}
         return {k: _strip_budgets(v) for k, v in obj.items() if k not in skip}
     if isinstance(obj, list | tuple):
         return [_strip_budgets(v) for v in obj]
@@ -305,6 +340,10 @@ class RunDir:
     @property
     def figures(self) -> Path:
         return self.root / "figures"
+
+    @property
+    def ship(self) -> Path:
+        return self.root / "ship"
 
     def marker(self, stage: str) -> Path:
         return self.root / "stages" / f"{stage}.json"
@@ -428,7 +467,7 @@ def _stage_policy(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
     )
     res = train_policy(c)
     metric = f"mean return {_fmt(res['metrics'].get('mean_return'))}, {res['iterations']} it"
-    if res["stopped_by"] == "budget" and res["iterations"] < c.max_iterations:
+    if res["stopped_by"] == "budget" and res["iterations"] < c.max_iterations and not cfg.finish_on_budget:
         return StageOutcome(
             {}, metric, True, f"iteration {res['iterations']}/{c.max_iterations}, checkpoint {res['checkpoint']}"
         )
@@ -451,7 +490,7 @@ def _stage_critic(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
     res = train_motion_critic(c)
     val = res.get("validation") or {}
     metric = f"explained var {_fmt(res.get('explained_variance'))}, spearman {_fmt(val.get('spearman'))}"
-    if res["stopped_by"] == "budget" and res["iterations"] < c.max_iterations:
+    if res["stopped_by"] == "budget" and res["iterations"] < c.max_iterations and not cfg.finish_on_budget:
         return StageOutcome(
             {}, metric, True, f"iteration {res['iterations']}/{c.max_iterations}, checkpoint {res['checkpoint']}"
         )
@@ -481,8 +520,10 @@ def _stage_texts(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> Sta
     return StageOutcome({"texts": run.texts}, f"{len(texts)} texts")
 
 
-def _steps_outcome(res: dict, max_steps: int | None, out: Path, outputs: dict[str, Path], metric: str):
-    if max_steps is not None and res["steps"] < max_steps:
+def _steps_outcome(
+    cfg: PipelineConfig, res: dict, max_steps: int | None, out: Path, outputs: dict[str, Path], metric: str
+) -> StageOutcome:
+    if max_steps is not None and res["steps"] < max_steps and not cfg.finish_on_budget:
         return StageOutcome({}, metric, True, f"step {res['steps']}/{max_steps}, checkpoint {out}")
     return StageOutcome(outputs, metric)
 
@@ -499,8 +540,9 @@ def _stage_mdm(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> Stage
     res = train_mdm(c)
     shipped = _copy_file(run.texts, run.root / "mdm.pt.texts.npz")  # generate's default cache
     return _steps_outcome(
-        res, c.max_steps, run.mdm, {"mdm": run.mdm, "texts": shipped}, f"loss {_fmt(res['loss'])}, {res['steps']} steps"
-    )
+        cfg, res, c.max_steps, run.mdm, {"mdm": run.mdm, "texts": shipped},
+        f"loss {_fmt(res['loss'])}, {res['steps']} steps",
+    )  # fmt: skip
 
 
 def _stage_evaluator(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
@@ -514,8 +556,9 @@ def _stage_evaluator(cfg: PipelineConfig, run: RunDir, minutes: float | None) ->
     )  # fmt: skip
     res = train_evaluator(c)
     return _steps_outcome(
-        res, c.max_steps, run.evaluator, {"evaluator": run.evaluator}, f"loss {_fmt(res['loss'])}, {res['steps']} steps"
-    )
+        cfg, res, c.max_steps, run.evaluator, {"evaluator": run.evaluator},
+        f"loss {_fmt(res['loss'])}, {res['steps']} steps",
+    )  # fmt: skip
 
 
 def _stage_robotmdm(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
@@ -531,16 +574,70 @@ def _stage_robotmdm(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> 
     shipped = _copy_file(run.texts, run.root / "robotmdm.pt.texts.npz")
     m = res["metrics"]
     metric = f"L_MDM {_fmt(m.get('l_mdm'))}, realism {_fmt(m.get('realism'))}, {res['steps']} steps"
-    return _steps_outcome(res, c.max_steps, run.robotmdm, {"robotmdm": run.robotmdm, "texts": shipped}, metric)
+    return _steps_outcome(cfg, res, c.max_steps, run.robotmdm, {"robotmdm": run.robotmdm, "texts": shipped}, metric)
 
 
-def _stage_evaluation(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+def _stage_table2(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    from robotmdm.learn.table2 import evaluate_table2
+
+    run.eval_dir.mkdir(parents=True, exist_ok=True)
+    t2 = dataclasses.replace(
+        cfg.evaluation.table2, dataset=str(run.dataset), mdm=str(run.mdm), robotmdm=str(run.robotmdm),
+        critic=str(run.critic), evaluator=str(run.evaluator), policy=str(run.policy), out=str(run.eval_dir / "table2"),
+        text_cache=str(run.texts), allow_encoder=False, seed=cfg.seed,
+    )  # fmt: skip
+    table2 = evaluate_table2(t2)
+    r2 = table2["rows"]
+
+    def cell(row: str, col: str) -> str:
+        v = r2.get(row, {})
+        v = v.get(col) if isinstance(v, dict) else None
+        return _fmt(v.get("mean") if isinstance(v, dict) else v)
+
+    metric = (
+        f"R@3 MDM {cell('MDM', 'r_precision_top3')} / RobotMDM {cell('RobotMDM', 'r_precision_top3')}; "
+        f"FID {cell('MDM', 'fid')} / {cell('RobotMDM', 'fid')}; "
+        f"Realism {cell('MDM', 'realism')} / {cell('RobotMDM', 'realism')}"
+    )
+    paths = {p.suffix.lstrip("."): p for p in table2["paths"]}
+    return StageOutcome({"table2_json": paths["json"], "table2_md": paths["md"]}, metric)
+
+
+def generate_for_prompts(
+    ckpt: Path, prompts: list[str], seconds: float, e: EvaluationStageConfig, seed: int, texts: Path
+) -> list:
+    """One motion per entry of ``prompts`` (repeats allowed), in that order, sampled in large batches.
+
+    One :func:`learn.generate.generate` call over the distinct prompts, each with as many samples as
+    the most repeated prompt has entries (surplus samples are dropped), so the device sees batches
+    of ``e.batch_size`` motions instead of one small batch per prompt.
+    """
+    from robotmdm.learn.generate import generate
+
+    unique = list(dict.fromkeys(prompts))
+    row = {p: k for k, p in enumerate(unique)}
+    counts = {p: 0 for p in unique}
+    for p in prompts:
+        counts[p] += 1
+    per = max(counts.values())
+    motions = generate(
+        ckpt, unique, seconds=seconds, samples=per, seed=seed, guidance=e.guidance, device=e.device,
+        text_cache=texts, steps=e.steps, allow_encoder=False, batch_size=e.batch_size,
+    )  # fmt: skip
+    used = dict.fromkeys(unique, 0)
+    out = []
+    for p in prompts:  # motions[k * per + j] is sample j of unique[k] (prompt-major)
+        out.append(motions[row[p] * per + used[p]])
+        used[p] += 1
+    return out
+
+
+def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
     import numpy as np
+    import torch
 
     from robotmdm.kernels.tracking import ERROR_TERMS
     from robotmdm.learn.critic import load_critic, realism_per_motion
-    from robotmdm.learn.generate import generate
-    from robotmdm.learn.table2 import evaluate_table2
     from robotmdm.learn.track import evaluate_tracking
     from robotmdm.learn.train_mdm import load_mdm
     from robotmdm.robot.dataset import load_dataset
@@ -548,13 +645,6 @@ def _stage_evaluation(cfg: PipelineConfig, run: RunDir, minutes: float | None) -
 
     e = cfg.evaluation
     run.eval_dir.mkdir(parents=True, exist_ok=True)
-    t2 = dataclasses.replace(
-        e.table2, dataset=str(run.dataset), mdm=str(run.mdm), robotmdm=str(run.robotmdm), critic=str(run.critic),
-        evaluator=str(run.evaluator), policy=str(run.policy), out=str(run.eval_dir / "table2"),
-        text_cache=str(run.texts), allow_encoder=False, seed=cfg.seed,
-    )  # fmt: skip
-    table2 = evaluate_table2(t2)
-
     # Table 3 and Fig. 3: motions generated from test captions (cycled), tracked in simulation.
     test = load_dataset(run.dataset).split("test")
     captions = [c.captions[0] for c in test if c.captions]
@@ -563,25 +653,20 @@ def _stage_evaluation(cfg: PipelineConfig, run: RunDir, minutes: float | None) -
     prompts = [captions[k % len(captions)] for k in range(e.motions_per_model)]
     critic = load_critic(run.critic, e.device)
     rows, sets = {}, {}
+    seconds = e.seconds
     for name, ckpt in (("MDM", run.mdm), ("RobotMDM", run.robotmdm)):
         model, _, _ = load_mdm(ckpt, "cpu")
         seconds = min(e.seconds, model.config.max_frames / model.config.fps)
-        # generate() takes distinct prompts; duplicates come back through the repeat below.
-        unique = list(dict.fromkeys(prompts))
-        counts = [prompts.count(p) for p in unique]
-        motions = []
-        for p, k in zip(unique, counts, strict=True):
-            motions += generate(
-                ckpt, [p], seconds=seconds, samples=k, seed=cfg.seed, guidance=e.guidance, device=e.device,
-                text_cache=run.texts, steps=e.steps, allow_encoder=False,
-            )  # fmt: skip
+        motions = generate_for_prompts(ckpt, prompts, seconds, e, cfg.seed, run.texts)
         feats = [m.features for m in motions]
-        x, mask = pad_motions(feats)
-        import torch
-
+        vals = []
         with torch.no_grad():
-            r = realism_per_motion(critic, torch.from_numpy(x).to(e.device), torch.from_numpy(mask).to(e.device))
-        sets[name] = [float(v) for v in r.cpu().numpy() if np.isfinite(v)]
+            for s in range(0, len(feats), e.batch_size):
+                x, mask = pad_motions(feats[s : s + e.batch_size])
+                x_t, m_t = torch.from_numpy(x).to(e.device), torch.from_numpy(mask).to(e.device)
+                vals.append(realism_per_motion(critic, x_t, m_t).cpu().numpy())
+        r = np.concatenate(vals)
+        sets[name] = [float(v) for v in r if np.isfinite(v)]
         track = dataclasses.replace(e.tracking, seed=cfg.seed)
         res = evaluate_tracking(run.policy, feats, motions[0].fps, track)
         rows[name] = {k: res[k] for k in (*ERROR_TERMS, "fall_rate")}
@@ -592,20 +677,27 @@ def _stage_evaluation(cfg: PipelineConfig, run: RunDir, minutes: float | None) -
     )
     table3 = atomic_write_json(run.eval_dir / "table3.json", {"rows": rows, "note": note, "policy": str(run.policy)})
     realism = atomic_write_json(run.eval_dir / "realism.json", {"sets": sets})
-    outputs = {"table2_json": run.eval_dir / "table2.json", "table3": table3, "realism": realism}
-    r2 = table2["rows"]
-
-    def cell(row: str, col: str) -> str:
-        v = r2.get(row, {})
-        v = v.get(col) if isinstance(v, dict) else None
-        return _fmt(v[0] if isinstance(v, list | tuple) else (v or {}).get("mean") if isinstance(v, dict) else v)
-
     metric = (
         f"Realism MDM {_fmt(np.mean(sets['MDM']))} / RobotMDM {_fmt(np.mean(sets['RobotMDM']))}; "
-        f"falls {_fmt(rows['MDM']['fall_rate']['mean'], 2)} / {_fmt(rows['RobotMDM']['fall_rate']['mean'], 2)}; "
-        f"R@3 {cell('MDM', 'r_precision_top3')} / {cell('RobotMDM', 'r_precision_top3')}"
+        f"falls {_fmt(rows['MDM']['fall_rate']['mean'], 2)} / {_fmt(rows['RobotMDM']['fall_rate']['mean'], 2)}"
     )
-    return StageOutcome(outputs, metric)
+    return StageOutcome({"table3": table3, "realism": realism}, metric)
+
+
+def _stage_export(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    """Slim copies of the five models in ``ship/``: what ``checkpoints/`` holds (copy them there)."""
+    from robotmdm.learn.export import export_slim
+
+    run.ship.mkdir(parents=True, exist_ok=True)
+    outputs = {
+        "policy": _copy_checkpoint(run.policy, run.ship / "policy.pt"),  # the policy stage already exported it
+        "critic": _copy_checkpoint(run.critic, run.ship / "critic.pt"),
+        "mdm": export_slim(run.mdm, run.ship / "mdm.pt"),
+        "robotmdm": export_slim(run.robotmdm, run.ship / "robotmdm.pt"),
+        "evaluator": export_slim(run.evaluator, run.ship / "evaluator.pt"),
+    }
+    total = sum(p.stat().st_size for p in outputs.values())
+    return StageOutcome(outputs, f"{len(outputs)} checkpoints, {total / 1e6:.1f} MB in {_rel(run, run.ship)}/")
 
 
 def _stage_figures(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
@@ -628,8 +720,10 @@ STAGE_FUNCTIONS: dict[str, Callable[[PipelineConfig, RunDir, float | None], Stag
     "mdm": _stage_mdm,
     "evaluator": _stage_evaluator,
     "robotmdm": _stage_robotmdm,
-    "evaluation": _stage_evaluation,
+    "table2": _stage_table2,
+    "table3": _stage_table3,
     "figures": _stage_figures,
+    "export": _stage_export,
 }
 BUDGETED = {"policy", "critic", "mdm", "evaluator", "robotmdm"}
 """Stages with a wall-clock budget and their own resume."""
@@ -679,8 +773,8 @@ def run_pipeline(
     """Run (or continue) the pipeline into ``out``; returns the summary written to ``out/summary.json``.
 
     ``minutes_per_stage`` replaces every budgeted stage's own ``minutes``; ``resume`` lets a stage
-    with partial outputs continue (without it such a stage is an error); ``stages`` stops early
-    after the named ones (tests).
+    with partial outputs continue (without it such a stage is an error); ``stages`` runs only the
+    named ones (in pipeline order), each of whose :data:`REQUIRES` must be named too or be done.
     """
     cfg = config
     if minutes_per_stage is not None and not minutes_per_stage > 0:
@@ -692,8 +786,16 @@ def run_pipeline(
         import torch
 
         torch.set_num_threads(cfg.torch_threads)
+    if not stages:
+        raise InputError("--stages: name at least one stage")
     run = RunDir(Path(out))
     chash = _open_run(cfg, run)
+    for stage in stages:
+        for req in REQUIRES[stage]:
+            if req not in stages and _check_marker(run, req) is None:
+                raise InputError(
+                    f"stage {stage!r} needs stage {req!r}, which is not done in {run.root}; add it to --stages"
+                )
     t_start = time.monotonic()
     rows: list[dict[str, Any]] = []
     stopped: str | None = None
@@ -728,7 +830,14 @@ def run_pipeline(
             break
         _write_marker(run, stage, outcome, wall, chash)
         rows.append({"stage": stage, "status": "done", "wall_time_s": wall, "metric": outcome.metric})
-    finished = stopped is None and all(s in stages for s in STAGES)
+    ran = {r["stage"] for r in rows}
+    for stage in STAGES:  # the other stages as the run folder has them (another call may be running them)
+        if stage not in ran:
+            done = run.marker(stage).is_file()
+            metric = json.loads(run.marker(stage).read_text()).get("metric", "") if done else ""
+            rows.append({"stage": stage, "status": "done" if done else "not run", "wall_time_s": 0.0, "metric": metric})
+    rows.sort(key=lambda r: STAGES.index(r["stage"]))
+    finished = stopped is None and all(r["status"] in ("done", "skipped") for r in rows)
     summary = {
         "preset": cfg.name,
         "run_dir": str(run.root),

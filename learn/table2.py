@@ -126,20 +126,27 @@ def _test_clips(dataset: str) -> list[EvalClip]:
     return [EvalClip(np.asarray(c.features, np.float32), list(c.captions)) for c in ds.split("test") if c.captions]
 
 
-Sampler = Callable[[torch.Tensor, int, torch.Generator], torch.Tensor]
-"""(text embeddings (B, 384), frames, generator) -> de-normalised motions (B, frames, 47)."""
+Sampler = Callable[[torch.Tensor, int, torch.Generator, np.ndarray], torch.Tensor]
+"""(text embeddings (B, 384), frames n, generator, lengths (B,) ints in [1, n]) -> de-normalised motions
+(B, n, 47), motion b valid on its first lengths[b] frames."""
 
 
-def _generate(sampler: Sampler, emb: torch.Tensor, lengths: np.ndarray, batch: int, g: torch.Generator):
-    """One motion per row of ``emb`` with the given lengths, grouped by length; in input order."""
+def _generate(
+    sampler: Sampler, emb: torch.Tensor, lengths: np.ndarray, batch: int, g: torch.Generator
+) -> list[np.ndarray]:
+    """One motion (lengths[i], 47) float32 per row i of ``emb`` (B, 384), in input order.
+
+    Rows are sorted by length (less padding) and sampled in chunks of ``batch``, one sampler call per
+    chunk, padded to the chunk's longest motion.
+    """
+    order = np.argsort(lengths, kind="stable")
     out: list[np.ndarray | None] = [None] * len(lengths)
-    for n in sorted(set(int(x) for x in lengths)):
-        idx = np.flatnonzero(lengths == n)
-        for s in range(0, len(idx), batch):
-            chunk = idx[s : s + batch]
-            feats = sampler(emb[torch.from_numpy(chunk).to(emb.device)], n, g).float().cpu().numpy()
-            for k, i in enumerate(chunk):
-                out[i] = feats[k]
+    for s in range(0, len(order), batch):
+        chunk = order[s : s + batch]
+        lens = lengths[chunk]
+        feats = sampler(emb[torch.from_numpy(chunk).to(emb.device)], int(lens.max()), g, lens).float().cpu().numpy()
+        for k, i in enumerate(chunk):
+            out[i] = feats[k, : lens[k]]
     return out
 
 
@@ -166,7 +173,8 @@ def evaluate_table2(
     """Compute Table 2 and write '<out>.json' and '<out>.md'. Returns {'paths', 'rows', 'details', 'note'}.
 
     ``clips`` overrides the dataset's test split; ``embedder`` the text cache; ``projection`` the
-    PhysDiff projection (a features -> features callable; default: built from ``config.policy``).
+    PhysDiff projection (a list of (n_i, 47) motions -> their projections; default: built from
+    ``config.policy``).
     """
     cfg = config
     _validate(cfg)
@@ -205,16 +213,16 @@ def evaluate_table2(
     mm_texts = min(cfg.mm_texts, n)
 
     samplers: dict[str, Sampler] = {
-        "MDM": lambda e, f, g: sample_motions(mdm, sched_mdm, e, f, cfg.guidance, g, cfg.steps),
-        "RobotMDM": lambda e, f, g: sample_motions(rmdm, sched_rmdm, e, f, cfg.guidance, g, cfg.steps),
+        "MDM": lambda e, f, g, ln: sample_motions(mdm, sched_mdm, e, f, cfg.guidance, g, cfg.steps, lengths=ln),
+        "RobotMDM": lambda e, f, g, ln: sample_motions(rmdm, sched_rmdm, e, f, cfg.guidance, g, cfg.steps, lengths=ln),
     }
     status = {"Dataset": "run", "MDM": "run", "RobotMDM": "run"}
     if projection is None and cfg.policy is not None:
         projection = policy_projection(cfg.policy, fps)
     if projection is not None:
         proj = projection
-        samplers["PhysDiff"] = lambda e, f, g: sample_physdiff(
-            mdm, sched_mdm, e, f, proj, (cfg.physdiff_timestep,), cfg.guidance, g, cfg.steps
+        samplers["PhysDiff"] = lambda e, f, g, ln: sample_physdiff(
+            mdm, sched_mdm, e, f, proj, (cfg.physdiff_timestep,), cfg.guidance, g, cfg.steps, lengths=ln
         )
         status["PhysDiff"] = "run"
     else:

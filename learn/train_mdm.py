@@ -37,6 +37,7 @@ from tqdm import tqdm
 from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
 from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.export import refuse_slim_resume
 from robotmdm.learn.mdm import EMA, MDM, MDMConfig
 from robotmdm.learn.text_encoder import TextEmbedder
 from robotmdm.robot.errors import InputError
@@ -336,6 +337,7 @@ def train_mdm(
 
     if config.resume and out.is_file():
         state, card = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
+        refuse_slim_resume(out, state)
         if state["model_config"] != config.model.to_dict() or state["diffusion_config"] != asdict(config.diffusion):
             raise InputError(f"{out}: model or diffusion config differs from the checkpoint (use --no-resume)")
         if state["data_hash"] != data_hash:

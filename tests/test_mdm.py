@@ -10,7 +10,7 @@ import torch
 import cli
 from robotmdm.learn.checkpoint import card_path, read_card
 from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
-from robotmdm.learn.generate import generate, joint_limit_violation, save_motions
+from robotmdm.learn.generate import generate, joint_limit_violation, sample_motions, save_motions
 from robotmdm.learn.mdm import EMA, MDM, MDMConfig
 from robotmdm.learn.text_encoder import EMBED_DIM, EmbeddingCache
 from robotmdm.learn.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
@@ -201,6 +201,62 @@ def test_generate_bad_inputs(tmp_path):
         generate(cfg.out, ["never seen"], **kw)
     with pytest.raises(InputError, match="not found"):
         generate(tmp_path / "missing.pt", PROMPTS, **kw)
+
+
+def _random_mdm() -> tuple[MDM, DiffusionScheduler]:
+    """A random-init tiny MDM in eval mode with a non-trivial normaliser, and the default scheduler (eta 0)."""
+    torch.manual_seed(0)
+    model = MDM(TINY).eval()
+    model.normalizer.mean.normal_()
+    model.normalizer.std.uniform_(0.5, 2.0)
+    return model, DiffusionScheduler(SchedulerConfig(num_train_timesteps=50))
+
+
+def test_sample_motions_padded_batch_equals_each_motion_alone():
+    model, sched = _random_mdm()
+    lengths, n = [40, 17, 33], 40
+    emb = torch.randn(3, EMBED_DIM)
+    x_T = torch.randn(3, n, FEATURE_DIM)
+    # Deterministic DDIM (eta = 0): x_T is the only randomness, so each motion can be re-sampled alone.
+    kw = dict(guidance=2.5, steps=4, sampler="ddim")
+    batch = sample_motions(model, sched, emb, n, lengths=lengths, x_T=x_T, **kw)
+    assert batch.shape == (3, n, FEATURE_DIM)
+    for b, n_b in enumerate(lengths):
+        alone = sample_motions(model, sched, emb[b : b + 1], n_b, x_T=x_T[b : b + 1, :n_b], **kw)
+        torch.testing.assert_close(batch[b, :n_b], alone[0], atol=1e-5, rtol=1e-5)
+        assert torch.all(batch[b, n_b:] == 0)
+    # Without the mask (all 40 frames valid) the short motions come out different: the check above can fail.
+    unmasked = sample_motions(model, sched, emb, n, x_T=x_T, **kw)
+    assert (unmasked[1, :17] - batch[1, :17]).abs().max() > 1e-2
+    torch.testing.assert_close(unmasked[0], batch[0], atol=1e-5, rtol=1e-5)
+
+
+def test_sample_motions_lengths_none_keeps_the_random_draws():
+    model, sched = _random_mdm()
+    emb = torch.randn(2, EMBED_DIM)
+    kw = dict(guidance=2.5, steps=3)
+    plain = sample_motions(model, sched, emb, 20, generator=torch.Generator().manual_seed(5), **kw)
+    full = sample_motions(model, sched, emb, 20, generator=torch.Generator().manual_seed(5), lengths=[20, 20], **kw)
+    torch.testing.assert_close(plain, full, rtol=0, atol=0)
+    g = torch.Generator().manual_seed(5)
+    x_T = torch.randn(2, 20, FEATURE_DIM, generator=g)
+    given = sample_motions(model, sched, emb, 20, generator=g, x_T=x_T, **kw)  # x_T is the first draw
+    torch.testing.assert_close(plain, given, rtol=0, atol=0)
+
+
+def test_sample_motions_bad_lengths():
+    model, sched = _random_mdm()
+    emb = torch.randn(3, EMBED_DIM)
+    with pytest.raises(InputError, match="expected 3 motion lengths"):
+        sample_motions(model, sched, emb, 20, steps=2, lengths=[20, 20])
+    with pytest.raises(InputError, match=r"lengths must be in \[1, 20\]"):
+        sample_motions(model, sched, emb, 20, steps=2, lengths=[20, 0, 5])
+    with pytest.raises(InputError, match=r"lengths must be in \[1, 20\]"):
+        sample_motions(model, sched, emb, 20, steps=2, lengths=np.array([21, 3, 5]))
+    with pytest.raises(InputError, match="integer"):
+        sample_motions(model, sched, emb, 20, steps=2, lengths=[20.0, 3.5, 5.0])
+    with pytest.raises(InputError, match="x_T"):
+        sample_motions(model, sched, emb, 20, steps=2, x_T=torch.randn(3, 19, FEATURE_DIM))
 
 
 def test_joint_limit_violation():

@@ -117,6 +117,14 @@ def test_tiny_pipeline_end_to_end(uninterrupted):
     assert set(t3["rows"]) == {"MDM", "RobotMDM"} and "lower_dof_deg" in t3["rows"]["MDM"]
     for stage in STAGES:
         assert json.loads((uninterrupted / "stages" / f"{stage}.json").read_text())["status"] == "done"
+    # The export stage's slim checkpoints load with the ordinary loaders.
+    from robotmdm.learn.train_mdm import load_mdm
+
+    ship = uninterrupted / "ship"
+    names = ["critic.pt", "evaluator.pt", "mdm.pt", "policy.pt", "robotmdm.pt"]
+    assert sorted(p.name for p in ship.glob("*.pt")) == names
+    _, _, card = load_mdm(ship / "robotmdm.pt")
+    assert card["slim"] and card["steps"] == json.loads((uninterrupted / "robotmdm.pt.json").read_text())["steps"]
     # A second call skips every stage.
     r = _run(uninterrupted, "--resume")
     assert r.returncode == 0, r.stderr[-2000:]
@@ -151,7 +159,7 @@ def test_kill_during_mdm_and_resume_equals_uninterrupted(uninterrupted, tmp_path
     status = {row["stage"]: row["status"] for row in summary["stages"]}
     assert summary["finished"]
     assert all(status[s] == "skipped" for s in ("dataset", "policy", "critic", "texts"))
-    assert all(status[s] == "done" for s in ("mdm", "evaluator", "robotmdm", "evaluation", "figures"))
+    assert all(status[s] == "done" for s in ("mdm", "evaluator", "robotmdm", "table2", "table3", "figures", "export"))
     steps = json.loads((out / "mdm.pt.json").read_text())["steps"]
     assert steps == tiny_config().mdm.max_steps
     for name in PARAMS:
@@ -182,20 +190,33 @@ def test_corrupt_or_truncated_checkpoint_is_detected(uninterrupted, tmp_path, ca
     assert len(err) == 1 and "mdm.pt" in err[0] and "corrupt or truncated" in err[0]
 
 
+def test_stage_subsets_need_their_inputs(tmp_path, capsys):
+    """--stages runs a subset; a stage whose inputs are neither in it nor done is one clear error."""
+    out = tmp_path / "run"
+    assert cli.main(["pipeline", "--config", "tiny", "--out", str(out), "--stages", "mdm"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'mdm' needs stage 'dataset'" in err[0]
+    assert cli.main(["pipeline", "--config", "tiny", "--out", str(out), "--stages", "dataset,bogus"]) == 2
+    assert "bogus" in capsys.readouterr().err
+    s = run_pipeline(tiny_config(), out, stages=("dataset",), echo=lambda _: None)
+    status = {r["stage"]: r["status"] for r in s["stages"]}
+    assert status["dataset"] == "done" and status["policy"] == "not run" and not s["finished"]
+
+
 def test_budget_partial_stage_resumes(tmp_path, capsys):
     """A stage out of budget stops the pipeline with a --resume message; without --resume a started stage
     is an error (exit 2); with it the stage completes (dataset and policy stages only, to stay fast)."""
     cfg, out = tiny_config(), tmp_path / "run"
     lines: list[str] = []
     s = run_pipeline(cfg, out, minutes_per_stage=1e-4, stages=("dataset", "policy"), echo=lines.append)
-    assert not s["finished"] and [r["status"] for r in s["stages"]] == ["done", "partial"]
+    assert not s["finished"] and [r["status"] for r in s["stages"]][:3] == ["done", "partial", "not run"]
     assert "--resume" in lines[-1] and "policy" in lines[-1]
     assert json.loads((out / "summary.json").read_text())["stages"][1]["status"] == "partial"
     assert not (out / "stages" / "policy.json").exists() and list((out / "policy").glob("model_*.pt"))
     assert cli.main(["pipeline", "--config", "tiny", "--out", str(out)]) == 2
     assert "--resume" in capsys.readouterr().err
     s = run_pipeline(cfg, out, resume=True, stages=("dataset", "policy"), echo=lines.append)
-    assert [r["status"] for r in s["stages"]] == ["skipped", "done"]
+    assert [r["status"] for r in s["stages"]][:3] == ["skipped", "done", "not run"]
     card = json.loads((out / "policy.pt.json").read_text())
     assert card["iterations"] == cfg.policy.max_iterations
 

@@ -20,14 +20,16 @@ from test_finetune import (
 
 import cli
 from robotmdm.learn.critic import load_critic, realism_per_motion
+from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.evaluator import EvaluatorConfig, TrainEvaluatorConfig, train_evaluator
 from robotmdm.learn.finetune import finetune
 from robotmdm.learn.generate import sample_motions
+from robotmdm.learn.mdm import MDM, MDMConfig
 from robotmdm.learn.physdiff import sample_physdiff
-from robotmdm.learn.table2 import COLUMNS, NOT_RUN, EvalClip, Table2Config, evaluate_table2
+from robotmdm.learn.table2 import COLUMNS, NOT_RUN, EvalClip, Table2Config, _generate, evaluate_table2
 from robotmdm.learn.train_mdm import load_mdm
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.motion import FEATURE_DIM, JOINT_VEL
+from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
 
 
 @pytest.fixture(autouse=True)
@@ -83,10 +85,11 @@ def _config(tmp, base, ft, ev, **kw) -> Table2Config:
     return Table2Config(**d)
 
 
-def _still(features: np.ndarray) -> np.ndarray:
-    """Stand-in projection: the 'simulated' motion keeps the poses but its joints never move."""
-    out = np.array(features, copy=True)
-    out[..., JOINT_VEL] = 0.0
+def _still(motions: list[np.ndarray]) -> list[np.ndarray]:
+    """Stand-in projection: the 'simulated' motions keep the poses but their joints never move."""
+    out = [np.array(m, copy=True) for m in motions]
+    for m in out:
+        m[:, JOINT_VEL] = 0.0
     return out
 
 
@@ -115,9 +118,9 @@ def test_table2_with_stand_in_projection(models):
     tmp, base, ft, ev, test = models
     calls = []
 
-    def project(x):
-        calls.append(x.shape)
-        return _still(x)
+    def project(motions):
+        calls.append([m.shape for m in motions])
+        return _still(motions)
 
     res = evaluate_table2(
         _config(tmp, base, ft, ev, out=str(tmp / "t2b"), replications=1, physdiff_timestep=12),
@@ -125,7 +128,9 @@ def test_table2_with_stand_in_projection(models):
         projection=project,
     )
     assert res["rows"]["PhysDiff"] != NOT_RUN and calls
-    assert all(s[-1] == FEATURE_DIM for s in calls)
+    # Each motion reaches the projection cropped to its own clip's length.
+    assert all(s[-1] == FEATURE_DIM for c in calls for s in c)
+    assert {s[0] for c in calls for s in c} <= {c.features.shape[0] for c in test}
     assert np.isfinite(res["rows"]["PhysDiff"]["realism"]["mean"])
 
 
@@ -148,12 +153,12 @@ def test_physdiff_sampler(models):
     torch.testing.assert_close(a, b, rtol=0, atol=0)  # no projection: plain MDM sampling
     calls = []
 
-    def project(x):
-        calls.append(x.copy())
-        return _still(x)
+    def project(motions):
+        calls.append([m.shape for m in motions])
+        return _still(motions)
 
     c = sample_physdiff(model, sched, emb, 30, project, (0,), 2.5, torch.Generator().manual_seed(4), steps=5)
-    assert len(calls) == 1 and calls[0].shape == (3, 30, FEATURE_DIM)
+    assert calls == [[(30, FEATURE_DIM)] * 3]
     # Projecting at the last step returns the projected motion itself.
     torch.testing.assert_close(c[..., JOINT_VEL], torch.zeros_like(c[..., JOINT_VEL]), atol=1e-5, rtol=0)
     critic = load_critic(tmp / "critic.pt")
@@ -162,7 +167,59 @@ def test_physdiff_sampler(models):
     with pytest.raises(InputError, match="not in the sampling schedule"):
         sample_physdiff(model, sched, emb, 30, _still, (7,), steps=5)
     with pytest.raises(InputError, match="shape"):
-        sample_physdiff(model, sched, emb, 30, lambda x: x[:, :10], (0,), steps=5)
+        sample_physdiff(model, sched, emb, 30, lambda ms: [m[:10] for m in ms], (0,), steps=5)
+    with pytest.raises(InputError, match="2 motions, expected 3"):
+        sample_physdiff(model, sched, emb, 30, lambda ms: ms[:2], (0,), steps=5)
+
+
+def _tiny_mdm() -> tuple[MDM, DiffusionScheduler]:
+    torch.manual_seed(0)
+    config = MDMConfig(d_model=32, num_layers=1, num_heads=2, ff_dim=64, dropout=0.0, max_frames=40)
+    return MDM(config).eval(), DiffusionScheduler(SchedulerConfig(num_train_timesteps=50))
+
+
+def test_physdiff_projects_each_motion_over_its_own_length():
+    model, sched = _tiny_mdm()
+    emb, lengths = torch.randn(3, 384), [25, 9, 16]
+    g = lambda: torch.Generator().manual_seed(3)
+    plain = sample_motions(model, sched, emb, 25, 2.5, g(), steps=4, lengths=lengths)
+    same = sample_physdiff(model, sched, emb, 25, _still, (), 2.5, g(), steps=4, lengths=lengths)
+    torch.testing.assert_close(same, plain, rtol=0, atol=0)  # no projection: plain MDM sampling
+    calls = []
+
+    def project(motions):
+        calls.append([m.shape for m in motions])
+        return _still(motions)
+
+    out = sample_physdiff(model, sched, emb, 25, project, (0,), 2.5, g(), steps=4, lengths=lengths)
+    assert calls == [[(n, FEATURE_DIM) for n in lengths]]
+    for b, n in enumerate(lengths):
+        # Projected at the last step: the result is the projection, the joints' poses kept, velocities zero.
+        vel = out[b, :n, JOINT_VEL]
+        torch.testing.assert_close(vel, torch.zeros_like(vel), atol=1e-5, rtol=0)
+        torch.testing.assert_close(out[b, :n, JOINT_POS], plain[b, :n, JOINT_POS], atol=1e-5, rtol=1e-5)
+        assert torch.all(out[b, n:] == 0)
+    with pytest.raises(InputError, match=r"lengths must be in \[1, 25\]"):
+        sample_physdiff(model, sched, emb, 25, _still, (0,), steps=4, lengths=[25, 26, 3])
+
+
+def test_generate_chunks_padded_batches_in_input_order():
+    calls = []
+
+    def sampler(emb, n, g, lengths):
+        calls.append((n, lengths.tolist()))
+        out = torch.full((len(lengths), n, FEATURE_DIM), float("nan"))  # padding must be cropped away
+        for b, n_b in enumerate(lengths):
+            out[b, :n_b] = emb[b, 0]  # each motion carries its row's index
+        return out
+
+    lengths = np.array([30, 12, 30, 7, 21, 12, 9])
+    emb = torch.arange(7.0)[:, None].repeat(1, 384)
+    motions = _generate(sampler, emb, lengths, 3, torch.Generator())
+    assert [m.shape for m in motions] == [(n, FEATURE_DIM) for n in lengths]
+    assert all(m.dtype == np.float32 and np.all(m == i) for i, m in enumerate(motions))
+    # Sorted by length, chunks of 3, each padded to its longest motion.
+    assert calls == [(12, [7, 9, 12]), (30, [12, 21, 30]), (30, [30])]
 
 
 def test_physdiff_with_real_simulator(models):
@@ -177,11 +234,10 @@ def test_physdiff_with_real_simulator(models):
     ac = ActorCritic(TrackingConfig().obs_dim, 20, PolicyConfig(actor_hidden=(16,), critic_hidden=(16,))).eval()
     project = policy_projection(ac, 30.0, track.TrackConfig(device="cpu", randomize=False))
     model, sched, _ = load_mdm(base.out)
-    out = sample_physdiff(
-        model, sched, torch.randn(2, 384), 20, project, (0,), 2.5, torch.Generator().manual_seed(0), steps=5
-    )
-    assert out.shape == (2, 20, FEATURE_DIM) and torch.isfinite(out).all()
-    plain = sample_motions(model, sched, torch.randn(2, 384), 20, 2.5, torch.Generator().manual_seed(0), steps=5)
+    emb, g = torch.randn(2, 384), lambda: torch.Generator().manual_seed(0)
+    out = sample_physdiff(model, sched, emb, 20, project, (0,), 2.5, g(), steps=5, lengths=[20, 12])
+    assert out.shape == (2, 20, FEATURE_DIM) and torch.isfinite(out).all() and torch.all(out[1, 12:] == 0)
+    plain = sample_motions(model, sched, emb, 20, 2.5, g(), steps=5, lengths=[20, 12])
     assert not torch.allclose(out, plain)  # the simulated motion replaced the prediction
 
 

@@ -1,0 +1,104 @@
+"""Slim exports (learn/export.py) of MDM, RobotMDM and the evaluator: smaller, load with the same
+loaders, give the same outputs to float16 rounding, and refuse to be resumed."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from test_finetune import CAPTIONS, fake_cache, ft_config, save_critic, synthetic_clips, train_base, velocity_critic
+
+import cli
+from robotmdm.learn.checkpoint import read_card
+from robotmdm.learn.evaluator import EvaluatorConfig, TrainEvaluatorConfig, load_evaluator, train_evaluator
+from robotmdm.learn.export import export_slim
+from robotmdm.learn.finetune import finetune
+from robotmdm.learn.train_mdm import load_mdm, train_mdm
+from robotmdm.robot.errors import InputError
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.set_num_threads(1)
+    tmp = tmp_path_factory.mktemp("slim")
+    clips = synthetic_clips()
+    fake_cache(tmp / "texts.npz", CAPTIONS)
+    base = train_base(tmp, clips, steps=20)
+    save_critic(tmp / "critic.pt", velocity_critic())
+    ft = ft_config(tmp, base, tmp / "critic.pt", max_steps=4)
+    finetune(ft, clips=clips)
+    ev = TrainEvaluatorConfig(
+        out=str(tmp / "evaluator.pt"), text_cache=base.text_cache, allow_encoder=False, minutes=None, max_steps=4,
+        batch_size=8, lr=1e-3, model=EvaluatorConfig(hidden=16, embed_dim=8, max_frames=90),
+    )  # fmt: skip
+    train_evaluator(ev, clips=clips)
+    return tmp, clips, base, ft, ev
+
+
+def _denoise(model, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randn(2, 30, model.config.feature_dim, generator=g)
+    text = torch.randn(2, model.config.text_dim, generator=g)
+    mask = torch.ones(2, 30, dtype=torch.bool)
+    with torch.no_grad():
+        return model.guided_x0(x, torch.tensor([3, 17]), text, mask, 2.5)
+
+
+@pytest.mark.parametrize("which", ["mdm", "robotmdm"])
+def test_mdm_export_is_smaller_and_matches(trained, which):
+    tmp, _, base, ft, _ = trained
+    src = base.out if which == "mdm" else ft.out
+    dst = tmp / f"{which}_slim.pt"
+    export_slim(src, dst)
+    assert dst.stat().st_size < 0.5 * (tmp / src.split("/")[-1]).stat().st_size
+    full, _, card_full = load_mdm(src)
+    slim, sched, card = load_mdm(dst)
+    assert card["slim"] and card["parameter_dtype"] == "float16" and card["steps"] == card_full["steps"]
+    # The normaliser's statistics are buffers: kept in float32, bit for bit.
+    for (name, b_full), (_, b_slim) in zip(full.named_buffers(), slim.named_buffers(), strict=True):
+        assert torch.equal(b_full, b_slim), name
+    a, b = _denoise(full), _denoise(slim)
+    err = (a - b).abs().max() / a.abs().max()
+    assert 0 < err < 5e-3  # float16 weights: a small, non-zero difference
+    assert sched.config == load_mdm(src)[1].config
+
+
+def test_evaluator_export_matches(trained):
+    tmp, clips, _, _, ev = trained
+    dst = tmp / "evaluator_slim.pt"
+    export_slim(ev.out, dst, dtype="float32")
+    full, _ = load_evaluator(ev.out)
+    slim, _ = load_evaluator(dst)
+    feats = [c.features for c in clips]
+    assert torch.allclose(torch.as_tensor(full.embed_motions(feats)), torch.as_tensor(slim.embed_motions(feats)))
+
+
+def test_slim_refuses_resume_and_bad_inputs(trained, tmp_path):
+    tmp, clips, base, _, ev = trained
+    dst = tmp_path / "mdm.pt"
+    export_slim(base.out, dst)
+    cfg = type(base)(**{**base.__dict__, "out": str(dst), "max_steps": 30})
+    with pytest.raises(InputError, match="slim export"):
+        train_mdm(cfg, clips=clips)
+    with pytest.raises(InputError, match="float16"):
+        export_slim(base.out, tmp_path / "x.pt", dtype="int8")
+    save_critic(tmp_path / "critic.pt", velocity_critic())
+    with pytest.raises(InputError, match="motion_critic"):
+        export_slim(tmp_path / "critic.pt", tmp_path / "y.pt")
+    assert read_card(dst)["exported_from"]["file"] == "mdm.pt"
+
+
+def test_cli_export_model(trained, tmp_path, capsys):
+    _, _, base, _, _ = trained
+    out = tmp_path / "m.pt"
+    assert cli.main(["export-model", base.out, "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out and out.is_file()
+    assert cli.main(["export-model", str(tmp_path / "missing.pt"), "--out", str(out)]) == 2
+    assert "missing.pt" in capsys.readouterr().err
