@@ -4,8 +4,8 @@
 # most of it idle while the transformers train):
 #
 #   bash bench/gpu_pipeline.sh A   dataset, texts; then [policy -> critic] | mdm | evaluator
-#   bash bench/gpu_pipeline.sh B   robotmdm -> export; then table2 | table3 | Table 3 of the policy on dataset clips
-#   bash bench/gpu_pipeline.sh C   figures, bench/generate.py, bench/render.py, bench/sim_throughput.py (ours)
+#   bash bench/gpu_pipeline.sh B   robotmdm -> export; then table2 | Table 3 protocol of the policy on dataset clips
+#   bash bench/gpu_pipeline.sh C   table3, figures, bench/generate.py, bench/render.py, bench/sim_throughput.py (ours)
 #
 # Each phase copies what it made to $OUT as a few archives (the machine keeps runs/ between calls
 # while it stays warm). Budgets [min] come from the environment: POLICY_MIN, CRITIC_MIN, MDM_MIN,
@@ -33,6 +33,9 @@ A)
   ( $P --stages policy --minutes-per-stage "${POLICY_MIN:-4}" && stamp "policy done" \
     && $P --stages critic --minutes-per-stage "${CRITIC_MIN:-2}" && stamp "critic done" ) > "$OUT/A_policy_critic.log" 2>&1 &
   $P --stages mdm --minutes-per-stage "${MDM_MIN:-7}" > "$OUT/A_mdm.log" 2>&1 &
+  # The simulator kernels against MuJoCo on this card (world-minor scratch layout on CUDA).
+  [ "$CONFIG" = full ] && timeout 240 python -m pytest -q -p no:cacheprovider tests/test_sim_dynamics.py \
+    tests/test_sim_contact.py > "$OUT/A_cuda_tests.log" 2>&1 &
   $P --stages evaluator --minutes-per-stage "${EVALUATOR_MIN:-4}" > "$OUT/A_evaluator.log" 2>&1 &
   wait
   stamp "phase A jobs ended"
@@ -47,7 +50,6 @@ B)
   tar cf "$OUT/B_ship.tar" --ignore-failed-read -C "$RUN" ship robotmdm.pt.csv robotmdm.pt.json 2> /dev/null
   E=${EVAL_S:-330}
   timeout "$E" $P --stages table2 > "$OUT/B_table2.log" 2>&1 &
-  timeout "$E" $P --stages table3 > "$OUT/B_table3.log" 2>&1 &
   mkdir -p "$RUN/tracking"
   for sel in clean all; do
     extra=""; [ $sel = clean ] && extra="--clean-only"
@@ -61,8 +63,9 @@ B)
   tar czf "$OUT/B_eval.tgz" --ignore-failed-read -C "$RUN" eval tracking stages summary.json 2> /dev/null
   ;;
 C)
+  timeout "${EVAL_S:-240}" $P --stages table3 2>&1 | tail -4
   $P --stages figures 2>&1 | tail -3
-  tar czf "$OUT/C_figures.tgz" --ignore-failed-read -C "$RUN" figures stages summary.json 2> /dev/null
+  tar czf "$OUT/C_figures.tgz" --ignore-failed-read -C "$RUN" eval figures stages summary.json 2> /dev/null
   [ "$CONFIG" = full ] || { stamp "benchmarks skipped for CONFIG=$CONFIG"; exit 0; }
   python bench/generate.py --half --out "$OUT/generate.json" 2>&1 | tail -12
   python bench/render.py --devices cuda:0 --out "$OUT/render.json" 2>&1 | tail -6

@@ -30,7 +30,12 @@ origin keeps float32 precise far from the origin). Motion vectors are (w, v_O), 
 * CRBA: for dof i of body b, F = Ic_b S_i; M[i, k] = S_k . F for every dof k of b (k <= i) and of
   b's ancestors.
 
-Everything here runs one thread per world. Phases (public, see ``integrator.step``):
+Everything here runs one thread per world. Memory layout: the per-world work arrays (cdofs,
+spatial vectors, composite inertias, the 26 x 26 system) are indexed with the world LAST; on CUDA
+the world is then the fastest-varying address, so the 32 threads of a warp (32 worlds) read and
+write one 128-byte line per access instead of 32 lines (the factorisation's ~6k accesses per
+world dominate the step); on the CPU they are views of world-major allocations, which keeps one
+thread's data contiguous (``sim_model.world_minor``). Phases (public, see ``integrator.step``):
 :func:`compute_body_kinematics` (body_q, body_qd, body_com_world of a state), then the contact
 hook fills ``state.body_f_ext``, then ``integrator.compute_dynamics_and_integrate``.
 """
@@ -232,7 +237,7 @@ def mass_matrix_and_bias_world(
     body_qd_in: wp.array2d(dtype=wp.spatial_vector),
     body_com_world_in: wp.array2d(dtype=wp.vec3),
     body_f_ext_in: wp.array2d(dtype=wp.spatial_vector),
-    # Scratch:
+    # Scratch (world index last, see sim_model.world_minor):
     dof_ang: wp.array2d(dtype=wp.vec3),
     dof_lin: wp.array2d(dtype=wp.vec3),
     body_vec: wp.array3d(dtype=wp.vec3),
@@ -242,9 +247,13 @@ def mass_matrix_and_bias_world(
     mass_matrix_out: wp.array3d(dtype=float),
     bias_out: wp.array2d(dtype=float),
 ):
-    """M(q) (CRBA, armature included) and bias(q, qd) (RNEA, damping included) of one world."""
+    """M(q) (CRBA, armature included) and bias(q, qd) (RNEA, damping included) of one world.
+
+    Scratch and ``mass_matrix_out`` are indexed with the world last: dof_ang / dof_lin (D, W),
+    body_vec (B, 8, W), body_cmass / body_cinertia (B, W), mass_matrix_out (D, D, W); ``bias_out``
+    is (W, D)."""
     B = body_parent.shape[0]
-    D = mass_matrix_out.shape[1]
+    D = mass_matrix_out.shape[0]
     mw = worldid % body_mass.shape[0]
     iw = worldid % body_inertia.shape[0]
     qw = worldid % body_iquat.shape[0]
@@ -257,10 +266,10 @@ def mass_matrix_and_bias_world(
     for i in range(3):
         e = wp.vec3(0.0, 0.0, 0.0)
         e[i] = 1.0
-        dof_ang[worldid, i] = zero
-        dof_lin[worldid, i] = e
-        dof_ang[worldid, 3 + i] = wp.quat_rotate(r0, e)
-        dof_lin[worldid, 3 + i] = zero
+        dof_ang[i, worldid] = zero
+        dof_lin[i, worldid] = e
+        dof_ang[3 + i, worldid] = wp.quat_rotate(r0, e)
+        dof_lin[3 + i, worldid] = zero
 
     # Forward pass: cdof, spatial velocities about O, single-body inertias, bias accelerations.
     gvec = gravity[worldid % gravity.shape[0]]
@@ -271,8 +280,8 @@ def mass_matrix_and_bias_world(
         bqd = body_qd_in[worldid, bodyid]
         w = wp.spatial_bottom(bqd)
         vO = wp.spatial_top(bqd) + wp.cross(w, origin - x)  # velocity of the body point at O
-        body_vec[worldid, bodyid, V_ANG] = w
-        body_vec[worldid, bodyid, V_LIN] = vO
+        body_vec[bodyid, V_ANG, worldid] = w
+        body_vec[bodyid, V_LIN, worldid] = vO
 
         m = body_mass[mw, bodyid]
         c = body_com_world_in[worldid, bodyid] - origin
@@ -280,9 +289,9 @@ def mass_matrix_and_bias_world(
         Ic = Rr * wp.diag(body_inertia[iw, bodyid]) * wp.transpose(Rr)
         I_O = Ic + m * (wp.dot(c, c) * wp.identity(n=3, dtype=float) - wp.outer(c, c))
         h = m * c
-        body_cmass[worldid, bodyid] = m
-        body_vec[worldid, bodyid, H_VEC] = h
-        body_cinertia[worldid, bodyid] = I_O
+        body_cmass[bodyid, worldid] = m
+        body_vec[bodyid, H_VEC, worldid] = h
+        body_cinertia[bodyid, worldid] = I_O
 
         if bodyid == 0:
             a_ang = zero
@@ -294,14 +303,14 @@ def mass_matrix_and_bias_world(
             p = x + wp.quat_rotate(rot, joint_anchor[jointid])
             s_lin = wp.cross(p - origin, a)
             dofid = bodyid + 5
-            dof_ang[worldid, dofid] = a
-            dof_lin[worldid, dofid] = s_lin
+            dof_ang[dofid, worldid] = a
+            dof_lin[dofid, worldid] = s_lin
             qd = joint_qd_in[worldid, jointid]
             # A_b = A_p + V_b xm (S qd)
-            a_ang = body_vec[worldid, parentid, A_ANG] + wp.cross(w, a) * qd
-            a_lin = body_vec[worldid, parentid, A_LIN] + (wp.cross(w, s_lin) + wp.cross(vO, a)) * qd
-        body_vec[worldid, bodyid, A_ANG] = a_ang
-        body_vec[worldid, bodyid, A_LIN] = a_lin
+            a_ang = body_vec[parentid, A_ANG, worldid] + wp.cross(w, a) * qd
+            a_lin = body_vec[parentid, A_LIN, worldid] + (wp.cross(w, s_lin) + wp.cross(vO, a)) * qd
+        body_vec[bodyid, A_ANG, worldid] = a_ang
+        body_vec[bodyid, A_LIN, worldid] = a_lin
 
         # F_b = I A + V xf (I V) - F_ext (F_ext: force f, torque about the body origin -> about O).
         fa_n, fa_f = inertia_mul(m, h, I_O, a_ang, a_lin)
@@ -309,27 +318,27 @@ def mass_matrix_and_bias_world(
         fext = body_f_ext_in[worldid, bodyid]
         f_ext = wp.spatial_top(fext)
         n_ext = wp.spatial_bottom(fext) + wp.cross(x - origin, f_ext)
-        body_vec[worldid, bodyid, F_ANG] = fa_n + wp.cross(w, fv_n) + wp.cross(vO, fv_f) - n_ext
-        body_vec[worldid, bodyid, F_LIN] = fa_f + wp.cross(w, fv_f) - f_ext
+        body_vec[bodyid, F_ANG, worldid] = fa_n + wp.cross(w, fv_n) + wp.cross(vO, fv_f) - n_ext
+        body_vec[bodyid, F_LIN, worldid] = fa_f + wp.cross(w, fv_f) - f_ext
 
     # Backward pass: accumulate RNEA forces and composite inertias into the parents.
     for k in range(B - 1):
         bodyid = B - 1 - k
         parentid = body_parent[bodyid]
-        body_vec[worldid, parentid, F_ANG] = body_vec[worldid, parentid, F_ANG] + body_vec[worldid, bodyid, F_ANG]
-        body_vec[worldid, parentid, F_LIN] = body_vec[worldid, parentid, F_LIN] + body_vec[worldid, bodyid, F_LIN]
-        body_vec[worldid, parentid, H_VEC] = body_vec[worldid, parentid, H_VEC] + body_vec[worldid, bodyid, H_VEC]
-        body_cmass[worldid, parentid] = body_cmass[worldid, parentid] + body_cmass[worldid, bodyid]
-        body_cinertia[worldid, parentid] = body_cinertia[worldid, parentid] + body_cinertia[worldid, bodyid]
+        body_vec[parentid, F_ANG, worldid] = body_vec[parentid, F_ANG, worldid] + body_vec[bodyid, F_ANG, worldid]
+        body_vec[parentid, F_LIN, worldid] = body_vec[parentid, F_LIN, worldid] + body_vec[bodyid, F_LIN, worldid]
+        body_vec[parentid, H_VEC, worldid] = body_vec[parentid, H_VEC, worldid] + body_vec[bodyid, H_VEC, worldid]
+        body_cmass[parentid, worldid] = body_cmass[parentid, worldid] + body_cmass[bodyid, worldid]
+        body_cinertia[parentid, worldid] = body_cinertia[parentid, worldid] + body_cinertia[bodyid, worldid]
 
     # Bias: bias_i = S_i . F_body(i) (+ joint damping).
     dw = worldid % joint_damping.shape[0]
     aw = worldid % joint_armature.shape[0]
     for bodyid in range(B):
-        n = body_vec[worldid, bodyid, F_ANG]
-        f = body_vec[worldid, bodyid, F_LIN]
+        n = body_vec[bodyid, F_ANG, worldid]
+        f = body_vec[bodyid, F_LIN, worldid]
         for dofid in range(body_dof_begin(bodyid), body_dof_end(bodyid)):
-            bias = wp.dot(dof_ang[worldid, dofid], n) + wp.dot(dof_lin[worldid, dofid], f)
+            bias = wp.dot(dof_ang[dofid, worldid], n) + wp.dot(dof_lin[dofid, worldid], f)
             if dofid >= 6:
                 bias += joint_damping[dw, dofid - 6] * joint_qd_in[worldid, dofid - 6]
             bias_out[worldid, dofid] = bias
@@ -337,56 +346,125 @@ def mass_matrix_and_bias_world(
     # CRBA.
     for i in range(D):
         for j in range(D):
-            mass_matrix_out[worldid, i, j] = 0.0
+            mass_matrix_out[i, j, worldid] = 0.0
     for bodyid in range(B):
-        m = body_cmass[worldid, bodyid]
-        h = body_vec[worldid, bodyid, H_VEC]
-        I_O = body_cinertia[worldid, bodyid]
+        m = body_cmass[bodyid, worldid]
+        h = body_vec[bodyid, H_VEC, worldid]
+        I_O = body_cinertia[bodyid, worldid]
         for i in range(body_dof_begin(bodyid), body_dof_end(bodyid)):
-            fn, ff = inertia_mul(m, h, I_O, dof_ang[worldid, i], dof_lin[worldid, i])
+            fn, ff = inertia_mul(m, h, I_O, dof_ang[i, worldid], dof_lin[i, worldid])
             # Dofs of the same body, k <= i.
             for k in range(body_dof_begin(bodyid), i + 1):
-                mik = wp.dot(dof_ang[worldid, k], fn) + wp.dot(dof_lin[worldid, k], ff)
-                mass_matrix_out[worldid, i, k] = mik
-                mass_matrix_out[worldid, k, i] = mik
+                mik = wp.dot(dof_ang[k, worldid], fn) + wp.dot(dof_lin[k, worldid], ff)
+                mass_matrix_out[i, k, worldid] = mik
+                mass_matrix_out[k, i, worldid] = mik
             ancestor = body_parent[bodyid]
             while ancestor >= 0:
                 for k in range(body_dof_begin(ancestor), body_dof_end(ancestor)):
-                    mik = wp.dot(dof_ang[worldid, k], fn) + wp.dot(dof_lin[worldid, k], ff)
-                    mass_matrix_out[worldid, i, k] = mik
-                    mass_matrix_out[worldid, k, i] = mik
+                    mik = wp.dot(dof_ang[k, worldid], fn) + wp.dot(dof_lin[k, worldid], ff)
+                    mass_matrix_out[i, k, worldid] = mik
+                    mass_matrix_out[k, i, worldid] = mik
                 ancestor = body_parent[ancestor]
     for dofid in range(6, D):
-        mass_matrix_out[worldid, dofid, dofid] = mass_matrix_out[worldid, dofid, dofid] + joint_armature[aw, dofid - 6]
+        mass_matrix_out[dofid, dofid, worldid] = mass_matrix_out[dofid, dofid, worldid] + joint_armature[aw, dofid - 6]
 
 
 @wp.func
 def cholesky_solve_world(worldid: int, A: wp.array3d(dtype=float), x: wp.array2d(dtype=float)):
-    """Solve A x = b in place for one world: A (D, D) SPD is overwritten by its lower Cholesky
-    factor L (A = L L^T), x holds b on entry and the solution on exit."""
-    D = A.shape[1]
+    """Solve A x = b in place for one world: A (D, D, W) SPD is overwritten by its lower Cholesky
+    factor L (A = L L^T), x (D, W) holds b on entry and the solution on exit."""
+    D = A.shape[0]
     for j in range(D):
-        s = A[worldid, j, j]
+        s = A[j, j, worldid]
         for k in range(j):
-            s -= A[worldid, j, k] * A[worldid, j, k]
+            s -= A[j, k, worldid] * A[j, k, worldid]
         ljj = wp.sqrt(wp.max(s, 1.0e-12))
-        A[worldid, j, j] = ljj
+        A[j, j, worldid] = ljj
         inv = 1.0 / ljj
         for i in range(j + 1, D):
-            t = A[worldid, i, j]
+            t = A[i, j, worldid]
             for k in range(j):
-                t -= A[worldid, i, k] * A[worldid, j, k]
-            A[worldid, i, j] = t * inv
+                t -= A[i, k, worldid] * A[j, k, worldid]
+            A[i, j, worldid] = t * inv
     # L y = b
     for i in range(D):
-        t = x[worldid, i]
+        t = x[i, worldid]
         for k in range(i):
-            t -= A[worldid, i, k] * x[worldid, k]
-        x[worldid, i] = t / A[worldid, i, i]
+            t -= A[i, k, worldid] * x[k, worldid]
+        x[i, worldid] = t / A[i, i, worldid]
     # L^T x = y
     for r in range(D):
         i = D - 1 - r
-        t = x[worldid, i]
+        t = x[i, worldid]
         for k in range(i + 1, D):
-            t -= A[worldid, k, i] * x[worldid, k]
-        x[worldid, i] = t / A[worldid, i, i]
+            t -= A[k, i, worldid] * x[k, worldid]
+        x[i, worldid] = t / A[i, i, worldid]
+
+
+@wp.kernel
+def mass_matrix_kernel(
+    # Model:
+    body_parent: wp.array(dtype=wp.int32),
+    joint_axis: wp.array(dtype=wp.vec3),
+    joint_anchor: wp.array(dtype=wp.vec3),
+    gravity: wp.array(dtype=wp.vec3),
+    body_mass: wp.array2d(dtype=float),
+    body_inertia: wp.array2d(dtype=wp.vec3),
+    body_iquat: wp.array2d(dtype=wp.quat),
+    joint_damping: wp.array2d(dtype=float),
+    joint_armature: wp.array2d(dtype=float),
+    # State in:
+    root_lin_vel_in: wp.array(dtype=wp.vec3),
+    root_ang_vel_in: wp.array(dtype=wp.vec3),
+    joint_qd_in: wp.array2d(dtype=float),
+    body_q_in: wp.array2d(dtype=wp.transform),
+    body_qd_in: wp.array2d(dtype=wp.spatial_vector),
+    body_com_world_in: wp.array2d(dtype=wp.vec3),
+    body_f_ext_in: wp.array2d(dtype=wp.spatial_vector),
+    # Scratch:
+    dof_ang: wp.array2d(dtype=wp.vec3),
+    dof_lin: wp.array2d(dtype=wp.vec3),
+    body_vec: wp.array3d(dtype=wp.vec3),
+    body_cmass: wp.array2d(dtype=float),
+    body_cinertia: wp.array2d(dtype=wp.mat33),
+    # Outputs:
+    mass_matrix_out: wp.array3d(dtype=float),
+    bias_out: wp.array2d(dtype=float),
+):
+    worldid = wp.tid()
+    mass_matrix_and_bias_world(
+        worldid, body_parent, joint_axis, joint_anchor, gravity, body_mass, body_inertia, body_iquat,
+        joint_damping, joint_armature, root_lin_vel_in, root_ang_vel_in, joint_qd_in, body_q_in, body_qd_in,
+        body_com_world_in, body_f_ext_in, dof_ang, dof_lin, body_vec, body_cmass, body_cinertia,
+        mass_matrix_out, bias_out,
+    )  # fmt: skip
+
+
+def compute_mass_matrix(model, state):
+    """M(q) (armature included, = MuJoCo's ``mj_fullM``) and bias(q, qd) (damping and minus the
+    external wrenches of ``state.body_f_ext`` included) of every world of ``state``, as numpy
+    arrays (W, D, D) [kg, kg m, kg m^2] and (W, D) [N, N m]. Recomputes the state's body
+    kinematics first. A diagnostic (tests, users checking a model): the step never forms M alone.
+    """
+    import numpy as np
+
+    from robotmdm.kernels.sim_model import world_minor
+
+    compute_body_kinematics(model, state)
+    W, D = model.world_count, model.scratch_solution.shape[0]
+    mass = world_minor((D, D), W, wp.float32, model.device)
+    bias = wp.zeros((W, D), dtype=wp.float32, device=model.device)
+    wp.launch(
+        mass_matrix_kernel,
+        dim=W,
+        inputs=[
+            model.body_parent, model.joint_axis, model.joint_anchor, model.gravity, model.body_mass,
+            model.body_inertia, model.body_iquat, model.joint_damping, model.joint_armature, state.root_lin_vel,
+            state.root_ang_vel, state.joint_qd, state.body_q, state.body_qd, state.body_com_world, state.body_f_ext,
+            model.scratch_dof_ang, model.scratch_dof_lin, model.scratch_body_vec, model.scratch_body_mass,
+            model.scratch_body_inertia,
+        ],
+        outputs=[mass, bias],
+        device=model.device,
+    )  # fmt: skip
+    return np.moveaxis(mass.numpy(), -1, 0).copy(), bias.numpy()

@@ -83,15 +83,15 @@ def dynamics_integrate_kernel(
     body_f_ext_in: wp.array2d(dtype=wp.spatial_vector),
     joint_tau_in: wp.array2d(dtype=float),
     dof_f_applied_in: wp.array2d(dtype=float),
-    # Scratch:
+    # Scratch (world index last, see sim_model.world_minor):
     dof_ang: wp.array2d(dtype=wp.vec3),
     dof_lin: wp.array2d(dtype=wp.vec3),
     body_vec: wp.array3d(dtype=wp.vec3),
     body_cmass: wp.array2d(dtype=float),
     body_cinertia: wp.array2d(dtype=wp.mat33),
     system: wp.array3d(dtype=float),
+    solution: wp.array2d(dtype=float),
     # State out:
-    mass_matrix_out: wp.array3d(dtype=float),
     bias_out: wp.array2d(dtype=float),
     qacc_out: wp.array2d(dtype=float),
     root_pos_out: wp.array(dtype=wp.vec3),
@@ -102,7 +102,8 @@ def dynamics_integrate_kernel(
     joint_qd_out: wp.array2d(dtype=float),
 ):
     worldid = wp.tid()
-    D = mass_matrix_out.shape[1]
+    D = system.shape[0]
+    # M goes straight into the system matrix of (4); the implicit terms are added to its diagonal.
     mass_matrix_and_bias_world(
         worldid,
         body_parent,
@@ -126,15 +127,13 @@ def dynamics_integrate_kernel(
         body_vec,
         body_cmass,
         body_cinertia,
-        mass_matrix_out,
+        system,
         bias_out,
     )
 
-    # System matrix and right-hand side of (4).
+    # Right-hand side of (4).
     for i in range(D):
-        for j in range(D):
-            system[worldid, i, j] = mass_matrix_out[worldid, i, j]
-        qacc_out[worldid, i] = dof_f_applied_in[worldid, i] - bias_out[worldid, i]
+        solution[i, worldid] = dof_f_applied_in[worldid, i] - bias_out[worldid, i]
     dw = worldid % joint_damping.shape[0]
     for jointid in range(D - 6):
         dofid = jointid + 6
@@ -154,10 +153,12 @@ def dynamics_integrate_kernel(
             kd += limit_kd
             rhs += limit_ke * (upper - q) - limit_kd * qd
         rhs -= dt * ke * qd
-        system[worldid, dofid, dofid] = system[worldid, dofid, dofid] + dt * kd + dt * dt * ke
-        qacc_out[worldid, dofid] = qacc_out[worldid, dofid] + rhs
+        system[dofid, dofid, worldid] = system[dofid, dofid, worldid] + dt * kd + dt * dt * ke
+        solution[dofid, worldid] = solution[dofid, worldid] + rhs
 
-    cholesky_solve_world(worldid, system, qacc_out)
+    cholesky_solve_world(worldid, system, solution)
+    for i in range(D):
+        qacc_out[worldid, i] = solution[i, worldid]
 
     # Integration (5)-(6).
     v = root_lin_vel_in[worldid] + dt * wp.vec3(qacc_out[worldid, 0], qacc_out[worldid, 1], qacc_out[worldid, 2])
@@ -177,8 +178,8 @@ def dynamics_integrate_kernel(
 
 
 def compute_dynamics_and_integrate(model, state_in, state_out, control, dt: float) -> None:
-    """Phase 3 of :func:`step`: actuator torques (into ``state_out.joint_tau``), M and bias (into
-    ``state_out.mass_matrix`` / ``.bias``), solve (4) (``state_out.qacc``) and integrate into
+    """Phase 3 of :func:`step`: actuator torques (into ``state_out.joint_tau``), M (into the scratch
+    system matrix) and bias (``state_out.bias``), solve (4) (``state_out.qacc``) and integrate into
     ``state_out``. Needs ``compute_body_kinematics(model, state_in)`` first. ``state_in`` and
     ``state_out`` must be different objects. Graph capturable."""
     if state_in is state_out:
@@ -221,9 +222,9 @@ def compute_dynamics_and_integrate(model, state_in, state_out, control, dt: floa
             model.scratch_body_mass,
             model.scratch_body_inertia,
             model.scratch_mass,
+            model.scratch_solution,
         ],
         outputs=[
-            state_out.mass_matrix,
             state_out.bias,
             state_out.qacc,
             state_out.root_pos,

@@ -129,18 +129,21 @@ class Model:
         """The MJCF's physics timestep [s] (a default; step() takes dt explicitly)."""
 
         # --- dynamics scratch (one set per model: step one state pair per model at a time) ------
+        # Indexed with the world LAST (world_minor): coalesced on CUDA, contiguous per world on CPU.
         self.scratch_mass: wp.array | None = None
-        """Scratch: Cholesky factor of the implicit system matrix, shape (W, D, D)."""
+        """Scratch: M(q), then the Cholesky factor of the implicit system matrix, shape (D, D, W)."""
+        self.scratch_solution: wp.array | None = None
+        """Scratch: right-hand side, then solution qdd of the implicit system, shape (D, W)."""
         self.scratch_dof_ang: wp.array | None = None
-        """Scratch: angular part of the motion subspace of each dof (world), shape (W, D), vec3."""
+        """Scratch: angular part of the motion subspace of each dof (world), shape (D, W), vec3."""
         self.scratch_dof_lin: wp.array | None = None
-        """Scratch: linear part of the motion subspace of each dof (at the root origin), (W, D)."""
+        """Scratch: linear part of the motion subspace of each dof (at the root origin), (D, W)."""
         self.scratch_body_vec: wp.array | None = None
-        """Scratch: per-body spatial work vectors, shape (W, B, 8), vec3."""
+        """Scratch: per-body spatial work vectors, shape (B, 8, W), vec3."""
         self.scratch_body_mass: wp.array | None = None
-        """Scratch: composite mass of each subtree [kg], shape (W, B)."""
+        """Scratch: composite mass of each subtree [kg], shape (B, W)."""
         self.scratch_body_inertia: wp.array | None = None
-        """Scratch: composite rotational inertia about the root origin, shape (W, B), mat33."""
+        """Scratch: composite rotational inertia about the root origin, shape (B, W), mat33."""
         self.scratch_dof_kd: wp.array | None = None
         """Scratch: effective implicit velocity gain per hinge (kd + damping), shape (W, J)."""
 
@@ -192,9 +195,6 @@ class State:
         self.qacc = wp.zeros((W, D), dtype=wp.float32, device=dev)
         """Output: generalised acceleration of the step that produced this state (the implicit one;
         with dt = 0 it is MuJoCo's mj_forward qacc), [m/s^2, rad/s^2], shape (W, D)."""
-        self.mass_matrix = wp.zeros((W, D, D), dtype=wp.float32, device=dev)
-        """Output of the step that produced this state: joint-space mass matrix M(q) of that step's
-        input state, armature included (= MuJoCo mj_fullM) [kg, kg m, kg m^2], shape (W, D, D)."""
         self.bias = wp.zeros((W, D), dtype=wp.float32, device=dev)
         """Output of the step that produced this state: bias force of that step's input state
         (Coriolis, centrifugal, gravity, joint damping, minus the projected external wrenches;
@@ -233,6 +233,21 @@ class Control:
         from robotmdm.kernels.actuators import reset_target_history
 
         reset_target_history(self, None)
+
+
+def world_minor(inner: tuple[int, ...], world_count: int, dtype, device) -> wp.array:
+    """A zeroed array of shape (*inner, world_count), indexed ``a[..., worldid]``.
+
+    One thread steps one world. On CUDA the world index is the fastest-varying address, so the 32
+    threads of a warp (32 consecutive worlds) touch one 128-byte line per access (coalesced)
+    instead of 32 lines. On the CPU a thread loops over its own world's data, so there the array
+    is a transposed view of a world-major allocation: one world's entries stay contiguous.
+    """
+    dev = wp.get_device(device)
+    if dev.is_cuda:
+        return wp.zeros((*inner, world_count), dtype=dtype, device=dev)
+    base = wp.zeros((world_count, *inner), dtype=dtype, device=dev)
+    return base.transpose((*range(1, len(inner) + 1), 0))
 
 
 def _per_world(x: np.ndarray, W: int) -> np.ndarray:
@@ -318,11 +333,12 @@ def build_model(
     m.joint_limit_kd = float(joint_limit_kd)
     m.timestep = float(robot.timestep)
 
-    m.scratch_mass = wp.zeros((W, D, D), dtype=wp.float32, device=dev)
-    m.scratch_dof_ang = wp.zeros((W, D), dtype=wp.vec3, device=dev)
-    m.scratch_dof_lin = wp.zeros((W, D), dtype=wp.vec3, device=dev)
-    m.scratch_body_vec = wp.zeros((W, B, 8), dtype=wp.vec3, device=dev)
-    m.scratch_body_mass = wp.zeros((W, B), dtype=wp.float32, device=dev)
-    m.scratch_body_inertia = wp.zeros((W, B), dtype=wp.mat33, device=dev)
+    m.scratch_mass = world_minor((D, D), W, wp.float32, dev)
+    m.scratch_solution = world_minor((D,), W, wp.float32, dev)
+    m.scratch_dof_ang = world_minor((D,), W, wp.vec3, dev)
+    m.scratch_dof_lin = world_minor((D,), W, wp.vec3, dev)
+    m.scratch_body_vec = world_minor((B, 8), W, wp.vec3, dev)
+    m.scratch_body_mass = world_minor((B,), W, wp.float32, dev)
+    m.scratch_body_inertia = world_minor((B,), W, wp.mat33, dev)
     m.scratch_dof_kd = wp.zeros((W, J), dtype=wp.float32, device=dev)
     return m

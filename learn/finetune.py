@@ -89,6 +89,12 @@ class FinetuneConfig:
     rate) keeps L_MDM within a few percent while Realism rises; raise it for short runs."""
     beta: float = 0.001
     """Weight of the critic term (paper: 0.001), applied to the per-motion sum over windows."""
+    value_cap: float | None = 10.0
+    """The critic term sums min(v(m_t), value_cap). The tracking reward lies in [0, 1] and gamma is
+    0.9, so no motion's true value exceeds 1 / (1 - 0.9) = 10; a larger v is the MLP extrapolating
+    off its data, and without the cap Eq. 7 rewards pushing the motion further there (the tiny
+    pipeline's Realism ran to ~1e3). The cap removes that gradient and leaves Eq. 7 unchanged below
+    it. The logged Realism is uncapped. None: the paper's Eq. 7 as written."""
     batch_size: int = 256
     """Motions per step (paper: 256)."""
     weight_decay: float = 0.0
@@ -128,6 +134,8 @@ def _validate(config: FinetuneConfig) -> None:
         raise InputError(f"lr must be positive, got {config.lr}")
     if not np.isfinite(config.beta) or config.beta < 0:
         raise InputError(f"beta must be finite and >= 0, got {config.beta}")
+    if config.value_cap is not None and not np.isfinite(config.value_cap):
+        raise InputError(f"value_cap must be finite or None, got {config.value_cap}")
     if Path(config.out).resolve() == Path(config.mdm).resolve():
         raise InputError(f"{config.out}: the output must differ from the starting checkpoint")
 
@@ -160,11 +168,15 @@ def finetune_loss(
     t: torch.Tensor | None = None,
     noise: torch.Tensor | None = None,
     keep_cond: torch.Tensor | None = None,
+    value_cap: float | None = None,
 ) -> FinetuneLoss:
-    """Eq. 7 for one batch of normalised motions ``x0`` (B, n, 47) with mask (B, n), see the module docstring."""
+    """Eq. 7 for one batch of normalised motions ``x0`` (B, n, 47) with mask (B, n), see the module docstring;
+    ``value_cap``: sum min(v, cap) over the windows (see :attr:`FinetuneConfig.value_cap`)."""
     out = training_loss(model, scheduler, x0, text_emb, mask, generator, t=t, noise=noise, keep_cond=keep_cond)
     features = model.normalizer.denormalize(out.x0_pred)  # robot features; padded frames are masked below
     v, valid = window_values(critic, features, mask)
+    if value_cap is not None:
+        v = v.clamp(max=value_cap) * valid.to(v.dtype)  # zero gradient above the cap; masked windows stay 0
     critic_term = v.sum(-1).mean()
     r = realism_per_motion(critic, features, mask)
     realism = r[~torch.isnan(r)].mean() if bool((~torch.isnan(r)).any()) else r.new_zeros(())
@@ -343,7 +355,7 @@ def finetune(
             assert keep is not None
             res = finetune_loss(
                 net, scheduler, critic, x[shard], text[shard], mask_t[shard], config.beta, t=rn.t[shard],
-                noise=rn.noise[shard], keep_cond=keep[shard],
+                noise=rn.noise[shard], keep_cond=keep[shard], value_cap=config.value_cap,
             )  # fmt: skip
             # Shares of the global means: L_MDM over valid frames x columns, the critic term and the
             # Realism over motions (every clip is longer than the critic's window, so no motion is NaN).
@@ -354,7 +366,10 @@ def finetune(
             l_mdm, critic_term, realism = ddp.all_reduce_sum(parts.detach().clone()).tolist()
             total = l_mdm - config.beta * critic_term
         else:
-            res = finetune_loss(model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all)
+            res = finetune_loss(
+                model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all,
+                value_cap=config.value_cap,
+            )  # fmt: skip
             loss = res.loss
             total, l_mdm = float(res.loss.detach()), float(res.l_mdm.detach())
             critic_term, realism = float(res.critic_term.detach()), float(res.realism.detach())

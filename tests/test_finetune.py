@@ -11,7 +11,7 @@ import torch
 
 import cli
 from robotmdm.learn.checkpoint import read_card, save_checkpoint
-from robotmdm.learn.critic import MotionCritic, load_critic, realism_per_motion
+from robotmdm.learn.critic import MotionCritic, load_critic, realism_per_motion, window_values
 from robotmdm.learn.diffusion import SchedulerConfig
 from robotmdm.learn.finetune import FinetuneConfig, finetune, finetune_loss
 from robotmdm.learn.generate import sample_motions
@@ -186,6 +186,33 @@ def test_finetune_loss_is_eq7():
     res.loss.backward()
     assert model.output_proj.weight.grad is not None
     assert all(p.grad is None for p in critic.parameters())
+
+
+def test_value_cap_bounds_the_critic_term_and_its_gradient():
+    """With the cap below every window value, the critic term is cap x (valid windows) / B and sends
+    no gradient; with a cap above every value, Eq. 7 is unchanged."""
+    torch.manual_seed(0)
+    from robotmdm.learn.diffusion import DiffusionScheduler
+    from robotmdm.learn.mdm import MDM
+
+    model = MDM(TINY)
+    sched = DiffusionScheduler(SchedulerConfig())
+    critic = velocity_critic()
+    clips = synthetic_clips()
+    x, mask = pad_motions([c.features for c in clips])
+    x, mask = torch.from_numpy(x), torch.from_numpy(mask)
+    emb = torch.randn(4, EMBED_DIM)
+    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    free = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g())
+    v, valid = window_values(critic, free.features.detach(), mask)
+    low = float(v[valid].min()) - 1.0
+    capped = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g(), value_cap=low)
+    assert float(capped.critic_term) == pytest.approx(low * float(valid.sum()) / 4, rel=1e-5)
+    torch.testing.assert_close(capped.realism, free.realism)  # the logged Realism is uncapped
+    (grad,) = torch.autograd.grad(capped.critic_term, capped.features)
+    assert float(grad.abs().max()) == 0.0
+    high = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g(), value_cap=float(v.max()) + 1)
+    torch.testing.assert_close(high.loss, free.loss)
 
 
 def test_finetune_raises_realism_and_keeps_l_mdm_bounded(trained):

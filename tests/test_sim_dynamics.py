@@ -10,7 +10,7 @@ import warp as wp
 from conftest import warp_devices
 
 from robotmdm.kernels.actuators import compute_actuator_torques
-from robotmdm.kernels.dynamics import compute_body_kinematics
+from robotmdm.kernels.dynamics import compute_body_kinematics, compute_mass_matrix
 from robotmdm.kernels.integrator import step
 from robotmdm.kernels.sim_model import build_model
 from robotmdm.kernels.warp_util import wxyz_to_xyzw, xyzw_to_wxyz
@@ -69,8 +69,8 @@ def test_mass_matrix_qacc_and_kinematics_match_mujoco(robot, device):
     com = s_in.body_com_world.numpy().astype(np.float64)
     torque_origin = xfrc[..., 3:] + np.cross(com - fk_pos, xfrc[..., :3])
     s_in.body_f_ext.assign(np.concatenate([xfrc[..., :3], torque_origin], axis=-1).astype(np.float32))
+    M, _ = compute_mass_matrix(model, s_in)
     step(model, s_in, s_out, control, 0.0)  # dt = 0: explicit forward dynamics
-    M = s_out.mass_matrix.numpy()
     qacc = s_out.qacc.numpy()
     body_q = s_in.body_q.numpy()
 
