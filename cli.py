@@ -148,9 +148,10 @@ def _compare(args: argparse.Namespace) -> int:
         allow_encoder=not args.no_encoder,
         torch_device=args.torch_device,
         render=RenderConfig(width=args.width, height=args.height, device=args.device),
+        still_frames=args.still_frames,
     )
     summary = compare(config)
-    print(f"wrote {summary['video']}")
+    print(f"wrote {summary['output']}")
     return 0
 
 
@@ -195,7 +196,8 @@ def _add_render(sub) -> None:
 
     m = sub.add_parser("compare", help="MDM vs RobotMDM for one prompt and seed: kinematic and simulated, a grid video")
     m.add_argument("--prompt", required=True, help="text prompt")
-    m.add_argument("--out", required=True, help="output .mp4 (a .json summary is written beside it)")
+    m.add_argument("--out", required=True, help="output .mp4 video or .png still (a .json summary beside it)")
+    m.add_argument("--still-frames", type=int, default=6, help="frames per row of a .png still")
     m.add_argument("--mdm", default=_shipped("mdm.pt"), help="MDM checkpoint (default: checkpoints/mdm.pt)")
     m.add_argument(
         "--robotmdm", default=_shipped("robotmdm.pt"), help="RobotMDM checkpoint (default: checkpoints/robotmdm.pt)"

@@ -155,5 +155,5 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> dict[st
     atomic_write_json(out / "demo.json", summary)
     echo(f"prompt: {config.prompt!r} ({config.seconds:g} s, seed {config.seed})")
     echo(results_table(summary))
-    echo(f"wrote {summary['video']}, {summary['usd']}, {summary['motion']}")
+    echo(f"wrote {summary['output']}, {summary['usd']}, {summary['motion']}")
     return summary

@@ -25,9 +25,12 @@ from robotmdm.learn.checkpoint import shipped
 from robotmdm.render.video import (
     Caption,
     RenderConfig,
+    contact_sheet,
+    draw_text,
     grid,
     render_frames,
     render_to_file,
+    write_png,
     write_video,
 )
 from robotmdm.robot.errors import InputError
@@ -161,7 +164,10 @@ class CompareConfig:
     prompt: str
     """Text prompt both models generate from."""
     out: str
-    """Output video (.mp4); a JSON summary is written beside it (same name, .json)."""
+    """Output: a video (.mp4) or a still (.png: one row of ``still_frames`` frames per tile); a JSON
+    summary is written beside it (same name, .json)."""
+    still_frames: int = 6
+    """Frames per row of a .png still, evenly spaced over the motion."""
     mdm: str = shipped("mdm.pt")
     """MDM checkpoint (from ``train-mdm``)."""
     robotmdm: str = shipped("robotmdm.pt")
@@ -188,6 +194,22 @@ class CompareConfig:
     """Renderer settings of each tile (``render.device`` also runs the simulation)."""
 
 
+def still_rows(tiles: list[np.ndarray], labels: list[str], k: int, gap: int = 6) -> np.ndarray:
+    """One labelled contact-sheet row per tile (n_i, H, W, 3): k frames evenly spaced in time,
+    rows stacked top to bottom with white gaps. Returns (rows H + gaps, k W + gaps, 3) uint8."""
+    rows = []
+    for frames, label in zip(tiles, labels, strict=True):
+        idx = np.round(np.linspace(0, frames.shape[0] - 1, k)).astype(int)
+        rows.append(draw_text(contact_sheet(frames[idx]), label, where="top"))
+    width = max(r.shape[1] for r in rows)
+    out = np.full((sum(r.shape[0] for r in rows) + gap * (len(rows) - 1), width, 3), 255, dtype=np.uint8)
+    y = 0
+    for r in rows:
+        out[y : y + r.shape[0], : r.shape[1]] = r
+        y += r.shape[0] + gap
+    return out
+
+
 def _label(name: str, kind: str, realism: float | None) -> str:
     return f"{name} {kind}" + (f"  Realism {realism:.2f}" if realism is not None else "")
 
@@ -201,8 +223,10 @@ def compare(config: CompareConfig) -> dict:
     from robotmdm.learn.generate import generate
 
     out = Path(config.out)
-    if out.suffix.lower() != ".mp4":
-        raise InputError(f"--out {out}: compare writes an .mp4 video")
+    if out.suffix.lower() not in (".mp4", ".png"):
+        raise InputError(f"--out {out}: compare writes an .mp4 video or a .png still")
+    if config.still_frames < 1:
+        raise InputError(f"--still-frames: must be >= 1, got {config.still_frames}")
     if not config.seconds > 0:
         raise InputError(f"--seconds: must be positive, got {config.seconds}")
     config.render.validate()
@@ -256,15 +280,18 @@ def compare(config: CompareConfig) -> dict:
             cap = TrackCaption(extra=errors_text(r.errors, r.fell, r.fall_time_s))
             tiles.append(render_frames(r.states, sim_config, ghost=motions[name], caption=cap))
             labels.append(_label(name, "simulated", realism[name]))
-    video = grid(tiles, labels, columns=len(motions))
-    fps = config.render.fps or next(iter(motions.values())).fps
-    write_video(video, out, fps)
+    if out.suffix.lower() == ".png":
+        write_png(still_rows(tiles, labels, config.still_frames), out)
+    else:
+        video = grid(tiles, labels, columns=len(motions))
+        fps = config.render.fps or next(iter(motions.values())).fps
+        write_video(video, out, fps)
 
     summary = {
         "prompt": config.prompt,
         "seed": config.seed,
         "seconds": config.seconds,
-        "video": str(out),
+        "output": str(out),
         "models": {
             name: {
                 "checkpoint": str(models[name]),

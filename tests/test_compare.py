@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -189,6 +190,14 @@ def test_compare_end_to_end(policy, tmp_path, capsys):
     s = compare(cfg)
     assert s["models"]["MDM"]["realism"] is None and "tracking_errors" not in s["models"]["MDM"]
     assert s["models"]["MDM"]["joint_limit_violation"] == summary["models"]["MDM"]["joint_limit_violation"]
+    # A .png still: one labelled row of 4 frames per tile (kinematic MDM, kinematic RobotMDM).
+    png = tmp_path / "k.png"
+    s = compare(dataclasses.replace(cfg, out=str(png), still_frames=4))
+    import cv2
+
+    still = cv2.imread(str(png))
+    assert s["output"] == str(png) and still.shape == (2 * H + 6, 4 * W + 3 * 4, 3)
+    assert still[:H].std() > 0 and still[H + 6 :].std() > 0
 
 
 def test_compare_missing_checkpoints(tmp_path, capsys):
