@@ -238,7 +238,9 @@ def full_config() -> PipelineConfig:
         texts=TextStageConfig(cache="checkpoints/texts.npz", allow_encoder=True),
         mdm=TrainMDMConfig(minutes=8.0, max_steps=200_000, batch_size=256, device="cuda", checkpoint_minutes=2.0),
         evaluator=TrainEvaluatorConfig(minutes=8.0, max_steps=20_000, batch_size=256, device="cuda"),
-        finetune=FinetuneConfig(minutes=8.0, max_steps=50_000, batch_size=256, device="cuda", checkpoint_minutes=2.0),
+        finetune=FinetuneConfig(
+            minutes=8.0, max_steps=50_000, lr=3e-5, batch_size=256, device="cuda", checkpoint_minutes=2.0
+        ),  # lr: 3x the default, for runs of minutes
         evaluation=EvaluationStageConfig(
             table2=Table2Config(replications=20, mm_generations=10, batch_size=1024, device="cuda"),
             motions_per_model=10_000,
