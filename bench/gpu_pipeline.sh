@@ -4,7 +4,8 @@
 # most of it idle while the transformers train):
 #
 #   bash bench/gpu_pipeline.sh A   dataset, texts; then [policy -> critic] | mdm | evaluator
-#   bash bench/gpu_pipeline.sh B   robotmdm -> export; then table2 | Table 3 protocol of the policy on dataset clips
+#   bash bench/gpu_pipeline.sh B   robotmdm -> export; then table2 | table3 (B_TABLE3=0: in C) | the policy's
+#                                  Table 3 protocol on dataset clips
 #   bash bench/gpu_pipeline.sh C   table3, figures, bench/generate.py, bench/render.py, bench/sim_throughput.py (ours)
 #
 # Each phase copies what it made to $OUT as a few archives (the machine keeps runs/ between calls
@@ -50,6 +51,7 @@ B)
   tar cf "$OUT/B_ship.tar" --ignore-failed-read -C "$RUN" ship robotmdm.pt.csv robotmdm.pt.json 2> /dev/null
   E=${EVAL_S:-330}
   timeout "$E" $P --stages table2 > "$OUT/B_table2.log" 2>&1 &
+  [ "${B_TABLE3:-1}" = 1 ] && timeout "$E" $P --stages table3 > "$OUT/B_table3.log" 2>&1 &
   mkdir -p "$RUN/tracking"
   for sel in clean all; do
     extra=""; [ $sel = clean ] && extra="--clean-only"
@@ -63,7 +65,7 @@ B)
   tar czf "$OUT/B_eval.tgz" --ignore-failed-read -C "$RUN" eval tracking stages summary.json 2> /dev/null
   ;;
 C)
-  timeout "${EVAL_S:-240}" $P --stages table3 2>&1 | tail -4
+  timeout "${EVAL_S:-240}" $P --stages table3 2>&1 | tail -4  # skipped when phase B finished it
   $P --stages figures 2>&1 | tail -3
   tar czf "$OUT/C_figures.tgz" --ignore-failed-read -C "$RUN" eval figures stages summary.json 2> /dev/null
   [ "$CONFIG" = full ] || { stamp "benchmarks skipped for CONFIG=$CONFIG"; exit 0; }
