@@ -41,6 +41,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -363,10 +364,12 @@ class RunDir:
 
 
 def _rel(run: RunDir, p: Path) -> str:
+    """``p`` relative to the run folder (lexically: a linked input keeps its name inside the run), else absolute."""
+    p_abs, root = Path(os.path.abspath(p)), Path(os.path.abspath(run.root))
     try:
-        return str(Path(p).resolve().relative_to(run.root.resolve()))
+        return str(p_abs.relative_to(root))
     except ValueError:
-        return str(p)
+        return str(p_abs)
 
 
 def verify_checkpoint_file(path: Path) -> None:

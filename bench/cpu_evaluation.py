@@ -1,0 +1,105 @@
+"""Tables 2 and 3 and Fig. 3 on the CPU for any set of checkpoints, through the pipeline's own stages.
+
+The pipeline's ``table2``, ``table3`` and ``figures`` stages read a run folder; this script links the
+given files into one (``--run``) and runs those stages there with a CPU-sized evaluation config:
+
+    python bench/cpu_evaluation.py --run runs/cpu_eval --dataset runs/dataset --texts runs/texts.npz \\
+        --mdm runs/cpu/mdm.pt --robotmdm runs/cpu/robotmdm.pt --evaluator runs/cpu/evaluator.pt \\
+        --replications 5 --motions 256 --episodes 256
+
+Defaults: the shipped policy and critic. Results land in ``RUN/eval`` (table2.json|md, table3.json,
+realism.json) and ``RUN/figures`` (fig3_realism.png, table2.md, table3.md); a summary table is
+printed. Use it when no GPU is at hand; the full protocol (R = 20, 10,000 motions, 2048 episodes)
+is ``robotmdm pipeline --config full``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _link(src: str, dst: Path) -> None:
+    """Symlink ``dst`` -> ``src`` (and the checkpoint card beside it, if any)."""
+    for s, d in ((Path(src), dst), (Path(src + ".json"), dst.with_name(dst.name + ".json"))):
+        if not s.exists():
+            if s.suffix == ".json":
+                continue
+            raise SystemExit(f"{s}: not found")
+        if d.is_symlink() or d.exists():
+            d.unlink()
+        d.symlink_to(s.resolve())
+
+
+def main(argv: list[str] | None = None) -> int:
+    sys.path.insert(0, str(ROOT))
+    from robotmdm.learn.checkpoint import shipped
+    from robotmdm.learn.pipeline import EvaluationStageConfig, RunDir, run_pipeline, tiny_config
+    from robotmdm.learn.table2 import Table2Config
+    from robotmdm.learn.track import EvaluateTrackingConfig
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", required=True, help="run folder to create (links to the inputs, results)")
+    ap.add_argument("--dataset", required=True, help="dataset folder (its test split)")
+    ap.add_argument("--texts", required=True, help="text-embedding cache with every test caption")
+    ap.add_argument("--mdm", required=True)
+    ap.add_argument("--robotmdm", required=True)
+    ap.add_argument("--evaluator", required=True)
+    ap.add_argument("--policy", default=shipped("policy.pt"))
+    ap.add_argument("--critic", default=shipped("critic.pt"))
+    ap.add_argument("--replications", type=int, default=5, help="Table 2 replications R")
+    ap.add_argument("--mm-texts", type=int, default=100, help="MultiModality texts per replication")
+    ap.add_argument("--mm-generations", type=int, default=10, help="MultiModality generations per text")
+    ap.add_argument("--motions", type=int, default=256, help="generated motions per model for Table 3 / Fig. 3")
+    ap.add_argument("--seconds", type=float, default=10.0, help="length of each generated motion [s]")
+    ap.add_argument("--episodes", type=int, default=256, help="Table 3 episodes (30 s each)")
+    ap.add_argument("--steps", type=int, default=None, help="sampling steps (default: all)")
+    ap.add_argument("--stages", default="table2,table3,figures")
+    args = ap.parse_args(argv)
+
+    run = RunDir(Path(args.run))
+    run.root.mkdir(parents=True, exist_ok=True)
+    if not (run.root / "dataset").exists():
+        (run.root / "dataset").symlink_to(Path(args.dataset).resolve())
+    for src, dst in (
+        (args.mdm, run.mdm), (args.robotmdm, run.robotmdm), (args.evaluator, run.evaluator),
+        (args.policy, run.policy), (args.critic, run.critic), (args.texts, run.texts),
+    ):  # fmt: skip
+        _link(src, dst)
+    base = tiny_config()
+    ev = EvaluationStageConfig(
+        table2=Table2Config(
+            replications=args.replications, mm_texts=args.mm_texts, mm_generations=args.mm_generations,
+            batch_size=128, steps=args.steps, device="cpu",
+        ),
+        motions_per_model=args.motions,
+        seconds=args.seconds,
+        steps=args.steps,
+        batch_size=128,
+        device="cpu",
+        tracking=EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=30.0, device="cpu"),
+    )  # fmt: skip
+    cfg = dataclasses.replace(base, name="cpu-evaluation", evaluation=ev, torch_threads=os.cpu_count())
+    # The inputs are linked, not made here: mark their stages done so that the subset may run.
+    from robotmdm.learn.pipeline import StageOutcome, _open_run, _write_marker
+
+    chash = _open_run(cfg, run)
+    given = {
+        "dataset": {"motions": run.dataset / "motions.npz"}, "texts": {"texts": run.texts},
+        "policy": {"policy": run.policy}, "critic": {"critic": run.critic}, "mdm": {"mdm": run.mdm},
+        "evaluator": {"evaluator": run.evaluator}, "robotmdm": {"robotmdm": run.robotmdm},
+    }  # fmt: skip
+    for stage, outputs in given.items():
+        _write_marker(run, stage, StageOutcome(outputs, "linked by bench/cpu_evaluation.py"), 0.0, chash)
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    summary = run_pipeline(cfg, run.root, resume=True, stages=stages)
+    return 0 if summary["stopped"] is None else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
