@@ -795,7 +795,16 @@ def _pipeline(args: argparse.Namespace) -> int:
 
     stages = STAGES if args.stages is None else tuple(s.strip() for s in args.stages.split(",") if s.strip())
     config = dataclasses.replace(preset(args.config), finish_on_budget=args.finish_on_budget)
-    summary = run_pipeline(config, args.out or f"runs/pipeline_{args.config}",
+    out = args.out or f"runs/pipeline_{args.config}"
+    if args.adopt:
+        from robotmdm.learn.pipeline import adopt_checkpoints
+        from robotmdm.robot.errors import InputError
+
+        pairs = [p.split("=", 1) for p in args.adopt.split(",") if p.strip()]
+        if any(len(p) != 2 for p in pairs):
+            raise InputError(f"--adopt {args.adopt}: expected STAGE=FILE[,STAGE=FILE]")
+        print(f"adopted: {', '.join(adopt_checkpoints(config, out, dict(pairs)))}")
+    summary = run_pipeline(config, out,
                            minutes_per_stage=args.minutes_per_stage, resume=args.resume, stages=stages)  # fmt: skip
     del summary  # printed by run_pipeline; a stop on a budget is not an error (--resume continues)
     return 0
@@ -821,6 +830,11 @@ def _add_pipeline(sub) -> None:
     p.add_argument("--minutes-per-stage", type=float, default=None, help="wall-clock budget of each training stage")
     p.add_argument("--resume", action="store_true", help="continue a stage that was stopped or interrupted")
     p.add_argument("--stages", default=None, help="comma-separated subset of stages to run (default: all)")
+    p.add_argument(
+        "--adopt",
+        default=None,
+        help="STAGE=FILE[,...]: use existing checkpoints as finished stages (policy, critic, mdm, ...)",
+    )
     p.add_argument(
         "--finish-on-budget",
         action="store_true",

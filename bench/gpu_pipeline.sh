@@ -7,17 +7,19 @@
 #   bash bench/gpu_pipeline.sh B   robotmdm -> export; then table2 | table3 (B_TABLE3=0: in C) | the policy's
 #                                  Table 3 protocol on dataset clips
 #   bash bench/gpu_pipeline.sh C   table3, figures, bench/generate.py, bench/render.py, bench/sim_throughput.py (ours)
+#   bash bench/gpu_pipeline.sh A2  (short form) adopt the shipped policy and critic; mdm | evaluator
+#   bash bench/gpu_pipeline.sh B2  (short form) robotmdm -> export; bench/generate.py
 #
 # Each phase copies what it made to $OUT as a few archives (the machine keeps runs/ between calls
 # while it stays warm). Budgets [min] come from the environment: POLICY_MIN, CRITIC_MIN, MDM_MIN,
 # EVALUATOR_MIN, FINETUNE_MIN, EVAL_S (timeout of each evaluation job [s]). CONFIG=tiny runs the same
 # phases on the CPU preset (a local rehearsal); RUN is the run folder (default runs/full).
 set -u
-phase=${1:?usage: gpu_pipeline.sh A|B|C}
+phase=${1:?usage: gpu_pipeline.sh A|B|C|A2|B2}
 CONFIG=${CONFIG:-full}
 RUN=${RUN:-runs/$CONFIG}
 OUT=${OUT:-/tmp/gpu_out}
-mkdir -p "$OUT" /tmp/pkg
+mkdir -p "$OUT" /tmp/pkg /tmp/slim
 ln -sfn "$PWD" /tmp/pkg/robotmdm
 export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
 P="python cli.py pipeline --config $CONFIG --out $RUN --resume --finish-on-budget"
@@ -73,6 +75,29 @@ C)
   python bench/render.py --devices cuda:0 --out "$OUT/render.json" 2>&1 | tail -6
   timeout 150 python bench/sim_throughput.py --device cuda --worlds 1024 4096 16384 --no-newton \
     --robustness-world-steps 1000000 --out "$OUT/sim_throughput_ours.json" 2>&1 | tail -12
+  ;;
+A2)
+  # Short form of A for a call budget without policy training: the shipped policy and critic are
+  # adopted as finished stages, the GPU trains MDM and the evaluator side by side.
+  [ -f .gpu/texts.npz ] && mkdir -p checkpoints && cp .gpu/texts.npz checkpoints/texts.npz
+  [ -f "$RUN/stages/policy.json" ] || adopt="--adopt policy=checkpoints/policy.pt,critic=checkpoints/critic.pt"
+  $P --stages dataset,texts ${adopt:-} 2>&1 | tail -3
+  stamp "dataset and texts done"
+  $P --stages mdm --minutes-per-stage "${MDM_MIN:-6}" > "$OUT/A_mdm.log" 2>&1 &
+  $P --stages evaluator --minutes-per-stage "${EVALUATOR_MIN:-3}" > "$OUT/A_evaluator.log" 2>&1 &
+  wait
+  stamp "mdm and evaluator ended"
+  for m in mdm evaluator; do
+    [ -f "$RUN/$m.pt" ] && python cli.py export-model "$RUN/$m.pt" --out "/tmp/slim/$m.pt"
+  done
+  tar czf "$OUT/A_results.tgz" --ignore-failed-read -C /tmp/slim . -C "$PWD/$RUN" stages summary.json 2> /dev/null
+  ;;
+B2)
+  $P --stages robotmdm --minutes-per-stage "${FINETUNE_MIN:-2}" 2>&1 | tr '\r' '\n' | tail -3
+  $P --stages export 2>&1 | tail -2
+  tar cf "$OUT/B_ship.tar" --ignore-failed-read -C "$RUN" ship robotmdm.pt.csv stages summary.json 2> /dev/null
+  stamp "robotmdm and export done"
+  [ "${GEN_BENCH:-1}" = 1 ] && timeout 120 python bench/generate.py --half --repeats 2 --out "$OUT/generate.json" 2>&1 | tail -12
   ;;
 *)
   echo "unknown phase $phase" >&2; exit 2 ;;

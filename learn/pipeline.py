@@ -767,6 +767,32 @@ def _open_run(cfg: PipelineConfig, run: RunDir) -> str:
     return chash
 
 
+ADOPTABLE = ("policy", "critic", "mdm", "evaluator", "robotmdm")
+"""Stages whose single checkpoint may be brought in from elsewhere (``--adopt``)."""
+
+
+def adopt_checkpoints(config: PipelineConfig, out: str | Path, adopt: dict[str, str]) -> list[str]:
+    """Copy existing checkpoints into a run folder as finished stages, e.g. the shipped policy and
+    critic (``--adopt policy=checkpoints/policy.pt,critic=checkpoints/critic.pt``), so that later
+    stages use them. Each file is checked against its card; an already finished stage is an error."""
+    run = RunDir(Path(out))
+    chash = _open_run(config, run)
+    dst_of = {"policy": run.policy, "critic": run.critic, "mdm": run.mdm, "evaluator": run.evaluator,
+              "robotmdm": run.robotmdm}  # fmt: skip
+    done = []
+    for stage, src in adopt.items():
+        if stage not in ADOPTABLE:
+            raise InputError(f"--adopt {stage}=...: only {', '.join(ADOPTABLE)} can be adopted")
+        if not Path(src).is_file():
+            raise InputError(f"--adopt {stage}={src}: file not found")
+        if _check_marker(run, stage) is not None:
+            raise InputError(f"--adopt {stage}: stage {stage!r} is already done in {run.root}")
+        dst = _copy_checkpoint(Path(src), dst_of[stage])
+        _write_marker(run, stage, StageOutcome({stage: dst}, f"adopted {src}"), 0.0, chash)
+        done.append(stage)
+    return done
+
+
 def run_pipeline(
     config: PipelineConfig,
     out: str | Path,

@@ -203,6 +203,26 @@ def test_stage_subsets_need_their_inputs(tmp_path, capsys):
     assert status["dataset"] == "done" and status["policy"] == "not run" and not s["finished"]
 
 
+def test_adopt_existing_checkpoints(tmp_path, capsys):
+    """--adopt copies a checkpoint in as a finished stage; later stages see it; errors are one line."""
+    import cli as cli_mod
+    from robotmdm.learn.checkpoint import shipped
+
+    out = tmp_path / "run"
+    argv = ["pipeline", "--config", "tiny", "--out", str(out), "--stages", "dataset"]
+    assert cli_mod.main(argv + ["--adopt", f"policy={shipped('policy.pt')},critic={shipped('critic.pt')}"]) == 0
+    assert "adopted: policy, critic" in capsys.readouterr().out
+    marker = json.loads((out / "stages" / "critic.json").read_text())
+    assert marker["status"] == "done" and "adopted" in marker["metric"]
+    assert (out / "critic.pt").read_bytes() == open(shipped("critic.pt"), "rb").read()
+    assert cli_mod.main(argv + ["--adopt", f"policy={shipped('policy.pt')}"]) == 2
+    assert "already done" in capsys.readouterr().err
+    assert cli_mod.main(argv + ["--adopt", "table2=x.pt"]) == 2
+    assert "only policy" in capsys.readouterr().err
+    assert cli_mod.main(argv + ["--adopt", "mdm"]) == 2
+    assert "STAGE=FILE" in capsys.readouterr().err
+
+
 def test_budget_partial_stage_resumes(tmp_path, capsys):
     """A stage out of budget stops the pipeline with a --resume message; without --resume a started stage
     is an error (exit 2); with it the stage completes (dataset and policy stages only, to stay fast)."""
