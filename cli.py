@@ -20,6 +20,15 @@ def _shipped(name: str) -> str:
     return str(Path(__file__).resolve().parent / "checkpoints" / name)
 
 
+def _float_arg(text: str, flag: str) -> float:
+    from robotmdm.robot.errors import InputError
+
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{flag} {text}: expected a number") from None
+
+
 def command(name: str):
     def register(fn):
         COMMANDS[name] = fn
@@ -461,6 +470,7 @@ def _finetune(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         lr=args.lr,
         beta=args.beta,
+        value_cap=None if args.value_cap.lower() == "none" else _float_arg(args.value_cap, "--value-cap"),
         batch_size=args.batch_size,
         ema_decay=args.ema_decay,
         checkpoint_minutes=args.checkpoint_minutes,
@@ -542,6 +552,7 @@ def _add_robotmdm(sub) -> None:
     f.add_argument("--max-steps", type=int, default=None, help="stop at this total step count")
     f.add_argument("--lr", type=float, default=1e-5, help="AdamW learning rate")
     f.add_argument("--beta", type=float, default=0.001, help="weight of the critic term (paper: 0.001)")
+    f.add_argument("--value-cap", default="10", help="cap of v(m_t) in the critic term ('none': the paper's Eq. 7)")
     f.add_argument("--batch-size", type=int, default=256, help="motions per step (paper: 256)")
     f.add_argument("--ema-decay", type=float, default=0.9999, help="EMA decay of the weights")
     f.add_argument("--checkpoint-minutes", type=float, default=5.0, help="checkpoint period [min]")

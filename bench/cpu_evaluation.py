@@ -72,10 +72,17 @@ def main(argv: list[str] | None = None) -> int:
     ):  # fmt: skip
         _link(src, dst)
     base = tiny_config()
+    # PhysDiff projects at the second-to-last step of the sampling schedule (learn/physdiff.py).
+    from robotmdm.learn.diffusion import DiffusionScheduler
+    from robotmdm.learn.train_mdm import load_mdm
+
+    sched = DiffusionScheduler(load_mdm(args.mdm)[1].config)
+    schedule = sched.set_timesteps(args.steps).tolist()
+    physdiff_t = schedule[-2] if len(schedule) > 1 else schedule[-1]
     ev = EvaluationStageConfig(
         table2=Table2Config(
             replications=args.replications, mm_texts=args.mm_texts, mm_generations=args.mm_generations,
-            batch_size=128, steps=args.steps, device="cpu",
+            batch_size=128, steps=args.steps, physdiff_timestep=physdiff_t, device="cpu",
         ),
         motions_per_model=args.motions,
         seconds=args.seconds,
