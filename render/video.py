@@ -238,6 +238,25 @@ def write_png(image: np.ndarray, path: str | Path) -> Path:
     return atomic_write_bytes(path, buf.tobytes())
 
 
+def _open_writer_quietly(cv2, path: Path, fourcc: str, fps: float, size: tuple[int, int]):
+    """cv2.VideoWriter with OpenCV's and FFmpeg's logging off while it probes the codec: an H.264
+    encoder that this OpenCV build lacks is an expected miss (we fall back), not an error to print."""
+    import os
+
+    old_env = os.environ.get("OPENCV_FFMPEG_LOGLEVEL")
+    os.environ["OPENCV_FFMPEG_LOGLEVEL"] = "-8"  # AV_LOG_QUIET
+    old_level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        return cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), size)
+    finally:
+        cv2.utils.logging.setLogLevel(old_level)
+        if old_env is None:
+            os.environ.pop("OPENCV_FFMPEG_LOGLEVEL", None)
+        else:
+            os.environ["OPENCV_FFMPEG_LOGLEVEL"] = old_env
+
+
 def write_video(frames: np.ndarray, path: str | Path, fps: float, codecs: tuple[str, ...] = ("avc1", "mp4v")) -> str:
     """Encode RGB frames (n, H, W, 3) to an mp4, trying each FourCC in turn; returns the one used.
 
@@ -255,7 +274,7 @@ def write_video(frames: np.ndarray, path: str | Path, fps: float, codecs: tuple[
     # Try first the codec that worked last time in this process (a failing 'avc1' logs noisily).
     codecs = tuple(sorted(codecs, key=lambda c: c != _WORKING_CODEC.get("fourcc")))
     for fourcc in codecs:
-        writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*fourcc), float(fps), (w, h))
+        writer = _open_writer_quietly(cv2, tmp, fourcc, fps, (w, h))
         if not writer.isOpened():
             writer.release()
             continue
