@@ -35,6 +35,19 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(skip)
 
 
+@pytest.fixture(autouse=True)
+def _one_torch_thread():
+    """Every test runs torch on one intra-op thread: the tiny models of the tests run fastest, and
+    reproducibly, that way on a shared 2-core machine (OpenMP threads spin against each other).
+    Module-scoped fixtures that train models set it themselves (they run before this)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="session")
 def robot():
     from robotmdm.robot.description import load_robot

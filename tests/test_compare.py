@@ -20,14 +20,6 @@ W, H = 64, 48
 PROMPT = "a robot waves"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def motion() -> Motion:
     from robotmdm.robot.library import LibraryConfig, generate_clip

@@ -33,14 +33,6 @@ from robotmdm.learn.critic import (
 from robotmdm.robot.errors import InputError
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def synthetic(num_envs: int, steps: int, future_frames: int, seed: int, p_done: float = 0.005) -> Trajectories:
     """Motions whose per-episode amplitude s ~ U(0.2, 2) scales an AR(1) process (rho 0.9);
     r_t = exp(-mean |m_t|) over the window m_t; episodes end at random (probability p_done a step)."""

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 
 import cli
 from robotmdm.learn.demo import DEMO_PROMPT
@@ -17,14 +16,6 @@ REPO = Path(__file__).resolve().parents[1]
 POLICY = REPO / "checkpoints" / "policy.pt"
 CRITIC = REPO / "checkpoints" / "critic.pt"
 CAPTIONS = [DEMO_PROMPT, "a robot squats", "a robot waves"]
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
 
 
 @pytest.fixture(scope="module")

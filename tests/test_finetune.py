@@ -25,14 +25,6 @@ CAPTIONS = ["a robot waves", "a robot walks forward", "a robot turns left", "a r
 TINY = MDMConfig(d_model=64, num_layers=2, num_heads=4, ff_dim=128, dropout=0.0, max_frames=90)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def synthetic_clips(n_clips=4, n_frames=(60, 75, 90, 66), seed=0, captions=CAPTIONS) -> list[TrainClip]:
     """Sinusoidal joint motions (frequency rising with the clip index) with consistent velocities."""
     rng = np.random.default_rng(seed)

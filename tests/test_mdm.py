@@ -21,15 +21,6 @@ CAPTIONS = ["a robot waves", "a robot walks forward", "a robot turns left", "a r
 PROMPTS = ["a robot waves", "dance happily"]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models run fastest, and reproducibly, on one thread (OpenMP spinning on a shared 2-core box)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 TINY = MDMConfig(d_model=64, num_layers=2, num_heads=4, ff_dim=128, dropout=0.0, max_frames=90)
 
 

@@ -34,14 +34,6 @@ from robotmdm.learn.pipeline import STAGES, full_config, preset, run_pipeline, t
 REPO = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _cmd(out: Path, *extra: str) -> list[str]:
     return [sys.executable, "-c", "import sys, cli; sys.exit(cli.main(sys.argv[1:]))", "pipeline", "--config",
             "tiny", "--out", str(out), *extra]  # fmt: skip

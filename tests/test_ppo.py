@@ -25,15 +25,6 @@ from robotmdm.learn.ppo import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small networks: one intra-op thread is fastest, and robust on a loaded 2-core machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 class PointMass:
     """Batched 1-D point mass: obs (target - x, v), action = acceleration in [-1, 1] (x 2 m/s^2).
 

@@ -16,14 +16,6 @@ from robotmdm.learn.train_mdm import load_mdm, train_mdm
 from robotmdm.robot.errors import InputError
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     torch.set_num_threads(1)

@@ -32,14 +32,6 @@ from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     torch.set_num_threads(1)
