@@ -815,9 +815,8 @@ def _pipeline(args: argparse.Namespace) -> int:
         if any(len(p) != 2 for p in pairs):
             raise InputError(f"--adopt {args.adopt}: expected STAGE=FILE[,STAGE=FILE]")
         print(f"adopted: {', '.join(adopt_checkpoints(config, out, dict(pairs)))}")
-    summary = run_pipeline(config, out,
-                           minutes_per_stage=args.minutes_per_stage, resume=args.resume, stages=stages)  # fmt: skip
-    del summary  # printed by run_pipeline; a stop on a budget is not an error (--resume continues)
+    # run_pipeline prints the summary; a stop on a budget is not an error (--resume continues).
+    run_pipeline(config, out, minutes_per_stage=args.minutes_per_stage, resume=args.resume, stages=stages)
     return 0
 
 

@@ -1,7 +1,8 @@
 """Tables 2 and 3 and Fig. 3 on the CPU for any set of checkpoints, through the pipeline's own stages.
 
-The pipeline's ``table2``, ``table3`` and ``figures`` stages read a run folder; this script links the
-given files into one (``--run``) and runs those stages there with a CPU-sized evaluation config:
+The pipeline's ``table2``, ``table3`` and ``figures`` stages read a run folder; this script adopts the
+given files into one (``--run``, ``learn.pipeline.adopt_checkpoints``) and runs those stages there with
+a CPU-sized evaluation config:
 
     python bench/cpu_evaluation.py --run runs/cpu_eval --dataset runs/dataset --texts runs/texts.npz \\
         --mdm runs/cpu/mdm.pt --robotmdm runs/cpu/robotmdm.pt --evaluator runs/cpu/evaluator.pt \\
@@ -24,22 +25,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _link(src: str, dst: Path) -> None:
-    """Symlink ``dst`` -> ``src`` (and the checkpoint card beside it, if any)."""
-    for s, d in ((Path(src), dst), (Path(src + ".json"), dst.with_name(dst.name + ".json"))):
-        if not s.exists():
-            if s.suffix == ".json":
-                continue
-            raise SystemExit(f"{s}: not found")
-        if d.is_symlink() or d.exists():
-            d.unlink()
-        d.symlink_to(s.resolve())
-
-
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.pipeline import EvaluationStageConfig, RunDir, run_pipeline, tiny_config
+    from robotmdm.learn.pipeline import EvaluationStageConfig, RunDir, adopt_checkpoints, run_pipeline, tiny_config
     from robotmdm.learn.table2 import Table2Config
     from robotmdm.learn.track import EvaluateTrackingConfig
 
@@ -63,14 +52,6 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     run = RunDir(Path(args.run))
-    run.root.mkdir(parents=True, exist_ok=True)
-    if not (run.root / "dataset").exists():
-        (run.root / "dataset").symlink_to(Path(args.dataset).resolve())
-    for src, dst in (
-        (args.mdm, run.mdm), (args.robotmdm, run.robotmdm), (args.evaluator, run.evaluator),
-        (args.policy, run.policy), (args.critic, run.critic), (args.texts, run.texts),
-    ):  # fmt: skip
-        _link(src, dst)
     base = tiny_config()
     # PhysDiff projects at the second-to-last step of the sampling schedule (learn/physdiff.py).
     from robotmdm.learn.diffusion import DiffusionScheduler
@@ -92,21 +73,23 @@ def main(argv: list[str] | None = None) -> int:
         tracking=EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=30.0, device="cpu"),
     )  # fmt: skip
     cfg = dataclasses.replace(base, name="cpu-evaluation", evaluation=ev, torch_threads=os.cpu_count())
-    # The inputs are linked, not made here: mark their stages done so that the subset may run.
-    from robotmdm.learn.pipeline import StageOutcome, _open_run, _write_marker
-
-    chash = _open_run(cfg, run)
-    given = {
-        "dataset": {"motions": run.dataset / "motions.npz"}, "texts": {"texts": run.texts},
-        "policy": {"policy": run.policy}, "critic": {"critic": run.critic}, "mdm": {"mdm": run.mdm},
-        "evaluator": {"evaluator": run.evaluator}, "robotmdm": {"robotmdm": run.robotmdm},
+    # The inputs are made elsewhere: adopt them as finished stages (once; a rerun keeps them).
+    inputs = {
+        "dataset": args.dataset, "texts": args.texts, "policy": args.policy, "critic": args.critic,
+        "mdm": args.mdm, "evaluator": args.evaluator, "robotmdm": args.robotmdm,
     }  # fmt: skip
-    for stage, outputs in given.items():
-        _write_marker(run, stage, StageOutcome(outputs, "linked by bench/cpu_evaluation.py"), 0.0, chash)
+    adopt_checkpoints(cfg, run.root, {k: v for k, v in inputs.items() if not run.marker(k).is_file()})
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     summary = run_pipeline(cfg, run.root, resume=True, stages=stages)
     return 0 if summary["stopped"] is None else 1
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    sys.path.insert(0, str(ROOT))
+    from robotmdm.robot.errors import InputError
+
+    try:
+        raise SystemExit(main())
+    except InputError as err:  # a user error: one line, exit status 2
+        print(f"cpu_evaluation: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None

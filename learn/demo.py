@@ -120,7 +120,6 @@ def results_table(summary: dict[str, Any]) -> str:
 
 def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> dict[str, Any]:
     """Generate, score, track, tabulate, render and export; returns the summary (also ``<out>/demo.json``)."""
-    from robotmdm.learn.generate import generate
     from robotmdm.render.compare import CompareConfig, compare
     from robotmdm.render.usd_export import export_usd
     from robotmdm.render.video import RenderConfig
@@ -136,20 +135,17 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> dict[st
     out.mkdir(parents=True, exist_ok=True)
     cache = demo_text_cache(config, out)
     render = RenderConfig(width=config.width, height=config.height, device=config.device)
+    motions: dict = {}
     summary = compare(
         CompareConfig(
             prompt=config.prompt, out=str(out / "compare.mp4"), mdm=config.mdm, robotmdm=config.robotmdm,
             policy=config.policy, critic=config.critic, seed=config.seed, seconds=config.seconds,
             guidance=config.guidance, steps=config.steps, text_cache=str(cache), allow_encoder=False,
             torch_device=config.torch_device, render=render,
-        )
+        ),
+        motions_out=motions,
     )  # fmt: skip
-    # The same sample again (same checkpoint, prompt and seed: the same motion) for the files.
-    (motion,) = generate(
-        config.robotmdm, [config.prompt], seconds=config.seconds, seed=config.seed, guidance=config.guidance,
-        device=config.torch_device, text_cache=cache, steps=config.steps, allow_encoder=False,
-    )  # fmt: skip
-    motion.meta["model"] = "RobotMDM"
+    motion = motions["RobotMDM"]  # the motion of the video, for the files
     summary["motion"] = str(motion.save(out / "robotmdm.npz"))
     summary["usd"] = str(export_usd(motion, out / "robotmdm.usda"))
     atomic_write_json(out / "demo.json", summary)

@@ -81,6 +81,9 @@ REQUIRES: dict[str, tuple[str, ...]] = {
 }
 """The stages whose outputs each stage reads."""
 
+DATASET_FILES = ("motions.npz", "clips.json", "manifest.json")
+"""The files of a dataset folder that its stage marker records."""
+
 PIPELINE_FORMAT = 1
 
 
@@ -457,7 +460,7 @@ def _stage_dataset(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> S
     lib = dataclasses.replace(cfg.dataset, seed=cfg.seed)
     out, _, _ = build_dataset(run.dataset, lib, progress=False)
     m = read_manifest(out)
-    files = {name: out / name for name in ("motions.npz", "clips.json", "manifest.json")}
+    files = {name: out / name for name in DATASET_FILES}
     return StageOutcome(files, f"{m['n_clips']} clips, {m['hours']:.2f} h")
 
 
@@ -767,14 +770,16 @@ def _open_run(cfg: PipelineConfig, run: RunDir) -> str:
     return chash
 
 
-ADOPTABLE = ("policy", "critic", "mdm", "evaluator", "robotmdm")
-"""Stages whose single checkpoint may be brought in from elsewhere (``--adopt``)."""
+ADOPTABLE = ("policy", "critic", "mdm", "evaluator", "robotmdm", "dataset", "texts")
+"""Stages whose output may be brought in from elsewhere (``--adopt``): a checkpoint, the text cache
+(a file) or a dataset folder (linked, not copied)."""
 
 
 def adopt_checkpoints(config: PipelineConfig, out: str | Path, adopt: dict[str, str]) -> list[str]:
-    """Copy existing checkpoints into a run folder as finished stages, e.g. the shipped policy and
+    """Bring existing outputs into a run folder as finished stages, e.g. the shipped policy and
     critic (``--adopt policy=checkpoints/policy.pt,critic=checkpoints/critic.pt``), so that later
-    stages use them. Each file is checked against its card; an already finished stage is an error."""
+    stages use them. Checkpoints are copied and checked against their cards, a text cache is copied,
+    a dataset folder is linked; an already finished stage is an error."""
     run = RunDir(Path(out))
     chash = _open_run(config, run)
     dst_of = {"policy": run.policy, "critic": run.critic, "mdm": run.mdm, "evaluator": run.evaluator,
@@ -783,12 +788,23 @@ def adopt_checkpoints(config: PipelineConfig, out: str | Path, adopt: dict[str, 
     for stage, src in adopt.items():
         if stage not in ADOPTABLE:
             raise InputError(f"--adopt {stage}=...: only {', '.join(ADOPTABLE)} can be adopted")
-        if not Path(src).is_file():
-            raise InputError(f"--adopt {stage}={src}: file not found")
+        found = Path(src).is_dir() if stage == "dataset" else Path(src).is_file()
+        if not found:
+            raise InputError(f"--adopt {stage}={src}: {'folder' if stage == 'dataset' else 'file'} not found")
         if _check_marker(run, stage) is not None:
             raise InputError(f"--adopt {stage}: stage {stage!r} is already done in {run.root}")
-        dst = _copy_checkpoint(Path(src), dst_of[stage])
-        _write_marker(run, stage, StageOutcome({stage: dst}, f"adopted {src}"), 0.0, chash)
+        if stage == "dataset":
+            if not (Path(src) / "manifest.json").is_file():
+                raise InputError(f"--adopt dataset={src}: not a dataset folder (no manifest.json)")
+            if run.dataset.is_symlink() or run.dataset.exists():
+                raise InputError(f"--adopt dataset: {run.dataset} exists; choose a new --out")
+            run.dataset.symlink_to(Path(src).resolve(), target_is_directory=True)
+            outputs = {name: run.dataset / name for name in DATASET_FILES}
+        elif stage == "texts":
+            outputs = {"texts": _copy_file(Path(src), run.texts)}
+        else:
+            outputs = {stage: _copy_checkpoint(Path(src), dst_of[stage])}
+        _write_marker(run, stage, StageOutcome(outputs, f"adopted {src}"), 0.0, chash)
         done.append(stage)
     return done
 

@@ -214,14 +214,29 @@ def _label(name: str, kind: str, realism: float | None) -> str:
     return f"{name} {kind}" + (f"  Realism {realism:.2f}" if realism is not None else "")
 
 
-def compare(config: CompareConfig) -> dict:
+def generate_pair(config: CompareConfig, models: dict[str, Path]) -> dict[str, Motion]:
+    """One motion of ``config.prompt`` from each checkpoint of ``models`` (name -> path), same seed."""
+    from robotmdm.learn.generate import generate
+
+    motions: dict[str, Motion] = {}
+    for name, ckpt in models.items():
+        (m,) = generate(
+            ckpt, [config.prompt], seconds=config.seconds, samples=1, seed=config.seed, guidance=config.guidance,
+            device=config.torch_device, text_cache=config.text_cache, steps=config.steps,
+            allow_encoder=config.allow_encoder,
+        )  # fmt: skip
+        m.meta["model"] = name
+        motions[name] = m
+    return motions
+
+
+def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None) -> dict:
     """Generate, score, simulate and render MDM vs RobotMDM; returns the summary written as JSON.
 
     Tiles (columns MDM, RobotMDM): top row the kinematic motions, bottom row (with a policy) the
     simulated robot with its reference as a ghost. Every checkpoint is checked before any work.
+    ``motions_out``, if given, receives the generated motions (name -> Motion) for further use.
     """
-    from robotmdm.learn.generate import generate
-
     out = Path(config.out)
     if out.suffix.lower() not in (".mp4", ".png"):
         raise InputError(f"--out {out}: compare writes an .mp4 video or a .png still")
@@ -239,22 +254,9 @@ def compare(config: CompareConfig) -> dict:
     policy = require_file(config.policy, "--policy", "tracking policy checkpoint") if config.policy else None
     critic_path = require_file(config.critic, "--critic", "critic checkpoint") if config.critic else None
 
-    motions: dict[str, Motion] = {}
-    for name, ckpt in models.items():
-        (m,) = generate(
-            ckpt,
-            [config.prompt],
-            seconds=config.seconds,
-            samples=1,
-            seed=config.seed,
-            guidance=config.guidance,
-            device=config.torch_device,
-            text_cache=config.text_cache,
-            steps=config.steps,
-            allow_encoder=config.allow_encoder,
-        )
-        m.meta["model"] = name
-        motions[name] = m
+    motions = generate_pair(config, models)
+    if motions_out is not None:
+        motions_out.update(motions)
 
     realism: dict[str, float | None] = dict.fromkeys(models)
     if critic_path is not None:

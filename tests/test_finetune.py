@@ -151,19 +151,31 @@ def _scores(path, clips, critic, emb):
     return float(out.l_mdm), float(pred), float(realism_per_motion(critic, gen).mean())
 
 
-def test_finetune_loss_is_eq7():
-    torch.manual_seed(0)
+def _eq7_batch():
+    """A tiny random MDM, its scheduler, the velocity critic, a padded batch of the synthetic clips
+    (x, mask), text embeddings and a factory of identically seeded generators."""
     from robotmdm.learn.diffusion import DiffusionScheduler
     from robotmdm.learn.mdm import MDM
 
+    torch.manual_seed(0)
     model = MDM(TINY)
     sched = DiffusionScheduler(SchedulerConfig())
     critic = velocity_critic()
-    clips = synthetic_clips()
-    x, mask = pad_motions([c.features for c in clips])
-    x, mask = torch.from_numpy(x), torch.from_numpy(mask)
+    x, mask = pad_motions([c.features for c in synthetic_clips()])
     emb = torch.randn(4, EMBED_DIM)
-    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    return (
+        model,
+        sched,
+        critic,
+        torch.from_numpy(x),
+        emb,
+        torch.from_numpy(mask),
+        lambda: torch.Generator().manual_seed(3),
+    )
+
+
+def test_finetune_loss_is_eq7():
+    model, sched, critic, x, emb, mask, g = _eq7_batch()
     res = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g())
     ref = training_loss(model, sched, x, emb, mask, g())
     torch.testing.assert_close(res.l_mdm, ref.l_mdm)
@@ -183,18 +195,7 @@ def test_finetune_loss_is_eq7():
 def test_value_cap_bounds_the_critic_term_and_its_gradient():
     """With the cap below every window value, the critic term is cap x (valid windows) / B and sends
     no gradient; with a cap above every value, Eq. 7 is unchanged."""
-    torch.manual_seed(0)
-    from robotmdm.learn.diffusion import DiffusionScheduler
-    from robotmdm.learn.mdm import MDM
-
-    model = MDM(TINY)
-    sched = DiffusionScheduler(SchedulerConfig())
-    critic = velocity_critic()
-    clips = synthetic_clips()
-    x, mask = pad_motions([c.features for c in clips])
-    x, mask = torch.from_numpy(x), torch.from_numpy(mask)
-    emb = torch.randn(4, EMBED_DIM)
-    g = lambda: torch.Generator().manual_seed(3)  # noqa: E731
+    model, sched, critic, x, emb, mask, g = _eq7_batch()
     free = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g())
     v, valid = window_values(critic, free.features.detach(), mask)
     low = float(v[valid].min()) - 1.0

@@ -197,22 +197,30 @@ def test_stage_subsets_need_their_inputs(tmp_path, capsys):
 
 def test_adopt_existing_checkpoints(tmp_path, capsys):
     """--adopt copies a checkpoint in as a finished stage; later stages see it; errors are one line."""
-    import cli as cli_mod
     from robotmdm.learn.checkpoint import shipped
 
     out = tmp_path / "run"
     argv = ["pipeline", "--config", "tiny", "--out", str(out), "--stages", "dataset"]
-    assert cli_mod.main(argv + ["--adopt", f"policy={shipped('policy.pt')},critic={shipped('critic.pt')}"]) == 0
+    assert cli.main(argv + ["--adopt", f"policy={shipped('policy.pt')},critic={shipped('critic.pt')}"]) == 0
     assert "adopted: policy, critic" in capsys.readouterr().out
     marker = json.loads((out / "stages" / "critic.json").read_text())
     assert marker["status"] == "done" and "adopted" in marker["metric"]
     assert (out / "critic.pt").read_bytes() == open(shipped("critic.pt"), "rb").read()
-    assert cli_mod.main(argv + ["--adopt", f"policy={shipped('policy.pt')}"]) == 2
+    assert cli.main(argv + ["--adopt", f"policy={shipped('policy.pt')}"]) == 2
     assert "already done" in capsys.readouterr().err
-    assert cli_mod.main(argv + ["--adopt", "table2=x.pt"]) == 2
+    assert cli.main(argv + ["--adopt", "table2=x.pt"]) == 2
     assert "only policy" in capsys.readouterr().err
-    assert cli_mod.main(argv + ["--adopt", "mdm"]) == 2
+    assert cli.main(argv + ["--adopt", "mdm"]) == 2
     assert "STAGE=FILE" in capsys.readouterr().err
+    # A dataset folder is linked in as the dataset stage; a folder without a manifest is refused.
+    other = ["pipeline", "--config", "tiny", "--out", str(tmp_path / "other"), "--stages", "dataset"]
+    assert cli.main(other + ["--adopt", f"dataset={out / 'dataset'}"]) == 0
+    assert "adopted: dataset" in capsys.readouterr().out and (tmp_path / "other" / "dataset").is_symlink()
+    assert cli.main(other[:-2] + ["--stages", "texts", "--adopt", f"texts={tmp_path}"]) == 2
+    assert "file not found" in capsys.readouterr().err
+    assert cli.main(["pipeline", "--config", "tiny", "--out", str(tmp_path / "third"), "--stages", "dataset",
+                     "--adopt", f"dataset={tmp_path}"]) == 2  # fmt: skip
+    assert "no manifest.json" in capsys.readouterr().err
 
 
 def test_budget_partial_stage_resumes(tmp_path, capsys):
