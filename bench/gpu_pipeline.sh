@@ -12,7 +12,7 @@
 #
 # Each phase copies what it made to $OUT as a few archives (the machine keeps runs/ between calls
 # while it stays warm). Budgets [min] come from the environment: POLICY_MIN, CRITIC_MIN, MDM_MIN,
-# EVALUATOR_MIN, FINETUNE_MIN, EVAL_S (timeout of each evaluation job [s]). CONFIG=tiny runs the same
+# EVALUATOR_MIN, FINETUNE_MIN, EVAL_S (timeout of each evaluation job [s]), BETA2 (phase B). CONFIG=tiny runs the same
 # phases on the CPU preset (a local rehearsal); RUN is the run folder (default runs/full).
 set -u
 phase=${1:?usage: gpu_pipeline.sh A|B|C|A2|B2}
@@ -47,8 +47,22 @@ A)
     stages summary.json policy/progress.csv critic/progress.csv -C /tmp mdm_slim.pt mdm_slim.pt.json 2> /dev/null
   ;;
 B)
+  # BETA2 set: a second fine-tune with that critic weight beside the pipeline's (paper's beta), for
+  # the beta comparison (same data, MDM, critic, lr, batch and budget); shipped as ship/robotmdm_beta2.pt.
+  if [ -n "${BETA2:-}" ]; then
+    python cli.py finetune --mdm "$RUN/mdm.pt" --critic "$RUN/critic.pt" --dataset "$RUN/dataset" \
+      --text-cache "$RUN/texts.npz" --no-encoder --minutes "${FINETUNE_MIN:-3}" --lr 3e-5 --beta "$BETA2" \
+      --batch-size 256 --device "$([ "$CONFIG" = full ] && echo cuda || echo cpu)" \
+      --out "$RUN/robotmdm_beta2.pt" > "$OUT/B_finetune_beta2.log" 2>&1 &
+    beta2_pid=$!
+  fi
   $P --stages robotmdm --minutes-per-stage "${FINETUNE_MIN:-3}" 2>&1 | tr '\r' '\n' | tail -3
   $P --stages export 2>&1 | tail -2
+  if [ -n "${beta2_pid:-}" ]; then
+    wait "$beta2_pid"
+    python cli.py export-model "$RUN/robotmdm_beta2.pt" --out "$RUN/ship/robotmdm_beta2.pt" 2>&1 | tail -1
+    cp "$RUN/robotmdm_beta2.pt.csv" "$RUN/ship/" 2> /dev/null
+  fi
   stamp "robotmdm and export done"
   tar cf "$OUT/B_ship.tar" --ignore-failed-read -C "$RUN" ship robotmdm.pt.csv robotmdm.pt.json 2> /dev/null
   E=${EVAL_S:-330}
