@@ -9,6 +9,8 @@
 #   bash bench/gpu_pipeline.sh C   table3, figures, bench/generate.py, bench/render.py, bench/sim_throughput.py (ours)
 #   bash bench/gpu_pipeline.sh A2  (short form) adopt the shipped policy and critic; mdm | evaluator
 #   bash bench/gpu_pipeline.sh B2  (short form) robotmdm -> export; bench/generate.py
+#   bash bench/gpu_pipeline.sh BC  B then C in one call (C_TABLE3_S=0 GEN_BENCH=0 RENDER_S SIM_S SIM_WORLDS
+#                                  keep it under the 10-minute limit)
 #
 # Each phase copies what it made to $OUT as a few archives (the machine keeps runs/ between calls
 # while it stays warm). Budgets [min] come from the environment: POLICY_MIN, CRITIC_MIN, MDM_MIN,
@@ -27,8 +29,7 @@ command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.used --f
 t0=$(date +%s)
 stamp() { echo "[$(( $(date +%s) - t0 )) s] $*"; }
 
-case $phase in
-A)
+phase_A() {
   # The machine has no sentence encoder: the caption embeddings made here travel in .gpu/texts.npz.
   [ -f .gpu/texts.npz ] && mkdir -p checkpoints && cp .gpu/texts.npz checkpoints/texts.npz
   $P --stages dataset,texts 2>&1 | tail -4
@@ -45,8 +46,8 @@ A)
   [ -f "$RUN/mdm.pt" ] && python cli.py export-model "$RUN/mdm.pt" --out /tmp/mdm_slim.pt
   tar czf "$OUT/A_results.tgz" --ignore-failed-read -C "$RUN" policy.pt policy.pt.json critic.pt critic.pt.json \
     stages summary.json policy/progress.csv critic/progress.csv -C /tmp mdm_slim.pt mdm_slim.pt.json 2> /dev/null
-  ;;
-B)
+}
+phase_B() {
   # BETA2 set: a second fine-tune with that critic weight beside the pipeline's (paper's beta), for
   # the beta comparison (same data, MDM, critic, lr, batch and budget); shipped as ship/robotmdm_beta2.pt.
   if [ -n "${BETA2:-}" ]; then
@@ -79,18 +80,22 @@ B)
   wait
   stamp "evaluation jobs ended"
   tar czf "$OUT/B_eval.tgz" --ignore-failed-read -C "$RUN" eval tracking stages summary.json 2> /dev/null
-  ;;
-C)
-  timeout "${EVAL_S:-240}" $P --stages table3 2>&1 | tail -4  # skipped when phase B finished it
+}
+phase_C() {
+  # C_TABLE3_S=0: no second try at table3 (phase BC, where B's try just ran out of time).
+  [ "${C_TABLE3_S:-${EVAL_S:-240}}" -gt 0 ] && timeout "${C_TABLE3_S:-${EVAL_S:-240}}" $P --stages table3 2>&1 | tail -4
   $P --stages figures 2>&1 | tail -3
   tar czf "$OUT/C_figures.tgz" --ignore-failed-read -C "$RUN" eval figures stages summary.json 2> /dev/null
-  [ "$CONFIG" = full ] || { stamp "benchmarks skipped for CONFIG=$CONFIG"; exit 0; }
-  python bench/generate.py --half --out "$OUT/generate.json" 2>&1 | tail -12
-  python bench/render.py --devices cuda:0 --out "$OUT/render.json" 2>&1 | tail -6
-  timeout 150 python bench/sim_throughput.py --device cuda --worlds 1024 4096 16384 --no-newton \
-    --robustness-world-steps 1000000 --out "$OUT/sim_throughput_ours.json" 2>&1 | tail -12
-  ;;
-A2)
+  stamp "table3 and figures done"
+  [ "$CONFIG" = full ] || { stamp "benchmarks skipped for CONFIG=$CONFIG"; return 0; }
+  [ "${GEN_BENCH:-1}" = 1 ] && timeout 120 python bench/generate.py --half --out "$OUT/generate.json" 2>&1 | tail -12
+  timeout "${RENDER_S:-120}" python bench/render.py --devices cuda:0 --out "$OUT/render.json" 2>&1 | tail -6
+  stamp "render benchmark done"
+  # shellcheck disable=SC2086
+  timeout "${SIM_S:-150}" python bench/sim_throughput.py --device cuda --worlds ${SIM_WORLDS:-1024 4096 16384} \
+    --no-newton --robustness-world-steps 1000000 --out "$OUT/sim_throughput_ours.json" 2>&1 | tail -12
+}
+phase_A2() {
   # Short form of A for a call budget without policy training: the shipped policy and critic are
   # adopted as finished stages, the GPU trains MDM and the evaluator side by side.
   [ -f .gpu/texts.npz ] && mkdir -p checkpoints && cp .gpu/texts.npz checkpoints/texts.npz
@@ -105,16 +110,23 @@ A2)
     [ -f "$RUN/$m.pt" ] && python cli.py export-model "$RUN/$m.pt" --out "/tmp/slim/$m.pt"
   done
   tar czf "$OUT/A_results.tgz" --ignore-failed-read -C /tmp/slim . -C "$PWD/$RUN" stages summary.json 2> /dev/null
-  ;;
-B2)
+}
+phase_B2() {
   $P --stages robotmdm --minutes-per-stage "${FINETUNE_MIN:-2}" 2>&1 | tr '\r' '\n' | tail -3
   $P --stages export 2>&1 | tail -2
   tar cf "$OUT/B_ship.tar" --ignore-failed-read -C "$RUN" ship robotmdm.pt.csv stages summary.json 2> /dev/null
   stamp "robotmdm and export done"
   [ "${GEN_BENCH:-1}" = 1 ] && timeout 120 python bench/generate.py --half --repeats 2 --out "$OUT/generate.json" 2>&1 | tail -12
-  ;;
+}
+
+case $phase in
+A|B|C|A2|B2) "phase_$phase" ;;
+BC) phase_B; phase_C ;;  # one call for both when the device time left holds only two calls
 *)
   echo "unknown phase $phase" >&2; exit 2 ;;
 esac
 stamp "phase $phase done"
+# $OUT returns at most 8 files: the logs and JSON results travel as one archive.
+( cd "$OUT" && shopt -s nullglob && files=(./*.log ./*.json) && [ ${#files[@]} -gt 0 ] \
+  && tar czf "${phase}_logs.tgz" "${files[@]}" && rm -f "${files[@]}" )
 ls -la "$OUT"

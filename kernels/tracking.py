@@ -27,7 +27,8 @@ Reward (weights sum to 1; errors e_x; each term is logged on its own):
       - 0.01 |a_t - a_{t-1}|^2 - 0.01 sum_j (tau_j / tau_max_j)^2
 
 Termination: non-foot ground contact, |h - h_ref| > 0.25 m, theta > 1.0 rad, a NaN-guard reset;
-time-out (truncation, bootstrapped by PPO) after ``max_episode_steps``.
+time-out (truncation, bootstrapped by PPO) after ``max_episode_steps``. ``termination_cause`` holds
+which of them fired this step, bit k for ``TERMINATION_CAUSES[k]`` (0: none).
 """
 
 from __future__ import annotations
@@ -58,6 +59,9 @@ REWARD_TERMS = (
 )
 ERROR_TERMS = ("root_lin_vel_mps", "root_ang_vel_radps", "root_rot_deg", "upper_dof_deg", "lower_dof_deg")
 """Table 3's tracking errors, accumulated per world and policy step."""
+
+TERMINATION_CAUSES = ("nonfoot_contact", "nan_reset", "height_error", "rotation_error")
+"""Bit k of ``termination_cause`` set: cause k ended the episode this step (several may fire)."""
 
 
 @dataclass
@@ -239,6 +243,7 @@ def observe_kernel(
     reward_out: wp.array(dtype=wp.float32),
     reward_terms_out: wp.array2d(dtype=wp.float32),
     terminated_out: wp.array(dtype=wp.int32),
+    termination_cause_out: wp.array(dtype=wp.int32),
     time_out_out: wp.array(dtype=wp.int32),
     error_sum_out: wp.array2d(dtype=wp.float32),
     error_count_out: wp.array(dtype=wp.int32),
@@ -341,11 +346,19 @@ def observe_kernel(
     reward_terms_out[worldid, 6] = p_rate
     reward_terms_out[worldid, 7] = p_tau
 
+    cause = 0  # bits in TERMINATION_CAUSES order
+    if nonfoot_contact[worldid] != 0:
+        cause = cause + 1
+    if nan_reset[worldid] != 0:
+        cause = cause + 2
+    if wp.abs(dh) > max_height_error:
+        cause = cause + 4
+    if theta > max_rot_error:
+        cause = cause + 8
     terminated = 0
-    if nonfoot_contact[worldid] != 0 or nan_reset[worldid] != 0:
+    if cause != 0:
         terminated = 1
-    if wp.abs(dh) > max_height_error or theta > max_rot_error:
-        terminated = 1
+    termination_cause_out[worldid] = cause
     reward = r_q + r_qd + r_h + r_rot + r_v + r_w + p_rate + p_tau
     if nan_reset[worldid] != 0:
         reward = 0.0
@@ -481,7 +494,8 @@ class TrackingTask:
     """Observation, reward, termination and RSI for a :class:`Rollout`. See the module docstring.
 
     Device arrays (torch views in ``views``): obs (W, obs_dim), reward (W,), reward_terms
-    (W, 8), terminated (W,), time_out (W,), action (W, J) (written by the caller before
+    (W, 8), terminated (W,), termination_cause (W,) (bits of ``TERMINATION_CAUSES``), time_out
+    (W,), action (W, J) (written by the caller before
     :meth:`step`), error_sum (W, 5), error_count (W,), clip (W,), time (W,) [s].
     """
 
@@ -496,6 +510,7 @@ class TrackingTask:
         self.reward = wp.zeros(W, dtype=wp.float32, device=d)
         self.reward_terms = wp.zeros((W, len(REWARD_TERMS)), dtype=wp.float32, device=d)
         self.terminated = wp.zeros(W, dtype=wp.int32, device=d)
+        self.termination_cause = wp.zeros(W, dtype=wp.int32, device=d)
         self.time_out = wp.zeros(W, dtype=wp.int32, device=d)
         self.reset_mask = wp.zeros(W, dtype=wp.int32, device=d)
         self.action = wp.zeros((W, J), dtype=wp.float32, device=d)
@@ -517,6 +532,7 @@ class TrackingTask:
                 "reward",
                 "reward_terms",
                 "terminated",
+                "termination_cause",
                 "time_out",
                 "action",
                 "error_sum",
@@ -622,6 +638,7 @@ class TrackingTask:
                 self.reward,
                 self.reward_terms,
                 self.terminated,
+                self.termination_cause,
                 self.time_out,
                 self.error_sum,
                 self.error_count,

@@ -660,7 +660,7 @@ def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
         raise InputError(f"{run.dataset}: the test split has no captions")
     prompts = [captions[k % len(captions)] for k in range(e.motions_per_model)]
     critic = load_critic(run.critic, e.device)
-    rows, sets = {}, {}
+    rows, sets, causes = {}, {}, {}
     seconds = e.seconds
     for name, ckpt in (("MDM", run.mdm), ("RobotMDM", run.robotmdm)):
         model, _, _ = load_mdm(ckpt, "cpu")
@@ -678,12 +678,16 @@ def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
         track = dataclasses.replace(e.tracking, seed=cfg.seed)
         res = evaluate_tracking(run.policy, feats, motions[0].fps, track)
         rows[name] = {k: res[k] for k in (*ERROR_TERMS, "fall_rate")}
+        causes[name] = res["fall_rate_by_cause"]
     note = (
         f"{e.motions_per_model} generated motions of {seconds:g} s per model from test captions, "
         f"{e.tracking.episodes} episodes of {e.tracking.episode_seconds:g} s"
         + (", randomised" if e.tracking.randomize else "")
     )
-    table3 = atomic_write_json(run.eval_dir / "table3.json", {"rows": rows, "note": note, "policy": str(run.policy)})
+    table3 = atomic_write_json(
+        run.eval_dir / "table3.json",
+        {"rows": rows, "fall_rate_by_cause": causes, "note": note, "policy": str(run.policy)},
+    )
     realism = atomic_write_json(run.eval_dir / "realism.json", {"sets": sets})
     metric = (
         f"Realism MDM {_fmt(np.mean(sets['MDM']))} / RobotMDM {_fmt(np.mean(sets['RobotMDM']))}; "

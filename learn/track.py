@@ -23,7 +23,7 @@ import torch
 from tqdm import tqdm
 
 from robotmdm.kernels.rollout import RolloutConfig
-from robotmdm.kernels.tracking import ERROR_TERMS, TrackingConfig
+from robotmdm.kernels.tracking import ERROR_TERMS, TERMINATION_CAUSES, TrackingConfig
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, resample_states
 
@@ -214,11 +214,14 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
     obs = env.reset()
     env.task.clear_errors()
     falls = torch.zeros(env.num_envs, device=env.device)
-    terminated = env.task.views["terminated"]
+    terminated, cause = env.task.views["terminated"], env.task.views["termination_cause"]
+    bits = torch.tensor([1 << k for k in range(len(TERMINATION_CAUSES))], dtype=cause.dtype, device=env.device)
+    by_cause = torch.zeros(env.num_envs, len(bits), device=env.device)  # (W, causes) terminations
     with torch.no_grad():
         for _ in tqdm(range(steps), disable=not cfg.progress, desc="evaluate tracking"):
             obs, _, _, _ = env.step(ac.policy(obs))
             falls += terminated.float()
+            by_cause += ((cause[:, None] & bits) != 0).float()
     es = env.task.views["error_sum"].cpu().numpy()
     n = np.maximum(env.task.views["error_count"].cpu().numpy(), 1)[:, None]
     per_episode = es / n
@@ -226,6 +229,9 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
     out: dict[str, Any] = {name: _mean_ci(per_episode[:, c]) for c, name in enumerate(ERROR_TERMS)}
     out["fall_rate"] = _mean_ci(fell)
     out["falls_per_episode"] = _mean_ci(falls.cpu().numpy())
+    # Fraction of episodes with at least one termination of each cause (a step may have several).
+    hit = by_cause.cpu().numpy() > 0
+    out["fall_rate_by_cause"] = {name: _mean_ci(hit[:, k].astype(np.float64)) for k, name in enumerate(TERMINATION_CAUSES)}
     out["episodes"] = int(cfg.episodes)
     out["episode_seconds"] = float(cfg.episode_seconds)
     out["motions"] = len(motions)

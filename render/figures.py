@@ -19,7 +19,11 @@ Table 2 (text-to-motion metrics, DESIGN.md), one object per row; the rows ``Data
 Table 3 (tracking errors over simulated episodes), rows ``MDM`` and ``RobotMDM`` first, the same
 cell format; columns are the keys of ``kernels.tracking.ERROR_TERMS`` plus ``fall_rate``::
 
-    {"rows": {"MDM": {"root_lin_vel_mps": {"mean": 0.12, "ci95": 0.01}, ...}, ...}}
+    {"rows": {"MDM": {"root_lin_vel_mps": {"mean": 0.12, "ci95": 0.01}, ...}, ...},
+     "fall_rate_by_cause": {"MDM": {"nonfoot_contact": {"mean": 0.01, "ci95": 0.004}, ...}, ...}}
+
+``fall_rate_by_cause`` (optional; keys of ``kernels.tracking.TERMINATION_CAUSES``) is the fraction of
+episodes with at least one termination of that cause, printed as a second table.
 
 A cell is ``{"mean": x, "ci95": y}`` (``ci95``: half-width of the 95% interval, may be null),
 ``[mean, ci95]`` (what ``learn.metrics.replicate`` returns, saved as JSON), or the marker
@@ -64,6 +68,13 @@ TABLE3_COLUMNS = (
     ("fall_rate", "Fall rate ↓"),
 )
 """(JSON key, header) of Table 3's columns; keys as ``kernels.tracking.ERROR_TERMS`` plus ``fall_rate``."""
+FALL_CAUSE_COLUMNS = (
+    ("nonfoot_contact", "Non-foot ground contact"),
+    ("nan_reset", "NaN reset"),
+    ("height_error", "Root height error > 0.25 m"),
+    ("rotation_error", "Root tilt error > 1 rad"),
+)
+"""(JSON key, header) of the falls-by-cause table; keys as ``kernels.tracking.TERMINATION_CAUSES``."""
 
 
 @dataclass
@@ -130,13 +141,13 @@ def parse_cell(x, where: str) -> Cell:
 
 
 def load_table(
-    path: str | Path, rows: tuple[str, ...], columns: tuple[tuple[str, str], ...], what: str
+    path: str | Path, rows: tuple[str, ...], columns: tuple[tuple[str, str], ...], what: str, key: str = "rows"
 ) -> tuple[dict[str, dict[str, Cell]], str]:
-    """Rows {name: {column key: Cell}} of a table JSON (standard rows first) and its note."""
+    """Rows {name: {column key: Cell}} of the table ``key`` of a JSON (standard rows first) and its note."""
     data = read_json(path, what)
-    raw = data.get("rows")
+    raw = data.get(key)
     if not isinstance(raw, dict):
-        raise InputError(f"{path}: expected {{'rows': {{row name: {{column: cell}}}}}}, no 'rows' object")
+        raise InputError(f"{path}: expected {{{key!r}: {{row name: {{column: cell}}}}}}, no {key!r} object")
     keys = [k for k, _ in columns]
     out: dict[str, dict[str, Cell]] = {}
     for name in list(rows) + [r for r in raw if r not in rows]:
@@ -260,7 +271,12 @@ def table2_markdown(path: str | Path) -> str:
 def table3_markdown(path: str | Path) -> str:
     """Table 3 (tracking errors in simulation, mean ± 95% interval) as markdown from its JSON."""
     rows, note = load_table(path, TABLE3_ROWS, TABLE3_COLUMNS, "Table 3")
-    return table_markdown(rows, TABLE3_COLUMNS, "Table 3: tracking errors in simulation (mean ± 95% interval)", note)
+    text = table_markdown(rows, TABLE3_COLUMNS, "Table 3: tracking errors in simulation (mean ± 95% interval)", note)
+    if "fall_rate_by_cause" in read_json(path, "Table 3"):
+        causes, _ = load_table(path, TABLE3_ROWS, FALL_CAUSE_COLUMNS, "Table 3", key="fall_rate_by_cause")
+        title = "Falls by cause: fraction of episodes with a termination of that cause (mean ± 95% interval)"
+        text += "\n" + table_markdown(causes, FALL_CAUSE_COLUMNS, title)
+    return text
 
 
 def make_figures(

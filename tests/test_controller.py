@@ -46,6 +46,9 @@ def test_train_policy_resume_track_and_evaluate(tiny, capsys):
     for key in ("root_lin_vel_mps", "root_ang_vel_radps", "root_rot_deg", "upper_dof_deg", "lower_dof_deg"):
         assert res[key]["mean"] >= 0.0 and res[key]["ci95"] >= 0.0
     assert 0.0 <= res["fall_rate"]["mean"] <= 1.0 and res["episodes"] == 4
+    # Every fall has at least one cause: max cause rate <= fall rate <= sum of cause rates.
+    by_cause = [c["mean"] for c in res["fall_rate_by_cause"].values()]
+    assert len(by_cause) == 4 and max(by_cause) <= res["fall_rate"]["mean"] <= sum(by_cause) + 1e-12
 
 
 def test_train_critic_records_policy_rollouts(tiny, capsys):

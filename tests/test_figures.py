@@ -9,6 +9,7 @@ import pytest
 
 import cli
 from robotmdm.render.figures import (
+    FALL_CAUSE_COLUMNS,
     TABLE2_COLUMNS,
     TABLE3_COLUMNS,
     ccdf,
@@ -54,7 +55,8 @@ TABLE3 = {
     "rows": {
         "MDM": {"root_lin_vel_mps": {"mean": 0.151, "ci95": 0.004}, "fall_rate": {"mean": 0.125, "ci95": 0.01}},
         "RobotMDM": {"root_lin_vel_mps": {"mean": 0.092, "ci95": 0.003}, "lower_dof_deg": [4.321, 0.123]},
-    }
+    },
+    "fall_rate_by_cause": {"MDM": {"nonfoot_contact": {"mean": 0.109, "ci95": 0.008}}},
 }
 
 
@@ -98,6 +100,9 @@ def test_tables_contain_the_numbers(tmp_path):
     t3 = table3_markdown(write(tmp_path / "t3.json", TABLE3))
     assert all(h in t3 for _, h in TABLE3_COLUMNS)
     assert "0.151 ± 0.004" in t3 and "0.125 ± 0.010" in t3 and "4.321 ± 0.123" in t3 and "0.092 ± 0.003" in t3
+    causes = t3[t3.index("Falls by cause") :]
+    assert all(h in causes for _, h in FALL_CAUSE_COLUMNS) and "0.109 ± 0.008" in causes
+    assert "0.109" not in t3[: t3.index("Falls by cause")]
 
 
 def test_cli_figures_end_to_end(tmp_path, capsys):

@@ -68,3 +68,16 @@ def test_fall_terminates(env, robot):
     _, reward, dones, info = env.step(torch.zeros(4, robot.joint_count))
     assert dones.all() and not info["time_outs"].any()
     assert float(info["episode"]["fall_rate"]) == 1.0
+    # On its side at 20 cm (reference ~0.5 m up, upright): the tilt and height terms fire, with no NaN reset.
+    from robotmdm.kernels.tracking import TERMINATION_CAUSES
+
+    bit = {name: 1 << k for k, name in enumerate(TERMINATION_CAUSES)}
+    cause = env.task.views["termination_cause"].cpu().numpy()
+    assert (cause & bit["rotation_error"]).all() and (cause & bit["height_error"]).all()
+    assert not (cause & bit["nan_reset"]).any()
+
+
+def test_no_termination_cause_on_the_reference(env, robot):
+    env.reset()
+    _, _, dones, _ = env.step(torch.zeros(4, robot.joint_count))
+    assert not dones.any() and int(env.task.views["termination_cause"].abs().sum()) == 0
