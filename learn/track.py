@@ -231,7 +231,7 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
     out["falls_per_episode"] = _mean_ci(falls.cpu().numpy())
     # Fraction of episodes with at least one termination of each cause (a step may have several).
     hit = by_cause.cpu().numpy() > 0
-    out["fall_rate_by_cause"] = {name: _mean_ci(hit[:, k].astype(np.float64)) for k, name in enumerate(TERMINATION_CAUSES)}
+    out["fall_rate_by_cause"] = {n: _mean_ci(hit[:, k].astype(np.float64)) for k, n in enumerate(TERMINATION_CAUSES)}
     out["episodes"] = int(cfg.episodes)
     out["episode_seconds"] = float(cfg.episode_seconds)
     out["motions"] = len(motions)
