@@ -49,9 +49,7 @@ def forward_kinematics(
     return pos, quat
 
 
-def shape_frames(
-    robot: RobotDescription, body_pos: np.ndarray, body_quat: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def shape_frames(robot: RobotDescription, body_pos: np.ndarray, body_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World frames of the collision shapes from body frames.
 
     Args:
