@@ -9,6 +9,8 @@ For every frame (features (n, 47), see ``robot/motion.py``) the kernels compute:
   the smallest pair distance (exact below the margin, else a lower bound);
 - the lowest point of all collision shapes, z_min [m]: ground penetration = max(-z_min, 0),
   floating height = max(z_min, 0);
+- the lowest point of the shapes that belong to no foot [m] (knees, hands, pelvis near or in the
+  ground: a motion that a tracking controller can only follow with non-foot ground contact);
 - per foot, the lowest point of its shapes and the horizontal position of its shapes' centre
   (the sole's position); the foot is in contact when its lowest point is below ``contact_height``
   (1 cm). Foot skating = horizontal speed of the sole between frames i and i+1 (forward difference
@@ -89,6 +91,7 @@ def frame_checks_kernel(
     limit_out: wp.array2d(dtype=wp.float32),
     speed_out: wp.array2d(dtype=wp.float32),
     lowest_out: wp.array(dtype=wp.float32),
+    nonfoot_lowest_out: wp.array(dtype=wp.float32),
     foot_lowest_out: wp.array2d(dtype=wp.float32),
     foot_pos_out: wp.array2d(dtype=wp.vec3),
 ):
@@ -98,6 +101,7 @@ def frame_checks_kernel(
         limit_out[frameid, jointid] = wp.max(wp.max(joint_lower[jointid] - q, q - joint_upper[jointid]), 0.0)
         speed_out[frameid, jointid] = wp.max(wp.abs(joint_qd_in[frameid, jointid]) - joint_max_speed[jointid], 0.0)
     lowest = float(1.0e9)  # noqa: UP018 (Warp: a mutable typed local)
+    nonfoot_low = float(1.0e9)  # noqa: UP018 (Warp: a mutable typed local)
     foot_low0 = float(1.0e9)  # noqa: UP018 (Warp: a mutable typed local)
     foot_low1 = float(1.0e9)  # noqa: UP018 (Warp: a mutable typed local)
     foot_sum0 = wp.vec3(0.0)
@@ -118,7 +122,10 @@ def frame_checks_kernel(
             foot_low1 = wp.min(foot_low1, z)
             foot_sum1 = foot_sum1 + c
             foot_n1 = foot_n1 + 1.0
+        else:
+            nonfoot_low = wp.min(nonfoot_low, z)
     lowest_out[frameid] = lowest
+    nonfoot_lowest_out[frameid] = nonfoot_low
     foot_lowest_out[frameid, 0] = foot_low0
     foot_lowest_out[frameid, 1] = foot_low1
     foot_pos_out[frameid, 0] = foot_sum0 / wp.max(foot_n0, 1.0)
@@ -167,6 +174,7 @@ def check_motions(
         clip's first row), ``summary`` (floats over all frames) and ``per_clip`` (arrays (C,)).
         Per-frame keys: joint_limit_violation (F, J) [rad], joint_speed_excess (F, J) [rad/s],
         self_collision_pairs (F,) int, min_pair_distance (F,) [m], lowest_point (F,) [m],
+        nonfoot_lowest_point (F,) [m],
         penetration (F,) [m], floating (F,) [m], foot_contact (F, 2) bool, foot_speed (F, 2) [m/s].
     """
     cfg = config or MotionCheckConfig()
@@ -195,6 +203,7 @@ def check_motions(
         "min_pair_distance": np.zeros(total, dtype=np_float),
         "colliding_bodies": np.zeros((total, b), dtype=bool),
         "lowest_point": np.zeros(total, dtype=np_float),
+        "nonfoot_lowest_point": np.zeros(total, dtype=np_float),
         "foot_lowest_point": np.zeros((total, 2), dtype=np_float),
         "foot_pos": np.zeros((total, 2, 3), dtype=np_float),
     }
@@ -215,6 +224,7 @@ def check_motions(
         limit = wp.empty((n, j), dtype=wp.float32, device=dev)
         speed = wp.empty((n, j), dtype=wp.float32, device=dev)
         lowest = wp.empty(n, dtype=wp.float32, device=dev)
+        nonfoot_low = wp.empty(n, dtype=wp.float32, device=dev)
         foot_low = wp.empty((n, 2), dtype=wp.float32, device=dev)
         foot_pos = wp.empty((n, 2), dtype=wp.vec3, device=dev)
 
@@ -235,7 +245,7 @@ def check_motions(
                 jq,
                 jqd,
             ],
-            outputs=[limit, speed, lowest, foot_low, foot_pos],
+            outputs=[limit, speed, lowest, nonfoot_low, foot_low, foot_pos],
             device=dev,
         )
         out["joint_limit_violation"][lo:hi] = limit.numpy()
@@ -244,6 +254,7 @@ def check_motions(
         out["min_pair_distance"][lo:hi] = min_dist.numpy()
         out["colliding_bodies"][lo:hi] = flags.numpy().astype(bool)
         out["lowest_point"][lo:hi] = lowest.numpy()
+        out["nonfoot_lowest_point"][lo:hi] = nonfoot_low.numpy()
         out["foot_lowest_point"][lo:hi] = foot_low.numpy()
         out["foot_pos"][lo:hi] = foot_pos.numpy()
 

@@ -86,3 +86,28 @@ def test_floating_and_bad_input(robot):
         check_motion(robot, np.zeros((5, 10)), FPS)
     with pytest.raises(InputError, match="fps"):
         check_motions(robot, [hovering], fps=-1.0)
+
+
+@pytest.mark.parametrize("device", warp_devices())
+def test_nonfoot_lowest_point_matches_numpy_fk(robot, device):
+    from robotmdm.robot.kinematics import forward_kinematics, shape_frames, shape_z_extent
+    from robotmdm.robot.motion import states_from_features
+
+    rng = np.random.default_rng(3)
+    clip = standing(robot, 40)
+    # A squat that sinks into the ground: hips and knees bend, the root goes down 0.3 m.
+    bend = np.linspace(0.0, 1.0, 40)[:, None]
+    for side in ("left", "right"):
+        clip[:, joint_col(robot, f"{side}_hip_pitch")] = -1.2 * bend[:, 0]
+        clip[:, joint_col(robot, f"{side}_knee")] = 2.2 * bend[:, 0]
+    clip[:, ROOT_HEIGHT] -= 0.3 * bend[:, 0]
+    clip[:, JOINT_POS] += rng.normal(0.0, 0.05, (40, robot.joint_count))
+    out = check_motion(robot, clip, FPS, device=device)
+    st = states_from_features(clip, FPS)
+    pos, quat = forward_kinematics(robot, st.root_pos, st.root_quat, st.joint_pos)
+    lo, _ = shape_z_extent(robot, *shape_frames(robot, pos, quat))
+    nonfoot = ~np.isin(robot.shape_body, robot.foot_bodies)
+    np.testing.assert_allclose(out["nonfoot_lowest_point"], lo[:, nonfoot].min(-1), atol=1e-5)
+    np.testing.assert_allclose(out["lowest_point"], lo.min(-1), atol=1e-5)
+    low = out["nonfoot_lowest_point"]
+    assert low[0] > 0.02 and low[-1] < 0.0  # standing: the shanks clear the ground; the sunk squat: they dig in
