@@ -9,6 +9,8 @@
 #   bash bench/gpu_pipeline.sh C   table3, figures, bench/generate.py, bench/render.py, bench/sim_throughput.py (ours)
 #   bash bench/gpu_pipeline.sh A2  (short form) adopt the shipped policy and critic; mdm | evaluator
 #   bash bench/gpu_pipeline.sh B2  (short form) robotmdm -> export; bench/generate.py
+#   bash bench/gpu_pipeline.sh ONE (one call) A2, B's fine-tune and export, C's benchmarks; Tables 2/3 on the
+#                                  CPU afterwards (bench/cpu_evaluation.py)
 #   bash bench/gpu_pipeline.sh BC  B then C in one call (C_TABLE3_S=0 GEN_BENCH=0 RENDER_S SIM_S SIM_WORLDS
 #                                  keep it under the 10-minute limit)
 #
@@ -47,7 +49,7 @@ phase_A() {
   tar czf "$OUT/A_results.tgz" --ignore-failed-read -C "$RUN" policy.pt policy.pt.json critic.pt critic.pt.json \
     stages summary.json policy/progress.csv critic/progress.csv -C /tmp mdm_slim.pt mdm_slim.pt.json 2> /dev/null
 }
-phase_B() {
+phase_B_finetune() {
   # BETA2 set: a second fine-tune with that critic weight beside the pipeline's (paper's beta), for
   # the beta comparison (same data, MDM, critic, lr, batch and budget); shipped as ship/robotmdm_beta2.pt.
   if [ -n "${BETA2:-}" ]; then
@@ -66,6 +68,8 @@ phase_B() {
   fi
   stamp "robotmdm and export done"
   tar cf "$OUT/B_ship.tar" --ignore-failed-read -C "$RUN" ship robotmdm.pt.csv robotmdm.pt.json 2> /dev/null
+}
+phase_B_eval() {
   E=${EVAL_S:-330}
   timeout "$E" $P --stages table2 > "$OUT/B_table2.log" 2>&1 &
   [ "${B_TABLE3:-1}" = 1 ] && timeout "$E" $P --stages table3 > "$OUT/B_table3.log" 2>&1 &
@@ -81,12 +85,14 @@ phase_B() {
   stamp "evaluation jobs ended"
   tar czf "$OUT/B_eval.tgz" --ignore-failed-read -C "$RUN" eval tracking stages summary.json 2> /dev/null
 }
-phase_C() {
+phase_C_figures() {
   # C_TABLE3_S=0: no second try at table3 (phase BC, where B's try just ran out of time).
   [ "${C_TABLE3_S:-${EVAL_S:-240}}" -gt 0 ] && timeout "${C_TABLE3_S:-${EVAL_S:-240}}" $P --stages table3 2>&1 | tail -4
   $P --stages figures 2>&1 | tail -3
   tar czf "$OUT/C_figures.tgz" --ignore-failed-read -C "$RUN" eval figures stages summary.json 2> /dev/null
   stamp "table3 and figures done"
+}
+phase_C_bench() {
   [ "$CONFIG" = full ] || { stamp "benchmarks skipped for CONFIG=$CONFIG"; return 0; }
   [ "${GEN_BENCH:-1}" = 1 ] && timeout 120 python bench/generate.py --half --out "$OUT/generate.json" 2>&1 | tail -12
   timeout "${RENDER_S:-120}" python bench/render.py --devices cuda:0 --out "$OUT/render.json" 2>&1 | tail -6
@@ -120,8 +126,11 @@ phase_B2() {
 }
 
 case $phase in
-A|B|C|A2|B2) "phase_$phase" ;;
-BC) phase_B; phase_C ;;  # one call for both when the device time left holds only two calls
+A|A2|B2) "phase_$phase" ;;
+B) phase_B_finetune; phase_B_eval ;;
+C) phase_C_figures; phase_C_bench ;;
+BC) phase_B_finetune; phase_B_eval; phase_C_figures; phase_C_bench ;;  # when the device time holds two calls
+ONE) phase_A2; phase_B_finetune; phase_C_bench ;;  # one call: shipped policy and critic; evaluate on the CPU
 *)
   echo "unknown phase $phase" >&2; exit 2 ;;
 esac
