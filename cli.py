@@ -623,7 +623,7 @@ def _train_critic(args: argparse.Namespace) -> int:
         policy=args.policy, dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds,
         rollout_steps=args.rollout_steps, device=args.device, seed=args.seed, minutes=args.minutes,
         max_iterations=args.max_iterations, resume=not args.no_resume, max_clips=args.max_clips,
-        validate_clips=args.validate_clips,
+        validate_clips=args.validate_clips, init=args.init, extra_motions=args.extra_motions,
     )  # fmt: skip
     print(json.dumps(train_motion_critic(cfg), indent=2, default=str))
     return 0
@@ -689,20 +689,11 @@ def _evaluate_tracking(args: argparse.Namespace) -> int:
 
 def _motion_set(args: argparse.Namespace):
     """Motions from --motions DIR (.npz files) or a dataset split (--dataset DIR --split NAME)."""
-    from pathlib import Path
-
     from robotmdm.robot.errors import InputError
-    from robotmdm.robot.motion import Motion
+    from robotmdm.robot.motion import load_motion_folder
 
     if args.motions:
-        files = sorted(Path(args.motions).glob("*.npz"))
-        if not files:
-            raise InputError(f"{args.motions}: no .npz motion files")
-        ms = [Motion.load(f) for f in files]
-        fps = {m.fps for m in ms}
-        if len(fps) != 1:
-            raise InputError(f"{args.motions}: motions have several frame rates {sorted(fps)}")
-        return [m.features for m in ms], fps.pop()
+        return load_motion_folder(args.motions)
     from robotmdm.robot.dataset import load_dataset
 
     clips = load_dataset(args.dataset).split(args.split)
@@ -739,6 +730,11 @@ def _add_controller(sub) -> None:
     c.add_argument("--max-iterations", type=int, default=300, help="critic iterations")
     c.add_argument("--max-clips", type=int, default=None, help="use only the first N clips")
     c.add_argument("--validate-clips", type=int, default=256, help="held-out clips for Spearman/AUC (0: skip)")
+    c.add_argument("--init", default=None, help="warm start from this critic checkpoint (weights and normaliser)")
+    c.add_argument(
+        "--extra-motions", default=None,
+        help="folder of .npz motions (e.g. from generate) tracked besides the split's clips",
+    )  # fmt: skip
     c.add_argument("--no-resume", action="store_true", help="start afresh")
     c.add_argument("--device", default=None, help="cpu or cuda:0")
     c.add_argument("--seed", type=int, default=0, help="random seed")

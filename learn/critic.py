@@ -67,6 +67,11 @@ class CriticConfig:
     """Global gradient-norm clip."""
     normalizer_batches: int = 1
     """Update the feature mean/std from the first this-many trajectory batches, then keep them fixed."""
+    init: str | None = None
+    """Warm start: weights and input normaliser of this critic checkpoint (not its optimiser or
+    counters); the normaliser is then kept as loaded."""
+    extra_motions: str | None = None
+    """Recorded on the card only: the folder of extra motions the rollouts tracked (train-critic)."""
     max_iterations: int = 1000
     """Train until this many trajectory batches in total (counting those of a resumed checkpoint)."""
     minutes: float | None = None
@@ -394,6 +399,15 @@ def train_critic(
         iteration, samples = int(state["iteration"]), int(state["samples"])
         wall_time_s, metrics = float(state["wall_time_s"]), dict(card.get("metrics", {}))
         set_rng_state(state["rng"])
+    elif cfg.init is not None:
+        state, _ = load_checkpoint(cfg.init, CHECKPOINT_KIND, map_location=device)
+        if state["arch"] != critic.arch():
+            raise InputError(
+                f"{cfg.init}: checkpoint architecture {state['arch']} differs from the config {critic.arch()}"
+            )
+        check_shapes(cfg.init, critic, state["model"])
+        critic.load_state_dict(state["model"])
+    fit_normalizer = cfg.init is None
 
     def save(stopped_by: str | None) -> Path:
         state = {
@@ -433,7 +447,7 @@ def train_critic(
             traj = Trajectories(  # (astuple would deep-copy the tensors)
                 **{f.name: _to(getattr(traj, f.name), device) for f in dataclasses.fields(Trajectories)}
             )
-            if iteration < cfg.normalizer_batches:
+            if fit_normalizer and iteration < cfg.normalizer_batches:
                 critic.normalizer.update(traj.windows.reshape(-1, FEATURE_DIM))
             x = traj.windows.reshape(-1, critic.window, FEATURE_DIM)
             n = x.shape[0]

@@ -314,3 +314,15 @@ def _json_scalar(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
         return obj.tolist()
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def load_motion_folder(folder: str | Path) -> tuple[list[np.ndarray], float]:
+    """Features (n_i, 47) of every ``*.npz`` motion in ``folder`` (sorted by name) and their common fps."""
+    files = sorted(Path(folder).glob("*.npz"))
+    if not files:
+        raise InputError(f"{folder}: no .npz motion files")
+    ms = [Motion.load(f) for f in files]
+    fps = {m.fps for m in ms}
+    if len(fps) != 1:
+        raise InputError(f"{folder}: motions have several frame rates {sorted(fps)}")
+    return [m.features for m in ms], fps.pop()

@@ -1,6 +1,7 @@
 """Stages 1-2 end to end on a tiny budget: train-policy, train-critic, track, evaluate tracking."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,6 +63,22 @@ def test_train_critic_records_policy_rollouts(tiny, capsys):
     summary = json.loads(capsys.readouterr().out)
     assert summary["iterations"] == 2 and summary["samples"] == 2 * 8 * 16
     assert set(summary["validation"]) >= {"spearman", "auc_defective_below_clean", "held_out_clips"}
+
+    # Warm start on the split plus a folder of extra motions (e.g. generated ones).
+    extra = tiny / "extra"
+    extra.mkdir()
+    for k, clip in enumerate(load_dataset(ds).split("test")[:2]):
+        Motion(clip.features, clip.fps).save(extra / f"g{k}.npz")
+    args = ["train-critic", "--policy", pol, "--dataset", ds, "--out", str(tiny / "critic2"), "--worlds", "8",
+            "--rollout-steps", "16", "--max-iterations", "1", "--validate-clips", "0", "--device", "cpu",
+            "--init", summary["checkpoint"], "--extra-motions", str(extra)]  # fmt: skip
+    assert cli.main(args) == 0
+    warm = json.loads(capsys.readouterr().out)
+    card = json.loads(Path(warm["checkpoint"] + ".json").read_text())
+    assert warm["iterations"] == 1 and card["config"]["extra_motions"] == str(extra)
+    Motion(clip.features, 50.0).save(extra / "other_rate.npz")
+    assert cli.main(args[:6] + [str(tiny / "critic3")] + args[7:]) == 2
+    assert "fps" in capsys.readouterr().err
 
 
 def test_missing_policy_is_one_line_error(tiny, capsys):

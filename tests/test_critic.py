@@ -249,3 +249,17 @@ def test_record_trajectories_from_a_vec_env():
     assert traj.last_windows[0, 0, 0] == 4.0 and obs[0, 0] == 4.0
     assert traj.dones[:, 0].tolist() == [False, False, True, False] == traj.time_outs[:, 0].tolist()
     assert torch.all(traj.rewards == 1.0)
+
+
+def test_critic_warm_start_keeps_weights_and_normaliser(tmp_path):
+    base = train_critic(_small(tmp_path / "base", max_iterations=2), synthetic(8, 16, 1, seed=0))
+    shifted = synthetic(8, 16, 1, seed=5)
+    shifted.windows += 3.0  # other inputs: a fresh normaliser would move, a warm-started one must not
+    same = train_critic(_small(tmp_path / "w0", max_iterations=0, init=str(base.checkpoint)), shifted)
+    for k, v in base.critic.state_dict().items():
+        assert torch.equal(v, same.critic.state_dict()[k]), k
+    warm = train_critic(_small(tmp_path / "w2", max_iterations=2, init=str(base.checkpoint)), shifted)
+    torch.testing.assert_close(warm.critic.normalizer.mean, base.critic.normalizer.mean)
+    assert any(not torch.equal(a, b) for a, b in zip(warm.critic.mlp.parameters(), base.critic.mlp.parameters()))
+    with pytest.raises(InputError, match="architecture"):
+        train_critic(_small(tmp_path / "bad", hidden=(16,), init=str(base.checkpoint)), shifted)
