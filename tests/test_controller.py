@@ -76,9 +76,11 @@ def test_train_critic_records_policy_rollouts(tiny, capsys):
     warm = json.loads(capsys.readouterr().out)
     card = json.loads(Path(warm["checkpoint"] + ".json").read_text())
     assert warm["iterations"] == 1 and card["config"]["extra_motions"] == str(extra)
-    Motion(clip.features, 50.0).save(extra / "other_rate.npz")
-    assert cli.main(args[:6] + [str(tiny / "critic3")] + args[7:]) == 2
-    assert "fps" in capsys.readouterr().err
+    (tiny / "extra50").mkdir()
+    Motion(clip.features, 50.0).save(tiny / "extra50" / "other_rate.npz")
+    assert cli.main(args[:6] + [str(tiny / "critic3")] + args[7:-1] + [str(tiny / "extra50")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "extra50: motions at 50 fps, the dataset's at 30 fps" in err[0]
 
 
 def test_missing_policy_is_one_line_error(tiny, capsys):
