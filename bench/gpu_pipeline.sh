@@ -4,7 +4,7 @@
 # most of it idle while the transformers train):
 #
 #   bash bench/gpu_pipeline.sh A   dataset, texts; then [policy -> critic] | mdm | evaluator
-#   bash bench/gpu_pipeline.sh B   robotmdm -> export; then table2 | table3 (B_TABLE3=0: in C) | the policy's
+#   bash bench/gpu_pipeline.sh B   robotmdm -> export; then table2 | table3 (B_TABLE2/3=0: skipped) | the policy's
 #                                  Table 3 protocol on dataset clips
 #   bash bench/gpu_pipeline.sh C   table3, figures, bench/generate.py, bench/render.py, bench/sim_throughput.py (ours)
 #   bash bench/gpu_pipeline.sh A2  (short form) adopt the shipped policy and critic; mdm | evaluator
@@ -71,7 +71,7 @@ phase_B_finetune() {
 }
 phase_B_eval() {
   E=${EVAL_S:-330}
-  timeout "$E" $P --stages table2 > "$OUT/B_table2.log" 2>&1 &
+  [ "${B_TABLE2:-1}" = 1 ] && timeout "$E" $P --stages table2 > "$OUT/B_table2.log" 2>&1 &
   [ "${B_TABLE3:-1}" = 1 ] && timeout "$E" $P --stages table3 > "$OUT/B_table3.log" 2>&1 &
   mkdir -p "$RUN/tracking"
   for sel in clean all; do
