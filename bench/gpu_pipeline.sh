@@ -126,7 +126,7 @@ phase_B2() {
 }
 
 case $phase in
-A|A2|B2) "phase_$phase" ;;
+A|A2|B2|B_finetune|B_eval|C_figures|C_bench) "phase_$phase" ;;
 B) phase_B_finetune; phase_B_eval ;;
 C) phase_C_figures; phase_C_bench ;;
 BC) phase_B_finetune; phase_B_eval; phase_C_figures; phase_C_bench ;;  # when the device time holds two calls

@@ -290,7 +290,7 @@ def critic_spearman(critic: MotionCritic, traj: Trajectories, gamma: float = 0.9
     p = next(critic.parameters())
     g = discounted_returns(traj.rewards.double(), traj.dones, gamma)[: t_total - h]
     v = _values(critic, traj.windows[: t_total - h].to(p.device, p.dtype))
-    return spearman(v.cpu().numpy(), g.numpy())
+    return spearman(v.cpu().numpy(), g.cpu().numpy())
 
 
 @torch.no_grad()

@@ -263,3 +263,16 @@ def test_critic_warm_start_keeps_weights_and_normaliser(tmp_path):
     assert any(not torch.equal(a, b) for a, b in zip(warm.critic.mlp.parameters(), base.critic.mlp.parameters()))
     with pytest.raises(InputError, match="architecture"):
         train_critic(_small(tmp_path / "bad", hidden=(16,), init=str(base.checkpoint)), shifted)
+
+
+@pytest.mark.cuda
+def test_critic_resume_and_spearman_on_cuda(tmp_path):
+    """A CUDA critic resumes (RNG state loaded onto the device) and validates (returns on the device)."""
+    data = synthetic(8, 64, 1, seed=0)
+    first = train_critic(_small(tmp_path, max_iterations=1), data, device="cuda:0")
+    second = train_critic(_small(tmp_path, max_iterations=2), data, resume=first.checkpoint, device="cuda:0")
+    assert second.iterations == 2
+    cuda_data = Trajectories(
+        **{f: getattr(data, f).to("cuda:0") for f in ("windows", "rewards", "dones", "last_windows")}
+    )
+    assert -1.0 <= critic_spearman(second.critic, cuda_data) <= 1.0
