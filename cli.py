@@ -273,8 +273,9 @@ def _train_mdm(args: argparse.Namespace) -> int:
 def _generate(args: argparse.Namespace) -> int:
     from robotmdm.learn.generate import generate, save_motions
 
+    checkpoint = args.checkpoint or _shipped(f"{args.model}.pt")
     motions = generate(
-        args.checkpoint,
+        checkpoint,
         args.prompt,
         seconds=args.seconds,
         samples=args.samples,
@@ -343,7 +344,10 @@ def _add_mdm(sub) -> None:
     t.add_argument("--cond-drop", type=float, default=0.1, help="probability of dropping the text in training")
 
     g = sub.add_parser("generate", help="generate motions from text prompts")
-    g.add_argument("--checkpoint", required=True, help="MDM checkpoint (.pt with its .json card)")
+    g.add_argument(
+        "--model", choices=["mdm", "robotmdm"], default="robotmdm", help="shipped model (checkpoints/MODEL.pt)"
+    )
+    g.add_argument("--checkpoint", default=None, help="any MDM checkpoint (.pt with its .json card) instead of --model")
     g.add_argument("--prompt", action="append", required=True, help="text prompt (repeat for several)")
     g.add_argument("--seconds", type=float, default=10.0, help="motion length [s]")
     g.add_argument("--samples", type=int, default=1, help="motions per prompt")

@@ -361,3 +361,14 @@ def test_cli_bad_inputs(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert code == 2 and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("model", ["mdm", "robotmdm"])
+def test_cli_generate_uses_the_shipped_model(tmp_path, capsys, model):
+    fake_cache(tmp_path / "texts.npz")
+    args = ["generate", "--model", model, "--prompt", PROMPTS[0], "--seconds", "1", "--steps", "2",
+            "--out", str(tmp_path / model), "--text-cache", str(tmp_path / "texts.npz"), "--no-encoder"]  # fmt: skip
+    assert cli.main(args) == 0
+    files = sorted((tmp_path / model).glob("*.npz"))
+    assert len(files) == 1 and Motion.load(files[0]).n_frames == 30
+    assert "joint-limit violations" in capsys.readouterr().out
