@@ -8,7 +8,9 @@ where it matters, on generated motions:
    (``NAME=CKPT``), saved as ``OUT_DIR/NAME_XXXX.npz`` (also the input of ``train-critic
    --extra-motions``: use the train split there and the test split here);
 2. every motion of the folder is tracked once by the policy in the randomised simulator;
-3. per critic: AUC of ranking the motions that fell below the others by Realism, Spearman between
+3. per model, the fraction of frames in which a non-foot shape is within 2 cm of the ground
+   (``nonfoot_lowest_point`` of the motion checks);
+4. per critic: AUC of ranking the motions that fell below the others by Realism, Spearman between
    Realism and the mean tracking reward, and the mean Realism per model.
 
     python bench/critic_on_generated.py --generate MDM=checkpoints/mdm.pt RobotMDM=checkpoints/robotmdm.pt \\
@@ -51,16 +53,11 @@ def generate_folder(models: list[str], dataset: str, texts: str, split: str, cou
             m.save(out / f"{name}_{k:04d}.npz")
 
 
-def rank_correlation(a: np.ndarray, b: np.ndarray) -> float:
-    from robotmdm.learn.critic import spearman
-
-    return float(spearman(a, b))
-
-
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
+    from robotmdm.kernels.motion_checks import check_motions
     from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.critic import load_critic, ranking_auc, realism
+    from robotmdm.learn.critic import load_critic, ranking_auc, realism, spearman
     from robotmdm.learn.track import TrackConfig, simulate_tracking
     from robotmdm.robot.errors import InputError
     from robotmdm.robot.motion import Motion
@@ -99,9 +96,14 @@ def main(argv: list[str] | None = None) -> int:
     fell = np.array([r.fell for r in res])
     reward = np.array([r.mean_reward for r in res])
     names = sorted(set(model))
+    # Non-foot ground clearance of the kinematic motions: frames with a non-foot shape below 2 cm.
+    low = check_motions(None, feats, 30.0)["nonfoot_lowest_point"]
+    frame_model = np.repeat(model, [f.shape[0] for f in feats])
     out = {
         "motions": str(folder), "policy": str(args.policy), "count": len(files),
-        "fall_rate": {n: float(fell[model == n].mean()) for n in names}, "critics": {},
+        "fall_rate": {n: float(fell[model == n].mean()) for n in names},
+        "frames_nonfoot_below_2cm": {n: float((low[frame_model == n] < 0.02).mean()) for n in names},
+        "critics": {},
     }  # fmt: skip
     for c in args.critics:
         critic = load_critic(c)
@@ -109,10 +111,12 @@ def main(argv: list[str] | None = None) -> int:
         auc = float(ranking_auc(s, fell)) if 0 < fell.sum() < len(fell) else float("nan")
         out["critics"][c] = {
             "auc_fallen_below": auc,
-            "spearman_realism_vs_mean_reward": rank_correlation(s, reward),
+            "spearman_realism_vs_mean_reward": float(spearman(s, reward)),
             "realism": {n: float(s[model == n].mean()) for n in names},
         }
     print(f"{len(files)} motions; fell: " + ", ".join(f"{n} {out['fall_rate'][n]:.3f}" for n in names))
+    clear = out["frames_nonfoot_below_2cm"]
+    print("frames with a non-foot shape below 2 cm: " + ", ".join(f"{n} {clear[n]:.3f}" for n in names))
     print(f"{'critic':60s} {'AUC fallen below':>17s} {'Spearman(R, reward)':>20s}  Realism per model")
     for c, r in out["critics"].items():
         per = ", ".join(f"{n} {v:.2f}" for n, v in r["realism"].items())

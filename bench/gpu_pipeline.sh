@@ -28,12 +28,14 @@ ln -sfn "$PWD" /tmp/pkg/robotmdm
 export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
 P="python cli.py pipeline --config $CONFIG --out $RUN --resume --finish-on-budget"
 command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.used --format=csv,noheader
+DEV=$([ "$CONFIG" = full ] && echo cuda:0 || echo cpu)
 t0=$(date +%s)
+# The machine has no sentence encoder: the caption embeddings made here travel in .gpu/texts.npz.
+bring_texts() { [ -f .gpu/texts.npz ] && mkdir -p checkpoints && cp .gpu/texts.npz checkpoints/texts.npz; }
 stamp() { echo "[$(( $(date +%s) - t0 )) s] $*"; }
 
 phase_A() {
-  # The machine has no sentence encoder: the caption embeddings made here travel in .gpu/texts.npz.
-  [ -f .gpu/texts.npz ] && mkdir -p checkpoints && cp .gpu/texts.npz checkpoints/texts.npz
+  bring_texts
   $P --stages dataset,texts 2>&1 | tail -4
   stamp "dataset and texts done"
   ( $P --stages policy --minutes-per-stage "${POLICY_MIN:-4}" && stamp "policy done" \
@@ -55,7 +57,7 @@ phase_B_finetune() {
   if [ -n "${BETA2:-}" ]; then
     python cli.py finetune --mdm "$RUN/mdm.pt" --critic "$RUN/critic.pt" --dataset "$RUN/dataset" \
       --text-cache "$RUN/texts.npz" --no-encoder --minutes "${FINETUNE_MIN:-3}" --lr 3e-5 --beta "$BETA2" \
-      --batch-size 256 --device "$([ "$CONFIG" = full ] && echo cuda || echo cpu)" \
+      --batch-size 256 --device "$DEV" \
       --out "$RUN/robotmdm_beta2.pt" > "$OUT/B_finetune_beta2.log" 2>&1 &
     beta2_pid=$!
   fi
@@ -67,19 +69,22 @@ phase_B_finetune() {
     cp "$RUN/robotmdm_beta2.pt.csv" "$RUN/ship/" 2> /dev/null
   fi
   stamp "robotmdm and export done"
-  tar cf "$OUT/B_ship.tar" --ignore-failed-read -C "$RUN" ship robotmdm.pt.csv robotmdm.pt.json 2> /dev/null
+  # Two archives: $OUT returns at most 8 files of at most 16 MiB (all of ship/ in one was 22 MB);
+  # policy + critic + MDM + evaluator are about 12 MB, the RobotMDMs 5 MB each.
+  ( cd "$RUN" && shopt -s nullglob \
+    && tar czf "$OUT/ship_models.tgz" ship/policy.pt* ship/critic.pt* ship/mdm.pt* ship/evaluator.pt* \
+    && tar czf "$OUT/ship_robotmdm.tgz" ship/robotmdm*.pt* robotmdm.pt.csv robotmdm.pt.json )
 }
 phase_B_eval() {
   E=${EVAL_S:-330}
   [ "${B_TABLE2:-1}" = 1 ] && timeout "$E" $P --stages table2 > "$OUT/B_table2.log" 2>&1 &
   [ "${B_TABLE3:-1}" = 1 ] && timeout "$E" $P --stages table3 > "$OUT/B_table3.log" 2>&1 &
   mkdir -p "$RUN/tracking"
+  eps=$([ "$CONFIG" = full ] && echo 2048 || echo 8)
   for sel in clean all; do
     extra=""; [ $sel = clean ] && extra="--clean-only"
-    dev=$([ "$CONFIG" = full ] && echo cuda:0 || echo cpu)
-    eps=$([ "$CONFIG" = full ] && echo 2048 || echo 8)
     timeout "$E" python cli.py evaluate tracking --policy "$RUN/policy.pt" --dataset "$RUN/dataset" --split test \
-      $extra --episodes $eps --device $dev --out "$RUN/tracking/$sel.json" > "$OUT/B_tracking_$sel.log" 2>&1
+      $extra --episodes "$eps" --device "$DEV" --out "$RUN/tracking/$sel.json" > "$OUT/B_tracking_$sel.log" 2>&1
   done &
   wait
   stamp "evaluation jobs ended"
@@ -104,7 +109,7 @@ phase_C_bench() {
 phase_A2() {
   # Short form of A for a call budget without policy training: the shipped policy and critic are
   # adopted as finished stages, the GPU trains MDM and the evaluator side by side.
-  [ -f .gpu/texts.npz ] && mkdir -p checkpoints && cp .gpu/texts.npz checkpoints/texts.npz
+  bring_texts
   [ -f "$RUN/stages/policy.json" ] || adopt="--adopt policy=checkpoints/policy.pt,critic=checkpoints/critic.pt"
   $P --stages dataset,texts ${adopt:-} 2>&1 | tail -3
   stamp "dataset and texts done"
@@ -118,10 +123,7 @@ phase_A2() {
   tar czf "$OUT/A_results.tgz" --ignore-failed-read -C /tmp/slim . -C "$PWD/$RUN" stages summary.json 2> /dev/null
 }
 phase_B2() {
-  $P --stages robotmdm --minutes-per-stage "${FINETUNE_MIN:-2}" 2>&1 | tr '\r' '\n' | tail -3
-  $P --stages export 2>&1 | tail -2
-  tar cf "$OUT/B_ship.tar" --ignore-failed-read -C "$RUN" ship robotmdm.pt.csv stages summary.json 2> /dev/null
-  stamp "robotmdm and export done"
+  phase_B_finetune
   [ "${GEN_BENCH:-1}" = 1 ] && timeout 120 python bench/generate.py --half --repeats 2 --out "$OUT/generate.json" 2>&1 | tail -12
 }
 

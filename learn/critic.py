@@ -361,6 +361,17 @@ def critic_targets(critic: MotionCritic, traj: Trajectories, gamma: float, lam: 
     return targets
 
 
+def _load_weights(critic: MotionCritic, path: Path, device) -> tuple[dict, dict]:
+    """Load a critic checkpoint's weights and normaliser into ``critic`` (architecture and shapes
+    checked); returns the checkpoint's state and card."""
+    state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
+    if state["arch"] != critic.arch():
+        raise InputError(f"{path}: checkpoint architecture {state['arch']} differs from the config {critic.arch()}")
+    check_shapes(path, critic, state["model"])
+    critic.load_state_dict(state["model"])
+    return state, card
+
+
 def train_critic(
     config: CriticConfig,
     data: Trajectories | Callable[[], Trajectories],
@@ -390,23 +401,13 @@ def train_critic(
             if found is None:
                 raise InputError(f"{path}: no critic checkpoint to resume from")
             path = found
-        state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
-        if state["arch"] != critic.arch():
-            raise InputError(f"{path}: checkpoint architecture {state['arch']} differs from the config {critic.arch()}")
-        check_shapes(path, critic, state["model"])
-        critic.load_state_dict(state["model"])
+        state, card = _load_weights(critic, path, device)
         opt.load_state_dict(state["optimizer"])
         iteration, samples = int(state["iteration"]), int(state["samples"])
         wall_time_s, metrics = float(state["wall_time_s"]), dict(card.get("metrics", {}))
         set_rng_state(state["rng"])
     elif cfg.init is not None:
-        state, _ = load_checkpoint(cfg.init, CHECKPOINT_KIND, map_location=device)
-        if state["arch"] != critic.arch():
-            raise InputError(
-                f"{cfg.init}: checkpoint architecture {state['arch']} differs from the config {critic.arch()}"
-            )
-        check_shapes(cfg.init, critic, state["model"])
-        critic.load_state_dict(state["model"])
+        _load_weights(critic, Path(cfg.init), device)
     fit_normalizer = cfg.init is None
 
     def save(stopped_by: str | None) -> Path:

@@ -22,8 +22,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robotmdm.kernels.rollout import RolloutConfig
 from robotmdm.kernels.tracking import ERROR_TERMS, TERMINATION_CAUSES, TrackingConfig
+from robotmdm.learn.tracking_env import make_tracking_env
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, resample_states
 
@@ -70,15 +70,6 @@ def _policy(policy, device):
     return policy.to(device).eval()
 
 
-def _make_env(clips, fps, task: TrackingConfig, world_count: int, device, randomize: bool, seed: int):
-    from robotmdm.learn.tracking_env import TrackingEnv, TrackingEnvConfig
-
-    cfg = TrackingEnvConfig(
-        rollout=RolloutConfig(world_count=world_count, device=device, randomize=randomize, seed=seed), task=task
-    )
-    return TrackingEnv(clips, fps, cfg)
-
-
 def _check_policy(ac, env) -> None:
     if (ac.num_obs, ac.num_actions) != (env.num_obs, env.num_actions):
         raise InputError(
@@ -96,7 +87,7 @@ def simulate_tracking(
     if not motions:
         raise InputError("simulate_tracking: no motions given")
     task = TrackingConfig(**{**cfg.task.__dict__, "auto_reset": False, "max_episode_steps": 1 << 30})
-    env = _make_env(motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed)
+    env = make_tracking_env(motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed)
     ac = _policy(policy, env.device)
     _check_policy(ac, env)
     W, dt = env.num_envs, env.rollout.policy_dt
@@ -208,7 +199,7 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
             "seed": cfg.seed,
         }
     )
-    env = _make_env(motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed)
+    env = make_tracking_env(motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed)
     ac = _policy(policy, env.device)
     _check_policy(ac, env)
     obs = env.reset()

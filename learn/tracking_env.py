@@ -91,3 +91,12 @@ class TrackingEnv:
         s = self.task.views["error_sum"].sum(0)
         n = max(int(self.task.views["error_count"].sum()), 1)
         return {name: float(s[k]) / n for k, name in enumerate(ERROR_TERMS)}
+
+
+def make_tracking_env(
+    motions: list[np.ndarray], fps: float, task: TrackingConfig, world_count: int, device, randomize: bool, seed: int
+) -> TrackingEnv:
+    """A :class:`TrackingEnv` of ``world_count`` worlds over ``motions`` (each (n_i, 47) features at
+    ``fps`` [Hz]); ``seed`` seeds the simulator's random streams, ``task`` is used as given."""
+    rollout = RolloutConfig(world_count=world_count, device=device, randomize=randomize, seed=seed)
+    return TrackingEnv(list(motions), fps, TrackingEnvConfig(rollout=rollout, task=task))

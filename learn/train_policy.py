@@ -22,7 +22,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from robotmdm.kernels.rollout import RolloutConfig
 from robotmdm.kernels.tracking import PROPRIO_DIM, TrackingConfig
 from robotmdm.robot.errors import InputError
 
@@ -84,15 +83,11 @@ def _clips(dataset: str, split: str, max_clips: int | None):
     return ds, clips, fps.pop()
 
 
-def _env(clips, fps, task: TrackingConfig, worlds: int, device, randomize: bool, seed: int):
-    """Tracking env over ``clips`` (dataset clips or (n, 47) feature arrays)."""
-    from robotmdm.learn.tracking_env import TrackingEnv, TrackingEnvConfig
+def _env(motions, fps, task: TrackingConfig, worlds: int, device, randomize: bool, seed: int):
+    """Tracking env over ``motions`` (each (n_i, 47) features), the task seeded with ``seed``."""
+    from robotmdm.learn.tracking_env import make_tracking_env
 
-    cfg = TrackingEnvConfig(
-        rollout=RolloutConfig(world_count=worlds, device=device, randomize=randomize, seed=seed),
-        task=dataclasses.replace(task, seed=seed),
-    )
-    return TrackingEnv([c if isinstance(c, np.ndarray) else c.features for c in clips], fps, cfg)
+    return make_tracking_env(motions, fps, dataclasses.replace(task, seed=seed), worlds, device, randomize, seed)
 
 
 def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
@@ -105,7 +100,7 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     # Several processes (torchrun): one GPU and its own worlds (seed + rank) per rank, learn/distributed.py.
     device = str(dev) if ctx.enabled else cfg.device
     ds, clips, fps = _clips(cfg.dataset, cfg.split, cfg.max_clips)
-    env = _env(clips, fps, cfg.task, cfg.worlds, device, cfg.randomize, cfg.seed + ctx.rank)
+    env = _env([c.features for c in clips], fps, cfg.task, cfg.worlds, device, cfg.randomize, cfg.seed + ctx.rank)
     rcfg = dataclasses.replace(
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
         dataset_hash=ds.data_hash,
@@ -235,7 +230,7 @@ def validate_critic(critic, policy, ds, cfg: TrainCriticConfig, fps: float) -> d
     if len(held) < 2:
         return {}
     worlds = min(cfg.worlds, 1024)
-    env = _env(held, fps, cfg.task, worlds, cfg.device, True, cfg.seed + 1)
+    env = _env([c.features for c in held], fps, cfg.task, worlds, cfg.device, True, cfg.seed + 1)
     window = cfg.task.window_frames
 
     def windows() -> torch.Tensor:

@@ -141,10 +141,16 @@ def parse_cell(x, where: str) -> Cell:
 
 
 def load_table(
-    path: str | Path, rows: tuple[str, ...], columns: tuple[tuple[str, str], ...], what: str, key: str = "rows"
+    path: str | Path,
+    rows: tuple[str, ...],
+    columns: tuple[tuple[str, str], ...],
+    what: str,
+    key: str = "rows",
+    data: dict | None = None,
 ) -> tuple[dict[str, dict[str, Cell]], str]:
-    """Rows {name: {column key: Cell}} of the table ``key`` of a JSON (standard rows first) and its note."""
-    data = read_json(path, what)
+    """Rows {name: {column key: Cell}} of the table ``key`` of a JSON (standard rows first) and its
+    note; ``data``: the file's object when already read (``path`` then only names it in errors)."""
+    data = read_json(path, what) if data is None else data
     raw = data.get(key)
     if not isinstance(raw, dict):
         raise InputError(f"{path}: expected {{{key!r}: {{row name: {{column: cell}}}}}}, no {key!r} object")
@@ -270,10 +276,11 @@ def table2_markdown(path: str | Path) -> str:
 
 def table3_markdown(path: str | Path) -> str:
     """Table 3 (tracking errors in simulation, mean ± 95% interval) as markdown from its JSON."""
-    rows, note = load_table(path, TABLE3_ROWS, TABLE3_COLUMNS, "Table 3")
+    data = read_json(path, "Table 3")
+    rows, note = load_table(path, TABLE3_ROWS, TABLE3_COLUMNS, "Table 3", data=data)
     text = table_markdown(rows, TABLE3_COLUMNS, "Table 3: tracking errors in simulation (mean ± 95% interval)", note)
-    if "fall_rate_by_cause" in read_json(path, "Table 3"):
-        causes, _ = load_table(path, TABLE3_ROWS, FALL_CAUSE_COLUMNS, "Table 3", key="fall_rate_by_cause")
+    if "fall_rate_by_cause" in data:
+        causes, _ = load_table(path, TABLE3_ROWS, FALL_CAUSE_COLUMNS, "Table 3", key="fall_rate_by_cause", data=data)
         title = "Falls by cause: fraction of episodes with a termination of that cause (mean ± 95% interval)"
         text += "\n" + table_markdown(causes, FALL_CAUSE_COLUMNS, title)
     return text
