@@ -13,6 +13,10 @@
 #                                  CPU afterwards (bench/cpu_evaluation.py)
 #   bash bench/gpu_pipeline.sh BC  B then C in one call (C_TABLE3_S=0 GEN_BENCH=0 RENDER_S SIM_S SIM_WORLDS
 #                                  keep it under the 10-minute limit)
+#   bash bench/gpu_pipeline.sh R   adopt the five shipped models; refresh (critic refresh round, a new fine-tune);
+#                                  table3 at the full protocol (MDM, RobotMDM, RobotMDM+refresh) under R_TABLE3_S;
+#                                  figures; export
+#   bash bench/gpu_pipeline.sh N   bench/sim_throughput.py with Newton (SIM_WORLDS, under SIM_S)
 #
 # Each phase copies what it made to $OUT as a few archives (the machine keeps runs/ between calls
 # while it stays warm). Budgets [min] come from the environment: POLICY_MIN, CRITIC_MIN, MDM_MIN,
@@ -122,13 +126,35 @@ phase_A2() {
   done
   tar czf "$OUT/A_results.tgz" --ignore-failed-read -C /tmp/slim . -C "$PWD/$RUN" stages summary.json 2> /dev/null
 }
+phase_R() {
+  bring_texts
+  local c=checkpoints
+  [ -f "$RUN/stages/policy.json" ] \
+    || adopt="--adopt policy=$c/policy.pt,critic=$c/critic.pt,mdm=$c/mdm.pt,evaluator=$c/evaluator.pt,robotmdm=$c/robotmdm.pt"
+  $P --stages dataset,texts ${adopt:-} 2>&1 | tail -3
+  stamp "dataset and texts done"
+  $P --stages refresh > "$OUT/R_refresh.log" 2>&1
+  stamp "refresh ended"
+  timeout "${R_TABLE3_S:-300}" $P --stages table3 > "$OUT/R_table3.log" 2>&1
+  stamp "table3 ended"
+  $P --stages export 2>&1 | tail -3  # figures need Table 2 too: made afterwards where table2.json is
+  ( cd "$RUN" && shopt -s nullglob
+    tar czf "$OUT/R_results.tgz" eval stages summary.json critic_refreshed.pt* robotmdm_refreshed.pt.json \
+      refresh/round*/*.json refresh/round*/*.csv refresh/round*/critic/progress.csv
+    tar czf "$OUT/R_ship.tgz" ship/robotmdm.pt ship/robotmdm.pt.json )
+}
+phase_N() {
+  # shellcheck disable=SC2086
+  timeout "${SIM_S:-540}" python bench/sim_throughput.py --device cuda --worlds ${SIM_WORLDS:-4096 16384 1024} \
+    --out "$OUT/sim_throughput.json" 2>&1 | tail -20
+}
 phase_B2() {
   phase_B_finetune
   [ "${GEN_BENCH:-1}" = 1 ] && timeout 120 python bench/generate.py --half --repeats 2 --out "$OUT/generate.json" 2>&1 | tail -12
 }
 
 case $phase in
-A|A2|B2|B_finetune|B_eval|C_figures|C_bench) "phase_$phase" ;;
+A|A2|B2|B_finetune|B_eval|C_figures|C_bench|R|N) "phase_$phase" ;;
 B) phase_B_finetune; phase_B_eval ;;
 C) phase_C_figures; phase_C_bench ;;
 BC) phase_B_finetune; phase_B_eval; phase_C_figures; phase_C_bench ;;  # when the device time holds two calls

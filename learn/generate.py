@@ -11,8 +11,9 @@ with a joint position outside the robot's joint range (``joint_limit_violation``
 
 from __future__ import annotations
 
+import contextlib
 import re
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -45,6 +46,34 @@ def check_lengths(lengths: Sequence[int] | np.ndarray | None, batch: int, n_fram
     if arr.size and (arr.min() < 1 or arr.max() > n_frames):
         raise InputError(f"lengths must be in [1, {n_frames}] frames, got {arr.min()}..{arr.max()}")
     return arr.astype(np.int64)
+
+
+def sampling_generator(seed: int, device: torch.device | str) -> torch.Generator:
+    """The generator of a sampling run's noise, on the device that samples.
+
+    On CUDA the noise is drawn on the card: a CPU generator there makes every reverse step copy the
+    whole batch (B, frames, 47) to the host and back. Runs are reproducible per device type; CUDA
+    and CPU draw different noise for the same seed.
+    """
+    dev = torch.device(device)
+    return torch.Generator(device=dev if dev.type == "cuda" else "cpu").manual_seed(int(seed))
+
+
+@contextlib.contextmanager
+def fast_matmul(device: torch.device | str) -> Iterator[None]:
+    """TF32 matrix products on CUDA inside the block (about 3x the float32 rate on H100), restored after.
+
+    Sampling only: a denoiser's x0 prediction changes by ~1e-3 relative, far below the sampling noise.
+    """
+    if torch.device(device).type != "cuda":
+        yield
+        return
+    old = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision("high")
+    try:
+        yield
+    finally:
+        torch.set_float32_matmul_precision(old)
 
 
 def frame_mask(lengths: np.ndarray, n_frames: int, device: torch.device | str) -> torch.Tensor:
@@ -129,11 +158,12 @@ def generate(
     cache = text_cache if text_cache is not None else str(model_ckpt) + ".texts.npz"
     emb = TextEmbedder(cache, allow_encoder=allow_encoder).embed(prompts, "prompt")
     text = torch.from_numpy(np.repeat(emb, samples, axis=0)).to(device)
-    g = torch.Generator().manual_seed(seed)
-    chunks = [
-        sample_motions(model, scheduler, text[i : i + batch_size], n_frames, guidance, g, steps, sampler)
-        for i in range(0, text.shape[0], batch_size)
-    ]
+    g = sampling_generator(seed, device)
+    with fast_matmul(device):
+        chunks = [
+            sample_motions(model, scheduler, text[i : i + batch_size], n_frames, guidance, g, steps, sampler)
+            for i in range(0, text.shape[0], batch_size)
+        ]
     feats = torch.cat(chunks).cpu().numpy().astype(np.float32)
     from robotmdm.robot.description import load_robot
 

@@ -9,11 +9,14 @@ Stages (each reads the files of the ones before it and writes its own under ``RU
     mdm         learn/train_mdm.train_mdm                 -> mdm.pt (+ mdm.pt.texts.npz)
     evaluator   learn/evaluator.train_evaluator           -> evaluator.pt
     robotmdm    learn/finetune.finetune                   -> robotmdm.pt (+ robotmdm.pt.texts.npz)
+    refresh     critic refresh rounds (RefreshStageConfig) -> refresh/round*/, critic_refreshed.pt,
+                                                             robotmdm_refreshed.pt (+ .texts.npz)
     table2      learn/table2.evaluate_table2              -> eval/table2.json|md
     table3      Table 3 on generated motions (learn/track.evaluate_tracking) and their Realism (Fig. 3)
                                                           -> eval/table3.json, eval/realism.json
     figures     render/figures.make_figures               -> figures/fig3_realism.png, table2.md, table3.md
     export      slim exports to ship (learn/export.py)    -> ship/{policy,critic,mdm,robotmdm,evaluator}.pt
+                                                             (robotmdm: the refreshed one unless rounds = 0)
 
 ``--stages`` runs a subset (in this order); every stage it names needs the stages of
 :data:`REQUIRES` either in the subset or already done in the run folder. Disjoint subsets can run
@@ -62,7 +65,8 @@ from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_
 from robotmdm.robot.library import LibraryConfig
 
 STAGES = (
-    "dataset", "policy", "critic", "texts", "mdm", "evaluator", "robotmdm", "table2", "table3", "figures", "export",
+    "dataset", "policy", "critic", "texts", "mdm", "evaluator", "robotmdm", "refresh", "table2", "table3", "figures",
+    "export",
 )  # fmt: skip
 """Stage names in the order they run."""
 
@@ -74,10 +78,11 @@ REQUIRES: dict[str, tuple[str, ...]] = {
     "mdm": ("dataset", "texts"),
     "evaluator": ("dataset", "texts"),
     "robotmdm": ("dataset", "texts", "mdm", "critic"),
+    "refresh": ("dataset", "texts", "policy", "critic", "mdm", "robotmdm"),
     "table2": ("dataset", "texts", "policy", "critic", "mdm", "evaluator", "robotmdm"),
-    "table3": ("dataset", "texts", "policy", "critic", "mdm", "robotmdm"),
+    "table3": ("dataset", "texts", "policy", "critic", "mdm", "robotmdm", "refresh"),
     "figures": ("table2", "table3"),
-    "export": ("policy", "critic", "mdm", "evaluator", "robotmdm"),
+    "export": ("policy", "critic", "mdm", "evaluator", "robotmdm", "refresh"),
 }
 """The stages whose outputs each stage reads."""
 
@@ -97,6 +102,44 @@ class TextStageConfig:
     """Run the sentence encoder for texts missing from ``cache``."""
     extra_prompts: tuple[str, ...] = (DEMO_PROMPT,)
     """Prompts embedded besides the dataset's captions (the demo's default prompt)."""
+
+
+@dataclass
+class RefreshStageConfig:
+    """Critic refresh, beyond the paper: further rounds of Alg. 1 on the generator's own output.
+
+    Fine-tuning against a frozen critic (Eq. 7) steers the generator toward motions the critic
+    over-rates because its rollouts never contained them (docs/RESULTS.md, "Why RobotMDM falls
+    more": crouches with a shank on the ground, ranked *above* motions that track). Each round
+
+    1. samples ``motions_per_model`` motions of ``seconds`` from train captions with MDM and with the
+       current RobotMDM (the previous round's, or the robotmdm stage's);
+    2. trains the critic further (warm start from the current critic, same policy and task) on
+       rollouts of the dataset clips plus those motions, so the over-rated motions now carry the
+       rewards the controller really gets on them;
+    3. fine-tunes MDM again, from the pre-trained MDM, against the refreshed critic (Eq. 7, the
+       ``finetune`` settings).
+
+    The result is the ``RobotMDM+refresh`` row of Table 3 and the RobotMDM the export stage ships;
+    the Realism columns keep using the first critic, so that the rows are scored alike.
+    """
+
+    rounds: int = 1
+    """Rounds of (generate, refresh critic, fine-tune); 0 turns the stage off (no extra row, the robotmdm
+    stage's model is shipped)."""
+    motions_per_model: int = 512
+    """Motions generated per model (MDM and the current RobotMDM) in each round, from train captions."""
+    seconds: float = 10.0
+    """Length of each generated motion [s] (capped at the model's max_frames)."""
+    critic_minutes: float | None = 1.0
+    """Critic budget per round [min] (scaled down with the rest when the call's budget is smaller)."""
+    critic_iterations: int = 40
+    """Critic iterations per round (each a fresh rollout of the policy's worlds), on top of the warm start
+    (40 x 4096 x 64 = 10.5 M samples, about 30 s on an H100)."""
+    finetune_minutes: float | None = 1.5
+    """Fine-tuning budget per round [min] (about 900 steps of 256 on an H100)."""
+    finetune_steps: int | None = None
+    """Fine-tuning steps per round (None: the budget only)."""
 
 
 @dataclass
@@ -155,6 +198,8 @@ class PipelineConfig:
     """Text/motion evaluator of Table 2."""
     finetune: FinetuneConfig = field(default_factory=FinetuneConfig)
     """RobotMDM fine-tuning (Eq. 7)."""
+    refresh: RefreshStageConfig = field(default_factory=RefreshStageConfig)
+    """Critic refresh rounds after the fine-tuning (beyond the paper)."""
     evaluation: EvaluationStageConfig = field(default_factory=EvaluationStageConfig)
     """Tables 2 and 3 and Fig. 3."""
 
@@ -212,6 +257,10 @@ def tiny_config() -> PipelineConfig:
         finetune=FinetuneConfig(
             minutes=None, max_steps=100, lr=1e-4, batch_size=8, ema_decay=0.99, checkpoint_minutes=0.05, progress=False
         ),
+        refresh=RefreshStageConfig(
+            motions_per_model=4, seconds=2.0, critic_minutes=None, critic_iterations=2, finetune_minutes=None,
+            finetune_steps=20,
+        ),  # fmt: skip
         evaluation=EvaluationStageConfig(
             table2=Table2Config(replications=2, mm_texts=4, mm_generations=10, batch_size=64, progress=False),
             motions_per_model=8,
@@ -339,6 +388,18 @@ class RunDir:
     def robotmdm(self) -> Path:
         return self.root / "robotmdm.pt"
 
+    def refresh_round(self, k: int) -> Path:
+        """Working folder of refresh round k (1-based): motions/, critic/, critic.pt, robotmdm.pt."""
+        return self.root / "refresh" / f"round{k}"
+
+    @property
+    def robotmdm_refreshed(self) -> Path:
+        return self.root / "robotmdm_refreshed.pt"
+
+    @property
+    def critic_refreshed(self) -> Path:
+        return self.root / "critic_refreshed.pt"
+
     @property
     def eval_dir(self) -> Path:
         return self.root / "eval"
@@ -362,6 +423,7 @@ class RunDir:
             "mdm": [(self.root, "mdm.pt")],
             "evaluator": [(self.root, "evaluator.pt")],
             "robotmdm": [(self.root, "robotmdm.pt")],
+            "refresh": [(self.root / "refresh", "round*/motions.json")],
         }.get(stage, [])
         return sorted(p for folder, pat in globs for p in folder.glob(pat))
 
@@ -585,6 +647,103 @@ def _stage_robotmdm(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> 
     return _steps_outcome(cfg, res, c.max_steps, run.robotmdm, {"robotmdm": run.robotmdm, "texts": shipped}, metric)
 
 
+def _stage_refresh(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
+    """Critic refresh rounds (:class:`RefreshStageConfig`). Each sub-step is resumable: a round's
+    motions are done when ``motions.json`` lists them, its critic when ``critic.pt`` exists, its
+    fine-tune when ``round.json`` exists; a budget stop inside a sub-step leaves the stage partial."""
+    import numpy as np
+
+    from robotmdm.learn.finetune import finetune
+    from robotmdm.learn.ppo.runner import latest_checkpoint
+    from robotmdm.learn.train_mdm import load_mdm
+    from robotmdm.learn.train_policy import train_motion_critic
+    from robotmdm.robot.dataset import load_dataset
+
+    r = cfg.refresh
+    if r.rounds < 0 or r.motions_per_model < 1:
+        raise InputError(f"refresh: rounds must be >= 0 and motions_per_model >= 1, got {r.rounds}, {r.motions_per_model}")
+    if r.rounds == 0:
+        return StageOutcome({}, "off (rounds = 0)")
+    own = [m for m in (r.critic_minutes, r.finetune_minutes) if m is not None]
+    total_own = sum(own) * r.rounds if len(own) == 2 else None
+    scale = None if minutes is None or total_own is None or minutes >= total_own else minutes / total_own
+    t0 = time.monotonic()
+
+    def left(own_min: float | None) -> float | None:
+        """This sub-step's budget: its own (scaled to fit the call), never past the stage's budget."""
+        budget = own_min if scale is None or own_min is None else own_min * scale
+        if minutes is None:
+            return budget
+        rest = max(minutes - (time.monotonic() - t0) / 60.0, 1e-3)
+        return rest if budget is None else min(budget, rest)
+
+    captions = [c.captions[0] for c in load_dataset(run.dataset).split("train") if c.captions]
+    if not captions:
+        raise InputError(f"{run.dataset}: the train split has no captions")
+    generator, critic = run.robotmdm, run.critic
+    metric = ""
+    for k in range(1, r.rounds + 1):
+        rdir = run.refresh_round(k)
+        done = rdir / "round.json"
+        if done.is_file():
+            generator, critic = rdir / "robotmdm.pt", rdir / "critic.pt"
+            metric = json.loads(done.read_text()).get("metric", "")
+            continue
+        # 1. Motions from train captions (a seeded draw per round), MDM's and the current RobotMDM's.
+        listing = rdir / "motions.json"
+        if not listing.is_file():
+            rng = np.random.default_rng(cfg.seed + k)
+            prompts = [captions[i] for i in rng.integers(len(captions), size=r.motions_per_model)]
+            e = cfg.evaluation
+            files = []
+            for name, ckpt in (("mdm", run.mdm), ("robotmdm", generator)):
+                model, _, _ = load_mdm(ckpt, "cpu")
+                seconds = min(r.seconds, model.config.max_frames / model.config.fps)
+                for j, m in enumerate(generate_for_prompts(ckpt, prompts, seconds, e, cfg.seed + k, run.texts)):
+                    files.append(m.save(rdir / "motions" / f"{name}_{j:05d}.npz").name)
+            atomic_write_json(listing, {"round": k, "files": files, "generator": _rel(run, generator)})
+        # 2. The critic, warm-started, on rollouts of the clips plus those motions.
+        critic_out = rdir / "critic.pt"
+        if not critic_out.is_file():
+            for p in sorted((rdir / "critic").glob("critic_*.pt")):
+                verify_checkpoint_file(p)
+            c = dataclasses.replace(
+                cfg.critic, policy=str(run.policy), dataset=str(run.dataset), out=str(rdir / "critic"),
+                seed=cfg.seed + k, minutes=left(r.critic_minutes), resume=True, init=str(critic),
+                extra_motions=str(rdir / "motions"), max_iterations=r.critic_iterations,
+            )  # fmt: skip
+            res = train_motion_critic(c)
+            val = res.get("validation") or {}
+            metric = f"round {k}: critic spearman {_fmt(val.get('spearman'))}"
+            if res["stopped_by"] == "budget" and res["iterations"] < c.max_iterations and not cfg.finish_on_budget:
+                return StageOutcome({}, metric, True, f"round {k} critic iteration {res['iterations']}/{c.max_iterations}")
+            last = latest_checkpoint(rdir / "critic", prefix="critic_")
+            assert last is not None
+            _copy_checkpoint(last, critic_out)
+        # 3. Eq. 7 again, from the pre-trained MDM, against the refreshed critic.
+        f = dataclasses.replace(
+            cfg.finetune, mdm=str(run.mdm), critic=str(critic_out), dataset=str(run.dataset),
+            out=str(rdir / "robotmdm.pt"), text_cache=str(run.texts), allow_encoder=False, seed=cfg.seed + k,
+            minutes=left(r.finetune_minutes), max_steps=r.finetune_steps, resume=True,
+        )  # fmt: skip
+        if Path(f.out).is_file():
+            verify_checkpoint_file(Path(f.out))
+        res = finetune(f)
+        m = res["metrics"]
+        metric = f"round {k}: L_MDM {_fmt(m.get('l_mdm'))}, realism {_fmt(m.get('realism'))}, {res['steps']} steps"
+        outcome = _steps_outcome(cfg, res, f.max_steps, Path(f.out), {}, metric)
+        if outcome.partial:
+            return outcome
+        atomic_write_json(done, {"round": k, "metric": metric, "steps": res["steps"]})
+        generator, critic = Path(f.out), critic_out
+    outputs = {
+        "robotmdm_refreshed": _copy_checkpoint(generator, run.robotmdm_refreshed),
+        "critic_refreshed": _copy_checkpoint(critic, run.critic_refreshed),
+        "texts": _copy_file(run.texts, run.root / "robotmdm_refreshed.pt.texts.npz"),
+    }
+    return StageOutcome(outputs, metric)
+
+
 def _stage_table2(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
     from robotmdm.learn.table2 import evaluate_table2
 
@@ -662,9 +821,23 @@ def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
     critic = load_critic(run.critic, e.device)
     rows, sets, causes = {}, {}, {}
     seconds = e.seconds
-    for name, ckpt in (("MDM", run.mdm), ("RobotMDM", run.robotmdm)):
+    models = [("MDM", run.mdm), ("RobotMDM", run.robotmdm)]
+    if cfg.refresh.rounds > 0:
+        models.append(("RobotMDM+refresh", run.robotmdm_refreshed))
+    timings = {}
+    for name, ckpt in models:
+        # One part file per model: a call cut short keeps the models it finished (a rerun skips them).
+        part = run.eval_dir / "table3_parts" / f"{name.replace('+', '_')}.json"
+        digest = sha256_file(ckpt)
+        if part.is_file():
+            done = json.loads(part.read_text())
+            if done.get("checkpoint_sha256") == digest and done.get("motions") == e.motions_per_model:
+                rows[name], causes[name], sets[name] = done["row"], done["causes"], done["realism"]
+                seconds, timings[name] = done["seconds"], done["timing_s"]
+                continue
         model, _, _ = load_mdm(ckpt, "cpu")
         seconds = min(e.seconds, model.config.max_frames / model.config.fps)
+        t0 = time.monotonic()
         motions = generate_for_prompts(ckpt, prompts, seconds, e, cfg.seed, run.texts)
         feats = [m.features for m in motions]
         vals = []
@@ -675,10 +848,22 @@ def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
                 vals.append(realism_per_motion(critic, x_t, m_t).cpu().numpy())
         r = np.concatenate(vals)
         sets[name] = [float(v) for v in r if np.isfinite(v)]
+        t1 = time.monotonic()
         track = dataclasses.replace(e.tracking, seed=cfg.seed)
         res = evaluate_tracking(run.policy, feats, motions[0].fps, track)
         rows[name] = {k: res[k] for k in (*ERROR_TERMS, "fall_rate")}
         causes[name] = res["fall_rate_by_cause"]
+        timings[name] = {"generate_and_realism": t1 - t0, "track": time.monotonic() - t1}
+        print(
+            f"table3: {name}: {len(feats)} motions generated and scored in {t1 - t0:.1f} s, "
+            f"tracked in {timings[name]['track']:.1f} s, falls {rows[name]['fall_rate']['mean']:.4f}",
+            flush=True,
+        )
+        atomic_write_json(
+            part,
+            {"checkpoint_sha256": digest, "motions": e.motions_per_model, "seconds": seconds, "row": rows[name],
+             "causes": causes[name], "realism": sets[name], "timing_s": timings[name]},
+        )  # fmt: skip
     note = (
         f"{e.motions_per_model} generated motions of {seconds:g} s per model from test captions, "
         f"{e.tracking.episodes} episodes of {e.tracking.episode_seconds:g} s"
@@ -686,12 +871,13 @@ def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
     )
     table3 = atomic_write_json(
         run.eval_dir / "table3.json",
-        {"rows": rows, "fall_rate_by_cause": causes, "note": note, "policy": str(run.policy)},
+        {"rows": rows, "fall_rate_by_cause": causes, "note": note, "policy": str(run.policy), "timing_s": timings},
     )
     realism = atomic_write_json(run.eval_dir / "realism.json", {"sets": sets})
+    names = [n for n, _ in models]
     metric = (
-        f"Realism MDM {_fmt(np.mean(sets['MDM']))} / RobotMDM {_fmt(np.mean(sets['RobotMDM']))}; "
-        f"falls {_fmt(rows['MDM']['fall_rate']['mean'], 2)} / {_fmt(rows['RobotMDM']['fall_rate']['mean'], 2)}"
+        f"Realism {' / '.join(names)} {' / '.join(_fmt(np.mean(sets[n])) for n in names)}; "
+        f"falls {' / '.join(_fmt(rows[n]['fall_rate']['mean'], 2) for n in names)}"
     )
     return StageOutcome({"table3": table3, "realism": realism}, metric)
 
@@ -705,7 +891,9 @@ def _stage_export(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
         "policy": _copy_checkpoint(run.policy, run.ship / "policy.pt"),  # the policy stage already exported it
         "critic": _copy_checkpoint(run.critic, run.ship / "critic.pt"),
         "mdm": export_slim(run.mdm, run.ship / "mdm.pt"),
-        "robotmdm": export_slim(run.robotmdm, run.ship / "robotmdm.pt"),
+        "robotmdm": export_slim(
+            run.robotmdm_refreshed if cfg.refresh.rounds > 0 else run.robotmdm, run.ship / "robotmdm.pt"
+        ),  # the refreshed one where the refresh stage ran
         "evaluator": export_slim(run.evaluator, run.ship / "evaluator.pt"),
     }
     total = sum(p.stat().st_size for p in outputs.values())
@@ -732,12 +920,13 @@ STAGE_FUNCTIONS: dict[str, Callable[[PipelineConfig, RunDir, float | None], Stag
     "mdm": _stage_mdm,
     "evaluator": _stage_evaluator,
     "robotmdm": _stage_robotmdm,
+    "refresh": _stage_refresh,
     "table2": _stage_table2,
     "table3": _stage_table3,
     "figures": _stage_figures,
     "export": _stage_export,
 }
-BUDGETED = {"policy", "critic", "mdm", "evaluator", "robotmdm"}
+BUDGETED = {"policy", "critic", "mdm", "evaluator", "robotmdm", "refresh"}
 """Stages with a wall-clock budget and their own resume."""
 
 
@@ -745,6 +934,11 @@ def _stage_minutes(cfg: PipelineConfig, stage: str) -> float | None:
     own = {"policy": cfg.policy, "critic": cfg.critic, "mdm": cfg.mdm, "evaluator": cfg.evaluator}
     if stage == "robotmdm":
         return cfg.finetune.minutes
+    if stage == "refresh":
+        r = cfg.refresh
+        if r.critic_minutes is None or r.finetune_minutes is None:
+            return None
+        return r.rounds * (r.critic_minutes + r.finetune_minutes)
     return own[stage].minutes if stage in own else None
 
 

@@ -36,7 +36,7 @@ from tqdm import tqdm
 from robotmdm.learn import metrics
 from robotmdm.learn.critic import MotionCritic, load_critic, realism_per_motion
 from robotmdm.learn.evaluator import load_evaluator
-from robotmdm.learn.generate import sample_motions
+from robotmdm.learn.generate import fast_matmul, sample_motions, sampling_generator
 from robotmdm.learn.physdiff import Projection, policy_projection, sample_physdiff
 from robotmdm.learn.text_encoder import TextEmbedder
 from robotmdm.learn.train_mdm import load_mdm
@@ -241,7 +241,7 @@ def evaluate_table2(
                 out["realism"] = dataset_realism
                 bar.update(1)
                 return out
-            g = torch.Generator().manual_seed(int(rng.integers(2**62)))
+            g = sampling_generator(int(rng.integers(2**62)), device)
             motions = _generate(samplers[name], text_emb, lengths, cfg.batch_size, g)
             m_eval = evaluator.embed_motions(motions)
             mm_idx = rng.choice(n, mm_texts, replace=False)
@@ -265,7 +265,8 @@ def evaluate_table2(
             details[name] = NOT_RUN
             continue
         # The same seed for every row: the same caption draws per replication across rows.
-        res = metrics.replicate(run_row(name), cfg.replications, cfg.seed)
+        with fast_matmul(device):
+            res = metrics.replicate(run_row(name), cfg.replications, cfg.seed)
         rows[name] = _row_cells(res)
         details[name] = {m: {"mean": v[0], "ci95": v[1]} for m, v in res.items()}
     bar.close()

@@ -10,7 +10,14 @@ import torch
 import cli
 from robotmdm.learn.checkpoint import card_path, read_card
 from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
-from robotmdm.learn.generate import generate, joint_limit_violation, sample_motions, save_motions
+from robotmdm.learn.generate import (
+    fast_matmul,
+    generate,
+    joint_limit_violation,
+    sample_motions,
+    sampling_generator,
+    save_motions,
+)
 from robotmdm.learn.mdm import EMA, MDM, MDMConfig
 from robotmdm.learn.text_encoder import EMBED_DIM, EmbeddingCache
 from robotmdm.learn.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
@@ -177,6 +184,36 @@ def test_generate_shapes_meta_and_files(tmp_path):
         cfg.out, PROMPTS[:1], seconds=1.0, steps=10, sampler="ddim", text_cache=cfg.text_cache, allow_encoder=False
     )
     assert ddim[0].features.shape == (30, FEATURE_DIM) and ddim[0].meta["steps"] == 10
+
+
+def test_sampling_generator_and_fast_matmul_stay_on_their_device():
+    g = sampling_generator(5, "cpu")
+    assert g.device.type == "cpu"
+    assert torch.equal(torch.randn(4, generator=g), torch.randn(4, generator=sampling_generator(5, "cpu")))
+    before = torch.get_float32_matmul_precision()
+    with fast_matmul("cpu"):
+        assert torch.get_float32_matmul_precision() == before  # the CPU path changes nothing
+    if torch.cuda.is_available():
+        assert sampling_generator(5, "cuda").device.type == "cuda"
+        with fast_matmul("cuda"):
+            assert torch.get_float32_matmul_precision() == "high"
+        assert torch.get_float32_matmul_precision() == before
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_generate_on_cuda_is_reproducible(tmp_path):
+    """Noise drawn on the card: the same seed gives the same motions on CUDA, and the motions are as
+    finite and as long as on the CPU (the draws differ between the devices by design)."""
+    fake_cache(tmp_path / "texts.npz")
+    cfg = tiny_config(tmp_path, max_steps=5)
+    train_mdm(cfg, clips=synthetic_clips())
+    kw = dict(seconds=2.0, samples=3, seed=4, text_cache=cfg.text_cache, allow_encoder=False)
+    a = generate(cfg.out, PROMPTS, device="cuda", **kw)
+    b = generate(cfg.out, PROMPTS, device="cuda", **kw)
+    c = generate(cfg.out, PROMPTS, device="cpu", **kw)
+    for x, y, z in zip(a, b, c, strict=True):
+        np.testing.assert_allclose(x.features, y.features, rtol=1e-5, atol=1e-5)
+        assert x.features.shape == z.features.shape and np.all(np.isfinite(x.features))
 
 
 def test_generate_bad_inputs(tmp_path):

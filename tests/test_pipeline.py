@@ -53,6 +53,7 @@ PARAMS = {
     "mdm.pt": [("model",), ("ema",)],
     "evaluator.pt": [("model",)],
     "robotmdm.pt": [("model",), ("ema",)],
+    "robotmdm_refreshed.pt": [("model",), ("ema",)],
 }
 
 
@@ -106,7 +107,17 @@ def test_tiny_pipeline_end_to_end(uninterrupted):
     for name in ("fig3_realism.png", "table2.md", "table3.md"):
         assert (uninterrupted / "figures" / name).is_file()
     t3 = json.loads((uninterrupted / "eval" / "table3.json").read_text())
-    assert set(t3["rows"]) == {"MDM", "RobotMDM"} and "lower_dof_deg" in t3["rows"]["MDM"]
+    assert set(t3["rows"]) == {"MDM", "RobotMDM", "RobotMDM+refresh"} and "lower_dof_deg" in t3["rows"]["MDM"]
+    # The refresh round: motions of both generators, a warm-started critic, a new fine-tune from MDM.
+    rnd = uninterrupted / "refresh" / "round1"
+    n = tiny_config().refresh.motions_per_model
+    assert len(json.loads((rnd / "motions.json").read_text())["files"]) == 2 * n
+    assert len(list((rnd / "motions").glob("*.npz"))) == 2 * n
+    ccard = json.loads((uninterrupted / "critic_refreshed.pt.json").read_text())
+    assert ccard["config"]["init"] == str(uninterrupted / "critic.pt") and ccard["config"]["extra_motions"]
+    rcard = json.loads((uninterrupted / "robotmdm_refreshed.pt.json").read_text())
+    assert rcard["steps"] == tiny_config().refresh.finetune_steps
+    assert rcard["finetuned_from"]["path"] == str(uninterrupted / "mdm.pt")
     for stage in STAGES:
         assert json.loads((uninterrupted / "stages" / f"{stage}.json").read_text())["status"] == "done"
     # The export stage's slim checkpoints load with the ordinary loaders.
@@ -116,7 +127,7 @@ def test_tiny_pipeline_end_to_end(uninterrupted):
     names = ["critic.pt", "evaluator.pt", "mdm.pt", "policy.pt", "robotmdm.pt"]
     assert sorted(p.name for p in ship.glob("*.pt")) == names
     _, _, card = load_mdm(ship / "robotmdm.pt")
-    assert card["slim"] and card["steps"] == json.loads((uninterrupted / "robotmdm.pt.json").read_text())["steps"]
+    assert card["slim"] and card["steps"] == rcard["steps"]  # the export ships the refreshed RobotMDM
     # A second call skips every stage.
     r = _run(uninterrupted, "--resume")
     assert r.returncode == 0, r.stderr[-2000:]
@@ -151,7 +162,9 @@ def test_kill_during_mdm_and_resume_equals_uninterrupted(uninterrupted, tmp_path
     status = {row["stage"]: row["status"] for row in summary["stages"]}
     assert summary["finished"]
     assert all(status[s] == "skipped" for s in ("dataset", "policy", "critic", "texts"))
-    assert all(status[s] == "done" for s in ("mdm", "evaluator", "robotmdm", "table2", "table3", "figures", "export"))
+    assert all(
+        status[s] == "done" for s in ("mdm", "evaluator", "robotmdm", "refresh", "table2", "table3", "figures", "export")
+    )
     steps = json.loads((out / "mdm.pt.json").read_text())["steps"]
     assert steps == tiny_config().mdm.max_steps
     for name in PARAMS:
