@@ -14,7 +14,7 @@
 #   bash bench/gpu_pipeline.sh BC  B then C in one call (C_TABLE3_S=0 GEN_BENCH=0 RENDER_S SIM_S SIM_WORLDS
 #                                  keep it under the 10-minute limit)
 #   bash bench/gpu_pipeline.sh R   adopt the five shipped models; refresh (critic refresh round, a new fine-tune);
-#                                  table3 at the full protocol (MDM, RobotMDM, RobotMDM+refresh) under R_TABLE3_S;
+#                                  table3 at the full protocol (MDM, RobotMDM, RobotMDM+refresh) until R_END_S [s];
 #                                  figures; export
 #   bash bench/gpu_pipeline.sh N   bench/sim_throughput.py with Newton (SIM_WORLDS, under SIM_S)
 #
@@ -135,7 +135,8 @@ phase_R() {
   stamp "dataset and texts done"
   $P --stages refresh > "$OUT/R_refresh.log" 2>&1
   stamp "refresh ended"
-  timeout "${R_TABLE3_S:-300}" $P --stages table3 > "$OUT/R_table3.log" 2>&1
+  # Table 3 gets what is left of R_END_S [s] after the refresh (its per-model parts survive a cut).
+  timeout "${R_TABLE3_S:-$(( ${R_END_S:-560} - $(date +%s) + t0 ))}" $P --stages table3 > "$OUT/R_table3.log" 2>&1
   stamp "table3 ended"
   $P --stages export 2>&1 | tail -3  # figures need Table 2 too: made afterwards where table2.json is
   ( cd "$RUN" && shopt -s nullglob

@@ -661,7 +661,9 @@ def _stage_refresh(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> S
 
     r = cfg.refresh
     if r.rounds < 0 or r.motions_per_model < 1:
-        raise InputError(f"refresh: rounds must be >= 0 and motions_per_model >= 1, got {r.rounds}, {r.motions_per_model}")
+        raise InputError(
+            f"refresh: rounds must be >= 0 and motions_per_model >= 1, got {r.rounds}, {r.motions_per_model}"
+        )
     if r.rounds == 0:
         return StageOutcome({}, "off (rounds = 0)")
     own = [m for m in (r.critic_minutes, r.finetune_minutes) if m is not None]
@@ -716,7 +718,8 @@ def _stage_refresh(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> S
             val = res.get("validation") or {}
             metric = f"round {k}: critic spearman {_fmt(val.get('spearman'))}"
             if res["stopped_by"] == "budget" and res["iterations"] < c.max_iterations and not cfg.finish_on_budget:
-                return StageOutcome({}, metric, True, f"round {k} critic iteration {res['iterations']}/{c.max_iterations}")
+                where = f"round {k} critic iteration {res['iterations']}/{c.max_iterations}"
+                return StageOutcome({}, metric, True, where)
             last = latest_checkpoint(rdir / "critic", prefix="critic_")
             assert last is not None
             _copy_checkpoint(last, critic_out)

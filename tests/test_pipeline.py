@@ -162,9 +162,8 @@ def test_kill_during_mdm_and_resume_equals_uninterrupted(uninterrupted, tmp_path
     status = {row["stage"]: row["status"] for row in summary["stages"]}
     assert summary["finished"]
     assert all(status[s] == "skipped" for s in ("dataset", "policy", "critic", "texts"))
-    assert all(
-        status[s] == "done" for s in ("mdm", "evaluator", "robotmdm", "refresh", "table2", "table3", "figures", "export")
-    )
+    later = ("mdm", "evaluator", "robotmdm", "refresh", "table2", "table3", "figures", "export")
+    assert all(status[s] == "done" for s in later)
     steps = json.loads((out / "mdm.pt.json").read_text())["steps"]
     assert steps == tiny_config().mdm.max_steps
     for name in PARAMS:
