@@ -258,7 +258,11 @@ def tiny_config() -> PipelineConfig:
             minutes=None, max_steps=100, lr=1e-4, batch_size=8, ema_decay=0.99, checkpoint_minutes=0.05, progress=False
         ),
         refresh=RefreshStageConfig(
-            motions_per_model=4, seconds=2.0, critic_minutes=None, critic_iterations=2, finetune_minutes=None,
+            motions_per_model=4,
+            seconds=2.0,
+            critic_minutes=None,
+            critic_iterations=2,
+            finetune_minutes=None,
             finetune_steps=20,
         ),  # fmt: skip
         evaluation=EvaluationStageConfig(
