@@ -28,7 +28,14 @@ ROOT = Path(__file__).resolve().parents[1]
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.pipeline import EvaluationStageConfig, RunDir, adopt_checkpoints, run_pipeline, tiny_config
+    from robotmdm.learn.pipeline import (
+        EvaluationStageConfig,
+        RefreshStageConfig,
+        RunDir,
+        adopt_checkpoints,
+        run_pipeline,
+        tiny_config,
+    )
     from robotmdm.learn.table2 import Table2Config
     from robotmdm.learn.track import EvaluateTrackingConfig
 
@@ -48,7 +55,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="length of each generated motion [s]")
     ap.add_argument("--episodes", type=int, default=256, help="Table 3 episodes (30 s each)")
     ap.add_argument("--steps", type=int, default=None, help="sampling steps (default: all)")
-    ap.add_argument("--stages", default="table2,table3,figures")
+    ap.add_argument("--stages", default="table2,table3,figures", help="'refresh' is added where table3 needs it")
+    ap.add_argument("--refresh-rounds", type=int, default=0, help="critic refresh rounds (0: no RobotMDM+refresh row)")
+    ap.add_argument("--refresh-motions", type=int, default=256, help="generated motions per model and round")
+    ap.add_argument("--refresh-worlds", type=int, default=256, help="simulated worlds of the critic's rollouts")
+    ap.add_argument("--refresh-critic-minutes", type=float, default=10.0)
+    ap.add_argument("--refresh-finetune-minutes", type=float, default=12.0)
+    ap.add_argument("--refresh-batch-size", type=int, default=32, help="fine-tuning batch (motions)")
     args = ap.parse_args(argv)
 
     run = RunDir(Path(args.run))
@@ -72,7 +85,24 @@ def main(argv: list[str] | None = None) -> int:
         device="cpu",
         tracking=EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=30.0, device="cpu"),
     )  # fmt: skip
-    cfg = dataclasses.replace(base, name="cpu-evaluation", evaluation=ev, torch_threads=os.cpu_count())
+    # The refresh round on the CPU: fewer worlds and a smaller fine-tuning batch at a higher rate (the
+    # settings of docs/RESULTS.md's CPU experiment), iterations bounded by the budgets.
+    refresh = RefreshStageConfig(
+        rounds=args.refresh_rounds, motions_per_model=args.refresh_motions, seconds=args.seconds,
+        critic_minutes=args.refresh_critic_minutes, critic_iterations=100_000,
+        finetune_minutes=args.refresh_finetune_minutes, finetune_steps=None,
+    )  # fmt: skip
+    critic = dataclasses.replace(
+        base.critic, worlds=args.refresh_worlds, rollout_steps=64, max_clips=None, validate_clips=540
+    )
+    finetune = dataclasses.replace(
+        base.finetune, batch_size=args.refresh_batch_size, lr=1e-4, ema_decay=0.9999, checkpoint_minutes=2.0,
+        max_steps=None, minutes=args.refresh_finetune_minutes,
+    )  # fmt: skip
+    cfg = dataclasses.replace(
+        base, name="cpu-evaluation", evaluation=ev, refresh=refresh, critic=critic, finetune=finetune,
+        torch_threads=os.cpu_count(), finish_on_budget=True,
+    )  # fmt: skip
     # The inputs are made elsewhere: adopt them as finished stages (once; a rerun keeps them).
     inputs = {
         "dataset": args.dataset, "texts": args.texts, "policy": args.policy, "critic": args.critic,
@@ -80,6 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     }  # fmt: skip
     adopt_checkpoints(cfg, run.root, {k: v for k, v in inputs.items() if not run.marker(k).is_file()})
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    if "table3" in stages and "refresh" not in stages:
+        stages = ("refresh", *stages)  # with --refresh-rounds 0 it finishes at once
     summary = run_pipeline(cfg, run.root, resume=True, stages=stages)
     return 0 if summary["stopped"] is None else 1
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -69,12 +70,12 @@ def _memory_mb(device: str) -> float | None:
             return float(wp.get_mempool_used_mem_current(d)) / 2**20
         except Exception:
             return None
-    try:
+    try:  # current resident set size (Linux), else the peak
+        return int(Path("/proc/self/statm").read_text().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
         import resource
 
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    except Exception:  # pragma: no cover - non-Unix
-        return None
 
 
 def bench_ours(cfg: BenchConfig, world_count: int) -> dict:
@@ -192,7 +193,12 @@ def bench_mujoco_c(cfg: BenchConfig) -> dict:
 
 
 def robustness(cfg: BenchConfig, world_count: int) -> dict:
-    """Random actions around the keyframe, full randomisation with pushes; count NaN resets."""
+    """Random actions within the joint ranges, full randomisation with pushes; count NaN resets.
+
+    At least ``robustness_world_steps`` world-steps and at least two 5-s episodes per world (so that
+    pushes, falls and resets all happen). Memory is read before the rollout is built, after its
+    first episode (the steady state) and at the end: ``memory_growth_mb`` = end - first episode.
+    """
     import warp as wp
 
     from robotmdm.kernels.randomization import RandomizationConfig
@@ -210,7 +216,8 @@ def robustness(cfg: BenchConfig, world_count: int) -> dict:
             seed=1,
         )
     )
-    policy_steps = max(cfg.robustness_world_steps // (world_count * cfg.decimation), 1)
+    episode = 250  # policy steps: reset every world every 5 s so fallen robots stand up again
+    policy_steps = max(-(-cfg.robustness_world_steps // (world_count * cfg.decimation)), 2 * episode)
     rng = np.random.default_rng(0)
     lo, hi = sim.robot.joint_range[:, 0], sim.robot.joint_range[:, 1]
     # A few pre-drawn action sets on the device, cycled, so the loop has no host transfers.
@@ -218,14 +225,18 @@ def robustness(cfg: BenchConfig, world_count: int) -> dict:
         wp.array(rng.uniform(lo, hi, (world_count, sim.robot.joint_count)).astype(np.float32), device=sim.device)
         for _ in range(8)
     ]
-    episode = 250  # reset every world every 5 s so fallen robots stand up again
+    mem_warm = None
     t0 = time.perf_counter()
     for i in range(policy_steps):
         sim.step(bank[i % len(bank)])
         if (i + 1) % episode == 0:
             sim.reset(np.arange(world_count))
+            if mem_warm is None:
+                wp.synchronize_device(sim.device)
+                mem_warm = _memory_mb(cfg.device)
     wp.synchronize_device(sim.device)
     elapsed = time.perf_counter() - t0
+    mem_end = _memory_mb(cfg.device)
     return {
         "engine": "robotmdm-warp-robustness",
         "world_steps": policy_steps * world_count * cfg.decimation,
@@ -233,8 +244,11 @@ def robustness(cfg: BenchConfig, world_count: int) -> dict:
         "env_steps_per_s": policy_steps * world_count / elapsed,
         "nan_resets": int(sim.nan_reset_total.numpy()[0]),
         "pushes": int(sim.randomization.push_count.numpy().sum()),
+        "policy_steps": policy_steps,
         "memory_mb_before": mem_before,
-        "memory_mb_after": _memory_mb(cfg.device),
+        "memory_mb_warm": mem_warm,
+        "memory_mb_after": mem_end,
+        "memory_growth_mb": None if mem_warm is None or mem_end is None else mem_end - mem_warm,
     }
 
 
@@ -296,30 +310,39 @@ def _add_ratios(records: list[dict]) -> None:
         for r in records
         if r["engine"] == "newton-SolverMuJoCo" and "world_steps_per_s" in r
     }
+    mujoco_c = [
+        r["world_steps_per_s"] for r in records if r["engine"] == "mujoco-C-mj_step" and "world_steps_per_s" in r
+    ]
     for r in records:
         if "world_steps_per_s" in r and r["world_count"] in newton_rate:
             r["ratio_vs_newton"] = r["world_steps_per_s"] / newton_rate[r["world_count"]]
         else:
             r["ratio_vs_newton"] = None
+        # Against MuJoCo C's mj_step on one core of the same host (the CPU reference).
+        r["ratio_vs_mujoco_c"] = r["world_steps_per_s"] / mujoco_c[0] if mujoco_c and "world_steps_per_s" in r else None
 
 
 def print_table(records: list[dict]) -> None:
-    head = f"{'engine':<26}{'device':<8}{'worlds':>8}{'world-steps/s':>16}{'env-steps/s':>14}{'vs newton':>11}  note"
+    head = (
+        f"{'engine':<26}{'device':<8}{'worlds':>8}{'world-steps/s':>16}{'env-steps/s':>14}{'vs newton':>11}"
+        f"{'vs mj_step':>12}  note"
+    )
     print(head)
     print("-" * len(head))
     for r in records:
         ws, es, ratio = r.get("world_steps_per_s"), r.get("env_steps_per_s"), r.get("ratio_vs_newton")
+        ratio_c = r.get("ratio_vs_mujoco_c")
         note = r.get("skipped", "")
         if "nan_resets" in r:
             note = f"nan resets {r['nan_resets']}" + (
                 f", {r['world_steps']:,} world-steps" if "world_steps" in r else ""
             )
-        if "memory_mb_after" in r and r["memory_mb_after"] is not None:
-            note += f", mem {r['memory_mb_before']:.0f} -> {r['memory_mb_after']:.0f} MB"
+        if r.get("memory_growth_mb") is not None:
+            note += f", {r['pushes']:,} pushes, memory growth {r['memory_growth_mb']:+.1f} MB after episode 1"
         print(
             f"{r['engine']:<26}{r['device']:<8}{r['world_count']:>8}"
             f"{(f'{ws:,.0f}' if ws else '-'):>16}{(f'{es:,.0f}' if es else '-'):>14}"
-            f"{(f'{ratio:.2f}' if ratio else '-'):>11}  {note}"
+            f"{(f'{ratio:.2f}' if ratio else '-'):>11}{(f'{ratio_c:.2f}' if ratio_c else '-'):>12}  {note}"
         )
 
 
