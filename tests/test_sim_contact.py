@@ -129,31 +129,15 @@ def test_standing_and_drop(robot, device):
     The straight keyframe is an inverted pendulum (m g h = 16.2 * 9.81 * 0.46 = 73 N m/rad); the
     MJCF's leg gains (kp = 100 N m/rad) hold it, which the 40 N m/rad first draft did not.
     """
-    from robotmdm.kernels.rollout import Rollout, RolloutConfig, WorldStates
+    from robotmdm.kernels import parity
 
-    sim = Rollout(RolloutConfig(world_count=2, randomize=False, device=device, self_collision=False), robot)
-    sim.reset([1], WorldStates(root_pos=robot.default_root_pos[None] + [0.0, 0.0, 0.3]))
-    start = sim.state.root_pos.numpy().copy()
-    pos, pen, qd, vel = [], [], [], []
-    for _ in range(500):  # 500 policy steps x 5 physics steps = 2500 x 4 ms = 10 s
-        sim.step()
-        pos.append(sim.state.root_pos.numpy().copy())
-        pen.append(sim.contact.penetration.numpy().copy())
-        qd.append(np.abs(sim.state.joint_qd.numpy()).max(axis=1))
-        vel.append(np.linalg.norm(sim.state.root_lin_vel.numpy(), axis=1))
-    pos, pen, qd, vel = map(np.array, (pos, pen, qd, vel))
-    assert np.all(np.isfinite(pos)) and int(sim.nan_reset_total.numpy()[0]) == 0
-    # Standing: < 1 cm horizontal drift over 10 s, none after settling, < 5 mm penetration.
-    drift = np.linalg.norm(pos[-1, 0, :2] - start[0, :2])
-    assert drift < 0.01, drift
-    assert np.linalg.norm(pos[-1, 0, :2] - pos[300, 0, :2]) < 2e-3  # settled after 6 s: no creep
-    assert pen[25:, 0].max() < 0.005
-    assert pos[-1, 0, 2] > 0.45  # still upright
-    assert qd[100:, 0].max() < 0.2
+    r = parity.standing_and_drop(robot, device, seconds=10.0)
+    assert r["finite"] and r["nan_resets"] == 0, r
+    # Standing: < 1 cm horizontal drift over 10 s, none after settling (6 s), < 5 mm penetration.
+    assert r["stand_drift_m"] < 0.01 and r["stand_drift_after_6s_m"] < 2e-3, r
+    assert r["stand_penetration_m"] < 0.005 and r["stand_min_height_m"] > 0.45, r  # upright throughout
+    assert r["stand_joint_speed_after_2s_radps"] < 0.2, r
     # Dropped: lands at 0.25 s, topples and comes to rest (upright or lying) within 5 s, then
     # stays still: no jitter, no creep.
-    settled = slice(250, None)
-    assert vel[settled, 1].max() < 0.05, vel[settled, 1].max()
-    assert qd[settled, 1].max() < 0.5, qd[settled, 1].max()
-    assert np.linalg.norm(pos[-1, 1] - pos[250, 1]) < 0.01
-    assert pen[settled, 1].max() < 0.03
+    assert r["drop_speed_after_5s_mps"] < 0.05 and r["drop_joint_speed_after_5s_radps"] < 0.5, r
+    assert r["drop_movement_after_5s_m"] < 0.01 and r["drop_penetration_after_5s_m"] < 0.03, r

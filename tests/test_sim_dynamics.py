@@ -3,157 +3,47 @@
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 import pytest
 import warp as wp
 from conftest import warp_devices
 
+from robotmdm.kernels import parity
 from robotmdm.kernels.actuators import compute_actuator_torques
-from robotmdm.kernels.dynamics import compute_body_kinematics, compute_mass_matrix
 from robotmdm.kernels.integrator import step
 from robotmdm.kernels.sim_model import build_model
-from robotmdm.kernels.warp_util import wxyz_to_xyzw, xyzw_to_wxyz
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.kinematics import forward_kinematics
 
 DEVICES = warp_devices()
 
 
-def _random_states(robot, W, rng):
-    """MuJoCo qpos (W, 27) / qvel (W, 26): root high in the air, joints strictly inside range."""
-    qpos = np.zeros((W, 27))
-    qpos[:, :3] = rng.normal(size=(W, 3)) + [0.0, 0.0, 3.0]
-    quat = rng.normal(size=(W, 4))
-    qpos[:, 3:7] = quat / np.linalg.norm(quat, axis=1, keepdims=True)
-    lo, hi = robot.joint_range.T
-    qpos[:, 7:] = lo + (hi - lo) * rng.uniform(0.05, 0.95, size=(W, robot.joint_count))
-    qvel = rng.normal(size=(W, 26)) * 2.0
-    return qpos, qvel
-
-
-def _load_state(state, qpos, qvel):
-    f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)
-    state.root_pos.assign(f32(qpos[:, :3]))
-    state.root_quat.assign(f32(wxyz_to_xyzw(qpos[:, 3:7])))
-    state.joint_q.assign(f32(qpos[:, 7:]))
-    state.root_lin_vel.assign(f32(qvel[:, :3]))
-    state.root_ang_vel.assign(f32(qvel[:, 3:6]))
-    state.joint_qd.assign(f32(qvel[:, 6:]))
-
-
-def _mujoco_no_contact(robot):
-    mj = robot.mujoco_model()
-    flags = mujoco.mjtDisableBit
-    mj.opt.disableflags |= flags.mjDSBL_CONTACT | flags.mjDSBL_ACTUATION | flags.mjDSBL_LIMIT
-    return mj, mujoco.MjData(mj)
-
-
 @pytest.mark.parametrize("device", DEVICES)
 def test_mass_matrix_qacc_and_kinematics_match_mujoco(robot, device):
-    W = 16
-    rng = np.random.default_rng(1)
-    qpos, qvel = _random_states(robot, W, rng)
-    qfrc = rng.normal(size=(W, 26)) * 5.0
-    xfrc = rng.normal(size=(W, robot.body_count, 6)) * 3.0  # MuJoCo: force, torque about the CoM
-
-    model = build_model(robot, W, device)
-    model.actuator_kp.zero_()  # actuators off: the torques come from dof_f_applied
-    model.actuator_kd.zero_()
-    s_in, s_out, control = model.state(), model.state(), model.control()
-    _load_state(s_in, qpos, qvel)
-    control.dof_f_applied.assign(qfrc.astype(np.float32))
-    compute_body_kinematics(model, s_in)
-    # Our wrench convention: torque about the body frame origin.
-    fk_pos, _ = forward_kinematics(robot, qpos[:, :3], qpos[:, 3:7], qpos[:, 7:])
-    com = s_in.body_com_world.numpy().astype(np.float64)
-    torque_origin = xfrc[..., 3:] + np.cross(com - fk_pos, xfrc[..., :3])
-    s_in.body_f_ext.assign(np.concatenate([xfrc[..., :3], torque_origin], axis=-1).astype(np.float32))
-    M, _ = compute_mass_matrix(model, s_in)
-    step(model, s_in, s_out, control, 0.0)  # dt = 0: explicit forward dynamics
-    qacc = s_out.qacc.numpy()
-    body_q = s_in.body_q.numpy()
-
-    mj, d = _mujoco_no_contact(robot)
-    M_ref = np.zeros((26, 26))
-    for w in range(W):
-        d.qpos[:] = qpos[w]
-        d.qvel[:] = qvel[w]
-        d.qfrc_applied[:] = qfrc[w]
-        d.xfrc_applied[1:] = xfrc[w]
-        mujoco.mj_forward(mj, d)
-        mujoco.mj_fullM(mj, d, M_ref)
-        assert np.abs(M[w] - M_ref).max() <= 1e-4 * np.abs(M_ref).max()
-        assert np.abs(qacc[w] - d.qacc).max() <= 1e-4 * np.abs(d.qacc).max()
-        np.testing.assert_allclose(body_q[w, :, :3], d.xpos[1:], atol=1e-5)
-        assert np.all(np.abs(np.abs((xyzw_to_wxyz(body_q[w, :, 3:]) * d.xquat[1:]).sum(-1)) - 1) < 1e-5)
-        # Body velocities: MuJoCo's object velocity of the body frame, world orientation.
-        vel = np.zeros(6)
-        for b in range(robot.body_count):
-            mujoco.mj_objectVelocity(mj, d, mujoco.mjtObj.mjOBJ_XBODY, b + 1, vel, 0)  # (ang, lin)
-            body_qd = s_in.body_qd.numpy()[w, b]
-            np.testing.assert_allclose(body_qd[:3], vel[3:], atol=1e-4)
-            np.testing.assert_allclose(body_qd[3:], vel[:3], atol=1e-4)
+    """16 random states with random generalised forces and body wrenches (kernels/parity.py), float32
+    against MuJoCo's float64: relative 1e-4 on M and qacc, 1e-5 m on body positions."""
+    err = parity.mass_matrix_and_qacc(robot, device)
+    assert err["mass_matrix_rel"] <= 1e-4 and err["qacc_rel"] <= 1e-4, err
+    assert err["body_pos_m"] <= 1e-5 and err["body_quat_dot_err"] <= 1e-5, err
+    assert err["body_lin_vel_mps"] <= 1e-4 and err["body_ang_vel_radps"] <= 1e-4, err
 
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_one_step_matches_mujoco_implicitfast(robot, device):
     # Actuators on (PD inside the torque limits, envelope off), joint damping: our step solves
     # (M + dt (Kd + D)) qdd = tau - bias exactly as MuJoCo's implicitfast Euler step.
-    W = 8
-    rng = np.random.default_rng(3)
-    qpos, qvel = _random_states(robot, W, rng)
-    qvel *= 0.25
-    target = qpos[:, 7:] + rng.uniform(-0.05, 0.05, size=(W, robot.joint_count))
-    dt = robot.timestep
-
-    model = build_model(robot, W, device)
-    model.actuator_max_speed.zero_()  # envelope off (MuJoCo has only the force range)
-    s_in, s_out, control = model.state(), model.state(), model.control()
-    _load_state(s_in, qpos, qvel)
-    control.joint_target.assign(target.astype(np.float32))
-    step(model, s_in, s_out, control, dt)
-    tau = s_out.joint_tau.numpy()
-    assert np.all(np.abs(tau) < robot.actuator_torque_limit)  # unclipped, as assumed above
-
-    mj = robot.mujoco_model()
-    mj.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_LIMIT
-    d = mujoco.MjData(mj)
-    for w in range(W):
-        d.qpos[:] = qpos[w]
-        d.qvel[:] = qvel[w]
-        d.ctrl[:] = target[w]
-        mujoco.mj_step(mj, d)
-        np.testing.assert_allclose(tau[w], d.actuator_force, rtol=1e-4, atol=1e-4)
-        qvel_out = np.concatenate(
-            [s_out.root_lin_vel.numpy()[w], s_out.root_ang_vel.numpy()[w], s_out.joint_qd.numpy()[w]]
-        )
-        assert np.abs(qvel_out - d.qvel).max() <= 1e-4 * np.abs(d.qvel).max()
-        np.testing.assert_allclose(s_out.joint_q.numpy()[w], d.qpos[7:], atol=1e-5)
-        np.testing.assert_allclose(s_out.root_pos.numpy()[w], d.qpos[:3], atol=1e-5)
-        quat = xyzw_to_wxyz(s_out.root_quat.numpy()[w])
-        assert abs(abs(np.dot(quat, d.qpos[3:7])) - 1.0) < 1e-5
+    err = parity.one_step_implicitfast(robot, device)
+    assert err["max_torque_fraction_of_limit"] < 1.0, err  # unclipped, as assumed
+    assert err["torque_nm"] <= 1e-4 and err["qvel_rel"] <= 1e-4, err
+    assert err["joint_q_rad"] <= 1e-5 and err["root_pos_m"] <= 1e-5 and err["root_quat_dot_err"] < 1e-5, err
 
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_free_fall_matches_semi_implicit_euler(robot, device):
-    # Semi-implicit Euler: v_n = -g n dt, z_n = z0 - g dt^2 n (n + 1) / 2 = z0 - g t^2 / 2 - g dt t / 2,
-    # so the error against the exact fall is exactly g dt t / 2 (9.81 mm at t = 0.5 s, dt = 4 ms).
-    model = build_model(robot, 2, device)
-    s0, s1, control = model.state(), model.state(), model.control()
-    z0 = float(robot.default_root_pos[2]) + 5.0
-    s0.root_pos.assign(np.array([[0.0, 0.0, z0], [1.0, 2.0, z0]], dtype=np.float32))
-    dt, n = 0.004, 125
-    for _ in range(n):
-        step(model, s0, s1, control, dt)
-        s0, s1 = s1, s0
-    t, g = n * dt, 9.81
-    z = s0.root_pos.numpy()[:, 2].astype(np.float64)
-    err = (z0 - 0.5 * g * t * t) - z
-    assert np.all(np.abs(err - g * dt * t / 2) < 2e-4), err
-    assert np.all(np.abs(s0.root_lin_vel.numpy()[:, 2] + g * t) < 1e-4)
-    np.testing.assert_allclose(s0.joint_q.numpy(), 0.0, atol=1e-5)  # uniform gravity: no internal motion
-    np.testing.assert_allclose(s0.root_pos.numpy()[:, :2], [[0.0, 0.0], [1.0, 2.0]], atol=1e-6)
+    # Semi-implicit Euler is off the exact fall by exactly g dt t / 2 (9.81 mm at t = 0.5 s, dt = 4 ms).
+    err = parity.free_fall(robot, device)
+    assert err["euler_offset_m"] == pytest.approx(9.81 * 0.004 * 0.5 / 2)
+    assert err["z_vs_euler_m"] < 2e-4 and err["vz_mps"] < 1e-4, err
+    assert err["joint_q_rad"] < 1e-5 and err["xy_m"] < 1e-6, err  # uniform gravity: no internal motion
 
 
 @pytest.mark.parametrize("device", DEVICES)
