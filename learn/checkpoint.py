@@ -1,8 +1,8 @@
 """Checkpoints with a JSON card beside them.
 
 ``save_checkpoint(path, kind, state, card)`` writes ``path`` (a torch file) and ``path.json``
-(the card: kind, format version, config, data hash, steps, wall time, device, metrics, and the
-SHA-256 of the torch file) atomically, the torch file first and the card last. The torch file
+(the card: kind, format version, config, data hash, steps, wall time, device, the hardware it ran
+on, metrics, and the SHA-256 of the torch file) atomically, the torch file first and the card last. The torch file
 also carries a copy of the card and a random ``save_id``, so a job killed between the two writes
 is recognised on load (a complete torch file whose ``save_id`` differs from the card's is a newer
 save: its card is rewritten from the embedded copy) and not mistaken for corruption.
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import io
 import json
+import platform
 import time
 import uuid
 from pathlib import Path
@@ -36,6 +37,21 @@ def shipped(name: str) -> str:
     return str(SHIPPED_DIR / name)
 
 
+def hardware_name(device: str | torch.device) -> str:
+    """What a job on ``device`` runs on: the CUDA card's name (e.g. 'NVIDIA H100 80GB HBM3'), else
+    the host CPU's model name."""
+    dev = torch.device(device)
+    if dev.type == "cuda" and torch.cuda.is_available():
+        return torch.cuda.get_device_name(dev)
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "cpu"
+
+
 def card_path(path: str | Path) -> Path:
     path = Path(path)
     return path.with_name(path.name + ".json")
@@ -45,10 +61,13 @@ def save_checkpoint(path: str | Path, kind: str, state: dict[str, Any], card: di
     """Write ``state`` (tensors, numbers, strings, nested dicts) and its card atomically.
 
     ``card`` should hold at least ``config``; ``kind``, ``version``, ``sha256``, ``saved_at`` are
-    added here.
+    added here, and ``hardware`` (:func:`hardware_name` of the card's ``device``) for a checkpoint that
+    is not an export (an export keeps its source's).
     """
     path = Path(path)
     full = dict(card)
+    if "device" in full and "hardware" not in full and "exported_from" not in full:
+        full["hardware"] = hardware_name(full["device"])
     full.update(
         kind=kind,
         version=CHECKPOINT_VERSION,

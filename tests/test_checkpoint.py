@@ -3,7 +3,14 @@
 import pytest
 import torch
 
-from robotmdm.learn.checkpoint import card_path, check_shapes, load_checkpoint, read_card, save_checkpoint
+from robotmdm.learn.checkpoint import (
+    card_path,
+    check_shapes,
+    hardware_name,
+    load_checkpoint,
+    read_card,
+    save_checkpoint,
+)
 from robotmdm.robot.errors import InputError
 
 
@@ -15,6 +22,19 @@ def test_round_trip(tmp_path):
     torch.testing.assert_close(state["model"]["weight"], net.weight.detach())
     check_shapes(p, net, state["model"])
     assert read_card(p)["bytes"] == p.stat().st_size
+    assert "hardware" not in card  # no device given, nothing to name
+
+
+def test_card_names_the_hardware_and_exports_keep_their_source(tmp_path):
+    p = save_checkpoint(tmp_path / "m.pt", "critic", {"step": 1}, {"config": {}, "device": "cpu"})
+    assert read_card(p)["hardware"] == hardware_name("cpu") and hardware_name("cpu")
+    q = save_checkpoint(
+        tmp_path / "s.pt", "critic", {"step": 1},
+        {"config": {}, "device": "cuda", "hardware": "NVIDIA H100 80GB HBM3", "exported_from": {"file": "m.pt"}},
+    )  # fmt: skip
+    assert read_card(q)["hardware"] == "NVIDIA H100 80GB HBM3"
+    r = save_checkpoint(tmp_path / "r.pt", "critic", {"step": 1}, {"config": {}, "device": "cuda", "exported_from": {}})
+    assert "hardware" not in read_card(r)  # an export of a card without it does not guess from this machine
 
 
 def test_truncated_and_wrong_kind(tmp_path):
