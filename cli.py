@@ -29,6 +29,20 @@ def _float_arg(text: str, flag: str) -> float:
         raise InputError(f"{flag} {text}: expected a number") from None
 
 
+def _name_value_pairs(items: list[str], flag: str, form: str = "NAME=VALUE") -> dict[str, str]:
+    """``["A=x", "B=y"]`` -> ``{"A": "x", "B": "y"}``; one clear error (naming ``form``) for an item
+    without a name, an '=' or a value."""
+    from robotmdm.robot.errors import InputError
+
+    out = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name or not value:
+            raise InputError(f"{flag} {item!r}: expected {form}")
+        out[name] = value
+    return out
+
+
 def command(name: str):
     def register(fn):
         COMMANDS[name] = fn
@@ -496,6 +510,7 @@ def _evaluate_table2(args: argparse.Namespace) -> int:
         dataset=args.dataset,
         mdm=args.mdm,
         robotmdm=args.robotmdm,
+        extra_models=_name_value_pairs(args.extra, "--extra", "NAME=CHECKPOINT"),
         critic=args.critic,
         evaluator=args.evaluator,
         policy=args.policy,
@@ -568,6 +583,7 @@ def _add_robotmdm(sub) -> None:
     t.add_argument("--dataset", required=True, help="dataset folder (its 'test' split is used)")
     t.add_argument("--mdm", required=True, help="MDM checkpoint")
     t.add_argument("--robotmdm", required=True, help="fine-tuned RobotMDM checkpoint")
+    t.add_argument("--extra", action="append", default=[], help="NAME=CHECKPOINT: one more row (repeatable)")
     t.add_argument("--critic", required=True, help="motion-critic checkpoint (Realism)")
     t.add_argument("--evaluator", required=True, help="text/motion evaluator checkpoint")
     t.add_argument("--policy", default=None, help="tracking policy for the PhysDiff row (omitted: 'not run')")
@@ -809,12 +825,9 @@ def _pipeline(args: argparse.Namespace) -> int:
     out = args.out or f"runs/pipeline_{args.config}"
     if args.adopt:
         from robotmdm.learn.pipeline import adopt_checkpoints
-        from robotmdm.robot.errors import InputError
 
-        pairs = [p.split("=", 1) for p in args.adopt.split(",") if p.strip()]
-        if any(len(p) != 2 for p in pairs):
-            raise InputError(f"--adopt {args.adopt}: expected STAGE=FILE[,STAGE=FILE]")
-        print(f"adopted: {', '.join(adopt_checkpoints(config, out, dict(pairs)))}")
+        pairs = _name_value_pairs([p for p in args.adopt.split(",") if p.strip()], "--adopt", "STAGE=FILE[,STAGE=FILE]")
+        print(f"adopted: {', '.join(adopt_checkpoints(config, out, pairs))}")
     # run_pipeline prints the summary; a stop on a budget is not an error (--resume continues).
     run_pipeline(config, out, minutes_per_stage=args.minutes_per_stage, resume=args.resume, stages=stages)
     return 0

@@ -79,7 +79,7 @@ REQUIRES: dict[str, tuple[str, ...]] = {
     "evaluator": ("dataset", "texts"),
     "robotmdm": ("dataset", "texts", "mdm", "critic"),
     "refresh": ("dataset", "texts", "policy", "critic", "mdm", "robotmdm"),
-    "table2": ("dataset", "texts", "policy", "critic", "mdm", "evaluator", "robotmdm"),
+    "table2": ("dataset", "texts", "policy", "critic", "mdm", "evaluator", "robotmdm", "refresh"),
     "table3": ("dataset", "texts", "policy", "critic", "mdm", "robotmdm", "refresh"),
     "figures": ("table2", "table3"),
     "export": ("policy", "critic", "mdm", "evaluator", "robotmdm", "refresh"),
@@ -759,6 +759,7 @@ def _stage_table2(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
         cfg.evaluation.table2, dataset=str(run.dataset), mdm=str(run.mdm), robotmdm=str(run.robotmdm),
         critic=str(run.critic), evaluator=str(run.evaluator), policy=str(run.policy), out=str(run.eval_dir / "table2"),
         text_cache=str(run.texts), allow_encoder=False, seed=cfg.seed,
+        extra_models={"RobotMDM+refresh": str(run.robotmdm_refreshed)} if cfg.refresh.rounds > 0 else {},
     )  # fmt: skip
     table2 = evaluate_table2(t2)
     r2 = table2["rows"]

@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +61,9 @@ class Table2Config:
     """MDM checkpoint (train-mdm); also the denoiser of the PhysDiff row."""
     robotmdm: str = ""
     """Fine-tuned RobotMDM checkpoint (finetune)."""
+    extra_models: dict[str, str] = field(default_factory=dict)
+    """Further rows after the paper's four: row name -> diffusion checkpoint (e.g. the pipeline's
+    ``RobotMDM+refresh``), sampled exactly as the RobotMDM row."""
     critic: str = ""
     """Motion-critic checkpoint for the Realism column."""
     evaluator: str = ""
@@ -186,12 +189,22 @@ def evaluate_table2(
         clips = _test_clips(cfg.dataset)
     mdm, sched_mdm, _ = load_mdm(cfg.mdm, device)
     rmdm, sched_rmdm, card_rmdm = load_mdm(cfg.robotmdm, device)
+    extra = {}
+    for name, path in cfg.extra_models.items():
+        if name in ROWS:
+            raise InputError(f"extra_models: row name {name!r} is one of the paper's rows {ROWS}")
+        extra[name] = load_mdm(path, device)[:2]
+        if extra[name][0].config.fps != mdm.config.fps:
+            raise InputError(f"{path}: frame rate {extra[name][0].config.fps} differs from the MDM's {mdm.config.fps}")
     critic = load_critic(cfg.critic, device)
     evaluator, _ = load_evaluator(cfg.evaluator, device)
     fps = mdm.config.fps
     if rmdm.config.fps != fps:
         raise InputError(f"{cfg.robotmdm}: frame rate {rmdm.config.fps} differs from the MDM's {fps}")
-    max_frames = min(mdm.config.max_frames, rmdm.config.max_frames, evaluator.config.max_frames)
+    max_frames = min(
+        mdm.config.max_frames, rmdm.config.max_frames, evaluator.config.max_frames,
+        *(m.config.max_frames for m, _ in extra.values()),
+    )  # fmt: skip
     min_frames = max(4, critic.window)
     clips = [EvalClip(c.features[:max_frames], c.captions) for c in clips if c.features.shape[0] >= min_frames]
     if cfg.max_motions is not None:
@@ -212,11 +225,12 @@ def evaluate_table2(
     ref_emb = evaluator.embed_motions(reference)
     mm_texts = min(cfg.mm_texts, n)
 
-    samplers: dict[str, Sampler] = {
-        "MDM": lambda e, f, g, ln: sample_motions(mdm, sched_mdm, e, f, cfg.guidance, g, cfg.steps, lengths=ln),
-        "RobotMDM": lambda e, f, g, ln: sample_motions(rmdm, sched_rmdm, e, f, cfg.guidance, g, cfg.steps, lengths=ln),
-    }
-    status = {"Dataset": "run", "MDM": "run", "RobotMDM": "run"}
+    def model_sampler(model, sched) -> Sampler:
+        return lambda e, f, g, ln: sample_motions(model, sched, e, f, cfg.guidance, g, cfg.steps, lengths=ln)
+
+    samplers: dict[str, Sampler] = {"MDM": model_sampler(mdm, sched_mdm), "RobotMDM": model_sampler(rmdm, sched_rmdm)}
+    samplers.update({name: model_sampler(m, sched) for name, (m, sched) in extra.items()})
+    status = {"Dataset": "run", **dict.fromkeys(samplers, "run")}
     if projection is None and cfg.policy is not None:
         projection = policy_projection(cfg.policy, fps)
     if projection is not None:
@@ -259,7 +273,7 @@ def evaluate_table2(
 
     details: dict[str, Any] = {}
     rows: dict[str, Any] = {}
-    for name in ROWS:
+    for name in (*ROWS, *extra):
         if status[name] != "run":
             rows[name] = NOT_RUN
             details[name] = NOT_RUN
@@ -291,6 +305,7 @@ def evaluate_table2(
         "checkpoints": {
             "mdm": ckpt(cfg.mdm),
             "robotmdm": ckpt(cfg.robotmdm),
+            **{name: ckpt(path) for name, path in cfg.extra_models.items()},
             "critic": ckpt(cfg.critic),
             "evaluator": ckpt(cfg.evaluator),
             "policy": ckpt(cfg.policy) if cfg.policy and Path(cfg.policy).is_file() else None,
@@ -310,7 +325,7 @@ def table_markdown(doc: dict[str, Any], digits: int = 3) -> str:
     headers = ("R-precision top-3 ↑", "FID ↓", "MultiModal dist ↓", "Diversity →", "MultiModality ↑", "Realism ↑")
     lines = ["**Table 2: text-to-motion metrics (mean ± 95% interval)**", ""]
     lines += ["| | " + " | ".join(headers) + " |", "|---|" + "---:|" * len(headers)]
-    for name in ROWS:
+    for name in doc["rows"]:  # the paper's rows first (the order they were computed in), then the extras
         row = doc["rows"][name]
         if row == NOT_RUN:
             cells = [NOT_RUN] * len(COLUMNS)

@@ -108,6 +108,8 @@ def test_tiny_pipeline_end_to_end(uninterrupted):
         assert (uninterrupted / "figures" / name).is_file()
     t3 = json.loads((uninterrupted / "eval" / "table3.json").read_text())
     assert set(t3["rows"]) == {"MDM", "RobotMDM", "RobotMDM+refresh"} and "lower_dof_deg" in t3["rows"]["MDM"]
+    t2 = json.loads((uninterrupted / "eval" / "table2.json").read_text())
+    assert list(t2["rows"]) == ["Dataset", "MDM", "PhysDiff", "RobotMDM", "RobotMDM+refresh"]
     # The refresh round: motions of both generators, a warm-started critic, a new fine-tune from MDM.
     rnd = uninterrupted / "refresh" / "round1"
     n = tiny_config().refresh.motions_per_model

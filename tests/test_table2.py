@@ -126,6 +126,21 @@ def test_table2_with_stand_in_projection(models):
     assert np.isfinite(res["rows"]["PhysDiff"]["realism"]["mean"])
 
 
+def test_table2_extra_row_is_sampled_like_robotmdm(models):
+    """An extra row with RobotMDM's own checkpoint gets RobotMDM's numbers exactly (same caption draws
+    and noise per replication for every row), after the paper's rows."""
+    tmp, base, ft, ev, test = models
+    cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2x"), replications=1, extra_models={"RobotMDM copy": ft.out})
+    res = evaluate_table2(cfg, clips=test)
+    doc = json.loads(res["paths"][0].read_text())
+    assert list(doc["rows"]) == ["Dataset", "MDM", "PhysDiff", "RobotMDM", "RobotMDM copy"]
+    assert doc["rows"]["RobotMDM copy"] == doc["rows"]["RobotMDM"]
+    assert doc["checkpoints"]["RobotMDM copy"]["path"] == ft.out
+    assert "| RobotMDM copy |" in res["paths"][1].read_text()
+    with pytest.raises(InputError, match="one of the paper's rows"):
+        evaluate_table2(_config(tmp, base, ft, ev, extra_models={"MDM": ft.out}), clips=test)
+
+
 def test_table2_bad_inputs(models):
     tmp, base, ft, ev, test = models
     with pytest.raises(InputError, match="R-precision needs at least 32"):
@@ -247,6 +262,8 @@ def test_cli_evaluate_table2(models, tmp_path, capsys):
     doc = json.loads((tmp_path / "t2.json").read_text())
     assert doc["rows"]["PhysDiff"] == NOT_RUN and doc["n_motions"] == 34
     assert (tmp_path / "t2.md").is_file()
+    assert cli.main(args + ["--extra", "no-checkpoint"]) == 2
+    assert "expected NAME=CHECKPOINT" in capsys.readouterr().err
     bad = list(args)
     bad[bad.index("--evaluator") + 1] = str(tmp_path / "missing.pt")
     assert cli.main(bad) == 2
