@@ -16,7 +16,8 @@
 #   bash bench/gpu_pipeline.sh R   adopt the five shipped models; refresh (critic refresh round, a new fine-tune);
 #                                  table3 at the full protocol (MDM, RobotMDM, RobotMDM+refresh) until R_END_S [s];
 #                                  figures; export
-#   bash bench/gpu_pipeline.sh N   bench/sim_throughput.py with Newton (SIM_WORLDS, under SIM_S)
+#   bash bench/gpu_pipeline.sh N   bench/sim_throughput.py with Newton (SIM_WORLDS, under SIM_S; NEWTON=0: without),
+#                                  then bench/sim_parity.py on the card
 #
 # Each phase copies what it made to $OUT as a few archives (the machine keeps runs/ between calls
 # while it stays warm). Budgets [min] come from the environment: POLICY_MIN, CRITIC_MIN, MDM_MIN,
@@ -145,9 +146,12 @@ phase_R() {
     tar czf "$OUT/R_ship.tgz" ship/robotmdm.pt ship/robotmdm.pt.json )
 }
 phase_N() {
+  # NEWTON=0: our kernels, the robustness run and MuJoCo C only (a short call).
+  local no_newton=""; [ "${NEWTON:-1}" = 0 ] && no_newton="--no-newton"
   # shellcheck disable=SC2086
   timeout "${SIM_S:-540}" python bench/sim_throughput.py --device cuda --worlds ${SIM_WORLDS:-4096 16384 1024} \
-    --out "$OUT/sim_throughput.json" 2>&1 | tail -20
+    $no_newton --out "$OUT/sim_throughput.json" 2>&1 | tail -20
+  python bench/sim_parity.py --device cuda:0 --out "$OUT/sim_parity.json" 2>&1 | tail -40
 }
 phase_B2() {
   phase_B_finetune
