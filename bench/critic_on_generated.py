@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from robotmdm.kernels.motion_checks import check_motions
     from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.critic import load_critic, ranking_auc, realism, spearman
+    from robotmdm.learn.critic import load_critic, ranking_auc, realism_of_motions, spearman
     from robotmdm.learn.track import TrackConfig, simulate_tracking
     from robotmdm.robot.errors import InputError
     from robotmdm.robot.motion import Motion
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     }  # fmt: skip
     for c in args.critics:
         critic = load_critic(c)
-        s = np.array([realism(critic, f) for f in feats])
+        s = realism_of_motions(critic, feats)
         auc = float(ranking_auc(s, fell)) if 0 < fell.sum() < len(fell) else float("nan")
         out["critics"][c] = {
             "auc_fallen_below": auc,

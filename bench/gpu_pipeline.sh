@@ -15,7 +15,7 @@
 #                                  keep it under the 10-minute limit)
 #   bash bench/gpu_pipeline.sh R   adopt the five shipped models; refresh (critic refresh round, a new fine-tune);
 #                                  table3 at the full protocol (MDM, RobotMDM, RobotMDM+refresh) until R_END_S [s];
-#                                  figures; export
+#                                  export (figures need Table 2: made where table2.json is)
 #   bash bench/gpu_pipeline.sh N   bench/sim_throughput.py with Newton (SIM_WORLDS, under SIM_S; NEWTON=0: without),
 #                                  then bench/sim_parity.py on the card
 #

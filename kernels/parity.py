@@ -21,6 +21,41 @@ import numpy as np
 G = 9.81
 """Gravity [m/s^2] of the MJCF."""
 
+BOUNDS: dict[str, dict[str, float]] = {
+    "mass_matrix_and_qacc": {
+        "mass_matrix_rel": 1e-4, "qacc_rel": 1e-4, "body_pos_m": 1e-5, "body_quat_dot_err": 1e-5,
+        "body_ang_vel_radps": 1e-4, "body_lin_vel_mps": 1e-4,
+    },
+    "one_step_implicitfast": {
+        "torque_nm": 1e-4, "qvel_rel": 1e-4, "joint_q_rad": 1e-5, "root_pos_m": 1e-5, "root_quat_dot_err": 1e-5,
+        "max_torque_fraction_of_limit": 1.0,
+    },
+    "free_fall": {"z_vs_euler_m": 2e-4, "vz_mps": 1e-4, "joint_q_rad": 1e-5, "xy_m": 1e-6},
+    "standing_and_drop": {
+        "stand_drift_m": 0.01, "stand_drift_after_6s_m": 2e-3, "stand_penetration_m": 5e-3,
+        "stand_joint_speed_after_2s_radps": 0.2, "drop_speed_after_5s_mps": 0.05,
+        "drop_joint_speed_after_5s_radps": 0.5, "drop_movement_after_5s_m": 0.01, "drop_penetration_after_5s_m": 0.03,
+    },
+}  # fmt: skip
+"""Strict upper bound of each figure of each check (the function of that name): float32 against
+MuJoCo (relative 1e-4, the issue's float32 tolerance), Euler's offset, and standing / drop on flat
+ground (< 1 cm drift, < 5 mm penetration over 10 s). Asserted by the tests, printed by the benchmark."""
+
+STAND_MIN_HEIGHT_M = 0.45
+"""Lower bound of ``stand_min_height_m``: the standing robot stays upright (and standing_and_drop
+must also stay finite, with no NaN reset)."""
+
+
+def violations(check: str, figures: dict[str, float]) -> list[str]:
+    """The figures of ``check`` outside their bounds (empty when all hold), e.g. ``['qacc_rel 0.0002 >= 0.0001']``."""
+    bad = [f"{k} {figures[k]:.3g} >= {b:g}" for k, b in BOUNDS[check].items() if not figures[k] < b]
+    if check == "standing_and_drop":
+        if not figures["stand_min_height_m"] > STAND_MIN_HEIGHT_M:
+            bad.append(f"stand_min_height_m {figures['stand_min_height_m']:.3g} <= {STAND_MIN_HEIGHT_M:g}")
+        if not figures["finite"] or figures["nan_resets"] != 0:
+            bad.append(f"finite {figures['finite']}, nan_resets {figures['nan_resets']}")
+    return bad
+
 
 def random_states(robot, world_count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """MuJoCo qpos (W, 27) / qvel (W, 26): root 3 m up (no contact), random orientation, joints
@@ -139,6 +174,8 @@ def one_step_implicitfast(robot, device: str, world_count: int = 8, seed: int = 
     step(model, s_in, s_out, control, dt)
     tau = s_out.joint_tau.numpy()
     qvel_out = np.concatenate([s_out.root_lin_vel.numpy(), s_out.root_ang_vel.numpy(), s_out.joint_qd.numpy()], 1)
+    joint_q, root_pos = s_out.joint_q.numpy(), s_out.root_pos.numpy()
+    root_quat = xyzw_to_wxyz(s_out.root_quat.numpy())
 
     mj = robot.mujoco_model()
     mj.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_LIMIT
@@ -150,9 +187,9 @@ def one_step_implicitfast(robot, device: str, world_count: int = 8, seed: int = 
         mujoco.mj_step(mj, d)
         out["torque_nm"] = max(out["torque_nm"], float(np.abs(tau[w] - d.actuator_force).max()))
         out["qvel_rel"] = max(out["qvel_rel"], _rel(qvel_out[w], d.qvel))
-        out["joint_q_rad"] = max(out["joint_q_rad"], float(np.abs(s_out.joint_q.numpy()[w] - d.qpos[7:]).max()))
-        out["root_pos_m"] = max(out["root_pos_m"], float(np.abs(s_out.root_pos.numpy()[w] - d.qpos[:3]).max()))
-        dot = abs(float(np.dot(xyzw_to_wxyz(s_out.root_quat.numpy()[w]), d.qpos[3:7])))
+        out["joint_q_rad"] = max(out["joint_q_rad"], float(np.abs(joint_q[w] - d.qpos[7:]).max()))
+        out["root_pos_m"] = max(out["root_pos_m"], float(np.abs(root_pos[w] - d.qpos[:3]).max()))
+        dot = abs(float(np.dot(root_quat[w], d.qpos[3:7])))
         out["root_quat_dot_err"] = max(out["root_quat_dot_err"], abs(dot - 1.0))
     return out
 

@@ -196,6 +196,22 @@ def realism_per_motion(critic: MotionCritic, features: torch.Tensor, mask: torch
 
 
 @torch.no_grad()
+def realism_of_motions(critic: MotionCritic, motions: list[np.ndarray], batch: int = 256) -> np.ndarray:
+    """Realism of each motion of a list ((n_i, 47) features of any lengths), (len,) float: padded
+    batches of ``batch`` motions on the critic's device; NaN for a motion shorter than a window (a
+    batch made only of such motions is an InputError, as in :func:`motion_windows`)."""
+    from robotmdm.robot.motion import pad_motions
+
+    p = next(critic.parameters())
+    vals = []
+    for s in range(0, len(motions), batch):
+        x, mask = pad_motions(motions[s : s + batch])
+        x_t, m_t = torch.from_numpy(x).to(p.device, p.dtype), torch.from_numpy(mask).to(p.device)
+        vals.append(realism_per_motion(critic, x_t, m_t).cpu().numpy())
+    return np.concatenate(vals) if vals else np.zeros(0)
+
+
+@torch.no_grad()
 def realism(critic: MotionCritic, features, mask=None) -> float:
     """Realism of a motion: the mean over its windows of the critic's value, (1 / n_w) sum_t v(m_t).
 

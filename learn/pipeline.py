@@ -659,7 +659,6 @@ def _stage_refresh(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> S
 
     from robotmdm.learn.finetune import finetune
     from robotmdm.learn.ppo.runner import latest_checkpoint
-    from robotmdm.learn.train_mdm import load_mdm
     from robotmdm.learn.train_policy import train_motion_critic
     from robotmdm.robot.dataset import load_dataset
 
@@ -670,8 +669,7 @@ def _stage_refresh(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> S
         )
     if r.rounds == 0:
         return StageOutcome({}, "off (rounds = 0)")
-    own = [m for m in (r.critic_minutes, r.finetune_minutes) if m is not None]
-    total_own = sum(own) * r.rounds if len(own) == 2 else None
+    total_own = _stage_minutes(cfg, "refresh")
     scale = None if minutes is None or total_own is None or minutes >= total_own else minutes / total_own
     t0 = time.monotonic()
 
@@ -703,8 +701,7 @@ def _stage_refresh(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> S
             e = cfg.evaluation
             files = []
             for name, ckpt in (("mdm", run.mdm), ("robotmdm", generator)):
-                model, _, _ = load_mdm(ckpt, "cpu")
-                seconds = min(r.seconds, model.config.max_frames / model.config.fps)
+                seconds = _capped_seconds(ckpt, r.seconds)
                 for j, m in enumerate(generate_for_prompts(ckpt, prompts, seconds, e, cfg.seed + k, run.texts)):
                     files.append(m.save(rdir / "motions" / f"{name}_{j:05d}.npz").name)
             atomic_write_json(listing, {"round": k, "files": files, "generator": _rel(run, generator)})
@@ -755,11 +752,12 @@ def _stage_table2(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
     from robotmdm.learn.table2 import evaluate_table2
 
     run.eval_dir.mkdir(parents=True, exist_ok=True)
+    refreshed = _refreshed_robotmdm(cfg, run)
     t2 = dataclasses.replace(
         cfg.evaluation.table2, dataset=str(run.dataset), mdm=str(run.mdm), robotmdm=str(run.robotmdm),
         critic=str(run.critic), evaluator=str(run.evaluator), policy=str(run.policy), out=str(run.eval_dir / "table2"),
         text_cache=str(run.texts), allow_encoder=False, seed=cfg.seed,
-        extra_models={"RobotMDM+refresh": str(run.robotmdm_refreshed)} if cfg.refresh.rounds > 0 else {},
+        extra_models={"RobotMDM+refresh": str(refreshed)} if refreshed else {},
     )  # fmt: skip
     table2 = evaluate_table2(t2)
     r2 = table2["rows"]
@@ -776,6 +774,19 @@ def _stage_table2(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
     )
     paths = {p.suffix.lstrip("."): p for p in table2["paths"]}
     return StageOutcome({"table2_json": paths["json"], "table2_md": paths["md"]}, metric)
+
+
+def _capped_seconds(ckpt: Path, seconds: float) -> float:
+    """``seconds`` [s], capped at the longest motion the diffusion checkpoint generates (max_frames / fps)."""
+    from robotmdm.learn.train_mdm import load_mdm
+
+    model, _, _ = load_mdm(ckpt, "cpu")
+    return min(seconds, model.config.max_frames / model.config.fps)
+
+
+def _refreshed_robotmdm(cfg: PipelineConfig, run: RunDir) -> Path | None:
+    """The refresh stage's RobotMDM (row ``RobotMDM+refresh``, the one shipped), or None when it is off."""
+    return run.robotmdm_refreshed if cfg.refresh.rounds > 0 else None
 
 
 def generate_for_prompts(
@@ -809,14 +820,11 @@ def generate_for_prompts(
 
 def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome:
     import numpy as np
-    import torch
 
     from robotmdm.kernels.tracking import ERROR_TERMS
-    from robotmdm.learn.critic import load_critic, realism_per_motion
+    from robotmdm.learn.critic import load_critic, realism_of_motions
     from robotmdm.learn.track import evaluate_tracking
-    from robotmdm.learn.train_mdm import load_mdm
     from robotmdm.robot.dataset import load_dataset
-    from robotmdm.robot.motion import pad_motions
 
     e = cfg.evaluation
     run.eval_dir.mkdir(parents=True, exist_ok=True)
@@ -829,9 +837,8 @@ def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
     critic = load_critic(run.critic, e.device)
     rows, sets, causes = {}, {}, {}
     seconds = e.seconds
-    models = [("MDM", run.mdm), ("RobotMDM", run.robotmdm)]
-    if cfg.refresh.rounds > 0:
-        models.append(("RobotMDM+refresh", run.robotmdm_refreshed))
+    refreshed = _refreshed_robotmdm(cfg, run)
+    models = [("MDM", run.mdm), ("RobotMDM", run.robotmdm)] + ([("RobotMDM+refresh", refreshed)] if refreshed else [])
     timings = {}
     for name, ckpt in models:
         # One part file per model: a call cut short keeps the models it finished (a rerun skips them).
@@ -843,18 +850,11 @@ def _stage_table3(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
                 rows[name], causes[name], sets[name] = done["row"], done["causes"], done["realism"]
                 seconds, timings[name] = done["seconds"], done["timing_s"]
                 continue
-        model, _, _ = load_mdm(ckpt, "cpu")
-        seconds = min(e.seconds, model.config.max_frames / model.config.fps)
+        seconds = _capped_seconds(ckpt, e.seconds)
         t0 = time.monotonic()
         motions = generate_for_prompts(ckpt, prompts, seconds, e, cfg.seed, run.texts)
         feats = [m.features for m in motions]
-        vals = []
-        with torch.no_grad():
-            for s in range(0, len(feats), e.batch_size):
-                x, mask = pad_motions(feats[s : s + e.batch_size])
-                x_t, m_t = torch.from_numpy(x).to(e.device), torch.from_numpy(mask).to(e.device)
-                vals.append(realism_per_motion(critic, x_t, m_t).cpu().numpy())
-        r = np.concatenate(vals)
+        r = realism_of_motions(critic, feats, e.batch_size)
         sets[name] = [float(v) for v in r if np.isfinite(v)]
         t1 = time.monotonic()
         track = dataclasses.replace(e.tracking, seed=cfg.seed)
@@ -899,9 +899,7 @@ def _stage_export(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> St
         "policy": _copy_checkpoint(run.policy, run.ship / "policy.pt"),  # the policy stage already exported it
         "critic": _copy_checkpoint(run.critic, run.ship / "critic.pt"),
         "mdm": export_slim(run.mdm, run.ship / "mdm.pt"),
-        "robotmdm": export_slim(
-            run.robotmdm_refreshed if cfg.refresh.rounds > 0 else run.robotmdm, run.ship / "robotmdm.pt"
-        ),  # the refreshed one where the refresh stage ran
+        "robotmdm": export_slim(_refreshed_robotmdm(cfg, run) or run.robotmdm, run.ship / "robotmdm.pt"),
         "evaluator": export_slim(run.evaluator, run.ship / "evaluator.pt"),
     }
     total = sum(p.stat().st_size for p in outputs.values())

@@ -34,7 +34,7 @@ import torch
 from tqdm import tqdm
 
 from robotmdm.learn import metrics
-from robotmdm.learn.critic import MotionCritic, load_critic, realism_per_motion
+from robotmdm.learn.critic import MotionCritic, load_critic, realism_of_motions
 from robotmdm.learn.evaluator import load_evaluator
 from robotmdm.learn.generate import fast_matmul, sample_motions, sampling_generator
 from robotmdm.learn.physdiff import Projection, policy_projection, sample_physdiff
@@ -42,7 +42,6 @@ from robotmdm.learn.text_encoder import TextEmbedder
 from robotmdm.learn.train_mdm import load_mdm
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_file
-from robotmdm.robot.motion import pad_motions
 
 ROWS = ("Dataset", "MDM", "PhysDiff", "RobotMDM")
 """Table rows in the paper's order."""
@@ -155,12 +154,7 @@ def _generate(
 
 @torch.no_grad()
 def _realism(critic: MotionCritic, motions: list[np.ndarray], batch: int = 256) -> float:
-    p = next(critic.parameters())
-    vals = []
-    for s in range(0, len(motions), batch):
-        x, mask = pad_motions(motions[s : s + batch])
-        vals.append(realism_per_motion(critic, torch.from_numpy(x).to(p), torch.from_numpy(mask).to(p.device)))
-    return float(torch.cat(vals).mean())
+    return float(realism_of_motions(critic, motions, batch).mean())
 
 
 def _row_cells(result: dict[str, tuple[float, float]]) -> dict[str, Any]:
@@ -187,24 +181,21 @@ def evaluate_table2(
         if not cfg.dataset:
             raise InputError("evaluate table2: no dataset given (--dataset)")
         clips = _test_clips(cfg.dataset)
-    mdm, sched_mdm, _ = load_mdm(cfg.mdm, device)
-    rmdm, sched_rmdm, card_rmdm = load_mdm(cfg.robotmdm, device)
-    extra = {}
-    for name, path in cfg.extra_models.items():
+    for name in cfg.extra_models:
         if name in ROWS:
             raise InputError(f"extra_models: row name {name!r} is one of the paper's rows {ROWS}")
-        extra[name] = load_mdm(path, device)[:2]
-        if extra[name][0].config.fps != mdm.config.fps:
-            raise InputError(f"{path}: frame rate {extra[name][0].config.fps} differs from the MDM's {mdm.config.fps}")
+    # The generated rows' denoisers: MDM (also PhysDiff's), RobotMDM, then the extra rows.
+    paths = {"MDM": cfg.mdm, "RobotMDM": cfg.robotmdm, **cfg.extra_models}
+    generators = {name: load_mdm(path, device) for name, path in paths.items()}
+    mdm, sched_mdm, _ = generators["MDM"]
+    card_rmdm = generators["RobotMDM"][2]
     critic = load_critic(cfg.critic, device)
     evaluator, _ = load_evaluator(cfg.evaluator, device)
     fps = mdm.config.fps
-    if rmdm.config.fps != fps:
-        raise InputError(f"{cfg.robotmdm}: frame rate {rmdm.config.fps} differs from the MDM's {fps}")
-    max_frames = min(
-        mdm.config.max_frames, rmdm.config.max_frames, evaluator.config.max_frames,
-        *(m.config.max_frames for m, _ in extra.values()),
-    )  # fmt: skip
+    for name, (model, _, _) in generators.items():
+        if model.config.fps != fps:
+            raise InputError(f"{paths[name]}: frame rate {model.config.fps} differs from the MDM's {fps}")
+    max_frames = min(evaluator.config.max_frames, *(m.config.max_frames for m, _, _ in generators.values()))
     min_frames = max(4, critic.window)
     clips = [EvalClip(c.features[:max_frames], c.captions) for c in clips if c.features.shape[0] >= min_frames]
     if cfg.max_motions is not None:
@@ -228,8 +219,7 @@ def evaluate_table2(
     def model_sampler(model, sched) -> Sampler:
         return lambda e, f, g, ln: sample_motions(model, sched, e, f, cfg.guidance, g, cfg.steps, lengths=ln)
 
-    samplers: dict[str, Sampler] = {"MDM": model_sampler(mdm, sched_mdm), "RobotMDM": model_sampler(rmdm, sched_rmdm)}
-    samplers.update({name: model_sampler(m, sched) for name, (m, sched) in extra.items()})
+    samplers: dict[str, Sampler] = {name: model_sampler(m, sched) for name, (m, sched, _) in generators.items()}
     status = {"Dataset": "run", **dict.fromkeys(samplers, "run")}
     if projection is None and cfg.policy is not None:
         projection = policy_projection(cfg.policy, fps)
@@ -273,7 +263,7 @@ def evaluate_table2(
 
     details: dict[str, Any] = {}
     rows: dict[str, Any] = {}
-    for name in (*ROWS, *extra):
+    for name in (*ROWS, *cfg.extra_models):
         if status[name] != "run":
             rows[name] = NOT_RUN
             details[name] = NOT_RUN

@@ -24,6 +24,7 @@ from robotmdm.learn.critic import (
     rankdata,
     ranking_auc,
     realism,
+    realism_of_motions,
     realism_per_motion,
     record_trajectories,
     spearman,
@@ -138,6 +139,12 @@ def test_windows_mask_and_realism():
     torch.testing.assert_close(realism_per_motion(critic, padded, mask), per)
     with pytest.raises(InputError, match="shorter than the critic's window"):
         realism(critic, feats[0, :2])
+    # A list of motions of different lengths, in padded batches of 2: each one's own Realism.
+    motions = [feats[0].numpy(), feats[1, :4].numpy(), feats[0, :2].numpy(), feats[1].numpy()]
+    each = realism_of_motions(critic, motions, batch=2)
+    assert each.shape == (4,) and np.isnan(each[2])  # too short for a window
+    assert each[0] == pytest.approx(realism(critic, motions[0]), abs=1e-6)
+    assert each[1] == pytest.approx(float(direct.mean()), abs=1e-6)
 
 
 def test_value_sum_is_differentiable_for_finetuning():

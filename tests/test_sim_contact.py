@@ -131,13 +131,8 @@ def test_standing_and_drop(robot, device):
     """
     from robotmdm.kernels import parity
 
+    # Standing: < 1 cm horizontal drift over 10 s, none after settling (6 s), < 5 mm penetration,
+    # upright throughout. Dropped: lands at 0.25 s, topples and comes to rest (upright or lying) within
+    # 5 s, then stays still: no jitter, no creep. Never NaN. The bounds: parity.BOUNDS.
     r = parity.standing_and_drop(robot, device, seconds=10.0)
-    assert r["finite"] and r["nan_resets"] == 0, r
-    # Standing: < 1 cm horizontal drift over 10 s, none after settling (6 s), < 5 mm penetration.
-    assert r["stand_drift_m"] < 0.01 and r["stand_drift_after_6s_m"] < 2e-3, r
-    assert r["stand_penetration_m"] < 0.005 and r["stand_min_height_m"] > 0.45, r  # upright throughout
-    assert r["stand_joint_speed_after_2s_radps"] < 0.2, r
-    # Dropped: lands at 0.25 s, topples and comes to rest (upright or lying) within 5 s, then
-    # stays still: no jitter, no creep.
-    assert r["drop_speed_after_5s_mps"] < 0.05 and r["drop_joint_speed_after_5s_radps"] < 0.5, r
-    assert r["drop_movement_after_5s_m"] < 0.01 and r["drop_penetration_after_5s_m"] < 0.03, r
+    assert parity.violations("standing_and_drop", r) == []

@@ -20,30 +20,24 @@ DEVICES = warp_devices()
 @pytest.mark.parametrize("device", DEVICES)
 def test_mass_matrix_qacc_and_kinematics_match_mujoco(robot, device):
     """16 random states with random generalised forces and body wrenches (kernels/parity.py), float32
-    against MuJoCo's float64: relative 1e-4 on M and qacc, 1e-5 m on body positions."""
-    err = parity.mass_matrix_and_qacc(robot, device)
-    assert err["mass_matrix_rel"] <= 1e-4 and err["qacc_rel"] <= 1e-4, err
-    assert err["body_pos_m"] <= 1e-5 and err["body_quat_dot_err"] <= 1e-5, err
-    assert err["body_lin_vel_mps"] <= 1e-4 and err["body_ang_vel_radps"] <= 1e-4, err
+    against MuJoCo's float64: relative 1e-4 on M and qacc, 1e-5 m on body positions (parity.BOUNDS)."""
+    check = "mass_matrix_and_qacc"
+    assert parity.violations(check, parity.mass_matrix_and_qacc(robot, device)) == []
 
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_one_step_matches_mujoco_implicitfast(robot, device):
-    # Actuators on (PD inside the torque limits, envelope off), joint damping: our step solves
-    # (M + dt (Kd + D)) qdd = tau - bias exactly as MuJoCo's implicitfast Euler step.
-    err = parity.one_step_implicitfast(robot, device)
-    assert err["max_torque_fraction_of_limit"] < 1.0, err  # unclipped, as assumed
-    assert err["torque_nm"] <= 1e-4 and err["qvel_rel"] <= 1e-4, err
-    assert err["joint_q_rad"] <= 1e-5 and err["root_pos_m"] <= 1e-5 and err["root_quat_dot_err"] < 1e-5, err
+    # Actuators on (PD inside the torque limits: the torque fraction of the limit stays below 1),
+    # joint damping: our step solves (M + dt (Kd + D)) qdd = tau - bias exactly as MuJoCo's implicitfast.
+    check = "one_step_implicitfast"
+    assert parity.violations(check, parity.one_step_implicitfast(robot, device)) == []
 
 
 @pytest.mark.parametrize("device", DEVICES)
 def test_free_fall_matches_semi_implicit_euler(robot, device):
-    # Semi-implicit Euler is off the exact fall by exactly g dt t / 2 (9.81 mm at t = 0.5 s, dt = 4 ms).
-    err = parity.free_fall(robot, device)
-    assert err["euler_offset_m"] == pytest.approx(9.81 * 0.004 * 0.5 / 2)
-    assert err["z_vs_euler_m"] < 2e-4 and err["vz_mps"] < 1e-4, err
-    assert err["joint_q_rad"] < 1e-5 and err["xy_m"] < 1e-6, err  # uniform gravity: no internal motion
+    # Semi-implicit Euler is off the exact fall by exactly g dt t / 2 (9.81 mm at t = 0.5 s, dt = 4 ms);
+    # uniform gravity moves no joint.
+    assert parity.violations("free_fall", parity.free_fall(robot, device)) == []
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -152,3 +146,15 @@ def test_build_model_rejects_bad_arguments(robot):
         build_model(robot, 1, "cpu", dtype=wp.float64)
     with pytest.raises(InputError, match="world_count"):
         build_model(robot, 0, "cpu")
+
+
+def test_parity_violations_name_each_figure_out_of_bounds():
+    """The checks above fail when a figure leaves its bound (also NaN, and the standing height's floor)."""
+    ok = {k: 0.0 for k in parity.BOUNDS["free_fall"]}
+    assert parity.violations("free_fall", ok) == []
+    bad = parity.violations("free_fall", {**ok, "vz_mps": 1e-3, "xy_m": float("nan")})
+    assert len(bad) == 2 and bad[0].startswith("vz_mps") and bad[1].startswith("xy_m")
+    stand = {**{k: 0.0 for k in parity.BOUNDS["standing_and_drop"]}, "finite": True, "nan_resets": 0}
+    assert parity.violations("standing_and_drop", {**stand, "stand_min_height_m": 0.5}) == []
+    low = parity.violations("standing_and_drop", {**stand, "stand_min_height_m": 0.3, "nan_resets": 1})
+    assert len(low) == 2
