@@ -35,7 +35,8 @@ VOLATILE_KEYS = {
     "checkpoint_sha256", "source_sha256", "start_sha256", "critic_sha256", "hardware", "bytes", "outputs",
 }  # fmt: skip
 """JSON keys whose values differ between two identical computations: times, save ids, and the SHA-256 of
-files that embed a save id (a stage marker's ``outputs``). Absolute paths are kept, with the run folder written as ``<RUN>``."""
+files that embed a save id (a stage marker's ``outputs``). Absolute paths are kept, with the run
+folder written as ``<RUN>``."""
 
 SKIP_NAMES = {"summary.json", "pipeline.json"}
 """Bookkeeping files of the run folder itself (module paths and wall times only)."""
@@ -99,7 +100,8 @@ def file_fingerprint(path: Path) -> str:
     if suffix == ".npz":
         with np.load(path, allow_pickle=False) as z:
             arrays = [(k, z[k]) for k in sorted(z.files)]
-        arrays = [(k, np.array(json.dumps(_strip(str(a)), sort_keys=True)) if a.dtype.kind == "U" else a) for k, a in arrays]
+        text = [(k, np.array(json.dumps(_strip(str(a)), sort_keys=True))) for k, a in arrays if a.dtype.kind == "U"]
+        arrays = [(k, a) for k, a in arrays if a.dtype.kind != "U"] + text
         return "npz:" + _hash_arrays(arrays)
     if suffix == ".json":
         try:
