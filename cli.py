@@ -104,7 +104,7 @@ def _render(args: argparse.Namespace) -> int:
     )
     caption = Caption.from_motion(motion, model=args.model or "")
     if args.sim:
-        from robotmdm.render.compare import render_tracked_to_file
+        from robotmdm.learn.app.compare import render_tracked_to_file
 
         out = render_tracked_to_file(
             motion, args.sim, args.out, config, caption, frame=args.frame, sheet_frames=args.sheet, ghost_offset=offset
@@ -125,7 +125,7 @@ def _export_usd(args: argparse.Namespace) -> int:
 
     motion = Motion.load(args.motion)
     if args.sim:
-        from robotmdm.render.compare import export_tracked_usd
+        from robotmdm.learn.app.compare import export_tracked_usd
 
         print(f"wrote {export_tracked_usd(motion, args.sim, args.out, device=args.device)}")
         return 0
@@ -153,7 +153,7 @@ def _figures(args: argparse.Namespace) -> int:
 
 @command("compare")
 def _compare(args: argparse.Namespace) -> int:
-    from robotmdm.render.compare import CompareConfig, compare
+    from robotmdm.learn.app.compare import CompareConfig, compare
     from robotmdm.render.video import RenderConfig
 
     config = CompareConfig(
@@ -243,7 +243,7 @@ def _add_render(sub) -> None:
 # motion diffusion model and evaluator
 # ----------------------------------------------------------------------------------------------
 def _mdm_config(args: argparse.Namespace):
-    from robotmdm.learn.mdm import MDMConfig
+    from robotmdm.learn.diffusion.mdm import MDMConfig
 
     return MDMConfig(
         d_model=args.d_model,
@@ -257,8 +257,8 @@ def _mdm_config(args: argparse.Namespace):
 
 @command("train-mdm")
 def _train_mdm(args: argparse.Namespace) -> int:
-    from robotmdm.learn.diffusion import SchedulerConfig
-    from robotmdm.learn.train_mdm import TrainMDMConfig, train_mdm
+    from robotmdm.learn.diffusion.scheduler import SchedulerConfig
+    from robotmdm.learn.diffusion.train_mdm import TrainMDMConfig, train_mdm
 
     config = TrainMDMConfig(
         dataset=args.dataset,
@@ -285,7 +285,7 @@ def _train_mdm(args: argparse.Namespace) -> int:
 
 @command("generate")
 def _generate(args: argparse.Namespace) -> int:
-    from robotmdm.learn.generate import generate, save_motions
+    from robotmdm.learn.diffusion.generate import generate, save_motions
 
     checkpoint = args.checkpoint or _shipped(f"{args.model}.pt")
     motions = generate(
@@ -309,7 +309,7 @@ def _generate(args: argparse.Namespace) -> int:
 
 @command("train-evaluator")
 def _train_evaluator(args: argparse.Namespace) -> int:
-    from robotmdm.learn.evaluator import TrainEvaluatorConfig, train_evaluator
+    from robotmdm.learn.evaluation.evaluator import TrainEvaluatorConfig, train_evaluator
 
     config = TrainEvaluatorConfig(
         dataset=args.dataset,
@@ -401,9 +401,10 @@ def _dataset_build(args: argparse.Namespace) -> int:
 
 @command("dataset stats")
 def _dataset_stats(args: argparse.Namespace) -> int:
-    from robotmdm.robot.dataset import dataset_stats, format_stats
+    from robotmdm.kernels.motion_checks import dataset_check_stats
+    from robotmdm.robot.dataset import format_stats
 
-    print(format_stats(dataset_stats(args.dir, device=args.device)))
+    print(format_stats(dataset_check_stats(args.dir, device=args.device)))
     return 0
 
 
@@ -475,7 +476,7 @@ def _add_dataset_import(s) -> None:
 # ----------------------------------------------------------------------------------------------
 @command("finetune")
 def _finetune(args: argparse.Namespace) -> int:
-    from robotmdm.learn.finetune import FinetuneConfig, finetune
+    from robotmdm.learn.diffusion.finetune import FinetuneConfig, finetune
 
     config = FinetuneConfig(
         mdm=args.mdm,
@@ -504,7 +505,7 @@ def _finetune(args: argparse.Namespace) -> int:
 
 @command("evaluate table2")
 def _evaluate_table2(args: argparse.Namespace) -> int:
-    from robotmdm.learn.table2 import Table2Config, evaluate_table2
+    from robotmdm.learn.evaluation.table2 import Table2Config, evaluate_table2
 
     config = Table2Config(
         dataset=args.dataset,
@@ -536,7 +537,7 @@ def _evaluate_table2(args: argparse.Namespace) -> int:
 
 @command("embed-texts")
 def _embed_texts(args: argparse.Namespace) -> int:
-    from robotmdm.learn.text_encoder import precompute_embeddings
+    from robotmdm.learn.diffusion.text_encoder import precompute_embeddings
     from robotmdm.robot.dataset import load_dataset
 
     texts = (load_dataset(args.dataset).captions() if args.dataset else []) + list(args.prompt or [])
@@ -618,7 +619,7 @@ DEFAULT_POLICY = _shipped("policy.pt")
 
 @command("train-policy")
 def _train_policy(args: argparse.Namespace) -> int:
-    from robotmdm.learn.train_policy import TrainPolicyConfig, train_policy
+    from robotmdm.learn.rl.train_policy import TrainPolicyConfig, train_policy
 
     cfg = TrainPolicyConfig(
         dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds, device=args.device,
@@ -637,7 +638,7 @@ def _train_policy(args: argparse.Namespace) -> int:
 def _train_critic(args: argparse.Namespace) -> int:
     import json
 
-    from robotmdm.learn.train_policy import TrainCriticConfig, train_motion_critic
+    from robotmdm.learn.rl.train_policy import TrainCriticConfig, train_motion_critic
 
     cfg = TrainCriticConfig(
         policy=args.policy, dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds,
@@ -651,7 +652,7 @@ def _train_critic(args: argparse.Namespace) -> int:
 
 @command("export-policy")
 def _export_policy(args: argparse.Namespace) -> int:
-    from robotmdm.learn.ppo.runner import export_policy
+    from robotmdm.learn.rl.ppo.runner import export_policy
 
     path = export_policy(args.checkpoint, args.out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
@@ -660,7 +661,7 @@ def _export_policy(args: argparse.Namespace) -> int:
 
 @command("export-model")
 def _export_model(args: argparse.Namespace) -> int:
-    from robotmdm.learn.export import export_slim
+    from robotmdm.learn.app.export import export_slim
 
     path = export_slim(args.checkpoint, args.out, args.dtype)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
@@ -669,7 +670,7 @@ def _export_model(args: argparse.Namespace) -> int:
 
 @command("track")
 def _track(args: argparse.Namespace) -> int:
-    from robotmdm.learn.track import TrackConfig, simulate_tracking
+    from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
     from robotmdm.robot.motion import Motion
 
     motion = Motion.load(args.motion)
@@ -679,7 +680,7 @@ def _track(args: argparse.Namespace) -> int:
     fell = f"at {res.fall_time_s:.2f} s" if res.fell else "no"
     print(f"{args.motion}: {line}; fell {fell}; mean reward {res.mean_reward:.3f}")
     if args.critic:
-        from robotmdm.learn.critic import load_critic, realism
+        from robotmdm.learn.rl.critic import load_critic, realism
 
         print(f"Realism {realism(load_critic(args.critic), motion.features):.3f}")
     if args.out:
@@ -692,7 +693,7 @@ def _track(args: argparse.Namespace) -> int:
 def _evaluate_tracking(args: argparse.Namespace) -> int:
     import json
 
-    from robotmdm.learn.track import EvaluateTrackingConfig, evaluate_tracking
+    from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
     from robotmdm.robot.fileio import atomic_write_json
 
     motions, fps = _motion_set(args)
@@ -818,13 +819,13 @@ def _add_profile(sub) -> None:
 def _pipeline(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from robotmdm.learn.pipeline import STAGES, preset, run_pipeline
+    from robotmdm.learn.app.pipeline import STAGES, preset, run_pipeline
 
     stages = STAGES if args.stages is None else tuple(s.strip() for s in args.stages.split(",") if s.strip())
     config = dataclasses.replace(preset(args.config), finish_on_budget=args.finish_on_budget)
     out = args.out or f"runs/pipeline_{args.config}"
     if args.adopt:
-        from robotmdm.learn.pipeline import adopt_checkpoints
+        from robotmdm.learn.app.pipeline import adopt_checkpoints
 
         pairs = _name_value_pairs([p for p in args.adopt.split(",") if p.strip()], "--adopt", "STAGE=FILE[,STAGE=FILE]")
         print(f"adopted: {', '.join(adopt_checkpoints(config, out, pairs))}")
@@ -835,7 +836,7 @@ def _pipeline(args: argparse.Namespace) -> int:
 
 @command("demo")
 def _demo(args: argparse.Namespace) -> int:
-    from robotmdm.learn.demo import DemoConfig, run_demo
+    from robotmdm.learn.app.demo import DemoConfig, run_demo
 
     cfg = DemoConfig(prompt=args.prompt, out=args.out, seconds=args.seconds, seed=args.seed, mdm=args.mdm,
                      robotmdm=args.robotmdm, policy=args.policy, critic=args.critic, width=args.width,
@@ -845,7 +846,7 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _add_pipeline(sub) -> None:
-    from robotmdm.learn.demo import DEMO_PROMPT
+    from robotmdm.learn.app.demo import DEMO_PROMPT
 
     p = sub.add_parser("pipeline", help="every stage (dataset ... figures) into one run folder, resumable")
     p.add_argument("--config", required=True, choices=("tiny", "full"), help="preset: tiny (CPU smoke) or full (GPU)")

@@ -6,16 +6,20 @@ shadowed by Hugging Face's ``kernels`` distribution, which ``transformers`` inst
 ``cli.py`` is the top-level module behind the ``robotmdm`` console script.
 """
 
-from setuptools import setup
+from setuptools import find_packages, setup
 
 SUBPACKAGES = ["kernels", "robot", "learn", "render"]
+"""Top-level folders, each installed as ``robotmdm.<name>`` with every package below it."""
+PACKAGES = [f"robotmdm.{top}" for top in SUBPACKAGES] + [
+    f"robotmdm.{top}.{sub}" for top in SUBPACKAGES for sub in find_packages(top)
+]
 
 setup(
     name="robotmdm",
     version="0.1.0",
     description="Text-to-motion for a bipedal robot: PPO tracking, critic, MDM and RobotMDM fine-tuning",
     python_requires=">=3.10",
-    packages=[f"robotmdm.{p}" for p in SUBPACKAGES],
+    packages=PACKAGES,
     package_dir={f"robotmdm.{p}": p for p in SUBPACKAGES},
     package_data={"robotmdm.robot": ["assets/*.xml"]},
     py_modules=["cli"],

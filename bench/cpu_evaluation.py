@@ -1,7 +1,7 @@
 """Tables 2 and 3 and Fig. 3 on the CPU for any set of checkpoints, through the pipeline's own stages.
 
 The pipeline's ``table2``, ``table3`` and ``figures`` stages read a run folder; this script adopts the
-given files into one (``--run``, ``learn.pipeline.adopt_checkpoints``) and runs those stages there with
+given files into one (``--run``, ``learn.app.pipeline.adopt_checkpoints``) and runs those stages there with
 a CPU-sized evaluation config:
 
     python bench/cpu_evaluation.py --run runs/cpu_eval --dataset runs/dataset --texts runs/texts.npz \\
@@ -27,8 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
-    from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.pipeline import (
+    from robotmdm.learn.app.pipeline import (
         EvaluationStageConfig,
         RefreshStageConfig,
         RunDir,
@@ -36,8 +35,9 @@ def main(argv: list[str] | None = None) -> int:
         run_pipeline,
         tiny_config,
     )
-    from robotmdm.learn.table2 import Table2Config
-    from robotmdm.learn.track import EvaluateTrackingConfig
+    from robotmdm.learn.checkpoint import shipped
+    from robotmdm.learn.evaluation.table2 import Table2Config
+    from robotmdm.learn.rl.track import EvaluateTrackingConfig
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--run", required=True, help="run folder to create (links to the inputs, results)")
@@ -66,9 +66,9 @@ def main(argv: list[str] | None = None) -> int:
 
     run = RunDir(Path(args.run))
     base = tiny_config()
-    # PhysDiff projects at the second-to-last step of the sampling schedule (learn/physdiff.py).
-    from robotmdm.learn.diffusion import DiffusionScheduler
-    from robotmdm.learn.train_mdm import load_mdm
+    # PhysDiff projects at the second-to-last step of the sampling schedule (learn/diffusion/physdiff.py).
+    from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
+    from robotmdm.learn.diffusion.train_mdm import load_mdm
 
     sched = DiffusionScheduler(load_mdm(args.mdm)[1].config)
     schedule = sched.set_timesteps(args.steps).tolist()

@@ -33,7 +33,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def generate_folder(models: list[str], dataset: str, texts: str, split: str, count: int, out: Path, seed: int) -> None:
-    from robotmdm.learn.pipeline import EvaluationStageConfig, generate_for_prompts
+    from robotmdm.learn.app.pipeline import EvaluationStageConfig
+    from robotmdm.learn.diffusion.generate import generate_for_prompts
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.errors import InputError
 
@@ -49,7 +50,7 @@ def generate_folder(models: list[str], dataset: str, texts: str, split: str, cou
         name, sep, ckpt = spec.partition("=")
         if not sep or not name or "_" in name:
             raise InputError(f"--generate {spec!r}: expected NAME=CHECKPOINT (NAME without '_')")
-        for k, m in enumerate(generate_for_prompts(Path(ckpt), prompts, 10.0, e, seed, Path(texts))):
+        for k, m in enumerate(generate_for_prompts(Path(ckpt), prompts, 10.0, seed, **e.sampling(Path(texts)))):
             m.save(out / f"{name}_{k:04d}.npz")
 
 
@@ -57,8 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from robotmdm.kernels.motion_checks import check_motions
     from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.critic import load_critic, ranking_auc, realism_of_motions, spearman
-    from robotmdm.learn.track import TrackConfig, simulate_tracking
+    from robotmdm.learn.rl.critic import load_critic, ranking_auc, realism_of_motions, spearman
+    from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
     from robotmdm.robot.errors import InputError
     from robotmdm.robot.motion import Motion
 

@@ -38,9 +38,9 @@ def _time(fn, repeats: int, sync) -> tuple[float, float]:
 
 
 def bench_one(device: str, batch: int, seconds: float, steps: int, repeats: int, compile_mode, half: bool) -> dict:
-    from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
-    from robotmdm.learn.generate import sample_motions
-    from robotmdm.learn.mdm import MDM, MDMConfig
+    from robotmdm.learn.diffusion.generate import sample_motions
+    from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
+    from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 
     torch.manual_seed(0)
     cfg = MDMConfig()

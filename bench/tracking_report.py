@@ -43,7 +43,7 @@ def markdown(report: dict, header: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from robotmdm.learn.track import TrackConfig, tracking_report
+    from robotmdm.learn.rl.track import TrackConfig, tracking_report
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json
 

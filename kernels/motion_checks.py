@@ -340,3 +340,37 @@ def check_motion(
     out = check_motions(robot, [features], fps, device, config)
     out.pop("per_clip")
     return out
+
+
+def dataset_check_stats(path, device: str = "cpu") -> dict:
+    """``robot.dataset.dataset_stats`` of the dataset folder ``path`` plus ``rates``: per group (clean,
+    defective) the fractions of frames (and of clips) that violate a joint limit or joint speed,
+    self-collide or skate a foot in contact, from :func:`check_motions` (None for an empty group)."""
+    from robotmdm.robot.dataset import dataset_stats, load_dataset
+    from robotmdm.robot.description import load_robot
+
+    stats = dataset_stats(path)
+    clips = load_dataset(path).clips
+    robot = load_robot()
+    groups = {
+        "clean": [c for c in clips if not c.meta.get("defects")],
+        "defective": [c for c in clips if c.meta.get("defects")],
+    }
+    rates: dict = {}
+    for name, group in groups.items():
+        if not group:
+            rates[name] = None
+            continue
+        out = check_motions(robot, [c.features for c in group], [c.fps for c in group], device=device)
+        s, pc = out["summary"], out["per_clip"]
+        rates[name] = {
+            "joint_limit": s["frac_joint_limit"],
+            "joint_speed": s["frac_joint_speed"],
+            "self_collision": s["frac_self_collision"],
+            "clips_joint_limit": float(np.mean(pc["frac_joint_limit"] > 0)),
+            "clips_joint_speed": float(np.mean(pc["frac_joint_speed"] > 0)),
+            "clips_self_collision": float(np.mean(pc["frac_self_collision"] > 0)),
+            "foot_skating": s["frac_contact_skating"],
+        }
+    stats["rates"] = rates
+    return stats

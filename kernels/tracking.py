@@ -72,7 +72,7 @@ class TrackingConfig:
     """Reference frames in the window m_t: the current one and the next 5 (the critic's K = 5)."""
     window_stride: int = 1
     """Spacing of the window frames, in motion frames (1 at 30 fps: the window spans 0.17 s), the
-    consecutive frames the critic v(m_t) of learn/critic.py sees."""
+    consecutive frames the critic v(m_t) of learn/rl/critic.py sees."""
     action_scale: float = 0.25
     """PD target = q_ref + action_scale * a [rad]."""
     max_episode_steps: int = 500

@@ -167,3 +167,17 @@ def check_shapes(path: str | Path, module: torch.nn.Module, state_dict: dict[str
             raise InputError(
                 f"{path}: parameter {k} has shape {tuple(state_dict[k].shape)}, model expects {tuple(v.shape)}"
             )
+
+
+def is_slim(state: dict[str, Any]) -> bool:
+    """True for the state of a slim export (no optimiser, no RNG: not resumable)."""
+    return bool(state.get("slim", False))
+
+
+def refuse_slim_resume(path: str | Path, state: dict[str, Any]) -> None:
+    """One InputError line when a training run would resume from a slim export."""
+    if is_slim(state):
+        raise InputError(
+            f"{path}: is a slim export (weights only) and cannot be resumed; "
+            "pass a new --out (and the export as the start point) or --no-resume"
+        )

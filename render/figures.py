@@ -26,7 +26,7 @@ cell format; columns are the keys of ``kernels.tracking.ERROR_TERMS`` plus ``fal
 episodes with at least one termination of that cause, printed as a second table.
 
 A cell is ``{"mean": x, "ci95": y}`` (``ci95``: half-width of the 95% interval, may be null),
-``[mean, ci95]`` (what ``learn.metrics.replicate`` returns, saved as JSON), or the marker
+``[mean, ci95]`` (what ``learn.evaluation.metrics.replicate`` returns, saved as JSON), or the marker
 ``"not run"`` / ``null``; a missing row or column reads as "not run". Unknown columns are errors.
 """
 
@@ -56,7 +56,7 @@ TABLE2_COLUMNS = (
     ("multimodality", "MultiModality ↑"),
     ("realism", "Realism ↑"),
 )
-"""(JSON key, header) of Table 2's columns; keys as ``learn.metrics.protocol_metrics`` names them."""
+"""(JSON key, header) of Table 2's columns; keys as ``learn.evaluation.metrics.protocol_metrics`` names them."""
 TABLE3_ROWS = ("MDM", "RobotMDM")
 """Standard rows of Table 3."""
 TABLE3_COLUMNS = (

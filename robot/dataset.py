@@ -17,42 +17,18 @@ import json
 import time
 import zipfile
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
+from robotmdm.robot.clip import Clip
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.fileio import atomic_save_npz, atomic_write_bytes, atomic_write_json
-from robotmdm.robot.motion import FEATURE_DIM, MOTION_FPS
+from robotmdm.robot.fileio import atomic_save_npz, atomic_write_bytes, atomic_write_json, json_default
+from robotmdm.robot.motion import FEATURE_DIM
 
 DATASET_FORMAT_VERSION = 1
 SPLITS = ("train", "val", "test")
-
-
-@dataclass
-class Clip:
-    """One text-annotated motion clip."""
-
-    features: np.ndarray
-    """(n, 47) float32 motion features (robot/motion.py)."""
-    captions: list[str]
-    """Text descriptions (3 or more for the procedural library)."""
-    split: str
-    """'train', 'val' or 'test'."""
-    meta: dict[str, Any] = field(default_factory=dict)
-    """family, params, defects (list of str), source, clip_id; never given to models."""
-    fps: float = MOTION_FPS
-    """Frame rate [Hz]."""
-
-    @property
-    def n_frames(self) -> int:
-        return int(self.features.shape[0])
-
-    @property
-    def duration_s(self) -> float:
-        return self.n_frames / self.fps
 
 
 @dataclass
@@ -90,9 +66,7 @@ def _clips_json(clips: list[Clip]) -> bytes:
                 "n_frames": c.n_frames,
             }
         )
-    from robotmdm.robot.fileio import _json_default
-
-    return (json.dumps(rows, sort_keys=True, default=_json_default) + "\n").encode()
+    return (json.dumps(rows, sort_keys=True, default=json_default) + "\n").encode()
 
 
 def _hash(features: np.ndarray, offsets: np.ndarray, fps: np.ndarray, clips_text: bytes) -> str:
@@ -246,11 +220,11 @@ def build_dataset(out_dir: str | Path, config=None, progress: bool = True) -> tu
     return out, True, time.perf_counter() - t0
 
 
-def dataset_stats(path: str | Path, device: str = "cpu") -> dict:
-    """Counts and physical-check rates of a dataset (clean vs defective clips).
+def dataset_stats(path: str | Path) -> dict:
+    """Counts of a dataset: clips, hours, captions, splits, families and defects (clean vs defective).
 
-    Rates are fractions of frames over the clips of each group, from the Warp checks of
-    ``robotmdm.kernels.motion_checks`` (numpy joint-limit fallback where Warp is unavailable).
+    The physical-check rates (joint limits, speeds, self-collision, foot skating) need the Warp
+    checks: ``robotmdm.kernels.motion_checks.dataset_check_stats`` adds them.
     """
     ds = load_dataset(path)
     caps = ds.captions()
@@ -269,46 +243,7 @@ def dataset_stats(path: str | Path, device: str = "cpu") -> dict:
         "n_clean": sum(1 for c in ds.clips if not c.meta.get("defects")),
     }
     stats["n_defective"] = stats["clips"] - stats["n_clean"]
-    stats["rates"] = _check_rates(ds.clips, device)
     return stats
-
-
-def _check_rates(clips: list[Clip], device: str) -> dict:
-    from robotmdm.robot.description import load_robot
-
-    robot = load_robot()
-    groups = {
-        "clean": [c for c in clips if not c.meta.get("defects")],
-        "defective": [c for c in clips if c.meta.get("defects")],
-    }
-    rates: dict = {}
-    try:
-        from robotmdm.kernels.motion_checks import check_motions
-    except ImportError:  # pragma: no cover - the kernels ship with the package
-        check_motions = None
-    for name, group in groups.items():
-        if not group:
-            rates[name] = None
-            continue
-        if check_motions is not None:
-            out = check_motions(robot, [c.features for c in group], [c.fps for c in group], device=device)
-            s = out["summary"]
-            pc = out["per_clip"]
-            rates[name] = {
-                "joint_limit": s["frac_joint_limit"],
-                "joint_speed": s["frac_joint_speed"],
-                "self_collision": s["frac_self_collision"],
-                "clips_joint_limit": float(np.mean(pc["frac_joint_limit"] > 0)),
-                "clips_joint_speed": float(np.mean(pc["frac_joint_speed"] > 0)),
-                "clips_self_collision": float(np.mean(pc["frac_self_collision"] > 0)),
-                "foot_skating": s["frac_contact_skating"],
-            }
-        else:  # pragma: no cover
-            from robotmdm.robot.library.defects import joint_limit_excess
-
-            excess = np.concatenate([joint_limit_excess(robot, c.features) for c in group])
-            rates[name] = {"joint_limit": float(np.mean(excess > 1e-5)), "self_collision": None}
-    return rates
 
 
 def format_stats(stats: dict) -> str:
@@ -327,7 +262,7 @@ def format_stats(stats: dict) -> str:
     lines += ["", "defect counts:"]
     lines += [f"  {k:<26}{v:>5}" for k, v in stats["defects"].items()] or ["  (none)"]
     lines += ["", f"{'rates (fraction of frames / of clips)':<40}{'clean':>16}{'defective':>16}"]
-    rates = stats["rates"]
+    rates = stats.get("rates", {})
     for key, label in (
         ("joint_limit", "joint-limit violation"),
         ("joint_speed", "joint-speed violation"),

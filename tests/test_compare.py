@@ -11,7 +11,8 @@ import pytest
 import torch
 
 import cli
-from robotmdm.render.compare import CompareConfig, TrackCaption, compare, errors_text, track_motion
+from robotmdm.learn.app.compare import CompareConfig, compare, track_motion
+from robotmdm.render.annotate import TrackCaption, errors_text
 from robotmdm.render.video import RenderConfig, video_frame_count
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import Motion
@@ -32,8 +33,8 @@ def motion() -> Motion:
 def policy(tmp_path_factory, motion) -> str:
     """A random-init tracking policy after one tiny PPO iteration on the tracking task (2 worlds, CPU)."""
     from robotmdm.kernels.rollout import RolloutConfig
-    from robotmdm.learn.ppo.runner import OnPolicyRunner, RunnerConfig
-    from robotmdm.learn.tracking_env import TrackingEnv, TrackingEnvConfig
+    from robotmdm.learn.rl.ppo.runner import OnPolicyRunner, RunnerConfig
+    from robotmdm.learn.rl.tracking_env import TrackingEnv, TrackingEnvConfig
 
     d = tmp_path_factory.mktemp("policy")
     env = TrackingEnv(
@@ -94,9 +95,9 @@ def test_sim_bad_inputs(motion, tmp_path, capsys):
 def _tiny_models(tmp_path):
     """Two tiny MDM checkpoints (the 'RobotMDM' one just trained a little longer) and a critic."""
     from robotmdm.learn.checkpoint import save_checkpoint
-    from robotmdm.learn.critic import CHECKPOINT_KIND, MotionCritic
-    from robotmdm.learn.text_encoder import EMBED_DIM, EmbeddingCache
-    from robotmdm.learn.train_mdm import TrainClip, train_mdm
+    from robotmdm.learn.diffusion.text_encoder import EMBED_DIM, EmbeddingCache
+    from robotmdm.learn.diffusion.train_mdm import TrainClip, train_mdm
+    from robotmdm.learn.rl.critic import CHECKPOINT_KIND, MotionCritic
     from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
 
     rng = np.random.default_rng(0)
@@ -131,9 +132,9 @@ def _tiny_models(tmp_path):
 
 
 def _tiny_mdm_config(out, cache, steps):
-    from robotmdm.learn.diffusion import SchedulerConfig
-    from robotmdm.learn.mdm import MDMConfig
-    from robotmdm.learn.train_mdm import TrainMDMConfig
+    from robotmdm.learn.diffusion.mdm import MDMConfig
+    from robotmdm.learn.diffusion.scheduler import SchedulerConfig
+    from robotmdm.learn.diffusion.train_mdm import TrainMDMConfig
 
     return TrainMDMConfig(
         out=str(out),

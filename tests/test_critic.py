@@ -12,7 +12,7 @@ import torch
 from scipy.stats import spearmanr
 
 from robotmdm.learn.checkpoint import read_card
-from robotmdm.learn.critic import (
+from robotmdm.learn.rl.critic import (
     CriticConfig,
     MotionCritic,
     Trajectories,

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import cli
-from robotmdm.robot.dataset import Clip, load_dataset, write_dataset
+from robotmdm.robot.clip import Clip
+from robotmdm.robot.dataset import load_dataset, write_dataset
 from robotmdm.robot.errors import InputError
 
 

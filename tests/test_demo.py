@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import cli
-from robotmdm.learn.demo import DEMO_PROMPT
+from robotmdm.learn.app.demo import DEMO_PROMPT
 
 REPO = Path(__file__).resolve().parents[1]
 POLICY = REPO / "checkpoints" / "policy.pt"
@@ -22,11 +22,11 @@ CAPTIONS = [DEMO_PROMPT, "a robot squats", "a robot waves"]
 def models(tmp_path_factory) -> dict[str, str]:
     """A tiny MDM (a few steps) and its RobotMDM fine-tuning with the shipped critic; the caption cache is
     shipped beside the MDM checkpoint as ``mdm.pt.texts.npz`` (the demo reads it from there)."""
-    from robotmdm.learn.diffusion import SchedulerConfig
-    from robotmdm.learn.finetune import FinetuneConfig, finetune
-    from robotmdm.learn.mdm import MDMConfig
-    from robotmdm.learn.text_encoder import EMBED_DIM, EmbeddingCache
-    from robotmdm.learn.train_mdm import TrainClip, TrainMDMConfig, train_mdm
+    from robotmdm.learn.diffusion.finetune import FinetuneConfig, finetune
+    from robotmdm.learn.diffusion.mdm import MDMConfig
+    from robotmdm.learn.diffusion.scheduler import SchedulerConfig
+    from robotmdm.learn.diffusion.text_encoder import EMBED_DIM, EmbeddingCache
+    from robotmdm.learn.diffusion.train_mdm import TrainClip, TrainMDMConfig, train_mdm
     from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
 
     if not (POLICY.is_file() and CRITIC.is_file()):
@@ -103,7 +103,7 @@ def test_demo_missing_checkpoints_is_one_line(tmp_path, capsys):
 
 
 def test_demo_prompt_not_cached_without_encoder_is_one_line(models, tmp_path):
-    from robotmdm.learn.demo import DemoConfig, run_demo
+    from robotmdm.learn.app.demo import DemoConfig, run_demo
     from robotmdm.robot.errors import InputError
 
     cfg = DemoConfig(prompt="a robot juggles", out=str(tmp_path / "d"), mdm=models["mdm"],

@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.robot.errors import InputError
 
 

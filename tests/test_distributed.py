@@ -103,7 +103,7 @@ def _mdm_config(tmp: str, name: str, **kw):
 def _mdm_job(tmp: str, name: str, kw: dict) -> dict:
     from test_mdm import synthetic_clips
 
-    from robotmdm.learn.train_mdm import train_mdm
+    from robotmdm.learn.diffusion.train_mdm import train_mdm
 
     res = train_mdm(_mdm_config(tmp, name, **kw), clips=synthetic_clips())
     return {"losses": res["losses"], "steps": res["steps"]}
@@ -112,7 +112,7 @@ def _mdm_job(tmp: str, name: str, kw: dict) -> dict:
 def test_mdm_two_ranks_equal_one_process_and_resume(tmp_path):
     from test_mdm import fake_cache, synthetic_clips
 
-    from robotmdm.learn.train_mdm import train_mdm
+    from robotmdm.learn.diffusion.train_mdm import train_mdm
 
     fake_cache(tmp_path / "texts.npz")
     # 2 ranks x 3 steps (uneven shards of 7), then a 2-rank resume to 5 steps.
@@ -134,7 +134,7 @@ def test_mdm_two_ranks_equal_one_process_and_resume(tmp_path):
 def _ft_job(tmp: str, name: str, kw: dict) -> dict:
     from test_finetune import TrainMDMConfig, ft_config, synthetic_clips
 
-    from robotmdm.learn.finetune import finetune
+    from robotmdm.learn.diffusion.finetune import finetune
 
     base = TrainMDMConfig(out=str(Path(tmp) / "base.pt"), text_cache=str(Path(tmp) / "texts.npz"))
     cfg = ft_config(Path(tmp), base, Path(tmp) / "critic.pt", out=str(Path(tmp) / name), batch_size=7, **kw)
@@ -172,7 +172,7 @@ def test_finetune_two_ranks_equal_one_process(tmp_path, conditional_only):
 def _ev_job(tmp: str, name: str, kw: dict) -> dict:
     from test_mdm import synthetic_clips
 
-    from robotmdm.learn.evaluator import EvaluatorConfig, TrainEvaluatorConfig, train_evaluator
+    from robotmdm.learn.evaluation.evaluator import EvaluatorConfig, TrainEvaluatorConfig, train_evaluator
 
     cfg = TrainEvaluatorConfig(
         out=str(Path(tmp) / name), text_cache=str(Path(tmp) / "texts.npz"), allow_encoder=False, minutes=None,
@@ -203,7 +203,7 @@ JOBS = {"mdm": _mdm_job, "ft": _ft_job, "ev": _ev_job}
 def _ppo_job(tmp: str, name: str, iterations: int, resume: bool = False) -> dict:
     from test_ppo import PointMass, _config
 
-    from robotmdm.learn.ppo import OnPolicyRunner, latest_checkpoint
+    from robotmdm.learn.rl.ppo import OnPolicyRunner, latest_checkpoint
 
     rank = ddp.init_distributed("cpu")[0].rank  # joins the group under torchrun's variables
     env = PointMass(64, seed=1 + rank)  # own worlds per rank

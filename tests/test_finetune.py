@@ -11,13 +11,13 @@ import torch
 
 import cli
 from robotmdm.learn.checkpoint import read_card, save_checkpoint
-from robotmdm.learn.critic import MotionCritic, load_critic, realism_per_motion, window_values
-from robotmdm.learn.diffusion import SchedulerConfig
-from robotmdm.learn.finetune import FinetuneConfig, finetune, finetune_loss
-from robotmdm.learn.generate import sample_motions
-from robotmdm.learn.mdm import MDMConfig
-from robotmdm.learn.text_encoder import EMBED_DIM, EmbeddingCache
-from robotmdm.learn.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
+from robotmdm.learn.diffusion.finetune import FinetuneConfig, finetune, finetune_loss
+from robotmdm.learn.diffusion.generate import sample_motions
+from robotmdm.learn.diffusion.mdm import MDMConfig
+from robotmdm.learn.diffusion.scheduler import SchedulerConfig
+from robotmdm.learn.diffusion.text_encoder import EMBED_DIM, EmbeddingCache
+from robotmdm.learn.diffusion.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
+from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_per_motion, window_values
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, pad_motions
 
@@ -154,8 +154,8 @@ def _scores(path, clips, critic, emb):
 def _eq7_batch():
     """A tiny random MDM, its scheduler, the velocity critic, a padded batch of the synthetic clips
     (x, mask), text embeddings and a factory of identically seeded generators."""
-    from robotmdm.learn.diffusion import DiffusionScheduler
-    from robotmdm.learn.mdm import MDM
+    from robotmdm.learn.diffusion.mdm import MDM
+    from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
 
     torch.manual_seed(0)
     model = MDM(TINY)
@@ -271,7 +271,8 @@ def test_bad_inputs(trained, tmp_path):
 
 
 def _write_dataset(path, clips, test_every=4):
-    from robotmdm.robot.dataset import Clip, write_dataset
+    from robotmdm.robot.clip import Clip
+    from robotmdm.robot.dataset import write_dataset
 
     rows = [
         Clip(c.features, c.captions, "test" if (k % test_every == test_every - 1) else "train", {}, 30.0)

@@ -9,8 +9,7 @@ import torch
 
 import cli
 from robotmdm.learn.checkpoint import card_path, read_card
-from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
-from robotmdm.learn.generate import (
+from robotmdm.learn.diffusion.generate import (
     fast_matmul,
     generate,
     joint_limit_violation,
@@ -18,9 +17,11 @@ from robotmdm.learn.generate import (
     sampling_generator,
     save_motions,
 )
-from robotmdm.learn.mdm import EMA, MDM, MDMConfig
-from robotmdm.learn.text_encoder import EMBED_DIM, EmbeddingCache
-from robotmdm.learn.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
+from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.diffusion.text_encoder import EMBED_DIM, EmbeddingCache
+from robotmdm.learn.diffusion.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
+from robotmdm.learn.training import EMA
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, Motion
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from robotmdm.learn import metrics as M
-from robotmdm.learn.evaluator import (
+from robotmdm.learn.evaluation import metrics as M
+from robotmdm.learn.evaluation.evaluator import (
     Evaluator,
     EvaluatorConfig,
     TrainEvaluatorConfig,
@@ -133,7 +133,7 @@ def test_train_evaluator_learns_and_round_trips(tmp_path):
         ev, card = load_evaluator(cfg.out)
         assert card["steps"] == 120
         clips = synthetic_clips()
-        from robotmdm.learn.text_encoder import TextEmbedder
+        from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 
         emb = TextEmbedder(cfg.text_cache, allow_encoder=False).embed(CAPTIONS)
         z = ev.embed_motions([c.features for c in clips])

@@ -29,7 +29,7 @@ import pytest
 import torch
 
 import cli
-from robotmdm.learn.pipeline import STAGES, full_config, preset, run_pipeline, tiny_config
+from robotmdm.learn.app.pipeline import STAGES, full_config, preset, run_pipeline, tiny_config
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -123,7 +123,7 @@ def test_tiny_pipeline_end_to_end(uninterrupted):
     for stage in STAGES:
         assert json.loads((uninterrupted / "stages" / f"{stage}.json").read_text())["status"] == "done"
     # The export stage's slim checkpoints load with the ordinary loaders.
-    from robotmdm.learn.train_mdm import load_mdm
+    from robotmdm.learn.diffusion.train_mdm import load_mdm
 
     ship = uninterrupted / "ship"
     names = ["critic.pt", "evaluator.pt", "mdm.pt", "policy.pt", "robotmdm.pt"]

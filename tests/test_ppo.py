@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from robotmdm.learn.checkpoint import load_checkpoint, read_card
-from robotmdm.learn.ppo import (
+from robotmdm.learn.rl.ppo import (
     PPO,
     ActorCritic,
     EmpiricalNormalizer,

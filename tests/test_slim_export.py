@@ -1,4 +1,4 @@
-"""Slim exports (learn/export.py) of MDM, RobotMDM and the evaluator: smaller, load with the same
+"""Slim exports (learn/app/export.py) of MDM, RobotMDM and the evaluator: smaller, load with the same
 loaders, give the same outputs to float16 rounding, and refuse to be resumed."""
 
 from __future__ import annotations
@@ -8,11 +8,11 @@ import torch
 from test_finetune import CAPTIONS, fake_cache, ft_config, save_critic, synthetic_clips, train_base, velocity_critic
 
 import cli
+from robotmdm.learn.app.export import export_slim
 from robotmdm.learn.checkpoint import read_card
-from robotmdm.learn.evaluator import EvaluatorConfig, TrainEvaluatorConfig, load_evaluator, train_evaluator
-from robotmdm.learn.export import export_slim
-from robotmdm.learn.finetune import finetune
-from robotmdm.learn.train_mdm import load_mdm, train_mdm
+from robotmdm.learn.diffusion.finetune import finetune
+from robotmdm.learn.diffusion.train_mdm import load_mdm, train_mdm
+from robotmdm.learn.evaluation.evaluator import EvaluatorConfig, TrainEvaluatorConfig, load_evaluator, train_evaluator
 from robotmdm.robot.errors import InputError
 
 

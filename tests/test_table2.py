@@ -19,15 +19,15 @@ from test_finetune import (
 )
 
 import cli
-from robotmdm.learn.critic import load_critic, realism_per_motion
-from robotmdm.learn.diffusion import DiffusionScheduler, SchedulerConfig
-from robotmdm.learn.evaluator import EvaluatorConfig, TrainEvaluatorConfig, train_evaluator
-from robotmdm.learn.finetune import finetune
-from robotmdm.learn.generate import sample_motions
-from robotmdm.learn.mdm import MDM, MDMConfig
-from robotmdm.learn.physdiff import sample_physdiff
-from robotmdm.learn.table2 import COLUMNS, NOT_RUN, EvalClip, Table2Config, _generate, evaluate_table2
-from robotmdm.learn.train_mdm import load_mdm
+from robotmdm.learn.diffusion.finetune import finetune
+from robotmdm.learn.diffusion.generate import sample_motions
+from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
+from robotmdm.learn.diffusion.physdiff import sample_physdiff
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.diffusion.train_mdm import load_mdm
+from robotmdm.learn.evaluation.evaluator import EvaluatorConfig, TrainEvaluatorConfig, train_evaluator
+from robotmdm.learn.evaluation.table2 import COLUMNS, NOT_RUN, EvalClip, Table2Config, _generate, evaluate_table2
+from robotmdm.learn.rl.critic import load_critic, realism_per_motion
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
 
@@ -230,10 +230,10 @@ def test_generate_chunks_padded_batches_in_input_order():
 
 
 def test_physdiff_with_real_simulator(models):
-    track = pytest.importorskip("robotmdm.learn.track", reason="learn/track.py (simulate_tracking) not available")
+    track = pytest.importorskip("robotmdm.learn.rl.track", reason="learn/rl/track.py (simulate_tracking) not available")
     from robotmdm.kernels.tracking import TrackingConfig
-    from robotmdm.learn.physdiff import policy_projection
-    from robotmdm.learn.ppo.networks import ActorCritic, PolicyConfig
+    from robotmdm.learn.diffusion.physdiff import policy_projection
+    from robotmdm.learn.rl.ppo.networks import ActorCritic, PolicyConfig
 
     tmp, base, *_ = models
     torch.manual_seed(0)

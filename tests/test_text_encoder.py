@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robotmdm.learn.text_encoder import (
+from robotmdm.learn.diffusion.text_encoder import (
     EMBED_DIM,
     EmbeddingCache,
     TextEmbedder,

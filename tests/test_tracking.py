@@ -23,7 +23,7 @@ def _standing_clip(robot, n=60, joint_offset=0.0):
 def env(request, robot):
     from robotmdm.kernels.rollout import RolloutConfig
     from robotmdm.kernels.tracking import TrackingConfig
-    from robotmdm.learn.tracking_env import TrackingEnv, TrackingEnvConfig
+    from robotmdm.learn.rl.tracking_env import TrackingEnv, TrackingEnvConfig
 
     clips = [_standing_clip(robot), _standing_clip(robot, 30, 0.05)]
     cfg = TrackingEnvConfig(

@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from robotmdm.robot.clip import Clip
 from robotmdm.robot.library import gestures, locomotion, whole_body  # noqa: F401  (register families)
 from robotmdm.robot.library.base import (
     FAMILIES,
@@ -165,8 +166,6 @@ def caption_spec(family: str | Family, spec: Spec, duration: float, rng: np.rand
 
 
 def _make_clip(args):
-    from robotmdm.robot.dataset import Clip
-
     config, index, family, split = args
     rng = np.random.default_rng([config.seed, index])
     g = generate_clip(family, rng, config, defective=None, artifact=None)
@@ -175,7 +174,7 @@ def _make_clip(args):
 
 
 def build_library(config: LibraryConfig = LibraryConfig(), progress: bool = False) -> list:
-    """Generate ``config.n_clips`` clips (``robotmdm.robot.dataset.Clip``), deterministic for the seed."""
+    """Generate ``config.n_clips`` clips (``robotmdm.robot.clip.Clip``), deterministic for the seed."""
     families = _family_order(config)
     splits = split_of(config)
     jobs = [(config, i, families[i], splits[i]) for i in range(config.n_clips)]

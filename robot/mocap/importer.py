@@ -107,7 +107,8 @@ def _tqdm(iterable=None, **kw):
 
 
 def _run(sources: list[_Source], summary: ImportSummary, family: str, out: Path, cfg: ImportConfig, info: dict):
-    from robotmdm.robot.dataset import Clip, write_dataset
+    from robotmdm.robot.clip import Clip
+    from robotmdm.robot.dataset import write_dataset
 
     t0 = time.perf_counter()
     total = sum(len(s.keypoints) for s in sources)

@@ -1,0 +1,253 @@
+"""Simulated tracking in pictures: ``render --sim`` / ``export-usd --sim`` and ``robotmdm compare``.
+
+* :func:`track_motion`: one motion tracked by the frozen policy in simulation
+  (``learn.rl.track.simulate_tracking``), the simulated states with the five Table-3 errors.
+* :func:`render_tracked_to_file` (``robotmdm render --sim POLICY``): the simulated robot, with the
+  reference motion as a translucent ghost beside it, the tracking errors in the caption.
+* :func:`export_tracked_usd` (``robotmdm export-usd --sim POLICY``): the simulated trajectory as a
+  USD stage; the layer's meta holds the errors, the fall and the policy.
+* :func:`compare` (``robotmdm compare``): MDM vs RobotMDM for one prompt and seed. Both models
+  sample from the same seed (``learn.diffusion.generate.generate``); the grid video has the kinematic
+  motions on top and, with a policy, their simulated tracking below (reference as ghost). Each
+  tile is labelled with the model, the Realism (with a critic, ``learn.rl.critic.realism``) and the
+  tracking errors; a JSON summary with the same numbers is written beside the video.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from robotmdm.learn.checkpoint import shipped
+from robotmdm.render.annotate import SIM_GHOST_OFFSET, TrackCaption, errors_text, still_rows, tile_label
+from robotmdm.render.video import (
+    Caption,
+    RenderConfig,
+    grid,
+    render_frames,
+    render_to_file,
+    write_png,
+    write_video,
+)
+from robotmdm.robot.errors import InputError, require_file
+from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.motion import Motion
+
+
+def track_motions(policy: str | Path, motions: list[Motion], device: str | None = None, seed: int = 0) -> list:
+    """Simulate each motion with the frozen tracking policy (checkpoint path or ActorCritic), all in
+    parallel worlds, nominal robot (no randomisation). Returns ``learn.rl.track.TrackResult`` per motion."""
+    from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
+
+    if isinstance(policy, (str, Path)):
+        require_file(policy, "--sim/--policy", "tracking policy checkpoint", "train one with the PPO tracking command")
+    if not motions:
+        raise InputError("track_motions: no motions")
+    fps = {float(m.fps) for m in motions}
+    if len(fps) != 1:
+        raise InputError(f"track_motions: all motions need the same frame rate, got {sorted(fps)}")
+    return simulate_tracking(
+        policy if not isinstance(policy, Path) else str(policy),
+        [np.asarray(m.features) for m in motions],
+        fps.pop(),
+        TrackConfig(device=device, seed=seed),
+    )
+
+
+def track_motion(policy: str | Path, motion: Motion, device: str | None = None, seed: int = 0):
+    """One motion tracked in simulation, see :func:`track_motions`."""
+    return track_motions(policy, [motion], device, seed)[0]
+
+
+def tracked_meta(motion: Motion, result, policy) -> dict:
+    """The motion's meta plus what the simulation gave: errors, fall, policy."""
+    return (motion.meta or {}) | {
+        "simulated": True,
+        "policy": str(policy),
+        "tracking_errors": dict(result.errors),
+        "fell": bool(result.fell),
+        "fall_time_s": result.fall_time_s,
+    }
+
+
+def render_tracked_to_file(
+    motion: Motion,
+    policy: str | Path,
+    out: str | Path,
+    config: RenderConfig | None = None,
+    caption: Caption | None = None,
+    frame: int | None = None,
+    sheet_frames: int = 6,
+    ghost_offset: tuple[float, float, float] | None = None,
+) -> Path:
+    """``robotmdm render --sim POLICY``: simulate ``motion`` with the policy and render the simulated
+    robot (.mp4 or .png as :func:`render_to_file`), the reference motion a translucent ghost beside
+    it (``ghost_offset``, default :data:`SIM_GHOST_OFFSET`), the tracking errors in the caption."""
+    config = dataclasses.replace(config or RenderConfig())
+    config.validate()
+    config.ghost_offset = tuple(ghost_offset) if ghost_offset is not None else SIM_GHOST_OFFSET
+    ext = Path(out).suffix.lower()
+    if ext not in (".mp4", ".png"):  # fail before the simulation
+        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use .mp4 or .png")
+    result = track_motion(policy, motion, device=config.device)
+    base = caption or Caption.from_motion(motion)
+    model = f"{base.model} (simulated)" if base.model else "simulated"
+    cap = TrackCaption(base.prompt, model, base.realism, errors_text(result.errors, result.fell, result.fall_time_s))
+    return render_to_file(result.states, out, config, ghost=motion, caption=cap, frame=frame, sheet_frames=sheet_frames)
+
+
+def export_tracked_usd(motion: Motion, policy: str | Path, out: str | Path, device: str | None = None) -> Path:
+    """``robotmdm export-usd --sim POLICY``: the simulated trajectory of ``motion`` as a USD stage."""
+    from robotmdm.render.usd_export import USD_EXTENSIONS, export_usd
+
+    if Path(out).suffix.lower() not in USD_EXTENSIONS:  # fail before the simulation
+        raise InputError(f"--out {out}: unknown extension {Path(out).suffix or '(none)'!r}; use .usda or .usd")
+    result = track_motion(policy, motion, device=device)
+    return export_usd(result.states, out, texts=motion.texts, meta=tracked_meta(motion, result, policy))
+
+
+# ----------------------------------------------------------------------------------------------
+# MDM vs RobotMDM
+# ----------------------------------------------------------------------------------------------
+@dataclass
+class CompareConfig:
+    """``robotmdm compare``: MDM vs RobotMDM for one prompt and seed."""
+
+    prompt: str
+    """Text prompt both models generate from."""
+    out: str
+    """Output: a video (.mp4) or a still (.png: one row of ``still_frames`` frames per tile); a JSON
+    summary is written beside it (same name, .json)."""
+    still_frames: int = 6
+    """Frames per row of a .png still, evenly spaced over the motion."""
+    mdm: str = shipped("mdm.pt")
+    """MDM checkpoint (from ``train-mdm``)."""
+    robotmdm: str = shipped("robotmdm.pt")
+    """RobotMDM checkpoint (from ``finetune``)."""
+    policy: str | None = None
+    """Tracking policy checkpoint; None: no simulated row."""
+    critic: str | None = None
+    """Motion-critic checkpoint; None: no Realism in the labels."""
+    seed: int = 0
+    """Sampling seed, the same for both models."""
+    seconds: float = 5.0
+    """Motion length [s]."""
+    guidance: float = 2.5
+    """Classifier-free guidance scale s."""
+    steps: int | None = None
+    """Sampling steps (None: every diffusion step)."""
+    text_cache: str | None = None
+    """Caption-embedding cache (None: each checkpoint's own ``<ckpt>.texts.npz``)."""
+    allow_encoder: bool = True
+    """Load the sentence encoder for prompts missing from the cache."""
+    torch_device: str = "cpu"
+    """Torch device of the diffusion models and the critic."""
+    render: RenderConfig = field(default_factory=lambda: RenderConfig(width=480, height=270))
+    """Renderer settings of each tile (``render.device`` also runs the simulation)."""
+
+
+def generate_pair(config: CompareConfig, models: dict[str, Path]) -> dict[str, Motion]:
+    """One motion of ``config.prompt`` from each checkpoint of ``models`` (name -> path), same seed."""
+    from robotmdm.learn.diffusion.generate import generate
+
+    motions: dict[str, Motion] = {}
+    for name, ckpt in models.items():
+        (m,) = generate(
+            ckpt, [config.prompt], seconds=config.seconds, samples=1, seed=config.seed, guidance=config.guidance,
+            device=config.torch_device, text_cache=config.text_cache, steps=config.steps,
+            allow_encoder=config.allow_encoder,
+        )  # fmt: skip
+        m.meta["model"] = name
+        motions[name] = m
+    return motions
+
+
+def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None) -> dict:
+    """Generate, score, simulate and render MDM vs RobotMDM; returns the summary written as JSON.
+
+    Tiles (columns MDM, RobotMDM): top row the kinematic motions, bottom row (with a policy) the
+    simulated robot with its reference as a ghost. Every checkpoint is checked before any work.
+    ``motions_out``, if given, receives the generated motions (name -> Motion) for further use.
+    """
+    out = Path(config.out)
+    if out.suffix.lower() not in (".mp4", ".png"):
+        raise InputError(f"--out {out}: compare writes an .mp4 video or a .png still")
+    if config.still_frames < 1:
+        raise InputError(f"--still-frames: must be >= 1, got {config.still_frames}")
+    if not config.seconds > 0:
+        raise InputError(f"--seconds: must be positive, got {config.seconds}")
+    config.render.validate()
+    models = {
+        "MDM": require_file(config.mdm, "--mdm", "MDM checkpoint", "train one with `robotmdm train-mdm`"),
+        "RobotMDM": require_file(
+            config.robotmdm, "--robotmdm", "RobotMDM checkpoint", "fine-tune one with `robotmdm finetune`"
+        ),
+    }
+    policy = require_file(config.policy, "--policy", "tracking policy checkpoint") if config.policy else None
+    critic_path = require_file(config.critic, "--critic", "critic checkpoint") if config.critic else None
+
+    motions = generate_pair(config, models)
+    if motions_out is not None:
+        motions_out.update(motions)
+
+    realism: dict[str, float | None] = dict.fromkeys(models)
+    if critic_path is not None:
+        from robotmdm.learn.rl.critic import load_critic
+        from robotmdm.learn.rl.critic import realism as realism_of
+
+        critic = load_critic(critic_path, config.torch_device)
+        realism = {name: realism_of(critic, m.features) for name, m in motions.items()}
+
+    tracked = {}
+    if policy is not None:
+        results = track_motions(policy, list(motions.values()), device=config.render.device, seed=config.seed)
+        tracked = dict(zip(motions, results, strict=True))
+
+    tiles, labels = [], []
+    for name, m in motions.items():
+        cap = Caption(prompt=config.prompt, model="", realism=None)
+        tiles.append(render_frames(m, config.render, caption=cap))
+        labels.append(tile_label(name, "kinematic", realism[name]))
+    if tracked:
+        sim_config = dataclasses.replace(config.render, ghost_offset=SIM_GHOST_OFFSET)
+        for name, r in tracked.items():
+            cap = TrackCaption(extra=errors_text(r.errors, r.fell, r.fall_time_s))
+            tiles.append(render_frames(r.states, sim_config, ghost=motions[name], caption=cap))
+            labels.append(tile_label(name, "simulated", realism[name]))
+    if out.suffix.lower() == ".png":
+        write_png(still_rows(tiles, labels, config.still_frames), out)
+    else:
+        video = grid(tiles, labels, columns=len(motions))
+        fps = config.render.fps or next(iter(motions.values())).fps
+        write_video(video, out, fps)
+
+    summary = {
+        "prompt": config.prompt,
+        "seed": config.seed,
+        "seconds": config.seconds,
+        "output": str(out),
+        "models": {
+            name: {
+                "checkpoint": str(models[name]),
+                "realism": realism[name],
+                "joint_limit_violation": motions[name].meta.get("joint_limit_violation"),
+                **(
+                    {
+                        "tracking_errors": dict(tracked[name].errors),
+                        "fell": bool(tracked[name].fell),
+                        "fall_time_s": tracked[name].fall_time_s,
+                    }
+                    if name in tracked
+                    else {}
+                ),
+            }
+            for name in motions
+        },
+        "policy": str(policy) if policy is not None else None,
+        "critic": str(critic_path) if critic_path is not None else None,
+    }
+    atomic_write_json(out.with_suffix(".json"), summary)
+    return summary

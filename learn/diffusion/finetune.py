@@ -1,0 +1,387 @@
+"""RobotMDM: physical alignment of MDM with the frozen motion critic (Serifi et al. 2024, Sec. 4, Eq. 7).
+
+Per step, exactly as MDM's training step (learn/diffusion/train_mdm.py, Eq. 6) plus the critic term:
+
+    M_d = sqrt(alpha_bar_d) M_0 + sqrt(1 - alpha_bar_d) eps,      d ~ U{0..T-1}
+    M^  = p(M_d, d, c)                                             (the single-step x_0 prediction)
+    L   = L_MDM - beta * (1 / B) sum_b sum_t v(m_t(M^_b))          (Eq. 7)
+
+where v is the frozen critic of Alg. 1 (learn/rl/critic.py) and m_t the window of frames t .. t + K of
+the prediction, in robot features: M^ is de-normalised with the MDM's own :class:`Normalizer`; the
+critic applies its own normalisation inside :func:`window_values`. Windows touching padded frames
+are masked out, so only valid frames contribute. The critic's parameters are frozen; gradients flow
+through it into the denoiser.
+
+Logged per step (CSV beside the checkpoint, ``<out>.csv``, and the card's ``metrics``): L_MDM, the
+critic term (1 / B) sum_b sum_t v(m_t), the batch Realism (mean over motions of the mean window
+value, :func:`critic.realism_per_motion`) and the total loss.
+
+Checkpoints are of kind 'mdm' with the same state layout as train-mdm's, so :func:`load_mdm` and
+``robotmdm generate`` load them unchanged; the card adds ``finetuned_from`` (path, SHA-256 and steps
+of the starting checkpoint) and ``critic`` (path and SHA-256). Exact resume: model, EMA, optimiser,
+step counter and both RNG states.
+
+Several GPUs (``torchrun``): as train-mdm (learn/distributed.py), each rank takes its rows of the same
+global batch and its random numbers; the shard's L_MDM and critic term are reweighted to their share of
+the global means, DDP averages the gradients, and rank 0 keeps the EMA, the log and the checkpoints.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from robotmdm.learn import distributed as ddp
+from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, refuse_slim_resume, save_checkpoint
+from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.diffusion.text_encoder import TextEmbedder
+from robotmdm.learn.diffusion.train_mdm import (
+    CHECKPOINT_KIND,
+    TrainClip,
+    clips_from_dataset,
+    clips_hash,
+    draw_step_noise,
+    embed_captions,
+    loss_counts,
+    training_loss,
+)
+from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_per_motion, window_values
+from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import sha256_file
+
+LOG_FIELDS = ("step", "loss", "l_mdm", "critic_term", "realism", "wall_time_s")
+
+
+@dataclass
+class FinetuneConfig(TrainerConfig):
+    """``robotmdm finetune``: RobotMDM fine-tuning of a trained MDM with the frozen critic (Eq. 7); shared fields:
+    TrainerConfig."""
+
+    mdm: str = ""
+    """Starting MDM checkpoint (kind 'mdm', from train-mdm); its EMA weights are fine-tuned."""
+    critic: str = ""
+    """Frozen motion-critic checkpoint (kind 'motion_critic', from the critic stage)."""
+    out: str = "checkpoints/robotmdm.pt"
+    """Output checkpoint (kind 'mdm', JSON card beside it, log '<out>.csv'); resumed from when it exists."""
+    text_cache: str | None = None
+    """Caption embedding cache (.npz); default: the starting checkpoint's '<mdm>.texts.npz'."""
+    lr: float = 1e-5
+    """AdamW learning rate. The paper's lr_f 0.003 over 400k steps is for its Adam setup on ~40 h of data;
+    on our procedural library (a few hours) and MDM trained at 1e-4, 1e-5 (a tenth of the pre-training
+    rate) keeps L_MDM within a few percent while Realism rises; raise it for short runs."""
+    beta: float = 0.001
+    """Weight of the critic term (paper: 0.001), applied to the per-motion sum over windows."""
+    value_cap: float | None = 10.0
+    """The critic term sums min(v(m_t), value_cap). The tracking reward lies in [0, 1] and gamma is
+    0.9, so no motion's true value exceeds 1 / (1 - 0.9) = 10; a larger v is the MLP extrapolating
+    off its data, and without the cap Eq. 7 rewards pushing the motion further there (the tiny
+    pipeline's Realism ran to ~1e3). The cap removes that gradient and leaves Eq. 7 unchanged below
+    it. The logged Realism is uncapped. None: the paper's Eq. 7 as written."""
+    batch_size: int = 256
+    """Motions per step (paper: 256)."""
+    weight_decay: float = 0.0
+    """AdamW weight decay."""
+    grad_clip: float = 1.0
+    """Gradient-norm clip (0: off)."""
+    ema_decay: float = 0.9999
+    """EMA decay of the weights used for generation (paper: EMA as in MDM); the EMA starts at the
+    starting weights and warms up as in train-mdm."""
+    conditional_only: bool = False
+    """Never drop the caption (False: drop it with the model's cond_drop_prob, which keeps classifier-free
+    guidance working after fine-tuning)."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+
+
+def _validate(config: FinetuneConfig) -> None:
+    if not config.mdm:
+        raise InputError("finetune: no starting MDM checkpoint given (--mdm)")
+    if not config.critic:
+        raise InputError("finetune: no critic checkpoint given (--critic)")
+    if config.batch_size < 1:
+        raise InputError(f"batch_size must be >= 1, got {config.batch_size}")
+    if config.minutes is None and config.max_steps is None:
+        raise InputError("give a budget: minutes or max_steps")
+    if config.minutes is not None and config.minutes < 0:
+        raise InputError(f"minutes must be >= 0, got {config.minutes}")
+    if config.lr <= 0:
+        raise InputError(f"lr must be positive, got {config.lr}")
+    if not np.isfinite(config.beta) or config.beta < 0:
+        raise InputError(f"beta must be finite and >= 0, got {config.beta}")
+    if config.value_cap is not None and not np.isfinite(config.value_cap):
+        raise InputError(f"value_cap must be finite or None, got {config.value_cap}")
+    if Path(config.out).resolve() == Path(config.mdm).resolve():
+        raise InputError(f"{config.out}: the output must differ from the starting checkpoint")
+
+
+@dataclass
+class FinetuneLoss:
+    """One evaluation of Eq. 7; tensors are part of the autograd graph."""
+
+    loss: torch.Tensor
+    """L = L_MDM - beta * critic_term (scalar)."""
+    l_mdm: torch.Tensor
+    """Eq. 6 over the valid frames (scalar)."""
+    critic_term: torch.Tensor
+    """(1 / B) sum_b sum_t v(m_t) over each motion's valid windows (scalar)."""
+    realism: torch.Tensor
+    """Batch Realism: mean over motions of their mean window value (scalar)."""
+    features: torch.Tensor
+    """The prediction p(M_d, d, c) de-normalised to robot features, (B, n, 47)."""
+
+
+def finetune_loss(
+    model: MDM,
+    scheduler: DiffusionScheduler,
+    critic: MotionCritic,
+    x0: torch.Tensor,
+    text_emb: torch.Tensor,
+    mask: torch.Tensor,
+    beta: float,
+    generator: torch.Generator | None = None,
+    t: torch.Tensor | None = None,
+    noise: torch.Tensor | None = None,
+    keep_cond: torch.Tensor | None = None,
+    value_cap: float | None = None,
+) -> FinetuneLoss:
+    """Eq. 7 for one batch of normalised motions ``x0`` (B, n, 47) with mask (B, n), see the module docstring;
+    ``value_cap``: sum min(v, cap) over the windows (see :attr:`FinetuneConfig.value_cap`)."""
+    out = training_loss(model, scheduler, x0, text_emb, mask, generator, t=t, noise=noise, keep_cond=keep_cond)
+    features = model.normalizer.denormalize(out.x0_pred)  # robot features; padded frames are masked below
+    v, valid = window_values(critic, features, mask)
+    if value_cap is not None:
+        v = v.clamp(max=value_cap) * valid.to(v.dtype)  # zero gradient above the cap; masked windows stay 0
+    critic_term = v.sum(-1).mean()
+    r = realism_per_motion(critic, features, mask)
+    realism = r[~torch.isnan(r)].mean() if bool((~torch.isnan(r)).any()) else r.new_zeros(())
+    return FinetuneLoss(out.l_mdm - beta * critic_term, out.l_mdm, critic_term, realism, features)
+
+
+def _load_start(path: Path, device: torch.device) -> tuple[MDM, DiffusionScheduler, dict, dict]:
+    state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
+    model = MDM(MDMConfig.from_dict(state["model_config"]))
+    weights = state["ema"]["model"]
+    check_shapes(path, model, weights)
+    model.load_state_dict(weights)
+    return model.to(device), DiffusionScheduler(SchedulerConfig(**state["diffusion_config"])), state, card
+
+
+def _append_log(path: Path, rows: list[dict[str, float]]) -> None:
+    if not rows:
+        return
+    new = not path.is_file() or path.stat().st_size == 0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(LOG_FIELDS), extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerows(rows)
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log rows past ``step`` (written after the checkpoint a resume starts from)."""
+    if not path.is_file():
+        return
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+    path.unlink()
+    _append_log(path, rows)
+
+
+def finetune(
+    config: FinetuneConfig,
+    clips: list[TrainClip] | None = None,
+    embedder: TextEmbedder | None = None,
+    data_hash: str | None = None,
+    critic: MotionCritic | None = None,
+) -> dict[str, Any]:
+    """Fine-tune (or resume) MDM with Eq. 7. Returns {'path', 'steps', 'wall_time_s', 'log' (rows of this
+    run: step, loss, l_mdm, critic_term, realism), 'metrics' (means of the last 100 steps)}.
+
+    ``clips`` overrides ``config.dataset``; ``embedder`` the text cache; ``critic`` the critic file
+    (tests; the card then records the file only if given).
+    """
+    _validate(config)
+    if clips is None:
+        if not config.dataset:
+            raise InputError("finetune: no dataset given (--dataset)")
+        clips, data_hash = clips_from_dataset(config.dataset)
+    clips = [c for c in clips if c.captions]
+    if not clips:
+        raise InputError(f"{config.dataset or 'clips'}: no training clips with captions")
+    data_hash = data_hash or clips_hash(clips)
+    out, start_path = Path(config.out), Path(config.mdm)
+    ctx, device = ddp.init_distributed(config.device)
+    ddp.check_batch(config.batch_size, ctx)
+
+    model, scheduler, start_state, start_card = _load_start(start_path, device)
+    if critic is None:
+        critic = load_critic(config.critic, device, frozen=True)
+    critic = critic.to(device).eval().requires_grad_(False)
+    critic_hash = sha256_file(config.critic) if Path(config.critic).is_file() else None
+    if embedder is None:
+        embedder = TextEmbedder(config.text_cache or str(start_path) + ".texts.npz", allow_encoder=config.allow_encoder)
+    unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
+    row = {c: i for i, c in enumerate(unique)}
+    text_table = torch.from_numpy(embed_captions(embedder, unique, ctx)).to(device)
+    batcher = MotionBatcher(clips, [[row[c] for c in clip.captions] for clip in clips], model.config.max_frames)
+    too_short = [i for i, c in enumerate(clips) if min(c.features.shape[0], model.config.max_frames) < critic.window]
+    if too_short:
+        raise InputError(f"finetune: clip {too_short[0]} is shorter than the critic's window of {critic.window} frames")
+
+    torch.manual_seed(config.seed)
+    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    ema = EMA(model, config.ema_decay)
+    g = torch.Generator().manual_seed(config.seed)
+    step, wall_prev = 0, 0.0
+    log_path = out.with_name(out.name + ".csv")
+    finetuned_from = {"path": str(start_path), "sha256": sha256_file(start_path), "steps": start_card.get("steps")}
+
+    if config.resume and out.is_file():
+        state, card = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
+        refuse_slim_resume(out, state)
+        ft = state.get("finetune")
+        if ft is None:
+            raise InputError(f"{out}: is not a fine-tuning checkpoint (use --no-resume to overwrite it)")
+        if ft["start_sha256"] != finetuned_from["sha256"]:
+            raise InputError(f"{out}: was fine-tuned from another MDM checkpoint; use --no-resume")
+        if ft["critic_sha256"] != critic_hash:
+            raise InputError(f"{out}: was fine-tuned with another critic; use --no-resume")
+        if state["data_hash"] != data_hash:
+            raise InputError(f"{out}: was fine-tuned on other data (hash {state['data_hash'][:12]}); use --no-resume")
+        check_shapes(out, model, state["model"])
+        model.load_state_dict(state["model"])
+        ema.load_state_dict(state["ema"])
+        opt.load_state_dict(state["optimizer"])
+        step, wall_prev = int(state["step"]), float(state["wall_time_s"])
+        g.set_state(state["rng"]["generator"])
+        torch.set_rng_state(state["rng"]["torch"])
+        if ctx.is_main:
+            _truncate_log(log_path, step)
+    elif log_path.is_file() and ctx.is_main:
+        log_path.unlink()
+    net = ddp.wrap_ddp(model, ctx, device)  # the model itself for one process
+    if ctx.enabled and not ctx.is_main:  # own dropout stream per rank
+        torch.manual_seed(config.seed + 7919 * ctx.rank + step)
+    shard = torch.from_numpy(ddp.shard_indices(config.batch_size, ctx.rank, ctx.world_size)).to(device)
+
+    clock = WallClock(config.minutes, config.checkpoint_minutes, ctx, wall_prev)
+    rows: list[dict[str, float]] = []
+    unlogged: list[dict[str, float]] = []
+
+    def summary() -> dict[str, float | None]:
+        tail = rows[-100:]
+        keys = ("loss", "l_mdm", "critic_term", "realism")
+        return {k: (float(np.mean([r[k] for r in tail])) if tail else None) for k in keys}
+
+    def checkpoint() -> None:
+        nonlocal unlogged
+        if not ctx.is_main:
+            return
+        _append_log(log_path, unlogged)
+        unlogged = []
+        wall = clock.wall_time_s()
+        st = {
+            "model": model.state_dict(),
+            "ema": ema.state_dict(),
+            "optimizer": opt.state_dict(),
+            "step": step,
+            "wall_time_s": wall,
+            "rng": {"generator": g.get_state(), "torch": torch.get_rng_state()},
+            "model_config": model.config.to_dict(),
+            "diffusion_config": asdict(scheduler.config),
+            "data_hash": data_hash,
+            "finetune": {"start_sha256": finetuned_from["sha256"], "critic_sha256": critic_hash},
+        }
+        card = {
+            "config": asdict(config),
+            "data_hash": data_hash,
+            "steps": step,
+            "wall_time_s": wall,
+            "device": str(device),
+            "train_clips": len(clips),
+            "finetuned_from": finetuned_from,
+            "critic": {"path": str(config.critic), "sha256": critic_hash, "window": critic.window},
+            "metrics": summary(),
+        }
+        save_checkpoint(out, CHECKPOINT_KIND, st, card)
+
+    model.train()
+    bar = tqdm(
+        total=config.max_steps,
+        initial=step,
+        desc="finetune",
+        unit="step",
+        disable=None if config.progress and ctx.is_main else True,
+    )
+    keep_all = torch.ones(config.batch_size, dtype=torch.bool, device=device) if config.conditional_only else None
+    while (config.max_steps is None or step < config.max_steps) and not clock.out_of_time():
+        x, mask, caps = batcher.sample(config.batch_size, g)
+        mask_t = torch.from_numpy(mask).to(device)
+        x = model.normalizer.normalize(torch.from_numpy(x).to(device)) * mask_t[..., None]
+        text = text_table[torch.from_numpy(caps).to(device)]
+        if ctx.enabled:  # the global batch's random numbers, then this rank's rows
+            p_drop = None if config.conditional_only else model.config.cond_drop_prob
+            rn = draw_step_noise(g, x, scheduler.num_train_timesteps, p_drop)
+            keep = keep_all if rn.keep_cond is None else rn.keep_cond
+            assert keep is not None
+            res = finetune_loss(
+                net, scheduler, critic, x[shard], text[shard], mask_t[shard], config.beta, t=rn.t[shard],
+                noise=rn.noise[shard], keep_cond=keep[shard], value_cap=config.value_cap,
+            )  # fmt: skip
+            # Shares of the global means: L_MDM over valid frames x columns, the critic term and the
+            # Realism over motions (every clip is longer than the critic's window, so no motion is NaN).
+            w_mdm = ddp.shard_weight(loss_counts(mask_t[shard], x.shape[-1])[0], loss_counts(mask_t, x.shape[-1])[0], 1)
+            w_b = ddp.shard_weight(float(shard.numel()), float(config.batch_size), 1)
+            parts = torch.stack([res.l_mdm * w_mdm, res.critic_term * w_b, res.realism * w_b])
+            loss = ctx.world_size * (parts[0] - config.beta * parts[1])
+            l_mdm, critic_term, realism = ddp.all_reduce_sum(parts.detach().clone()).tolist()
+            total = l_mdm - config.beta * critic_term
+        else:
+            res = finetune_loss(
+                model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all,
+                value_cap=config.value_cap,
+            )  # fmt: skip
+            loss = res.loss
+            total, l_mdm = float(res.loss.detach()), float(res.l_mdm.detach())
+            critic_term, realism = float(res.critic_term.detach()), float(res.realism.detach())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if config.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        opt.step()
+        if ctx.is_main:
+            ema.update(model)
+        step += 1
+        r = {
+            "step": step,
+            "loss": total,
+            "l_mdm": l_mdm,
+            "critic_term": critic_term,
+            "realism": realism,
+            "wall_time_s": clock.wall_time_s(),
+        }
+        rows.append(r)
+        unlogged.append(r)
+        bar.update(1)
+        bar.set_postfix(l_mdm=f"{r['l_mdm']:.4f}", realism=f"{r['realism']:.3f}", refresh=False)
+        if clock.checkpoint_due():
+            checkpoint()
+    bar.close()
+    checkpoint()
+    ddp.barrier()  # the checkpoint exists for every rank once this returns
+    return {
+        "path": out,
+        "steps": step,
+        "wall_time_s": clock.wall_time_s(),
+        "log": rows,
+        "metrics": summary(),
+    }

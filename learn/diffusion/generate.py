@@ -1,0 +1,237 @@
+"""Text -> motion: sample the trained MDM with classifier-free guidance and write motion files.
+
+Sampling (DDPM ancestral by default, DDIM on request) starts from x_T ~ N(0, I) in the normalised
+feature space, calls the guided x_0 prediction x0 = x0_u + s (x0_c - x0_u) at every step
+(:meth:`MDM.guided_x0`) and the scheduler's posterior step, and de-normalises the result.
+Motions of different lengths share one padded batch: the denoiser's key-padding mask keeps padded
+frames out of every attention, so the padding never influences a motion's valid frames.
+Each motion's meta holds the prompt, seed, guidance, steps, checkpoint and the fraction of frames
+with a joint position outside the robot's joint range (``joint_limit_violation``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import re
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from robotmdm.learn.diffusion.mdm import MDM
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
+from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts
+from robotmdm.learn.diffusion.train_mdm import load_mdm
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import JOINT_POS, Motion
+
+
+def joint_limit_violation(features: np.ndarray, joint_range: np.ndarray) -> float:
+    """Fraction of frames in which any joint position lies outside joint_range (j, 2) [rad]."""
+    q = np.asarray(features)[:, JOINT_POS]
+    outside = (q < joint_range[:, 0]) | (q > joint_range[:, 1])
+    return float(outside.any(axis=1).mean()) if q.shape[0] else 0.0
+
+
+def check_lengths(lengths: Sequence[int] | np.ndarray | None, batch: int, n_frames: int) -> np.ndarray:
+    """Motion lengths as an int64 array (B,), each in [1, n_frames]; None: every motion has n_frames."""
+    if lengths is None:
+        return np.full(batch, n_frames, dtype=np.int64)
+    arr = np.asarray(lengths)
+    if arr.shape != (batch,):
+        raise InputError(f"lengths: expected {batch} motion lengths (one per text embedding), got shape {arr.shape}")
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise InputError(f"lengths: expected integer frame counts, got dtype {arr.dtype}")
+    if arr.size and (arr.min() < 1 or arr.max() > n_frames):
+        raise InputError(f"lengths must be in [1, {n_frames}] frames, got {arr.min()}..{arr.max()}")
+    return arr.astype(np.int64)
+
+
+def sampling_generator(seed: int, device: torch.device | str) -> torch.Generator:
+    """The generator of a sampling run's noise, on the device that samples.
+
+    On CUDA the noise is drawn on the card: a CPU generator there makes every reverse step copy the
+    whole batch (B, frames, 47) to the host and back. Runs are reproducible per device type; CUDA
+    and CPU draw different noise for the same seed.
+    """
+    dev = torch.device(device)
+    return torch.Generator(device=dev if dev.type == "cuda" else "cpu").manual_seed(int(seed))
+
+
+@contextlib.contextmanager
+def fast_matmul(device: torch.device | str) -> Iterator[None]:
+    """TF32 matrix products on CUDA inside the block (about 3x the float32 rate on H100), restored after.
+
+    Sampling only: a denoiser's x0 prediction changes by ~1e-3 relative, far below the sampling noise.
+    """
+    if torch.device(device).type != "cuda":
+        yield
+        return
+    old = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision("high")
+    try:
+        yield
+    finally:
+        torch.set_float32_matmul_precision(old)
+
+
+def frame_mask(lengths: np.ndarray, n_frames: int, device: torch.device | str) -> torch.Tensor:
+    """Key-padding mask (B, n_frames) bool: mask[b, f] = f < lengths[b] (True on valid frames)."""
+    frames = torch.arange(n_frames, device=device)
+    return frames[None, :] < torch.from_numpy(lengths).to(device)[:, None]
+
+
+@torch.no_grad()
+def sample_motions(
+    model: MDM,
+    scheduler: DiffusionScheduler,
+    text_emb: torch.Tensor,
+    n_frames: int,
+    guidance: float = 2.5,
+    generator: torch.Generator | None = None,
+    steps: int | None = None,
+    sampler: str | None = None,
+    lengths: Sequence[int] | np.ndarray | None = None,
+    x_T: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Sample B motions for text embeddings ``text_emb`` (B, 384) in one padded batch of ``n_frames``.
+
+    ``lengths``: (B,) ints in [1, n_frames], motion b has ``lengths[b]`` valid frames (None: all
+    ``n_frames``); the denoiser's key-padding mask hides the rest. ``x_T``: (B, n_frames, 47) initial
+    noise in the normalised space (None: drawn from ``generator``). Returns de-normalised (B, n_frames, 47)
+    features, zero on padded frames f >= lengths[b].
+    """
+    dev = text_emb.device
+    B = text_emb.shape[0]
+    mask = frame_mask(check_lengths(lengths, B, n_frames), n_frames, dev)
+    gdev = generator.device if generator is not None else dev
+    scheduler.set_timesteps(steps)
+    shape = (B, n_frames, model.config.feature_dim)
+    if x_T is None:
+        x = torch.randn(shape, generator=generator, device=gdev).to(dev)
+    elif tuple(x_T.shape) == shape:
+        x = x_T.to(dev)
+    else:
+        raise InputError(f"x_T: expected initial noise of shape {shape}, got {tuple(x_T.shape)}")
+    for t in scheduler.timesteps.tolist():
+        tt = torch.full((B,), t, dtype=torch.long, device=dev)
+        x0 = model.guided_x0(x, tt, text_emb, mask, guidance)
+        if gdev != dev:  # the step's noise comes from the generator's device
+            x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
+        else:
+            x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
+    return torch.where(mask[..., None], model.normalizer.denormalize(x), 0.0)
+
+
+def generate(
+    model_ckpt: str | Path,
+    prompts: Sequence[str],
+    seconds: float = 10.0,
+    samples: int = 1,
+    seed: int = 0,
+    guidance: float = 2.5,
+    device: str = "cpu",
+    text_cache: str | Path | None = None,
+    steps: int | None = None,
+    sampler: str | None = None,
+    use_ema: bool = True,
+    batch_size: int = 64,
+    allow_encoder: bool = True,
+) -> list[Motion]:
+    """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
+
+    ``text_cache``: embedding cache file (default: the one written by training beside the checkpoint).
+    """
+    prompts = check_texts(prompts, "prompt")
+    if not prompts:
+        raise InputError("generate: give at least one prompt")
+    if samples < 1:
+        raise InputError(f"samples must be >= 1, got {samples}")
+    if not np.isfinite(guidance):
+        raise InputError(f"guidance must be finite, got {guidance}")
+    model, scheduler, card = load_mdm(model_ckpt, device, use_ema=use_ema)
+    fps = model.config.fps
+    n_frames = int(round(seconds * fps))
+    if not 1 <= n_frames <= model.config.max_frames:
+        raise InputError(f"seconds must be in (0, {model.config.max_frames / fps:g}] for this model, got {seconds}")
+    cache = text_cache if text_cache is not None else str(model_ckpt) + ".texts.npz"
+    emb = TextEmbedder(cache, allow_encoder=allow_encoder).embed(prompts, "prompt")
+    text = torch.from_numpy(np.repeat(emb, samples, axis=0)).to(device)
+    g = sampling_generator(seed, device)
+    with fast_matmul(device):
+        chunks = [
+            sample_motions(model, scheduler, text[i : i + batch_size], n_frames, guidance, g, steps, sampler)
+            for i in range(0, text.shape[0], batch_size)
+        ]
+    feats = torch.cat(chunks).cpu().numpy().astype(np.float32)
+    from robotmdm.robot.description import load_robot
+
+    joint_range = load_robot().joint_range
+    motions = []
+    for k, f in enumerate(feats):
+        prompt = prompts[k // samples]
+        meta = {
+            "prompt": prompt,
+            "sample": k % samples,
+            "seed": seed,
+            "guidance": guidance,
+            "steps": int(len(scheduler.timesteps)),
+            "sampler": sampler or scheduler.config.sampler,
+            "checkpoint": str(model_ckpt),
+            "checkpoint_steps": card.get("steps"),
+            "joint_limit_violation": joint_limit_violation(f, joint_range),
+        }
+        motions.append(Motion(features=f, fps=fps, texts=[prompt], meta=meta))
+    return motions
+
+
+def generate_for_prompts(
+    ckpt: str | Path,
+    prompts: list[str],
+    seconds: float,
+    seed: int,
+    *,
+    guidance: float = 2.5,
+    steps: int | None = None,
+    device: str = "cpu",
+    batch_size: int = 64,
+    text_cache: str | Path | None = None,
+    allow_encoder: bool = False,
+) -> list[Motion]:
+    """One motion per entry of ``prompts`` (repeats allowed), in that order, sampled in large batches.
+
+    One :func:`generate` call over the distinct prompts, each with as many samples as the most
+    repeated prompt has entries (surplus samples are dropped), so the device sees batches of
+    ``batch_size`` motions instead of one small batch per prompt.
+    """
+    unique = list(dict.fromkeys(prompts))
+    row = {p: k for k, p in enumerate(unique)}
+    counts = dict.fromkeys(unique, 0)
+    for p in prompts:
+        counts[p] += 1
+    per = max(counts.values())
+    motions = generate(
+        ckpt, unique, seconds=seconds, samples=per, seed=seed, guidance=guidance, device=device,
+        text_cache=text_cache, steps=steps, allow_encoder=allow_encoder, batch_size=batch_size,
+    )  # fmt: skip
+    used = dict.fromkeys(unique, 0)
+    out = []
+    for p in prompts:  # motions[k * per + j] is sample j of unique[k] (prompt-major)
+        out.append(motions[row[p] * per + used[p]])
+        used[p] += 1
+    return out
+
+
+def _slug(text: str, n: int = 40) -> str:
+    return re.sub(r"[^a-z0-9]+", "_", text.lower()).strip("_")[:n] or "motion"
+
+
+def save_motions(motions: Sequence[Motion], out_dir: str | Path) -> list[Path]:
+    """Write ``NNN_<prompt>_<sample>.npz`` files atomically; returns the paths."""
+    out_dir = Path(out_dir)
+    paths = []
+    for i, m in enumerate(motions):
+        name = f"{i:03d}_{_slug(m.meta.get('prompt', ''))}_{m.meta.get('sample', 0)}.npz"
+        paths.append(m.save(out_dir / name))
+    return paths

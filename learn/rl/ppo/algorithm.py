@@ -1,0 +1,219 @@
+"""Proximal policy optimisation (Schulman et al. 2017), as rsl_rl structures it.
+
+Per iteration the runner calls ``act(obs)`` and ``process_env_step(rewards, dones, infos)`` for
+``num_steps`` steps, then ``compute_returns(last_obs)`` and ``update() -> dict``.
+
+In a torch.distributed process group (learn/distributed.py, rsl_rl's multi-GPU scheme) every rank
+holds its own rollout; the observation normaliser folds in the batch moments of all ranks, the
+gradients are averaged over ranks per minibatch before the clip and the step, and the adaptive
+schedule uses the KL averaged over ranks, so the parameters and the learning rate stay identical.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from robotmdm.learn import distributed as ddp
+from robotmdm.learn.rl.ppo.networks import ActorCritic, EmpiricalNormalizer
+from robotmdm.learn.rl.ppo.storage import RolloutStorage
+
+
+@dataclass
+class PPOConfig:
+    """PPO hyper-parameters (defaults: rsl_rl's legged-robot settings)."""
+
+    gamma: float = 0.99
+    """Discount factor."""
+    lam: float = 0.95
+    """GAE lambda."""
+    clip_param: float = 0.2
+    """Ratio clip epsilon of the surrogate, also the value-clip range."""
+    use_clipped_value_loss: bool = True
+    """Clip the value update around the rollout's values (PPO2 style)."""
+    value_loss_coef: float = 1.0
+    """Weight of the value loss."""
+    entropy_coef: float = 0.01
+    """Weight of the entropy bonus."""
+    num_learning_epochs: int = 5
+    """Passes over each rollout."""
+    num_mini_batches: int = 4
+    """Minibatches per pass."""
+    learning_rate: float = 1e-3
+    """Initial Adam learning rate."""
+    schedule: str = "adaptive"
+    """'adaptive' (scale the learning rate to keep KL near desired_kl) or 'fixed'."""
+    desired_kl: float = 0.01
+    """Target KL(old || new) per minibatch for the adaptive schedule."""
+    min_learning_rate: float = 1e-5
+    """Lower bound of the adaptive learning rate."""
+    max_learning_rate: float = 1e-2
+    """Upper bound of the adaptive learning rate."""
+    max_grad_norm: float = 1.0
+    """Global gradient-norm clip."""
+    normalize_advantages: bool = True
+    """Standardise advantages over each rollout."""
+
+
+class PPO:
+    """Clipped-surrogate PPO with value clipping, entropy bonus, adaptive LR and grad-norm clip."""
+
+    def __init__(
+        self,
+        actor_critic: ActorCritic,
+        config: PPOConfig,
+        num_envs: int,
+        num_steps: int,
+        device: str | torch.device = "cpu",
+    ):
+        self.cfg = config
+        self.device = torch.device(device)
+        self.actor_critic = actor_critic.to(self.device)
+        self.learning_rate = config.learning_rate
+        self.optimizer = torch.optim.Adam(self.actor_critic.parameters(), lr=self.learning_rate)
+        self.storage = RolloutStorage(num_envs, num_steps, actor_critic.num_obs, actor_critic.num_actions, self.device)
+        self._pending: dict[str, torch.Tensor] | None = None
+
+    # ------------------------------------------------------------------ rollout
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor, update_normalizer: bool = True) -> torch.Tensor:
+        """Sample a ~ pi(. | s) for raw observations; remembers what the storage needs."""
+        ac = self.actor_critic
+        if update_normalizer:
+            if ddp.context().enabled and isinstance(ac.obs_normalizer, EmpiricalNormalizer):
+                ac.obs_normalizer.merge(*ddp.all_reduce_moments(obs))  # the moments of all ranks' batches
+            else:
+                ac.update_normalizer(obs)
+        nobs = ac.normalize(obs)
+        dist = ac.distribution(nobs)
+        actions = dist.sample()
+        self._pending = dict(
+            obs=nobs,
+            actions=actions,
+            values=ac.value(nobs),
+            log_probs=dist.log_prob(actions).sum(-1),
+            mu=dist.mean,
+            sigma=dist.stddev,
+        )
+        return actions
+
+    @torch.no_grad()
+    def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, infos: dict[str, Any]) -> None:
+        """Store the transition of the last ``act``.
+
+        Truncation bootstrap (as rsl_rl): a time-out is not a failure, so the return does not stop
+        there. The observation after it already belongs to the next episode, so V(s_{t+1}) is not
+        available; it is approximated by V(s_t):  r_t <- r_t + gamma V(s_t) [time_out_t].
+        """
+        if self._pending is None:
+            raise RuntimeError("process_env_step() called without act()")
+        p = self._pending
+        rewards = rewards.to(self.device, torch.float32).clone()
+        time_outs = infos.get("time_outs") if infos else None
+        if time_outs is not None:
+            rewards += self.cfg.gamma * p["values"] * time_outs.to(self.device, torch.float32)
+        self.storage.add(
+            p["obs"],
+            p["actions"],
+            rewards,
+            dones.to(self.device, torch.float32),
+            p["values"],
+            p["log_probs"],
+            p["mu"],
+            p["sigma"],
+        )
+        self._pending = None
+
+    @torch.no_grad()
+    def compute_returns(self, last_obs: torch.Tensor) -> None:
+        """GAE with V(s_T) of the observation after the last step (no normaliser update)."""
+        ac = self.actor_critic
+        last_values = ac.value(ac.normalize(last_obs))
+        self.storage.compute_returns(last_values, self.cfg.gamma, self.cfg.lam, self.cfg.normalize_advantages)
+
+    # ------------------------------------------------------------------ update
+    def update(self) -> dict[str, float]:
+        """Minibatch epochs of the PPO loss; returns means over minibatches.
+
+        L = L_surr + c_v L_value - c_e H, with ratio rho = pi(a|s) / pi_old(a|s) and advantage A:
+            L_surr  = E[ max(-A rho, -A clip(rho, 1 - eps, 1 + eps)) ]
+            L_value = E[ max((V - R)^2, (V_old + clip(V - V_old, -eps, eps) - R)^2) ]
+        Adaptive LR: KL(old || new) of the diagonal Gaussians per minibatch,
+            KL = sum_i log(s_i / s_old,i) + (s_old,i^2 + (mu_old,i - mu_i)^2) / (2 s_i^2) - 1/2,
+        lr /= 1.5 if KL > 2 kl*, lr *= 1.5 if KL < kl* / 2.
+        """
+        cfg, ac = self.cfg, self.actor_critic
+        sums = dict(value_loss=0.0, surrogate_loss=0.0, entropy=0.0, kl=0.0, clip_fraction=0.0)
+        n = 0
+        for b in self.storage.minibatches(cfg.num_mini_batches, cfg.num_learning_epochs):
+            dist = ac.distribution(b.observations)
+            log_probs = dist.log_prob(b.actions).sum(-1)
+            values = ac.value(b.observations)
+            entropy = dist.entropy().sum(-1).mean()
+
+            with torch.no_grad():
+                mu, sigma = dist.mean, dist.stddev
+                kl = (
+                    (
+                        torch.log(sigma / b.sigma)
+                        + (b.sigma.square() + (b.mu - mu).square()) / (2 * sigma.square())
+                        - 0.5
+                    )
+                    .sum(-1)
+                    .mean()
+                )
+                kl = ddp.all_reduce_mean(kl.clone())  # the same KL, hence the same LR, on every rank
+            if cfg.schedule == "adaptive" and cfg.desired_kl > 0:
+                if kl > 2.0 * cfg.desired_kl:
+                    self.learning_rate = max(cfg.min_learning_rate, self.learning_rate / 1.5)
+                elif 0.0 < kl < 0.5 * cfg.desired_kl:
+                    self.learning_rate = min(cfg.max_learning_rate, self.learning_rate * 1.5)
+                for g in self.optimizer.param_groups:
+                    g["lr"] = self.learning_rate
+
+            ratio = torch.exp(log_probs - b.log_probs)
+            surrogate = torch.max(
+                -b.advantages * ratio, -b.advantages * ratio.clamp(1.0 - cfg.clip_param, 1.0 + cfg.clip_param)
+            ).mean()
+            if cfg.use_clipped_value_loss:
+                v_clipped = b.values + (values - b.values).clamp(-cfg.clip_param, cfg.clip_param)
+                value_loss = torch.max((values - b.returns).square(), (v_clipped - b.returns).square()).mean()
+            else:
+                value_loss = (values - b.returns).square().mean()
+            loss = surrogate + cfg.value_loss_coef * value_loss - cfg.entropy_coef * entropy
+
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            ddp.all_reduce_grads(ac.parameters())  # mean over ranks (no-op for one process)
+            nn.utils.clip_grad_norm_(ac.parameters(), cfg.max_grad_norm)
+            self.optimizer.step()
+
+            n += 1
+            sums["value_loss"] += float(value_loss.detach())
+            sums["surrogate_loss"] += float(surrogate.detach())
+            sums["entropy"] += float(entropy.detach())
+            sums["kl"] += float(kl)
+            sums["clip_fraction"] += float(((ratio.detach() - 1.0).abs() > cfg.clip_param).float().mean())
+        self.storage.clear()
+        out = {k: v / max(n, 1) for k, v in sums.items()}
+        out["learning_rate"] = self.learning_rate
+        out["action_std"] = float(ac.log_std.detach().exp().mean())
+        return out
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "model": self.actor_critic.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "learning_rate": self.learning_rate,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor_critic.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.learning_rate = float(state["learning_rate"])
+        for g in self.optimizer.param_groups:
+            g["lr"] = self.learning_rate

@@ -1,0 +1,256 @@
+"""Tracking motions with a frozen policy in simulation, and the Table 3 evaluation protocol.
+
+* :func:`simulate_tracking`: every motion in its own world, from its first frame (heading 0, at
+  the origin) to its end; returns the simulated trajectory, the five tracking errors of Table 3
+  (averaged over the steps before a fall) and whether the robot fell.
+* :func:`evaluate_tracking` (Table 3): ``episodes`` worlds run ``episode_seconds`` each; a world
+  that finishes a motion jumps to a new random one, a world that falls restarts on a new random
+  motion at its first frame; errors are averaged per episode, then mean +- 1.96 std / sqrt(N)
+  over the episodes; the fall rate is the fraction of episodes with at least one fall.
+* :func:`tracking_report`: per motion family and clean vs defective clips (the dataset's meta),
+  from :func:`simulate_tracking` over a split.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from robotmdm.kernels.tracking import ERROR_TERMS, TERMINATION_CAUSES, TrackingConfig
+from robotmdm.learn.rl.tracking_env import make_tracking_env
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, resample_states
+
+
+@dataclass
+class TrackConfig:
+    """Simulated tracking of given motions."""
+
+    device: str | None = None
+    """Warp / torch device ('cpu', 'cuda:0'); None: CUDA where present."""
+    randomize: bool = False
+    """Domain randomisation and pushes while tracking (off: the nominal robot, no external forces)."""
+    seed: int = 0
+    """Seed of the simulator's random streams."""
+    seconds: float | None = None
+    """Simulate this long [s]; None: each motion's own duration."""
+    task: TrackingConfig = field(default_factory=TrackingConfig)
+    """Tracking task settings (window, action scale); RSI and auto-reset are overridden."""
+
+
+@dataclass
+class TrackResult:
+    """One simulated motion."""
+
+    states: MotionStates
+    """Simulated robot states at the reference motion's fps (world frame)."""
+    features: np.ndarray
+    """The simulated motion in the 47-column representation, shape (n, 47)."""
+    errors: dict[str, float]
+    """Mean Table-3 errors over the policy steps before the fall (or the whole motion)."""
+    fell: bool
+    """True when a termination (fall, non-foot contact, large error) happened."""
+    fall_time_s: float | None
+    """Time of the first termination [s], None when the robot did not fall."""
+    mean_reward: float
+    """Mean tracking reward per policy step before the fall."""
+
+
+def _policy(policy, device):
+    from robotmdm.learn.rl.ppo.runner import load_policy
+
+    if isinstance(policy, str | Path):
+        return load_policy(policy, device=device)
+    return policy.to(device).eval()
+
+
+def _check_policy(ac, env) -> None:
+    if (ac.num_obs, ac.num_actions) != (env.num_obs, env.num_actions):
+        raise InputError(
+            f"policy expects {ac.num_obs} observations / {ac.num_actions} actions, the tracking task "
+            f"has {env.num_obs} / {env.num_actions} (different reference window?)"
+        )
+
+
+def simulate_tracking(
+    policy, motions: list[np.ndarray], fps: float = MOTION_FPS, config: TrackConfig | None = None
+) -> list[TrackResult]:
+    """Track each (n_i, 47) motion with the policy (a ``ppo_policy`` checkpoint path or an
+    ActorCritic), all motions at once in parallel worlds."""
+    cfg = config or TrackConfig()
+    if not motions:
+        raise InputError("simulate_tracking: no motions given")
+    task = TrackingConfig(**{**cfg.task.__dict__, "auto_reset": False, "max_episode_steps": 1 << 30})
+    env = make_tracking_env(motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed)
+    ac = _policy(policy, env.device)
+    _check_policy(ac, env)
+    W, dt = env.num_envs, env.rollout.policy_dt
+    durations = np.array([(m.shape[0] - 1) / fps for m in motions])
+    if cfg.seconds is not None:
+        durations = np.full(W, float(cfg.seconds))
+    steps = int(math.ceil(durations.max() / dt))
+    env.task.start_clips(np.arange(W))
+    obs = env.task.views["obs"].clone()
+    v, st = env.task.views, env.rollout.views
+    rec = {k: [] for k in ("root_pos", "root_quat", "joint_q", "joint_qd")}
+    fell_step = np.full(W, -1)
+    err_at_end = np.zeros((W, len(ERROR_TERMS)))
+    count_at_end = np.zeros(W)
+    was_active = np.ones(W, dtype=bool)
+    reward_sum = np.zeros(W)
+    alive_steps = np.zeros(W)
+
+    def record():
+        rec["root_pos"].append(st["root_pos"].cpu().numpy().copy())
+        rec["root_quat"].append(st["root_quat_xyzw"].cpu().numpy()[:, [3, 0, 1, 2]].copy())
+        rec["joint_q"].append(st["joint_q"].cpu().numpy().copy())
+        rec["joint_qd"].append(st["joint_qd"].cpu().numpy().copy())
+
+    record()
+    env.task.clear_errors()
+    with torch.no_grad():
+        for k in range(steps):
+            obs, reward, dones, _ = env.step(ac.policy(obs))
+            record()
+            active = ((k + 1) * dt <= durations + 1e-9) & (fell_step < 0)
+            reward_sum += np.where(active, reward.cpu().numpy(), 0.0)
+            alive_steps += active
+            term = v["terminated"].cpu().numpy().astype(bool) & active
+            fell_step[term] = k + 1
+            # Snapshot the error accumulators where a motion ends or falls at this step.
+            ended = (was_active & ~active) | term
+            if ended.any():
+                err_at_end[ended] = v["error_sum"].cpu().numpy()[ended]
+                count_at_end[ended] = v["error_count"].cpu().numpy()[ended]
+            was_active = active & ~term
+    if was_active.any():
+        err_at_end[was_active] = v["error_sum"].cpu().numpy()[was_active]
+        count_at_end[was_active] = v["error_count"].cpu().numpy()[was_active]
+    arrays = {k: np.stack(x, axis=1) for k, x in rec.items()}  # (W, steps + 1, ...)
+    results = []
+    for i, m in enumerate(motions):
+        n = m.shape[0] if cfg.seconds is None else int(round(cfg.seconds * fps)) + 1
+        at_policy_rate = MotionStates(
+            root_pos=arrays["root_pos"][i],
+            root_quat=arrays["root_quat"][i],
+            joint_pos=arrays["joint_q"][i],
+            joint_vel=arrays["joint_qd"][i],
+            fps=1.0 / dt,
+        )
+        s = resample_states(at_policy_rate, fps)
+        states = MotionStates(s.root_pos[:n], s.root_quat[:n], s.joint_pos[:n], s.joint_vel[:n], fps)
+        fell = fell_step[i] >= 0
+        errors = {name: float(err_at_end[i, c] / max(count_at_end[i], 1)) for c, name in enumerate(ERROR_TERMS)}
+        results.append(
+            TrackResult(
+                states=states,
+                features=features_from_states(states),
+                errors=errors,
+                fell=bool(fell),
+                fall_time_s=float(fell_step[i] * dt) if fell else None,
+                mean_reward=float(reward_sum[i] / max(alive_steps[i], 1)),
+            )
+        )
+    return results
+
+
+@dataclass
+class EvaluateTrackingConfig:
+    """Table 3 protocol."""
+
+    episodes: int = 2048
+    """Simulated episodes (= parallel worlds)."""
+    episode_seconds: float = 30.0
+    """Length of each episode [s]."""
+    randomize: bool = False
+    """Domain randomisation and pushes during evaluation."""
+    device: str | None = None
+    """Warp / torch device; None: CUDA where present."""
+    seed: int = 0
+    """Seed of motion sampling and of the simulator."""
+    progress: bool = True
+    """Show a tqdm progress bar."""
+    task: TrackingConfig = field(default_factory=TrackingConfig)
+    """Tracking task (window, action scale); RSI at frame 0 and auto-reset are forced."""
+
+
+def _mean_ci(x: np.ndarray) -> dict[str, float]:
+    x = np.asarray(x, dtype=np.float64)
+    n = max(len(x), 1)
+    return {"mean": float(x.mean()), "ci95": float(1.96 * x.std(ddof=1) / math.sqrt(n)) if n > 1 else 0.0}
+
+
+def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS, config=None) -> dict[str, Any]:
+    """Table 3: the five tracking errors and the fall rate, each mean +- 95 % interval over episodes."""
+    cfg = config or EvaluateTrackingConfig()
+    steps = int(round(cfg.episode_seconds / 0.02))
+    task = TrackingConfig(
+        **{
+            **cfg.task.__dict__,
+            "rsi_random_frame": False,
+            "auto_reset": True,
+            "max_episode_steps": steps + 1,
+            "seed": cfg.seed,
+        }
+    )
+    env = make_tracking_env(motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed)
+    ac = _policy(policy, env.device)
+    _check_policy(ac, env)
+    obs = env.reset()
+    env.task.clear_errors()
+    falls = torch.zeros(env.num_envs, device=env.device)
+    terminated, cause = env.task.views["terminated"], env.task.views["termination_cause"]
+    bits = torch.tensor([1 << k for k in range(len(TERMINATION_CAUSES))], dtype=cause.dtype, device=env.device)
+    by_cause = torch.zeros(env.num_envs, len(bits), device=env.device)  # (W, causes) terminations
+    with torch.no_grad():
+        for _ in tqdm(range(steps), disable=not cfg.progress, desc="evaluate tracking"):
+            obs, _, _, _ = env.step(ac.policy(obs))
+            falls += terminated.float()
+            by_cause += ((cause[:, None] & bits) != 0).float()
+    es = env.task.views["error_sum"].cpu().numpy()
+    n = np.maximum(env.task.views["error_count"].cpu().numpy(), 1)[:, None]
+    per_episode = es / n
+    fell = (falls.cpu().numpy() > 0).astype(np.float64)
+    out: dict[str, Any] = {name: _mean_ci(per_episode[:, c]) for c, name in enumerate(ERROR_TERMS)}
+    out["fall_rate"] = _mean_ci(fell)
+    out["falls_per_episode"] = _mean_ci(falls.cpu().numpy())
+    # Fraction of episodes with at least one termination of each cause (a step may have several).
+    hit = by_cause.cpu().numpy() > 0
+    out["fall_rate_by_cause"] = {n: _mean_ci(hit[:, k].astype(np.float64)) for k, n in enumerate(TERMINATION_CAUSES)}
+    out["episodes"] = int(cfg.episodes)
+    out["episode_seconds"] = float(cfg.episode_seconds)
+    out["motions"] = len(motions)
+    return out
+
+
+def tracking_report(policy, clips, config: TrackConfig | None = None, batch: int = 1024) -> dict[str, Any]:
+    """Per family and clean vs defective: mean errors, fall rate, mean episode length and reward.
+
+    ``clips``: :class:`robotmdm.robot.clip.Clip` list (features, meta with family and defects).
+    """
+    groups: dict[str, list[TrackResult]] = {}
+    for start in tqdm(range(0, len(clips), batch), desc="tracking report", disable=len(clips) <= batch):
+        chunk = clips[start : start + batch]
+        results = simulate_tracking(policy, [c.features for c in chunk], chunk[0].fps, config)
+        for c, r in zip(chunk, results, strict=True):
+            kind = "defective" if c.meta.get("defects") else "clean"
+            for key in (f"{c.meta.get('family', 'unknown')}/{kind}", kind):
+                groups.setdefault(key, []).append(r)
+
+    def summary(rs: list[TrackResult]) -> dict[str, float]:
+        row = {name: float(np.mean([r.errors[name] for r in rs])) for name in ERROR_TERMS}
+        row["fall_rate"] = float(np.mean([r.fell for r in rs]))
+        row["mean_reward"] = float(np.mean([r.mean_reward for r in rs]))
+        row["mean_episode_s"] = float(
+            np.mean([r.fall_time_s if r.fell else (r.states.n_frames - 1) / r.states.fps for r in rs])
+        )
+        row["clips"] = len(rs)
+        return row
+
+    return {key: summary(rs) for key, rs in sorted(groups.items())}

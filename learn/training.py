@@ -1,0 +1,184 @@
+"""What every trainer of the diffusion side shares: its base config, batches, the wall clock, EMA.
+
+``train-mdm`` (Eq. 6), ``finetune`` (Eq. 7) and ``train-evaluator`` read the same kind of data
+(clips with captions), draw batches the same way, run under a wall-clock budget with checkpoints at
+a fixed period and resume exactly; the generators keep an exponential moving average of their
+weights. Each piece lives here once:
+
+* :class:`TrainerConfig`: the fields every such entry point has (data, output, budget, optimiser
+  basics, seed, device, resume); each trainer's config extends it;
+* :class:`MotionBatcher`: random (cropped clip, caption) batches from one seeded generator;
+* :class:`WallClock`: the budget (decided by rank 0 in a process group), the checkpoint period and
+  the wall time accumulated across resumes;
+* :class:`EMA`: theta_ema <- d theta_ema + (1 - d) theta with a warm-up of d;
+* :class:`CsvLog`: a progress CSV whose columns are fixed by its first row (PPO, the critic).
+
+Imports: robot and the shared ``learn`` modules only, so that every subsystem may use it.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from robotmdm.learn import distributed as ddp
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import pad_motions
+
+
+@dataclass
+class TrainerConfig:
+    """Fields shared by the diffusion-side training entry points (train-mdm, finetune, train-evaluator)."""
+
+    dataset: str = ""
+    """Dataset folder (robot/dataset.py format); its 'train' split is used."""
+    out: str = ""
+    """Checkpoint file (a JSON card is written beside it); resumed from when it exists."""
+    text_cache: str | None = None
+    """Caption embedding cache (.npz); None: the trainer's default (see its config)."""
+    allow_encoder: bool = True
+    """Run the sentence encoder for captions missing from the cache (False on machines without it)."""
+    minutes: float | None = 10.0
+    """Wall-clock budget of this invocation [min]; None: no limit (then set max_steps)."""
+    max_steps: int | None = None
+    """Stop at this total step count (counted across resumes); None: budget only."""
+    batch_size: int = 64
+    """Motions (or text/motion pairs) per step."""
+    lr: float = 1e-4
+    """AdamW learning rate."""
+    checkpoint_minutes: float = 5.0
+    """Checkpoint period [min]."""
+    seed: int = 0
+    """Seed of weights, batches, noise and dropout."""
+    device: str = "cpu"
+    """Torch device."""
+    resume: bool = True
+    """Continue from ``out`` when it exists (False: start over and overwrite)."""
+
+
+class MotionBatcher:
+    """Random batches of (cropped clip, caption index), drawn from one ``torch.Generator``.
+
+    ``clips[i]`` is an (n_i, 47) feature array (anything with a ``features`` attribute);
+    ``caption_index[i]`` the rows of clip i's captions in the caller's embedding table. A clip longer
+    than ``max_frames`` is cropped at a uniform random start; one of its captions is drawn uniformly.
+    """
+
+    def __init__(self, clips: list, caption_index: list[list[int]], max_frames: int):
+        self.clips, self.caption_index, self.max_frames = clips, caption_index, max_frames
+
+    def sample(self, batch_size: int, g: torch.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(motions (B, n, 47) zero-padded, mask (B, n) bool, caption rows (B,))."""
+        ids = torch.randint(0, len(self.clips), (batch_size,), generator=g).tolist()
+        u = torch.rand(batch_size, 2, generator=g).numpy()
+        motions, caps = [], []
+        for b, i in enumerate(ids):
+            f = self.clips[i].features
+            start = int(u[b, 0] * (f.shape[0] - self.max_frames + 1)) if f.shape[0] > self.max_frames else 0
+            motions.append(f[start : start + self.max_frames])
+            opts = self.caption_index[i]
+            caps.append(opts[min(int(u[b, 1] * len(opts)), len(opts) - 1)])
+        x, mask = pad_motions(motions)
+        return x, mask, np.asarray(caps)
+
+
+class WallClock:
+    """A training run's clock: its budget, its checkpoint period and its wall time across resumes.
+
+    ``minutes`` None means no budget. In a process group (``ctx``) rank 0 decides when the budget is
+    spent and every rank follows (so all ranks stop at the same step); ``ctx`` None: one process.
+    """
+
+    def __init__(
+        self, minutes: float | None, checkpoint_minutes: float = 0.0, ctx: ddp.DistContext | None = None,
+        wall_prev_s: float = 0.0,
+    ):  # fmt: skip
+        self.budget_s = None if minutes is None else minutes * 60.0
+        self.period_s = checkpoint_minutes * 60.0
+        self.ctx = ctx
+        self.wall_prev_s = float(wall_prev_s)
+        self.t0 = time.monotonic()
+        self.last_checkpoint = self.t0
+
+    def out_of_time(self) -> bool:
+        """Whether the budget is spent (rank 0's answer for every rank)."""
+        spent = self.budget_s is not None and time.monotonic() - self.t0 >= self.budget_s
+        distributed = self.ctx is not None and self.ctx.enabled
+        return ddp.agree(spent) if distributed and self.budget_s is not None else spent
+
+    def checkpoint_due(self) -> bool:
+        """True once per checkpoint period (the period restarts when it answers True)."""
+        if time.monotonic() - self.last_checkpoint < self.period_s:
+            return False
+        self.last_checkpoint = time.monotonic()
+        return True
+
+    def wall_time_s(self) -> float:
+        """Wall time of the whole run [s]: earlier invocations plus this one."""
+        return self.wall_prev_s + time.monotonic() - self.t0
+
+
+class EMA:
+    """Exponential moving average of a model's weights: theta_ema <- d theta_ema + (1 - d) theta.
+
+    The decay warms up as d_k = min(decay, (1 + k) / (10 + k)) over update k, so that early
+    checkpoints of short runs are not dominated by the random initialisation. Buffers are copied.
+    """
+
+    def __init__(self, model: nn.Module, decay: float = 0.9999):
+        if not 0.0 <= decay < 1.0:
+            raise InputError(f"EMA decay must be in [0, 1), got {decay}")
+        self.decay = decay
+        self.num_updates = 0
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    def current_decay(self) -> float:
+        return min(self.decay, (1.0 + self.num_updates) / (10.0 + self.num_updates))
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        d = self.current_decay()
+        for pe, p in zip(self.model.parameters(), model.parameters()):
+            pe.lerp_(p.detach(), 1.0 - d)
+        for be, b in zip(self.model.buffers(), model.buffers()):
+            be.copy_(b)
+        self.num_updates += 1
+
+    def state_dict(self) -> dict:
+        return {"model": self.model.state_dict(), "num_updates": self.num_updates, "decay": self.decay}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.model.load_state_dict(state["model"])
+        self.num_updates = int(state["num_updates"])
+        self.decay = float(state["decay"])
+
+
+class CsvLog:
+    """Append rows to a CSV whose columns are fixed by its first row (kept across resumes)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.fields: list[str] | None = None
+        if path.is_file() and path.stat().st_size > 0:
+            with open(path, newline="") as f:
+                self.fields = next(csv.reader(f), None)
+
+    def write(self, row: dict[str, float]) -> None:
+        new = self.fields is None
+        if new:
+            self.fields = list(row)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=self.fields, extrasaction="ignore")
+            if new:
+                w.writeheader()
+            w.writerow(row)
