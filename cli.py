@@ -659,6 +659,15 @@ def _export_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("export-onnx")
+def _export_onnx(args: argparse.Namespace) -> int:
+    from robotmdm.learn.rl.onnx_policy import export_onnx
+
+    path, meta = export_onnx(args.policy, args.out, args.opset)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) and {meta}")
+    return 0
+
+
 @command("export-model")
 def _export_model(args: argparse.Namespace) -> int:
     from robotmdm.learn.app.export import export_slim
@@ -763,6 +772,11 @@ def _add_controller(sub) -> None:
     x = sub.add_parser("export-policy", help="write a slim policy checkpoint (weights only) to ship or warm-start")
     x.add_argument("checkpoint", help="full ppo_policy checkpoint (runs/policy/model_XXXXXX.pt)")
     x.add_argument("--out", default=DEFAULT_POLICY, help=f"slim checkpoint (default {DEFAULT_POLICY})")
+
+    x = sub.add_parser("export-onnx", help="the policy as ONNX (normaliser inside) with a JSON of its I/O layout")
+    x.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint (default {DEFAULT_POLICY})")
+    x.add_argument("--out", default="policy.onnx", help="ONNX file to write (a .json description beside it)")
+    x.add_argument("--opset", type=int, default=17, help="ONNX opset")
 
     x = sub.add_parser("export-model", help="slim MDM / RobotMDM / evaluator checkpoint (weights only) to ship")
     x.add_argument("checkpoint", help="training checkpoint (train-mdm, finetune or train-evaluator)")

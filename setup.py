@@ -47,7 +47,10 @@ setup(
         "matplotlib>=3.8,<4",
     ],
     extras_require={
-        "test": ["pytest>=8,<10", "ruff>=0.6,<1"],
+        # onnx / onnxruntime: the ONNX policy test runs in CI (they install in seconds).
+        "test": ["pytest>=8,<10", "ruff>=0.6,<1", "onnx>=1.16,<2", "onnxruntime>=1.18,<2"],
+        # ONNX export of the policy and running it (export-onnx, track --policy x.onnx).
+        "deploy": ["onnx>=1.16,<2", "onnxruntime>=1.18,<2"],
     },
     entry_points={"console_scripts": ["robotmdm=cli:main"]},
 )
