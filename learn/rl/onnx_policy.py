@@ -188,7 +188,7 @@ class OnnxPolicy:
         try:
             import onnxruntime as ort
         except ImportError:
-            raise InputError(f"{path}: running an .onnx policy needs onnxruntime (pip install -e '.[deploy]')") from None
+            raise InputError(f"{path}: an .onnx policy needs onnxruntime (pip install -e '.[deploy]')") from None
         path = Path(path)
         require_file(path, "--policy", "ONNX policy")
         opts = ort.SessionOptions()
