@@ -129,7 +129,7 @@ def _export_usd(args: argparse.Namespace) -> int:
 
         print(f"wrote {export_tracked_usd(motion, args.sim, args.out, device=args.device)}")
         return 0
-    print(f"wrote {export_usd(motion, args.out)}")
+    print(f"wrote {export_usd(motion, args.out, rig=args.rig)}")
     return 0
 
 
@@ -204,6 +204,7 @@ def _add_render(sub) -> None:
     u.add_argument("--motion", required=True, help="motion file (.npz)")
     u.add_argument("--out", required=True, help="output .usda or .usd")
     u.add_argument("--sim", default=None, metavar="POLICY", help="export the motion as tracked by this policy in sim")
+    u.add_argument("--rig", default="skel", help="skel: UsdSkel character (default); xform: nested Xforms")
     u.add_argument("--device", default=None, help="simulation device for --sim (cpu, cuda:0; default: CUDA if any)")
 
     c = sub.add_parser("export-csv", help="export joint positions and velocities as CSV")

@@ -34,7 +34,7 @@ def test_usd_round_trip_matches_fk(robot, tmp_path, ext):
     from pxr import Usd, UsdGeom
 
     states = moving_states()
-    out = export_usd(states, tmp_path / f"m{ext}", robot=robot, texts=["hello"], meta={"k": 1})
+    out = export_usd(states, tmp_path / f"m{ext}", robot=robot, texts=["hello"], meta={"k": 1}, rig="xform")
     bpos, _ = body_frames(robot, states)
     back = read_usd_body_positions(out, robot)
     assert back.shape == bpos.shape
@@ -61,6 +61,51 @@ def test_usd_round_trip_matches_fk(robot, tmp_path, ext):
     assert cube.IsValid()
     bound = UsdGeom.Imageable(cube).ComputeLocalBound(Usd.TimeCode(0), UsdGeom.Tokens.default_).ComputeAlignedRange()
     np.testing.assert_allclose(np.array(bound.GetSize()), 2 * robot.shape_size[foot], atol=1e-6)
+
+
+@pytest.mark.parametrize("ext", [".usda", ".usdc"])
+def test_usdskel_round_trip_joint_angles(robot, tmp_path, ext):
+    from pxr import Usd, UsdSkel
+
+    from robotmdm.render.usd_export import read_usd_skeleton, skeleton_joint_tokens
+
+    states = moving_states()
+    out = export_usd(states, tmp_path / f"skel{ext}", robot=robot, texts=["hello"])
+    back = read_usd_skeleton(out, robot)
+    # Joint angles from the SkelAnimation's (float32) rotations, root from its translations.
+    assert np.abs(back["joint_pos"] - states.joint_pos).max() < 1e-5
+    assert np.abs(back["root_pos"] - states.root_pos).max() < 1e-5
+    dots = np.abs((back["root_quat"] * states.root_quat).sum(-1))
+    assert np.abs(dots - 1.0).max() < 1e-6
+    # Joint world transforms through UsdSkel's own query match the FK.
+    bpos, _ = body_frames(robot, states)
+    assert np.abs(back["body_pos"] - bpos).max() < 1e-5
+    assert np.abs(read_usd_body_positions(out, robot) - bpos).max() < 1e-5
+
+    stage = Usd.Stage.Open(str(out))
+    assert stage.GetDefaultPrim().GetTypeName() == "SkelRoot"
+    skel = UsdSkel.Skeleton(stage.GetPrimAtPath("/Robot/Skeleton"))
+    assert list(skel.GetJointsAttr().Get()) == skeleton_joint_tokens(robot)
+    hinge = list(skel.GetPrim().GetAttribute("robotmdm:hingeNames").Get())
+    assert hinge == ["root", *robot.joint_names]
+    # Every collision shape is a mesh bound to the skeleton, and skinning it at a frame moves it
+    # with its body: its points at frame 10 = the body's motion applied to the bind-pose points.
+    cache = UsdSkel.Cache()
+    root = UsdSkel.Root(stage.GetDefaultPrim())
+    cache.Populate(root, Usd.TraverseInstanceProxies())
+    bindings = cache.ComputeSkelBindings(root, Usd.TraverseInstanceProxies())
+    assert len(bindings) == 1 and len(bindings[0].GetSkinningTargets()) == robot.shape_count
+    query = cache.GetSkelQuery(skel)
+    xforms = query.ComputeSkinningTransforms(Usd.TimeCode(10))
+    target = bindings[0].GetSkinningTargets()[robot.shape_names.index("left_foot")]
+    points = target.GetPrim().GetAttribute("points").Get()
+    assert target.ComputeSkinnedPoints(xforms, points, Usd.TimeCode(10))
+    from robotmdm.robot.kinematics import shape_frames
+
+    bpos, bquat = body_frames(robot, states)
+    shape_pos, _ = shape_frames(robot, bpos, bquat)
+    centre = np.array(points, dtype=np.float64).mean(0)  # the box's 8 corners
+    assert np.linalg.norm(centre - shape_pos[10, robot.shape_names.index("left_foot")]) < 1e-5
 
 
 def test_csv_columns_and_rate(robot, tmp_path):

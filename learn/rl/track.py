@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -42,6 +41,8 @@ class TrackConfig:
     """Simulate this long [s]; None: each motion's own duration."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task settings (window, action scale); RSI and auto-reset are overridden."""
+    engine: str = "warp"
+    """Simulator: 'warp' (ours, kernels/) or 'mujoco' (MuJoCo C, learn/rl/mujoco_engine.py: sim-to-sim)."""
 
 
 @dataclass
@@ -62,12 +63,27 @@ class TrackResult:
     """Mean tracking reward per policy step before the fall."""
 
 
-def _policy(policy, device):
-    from robotmdm.learn.rl.ppo.runner import load_policy
+ENGINES = ("warp", "mujoco")
+"""Simulators that track: ours (Warp) and MuJoCo C."""
 
-    if isinstance(policy, str | Path):
-        return load_policy(policy, device=device)
-    return policy.to(device).eval()
+
+def _policy(policy, device):
+    from robotmdm.learn.rl.onnx_policy import load_any_policy
+
+    return load_any_policy(policy, device)
+
+
+def make_env(engine: str, motions, fps, task, world_count, device, randomize, seed):
+    """The tracking env of ``engine`` ('warp' or 'mujoco') over ``motions``."""
+    if engine == "warp":
+        return make_tracking_env(motions, fps, task, world_count, device, randomize, seed)
+    if engine != "mujoco":
+        raise InputError(f"--engine: unknown {engine!r}, expected one of {', '.join(ENGINES)}")
+    if randomize:
+        raise InputError("--randomize: the MuJoCo engine runs the nominal robot only")
+    from robotmdm.learn.rl.mujoco_engine import make_mujoco_tracking_env
+
+    return make_mujoco_tracking_env(motions, fps, task, world_count, seed)
 
 
 def _check_policy(ac, env) -> None:
@@ -87,7 +103,7 @@ def simulate_tracking(
     if not motions:
         raise InputError("simulate_tracking: no motions given")
     task = TrackingConfig(**{**cfg.task.__dict__, "auto_reset": False, "max_episode_steps": 1 << 30})
-    env = make_tracking_env(motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed)
+    env = make_env(cfg.engine, motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed)
     ac = _policy(policy, env.device)
     _check_policy(ac, env)
     W, dt = env.num_envs, env.rollout.policy_dt
@@ -178,6 +194,8 @@ class EvaluateTrackingConfig:
     """Show a tqdm progress bar."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task (window, action scale); RSI at frame 0 and auto-reset are forced."""
+    engine: str = "warp"
+    """Simulator: 'warp' (ours) or 'mujoco' (MuJoCo C on the CPU, nominal robot: sim-to-sim)."""
 
 
 def _mean_ci(x: np.ndarray) -> dict[str, float]:
@@ -199,7 +217,7 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
             "seed": cfg.seed,
         }
     )
-    env = make_tracking_env(motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed)
+    env = make_env(cfg.engine, motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed)
     ac = _policy(policy, env.device)
     _check_policy(ac, env)
     obs = env.reset()
