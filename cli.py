@@ -684,7 +684,8 @@ def _track(args: argparse.Namespace) -> int:
     from robotmdm.robot.motion import Motion
 
     motion = Motion.load(args.motion)
-    cfg = TrackConfig(device=args.device, randomize=args.randomize, seed=args.seed, seconds=args.seconds)
+    cfg = TrackConfig(device=args.device, randomize=args.randomize, seed=args.seed, seconds=args.seconds,
+                      engine=args.engine)  # fmt: skip
     res = simulate_tracking(args.policy, [motion.features], motion.fps, cfg)[0]
     line = ", ".join(f"{k} {v:.3f}" for k, v in res.errors.items())
     fell = f"at {res.fall_time_s:.2f} s" if res.fell else "no"
@@ -708,7 +709,7 @@ def _evaluate_tracking(args: argparse.Namespace) -> int:
 
     motions, fps = _motion_set(args)
     cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, randomize=args.randomize,
-                                 device=args.device, seed=args.seed)  # fmt: skip
+                                 device=args.device, seed=args.seed, engine=args.engine)  # fmt: skip
     res = evaluate_tracking(args.policy, motions, fps, cfg)
     res["policy"] = str(args.policy)
     text = json.dumps(res, indent=2)
@@ -786,11 +787,12 @@ def _add_controller(sub) -> None:
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")
-    k.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint (default {DEFAULT_POLICY})")
+    k.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint or .onnx (default {DEFAULT_POLICY})")
     k.add_argument("--critic", default=None, help="critic checkpoint: also print the motion's Realism")
     k.add_argument("--seconds", type=float, default=None, help="simulate this long (default: the motion's length)")
     k.add_argument("--randomize", action="store_true", help="domain randomisation and pushes while tracking")
     k.add_argument("--out", default=None, help="write the simulated motion (.npz)")
+    k.add_argument("--engine", default="warp", help="warp (our simulator) or mujoco (MuJoCo C: sim-to-sim)")
     k.add_argument("--device", default=None, help="cpu or cuda:0")
     k.add_argument("--seed", type=int, default=0, help="random seed")
 
@@ -805,6 +807,7 @@ def _add_controller(sub) -> None:
     e.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
     e.add_argument("--randomize", action="store_true", help="domain randomisation and pushes")
     e.add_argument("--out", default=None, help="write the results as JSON")
+    e.add_argument("--engine", default="warp", help="warp (our simulator) or mujoco (MuJoCo C, CPU: sim-to-sim)")
     e.add_argument("--device", default=None, help="cpu or cuda:0")
     e.add_argument("--seed", type=int, default=0, help="random seed")
 

@@ -78,17 +78,19 @@ def test_envelope_limit_by_hand():
     np.testing.assert_allclose(envelope_limit(tau, qd, peak, speed), [7.5, 10.0, 0.0, 10.0])
 
 
-def test_servo_force_obeys_the_envelope(robot):
-    from robotmdm.learn.rl.mujoco_engine import MujocoEngineConfig, MujocoTrackingEnv, envelope_limit
+@pytest.mark.parametrize("envelope", [True, False])
+def test_servo_force_obeys_the_envelope(robot, envelope):
+    from robotmdm.learn.rl.mujoco_engine import MujocoEngineConfig, MujocoTrackingEnv
 
-    clips = _clips()[:1]
-    env = MujocoTrackingEnv(clips, 30.0, TrackingConfig(auto_reset=False), MujocoEngineConfig(world_count=1))
+    cfg = MujocoEngineConfig(world_count=1, decimation=1, torque_speed_envelope=envelope)
+    env = MujocoTrackingEnv(_clips()[:1], 30.0, TrackingConfig(auto_reset=False), cfg)
     env.task.start_clips([0])
-    d = env.data[0]
-    d.qvel[6:] = 15.0  # legs near their 21 rad/s top speed
-    env.step(torch.full((1, 20), -8.0))  # targets far behind: every servo pushes against the motion
-    tau = env.joint_tau[0]
-    assert np.all(np.abs(tau) <= robot.actuator_torque_limit + 1e-9)
+    env.data[0].qvel[6:] = 15.0  # every joint turning at +15 rad/s
+    env.step(torch.full((1, 20), 8.0))  # targets 2 rad ahead: every servo motors (tau qd > 0)
+    peak, speed = robot.actuator_torque_limit, robot.actuator_max_speed
+    # Eq. (2b) at 15 rad/s: legs 33.5 (1 - 15 / 21); arms and neck past their 4.8 rad/s: 0.
+    expected = peak * np.maximum(0.0, 1.0 - 15.0 / speed) if envelope else peak
+    np.testing.assert_allclose(env.joint_tau[0], expected, rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("engine", ["warp", "mujoco"])
