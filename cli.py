@@ -863,6 +863,15 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("serve")
+def _serve(args: argparse.Namespace) -> int:
+    from robotmdm.learn.app.serve import ServeConfig, serve
+
+    serve(ServeConfig(port=args.port, host=args.host, mdm=args.mdm, robotmdm=args.robotmdm, policy=args.policy,
+                      critic=args.critic, seconds=args.seconds, steps=args.steps, device=args.device))  # fmt: skip
+    return 0
+
+
 def _add_pipeline(sub) -> None:
     from robotmdm.learn.app.demo import DEMO_PROMPT
 
@@ -895,6 +904,17 @@ def _add_pipeline(sub) -> None:
     d.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
     d.add_argument("--width", type=int, default=320, help="video tile width [px]")
     d.add_argument("--height", type=int, default=180, help="video tile height [px]")
+
+    v = sub.add_parser("serve", help="local web viewer: prompt -> motion -> simulated tracking, 3D side by side")
+    v.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
+    v.add_argument("--host", default="127.0.0.1", help="address to listen on (default: this machine only)")
+    v.add_argument("--mdm", default=_shipped("mdm.pt"), help="MDM checkpoint")
+    v.add_argument("--robotmdm", default=_shipped("robotmdm.pt"), help="RobotMDM checkpoint")
+    v.add_argument("--policy", default=DEFAULT_POLICY, help="tracking policy checkpoint or .onnx")
+    v.add_argument("--critic", default=_shipped("critic.pt"), help="motion-critic checkpoint (Realism)")
+    v.add_argument("--seconds", type=float, default=4.0, help="default motion length [s]")
+    v.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
+    v.add_argument("--device", default="cpu", help="cpu or cuda:0")
 
 
 # ----------------------------------------------------------------------------------------------

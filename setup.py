@@ -21,7 +21,11 @@ setup(
     python_requires=">=3.10",
     packages=PACKAGES,
     package_dir={f"robotmdm.{p}": p for p in SUBPACKAGES},
-    package_data={"robotmdm.robot": ["assets/*.xml"]},
+    package_data={
+        "robotmdm.robot": ["assets/*.xml"],
+        # The web viewer's page, script and vendored three.js (robotmdm serve).
+        "robotmdm.learn": ["app/viewer/*.html", "app/viewer/*.js", "app/viewer/vendor/*"],
+    },
     py_modules=["cli"],
     install_requires=[
         # Our simulator, FK, collision checks and renderer are Warp kernels (CPU and CUDA).
@@ -51,6 +55,9 @@ setup(
         "test": ["pytest>=8,<10", "ruff>=0.6,<1", "onnx>=1.16,<2", "onnxruntime>=1.18,<2"],
         # ONNX export of the policy and running it (export-onnx, track --policy x.onnx).
         "deploy": ["onnx>=1.16,<2", "onnxruntime>=1.18,<2"],
+        # robotmdm serve needs nothing beyond the standard library (http.server) and the vendored
+        # three.js; the extra holds Playwright, which drives Debian's chromium in the browser test.
+        "viewer": ["playwright>=1.40,<2"],
     },
     entry_points={"console_scripts": ["robotmdm=cli:main"]},
 )
