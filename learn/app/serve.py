@@ -156,7 +156,9 @@ class Viewer:
         if not 0.5 <= seconds <= self.config.max_seconds:
             raise InputError(f"seconds: {seconds} outside [0.5, {self.config.max_seconds}]")
         if candidates > 1 and self.choose is None:
-            raise InputError("candidates: best-of-N selection is not available in this build (give Viewer a choose hook)")
+            raise InputError(
+                "candidates: best-of-N selection is not available in this build (give Viewer a choose hook)"
+            )
         t0 = time.perf_counter()
         mdm, scheduler, _ = self.models[model]
         with self.lock, self._torch.no_grad():
