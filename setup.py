@@ -51,13 +51,14 @@ setup(
         "matplotlib>=3.8,<4",
     ],
     extras_require={
-        # onnx / onnxruntime: the ONNX policy test runs in CI (they install in seconds).
-        "test": ["pytest>=8,<10", "ruff>=0.6,<1", "onnx>=1.16,<2", "onnxruntime>=1.18,<2"],
+        # onnx / onnxruntime: the ONNX policy test; playwright drives Debian's chromium (apt-get
+        # install chromium; its own browsers are never downloaded) in the viewer's browser test.
+        "test": ["pytest>=8,<10", "ruff>=0.6,<1", "onnx>=1.16,<2", "onnxruntime>=1.18,<2", "playwright>=1.40,<2"],
         # ONNX export of the policy and running it (export-onnx, track --policy x.onnx).
         "deploy": ["onnx>=1.16,<2", "onnxruntime>=1.18,<2"],
-        # robotmdm serve needs nothing beyond the standard library (http.server) and the vendored
-        # three.js; the extra holds Playwright, which drives Debian's chromium in the browser test.
-        "viewer": ["playwright>=1.40,<2"],
+        # robotmdm serve: nothing beyond the standard library (http.server) and the three.js
+        # vendored in learn/app/viewer/vendor; the extra stays for future viewer dependencies.
+        "viewer": [],
     },
     entry_points={"console_scripts": ["robotmdm=cli:main"]},
 )

@@ -78,3 +78,20 @@ def test_bad_out_suffix(tmp_path):
 
     with pytest.raises(InputError, match="--out"):
         export_onnx(shipped("policy.pt"), tmp_path / "policy.pt")
+
+
+def test_cli_export_then_track_in_mujoco_with_the_onnx_file(tmp_path, capsys):
+    import cli
+    from robotmdm.robot.library import generate_clip
+    from robotmdm.robot.motion import Motion
+
+    out = tmp_path / "policy.onnx"
+    assert cli.main(["export-onnx", "--out", str(out)]) == 0
+    assert out.is_file() and (tmp_path / "policy.onnx.json").is_file()
+    g = generate_clip("wave_one_hand", np.random.default_rng(0), defective=False)
+    motion = Motion(g.solved.features, 30.0, g.captions, g.meta).save(tmp_path / "wave.npz")
+    argv = ["track", "--motion", str(motion), "--engine", "mujoco", "--policy", str(out), "--seconds", "1"]
+    assert cli.main(argv) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "lower_dof_deg" in line and "fell no" in line
+    assert cli.main([*argv[:-2], "--randomize"]) == 2
