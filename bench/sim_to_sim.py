@@ -7,6 +7,11 @@ Motion sets: clean procedural library clips (families round-robin) and motions g
 shipped MDM and RobotMDM from library captions.
 
     python bench/sim_to_sim.py --library 128 --generated 32 --out docs/bench/sim_to_sim_cpu.json
+    python bench/sim_to_sim.py --ablations 64 --out docs/bench/sim_to_sim_ablations_cpu.json
+
+``--ablations N``: instead, MuJoCo alone on the first N library clips with one part of the model
+changed at a time (the torque-speed envelope off, self-collisions on, the Euler or RK4 integrator),
+against the default MuJoCo engine and ours on the same clips: how much each part moves the result.
 
 Prints a table and writes JSON (rewritten after every motion set).
 """
@@ -29,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from robotmdm.kernels.tracking import ERROR_TERMS
     from robotmdm.learn.checkpoint import shipped
+    from robotmdm.learn.rl.mujoco_engine import MujocoEngineConfig
     from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
     from robotmdm.robot.fileio import atomic_write_json
     from robotmdm.robot.library import FAMILIES, generate_clip
@@ -39,13 +45,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--generated", type=int, default=32, help="generated motions per model (0: skip)")
     ap.add_argument("--seconds", type=float, default=10.0, help="length of the generated motions [s]")
     ap.add_argument("--seed", type=int, default=0, help="seed of clips, captions and sampling")
+    ap.add_argument("--ablations", type=int, default=0, help="N > 0: MuJoCo ablations on N library clips only")
     ap.add_argument("--out", type=Path, default=None, help="JSON output")
     args = ap.parse_args(argv)
     torch.set_num_threads(2)
     rng = np.random.default_rng(args.seed)
     fams = sorted(FAMILIES)
     lib, captions = [], []
-    for i in range(args.library):
+    for i in range(max(args.library, args.ablations)):
         g = generate_clip(fams[i % len(fams)], rng, defective=False, artifact=False)
         lib.append(g.solved.features)
         captions.append(g.captions[0])
@@ -77,6 +84,32 @@ def main(argv: list[str] | None = None) -> int:
             atomic_write_json(args.out, res)
         print(f"{name}: {row}", flush=True)
 
+    if args.ablations > 0:
+        variants = {
+            "warp (ours)": ("warp", MujocoEngineConfig()),
+            "mujoco": ("mujoco", MujocoEngineConfig()),
+            "mujoco, envelope off": ("mujoco", MujocoEngineConfig(torque_speed_envelope=False)),
+            "mujoco, self-collisions on": ("mujoco", MujocoEngineConfig(self_collisions=True)),
+            "mujoco, Euler": ("mujoco", MujocoEngineConfig(integrator="euler")),
+            "mujoco, RK4": ("mujoco", MujocoEngineConfig(integrator="rk4")),
+        }
+        motions = lib[: args.ablations]
+        res["ablations"] = {}
+        for name, (engine, mj) in variants.items():
+            t0 = time.perf_counter()
+            cfg = TrackConfig(device="cpu", engine=engine, mujoco=mj)
+            out = simulate_tracking(args.policy, motions, 30.0, cfg)
+            row = {
+                "fall_rate": float(np.mean([r.fell for r in out])),
+                **{k: float(np.mean([r.errors[k] for r in out])) for k in ERROR_TERMS},
+                "mean_reward": float(np.mean([r.mean_reward for r in out])),
+                "wall_s": time.perf_counter() - t0,
+            }
+            res["ablations"][name] = row
+            if args.out:
+                atomic_write_json(args.out, res)
+            print(f"{name:28s} " + " ".join(f"{k} {v:.3f}" for k, v in row.items()), flush=True)
+        return 0
     run("library (clean)", lib)
     if args.generated > 0:
         from robotmdm.learn.diffusion.generate import generate_for_prompts

@@ -27,6 +27,7 @@ over all worlds once per policy step.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,6 +65,8 @@ class MujocoEngineConfig:
     constant force range)."""
     guard_max_speed: float = 100.0
     """A world with |qvel| above this [m/s, rad/s] or a non-finite state is reset (as the NaN guard)."""
+    integrator: str = "implicitfast"
+    """MuJoCo integrator: implicitfast (the MJCF's, as ours), Euler, implicit or RK4 (for ablations)."""
 
 
 class ReferenceTable:
@@ -238,6 +241,10 @@ class MujocoTrackingEnv:
         self.robot = robot = load_robot()
         self.refs = ReferenceTable(list(clips), fps)
         self.model = m = robot.mujoco_model()
+        integrators = {"euler": 0, "rk4": 1, "implicit": 2, "implicitfast": 3}
+        if cfg.integrator.lower() not in integrators:
+            raise InputError(f"integrator: unknown {cfg.integrator!r}, expected one of {', '.join(integrators)}")
+        m.opt.integrator = integrators[cfg.integrator.lower()]
         floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         robot_geoms = np.flatnonzero(m.geom_bodyid > 0)
         if not cfg.self_collisions:
@@ -463,7 +470,14 @@ class MujocoTrackingEnv:
 
 
 def make_mujoco_tracking_env(
-    motions: list[np.ndarray], fps: float, task: TrackingConfig, world_count: int, seed: int
+    motions: list[np.ndarray],
+    fps: float,
+    task: TrackingConfig,
+    world_count: int,
+    seed: int,
+    config: MujocoEngineConfig | None = None,
 ) -> MujocoTrackingEnv:
-    """The MuJoCo counterpart of :func:`robotmdm.learn.rl.tracking_env.make_tracking_env` (no randomisation)."""
-    return MujocoTrackingEnv(list(motions), fps, task, MujocoEngineConfig(world_count=world_count, seed=seed))
+    """The MuJoCo counterpart of :func:`robotmdm.learn.rl.tracking_env.make_tracking_env` (no
+    randomisation); ``config``'s other fields are kept, its world count and seed replaced."""
+    cfg = dataclasses.replace(config or MujocoEngineConfig(), world_count=world_count, seed=seed)
+    return MujocoTrackingEnv(list(motions), fps, task, cfg)

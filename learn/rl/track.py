@@ -22,6 +22,7 @@ import torch
 from tqdm import tqdm
 
 from robotmdm.kernels.tracking import ERROR_TERMS, TERMINATION_CAUSES, TrackingConfig
+from robotmdm.learn.rl.mujoco_engine import MujocoEngineConfig, make_mujoco_tracking_env
 from robotmdm.learn.rl.tracking_env import make_tracking_env
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, resample_states
@@ -43,6 +44,8 @@ class TrackConfig:
     """Tracking task settings (window, action scale); RSI and auto-reset are overridden."""
     engine: str = "warp"
     """Simulator: 'warp' (ours, kernels/) or 'mujoco' (MuJoCo C, learn/rl/mujoco_engine.py: sim-to-sim)."""
+    mujoco: MujocoEngineConfig = field(default_factory=MujocoEngineConfig)
+    """MuJoCo engine options (integrator, envelope, self-collisions; worlds and seed are set here)."""
 
 
 @dataclass
@@ -73,17 +76,15 @@ def _policy(policy, device):
     return load_any_policy(policy, device)
 
 
-def make_env(engine: str, motions, fps, task, world_count, device, randomize, seed):
-    """The tracking env of ``engine`` ('warp' or 'mujoco') over ``motions``."""
+def make_env(engine: str, motions, fps, task, world_count, device, randomize, seed, mujoco=None):
+    """The tracking env of ``engine`` ('warp' or 'mujoco', with ``mujoco`` options) over ``motions``."""
     if engine == "warp":
         return make_tracking_env(motions, fps, task, world_count, device, randomize, seed)
     if engine != "mujoco":
         raise InputError(f"--engine: unknown {engine!r}, expected one of {', '.join(ENGINES)}")
     if randomize:
         raise InputError("--randomize: the MuJoCo engine runs the nominal robot only")
-    from robotmdm.learn.rl.mujoco_engine import make_mujoco_tracking_env
-
-    return make_mujoco_tracking_env(motions, fps, task, world_count, seed)
+    return make_mujoco_tracking_env(motions, fps, task, world_count, seed, mujoco)
 
 
 def _check_policy(ac, env) -> None:
@@ -103,7 +104,7 @@ def simulate_tracking(
     if not motions:
         raise InputError("simulate_tracking: no motions given")
     task = TrackingConfig(**{**cfg.task.__dict__, "auto_reset": False, "max_episode_steps": 1 << 30})
-    env = make_env(cfg.engine, motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed)
+    env = make_env(cfg.engine, motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed, cfg.mujoco)
     ac = _policy(policy, env.device)
     _check_policy(ac, env)
     W, dt = env.num_envs, env.rollout.policy_dt
@@ -196,6 +197,8 @@ class EvaluateTrackingConfig:
     """Tracking task (window, action scale); RSI at frame 0 and auto-reset are forced."""
     engine: str = "warp"
     """Simulator: 'warp' (ours) or 'mujoco' (MuJoCo C on the CPU, nominal robot: sim-to-sim)."""
+    mujoco: MujocoEngineConfig = field(default_factory=MujocoEngineConfig)
+    """MuJoCo engine options (worlds and seed are set here)."""
 
 
 def _mean_ci(x: np.ndarray) -> dict[str, float]:
@@ -217,7 +220,7 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
             "seed": cfg.seed,
         }
     )
-    env = make_env(cfg.engine, motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed)
+    env = make_env(cfg.engine, motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed, cfg.mujoco)
     ac = _policy(policy, env.device)
     _check_policy(ac, env)
     obs = env.reset()
