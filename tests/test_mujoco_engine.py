@@ -111,3 +111,32 @@ def test_mujoco_engine_refuses_randomisation():
 
     with pytest.raises(InputError, match="--randomize"):
         simulate_tracking("unused.pt", _clips()[:1], 30.0, TrackConfig(engine="mujoco", randomize=True))
+
+
+def test_clamped_servo_step_matches_our_integrator(robot):
+    """Saturated servos: MuJoCo's implicitfast drops kv from the implicit solve where the force is
+    clamped, as our integrator does (kd_eff = 0, kernels/actuators.py): one step agrees."""
+    import mujoco
+
+    from robotmdm.kernels import parity
+    from robotmdm.kernels.integrator import step
+    from robotmdm.kernels.sim_model import build_model
+
+    W = 3
+    qpos, qvel = parity.random_states(robot, W, np.random.default_rng(3))
+    qvel *= 0.25
+    target = qpos[:, 7:] + 1.5  # far: every servo clamps at its force range
+    model = build_model(robot, W, "cpu")
+    model.actuator_max_speed.zero_()  # the envelope off: MuJoCo's constant force range
+    s_in, s_out, control = model.state(), model.state(), model.control()
+    parity.load_state(s_in, qpos, qvel)
+    control.joint_target.assign(target.astype(np.float32))
+    step(model, s_in, s_out, control, robot.timestep)
+    mj = robot.mujoco_model()
+    mj.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT | mujoco.mjtDisableBit.mjDSBL_LIMIT
+    d = mujoco.MjData(mj)
+    for w in range(W):
+        d.qpos[:], d.qvel[:], d.ctrl[:] = qpos[w], qvel[w], target[w]
+        mujoco.mj_step(mj, d)
+        np.testing.assert_allclose(np.abs(d.actuator_force), robot.actuator_torque_limit, rtol=1e-9)
+        assert np.abs(s_out.joint_qd.numpy()[w] - d.qvel[6:]).max() < 1e-4
