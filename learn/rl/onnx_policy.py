@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from robotmdm.kernels.rollout import RolloutConfig
 from robotmdm.kernels.tracking import PROPRIO_DIM, TrackingConfig
 from robotmdm.learn.checkpoint import read_card
 from robotmdm.robot.description import load_robot
@@ -131,6 +132,7 @@ def export_onnx(policy: str | Path, out: str | Path, opset: int = OPSET) -> tupl
         )
     path = atomic_write_bytes(out, buf.getvalue())
     card = read_card(policy)
+    rollout = RolloutConfig()
     description = {
         "format": "robotmdm-onnx-policy",
         "layout_version": LAYOUT_VERSION,
@@ -152,9 +154,9 @@ def export_onnx(policy: str | Path, out: str | Path, opset: int = OPSET) -> tupl
             "clip": [-10.0, 10.0],
         },
         "control": {
-            "policy_rate_hz": 50.0,
-            "physics_dt_s": robot.timestep,
-            "decimation": 5,
+            "policy_rate_hz": 1.0 / (rollout.dt * rollout.decimation),
+            "physics_dt_s": rollout.dt,
+            "decimation": rollout.decimation,
             "pd_law": "tau = clip(kp (q_target - q) - kd qd, +-tau_max(qd)), tau_max = tau_peak (1 - |qd| / "
             "max_speed) when tau qd > 0, tau_peak otherwise (kernels/actuators.py)",
         },
