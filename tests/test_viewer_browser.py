@@ -12,6 +12,7 @@ import os
 import re
 import shutil
 import threading
+import urllib.error
 import urllib.request
 
 import numpy as np
