@@ -1,10 +1,13 @@
 """The two import pipelines: a HumanML3D folder or a folder of BVH files -> a robot dataset.
 
 read (per file; a bad file is reported by name and skipped, the rest goes on) -> canonical
-keypoints at 30 fps -> batched retargeting (robot/mocap/retarget.py) -> sub-clips by caption
-ranges -> motions shorter than ``min_seconds`` dropped -> mirrored copies (robot/mirror.py) ->
-``robot.dataset.write_dataset``. The summary reports clips in and kept, hours, mean keypoint error
-after retargeting [cm], joint-limit hits and foot skating of the source and of the robot [cm/s].
+keypoints at 30 fps -> batched retargeting (robot/mocap/retarget.py) -> projection onto the robot's
+limits (robot/mocap/feasibility.py; default on) -> sub-clips by caption ranges -> motions shorter
+than ``min_seconds`` dropped -> mirrored copies (robot/mirror.py) -> ``robot.dataset.write_dataset``.
+With the projection on, the unprojected reference is written beside it as a dataset of its own,
+``<out>/unprojected``. The summary reports clips in and kept (originals and mirrors), hours, mean
+keypoint error after retargeting [cm], joint-limit hits, foot skating of the source and of the
+robot [cm/s], and per clip what the projection changed (frames clipped, peak speeds before/after).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import numpy as np
 
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.mirror import mirror_caption, mirror_features
+from robotmdm.robot.mocap.feasibility import FeasibilityConfig
 from robotmdm.robot.mocap.retarget import RetargetConfig, retarget_clips
 from robotmdm.robot.motion import MOTION_FPS
 
@@ -44,6 +48,8 @@ class ImportConfig:
     """tqdm progress bars."""
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
     """IK settings."""
+    feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
+    """Projection of the retargeted reference onto the robot's limits (``enabled=False``: keep it raw)."""
 
 
 @dataclass
@@ -52,6 +58,8 @@ class ImportSummary:
     out: Path | None = None
     clips_in: int = 0
     clips_kept: int = 0
+    originals_kept: int = 0
+    mirrors_kept: int = 0
     hours: float = 0.0
     keypoint_error_cm: float = float("nan")
     limit_hits: int = 0
@@ -62,6 +70,11 @@ class ImportSummary:
     skipped: list[str] = field(default_factory=list)
     seconds: float = 0.0
     retargeted_seconds: float = 0.0
+    projected: bool = False
+    flagged: list[str] = field(default_factory=list)
+    """Files kept with a warning (e.g. a caption stem matched by path)."""
+    per_clip: list[dict] = field(default_factory=list)
+    """Per source clip: id, and what the projection changed (frames clipped, speeds before/after)."""
 
     def as_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -72,15 +85,37 @@ class ImportSummary:
         lines = [
             f"{self.source} import -> {self.out}",
             f"  clips in             {self.clips_in}",
-            f"  clips kept           {self.clips_kept} ({self.dropped_short} shorter than the minimum dropped)",
+            f"  clips kept           {self.clips_kept} ({self.originals_kept} originals, {self.mirrors_kept} mirrors; "
+            f"{self.dropped_short} shorter than the minimum dropped)",
             f"  hours                {self.hours:.3f}",
             f"  keypoint error       {self.keypoint_error_cm:.2f} cm (mean, after retargeting)",
             f"  joint-limit hits     {self.limit_hits} joint-frames ({100 * self.limit_hit_frac:.2f} %)",
             f"  foot skate           {self.skate_source_cm_s:.2f} cm/s source -> "
             f"{self.skate_robot_cm_s:.2f} cm/s robot",
             f"  retargeting speed    {self.retargeted_seconds / max(self.seconds, 1e-9):.1f} clip-seconds per second",
-            f"  skipped files        {len(self.skipped)}",
         ]
+        if self.per_clip:
+            lines.append("  projection onto the robot's limits" + ("" if self.projected else " (off: measured only)"))
+            lines.append(
+                f"    {'clip':<24}{'frames':>7}{'clipped':>8}{'changed':>8}{'arm peak':>16}{'leg peak':>16}"
+                f"{'arm p99':>14}{'tilt':>6}{'height':>7}"
+            )
+            for c in self.per_clip[:40]:
+                b, a = c["before"], c["after"]
+                lines.append(
+                    f"    {c['clip_id'][:23]:<24}{c['frames']:>7}{c.get('frames_range_clipped', 0):>8}"
+                    f"{c.get('frames_changed_1deg', 0):>8}"
+                    f"{b['peak_speed_arm_rad_s']:>7.1f} ->{a['peak_speed_arm_rad_s']:>5.1f}"
+                    f"{b['peak_speed_leg_rad_s']:>9.1f} ->{a['peak_speed_leg_rad_s']:>5.1f}"
+                    f"{b['p99_speed_arm_rad_s']:>6.1f} ->{a['p99_speed_arm_rad_s']:>4.1f}"
+                    f"{a['root_tilt_median_deg']:>6.1f}{a['root_height_median_m']:>7.3f}"
+                )
+            if len(self.per_clip) > 40:
+                lines.append(f"    ... and {len(self.per_clip) - 40} more")
+            lines.append("    (speeds rad/s; limits: legs 21, arms/neck 4.8; tilt: median root tilt deg; height m)")
+        lines.append(f"  flagged files        {len(self.flagged)}")
+        lines += [f"    {s}" for s in self.flagged[:20]]
+        lines.append(f"  skipped files        {len(self.skipped)}")
         lines += [f"    {s}" for s in self.skipped[:20]]
         if len(self.skipped) > 20:
             lines.append(f"    ... and {len(self.skipped) - 20} more")
@@ -127,7 +162,10 @@ def _run(sources: list[_Source], summary: ImportSummary, family: str, out: Path,
     bar.close()
     summary.seconds = time.perf_counter() - t0
     summary.retargeted_seconds = total / cfg.retarget.fps
-    clips = []
+    raw_features = [r.features for r in results]
+    summary.projected = cfg.feasibility.enabled
+    results = [_project(r, s.clip_id, cfg, summary) for s, r in zip(sources, results)]
+    clips, raw_clips = [], []
     min_frames = int(np.ceil(cfg.min_seconds * cfg.retarget.fps))
     w = np.array([r.metrics["frames"] for r in results], dtype=np.float64)
     if len(results):
@@ -137,16 +175,16 @@ def _run(sources: list[_Source], summary: ImportSummary, family: str, out: Path,
         summary.limit_hit_frac = mean("limit_hit_frac")
         summary.skate_source_cm_s = mean("skate_source_cm_s")
         summary.skate_robot_cm_s = mean("skate_robot_cm_s")
-    for s, r in zip(sources, results):
+    for s, r, raw in zip(sources, results, raw_features):
         defects = []
         if r.metrics["limit_hit_frac"] > DEFECT_LIMIT_FRAC:
             defects.append("joint_limits")
         if r.metrics["skate_robot_cm_s"] > DEFECT_SKATE_CM_S:
             defects.append("foot_skate")
-        variants = [(s.clip_id, r.features, s.groups, False)]
+        variants = [(s.clip_id, r.features, raw, s.groups, False)]
         if s.mirror_groups is not None:
-            variants.append((s.mirror_id, mirror_features(r.features), s.mirror_groups, True))
-        for cid, feats, groups, mirrored in variants:
+            variants.append((s.mirror_id, mirror_features(r.features), mirror_features(raw), s.mirror_groups, True))
+        for cid, feats, raw_feats, groups, mirrored in variants:
             for f0, f1, caps in groups:
                 if f1 - f0 < min_frames:
                     summary.dropped_short += 1
@@ -163,18 +201,65 @@ def _run(sources: list[_Source], summary: ImportSummary, family: str, out: Path,
                     "retarget": {
                         k: r.metrics[k] for k in ("keypoint_error_cm", "limit_hit_frac", "skate_robot_cm_s", "scale")
                     },
+                    "feasibility": r.metrics.get("feasibility"),
                 }
                 clips.append(
                     Clip(np.ascontiguousarray(feats[f0:f1], dtype=np.float32), list(caps), s.split, meta, MOTION_FPS)
                 )
+                raw_meta = dict(meta, projected=False)
+                raw_clips.append(
+                    Clip(np.ascontiguousarray(raw_feats[f0:f1], dtype=np.float32), list(caps), s.split, raw_meta)
+                )
+                if mirrored:
+                    summary.mirrors_kept += 1
+                else:
+                    summary.originals_kept += 1
     summary.clips_kept = len(clips)
     summary.hours = sum(c.features.shape[0] for c in clips) / cfg.retarget.fps / 3600.0
     if not clips:
         first = f"; first problem: {summary.skipped[0]}" if summary.skipped else ""
         raise InputError(f"{summary.source}: no clips kept ({len(summary.skipped)} files skipped{first})")
-    info = dict(info, retarget=dataclasses.asdict(cfg.retarget), summary=summary.as_dict())
+    info = dict(
+        info,
+        retarget=dataclasses.asdict(cfg.retarget),
+        feasibility=dataclasses.asdict(cfg.feasibility),
+        summary=summary.as_dict(),
+    )
     summary.out = write_dataset(out, clips, info)
+    if cfg.feasibility.enabled:
+        write_dataset(out / "unprojected", raw_clips, dict(info, projected=False))
     return summary
+
+
+def _project(r, clip_id: str, cfg: ImportConfig, summary: ImportSummary):
+    """Project one retargeted clip onto the robot's limits (when enabled); record before/after."""
+    from robotmdm.robot.mocap.feasibility import motion_feasibility, project_motion
+    from robotmdm.robot.mocap.retarget import RetargetResult, foot_skate, robot_keypoints_np
+    from robotmdm.robot.motion import features_from_states
+
+    fps = cfg.retarget.fps
+    before = motion_feasibility(r.features, fps)
+    report: dict = {"clip_id": clip_id, "frames": int(len(r.features)), "before": before}
+    if not cfg.feasibility.enabled:
+        report["after"] = before
+        summary.per_clip.append(report)
+        r.metrics["feasibility"] = report
+        return r
+    states, changes = project_motion(r.root_pos, r.root_quat, r.joint_pos, r.contacts, fps, cfg=cfg.feasibility)
+    feats = features_from_states(states)
+    report.update(changes)
+    report["after"] = motion_feasibility(feats, fps)
+    kp = robot_keypoints_np(_robot(), states.root_pos, states.root_quat, states.joint_pos)
+    report["skate_robot_cm_s_after"] = 100.0 * foot_skate(kp, r.contacts, fps)
+    summary.per_clip.append(report)
+    metrics = dict(r.metrics, feasibility=report)
+    return RetargetResult(feats, states.root_pos, states.root_quat, states.joint_pos, r.contacts, metrics)
+
+
+def _robot():
+    from robotmdm.robot.description import load_robot
+
+    return load_robot()
 
 
 # ----------------------------------------------------------------------------------------------

@@ -668,7 +668,7 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def _ground_offset(sole: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+def ground_offset(sole: np.ndarray, contacts: np.ndarray) -> np.ndarray:
     """Per-frame height correction [m]: contact soles to z = 0, interpolated, never below ground."""
     t = sole.shape[0]
     any_c = contacts.any(axis=1)
@@ -754,7 +754,7 @@ def _finish(robot, sol: dict, prep: tuple, cfg: RetargetConfig) -> RetargetResul
     scaled, _pinned, _w, _flat, contacts, ratio = prep
     kp = sol["keypoints"]
     err = float(np.linalg.norm(kp - scaled, axis=-1).mean())
-    off = _ground_offset(sol["sole"], contacts)
+    off = ground_offset(sol["sole"], contacts)
     root_pos = sol["root_pos"].copy()
     root_pos[:, 2] -= off
     kp_final = kp.copy()
