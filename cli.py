@@ -440,7 +440,20 @@ def _dataset_import_bvh(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("dataset augment")
+def _dataset_augment(args: argparse.Namespace) -> int:
+    import json
+
+    from robotmdm.robot.augment import AugmentConfig, augment_dataset
+
+    cfg = AugmentConfig(copies=args.copies, seed=args.seed)
+    res = augment_dataset(args.src, args.out, cfg, not args.only_augmented, not args.quiet, args.workers)
+    print(json.dumps(res, indent=2))
+    return 0
+
+
 def _import_config(args: argparse.Namespace):
+    from robotmdm.robot.mocap.feasibility import FeasibilityConfig
     from robotmdm.robot.mocap.importer import ImportConfig
 
     return ImportConfig(
@@ -449,6 +462,7 @@ def _import_config(args: argparse.Namespace):
         units=getattr(args, "units", "auto"),
         up_axis=getattr(args, "up_axis", "auto"),
         progress=not args.quiet,
+        feasibility=FeasibilityConfig(enabled=not args.no_project),
     )
 
 
@@ -457,6 +471,11 @@ def _add_dataset_import(s) -> None:
         p.add_argument("--out", required=True, help="output dataset folder")
         p.add_argument("--min-seconds", type=float, default=2.0, help="drop shorter motions (default: 2)")
         p.add_argument("--no-mirror", action="store_true", help="do not add left/right mirrored copies")
+        p.add_argument(
+            "--no-project", action="store_true",
+            help="keep the retargeted reference as it is (default: project it onto the robot's joint ranges, "
+            "speeds and accelerations, smoothed, feet on the ground; the raw one goes to OUT/unprojected)",
+        )  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress bars")
 
     h = s.add_parser("import-humanml3d", help="retarget a HumanML3D folder (new_joints/, texts/) to the robot")
@@ -465,10 +484,25 @@ def _add_dataset_import(s) -> None:
     b = s.add_parser("import-bvh", help="retarget a folder of BVH files with a captions CSV/TSV to the robot")
     b.add_argument("src_dir", help="folder of .bvh files (searched recursively)")
     b.add_argument("--captions", required=True, help="CSV/TSV: file, caption[, split]")
-    b.add_argument("--mapping", default=None, help="JSON joint mapping (default: built-in CMU / Mixamo)")
+    from robotmdm.robot.mocap.keypoints import KEYPOINTS
+
+    b.add_argument(
+        "--mapping", default=None,
+        help="JSON joint mapping (default: built-in CMU / Mixamo): {\"pelvis\": \"Hips\", ...} or {\"mapping\": "
+        "{...}, \"units\": \"cm\", \"up_axis\": \"y\"}, naming the BVH joint of every keypoint: "
+        + ", ".join(KEYPOINTS),
+    )  # fmt: skip
     b.add_argument("--units", default="auto", help="auto, m, cm, mm, inch, cmu or metres per unit")
     b.add_argument("--up-axis", default="auto", help="auto, x, y or z (optionally -x, ...)")
     common(b)
+    a = s.add_parser("augment", help="augmented copies (tilt, crouch, toe-out, arm posture, time warp, mirror)")
+    a.add_argument("src", help="dataset folder")
+    a.add_argument("--out", required=True, help="output dataset folder")
+    a.add_argument("--copies", type=int, default=2, help="augmented copies per clip (default: 2)")
+    a.add_argument("--only-augmented", action="store_true", help="write only the copies, not the source clips")
+    a.add_argument("--workers", type=int, default=1, help="worker processes (default: 1)")
+    a.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    a.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -624,7 +658,7 @@ def _train_policy(args: argparse.Namespace) -> int:
     cfg = TrainPolicyConfig(
         dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds, device=args.device,
         seed=args.seed, minutes=args.minutes, max_iterations=args.max_iterations, resume=not args.no_resume,
-        randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init,
+        randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init, extra_motions=args.extra_motions,
     )  # fmt: skip
     res = train_policy(cfg)
     print(
@@ -737,6 +771,11 @@ def _add_controller(sub) -> None:
     t.add_argument("--no-resume", action="store_true", help="start afresh even if checkpoints exist")
     t.add_argument("--init", default=None, help="warm start from this policy checkpoint when --out holds none")
     t.add_argument("--no-randomize", action="store_true", help="no domain randomisation or pushes")
+    t.add_argument(
+        "--extra-motions", action="append", default=[], metavar="DIR",
+        help="also track these motions: a folder of .npz files (robotmdm generate) or a dataset folder (its "
+        "--split clips: dataset augment, import-bvh); repeatable",
+    )  # fmt: skip
     t.add_argument("--device", default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=int, default=0, help="random seed")
 

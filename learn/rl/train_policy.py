@@ -62,6 +62,10 @@ class TrainPolicyConfig:
     """Domain randomisation and pushes (kernels/randomization.py)."""
     max_clips: int | None = None
     """Use only the first N clips of the split (tiny runs)."""
+    extra_motions: list[str] = field(default_factory=list)
+    """Motions tracked besides the split's clips (the paper's Sec. 4.3 retraining on generated
+    motions, or a broader distribution): each a folder of ``.npz`` motion files (robotmdm generate)
+    or a dataset folder (its ``split`` clips: imported mocap, ``dataset augment`` copies)."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, reward, terminations, episode length."""
     runner: Any = field(default_factory=_default_runner)
@@ -83,6 +87,41 @@ def _clips(dataset: str, split: str, max_clips: int | None):
     return ds, clips, fps.pop()
 
 
+def load_extra_motions(paths: list[str], split: str, fps: float) -> tuple[list[np.ndarray], list[str]]:
+    """Features of every extra motion source (a dataset folder: its ``split`` clips; otherwise a
+    folder of ``.npz`` motions) and one content hash per source; all must be at ``fps``."""
+    import hashlib
+
+    from robotmdm.robot.dataset import load_dataset, read_manifest
+    from robotmdm.robot.motion import load_motion_folder
+
+    motions: list[np.ndarray] = []
+    hashes: list[str] = []
+    for path in paths:
+        p = Path(path)
+        if (p / "manifest.json").is_file():
+            read_manifest(p)
+            ds = load_dataset(p)
+            clips = ds.split(split)
+            if not clips:
+                raise InputError(f"{p}: --extra-motions dataset has no {split!r} clips")
+            feats, rates, digest = [c.features for c in clips], {float(c.fps) for c in clips}, ds.data_hash
+        elif p.is_dir():
+            feats, rate = load_motion_folder(p)
+            rates = {float(rate)}
+            h = hashlib.sha256()
+            for f in feats:
+                h.update(np.ascontiguousarray(f, dtype=np.float32).tobytes())
+            digest = h.hexdigest()
+        else:
+            raise InputError(f"{p}: --extra-motions folder not found")
+        if rates != {fps}:
+            raise InputError(f"{p}: motions at {sorted(rates)} fps, the dataset's at {fps:g} fps")
+        motions += feats
+        hashes.append(digest)
+    return motions, hashes
+
+
 def _env(motions, fps, task: TrackingConfig, worlds: int, device, randomize: bool, seed: int):
     """Tracking env over ``motions`` (each (n_i, 47) features), the task seeded with ``seed``."""
     from robotmdm.learn.rl.tracking_env import make_tracking_env
@@ -100,10 +139,18 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     # Several processes (torchrun): one GPU and its own worlds (seed + rank) per rank, learn/distributed.py.
     device = str(dev) if ctx.enabled else cfg.device
     ds, clips, fps = _clips(cfg.dataset, cfg.split, cfg.max_clips)
-    env = _env([c.features for c in clips], fps, cfg.task, cfg.worlds, device, cfg.randomize, cfg.seed + ctx.rank)
+    extra, extra_hashes = load_extra_motions(list(cfg.extra_motions), cfg.split, fps)
+    motions = [c.features for c in clips] + extra
+    env = _env(motions, fps, cfg.task, cfg.worlds, device, cfg.randomize, cfg.seed + ctx.rank)
+    # The checkpoint names what it was trained on: the dataset's hash, combined with the extras'.
+    data_hash = ds.data_hash
+    if extra_hashes:
+        import hashlib
+
+        data_hash = hashlib.sha256("+".join([ds.data_hash, *extra_hashes]).encode()).hexdigest()
     rcfg = dataclasses.replace(
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
-        dataset_hash=ds.data_hash,
+        dataset_hash=data_hash,
     )  # fmt: skip
     runner = OnPolicyRunner(env, rcfg)
     resumed = latest_checkpoint(cfg.out) if cfg.resume else None
@@ -115,6 +162,7 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     summary["resumed_from"] = str(resumed) if resumed else None
     summary["warm_start"] = cfg.init if resumed is None else None
     summary["clips"] = len(clips)
+    summary["extra_motions"] = len(extra)
     return summary
 
 

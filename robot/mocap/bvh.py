@@ -65,7 +65,7 @@ def parse_bvh(path: str | Path) -> BvhMotion:
     """Read a BVH file; any problem is an :class:`InputError` naming the file and line."""
     path = Path(path)
     try:
-        text = path.read_text(errors="strict")
+        text = path.read_text(encoding="utf-8-sig", errors="strict")  # utf-8-sig: a UTF-8 BOM is dropped
     except (OSError, UnicodeDecodeError) as err:
         raise InputError(f"{path}: cannot read BVH ({err})") from None
     lines = text.splitlines()
@@ -270,13 +270,20 @@ def bvh_keypoints(
 
     Returns the keypoints and an info dict (mapping name, units, source fps and frame count).
     """
-    from robotmdm.robot.mocap.keypoints import check_finite, resample_keypoints, resolve_mapping, to_canonical
+    from robotmdm.robot.mocap.keypoints import (
+        check_finite,
+        check_plausible,
+        resample_keypoints,
+        resolve_mapping,
+        to_canonical,
+    )
     from robotmdm.robot.motion import MOTION_FPS
 
     idx, mapping_name = resolve_mapping(motion.skeleton.names, mapping, str(motion.path))
     pos = bvh_forward_kinematics(motion)[:, idx]
     check_finite(pos, str(motion.path))
     kp, info = to_canonical(pos, units, up, str(motion.path))
+    info["warnings"] = check_plausible(kp, str(motion.path), motion.fps)
     fps_out = MOTION_FPS if fps_out is None else fps_out
     kp = resample_keypoints(kp, motion.fps, fps_out)
     info.update(mapping=mapping_name, source_fps=motion.fps, source_frames=int(motion.frames.shape[0]))

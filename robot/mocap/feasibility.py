@@ -26,7 +26,7 @@ smoothing cut-off: the unconstrained filter 1 / (1 + lambda (2 - 2 cos w)^2) has
 The root trajectory (position, heading, tilt) is smoothed by the same filter. Then the feet are
 put back on the ground: on frames where the source has a foot in contact the lowest sole point of
 the feet in contact is moved to z = 0 (root height corrected, interpolated in between, no sole
-below the ground), as retargeting does (``robot.mocap.retarget.ground_offset``).
+below the ground), as retargeting does (:func:`ground_offset`).
 
 :func:`motion_feasibility` measures a motion (features) against the same limits: peak and p99
 joint speed per actuator class as a fraction of the limit, frames over a limit, peak acceleration,
@@ -71,8 +71,8 @@ class FeasibilityConfig:
     """Joint positions are kept this far inside the joint ranges [rad]."""
     cutoff_hz: float = 6.0
     """Half-power frequency of the zero-phase smoothing of joints and root [Hz] (0: no smoothing)."""
-    iterations: int = 400
-    """ADMM iterations."""
+    iterations: int = 300
+    """Most ADMM iterations (it stops earlier once every bound holds to 0.1 % of itself)."""
     rho: float = 1.0
     """ADMM penalty."""
     ground: bool = True
@@ -115,12 +115,17 @@ def _descends(robot: RobotDescription, body: int, ancestor: int) -> bool:
     return False
 
 
+_INERTIA: dict[int, np.ndarray] = {}
+
+
 def joint_limits(robot: RobotDescription, cfg: FeasibilityConfig) -> dict[str, np.ndarray]:
     """Per-joint bounds used by the projection: lo, hi [rad], vmax [rad/s], amax [rad/s^2], (J,) each."""
+    if id(robot) not in _INERTIA:
+        _INERTIA[id(robot)] = joint_inertia_diagonal(robot)
     lo = robot.joint_range[:, 0] + cfg.range_margin
     hi = robot.joint_range[:, 1] - cfg.range_margin
     vmax = cfg.speed_fraction * robot.actuator_max_speed
-    amax = cfg.accel_fraction * robot.actuator_torque_limit / (joint_inertia_diagonal(robot) + robot.joint_armature)
+    amax = cfg.accel_fraction * robot.actuator_torque_limit / (_INERTIA[id(robot)] + robot.joint_armature)
     return {"lo": lo, "hi": hi, "vmax": vmax, "amax": amax}
 
 
@@ -174,12 +179,15 @@ def project_trajectories(
     vmax: np.ndarray | None = None,
     amax: np.ndarray | None = None,
     smooth: float = 0.0,
-    iterations: int = 400,
+    iterations: int = 300,
     rho: float = 1.0,
+    tol: float = 1e-3,
 ) -> np.ndarray:
     """ADMM solution of the module docstring's problem for the columns of x (T, C); bounds (C,) or None.
 
     Returns y (T, C). Without bounds (all None) this is the zero-phase smoothing filter alone.
+    Every 10 iterations it stops when the speed and acceleration residuals |A_k y - z_k| are below
+    ``tol`` times their bounds and the range residual below ``tol`` rad.
     """
     from scipy.linalg import cho_solve_banded, cholesky_banded
 
@@ -203,7 +211,7 @@ def project_trajectories(
     z0, z1, z2 = np.clip(x, lo_, hi_), np.clip(_d1(x), -v_, v_), np.clip(_d2(x), -a_, a_)
     u0, u1, u2 = np.zeros_like(z0), np.zeros_like(z1), np.zeros_like(z2)
     y = x
-    for _ in range(iterations):
+    for it in range(iterations):
         rhs = x + r * (z0 - u0) + r * _d1t(z1 - u1) + r * _d2t(z2 - u2)
         y = cho_solve_banded((chol, False), rhs)
         g1, g2 = _d1(y), _d2(y)
@@ -211,7 +219,29 @@ def project_trajectories(
         u0 += y - z0
         u1 += g1 - z1
         u2 += g2 - z2
+        if it % 10 == 9:
+            res = max(
+                float(np.abs(y - z0).max()),
+                float((np.abs(g1 - z1) / v_).max()),
+                float((np.abs(g2 - z2) / a_).max()) if len(g2) else 0.0,
+            )
+            if res < tol:
+                break
     return np.clip(y, lo_, hi_)
+
+
+def ground_offset(sole: np.ndarray, contacts: np.ndarray) -> np.ndarray:
+    """Per-frame height correction [m]: contact soles to z = 0, interpolated, never below ground."""
+    t = sole.shape[0]
+    any_c = contacts.any(axis=1)
+    lowest = sole.min(axis=1)
+    if any_c.any():
+        on = np.where(contacts, sole, np.inf).min(axis=1)
+        idx = np.flatnonzero(any_c)
+        off = np.interp(np.arange(t), idx, on[idx])
+    else:
+        off = np.full(t, lowest.min())
+    return np.minimum(off, lowest)
 
 
 def sole_heights(robot: RobotDescription, root_pos: np.ndarray, root_quat: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -236,7 +266,6 @@ def project_motion(
     """Project one retargeted clip (root_pos (T, 3) [m], root_quat (T, 4), joint_pos (T, J) [rad],
     contacts (T, 2) bool or None) onto the robot's limits. Returns the new states and a report of
     what changed (frames clipped, peak speeds before/after, tilt, height, sole heights)."""
-    from robotmdm.robot.mocap.retarget import ground_offset
     from robotmdm.robot.rotations import quat_from_rotvec, quat_from_yaw, quat_mul, quat_normalize, quat_to_rotvec
 
     robot = robot or load_robot()

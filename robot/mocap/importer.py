@@ -303,16 +303,27 @@ def import_humanml3d(src: str | Path, out: str | Path, cfg: ImportConfig | None 
 _HEADER = {"file", "filename", "name", "path", "clip", "motion"}
 
 
-def read_captions(path: str | Path) -> dict[str, tuple[list[str], str | None]]:
-    """CSV/TSV side file: ``file, caption[, split]`` rows -> {file stem: (captions, split)}.
+def caption_key(cell: str) -> str:
+    """The file named by a captions row: its path relative to the BVH folder, '/'-separated,
+    without a ``.bvh`` suffix (``sub/walk.bvh`` -> ``sub/walk``; ``walk`` -> ``walk``)."""
+    key = cell.strip().replace("\\", "/")
+    while key.startswith("./"):
+        key = key[2:]
+    return key[:-4] if key.lower().endswith(".bvh") else key
 
-    Several rows for one file give several captions; a caption cell may also hold several
-    captions separated by ``|``. A first row whose first cell is ``file``/``name``/... is a header.
+
+def read_captions(path: str | Path) -> dict[str, tuple[list[str], str | None]]:
+    """CSV/TSV side file: ``file, caption[, split]`` rows -> {file key: (captions, split)}.
+
+    ``file`` is a file name or a path relative to the BVH folder (:func:`caption_key`); a bare
+    name matches the file of that name in any subfolder when only one has it. Several rows for one
+    file give several captions; a caption cell may also hold several captions separated by ``|``.
+    A first row whose first cell is ``file``/``name``/... is a header. A UTF-8 BOM is dropped.
     """
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: captions file not found")
-    text = path.read_text(errors="replace")
+    text = path.read_text(encoding="utf-8-sig", errors="replace")
     first = text.splitlines()[0] if text.strip() else ""
     delim = "\t" if path.suffix.lower() == ".tsv" or "\t" in first else ","
     out: dict[str, tuple[list[str], str | None]] = {}
@@ -323,7 +334,7 @@ def read_captions(path: str | Path) -> dict[str, tuple[list[str], str | None]]:
             continue
         if len(row) < 2 or not row[1].strip():
             raise InputError(f"{path}: line {n + 1}: expected 'file{delim!r}caption[{delim!r}split]'")
-        stem = Path(row[0].strip()).stem
+        stem = caption_key(row[0])
         split = row[2].strip().lower() if len(row) > 2 and row[2].strip() else None
         if split is not None and split not in ("train", "val", "test"):
             raise InputError(f"{path}: line {n + 1}: split must be train, val or test, got {split!r}")
@@ -360,26 +371,42 @@ def import_bvh(
     units = opts.get("units", cfg.units)
     up = opts.get("up_axis", cfg.up_axis)
     summary = ImportSummary(source=f"BVH {src_dir}", clips_in=len(files))
-    stems = {f.stem for f in files}
-    for stem in sorted(set(caps) - stems):
-        summary.skipped.append(f"{captions}: captions for {stem!r} but no {stem}.bvh in {src_dir}")
+    # Files are named by their path relative to src_dir; a stem shared by files in several
+    # folders is ambiguous: such files get path-based ids and need path-keyed captions.
+    rel = {f: f.relative_to(src_dir).with_suffix("").as_posix() for f in files}
+    stem_files: dict[str, list[Path]] = {}
+    for f in files:
+        stem_files.setdefault(f.stem, []).append(f)
+    for key in sorted(set(caps) - set(rel.values()) - set(stem_files)):
+        summary.skipped.append(f"{captions}: captions for {key!r} but no {key}.bvh in {src_dir}")
     sources: list[_Source] = []
     fps = cfg.retarget.fps
     for f in _tqdm(files, desc="reading", unit="file", disable=not cfg.progress):
-        if f.stem not in caps:
+        shared = len(stem_files[f.stem]) > 1
+        key = rel[f] if rel[f] in caps else f.stem
+        if key not in caps:
             summary.skipped.append(f"{f}: no caption in {captions}, skipped")
+            continue
+        if shared and key == f.stem and rel[f] != f.stem:
+            others = ", ".join(rel[g] for g in stem_files[f.stem])
+            summary.skipped.append(
+                f"{f}: ambiguous caption {f.stem!r}: {len(stem_files[f.stem])} files have that name ({others}); "
+                f"name the file by its path ({rel[f]}) in {captions}, skipped"
+            )
             continue
         try:
             kp, kinfo = bvh_keypoints(parse_bvh(f), user_map, units, up, fps)
         except InputError as err:
             summary.skipped.append(f"{err}, skipped")
             continue
-        texts, split = caps[f.stem]
+        summary.flagged += [f"{f}: {w}" for w in kinfo.get("warnings", [])]
+        texts, split = caps[key]
+        clip_id = rel[f].replace("/", "__") if shared else f.stem
         params = {k: kinfo[k] for k in ("mapping", "metres_per_unit", "source_fps")}
         groups = [(0, len(kp), texts)]
-        s = _Source(f.stem, kp, groups, split or "train", str(f), params)
+        s = _Source(clip_id, kp, groups, split or "train", str(f), params)
         if cfg.mirror:
-            s.mirror_id = "M" + f.stem
+            s.mirror_id = "M" + clip_id
             s.mirror_groups = [(0, len(kp), [mirror_caption(t) for t in texts])]
         sources.append(s)
     info = {

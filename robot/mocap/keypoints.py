@@ -291,3 +291,47 @@ def resample_keypoints(kp: np.ndarray, fps_in: float, fps_out: float) -> np.ndar
     i0 = np.clip(np.floor(x).astype(np.int64), 0, t - 2)
     w = (x - i0)[:, None, None]
     return kp[i0] * (1.0 - w) + kp[i0 + 1] * w
+
+
+MAX_POSITION_M = 1000.0
+"""Keypoints farther than this from the origin [m] are absurd (a corrupt frame, wrong units)."""
+MAX_SPEED_M_S = 30.0
+"""A pelvis faster than this between two frames [m/s] is a teleport (a corrupt frame)."""
+UP_REFUSE_DEG = 60.0
+"""Refuse a clip whose pelvis->head direction is farther than this from vertical in most frames."""
+UP_WARN_DEG = 35.0
+"""Flag (keep, with a warning) a clip whose median pelvis->head tilt from vertical exceeds this."""
+
+
+def check_plausible(kp: np.ndarray, what: str, fps: float) -> list[str]:
+    """Refuse (InputError) canonical keypoints (T, K, 3) [m, z up] that cannot be a person standing
+    on the ground: absurd positions, teleporting frames, a body lying along the ground in most
+    frames (the up axis is wrong). Returns warnings for suspicious but kept clips."""
+    far = np.abs(kp).max(axis=(1, 2))
+    if (far > MAX_POSITION_M).any():
+        k = int(np.argmax(far > MAX_POSITION_M))
+        raise InputError(
+            f"{what}: absurd positions ({far[k]:.3g} m from the origin at frame {k + 1}; more than "
+            f"{MAX_POSITION_M:g} m): corrupt data or wrong --units"
+        )
+    warnings: list[str] = []
+    if kp.shape[0] > 1:
+        speed = np.linalg.norm(np.diff(kp[:, KP["pelvis"]], axis=0), axis=-1) * fps
+        if (speed > MAX_SPEED_M_S).any():
+            k = int(np.argmax(speed > MAX_SPEED_M_S))
+            raise InputError(
+                f"{what}: the pelvis jumps {speed[k] / fps:.3g} m between frames {k + 1} and {k + 2} "
+                f"({speed[k]:.3g} m/s; more than {MAX_SPEED_M_S:g} m/s): corrupt frames or wrong --units"
+            )
+    d = kp[:, KP["head"]] - kp[:, KP["pelvis"]]
+    n = np.linalg.norm(d, axis=-1)
+    tilt = np.degrees(np.arccos(np.clip(d[:, 2] / np.maximum(n, 1e-12), -1.0, 1.0)))
+    med = float(np.median(tilt))
+    if med > UP_REFUSE_DEG:
+        raise InputError(
+            f"{what}: implausible up axis: the pelvis->head direction is {med:.0f} deg from vertical in "
+            f"half the frames (the robot would lie down); pass --up-axis x, y or z (optionally signed)"
+        )
+    if med > UP_WARN_DEG:
+        warnings.append(f"median pelvis->head tilt {med:.0f} deg from vertical (is the up axis right?)")
+    return warnings

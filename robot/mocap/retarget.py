@@ -38,6 +38,7 @@ import torch
 
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.kinematics import forward_kinematics
+from robotmdm.robot.mocap.feasibility import ground_offset
 from robotmdm.robot.mocap.keypoints import KEYPOINT_PARENT, KEYPOINTS, KP, ROBOT_KEYPOINTS, leg_length
 from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, joint_velocities
 from robotmdm.robot.rotations import quat_normalize
@@ -666,20 +667,6 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
     q = quat_normalize(q)
     return np.where(q[..., :1] < 0, -q, q)
-
-
-def ground_offset(sole: np.ndarray, contacts: np.ndarray) -> np.ndarray:
-    """Per-frame height correction [m]: contact soles to z = 0, interpolated, never below ground."""
-    t = sole.shape[0]
-    any_c = contacts.any(axis=1)
-    lowest = sole.min(axis=1)
-    if any_c.any():
-        on = np.where(contacts, sole, np.inf).min(axis=1)
-        idx = np.flatnonzero(any_c)
-        off = np.interp(np.arange(t), idx, on[idx])
-    else:
-        off = np.full(t, lowest.min())
-    return np.minimum(off, lowest)
 
 
 def retarget_clips(

@@ -1,0 +1,233 @@
+"""Augmented copies of reference motions that cover what real (retargeted human) motion has.
+
+The procedural library's clips are upright (root tilt 0), at one standing height, with the hips
+never yawed and the arms near the body; retargeted mocap has a forward-leaning torso (median tilt
+4-10 deg), crouched and toe-out gaits (hip yaw up to 0.4 rad), bent elbows, a lowered head and
+human timing. Each augmented copy of a clip draws, from the distributions written down in
+:class:`AugmentConfig`:
+
+* a time warp: tau(u) = integral of s (1 + a sin(2 pi u / P + phi)) du over the output time u, a
+  global speed s and a smooth modulation (monotone since a < 1); states are interpolated at tau;
+* a root tilt offset R_off = R_y(pitch) R_x(roll) in the root frame, compensated at the hips
+  (hip pitch -= pitch, hip roll -= roll; all hinge axes of the robot are +x, +y or +z at rest) so
+  the legs keep their orientation in the world;
+* a crouch: knee += d, hip pitch -= d / 2, ankle pitch -= d / 2 (thigh and shank of about equal
+  length: the ankle stays under the hip and the foot keeps its pitch), which lowers the root;
+* a toe-out: left hip yaw -= y, right hip yaw += y;
+* arm and neck posture offsets: shoulder pitch, shoulder roll (away from the body), elbow bend,
+  neck pitch (looking down);
+* a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
+
+Then the feet are put back on the ground where the clip had them (the source's contacts: soles
+within ``contact_height`` of the ground, time-warped with the clip) and the result is projected
+onto the robot's limits (robot/mocap/feasibility.py), so an augmented clip is as feasible as an
+imported one. Captions are kept (mirrored with the motion).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from robotmdm.robot.clip import Clip
+from robotmdm.robot.description import RobotDescription, load_robot
+from robotmdm.robot.errors import InputError
+
+
+@dataclass
+class AugmentConfig:
+    """``robotmdm dataset augment``: what each augmented copy draws (U(a, b): uniform)."""
+
+    copies: int = 2
+    """Augmented copies per source clip."""
+    seed: int = 0
+    """Seed of the draws (copy k of clip i uses the stream (seed, i, k))."""
+    speed: tuple[float, float] = (0.8, 1.25)
+    """Global time-warp speed s =U(a, b) (> 1: faster)."""
+    warp_amplitude: float = 0.15
+    """Time-warp modulation a =U(0, this) (< 1 keeps time monotone)."""
+    warp_period_s: tuple[float, float] = (1.0, 4.0)
+    """Time-warp modulation period P =U(a, b) [s]."""
+    tilt_pitch_deg: tuple[float, float] = (-3.0, 12.0)
+    """Root pitch offset =U(a, b) [deg] (positive: leaning forward)."""
+    tilt_roll_deg: float = 4.0
+    """Root roll offset =U(-this, this) [deg]."""
+    crouch_rad: tuple[float, float] = (0.0, 0.6)
+    """Extra knee bend d =U(a, b) [rad] (hip and ankle pitch take -d / 2 each)."""
+    toe_out_rad: tuple[float, float] = (-0.1, 0.35)
+    """Hip yaw toe-out y =U(a, b) [rad] (left -y, right +y)."""
+    shoulder_pitch_rad: float = 0.4
+    """Shoulder pitch offset =U(-this, this) [rad], both arms."""
+    shoulder_roll_rad: float = 0.3
+    """Shoulder roll offset away from the body =U(0, this) [rad]."""
+    elbow_rad: float = 1.2
+    """Extra elbow bend =U(0, this) [rad]."""
+    neck_pitch_rad: tuple[float, float] = (0.0, 0.5)
+    """Neck pitch offset =U(a, b) [rad] (positive: looking down)."""
+    mirror_prob: float = 0.5
+    """Probability that a copy is also mirrored left/right."""
+    contact_height: float = 0.01
+    """A sole within this height of the ground is in contact in the source clip [m]."""
+    project: bool = True
+    """Project each copy onto the robot's limits (robot/mocap/feasibility.py)."""
+    min_seconds: float = 1.0
+    """Copies shorter than this (after the warp) are dropped [s]."""
+
+
+def _joint(robot: RobotDescription, name: str) -> int:
+    return list(robot.joint_names).index(name)
+
+
+def _warp_states(states, rng, cfg: AugmentConfig):
+    """Interpolate states at tau(u); returns the warped states and the parameters drawn."""
+    from robotmdm.robot.motion import MotionStates, joint_velocities
+
+    fps = states.fps
+    n = states.n_frames
+    duration = (n - 1) / fps
+    s = rng.uniform(*cfg.speed)
+    a = rng.uniform(0.0, cfg.warp_amplitude)
+    period = rng.uniform(*cfg.warp_period_s)
+    phase = rng.uniform(0.0, 2.0 * np.pi)
+    n_max = int(np.ceil(duration * fps / (s * (1.0 - a)))) + 2
+    u = np.arange(n_max) / fps
+    w = 2.0 * np.pi / period
+    tau = s * (u + a / w * (np.cos(phase) - np.cos(w * u + phase)))  # integral of s (1 + a sin(w u + phase))
+    tau = tau[tau <= duration + 1e-9]
+    x = tau * fps
+    i0 = np.clip(np.floor(x).astype(np.int64), 0, max(n - 2, 0))
+    f = (x - i0)[:, None]
+    i1 = np.minimum(i0 + 1, n - 1)
+    lerp = lambda v: (1 - f) * v[i0] + f * v[i1]  # noqa: E731
+    q0, q1 = states.root_quat[i0], states.root_quat[i1]
+    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
+    quat = (1 - f) * q0 + f * q1
+    quat /= np.linalg.norm(quat, axis=-1, keepdims=True)
+    joints = lerp(states.joint_pos)
+    out = MotionStates(lerp(states.root_pos), quat, joints, joint_velocities(joints, fps), fps)
+    return out, {"speed": float(s), "warp_amplitude": float(a), "warp_period_s": float(period)}
+
+
+def augment_features(
+    features: np.ndarray, fps: float, rng: np.random.Generator, cfg: AugmentConfig, robot: RobotDescription
+) -> tuple[np.ndarray, dict]:
+    """One augmented copy of a (n, 47) motion. Returns (features, parameters drawn incl. 'mirrored')."""
+    from robotmdm.robot.mirror import mirror_features
+    from robotmdm.robot.mocap.feasibility import FeasibilityConfig, ground_offset, project_motion, sole_heights
+    from robotmdm.robot.motion import MotionStates, features_from_states, joint_velocities, states_from_features
+    from robotmdm.robot.rotations import quat_from_axis_angle, quat_mul
+
+    st = states_from_features(features, fps)
+    st, params = _warp_states(st, rng, cfg)
+    contacts = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos) <= cfg.contact_height
+    q = st.joint_pos.copy()
+    j = lambda name: _joint(robot, name)  # noqa: E731
+    pitch = np.deg2rad(rng.uniform(*cfg.tilt_pitch_deg))
+    roll = np.deg2rad(rng.uniform(-cfg.tilt_roll_deg, cfg.tilt_roll_deg))
+    crouch = rng.uniform(*cfg.crouch_rad)
+    toe = rng.uniform(*cfg.toe_out_rad)
+    sp = rng.uniform(-cfg.shoulder_pitch_rad, cfg.shoulder_pitch_rad, 2)
+    sr = rng.uniform(0.0, cfg.shoulder_roll_rad, 2)
+    el = rng.uniform(0.0, cfg.elbow_rad, 2)
+    neck = rng.uniform(*cfg.neck_pitch_rad)
+    e_x, e_y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
+    off = quat_mul(quat_from_axis_angle(e_y, pitch), quat_from_axis_angle(e_x, roll))
+    quat = quat_mul(st.root_quat, np.broadcast_to(off, st.root_quat.shape))
+    for k, side in enumerate(("left", "right")):
+        q[:, j(f"{side}_hip_pitch")] += -pitch - crouch / 2
+        q[:, j(f"{side}_hip_roll")] += -roll
+        q[:, j(f"{side}_knee")] += crouch
+        q[:, j(f"{side}_ankle_pitch")] += -crouch / 2
+        q[:, j(f"{side}_hip_yaw")] += toe if side == "right" else -toe
+        q[:, j(f"{side}_shoulder_pitch")] += sp[k]
+        q[:, j(f"{side}_shoulder_roll")] += sr[k] if side == "left" else -sr[k]
+        q[:, j(f"{side}_elbow")] -= el[k]
+    q[:, j("neck_pitch")] += neck
+    lo, hi = robot.joint_range[:, 0], robot.joint_range[:, 1]
+    q = np.clip(q, lo, hi)
+    pos = st.root_pos.copy()
+    pos[:, 2] -= ground_offset(sole_heights(robot, pos, quat, q), contacts)
+    if cfg.project:
+        new, _ = project_motion(pos, quat, q, contacts, fps, robot, FeasibilityConfig())
+    else:
+        new = MotionStates(pos, quat, q, joint_velocities(q, fps), fps)
+    out = features_from_states(new)
+    mirrored = bool(rng.uniform() < cfg.mirror_prob)
+    if mirrored:
+        out = mirror_features(out)
+    params.update(
+        tilt_pitch_deg=float(np.degrees(pitch)), tilt_roll_deg=float(np.degrees(roll)), crouch_rad=float(crouch),
+        toe_out_rad=float(toe), shoulder_pitch_rad=sp.tolist(), shoulder_roll_rad=sr.tolist(), elbow_rad=el.tolist(),
+        neck_pitch_rad=float(neck), mirrored=mirrored,
+    )  # fmt: skip
+    return out, params
+
+
+def augment_clips(
+    clips: list[Clip], cfg: AugmentConfig | None = None, progress: bool = False, workers: int = 1
+) -> list[Clip]:
+    """``cfg.copies`` augmented copies of every clip (the originals are not included), in clip
+    order; ``workers`` processes share the clips (the result does not depend on their number)."""
+    from tqdm import tqdm
+
+    cfg = cfg or AugmentConfig()
+    jobs = [(i, c, cfg) for i, c in enumerate(clips)]
+    if workers <= 1:
+        parts = [_augment_one(j) for j in tqdm(jobs, desc="augmenting", unit="clip", disable=not progress)]
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(workers) as pool:
+            it = pool.imap(_augment_one, jobs, chunksize=8)
+            parts = list(tqdm(it, total=len(jobs), desc="augmenting", unit="clip", disable=not progress))
+    return [c for part in parts for c in part]
+
+
+def _augment_one(job: tuple[int, Clip, AugmentConfig]) -> list[Clip]:
+    from robotmdm.robot.mirror import mirror_caption
+
+    i, c, cfg = job
+    robot = load_robot()
+    out: list[Clip] = []
+    for k in range(cfg.copies):
+        rng = np.random.default_rng([cfg.seed, i, k])
+        feats, params = augment_features(c.features, c.fps, rng, cfg, robot)
+        if len(feats) < cfg.min_seconds * c.fps:
+            continue
+        caps = [mirror_caption(t) for t in c.captions] if params["mirrored"] else list(c.captions)
+        cid = str(c.meta.get("clip_id", f"clip_{i:06d}"))
+        meta = dict(c.meta, clip_id=f"{cid}_aug{k}", augmented_from=cid, augment=params)
+        out.append(Clip(feats.astype(np.float32), caps, c.split, meta, c.fps))
+    return out
+
+
+def augment_dataset(
+    src: str | Path,
+    out: str | Path,
+    cfg: AugmentConfig | None = None,
+    include_source: bool = True,
+    progress: bool = True,
+    workers: int = 1,
+) -> dict:
+    """Write a dataset at ``out``: (the source clips, when ``include_source``, and) their augmented
+    copies. Returns counts."""
+    from robotmdm.robot.dataset import load_dataset, write_dataset
+
+    cfg = cfg or AugmentConfig()
+    if cfg.copies < 1:
+        raise InputError(f"--copies: must be at least 1, got {cfg.copies}")
+    ds = load_dataset(src)
+    aug = augment_clips(ds.clips, cfg, progress, workers)
+    clips = (list(ds.clips) if include_source else []) + aug
+    info = {"source": "augmented", "src": str(src), "src_hash": ds.data_hash, "augment": dataclasses.asdict(cfg)}
+    path = write_dataset(out, clips, info)
+    return {
+        "out": str(path),
+        "source_clips": len(ds.clips),
+        "augmented_clips": len(aug),
+        "clips": len(clips),
+        "hours": sum(c.duration_s for c in clips) / 3600.0,
+    }
