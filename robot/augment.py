@@ -75,6 +75,8 @@ class AugmentConfig:
     """Project each copy onto the robot's limits (robot/mocap/feasibility.py)."""
     min_seconds: float = 1.0
     """Copies shorter than this (after the warp) are dropped [s]."""
+    clean_only: bool = True
+    """Augment only clips without injected defects (meta 'defects'); the others get no copies."""
 
 
 def _joint(robot: RobotDescription, name: str) -> int:
@@ -192,6 +194,8 @@ def _augment_one(job: tuple[int, Clip, AugmentConfig]) -> list[Clip]:
     i, c, cfg = job
     robot = load_robot()
     out: list[Clip] = []
+    if cfg.clean_only and c.meta.get("defects"):
+        return out
     for k in range(cfg.copies):
         rng = np.random.default_rng([cfg.seed, i, k])
         feats, params = augment_features(c.features, c.fps, rng, cfg, robot)

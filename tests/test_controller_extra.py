@@ -1,0 +1,37 @@
+"""train-policy on a broader distribution: --extra-motions (augmented dataset copies, generated
+.npz motions), warm-started from the shipped policy with --init."""
+
+import json
+
+import numpy as np
+
+import cli
+from robotmdm.robot.dataset import load_dataset
+from robotmdm.robot.motion import Motion
+
+
+def test_extra_motions_warm_start_and_bad_path(tmp_path, capsys):
+    ds, aug, gen = tmp_path / "ds", tmp_path / "aug", tmp_path / "gen"
+    assert cli.main(["dataset", "build", "--out", str(ds), "--clips", "12", "--quiet"]) == 0
+    assert cli.main(["dataset", "augment", str(ds), "--out", str(aug), "--copies", "1", "--only-augmented",
+                     "--quiet"]) == 0  # fmt: skip
+    n_aug = len(load_dataset(aug).split("train"))
+    assert n_aug > 0 and all(c.meta.get("augmented_from") for c in load_dataset(aug).clips)
+    gen.mkdir()
+    clip = load_dataset(ds).split("train")[0]
+    for k in range(2):
+        Motion(np.asarray(clip.features), clip.fps, ["generated"], {}).save(gen / f"m{k}.npz")
+    capsys.readouterr()
+    with open(cli.DEFAULT_POLICY + ".json") as f:
+        shipped_iterations = json.load(f)["iterations"]
+    args = ["train-policy", "--dataset", str(ds), "--max-clips", "3", "--out", str(tmp_path / "pol"), "--worlds", "8",
+            "--device", "cpu", "--init", cli.DEFAULT_POLICY, "--max-iterations", str(shipped_iterations + 1),
+            "--extra-motions", str(aug), "--extra-motions", str(gen)]  # fmt: skip
+    assert cli.main(args) == 0
+    assert f"{shipped_iterations + 1} iterations" in capsys.readouterr().out
+    card = json.loads((tmp_path / "pol" / f"model_{shipped_iterations + 1:06d}.pt.json").read_text())
+    assert card["dataset_hash"] != load_dataset(ds).data_hash  # the extras are part of the training data
+    bad = ["train-policy", "--dataset", str(ds), "--out", str(tmp_path / "pol2"), "--worlds", "8", "--device", "cpu",
+           "--extra-motions", str(tmp_path / "nope")]  # fmt: skip
+    assert cli.main(bad) == 2
+    assert "nope: --extra-motions folder not found" in capsys.readouterr().err

@@ -1,0 +1,135 @@
+"""The projection onto the robot's limits (robot/mocap/feasibility.py) and the augmentations
+(robot/augment.py): bounds hold, timing is kept, feasible motions pass unchanged, feet stay down."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robotmdm.robot.augment import AugmentConfig, augment_clips
+from robotmdm.robot.clip import Clip
+from robotmdm.robot.description import load_robot
+from robotmdm.robot.mocap.feasibility import (
+    FeasibilityConfig,
+    joint_inertia_diagonal,
+    joint_limits,
+    motion_feasibility,
+    project_motion,
+    project_trajectories,
+    smoothing_weight,
+    sole_heights,
+)
+from robotmdm.robot.mocap.synthetic import robot_source
+from robotmdm.robot.motion import MotionStates, features_from_states, joint_velocities, states_from_features
+
+FPS = 30.0
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot()
+
+
+def test_projection_meets_every_bound_and_is_the_closest(robot):
+    rng = np.random.default_rng(0)
+    t = np.arange(150) / FPS
+    # a 3 Hz, 1.2 rad sine (22 rad/s peak) plus noise: far over the arm servos' 4.8 rad/s
+    x = 1.2 * np.sin(2 * np.pi * 3.0 * t)[:, None] + 0.05 * rng.standard_normal((150, 3))
+    lo, hi = np.array([-0.5, -2.0, -2.0]), np.array([0.5, 2.0, 2.0])
+    vmax, amax = np.array([4.0, 4.0, 21.0]), np.array([100.0, 100.0, 1e4])
+    y = project_trajectories(x, FPS, lo, hi, vmax, amax, iterations=2000)
+    assert np.all(y >= lo - 1e-9) and np.all(y <= hi + 1e-9)
+    assert np.all(np.abs(np.diff(y, axis=0)) * FPS <= vmax * 1.002)
+    assert np.all(np.abs(np.diff(y, 2, axis=0)) * FPS**2 <= amax * 1.002)
+    # optimality of the L2 projection onto a convex set C: <x - y, z - y> <= 0 for every z in C;
+    # C holds 0 (inside every box), hence 0.5 y, and a slow small sine
+    slow = 0.05 * np.sin(2 * np.pi * 0.5 * t)[:, None] * np.ones(3)
+    for z in (np.zeros_like(y), 0.5 * y, slow):
+        assert np.sum((x - y) * (z - y)) <= 1e-3 * np.sum((x - y) ** 2)
+    assert np.sum((x - y) ** 2) > 1.0  # the bounds were active
+
+
+def test_smoothing_keeps_timing_and_passes_slow_motion():
+    t = np.arange(300) / FPS
+    slow = np.sin(2 * np.pi * 0.5 * t)[:, None]
+    lam = smoothing_weight(6.0, FPS)
+    y = project_trajectories(slow, FPS, smooth=lam)
+    assert np.abs(y - slow).max() < 5e-3  # 0.5 Hz passes a 6 Hz cut-off
+    fast = slow + 0.2 * np.sin(2 * np.pi * 12.0 * t)[:, None]
+    y = project_trajectories(fast, FPS, smooth=lam)
+    inner = slice(20, -20)
+    assert np.abs(y - slow)[inner].max() < 0.06  # 12 Hz is damped
+    lags = range(-5, 6)
+    corr = [np.dot(np.roll(y[inner, 0], k), slow[inner, 0]) for k in lags]
+    assert list(lags)[int(np.argmax(corr))] == 0  # zero phase: no time shift
+
+
+def test_acceleration_bound_comes_from_torque_and_inertia(robot):
+    m = joint_inertia_diagonal(robot)
+    assert np.all(m > 0)
+    names = list(robot.joint_names)
+    # the hip pitch moves the whole leg, the ankle only the foot
+    assert m[names.index("left_hip_pitch")] > 10 * m[names.index("left_ankle_pitch")]
+    lim = joint_limits(robot, FeasibilityConfig())
+    np.testing.assert_allclose(lim["vmax"], 0.85 * robot.actuator_max_speed)
+    assert np.all(lim["amax"] > 0) and np.all(lim["lo"] < lim["hi"])
+
+
+def test_feasible_motion_is_nearly_unchanged_and_grounded(robot):
+    src = robot_source(150, seed=1, amplitude=0.2)
+    q = src["joint_pos"]
+    st, rep = project_motion(src["root_pos"], src["root_quat"], q, None, FPS, robot)
+    assert rep["frames_range_clipped"] == 0
+    assert np.degrees(np.abs(st.joint_pos - q).max()) < 3.0
+    assert rep["sole_min_after_m"] >= -1e-6
+
+
+def test_infeasible_arm_speed_is_projected_and_feet_are_put_down(robot):
+    src = robot_source(150, seed=2, amplitude=0.2)
+    q = src["joint_pos"].copy()
+    t = np.arange(150) / FPS
+    arm = list(robot.joint_names).index("left_elbow")
+    q[:, arm] = -1.2 + 1.0 * np.sin(2 * np.pi * 2.5 * t)  # 15.7 rad/s peak
+    pos = src["root_pos"].copy()
+    pos[:, 2] += 0.03  # floating 3 cm
+    contacts = np.ones((150, 2), dtype=bool)
+    before = motion_feasibility(
+        features_from_states(MotionStates(pos, src["root_quat"], q, joint_velocities(q, FPS), FPS)), FPS
+    )
+    assert before["peak_speed_arm_frac"] > 3.0
+    st, rep = project_motion(pos, src["root_quat"], q, contacts, FPS, robot)
+    after = motion_feasibility(features_from_states(st), FPS)
+    assert after["peak_speed_arm_frac"] <= 0.86 and after["frames_over_speed"] == 0
+    soles = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos)
+    assert np.abs(soles.min(axis=1)).max() < 2e-3  # the lower foot is on the ground in every frame
+    assert rep["frames_changed_1deg"] > 0
+
+
+def _clip(robot, seed: int) -> Clip:
+    src = robot_source(120, seed=seed, amplitude=0.15)
+    q = src["joint_pos"]
+    feats = features_from_states(MotionStates(src["root_pos"], src["root_quat"], q, joint_velocities(q, FPS), FPS))
+    return Clip(feats, ["a person moves"], "train", {"clip_id": f"c{seed}", "family": "test"}, FPS)
+
+
+def test_augmentations_are_seeded_feasible_and_grounded(robot):
+    clips = [_clip(robot, 3), _clip(robot, 4)]
+    cfg = AugmentConfig(copies=2, seed=7, crouch_rad=(0.4, 0.5), tilt_pitch_deg=(8.0, 10.0), mirror_prob=0.0)
+    a = augment_clips(clips, cfg)
+    b = augment_clips(clips, cfg)
+    assert [c.meta["clip_id"] for c in a] == ["c3_aug0", "c3_aug1", "c4_aug0", "c4_aug1"]
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x.features, y.features)
+    for c in a:
+        src = clips[0] if c.meta["augmented_from"] == "c3" else clips[1]
+        m, m0 = motion_feasibility(c.features, FPS), motion_feasibility(src.features, FPS)
+        assert m["frames_over_speed"] == 0 and m["frames_out_of_range"] == 0
+        assert m["root_height_median_m"] < m0["root_height_median_m"] - 0.01  # crouched
+        assert m["root_tilt_median_deg"] > 5.0  # leaning forward
+        p = c.meta["augment"]
+        assert abs(c.n_frames - src.n_frames / p["speed"]) < 0.2 * src.n_frames  # time-warped
+        st = states_from_features(c.features, FPS)
+        soles = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos)
+        assert soles.min() > -2e-3 and np.median(soles.min(axis=1)) < 5e-3  # on the ground, not below
+    defective = Clip(clips[0].features, ["x"], "train", {"clip_id": "d", "defects": ["too_fast"]}, FPS)
+    assert augment_clips([defective], cfg) == []
