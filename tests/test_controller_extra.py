@@ -31,6 +31,11 @@ def test_extra_motions_warm_start_and_bad_path(tmp_path, capsys):
     assert f"{shipped_iterations + 1} iterations" in capsys.readouterr().out
     card = json.loads((tmp_path / "pol" / f"model_{shipped_iterations + 1:06d}.pt.json").read_text())
     assert card["dataset_hash"] != load_dataset(ds).data_hash  # the extras are part of the training data
+    # The warm start continues the shipped policy's adaptive learning rate: the first update stays
+    # a small step (restarting at the configured 1e-3 gave a KL of 8.6 and clipped 90 % of samples).
+    rows = (tmp_path / "pol" / "progress.csv").read_text().splitlines()
+    first = dict(zip(rows[0].split(","), rows[1].split(",")))
+    assert float(first["kl"]) < 0.5, first
     bad = ["train-policy", "--dataset", str(ds), "--out", str(tmp_path / "pol2"), "--worlds", "8", "--device", "cpu",
            "--extra-motions", str(tmp_path / "nope")]  # fmt: skip
     assert cli.main(bad) == 2

@@ -312,7 +312,10 @@ class OnPolicyRunner:
 
     def warm_start(self, path: str | Path) -> dict[str, Any]:
         """Start from the weights (and observation normaliser) of a full or slim checkpoint; the
-        optimiser and the episodes start afresh, the iteration and step counters continue."""
+        optimiser and the episodes start afresh, the iteration and step counters continue. The
+        adaptive learning rate continues from the one the checkpoint's card recorded (a converged
+        policy's is far below the configured start: restarting at it moves the policy by a KL of
+        several nats in the first update and undoes the warm start)."""
         state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=self.device)
         arch = state["arch"]
         if (arch["num_obs"], arch["num_actions"]) != (self.env.num_obs, self.env.num_actions):
@@ -325,6 +328,11 @@ class OnPolicyRunner:
         self.iteration = int(state["iteration"])
         self.env_steps = int(state["env_steps"])
         self.wall_time_s = float(state["wall_time_s"])
+        lr = (card.get("metrics") or {}).get("learning_rate")
+        if lr is not None and float(lr) > 0:
+            self.alg.learning_rate = float(lr)
+            for g in self.alg.optimizer.param_groups:
+                g["lr"] = self.alg.learning_rate
         return card
 
     def load(self, path: str | Path) -> dict[str, Any]:
