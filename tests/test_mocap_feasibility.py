@@ -133,3 +133,32 @@ def test_augmentations_are_seeded_feasible_and_grounded(robot):
         assert soles.min() > -2e-3 and np.median(soles.min(axis=1)) < 5e-3  # on the ground, not below
     defective = Clip(clips[0].features, ["x"], "train", {"clip_id": "d", "defects": ["too_fast"]}, FPS)
     assert augment_clips([defective], cfg) == []
+
+
+def test_hull_distance_and_standing_balance(robot):
+    from robotmdm.robot.mocap.feasibility import balance_report, hull_distance
+
+    square = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0], [0.5, 0.5]])
+    assert hull_distance(square, np.array([0.5, 0.5])) == pytest.approx(-0.5)
+    assert hull_distance(square, np.array([0.9, 0.5])) == pytest.approx(-0.1)
+    assert hull_distance(square, np.array([2.0, 0.5])) == pytest.approx(1.0)
+    assert hull_distance(square[:2], np.array([0.0, 0.0])) == float("inf")  # a line is no support
+    n = 30
+    q = np.tile(robot.default_joint_pos, (n, 1))
+    pos = np.tile(robot.default_root_pos, (n, 1))
+    quat = np.tile(robot.default_root_quat, (n, 1))
+    soles = sole_heights(robot, pos, quat, q)
+    pos[:, 2] -= soles.min()
+    standing = balance_report(MotionStates(pos, quat, q, np.zeros_like(q), FPS), robot)
+    assert standing["zmp_outside_frac"] == 0.0 and standing["com_outside_frac"] == 0.0
+    # Swaying the whole robot sideways at 2 Hz, 3 cm: the CoM stays over the feet (|y| <= 10.5 cm),
+    # the ZMP c - z / g c'' swings 3 cm * (1 + z w^2 / g), about 20 cm for z near 0.4 m: outside
+    # in most frames.
+    t = np.arange(n * 2) / FPS
+    sway = np.tile(pos[:1], (len(t), 1))
+    sway[:, 1] += 0.03 * np.sin(2 * np.pi * 2.0 * t)
+    moving = MotionStates(
+        sway, np.tile(quat[:1], (len(t), 1)), np.tile(q[:1], (len(t), 1)), np.zeros((len(t), 20)), FPS
+    )
+    r = balance_report(moving, robot)
+    assert r["com_outside_frac"] == 0.0 and r["zmp_outside_frac"] > 0.3, r

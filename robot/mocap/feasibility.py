@@ -30,7 +30,10 @@ below the ground), as retargeting does (:func:`ground_offset`).
 
 :func:`motion_feasibility` measures a motion (features) against the same limits: peak and p99
 joint speed per actuator class as a fraction of the limit, frames over a limit, peak acceleration,
-root tilt and root height; the import summary and each clip's meta carry it before and after.
+root tilt and root height, and :func:`balance_report`: how often the reference's zero-moment point
+(cart-table model of the robot's own CoM) leaves the support polygon of the feet on the ground,
+which no joint-wise projection repairs; the import summary and each clip's meta carry it before
+and after.
 """
 
 from __future__ import annotations
@@ -306,9 +309,12 @@ def project_motion(
 # ----------------------------------------------------------------------------------------------
 # measuring a motion against the limits
 # ----------------------------------------------------------------------------------------------
-def motion_feasibility(features: np.ndarray, fps: float, robot: RobotDescription | None = None) -> dict:
+def motion_feasibility(
+    features: np.ndarray, fps: float, robot: RobotDescription | None = None, balance: bool = True
+) -> dict:
     """Measures of (n, 47) features against the robot's limits (speed fractions of the actuator
-    no-load speed, acceleration from the joint velocities, root tilt [deg], root height [m])."""
+    no-load speed, acceleration from the joint velocities, root tilt [deg], root height [m]) and,
+    with ``balance``, :func:`balance_report` (ZMP / CoM outside the feet)."""
     robot = robot or load_robot()
     f = np.asarray(features, dtype=np.float64)
     qd = np.abs(f[:, JOINT_VEL])
@@ -328,10 +334,97 @@ def motion_feasibility(features: np.ndarray, fps: float, robot: RobotDescription
         out[f"peak_accel_{name}_rad_s2"] = float(acc[:, cols].max())
     out["frames_over_speed"] = int((ratio > 1.0).any(axis=1).sum())
     out["frames_out_of_range"] = int(((q < lo - 1e-4) | (q > hi + 1e-4)).any(axis=1).sum())
+    if balance:
+        from robotmdm.robot.motion import states_from_features
+
+        out.update(balance_report(states_from_features(f, fps), robot))
     out["root_tilt_median_deg"] = float(np.median(tilt))
     out["root_tilt_p95_deg"] = float(np.percentile(tilt, 95))
     out["root_height_median_m"] = float(np.median(f[:, ROOT_HEIGHT]))
     return out
+
+
+def hull_distance(points: np.ndarray, p: np.ndarray) -> float:
+    """Signed distance-like measure of p (2,) to the convex hull of points (n, 2) [m]: max over the
+    hull's edges of n_e . (p - a_e) (n_e the outward unit normal, a_e a vertex of the edge);
+    negative inside (minus the distance to the nearest edge), positive outside (a lower bound of
+    the distance; exact when the nearest hull feature is an edge). inf for a degenerate hull."""
+    pts = np.unique(np.round(points, 6), axis=0)
+    if len(pts) < 3:
+        return float("inf")
+    # Monotone chain hull (counter-clockwise).
+    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+    cross = lambda o, a, b: (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])  # noqa: E731
+    lower: list = []
+    upper: list = []
+    for q in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
+            lower.pop()
+        lower.append(q)
+    for q in pts[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
+            upper.pop()
+        upper.append(q)
+    hull = np.array(lower[:-1] + upper[:-1])
+    if len(hull) < 3:
+        return float("inf")
+    edges = np.roll(hull, -1, axis=0) - hull
+    # Counter-clockwise hull: the outward normal of edge (a, b) is (b - a) rotated by -90 deg.
+    normal = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1, keepdims=True)
+    return float(np.max(np.einsum("ij,ij->i", p - hull, normal)))
+
+
+def balance_report(
+    states: MotionStates, robot: RobotDescription | None = None, contact_height: float = 0.01, margin: float = 0.0
+) -> dict:
+    """Where the reference asks the impossible of balance. Cart-table ZMP of the whole-body CoM,
+    p_zmp = c_xy - c_z / g * c_xy'' (c'' by central differences of the smoothed CoM), against the
+    support polygon: the convex hull of the foot collision-box corners within ``contact_height`` of
+    the ground. Returns the fraction of supported frames whose ZMP lies outside (``margin`` [m]
+    inside the edges counts as outside), the fraction of frames with no foot down, and the same for
+    the CoM itself (static balance)."""
+    from robotmdm.robot.kinematics import forward_kinematics
+    from robotmdm.robot.rotations import quat_rotate
+
+    robot = robot or load_robot()
+    bp, bq = forward_kinematics(robot, states.root_pos, states.root_quat, states.joint_pos)
+    com_b = bp + quat_rotate(bq, np.broadcast_to(robot.body_com, bp.shape))
+    com = (com_b * robot.body_mass[:, None]).sum(axis=1) / robot.total_mass  # (T, 3)
+    fps = states.fps
+    c = project_trajectories(com, fps, smooth=smoothing_weight(6.0, fps)) if len(com) >= 3 else com
+    acc = np.zeros_like(c)
+    if len(c) >= 3:
+        acc[1:-1] = (c[2:] - 2 * c[1:-1] + c[:-2]) * fps**2
+        acc[0], acc[-1] = acc[1], acc[-2]
+    zmp = c[:, :2] - c[:, 2:3] / 9.81 * acc[:, :2]
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    pts = []
+    for fb in robot.foot_bodies:
+        for i in np.flatnonzero(robot.shape_body == fb):
+            local = robot.shape_pos[i] + quat_rotate(
+                np.broadcast_to(robot.shape_quat[i], (8, 4)), corners * robot.shape_size[i]
+            )
+            pts.append(bp[:, fb, None, :] + quat_rotate(np.broadcast_to(bq[:, fb, None, :], (len(bp), 8, 4)), local))
+    pts = np.concatenate(pts, axis=1)  # (T, P, 3)
+    d_zmp, d_com = [], []
+    flight = 0
+    for t in range(len(pts)):
+        if pts[t, :, 2].min() > contact_height:
+            flight += 1
+            continue
+        down = pts[t, pts[t, :, 2] <= pts[t, :, 2].min() + contact_height]
+        d_zmp.append(hull_distance(down[:, :2], zmp[t]))
+        d_com.append(hull_distance(down[:, :2], c[t, :2]))
+    dz, dc = np.array(d_zmp), np.array(d_com)
+    out_z, out_c = dz[dz > -margin], dc[dc > -margin]
+    finite = lambda x: x[np.isfinite(x)]  # noqa: E731
+    return {
+        "zmp_outside_frac": float(len(out_z) / max(len(dz), 1)),
+        "zmp_outside_median_cm": float(100 * np.median(finite(out_z))) if len(finite(out_z)) else 0.0,
+        "com_outside_frac": float(len(out_c) / max(len(dc), 1)),
+        "com_outside_median_cm": float(100 * np.median(finite(out_c))) if len(finite(out_c)) else 0.0,
+        "flight_frac": flight / max(len(pts), 1),
+    }
 
 
 def project_features(features: np.ndarray, fps: float, robot=None, cfg: FeasibilityConfig | None = None):

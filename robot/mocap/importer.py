@@ -98,7 +98,7 @@ class ImportSummary:
             lines.append("  projection onto the robot's limits" + ("" if self.projected else " (off: measured only)"))
             lines.append(
                 f"    {'clip':<24}{'frames':>7}{'clipped':>8}{'changed':>8}{'arm peak':>16}{'leg peak':>16}"
-                f"{'arm p99':>14}{'tilt':>6}{'height':>7}"
+                f"{'arm p99':>14}{'tilt':>6}{'height':>7}{'ZMP out':>9}"
             )
             for c in self.per_clip[:40]:
                 b, a = c["before"], c["after"]
@@ -109,10 +109,14 @@ class ImportSummary:
                     f"{b['peak_speed_leg_rad_s']:>9.1f} ->{a['peak_speed_leg_rad_s']:>5.1f}"
                     f"{b['p99_speed_arm_rad_s']:>6.1f} ->{a['p99_speed_arm_rad_s']:>4.1f}"
                     f"{a['root_tilt_median_deg']:>6.1f}{a['root_height_median_m']:>7.3f}"
+                    f"{100 * a['zmp_outside_frac']:>8.0f}%"
                 )
             if len(self.per_clip) > 40:
                 lines.append(f"    ... and {len(self.per_clip) - 40} more")
-            lines.append("    (speeds rad/s; limits: legs 21, arms/neck 4.8; tilt: median root tilt deg; height m)")
+            lines.append(
+                "    (speeds rad/s; limits: legs 21, arms/neck 4.8; tilt: median root tilt deg; height m; ZMP out: "
+                "supported frames whose zero-moment point of the robot's CoM is outside its feet)"
+            )
         lines.append(f"  flagged files        {len(self.flagged)}")
         lines += [f"    {s}" for s in self.flagged[:20]]
         lines.append(f"  skipped files        {len(self.skipped)}")

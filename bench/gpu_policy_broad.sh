@@ -1,0 +1,57 @@
+#!/usr/bin/env bash
+# Fine-tune the shipped tracking policy on a broader distribution (issue #17, scope 2): the
+# procedural library plus augmented copies of its clean clips (root tilt, crouch, toe-out, arm
+# posture, time warp, mirror; robot/augment.py), warm-started from checkpoints/policy.pt with its
+# adaptive learning rate. No shared CMU data is used (evaluate on it afterwards, on the CPU).
+#
+# One GPU call, within END_S seconds of wall clock (default 570 of the 600 allowed):
+#   OUT=... bash bench/gpu_policy_broad.sh
+# Writes under $OUT: gpu.txt (nvidia-smi), augment.json (counts), policy.pt + policy.pt.json (slim export of the newest
+# checkpoint, refreshed every 60 s while training runs, so a cut-off run still returns one),
+# progress.csv (one row per PPO iteration), train.log (the last lines), timing.txt.
+# CPU rehearsal: CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 OUT=/tmp/o bash bench/gpu_policy_broad.sh
+set -uo pipefail
+: "${OUT:?set OUT}"
+# As bench/gpu_train_policy.sh: the package is not installed on the GPU machine (warp/newton carried in /tmp/site).
+export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
+mkdir -p /tmp/pkg "$OUT" && ln -sfn "$PWD" /tmp/pkg/robotmdm
+nvidia-smi --query-gpu=name,memory.used --format=csv,noheader > "$OUT/gpu.txt" 2>&1 || true
+CLIPS=${CLIPS:-3600}
+WORLDS=${WORLDS:-4096}
+DEVICE=${DEVICE:-cuda:0}
+WORKERS=${WORKERS:-16}
+COPIES=${COPIES:-1}
+END_S=${END_S:-570}
+TRAIN_MIN_MAX=${TRAIN_MIN_MAX:-7}
+W=${W:-runs/broad}
+T0=$(date +%s)
+el() { echo $(($(date +%s) - T0)); }
+mkdir -p "$OUT" "$W"
+python cli.py dataset build --out "$W/lib" --clips "$CLIPS" --workers "$WORKERS" --quiet || exit 1
+echo "library built at $(el) s" | tee -a "$OUT/timing.txt"
+python cli.py dataset augment "$W/lib" --out "$W/aug" --copies "$COPIES" --only-augmented --workers "$WORKERS" \
+    --quiet > "$OUT/augment.json" || exit 1
+echo "augmented at $(el) s" | tee -a "$OUT/timing.txt"
+# Training budget: what is left before END_S, less 60 s for start-up (Warp's first compile), the
+# final save and export.
+MIN=$(python -c "print(max(0.2, min($TRAIN_MIN_MAX, ($END_S - $(el) - 60) / 60)))")
+echo "train-policy budget $MIN min" | tee -a "$OUT/timing.txt"
+(
+    while sleep 60; do
+        f=$(ls "$W"/policy/model_*.pt 2>/dev/null | tail -1)
+        [ -n "$f" ] && python cli.py export-policy "$f" --out "$OUT/policy.pt" > /dev/null 2>&1
+        cp "$W/policy/progress.csv" "$OUT/" 2> /dev/null
+    done
+) &
+SAVER=$!
+python cli.py train-policy --dataset "$W/lib" --extra-motions "$W/aug" --init checkpoints/policy.pt \
+    --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
+    > "$W/train.log" 2>&1
+RC=$?
+kill "$SAVER" 2> /dev/null
+tail -c 4000 "$W/train.log" > "$OUT/train.log"
+f=$(ls "$W"/policy/model_*.pt 2> /dev/null | tail -1)
+[ -n "$f" ] && python cli.py export-policy "$f" --out "$OUT/policy.pt"
+cp "$W/policy/progress.csv" "$OUT/" 2> /dev/null
+echo "done at $(el) s (train-policy exit $RC)" | tee -a "$OUT/timing.txt"
+exit $RC
