@@ -462,7 +462,7 @@ def _import_config(args: argparse.Namespace):
         units=getattr(args, "units", "auto"),
         up_axis=getattr(args, "up_axis", "auto"),
         progress=not args.quiet,
-        feasibility=FeasibilityConfig(enabled=not args.no_project),
+        feasibility=FeasibilityConfig(enabled=not args.no_project, balance=args.rebalance),
     )
 
 
@@ -475,6 +475,10 @@ def _add_dataset_import(s) -> None:
             "--no-project", action="store_true",
             help="keep the retargeted reference as it is (default: project it onto the robot's joint ranges, "
             "speeds and accelerations, smoothed, feet on the ground; the raw one goes to OUT/unprojected)",
+        )  # fmt: skip
+        p.add_argument(
+            "--rebalance", action="store_true",
+            help="before the projection, shift the body over the feet where the robot's CoM leaves them (IK again)",
         )  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress bars")
 

@@ -162,3 +162,26 @@ def test_hull_distance_and_standing_balance(robot):
     )
     r = balance_report(moving, robot)
     assert r["com_outside_frac"] == 0.0 and r["zmp_outside_frac"] > 0.3, r
+
+
+def test_rebalance_moves_the_body_not_the_feet(robot):
+    from robotmdm.robot.mocap.keypoints import KP
+    from robotmdm.robot.mocap.retarget import RetargetResult, rebalance, robot_keypoints_np
+
+    src = robot_source(90, seed=5, amplitude=0.15)
+    q = src["joint_pos"].copy()
+    names = list(robot.joint_names)
+    for side in ("left", "right"):  # lean the whole body back over the heels: CoM behind the feet
+        q[:, names.index(f"{side}_ankle_pitch")] = 0.45
+        q[:, names.index(f"{side}_hip_roll")] = 0.0
+    pos = src["root_pos"].copy()
+    pos[:, 2] -= sole_heights(robot, pos, src["root_quat"], q).min(axis=1)
+    feats = features_from_states(MotionStates(pos, src["root_quat"], q, joint_velocities(q, FPS), FPS))
+    r = RetargetResult(feats, pos, src["root_quat"], q, np.ones((90, 2), dtype=bool), {})
+    new, rep = rebalance(r, robot)
+    assert rep["com_outside_frac_before"] > 0.5, rep
+    assert rep["com_outside_frac_after"] < rep["com_outside_frac_before"] - 0.3, rep
+    k0 = robot_keypoints_np(robot, r.root_pos, r.root_quat, r.joint_pos)
+    k1 = robot_keypoints_np(robot, new.root_pos, new.root_quat, new.joint_pos)
+    feet = [KP[n] for n in ("left_ankle", "right_ankle", "left_toe", "right_toe")]
+    assert np.abs(k1[:, feet, :2] - k0[:, feet, :2]).max() < 0.02

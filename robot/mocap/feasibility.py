@@ -80,6 +80,13 @@ class FeasibilityConfig:
     """ADMM penalty."""
     ground: bool = True
     """Put the feet in contact back on the ground after the projection."""
+    balance: bool = False
+    """Before the projection, move the body over the feet where the robot's CoM leaves its support
+    polygon (robot.mocap.retarget.rebalance: a smooth horizontal shift, feet kept, IK re-solved).
+    Off by default: on the shared CMU clips it halves the CoM-outside frames but the shipped policy
+    falls as often (docs/TRACKING.md)."""
+    balance_margin: float = 0.015
+    """CoM target distance inside the support polygon's edges [m]."""
 
 
 # ----------------------------------------------------------------------------------------------
@@ -344,14 +351,15 @@ def motion_feasibility(
     return out
 
 
-def hull_distance(points: np.ndarray, p: np.ndarray) -> float:
+def hull_distance(points: np.ndarray, p: np.ndarray, with_normal: bool = False):
     """Signed distance-like measure of p (2,) to the convex hull of points (n, 2) [m]: max over the
     hull's edges of n_e . (p - a_e) (n_e the outward unit normal, a_e a vertex of the edge);
     negative inside (minus the distance to the nearest edge), positive outside (a lower bound of
-    the distance; exact when the nearest hull feature is an edge). inf for a degenerate hull."""
+    the distance; exact when the nearest hull feature is an edge). inf for a degenerate hull.
+    With ``with_normal`` returns (distance, outward normal (2,) of that edge, or None)."""
     pts = np.unique(np.round(points, 6), axis=0)
     if len(pts) < 3:
-        return float("inf")
+        return (float("inf"), None) if with_normal else float("inf")
     # Monotone chain hull (counter-clockwise).
     pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
     cross = lambda o, a, b: (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])  # noqa: E731
@@ -367,11 +375,52 @@ def hull_distance(points: np.ndarray, p: np.ndarray) -> float:
         upper.append(q)
     hull = np.array(lower[:-1] + upper[:-1])
     if len(hull) < 3:
-        return float("inf")
+        return (float("inf"), None) if with_normal else float("inf")
     edges = np.roll(hull, -1, axis=0) - hull
     # Counter-clockwise hull: the outward normal of edge (a, b) is (b - a) rotated by -90 deg.
     normal = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1, keepdims=True)
-    return float(np.max(np.einsum("ij,ij->i", p - hull, normal)))
+    d = np.einsum("ij,ij->i", p - hull, normal)
+    k = int(np.argmax(d))
+    return (float(d[k]), normal[k]) if with_normal else float(d[k])
+
+
+def com_and_support(robot: RobotDescription, root_pos, root_quat, joint_pos, contact_height: float = 0.01):
+    """Whole-body CoM (T, 3) [m] and, per frame, the xy points of the foot collision-box corners
+    within ``contact_height`` of the ground (an empty array in flight)."""
+    from robotmdm.robot.kinematics import forward_kinematics
+    from robotmdm.robot.rotations import quat_rotate
+
+    bp, bq = forward_kinematics(robot, np.asarray(root_pos), np.asarray(root_quat), np.asarray(joint_pos))
+    com_b = bp + quat_rotate(bq, np.broadcast_to(robot.body_com, bp.shape))
+    com = (com_b * robot.body_mass[:, None]).sum(axis=1) / robot.total_mass
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    pts = []
+    for fb in robot.foot_bodies:
+        for i in np.flatnonzero(robot.shape_body == fb):
+            local = robot.shape_pos[i] + quat_rotate(
+                np.broadcast_to(robot.shape_quat[i], (8, 4)), corners * robot.shape_size[i]
+            )
+            pts.append(bp[:, fb, None, :] + quat_rotate(np.broadcast_to(bq[:, fb, None, :], (len(bp), 8, 4)), local))
+    pts = np.concatenate(pts, axis=1)
+    support = []
+    for t in range(len(pts)):
+        z = pts[t, :, 2]
+        support.append(pts[t, z <= z.min() + contact_height, :2] if z.min() <= contact_height else np.zeros((0, 2)))
+    return com, support
+
+
+def com_correction(com: np.ndarray, support: list[np.ndarray], margin: float) -> np.ndarray:
+    """Horizontal shift (T, 2) [m] that brings the CoM ``margin`` inside the support polygon on each
+    supported frame where it is not (along the outward normal of the most violated edge; 0 in flight
+    and where the support is a line or a point)."""
+    out = np.zeros((len(com), 2))
+    for t, pts in enumerate(support):
+        if len(pts) < 3:
+            continue
+        d, n = hull_distance(pts, com[t, :2], with_normal=True)
+        if n is not None and np.isfinite(d) and d > -margin:
+            out[t] = -(d + margin) * n
+    return out
 
 
 def balance_report(
@@ -383,38 +432,23 @@ def balance_report(
     the ground. Returns the fraction of supported frames whose ZMP lies outside (``margin`` [m]
     inside the edges counts as outside), the fraction of frames with no foot down, and the same for
     the CoM itself (static balance)."""
-    from robotmdm.robot.kinematics import forward_kinematics
-    from robotmdm.robot.rotations import quat_rotate
-
     robot = robot or load_robot()
-    bp, bq = forward_kinematics(robot, states.root_pos, states.root_quat, states.joint_pos)
-    com_b = bp + quat_rotate(bq, np.broadcast_to(robot.body_com, bp.shape))
-    com = (com_b * robot.body_mass[:, None]).sum(axis=1) / robot.total_mass  # (T, 3)
+    c_raw, support = com_and_support(robot, states.root_pos, states.root_quat, states.joint_pos, contact_height)
     fps = states.fps
-    c = project_trajectories(com, fps, smooth=smoothing_weight(6.0, fps)) if len(com) >= 3 else com
+    c = project_trajectories(c_raw, fps, smooth=smoothing_weight(6.0, fps)) if len(c_raw) >= 3 else c_raw
     acc = np.zeros_like(c)
     if len(c) >= 3:
         acc[1:-1] = (c[2:] - 2 * c[1:-1] + c[:-2]) * fps**2
         acc[0], acc[-1] = acc[1], acc[-2]
     zmp = c[:, :2] - c[:, 2:3] / 9.81 * acc[:, :2]
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-    pts = []
-    for fb in robot.foot_bodies:
-        for i in np.flatnonzero(robot.shape_body == fb):
-            local = robot.shape_pos[i] + quat_rotate(
-                np.broadcast_to(robot.shape_quat[i], (8, 4)), corners * robot.shape_size[i]
-            )
-            pts.append(bp[:, fb, None, :] + quat_rotate(np.broadcast_to(bq[:, fb, None, :], (len(bp), 8, 4)), local))
-    pts = np.concatenate(pts, axis=1)  # (T, P, 3)
     d_zmp, d_com = [], []
     flight = 0
-    for t in range(len(pts)):
-        if pts[t, :, 2].min() > contact_height:
+    for t, down in enumerate(support):
+        if len(down) == 0:
             flight += 1
             continue
-        down = pts[t, pts[t, :, 2] <= pts[t, :, 2].min() + contact_height]
-        d_zmp.append(hull_distance(down[:, :2], zmp[t]))
-        d_com.append(hull_distance(down[:, :2], c[t, :2]))
+        d_zmp.append(hull_distance(down, zmp[t]))
+        d_com.append(hull_distance(down, c[t, :2]))
     dz, dc = np.array(d_zmp), np.array(d_com)
     out_z, out_c = dz[dz > -margin], dc[dc > -margin]
     finite = lambda x: x[np.isfinite(x)]  # noqa: E731
@@ -423,7 +457,7 @@ def balance_report(
         "zmp_outside_median_cm": float(100 * np.median(finite(out_z))) if len(finite(out_z)) else 0.0,
         "com_outside_frac": float(len(out_c) / max(len(dc), 1)),
         "com_outside_median_cm": float(100 * np.median(finite(out_c))) if len(finite(out_c)) else 0.0,
-        "flight_frac": flight / max(len(pts), 1),
+        "flight_frac": flight / max(len(support), 1),
     }
 
 

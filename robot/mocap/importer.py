@@ -249,6 +249,10 @@ def _project(r, clip_id: str, cfg: ImportConfig, summary: ImportSummary):
         summary.per_clip.append(report)
         r.metrics["feasibility"] = report
         return r
+    if cfg.feasibility.balance:
+        from robotmdm.robot.mocap.retarget import rebalance
+
+        r, report["rebalance"] = rebalance(r, cfg=cfg.retarget, margin=cfg.feasibility.balance_margin)
     states, changes = project_motion(r.root_pos, r.root_quat, r.joint_pos, r.contacts, fps, cfg=cfg.feasibility)
     feats = features_from_states(states)
     report.update(changes)

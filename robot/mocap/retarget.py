@@ -762,3 +762,80 @@ def _finish(robot, sol: dict, prep: tuple, cfg: RetargetConfig) -> RetargetResul
         "contact_frac": float(contacts.mean()),
     }
     return RetargetResult(feats, root_pos, root_quat, q, contacts, metrics)
+
+
+_UPPER = ("pelvis", "left_hip", "right_hip", "spine", "neck", "head", "left_shoulder", "right_shoulder",
+          "left_elbow", "right_elbow", "left_wrist", "right_wrist")  # fmt: skip
+"""Keypoints moved by the whole CoM shift of :func:`rebalance` (the knees move by half of it)."""
+
+
+def rebalance(
+    r: RetargetResult,
+    robot: RobotDescription | None = None,
+    cfg: RetargetConfig | None = None,
+    margin: float = 0.015,
+    cutoff_hz: float = 2.0,
+    rounds: int = 2,
+) -> tuple[RetargetResult, dict]:
+    """Move the body over the feet where the robot's CoM is outside its support polygon.
+
+    A human retargeted keypoint by keypoint keeps the human's balance, not the robot's (the robot's
+    mass sits higher, in its torso): in the shared CMU walks the robot's CoM is outside the feet in
+    60-85 % of the supported frames. Each round computes the horizontal shift s_t that puts the CoM
+    ``margin`` [m] inside the support polygon (``feasibility.com_correction``), low-passes it
+    (zero-phase, ``cutoff_hz``) so that the change is smooth, shifts the pelvis, hips, torso, head
+    and arms targets by s_t / f (f = 0.85, the share of the mass above the knees) and the knees by
+    half of it, keeps the ankles and toes where they are (weight w_pin in all axes), and solves the
+    IK again (:func:`solve_ik`), the feet put back on the ground afterwards. Returns the new result
+    and a report (CoM-outside fraction before/after, largest shift [cm]).
+    """
+    from robotmdm.robot.mocap.feasibility import com_and_support, com_correction, project_trajectories, smoothing_weight
+
+    robot = robot or load_robot()
+    cfg = cfg or RetargetConfig()
+    fk = _torch_fk(robot, cfg.dtype)
+    fps = cfg.fps
+    n = len(r.joint_pos)
+
+    def outside(res: RetargetResult) -> float:
+        com, support = com_and_support(robot, res.root_pos, res.root_quat, res.joint_pos)
+        s = com_correction(com, support, 0.0)
+        sup = np.array([len(p) >= 3 for p in support])
+        return float((np.linalg.norm(s, axis=1)[sup] > 1e-9).mean()) if sup.any() else 0.0
+
+    before = outside(r)
+    largest = 0.0
+    cur = r
+    for _ in range(rounds):
+        com, support = com_and_support(robot, cur.root_pos, cur.root_quat, cur.joint_pos)
+        shift = com_correction(com, support, margin)
+        if not np.abs(shift).max() > 1e-6 or n < 3:
+            break
+        shift = project_trajectories(shift, fps, smooth=smoothing_weight(cutoff_hz, fps))
+        largest = max(largest, float(np.linalg.norm(shift, axis=1).max()))
+        kp = robot_keypoints_np(robot, cur.root_pos, cur.root_quat, cur.joint_pos)
+        tg = kp.copy()
+        for name in _UPPER:
+            tg[:, KP[name], :2] += shift / 0.85
+        for name in ("left_knee", "right_knee"):
+            tg[:, KP[name], :2] += 0.5 * shift / 0.85
+        w = np.full(tg.shape, cfg.w_keypoint)
+        for names in FEET:
+            for name in names:
+                w[:, KP[name]] = cfg.w_pin
+        flat = cur.contacts.astype(np.float64) * cfg.w_foot_flat
+        old_threads = torch.get_num_threads()
+        torch.set_num_threads(cfg.threads)
+        try:
+            sol = solve_ik(fk, tg, w, flat, np.arange(n) == 0, cfg)
+        finally:
+            torch.set_num_threads(old_threads)
+        root_pos = sol["root_pos"].copy()
+        root_pos[:, 2] -= ground_offset(sol["sole"], cur.contacts)
+        root_quat = matrix_to_quat(sol["root_r"])
+        q = sol["joint_pos"]
+        feats = features_from_states(MotionStates(root_pos, root_quat, q, joint_velocities(q, fps), fps))
+        cur = RetargetResult(feats, root_pos, root_quat, q, cur.contacts, dict(cur.metrics))
+    report = {"com_outside_frac_before": before, "com_outside_frac_after": outside(cur), "max_shift_cm": 100 * largest}
+    cur.metrics["rebalance"] = report
+    return cur, report
