@@ -351,76 +351,87 @@ def motion_feasibility(
     return out
 
 
+def hull_distances(points: np.ndarray, mask: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, a signed distance-like measure of p_t (T, 2) to the convex hull of the points
+    points_t (T, P, 2) where mask_t (T, P) [m]: the max over the hull's edges of n_e . (p - a_e),
+    n_e the outward unit normal and a_e a vertex of edge e; negative inside (minus the distance to
+    the nearest edge), positive outside (a lower bound of the distance, exact when the nearest hull
+    feature is an edge); inf where the masked points span no area (a line, a point, none).
+    A pair (i, j) is a hull edge with normal n when every masked point k has n . (x_k - x_i) <= 0;
+    all pairs are tested at once, in blocks of frames. Returns (d (T,), n (T, 2), 0 where inf)."""
+    t_all, n_pts = mask.shape
+    ii, jj = np.triu_indices(n_pts, 1)
+    d_out = np.full(t_all, np.inf)
+    n_out = np.zeros((t_all, 2))
+    for a in range(0, t_all, 512):
+        x, m, q = points[a : a + 512], mask[a : a + 512], p[a : a + 512]
+        e = x[:, jj] - x[:, ii]  # (T, M, 2)
+        length = np.linalg.norm(e, axis=-1)
+        ok_pair = m[:, ii] & m[:, jj] & (length > 1e-9)
+        nrm = np.stack([e[..., 1], -e[..., 0]], axis=-1) / np.maximum(length, 1e-12)[..., None]
+        rel = x[:, None, :, :] - x[:, ii][:, :, None, :]  # (T, M, P, 2): x_k - x_i
+        side = np.einsum("tmkc,tmc->tmk", rel, nrm)  # (T, M, P)
+        side = np.where(m[:, None, :], side, 0.0)
+        width = np.abs(side).max(axis=-1)  # (T, M): extent of the set across the pair's line
+        best_d = np.full(len(x), -np.inf)
+        best_n = np.zeros((len(x), 2))
+        for sgn in (1.0, -1.0):
+            valid = ok_pair & (sgn * side <= 1e-9).all(axis=-1)
+            dist = sgn * np.einsum("tmc,tmc->tm", q[:, None, :] - x[:, ii], nrm)
+            dist = np.where(valid, dist, -np.inf)
+            k = dist.argmax(axis=1)
+            dk = dist[np.arange(len(x)), k]
+            better = dk > best_d
+            best_d = np.where(better, dk, best_d)
+            best_n = np.where(better[:, None], sgn * nrm[np.arange(len(x)), k], best_n)
+        area = (np.where(ok_pair, width, 0.0).max(axis=1) > 1e-6) & np.isfinite(best_d)
+        d_out[a : a + 512] = np.where(area, best_d, np.inf)
+        n_out[a : a + 512] = np.where(area[:, None], best_n, 0.0)
+    return d_out, n_out
+
+
 def hull_distance(points: np.ndarray, p: np.ndarray, with_normal: bool = False):
-    """Signed distance-like measure of p (2,) to the convex hull of points (n, 2) [m]: max over the
-    hull's edges of n_e . (p - a_e) (n_e the outward unit normal, a_e a vertex of the edge);
-    negative inside (minus the distance to the nearest edge), positive outside (a lower bound of
-    the distance; exact when the nearest hull feature is an edge). inf for a degenerate hull.
-    With ``with_normal`` returns (distance, outward normal (2,) of that edge, or None)."""
-    pts = np.unique(np.round(points, 6), axis=0)
-    if len(pts) < 3:
-        return (float("inf"), None) if with_normal else float("inf")
-    # Monotone chain hull (counter-clockwise).
-    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
-    cross = lambda o, a, b: (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])  # noqa: E731
-    lower: list = []
-    upper: list = []
-    for q in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
-            lower.pop()
-        lower.append(q)
-    for q in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
-            upper.pop()
-        upper.append(q)
-    hull = np.array(lower[:-1] + upper[:-1])
-    if len(hull) < 3:
-        return (float("inf"), None) if with_normal else float("inf")
-    edges = np.roll(hull, -1, axis=0) - hull
-    # Counter-clockwise hull: the outward normal of edge (a, b) is (b - a) rotated by -90 deg.
-    normal = np.stack([edges[:, 1], -edges[:, 0]], axis=1) / np.linalg.norm(edges, axis=1, keepdims=True)
-    d = np.einsum("ij,ij->i", p - hull, normal)
-    k = int(np.argmax(d))
-    return (float(d[k]), normal[k]) if with_normal else float(d[k])
+    """:func:`hull_distances` of one point p (2,) and one point set (n, 2); with ``with_normal``
+    returns (distance, outward unit normal (2,) of the edge that attains it, or None)."""
+    pts = np.asarray(points, dtype=np.float64)
+    d, n = hull_distances(pts[None], np.ones((1, len(pts)), dtype=bool), np.asarray(p, dtype=np.float64)[None])
+    if with_normal:
+        return float(d[0]), (n[0] if np.isfinite(d[0]) else None)
+    return float(d[0])
 
 
 def com_and_support(robot: RobotDescription, root_pos, root_quat, joint_pos, contact_height: float = 0.01):
-    """Whole-body CoM (T, 3) [m] and, per frame, the xy points of the foot collision-box corners
-    within ``contact_height`` of the ground (an empty array in flight)."""
+    """Whole-body CoM (T, 3) [m] and the support: (xy (T, P, 2) of the foot collision-box corners,
+    mask (T, P) of those within ``contact_height`` of the ground; all False in flight)."""
     from robotmdm.robot.kinematics import forward_kinematics
     from robotmdm.robot.rotations import quat_rotate
 
     bp, bq = forward_kinematics(robot, np.asarray(root_pos), np.asarray(root_quat), np.asarray(joint_pos))
     com_b = bp + quat_rotate(bq, np.broadcast_to(robot.body_com, bp.shape))
     com = (com_b * robot.body_mass[:, None]).sum(axis=1) / robot.total_mass
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
+    # The sole face of each foot box (its 4 bottom corners): the points that can touch the ground.
+    corners = np.array([[sx, sy, -1.0] for sx in (-1, 1) for sy in (-1, 1)], dtype=np.float64)
     pts = []
     for fb in robot.foot_bodies:
         for i in np.flatnonzero(robot.shape_body == fb):
             local = robot.shape_pos[i] + quat_rotate(
-                np.broadcast_to(robot.shape_quat[i], (8, 4)), corners * robot.shape_size[i]
+                np.broadcast_to(robot.shape_quat[i], (4, 4)), corners * robot.shape_size[i]
             )
-            pts.append(bp[:, fb, None, :] + quat_rotate(np.broadcast_to(bq[:, fb, None, :], (len(bp), 8, 4)), local))
-    pts = np.concatenate(pts, axis=1)
-    support = []
-    for t in range(len(pts)):
-        z = pts[t, :, 2]
-        support.append(pts[t, z <= z.min() + contact_height, :2] if z.min() <= contact_height else np.zeros((0, 2)))
-    return com, support
+            pts.append(bp[:, fb, None, :] + quat_rotate(np.broadcast_to(bq[:, fb, None, :], (len(bp), 4, 4)), local))
+    pts = np.concatenate(pts, axis=1)  # (T, P, 3)
+    z = pts[..., 2]
+    low = z.min(axis=1, keepdims=True)
+    mask = (z <= low + contact_height) & (low <= contact_height)
+    return com, (pts[..., :2], mask)
 
 
-def com_correction(com: np.ndarray, support: list[np.ndarray], margin: float) -> np.ndarray:
+def com_correction(com: np.ndarray, support: tuple[np.ndarray, np.ndarray], margin: float) -> np.ndarray:
     """Horizontal shift (T, 2) [m] that brings the CoM ``margin`` inside the support polygon on each
     supported frame where it is not (along the outward normal of the most violated edge; 0 in flight
     and where the support is a line or a point)."""
-    out = np.zeros((len(com), 2))
-    for t, pts in enumerate(support):
-        if len(pts) < 3:
-            continue
-        d, n = hull_distance(pts, com[t, :2], with_normal=True)
-        if n is not None and np.isfinite(d) and d > -margin:
-            out[t] = -(d + margin) * n
-    return out
+    d, n = hull_distances(support[0], support[1], com[:, :2])
+    need = np.isfinite(d) & (d > -margin)
+    return np.where(need[:, None], -(np.where(need, d, 0.0) + margin)[:, None] * n, 0.0)
 
 
 def balance_report(
@@ -441,15 +452,10 @@ def balance_report(
         acc[1:-1] = (c[2:] - 2 * c[1:-1] + c[:-2]) * fps**2
         acc[0], acc[-1] = acc[1], acc[-2]
     zmp = c[:, :2] - c[:, 2:3] / 9.81 * acc[:, :2]
-    d_zmp, d_com = [], []
-    flight = 0
-    for t, down in enumerate(support):
-        if len(down) == 0:
-            flight += 1
-            continue
-        d_zmp.append(hull_distance(down, zmp[t]))
-        d_com.append(hull_distance(down, c[t, :2]))
-    dz, dc = np.array(d_zmp), np.array(d_com)
+    down = support[1].any(axis=1)
+    flight = int((~down).sum())
+    dz = hull_distances(support[0], support[1], zmp)[0][down]
+    dc = hull_distances(support[0], support[1], c[:, :2])[0][down]
     out_z, out_c = dz[dz > -margin], dc[dc > -margin]
     finite = lambda x: x[np.isfinite(x)]  # noqa: E731
     return {
@@ -457,7 +463,7 @@ def balance_report(
         "zmp_outside_median_cm": float(100 * np.median(finite(out_z))) if len(finite(out_z)) else 0.0,
         "com_outside_frac": float(len(out_c) / max(len(dc), 1)),
         "com_outside_median_cm": float(100 * np.median(finite(out_c))) if len(finite(out_c)) else 0.0,
-        "flight_frac": flight / max(len(support), 1),
+        "flight_frac": flight / max(len(down), 1),
     }
 
 

@@ -800,7 +800,7 @@ def rebalance(
     def outside(res: RetargetResult) -> float:
         com, support = com_and_support(robot, res.root_pos, res.root_quat, res.joint_pos)
         s = com_correction(com, support, 0.0)
-        sup = np.array([len(p) >= 3 for p in support])
+        sup = support[1].any(axis=1)
         return float((np.linalg.norm(s, axis=1)[sup] > 1e-9).mean()) if sup.any() else 0.0
 
     before = outside(r)
