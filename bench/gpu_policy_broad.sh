@@ -9,6 +9,8 @@
 # Writes under $OUT: gpu.txt (nvidia-smi), augment.json (counts), policy.pt + policy.pt.json (slim export of the newest
 # checkpoint, refreshed every 60 s while training runs, so a cut-off run still returns one),
 # progress.csv (one row per PPO iteration), train.log (the last lines), timing.txt.
+# EXTRA=DIR adds one more --extra-motions source (the paper's Sec. 4.3: a folder of motions from
+# `robotmdm generate --model mdm|robotmdm ... --out DIR`, for a policy tailored to that generator).
 # CPU rehearsal: CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 OUT=/tmp/o bash bench/gpu_policy_broad.sh
 set -uo pipefail
 : "${OUT:?set OUT}"
@@ -44,7 +46,7 @@ echo "train-policy budget $MIN min" | tee -a "$OUT/timing.txt"
     done
 ) &
 SAVER=$!
-python cli.py train-policy --dataset "$W/lib" --extra-motions "$W/aug" --init checkpoints/policy.pt \
+python cli.py train-policy --dataset "$W/lib" --extra-motions "$W/aug" ${EXTRA:+--extra-motions "$EXTRA"} --init checkpoints/policy.pt \
     --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
     > "$W/train.log" 2>&1
 RC=$?
