@@ -24,9 +24,80 @@ def _float_arg(text: str, flag: str) -> float:
     from robotmdm.robot.errors import InputError
 
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise InputError(f"{flag} {text}: expected a number") from None
+    if not _finite(value):
+        raise InputError(f"{flag} {text}: expected a finite number")
+    return value
+
+
+# ----------------------------------------------------------------------------------------------
+# argument types: every numeric, device and output flag is checked here, while parsing, before any
+# heavy import or work (argparse prints "robotmdm CMD: error: argument --flag: ..." and exits 2)
+# ----------------------------------------------------------------------------------------------
+def _number_type(kind: type, ok: Callable[[float], bool], what: str, name: str):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except (TypeError, ValueError):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not ok(value):
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}")
+        return value
+
+    parse.__name__ = name
+    return parse
+
+
+def _finite(v: float) -> bool:
+    return v == v and v not in (float("inf"), float("-inf"))
+
+
+finite_float = _number_type(float, _finite, "a finite number", "finite_float")
+"""argparse type: any finite float (nan and inf are refused)."""
+positive_float = _number_type(float, lambda v: _finite(v) and v > 0, "a positive finite number", "positive_float")
+"""argparse type: a finite float > 0."""
+nonneg_float = _number_type(float, lambda v: _finite(v) and v >= 0, "a finite number >= 0", "nonneg_float")
+"""argparse type: a finite float >= 0."""
+unit_float = _number_type(float, lambda v: _finite(v) and 0 <= v <= 1, "a number in [0, 1]", "unit_float")
+"""argparse type: a float in [0, 1] (probabilities, decay rates)."""
+positive_int = _number_type(int, lambda v: v >= 1, "a positive integer", "positive_int")
+"""argparse type: an int >= 1."""
+nonneg_int = _number_type(int, lambda v: v >= 0, "an integer >= 0", "nonneg_int")
+"""argparse type: an int >= 0 (seeds, indices)."""
+
+
+def device_name(text: str) -> str:
+    """argparse type of --device / --torch-device: cpu, cuda or cuda:N that this machine has."""
+    from robotmdm.robot.devices import check_device
+    from robotmdm.robot.errors import InputError
+
+    try:
+        return check_device(text, "")
+    except InputError as err:
+        raise argparse.ArgumentTypeError(str(err).strip()) from None
+
+
+def _writable(folder: bool):
+    def parse(text: str) -> str:
+        from robotmdm.robot.errors import InputError
+        from robotmdm.robot.fileio import check_writable
+
+        try:
+            check_writable(text, "", folder=folder)
+        except InputError as err:
+            raise argparse.ArgumentTypeError(str(err).strip()) from None
+        return text
+
+    parse.__name__ = "output_folder" if folder else "output_file"
+    return parse
+
+
+output_file = _writable(folder=False)
+"""argparse type of an output file: its folder must accept a new file (checked before any work)."""
+output_folder = _writable(folder=True)
+"""argparse type of an output folder: it (or its nearest existing parent) must be writable."""
 
 
 def _name_value_pairs(items: list[str], flag: str, form: str = "NAME=VALUE") -> dict[str, str]:
@@ -52,7 +123,17 @@ def command(name: str):
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse that reports errors as one line with exit status 2 (argparse's own convention)."""
+    """argparse that reports errors as one line with exit status 2 (argparse's own convention).
+
+    Every parser and subparser takes ``--verbose`` (before or after the subcommand): show the start-up
+    messages hidden by default (Warp's CUDA-driver warning on CPU machines, the sentence encoder's
+    weight-loading bar; ``robot/console.py``)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.add_argument(
+            "--verbose", action="store_true", default=argparse.SUPPRESS, help="show third-party start-up messages"
+        )
 
     def error(self, message: str):
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -161,8 +242,8 @@ def _compare(args: argparse.Namespace) -> int:
         out=args.out,
         mdm=args.mdm,
         robotmdm=args.robotmdm,
-        policy=args.policy,
-        critic=args.critic,
+        policy=None if args.policy.lower() == "none" else args.policy,
+        critic=None if args.critic.lower() == "none" else args.critic,
         seed=args.seed,
         seconds=args.seconds,
         guidance=args.guidance,
@@ -181,62 +262,95 @@ def _compare(args: argparse.Namespace) -> int:
 def _add_render(sub) -> None:
     r = sub.add_parser("render", help="render a motion to an .mp4 video or a .png still / contact sheet")
     r.add_argument("--motion", required=True, help="motion file (.npz)")
-    r.add_argument("--out", required=True, help="output .mp4 (video) or .png (still at --frame, else sheet)")
-    r.add_argument("--width", type=int, default=640, help="image width [px]")
-    r.add_argument("--height", type=int, default=360, help="image height [px]")
-    r.add_argument("--fps", type=float, default=None, help="output frame rate [Hz] (default: the motion's)")
-    r.add_argument("--camera-distance", type=float, default=2.2, help="camera distance [m]")
-    r.add_argument("--camera-azimuth", type=float, default=45.0, help="camera azimuth, 0 = from +x [deg]")
-    r.add_argument("--camera-elevation", type=float, default=15.0, help="camera elevation [deg]")
-    r.add_argument("--frame", type=int, default=None, help="for .png: render this one frame")
-    r.add_argument("--sheet", type=int, default=6, help="for .png without --frame: frames in the contact sheet")
+    r.add_argument(
+        "--out", type=output_file, required=True, help="output .mp4 (video) or .png (still at --frame, else sheet)"
+    )
+    r.add_argument("--width", type=positive_int, default=640, help="image width [px]")
+    r.add_argument("--height", type=positive_int, default=360, help="image height [px]")
+    r.add_argument("--fps", type=positive_float, default=None, help="output frame rate [Hz] (default: the motion's)")
+    r.add_argument("--camera-distance", type=positive_float, default=2.2, help="camera distance [m]")
+    r.add_argument("--camera-azimuth", type=finite_float, default=45.0, help="camera azimuth, 0 = from +x [deg]")
+    r.add_argument("--camera-elevation", type=finite_float, default=15.0, help="camera elevation [deg]")
+    r.add_argument("--frame", type=nonneg_int, default=None, help="for .png: render this one frame")
+    r.add_argument(
+        "--sheet", type=positive_int, default=6, help="for .png without --frame: frames in the contact sheet"
+    )
     r.add_argument("--ghost", default=None, help="reference motion (.npz) drawn as a translucent ghost")
     r.add_argument(
-        "--ghost-offset", type=float, default=None, help="sideways shift of the ghost [m] (default 0, with --sim 0.6)"
+        "--ghost-offset",
+        type=finite_float,
+        default=None,
+        help="sideways shift of the ghost [m] (default 0, with --sim 0.6)",
     )
     r.add_argument("--sim", default=None, metavar="POLICY", help="render the motion as tracked by this policy in sim")
     r.add_argument("--model", default=None, help="model name for the caption (default: the motion's meta)")
     r.add_argument("--no-highlight", action="store_true", help="do not draw self-colliding bodies in red")
     r.add_argument("--no-caption", action="store_true", help="no caption line")
-    r.add_argument("--device", default=None, help="Warp device (cpu, cuda:0; default: Warp's default)")
+    r.add_argument(
+        "--device", type=device_name, default=None, help="Warp device (cpu, cuda:0; default: Warp's default)"
+    )
 
     u = sub.add_parser("export-usd", help="export a motion as a time-sampled USD stage")
     u.add_argument("--motion", required=True, help="motion file (.npz)")
-    u.add_argument("--out", required=True, help="output .usda or .usd")
+    u.add_argument("--out", type=output_file, required=True, help="output .usda or .usd")
     u.add_argument("--sim", default=None, metavar="POLICY", help="export the motion as tracked by this policy in sim")
-    u.add_argument("--device", default=None, help="simulation device for --sim (cpu, cuda:0; default: CUDA if any)")
+    u.add_argument(
+        "--device",
+        type=device_name,
+        default=None,
+        help="simulation device for --sim (cpu, cuda:0; default: CUDA if any)",
+    )
 
     c = sub.add_parser("export-csv", help="export joint positions and velocities as CSV")
     c.add_argument("--motion", required=True, help="motion file (.npz)")
-    c.add_argument("--out", required=True, help="output .csv")
-    c.add_argument("--rate", type=float, default=50.0, help="sample rate [Hz] (default: the 50 Hz control rate)")
+    c.add_argument("--out", type=output_file, required=True, help="output .csv")
+    c.add_argument(
+        "--rate", type=positive_float, default=50.0, help="sample rate [Hz] (default: the 50 Hz control rate)"
+    )
 
     f = sub.add_parser("figures", help="paper Fig. 3 (Realism histogram + CCDF) and Tables 2/3 from evaluation JSON")
     f.add_argument("--realism", default=None, help='JSON {"sets": {"MDM": [values], "RobotMDM": [...]}}')
     f.add_argument("--table2", default=None, help="Table 2 JSON (schema: render/figures.py)")
     f.add_argument("--table3", default=None, help="Table 3 JSON (schema: render/figures.py)")
-    f.add_argument("--out", required=True, help="output folder (fig3_realism.png, table2.md, table3.md)")
+    f.add_argument(
+        "--out", type=output_folder, required=True, help="output folder (fig3_realism.png, table2.md, table3.md)"
+    )
 
     m = sub.add_parser("compare", help="MDM vs RobotMDM for one prompt and seed: kinematic and simulated, a grid video")
     m.add_argument("--prompt", required=True, help="text prompt")
-    m.add_argument("--out", required=True, help="output .mp4 video or .png still (a .json summary beside it)")
-    m.add_argument("--still-frames", type=int, default=6, help="frames per row of a .png still")
+    m.add_argument(
+        "--out", type=output_file, required=True, help="output .mp4 video or .png still (a .json summary beside it)"
+    )
+    m.add_argument("--still-frames", type=positive_int, default=6, help="frames per row of a .png still")
     m.add_argument("--mdm", default=_shipped("mdm.pt"), help="MDM checkpoint (default: checkpoints/mdm.pt)")
     m.add_argument(
         "--robotmdm", default=_shipped("robotmdm.pt"), help="RobotMDM checkpoint (default: checkpoints/robotmdm.pt)"
     )
-    m.add_argument("--policy", default=None, help="tracking policy: adds the simulated row")
-    m.add_argument("--critic", default=None, help="motion critic: adds Realism to the labels")
-    m.add_argument("--seed", type=int, default=0, help="sampling seed, the same for both models")
-    m.add_argument("--seconds", type=float, default=5.0, help="motion length [s]")
-    m.add_argument("--guidance", type=float, default=2.5, help="classifier-free guidance scale s")
-    m.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
+    m.add_argument(
+        "--policy",
+        default=_shipped("policy.pt"),
+        help="tracking policy of the simulated row (default: the shipped one; none: no row)",
+    )
+    m.add_argument(
+        "--critic",
+        default=_shipped("critic.pt"),
+        help="motion critic for Realism in the labels (default: the shipped one; none: no Realism)",
+    )
+    m.add_argument("--seed", type=nonneg_int, default=0, help="sampling seed, the same for both models")
+    m.add_argument("--seconds", type=positive_float, default=5.0, help="motion length [s] (default: 5)")
+    m.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale s")
+    m.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
     m.add_argument("--text-cache", default=None, help="embedding cache .npz (default: <checkpoint>.texts.npz)")
     m.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
-    m.add_argument("--width", type=int, default=480, help="tile width [px]")
-    m.add_argument("--height", type=int, default=270, help="tile height [px]")
-    m.add_argument("--torch-device", default="cpu", help="torch device of the models (cpu, cuda)")
-    m.add_argument("--device", default=None, help="Warp device of renderer and simulator (default: Warp's default)")
+    m.add_argument("--width", type=positive_int, default=480, help="tile width [px]")
+    m.add_argument("--height", type=positive_int, default=270, help="tile height [px]")
+    m.add_argument("--torch-device", type=device_name, default="cpu", help="torch device of the models (cpu, cuda)")
+    m.add_argument(
+        "--device",
+        type=device_name,
+        default=None,
+        help="Warp device of renderer and simulator (default: Warp's default)",
+    )
 
 
 # ----------------------------------------------------------------------------------------------
@@ -331,31 +445,33 @@ def _train_evaluator(args: argparse.Namespace) -> int:
 
 def _add_training_args(p, out: str) -> None:
     p.add_argument("--dataset", required=True, help="dataset folder (its 'train' split is used)")
-    p.add_argument("--out", default=out, help=f"checkpoint file (default: {out}); resumed when it exists")
+    p.add_argument(
+        "--out", type=output_file, default=out, help=f"checkpoint file (default: {out}); resumed when it exists"
+    )
     p.add_argument("--text-cache", default=None, help="caption embedding cache .npz (default: <out>.texts.npz)")
     p.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
-    p.add_argument("--minutes", type=float, default=10.0, help="wall-clock budget [min]")
-    p.add_argument("--max-steps", type=int, default=None, help="stop at this total step count")
-    p.add_argument("--batch-size", type=int, default=64, help="motions per step")
-    p.add_argument("--lr", type=float, default=1e-4, help="AdamW learning rate")
-    p.add_argument("--seed", type=int, default=0, help="random seed")
-    p.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    p.add_argument("--minutes", type=positive_float, default=10.0, help="wall-clock budget [min]")
+    p.add_argument("--max-steps", type=positive_int, default=None, help="stop at this total step count")
+    p.add_argument("--batch-size", type=positive_int, default=64, help="motions per step")
+    p.add_argument("--lr", type=positive_float, default=1e-4, help="AdamW learning rate")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
+    p.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
     p.add_argument("--no-resume", action="store_true", help="start over even if --out exists")
 
 
 def _add_mdm(sub) -> None:
     t = sub.add_parser("train-mdm", help="train the text-to-motion diffusion model (MDM)")
     _add_training_args(t, "checkpoints/mdm.pt")
-    t.add_argument("--ema-decay", type=float, default=0.9999, help="EMA decay of the weights")
-    t.add_argument("--velocity-weight", type=float, default=0.0, help="weight of the velocity-consistency loss")
-    t.add_argument("--checkpoint-minutes", type=float, default=5.0, help="checkpoint period [min]")
-    t.add_argument("--diffusion-steps", type=int, default=50, help="diffusion steps T")
-    t.add_argument("--d-model", type=int, default=256, help="transformer width")
-    t.add_argument("--layers", type=int, default=4, help="transformer layers")
-    t.add_argument("--heads", type=int, default=4, help="attention heads")
-    t.add_argument("--ff-dim", type=int, default=512, help="feed-forward width")
-    t.add_argument("--max-frames", type=int, default=300, help="longest motion [frames]")
-    t.add_argument("--cond-drop", type=float, default=0.1, help="probability of dropping the text in training")
+    t.add_argument("--ema-decay", type=unit_float, default=0.9999, help="EMA decay of the weights")
+    t.add_argument("--velocity-weight", type=nonneg_float, default=0.0, help="weight of the velocity-consistency loss")
+    t.add_argument("--checkpoint-minutes", type=positive_float, default=5.0, help="checkpoint period [min]")
+    t.add_argument("--diffusion-steps", type=positive_int, default=50, help="diffusion steps T")
+    t.add_argument("--d-model", type=positive_int, default=256, help="transformer width")
+    t.add_argument("--layers", type=positive_int, default=4, help="transformer layers")
+    t.add_argument("--heads", type=positive_int, default=4, help="attention heads")
+    t.add_argument("--ff-dim", type=positive_int, default=512, help="feed-forward width")
+    t.add_argument("--max-frames", type=positive_int, default=300, help="longest motion [frames]")
+    t.add_argument("--cond-drop", type=unit_float, default=0.1, help="probability of dropping the text in training")
 
     g = sub.add_parser("generate", help="generate motions from text prompts")
     g.add_argument(
@@ -363,14 +479,14 @@ def _add_mdm(sub) -> None:
     )
     g.add_argument("--checkpoint", default=None, help="any MDM checkpoint (.pt with its .json card) instead of --model")
     g.add_argument("--prompt", action="append", required=True, help="text prompt (repeat for several)")
-    g.add_argument("--seconds", type=float, default=10.0, help="motion length [s]")
-    g.add_argument("--samples", type=int, default=1, help="motions per prompt")
-    g.add_argument("--seed", type=int, default=0, help="random seed")
-    g.add_argument("--guidance", type=float, default=2.5, help="classifier-free guidance scale s")
-    g.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
+    g.add_argument("--seconds", type=positive_float, default=10.0, help="motion length [s] (default: 10)")
+    g.add_argument("--samples", type=positive_int, default=1, help="motions per prompt")
+    g.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
+    g.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale s")
+    g.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
     g.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: the model's)")
-    g.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
-    g.add_argument("--out", default="generated", help="output folder for the .npz motions")
+    g.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
+    g.add_argument("--out", type=output_folder, default="generated", help="output folder for the .npz motions")
     g.add_argument("--text-cache", default=None, help="embedding cache .npz (default: <checkpoint>.texts.npz)")
     g.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
     g.add_argument("--no-ema", action="store_true", help="use the raw weights instead of their EMA")
@@ -412,14 +528,14 @@ def _add_dataset(sub) -> None:
     p = sub.add_parser("dataset", help="text-annotated motion datasets")
     s = p.add_subparsers(dest="dataset_cmd", required=True, parser_class=_Parser)
     b = s.add_parser("build", help="build the procedural motion library (cached by config and seed)")
-    b.add_argument("--out", default="runs/dataset", help="output folder (default: runs/dataset)")
-    b.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    b.add_argument("--clips", type=int, default=3600, help="number of clips (default: 3600)")
-    b.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
+    b.add_argument("--out", type=output_folder, default="runs/dataset", help="output folder (default: runs/dataset)")
+    b.add_argument("--seed", type=nonneg_int, default=0, help="random seed (default: 0)")
+    b.add_argument("--clips", type=positive_int, default=3600, help="number of clips (default: 3600)")
+    b.add_argument("--workers", type=positive_int, default=2, help="worker processes (default: 2)")
     b.add_argument("--quiet", action="store_true", help="no progress bar")
     st = s.add_parser("stats", help="counts, defects and physical-check rates of a dataset")
     st.add_argument("dir", help="dataset folder")
-    st.add_argument("--device", default="cpu", help="Warp device for the checks (default: cpu)")
+    st.add_argument("--device", type=device_name, default="cpu", help="Warp device for the checks (default: cpu)")
     if "_add_dataset_import" in globals():
         _add_dataset_import(s)  # noqa: F821  (HumanML3D / BVH import commands, when present)
 
@@ -454,8 +570,8 @@ def _import_config(args: argparse.Namespace):
 
 def _add_dataset_import(s) -> None:
     def common(p):
-        p.add_argument("--out", required=True, help="output dataset folder")
-        p.add_argument("--min-seconds", type=float, default=2.0, help="drop shorter motions (default: 2)")
+        p.add_argument("--out", type=output_folder, required=True, help="output dataset folder")
+        p.add_argument("--min-seconds", type=nonneg_float, default=2.0, help="drop shorter motions (default: 2)")
         p.add_argument("--no-mirror", action="store_true", help="do not add left/right mirrored copies")
         p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -565,19 +681,21 @@ def _add_robotmdm(sub) -> None:
     f.add_argument("--mdm", required=True, help="starting MDM checkpoint (from train-mdm)")
     f.add_argument("--critic", required=True, help="frozen motion-critic checkpoint")
     f.add_argument("--dataset", required=True, help="dataset folder (its 'train' split is used)")
-    f.add_argument("--out", default="checkpoints/robotmdm.pt", help="output checkpoint; resumed when it exists")
+    f.add_argument(
+        "--out", type=output_file, default="checkpoints/robotmdm.pt", help="output checkpoint; resumed when it exists"
+    )
     f.add_argument("--text-cache", default=None, help="caption embedding cache .npz (default: <mdm>.texts.npz)")
     f.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
-    f.add_argument("--minutes", type=float, default=10.0, help="wall-clock budget [min]")
-    f.add_argument("--max-steps", type=int, default=None, help="stop at this total step count")
-    f.add_argument("--lr", type=float, default=1e-5, help="AdamW learning rate")
-    f.add_argument("--beta", type=float, default=0.001, help="weight of the critic term (paper: 0.001)")
+    f.add_argument("--minutes", type=positive_float, default=10.0, help="wall-clock budget [min]")
+    f.add_argument("--max-steps", type=positive_int, default=None, help="stop at this total step count")
+    f.add_argument("--lr", type=positive_float, default=1e-5, help="AdamW learning rate")
+    f.add_argument("--beta", type=nonneg_float, default=0.001, help="weight of the critic term (paper: 0.001)")
     f.add_argument("--value-cap", default="10", help="cap of v(m_t) in the critic term ('none': the paper's Eq. 7)")
-    f.add_argument("--batch-size", type=int, default=256, help="motions per step (paper: 256)")
-    f.add_argument("--ema-decay", type=float, default=0.9999, help="EMA decay of the weights")
-    f.add_argument("--checkpoint-minutes", type=float, default=5.0, help="checkpoint period [min]")
-    f.add_argument("--seed", type=int, default=0, help="random seed")
-    f.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    f.add_argument("--batch-size", type=positive_int, default=256, help="motions per step (paper: 256)")
+    f.add_argument("--ema-decay", type=unit_float, default=0.9999, help="EMA decay of the weights")
+    f.add_argument("--checkpoint-minutes", type=positive_float, default=5.0, help="checkpoint period [min]")
+    f.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
+    f.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
     f.add_argument("--no-resume", action="store_true", help="start over even if --out exists")
 
     t = _evaluate_subparsers(sub).add_parser("table2", help="Table 2: Dataset, MDM, PhysDiff, RobotMDM metrics")
@@ -588,19 +706,19 @@ def _add_robotmdm(sub) -> None:
     t.add_argument("--critic", required=True, help="motion-critic checkpoint (Realism)")
     t.add_argument("--evaluator", required=True, help="text/motion evaluator checkpoint")
     t.add_argument("--policy", default=None, help="tracking policy for the PhysDiff row (omitted: 'not run')")
-    t.add_argument("--out", default="runs/table2", help="output prefix: <out>.md and <out>.json")
+    t.add_argument("--out", type=output_file, default="runs/table2", help="output prefix: <out>.md and <out>.json")
     t.add_argument("--text-cache", default=None, help="caption embedding cache .npz (default: <mdm>.texts.npz)")
     t.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
-    t.add_argument("--replications", type=int, default=20, help="replications R for the 95%% intervals")
-    t.add_argument("--max-motions", type=int, default=None, help="use at most this many test clips")
-    t.add_argument("--mm-texts", type=int, default=100, help="captions for MultiModality")
-    t.add_argument("--mm-generations", type=int, default=30, help="generations per caption for MultiModality")
-    t.add_argument("--guidance", type=float, default=2.5, help="classifier-free guidance scale")
-    t.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
-    t.add_argument("--physdiff-timestep", type=int, default=1, help="diffusion step of the PhysDiff projection")
-    t.add_argument("--batch-size", type=int, default=256, help="motions per generation batch")
-    t.add_argument("--seed", type=int, default=0, help="random seed")
-    t.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
+    t.add_argument("--replications", type=positive_int, default=20, help="replications R for the 95%% intervals")
+    t.add_argument("--max-motions", type=positive_int, default=None, help="use at most this many test clips")
+    t.add_argument("--mm-texts", type=nonneg_int, default=100, help="captions for MultiModality")
+    t.add_argument("--mm-generations", type=positive_int, default=30, help="generations per caption for MultiModality")
+    t.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale")
+    t.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
+    t.add_argument("--physdiff-timestep", type=nonneg_int, default=1, help="diffusion step of the PhysDiff projection")
+    t.add_argument("--batch-size", type=positive_int, default=256, help="motions per generation batch")
+    t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
+    t.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
 
     e = sub.add_parser(
         "embed-texts", help="precompute the text-embedding cache to ship to a machine without the encoder"
@@ -608,7 +726,7 @@ def _add_robotmdm(sub) -> None:
     e.add_argument("--dataset", default=None, help="dataset folder whose captions to embed")
     e.add_argument("--prompt", action="append", default=None, help="extra prompt (repeat for several)")
     e.add_argument("--cache", default=None, help="existing cache .npz to read first (and update)")
-    e.add_argument("--out", required=True, help="output cache .npz holding exactly these texts")
+    e.add_argument("--out", type=output_file, required=True, help="output cache .npz holding exactly these texts")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -729,55 +847,61 @@ def _add_controller(sub) -> None:
     t = sub.add_parser("train-policy", help="train the PPO tracking controller in the Warp simulator")
     t.add_argument("--dataset", default="runs/dataset", help="dataset folder (robotmdm dataset build)")
     t.add_argument("--split", default="train", help="split to track")
-    t.add_argument("--out", default="runs/policy", help="checkpoint folder (resumed when it holds checkpoints)")
-    t.add_argument("--worlds", type=int, default=4096, help="parallel simulated worlds")
-    t.add_argument("--minutes", type=float, default=None, help="wall-clock budget [min]")
-    t.add_argument("--max-iterations", type=int, default=3000, help="total PPO iterations")
-    t.add_argument("--max-clips", type=int, default=None, help="use only the first N clips")
+    t.add_argument(
+        "--out", type=output_folder, default="runs/policy", help="checkpoint folder (resumed when it holds checkpoints)"
+    )
+    t.add_argument("--worlds", type=positive_int, default=4096, help="parallel simulated worlds")
+    t.add_argument("--minutes", type=positive_float, default=None, help="wall-clock budget [min]")
+    t.add_argument("--max-iterations", type=positive_int, default=3000, help="total PPO iterations")
+    t.add_argument("--max-clips", type=positive_int, default=None, help="use only the first N clips")
     t.add_argument("--no-resume", action="store_true", help="start afresh even if checkpoints exist")
     t.add_argument("--init", default=None, help="warm start from this policy checkpoint when --out holds none")
     t.add_argument("--no-randomize", action="store_true", help="no domain randomisation or pushes")
-    t.add_argument("--device", default=None, help="cpu or cuda:0 (default: CUDA where present)")
-    t.add_argument("--seed", type=int, default=0, help="random seed")
+    t.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0 (default: CUDA where present)")
+    t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
 
     c = sub.add_parser("train-critic", help="train the motion critic v(m) on rollouts of the frozen policy (Alg. 1)")
     c.add_argument("--policy", default="runs/policy", help="policy checkpoint or folder (newest checkpoint)")
     c.add_argument("--dataset", default="runs/dataset", help="dataset folder")
     c.add_argument("--split", default="train", help="split the rollouts track")
-    c.add_argument("--out", default="runs/critic", help="critic checkpoint folder")
-    c.add_argument("--worlds", type=int, default=4096, help="parallel simulated worlds")
-    c.add_argument("--rollout-steps", type=int, default=64, help="policy steps recorded per iteration")
-    c.add_argument("--minutes", type=float, default=None, help="wall-clock budget [min]")
-    c.add_argument("--max-iterations", type=int, default=300, help="critic iterations")
-    c.add_argument("--max-clips", type=int, default=None, help="use only the first N clips")
-    c.add_argument("--validate-clips", type=int, default=256, help="held-out clips for Spearman/AUC (0: skip)")
+    c.add_argument("--out", type=output_folder, default="runs/critic", help="critic checkpoint folder")
+    c.add_argument("--worlds", type=positive_int, default=4096, help="parallel simulated worlds")
+    c.add_argument("--rollout-steps", type=positive_int, default=64, help="policy steps recorded per iteration")
+    c.add_argument("--minutes", type=positive_float, default=None, help="wall-clock budget [min]")
+    c.add_argument("--max-iterations", type=positive_int, default=300, help="critic iterations")
+    c.add_argument("--max-clips", type=positive_int, default=None, help="use only the first N clips")
+    c.add_argument("--validate-clips", type=nonneg_int, default=256, help="held-out clips for Spearman/AUC (0: skip)")
     c.add_argument("--init", default=None, help="warm start from this critic checkpoint (weights and normaliser)")
     c.add_argument(
         "--extra-motions", default=None,
         help="folder of .npz motions (e.g. from generate) tracked besides the split's clips",
     )  # fmt: skip
     c.add_argument("--no-resume", action="store_true", help="start afresh")
-    c.add_argument("--device", default=None, help="cpu or cuda:0")
-    c.add_argument("--seed", type=int, default=0, help="random seed")
+    c.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")
+    c.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
 
     x = sub.add_parser("export-policy", help="write a slim policy checkpoint (weights only) to ship or warm-start")
     x.add_argument("checkpoint", help="full ppo_policy checkpoint (runs/policy/model_XXXXXX.pt)")
-    x.add_argument("--out", default=DEFAULT_POLICY, help=f"slim checkpoint (default {DEFAULT_POLICY})")
+    x.add_argument(
+        "--out", type=output_file, default=DEFAULT_POLICY, help=f"slim checkpoint (default {DEFAULT_POLICY})"
+    )
 
     x = sub.add_parser("export-model", help="slim MDM / RobotMDM / evaluator checkpoint (weights only) to ship")
     x.add_argument("checkpoint", help="training checkpoint (train-mdm, finetune or train-evaluator)")
-    x.add_argument("--out", required=True, help="slim checkpoint to write (a .json card beside it)")
+    x.add_argument("--out", type=output_file, required=True, help="slim checkpoint to write (a .json card beside it)")
     x.add_argument("--dtype", default="float16", help="storage dtype of the parameters: float16, bfloat16, float32")
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")
     k.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint (default {DEFAULT_POLICY})")
     k.add_argument("--critic", default=None, help="critic checkpoint: also print the motion's Realism")
-    k.add_argument("--seconds", type=float, default=None, help="simulate this long (default: the motion's length)")
+    k.add_argument(
+        "--seconds", type=positive_float, default=None, help="simulate this long (default: the motion's length)"
+    )
     k.add_argument("--randomize", action="store_true", help="domain randomisation and pushes while tracking")
-    k.add_argument("--out", default=None, help="write the simulated motion (.npz)")
-    k.add_argument("--device", default=None, help="cpu or cuda:0")
-    k.add_argument("--seed", type=int, default=0, help="random seed")
+    k.add_argument("--out", type=output_file, default=None, help="write the simulated motion (.npz)")
+    k.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")
+    k.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
 
     e = _evaluate_subparsers(sub).add_parser("tracking", help="Table 3: tracking errors and falls, 95%% intervals")
     e.add_argument("--policy", default=DEFAULT_POLICY, help="policy checkpoint")
@@ -786,12 +910,12 @@ def _add_controller(sub) -> None:
     src.add_argument("--dataset", default="runs/dataset", help="dataset folder (with --split)")
     e.add_argument("--split", default="test", help="dataset split")
     e.add_argument("--clean-only", action="store_true", help="only dataset clips without injected defects")
-    e.add_argument("--episodes", type=int, default=2048, help="simulated episodes (parallel worlds)")
-    e.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
+    e.add_argument("--episodes", type=positive_int, default=2048, help="simulated episodes (parallel worlds)")
+    e.add_argument("--seconds", type=positive_float, default=30.0, help="episode length [s]")
     e.add_argument("--randomize", action="store_true", help="domain randomisation and pushes")
-    e.add_argument("--out", default=None, help="write the results as JSON")
-    e.add_argument("--device", default=None, help="cpu or cuda:0")
-    e.add_argument("--seed", type=int, default=0, help="random seed")
+    e.add_argument("--out", type=output_file, default=None, help="write the results as JSON")
+    e.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")
+    e.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -807,9 +931,9 @@ def _profile(args: argparse.Namespace) -> int:
 
 def _add_profile(sub) -> None:
     p = sub.add_parser("profile", help="per-kernel time table of the batched simulator step")
-    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda where present)")
-    p.add_argument("--worlds", type=int, default=64, help="number of parallel worlds")
-    p.add_argument("--steps", type=int, default=20, help="policy steps to time")
+    p.add_argument("--device", type=device_name, default=None, help="cpu or cuda (default: cuda where present)")
+    p.add_argument("--worlds", type=positive_int, default=64, help="number of parallel worlds")
+    p.add_argument("--steps", type=positive_int, default=20, help="policy steps to time")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -834,11 +958,16 @@ def _pipeline(args: argparse.Namespace) -> int:
     return 0
 
 
+DEMO_PROMPT_HELP = "a person who performed a right-handed uppercut"
+"""learn.app.demo.DEMO_PROMPT, repeated for --help so that parsing imports no torch (a test keeps them equal)."""
+
+
 @command("demo")
 def _demo(args: argparse.Namespace) -> int:
     from robotmdm.learn.app.demo import DemoConfig, run_demo
 
-    cfg = DemoConfig(prompt=args.prompt, out=args.out, seconds=args.seconds, seed=args.seed, mdm=args.mdm,
+    prompt = {"prompt": args.prompt} if args.prompt is not None else {}  # default: DemoConfig's
+    cfg = DemoConfig(**prompt, out=args.out, seconds=args.seconds, seed=args.seed, mdm=args.mdm,
                      robotmdm=args.robotmdm, policy=args.policy, critic=args.critic, width=args.width,
                      height=args.height, steps=args.steps)  # fmt: skip
     run_demo(cfg)
@@ -846,12 +975,12 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 def _add_pipeline(sub) -> None:
-    from robotmdm.learn.app.demo import DEMO_PROMPT
-
     p = sub.add_parser("pipeline", help="every stage (dataset ... figures) into one run folder, resumable")
     p.add_argument("--config", required=True, choices=("tiny", "full"), help="preset: tiny (CPU smoke) or full (GPU)")
-    p.add_argument("--out", default=None, help="run folder (default: runs/pipeline_<config>)")
-    p.add_argument("--minutes-per-stage", type=float, default=None, help="wall-clock budget of each training stage")
+    p.add_argument("--out", type=output_folder, default=None, help="run folder (default: runs/pipeline_<config>)")
+    p.add_argument(
+        "--minutes-per-stage", type=positive_float, default=None, help="wall-clock budget of each training stage"
+    )
     p.add_argument("--resume", action="store_true", help="continue a stage that was stopped or interrupted")
     p.add_argument("--stages", default=None, help="comma-separated subset of stages to run (default: all)")
     p.add_argument(
@@ -866,17 +995,17 @@ def _add_pipeline(sub) -> None:
     )
 
     d = sub.add_parser("demo", help="MDM vs RobotMDM for one prompt: Realism, tracking errors, video and USD")
-    d.add_argument("--prompt", default=DEMO_PROMPT, help=f"text prompt (default: {DEMO_PROMPT!r})")
-    d.add_argument("--out", default="runs/demo", help="output folder (default: runs/demo)")
-    d.add_argument("--seconds", type=float, default=4.0, help="motion length [s]")
-    d.add_argument("--seed", type=int, default=0, help="sampling seed, the same for both models")
+    d.add_argument("--prompt", default=None, help=f"text prompt (default: {DEMO_PROMPT_HELP!r})")
+    d.add_argument("--out", type=output_folder, default="runs/demo", help="output folder (default: runs/demo)")
+    d.add_argument("--seconds", type=positive_float, default=4.0, help="motion length [s] (default: 4)")
+    d.add_argument("--seed", type=nonneg_int, default=0, help="sampling seed, the same for both models")
     d.add_argument("--mdm", default=_shipped("mdm.pt"), help="MDM checkpoint")
     d.add_argument("--robotmdm", default=_shipped("robotmdm.pt"), help="RobotMDM checkpoint")
     d.add_argument("--policy", default=DEFAULT_POLICY, help="tracking policy checkpoint")
     d.add_argument("--critic", default=_shipped("critic.pt"), help="motion-critic checkpoint")
-    d.add_argument("--steps", type=int, default=None, help="sampling steps (default: all diffusion steps)")
-    d.add_argument("--width", type=int, default=320, help="video tile width [px]")
-    d.add_argument("--height", type=int, default=180, help="video tile height [px]")
+    d.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
+    d.add_argument("--width", type=positive_int, default=320, help="video tile width [px]")
+    d.add_argument("--height", type=positive_int, default=180, help="video tile height [px]")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -903,13 +1032,20 @@ def _command_name(args: argparse.Namespace) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from robotmdm.robot.console import set_verbose
     from robotmdm.robot.errors import InputError
 
     args = build_parser().parse_args(argv)
+    set_verbose(getattr(args, "verbose", False))
     try:
         code = COMMANDS[_command_name(args)](args)
     except InputError as err:
         print(f"robotmdm: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.filename is None:  # not about a file the user named: a real failure, keep the traceback
+            raise
+        print(f"robotmdm: error: {err.filename}: {err.strerror or type(err).__name__}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("robotmdm: interrupted", file=sys.stderr)

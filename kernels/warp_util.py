@@ -9,6 +9,9 @@ from __future__ import annotations
 import numpy as np
 import warp as wp
 
+from robotmdm.robot.console import quiet_native_stderr, verbose
+from robotmdm.robot.devices import check_device
+
 wp.config.quiet = True
 
 wp_float = wp.float32
@@ -20,11 +23,14 @@ _initialised = False
 
 
 def init_warp() -> None:
-    """Initialise Warp once, quietly."""
+    """Initialise Warp once, quietly: no banner, and no "Warp CUDA warning: Could not find or load the
+    NVIDIA CUDA driver" on a CPU machine (printed by Warp's C++ to fd 2); ``--verbose`` shows both."""
     global _initialised
     if not _initialised:
-        wp.config.quiet = True
-        wp.init()
+        if verbose():
+            wp.config.log_level = wp.LOG_INFO
+        with quiet_native_stderr():
+            wp.init()
         _initialised = True
 
 
@@ -36,8 +42,11 @@ def cuda_available() -> bool:
 def resolve_device(device: str | wp.context.Device | None = "cpu") -> wp.context.Device:
     """The Warp device for ``device``: a name ('cpu', 'cuda', 'cuda:0'), a device, or None.
 
-    None picks 'cuda:0' where CUDA is present, else 'cpu'.
+    None picks 'cuda:0' where CUDA is present, else 'cpu'. A CUDA name on a machine without CUDA is one
+    InputError line (``robot.devices.check_device``).
     """
+    if isinstance(device, str):
+        check_device(device)
     init_warp()
     if device is None:
         device = "cuda:0" if wp.is_cuda_available() else "cpu"

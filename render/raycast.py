@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from robotmdm.kernels.warp_util import resolve_device
 from robotmdm.render.camera import Cameras
 from robotmdm.render.scene import Scene
 
@@ -345,7 +346,7 @@ def render_images(
     if cams.n_frames != scene.n_frames:
         raise ValueError(f"{cams.n_frames} cameras for {scene.n_frames} frames")
     lighting = lighting or Lighting()
-    device = wp.get_device(device)
+    device = resolve_device(device)
     n = scene.n_frames
     f32 = np.float32
     shape_type = wp.array(scene.shape_type.astype(np.int32), dtype=int, device=device)

@@ -127,10 +127,10 @@ class CompareConfig:
     """MDM checkpoint (from ``train-mdm``)."""
     robotmdm: str = shipped("robotmdm.pt")
     """RobotMDM checkpoint (from ``finetune``)."""
-    policy: str | None = None
-    """Tracking policy checkpoint; None: no simulated row."""
-    critic: str | None = None
-    """Motion-critic checkpoint; None: no Realism in the labels."""
+    policy: str | None = shipped("policy.pt")
+    """Tracking policy checkpoint (default: the shipped one); None: no simulated row."""
+    critic: str | None = shipped("critic.pt")
+    """Motion-critic checkpoint (default: the shipped one); None: no Realism in the labels."""
     seed: int = 0
     """Sampling seed, the same for both models."""
     seconds: float = 5.0
@@ -140,7 +140,7 @@ class CompareConfig:
     steps: int | None = None
     """Sampling steps (None: every diffusion step)."""
     text_cache: str | None = None
-    """Caption-embedding cache (None: each checkpoint's own ``<ckpt>.texts.npz``)."""
+    """Caption-embedding cache (None: the per-user cache, seeded from a ``<ckpt>.texts.npz`` beside a checkpoint)."""
     allow_encoder: bool = True
     """Load the sentence encoder for prompts missing from the cache."""
     torch_device: str = "cpu"

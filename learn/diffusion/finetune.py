@@ -41,7 +41,7 @@ from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, refuse_slim_resume, save_checkpoint
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
-from robotmdm.learn.diffusion.text_encoder import TextEmbedder
+from robotmdm.learn.diffusion.text_encoder import TextEmbedder, checkpoint_text_cache
 from robotmdm.learn.diffusion.train_mdm import (
     CHECKPOINT_KIND,
     TrainClip,
@@ -72,7 +72,7 @@ class FinetuneConfig(TrainerConfig):
     out: str = "checkpoints/robotmdm.pt"
     """Output checkpoint (kind 'mdm', JSON card beside it, log '<out>.csv'); resumed from when it exists."""
     text_cache: str | None = None
-    """Caption embedding cache (.npz); default: the starting checkpoint's '<mdm>.texts.npz'."""
+    """Caption embedding cache (.npz); default: the per-user cache, seeded from '<mdm>.texts.npz'."""
     lr: float = 1e-5
     """AdamW learning rate. The paper's lr_f 0.003 over 400k steps is for its Adam setup on ~40 h of data;
     on our procedural library (a few hours) and MDM trained at 1e-4, 1e-5 (a tenth of the pre-training
@@ -228,7 +228,9 @@ def finetune(
     critic = critic.to(device).eval().requires_grad_(False)
     critic_hash = sha256_file(config.critic) if Path(config.critic).is_file() else None
     if embedder is None:
-        embedder = TextEmbedder(config.text_cache or str(start_path) + ".texts.npz", allow_encoder=config.allow_encoder)
+        embedder = TextEmbedder(
+            checkpoint_text_cache(start_path, config.text_cache), allow_encoder=config.allow_encoder
+        )
     unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
     row = {c: i for i, c in enumerate(unique)}
     text_table = torch.from_numpy(embed_captions(embedder, unique, ctx)).to(device)

@@ -21,7 +21,7 @@ import torch
 
 from robotmdm.learn.diffusion.mdm import MDM
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
-from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts
+from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts, checkpoint_text_cache
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import JOINT_POS, Motion
@@ -124,6 +124,10 @@ def sample_motions(
     return torch.where(mask[..., None], model.normalizer.denormalize(x), 0.0)
 
 
+MAX_MOTIONS_PER_CALL = 10_000
+"""Most motions one :func:`generate` call makes (the paper's Table 3 uses 10,000 per model)."""
+
+
 def generate(
     model_ckpt: str | Path,
     prompts: Sequence[str],
@@ -148,6 +152,13 @@ def generate(
         raise InputError("generate: give at least one prompt")
     if samples < 1:
         raise InputError(f"samples must be >= 1, got {samples}")
+    if len(prompts) * samples > MAX_MOTIONS_PER_CALL:
+        raise InputError(
+            f"--samples: {len(prompts)} prompt(s) x {samples} samples is more than {MAX_MOTIONS_PER_CALL} motions in "
+            f"one call (each is held in memory and written as a file); split the job"
+        )
+    if not np.isfinite(seconds) or not seconds > 0:
+        raise InputError(f"--seconds: must be a positive number, got {seconds}")
     if not np.isfinite(guidance):
         raise InputError(f"guidance must be finite, got {guidance}")
     model, scheduler, card = load_mdm(model_ckpt, device, use_ema=use_ema)
@@ -155,7 +166,7 @@ def generate(
     n_frames = int(round(seconds * fps))
     if not 1 <= n_frames <= model.config.max_frames:
         raise InputError(f"seconds must be in (0, {model.config.max_frames / fps:g}] for this model, got {seconds}")
-    cache = text_cache if text_cache is not None else str(model_ckpt) + ".texts.npz"
+    cache = checkpoint_text_cache(model_ckpt, text_cache)
     emb = TextEmbedder(cache, allow_encoder=allow_encoder).embed(prompts, "prompt")
     text = torch.from_numpy(np.repeat(emb, samples, axis=0)).to(device)
     g = sampling_generator(seed, device)

@@ -9,6 +9,11 @@ Machines without the encoder's weights (the GPU machine) get an exported cache h
 and prompt they need (:meth:`EmbeddingCache.export` / :meth:`EmbeddingCache.merge_file`, or
 :func:`precompute_embeddings`); a text that is neither cached nor encodable is an :class:`InputError`.
 
+Where the cache lives (:func:`checkpoint_text_cache`): a ``--text-cache`` the user names, else the
+per-user cache (``robot.fileio.user_cache_dir()/texts.npz``: ``$ROBOTMDM_CACHE``, ``$XDG_CACHE_HOME``
+or ``~/.cache``), seeded read-only from a cache shipped beside the checkpoint (``<ckpt>.texts.npz``).
+Nothing is written beside a checkpoint that is only read, so an installed package stays untouched.
+
 Empty prompts (nothing but whitespace) are an :class:`InputError`. Long prompts are truncated by the
 encoder to its 256 word pieces (``MAX_WORD_PIECES``, [CLS] and [SEP] included): words past that limit
 do not change the embedding. The cache key is the exact text, so "Walk." and "walk" are two entries.
@@ -23,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
+from robotmdm.robot.console import quiet_native_stderr, verbose
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.fileio import atomic_save_npz
+from robotmdm.robot.fileio import atomic_save_npz, user_cache_dir
 
 EMBED_DIM = 384
 """Width of the all-MiniLM-L6-v2 sentence embedding."""
@@ -120,6 +126,30 @@ class EmbeddingCache:
         return new
 
 
+USER_TEXT_CACHE = "texts.npz"
+"""File name of the per-user embedding cache inside ``user_cache_dir()``."""
+
+
+def user_text_cache_path() -> Path:
+    """The per-user embedding cache file (one for every checkpoint: an embedding depends only on the text)."""
+    return user_cache_dir() / USER_TEXT_CACHE
+
+
+def checkpoint_text_cache(checkpoints: str | Path | Sequence[str | Path], text_cache: str | Path | None = None):
+    """The cache to embed prompts for reading ``checkpoints`` (one or several paths): ``text_cache`` when
+    given (read and updated), else the per-user cache merged with each ``<ckpt>.texts.npz`` that exists
+    beside a checkpoint (read only: new texts are saved to the per-user file, never beside the checkpoint)."""
+    if text_cache is not None:
+        return EmbeddingCache(text_cache)
+    cache = EmbeddingCache(user_text_cache_path())
+    for ckpt in [checkpoints] if isinstance(checkpoints, (str, Path)) else checkpoints:
+        beside = Path(str(ckpt) + ".texts.npz")
+        if beside.is_file():
+            cache.merge_file(beside)
+    cache.dirty = False  # the merged entries are on disk already; save() only after new encodings
+    return cache
+
+
 def _read_cache_file(path: Path) -> dict[str, np.ndarray]:
     if not path.is_file():
         raise InputError(f"{path}: embedding cache not found")
@@ -180,7 +210,7 @@ class TextEmbedder:
                 os.environ.setdefault("HF_HUB_OFFLINE", "1")
                 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
                 SentenceTransformer = _import_sentence_transformer()
-                model = SentenceTransformer(str(model_dir), device=self.device, local_files_only=True)
+                model = _load_quietly(SentenceTransformer, model_dir, self.device)
                 model.max_seq_length = MAX_WORD_PIECES
                 model.eval()
                 self._model = model
@@ -228,6 +258,33 @@ class TextEmbedder:
 
 class _EncoderUnavailable(RuntimeError):
     pass
+
+
+def _load_quietly(SentenceTransformer, model_dir: Path, device: str):
+    """Load the encoder without the "Loading weights: 100%" bar and the Hugging Face notices
+    (``--verbose`` shows them)."""
+    if verbose():
+        return SentenceTransformer(str(model_dir), device=device, local_files_only=True)
+    import contextlib
+    import io
+    import logging
+
+    loggers = [logging.getLogger(n) for n in ("transformers", "sentence_transformers", "huggingface_hub")]
+    levels = [lg.level for lg in loggers]
+    saved_env = os.environ.get("HF_HUB_DISABLE_PROGRESS_BARS")
+    os.environ["HF_HUB_DISABLE_PROGRESS_BARS"] = "1"
+    try:
+        for lg in loggers:
+            lg.setLevel(logging.ERROR)
+        with contextlib.redirect_stderr(io.StringIO()), quiet_native_stderr():
+            return SentenceTransformer(str(model_dir), device=device, local_files_only=True)
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
+        if saved_env is None:
+            os.environ.pop("HF_HUB_DISABLE_PROGRESS_BARS", None)
+        else:
+            os.environ["HF_HUB_DISABLE_PROGRESS_BARS"] = saved_env
 
 
 def _import_sentence_transformer():

@@ -35,7 +35,7 @@ from tqdm import tqdm
 
 from robotmdm.learn.diffusion.generate import fast_matmul, sample_motions, sampling_generator
 from robotmdm.learn.diffusion.physdiff import Projection, policy_projection, sample_physdiff
-from robotmdm.learn.diffusion.text_encoder import TextEmbedder
+from robotmdm.learn.diffusion.text_encoder import TextEmbedder, checkpoint_text_cache
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.learn.evaluation import metrics
 from robotmdm.learn.evaluation.evaluator import load_evaluator
@@ -72,7 +72,7 @@ class Table2Config:
     out: str = "runs/table2"
     """Output prefix: writes '<out>.json' and '<out>.md'."""
     text_cache: str | None = None
-    """Caption embedding cache (.npz); default: '<mdm>.texts.npz'."""
+    """Caption embedding cache (.npz); default: the per-user cache, seeded from '<mdm>.texts.npz'."""
     allow_encoder: bool = True
     """Run the sentence encoder for captions missing from the cache."""
     replications: int = 20
@@ -206,7 +206,7 @@ def evaluate_table2(
             f"evaluate table2: {n} test clips with >= {min_frames} frames and captions; "
             f"R-precision needs at least {metrics.R_PRECISION_BATCH}"
         )
-    embedder = embedder or TextEmbedder(cfg.text_cache or str(cfg.mdm) + ".texts.npz", allow_encoder=cfg.allow_encoder)
+    embedder = embedder or TextEmbedder(checkpoint_text_cache(cfg.mdm, cfg.text_cache), allow_encoder=cfg.allow_encoder)
     unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
     row_of = {c: i for i, c in enumerate(unique)}
     text_table = torch.from_numpy(embedder.embed(unique, "caption")).to(device)
