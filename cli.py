@@ -136,7 +136,9 @@ class _Parser(argparse.ArgumentParser):
         )
 
     def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        # The same prefix as the InputError lines of main(); the subcommand is named after it.
+        cmd = self.prog.partition(" ")[2]
+        self.exit(2, f"robotmdm: error: {cmd + ': ' if cmd else ''}{message}\n")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -260,10 +262,15 @@ def _compare(args: argparse.Namespace) -> int:
 
 
 def _add_render(sub) -> None:
-    r = sub.add_parser("render", help="render a motion to an .mp4 video or a .png still / contact sheet")
+    r = sub.add_parser(
+        "render", help="render a motion to a video (.webm for browsers, .mp4) or a .png still / contact sheet"
+    )
     r.add_argument("--motion", required=True, help="motion file (.npz)")
     r.add_argument(
-        "--out", type=output_file, required=True, help="output .mp4 (video) or .png (still at --frame, else sheet)"
+        "--out",
+        type=output_file,
+        required=True,
+        help="output .webm (VP8 video, plays in browsers), .mp4 (MPEG-4 Part 2) or .png (still at --frame, else sheet)",
     )
     r.add_argument("--width", type=positive_int, default=640, help="image width [px]")
     r.add_argument("--height", type=positive_int, default=360, help="image height [px]")
@@ -319,7 +326,10 @@ def _add_render(sub) -> None:
     m = sub.add_parser("compare", help="MDM vs RobotMDM for one prompt and seed: kinematic and simulated, a grid video")
     m.add_argument("--prompt", required=True, help="text prompt")
     m.add_argument(
-        "--out", type=output_file, required=True, help="output .mp4 video or .png still (a .json summary beside it)"
+        "--out",
+        type=output_file,
+        required=True,
+        help="output .webm (VP8) or .mp4 (MPEG-4 Part 2) video, or .png still (a .json summary beside it)",
     )
     m.add_argument("--still-frames", type=positive_int, default=6, help="frames per row of a .png still")
     m.add_argument("--mdm", default=_shipped("mdm.pt"), help="MDM checkpoint (default: checkpoints/mdm.pt)")
@@ -1035,7 +1045,10 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.robot.console import set_verbose
     from robotmdm.robot.errors import InputError
 
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as done:  # --help (0) or a bad argument (2, its one line already printed)
+        return int(done.code or 0)
     set_verbose(getattr(args, "verbose", False))
     try:
         code = COMMANDS[_command_name(args)](args)

@@ -15,11 +15,15 @@ import numpy as np
 from robotmdm.render.scene import as_states
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.fileio import atomic_write_bytes
+from robotmdm.robot.fileio import atomic_write
 from robotmdm.robot.motion import Motion, MotionStates
 
 DEFAULT_RATE_HZ = 50.0
 """The policy's control rate [Hz] (ARCHITECTURE.md, "Rates")."""
+MAX_RATE_HZ = 10_000.0
+"""Highest sample rate [Hz] (ten times a 1 kHz servo loop); rows are written in blocks, never all held."""
+ROWS_PER_BLOCK = 8192
+"""Rows computed and written at a time."""
 
 
 def csv_header(robot: RobotDescription) -> list[str]:
@@ -29,14 +33,20 @@ def csv_header(robot: RobotDescription) -> list[str]:
     return cols
 
 
-def joint_table(states: MotionStates, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray:
-    """(k, 1 + 2 j) rows: time [s], then (position [rad], velocity [rad/s]) per joint."""
-    if not (np.isfinite(rate_hz) and rate_hz > 0):
-        raise InputError(f"--rate: must be a positive number of Hz, got {rate_hz}")
-    n = states.n_frames
-    t_in = np.arange(n) / states.fps
-    duration = (n - 1) / states.fps
-    t_out = np.arange(int(np.floor(duration * rate_hz + 1e-9)) + 1) / rate_hz
+def _check_rate(rate_hz: float) -> None:
+    if not (np.isfinite(rate_hz) and 0 < rate_hz <= MAX_RATE_HZ):
+        raise InputError(f"--rate: must be in (0, {MAX_RATE_HZ:g}] Hz, got {rate_hz}")
+
+
+def _row_count(states: MotionStates, rate_hz: float) -> int:
+    duration = (states.n_frames - 1) / states.fps
+    return int(np.floor(duration * rate_hz + 1e-9)) + 1
+
+
+def _rows(states: MotionStates, rate_hz: float, start: int, stop: int) -> np.ndarray:
+    """Rows ``start:stop`` of :func:`joint_table`."""
+    t_in = np.arange(states.n_frames) / states.fps
+    t_out = np.arange(start, stop) / rate_hz
     j = states.joint_pos.shape[1]
     out = np.zeros((t_out.shape[0], 1 + 2 * j))
     out[:, 0] = t_out
@@ -46,18 +56,35 @@ def joint_table(states: MotionStates, rate_hz: float = DEFAULT_RATE_HZ) -> np.nd
     return out
 
 
+def joint_table(states: MotionStates, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray:
+    """(k, 1 + 2 j) rows: time [s], then (position [rad], velocity [rad/s]) per joint."""
+    _check_rate(rate_hz)
+    return _rows(states, rate_hz, 0, _row_count(states, rate_hz))
+
+
 def export_csv(
     source: Motion | MotionStates,
     path: str | Path,
     rate_hz: float = DEFAULT_RATE_HZ,
     robot: RobotDescription | None = None,
 ) -> Path:
-    """Write the joint trajectory of ``source`` (a motion or simulated states) as CSV, atomically."""
+    """Write the joint trajectory of ``source`` (a motion or simulated states) as CSV, atomically,
+    :data:`ROWS_PER_BLOCK` rows at a time."""
     path = Path(path)
     if path.suffix.lower() != ".csv":
         raise InputError(f"--out {path}: unknown extension {path.suffix or '(none)'!r}; use .csv")
+    _check_rate(rate_hz)
     robot = robot or load_robot()
-    table = joint_table(as_states(source), rate_hz)
-    buf = io.StringIO()
-    np.savetxt(buf, table, delimiter=",", fmt="%.6f", header=",".join(csv_header(robot)), comments="")
-    return atomic_write_bytes(path, buf.getvalue().encode())
+    states = as_states(source)
+    total = _row_count(states, rate_hz)
+
+    def write(f) -> None:
+        f.write((",".join(csv_header(robot)) + "\n").encode())
+        for start in range(0, total, ROWS_PER_BLOCK):
+            buf = io.StringIO()
+            np.savetxt(
+                buf, _rows(states, rate_hz, start, min(total, start + ROWS_PER_BLOCK)), delimiter=",", fmt="%.6f"
+            )
+            f.write(buf.getvalue().encode())
+
+    return atomic_write(path, write)

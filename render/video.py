@@ -1,13 +1,20 @@
-"""Rendered frames -> captions, mp4 videos, side-by-side grids, PNG stills and contact sheets.
+"""Rendered frames -> captions, videos, side-by-side grids, PNG stills and contact sheets.
 
 Entry point: :func:`render_frames` (a motion or simulated states -> (n, H, W, 3) uint8 RGB) and
-:func:`render_to_file` (the ``robotmdm render`` command). Encoding goes through OpenCV: H.264
-('avc1') when the local OpenCV build can write it, else MPEG-4 Part 2 ('mp4v'); the written file
-is re-opened and its frame count checked.
+:func:`render_to_file` (the ``robotmdm render`` command), which renders and encodes
+:data:`FRAMES_PER_CHUNK` frames at a time, so a motion of any length needs the memory of one chunk.
+
+Encoding goes through the FFmpeg inside opencv-python-headless, whose codecs decide the formats
+(``VIDEO_CODECS``): ``.webm`` is VP8 (plays in every current browser; the build's VP9 encoder also
+works but takes about three times as long on a CPU, measured), ``.mp4`` is H.264 ('avc1') where the
+OpenCV build has it -- the shipped wheel does not -- else MPEG-4 Part 2 ('mp4v'), which desktop
+players open but most browsers do not. The written file is decoded back and its frame count checked
+before it is renamed into place.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,13 +23,20 @@ import numpy as np
 from robotmdm.render.camera import Cameras, follow_cameras
 from robotmdm.render.raycast import Lighting, render_images
 from robotmdm.render.scene import as_states, build_scene, self_colliding_bodies
+from robotmdm.robot.console import progress
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.fileio import atomic_write_bytes
+from robotmdm.robot.fileio import atomic_write_bytes, temp_path
 from robotmdm.robot.motion import Motion, MotionStates, resample_states
 
-VIDEO_EXTENSIONS = (".mp4",)
+VIDEO_CODECS: dict[str, tuple[str, ...]] = {".webm": ("VP80", "VP90"), ".mp4": ("avc1", "mp4v")}
+"""FourCCs tried in order for each video extension (the first the OpenCV build can write is used)."""
+VIDEO_EXTENSIONS = tuple(VIDEO_CODECS)
 IMAGE_EXTENSIONS = (".png",)
+OUTPUT_EXTENSIONS_TEXT = ".webm (VP8, plays in browsers), .mp4 (MPEG-4 Part 2) or .png"
+"""What ``--out`` of render and compare accepts, for error messages and --help."""
+FRAMES_PER_CHUNK = 64
+"""Frames rendered and encoded at a time by :func:`render_to_file`."""
 _WORKING_CODEC: dict[str, str] = {}
 
 
@@ -121,6 +135,7 @@ def render_frames(
     frames: np.ndarray | list[int] | None = None,
     robot: RobotDescription | None = None,
     with_ids: bool = False,
+    cameras: Cameras | None = None,
 ) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     """Render a motion (or simulated states) to RGB frames, shape (k, H, W, 3) uint8.
 
@@ -129,6 +144,7 @@ def render_frames(
         caption: the caption line; by default taken from the motion's texts and meta.
         frames: indices of the frames to draw (after resampling to ``config.fps``); all by default.
         with_ids: also return the shape index seen at each pixel (k, H, W), -1 for background.
+        cameras: the cameras of every frame (``cameras_for(states, config)``), to skip recomputing them.
     """
     config = config or RenderConfig()
     config.validate()
@@ -141,7 +157,7 @@ def render_frames(
     idx = np.arange(states.n_frames) if frames is None else np.asarray(frames, dtype=np.int64)
     if idx.size and (idx.min() < 0 or idx.max() >= states.n_frames):
         raise InputError(f"--frame: frames 0..{states.n_frames - 1} exist, asked for {idx.min()}..{idx.max()}")
-    cams = cameras_for(states, config)[idx]
+    cams = (cameras if cameras is not None else cameras_for(states, config))[idx]
     sub = lambda s: MotionStates(s.root_pos[idx], s.root_quat[idx], s.joint_pos[idx], s.joint_vel[idx], s.fps)
     picked = sub(states)
     highlight = self_colliding_bodies(robot, picked) if config.highlight_collisions else None
@@ -257,36 +273,98 @@ def _open_writer_quietly(cv2, path: Path, fourcc: str, fps: float, size: tuple[i
             os.environ["OPENCV_FFMPEG_LOGLEVEL"] = old_env
 
 
-def write_video(frames: np.ndarray, path: str | Path, fps: float, codecs: tuple[str, ...] = ("avc1", "mp4v")) -> str:
-    """Encode RGB frames (n, H, W, 3) to an mp4, trying each FourCC in turn; returns the one used.
+class VideoFile:
+    """An RGB video written chunk by chunk: ``with VideoFile(path, fps) as v: v.write(frames)``.
 
-    The file is written beside ``path`` and renamed into place once it re-opens with the right
-    frame count, so a failed encode never leaves a broken video behind.
+    Frames go to a temporary file beside ``path`` (``robot.fileio.temp_path``), which is decoded back
+    on a clean exit and renamed onto ``path`` when its frame count is right; on an error, or a count
+    that does not match, it is removed and ``path`` is left as it was. ``fourcc`` is the codec used.
     """
-    import cv2
 
-    path = Path(path)
-    if path.suffix.lower() not in VIDEO_EXTENSIONS:
-        raise InputError(f"{path}: video output must be one of {', '.join(VIDEO_EXTENSIONS)}")
-    n, h, w, _ = frames.shape
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.stem + ".tmp" + path.suffix)
-    # Try first the codec that worked last time in this process (a failing 'avc1' logs noisily).
-    codecs = tuple(sorted(codecs, key=lambda c: c != _WORKING_CODEC.get("fourcc")))
-    for fourcc in codecs:
-        writer = _open_writer_quietly(cv2, tmp, fourcc, fps, (w, h))
-        if not writer.isOpened():
+    def __init__(self, path: str | Path, fps: float, codecs: tuple[str, ...] | None = None):
+        self.path = Path(path)
+        ext = self.path.suffix.lower()
+        if ext not in VIDEO_CODECS:
+            raise InputError(f"{self.path}: video output must be one of {', '.join(VIDEO_EXTENSIONS)}")
+        self.fps = float(fps)
+        self.codecs = codecs or VIDEO_CODECS[ext]
+        self.fourcc: str | None = None
+        self.count = 0
+        self._writer = None
+        self._tmp: Path | None = None
+
+    def _open(self, w: int, h: int) -> None:
+        import cv2
+
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = temp_path(self.path, keep_suffix=True)
+        # Try first the codec that worked last time in this process (a failing 'avc1' logs noisily).
+        ext = self.path.suffix.lower()
+        codecs = tuple(sorted(self.codecs, key=lambda c: c != _WORKING_CODEC.get(ext)))
+        for fourcc in codecs:
+            writer = _open_writer_quietly(cv2, self._tmp, fourcc, self.fps, (w, h))
+            if writer.isOpened():
+                self._writer, self.fourcc, self.size = writer, fourcc, (w, h)
+                return
             writer.release()
-            continue
+        self._tmp.unlink(missing_ok=True)
+        raise OSError(f"{self.path}: OpenCV could not write {ext} with any of {', '.join(codecs)}")
+
+    def write(self, frames: np.ndarray) -> None:
+        """Append RGB frames, shape (k, H, W, 3) uint8 (the same H, W every call)."""
+        import cv2
+
+        frames = np.asarray(frames)
+        if frames.ndim != 4 or frames.shape[-1] != 3:
+            raise ValueError(f"VideoFile.write: expected (k, H, W, 3) frames, got {frames.shape}")
+        if self._writer is None:
+            self._open(frames.shape[2], frames.shape[1])
+        elif (frames.shape[2], frames.shape[1]) != self.size:
+            raise ValueError(
+                f"VideoFile.write: frames of {frames.shape[2]}x{frames.shape[1]}, the video is {self.size}"
+            )
         for f in frames:
-            writer.write(cv2.cvtColor(f, cv2.COLOR_RGB2BGR))
-        writer.release()
-        if video_frame_count(tmp) == n:
-            tmp.replace(path)
-            _WORKING_CODEC["fourcc"] = fourcc
-            return fourcc
-    tmp.unlink(missing_ok=True)
-    raise OSError(f"{path}: OpenCV could not write an mp4 with any of {', '.join(codecs)}")
+            self._writer.write(cv2.cvtColor(np.ascontiguousarray(f), cv2.COLOR_RGB2BGR))
+        self.count += frames.shape[0]
+
+    def close(self) -> str:
+        """Finish the file, check it decodes to every frame written, rename it into place; the FourCC."""
+        if self._writer is None:
+            raise OSError(f"{self.path}: no frames to write")
+        self._writer.release()
+        self._writer = None
+        if video_frame_count(self._tmp) != self.count:
+            self._tmp.unlink(missing_ok=True)
+            raise OSError(
+                f"{self.path}: the {self.fourcc} encoder wrote a file that does not decode to {self.count} frames"
+            )
+        self._tmp.replace(self.path)
+        _WORKING_CODEC[self.path.suffix.lower()] = self.fourcc
+        return self.fourcc
+
+    def abort(self) -> None:
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+        if self._tmp is not None:
+            self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> VideoFile:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def write_video(frames: np.ndarray, path: str | Path, fps: float, codecs: tuple[str, ...] | None = None) -> str:
+    """Encode RGB frames (n, H, W, 3) to ``path`` (.webm or .mp4, see :data:`VIDEO_CODECS`, or the FourCCs
+    ``codecs`` in order); returns the FourCC used. Atomic and checked by decoding (:class:`VideoFile`)."""
+    with VideoFile(path, fps, codecs) as video:
+        video.write(frames)
+    return video.fourcc
 
 
 def video_frame_count(path: str | Path) -> int:
@@ -312,19 +390,31 @@ def render_to_file(
     frame: int | None = None,
     sheet_frames: int = 6,
 ) -> Path:
-    """``robotmdm render``: an .mp4 of the whole motion, or a .png: the still at ``frame`` if given,
-    else a contact sheet of ``sheet_frames`` evenly spaced frames."""
+    """``robotmdm render``: a video (.webm, .mp4) of the whole motion, rendered and encoded in chunks, or a
+    .png: the still at ``frame`` if given, else a contact sheet of ``sheet_frames`` evenly spaced frames."""
     config = config or RenderConfig()
     out = Path(out)
     ext = out.suffix.lower()
     if ext not in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS:
-        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use .mp4 or .png")
+        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use {OUTPUT_EXTENSIONS_TEXT}")
     if ext in VIDEO_EXTENSIONS:
         if frame is not None:
             raise InputError("--frame: only for .png output")
-        images = render_frames(source, config, ghost=ghost, caption=caption)
-        fps = config.fps or as_states(source).fps
-        write_video(images, out, fps)
+        config.validate()
+        caption = caption or Caption.from_motion(source)
+        states, ghost_states = as_states(source), as_states(ghost) if ghost is not None else None
+        if config.fps is not None:  # resample once, then render the chunks at that rate
+            states = resample_states(states, config.fps)
+            ghost_states = resample_states(ghost_states, config.fps) if ghost_states is not None else None
+            config = dataclasses.replace(config, fps=None)
+        cams, robot, n = cameras_for(states, config), load_robot(), states.n_frames
+        bar = progress(total=n, desc="rendering", unit="frame", disable=n < 2 * FRAMES_PER_CHUNK)
+        with VideoFile(out, states.fps) as video, bar:
+            for start in range(0, n, FRAMES_PER_CHUNK):
+                idx = np.arange(start, min(n, start + FRAMES_PER_CHUNK))
+                chunk = render_frames(states, config, ghost_states, caption, idx, robot, cameras=cams)
+                video.write(chunk)
+                bar.update(len(idx))
         return out
     if frame is not None:
         write_png(render_frames(source, config, ghost=ghost, caption=caption, frames=[frame])[0], out)

@@ -24,6 +24,9 @@ import numpy as np
 from robotmdm.learn.checkpoint import shipped
 from robotmdm.render.annotate import SIM_GHOST_OFFSET, TrackCaption, errors_text, still_rows, tile_label
 from robotmdm.render.video import (
+    IMAGE_EXTENSIONS,
+    OUTPUT_EXTENSIONS_TEXT,
+    VIDEO_EXTENSIONS,
     Caption,
     RenderConfig,
     grid,
@@ -84,14 +87,14 @@ def render_tracked_to_file(
     ghost_offset: tuple[float, float, float] | None = None,
 ) -> Path:
     """``robotmdm render --sim POLICY``: simulate ``motion`` with the policy and render the simulated
-    robot (.mp4 or .png as :func:`render_to_file`), the reference motion a translucent ghost beside
+    robot (a video or a .png as :func:`render_to_file`), the reference motion a translucent ghost beside
     it (``ghost_offset``, default :data:`SIM_GHOST_OFFSET`), the tracking errors in the caption."""
     config = dataclasses.replace(config or RenderConfig())
     config.validate()
     config.ghost_offset = tuple(ghost_offset) if ghost_offset is not None else SIM_GHOST_OFFSET
     ext = Path(out).suffix.lower()
-    if ext not in (".mp4", ".png"):  # fail before the simulation
-        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use .mp4 or .png")
+    if ext not in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS:  # fail before the simulation
+        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use {OUTPUT_EXTENSIONS_TEXT}")
     result = track_motion(policy, motion, device=config.device)
     base = caption or Caption.from_motion(motion)
     model = f"{base.model} (simulated)" if base.model else "simulated"
@@ -119,8 +122,8 @@ class CompareConfig:
     prompt: str
     """Text prompt both models generate from."""
     out: str
-    """Output: a video (.mp4) or a still (.png: one row of ``still_frames`` frames per tile); a JSON
-    summary is written beside it (same name, .json)."""
+    """Output: a video (.webm VP8 for browsers, .mp4 MPEG-4 Part 2) or a still (.png: one row of
+    ``still_frames`` frames per tile); a JSON summary is written beside it (same name, .json)."""
     still_frames: int = 6
     """Frames per row of a .png still, evenly spaced over the motion."""
     mdm: str = shipped("mdm.pt")
@@ -173,8 +176,8 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
     ``motions_out``, if given, receives the generated motions (name -> Motion) for further use.
     """
     out = Path(config.out)
-    if out.suffix.lower() not in (".mp4", ".png"):
-        raise InputError(f"--out {out}: compare writes an .mp4 video or a .png still")
+    if out.suffix.lower() not in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS:
+        raise InputError(f"--out {out}: compare writes a video or a still: {OUTPUT_EXTENSIONS_TEXT}")
     if config.still_frames < 1:
         raise InputError(f"--still-frames: must be >= 1, got {config.still_frames}")
     if not config.seconds > 0:

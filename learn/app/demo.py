@@ -39,7 +39,7 @@ class DemoConfig:
     prompt: str = DEMO_PROMPT
     """Text prompt."""
     out: str = "runs/demo"
-    """Output folder: compare.mp4 (+ .json), robotmdm.npz, robotmdm.usda, texts.npz, demo.json."""
+    """Output folder: compare.webm (+ .json), robotmdm.npz, robotmdm.usda, texts.npz, demo.json."""
     seconds: float = 4.0
     """Motion length [s]."""
     seed: int = 0
@@ -138,7 +138,7 @@ def run_demo(config: DemoConfig, echo: Callable[[str], None] = print) -> dict[st
     motions: dict = {}
     summary = compare(
         CompareConfig(
-            prompt=config.prompt, out=str(out / "compare.mp4"), mdm=config.mdm, robotmdm=config.robotmdm,
+            prompt=config.prompt, out=str(out / "compare.webm"), mdm=config.mdm, robotmdm=config.robotmdm,
             policy=config.policy, critic=config.critic, seed=config.seed, seconds=config.seconds,
             guidance=config.guidance, steps=config.steps, text_cache=str(cache), allow_encoder=False,
             torch_device=config.torch_device, render=render,

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from robotmdm.kernels.tracking import ERROR_TERMS, TERMINATION_CAUSES, TrackingConfig
 from robotmdm.learn.rl.tracking_env import make_tracking_env
+from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, resample_states
 
@@ -78,6 +79,18 @@ def _check_policy(ac, env) -> None:
         )
 
 
+MAX_TRACK_SECONDS = 3600.0
+"""Longest simulated tracking :func:`simulate_tracking` runs [s] (it keeps every state of every world)."""
+
+
+def check_track_seconds(seconds: float | None, flag: str = "--seconds") -> None:
+    """InputError unless ``seconds`` is None or a finite duration in (0, MAX_TRACK_SECONDS]."""
+    if seconds is None:
+        return
+    if not (math.isfinite(seconds) and 0 < seconds <= MAX_TRACK_SECONDS):
+        raise InputError(f"{flag}: must be in (0, {MAX_TRACK_SECONDS:g}] s, got {seconds}")
+
+
 def simulate_tracking(
     policy, motions: list[np.ndarray], fps: float = MOTION_FPS, config: TrackConfig | None = None
 ) -> list[TrackResult]:
@@ -86,6 +99,7 @@ def simulate_tracking(
     cfg = config or TrackConfig()
     if not motions:
         raise InputError("simulate_tracking: no motions given")
+    check_track_seconds(cfg.seconds)
     task = TrackingConfig(**{**cfg.task.__dict__, "auto_reset": False, "max_episode_steps": 1 << 30})
     env = make_tracking_env(motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed)
     ac = _policy(policy, env.device)
@@ -114,8 +128,10 @@ def simulate_tracking(
 
     record()
     env.task.clear_errors()
-    with torch.no_grad():
+    bar = progress(total=steps, desc="simulating", unit="step", disable=steps * W < 500)
+    with torch.no_grad(), bar:
         for k in range(steps):
+            bar.update(1)
             obs, reward, dones, _ = env.step(ac.policy(obs))
             record()
             active = ((k + 1) * dt <= durations + 1e-9) & (fell_step < 0)
@@ -189,7 +205,8 @@ def _mean_ci(x: np.ndarray) -> dict[str, float]:
 def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS, config=None) -> dict[str, Any]:
     """Table 3: the five tracking errors and the fall rate, each mean +- 95 % interval over episodes."""
     cfg = config or EvaluateTrackingConfig()
-    steps = int(round(cfg.episode_seconds / 0.02))
+    check_track_seconds(cfg.episode_seconds)
+    steps = max(1, int(round(cfg.episode_seconds / 0.02)))
     task = TrackingConfig(
         **{
             **cfg.task.__dict__,
