@@ -5,7 +5,7 @@
 on, metrics, and the SHA-256 of the torch file) atomically, the torch file first and the card last. The torch file
 also carries a copy of the card and a random ``save_id``, so a job killed between the two writes
 is recognised on load (a complete torch file whose ``save_id`` differs from the card's is a newer
-save: its card is rewritten from the embedded copy) and not mistaken for corruption.
+save: its embedded card is used, in memory only: loading never writes) and not mistaken for corruption.
 ``load_checkpoint`` checks the card, the hash, the kind and the version, and reports any problem
 as one :class:`InputError` line naming the file.
 """
@@ -133,7 +133,8 @@ def load_checkpoint(
 
 def _read_or_repair_card(path: Path) -> dict[str, Any]:
     """The card, verified against the file's SHA-256; after a kill between the torch write and
-    the card write, the card is rebuilt from the copy inside the (complete, newer) torch file."""
+    the card write, the card of the (complete, newer) torch file is the copy inside it, with its size
+    and hash. Loading only reads: the card file is left as it is (the next save writes a new one)."""
     cp = card_path(path)
     card = read_card(path) if cp.is_file() else None
     if card is not None and sha256_file(path) == card.get("sha256"):
@@ -143,7 +144,7 @@ def _read_or_repair_card(path: Path) -> dict[str, Any]:
         if card is None:
             raise InputError(f"{cp}: checkpoint card missing (the checkpoint may be incomplete)")
         raise InputError(f"{path}: checkpoint is corrupt or truncated (SHA-256 does not match its card)")
-    return _write_card(path, embedded)
+    return dict(embedded, bytes=path.stat().st_size, sha256=sha256_file(path))
 
 
 def _embedded_card(path: Path) -> dict[str, Any] | None:

@@ -408,7 +408,7 @@ def render_to_file(
             ghost_states = resample_states(ghost_states, config.fps) if ghost_states is not None else None
             config = dataclasses.replace(config, fps=None)
         cams, robot, n = cameras_for(states, config), load_robot(), states.n_frames
-        bar = progress(total=n, desc="rendering", unit="frame", disable=n < 2 * FRAMES_PER_CHUNK)
+        bar = progress(total=n, desc="rendering", unit="frame")
         with VideoFile(out, states.fps) as video, bar:
             for start in range(0, n, FRAMES_PER_CHUNK):
                 idx = np.arange(start, min(n, start + FRAMES_PER_CHUNK))

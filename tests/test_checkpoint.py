@@ -12,6 +12,7 @@ from robotmdm.learn.checkpoint import (
     save_checkpoint,
 )
 from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import sha256_file
 
 
 def test_round_trip(tmp_path):
@@ -59,16 +60,18 @@ def test_shape_mismatch(tmp_path):
 def test_kill_between_torch_write_and_card_write_is_recovered(tmp_path, monkeypatch):
     import robotmdm.learn.checkpoint as ck
 
-    p = save_checkpoint(tmp_path / "m.pt", "mdm", {"step": 1}, {"config": {}})
+    p = save_checkpoint(tmp_path / "m.pt", "mdm", {"step": 1}, {"config": {}, "device": "cpu"})
     old_card = read_card(p)
     # Simulate a kill after the new torch file landed but before its card was written.
     monkeypatch.setattr(ck, "_write_card", lambda path, card: card)
-    save_checkpoint(p, "mdm", {"step": 2}, {"config": {}})
+    save_checkpoint(p, "mdm", {"step": 2}, {"config": {}, "device": "cpu"})
     monkeypatch.undo()
     assert read_card(p)["save_id"] == old_card["save_id"]  # the card still describes the old file
+    card_text = card_path(p).read_text()
     state, card = load_checkpoint(p, "mdm")
     assert state["step"] == 2 and card["save_id"] != old_card["save_id"]
-    assert read_card(p)["sha256"] == card["sha256"]  # the card was rebuilt
+    assert card["sha256"] == sha256_file(p) and card["hardware"] == old_card["hardware"]
+    assert card_path(p).read_text() == card_text  # loading is read-only: the card file is untouched
 
 
 def test_tampered_file_with_same_save_is_corrupt(tmp_path):

@@ -35,6 +35,7 @@ from robotmdm.render.video import (
     write_png,
     write_video,
 )
+from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError, require_file
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.motion import Motion
@@ -192,7 +193,12 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
     policy = require_file(config.policy, "--policy", "tracking policy checkpoint") if config.policy else None
     critic_path = require_file(config.critic, "--critic", "critic checkpoint") if config.critic else None
 
+    # Steps: generate (2), Realism, simulate, render (a tile each), write.
+    n_tiles = len(models) * (2 if policy is not None else 1)
+    bar = progress(total=len(models) + 2 + n_tiles + (policy is not None), desc="compare", unit="step")
+    bar.set_postfix(now="generating", refresh=True)
     motions = generate_pair(config, models)
+    bar.update(len(models))
     if motions_out is not None:
         motions_out.update(motions)
 
@@ -203,23 +209,29 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
 
         critic = load_critic(critic_path, config.torch_device)
         realism = {name: realism_of(critic, m.features) for name, m in motions.items()}
+    bar.update(1)
 
     tracked = {}
     if policy is not None:
+        bar.set_postfix(now="simulating", refresh=True)
         results = track_motions(policy, list(motions.values()), device=config.render.device, seed=config.seed)
         tracked = dict(zip(motions, results, strict=True))
+        bar.update(1)
+    bar.set_postfix(now="rendering", refresh=True)
 
     tiles, labels = [], []
     for name, m in motions.items():
         cap = Caption(prompt=config.prompt, model="", realism=None)
         tiles.append(render_frames(m, config.render, caption=cap))
         labels.append(tile_label(name, "kinematic", realism[name]))
+        bar.update(1)
     if tracked:
         sim_config = dataclasses.replace(config.render, ghost_offset=SIM_GHOST_OFFSET)
         for name, r in tracked.items():
             cap = TrackCaption(extra=errors_text(r.errors, r.fell, r.fall_time_s))
             tiles.append(render_frames(r.states, sim_config, ghost=motions[name], caption=cap))
             labels.append(tile_label(name, "simulated", realism[name]))
+            bar.update(1)
     if out.suffix.lower() == ".png":
         write_png(still_rows(tiles, labels, config.still_frames), out)
     else:
@@ -253,4 +265,6 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
         "critic": str(critic_path) if critic_path is not None else None,
     }
     atomic_write_json(out.with_suffix(".json"), summary)
+    bar.update(1)
+    bar.close()
     return summary

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robotmdm.robot.console import quiet_native_stderr, verbose
+from robotmdm.robot.console import progress, quiet_native_stderr, verbose
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_save_npz, user_cache_dir
 
@@ -224,15 +224,22 @@ class TextEmbedder:
         model = self._encoder()
         import torch
 
-        with torch.inference_mode():
-            out = model.encode(
-                texts,
-                batch_size=self.batch_size,
-                normalize_embeddings=True,
-                convert_to_numpy=True,
-                show_progress_bar=False,
-            )
-        return np.asarray(out, dtype=np.float32).reshape(len(texts), EMBED_DIM)
+        out = []
+        starts = range(0, len(texts), self.batch_size)
+        with torch.inference_mode(), progress(total=len(texts), desc="embedding texts", unit="text",
+                                              disable=len(starts) < 2) as bar:  # fmt: skip
+            for start in starts:
+                batch = texts[start : start + self.batch_size]
+                vectors = model.encode(
+                    batch,
+                    batch_size=self.batch_size,
+                    normalize_embeddings=True,
+                    convert_to_numpy=True,
+                    show_progress_bar=False,
+                )
+                out.append(np.asarray(vectors, dtype=np.float32).reshape(len(batch), EMBED_DIM))
+                bar.update(len(batch))
+        return np.concatenate(out) if out else np.zeros((0, EMBED_DIM), np.float32)
 
     def embed(self, texts: Sequence[str], what: str = "prompt") -> np.ndarray:
         """(n, 384) float32 embeddings of ``texts``, from the cache where present."""

@@ -31,7 +31,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, refuse_slim_resume, save_checkpoint
@@ -39,6 +38,7 @@ from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock
+from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import JOINT_POS, JOINT_VEL
 
@@ -335,9 +335,8 @@ def train_mdm(
     clock = WallClock(config.minutes, config.checkpoint_minutes, ctx, wall_prev)
     losses: list[float] = []
     model.train()
-    bar = tqdm(
-        total=config.max_steps, initial=step, desc="train-mdm", unit="step", disable=None if ctx.is_main else True
-    )
+    # tqdm on a terminal, a line every 10 s in a log (robot.console.progress).
+    bar = progress(total=config.max_steps, initial=step, desc="train-mdm", unit="step", disable=not ctx.is_main)
     while (config.max_steps is None or step < config.max_steps) and not clock.out_of_time():
         x, mask, caps = batcher.sample(config.batch_size, g)
         x = model.normalizer.normalize(torch.from_numpy(x).to(device))

@@ -128,7 +128,7 @@ def simulate_tracking(
 
     record()
     env.task.clear_errors()
-    bar = progress(total=steps, desc="simulating", unit="step", disable=steps * W < 500)
+    bar = progress(total=steps, desc="simulating", unit="step")
     with torch.no_grad(), bar:
         for k in range(steps):
             bar.update(1)
