@@ -103,9 +103,14 @@ def read_card(path: str | Path) -> dict[str, Any]:
     if not cp.is_file():
         raise InputError(f"{cp}: checkpoint card missing (the checkpoint may be incomplete)")
     try:
-        return json.loads(cp.read_text())
+        card = json.loads(cp.read_text())
     except json.JSONDecodeError as err:
         raise InputError(f"{cp}: checkpoint card is not valid JSON ({err.msg})") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"{cp}: cannot read checkpoint card ({type(err).__name__})") from None
+    if not isinstance(card, dict):
+        raise InputError(f"{cp}: checkpoint card is not a JSON object")
+    return card
 
 
 def load_checkpoint(
@@ -118,7 +123,7 @@ def load_checkpoint(
     card = _read_or_repair_card(path) if verify_hash else read_card(path)
     if card.get("kind") != kind:
         raise InputError(f"{path}: is a {card.get('kind')!r} checkpoint, expected {kind!r}")
-    if int(card.get("version", -1)) != CHECKPOINT_VERSION:
+    if card.get("version") != CHECKPOINT_VERSION:
         raise InputError(
             f"{path}: checkpoint version {card.get('version')} is not supported (expected {CHECKPOINT_VERSION})"
         )
@@ -151,9 +156,10 @@ def _embedded_card(path: Path) -> dict[str, Any] | None:
     """The card saved inside a torch checkpoint, or None when the file cannot be read."""
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
-        return json.loads(blob["card"]) if isinstance(blob, dict) and "card" in blob else None
+        card = json.loads(blob["card"]) if isinstance(blob, dict) and "card" in blob else None
     except Exception:  # a truncated or damaged file: the caller reports it
         return None
+    return card if isinstance(card, dict) else None
 
 
 def check_shapes(path: str | Path, module: torch.nn.Module, state_dict: dict[str, torch.Tensor]) -> None:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -275,31 +276,50 @@ class Motion:
         try:
             with np.load(path, allow_pickle=False) as z:
                 data = {k: z[k] for k in z.files}
-        except (OSError, ValueError, zipfile.BadZipFile, EOFError) as err:
-            raise InputError(f"{path}: not a readable .npz motion file ({err})") from None
+        except (OSError, ValueError, zipfile.BadZipFile, EOFError, zlib.error, KeyError, NotImplementedError) as err:
+            raise InputError(f"{path}: not a readable .npz motion file ({type(err).__name__}: {err})") from None
         missing = {"format_version", "features", "fps", "joint_names"} - data.keys()
         if missing:
             raise InputError(f"{path}: not a motion file, missing {', '.join(sorted(missing))}")
-        version = int(data["format_version"])
+        version = _scalar(data["format_version"], int, path, "format_version")
         if version > FORMAT_VERSION:
             raise InputError(f"{path}: format_version {version} is newer than supported ({FORMAT_VERSION})")
         feats = data["features"]
         if feats.dtype.kind != "f":
             raise InputError(f"{path}: features must be floating point, got {feats.dtype}")
         validate_features(feats, str(path))
+        if data["joint_names"].ndim != 1:
+            raise InputError(f"{path}: joint_names must be a list of names, got shape {data['joint_names'].shape}")
         names = [str(s) for s in data["joint_names"]]
         expected = _default_joint_names()
         if names != expected:
             raise InputError(f"{path}: joint names do not match the robot ({len(names)} joints in file)")
-        fps = float(data["fps"])
+        fps = _scalar(data["fps"], float, path, "fps")
         if not np.isfinite(fps) or fps <= 0:
             raise InputError(f"{path}: fps must be positive, got {fps}")
         try:
             meta = json.loads(str(data["meta"])) if "meta" in data else {}
         except json.JSONDecodeError:
             raise InputError(f"{path}: meta is not valid JSON") from None
-        texts = [str(s) for s in data.get("texts", np.array([], dtype=str))]
+        if not isinstance(meta, dict):
+            raise InputError(f"{path}: meta must be a JSON object, got {type(meta).__name__}")
+        texts_arr = data.get("texts", np.array([], dtype=str))
+        if texts_arr.ndim != 1 or texts_arr.dtype.kind not in "US":
+            raise InputError(
+                f"{path}: texts must be a list of strings, got {texts_arr.dtype} of shape {texts_arr.shape}"
+            )
+        texts = [str(s) for s in texts_arr]
         return cls(features=feats.astype(np.float32), fps=fps, texts=texts, meta=meta, joint_names=names)
+
+
+def _scalar(value: np.ndarray, kind: type, path: Path, field: str):
+    """A one-number field of a motion file as ``kind``; InputError for anything else."""
+    if value.shape != () or value.dtype.kind not in "biuf":
+        raise InputError(f"{path}: {field} must be one number, got {value.dtype} of shape {value.shape}")
+    try:
+        return kind(value)
+    except (TypeError, ValueError, OverflowError):
+        raise InputError(f"{path}: {field} is not a valid number ({value})") from None
 
 
 def _default_joint_names() -> list[str]:
