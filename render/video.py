@@ -23,7 +23,7 @@ import numpy as np
 from robotmdm.render.camera import Cameras, follow_cameras
 from robotmdm.render.raycast import Lighting, render_images
 from robotmdm.render.scene import as_states, build_scene, self_colliding_bodies
-from robotmdm.robot.console import progress
+from robotmdm.robot.console import progress, quiet_native_stderr
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, temp_path
@@ -264,7 +264,8 @@ def _open_writer_quietly(cv2, path: Path, fourcc: str, fps: float, size: tuple[i
     old_level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     try:
-        return cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), size)
+        with quiet_native_stderr():  # FFmpeg's tag notices ("tag 'VP80' is not supported ...") go to fd 2
+            return cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), float(fps), size)
     finally:
         cv2.utils.logging.setLogLevel(old_level)
         if old_env is None:

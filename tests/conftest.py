@@ -17,11 +17,9 @@ def pytest_configure(config):
 
 def _cuda_available() -> bool:
     try:
-        import warp as wp
+        from robotmdm.kernels.warp_util import cuda_available
 
-        wp.config.quiet = True
-        wp.init()
-        return wp.is_cuda_available()
+        return cuda_available()  # a quiet Warp start-up (robot/console.py)
     except Exception:  # pragma: no cover - warp missing or broken
         return False
 

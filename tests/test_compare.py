@@ -174,6 +174,8 @@ def test_compare_end_to_end(policy, tmp_path, capsys):
         out=str(tmp_path / "k.mp4"),
         mdm=m["mdm"],
         robotmdm=m["robotmdm"],
+        policy=None,  # the default is the shipped policy and critic
+        critic=None,
         seed=3,
         seconds=0.5,
         text_cache=m["cache"],

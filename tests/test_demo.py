@@ -81,7 +81,7 @@ def test_demo_end_to_end(models, tmp_path, capsys):
     from robotmdm.render.video import video_frame_count
     from robotmdm.robot.motion import Motion
 
-    assert video_frame_count(out / "compare.mp4") == 30
+    assert video_frame_count(out / "compare.webm") == 30  # VP8 WebM: plays in browsers
     motion = Motion.load(out / "robotmdm.npz")
     assert motion.n_frames == 30 and motion.texts == [DEMO_PROMPT]
     assert read_usd_body_positions(out / "robotmdm.usda").shape[0] == 30
