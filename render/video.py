@@ -35,6 +35,12 @@ VIDEO_EXTENSIONS = tuple(VIDEO_CODECS)
 IMAGE_EXTENSIONS = (".png",)
 OUTPUT_EXTENSIONS_TEXT = ".webm (VP8, plays in browsers), .mp4 (MPEG-4 Part 2) or .png"
 """What ``--out`` of render and compare accepts, for error messages and --help."""
+MAX_IMAGE_SIDE = 7680
+"""Widest / tallest image [px] (8K UHD)."""
+MAX_FPS = 240.0
+"""Highest output frame rate [Hz] (frames are resampled to it: a higher rate only multiplies them)."""
+MAX_SHEET_FRAMES = 64
+"""Most frames in one contact sheet or still row."""
 FRAMES_PER_CHUNK = 64
 """Frames rendered and encoded at a time by :func:`render_to_file`."""
 _WORKING_CODEC: dict[str, str] = {}
@@ -78,10 +84,10 @@ class RenderConfig:
     """Warp device ('cpu', 'cuda:0'); None = Warp's default."""
 
     def validate(self) -> None:
-        if self.width < 8 or self.height < 8:
-            raise InputError(f"--width/--height: at least 8 pixels, got {self.width}x{self.height}")
-        if self.fps is not None and not self.fps > 0:
-            raise InputError(f"--fps: must be positive, got {self.fps}")
+        if not (8 <= self.width <= MAX_IMAGE_SIDE and 8 <= self.height <= MAX_IMAGE_SIDE):
+            raise InputError(f"--width/--height: 8 to {MAX_IMAGE_SIDE} pixels, got {self.width}x{self.height}")
+        if self.fps is not None and not 0 < self.fps <= MAX_FPS:
+            raise InputError(f"--fps: must be in (0, {MAX_FPS:g}] Hz, got {self.fps}")
         if not self.camera_distance > 0:
             raise InputError(f"--camera-distance: must be positive, got {self.camera_distance}")
 
@@ -420,8 +426,8 @@ def render_to_file(
     if frame is not None:
         write_png(render_frames(source, config, ghost=ghost, caption=caption, frames=[frame])[0], out)
         return out
-    if sheet_frames < 1:
-        raise InputError(f"--sheet: at least one frame, got {sheet_frames}")
+    if not 1 <= sheet_frames <= MAX_SHEET_FRAMES:
+        raise InputError(f"--sheet: 1 to {MAX_SHEET_FRAMES} frames, got {sheet_frames}")
     n = as_states(source).n_frames
     if config.fps is not None:
         n = resample_states(as_states(source), config.fps).n_frames

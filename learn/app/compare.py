@@ -25,6 +25,7 @@ from robotmdm.learn.checkpoint import shipped
 from robotmdm.render.annotate import SIM_GHOST_OFFSET, TrackCaption, errors_text, still_rows, tile_label
 from robotmdm.render.video import (
     IMAGE_EXTENSIONS,
+    MAX_SHEET_FRAMES,
     OUTPUT_EXTENSIONS_TEXT,
     VIDEO_EXTENSIONS,
     Caption,
@@ -179,8 +180,8 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
     out = Path(config.out)
     if out.suffix.lower() not in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS:
         raise InputError(f"--out {out}: compare writes a video or a still: {OUTPUT_EXTENSIONS_TEXT}")
-    if config.still_frames < 1:
-        raise InputError(f"--still-frames: must be >= 1, got {config.still_frames}")
+    if not 1 <= config.still_frames <= MAX_SHEET_FRAMES:
+        raise InputError(f"--still-frames: 1 to {MAX_SHEET_FRAMES} frames, got {config.still_frames}")
     if not config.seconds > 0:
         raise InputError(f"--seconds: must be positive, got {config.seconds}")
     config.render.validate()

@@ -23,6 +23,7 @@ from robotmdm.learn.diffusion.mdm import MDM
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts, checkpoint_text_cache
 from robotmdm.learn.diffusion.train_mdm import load_mdm
+from robotmdm.robot.devices import check_device
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import JOINT_POS, Motion
 
@@ -161,6 +162,7 @@ def generate(
         raise InputError(f"--seconds: must be a positive number, got {seconds}")
     if not np.isfinite(guidance):
         raise InputError(f"guidance must be finite, got {guidance}")
+    check_device(device, "--device")
     model, scheduler, card = load_mdm(model_ckpt, device, use_ema=use_ema)
     fps = model.config.fps
     n_frames = int(round(seconds * fps))
