@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +29,7 @@ import numpy as np
 from robotmdm.render.scene import as_states, body_frames
 from robotmdm.robot.description import GEOM_BOX, GEOM_CAPSULE, GEOM_SPHERE, RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import temp_path
 from robotmdm.robot.motion import Motion, MotionStates
 from robotmdm.robot.rotations import quat_conj, quat_mul, quat_rotate
 
@@ -151,8 +151,7 @@ def export_usd(
             geom.AddScaleOp(UsdGeom.XformOp.PrecisionDouble).Set(Gf.Vec3d(*size.tolist()))
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
+    tmp = str(temp_path(path, keep_suffix=True))  # USD picks the format by the suffix
     try:
         if not stage.GetRootLayer().Export(tmp):
             raise OSError(f"{path}: USD export failed")
