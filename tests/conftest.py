@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+import tempfile
 
 import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+# Caches the code keeps per user (caption embeddings) go to a folder of this test session, not ~/.cache.
+os.environ.setdefault("ROBOTMDM_CACHE", tempfile.mkdtemp(prefix="robotmdm-test-cache-"))
 
 
 def pytest_configure(config):

@@ -6,9 +6,10 @@ through ``render.compare``); a table of Realism and the five Table-3 tracking er
 output folder gets the comparison video (kinematic row, simulated row with the reference as ghost),
 its JSON summary, the RobotMDM motion (.npz) and a USD stage of it.
 
-Runs on a CPU without downloads: prompts are embedded from the caches shipped beside the checkpoints
-(``<checkpoint>.texts.npz``), merged into ``<out>/texts.npz``; a prompt that is in neither is embedded
-with the sentence encoder when it is installed (else one error line says so).
+Runs on a CPU without downloads: prompts are embedded from the per-user cache or the caches shipped beside
+the checkpoints (``<checkpoint>.texts.npz``, read only), exported to ``<out>/texts.npz``; a prompt that is in
+none is embedded with the sentence encoder when it is installed (else one error line says so) and kept in
+the per-user cache.
 """
 
 from __future__ import annotations
@@ -76,14 +77,11 @@ def _require(path: str, what: str) -> Path:
 
 
 def demo_text_cache(config: DemoConfig, out: Path) -> Path:
-    """``<out>/texts.npz``: the checkpoints' shipped caches merged, plus the prompt (encoder if needed)."""
-    from robotmdm.learn.diffusion.text_encoder import TextEmbedder
+    """``<out>/texts.npz``: the prompt's embedding, from the per-user cache or the checkpoints' shipped caches
+    (read only), else from the encoder (then kept in the per-user cache: the next demo skips the encoder)."""
+    from robotmdm.learn.diffusion.text_encoder import TextEmbedder, checkpoint_text_cache
 
-    embedder = TextEmbedder(None, allow_encoder=config.allow_encoder)
-    for ckpt in (config.mdm, config.robotmdm):
-        shipped = Path(str(ckpt) + ".texts.npz")
-        if shipped.is_file():
-            embedder.cache.merge_file(shipped)
+    embedder = TextEmbedder(checkpoint_text_cache([config.mdm, config.robotmdm]), allow_encoder=config.allow_encoder)
     embedder.embed([config.prompt], "prompt")
     return embedder.cache.export(out / "texts.npz", [config.prompt])
 
