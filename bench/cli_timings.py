@@ -19,6 +19,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -55,15 +56,28 @@ def _load() -> float | None:
         return None
 
 
+def _child_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def timed(argv: list[str]) -> dict:
-    """One run of ``cli.py argv``: wall time [s], exit status, load average before and after."""
-    load_before = _load()
+    """One run of ``cli.py argv``: wall time [s], the CPU time it used [s] (user + system, all its
+    threads and processes: on a loaded machine the wall time grows, the CPU time much less), the load
+    average before and after, and its stderr line count (quiet output: progress lines only)."""
+    load_before, cpu0 = _load(), _child_cpu_s()
     t0 = time.perf_counter()
     p = subprocess.run([sys.executable, str(ROOT / "cli.py"), *argv], capture_output=True, text=True, env=_env())
     wall = time.perf_counter() - t0
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} failed ({p.returncode}):\n{p.stderr[-2000:]}")
-    return {"wall_s": round(wall, 2), "load_before": load_before, "load_after": _load()}
+    return {
+        "wall_s": round(wall, 2),
+        "cpu_s": round(_child_cpu_s() - cpu0, 2),
+        "load_before": load_before,
+        "load_after": _load(),
+        "stderr_lines": len(p.stderr.splitlines()),
+    }
 
 
 def main() -> None:
@@ -88,13 +102,14 @@ def main() -> None:
         if not args.skip_pipeline:
             runs["pipeline_tiny"] = [timed(["pipeline", "--config", "tiny", "--out", f"{tmp}/tiny"])]
     summary = {name: statistics.median(r["wall_s"] for r in rs) for name, rs in runs.items()}
-    record["median_wall_s"] = summary
-    print(f"{'command':<34}{'median wall [s]':>16}{'runs':>6}{'load 1 min':>14}")
+    cpu = {name: statistics.median(r["cpu_s"] for r in rs) for name, rs in runs.items()}
+    record["median_wall_s"], record["median_cpu_s"] = summary, cpu
+    print(f"{'command':<34}{'median wall [s]':>16}{'CPU [s]':>9}{'runs':>6}{'load 1 min':>14}")
     names = {"help": "robotmdm --help", "demo": "robotmdm demo", "pipeline_tiny": "robotmdm pipeline --config tiny"}
     for name, rs in runs.items():
         loads = [r["load_before"] for r in rs if r["load_before"] is not None]
         load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "?"
-        print(f"{names[name]:<34}{summary[name]:>16.2f}{len(rs):>6}{load:>14}")
+        print(f"{names[name]:<34}{summary[name]:>16.2f}{cpu[name]:>9.1f}{len(rs):>6}{load:>14}")
     print(f"machine: {record['machine']['cpu']}, {record['machine']['cores']} cores")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text(json.dumps(record, indent=2) + "\n")
