@@ -130,6 +130,7 @@ class _Parser(argparse.ArgumentParser):
     weight-loading bar; ``robot/console.py``)."""
 
     def __init__(self, *args, **kwargs):
+        kwargs.setdefault("conflict_handler", "resolve")  # a command may define its own --verbose
         super().__init__(*args, **kwargs)
         self.add_argument(
             "--verbose", action="store_true", default=argparse.SUPPRESS, help="show third-party start-up messages"
