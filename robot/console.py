@@ -88,6 +88,7 @@ class LogProgress:
         self.postfix = ""
         self.start = self.last = time.monotonic()
         self.closed = False
+        self.logged: int | float | None = None
 
     def _line(self) -> str:
         t = time.monotonic() - self.start
@@ -100,7 +101,7 @@ class LogProgress:
         now = time.monotonic()
         if self.disable or not (force or now - self.last >= self.every):
             return
-        self.last = now
+        self.last, self.logged = now, self.n
         print(self._line(), file=sys.stderr, flush=True)
 
     def update(self, n: int | float = 1) -> None:
@@ -120,7 +121,7 @@ class LogProgress:
     def close(self) -> None:
         if not self.closed:
             self.closed = True
-            if self.n and time.monotonic() - self.start >= self.every:
+            if self.n and self.logged is not None and self.logged != self.n:  # a long job: its last count
                 self._maybe_log(force=True)
 
     def __iter__(self):

@@ -266,6 +266,7 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
         "critic": str(critic_path) if critic_path is not None else None,
     }
     atomic_write_json(out.with_suffix(".json"), summary)
+    bar.set_postfix(now="done", refresh=False)
     bar.update(1)
     bar.close()
     return summary
