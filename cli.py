@@ -351,7 +351,11 @@ def _add_render(sub) -> None:
     m.add_argument("--seconds", type=positive_float, default=5.0, help="motion length [s] (default: 5)")
     m.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale s")
     m.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
-    m.add_argument("--text-cache", default=None, help="embedding cache .npz (default: <checkpoint>.texts.npz)")
+    m.add_argument(
+        "--text-cache",
+        default=None,
+        help="embedding cache .npz (default: the per-user cache, reading <checkpoint>.texts.npz)",
+    )
     m.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
     m.add_argument("--width", type=positive_int, default=480, help="tile width [px]")
     m.add_argument("--height", type=positive_int, default=270, help="tile height [px]")
@@ -498,7 +502,11 @@ def _add_mdm(sub) -> None:
     g.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: the model's)")
     g.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
     g.add_argument("--out", type=output_folder, default="generated", help="output folder for the .npz motions")
-    g.add_argument("--text-cache", default=None, help="embedding cache .npz (default: <checkpoint>.texts.npz)")
+    g.add_argument(
+        "--text-cache",
+        default=None,
+        help="embedding cache .npz (default: the per-user cache, reading <checkpoint>.texts.npz)",
+    )
     g.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
     g.add_argument("--no-ema", action="store_true", help="use the raw weights instead of their EMA")
 
@@ -695,7 +703,11 @@ def _add_robotmdm(sub) -> None:
     f.add_argument(
         "--out", type=output_file, default="checkpoints/robotmdm.pt", help="output checkpoint; resumed when it exists"
     )
-    f.add_argument("--text-cache", default=None, help="caption embedding cache .npz (default: <mdm>.texts.npz)")
+    f.add_argument(
+        "--text-cache",
+        default=None,
+        help="caption embedding cache .npz (default: the per-user cache, reading <mdm>.texts.npz)",
+    )
     f.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
     f.add_argument("--minutes", type=positive_float, default=10.0, help="wall-clock budget [min]")
     f.add_argument("--max-steps", type=positive_int, default=None, help="stop at this total step count")
@@ -718,7 +730,11 @@ def _add_robotmdm(sub) -> None:
     t.add_argument("--evaluator", required=True, help="text/motion evaluator checkpoint")
     t.add_argument("--policy", default=None, help="tracking policy for the PhysDiff row (omitted: 'not run')")
     t.add_argument("--out", type=output_file, default="runs/table2", help="output prefix: <out>.md and <out>.json")
-    t.add_argument("--text-cache", default=None, help="caption embedding cache .npz (default: <mdm>.texts.npz)")
+    t.add_argument(
+        "--text-cache",
+        default=None,
+        help="caption embedding cache .npz (default: the per-user cache, reading <mdm>.texts.npz)",
+    )
     t.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
     t.add_argument("--replications", type=positive_int, default=20, help="replications R for the 95%% intervals")
     t.add_argument("--max-motions", type=positive_int, default=None, help="use at most this many test clips")

@@ -3,8 +3,8 @@
 docs/bench/cli_timings.json with the machine (CPU model, cores) and the load average around each run
 (other jobs on a shared machine slow these down: the load says how much).
 
-    python bench/cli_timings.py                      # --help x5, demo x1, tiny pipeline x1
-    python bench/cli_timings.py --skip-pipeline --demo-runs 2
+    python bench/cli_timings.py                      # --help x5, demo x2, tiny pipeline x1
+    python bench/cli_timings.py --skip-pipeline --demo-runs 3
 
 The README's timing sentences quote this file. Runs use this checkout's cli.py (with the
 ``.pkg/robotmdm`` link when the checkout has one, else the installed package) and a temporary output
@@ -31,8 +31,8 @@ ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "bench" / "cli_timings.json"
 
 
-def _env() -> dict[str, str]:
-    env = dict(os.environ)
+def _env(extra: dict[str, str] | None = None) -> dict[str, str]:
+    env = dict(os.environ, **(extra or {}))
     pkg = ROOT / ".pkg"
     if (pkg / "robotmdm").exists():
         env["PYTHONPATH"] = os.pathsep.join([str(pkg), str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
@@ -61,13 +61,13 @@ def _child_cpu_s() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def timed(argv: list[str]) -> dict:
+def timed(argv: list[str], env: dict[str, str] | None = None) -> dict:
     """One run of ``cli.py argv``: wall time [s], the CPU time it used [s] (user + system, all its
     threads and processes: on a loaded machine the wall time grows, the CPU time much less), the load
     average before and after, and its stderr line count (quiet output: progress lines only)."""
     load_before, cpu0 = _load(), _child_cpu_s()
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, str(ROOT / "cli.py"), *argv], capture_output=True, text=True, env=_env())
+    p = subprocess.run([sys.executable, str(ROOT / "cli.py"), *argv], capture_output=True, text=True, env=_env(env))
     wall = time.perf_counter() - t0
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(argv)} failed ({p.returncode}):\n{p.stderr[-2000:]}")
@@ -83,7 +83,7 @@ def timed(argv: list[str]) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--help-runs", type=int, default=5, help="runs of --help (the median is reported)")
-    ap.add_argument("--demo-runs", type=int, default=1, help="runs of the demo")
+    ap.add_argument("--demo-runs", type=int, default=2, help="runs of the demo (the first with an empty cache)")
     ap.add_argument("--skip-pipeline", action="store_true", help="do not time the tiny pipeline")
     ap.add_argument("--out", default=str(OUT), help="JSON file to write")
     args = ap.parse_args()
@@ -98,14 +98,20 @@ def main() -> None:
     runs = record["runs"]
     runs["help"] = [timed(["--help"]) for _ in range(args.help_runs)]
     with tempfile.TemporaryDirectory() as tmp:
-        runs["demo"] = [timed(["demo", "--out", f"{tmp}/demo{k}"]) for k in range(args.demo_runs)]
+        # A fresh per-user cache: the first demo embeds its prompt with the sentence encoder, the next
+        # ones find it in the cache (what a user sees the first time and afterwards).
+        cache = {"ROBOTMDM_CACHE": f"{tmp}/cache"}
+        runs["demo_first"] = [timed(["demo", "--out", f"{tmp}/demo0"], cache)]
+        runs["demo_next"] = [timed(["demo", "--out", f"{tmp}/demo{k}"], cache) for k in range(1, args.demo_runs)]
         if not args.skip_pipeline:
             runs["pipeline_tiny"] = [timed(["pipeline", "--config", "tiny", "--out", f"{tmp}/tiny"])]
+    record["runs"] = runs = {k: v for k, v in runs.items() if v}
     summary = {name: statistics.median(r["wall_s"] for r in rs) for name, rs in runs.items()}
     cpu = {name: statistics.median(r["cpu_s"] for r in rs) for name, rs in runs.items()}
     record["median_wall_s"], record["median_cpu_s"] = summary, cpu
     print(f"{'command':<34}{'median wall [s]':>16}{'CPU [s]':>9}{'runs':>6}{'load 1 min':>14}")
-    names = {"help": "robotmdm --help", "demo": "robotmdm demo", "pipeline_tiny": "robotmdm pipeline --config tiny"}
+    names = {"help": "robotmdm --help", "demo_first": "robotmdm demo (first)", "demo_next": "robotmdm demo (next)"}
+    names["pipeline_tiny"] = "robotmdm pipeline --config tiny"
     for name, rs in runs.items():
         loads = [r["load_before"] for r in rs if r["load_before"] is not None]
         load = f"{min(loads):.1f}-{max(loads):.1f}" if loads else "?"
