@@ -34,7 +34,7 @@ def _float_arg(text: str, flag: str) -> float:
 
 # ----------------------------------------------------------------------------------------------
 # argument types: every numeric, device and output flag is checked here, while parsing, before any
-# heavy import or work (argparse prints "robotmdm CMD: error: argument --flag: ..." and exits 2)
+# heavy import or work (_Parser prints "robotmdm: error: CMD: argument --flag: ..." and exits 2)
 # ----------------------------------------------------------------------------------------------
 def _number_type(kind: type, ok: Callable[[float], bool], what: str, name: str):
     def parse(text: str):
