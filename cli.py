@@ -213,7 +213,7 @@ def _export_usd(args: argparse.Namespace) -> int:
 
         print(f"wrote {export_tracked_usd(motion, args.sim, args.out, device=args.device)}")
         return 0
-    print(f"wrote {export_usd(motion, args.out)}")
+    print(f"wrote {export_usd(motion, args.out, rig=args.rig)}")
     return 0
 
 
@@ -302,6 +302,7 @@ def _add_render(sub) -> None:
     u.add_argument("--motion", required=True, help="motion file (.npz)")
     u.add_argument("--out", type=output_file, required=True, help="output .usda or .usd")
     u.add_argument("--sim", default=None, metavar="POLICY", help="export the motion as tracked by this policy in sim")
+    u.add_argument("--rig", default="skel", help="skel: UsdSkel character (default); xform: nested Xforms")
     u.add_argument(
         "--device",
         type=device_name,
@@ -804,6 +805,15 @@ def _export_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("export-onnx")
+def _export_onnx(args: argparse.Namespace) -> int:
+    from robotmdm.learn.rl.onnx_policy import export_onnx
+
+    path, meta = export_onnx(args.policy, args.out, args.opset)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB) and {meta}")
+    return 0
+
+
 @command("export-model")
 def _export_model(args: argparse.Namespace) -> int:
     from robotmdm.learn.app.export import export_slim
@@ -819,7 +829,8 @@ def _track(args: argparse.Namespace) -> int:
     from robotmdm.robot.motion import Motion
 
     motion = Motion.load(args.motion)
-    cfg = TrackConfig(device=args.device, randomize=args.randomize, seed=args.seed, seconds=args.seconds)
+    cfg = TrackConfig(device=args.device, randomize=args.randomize, seed=args.seed, seconds=args.seconds,
+                      engine=args.engine)  # fmt: skip
     res = simulate_tracking(args.policy, [motion.features], motion.fps, cfg)[0]
     line = ", ".join(f"{k} {v:.3f}" for k, v in res.errors.items())
     fell = f"at {res.fall_time_s:.2f} s" if res.fell else "no"
@@ -843,7 +854,7 @@ def _evaluate_tracking(args: argparse.Namespace) -> int:
 
     motions, fps = _motion_set(args)
     cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, randomize=args.randomize,
-                                 device=args.device, seed=args.seed)  # fmt: skip
+                                 device=args.device, seed=args.seed, engine=args.engine)  # fmt: skip
     res = evaluate_tracking(args.policy, motions, fps, cfg)
     res["policy"] = str(args.policy)
     text = json.dumps(res, indent=2)
@@ -913,6 +924,13 @@ def _add_controller(sub) -> None:
         "--out", type=output_file, default=DEFAULT_POLICY, help=f"slim checkpoint (default {DEFAULT_POLICY})"
     )
 
+    x = sub.add_parser("export-onnx", help="the policy as ONNX (normaliser inside) with a JSON of its I/O layout")
+    x.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint (default {DEFAULT_POLICY})")
+    x.add_argument(
+        "--out", type=output_file, default="policy.onnx", help="ONNX file to write (a .json description beside it)"
+    )
+    x.add_argument("--opset", type=positive_int, default=17, help="ONNX opset")
+
     x = sub.add_parser("export-model", help="slim MDM / RobotMDM / evaluator checkpoint (weights only) to ship")
     x.add_argument("checkpoint", help="training checkpoint (train-mdm, finetune or train-evaluator)")
     x.add_argument("--out", type=output_file, required=True, help="slim checkpoint to write (a .json card beside it)")
@@ -920,13 +938,14 @@ def _add_controller(sub) -> None:
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")
-    k.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint (default {DEFAULT_POLICY})")
+    k.add_argument("--policy", default=DEFAULT_POLICY, help=f"policy checkpoint or .onnx (default {DEFAULT_POLICY})")
     k.add_argument("--critic", default=None, help="critic checkpoint: also print the motion's Realism")
     k.add_argument(
         "--seconds", type=positive_float, default=None, help="simulate this long (default: the motion's length)"
     )
     k.add_argument("--randomize", action="store_true", help="domain randomisation and pushes while tracking")
     k.add_argument("--out", type=output_file, default=None, help="write the simulated motion (.npz)")
+    k.add_argument("--engine", default="warp", help="warp (our simulator) or mujoco (MuJoCo C: sim-to-sim)")
     k.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")
     k.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
 
@@ -941,6 +960,7 @@ def _add_controller(sub) -> None:
     e.add_argument("--seconds", type=positive_float, default=30.0, help="episode length [s]")
     e.add_argument("--randomize", action="store_true", help="domain randomisation and pushes")
     e.add_argument("--out", type=output_file, default=None, help="write the results as JSON")
+    e.add_argument("--engine", default="warp", help="warp (our simulator) or mujoco (MuJoCo C, CPU: sim-to-sim)")
     e.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")
     e.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
 
@@ -1001,6 +1021,15 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("serve")
+def _serve(args: argparse.Namespace) -> int:
+    from robotmdm.learn.app.serve import ServeConfig, serve
+
+    serve(ServeConfig(port=args.port, host=args.host, mdm=args.mdm, robotmdm=args.robotmdm, policy=args.policy,
+                      critic=args.critic, seconds=args.seconds, steps=args.steps, device=args.device))  # fmt: skip
+    return 0
+
+
 def _add_pipeline(sub) -> None:
     p = sub.add_parser("pipeline", help="every stage (dataset ... figures) into one run folder, resumable")
     p.add_argument("--config", required=True, choices=("tiny", "full"), help="preset: tiny (CPU smoke) or full (GPU)")
@@ -1033,6 +1062,17 @@ def _add_pipeline(sub) -> None:
     d.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
     d.add_argument("--width", type=positive_int, default=320, help="video tile width [px]")
     d.add_argument("--height", type=positive_int, default=180, help="video tile height [px]")
+
+    v = sub.add_parser("serve", help="local web viewer: prompt -> motion -> simulated tracking, 3D side by side")
+    v.add_argument("--port", type=nonneg_int, default=8000, help="TCP port (default 8000)")
+    v.add_argument("--host", default="127.0.0.1", help="address to listen on (default: this machine only)")
+    v.add_argument("--mdm", default=_shipped("mdm.pt"), help="MDM checkpoint")
+    v.add_argument("--robotmdm", default=_shipped("robotmdm.pt"), help="RobotMDM checkpoint")
+    v.add_argument("--policy", default=DEFAULT_POLICY, help="tracking policy checkpoint or .onnx")
+    v.add_argument("--critic", default=_shipped("critic.pt"), help="motion-critic checkpoint (Realism)")
+    v.add_argument("--seconds", type=positive_float, default=4.0, help="default motion length [s]")
+    v.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
+    v.add_argument("--device", type=device_name, default="cpu", help="cpu or cuda:0")
 
 
 # ----------------------------------------------------------------------------------------------
