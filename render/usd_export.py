@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +47,7 @@ import numpy as np
 from robotmdm.render.scene import as_states, body_frames
 from robotmdm.robot.description import GEOM_BOX, GEOM_CAPSULE, GEOM_SPHERE, RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import temp_path
 from robotmdm.robot.motion import Motion, MotionStates
 from robotmdm.robot.rotations import quat_conj, quat_mul, quat_rotate
 
@@ -299,8 +299,7 @@ def _write_xforms(stage, robot: RobotDescription, lpos: np.ndarray, lquat: np.nd
 
 def _save_stage(stage, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
+    tmp = str(temp_path(path, keep_suffix=True))  # USD picks the format by the suffix
     try:
         if not stage.GetRootLayer().Export(tmp):
             raise OSError(f"{path}: USD export failed")

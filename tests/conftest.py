@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import os
+import tempfile
 
 import pytest
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+# Caches the code keeps per user (caption embeddings) go to a folder of this test session, not ~/.cache.
+os.environ.setdefault("ROBOTMDM_CACHE", tempfile.mkdtemp(prefix="robotmdm-test-cache-"))
 
 
 def pytest_configure(config):
@@ -17,11 +20,9 @@ def pytest_configure(config):
 
 def _cuda_available() -> bool:
     try:
-        import warp as wp
+        from robotmdm.kernels.warp_util import cuda_available
 
-        wp.config.quiet = True
-        wp.init()
-        return wp.is_cuda_available()
+        return cuda_available()  # a quiet Warp start-up (robot/console.py)
     except Exception:  # pragma: no cover - warp missing or broken
         return False
 
