@@ -637,7 +637,7 @@ def _add_dataset_import(s) -> None:
     common(b)
     a = s.add_parser("augment", help="augmented copies (tilt, crouch, toe-out, arm posture, time warp, mirror)")
     a.add_argument("src", help="dataset folder")
-    a.add_argument("--out", required=True, help="output dataset folder")
+    a.add_argument("--out", type=output_folder, required=True, help="output dataset folder")
     a.add_argument("--copies", type=positive_int, default=2, help="augmented copies per clip (default: 2)")
     a.add_argument("--only-augmented", action="store_true", help="write only the copies, not the source clips")
     a.add_argument("--workers", type=positive_int, default=1, help="worker processes (default: 1)")
