@@ -7,7 +7,9 @@ weights. Each piece lives here once:
 
 * :class:`TrainerConfig`: the fields every such entry point has (data, output, budget, optimiser
   basics, seed, device, resume); each trainer's config extends it;
-* :class:`MotionBatcher`: random (cropped clip, caption) batches from one seeded generator;
+* :class:`MotionBatcher`: random (cropped clip, caption) batches from one seeded generator, built
+  on the host; :class:`DeviceBatcher`: the same kind of batch with the whole training set resident
+  on the device and every batch gathered there by torch ops, in length buckets (train-mdm);
 * :class:`WallClock`: the budget (decided by rank 0 in a process group), the checkpoint period and
   the wall time accumulated across resumes;
 * :class:`EMA`: theta_ema <- d theta_ema + (1 - d) theta with a warm-up of d;
@@ -89,6 +91,73 @@ class MotionBatcher:
         return x, mask, np.asarray(caps)
 
 
+class DeviceBatcher:
+    """Random (cropped clip, caption) batches drawn on the device from a resident copy of the data.
+
+    The frames of every clip live in one (sum_i n_i, 47) tensor on ``device`` (passed through
+    ``transform`` once, e.g. the normaliser); a batch is one gather, so no host array is built and
+    nothing is copied per step. Clips are grouped into ``num_buckets`` length buckets (equal clip
+    counts, by cropped length min(n_i, max_frames)); a batch holds clips of one bucket and is padded
+    to that bucket's longest clip (rounded up to ``pad_multiple`` frames), not to ``max_frames``.
+    The bucket of step k is drawn with probability proportional to its clip count (:meth:`bucket_of`,
+    a pure function of (seed, k), so resume stays exact), then clips uniformly inside it: every clip
+    is still drawn with probability 1/N per slot. Crop start and caption: as :class:`MotionBatcher`.
+    """
+
+    def __init__(
+        self, clips: list, caption_index: list[list[int]], max_frames: int, device: torch.device | str = "cpu",
+        num_buckets: int = 4, pad_multiple: int = 8, transform=None,
+    ):  # fmt: skip
+        if not clips or any(not c for c in caption_index):
+            raise InputError("DeviceBatcher: every clip needs at least one caption")
+        self.device, self.max_frames = torch.device(device), max_frames
+        n = np.array([c.features.shape[0] for c in clips], dtype=np.int64)
+        frames = torch.from_numpy(np.concatenate([np.asarray(c.features, np.float32) for c in clips]))
+        frames = frames.to(self.device)
+        self.frames = transform(frames) if transform is not None else frames
+        """All frames (sum_i n_i, 47), clip i at rows offset[i] .. offset[i] + n_i."""
+        self.offset = torch.from_numpy(np.concatenate([[0], np.cumsum(n)[:-1]])).to(self.device)
+        self.length = torch.from_numpy(n).to(self.device)
+        caps = [np.asarray(c, np.int64) for c in caption_index]
+        self.cap_rows = torch.from_numpy(np.concatenate(caps)).to(self.device)
+        self.cap_start = torch.from_numpy(np.concatenate([[0], np.cumsum([len(c) for c in caps])[:-1]])).to(self.device)
+        self.cap_count = torch.tensor([len(c) for c in caps], device=self.device)
+        crop = np.minimum(n, max_frames)
+        order = np.argsort(crop, kind="stable")
+        groups = [g for g in np.array_split(order, max(1, min(num_buckets, len(clips)))) if len(g)]
+        self.bucket_members = [torch.from_numpy(g).to(self.device) for g in groups]
+        """Clip indices of each bucket, shortest bucket first."""
+        self.bucket_frames = [int(min(max_frames, -(-crop[g].max() // pad_multiple) * pad_multiple)) for g in groups]
+        """Padded batch length of each bucket [frames]."""
+        self.bucket_p = np.array([len(g) for g in groups], np.float64) / len(clips)
+
+    def bucket_of(self, seed: int, step: int) -> int:
+        """The bucket of training step ``step``: drawn with p_k = |bucket k| / N from (seed, step) alone."""
+        if len(self.bucket_p) == 1:
+            return 0
+        return int(np.random.default_rng([seed, step, 0xB0C]).choice(len(self.bucket_p), p=self.bucket_p))
+
+    def sample(
+        self, batch_size: int, g: torch.Generator, bucket: int = 0
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(motions (B, n_k, 47) zero-padded, mask (B, n_k) bool, caption rows (B,)) on the device, from
+        ``g`` (a generator on the same device); n_k = ``bucket_frames[bucket]``."""
+        members, n_k, dev = self.bucket_members[bucket], self.bucket_frames[bucket], self.device
+        ids = members[torch.randint(0, len(members), (batch_size,), generator=g, device=dev)]
+        u = torch.rand(batch_size, 2, generator=g, device=dev)
+        n = self.length[ids]
+        # Crop start s = floor(u (n - max_frames + 1)) for clips longer than max_frames, else 0.
+        start = torch.where(n > self.max_frames, (u[:, 0] * (n - self.max_frames + 1)).long(), 0)
+        valid = n.clamp(max=self.max_frames)  # no host scalar copied to the device
+        f = torch.arange(n_k, device=dev)
+        mask = f[None, :] < valid[:, None]
+        rows = self.offset[ids, None] + start[:, None] + torch.minimum(f[None, :], valid[:, None] - 1)
+        x = self.frames[rows] * mask[..., None]
+        count = self.cap_count[ids]
+        caps = self.cap_rows[self.cap_start[ids] + torch.minimum((u[:, 1] * count).long(), count - 1)]
+        return x, mask, caps
+
+
 class WallClock:
     """A training run's clock: its budget, its checkpoint period and its wall time across resumes.
 
@@ -147,8 +216,9 @@ class EMA:
     @torch.no_grad()
     def update(self, model: nn.Module) -> None:
         d = self.current_decay()
-        for pe, p in zip(self.model.parameters(), model.parameters()):
-            pe.lerp_(p.detach(), 1.0 - d)
+        ema_p = list(self.model.parameters())
+        if ema_p:  # one multi-tensor lerp for all parameters (a few kernel launches on CUDA, not one per tensor)
+            torch._foreach_lerp_(ema_p, [p.detach() for p in model.parameters()], 1.0 - d)
         for be, b in zip(self.model.buffers(), model.buffers()):
             be.copy_(b)
         self.num_updates += 1

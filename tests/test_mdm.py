@@ -410,3 +410,88 @@ def test_cli_generate_uses_the_shipped_model(tmp_path, capsys, model):
     files = sorted((tmp_path / model).glob("*.npz"))
     assert len(files) == 1 and Motion.load(files[0]).n_frames == 30
     assert "joint-limit violations" in capsys.readouterr().out
+
+
+def test_sdpa_encoder_matches_torch_transformer_encoder_and_loads_its_keys():
+    """mdm.Encoder (scaled_dot_product_attention) computes what nn.TransformerEncoder (pre-LN, GELU) did,
+    key-padding mask included, with the same state-dict keys (old checkpoints load unchanged)."""
+    from robotmdm.learn.diffusion.mdm import Encoder
+
+    torch.manual_seed(0)
+    layer = torch.nn.TransformerEncoderLayer(64, 4, 128, 0.0, activation="gelu", batch_first=True, norm_first=True)
+    old = torch.nn.TransformerEncoder(layer, 2, norm=torch.nn.LayerNorm(64), enable_nested_tensor=False)
+    new = Encoder(64, 4, 128, 0.0, 2)
+    assert set(old.state_dict()) == set(new.state_dict())
+    new.load_state_dict(old.state_dict())
+    x = torch.randn(3, 20, 64)
+    pad = torch.zeros(3, 20, dtype=torch.bool)
+    pad[1, 12:] = True
+    for training in (True, False):
+        old.train(training)
+        new.train(training)
+        a, b = old(x, src_key_padding_mask=pad), new(x, src_key_padding_mask=pad)
+        torch.testing.assert_close(b[1, :12], a[1, :12], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(b[0], a[0], atol=1e-5, rtol=1e-5)
+    # Padded keys have no influence on the valid rows.
+    x2 = x.clone()
+    x2[1, 12:] = 50.0
+    torch.testing.assert_close(new(x2, src_key_padding_mask=pad)[1, :12], b[1, :12])
+
+
+def test_device_batcher_crops_pads_and_buckets():
+    from robotmdm.learn.training import DeviceBatcher
+
+    rng = np.random.default_rng(0)
+    lengths = [40, 50, 60, 70, 80, 95, 120, 130]
+    clips = [TrainClip(rng.normal(size=(n, FEATURE_DIM)).astype(np.float32), ["c"]) for n in lengths]
+    for k, c in enumerate(clips):
+        c.features[:, 0] = k  # column 0 tells the clip, column 1 the frame
+        c.features[:, 1] = np.arange(c.features.shape[0])
+    caption_index = [[2 * k, 2 * k + 1] for k in range(len(clips))]
+    b = DeviceBatcher(clips, caption_index, max_frames=90, num_buckets=2, pad_multiple=8)
+    assert b.bucket_frames == [72, 90]  # longest cropped clip of each bucket (70; 90), up to a multiple of 8
+    g = torch.Generator().manual_seed(0)
+    seen_caps = set()
+    for bucket in (0, 1):
+        x, mask, caps = b.sample(64, g, bucket)
+        assert x.shape == (64, b.bucket_frames[bucket], FEATURE_DIM) and mask.shape == x.shape[:2]
+        ids = x[:, 0, 0].long()
+        assert set(ids.tolist()) <= set(b.bucket_members[bucket].tolist())
+        for r in range(64):
+            n = min(lengths[ids[r]], 90)
+            assert int(mask[r].sum()) == n and bool(mask[r, :n].all())
+            frames = x[r, :n, 1]
+            assert torch.equal(frames, frames[0] + torch.arange(n, dtype=frames.dtype))  # a contiguous crop
+            assert 0 <= frames[0] <= lengths[ids[r]] - n
+            assert torch.all(x[r, n:] == 0)
+            assert int(caps[r]) in caption_index[ids[r]]
+            seen_caps.add(int(caps[r]))
+    assert len(seen_caps) == 2 * len(clips)
+    # Buckets: p_k = bucket size / N, a function of (seed, step) alone.
+    ks = [b.bucket_of(3, s) for s in range(400)]
+    assert ks == [b.bucket_of(3, s) for s in range(400)] and 0.4 < np.mean(ks) < 0.6
+    a1 = b.sample(8, torch.Generator().manual_seed(5), 1)
+    a2 = b.sample(8, torch.Generator().manual_seed(5), 1)
+    assert all(torch.equal(p, q) for p, q in zip(a1, a2))
+
+
+def test_host_path_still_trains(tmp_path):
+    """The host path (fast=False, the benchmark's baseline) still trains and reads every loss back."""
+    fake_cache(tmp_path / "texts.npz")
+    res = train_mdm(tiny_config(tmp_path / "h", max_steps=3, fast=False, text_cache=str(tmp_path / "texts.npz")),
+                    clips=synthetic_clips())  # fmt: skip
+    assert res["steps"] == 3 and len(res["losses"]) == 3 and np.all(np.isfinite(res["losses"]))
+
+
+@pytest.mark.cuda
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_fast_path_trains_on_cuda(tmp_path):
+    """bf16 autocast, fused AdamW and the device batcher on the card: the loss falls and resume works."""
+    fake_cache(tmp_path / "texts.npz")
+    cfg = tiny_config(tmp_path, max_steps=200, batch_size=16, lr=2e-3, device="cuda", log_every=7)
+    res = train_mdm(cfg, clips=synthetic_clips())
+    assert len(res["losses"]) == 200 and np.mean(res["losses"][-20:]) < np.mean(res["losses"][:20]) / 3
+    cfg.max_steps = 210
+    assert train_mdm(cfg, clips=synthetic_clips())["steps"] == 210
+    model, _, _ = load_mdm(cfg.out, "cuda")
+    assert next(model.parameters()).device.type == "cuda"

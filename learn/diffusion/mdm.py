@@ -6,7 +6,9 @@ Sequence (batch, 2 + n, d_model): [step token, text token, frame_1 .. frame_n]
 - step token: sinusoidal embedding of d, then MLP (d_model -> d_model -> d_model, SiLU);
 - text token: Linear(384 -> d_model) of the frozen sentence embedding, or a learned "no condition"
   token where the condition is dropped (classifier-free guidance, Ho & Salimans 2022);
-- sinusoidal positional encoding added to every token; a key-padding mask hides padded frames;
+- sinusoidal positional encoding added to every token; a key-padding mask hides padded frames
+  (pre-LN encoder layers on ``F.scaled_dot_product_attention``: :class:`Encoder`, with the state-dict
+  keys of ``nn.TransformerEncoder``, so checkpoints of either load into the other);
 - output Linear(d_model -> 47) on the frame tokens = predicted x_0 (normalised), zero on padding.
 
 Guided prediction (Ho & Salimans Eq. 6, written for x_0):  x0 = x0_u + s (x0_c - x0_u), with the
@@ -24,6 +26,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from robotmdm.learn.diffusion.text_encoder import EMBED_DIM
@@ -33,7 +36,7 @@ from robotmdm.robot.motion import FEATURE_DIM, MOTION_FPS
 
 @dataclass
 class MDMConfig:
-    """Shape of the MDM denoiser."""
+    """Shape of the MDM denoiser (defaults: the shipped 4 x 256; :data:`PRESETS` has the paper's 8 x 512)."""
 
     feature_dim: int = FEATURE_DIM
     """Motion columns per frame (the (n, 47) representation)."""
@@ -66,6 +69,14 @@ class MDMConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+PRESETS: dict[str, MDMConfig] = {
+    "shipped": MDMConfig(),
+    "paper": MDMConfig(d_model=512, num_layers=8, num_heads=4, ff_dim=1024),
+}
+"""Named denoiser shapes: 'shipped' (checkpoints/mdm.pt, 4 layers x 256, ff 512) and 'paper' (MDM of
+Tevet et al. 2023 as RobotMDM uses it: 8 layers x 512, ff 1024, 4 heads)."""
 
 
 def sinusoidal_embedding(positions: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
@@ -102,6 +113,71 @@ class Normalizer(nn.Module):
         return x * self.std + self.mean
 
 
+class SelfAttention(nn.Module):
+    """Multi-head self-attention softmax(Q K^T / sqrt(d_h)) V (Vaswani et al. Eq. 1) on
+    ``F.scaled_dot_product_attention`` (flash / memory-efficient kernels on CUDA).
+
+    Parameters named as in ``nn.MultiheadAttention`` (``in_proj_weight`` (3 d, d) = [W_q; W_k; W_v],
+    ``in_proj_bias`` (3 d,), ``out_proj``), so its state dict loads unchanged.
+    """
+
+    def __init__(self, d_model: int, num_heads: int, dropout: float):
+        super().__init__()
+        self.num_heads, self.dropout = num_heads, dropout
+        self.in_proj_weight = nn.Parameter(torch.empty(3 * d_model, d_model))
+        self.in_proj_bias = nn.Parameter(torch.zeros(3 * d_model))
+        self.out_proj = nn.Linear(d_model, d_model)
+        nn.init.xavier_uniform_(self.in_proj_weight)  # the initialisation of nn.MultiheadAttention
+        nn.init.zeros_(self.out_proj.bias)
+
+    def forward(self, x: torch.Tensor, attend: torch.Tensor | None) -> torch.Tensor:
+        """x: (B, L, d); attend: (B, 1, 1, L) bool, True on keys that may be attended (None: all)."""
+        B, L, D = x.shape
+        qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias).view(B, L, 3, self.num_heads, D // self.num_heads)
+        q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, heads, L, d_h)
+        p = self.dropout if self.training else 0.0  # dropout on the attention weights, as nn.MultiheadAttention
+        o = F.scaled_dot_product_attention(q, k, v, attn_mask=attend, dropout_p=p)
+        return self.out_proj(o.transpose(1, 2).reshape(B, L, D))
+
+
+class EncoderLayer(nn.Module):
+    """Pre-LN transformer layer (``nn.TransformerEncoderLayer(norm_first=True, activation='gelu')``):
+    h = x + Drop(Attn(LN_1(x))), out = h + Drop(W_2 Drop(GELU(W_1 LN_2(h))))."""
+
+    def __init__(self, d_model: int, num_heads: int, ff_dim: int, dropout: float):
+        super().__init__()
+        self.self_attn = SelfAttention(d_model, num_heads, dropout)
+        self.linear1 = nn.Linear(d_model, ff_dim)
+        self.linear2 = nn.Linear(ff_dim, d_model)
+        self.norm1 = nn.LayerNorm(d_model)
+        self.norm2 = nn.LayerNorm(d_model)
+        self.dropout = nn.Dropout(dropout)
+        self.dropout1 = nn.Dropout(dropout)
+        self.dropout2 = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, attend: torch.Tensor | None) -> torch.Tensor:
+        x = x + self.dropout1(self.self_attn(self.norm1(x), attend))
+        return x + self.dropout2(self.linear2(self.dropout(F.gelu(self.linear1(self.norm2(x))))))
+
+
+class Encoder(nn.Module):
+    """A stack of :class:`EncoderLayer` and a final LayerNorm, called like ``nn.TransformerEncoder``
+    (``src_key_padding_mask`` (B, L) bool, True on padded keys) with the same state-dict keys."""
+
+    def __init__(self, d_model: int, num_heads: int, ff_dim: int, dropout: float, num_layers: int):
+        super().__init__()
+        self.layers = nn.ModuleList(EncoderLayer(d_model, num_heads, ff_dim, dropout) for _ in range(num_layers))
+        self.norm = nn.LayerNorm(d_model)
+
+    def forward(self, x: torch.Tensor, src_key_padding_mask: torch.Tensor | None = None) -> torch.Tensor:
+        # Key padding: padded keys get probability 0 in every softmax; padded queries still attend to the
+        # step and text tokens (never padded), so no row is empty, and their outputs are discarded later.
+        attend = None if src_key_padding_mask is None else src_key_padding_mask.logical_not()[:, None, None, :]
+        for layer in self.layers:
+            x = layer(x, attend)
+        return self.norm(x)
+
+
 class MDM(nn.Module):
     """Text-conditioned x_0-predicting transformer denoiser (see the module docstring)."""
 
@@ -119,12 +195,7 @@ class MDM(nn.Module):
             "pos_enc", sinusoidal_embedding(torch.arange(c.max_frames + 2), c.d_model), persistent=False
         )
         self.pos_drop = nn.Dropout(c.dropout)
-        layer = nn.TransformerEncoderLayer(
-            c.d_model, c.num_heads, c.ff_dim, c.dropout, activation="gelu", batch_first=True, norm_first=True
-        )
-        self.encoder = nn.TransformerEncoder(
-            layer, c.num_layers, norm=nn.LayerNorm(c.d_model), enable_nested_tensor=False
-        )
+        self.encoder = Encoder(c.d_model, c.num_heads, c.ff_dim, c.dropout, c.num_layers)
         self.output_proj = nn.Linear(c.d_model, c.feature_dim)
 
     def forward(

@@ -38,7 +38,7 @@ from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, refuse_slim
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
-from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock
+from robotmdm.learn.training import EMA, DeviceBatcher, MotionBatcher, TrainerConfig, WallClock
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import JOINT_POS, JOINT_VEL
 
@@ -61,6 +61,17 @@ class TrainMDMConfig(TrainerConfig):
     """EMA decay of the weights used for generation."""
     velocity_weight: float = 0.0
     """Weight of the velocity-consistency term (0: plain Eq. 6)."""
+    fast: bool = True
+    """Fast path: training set resident on the device, batches drawn there in length buckets
+    (learn.training.DeviceBatcher), bf16 autocast and fused AdamW on CUDA, losses read back every
+    ``log_every`` steps. False: the host batcher (MotionBatcher), float32 and a CPU generator of
+    earlier versions (kept for the throughput benchmark's baseline)."""
+    length_buckets: int = 4
+    """Length buckets of the fast path (1: every batch padded to the longest clip)."""
+    compile: bool = False
+    """torch.compile the denoiser (fast path, one process; pays on CUDA for long runs)."""
+    log_every: int = 50
+    """Steps between loss read-backs of the fast path (each one a device synchronisation)."""
     model: MDMConfig = field(default_factory=MDMConfig)
     """Denoiser shape."""
     diffusion: SchedulerConfig = field(default_factory=SchedulerConfig)
@@ -230,6 +241,8 @@ def _validate(config: TrainMDMConfig) -> None:
         raise InputError(f"minutes must be >= 0, got {config.minutes}")
     if config.lr <= 0:
         raise InputError(f"lr must be positive, got {config.lr}")
+    if config.length_buckets < 1 or config.log_every < 1:
+        raise InputError("length_buckets and log_every must be >= 1")
     config.diffusion.validate()
 
 
@@ -244,6 +257,114 @@ def load_mdm(
     model.load_state_dict(weights)
     scheduler = DiffusionScheduler(SchedulerConfig(**state["diffusion_config"]))
     return model.to(device).eval(), scheduler, card
+
+
+def caption_table(clips: list[TrainClip]) -> tuple[list[str], list[list[int]]]:
+    """The distinct captions of ``clips`` (first-seen order) and, per clip, the rows of its captions."""
+    unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
+    row = {c: i for i, c in enumerate(unique)}
+    return unique, [[row[c] for c in clip.captions] for clip in clips]
+
+
+class MDMTrainer:
+    """Model, optimiser, EMA, batcher and random streams of one train-mdm run; :meth:`step` is one
+    update of Eq. 6. Built by :func:`train_mdm`; the throughput benchmark drives it directly.
+
+    ``text_table``: (captions, 384) embeddings on any device; ``caption_index[i]``: clip i's rows.
+    """
+
+    def __init__(
+        self, config: TrainMDMConfig, clips: list[TrainClip], text_table: torch.Tensor,
+        caption_index: list[list[int]], ctx: ddp.DistContext | None = None, device: torch.device | str = "cpu",
+    ):  # fmt: skip
+        self.config, self.ctx = config, ctx or ddp.DistContext()
+        self.device = dev = torch.device(device)
+        self.cuda = dev.type == "cuda"
+        self.fast = config.fast
+        self.text_table = text_table.to(dev)
+        torch.manual_seed(config.seed)
+        self.model = model = MDM(config.model)
+        model.normalizer.fit([c.features for c in clips])
+        model.to(dev)
+        self.scheduler = DiffusionScheduler(config.diffusion)
+        self.scheduler.alphas_cumprod = self.scheduler.alphas_cumprod.to(dev)  # no per-step host copy
+        fused = {"fused": True} if self.fast and self.cuda else {}
+        self.opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, **fused)
+        self.ema = EMA(model, config.ema_decay)
+        self.step_count = 0
+        if self.fast:
+            # One generator on the device draws batches, steps, noise and caption drops: nothing per step
+            # goes through the host (the CPU is the device on the CPU, so CPU runs stay reproducible).
+            self.g = torch.Generator(device=dev).manual_seed(config.seed)
+            self.batcher: DeviceBatcher | MotionBatcher = DeviceBatcher(
+                clips, caption_index, config.model.max_frames, dev, num_buckets=config.length_buckets,
+                transform=model.normalizer.normalize,
+            )  # fmt: skip
+        else:
+            self.g = torch.Generator().manual_seed(config.seed)
+            self.batcher = MotionBatcher(clips, caption_index, config.model.max_frames)
+        self.net = ddp.wrap_ddp(model, self.ctx, dev)  # the model itself for one process
+        self.forward_net = self.net
+        if config.compile and self.fast and not self.ctx.enabled:
+            self.forward_net = torch.compile(model)
+        self.shard = torch.from_numpy(ddp.shard_indices(config.batch_size, self.ctx.rank, self.ctx.world_size)).to(dev)
+        self.autocast = torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.fast and self.cuda)
+
+    def rng_state(self) -> dict:
+        st = {"generator": self.g.get_state(), "torch": torch.get_rng_state()}
+        if self.cuda:
+            st["cuda"] = torch.cuda.get_rng_state(self.device)
+        return st
+
+    def set_rng_state(self, st: dict) -> None:
+        # RNG states are CPU byte tensors whatever map_location moved them to.
+        self.g.set_state(st["generator"].cpu())
+        torch.set_rng_state(st["torch"].cpu())
+        if self.cuda and "cuda" in st:
+            torch.cuda.set_rng_state(st["cuda"].cpu(), self.device)
+
+    def batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(x0 normalised and zero-padded (B, n, 47), mask (B, n), text embeddings (B, 384)) on the device."""
+        c, dev = self.config, self.device
+        if self.fast:
+            assert isinstance(self.batcher, DeviceBatcher)
+            k = self.batcher.bucket_of(c.seed, self.step_count)
+            x, mask, caps = self.batcher.sample(c.batch_size, self.g, k)
+            return x, mask, self.text_table[caps]
+        x, mask, caps = self.batcher.sample(c.batch_size, self.g)
+        x = self.model.normalizer.normalize(torch.from_numpy(x).to(dev))
+        mask_t = torch.from_numpy(mask).to(dev)
+        return x * mask_t[..., None], mask_t, self.text_table[torch.from_numpy(caps).to(dev)]
+
+    def step(self) -> torch.Tensor:
+        """One optimiser step on a fresh batch; returns the (global-batch) loss as a 0-d device tensor."""
+        c, ctx, model = self.config, self.ctx, self.model
+        x, mask, text = self.batch()
+        with self.autocast:
+            if ctx.enabled:  # the global batch's random numbers, then this rank's rows
+                rn = draw_step_noise(self.g, x, self.scheduler.num_train_timesteps, model.config.cond_drop_prob)
+                assert rn.keep_cond is not None
+                sh = self.shard
+                out = training_loss(
+                    self.net, self.scheduler, x[sh], text[sh], mask[sh], t=rn.t[sh], noise=rn.noise[sh],
+                    keep_cond=rn.keep_cond[sh], velocity_weight=c.velocity_weight,
+                )  # fmt: skip
+                loss = shard_loss(out, mask, sh, ctx.world_size, c.velocity_weight)
+            else:
+                out = training_loss(
+                    self.forward_net, self.scheduler, x, text, mask, self.g, velocity_weight=c.velocity_weight
+                )
+                loss = out.loss
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if c.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), c.grad_clip)
+        self.opt.step()
+        if ctx.is_main:
+            self.ema.update(model)
+        self.step_count += 1
+        loss = loss.detach()
+        return ddp.all_reduce_mean(loss.clone()) if ctx.enabled else loss
 
 
 def train_mdm(
@@ -273,20 +394,11 @@ def train_mdm(
         embedder = TextEmbedder(cache, allow_encoder=config.allow_encoder)
 
     # Captions -> one embedding table; each clip keeps the indices of its captions.
-    unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
-    row = {c: i for i, c in enumerate(unique)}
-    text_table = torch.from_numpy(embed_captions(embedder, unique, ctx)).to(device)
-    batcher = MotionBatcher(clips, [[row[c] for c in clip.captions] for clip in clips], config.model.max_frames)
-
-    torch.manual_seed(config.seed)
-    model = MDM(config.model)
-    model.normalizer.fit([c.features for c in clips])
-    model.to(device)
-    scheduler = DiffusionScheduler(config.diffusion)
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    ema = EMA(model, config.ema_decay)
-    g = torch.Generator().manual_seed(config.seed)
-    step, wall_prev = 0, 0.0
+    unique, caption_index = caption_table(clips)
+    text_table = torch.from_numpy(embed_captions(embedder, unique, ctx))
+    tr = MDMTrainer(config, clips, text_table, caption_index, ctx, device)
+    model, ema, opt = tr.model, tr.ema, tr.opt
+    wall_prev = 0.0
 
     if config.resume and out.is_file():
         state, card = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
@@ -299,13 +411,10 @@ def train_mdm(
         model.load_state_dict(state["model"])
         ema.load_state_dict(state["ema"])
         opt.load_state_dict(state["optimizer"])
-        step, wall_prev = int(state["step"]), float(state["wall_time_s"])
-        g.set_state(state["rng"]["generator"])
-        torch.set_rng_state(state["rng"]["torch"])
-    net = ddp.wrap_ddp(model, ctx, device)  # the model itself for one process
+        tr.step_count, wall_prev = int(state["step"]), float(state["wall_time_s"])
+        tr.set_rng_state(state["rng"])
     if ctx.enabled and not ctx.is_main:  # own dropout stream per rank (rank 0 keeps the checkpointed one)
-        torch.manual_seed(config.seed + 7919 * ctx.rank + step)
-    shard = torch.from_numpy(ddp.shard_indices(config.batch_size, ctx.rank, ctx.world_size)).to(device)
+        torch.manual_seed(config.seed + 7919 * ctx.rank + tr.step_count)
 
     def checkpoint(loss: float | None) -> None:
         if not ctx.is_main:
@@ -314,9 +423,9 @@ def train_mdm(
             "model": model.state_dict(),
             "ema": ema.state_dict(),
             "optimizer": opt.state_dict(),
-            "step": step,
+            "step": tr.step_count,
             "wall_time_s": clock.wall_time_s(),
-            "rng": {"generator": g.get_state(), "torch": torch.get_rng_state()},
+            "rng": tr.rng_state(),
             "model_config": config.model.to_dict(),
             "diffusion_config": asdict(config.diffusion),
             "data_hash": data_hash,
@@ -324,7 +433,7 @@ def train_mdm(
         card = {
             "config": asdict(config),
             "data_hash": data_hash,
-            "steps": step,
+            "steps": tr.step_count,
             "wall_time_s": st["wall_time_s"],
             "device": str(device),
             "train_clips": len(clips),
@@ -334,50 +443,36 @@ def train_mdm(
 
     clock = WallClock(config.minutes, config.checkpoint_minutes, ctx, wall_prev)
     losses: list[float] = []
+    pending: list[torch.Tensor] = []  # device losses not yet read back (fast path)
+
+    def flush() -> None:
+        if pending:
+            losses.extend(torch.stack(pending).float().cpu().tolist())
+            pending.clear()
+            bar.set_postfix(loss=f"{losses[-1]:.4f}", refresh=False)
+
     model.train()
     bar = tqdm(
-        total=config.max_steps, initial=step, desc="train-mdm", unit="step", disable=None if ctx.is_main else True
-    )
-    while (config.max_steps is None or step < config.max_steps) and not clock.out_of_time():
-        x, mask, caps = batcher.sample(config.batch_size, g)
-        x = model.normalizer.normalize(torch.from_numpy(x).to(device))
-        mask_t = torch.from_numpy(mask).to(device)
-        x = x * mask_t[..., None]
-        text = text_table[torch.from_numpy(caps).to(device)]
-        if ctx.enabled:  # the global batch's random numbers, then this rank's rows
-            rn = draw_step_noise(g, x, scheduler.num_train_timesteps, model.config.cond_drop_prob)
-            assert rn.keep_cond is not None
-            out_loss = training_loss(
-                net, scheduler, x[shard], text[shard], mask_t[shard], t=rn.t[shard], noise=rn.noise[shard],
-                keep_cond=rn.keep_cond[shard], velocity_weight=config.velocity_weight,
-            )  # fmt: skip
-            loss = shard_loss(out_loss, mask_t, shard, ctx.world_size, config.velocity_weight)
-        else:
-            out_loss = training_loss(model, scheduler, x, text, mask_t, g, velocity_weight=config.velocity_weight)
-            loss = out_loss.loss
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if config.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        opt.step()
-        if ctx.is_main:
-            ema.update(model)
-        step += 1
-        if ctx.enabled:  # the global loss: the mean of the shares
-            losses.append(float(ddp.all_reduce_mean(loss.detach().clone())))
-        else:
-            losses.append(float(loss.detach()))
+        total=config.max_steps, initial=tr.step_count, desc="train-mdm", unit="step",
+        disable=None if ctx.is_main else True,
+    )  # fmt: skip
+    every = config.log_every if config.fast else 1
+    while (config.max_steps is None or tr.step_count < config.max_steps) and not clock.out_of_time():
+        pending.append(tr.step())
+        if len(pending) >= every:
+            flush()
         bar.update(1)
-        bar.set_postfix(loss=f"{losses[-1]:.4f}", refresh=False)
         if clock.checkpoint_due():
+            flush()
             checkpoint(float(np.mean(losses[-100:])))
+    flush()
     bar.close()
     final_loss = float(np.mean(losses[-100:])) if losses else None
     checkpoint(final_loss)
     ddp.barrier()  # the checkpoint exists for every rank once this returns
     return {
         "path": out,
-        "steps": step,
+        "steps": tr.step_count,
         "wall_time_s": clock.wall_time_s(),
         "losses": losses,
         "loss": final_loss,
