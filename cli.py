@@ -243,16 +243,14 @@ def _add_render(sub) -> None:
 # motion diffusion model and evaluator
 # ----------------------------------------------------------------------------------------------
 def _mdm_config(args: argparse.Namespace):
-    from robotmdm.learn.diffusion.mdm import MDMConfig
+    from dataclasses import replace
 
-    return MDMConfig(
-        d_model=args.d_model,
-        num_layers=args.layers,
-        num_heads=args.heads,
-        ff_dim=args.ff_dim,
-        max_frames=args.max_frames,
-        cond_drop_prob=args.cond_drop,
-    )
+    from robotmdm.learn.diffusion.mdm import PRESETS
+
+    base = PRESETS[args.preset]  # explicit shape flags override the preset's fields
+    shape = {"d_model": args.d_model, "num_layers": args.layers, "num_heads": args.heads, "ff_dim": args.ff_dim}
+    shape = {k: v for k, v in shape.items() if v is not None}
+    return replace(base, **shape, max_frames=args.max_frames, cond_drop_prob=args.cond_drop)
 
 
 @command("train-mdm")
@@ -277,6 +275,9 @@ def _train_mdm(args: argparse.Namespace) -> int:
         resume=not args.no_resume,
         model=_mdm_config(args),
         diffusion=SchedulerConfig(num_train_timesteps=args.diffusion_steps),
+        init=args.init,
+        lr_warmup_steps=args.lr_warmup_steps,
+        compile=args.compile,
     )
     res = train_mdm(config)
     print(f"wrote {res['path']} ({res['steps']} steps, loss {res['loss']}, {res['wall_time_s']:.0f} s)")
@@ -350,10 +351,17 @@ def _add_mdm(sub) -> None:
     t.add_argument("--velocity-weight", type=float, default=0.0, help="weight of the velocity-consistency loss")
     t.add_argument("--checkpoint-minutes", type=float, default=5.0, help="checkpoint period [min]")
     t.add_argument("--diffusion-steps", type=int, default=50, help="diffusion steps T")
-    t.add_argument("--d-model", type=int, default=256, help="transformer width")
-    t.add_argument("--layers", type=int, default=4, help="transformer layers")
-    t.add_argument("--heads", type=int, default=4, help="attention heads")
-    t.add_argument("--ff-dim", type=int, default=512, help="feed-forward width")
+    t.add_argument(
+        "--preset", choices=["shipped", "paper"], default="shipped",
+        help="denoiser shape: shipped (4 layers x 256, ff 512) or paper (8 x 512, ff 1024, 4 heads)",
+    )  # fmt: skip
+    t.add_argument("--d-model", type=int, default=None, help="transformer width (default: the preset's)")
+    t.add_argument("--layers", type=int, default=None, help="transformer layers (default: the preset's)")
+    t.add_argument("--heads", type=int, default=None, help="attention heads (default: the preset's)")
+    t.add_argument("--ff-dim", type=int, default=None, help="feed-forward width (default: the preset's)")
+    t.add_argument("--init", default=None, help="warm start from this MDM checkpoint or slim export (same shape)")
+    t.add_argument("--lr-warmup-steps", type=int, default=0, help="linear lr warm-up of this run [steps]")
+    t.add_argument("--compile", action="store_true", help="torch.compile the denoiser (CUDA, long runs)")
     t.add_argument("--max-frames", type=int, default=300, help="longest motion [frames]")
     t.add_argument("--cond-drop", type=float, default=0.1, help="probability of dropping the text in training")
 

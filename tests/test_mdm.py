@@ -495,3 +495,36 @@ def test_fast_path_trains_on_cuda(tmp_path):
     assert train_mdm(cfg, clips=synthetic_clips())["steps"] == 210
     model, _, _ = load_mdm(cfg.out, "cuda")
     assert next(model.parameters()).device.type == "cuda"
+
+
+def test_preset_flags_and_warm_start_from_a_slim_export(tmp_path):
+    """--preset paper gives the paper's shape; --init continues from a slim export's EMA weights (the
+    multi-run recipe): step count and lineage carry on, a different shape is refused in one line."""
+    from robotmdm.learn.app.export import export_slim
+
+    args = cli.build_parser().parse_args(["train-mdm", "--dataset", "d", "--preset", "paper"])
+    c = cli._mdm_config(args)
+    assert (c.num_layers, c.d_model, c.ff_dim, c.num_heads) == (8, 512, 1024, 4)
+    args = cli.build_parser().parse_args(["train-mdm", "--dataset", "d", "--layers", "2"])
+    assert (cli._mdm_config(args).num_layers, cli._mdm_config(args).d_model) == (2, 256)
+
+    fake_cache(tmp_path / "texts.npz")
+    clips = synthetic_clips()
+    a = tiny_config(tmp_path / "a", max_steps=4, text_cache=str(tmp_path / "texts.npz"))
+    train_mdm(a, clips=clips)
+    slim = export_slim(a.out, tmp_path / "slim.pt")
+    # Zero further steps: the warm-started weights are the slim export's (float16 -> float32).
+    b = tiny_config(tmp_path / "b", max_steps=4, init=str(slim), text_cache=str(tmp_path / "texts.npz"))
+    assert train_mdm(b, clips=clips)["steps"] == 4
+    ea, _, _ = load_mdm(a.out)
+    eb, _, card = load_mdm(b.out, use_ema=False)
+    torch.testing.assert_close(eb.output_proj.weight, ea.output_proj.weight.half().float(), rtol=0, atol=0)
+    assert card["lineage"][-1]["steps"] == 4
+    c2 = tiny_config(tmp_path / "c", max_steps=7, init=str(slim), lr_warmup_steps=2,
+                     text_cache=str(tmp_path / "texts.npz"))  # fmt: skip
+    res = train_mdm(c2, clips=clips)
+    assert res["steps"] == 7 and len(res["losses"]) == 3
+    wide = tiny_config(tmp_path / "d", max_steps=5, init=str(slim), model=MDMConfig(d_model=32, num_layers=1,
+                       num_heads=4, ff_dim=64, max_frames=90), text_cache=str(tmp_path / "texts.npz"))  # fmt: skip
+    with pytest.raises(InputError, match="model shape differs"):
+        train_mdm(wide, clips=clips)

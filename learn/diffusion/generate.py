@@ -7,23 +7,36 @@ Motions of different lengths share one padded batch: the denoiser's key-padding 
 frames out of every attention, so the padding never influences a motion's valid frames.
 Each motion's meta holds the prompt, seed, guidance, steps, checkpoint and the fraction of frames
 with a joint position outside the robot's joint range (``joint_limit_violation``).
+
+Prompts the model does not know: a checkpoint's caption index (:class:`CaptionIndex`, the training
+captions and their sentence embeddings, ``<checkpoint>.captions.npz`` or ``captions.npz`` beside it)
+gives every prompt its nearest training captions and their cosine similarity; a prompt whose best
+cosine is below ``caption_index.KNOWN_PROMPT_COSINE`` is reported with one line on stderr, and each motion's meta
+records the neighbours, the similarity and the verdict.
+
+Progress: :func:`generate` shows a tqdm bar on stderr over all reverse steps of all its batches; it
+appears only once sampling has run for a second (``tqdm(delay=1)``), so short generations print nothing.
 """
 
 from __future__ import annotations
 
 import contextlib
 import re
+import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
+from robotmdm.learn.diffusion.caption_index import CaptionIndex, caption_index_path, prompt_familiarity
 from robotmdm.learn.diffusion.mdm import MDM
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.motion import JOINT_POS, Motion
 
 
@@ -94,13 +107,14 @@ def sample_motions(
     sampler: str | None = None,
     lengths: Sequence[int] | np.ndarray | None = None,
     x_T: torch.Tensor | None = None,
+    progress: tqdm | None = None,
 ) -> torch.Tensor:
     """Sample B motions for text embeddings ``text_emb`` (B, 384) in one padded batch of ``n_frames``.
 
     ``lengths``: (B,) ints in [1, n_frames], motion b has ``lengths[b]`` valid frames (None: all
     ``n_frames``); the denoiser's key-padding mask hides the rest. ``x_T``: (B, n_frames, 47) initial
     noise in the normalised space (None: drawn from ``generator``). Returns de-normalised (B, n_frames, 47)
-    features, zero on padded frames f >= lengths[b].
+    features, zero on padded frames f >= lengths[b]. ``progress``: a tqdm bar advanced once per reverse step.
     """
     dev = text_emb.device
     B = text_emb.shape[0]
@@ -121,6 +135,8 @@ def sample_motions(
             x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
         else:
             x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
+        if progress is not None:
+            progress.update(1)
     return torch.where(mask[..., None], model.normalizer.denormalize(x), 0.0)
 
 
@@ -138,10 +154,14 @@ def generate(
     use_ema: bool = True,
     batch_size: int = 64,
     allow_encoder: bool = True,
+    progress: bool = True,
+    warn_unknown: bool = True,
 ) -> list[Motion]:
     """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
 
     ``text_cache``: embedding cache file (default: the one written by training beside the checkpoint).
+    ``progress``: a tqdm bar on stderr over the reverse steps, shown once sampling has taken 1 s.
+    ``warn_unknown``: one stderr line per prompt far from every training caption (see the module docstring).
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:
@@ -157,12 +177,23 @@ def generate(
         raise InputError(f"seconds must be in (0, {model.config.max_frames / fps:g}] for this model, got {seconds}")
     cache = text_cache if text_cache is not None else str(model_ckpt) + ".texts.npz"
     emb = TextEmbedder(cache, allow_encoder=allow_encoder).embed(prompts, "prompt")
+    index_path = caption_index_path(model_ckpt)
+    index = CaptionIndex.load(index_path) if index_path is not None else None
+    familiarity = prompt_familiarity(prompts, emb, index, warn=warn_unknown)
     text = torch.from_numpy(np.repeat(emb, samples, axis=0)).to(device)
     g = sampling_generator(seed, device)
-    with fast_matmul(device):
+    starts = range(0, text.shape[0], batch_size)
+    scheduler.set_timesteps(steps)
+    bar = tqdm(
+        total=len(starts) * len(scheduler.timesteps), desc="sampling", unit="step", delay=1.0, file=sys.stderr,
+        disable=not progress, leave=False,
+    )  # fmt: skip
+    with fast_matmul(device), bar:
         chunks = [
-            sample_motions(model, scheduler, text[i : i + batch_size], n_frames, guidance, g, steps, sampler)
-            for i in range(0, text.shape[0], batch_size)
+            sample_motions(
+                model, scheduler, text[i : i + batch_size], n_frames, guidance, g, steps, sampler, progress=bar
+            )
+            for i in starts
         ]
     feats = torch.cat(chunks).cpu().numpy().astype(np.float32)
     from robotmdm.robot.description import load_robot
@@ -181,6 +212,7 @@ def generate(
             "checkpoint": str(model_ckpt),
             "checkpoint_steps": card.get("steps"),
             "joint_limit_violation": joint_limit_violation(f, joint_range),
+            **familiarity[k // samples],
         }
         motions.append(Motion(features=f, fps=fps, texts=[prompt], meta=meta))
     return motions
@@ -228,10 +260,12 @@ def _slug(text: str, n: int = 40) -> str:
 
 
 def save_motions(motions: Sequence[Motion], out_dir: str | Path) -> list[Path]:
-    """Write ``NNN_<prompt>_<sample>.npz`` files atomically; returns the paths."""
+    """Write ``NNN_<prompt>_<sample>.npz`` files atomically, each with its meta as ``.json`` beside it
+    (prompt, seed, nearest training captions, ...); returns the .npz paths."""
     out_dir = Path(out_dir)
     paths = []
     for i, m in enumerate(motions):
         name = f"{i:03d}_{_slug(m.meta.get('prompt', ''))}_{m.meta.get('sample', 0)}.npz"
         paths.append(m.save(out_dir / name))
+        atomic_write_json(paths[-1].with_suffix(".json"), m.meta)
     return paths

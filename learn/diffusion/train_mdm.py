@@ -11,7 +11,14 @@ averaged over valid frames only (padding is masked), plus an optional velocity-c
 predicted joint positions, in units of the training set's joint-velocity std.
 
 Captions are embedded by the frozen sentence encoder through a cache file (``text_cache``), so a
-machine without the encoder trains from a shipped cache (``allow_encoder=False``).
+machine without the encoder trains from a shipped cache (``allow_encoder=False``). The distinct
+training captions and their embeddings are written beside the checkpoint (``<out>.captions.npz``,
+learn.diffusion.caption_index) for generate's report of prompts unlike anything trained on.
+
+Fast path (``fast``, the default): the training set resident on the device, batches, noise and
+caption drops drawn there from one device generator (learn.training.DeviceBatcher, length buckets),
+bf16 autocast and fused AdamW on CUDA; bench/train_mdm_throughput.py measures it against the host
+path. Warm starts (``init``) continue from an earlier run's slim export: the multi-run GPU recipe.
 
 Long runs: wall-clock budget (``minutes``), tqdm, atomic checkpoints every ``checkpoint_minutes`` and
 at the end (with a JSON card), exact resume (model, EMA, optimiser, step, both RNG states), seed.
@@ -25,6 +32,7 @@ one process's with the same global batch. EMA, checkpoints and logs live on rank
 from __future__ import annotations
 
 import hashlib
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,12 +43,13 @@ from tqdm import tqdm
 
 from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, refuse_slim_resume, save_checkpoint
+from robotmdm.learn.diffusion.caption_index import CaptionIndex
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.training import EMA, DeviceBatcher, MotionBatcher, TrainerConfig, WallClock
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.motion import JOINT_POS, JOINT_VEL
+from robotmdm.robot.motion import JOINT_POS, JOINT_VEL, pad_motions
 
 CHECKPOINT_KIND = "mdm"
 
@@ -72,6 +81,14 @@ class TrainMDMConfig(TrainerConfig):
     """torch.compile the denoiser (fast path, one process; pays on CUDA for long runs)."""
     log_every: int = 50
     """Steps between loss read-backs of the fast path (each one a device synchronisation)."""
+    init: str | None = None
+    """Warm start when ``out`` does not exist yet: an MDM checkpoint (a slim export is enough) of the
+    same model shape whose EMA weights start both the weights and their EMA; its step count, EMA
+    update count and wall time carry on, the optimiser starts fresh (see ``lr_warmup_steps``). The
+    multi-run recipe: each GPU run starts from the previous run's slim export."""
+    lr_warmup_steps: int = 0
+    """Linear learning-rate warm-up over this many steps from the start of a fresh or warm-started run
+    (a fresh Adam's first updates are full-size; 0: none)."""
     model: MDMConfig = field(default_factory=MDMConfig)
     """Denoiser shape."""
     diffusion: SchedulerConfig = field(default_factory=SchedulerConfig)
@@ -243,6 +260,8 @@ def _validate(config: TrainMDMConfig) -> None:
         raise InputError(f"lr must be positive, got {config.lr}")
     if config.length_buckets < 1 or config.log_every < 1:
         raise InputError("length_buckets and log_every must be >= 1")
+    if config.lr_warmup_steps < 0:
+        raise InputError(f"lr_warmup_steps must be >= 0, got {config.lr_warmup_steps}")
     config.diffusion.validate()
 
 
@@ -266,6 +285,37 @@ def caption_table(clips: list[TrainClip]) -> tuple[list[str], list[list[int]]]:
     return unique, [[row[c] for c in clip.captions] for clip in clips]
 
 
+@torch.no_grad()
+def held_out_loss(
+    model: MDM, scheduler: DiffusionScheduler, clips: list[TrainClip], embedder: TextEmbedder, seed: int = 0,
+    batch_size: int = 64,
+) -> float:  # fmt: skip
+    """Eq. 6 of ``model`` (eval mode, conditional) on held-out clips with fixed draws, comparable across
+    runs and model shapes: clip i with its first caption, its first ``max_frames`` frames, diffusion step
+    d_i = i mod T and noise from ``seed``; the mean over all valid frames and columns."""
+    was_training = model.training
+    model.eval()
+    dev = next(model.parameters()).device
+    emb = torch.from_numpy(embedder.embed([c.captions[0] for c in clips], "caption")).to(dev)
+    g = torch.Generator().manual_seed(seed)
+    T, n_max = scheduler.num_train_timesteps, model.config.max_frames
+    sq, count = 0.0, 0.0
+    for i in range(0, len(clips), batch_size):
+        part = clips[i : i + batch_size]
+        x, mask = pad_motions([c.features[:n_max] for c in part])
+        x0 = model.normalizer.normalize(torch.from_numpy(x).to(dev))
+        m = torch.from_numpy(mask).to(dev)
+        x0 = x0 * m[..., None]
+        t = torch.arange(i, i + len(part), device=dev) % T
+        noise = torch.randn(x0.shape, generator=g).to(dev)
+        x_t = scheduler.add_noise(x0, noise, t) * m[..., None]
+        pred = model(x_t, t, emb[i : i + len(part)], m)
+        sq += float((((x0 - pred) ** 2) * m[..., None]).sum())
+        count += float(m.sum()) * x0.shape[-1]
+    model.train(was_training)
+    return sq / max(count, 1.0)
+
+
 class MDMTrainer:
     """Model, optimiser, EMA, batcher and random streams of one train-mdm run; :meth:`step` is one
     update of Eq. 6. Built by :func:`train_mdm`; the throughput benchmark drives it directly.
@@ -276,6 +326,7 @@ class MDMTrainer:
     def __init__(
         self, config: TrainMDMConfig, clips: list[TrainClip], text_table: torch.Tensor,
         caption_index: list[list[int]], ctx: ddp.DistContext | None = None, device: torch.device | str = "cpu",
+        init_weights: dict[str, torch.Tensor] | None = None,
     ):  # fmt: skip
         self.config, self.ctx = config, ctx or ddp.DistContext()
         self.device = dev = torch.device(device)
@@ -285,6 +336,8 @@ class MDMTrainer:
         torch.manual_seed(config.seed)
         self.model = model = MDM(config.model)
         model.normalizer.fit([c.features for c in clips])
+        if init_weights is not None:  # warm start: an earlier run's weights and normaliser (before the data is)
+            model.load_state_dict({k: v.float() for k, v in init_weights.items()})
         model.to(dev)
         self.scheduler = DiffusionScheduler(config.diffusion)
         self.scheduler.alphas_cumprod = self.scheduler.alphas_cumprod.to(dev)  # no per-step host copy
@@ -292,6 +345,8 @@ class MDMTrainer:
         self.opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, **fused)
         self.ema = EMA(model, config.ema_decay)
         self.step_count = 0
+        self.warmup_start = 0
+        """Step at which this run's learning-rate warm-up began."""
         if self.fast:
             # One generator on the device draws batches, steps, noise and caption drops: nothing per step
             # goes through the host (the CPU is the device on the CPU, so CPU runs stay reproducible).
@@ -355,6 +410,10 @@ class MDMTrainer:
                     self.forward_net, self.scheduler, x, text, mask, self.g, velocity_weight=c.velocity_weight
                 )
                 loss = out.loss
+        if c.lr_warmup_steps > 0:  # lr_k = lr min(1, (k - k_0 + 1) / warm-up steps)
+            frac = min(1.0, (self.step_count - self.warmup_start + 1) / c.lr_warmup_steps)
+            for group in self.opt.param_groups:
+                group["lr"] = c.lr * frac
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if c.grad_clip > 0:
@@ -378,10 +437,12 @@ def train_mdm(
     ``clips`` overrides ``config.dataset`` (tests, other callers); ``embedder`` overrides the cache.
     """
     _validate(config)
+    val_clips: list[TrainClip] = []
     if clips is None:
         if not config.dataset:
             raise InputError("train-mdm: no dataset given")
         clips, data_hash = clips_from_dataset(config.dataset)
+        val_clips = [c for c in clips_from_dataset(config.dataset, "val")[0] if c.captions]
     clips = [c for c in clips if c.captions]
     if not clips:
         raise InputError(f"{config.dataset or 'clips'}: no training clips with captions")
@@ -396,11 +457,32 @@ def train_mdm(
     # Captions -> one embedding table; each clip keeps the indices of its captions.
     unique, caption_index = caption_table(clips)
     text_table = torch.from_numpy(embed_captions(embedder, unique, ctx))
-    tr = MDMTrainer(config, clips, text_table, caption_index, ctx, device)
+    resuming = config.resume and out.is_file()
+    init_state = None
+    if config.init and not resuming:
+        init_state, init_card = load_checkpoint(config.init, CHECKPOINT_KIND, map_location="cpu")
+        if init_state["model_config"] != config.model.to_dict():
+            raise InputError(f"--init {config.init}: its model shape differs from this run's (use the same --preset)")
+        if init_state["diffusion_config"] != asdict(config.diffusion):
+            raise InputError(f"--init {config.init}: its diffusion config differs from this run's")
+    init_weights = init_state["ema"]["model"] if init_state is not None else None
+    tr = MDMTrainer(config, clips, text_table, caption_index, ctx, device, init_weights=init_weights)
     model, ema, opt = tr.model, tr.ema, tr.opt
     wall_prev = 0.0
+    lineage: list[dict] = []  # earlier runs this one continues (warm starts)
+    if init_state is not None:
+        tr.step_count = tr.warmup_start = int(init_state.get("step", 0))
+        ema.num_updates = int(init_state["ema"].get("num_updates", tr.step_count))
+        wall_prev = float(init_state.get("wall_time_s", 0.0))
+        lineage = list(init_card.get("lineage", [])) + [
+            {"init": str(config.init), "steps": tr.step_count, "data_hash": init_state.get("data_hash"),
+             "sha256": init_card.get("sha256")}
+        ]  # fmt: skip
+        # Fresh streams for this run, distinct from the earlier runs' (a function of (seed, step)).
+        tr.g.manual_seed(config.seed + 1_000_003 * tr.step_count)
+        torch.manual_seed(config.seed + 1_000_003 * tr.step_count)
 
-    if config.resume and out.is_file():
+    if resuming:
         state, card = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
         refuse_slim_resume(out, state)
         if state["model_config"] != config.model.to_dict() or state["diffusion_config"] != asdict(config.diffusion):
@@ -412,6 +494,8 @@ def train_mdm(
         ema.load_state_dict(state["ema"])
         opt.load_state_dict(state["optimizer"])
         tr.step_count, wall_prev = int(state["step"]), float(state["wall_time_s"])
+        tr.warmup_start = int(state.get("warmup_start", 0))
+        lineage = list(card.get("lineage", []))
         tr.set_rng_state(state["rng"])
     if ctx.enabled and not ctx.is_main:  # own dropout stream per rank (rank 0 keeps the checkpointed one)
         torch.manual_seed(config.seed + 7919 * ctx.rank + tr.step_count)
@@ -429,6 +513,7 @@ def train_mdm(
             "model_config": config.model.to_dict(),
             "diffusion_config": asdict(config.diffusion),
             "data_hash": data_hash,
+            "warmup_start": tr.warmup_start,
         }
         card = {
             "config": asdict(config),
@@ -437,10 +522,12 @@ def train_mdm(
             "wall_time_s": st["wall_time_s"],
             "device": str(device),
             "train_clips": len(clips),
-            "metrics": {"loss": loss},
+            "metrics": {"loss": loss} | extra_metrics,
+            "lineage": lineage,
         }
         save_checkpoint(out, CHECKPOINT_KIND, st, card)
 
+    extra_metrics: dict[str, float] = {}
     clock = WallClock(config.minutes, config.checkpoint_minutes, ctx, wall_prev)
     losses: list[float] = []
     pending: list[torch.Tensor] = []  # device losses not yet read back (fast path)
@@ -468,7 +555,14 @@ def train_mdm(
     flush()
     bar.close()
     final_loss = float(np.mean(losses[-100:])) if losses else None
+    if val_clips and ctx.is_main:
+        try:
+            extra_metrics["val_loss"] = held_out_loss(ema.model, tr.scheduler, val_clips, embedder, seed=0)
+        except InputError as err:  # e.g. the val captions are not in the cache of a machine without the encoder
+            print(f"train-mdm: no held-out loss ({err})", file=sys.stderr)
     checkpoint(final_loss)
+    if ctx.is_main:  # the training captions, for generate's nearest-caption report
+        CaptionIndex(unique, text_table.numpy()).save(str(out) + ".captions.npz")
     ddp.barrier()  # the checkpoint exists for every rank once this returns
     return {
         "path": out,
@@ -476,4 +570,4 @@ def train_mdm(
         "wall_time_s": clock.wall_time_s(),
         "losses": losses,
         "loss": final_loss,
-    }
+    } | extra_metrics

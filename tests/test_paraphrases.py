@@ -1,0 +1,60 @@
+"""The held-out paraphrase set, its family retrieval, and generate's nearest-caption report."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from robotmdm.learn.diffusion.caption_index import CaptionIndex, caption_index_path, prompt_familiarity
+from robotmdm.learn.evaluation.paraphrases import (
+    family_centroids,
+    load_paraphrases,
+    load_unrelated,
+    per_family_top1,
+    retrieve_family,
+)
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.library import FAMILIES, LibraryConfig, build_library
+
+
+def test_every_family_has_held_out_prompts_unlike_the_library_captions():
+    para = load_paraphrases()
+    assert set(para) == set(FAMILIES)
+    assert all(len(p) >= 4 and len(set(p)) == len(p) for p in para.values())
+    unrelated = load_unrelated()
+    assert len(unrelated) >= 20 and not set(unrelated) & {p for v in para.values() for p in v}
+    clips = build_library(LibraryConfig(n_clips=2 * len(FAMILIES), workers=1))
+    captions = {c for clip in clips for c in clip.captions}
+    assert not captions & {p for v in para.values() for p in v}
+
+
+def test_family_retrieval_by_nearest_centroid():
+    emb = np.array([[0.0, 0.0], [0.0, 2.0], [10.0, 0.0], [10.0, 2.0]])
+    names, cent = family_centroids(emb, ["a", "a", "b", "b"])
+    assert names == ["a", "b"] and np.allclose(cent, [[0, 1], [10, 1]])
+    pred = retrieve_family(np.array([[1.0, 1.0], [9.0, 0.0], [4.0, 1.0]]), names, cent)
+    assert pred == ["a", "b", "a"]
+    assert per_family_top1(["a", "b", "b"], pred) == {"a": 1.0, "b": 0.5}
+
+
+def test_caption_index_round_trip_nearest_and_warning(tmp_path, capsys):
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(5, 384)).astype(np.float32)
+    texts = [f"caption {i}" for i in range(5)]
+    path = CaptionIndex(texts, v).save(tmp_path / "m.pt.captions.npz")
+    assert caption_index_path(tmp_path / "m.pt") == path
+    assert caption_index_path(tmp_path / "other.pt") is None
+    (tmp_path / "captions.npz").write_bytes(path.read_bytes())
+    assert caption_index_path(tmp_path / "other.pt") == tmp_path / "captions.npz"
+    index = CaptionIndex.load(path)
+    near = index.nearest(v[[3]] * 2.0, 2)[0]
+    assert near[0][0] == "caption 3" and near[0][1] == pytest.approx(1.0, abs=1e-3) and near[1][1] < near[0][1]
+    far = rng.normal(size=(1, 384))
+    info = prompt_familiarity(["known", "far"], np.concatenate([v[[1]], far]), index, threshold=0.5)
+    assert info[0]["prompt_known"] and not info[1]["prompt_known"]
+    assert info[0]["nearest_captions"][0][0] == "caption 1"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'far'" in err[0] and "far from every training caption" in err[0]
+    assert prompt_familiarity(["x"], far, None)[0]["prompt_cosine"] is None
+    with pytest.raises(InputError, match="not a caption index"):
+        CaptionIndex.load(tmp_path / "missing.npz")
