@@ -16,6 +16,7 @@
 # with `robotmdm pipeline --config full --stages dataset,texts`). Multi-run recipe: carry the previous
 # call's slim exports and pass INIT_SHIPPED=<slim.pt> / INIT_PAPER=<slim.pt>: the run continues from their
 # weights (step count, EMA count and wall time carry on; fresh Adam with LR_WARMUP steps of warm-up).
+# PRESETS="paper" trains only that one (default "shipped paper").
 # Rehearsal on the CPU: CLIPS=240 DEV=cpu BATCH=4 SHIPPED_MIN=0.3 PAPER_MIN=0.3 TEXTS=<cache of those captions>.
 set -u
 OUT=${OUT:-/tmp/gpu_out}
@@ -60,8 +61,12 @@ train() { # name preset minutes init
   stamp "$name done"
 }
 mkdir -p "$RUN/slim"
-train shipped shipped "$SHIPPED_MIN" "${INIT_SHIPPED:-}"
-train paper paper "$PAPER_MIN" "${INIT_PAPER:-}"
+for p in ${PRESETS:-shipped paper}; do
+  case $p in
+    shipped) train shipped shipped "$SHIPPED_MIN" "${INIT_SHIPPED:-}" ;;
+    paper) train paper paper "$PAPER_MIN" "${INIT_PAPER:-}" ;;
+  esac
+done
 
 python - "$RUN" "$OUT/mdm_presets_metrics.json" << 'EOF'
 import json, sys
