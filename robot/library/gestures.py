@@ -94,6 +94,8 @@ register(
                 "standing still {dur}, {subj} sways slightly",
                 "{subj} idles on the spot, glancing around a little",
                 "{subj} stands and breathes calmly{| {dur}}",
+                "{subj} stays still{| {dur}}",
+                "{subj} stands in place{| {dur}}",
             ]
         },
     )
@@ -145,6 +147,8 @@ register(
                 "{subj} is waving {poss} {side} hand above {poss} shoulder",
                 "{subj} lifts the {side} arm, waves {greet} {dur} and puts it down",
                 "standing still, {subj} waves {poss} {side} hand{| cheerfully}",
+                "{subj} waves{| {greet}}",
+                "{subj} waves {greet} with one hand",
             ]
         },
         can_be_defective=True,
@@ -166,6 +170,8 @@ register(
                 "waving {greet} with both hands raised",
                 "{subj} lifts both arms and waves them {dur}",
                 "standing in place, {subj} waves with both hands{| cheerfully}",
+                "{subj} waves {greet} with both hands",
+                "{subj} waves two hands in the air{| {dur}}",
             ]
         },
         can_be_defective=True,
@@ -451,6 +457,8 @@ register(
                 "looking around {speed}, first to the {first}",
                 "{subj} is looking around {dur}, head turning {wide}",
                 "standing still, {subj} scans the room from {first} to {then}",
+                "{subj} looks over {poss} shoulders, {first} then {then}",
+                "{subj} looks around in every direction{| {dur}}",
             ]
         },
         min_duration=3.0,

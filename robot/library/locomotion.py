@@ -295,6 +295,8 @@ register(
                 "sidestepping to the {side} {speed}{| and then stopping}",
                 "{subj} takes {size} steps to the {side}, keeping {poss} arms at {poss} sides",
                 "facing forward, {subj} shuffles {speed} to the {side}",
+                "{subj} steps sideways to the {side} without turning",
+                "still facing forward, {subj} moves sideways to the {side}",
             ]
         },
         min_duration=2.5,
@@ -315,6 +317,8 @@ register(
                 "{subj} hunches over and shuffles to {poss} {side} {dur}",
                 "bent {low}, {subj} takes {nsteps} sideways to the {side}",
                 "{subj} sneaks {speed} to the {side}, crouched with {poss} hands forward",
+                "{subj} crab-walks to the {side} in a crouch",
+                "staying low, {subj} moves sideways to the {side}",
             ]
         },
         min_duration=2.5,
@@ -463,6 +467,8 @@ register(
                 "{subj} takes {nsteps} in place, pumping {poss} arms",
                 "marching on the spot {dur}",
                 "{subj} raises {poss} knees one after the other at {pace}",
+                "{subj} does high knees on the spot{| {dur}}",
+                "{subj} steps in place, lifting {poss} knees high",
             ]
         },
         can_be_defective=True,

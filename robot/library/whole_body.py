@@ -278,6 +278,7 @@ register(
                 "bowing {deep} {times}",
                 "{subj} is bowing politely{| to someone}",
                 "{subj} leans forward {deep} in a bow and returns to standing",
+                "{subj} bends forward at the waist{| {times}} and comes back up",
             ]
         },
         min_duration=2.5,
@@ -298,6 +299,7 @@ register(
                 "leaning backwards {times} with {poss} arms slightly out",
                 "{subj} arches {poss} back {times}, then straightens up",
                 "{subj} stretches by leaning back{| {dur}}",
+                "{subj} leans backward{| {times}}, then straightens up",
             ]
         },
         can_be_defective=True,
@@ -435,6 +437,7 @@ register(
                 "{subj} bends {poss} knees and jumps straight up{|, then lands}",
                 "jumping in place with both feet {dur}",
                 "{subj} crouches, jumps and lands on the same spot",
+                "{subj} jumps up and down on the spot{| {dur}}",
             ]
         },
         can_be_defective=True,
