@@ -45,7 +45,10 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", required=True, help="dataset folder (train captions per family; test clips)")
-    ap.add_argument("--models", default="mdm=checkpoints/mdm.pt,robotmdm=checkpoints/robotmdm.pt")
+    ap.add_argument(
+        "--models", default="mdm=checkpoints/mdm.pt,robotmdm=checkpoints/robotmdm.pt",
+        help="name=checkpoint,... ('none': only the text and dataset rows)",
+    )  # fmt: skip
     ap.add_argument("--evaluator", default="checkpoints/evaluator.pt")
     ap.add_argument("--paraphrases", default=str(PARAPHRASES_PATH))
     ap.add_argument("--per-family", type=int, default=None, help="prompts per family (default: all)")
@@ -95,7 +98,7 @@ def main() -> int:
         pred = retrieve_family(evaluator.embed_motions([c.features for c in test]), names, centroids)
         rows["dataset"] = {"top1": per_family_top1([c.meta["family"] for c in test], pred), "motions": len(test)}
 
-    for spec in args.models.split(","):
+    for spec in [] if args.models == "none" else args.models.split(","):
         name, ckpt = spec.split("=", 1)
         t0 = time.perf_counter()
         motions = generate(
