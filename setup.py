@@ -21,7 +21,10 @@ setup(
     python_requires=">=3.10",
     packages=PACKAGES,
     package_dir={f"robotmdm.{p}": p for p in SUBPACKAGES},
-    package_data={"robotmdm.robot": ["assets/*.xml"]},
+    package_data={
+        "robotmdm.robot": ["assets/*.xml"],
+        "robotmdm.learn.evaluation": ["paraphrases.json", "paraphrases.texts.npz"],
+    },
     py_modules=["cli"],
     install_requires=[
         # Our simulator, FK, collision checks and renderer are Warp kernels (CPU and CUDA).

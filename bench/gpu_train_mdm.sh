@@ -10,19 +10,23 @@
 #    path (device batches, bf16, fused AdamW), a full checkpoint every minute;
 # 3. after each: its slim export (float16 EMA weights: what ships, and what the next run starts from),
 #    split into parts of at most 15 MiB where larger (`cat mdm_paper.pt.part* > mdm_paper.pt`), and
-#    metrics (steps, steps/s, training loss, held-out loss on the val split with fixed draws).
+#    metrics (steps, steps/s, training loss, held-out loss on the val split with fixed draws);
+# 4. the paraphrase test (bench/paraphrase_eval.py, PER_FAMILY prompts x SAMPLES motions per family, 50 steps)
+#    of the new models and the shipped MDM, under `timeout PARA_S` (0: skipped) -> $OUT/paraphrase_gpu.json.
 #
 # Caption embeddings: the machine has no sentence encoder; they travel in .gpu/texts.npz (carry it; made
 # with `robotmdm pipeline --config full --stages dataset,texts`). Multi-run recipe: carry the previous
 # call's slim exports and pass INIT_SHIPPED=<slim.pt> / INIT_PAPER=<slim.pt>: the run continues from their
 # weights (step count, EMA count and wall time carry on; fresh Adam with LR_WARMUP steps of warm-up).
 # PRESETS="paper" trains only that one (default "shipped paper").
-# Rehearsal on the CPU: CLIPS=240 DEV=cpu BATCH=4 SHIPPED_MIN=0.3 PAPER_MIN=0.3 TEXTS=<cache of those captions>.
+# Rehearsal on the CPU: CLIPS=240 DEV=cpu BATCH=4 SHIPPED_MIN=0.3 PAPER_MIN=0.3 SAMPLES=1 PER_FAMILY=1 PARA_S=900
+# TEXTS=<cache of those captions>.
 set -u
 OUT=${OUT:-/tmp/gpu_out}
 RUN=${RUN:-/tmp/mdm_run}
-SHIPPED_MIN=${SHIPPED_MIN:-3.5}
-PAPER_MIN=${PAPER_MIN:-3.5}
+SHIPPED_MIN=${SHIPPED_MIN:-3.25}
+PAPER_MIN=${PAPER_MIN:-3.25}
+PARA_S=${PARA_S:-90}
 CLIPS=${CLIPS:-3600}
 BATCH=${BATCH:-256}
 LR=${LR:-1e-4}
@@ -92,6 +96,20 @@ for name in ("shipped", "paper"):
 out.write_text(json.dumps(rows, indent=2) + "\n")
 print(json.dumps({k: {kk: v[kk] for kk in ("steps_this_run", "train_loss_last100", "val_loss")} for k, v in rows.items()}))
 EOF
-tar czf "$OUT/mdm_presets_logs.tgz" -C "$RUN" train_shipped.log train_paper.log mdm_shipped.pt.json mdm_paper.pt.json 2> /dev/null
+if [ "$PARA_S" -gt 0 ]; then
+  python -c 'import sys
+from robotmdm.learn.diffusion.text_encoder import EmbeddingCache
+c = EmbeddingCache(sys.argv[3])
+c.merge_file(sys.argv[1])
+c.merge_file(sys.argv[2])
+c.save()' "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz "$RUN/eval_texts.npz"
+  models=mdm=checkpoints/mdm.pt
+  for p in shipped paper; do [ -f "$RUN/slim/mdm_$p.pt" ] && models="$models,new_$p=$RUN/slim/mdm_$p.pt"; done
+  timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
+    --samples "${SAMPLES:-4}" --per-family "${PER_FAMILY:-8}" ${STEPS:+--steps "$STEPS"} \
+    --text-cache "$RUN/eval_texts.npz" --no-encoder --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -3
+  stamp "paraphrase test done"
+fi
+tar czf "$OUT/mdm_presets_logs.tgz" -C "$RUN" train_shipped.log train_paper.log mdm_shipped.pt.json mdm_paper.pt.json paraphrase.log 2> /dev/null
 ls -la "$OUT"
 stamp "all done"
