@@ -25,6 +25,13 @@ from robotmdm.learn.training import EMA
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, Motion
 
+
+def read_json(path):
+    import json
+
+    return json.loads(path.read_text())
+
+
 CAPTIONS = ["a robot waves", "a robot walks forward", "a robot turns left", "a robot squats"]
 PROMPTS = ["a robot waves", "dance happily"]
 
@@ -177,7 +184,12 @@ def test_generate_shapes_meta_and_files(tmp_path):
     )
     np.testing.assert_array_equal(again[3].features, motions[3].features)
     assert not np.allclose(motions[0].features, motions[1].features)
+    # The caption index beside the checkpoint: every prompt gets its nearest training captions.
+    assert (tmp_path / "mdm.pt.captions.npz").is_file()
+    assert motions[0].meta["nearest_captions"][0] == ["a robot waves", pytest.approx(1.0, abs=1e-3)]
+    assert motions[0].meta["prompt_known"] and not motions[2].meta["prompt_known"]  # random unit vectors
     paths = save_motions(motions, tmp_path / "gen")
+    assert read_json(paths[2].with_suffix(".json"))["prompt"] == PROMPTS[1]
     back = Motion.load(paths[2])
     assert back.texts == [PROMPTS[1]] and back.meta["prompt"] == PROMPTS[1]
     np.testing.assert_allclose(back.features, motions[2].features)
