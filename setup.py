@@ -25,6 +25,7 @@ setup(
         "robotmdm.robot": ["assets/*.xml"],
         # The web viewer's page, script and vendored three.js (robotmdm serve).
         "robotmdm.learn": ["app/viewer/*.html", "app/viewer/*.js", "app/viewer/vendor/*"],
+        "robotmdm.learn.evaluation": ["paraphrases.json", "paraphrases.texts.npz"],
     },
     py_modules=["cli"],
     install_requires=[

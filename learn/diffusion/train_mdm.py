@@ -11,7 +11,14 @@ averaged over valid frames only (padding is masked), plus an optional velocity-c
 predicted joint positions, in units of the training set's joint-velocity std.
 
 Captions are embedded by the frozen sentence encoder through a cache file (``text_cache``), so a
-machine without the encoder trains from a shipped cache (``allow_encoder=False``).
+machine without the encoder trains from a shipped cache (``allow_encoder=False``). The distinct
+training captions and their embeddings are written beside the checkpoint (``<out>.captions.npz``,
+learn.diffusion.caption_index) for generate's report of prompts unlike anything trained on.
+
+Fast path (``fast``, the default): the training set resident on the device, batches, noise and
+caption drops drawn there from one device generator (learn.training.DeviceBatcher, length buckets),
+bf16 autocast and fused AdamW on CUDA; bench/train_mdm_throughput.py measures it against the host
+path. Warm starts (``init``) continue from an earlier run's slim export: the multi-run GPU recipe.
 
 Long runs: wall-clock budget (``minutes``), tqdm, atomic checkpoints every ``checkpoint_minutes`` and
 at the end (with a JSON card), exact resume (model, EMA, optimiser, step, both RNG states), seed.
@@ -25,6 +32,7 @@ one process's with the same global batch. EMA, checkpoints and logs live on rank
 from __future__ import annotations
 
 import hashlib
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,13 +42,14 @@ import torch
 
 from robotmdm.learn import distributed as ddp
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, refuse_slim_resume, save_checkpoint
+from robotmdm.learn.diffusion.caption_index import CaptionIndex
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
-from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock
+from robotmdm.learn.training import EMA, DeviceBatcher, MotionBatcher, TrainerConfig, WallClock
 from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.motion import JOINT_POS, JOINT_VEL
+from robotmdm.robot.motion import JOINT_POS, JOINT_VEL, pad_motions
 
 CHECKPOINT_KIND = "mdm"
 
@@ -61,6 +70,25 @@ class TrainMDMConfig(TrainerConfig):
     """EMA decay of the weights used for generation."""
     velocity_weight: float = 0.0
     """Weight of the velocity-consistency term (0: plain Eq. 6)."""
+    fast: bool = True
+    """Fast path: training set resident on the device, batches drawn there in length buckets
+    (learn.training.DeviceBatcher), bf16 autocast and fused AdamW on CUDA, losses read back every
+    ``log_every`` steps. False: the host batcher (MotionBatcher), float32 and a CPU generator of
+    earlier versions (kept for the throughput benchmark's baseline)."""
+    length_buckets: int = 4
+    """Length buckets of the fast path (1: every batch padded to the longest clip)."""
+    compile: bool = False
+    """torch.compile the denoiser (fast path, one process; pays on CUDA for long runs)."""
+    log_every: int = 50
+    """Steps between loss read-backs of the fast path (each one a device synchronisation)."""
+    init: str | None = None
+    """Warm start when ``out`` does not exist yet: an MDM checkpoint (a slim export is enough) of the
+    same model shape whose EMA weights start both the weights and their EMA; its step count, EMA
+    update count and wall time carry on, the optimiser starts fresh (see ``lr_warmup_steps``). The
+    multi-run recipe: each GPU run starts from the previous run's slim export."""
+    lr_warmup_steps: int = 0
+    """Linear learning-rate warm-up over this many steps from the start of a fresh or warm-started run
+    (a fresh Adam's first updates are full-size; 0: none)."""
     model: MDMConfig = field(default_factory=MDMConfig)
     """Denoiser shape."""
     diffusion: SchedulerConfig = field(default_factory=SchedulerConfig)
@@ -230,6 +258,10 @@ def _validate(config: TrainMDMConfig) -> None:
         raise InputError(f"minutes must be >= 0, got {config.minutes}")
     if config.lr <= 0:
         raise InputError(f"lr must be positive, got {config.lr}")
+    if config.length_buckets < 1 or config.log_every < 1:
+        raise InputError("length_buckets and log_every must be >= 1")
+    if config.lr_warmup_steps < 0:
+        raise InputError(f"lr_warmup_steps must be >= 0, got {config.lr_warmup_steps}")
     config.diffusion.validate()
 
 
@@ -246,6 +278,154 @@ def load_mdm(
     return model.to(device).eval(), scheduler, card
 
 
+def caption_table(clips: list[TrainClip]) -> tuple[list[str], list[list[int]]]:
+    """The distinct captions of ``clips`` (first-seen order) and, per clip, the rows of its captions."""
+    unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
+    row = {c: i for i, c in enumerate(unique)}
+    return unique, [[row[c] for c in clip.captions] for clip in clips]
+
+
+@torch.no_grad()
+def held_out_loss(
+    model: MDM, scheduler: DiffusionScheduler, clips: list[TrainClip], embedder: TextEmbedder, seed: int = 0,
+    batch_size: int = 64,
+) -> float:  # fmt: skip
+    """Eq. 6 of ``model`` (eval mode, conditional) on held-out clips with fixed draws, comparable across
+    runs and model shapes: clip i with its first caption, its first ``max_frames`` frames, diffusion step
+    d_i = i mod T and noise from ``seed``; the mean over all valid frames and columns."""
+    was_training = model.training
+    model.eval()
+    dev = next(model.parameters()).device
+    emb = torch.from_numpy(embedder.embed([c.captions[0] for c in clips], "caption")).to(dev)
+    g = torch.Generator().manual_seed(seed)
+    T, n_max = scheduler.num_train_timesteps, model.config.max_frames
+    sq, count = 0.0, 0.0
+    for i in range(0, len(clips), batch_size):
+        part = clips[i : i + batch_size]
+        x, mask = pad_motions([c.features[:n_max] for c in part])
+        x0 = model.normalizer.normalize(torch.from_numpy(x).to(dev))
+        m = torch.from_numpy(mask).to(dev)
+        x0 = x0 * m[..., None]
+        t = torch.arange(i, i + len(part), device=dev) % T
+        noise = torch.randn(x0.shape, generator=g).to(dev)
+        x_t = scheduler.add_noise(x0, noise, t) * m[..., None]
+        pred = model(x_t, t, emb[i : i + len(part)], m)
+        sq += float((((x0 - pred) ** 2) * m[..., None]).sum())
+        count += float(m.sum()) * x0.shape[-1]
+    model.train(was_training)
+    return sq / max(count, 1.0)
+
+
+class MDMTrainer:
+    """Model, optimiser, EMA, batcher and random streams of one train-mdm run; :meth:`step` is one
+    update of Eq. 6. Built by :func:`train_mdm`; the throughput benchmark drives it directly.
+
+    ``text_table``: (captions, 384) embeddings on any device; ``caption_index[i]``: clip i's rows.
+    """
+
+    def __init__(
+        self, config: TrainMDMConfig, clips: list[TrainClip], text_table: torch.Tensor,
+        caption_index: list[list[int]], ctx: ddp.DistContext | None = None, device: torch.device | str = "cpu",
+        init_weights: dict[str, torch.Tensor] | None = None,
+    ):  # fmt: skip
+        self.config, self.ctx = config, ctx or ddp.DistContext()
+        self.device = dev = torch.device(device)
+        self.cuda = dev.type == "cuda"
+        self.fast = config.fast
+        self.text_table = text_table.to(dev)
+        torch.manual_seed(config.seed)
+        self.model = model = MDM(config.model)
+        model.normalizer.fit([c.features for c in clips])
+        if init_weights is not None:  # warm start: an earlier run's weights and normaliser (before the data is)
+            model.load_state_dict({k: v.float() for k, v in init_weights.items()})
+        model.to(dev)
+        self.scheduler = DiffusionScheduler(config.diffusion)
+        self.scheduler.alphas_cumprod = self.scheduler.alphas_cumprod.to(dev)  # no per-step host copy
+        fused = {"fused": True} if self.fast and self.cuda else {}
+        self.opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay, **fused)
+        self.ema = EMA(model, config.ema_decay)
+        self.step_count = 0
+        self.warmup_start = 0
+        """Step at which this run's learning-rate warm-up began."""
+        if self.fast:
+            # One generator on the device draws batches, steps, noise and caption drops: nothing per step
+            # goes through the host (the CPU is the device on the CPU, so CPU runs stay reproducible).
+            self.g = torch.Generator(device=dev).manual_seed(config.seed)
+            self.batcher: DeviceBatcher | MotionBatcher = DeviceBatcher(
+                clips, caption_index, config.model.max_frames, dev, num_buckets=config.length_buckets,
+                transform=model.normalizer.normalize,
+            )  # fmt: skip
+        else:
+            self.g = torch.Generator().manual_seed(config.seed)
+            self.batcher = MotionBatcher(clips, caption_index, config.model.max_frames)
+        self.net = ddp.wrap_ddp(model, self.ctx, dev)  # the model itself for one process
+        self.forward_net = self.net
+        if config.compile and self.fast and not self.ctx.enabled:
+            self.forward_net = torch.compile(model)
+        self.shard = torch.from_numpy(ddp.shard_indices(config.batch_size, self.ctx.rank, self.ctx.world_size)).to(dev)
+        self.autocast = torch.autocast("cuda", dtype=torch.bfloat16, enabled=self.fast and self.cuda)
+
+    def rng_state(self) -> dict:
+        st = {"generator": self.g.get_state(), "torch": torch.get_rng_state()}
+        if self.cuda:
+            st["cuda"] = torch.cuda.get_rng_state(self.device)
+        return st
+
+    def set_rng_state(self, st: dict) -> None:
+        # RNG states are CPU byte tensors whatever map_location moved them to.
+        self.g.set_state(st["generator"].cpu())
+        torch.set_rng_state(st["torch"].cpu())
+        if self.cuda and "cuda" in st:
+            torch.cuda.set_rng_state(st["cuda"].cpu(), self.device)
+
+    def batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(x0 normalised and zero-padded (B, n, 47), mask (B, n), text embeddings (B, 384)) on the device."""
+        c, dev = self.config, self.device
+        if self.fast:
+            assert isinstance(self.batcher, DeviceBatcher)
+            k = self.batcher.bucket_of(c.seed, self.step_count)
+            x, mask, caps = self.batcher.sample(c.batch_size, self.g, k)
+            return x, mask, self.text_table[caps]
+        x, mask, caps = self.batcher.sample(c.batch_size, self.g)
+        x = self.model.normalizer.normalize(torch.from_numpy(x).to(dev))
+        mask_t = torch.from_numpy(mask).to(dev)
+        return x * mask_t[..., None], mask_t, self.text_table[torch.from_numpy(caps).to(dev)]
+
+    def step(self) -> torch.Tensor:
+        """One optimiser step on a fresh batch; returns the (global-batch) loss as a 0-d device tensor."""
+        c, ctx, model = self.config, self.ctx, self.model
+        x, mask, text = self.batch()
+        with self.autocast:
+            if ctx.enabled:  # the global batch's random numbers, then this rank's rows
+                rn = draw_step_noise(self.g, x, self.scheduler.num_train_timesteps, model.config.cond_drop_prob)
+                assert rn.keep_cond is not None
+                sh = self.shard
+                out = training_loss(
+                    self.net, self.scheduler, x[sh], text[sh], mask[sh], t=rn.t[sh], noise=rn.noise[sh],
+                    keep_cond=rn.keep_cond[sh], velocity_weight=c.velocity_weight,
+                )  # fmt: skip
+                loss = shard_loss(out, mask, sh, ctx.world_size, c.velocity_weight)
+            else:
+                out = training_loss(
+                    self.forward_net, self.scheduler, x, text, mask, self.g, velocity_weight=c.velocity_weight
+                )
+                loss = out.loss
+        if c.lr_warmup_steps > 0:  # lr_k = lr min(1, (k - k_0 + 1) / warm-up steps)
+            frac = min(1.0, (self.step_count - self.warmup_start + 1) / c.lr_warmup_steps)
+            for group in self.opt.param_groups:
+                group["lr"] = c.lr * frac
+        self.opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if c.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), c.grad_clip)
+        self.opt.step()
+        if ctx.is_main:
+            self.ema.update(model)
+        self.step_count += 1
+        loss = loss.detach()
+        return ddp.all_reduce_mean(loss.clone()) if ctx.enabled else loss
+
+
 def train_mdm(
     config: TrainMDMConfig,
     clips: list[TrainClip] | None = None,
@@ -257,10 +437,12 @@ def train_mdm(
     ``clips`` overrides ``config.dataset`` (tests, other callers); ``embedder`` overrides the cache.
     """
     _validate(config)
+    val_clips: list[TrainClip] = []
     if clips is None:
         if not config.dataset:
             raise InputError("train-mdm: no dataset given")
         clips, data_hash = clips_from_dataset(config.dataset)
+        val_clips = [c for c in clips_from_dataset(config.dataset, "val")[0] if c.captions]
     clips = [c for c in clips if c.captions]
     if not clips:
         raise InputError(f"{config.dataset or 'clips'}: no training clips with captions")
@@ -273,22 +455,34 @@ def train_mdm(
         embedder = TextEmbedder(cache, allow_encoder=config.allow_encoder)
 
     # Captions -> one embedding table; each clip keeps the indices of its captions.
-    unique = list(dict.fromkeys(c for clip in clips for c in clip.captions))
-    row = {c: i for i, c in enumerate(unique)}
-    text_table = torch.from_numpy(embed_captions(embedder, unique, ctx)).to(device)
-    batcher = MotionBatcher(clips, [[row[c] for c in clip.captions] for clip in clips], config.model.max_frames)
+    unique, caption_index = caption_table(clips)
+    text_table = torch.from_numpy(embed_captions(embedder, unique, ctx))
+    resuming = config.resume and out.is_file()
+    init_state = None
+    if config.init and not resuming:
+        init_state, init_card = load_checkpoint(config.init, CHECKPOINT_KIND, map_location="cpu")
+        if init_state["model_config"] != config.model.to_dict():
+            raise InputError(f"--init {config.init}: its model shape differs from this run's (use the same --preset)")
+        if init_state["diffusion_config"] != asdict(config.diffusion):
+            raise InputError(f"--init {config.init}: its diffusion config differs from this run's")
+    init_weights = init_state["ema"]["model"] if init_state is not None else None
+    tr = MDMTrainer(config, clips, text_table, caption_index, ctx, device, init_weights=init_weights)
+    model, ema, opt = tr.model, tr.ema, tr.opt
+    wall_prev = 0.0
+    lineage: list[dict] = []  # earlier runs this one continues (warm starts)
+    if init_state is not None:
+        tr.step_count = tr.warmup_start = int(init_state.get("step", 0))
+        ema.num_updates = int(init_state["ema"].get("num_updates", tr.step_count))
+        wall_prev = float(init_state.get("wall_time_s", 0.0))
+        lineage = list(init_card.get("lineage", [])) + [
+            {"init": str(config.init), "steps": tr.step_count, "data_hash": init_state.get("data_hash"),
+             "sha256": init_card.get("sha256")}
+        ]  # fmt: skip
+        # Fresh streams for this run, distinct from the earlier runs' (a function of (seed, step)).
+        tr.g.manual_seed(config.seed + 1_000_003 * tr.step_count)
+        torch.manual_seed(config.seed + 1_000_003 * tr.step_count)
 
-    torch.manual_seed(config.seed)
-    model = MDM(config.model)
-    model.normalizer.fit([c.features for c in clips])
-    model.to(device)
-    scheduler = DiffusionScheduler(config.diffusion)
-    opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
-    ema = EMA(model, config.ema_decay)
-    g = torch.Generator().manual_seed(config.seed)
-    step, wall_prev = 0, 0.0
-
-    if config.resume and out.is_file():
+    if resuming:
         state, card = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
         refuse_slim_resume(out, state)
         if state["model_config"] != config.model.to_dict() or state["diffusion_config"] != asdict(config.diffusion):
@@ -299,13 +493,12 @@ def train_mdm(
         model.load_state_dict(state["model"])
         ema.load_state_dict(state["ema"])
         opt.load_state_dict(state["optimizer"])
-        step, wall_prev = int(state["step"]), float(state["wall_time_s"])
-        g.set_state(state["rng"]["generator"])
-        torch.set_rng_state(state["rng"]["torch"])
-    net = ddp.wrap_ddp(model, ctx, device)  # the model itself for one process
+        tr.step_count, wall_prev = int(state["step"]), float(state["wall_time_s"])
+        tr.warmup_start = int(state.get("warmup_start", 0))
+        lineage = list(card.get("lineage", []))
+        tr.set_rng_state(state["rng"])
     if ctx.enabled and not ctx.is_main:  # own dropout stream per rank (rank 0 keeps the checkpointed one)
-        torch.manual_seed(config.seed + 7919 * ctx.rank + step)
-    shard = torch.from_numpy(ddp.shard_indices(config.batch_size, ctx.rank, ctx.world_size)).to(device)
+        torch.manual_seed(config.seed + 7919 * ctx.rank + tr.step_count)
 
     def checkpoint(loss: float | None) -> None:
         if not ctx.is_main:
@@ -314,70 +507,67 @@ def train_mdm(
             "model": model.state_dict(),
             "ema": ema.state_dict(),
             "optimizer": opt.state_dict(),
-            "step": step,
+            "step": tr.step_count,
             "wall_time_s": clock.wall_time_s(),
-            "rng": {"generator": g.get_state(), "torch": torch.get_rng_state()},
+            "rng": tr.rng_state(),
             "model_config": config.model.to_dict(),
             "diffusion_config": asdict(config.diffusion),
             "data_hash": data_hash,
+            "warmup_start": tr.warmup_start,
         }
         card = {
             "config": asdict(config),
             "data_hash": data_hash,
-            "steps": step,
+            "steps": tr.step_count,
             "wall_time_s": st["wall_time_s"],
             "device": str(device),
             "train_clips": len(clips),
-            "metrics": {"loss": loss},
+            "metrics": {"loss": loss} | extra_metrics,
+            "lineage": lineage,
         }
         save_checkpoint(out, CHECKPOINT_KIND, st, card)
 
+    extra_metrics: dict[str, float] = {}
     clock = WallClock(config.minutes, config.checkpoint_minutes, ctx, wall_prev)
     losses: list[float] = []
+    pending: list[torch.Tensor] = []  # device losses not yet read back (fast path)
+
+    def flush() -> None:
+        if pending:
+            losses.extend(torch.stack(pending).float().cpu().tolist())
+            pending.clear()
+            bar.set_postfix(loss=f"{losses[-1]:.4f}", refresh=False)
+
     model.train()
     # tqdm on a terminal, a line every 10 s in a log (robot.console.progress).
-    bar = progress(total=config.max_steps, initial=step, desc="train-mdm", unit="step", disable=not ctx.is_main)
-    while (config.max_steps is None or step < config.max_steps) and not clock.out_of_time():
-        x, mask, caps = batcher.sample(config.batch_size, g)
-        x = model.normalizer.normalize(torch.from_numpy(x).to(device))
-        mask_t = torch.from_numpy(mask).to(device)
-        x = x * mask_t[..., None]
-        text = text_table[torch.from_numpy(caps).to(device)]
-        if ctx.enabled:  # the global batch's random numbers, then this rank's rows
-            rn = draw_step_noise(g, x, scheduler.num_train_timesteps, model.config.cond_drop_prob)
-            assert rn.keep_cond is not None
-            out_loss = training_loss(
-                net, scheduler, x[shard], text[shard], mask_t[shard], t=rn.t[shard], noise=rn.noise[shard],
-                keep_cond=rn.keep_cond[shard], velocity_weight=config.velocity_weight,
-            )  # fmt: skip
-            loss = shard_loss(out_loss, mask_t, shard, ctx.world_size, config.velocity_weight)
-        else:
-            out_loss = training_loss(model, scheduler, x, text, mask_t, g, velocity_weight=config.velocity_weight)
-            loss = out_loss.loss
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if config.grad_clip > 0:
-            torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
-        opt.step()
-        if ctx.is_main:
-            ema.update(model)
-        step += 1
-        if ctx.enabled:  # the global loss: the mean of the shares
-            losses.append(float(ddp.all_reduce_mean(loss.detach().clone())))
-        else:
-            losses.append(float(loss.detach()))
+    bar = progress(
+        total=config.max_steps, initial=tr.step_count, desc="train-mdm", unit="step", disable=not ctx.is_main
+    )
+    every = config.log_every if config.fast else 1
+    while (config.max_steps is None or tr.step_count < config.max_steps) and not clock.out_of_time():
+        pending.append(tr.step())
+        if len(pending) >= every:
+            flush()
         bar.update(1)
-        bar.set_postfix(loss=f"{losses[-1]:.4f}", refresh=False)
         if clock.checkpoint_due():
+            flush()
             checkpoint(float(np.mean(losses[-100:])))
+    flush()
     bar.close()
     final_loss = float(np.mean(losses[-100:])) if losses else None
+    if val_clips and ctx.is_main:
+        try:
+            extra_metrics["val_loss"] = held_out_loss(ema.model, tr.scheduler, val_clips, embedder, seed=0)
+        except InputError as err:  # e.g. the val captions are not in the cache of a machine without the encoder
+            print(f"train-mdm: no held-out loss ({err})", file=sys.stderr)
     checkpoint(final_loss)
+    if ctx.is_main:  # the training captions, for generate's nearest-caption report
+        CaptionIndex(unique, text_table.numpy()).save(str(out) + ".captions.npz")
     ddp.barrier()  # the checkpoint exists for every rank once this returns
     return {
         "path": out,
-        "steps": step,
+        "steps": tr.step_count,
         "wall_time_s": clock.wall_time_s(),
         "losses": losses,
         "loss": final_loss,
-    }
+    } | extra_metrics
