@@ -97,8 +97,7 @@ def test_summary_counts_originals_and_mirrors_and_help_names_keypoints(tmp_path,
     ds = load_dataset(tmp_path / "o")
     s = ds.info["summary"]
     assert (s["originals_kept"], s["mirrors_kept"]) == (2, 2)
-    with pytest.raises(SystemExit):
-        cli.main(["dataset", "import-bvh", "--help"])
+    assert cli.main(["dataset", "import-bvh", "--help"]) == 0
     help_text = " ".join(capsys.readouterr().out.split())
     assert all(k in help_text for k in KEYPOINTS) and "--no-project" in help_text
 
