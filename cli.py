@@ -645,6 +645,8 @@ def _train_critic(args: argparse.Namespace) -> int:
         rollout_steps=args.rollout_steps, device=args.device, seed=args.seed, minutes=args.minutes,
         max_iterations=args.max_iterations, resume=not args.no_resume, max_clips=args.max_clips,
         validate_clips=args.validate_clips, init=args.init, extra_motions=args.extra_motions,
+        members=args.members, kappa=args.kappa, num_epochs=args.epochs, num_minibatches=args.minibatches,
+        input_noise=args.input_noise, fall_penalty=args.fall_penalty,
     )  # fmt: skip
     print(json.dumps(train_motion_critic(cfg), indent=2, default=str))
     return 0
@@ -759,6 +761,12 @@ def _add_controller(sub) -> None:
     c.add_argument("--no-resume", action="store_true", help="start afresh")
     c.add_argument("--device", default=None, help="cpu or cuda:0")
     c.add_argument("--seed", type=int, default=0, help="random seed")
+    c.add_argument("--members", type=int, default=1, help="ensemble size (Eq. 7 maximises mean - kappa std)")
+    c.add_argument("--kappa", type=float, default=1.0, help="pessimism of the ensemble value")
+    c.add_argument("--epochs", type=int, default=5, help="passes over each rollout batch")
+    c.add_argument("--minibatches", type=int, default=1, help="Adam updates per pass")
+    c.add_argument("--input-noise", type=float, default=0.0, help="input-noise augmentation [training std]")
+    c.add_argument("--fall-penalty", type=float, default=0.0, help="reward subtracted at a fall in the targets")
 
     x = sub.add_parser("export-policy", help="write a slim policy checkpoint (weights only) to ship or warm-start")
     x.add_argument("checkpoint", help="full ppo_policy checkpoint (runs/policy/model_XXXXXX.pt)")

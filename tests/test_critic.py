@@ -283,3 +283,73 @@ def test_critic_resume_and_spearman_on_cuda(tmp_path):
         **{f: getattr(data, f).to("cuda:0") for f in ("windows", "rewards", "dones", "last_windows")}
     )
     assert -1.0 <= critic_spearman(second.critic, cuda_data) <= 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# ensemble, pessimism, minibatches, fall penalty (issue #16 scope 2)
+# ---------------------------------------------------------------------------------------------
+def test_ensemble_pessimism_by_hand():
+    critic = MotionCritic(future_frames=1, hidden=(8,), members=4, kappa=1.5)
+    w = torch.randn(5, 2, 47)
+    with torch.no_grad():
+        x = critic.normalizer(w).flatten(-2)
+        each = torch.stack([m(x).squeeze(-1) for m in (critic.mlp, *critic.extra_members)], -1)
+        torch.testing.assert_close(critic.member_values(w), each)
+        torch.testing.assert_close(critic(w), each.mean(-1))
+        torch.testing.assert_close(critic.pessimistic(w), each.mean(-1) - 1.5 * each.std(-1, unbiased=False))
+        assert torch.all(critic.pessimistic(w) <= critic(w))
+        assert not torch.allclose(each[:, 0], each[:, 1])  # members start from different weights
+    feats = torch.randn(2, 6, 47, requires_grad=True)
+    v, valid = critic.objective(feats, None)
+    assert v.shape == (2, 5) and valid.all()
+    (-v.sum()).backward()
+    assert feats.grad.abs().sum() > 0
+    single = MotionCritic(future_frames=1, hidden=(8,))
+    with torch.no_grad():
+        torch.testing.assert_close(single.pessimistic(w), single(w))  # one member: no pessimism
+
+
+def test_ensemble_trains_disagrees_off_data_and_round_trips(tmp_path):
+    train = synthetic(num_envs=64, steps=48, future_frames=1, seed=0)
+    cfg = _small(tmp_path, members=4, kappa=1.0, num_minibatches=4, input_noise=0.1, max_iterations=3,
+                 batch_size=4096)  # fmt: skip
+    res = train_critic(cfg, train)
+    n = 64 * 48
+    assert res.metrics["updates"] == 3 * cfg.num_epochs * 4  # 4 minibatches of n / 4 per epoch
+    assert n // 4 <= cfg.batch_size
+    critic = load_critic(res.checkpoint)
+    assert critic.num_members == 4 and critic.kappa == 1.0
+    with torch.no_grad():
+        on = critic.member_values(train.windows[:8]).std(-1).mean()
+        off = critic.member_values(train.windows[:8] * 6.0 + 4.0).std(-1).mean()
+        torch.testing.assert_close(critic(train.windows[:4]), res.critic(train.windows[:4]))
+    assert off > on  # the members agree where they were fitted, less away from it
+
+
+def test_single_critic_checkpoint_without_ensemble_fields_loads(tmp_path):
+    """A card/arch written before the ensemble (no members / kappa) loads as one member."""
+    from robotmdm.learn.checkpoint import load_checkpoint, save_checkpoint
+
+    res = train_critic(_small(tmp_path, max_iterations=1), synthetic(8, 16, 1, seed=0))
+    state, card = load_checkpoint(res.checkpoint, "motion_critic")
+    state["arch"] = {k: state["arch"][k] for k in ("future_frames", "hidden", "activation")}
+    old = save_checkpoint(tmp_path / "old.pt", "motion_critic", state, card)
+    critic = load_critic(old)
+    assert critic.num_members == 1
+    again = train_critic(_small(tmp_path / "w", max_iterations=1, init=str(old)), synthetic(8, 16, 1, seed=1))
+    assert again.iterations == 1
+
+
+def test_fall_penalty_lowers_targets_only_at_failures():
+    critic = MotionCritic(future_frames=1, hidden=(8,))
+    traj = synthetic(num_envs=3, steps=6, future_frames=1, seed=3, p_done=0.3)
+    traj.time_outs = torch.zeros_like(traj.dones)
+    traj.time_outs[:, 0] = traj.dones[:, 0]  # env 0's episode ends are time-outs, not falls
+    base = critic_targets(critic, traj, 0.9, 0.95)
+    pen = critic_targets(critic, traj, 0.9, 0.95, fall_penalty=2.0)
+    torch.testing.assert_close(pen[:, 0], base[:, 0])
+    fell = traj.dones[:, 1:] & ~traj.time_outs[:, 1:]
+    assert fell.any()
+    assert torch.all(pen[:, 1:] <= base[:, 1:] + 1e-6)
+    # at a failure step the target drops by exactly the penalty (nothing flows back across it)
+    torch.testing.assert_close((base - pen)[:, 1:][fell], torch.full((int(fell.sum()),), 2.0))

@@ -8,7 +8,7 @@ Per step, exactly as MDM's training step (learn/diffusion/train_mdm.py, Eq. 6) p
 
 where v is the frozen critic of Alg. 1 (learn/rl/critic.py) and m_t the window of frames t .. t + K of
 the prediction, in robot features: M^ is de-normalised with the MDM's own :class:`Normalizer`; the
-critic applies its own normalisation inside :func:`window_values`. Windows touching padded frames
+critic applies its own normalisation inside :meth:`MotionCritic.objective`. Windows touching padded frames
 are masked out, so only valid frames contribute. The critic's parameters are frozen; gradients flow
 through it into the denoiser.
 
@@ -52,7 +52,7 @@ from robotmdm.learn.diffusion.train_mdm import (
     loss_counts,
     training_loss,
 )
-from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_per_motion, window_values
+from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_per_motion
 from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
@@ -156,7 +156,7 @@ def finetune_loss(
     ``value_cap``: sum min(v, cap) over the windows (see :attr:`FinetuneConfig.value_cap`)."""
     out = training_loss(model, scheduler, x0, text_emb, mask, generator, t=t, noise=noise, keep_cond=keep_cond)
     features = model.normalizer.denormalize(out.x0_pred)  # robot features; padded frames are masked below
-    v, valid = window_values(critic, features, mask)
+    v, valid = critic.objective(features, mask)  # the (pessimistic, for an ensemble) v of each window
     if value_cap is not None:
         v = v.clamp(max=value_cap) * valid.to(v.dtype)  # zero gradient above the cap; masked windows stay 0
     critic_term = v.sum(-1).mean()

@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from robotmdm.learn.diffusion.text_encoder import EMBED_DIM
+from robotmdm.learn.normalization import feature_std_floor, live_columns
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, MOTION_FPS
 
@@ -80,7 +81,10 @@ def sinusoidal_embedding(positions: torch.Tensor, dim: int, max_period: float = 
 
 
 class Normalizer(nn.Module):
-    """Per-column standardisation x_n = (x - mean) / std with the training set's statistics."""
+    """Per-column standardisation x_n = (x - mean) / std with the training set's statistics, under the
+    shared rule of :mod:`robotmdm.learn.normalization` (std floored per column group; a column constant
+    in training normalises to 0 and de-normalises to its constant; no clipping: the diffusion space must
+    stay invertible)."""
 
     def __init__(self, dim: int = FEATURE_DIM):
         super().__init__()
@@ -88,18 +92,23 @@ class Normalizer(nn.Module):
         self.register_buffer("std", torch.ones(dim))
 
     @torch.no_grad()
-    def fit(self, motions: list[np.ndarray], min_std: float = 1e-3) -> Normalizer:
-        """Mean and std over every valid frame of ``motions``; near-constant columns keep std >= min_std."""
+    def fit(self, motions: list[np.ndarray], min_std: float | np.ndarray | None = None) -> Normalizer:
+        """Mean and std over every valid frame of ``motions``; std >= ``min_std`` (None: the shared
+        per-group floors, :func:`~robotmdm.learn.normalization.feature_std_floor`)."""
         x = np.concatenate([np.asarray(m, dtype=np.float64) for m in motions], axis=0)
+        floor = feature_std_floor() if min_std is None else min_std
         self.mean.copy_(torch.from_numpy(x.mean(axis=0)).float())
-        self.std.copy_(torch.from_numpy(np.maximum(x.std(axis=0), min_std)).float())
+        self.std.copy_(torch.from_numpy(np.maximum(x.std(axis=0), floor)).float())
         return self
 
+    def _live(self) -> torch.Tensor:
+        return live_columns(self.std) if self.std.shape[0] == FEATURE_DIM else torch.ones_like(self.std, dtype=bool)
+
     def normalize(self, x: torch.Tensor) -> torch.Tensor:
-        return (x - self.mean) / self.std
+        return torch.where(self._live(), (x - self.mean) / self.std, torch.zeros_like(x))
 
     def denormalize(self, x: torch.Tensor) -> torch.Tensor:
-        return x * self.std + self.mean
+        return torch.where(self._live(), x * self.std + self.mean, self.mean.expand_as(x))
 
 
 class MDM(nn.Module):

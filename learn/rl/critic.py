@@ -15,7 +15,14 @@ Targets are recomputed with the current critic at the start of every epoch. A ti
 (truncation, not failure) bootstraps as in PPO: r_t <- r_t + gamma v(m_t).
 
 Realism of a motion (Table 2, Fig. 3) is the mean of v over its windows; the fine-tuning loss
-L = L_MDM - beta sum_t v(m_t) backpropagates through :func:`window_values` (built with ``unfold``).
+L = L_MDM - beta sum_t v(m_t) backpropagates through :meth:`MotionCritic.objective` (windows built
+with ``unfold``).
+
+Beyond the paper (issue #16): v may be an ensemble of E members fitted on Poisson(1) bootstrap
+weights from different initialisations; Eq. 7 then maximises the pessimistic value
+mean_e v_e - kappa std_e v_e. Inputs follow the shared rule of :mod:`robotmdm.learn.normalization`
+(constant columns read as 0, clipped to +-5 std), optionally with input-noise augmentation; each
+epoch may be split into several minibatches; a failure may cost a fall penalty in the targets.
 """
 
 from __future__ import annotations
@@ -34,7 +41,8 @@ from torch import nn
 from tqdm import tqdm
 
 from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
-from robotmdm.learn.rl.ppo.networks import MLP, EmpiricalNormalizer
+from robotmdm.learn.normalization import FeatureNormalizer
+from robotmdm.learn.rl.ppo.networks import MLP
 from robotmdm.learn.rl.ppo.runner import latest_checkpoint, rng_state, seed_everything, set_rng_state
 from robotmdm.learn.rl.ppo.storage import compute_gae
 from robotmdm.learn.training import CsvLog, WallClock
@@ -64,6 +72,20 @@ class CriticConfig:
     """Samples per gradient step (paper: 8192 environments x 32 steps); capped by the data size."""
     num_epochs: int = 5
     """Passes over each trajectory batch; targets are recomputed with the current critic before each."""
+    num_minibatches: int = 1
+    """Adam updates per epoch: each pass is split into this many minibatches (of at most ``batch_size``)."""
+    members: int = 1
+    """Ensemble size E (1: the paper's single critic); members differ by initialisation and bootstrap."""
+    kappa: float = 1.0
+    """Pessimism of the ensemble value that Eq. 7 maximises: mean - kappa * std over the members."""
+    bootstrap: bool = True
+    """With E > 1: weigh every sample by Poisson(1) per member (the online bootstrap), fresh each batch."""
+    input_noise: float = 0.0
+    """Training-input augmentation: add N(0, (input_noise * std_c)^2) to every feature column c of the
+    windows (std_c the normaliser's training spread; 0: off). The targets use the clean windows."""
+    fall_penalty: float = 0.0
+    """Subtracted from the reward of a step that ends in a failure (termination, not a time-out): the
+    return already stops at a fall (Eq. 3's (1 - done)); this also makes the fall itself cost."""
     max_grad_norm: float = 1.0
     """Global gradient-norm clip."""
     normalizer_batches: int = 1
@@ -123,31 +145,85 @@ class Trajectories:
             raise InputError("trajectories: windows or rewards contain NaN or Inf")
 
 
-class MotionCritic(nn.Module):
-    """v(m): (..., K + 1, 47) raw motion windows -> (...,) predicted discounted return."""
+def full_arch(arch: dict[str, Any]) -> dict[str, Any]:
+    """A critic architecture dict with the fields older checkpoints lack (one member, kappa 1)."""
+    return {"members": 1, "kappa": 1.0, **arch}
 
-    def __init__(self, future_frames: int = 5, hidden: tuple[int, ...] = (256, 256, 256), activation: str = "elu"):
+
+class MotionCritic(nn.Module):
+    """v(m): (..., K + 1, 47) raw motion windows -> (...,) predicted discounted return.
+
+    An ensemble of ``members`` MLPs v_1 .. v_E on one shared input normaliser (the rule of
+    :mod:`robotmdm.learn.normalization`: constant columns read as 0, inputs clipped to +-5 std).
+    ``forward`` is the ensemble mean (Realism); :meth:`pessimistic` is mean - kappa * std over the
+    members, the value Eq. 7 maximises (:meth:`objective`): where the members disagree, off the data
+    they were fitted on, the pessimistic value drops instead of rising. One member: the paper's
+    critic (the state dict of a single critic is the same as before the ensemble existed).
+    """
+
+    def __init__(
+        self,
+        future_frames: int = 5,
+        hidden: tuple[int, ...] = (256, 256, 256),
+        activation: str = "elu",
+        members: int = 1,
+        kappa: float = 1.0,
+    ):
         super().__init__()
         if future_frames < 0:
             raise InputError(f"future_frames: must be >= 0, got {future_frames}")
+        if members < 1:
+            raise InputError(f"members: must be >= 1, got {members}")
+        if not (math.isfinite(kappa) and kappa >= 0):
+            raise InputError(f"kappa: must be finite and >= 0, got {kappa}")
         self.future_frames = int(future_frames)
         self.window = self.future_frames + 1
         self.hidden = tuple(int(h) for h in hidden)
         self.activation = activation
-        self.normalizer = EmpiricalNormalizer(FEATURE_DIM)
-        """Per-column feature mean/std (shared by every frame of the window), saved with the model."""
+        self.num_members = int(members)
+        self.kappa = float(kappa)
+        self.normalizer = FeatureNormalizer()
+        """Per-column feature mean/std (shared by every frame of the window and every member), saved with the model."""
         self.mlp = MLP(self.window * FEATURE_DIM, 1, self.hidden, activation)
+        """Member 1 (the only one of a single critic)."""
+        self.extra_members = nn.ModuleList(
+            MLP(self.window * FEATURE_DIM, 1, self.hidden, activation) for _ in range(self.num_members - 1)
+        )
+        """Members 2 .. E, each initialised from the seeded stream in turn (so they differ)."""
 
     def arch(self) -> dict[str, Any]:
-        return {"future_frames": self.future_frames, "hidden": list(self.hidden), "activation": self.activation}
+        return {
+            "future_frames": self.future_frames,
+            "hidden": list(self.hidden),
+            "activation": self.activation,
+            "members": self.num_members,
+            "kappa": self.kappa,
+        }
 
-    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+    def member_values(self, windows: torch.Tensor) -> torch.Tensor:
+        """v_e(m) of every member, shape (..., E)."""
         if windows.shape[-2:] != (self.window, FEATURE_DIM):
             raise InputError(
                 f"critic input: expected (..., {self.window}, {FEATURE_DIM}) windows, got {tuple(windows.shape)}"
             )
         x = self.normalizer(windows).flatten(-2)
-        return self.mlp(x).squeeze(-1)
+        return torch.cat([m(x) for m in (self.mlp, *self.extra_members)], dim=-1)
+
+    def forward(self, windows: torch.Tensor) -> torch.Tensor:
+        return self.member_values(windows).mean(-1)
+
+    def pessimistic(self, windows: torch.Tensor, kappa: float | None = None) -> torch.Tensor:
+        """mean_e v_e(m) - kappa std_e v_e(m) (population std over the E members; = v for E = 1), (...,)."""
+        v = self.member_values(windows)
+        k = self.kappa if kappa is None else float(kappa)
+        if v.shape[-1] == 1 or k == 0.0:
+            return v.mean(-1)
+        return v.mean(-1) - k * v.std(-1, unbiased=False)
+
+    def objective(self, features: torch.Tensor, mask: torch.Tensor | None = None):
+        """What Eq. 7 maximises: the pessimistic v of every window of a (B, T, 47) batch, differentiable;
+        (values (B, T - K), 0 on invalid windows; valid (B, T - K)), see :func:`window_values`."""
+        return window_values(self, features, mask, pessimistic=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -174,30 +250,38 @@ def motion_windows(features: torch.Tensor, window: int, mask: torch.Tensor | Non
     return w, valid
 
 
-def window_values(critic: MotionCritic, features: torch.Tensor, mask: torch.Tensor | None = None):
+def window_values(
+    critic: MotionCritic, features: torch.Tensor, mask: torch.Tensor | None = None, pessimistic: bool = False
+):
     """v(m_t) for every window of a (B, T, 47) batch: values (B, T - K) (0 on invalid windows), valid.
 
+    ``pessimistic``: the ensemble's mean - kappa std instead of its mean (:meth:`MotionCritic.pessimistic`).
     Differentiable with respect to ``features``: the fine-tuning loss is
-    ``L = L_MDM - beta * window_values(critic, pred, mask)[0].sum(-1).mean()``.
+    ``L = L_MDM - beta * critic.objective(pred, mask)[0].sum(-1).mean()``.
     """
     w, valid = motion_windows(features, critic.window, mask)
-    v = critic(w)
+    v = critic.pessimistic(w) if pessimistic else critic(w)
     return v * valid.to(v.dtype), valid
 
 
-def realism_per_motion(critic: MotionCritic, features: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+def realism_per_motion(
+    critic: MotionCritic, features: torch.Tensor, mask: torch.Tensor | None = None, pessimistic: bool = False
+) -> torch.Tensor:
     """Realism of each motion of a (B, T, 47) batch (see :func:`realism`), shape (B,), differentiable.
 
-    A motion without a single valid window (fewer valid frames than K + 1) gets NaN.
+    A motion without a single valid window (fewer valid frames than K + 1) gets NaN. ``pessimistic``:
+    the mean over windows of the ensemble's mean - kappa std (what Eq. 7 and best-of-N ranking use).
     """
-    v, valid = window_values(critic, features, mask)
+    v, valid = window_values(critic, features, mask, pessimistic)
     n = valid.sum(-1)
     out = v.sum(-1) / n.clamp(min=1).to(v.dtype)
     return torch.where(n > 0, out, torch.full_like(out, float("nan")))
 
 
 @torch.no_grad()
-def realism_of_motions(critic: MotionCritic, motions: list[np.ndarray], batch: int = 256) -> np.ndarray:
+def realism_of_motions(
+    critic: MotionCritic, motions: list[np.ndarray], batch: int = 256, pessimistic: bool = False
+) -> np.ndarray:
     """Realism of each motion of a list ((n_i, 47) features of any lengths), (len,) float: padded
     batches of ``batch`` motions on the critic's device; NaN for a motion shorter than a window (a
     batch made only of such motions is an InputError, as in :func:`motion_windows`)."""
@@ -208,7 +292,7 @@ def realism_of_motions(critic: MotionCritic, motions: list[np.ndarray], batch: i
     for s in range(0, len(motions), batch):
         x, mask = pad_motions(motions[s : s + batch])
         x_t, m_t = torch.from_numpy(x).to(p.device, p.dtype), torch.from_numpy(mask).to(p.device)
-        vals.append(realism_per_motion(critic, x_t, m_t).cpu().numpy())
+        vals.append(realism_per_motion(critic, x_t, m_t, pessimistic).cpu().numpy())
     return np.concatenate(vals) if vals else np.zeros(0)
 
 
@@ -366,23 +450,49 @@ def _values(critic: MotionCritic, windows: torch.Tensor, chunk: int = 65536) -> 
     return out.reshape(windows.shape[:-2])
 
 
+def _member_values(critic: MotionCritic, windows: torch.Tensor, chunk: int = 65536) -> torch.Tensor:
+    flat = windows.reshape(-1, *windows.shape[-2:])
+    out = torch.cat([critic.member_values(flat[i : i + chunk]) for i in range(0, flat.shape[0], chunk)])
+    return out.reshape(*windows.shape[:-2], out.shape[-1])
+
+
 @torch.no_grad()
-def critic_targets(critic: MotionCritic, traj: Trajectories, gamma: float, lam: float) -> torch.Tensor:
-    """target_t = v(m_t) + sum_k (gamma lambda)^k delta_{t+k} with the current critic (Eq. 3-4), (T, N)."""
-    v = _values(critic, traj.windows)
-    v_last = _values(critic, traj.last_windows)
+def member_targets(
+    critic: MotionCritic, traj: Trajectories, gamma: float, lam: float, fall_penalty: float = 0.0
+) -> torch.Tensor:
+    """Each member's own TD(lambda) target (Eq. 3-4 with v = v_e), shape (T, N, E).
+
+    A failure (done, not a time-out) ends the return and costs ``fall_penalty``:
+    r_t <- r_t - fall_penalty [done_t and not time_out_t]; a time-out bootstraps, r_t <- r_t + gamma v(m_t).
+    """
+    v = _member_values(critic, traj.windows)  # (T, N, E)
+    v_last = _member_values(critic, traj.last_windows)  # (N, E)
+    t, n, e = v.shape
     r = traj.rewards.to(v.dtype)
-    if traj.time_outs is not None:  # truncation is not failure: bootstrap with v(m_t) (as PPO)
-        r = r + gamma * v * traj.time_outs.to(v.dtype)
-    _, targets = compute_gae(r, v, traj.dones, v_last, gamma, lam)
-    return targets
+    time_outs = traj.time_outs.to(v.dtype) if traj.time_outs is not None else torch.zeros_like(r)
+    if fall_penalty:
+        r = r - fall_penalty * (traj.dones.to(v.dtype) * (1.0 - time_outs))
+    r = r[..., None] + gamma * v * time_outs[..., None]  # truncation is not failure (as PPO)
+    dones = traj.dones[..., None].expand(t, n, e)
+    _, targets = compute_gae(r.reshape(t, n * e), v.reshape(t, n * e), dones.reshape(t, n * e),
+                             v_last.reshape(n * e), gamma, lam)  # fmt: skip
+    return targets.reshape(t, n, e)
+
+
+@torch.no_grad()
+def critic_targets(
+    critic: MotionCritic, traj: Trajectories, gamma: float, lam: float, fall_penalty: float = 0.0
+) -> torch.Tensor:
+    """target_t = v(m_t) + sum_k (gamma lambda)^k delta_{t+k} with the current critic (Eq. 3-4), (T, N);
+    for an ensemble the mean of the members' own targets (:func:`member_targets`)."""
+    return member_targets(critic, traj, gamma, lam, fall_penalty).mean(-1)
 
 
 def _load_weights(critic: MotionCritic, path: Path, device) -> tuple[dict, dict]:
     """Load a critic checkpoint's weights and normaliser into ``critic`` (architecture and shapes
     checked); returns the checkpoint's state and card."""
     state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
-    if state["arch"] != critic.arch():
+    if full_arch(state["arch"]) != critic.arch():
         raise InputError(f"{path}: checkpoint architecture {state['arch']} differs from the config {critic.arch()}")
     check_shapes(path, critic, state["model"])
     critic.load_state_dict(state["model"])
@@ -407,7 +517,9 @@ def train_critic(
     device = torch.device(device)
     clock = WallClock(cfg.minutes)
     seed_everything(cfg.seed)
-    critic = MotionCritic(cfg.future_frames, tuple(cfg.hidden), cfg.activation).to(device)
+    critic = MotionCritic(cfg.future_frames, tuple(cfg.hidden), cfg.activation, cfg.members, cfg.kappa).to(device)
+    if cfg.num_minibatches < 1:
+        raise InputError(f"num_minibatches: must be >= 1, got {cfg.num_minibatches}")
     opt = torch.optim.Adam(critic.parameters(), lr=cfg.learning_rate)
     iteration, samples, wall_time_s, metrics = 0, 0, 0.0, {}
     log_dir = Path(cfg.log_dir)
@@ -426,6 +538,8 @@ def train_critic(
     elif cfg.init is not None:
         _load_weights(critic, Path(cfg.init), device)
     fit_normalizer = cfg.init is None
+
+    updates = int(metrics.get("updates", 0))
 
     def save(stopped_by: str | None) -> Path:
         state = {
@@ -468,22 +582,35 @@ def train_critic(
                 critic.normalizer.update(traj.windows.reshape(-1, FEATURE_DIM))
             x = traj.windows.reshape(-1, critic.window, FEATURE_DIM)
             n = x.shape[0]
-            bs = min(cfg.batch_size, n)
+            bs = min(cfg.batch_size, max(n // cfg.num_minibatches, 1))
+            e = critic.num_members
+            # Online bootstrap: sample i counts w_ie ~ Poisson(1) times for member e (all ones for E = 1).
+            if e > 1 and cfg.bootstrap:
+                weights = torch.poisson(torch.ones(n, e, device=device))
+            else:
+                weights = torch.ones(n, e, device=device)
+            noise_std = (cfg.input_noise * critic.normalizer.std).to(x.dtype)
             loss_sum, steps = 0.0, 0
             for _ in range(cfg.num_epochs):
-                targets = critic_targets(critic, traj, cfg.gamma, cfg.lam).reshape(-1)  # recomputed each epoch
+                targets = member_targets(critic, traj, cfg.gamma, cfg.lam, cfg.fall_penalty).reshape(n, e)
                 perm = torch.randperm(n, device=device)
                 for i in range(0, n - bs + 1, bs):
                     idx = perm[i : i + bs]
-                    loss = (critic(x[idx]) - targets[idx]).square().mean()  # Eq. 5
+                    xb = x[idx]
+                    if cfg.input_noise > 0:
+                        xb = xb + torch.randn_like(xb) * noise_std
+                    w = weights[idx]
+                    err = (critic.member_values(xb) - targets[idx]).square()  # Eq. 5, per member
+                    loss = ((err * w).sum(0) / w.sum(0).clamp(min=1.0)).mean()
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
                     nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
                     opt.step()
                     loss_sum, steps = loss_sum + float(loss.detach()), steps + 1
+            updates += steps
             with torch.no_grad():
                 v = _values(critic, traj.windows).reshape(-1)
-                targets = critic_targets(critic, traj, cfg.gamma, cfg.lam).reshape(-1)
+                targets = critic_targets(critic, traj, cfg.gamma, cfg.lam, cfg.fall_penalty).reshape(-1)
                 explained = 1.0 - float((targets - v).var() / targets.var().clamp(min=1e-12))
             iteration += 1
             samples += n
@@ -492,6 +619,7 @@ def train_critic(
                 "iteration": iteration,
                 "samples": samples,
                 "wall_time_s": wall_time_s,
+                "updates": updates,
                 "loss": loss_sum / max(steps, 1),
                 "explained_variance": explained,
                 "mean_value": float(v.mean()),
@@ -508,14 +636,19 @@ def train_critic(
     return CriticResult(critic.eval(), path, iteration, stopped_by, dict(metrics))
 
 
-def load_critic(path: str | Path, device: str | torch.device = "cpu", frozen: bool = True) -> MotionCritic:
+def load_critic(
+    path: str | Path, device: str | torch.device = "cpu", frozen: bool = True, legacy_normalization: bool = False
+) -> MotionCritic:
     """A trained critic from its checkpoint; ``frozen``: eval mode, parameters without gradients
-    (gradients still flow to the input motion, for fine-tuning)."""
+    (gradients still flow to the input motion, for fine-tuning). The saved feature statistics are read
+    under the shared normalisation rule (:mod:`robotmdm.learn.normalization`); ``legacy_normalization``:
+    the rule the critic was trained with before it (unfloored, unclipped), to measure the difference."""
     state, _ = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
-    a = state["arch"]
-    critic = MotionCritic(a["future_frames"], tuple(a["hidden"]), a["activation"])
+    a = full_arch(state["arch"])
+    critic = MotionCritic(a["future_frames"], tuple(a["hidden"]), a["activation"], a["members"], a["kappa"])
     check_shapes(path, critic, state["model"])
     critic.load_state_dict(state["model"])
+    critic.normalizer.legacy = bool(legacy_normalization)
     critic.to(device)
     if frozen:
         critic.eval().requires_grad_(False)

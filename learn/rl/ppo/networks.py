@@ -9,6 +9,7 @@ import torch
 from torch import nn
 from torch.distributions import Normal
 
+from robotmdm.learn.normalization import RunningMeanVar
 from robotmdm.robot.errors import InputError
 
 _ACTIVATIONS = {"elu": nn.ELU, "relu": nn.ReLU, "tanh": nn.Tanh, "silu": nn.SiLU}
@@ -38,30 +39,19 @@ class MLP(nn.Sequential):
         super().__init__(*layers)
 
 
-class EmpiricalNormalizer(nn.Module):
-    """y = (x - mean) / sqrt(var + eps), with mean/var estimated from all samples seen so far.
+class EmpiricalNormalizer(RunningMeanVar):
+    """y = (x - mean) / sqrt(var + eps), with mean/var estimated from all samples seen so far
+    (:class:`robotmdm.learn.normalization.RunningMeanVar`: float64 buffers, mergeable estimates).
 
-    Statistics are float64 buffers (so they travel in ``state_dict``). ``update`` folds in a batch
-    with Chan et al.'s parallel formula; ``merge`` folds in another estimate (mean_b, var_b, n_b),
-    e.g. one all-reduced from other GPUs:
-
-        n = n_a + n_b,  d = mean_b - mean_a,
-        mean = mean_a + d n_b / n,
-        var  = (var_a n_a + var_b n_b + d^2 n_a n_b / n) / n        (population variances).
+    The PPO observation normaliser: observations mix proprioception and the reference window, and
+    the shipped policy was trained with exactly this rule. Motion-feature models (the critic) use
+    :class:`robotmdm.learn.normalization.FeatureNormalizer` instead.
     """
 
-    mean: torch.Tensor
-    var: torch.Tensor
-    count: torch.Tensor
-
     def __init__(self, shape: int | tuple[int, ...], eps: float = 1e-8, clip: float | None = None):
-        super().__init__()
-        shape = (shape,) if isinstance(shape, int) else tuple(shape)
+        super().__init__(shape)
         self.eps = eps
         self.clip = clip
-        self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
-        self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
 
     @property
     def std(self) -> torch.Tensor:
@@ -75,32 +65,6 @@ class EmpiricalNormalizer(nn.Module):
 
     def inverse(self, y: torch.Tensor) -> torch.Tensor:
         return y * self.std.to(y.dtype) + self.mean.to(y.dtype)
-
-    @torch.no_grad()
-    def update(self, x: torch.Tensor) -> None:
-        """Fold in a batch x (..., *shape): every leading index is one sample."""
-        x = x.detach().to(torch.float64).reshape(-1, *self.mean.shape)
-        n = x.shape[0]
-        if n == 0:
-            return
-        self.merge(x.mean(0), x.var(0, unbiased=False), n)
-
-    @torch.no_grad()
-    def merge(self, mean_b: torch.Tensor, var_b: torch.Tensor, count_b: float | torch.Tensor) -> None:
-        """Fold in another running estimate (population variance ``var_b`` over ``count_b`` samples)."""
-        n_b = torch.as_tensor(count_b, dtype=torch.float64, device=self.count.device)
-        if float(n_b) <= 0:
-            return
-        mean_b = mean_b.to(self.mean)
-        var_b = var_b.to(self.var)
-        n_a = self.count
-        n = n_a + n_b
-        d = mean_b - self.mean
-        new_mean = self.mean + d * (n_b / n)
-        new_var = (self.var * n_a + var_b * n_b + d.square() * (n_a * n_b / n)) / n
-        self.mean.copy_(new_mean)
-        self.var.copy_(new_var)
-        self.count.copy_(n)
 
 
 @dataclass
