@@ -288,6 +288,8 @@ def _generate(args: argparse.Namespace) -> int:
     from robotmdm.learn.diffusion.generate import generate, save_motions
 
     checkpoint = args.checkpoint or _shipped(f"{args.model}.pt")
+    if args.candidates is not None or args.verify:
+        return _generate_verified(args, checkpoint)
     motions = generate(
         checkpoint,
         args.prompt,
@@ -304,6 +306,34 @@ def _generate(args: argparse.Namespace) -> int:
     )
     for path, m in zip(save_motions(motions, args.out), motions):
         print(f"wrote {path} (joint-limit violations in {100 * m.meta['joint_limit_violation']:.1f}% of frames)")
+    return 0
+
+
+def _generate_verified(args: argparse.Namespace, checkpoint: str) -> int:
+    import sys
+
+    from robotmdm.learn.app.verified import VerifiedGenerateConfig, generate_verified_to_folder
+    from robotmdm.robot.errors import InputError
+
+    if args.samples != 1:
+        raise InputError("--samples: --candidates returns one motion per prompt (the best of N); leave --samples 1")
+    cfg = VerifiedGenerateConfig(
+        checkpoint=checkpoint, prompts=args.prompt, verify=args.verify,
+        candidates=16 if args.candidates is None else args.candidates,
+        top_k=args.verify_top, critic=args.critic, policy=args.policy, seconds=args.seconds, seed=args.seed,
+        guidance=args.guidance, steps=args.steps, sampler=args.sampler, device=args.device,
+        sim_device=args.sim_device, randomize=args.randomize, text_cache=args.text_cache,
+        use_ema=not args.no_ema, allow_encoder=not args.no_encoder,
+    )  # fmt: skip
+    paths, res = generate_verified_to_folder(cfg, args.out)
+    for path, m in zip(paths, res.motions):
+        s, c = m.meta["selection"], m.meta.get("certificate")
+        line = f"wrote {path} (best of {s['candidates']} by the critic, Realism {s['realism_pessimistic']:.2f}"
+        if c is not None:
+            line += ", verified: " + ("did not fall" if not c["fell"] else c["failure"])
+        print(line + ")")
+    for f in res.failures:
+        print(f, file=sys.stderr)
     return 0
 
 
@@ -374,6 +404,15 @@ def _add_mdm(sub) -> None:
     g.add_argument("--text-cache", default=None, help="embedding cache .npz (default: <checkpoint>.texts.npz)")
     g.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
     g.add_argument("--no-ema", action="store_true", help="use the raw weights instead of their EMA")
+    g.add_argument("--candidates", type=int, default=None, help="sample N per prompt, keep the critic's best")
+    g.add_argument(
+        "--verify", action="store_true", help="track the best candidates in simulation, keep one that stands"
+    )
+    g.add_argument("--verify-top", type=int, default=4, help="candidates per prompt tracked with --verify")
+    g.add_argument("--critic", default=None, help="critic that ranks candidates (default: checkpoints/critic.pt)")
+    g.add_argument("--policy", default=None, help="tracking policy of --verify (default: checkpoints/policy.pt)")
+    g.add_argument("--sim-device", default=None, help="Warp device of --verify (default: CUDA where present)")
+    g.add_argument("--randomize", action="store_true", help="--verify on the randomised robot with pushes")
 
     e = sub.add_parser("train-evaluator", help="train the text/motion evaluator for R-precision, FID, ...")
     _add_training_args(e, "checkpoints/evaluator.pt")

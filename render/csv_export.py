@@ -15,7 +15,7 @@ import numpy as np
 from robotmdm.render.scene import as_states
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.fileio import atomic_write_bytes
+from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json
 from robotmdm.robot.motion import Motion, MotionStates
 
 DEFAULT_RATE_HZ = 50.0
@@ -52,7 +52,11 @@ def export_csv(
     rate_hz: float = DEFAULT_RATE_HZ,
     robot: RobotDescription | None = None,
 ) -> Path:
-    """Write the joint trajectory of ``source`` (a motion or simulated states) as CSV, atomically."""
+    """Write the joint trajectory of ``source`` (a motion or simulated states) as CSV, atomically.
+
+    A motion with metadata (prompt, generation settings, a ``--verify`` certificate) also gets
+    ``<path>.json`` beside the CSV: ``{"texts": [...], "meta": {...}}`` (a CSV has no place for it).
+    """
     path = Path(path)
     if path.suffix.lower() != ".csv":
         raise InputError(f"--out {path}: unknown extension {path.suffix or '(none)'!r}; use .csv")
@@ -60,4 +64,7 @@ def export_csv(
     table = joint_table(as_states(source), rate_hz)
     buf = io.StringIO()
     np.savetxt(buf, table, delimiter=",", fmt="%.6f", header=",".join(csv_header(robot)), comments="")
-    return atomic_write_bytes(path, buf.getvalue().encode())
+    out = atomic_write_bytes(path, buf.getvalue().encode())
+    if isinstance(source, Motion) and source.meta:
+        atomic_write_json(str(path) + ".json", {"texts": list(source.texts), "meta": source.meta})
+    return out

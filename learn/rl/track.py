@@ -60,6 +60,8 @@ class TrackResult:
     """Time of the first termination [s], None when the robot did not fall."""
     mean_reward: float
     """Mean tracking reward per policy step before the fall."""
+    fall_causes: tuple[str, ...] = ()
+    """The termination causes (``kernels.tracking.TERMINATION_CAUSES``) of the first termination; () when none."""
 
 
 def _policy(policy, device):
@@ -100,6 +102,7 @@ def simulate_tracking(
     v, st = env.task.views, env.rollout.views
     rec = {k: [] for k in ("root_pos", "root_quat", "joint_q", "joint_qd")}
     fell_step = np.full(W, -1)
+    fall_cause = np.zeros(W, dtype=np.int64)
     err_at_end = np.zeros((W, len(ERROR_TERMS)))
     count_at_end = np.zeros(W)
     was_active = np.ones(W, dtype=bool)
@@ -123,6 +126,8 @@ def simulate_tracking(
             alive_steps += active
             term = v["terminated"].cpu().numpy().astype(bool) & active
             fell_step[term] = k + 1
+            if term.any():
+                fall_cause[term] = v["termination_cause"].cpu().numpy()[term]
             # Snapshot the error accumulators where a motion ends or falls at this step.
             ended = (was_active & ~active) | term
             if ended.any():
@@ -155,6 +160,7 @@ def simulate_tracking(
                 fell=bool(fell),
                 fall_time_s=float(fell_step[i] * dt) if fell else None,
                 mean_reward=float(reward_sum[i] / max(alive_steps[i], 1)),
+                fall_causes=tuple(c for b, c in enumerate(TERMINATION_CAUSES) if int(fall_cause[i]) >> b & 1),
             )
         )
     return results

@@ -1,0 +1,234 @@
+"""Physics-verified generation (issue #16 scope 5): best-of-N sampling ranked by the critic, and with
+``verify`` the simulator as the judge.
+
+For every prompt:
+
+1. sample N candidate motions with the real sampler (:func:`robotmdm.learn.diffusion.generate.generate`,
+   unchanged: classifier-free guidance, all diffusion steps unless told otherwise);
+2. rank them by the critic's pessimistic Realism, (1 / n_w) sum_t [mean_e v_e(m_t) - kappa std_e v_e(m_t)]
+   (:func:`robotmdm.learn.rl.critic.realism_of_motions`; for a single critic simply its Realism);
+3. without ``verify``: return the top-ranked one;
+   with ``verify``: track the top k of every prompt with the frozen policy in our simulator, all
+   prompts' candidates in one batch of worlds (:func:`robotmdm.learn.rl.track.simulate_tracking`),
+   and return the best-ranked candidate that did not fall, with its certificate. When all k fell,
+   the one that stood longest is returned, its certificate names the failure, and the result's
+   ``failures`` holds one line for the caller to print.
+
+The certificate (``meta["certificate"]``, so it travels into the .npz, USD and CSV exports): fell,
+fall time and cause, the five Table 3 tracking errors, the mean reward, the lowest point of any
+non-foot shape over the simulated rollout [m], and the frame rates of joint-limit violations and
+self-collisions of the generated motion and of the simulated one (kernels/motion_checks.py).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import Motion
+
+
+@dataclass
+class VerifiedGenerateConfig:
+    """``robotmdm generate --candidates N [--verify]``."""
+
+    checkpoint: str
+    """MDM / RobotMDM checkpoint that samples the candidates."""
+    prompts: list[str] = field(default_factory=list)
+    """Text prompts; one motion is returned per prompt."""
+    candidates: int = 16
+    """N: motions sampled per prompt."""
+    verify: bool = False
+    """Track the best ``top_k`` candidates of every prompt in the simulator and keep one that did not fall."""
+    top_k: int = 4
+    """Candidates per prompt tracked with ``verify`` (the critic's best k)."""
+    critic: str | None = None
+    """Critic checkpoint that ranks the candidates (None: the shipped checkpoints/critic.pt)."""
+    kappa: float | None = None
+    """Pessimism of an ensemble critic's ranking value (None: the critic's own kappa)."""
+    policy: str | None = None
+    """Tracking policy of ``verify`` (None: the shipped checkpoints/policy.pt)."""
+    seconds: float = 10.0
+    """Length of every motion [s]."""
+    seed: int = 0
+    """Seed of the sampling noise (and of the simulator's streams)."""
+    guidance: float = 2.5
+    """Classifier-free guidance scale."""
+    steps: int | None = None
+    """Sampling steps (None: all diffusion steps)."""
+    sampler: str | None = None
+    """'ddpm' or 'ddim' (None: the model's)."""
+    device: str = "cpu"
+    """Torch device of sampling and ranking."""
+    sim_device: str | None = None
+    """Warp device of the verification rollouts (None: CUDA where present)."""
+    randomize: bool = False
+    """Verify on the domain-randomised robot with pushes (off: the nominal robot)."""
+    text_cache: str | None = None
+    """Embedding cache (None: the one beside the checkpoint)."""
+    use_ema: bool = True
+    """Sample with the EMA weights."""
+    allow_encoder: bool = True
+    """Load the sentence encoder for prompts missing from the cache."""
+
+
+@dataclass
+class VerifiedResult:
+    """What :func:`generate_verified` returns."""
+
+    motions: list[Motion]
+    """One motion per prompt, its ``meta['selection']`` (and with verify ``meta['certificate']``) filled in."""
+    failures: list[str]
+    """One line per prompt none of whose tracked candidates stayed up."""
+    timings_s: dict[str, float]
+    """Wall time of sampling, ranking and verification [s]."""
+
+
+def certificates(
+    motions: list[np.ndarray],
+    fps: float,
+    policy: str,
+    *,
+    device: str | None = None,
+    randomize: bool = False,
+    seed: int = 0,
+) -> list[dict[str, Any]]:
+    """Track every (n_i, 47) motion in its own world and certify it (see the module docstring)."""
+    from robotmdm.kernels.motion_checks import check_motions
+    from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
+    from robotmdm.robot.description import load_robot
+
+    robot = load_robot()
+    results = simulate_tracking(policy, motions, fps, TrackConfig(device=device, randomize=randomize, seed=seed))
+    ref = check_motions(robot, motions, fps)["per_clip"]
+    sims = check_motions(robot, [r.features for r in results], fps)
+    low = sims["nonfoot_lowest_point"]
+    starts, lengths = sims["clip_start"], sims["clip_length"]
+    out = []
+    for i, r in enumerate(results):
+        out.append(
+            {
+                "fell": r.fell,
+                "fall_time_s": r.fall_time_s,
+                "failure": (
+                    f"fell at {r.fall_time_s:.2f} s ({', '.join(r.fall_causes) or 'termination'})" if r.fell else None
+                ),  # fmt: skip
+                "tracking_errors": dict(r.errors),
+                "mean_reward": r.mean_reward,
+                "nonfoot_clearance_m": float(low[starts[i] : starts[i] + lengths[i]].min()),
+                "joint_limit_frame_rate": float(ref["frac_joint_limit"][i]),
+                "self_collision_frame_rate": float(ref["frac_self_collision"][i]),
+                "simulated_joint_limit_frame_rate": float(sims["per_clip"]["frac_joint_limit"][i]),
+                "simulated_self_collision_frame_rate": float(sims["per_clip"]["frac_self_collision"][i]),
+                "simulated_seconds": float((lengths[i] - 1) / fps),
+                "policy": str(policy),
+                "randomized_robot": bool(randomize),
+            }
+        )
+    return out
+
+
+def select_verified(ranked: list[int], certs: dict[int, dict]) -> tuple[int, bool]:
+    """The first of ``ranked`` (best first) whose certificate did not fall, and True; when all fell,
+    the one that stood longest (ties: the ranking's order), and False."""
+    ok = [i for i in ranked if not certs[i]["fell"]]
+    if ok:
+        return ok[0], True
+    return max(ranked, key=lambda i: certs[i]["fall_time_s"] or 0.0), False
+
+
+def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
+    """Best-of-N generation ranked by the critic, optionally verified in simulation (module docstring)."""
+    from robotmdm.learn.checkpoint import shipped
+    from robotmdm.learn.diffusion.generate import generate
+    from robotmdm.learn.rl.critic import load_critic, realism_of_motions
+
+    cfg = config
+    if cfg.candidates < 1:
+        raise InputError(f"--candidates: must be >= 1, got {cfg.candidates}")
+    if cfg.verify and cfg.top_k < 1:
+        raise InputError(f"--verify-top: must be >= 1, got {cfg.top_k}")
+    critic_path = cfg.critic or shipped("critic.pt")
+    policy_path = cfg.policy or shipped("policy.pt")
+    for p, flag in ((critic_path, "--critic"), (policy_path if cfg.verify else None, "--policy")):
+        if p is not None and not Path(p).exists():
+            raise InputError(f"{flag} {p}: no such checkpoint")
+    t0 = time.perf_counter()
+    motions = generate(
+        cfg.checkpoint, cfg.prompts, seconds=cfg.seconds, samples=cfg.candidates, seed=cfg.seed,
+        guidance=cfg.guidance, device=cfg.device, text_cache=cfg.text_cache, steps=cfg.steps,
+        sampler=cfg.sampler, use_ema=cfg.use_ema, allow_encoder=cfg.allow_encoder,
+    )  # fmt: skip
+    t1 = time.perf_counter()
+    critic = load_critic(critic_path, cfg.device)
+    if cfg.kappa is not None:
+        critic.kappa = float(cfg.kappa)
+    feats = [m.features for m in motions]
+    mean_r = realism_of_motions(critic, feats)
+    pess_r = realism_of_motions(critic, feats, pessimistic=True)
+    n, n_prompts = cfg.candidates, len(motions) // cfg.candidates
+    # Candidates of prompt p are motions[p * n : (p + 1) * n] (prompt-major); rank best first.
+    order = [p * n + np.argsort(-np.nan_to_num(pess_r[p * n : (p + 1) * n], nan=-np.inf), kind="stable")
+             for p in range(n_prompts)]  # fmt: skip
+    t2 = time.perf_counter()
+    certs: dict[int, dict] = {}
+    if cfg.verify:
+        tracked = [int(i) for o in order for i in o[: cfg.top_k]]
+        for i, c in zip(tracked, certificates([feats[i] for i in tracked], motions[0].fps, policy_path,
+                                               device=cfg.sim_device, randomize=cfg.randomize, seed=cfg.seed),
+                        strict=True):  # fmt: skip
+            certs[i] = c
+    t3 = time.perf_counter()
+    chosen, failures = [], []
+    for p, o in enumerate(order):
+        pick, passed = int(o[0]), None
+        if cfg.verify:
+            tried = [int(i) for i in o[: cfg.top_k]]
+            pick, passed = select_verified(tried, certs)
+            if not passed:
+                failures.append(
+                    f"generate --verify: none of the {len(tried)} tracked candidates for {cfg.prompts[p]!r} "
+                    f"stayed up; returning the one that stood longest ({certs[pick]['failure']})"
+                )
+        m = motions[pick]
+        rank = int(np.flatnonzero(o == pick)[0])
+        m.meta["selection"] = {
+            "candidates": n,
+            "rank_by": "critic pessimistic realism (mean - kappa std over the ensemble)",
+            "critic": str(critic_path),
+            "kappa": critic.kappa,
+            "members": critic.num_members,
+            "critic_rank": rank,
+            "realism": float(mean_r[pick]),
+            "realism_pessimistic": float(pess_r[pick]),
+            "candidate_realism_pessimistic": [float(pess_r[i]) for i in o],
+        }
+        if cfg.verify:
+            m.meta["selection"]["verified"] = len(o[: cfg.top_k])
+            m.meta["certificate"] = {**certs[pick], "passed": passed}
+        chosen.append(m)
+    timings = {"sample_s": t1 - t0, "rank_s": t2 - t1, "verify_s": t3 - t2, "total_s": t3 - t0}
+    return VerifiedResult(chosen, failures, timings)
+
+
+def generate_verified_to_folder(config: VerifiedGenerateConfig, out: str | Path) -> tuple[list[Path], VerifiedResult]:
+    """:func:`generate_verified`, then write the motions (``NNN_<prompt>_<sample>.npz``, the selection and
+    certificate in their meta) and ``out/verification.json`` (the same records, one per prompt), atomically."""
+    from robotmdm.learn.diffusion.generate import save_motions
+    from robotmdm.robot.fileio import atomic_write_json
+
+    res = generate_verified(config)
+    paths = save_motions(res.motions, out)
+    records = [
+        {"file": p.name, "prompt": m.meta.get("prompt"), "selection": m.meta["selection"],
+         "certificate": m.meta.get("certificate")}
+        for p, m in zip(paths, res.motions, strict=True)
+    ]  # fmt: skip
+    atomic_write_json(Path(out) / "verification.json", {"motions": records, "failures": res.failures,
+                                                        "timings_s": res.timings_s})  # fmt: skip
+    return paths, res
