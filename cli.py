@@ -739,7 +739,7 @@ def _evaluate_tracking(args: argparse.Namespace) -> int:
 
     motions, fps = _motion_set(args)
     cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, randomize=args.randomize,
-                                 device=args.device, seed=args.seed)  # fmt: skip
+                                 random_start=args.random_start, device=args.device, seed=args.seed)  # fmt: skip
     res = evaluate_tracking(args.policy, motions, fps, cfg)
     res["policy"] = str(args.policy)
     text = json.dumps(res, indent=2)
@@ -836,6 +836,7 @@ def _add_controller(sub) -> None:
     e.add_argument("--episodes", type=int, default=2048, help="simulated episodes (parallel worlds)")
     e.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
     e.add_argument("--randomize", action="store_true", help="domain randomisation and pushes")
+    e.add_argument("--random-start", action="store_true", help="episodes start at a random frame (the paper)")
     e.add_argument("--out", default=None, help="write the results as JSON")
     e.add_argument("--device", default=None, help="cpu or cuda:0")
     e.add_argument("--seed", type=int, default=0, help="random seed")

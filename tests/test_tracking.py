@@ -81,3 +81,26 @@ def test_no_termination_cause_on_the_reference(env, robot):
     env.reset()
     _, _, dones, _ = env.step(torch.zeros(4, robot.joint_count))
     assert not dones.any() and int(env.task.views["termination_cause"].abs().sum()) == 0
+
+
+def test_table3_random_start_frames(robot):
+    """evaluate_tracking(random_start=True) starts episodes inside the motion: on a clip that stands
+    for 2 s and then moves its joints fast, 0.3-s episodes from the first frame only ever stand."""
+    from pathlib import Path
+
+    from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
+
+    policy = Path(__file__).resolve().parents[1] / "checkpoints" / "policy.pt"
+    if not policy.is_file():
+        pytest.skip("needs the shipped checkpoints/policy.pt")
+    clip = _standing_clip(robot, 120)
+    t = np.arange(60) / 30.0
+    q = robot.default_joint_pos + 0.3 * np.sin(2 * np.pi * 3.0 * t[:, None] + np.arange(robot.joint_count))
+    clip[60:, M.JOINT_POS] = q
+    clip[60:, M.JOINT_VEL] = np.gradient(q, 1 / 30.0, axis=0)
+    rows = {}
+    for start in (False, True):
+        cfg = EvaluateTrackingConfig(episodes=16, episode_seconds=0.3, device="cpu", random_start=start, progress=False)
+        rows[start] = evaluate_tracking(str(policy), [clip], 30.0, cfg)
+        assert rows[start]["random_start"] is start and rows[start]["lower_dof_deg"]["ci95"] >= 0.0
+    assert rows[True]["upper_dof_deg"]["mean"] > 2.0 * rows[False]["upper_dof_deg"]["mean"]

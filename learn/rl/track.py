@@ -5,8 +5,9 @@
   (averaged over the steps before a fall) and whether the robot fell.
 * :func:`evaluate_tracking` (Table 3): ``episodes`` worlds run ``episode_seconds`` each; a world
   that finishes a motion jumps to a new random one, a world that falls restarts on a new random
-  motion at its first frame; errors are averaged per episode, then mean +- 1.96 std / sqrt(N)
-  over the episodes; the fall rate is the fraction of episodes with at least one fall.
+  motion, at its first frame or (``random_start``, as the paper) at a uniformly random frame;
+  errors are averaged per episode, then mean +- 1.96 std / sqrt(N) over the episodes; the fall
+  rate is the fraction of episodes with at least one fall.
 * :func:`tracking_report`: per motion family and clean vs defective clips (the dataset's meta),
   from :func:`simulate_tracking` over a split.
 """
@@ -176,6 +177,9 @@ class EvaluateTrackingConfig:
     """Length of each episode [s]."""
     randomize: bool = False
     """Domain randomisation and pushes during evaluation."""
+    random_start: bool = False
+    """Every episode (and every restart after a fall or a finished motion) starts at a uniformly random
+    frame of its motion, as the paper runs Table 3; False: at the motion's first frame."""
     device: str | None = None
     """Warp / torch device; None: CUDA where present."""
     seed: int = 0
@@ -183,7 +187,7 @@ class EvaluateTrackingConfig:
     progress: bool = True
     """Show a tqdm progress bar."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
-    """Tracking task (window, action scale); RSI at frame 0 and auto-reset are forced."""
+    """Tracking task (window, action scale); auto-reset is forced, the RSI frame follows ``random_start``."""
 
 
 def _mean_ci(x: np.ndarray) -> dict[str, float]:
@@ -199,7 +203,7 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
     task = TrackingConfig(
         **{
             **cfg.task.__dict__,
-            "rsi_random_frame": False,
+            "rsi_random_frame": bool(cfg.random_start),
             "auto_reset": True,
             "max_episode_steps": steps + 1,
             "seed": cfg.seed,
@@ -230,6 +234,8 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
     hit = by_cause.cpu().numpy() > 0
     out["fall_rate_by_cause"] = {n: _mean_ci(hit[:, k].astype(np.float64)) for k, n in enumerate(TERMINATION_CAUSES)}
     out["episodes"] = int(cfg.episodes)
+    out["random_start"] = bool(cfg.random_start)
+    out["randomized_robot"] = bool(cfg.randomize)
     out["episode_seconds"] = float(cfg.episode_seconds)
     out["motions"] = len(motions)
     return out

@@ -1,0 +1,98 @@
+"""Table 3 under four protocols (issue #16 scope 6): episodes from each motion's first frame or, as the
+paper runs it, from a uniformly random frame; on the nominal robot and on the randomised one
+(masses, friction, actuators, pushes; kernels/randomization.py). Mean +- 95 % interval over episodes.
+
+Motions: generated from test captions (cycled) by every ``--models NAME=CKPT`` (one batch of
+``--motions`` per model), each row set tracked by the same policy with learn.rl.track.evaluate_tracking.
+
+CPU (small)::
+
+    python bench/table3_protocols.py --dataset runs/ds --texts runs/robust_texts.npz --motions 32 \\
+        --gen-seconds 5 --gen-steps 10 --episodes 64 --seconds 10 --out docs/bench/table3_protocols_cpu.json
+
+GPU (full protocol): ``--motions 10000 --gen-seconds 10 --episodes 2048 --seconds 30 --device cuda``.
+Prints a table and writes JSON; each finished row is written at once (a cut-short call keeps them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+PROTOCOLS = {
+    "first_frame/nominal": {"random_start": False, "randomize": False},
+    "random_frame/nominal": {"random_start": True, "randomize": False},
+    "first_frame/randomised": {"random_start": False, "randomize": True},
+    "random_frame/randomised": {"random_start": True, "randomize": True},
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    sys.path.insert(0, str(ROOT))
+    from robotmdm.kernels.tracking import ERROR_TERMS
+    from robotmdm.learn.checkpoint import shipped
+    from robotmdm.learn.diffusion.generate import generate_for_prompts
+    from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
+    from robotmdm.robot.dataset import load_dataset
+    from robotmdm.robot.fileio import atomic_write_json
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", required=True, help="dataset folder (test captions)")
+    ap.add_argument("--models", nargs="*", default=[f"MDM={shipped('mdm.pt')}", f"RobotMDM={shipped('robotmdm.pt')}"])
+    ap.add_argument("--policy", default=shipped("policy.pt"))
+    ap.add_argument("--texts", default=None, help="text-embedding cache of the captions")
+    ap.add_argument("--no-encoder", action="store_true", help="cache only (the GPU machine)")
+    ap.add_argument("--motions", type=int, default=64, help="generated motions per model")
+    ap.add_argument("--gen-seconds", type=float, default=10.0)
+    ap.add_argument("--gen-steps", type=int, default=None, help="sampling steps (default: all)")
+    ap.add_argument("--episodes", type=int, default=2048)
+    ap.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
+    ap.add_argument("--protocols", nargs="*", default=list(PROTOCOLS), help=f"some of {list(PROTOCOLS)}")
+    ap.add_argument("--device", default="cpu", help="torch device of sampling")
+    ap.add_argument("--sim-device", default=None, help="Warp device (default: CUDA where present)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "table3_protocols_cpu.json"))
+    args = ap.parse_args(argv)
+    test = load_dataset(args.dataset).split("test")
+    captions = [c.captions[0] for c in test if c.captions]
+    prompts = [captions[k % len(captions)] for k in range(args.motions)]
+    out = {
+        "what": "Table 3 per protocol: first vs random start frame, nominal vs randomised robot; mean, ci95",
+        "host": platform.node(), "cpu": platform.processor() or platform.machine(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+        "settings": vars(args), "rows": {}, "times_s": {},
+    }  # fmt: skip
+    for spec in args.models:
+        name, _, ckpt = spec.partition("=")
+        t0 = time.perf_counter()
+        ms = generate_for_prompts(Path(ckpt), prompts, args.gen_seconds, args.seed, steps=args.gen_steps,
+                                  device=args.device, batch_size=256, text_cache=args.texts,
+                                  allow_encoder=not args.no_encoder)  # fmt: skip
+        feats = [m.features for m in ms]
+        out["times_s"][f"{name}/generate"] = time.perf_counter() - t0
+        for proto in args.protocols:
+            t = time.perf_counter()
+            cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, device=args.sim_device,
+                                         seed=args.seed, progress=False, **PROTOCOLS[proto])  # fmt: skip
+            res = evaluate_tracking(args.policy, feats, ms[0].fps, cfg)
+            out["rows"][f"{name} {proto}"] = {k: res[k] for k in (*ERROR_TERMS, "fall_rate", "falls_per_episode")}
+            out["times_s"][f"{name}/{proto}"] = time.perf_counter() - t
+            atomic_write_json(Path(args.out), out)
+    cols = (*ERROR_TERMS, "fall_rate")
+    print(f"{'row':40s} " + " ".join(f"{c:>20s}" for c in cols))
+    for row, r in out["rows"].items():
+        cells = [f"{r[c]['mean']:.3f} +- {r[c]['ci95']:.3f}" for c in cols]
+        print(f"{row:40s} " + " ".join(f"{c:>20s}" for c in cells))
+    print(f"wrote {args.out} ({sum(out['times_s'].values()):.0f} s)")
+    return 0 if np.isfinite([r["fall_rate"]["mean"] for r in out["rows"].values()]).all() else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
