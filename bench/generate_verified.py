@@ -75,8 +75,10 @@ def main(argv: list[str] | None = None) -> int:
     for r in records:
         print(f"{r['device']:<8}{r['steps']:>6}{r['candidates']:>4}{r['top_k']:>3}{r['sample_s']:>10.2f}"
               f"{r['rank_s']:>8.2f}{r['verify_s']:>10.2f}{r['total_s']:>9.2f}")  # fmt: skip
-    doc = {"what": "generate --candidates N --verify for one prompt: sample, rank, verify [s]", "host": platform.node(),
-           "torch": torch.__version__, "prompt": args.prompt, "checkpoint": args.checkpoint, "records": records}  # fmt: skip
+    doc = {
+        "what": "generate --candidates N --verify for one prompt: sample, rank, verify [s]", "host": platform.node(),
+        "torch": torch.__version__, "prompt": args.prompt, "checkpoint": args.checkpoint, "records": records,
+    }  # fmt: skip
     print(f"wrote {atomic_write_json(Path(args.out), doc)}")
     return 0
 
