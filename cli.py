@@ -529,6 +529,7 @@ def _finetune(args: argparse.Namespace) -> int:
         lr=args.lr,
         beta=args.beta,
         value_cap=None if args.value_cap.lower() == "none" else _float_arg(args.value_cap, "--value-cap"),
+        critic_guidance=args.critic_guidance,
         batch_size=args.batch_size,
         ema_decay=args.ema_decay,
         checkpoint_minutes=args.checkpoint_minutes,
@@ -612,6 +613,8 @@ def _add_robotmdm(sub) -> None:
     f.add_argument("--lr", type=float, default=1e-5, help="AdamW learning rate")
     f.add_argument("--beta", type=float, default=0.001, help="weight of the critic term (paper: 0.001)")
     f.add_argument("--value-cap", default="10", help="cap of v(m_t) in the critic term ('none': the paper's Eq. 7)")
+    f.add_argument("--critic-guidance", type=float, default=None,
+                   help="score the guided x0 at this scale (default: the conditional prediction)")  # fmt: skip
     f.add_argument("--batch-size", type=int, default=256, help="motions per step (paper: 256)")
     f.add_argument("--ema-decay", type=float, default=0.9999, help="EMA decay of the weights")
     f.add_argument("--checkpoint-minutes", type=float, default=5.0, help="checkpoint period [min]")
@@ -871,6 +874,8 @@ def _pipeline(args: argparse.Namespace) -> int:
 
     stages = STAGES if args.stages is None else tuple(s.strip() for s in args.stages.split(",") if s.strip())
     config = dataclasses.replace(preset(args.config), finish_on_budget=args.finish_on_budget)
+    if args.in_the_loop is not None:
+        config.refresh = dataclasses.replace(config.refresh, in_the_loop=True, rounds=args.in_the_loop)
     out = args.out or f"runs/pipeline_{args.config}"
     if args.adopt:
         from robotmdm.learn.app.pipeline import adopt_checkpoints
@@ -902,6 +907,8 @@ def _add_pipeline(sub) -> None:
     p.add_argument("--minutes-per-stage", type=float, default=None, help="wall-clock budget of each training stage")
     p.add_argument("--resume", action="store_true", help="continue a stage that was stopped or interrupted")
     p.add_argument("--stages", default=None, help="comma-separated subset of stages to run (default: all)")
+    p.add_argument("--in-the-loop", type=int, default=None, metavar="ROUNDS",
+                   help="refresh stage: the generator in the loop for ROUNDS rounds (issue #16)")  # fmt: skip
     p.add_argument(
         "--adopt",
         default=None,

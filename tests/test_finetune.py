@@ -317,3 +317,23 @@ def test_cli_embed_texts(tmp_path, capsys):
     shipped = EmbeddingCache(out)
     assert len(shipped) == 5 and "dance happily" in shipped and "unused" not in shipped
     assert cli.main(["embed-texts", "--out", str(out)]) == 2
+
+
+def test_critic_on_the_guided_prediction():
+    """critic_guidance = s: the critic term scores x0_u + s (x0_c - x0_u) at the training step's M_d and d;
+    L_MDM stays the conditional prediction's; the gradient reaches the denoiser through both passes."""
+    model, sched, critic, x, emb, mask, g = _eq7_batch()
+    with torch.no_grad():  # a fresh MDM predicts 0 (zero output layer): make x0_c and x0_u differ
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    res = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g(), critic_guidance=2.5)
+    ref = training_loss(model, sched, x, emb, mask, g())
+    torch.testing.assert_close(res.l_mdm, ref.l_mdm)
+    with torch.no_grad():
+        guided = model.normalizer.denormalize(model.guided_x0(ref.x_t, ref.t, emb, mask, 2.5))
+    v, valid = window_values(critic, guided, mask)
+    assert float(res.critic_term.detach()) == pytest.approx(float(v.sum()) / 4, rel=1e-5)
+    paper = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g())
+    assert float((paper.features - res.features).abs().max()) > 1e-2  # another prediction was scored
+    (-res.critic_term).backward()
+    assert model.null_text.grad is not None and model.null_text.grad.abs().sum() > 0  # the unconditional pass

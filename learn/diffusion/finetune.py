@@ -85,6 +85,11 @@ class FinetuneConfig(TrainerConfig):
     off its data, and without the cap Eq. 7 rewards pushing the motion further there (the tiny
     pipeline's Realism ran to ~1e3). The cap removes that gradient and leaves Eq. 7 unchanged below
     it. The logged Realism is uncapped. None: the paper's Eq. 7 as written."""
+    critic_guidance: float | None = None
+    """Where the critic term scores (issue #16 scope 4). None: the conditional prediction p(M_d, d, c),
+    as the paper. A scale s: the classifier-free-guided prediction x0_u + s (x0_c - x0_u) at the same
+    noised M_d and step d (what each step of the sampler actually produces with guidance s; one more
+    unconditional forward per step). L_MDM stays on the conditional prediction either way."""
     batch_size: int = 256
     """Motions per step (paper: 256)."""
     weight_decay: float = 0.0
@@ -118,6 +123,8 @@ def _validate(config: FinetuneConfig) -> None:
         raise InputError(f"beta must be finite and >= 0, got {config.beta}")
     if config.value_cap is not None and not np.isfinite(config.value_cap):
         raise InputError(f"value_cap must be finite or None, got {config.value_cap}")
+    if config.critic_guidance is not None and not np.isfinite(config.critic_guidance):
+        raise InputError(f"critic_guidance must be finite or None, got {config.critic_guidance}")
     if Path(config.out).resolve() == Path(config.mdm).resolve():
         raise InputError(f"{config.out}: the output must differ from the starting checkpoint")
 
@@ -151,11 +158,16 @@ def finetune_loss(
     noise: torch.Tensor | None = None,
     keep_cond: torch.Tensor | None = None,
     value_cap: float | None = None,
+    critic_guidance: float | None = None,
 ) -> FinetuneLoss:
     """Eq. 7 for one batch of normalised motions ``x0`` (B, n, 47) with mask (B, n), see the module docstring;
-    ``value_cap``: sum min(v, cap) over the windows (see :attr:`FinetuneConfig.value_cap`)."""
+    ``value_cap``: sum min(v, cap) over the windows (see :attr:`FinetuneConfig.value_cap`);
+    ``critic_guidance``: score the guided prediction at that scale (see :attr:`FinetuneConfig.critic_guidance`)."""
     out = training_loss(model, scheduler, x0, text_emb, mask, generator, t=t, noise=noise, keep_cond=keep_cond)
-    features = model.normalizer.denormalize(out.x0_pred)  # robot features; padded frames are masked below
+    scored = out.x0_pred
+    if critic_guidance is not None:  # x0 = x0_u + s (x0_c - x0_u) at the same M_d, d (Ho & Salimans Eq. 6)
+        scored = model.guided_x0(out.x_t, out.t, text_emb, mask, float(critic_guidance))
+    features = model.normalizer.denormalize(scored)  # robot features; padded frames are masked below
     v, valid = critic.objective(features, mask)  # the (pessimistic, for an ensemble) v of each window
     if value_cap is not None:
         v = v.clamp(max=value_cap) * valid.to(v.dtype)  # zero gradient above the cap; masked windows stay 0
@@ -220,6 +232,8 @@ def finetune(
     data_hash = data_hash or clips_hash(clips)
     out, start_path = Path(config.out), Path(config.mdm)
     ctx, device = ddp.init_distributed(config.device)
+    if ctx.enabled and config.critic_guidance is not None:
+        raise InputError("critic_guidance: not supported with several processes yet (run finetune on one)")
     ddp.check_batch(config.batch_size, ctx)
 
     model, scheduler, start_state, start_card = _load_start(start_path, device)
@@ -348,7 +362,7 @@ def finetune(
         else:
             res = finetune_loss(
                 model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all,
-                value_cap=config.value_cap,
+                value_cap=config.value_cap, critic_guidance=config.critic_guidance,
             )  # fmt: skip
             loss = res.loss
             total, l_mdm = float(res.loss.detach()), float(res.l_mdm.detach())

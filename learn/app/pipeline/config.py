@@ -94,6 +94,14 @@ class RefreshStageConfig:
     """Fine-tuning budget per round [min] (about 900 steps of 256 on an H100)."""
     finetune_steps: int | None = None
     """Fine-tuning steps per round (None: the budget only)."""
+    in_the_loop: bool = False
+    """The generator in the loop (issue #16 scope 3): fine-tuning runs in ``rounds`` segments of
+    ``finetune_steps`` that continue one another from the pre-trained MDM; before each, motions are
+    sampled from the current generator only (the real sampler, as generate), tracked in the
+    randomised simulator, and the critic keeps training (warm start) on the clips plus every round's
+    motions so far. Each round logs the new motions' falls, the steering critic's AUC of ranking the
+    fallen ones below the others, their Realism and L_MDM (refresh/loop.json). Off: the one-shot
+    refresh above (every round's fine-tune starts again from the pre-trained MDM)."""
 
 
 @dataclass

@@ -58,14 +58,19 @@ def run(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome
     captions = [c.captions[0] for c in load_dataset(run.dataset).split("train") if c.captions]
     if not captions:
         raise InputError(f"{run.dataset}: the train split has no captions")
-    generator, critic = run.robotmdm, run.critic
+    loop = bool(r.in_the_loop)
+    generator, critic = (run.mdm if loop else run.robotmdm), run.critic
     metric = ""
+    loop_log: list[dict] = []
     for k in range(1, r.rounds + 1):
         rdir = run.refresh_round(k)
         done = rdir / "round.json"
         if done.is_file():
             generator, critic = rdir / "robotmdm.pt", rdir / "critic.pt"
-            metric = json.loads(done.read_text()).get("metric", "")
+            record = json.loads(done.read_text())
+            metric = record.get("metric", "")
+            if "loop" in record:
+                loop_log.append(record["loop"])
             continue
         # 1. Motions from train captions (a seeded draw per round), MDM's and the current RobotMDM's.
         listing = rdir / "motions.json"
@@ -74,13 +79,26 @@ def run(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome
             prompts = [captions[i] for i in rng.integers(len(captions), size=r.motions_per_model)]
             e = cfg.evaluation
             files = []
-            for name, ckpt in (("mdm", run.mdm), ("robotmdm", generator)):
+            sources = (("generator", generator),) if loop else (("mdm", run.mdm), ("robotmdm", generator))
+            new = []
+            for name, ckpt in sources:
                 seconds = capped_seconds(ckpt, r.seconds)
                 for j, m in enumerate(
                     generate_for_prompts(ckpt, prompts, seconds, cfg.seed + k, **e.sampling(run.texts))
                 ):
-                    files.append(m.save(rdir / "motions" / f"{name}_{j:05d}.npz").name)
-            atomic_write_json(listing, {"round": k, "files": files, "generator": rel(run, generator)})
+                    files.append(m.save(rdir / "motions" / f"r{k:02d}_{name}_{j:05d}.npz").name)
+                    new.append(m.features)
+                    fps = m.fps
+            record = {"round": k, "files": files, "generator": rel(run, generator)}
+            if loop:
+                record["loop"] = loop_round_stats(new, fps, run, critic, cfg.seed + k)
+                # The critic learns on every round's motions so far: the previous rounds' join this folder.
+                if k > 1:
+                    prev = run.refresh_round(k - 1) / "motions"
+                    for f in sorted(prev.glob("*.npz")):
+                        copy_file(f, rdir / "motions" / f.name)
+                        record["files"].append(f.name)
+            atomic_write_json(listing, record)
         # 2. The critic, warm-started, on rollouts of the clips plus those motions.
         critic_out = rdir / "critic.pt"
         if not critic_out.is_file():
@@ -101,8 +119,9 @@ def run(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome
             assert last is not None
             copy_checkpoint(last, critic_out)
         # 3. Eq. 7 again, from the pre-trained MDM, against the refreshed critic.
+        # In the loop the fine-tune continues from the current generator; else from the pre-trained MDM.
         f = dataclasses.replace(
-            cfg.finetune, mdm=str(run.mdm), critic=str(critic_out), dataset=str(run.dataset),
+            cfg.finetune, mdm=str(generator if loop else run.mdm), critic=str(critic_out), dataset=str(run.dataset),
             out=str(rdir / "robotmdm.pt"), text_cache=str(run.texts), allow_encoder=False, seed=cfg.seed + k,
             minutes=left(r.finetune_minutes), max_steps=r.finetune_steps, resume=True,
         )  # fmt: skip
@@ -114,11 +133,37 @@ def run(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome
         outcome = steps_outcome(cfg, res, f.max_steps, Path(f.out), {}, metric)
         if outcome.partial:
             return outcome
-        atomic_write_json(done, {"round": k, "metric": metric, "steps": res["steps"]})
+        record = {"round": k, "metric": metric, "steps": res["steps"]}
+        if loop:
+            stats = json.loads(listing.read_text())["loop"]
+            stats.update({"round": k, "l_mdm": m.get("l_mdm"), "finetune_realism": m.get("realism")})
+            record["loop"] = stats
+            loop_log.append(stats)
+            atomic_write_json(run.root / "refresh" / "loop.json", {"rounds": loop_log})
+        atomic_write_json(done, record)
         generator, critic = Path(f.out), critic_out
     outputs = {
         "robotmdm_refreshed": copy_checkpoint(generator, run.robotmdm_refreshed),
         "critic_refreshed": copy_checkpoint(critic, run.critic_refreshed),
         "texts": copy_file(run.texts, run.root / "robotmdm_refreshed.pt.texts.npz"),
     }
+    if loop and loop_log:
+        last = loop_log[-1]
+        metric += f"; in the loop: falls {fmt(last['fall_rate'], 2)}, critic AUC {fmt(last['critic_auc_fell'])}"
     return StageOutcome(outputs, metric)
+
+
+def loop_round_stats(motions: list, fps: float, run: RunDir, critic, seed: int) -> dict:
+    """A round's new motions tracked once in the randomised simulator: fall rate, the steering critic's
+    AUC of ranking the fallen below the others (NaN when all or none fell) and their mean Realism."""
+    import numpy as np
+
+    from robotmdm.learn.rl.critic import load_critic, ranking_auc, realism_of_motions
+    from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
+
+    res = simulate_tracking(str(run.policy), motions, fps, TrackConfig(randomize=True, seed=seed))
+    fell = np.array([x.fell for x in res])
+    scores = realism_of_motions(load_critic(critic), motions, pessimistic=True)
+    auc = float(ranking_auc(scores, fell)) if 0 < fell.sum() < len(fell) else float("nan")
+    return {"motions": len(motions), "fall_rate": float(fell.mean()), "critic_auc_fell": auc,
+            "realism": float(np.nanmean(scores))}  # fmt: skip
