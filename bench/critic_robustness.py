@@ -130,6 +130,25 @@ def generated_set(args, fps: float):
     return feats, np.array(model), np.array([r.fell for r in res])
 
 
+def document(args, held, defective, clean, rows, times, gen) -> dict:
+    """The JSON record (written after every critic, so a cut-short call keeps the rows it finished)."""
+    out = {
+        "what": "critic robustness per variant (issue #16 scope 2); values are pessimistic (mean - kappa std)",
+        "host": platform.node(), "cpu": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
+        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+        "settings": dict(vars(args)),
+        "held_out_clips": len(held), "defective": int(defective.sum()), "nudge_clips": len(clean),
+        "validation_rollout": {"worlds": args.val_worlds, "steps": args.val_steps},
+        "variants": {k: VARIANTS[k] for k in args.train},
+        "critics": rows, "times_s": times,
+    }  # fmt: skip
+    if gen is not None:
+        _, model, fell = gen
+        out["generated"] = {m: {"motions": int((model == m).sum()), "fall_rate": float(fell[model == m].mean())}
+                            for m in sorted(set(model))}  # fmt: skip
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from robotmdm.kernels.tracking import TrackingConfig
@@ -159,6 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--train-minutes", type=float, default=None, help="budget per trained variant [min]")
     ap.add_argument("--work", default="runs/critic_robustness", help="folder of the trained critics")
     ap.add_argument("--keep", default=None, help="copy the trained critics (+ cards) here")
+    ap.add_argument("--keep-variants", nargs="*", default=None, help="only these trained variants (default: all)")
     ap.add_argument("--generate", nargs="*", default=[], help="NAME=CKPT models whose motions get tracked")
     ap.add_argument("--count", type=int, default=64, help="test captions (motions per model)")
     ap.add_argument("--gen-seconds", type=float, default=10.0)
@@ -184,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     times["train_s"] = time.perf_counter() - t0
     if args.keep:
         Path(args.keep).mkdir(parents=True, exist_ok=True)
-        for name in args.train:
+        for name in args.train if args.keep_variants is None else args.keep_variants:
             src = Path(critics[name])
             for f in (src, Path(str(src) + ".json")):
                 shutil.copy(f, Path(args.keep) / f"critic_{name}{''.join(f.suffixes)}")
@@ -241,22 +261,9 @@ def main(argv: list[str] | None = None) -> int:
         row.update(nudge_gain(critic, clean, std, args.nudge, args.nudge_steps))
         row["eval_s"] = time.perf_counter() - t
         rows[name] = row
-    times["total_s"] = time.perf_counter() - t0
-
-    out = {
-        "what": "critic robustness per variant (issue #16 scope 2); values are pessimistic (mean - kappa std)",
-        "host": platform.node(), "cpu": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
-        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-        "settings": {k: v for k, v in vars(args).items()},
-        "held_out_clips": len(held), "defective": int(defective.sum()), "nudge_clips": len(clean),
-        "validation_rollout": {"worlds": args.val_worlds, "steps": args.val_steps},
-        "variants": {k: VARIANTS[k] for k in args.train},
-        "critics": rows, "times_s": times,
-    }  # fmt: skip
-    if gen is not None:
-        feats, model, fell = gen
-        out["generated"] = {m: {"motions": int((model == m).sum()), "fall_rate": float(fell[model == m].mean())}
-                            for m in sorted(set(model))}  # fmt: skip
+        times["total_s"] = time.perf_counter() - t0
+        atomic_write_json(Path(args.out), document(args, held, defective, clean, rows, times, gen))
+    out = document(args, held, defective, clean, rows, times, gen)
     head = f"{'critic':22s} {'E':>2s} {'updates':>8s} {'Spearman':>9s} {'AUC defect':>10s} {'AUC fell':>9s} "
     print(head + f"{'R clean':>8s} {'nudge gain':>10s} {'above best':>10s}")
     for name, r in rows.items():

@@ -36,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=shipped("robotmdm.pt"))
     ap.add_argument("--prompt", default="a person walks forward")
+    ap.add_argument("--prompt-from", default=None, help="dataset folder: use its first test caption as the prompt")
     ap.add_argument("--texts", default=None, help="text-embedding cache holding the prompt")
     ap.add_argument("--no-encoder", action="store_true", help="cache only (the GPU machine)")
     ap.add_argument("--candidates", type=int, default=16)
@@ -47,6 +48,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "generate_verified_cpu.json"))
     args = ap.parse_args(argv)
+    if args.prompt_from:
+        from robotmdm.robot.dataset import load_dataset
+
+        args.prompt = next(c.captions[0] for c in load_dataset(args.prompt_from).split("test") if c.captions)
     records = []
     for steps in args.steps:
         cfg = VerifiedGenerateConfig(

@@ -262,3 +262,33 @@ def test_other_config_in_run_dir_is_refused(tmp_path, capsys):
     assert cli.main(["pipeline", "--config", "tiny", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "another configuration" in err[0]
+
+
+@pytest.mark.slow
+def test_refresh_with_the_generator_in_the_loop(uninterrupted, tmp_path):
+    """Issue #16 scope 3 on the tiny run: two in-the-loop rounds continue one fine-tune from MDM, sample
+    from the current generator only, and the critic's data grows by each round's motions."""
+    import dataclasses
+    import shutil
+
+    from robotmdm.learn.app.pipeline.rundir import RunDir
+    from robotmdm.learn.app.pipeline.stages import refresh
+
+    run = tmp_path / "run"
+    shutil.copytree(uninterrupted, run)
+    shutil.rmtree(run / "refresh")
+    cfg = tiny_config()
+    cfg = dataclasses.replace(cfg, refresh=dataclasses.replace(cfg.refresh, in_the_loop=True, rounds=2,
+                                                               finetune_steps=4, critic_iterations=1))  # fmt: skip
+    outcome = refresh.run(cfg, RunDir(run), None)
+    assert not outcome.partial and "in the loop" in outcome.metric
+    log = json.loads((run / "refresh" / "loop.json").read_text())["rounds"]
+    n = cfg.refresh.motions_per_model
+    assert [r["round"] for r in log] == [1, 2] and all(r["motions"] == n for r in log)
+    for r in log:
+        assert 0.0 <= r["fall_rate"] <= 1.0 and r["l_mdm"] is not None and "critic_auc_fell" in r
+    r1, r2 = (json.loads((run / "refresh" / f"round{k}" / "motions.json").read_text()) for k in (1, 2))
+    assert r1["generator"] == "mdm.pt" and r2["generator"] == "refresh/round1/robotmdm.pt"
+    assert len(r1["files"]) == n and len(r2["files"]) == 2 * n  # round 2's critic data: both rounds' motions
+    card = json.loads((run / "refresh" / "round2" / "robotmdm.pt.json").read_text())
+    assert card["finetuned_from"]["path"] == str(run / "refresh" / "round1" / "robotmdm.pt")

@@ -155,7 +155,7 @@ def run(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome
 
 def loop_round_stats(motions: list, fps: float, run: RunDir, critic, seed: int) -> dict:
     """A round's new motions tracked once in the randomised simulator: fall rate, the steering critic's
-    AUC of ranking the fallen below the others (NaN when all or none fell) and their mean Realism."""
+    AUC of ranking the fallen below the others (None when all or none fell) and their mean Realism."""
     import numpy as np
 
     from robotmdm.learn.rl.critic import load_critic, ranking_auc, realism_of_motions
@@ -164,6 +164,6 @@ def loop_round_stats(motions: list, fps: float, run: RunDir, critic, seed: int) 
     res = simulate_tracking(str(run.policy), motions, fps, TrackConfig(randomize=True, seed=seed))
     fell = np.array([x.fell for x in res])
     scores = realism_of_motions(load_critic(critic), motions, pessimistic=True)
-    auc = float(ranking_auc(scores, fell)) if 0 < fell.sum() < len(fell) else float("nan")
+    auc = float(ranking_auc(scores, fell)) if 0 < fell.sum() < len(fell) else None
     return {"motions": len(motions), "fall_rate": float(fell.mean()), "critic_auc_fell": auc,
             "realism": float(np.nanmean(scores))}  # fmt: skip
