@@ -10,14 +10,16 @@
 #   3. bench/generate_verified.py: generate --candidates 16 --verify for one prompt on the card.
 #
 # $OUT gets at most 8 files: critic_robustness_gpu.json, critic_robustness.log, generate_verified_gpu.json,
-# critic_ens4.pt(.json), critic_ens4_aug.pt(.json) (about 10 MB each). CONFIG=tiny rehearses it on the CPU.
+# critic_ens4.pt(.json), critic_ens4_aug.pt(.json) (about 10 MB each). CONFIG=tiny PKG=/tmp/pkg_x rehearses it
+# on the CPU.
 set -u
 CONFIG=${CONFIG:-full}
 RUN=${RUN:-runs/$CONFIG}
 OUT=${OUT:-/tmp/gpu_out}
-mkdir -p "$OUT" /tmp/pkg
-ln -sfn "$PWD" /tmp/pkg/robotmdm
-export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
+PKG=${PKG:-/tmp/pkg}  # the checkout imports as robotmdm from here (a private folder for a local rehearsal)
+mkdir -p "$OUT" "$PKG"
+ln -sfn "$PWD" "$PKG/robotmdm"
+export PYTHONPATH=/tmp/site:$PKG:$PWD PYTHONUNBUFFERED=1
 t0=$(date +%s)
 stamp() { echo "[$(( $(date +%s) - t0 )) s] $*"; }
 command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.used --format=csv,noheader
