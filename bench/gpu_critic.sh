@@ -3,7 +3,7 @@
 #
 #   1. the full preset's dataset and caption embeddings (pipeline stages dataset, texts; .gpu/texts.npz);
 #   2. bench/critic_robustness.py: critic variants trained at the real size (4096 worlds x 64 steps,
-#      TRAIN_MIN minutes each: paper_mb, ens4, ens4_aug), then per critic (the shipped one under the
+#      TRAIN_MIN (1.0) minutes each: paper_mb, ens4, ens4_aug), then per critic (the shipped one under the
 #      legacy and the shared input rule, and the three) Spearman and the defect AUC on held-out clips,
 #      the "fell" AUC on 2 x COUNT generated 10-s motions (shipped MDM and RobotMDM, 50 steps), the
 #      0.1-std nudge test; the two ensembles kept in $OUT;
@@ -32,9 +32,9 @@ fi
 [ -f .gpu/texts.npz ] && mkdir -p checkpoints && cp .gpu/texts.npz checkpoints/texts.npz
 python cli.py pipeline --config "$CONFIG" --out "$RUN" --resume --stages dataset,texts 2>&1 | tail -2
 stamp "dataset and texts"
-timeout "${CR_S:-420}" python bench/critic_robustness.py --dataset "$RUN/dataset" \
+timeout "${CR_S:-390}" python bench/critic_robustness.py --dataset "$RUN/dataset" \
   --train paper_mb ens4 ens4_aug --train-worlds $WORLDS --train-steps $STEPS \
-  --train-minutes "${TRAIN_MIN:-1.2}" --train-iterations "${TRAIN_IT:-300}" --work runs/critic_robustness_$CONFIG \
+  --train-minutes "${TRAIN_MIN:-1.0}" --train-iterations "${TRAIN_IT:-300}" --work runs/critic_robustness_$CONFIG \
   --keep "$OUT" --keep-variants ens4 ens4_aug \
   --generate MDM=checkpoints/mdm.pt RobotMDM=checkpoints/robotmdm.pt --count $COUNT --gen-seconds $SEC \
   --gen-steps $GSTEPS --texts "$RUN/texts.npz" --no-encoder --device $DEV --sim-device $SIM \
@@ -42,7 +42,7 @@ timeout "${CR_S:-420}" python bench/critic_robustness.py --dataset "$RUN/dataset
   --out "$OUT/critic_robustness_gpu.json" > "$OUT/critic_robustness.log" 2>&1
 stamp "critic robustness (rc $?)"
 tail -12 "$OUT/critic_robustness.log" | tr '\r' '\n' | grep -v "it/s\|s/it"
-timeout "${GV_S:-100}" python bench/generate_verified.py --device $DEV --sim-device $SIM --texts "$RUN/texts.npz" \
+timeout "${GV_S:-75}" python bench/generate_verified.py --device $DEV --sim-device $SIM --texts "$RUN/texts.npz" \
   --no-encoder --prompt-from "$RUN/dataset" --seconds $SEC --steps $GSTEPS --repeats 3 \
   --out "$OUT/generate_verified_gpu.json" 2>&1 | grep -v Warp | tail -4
 stamp "verified generation"
