@@ -79,9 +79,10 @@ def nudge_gain(critic, motions: list[np.ndarray], std: torch.Tensor, eps: float,
     from robotmdm.learn.rl.critic import realism_per_motion
     from robotmdm.robot.motion import pad_motions
 
+    dev = next(critic.parameters()).device
     x, mask = pad_motions(motions)
-    x, mask = torch.from_numpy(x).float(), torch.from_numpy(mask)
-    scale = (std.float() * mask[..., None]).detach()
+    x, mask = torch.from_numpy(x).float().to(dev), torch.from_numpy(mask).to(dev)
+    scale = (std.float().to(dev) * mask[..., None]).detach()
     delta = torch.zeros_like(x, requires_grad=True)
     with torch.no_grad():
         before = realism_per_motion(critic, x, mask, pessimistic=True)
