@@ -419,6 +419,8 @@ def _generate(args: argparse.Namespace) -> int:
     from robotmdm.learn.diffusion.generate import generate, save_motions
 
     checkpoint = args.checkpoint or _shipped(f"{args.model}.pt")
+    if args.candidates is not None or args.verify:
+        return _generate_verified(args, checkpoint)
     motions = generate(
         checkpoint,
         args.prompt,
@@ -435,6 +437,34 @@ def _generate(args: argparse.Namespace) -> int:
     )
     for path, m in zip(save_motions(motions, args.out), motions):
         print(f"wrote {path} (joint-limit violations in {100 * m.meta['joint_limit_violation']:.1f}% of frames)")
+    return 0
+
+
+def _generate_verified(args: argparse.Namespace, checkpoint: str) -> int:
+    import sys
+
+    from robotmdm.learn.app.verified import VerifiedGenerateConfig, generate_verified_to_folder
+    from robotmdm.robot.errors import InputError
+
+    if args.samples != 1:
+        raise InputError("--samples: --candidates returns one motion per prompt (the best of N); leave --samples 1")
+    cfg = VerifiedGenerateConfig(
+        checkpoint=checkpoint, prompts=args.prompt, verify=args.verify,
+        candidates=16 if args.candidates is None else args.candidates,
+        top_k=args.verify_top, critic=args.critic, policy=args.policy, seconds=args.seconds, seed=args.seed,
+        guidance=args.guidance, steps=args.steps, sampler=args.sampler, device=args.device,
+        sim_device=args.sim_device, randomize=args.randomize, text_cache=args.text_cache,
+        use_ema=not args.no_ema, allow_encoder=not args.no_encoder,
+    )  # fmt: skip
+    paths, res = generate_verified_to_folder(cfg, args.out)
+    for path, m in zip(paths, res.motions):
+        s, c = m.meta["selection"], m.meta.get("certificate")
+        line = f"wrote {path} (best of {s['candidates']} by the critic, Realism {s['realism_pessimistic']:.2f}"
+        if c is not None:
+            line += ", verified: " + ("did not fall" if not c["fell"] else c["failure"])
+        print(line + ")")
+    for f in res.failures:
+        print(f, file=sys.stderr)
     return 0
 
 
@@ -518,6 +548,15 @@ def _add_mdm(sub) -> None:
     )
     g.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
     g.add_argument("--no-ema", action="store_true", help="use the raw weights instead of their EMA")
+    g.add_argument("--candidates", type=positive_int, default=None, help="sample N per prompt, keep the critic's best")
+    g.add_argument(
+        "--verify", action="store_true", help="track the best candidates in simulation, keep one that stands"
+    )
+    g.add_argument("--verify-top", type=positive_int, default=4, help="candidates per prompt tracked with --verify")
+    g.add_argument("--critic", default=None, help="critic that ranks candidates (default: checkpoints/critic.pt)")
+    g.add_argument("--policy", default=None, help="tracking policy of --verify (default: checkpoints/policy.pt)")
+    g.add_argument("--sim-device", default=None, help="Warp device of --verify (default: CUDA where present)")
+    g.add_argument("--randomize", action="store_true", help="--verify on the randomised robot with pushes")
 
     e = sub.add_parser("train-evaluator", help="train the text/motion evaluator for R-precision, FID, ...")
     _add_training_args(e, "checkpoints/evaluator.pt")
@@ -672,6 +711,7 @@ def _finetune(args: argparse.Namespace) -> int:
         lr=args.lr,
         beta=args.beta,
         value_cap=None if args.value_cap.lower() == "none" else _float_arg(args.value_cap, "--value-cap"),
+        critic_guidance=args.critic_guidance,
         batch_size=args.batch_size,
         ema_decay=args.ema_decay,
         checkpoint_minutes=args.checkpoint_minutes,
@@ -761,6 +801,8 @@ def _add_robotmdm(sub) -> None:
     f.add_argument("--lr", type=positive_float, default=1e-5, help="AdamW learning rate")
     f.add_argument("--beta", type=nonneg_float, default=0.001, help="weight of the critic term (paper: 0.001)")
     f.add_argument("--value-cap", default="10", help="cap of v(m_t) in the critic term ('none': the paper's Eq. 7)")
+    f.add_argument("--critic-guidance", type=finite_float, default=None,
+                   help="score the guided x0 at this scale (default: the conditional prediction)")  # fmt: skip
     f.add_argument("--batch-size", type=positive_int, default=256, help="motions per step (paper: 256)")
     f.add_argument("--ema-decay", type=unit_float, default=0.9999, help="EMA decay of the weights")
     f.add_argument("--checkpoint-minutes", type=positive_float, default=5.0, help="checkpoint period [min]")
@@ -837,6 +879,8 @@ def _train_critic(args: argparse.Namespace) -> int:
         rollout_steps=args.rollout_steps, device=args.device, seed=args.seed, minutes=args.minutes,
         max_iterations=args.max_iterations, resume=not args.no_resume, max_clips=args.max_clips,
         validate_clips=args.validate_clips, init=args.init, extra_motions=args.extra_motions,
+        members=args.members, kappa=args.kappa, num_epochs=args.epochs, num_minibatches=args.minibatches,
+        input_noise=args.input_noise, fall_penalty=args.fall_penalty,
     )  # fmt: skip
     print(json.dumps(train_motion_critic(cfg), indent=2, default=str))
     return 0
@@ -900,7 +944,8 @@ def _evaluate_tracking(args: argparse.Namespace) -> int:
 
     motions, fps = _motion_set(args)
     cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, randomize=args.randomize,
-                                 device=args.device, seed=args.seed, engine=args.engine)  # fmt: skip
+                                 random_start=args.random_start, device=args.device, seed=args.seed,
+                                 engine=args.engine)  # fmt: skip
     res = evaluate_tracking(args.policy, motions, fps, cfg)
     res["policy"] = str(args.policy)
     text = json.dumps(res, indent=2)
@@ -968,6 +1013,12 @@ def _add_controller(sub) -> None:
     c.add_argument("--no-resume", action="store_true", help="start afresh")
     c.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")
     c.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
+    c.add_argument("--members", type=positive_int, default=1, help="ensemble size (Eq. 7 maximises mean - kappa std)")
+    c.add_argument("--kappa", type=nonneg_float, default=1.0, help="pessimism of the ensemble value")
+    c.add_argument("--epochs", type=positive_int, default=5, help="passes over each rollout batch")
+    c.add_argument("--minibatches", type=positive_int, default=1, help="Adam updates per pass")
+    c.add_argument("--input-noise", type=nonneg_float, default=0.0, help="input-noise augmentation [training std]")
+    c.add_argument("--fall-penalty", type=nonneg_float, default=0.0, help="reward subtracted at a fall in the targets")
 
     x = sub.add_parser("export-policy", help="write a slim policy checkpoint (weights only) to ship or warm-start")
     x.add_argument("checkpoint", help="full ppo_policy checkpoint (runs/policy/model_XXXXXX.pt)")
@@ -1010,6 +1061,7 @@ def _add_controller(sub) -> None:
     e.add_argument("--episodes", type=positive_int, default=2048, help="simulated episodes (parallel worlds)")
     e.add_argument("--seconds", type=positive_float, default=30.0, help="episode length [s]")
     e.add_argument("--randomize", action="store_true", help="domain randomisation and pushes")
+    e.add_argument("--random-start", action="store_true", help="episodes start at a random frame (the paper)")
     e.add_argument("--out", type=output_file, default=None, help="write the results as JSON")
     e.add_argument("--engine", default="warp", help="warp (our simulator) or mujoco (MuJoCo C, CPU: sim-to-sim)")
     e.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")
@@ -1045,6 +1097,8 @@ def _pipeline(args: argparse.Namespace) -> int:
 
     stages = STAGES if args.stages is None else tuple(s.strip() for s in args.stages.split(",") if s.strip())
     config = dataclasses.replace(preset(args.config), finish_on_budget=args.finish_on_budget)
+    if args.in_the_loop is not None:
+        config.refresh = dataclasses.replace(config.refresh, in_the_loop=True, rounds=args.in_the_loop)
     out = args.out or f"runs/pipeline_{args.config}"
     if args.adopt:
         from robotmdm.learn.app.pipeline import adopt_checkpoints
@@ -1090,6 +1144,8 @@ def _add_pipeline(sub) -> None:
     )
     p.add_argument("--resume", action="store_true", help="continue a stage that was stopped or interrupted")
     p.add_argument("--stages", default=None, help="comma-separated subset of stages to run (default: all)")
+    p.add_argument("--in-the-loop", type=positive_int, default=None, metavar="ROUNDS",
+                   help="refresh stage: the generator in the loop for ROUNDS rounds (issue #16)")  # fmt: skip
     p.add_argument(
         "--adopt",
         default=None,

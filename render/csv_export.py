@@ -15,7 +15,7 @@ import numpy as np
 from robotmdm.render.scene import as_states
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.fileio import atomic_write
+from robotmdm.robot.fileio import atomic_write, atomic_write_json
 from robotmdm.robot.motion import Motion, MotionStates
 
 DEFAULT_RATE_HZ = 50.0
@@ -68,8 +68,11 @@ def export_csv(
     rate_hz: float = DEFAULT_RATE_HZ,
     robot: RobotDescription | None = None,
 ) -> Path:
-    """Write the joint trajectory of ``source`` (a motion or simulated states) as CSV, atomically,
-    :data:`ROWS_PER_BLOCK` rows at a time."""
+    """Write the joint trajectory of ``source`` (a motion or simulated states) as CSV, atomically.
+
+    A motion with metadata (prompt, generation settings, a ``--verify`` certificate) also gets
+    ``<path>.json`` beside the CSV: ``{"texts": [...], "meta": {...}}`` (a CSV has no place for it).
+    """
     path = Path(path)
     if path.suffix.lower() != ".csv":
         raise InputError(f"--out {path}: unknown extension {path.suffix or '(none)'!r}; use .csv")
@@ -87,4 +90,7 @@ def export_csv(
             )
             f.write(buf.getvalue().encode())
 
-    return atomic_write(path, write)
+    out = atomic_write(path, write)
+    if isinstance(source, Motion) and source.meta:
+        atomic_write_json(str(path) + ".json", {"texts": list(source.texts), "meta": source.meta})
+    return out

@@ -5,8 +5,9 @@
   (averaged over the steps before a fall) and whether the robot fell.
 * :func:`evaluate_tracking` (Table 3): ``episodes`` worlds run ``episode_seconds`` each; a world
   that finishes a motion jumps to a new random one, a world that falls restarts on a new random
-  motion at its first frame; errors are averaged per episode, then mean +- 1.96 std / sqrt(N)
-  over the episodes; the fall rate is the fraction of episodes with at least one fall.
+  motion, at its first frame or (``random_start``, as the paper) at a uniformly random frame;
+  errors are averaged per episode, then mean +- 1.96 std / sqrt(N) over the episodes; the fall
+  rate is the fraction of episodes with at least one fall.
 * :func:`tracking_report`: per motion family and clean vs defective clips (the dataset's meta),
   from :func:`simulate_tracking` over a split.
 """
@@ -65,6 +66,8 @@ class TrackResult:
     """Time of the first termination [s], None when the robot did not fall."""
     mean_reward: float
     """Mean tracking reward per policy step before the fall."""
+    fall_causes: tuple[str, ...] = ()
+    """The termination causes (``kernels.tracking.TERMINATION_CAUSES``) of the first termination; () when none."""
 
 
 ENGINES = ("warp", "mujoco")
@@ -131,6 +134,7 @@ def simulate_tracking(
     v, st = env.task.views, env.rollout.views
     rec = {k: [] for k in ("root_pos", "root_quat", "joint_q", "joint_qd")}
     fell_step = np.full(W, -1)
+    fall_cause = np.zeros(W, dtype=np.int64)
     err_at_end = np.zeros((W, len(ERROR_TERMS)))
     count_at_end = np.zeros(W)
     was_active = np.ones(W, dtype=bool)
@@ -156,6 +160,8 @@ def simulate_tracking(
             alive_steps += active
             term = v["terminated"].cpu().numpy().astype(bool) & active
             fell_step[term] = k + 1
+            if term.any():
+                fall_cause[term] = v["termination_cause"].cpu().numpy()[term]
             # Snapshot the error accumulators where a motion ends or falls at this step.
             ended = (was_active & ~active) | term
             if ended.any():
@@ -188,6 +194,7 @@ def simulate_tracking(
                 fell=bool(fell),
                 fall_time_s=float(fell_step[i] * dt) if fell else None,
                 mean_reward=float(reward_sum[i] / max(alive_steps[i], 1)),
+                fall_causes=tuple(c for b, c in enumerate(TERMINATION_CAUSES) if int(fall_cause[i]) >> b & 1),
             )
         )
     return results
@@ -203,6 +210,9 @@ class EvaluateTrackingConfig:
     """Length of each episode [s]."""
     randomize: bool = False
     """Domain randomisation and pushes during evaluation."""
+    random_start: bool = False
+    """Every episode (and every restart after a fall or a finished motion) starts at a uniformly random
+    frame of its motion, as the paper runs Table 3; False: at the motion's first frame."""
     device: str | None = None
     """Warp / torch device; None: CUDA where present."""
     seed: int = 0
@@ -210,7 +220,7 @@ class EvaluateTrackingConfig:
     progress: bool = True
     """Show a tqdm progress bar."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
-    """Tracking task (window, action scale); RSI at frame 0 and auto-reset are forced."""
+    """Tracking task (window, action scale); auto-reset is forced, the RSI frame follows ``random_start``."""
     engine: str = "warp"
     """Simulator: 'warp' (ours) or 'mujoco' (MuJoCo C on the CPU, nominal robot: sim-to-sim)."""
     mujoco: MujocoEngineConfig = field(default_factory=MujocoEngineConfig)
@@ -231,7 +241,7 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
     task = TrackingConfig(
         **{
             **cfg.task.__dict__,
-            "rsi_random_frame": False,
+            "rsi_random_frame": bool(cfg.random_start),
             "auto_reset": True,
             "max_episode_steps": steps + 1,
             "seed": cfg.seed,
@@ -262,6 +272,8 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
     hit = by_cause.cpu().numpy() > 0
     out["fall_rate_by_cause"] = {n: _mean_ci(hit[:, k].astype(np.float64)) for k, n in enumerate(TERMINATION_CAUSES)}
     out["episodes"] = int(cfg.episodes)
+    out["random_start"] = bool(cfg.random_start)
+    out["randomized_robot"] = bool(cfg.randomize)
     out["episode_seconds"] = float(cfg.episode_seconds)
     out["motions"] = len(motions)
     return out
