@@ -288,6 +288,39 @@ def _generate(args: argparse.Namespace) -> int:
     from robotmdm.learn.diffusion.generate import generate, save_motions
 
     checkpoint = args.checkpoint or _shipped(f"{args.model}.pt")
+    if args.timeline or args.keyframe or args.root_path or args.keep_body or args.body_from:
+        from robotmdm.learn.diffusion.timeline import ComposeConfig, generate_composed
+
+        config = ComposeConfig(
+            checkpoint=checkpoint,
+            timeline=args.timeline,
+            prompts=args.prompt or [],
+            seconds=args.seconds,
+            samples=args.samples,
+            seed=args.seed,
+            guidance=args.guidance,
+            steps=args.steps,
+            sampler=args.sampler,
+            transition_s=args.transition,
+            method=args.transition_method,
+            keyframes=args.keyframe or [],
+            root_path=args.root_path,
+            body_from=args.body_from,
+            keep_body=args.keep_body,
+            device=args.device,
+            text_cache=args.text_cache,
+            allow_encoder=not args.no_encoder,
+            use_ema=not args.no_ema,
+        )
+        motions = generate_composed(config)
+        for path, m in zip(save_motions(motions, args.out), motions):
+            limit = 100 * m.meta["joint_limit_violation"]
+            print(f"wrote {path} ({m.duration_s:.1f} s, joint-limit violations in {limit:.1f}% of frames)")
+        return 0
+    if not args.prompt:
+        from robotmdm.robot.errors import InputError
+
+        raise InputError("generate: give --prompt (or --timeline)")
     motions = generate(
         checkpoint,
         args.prompt,
@@ -362,7 +395,18 @@ def _add_mdm(sub) -> None:
         "--model", choices=["mdm", "robotmdm"], default="robotmdm", help="shipped model (checkpoints/MODEL.pt)"
     )
     g.add_argument("--checkpoint", default=None, help="any MDM checkpoint (.pt with its .json card) instead of --model")
-    g.add_argument("--prompt", action="append", required=True, help="text prompt (repeat for several)")
+    g.add_argument("--prompt", action="append", default=None, help="text prompt (repeat for several)")
+    g.add_argument(
+        "--timeline", default=None, help="'0-4: text; 4-7: text' (seconds) or a .json/.csv of segments: one long motion"
+    )
+    g.add_argument("--transition", type=float, default=1.0, help="overlap of neighbouring windows [s]")
+    g.add_argument("--transition-method", choices=["blend", "continue"], default="blend", help="how windows join")
+    g.add_argument(
+        "--keyframe", action="append", default=None, help="TIME=motion.npz[:FRAME], TIME=pose.json or keyframes.json"
+    )
+    g.add_argument("--root-path", default=None, help="waypoints 'T:X,Y; ...' [s, m] or a .json/.csv (t, x, y)")
+    g.add_argument("--keep-body", choices=["upper", "lower"], default=None, help="body part kept from --body-from")
+    g.add_argument("--body-from", default=None, help="motion (.npz) whose --keep-body part the motion keeps")
     g.add_argument("--seconds", type=float, default=10.0, help="motion length [s]")
     g.add_argument("--samples", type=int, default=1, help="motions per prompt")
     g.add_argument("--seed", type=int, default=0, help="random seed")

@@ -1,0 +1,317 @@
+"""Timelines (windows joined at the seams) and constraints by masked denoising (keyframes, a fixed body,
+a root path) on tiny MDMs on the CPU."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import cli
+from robotmdm.learn.diffusion.editing import Constraints, Keyframe, RootPath, Window, WindowPlan, sample_plan
+from robotmdm.learn.diffusion.generate import sample_motions
+from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.diffusion.text_encoder import EMBED_DIM, EmbeddingCache
+from robotmdm.learn.diffusion.timeline import (
+    Segment,
+    body_columns,
+    parse_keyframes,
+    parse_root_path,
+    parse_timeline,
+    plan_windows,
+    segment_frames,
+)
+from robotmdm.learn.diffusion.train_mdm import TrainClip, TrainMDMConfig, train_mdm
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, ROOT_VEL_XY, Motion, states_from_features
+
+TINY = MDMConfig(d_model=32, num_layers=1, num_heads=2, ff_dim=64, dropout=0.0, max_frames=60)
+TEXTS = ["a robot waves", "a robot walks forward", "a robot squats"]
+
+
+def _random_mdm(seed: int = 0) -> tuple[MDM, DiffusionScheduler]:
+    torch.manual_seed(seed)
+    model = MDM(TINY).eval()
+    model.normalizer.mean.normal_(0.0, 0.1)
+    model.normalizer.std.uniform_(0.2, 0.5)
+    return model, DiffusionScheduler(SchedulerConfig(num_train_timesteps=20))
+
+
+def _constant_denoiser(model: MDM, values: torch.Tensor) -> None:
+    """x0 prediction = values[text row] (normalised) on every frame: a denoiser whose windows disagree."""
+
+    def guided_x0(x_t, t, text_emb, mask, guidance):
+        row = text_emb[:, 0].round().long()
+        return values[row][:, None, :].expand_as(x_t) * mask[..., None]
+
+    model.guided_x0 = guided_x0
+
+
+def _plan(ranges, max_frames, transition, method, batch=1):
+    windows = []
+    for b in range(batch):
+        windows += plan_windows(ranges, list(range(len(ranges))), max_frames, transition, method, b)
+    return WindowPlan(ranges[-1][1], batch, windows, method)
+
+
+# ---------------------------------------------------------------------------------------------- parsing
+def test_parse_timeline_inline_json_csv(tmp_path):
+    segs = parse_timeline("0-4: a person walks forward; 4-7: a person waves with the right hand;7-12.5: sits")
+    assert [(s.start_s, s.end_s, s.text) for s in segs] == [
+        (0.0, 4.0, "a person walks forward"),
+        (4.0, 7.0, "a person waves with the right hand"),
+        (7.0, 12.5, "sits"),
+    ]
+    (tmp_path / "t.json").write_text(json.dumps({"segments": [{"start_s": 0, "end_s": 2, "text": "wave"}]}))
+    assert parse_timeline(str(tmp_path / "t.json")) == [Segment(0.0, 2.0, "wave")]
+    (tmp_path / "t.csv").write_text('start_s,end_s,text\n0,1.5,walk\n1.5,3,"turn, then wave"\n')
+    assert parse_timeline(str(tmp_path / "t.csv"))[1] == Segment(1.5, 3.0, "turn, then wave")
+    assert segment_frames(segs, 30.0) == [(0, 120), (120, 210), (210, 375)]
+    for bad, msg in [
+        ("1-4: walk", "start at 0"),
+        ("0-4: walk; 5-6: wave", "previous one ends"),
+        ("0-4: walk; 4-3: wave", "before it starts"),
+        ("0-4: ", "empty"),
+        ("walk for four seconds", "START-END"),
+        (str(tmp_path / "missing.json"), "not found"),
+    ]:
+        with pytest.raises(InputError, match=msg):
+            parse_timeline(bad)
+
+
+def test_plan_windows_cover_fit_and_crossfade():
+    ranges = [(0, 45), (45, 200), (200, 230)]  # the middle segment needs several 60-frame windows
+    for method in ("blend", "continue"):
+        plan = _plan(ranges, 60, 20, method)
+        plan.validate(60)
+        assert all(w.length <= 60 for w in plan.windows)
+        assert {w.text for w in plan.windows} == {0, 1, 2}
+    plan = _plan(ranges, 60, 20, "blend")
+    total = np.zeros(230)
+    for w in plan.windows:
+        assert np.all(w.weight > 0)
+        total[w.start : w.start + w.length] += w.weight
+    np.testing.assert_allclose(total, 1.0, atol=1e-12)  # crossfades sum to one: x0 is a convex blend
+    cont = _plan(ranges, 60, 20, "continue")
+    assert cont.windows[0].context == 0 and all(w.context == 20 for w in cont.windows[1:])
+    with pytest.raises(InputError, match="no room"):
+        plan_windows(ranges, [0, 1, 2], 60, 60, "blend")
+
+
+def test_parse_constraints(tmp_path):
+    fps, n = 30.0, 150
+    pose = {"joints": {"left_knee": 0.8, "right_elbow": -0.5}, "root_height": 0.4}
+    (tmp_path / "pose.json").write_text(json.dumps(pose))
+    f = np.zeros((40, FEATURE_DIM), np.float32)
+    f[:, JOINT_POS] = np.linspace(0, 0.5, 40)[:, None]
+    f[:, 0] = 0.45
+    Motion(features=f).save(tmp_path / "m.npz")
+    kfs = parse_keyframes([f"1.0={tmp_path / 'pose.json'}", f"2={tmp_path / 'm.npz'}:30"], fps, n)
+    assert [k.frame for k in kfs] == [30, 60]
+    assert kfs[0].columns.sum() == 3 and kfs[0].values[JOINT_POS.start + 3] == 0.8
+    np.testing.assert_allclose(kfs[1].values[JOINT_POS], f[30, JOINT_POS])
+    (tmp_path / "k.json").write_text(
+        json.dumps({"keyframes": [{"time_s": 0.5, "joints": [0.1] * 20}, {"time_s": 4, "motion": "m.npz"}]})
+    )
+    assert [k.frame for k in parse_keyframes([str(tmp_path / "k.json")], fps, n)] == [15, 120]
+    for bad, msg in [
+        ("9=" + str(tmp_path / "pose.json"), "outside"),
+        ("x=a.npz", "not a time"),
+        ("1=nope.npz", "not found"),
+    ]:
+        with pytest.raises(InputError, match=msg):
+            parse_keyframes([bad], fps, n)
+    (tmp_path / "bad.json").write_text(json.dumps({"joints": {"tail": 1.0}}))
+    with pytest.raises(InputError, match="unknown joint"):
+        parse_keyframes([f"1={tmp_path / 'bad.json'}"], fps, n)
+
+    rp = parse_root_path("0:0,0; 2:1.0,0; 4:1.5,1.0", fps, n)
+    assert rp.frames.tolist() == [60, 120] and rp.xy.tolist() == [[1.0, 0.0], [1.5, 1.0]]
+    (tmp_path / "p.json").write_text(json.dumps({"waypoints": [[1, 0.5, 0], [3, 1, 0]]}))
+    (tmp_path / "p.csv").write_text("t,x,y\n1,0.5,0\n3,1,0\n")
+    assert parse_root_path(str(tmp_path / "p.json"), fps, n).frames.tolist() == [30, 90]
+    assert parse_root_path(str(tmp_path / "p.csv"), fps, n).xy.tolist() == [[0.5, 0.0], [1.0, 0.0]]
+    for bad, msg in [("0:1,0", "starts at"), ("9:1,0", "outside"), ("1,0", "TIME:X,Y")]:
+        with pytest.raises(InputError, match=msg):
+            parse_root_path(bad, fps, n)
+    lower, upper = body_columns("lower"), body_columns("upper")
+    assert not (lower & upper).any() and lower[ROOT_VEL_XY].all() and upper[JOINT_VEL.start + 19]
+
+
+# ---------------------------------------------------------------------------------------------- sampler
+def test_one_window_plan_is_the_plain_sampler():
+    model, sched = _random_mdm()
+    emb = torch.nn.functional.normalize(torch.randn(1, EMBED_DIM), dim=-1)
+    plain = sample_motions(model, sched, emb, 50, 2.5, torch.Generator().manual_seed(4), steps=10)
+    plan = WindowPlan(50, 1, [Window(0, 0, 50, 0, np.ones(50))])
+    ours = sample_plan(model, sched, plan, emb, 2.5, torch.Generator().manual_seed(4), steps=10)
+    torch.testing.assert_close(ours, plain, atol=1e-5, rtol=1e-5)
+
+
+def test_seams_blend_crossfades_where_a_hard_cut_jumps():
+    """Two windows that predict different constant poses: a hard cut steps at the seam, the blend ramps
+    linearly over the 2h-frame overlap, so no frame-to-frame change exceeds step / (2h)."""
+    model, sched = _random_mdm()
+    values = torch.zeros(2, FEATURE_DIM)
+    values[1, JOINT_POS] = 1.0  # normalised units
+    _constant_denoiser(model, values)
+    emb = torch.zeros(2, EMBED_DIM)
+    emb[1, 0] = 1.0
+    ranges = [(0, 50), (50, 100)]
+    std = model.normalizer.std[JOINT_POS]
+    for transition in (0, 20):
+        x = sample_plan(model, sched, _plan(ranges, 60, transition, "blend"), emb, steps=5)[0]
+        q = (x[:, JOINT_POS] - model.normalizer.mean[JOINT_POS]) / std  # back to normalised: 0 -> 1
+        jump = (q[1:] - q[:-1]).abs().max().item()
+        if transition == 0:
+            assert jump == pytest.approx(1.0, abs=1e-5)
+        else:
+            assert jump <= 1.0 / transition + 1e-5
+            torch.testing.assert_close(q[39], torch.zeros(20), atol=1e-5, rtol=0)  # before the overlap
+            torch.testing.assert_close(q[60], torch.ones(20), atol=1e-5, rtol=0)  # after it
+    # 'continue' copies the previous window's frames into its context, then moves on.
+    x = sample_plan(model, sched, _plan(ranges, 60, 20, "continue"), emb, steps=5)[0]
+    q = (x[:, JOINT_POS] - model.normalizer.mean[JOINT_POS]) / std
+    torch.testing.assert_close(q[:50], torch.zeros(50, 20), atol=1e-5, rtol=0)
+    torch.testing.assert_close(q[50:], torch.ones(50, 20), atol=1e-5, rtol=0)
+
+
+def test_timeline_batch_is_seeded_and_finite():
+    model, sched = _random_mdm()
+    emb = torch.nn.functional.normalize(torch.randn(3, EMBED_DIM), dim=-1)
+    plan = _plan([(0, 40), (40, 130), (130, 150)], 60, 20, "blend", batch=2)
+    a = sample_plan(model, sched, plan, emb, generator=torch.Generator().manual_seed(1), steps=4)
+    b = sample_plan(model, sched, plan, emb, generator=torch.Generator().manual_seed(1), steps=4)
+    assert a.shape == (2, 150, FEATURE_DIM) and torch.isfinite(a).all()
+    torch.testing.assert_close(a, b)
+    assert (a[0] - a[1]).abs().max() > 1e-3  # two timelines of one batch get their own noise
+
+
+def test_keyframes_are_reached_with_consistent_velocities():
+    model, sched = _random_mdm()
+    emb = torch.nn.functional.normalize(torch.randn(2, EMBED_DIM), dim=-1)
+    rng = np.random.default_rng(0)
+    kfs = []
+    for frame in (25, 70, 75, 110):
+        v = np.zeros(FEATURE_DIM)
+        v[JOINT_POS] = rng.uniform(-0.8, 0.8, 20)
+        cols = np.zeros(FEATURE_DIM, dtype=bool)
+        cols[JOINT_POS] = True
+        kfs.append(Keyframe(frame, v, cols))
+    c = Constraints(keyframes=kfs)
+    plan = _plan([(0, 60), (60, 120)], 60, 20, "blend")
+    x = sample_plan(model, sched, plan, emb, steps=10, constraints=[c])[0].double().numpy()
+    for k in kfs:
+        rms = np.degrees(np.sqrt(np.mean((x[k.frame, JOINT_POS] - k.values[JOINT_POS]) ** 2)))
+        assert rms < 2.0, (k.frame, rms)
+    # With a denoiser that predicts a constant pose, the motion is that pose plus the Gaussian
+    # corrections, and the velocity columns are their time derivative.
+    _constant_denoiser(model, torch.zeros(2, FEATURE_DIM))
+    x = sample_plan(model, sched, plan, torch.zeros(2, EMBED_DIM), steps=3, constraints=[c])[0].double().numpy()
+    q, qd = x[:, JOINT_POS], x[:, JOINT_VEL]
+    np.testing.assert_allclose(q[[k.frame for k in kfs]], np.stack([k.values[JOINT_POS] for k in kfs]), atol=1e-5)
+    qd_ref = np.gradient(q, 1 / 30.0, axis=0)
+    base_qd = model.normalizer.mean[JOINT_VEL].double().numpy()
+    np.testing.assert_allclose(qd - base_qd, qd_ref, atol=0.05 * np.abs(qd_ref).max())
+
+
+def test_root_path_waypoints_within_5_cm():
+    model, sched = _random_mdm(1)
+    emb = torch.nn.functional.normalize(torch.randn(2, EMBED_DIM), dim=-1)
+    path = RootPath(np.array([30, 75, 119]), np.array([[0.4, 0.0], [0.9, 0.3], [1.2, 0.8]]))
+    plan = _plan([(0, 60), (60, 120)], 60, 20, "blend")
+    x = sample_plan(model, sched, plan, emb, steps=10, constraints=[Constraints(root_path=path)])[0].numpy()
+    xy = states_from_features(x.astype(np.float64)).root_pos[:, :2]  # the motion format's own integrator
+    err = np.linalg.norm(xy[path.frames] - path.xy, axis=1)
+    assert err.max() < 0.05, err
+    free = sample_plan(model, sched, plan, emb, steps=10)[0].numpy()
+    xy_free = states_from_features(free.astype(np.float64)).root_pos[:, :2]
+    assert np.linalg.norm(xy_free[path.frames] - path.xy, axis=1).max() > 0.2  # the check above can fail
+
+
+def test_fixed_lower_body_is_kept_and_the_rest_generated():
+    model, sched = _random_mdm()
+    emb = torch.nn.functional.normalize(torch.randn(1, EMBED_DIM), dim=-1)
+    src = np.random.default_rng(0).normal(size=(90, FEATURE_DIM)).astype(np.float32)
+    cols = body_columns("lower")
+    mask = np.broadcast_to(cols, src.shape).copy()
+    c = Constraints(
+        fixed=src, fixed_mask=mask, keyframes=[Keyframe(45, np.full(FEATURE_DIM, 0.3), body_columns("upper"))]
+    )
+    x = sample_plan(
+        model, sched, WindowPlan(90, 1, plan_windows([(0, 90)], [0], 60, 20)), emb, steps=5, constraints=[c]
+    )
+    x = x[0].numpy()
+    np.testing.assert_allclose(x[:, cols], src[:, cols], atol=1e-5)
+    up = JOINT_POS.start + 10
+    assert abs(x[45, up] - 0.3) < 1e-4 and np.abs(x[:, ~cols] - src[:, ~cols]).max() > 0.1
+    with pytest.raises(InputError, match="fixed lower body"):
+        c2 = Constraints(fixed=src, fixed_mask=mask, root_path=RootPath(np.array([30]), np.array([[1.0, 0.0]])))
+        sample_plan(model, sched, WindowPlan(90, 1, plan_windows([(0, 90)], [0], 60, 20)), emb, constraints=[c2])
+
+
+# ---------------------------------------------------------------------------------------------- CLI
+def _tiny_checkpoint(tmp_path) -> tuple[str, str]:
+    rng = np.random.default_rng(0)
+    clips = []
+    for k, cap in enumerate(TEXTS):
+        t = np.arange(60) / 30.0
+        f = np.zeros((60, FEATURE_DIM), np.float32)
+        f[:, 0] = 0.45
+        f[:, 1] = 0.3 * k
+        q = 0.3 * np.sin(2 * np.pi * (0.5 + 0.25 * k) * t[:, None] + rng.uniform(0, 6, 20))
+        f[:, JOINT_POS], f[:, JOINT_VEL] = q, np.gradient(q, 1 / 30.0, axis=0)
+        clips.append(TrainClip(f, [cap]))
+    cache = EmbeddingCache(tmp_path / "texts.npz")
+    v = rng.normal(size=(len(TEXTS), EMBED_DIM)).astype(np.float32)
+    cache.put(TEXTS, v / np.linalg.norm(v, axis=1, keepdims=True))
+    cache.save()
+    cfg = TrainMDMConfig(
+        out=str(tmp_path / "mdm.pt"), text_cache=str(tmp_path / "texts.npz"), allow_encoder=False, minutes=None,
+        max_steps=3, batch_size=4, lr=1e-3, model=TINY, diffusion=SchedulerConfig(num_train_timesteps=10),
+    )  # fmt: skip
+    train_mdm(cfg, clips=clips)
+    return cfg.out, cfg.text_cache
+
+
+def test_cli_generate_timeline_with_constraints(tmp_path, capsys):
+    ckpt, cache = _tiny_checkpoint(tmp_path)
+    (tmp_path / "pose.json").write_text(json.dumps({"joints": [0.2] * 20}))
+    out = tmp_path / "gen"
+    base = ["generate", "--checkpoint", ckpt, "--text-cache", cache, "--no-encoder", "--out", str(out)]
+    code = cli.main(
+        base + ["--timeline", f"0-2: {TEXTS[0]}; 2-3.5: {TEXTS[1]}; 3.5-5: {TEXTS[2]}", "--keyframe",
+                f"1.0={tmp_path / 'pose.json'}", "--root-path", "2:0.5,0; 4.5:1.0,0.5", "--steps", "5"]
+    )  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    files = sorted(out.glob("*.npz"))
+    assert len(files) == 1
+    m = Motion.load(files[0])
+    assert m.n_frames == 150 and m.texts == TEXTS
+    assert [s["end_s"] for s in m.meta["timeline"]] == [2.0, 3.5, 5.0]
+    assert np.degrees(np.sqrt(np.mean((m.features[30, JOINT_POS] - 0.2) ** 2))) < 2.0
+    xy = m.states().root_pos[:, :2]
+    assert np.linalg.norm(xy[[60, 135]] - [[0.5, 0.0], [1.0, 0.5]], axis=1).max() < 0.05
+    # A fixed upper body from that motion, a longer single prompt.
+    code = cli.main(
+        base[:-1] + [str(tmp_path / "gen2"), "--prompt", TEXTS[1], "--seconds", "4", "--keep-body", "upper",
+                     "--body-from", str(files[0]), "--steps", "3"]
+    )  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    m2 = Motion.load(next((tmp_path / "gen2").glob("*.npz")))
+    cols = body_columns("upper")
+    assert m2.n_frames == 120
+    np.testing.assert_allclose(m2.features[:, cols], m.features[:120, cols], atol=1e-5)
+    capsys.readouterr()
+    for args, msg in [
+        (["--timeline", "0-2: wave; 3-4: walk"], "previous one ends"),
+        (["--prompt", TEXTS[0], "--keep-body", "upper"], "go together"),
+        (["--prompt", TEXTS[0], "--root-path", "9:1,0", "--seconds", "2"], "outside"),
+        ([], "give --prompt"),
+    ]:
+        assert cli.main(base + args) == 2
+        err = capsys.readouterr().err
+        assert msg in err and len(err.strip().splitlines()) == 1
