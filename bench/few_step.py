@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
     chosen = [clips[i] for i in pick]
     reference = [np.asarray(c.features[:max_frames], np.float32) for c in clips]
     ref_emb = evaluator.embed_motions(reference)
-    embedder = TextEmbedder(args.texts, allow_encoder=False)
+    embedder = TextEmbedder(args.texts, allow_encoder=True)  # the encoder only for captions not cached
     captions = [c.captions[int(rng.integers(len(c.captions)))] for c in chosen]
     text = torch.from_numpy(embedder.embed(captions, "caption")).to(dev)
     lengths = np.array([min(c.features.shape[0], max_frames) for c in chosen])

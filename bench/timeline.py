@@ -24,6 +24,7 @@ Writes the JSON (``--out``) and prints a table.
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -113,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seam-s", type=float, default=0.5, help="frames within this of a boundary are 'seam' [s]")
     ap.add_argument("--methods", default="hard,blend,continue")
     ap.add_argument("--track", type=int, default=0, help="also track this many 30-s timelines (blend)")
+    ap.add_argument("--track-segments", type=int, default=3, help="segments of each tracked 30-s timeline")
     ap.add_argument("--policy", default=shipped("policy.pt"))
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--seed", type=int, default=0)
@@ -127,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     timelines = random_timelines(captions, args.timelines, args.seconds, args.segments, rng)
     sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
     doc: dict = {
+        "load_average_1min_at_start": os.getloadavg()[0],
         "what": "seams of timelines: frames within seam_s of a segment boundary vs the frames inside segments",
         "checkpoint": str(args.checkpoint),
         "checkpoint_sha256": card.get("sha256"),
@@ -146,10 +149,10 @@ def main(argv: list[str] | None = None) -> int:
         join, overlap = ("blend", 0.0) if method == "hard" else (method, args.transition)
         kw = dict(steps=args.steps, transition_s=overlap, method=join)
         sync()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sample_timelines(model, sched, timelines[:1], embedder, generator=sampling_generator(0, args.device), **kw)
         sync()
-        one = time.perf_counter() - t0
+        one, one_cpu = time.perf_counter() - t0, time.process_time() - c0
         t0 = time.perf_counter()
         feats, ranges = sample_timelines(
             model, sched, timelines, embedder, generator=sampling_generator(args.seed, args.device), **kw
@@ -159,6 +162,9 @@ def main(argv: list[str] | None = None) -> int:
         feats = [f.float().cpu().numpy() for f in feats]
         stats = seam_stats(feats, ranges, fps, int(round(args.seam_s * fps)))
         stats["s_per_timeline_batch1"] = one
+        stats["cpu_s_per_timeline_batch1"] = (
+            one_cpu  # process CPU time, all threads (a loaded machine's wall is longer)
+        )
         stats["s_per_batch"] = batch_s
         doc["methods"][method] = stats
         print(f"{method}: {one:.1f} s for one {args.seconds:g}-s timeline, {batch_s:.1f} s for {len(timelines)}")
@@ -167,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.track:
         from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
 
-        tls = random_timelines(captions, args.track, 30.0, 3, rng)
+        tls = random_timelines(captions, args.track, 30.0, args.track_segments, rng)
         feats, _ = sample_timelines(
             model, sched, tls, embedder, generator=sampling_generator(args.seed + 1, args.device), steps=args.steps,
             transition_s=args.transition, method="blend",
@@ -178,7 +184,7 @@ def main(argv: list[str] | None = None) -> int:
             fps,
             EvaluateTrackingConfig(episodes=args.track, episode_seconds=30.0, device=None, progress=False),
         )
-        doc["tracking"] = {"timelines": args.track, "segments": 3, "seconds": 30.0, **res}
+        doc["tracking"] = {"timelines": args.track, "segments": args.track_segments, "seconds": 30.0, **res}
         print(f"tracking: fall rate {res['fall_rate']['mean']:.3f} over {args.track} 30-s timelines")
         atomic_write_json(args.out, doc)
 

@@ -79,9 +79,18 @@ class Caption:
     prompt: str = ""
     model: str = ""
     realism: float | None = None
+    segments: list[tuple[float, float, str]] | None = None
+    """A timeline's (start [s], end [s], prompt): the caption shows the prompt active at time t."""
+
+    def prompt_at(self, t: float) -> str:
+        for start, end, text in self.segments or []:
+            if start <= t < end:
+                return text
+        return self.segments[-1][2] if self.segments and t >= self.segments[-1][1] else self.prompt
 
     def text(self, t: float) -> str:
-        parts = [f'"{self.prompt}"' if self.prompt else "", self.model]
+        prompt = self.prompt_at(t)
+        parts = [f'"{prompt}"' if prompt else "", self.model]
         if self.realism is not None:
             parts.append(f"Realism {self.realism:.2f}")
         parts.append(f"t = {t:5.2f} s")
@@ -93,10 +102,15 @@ class Caption:
             return cls(model=model, realism=realism)
         meta = motion.meta or {}
         realism = realism if realism is not None else meta.get("realism")
+        timeline = meta.get("timeline")
+        segments = None
+        if isinstance(timeline, list) and len(timeline) > 1:
+            segments = [(float(s["start_s"]), float(s["end_s"]), str(s["text"])) for s in timeline]
         return cls(
             prompt=motion.texts[0] if motion.texts else "",
             model=model or str(meta.get("model", "")),
             realism=float(realism) if realism is not None else None,
+            segments=segments,
         )
 
 

@@ -315,3 +315,13 @@ def test_cli_generate_timeline_with_constraints(tmp_path, capsys):
         assert cli.main(base + args) == 2
         err = capsys.readouterr().err
         assert msg in err and len(err.strip().splitlines()) == 1
+
+
+def test_caption_follows_the_timeline():
+    from robotmdm.render.video import Caption
+
+    tl = [{"start_s": 0.0, "end_s": 2.0, "text": "walk"}, {"start_s": 2.0, "end_s": 3.0, "text": "wave"}]
+    m = Motion(features=np.zeros((90, FEATURE_DIM), np.float32), texts=["walk", "wave"], meta={"timeline": tl})
+    cap = Caption.from_motion(m)
+    assert '"walk"' in cap.text(1.9) and '"wave"' in cap.text(2.0) and '"wave"' in cap.text(3.0)
+    assert Caption.from_motion(Motion(features=m.features, texts=["sit"])).text(2.5).startswith('"sit"')
