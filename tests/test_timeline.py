@@ -227,6 +227,12 @@ def test_root_path_waypoints_within_5_cm():
     xy = states_from_features(x.astype(np.float64)).root_pos[:, :2]  # the motion format's own integrator
     err = np.linalg.norm(xy[path.frames] - path.xy, axis=1)
     assert err.max() < 0.05, err
+    # The heading at each waypoint points along the path's chord (the origin, then the waypoints).
+    psi = np.concatenate([[0.0], np.cumsum(x[:-1, 3].astype(np.float64)) / 30.0])
+    pts = np.concatenate([[[0.0, 0.0]], path.xy])
+    chord = pts[[2, 3, 3]] - pts[[0, 1, 2]]
+    want = np.arctan2(chord[:, 1], chord[:, 0])
+    assert np.abs(np.angle(np.exp(1j * (psi[path.frames] - want)))).max() < 0.02
     free = sample_plan(model, sched, plan, emb, steps=10)[0].numpy()
     xy_free = states_from_features(free.astype(np.float64)).root_pos[:, :2]
     assert np.linalg.norm(xy_free[path.frames] - path.xy, axis=1).max() > 0.2  # the check above can fail

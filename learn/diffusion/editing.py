@@ -27,7 +27,9 @@ is the last step's x_0), in this order:
    p_f = sum_{i < f} R_z(psi_i) v_i dt. With the heading psi held, p is linear in the velocities, and the
    smallest correction u (world frame, in the metric of a Gaussian kernel M over frames) with
    p_{f_w} + sum_{i < f_w} u_i dt = target_w is u = M A^T (A M A^T)^-1 e, A_wi = dt [i < f_w],
-   e = target - p(f_w); the heading-frame velocities get v_i += R_z(-psi_i) u_i.
+   e = target - p(f_w); the heading-frame velocities get v_i += R_z(-psi_i) u_i. Before that, with
+   ``RootPath.face``, the heading is turned toward the path at each waypoint by a Gaussian correction
+   of the integrated yaw (as for keyframes, on psi = sum yaw_rate dt), so the robot walks along it.
 
 The denoiser sees the corrected x_0 through x_t at the next step, so its own predictions bend toward
 the constraints (legs that step with the imposed root velocity, a body that reaches the keyframe);
@@ -36,6 +38,7 @@ the constraints (legs that step with the imposed root velocity, a body that reac
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -119,6 +122,9 @@ class RootPath:
     """Frame index of each waypoint, int (W,), each >= 1."""
     xy: np.ndarray
     """Root position at those frames in the start frame [m], (W, 2)."""
+    face: bool = True
+    """Also turn the heading at each waypoint toward the path (the chord from the waypoint before to the
+    one after), so that the robot walks along the path instead of side-stepping it."""
 
 
 @dataclass
@@ -213,6 +219,16 @@ class ConstraintOperator:
                 B,
                 torch.linalg.inv(A @ B),
             )
+            self.heading = None
+            if c.root_path.face:
+                pts = np.concatenate([np.zeros((1, 2)), np.asarray(c.root_path.xy, dtype=np.float64)])
+                nxt = np.minimum(np.arange(len(pf)) + 2, len(pts) - 1)
+                chord = pts[nxt] - pts[np.arange(len(pf))]
+                theta = np.arctan2(chord[:, 1], chord[:, 0])
+                pft = torch.as_tensor(pf, dtype=torch.float64, device=dev)
+                # psi(0) = 0 is fixed: the kernel g(f - f_l) - g(-f_l) keeps the correction zero at frame 0.
+                K = gaussian(f[:, None] - pft[None, :], sigma) - gaussian(-pft, sigma)[None, :]
+                self.heading = (torch.as_tensor(theta, dtype=torch.float64, device=dev), K, torch.linalg.inv(K[pf]))
 
     def root_positions(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Heading psi (N,) [rad] and root xy (N, 2) [m] integrated from x0's velocity columns (float64)."""
@@ -250,6 +266,15 @@ class ConstraintOperator:
         # 3. Root path: smallest smooth velocity correction through the waypoints (heading held).
         if self.path is not None:
             frames, target, B, S_inv = self.path
+            if self.heading is not None:
+                # Heading psi_f = sum_{i<f} yaw_rate_i dt: a smooth correction d(f) through the chord
+                # directions at the waypoints is yaw_rate_i += (d_{i+1} - d_i) fps.
+                theta, K, K_inv = self.heading
+                psi, _ = self.root_positions(x)
+                r = torch.remainder(theta - psi[frames] + math.pi, 2 * math.pi) - math.pi
+                d = K @ (K_inv @ r)
+                x = x.clone()
+                x[:-1, ROOT_YAW_RATE] = (x[:-1, ROOT_YAW_RATE].double() + torch.diff(d) * self.fps).to(x.dtype)
             psi, xy = self.root_positions(x)
             e = target - xy[frames]  # (W, 2)
             if report is not None:
