@@ -145,29 +145,31 @@ def main(argv: list[str] | None = None) -> int:
         "methods": {},
     }
     embedder.embed(list(dict.fromkeys(s.text for tl in timelines for s in tl)), "prompt")  # encoder outside timing
+    sample_timelines(model, sched, timelines[:1], embedder, steps=2)  # warm-up (CUDA context, kernels)
     for method in args.methods.split(","):
         join, overlap = ("blend", 0.0) if method == "hard" else (method, args.transition)
         kw = dict(steps=args.steps, transition_s=overlap, method=join)
-        sync()
-        t0, c0 = time.perf_counter(), time.process_time()
-        sample_timelines(model, sched, timelines[:1], embedder, generator=sampling_generator(0, args.device), **kw)
-        sync()
-        one, one_cpu = time.perf_counter() - t0, time.process_time() - c0
-        t0 = time.perf_counter()
-        feats, ranges = sample_timelines(
-            model, sched, timelines, embedder, generator=sampling_generator(args.seed, args.device), **kw
-        )
-        sync()
-        batch_s = time.perf_counter() - t0
+        feats, ranges, wall, cpu = [], [], [], []
+        for k, tl in enumerate(timelines):  # one at a time (batch 1): each is timed
+            sync()
+            t0, c0 = time.perf_counter(), time.process_time()
+            f, rg = sample_timelines(
+                model, sched, [tl], embedder, generator=sampling_generator(args.seed + k, args.device), **kw
+            )
+            sync()
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+            feats.append(f[0])
+            ranges += rg
         feats = [f.float().cpu().numpy() for f in feats]
         stats = seam_stats(feats, ranges, fps, int(round(args.seam_s * fps)))
-        stats["s_per_timeline_batch1"] = one
-        stats["cpu_s_per_timeline_batch1"] = (
-            one_cpu  # process CPU time, all threads (a loaded machine's wall is longer)
-        )
-        stats["s_per_batch"] = batch_s
+        stats["s_per_timeline_batch1"] = wall
+        stats["cpu_s_per_timeline_batch1"] = cpu  # process CPU time, all threads (a loaded machine's wall is longer)
         doc["methods"][method] = stats
-        print(f"{method}: {one:.1f} s for one {args.seconds:g}-s timeline, {batch_s:.1f} s for {len(timelines)}")
+        print(
+            f"{method}: {np.mean(wall):.1f} s wall, {np.mean(cpu):.1f} s CPU per {args.seconds:g}-s timeline",
+            flush=True,
+        )
         atomic_write_json(args.out, doc)
 
     if args.track:
