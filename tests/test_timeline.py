@@ -301,6 +301,10 @@ def test_cli_generate_timeline_with_constraints(tmp_path, capsys):
     assert np.degrees(np.sqrt(np.mean((m.features[30, JOINT_POS] - 0.2) ** 2))) < 2.0
     xy = m.states().root_pos[:, :2]
     assert np.linalg.norm(xy[[60, 135]] - [[0.5, 0.0], [1.0, 0.5]], axis=1).max() < 0.05
+    # The exports take a timeline's motion like any other.
+    assert cli.main(["export-csv", "--motion", str(files[0]), "--out", str(tmp_path / "tl.csv")]) == 0
+    assert cli.main(["export-usd", "--motion", str(files[0]), "--out", str(tmp_path / "tl.usda")]) == 0
+    assert (tmp_path / "tl.csv").stat().st_size > 0 and "endTimeCode = 149" in (tmp_path / "tl.usda").read_text()
     # A fixed upper body from that motion, a longer single prompt.
     code = cli.main(
         base[:-1] + [str(tmp_path / "gen2"), "--prompt", TEXTS[1], "--seconds", "4", "--keep-body", "upper",
