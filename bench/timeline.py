@@ -35,7 +35,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def seam_stats(feats: list[np.ndarray], ranges: list[list[tuple[int, int]]], fps: float, seam: int) -> dict:
+def seam_stats(
+    feats: list[np.ndarray], ranges: list[list[tuple[int, int]]], fps: float, seam: int, device: str = "cpu"
+) -> dict:
     """Seam vs inside statistics of motions (n, 47) with segment ranges (module docstring)."""
     from robotmdm.kernels.motion_checks import check_motions
     from robotmdm.robot.description import load_robot
@@ -47,8 +49,8 @@ def seam_stats(feats: list[np.ndarray], ranges: list[list[tuple[int, int]]], fps
         g = f.copy()
         g[:, JOINT_VEL] = joint_velocities(f[:, JOINT_POS].astype(np.float64), fps)
         fd.append(g)
-    cols = check_motions(robot, feats, fps)["joint_speed_excess"].max(axis=1) > 1e-5
-    diffs = check_motions(robot, fd, fps)["joint_speed_excess"].max(axis=1) > 1e-5
+    cols = check_motions(robot, feats, fps, device)["joint_speed_excess"].max(axis=1) > 1e-5
+    diffs = check_motions(robot, fd, fps, device)["joint_speed_excess"].max(axis=1) > 1e-5
     zone, acc, mismatch = [], [], []
     for f, g, rg in zip(feats, fd, ranges):
         n = f.shape[0]
@@ -162,7 +164,9 @@ def main(argv: list[str] | None = None) -> int:
             feats.append(f[0])
             ranges += rg
         feats = [f.float().cpu().numpy() for f in feats]
-        stats = seam_stats(feats, ranges, fps, int(round(args.seam_s * fps)))
+        stats = seam_stats(
+            feats, ranges, fps, int(round(args.seam_s * fps)), "cuda" if args.device.startswith("cuda") else "cpu"
+        )
         stats["s_per_timeline_batch1"] = wall
         stats["cpu_s_per_timeline_batch1"] = cpu  # process CPU time, all threads (a loaded machine's wall is longer)
         doc["methods"][method] = stats
