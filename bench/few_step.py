@@ -24,6 +24,7 @@ after each sampler and prints a table:
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -105,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         "device": dev,
         "card": torch.cuda.get_device_name() if is_cuda else (platform.processor() or platform.machine()),
         "threads": torch.get_num_threads(),
+        "load_average_1min_at_start": os.getloadavg()[0],
         "torch": torch.__version__,
         "motions": len(chosen),
         "reference_clips": len(reference),
@@ -135,10 +137,10 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.samplers.split(","):
         kind, steps = parse_sampler(name)
         sync()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         motions = sample(text, max_frames, lengths, kind, steps, args.seed)
         sync()
-        gen_s = time.perf_counter() - t0
+        gen_s, gen_cpu = time.perf_counter() - t0, time.process_time() - c0
         lat = []
         for r in range(3):
             sync()
@@ -169,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
             "fall_rate": track["fall_rate"]["mean"],
             "fall_rate_ci95": track["fall_rate"]["ci95"],
             "ms_per_motion_batched": 1000.0 * gen_s / len(motions),
+            "cpu_ms_per_motion_batched": 1000.0 * gen_cpu / len(motions),  # process CPU time, all threads
             "ms_latency_10s_motion": 1000.0 * float(np.median(lat)),
             "tracking": {k: track[k] for k in ERROR_TERMS},
         }
