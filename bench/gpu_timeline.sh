@@ -32,16 +32,16 @@ else
   CK="--checkpoint runs/tiny/robotmdm.pt --evaluator runs/tiny/evaluator.pt --critic runs/tiny/critic.pt --policy runs/tiny/policy.pt"
 fi
 stamp "dataset ready"
-timeout "${TL_S:-240}" python bench/timeline.py --dataset $DS --texts $TEXTS --device $DEV $TL \
+timeout "${TL_S:-200}" python bench/timeline.py --dataset $DS --texts $TEXTS --device $DEV $TL \
   --out "$OUT/timeline_$DEV.json" > "$OUT/timeline.log" 2>&1
 stamp "timeline: exit $?"
 tail -12 "$OUT/timeline.log"
 # The overlap's length: a 2-s crossfade halves the ramp term w'(f) (q_k - q_k+1) of the blend.
-timeout "${TL2_S:-90}" python bench/timeline.py --dataset $DS --texts $TEXTS --device $DEV $TL --track 0 --methods blend,continue \
+timeout "${TL2_S:-80}" python bench/timeline.py --dataset $DS --texts $TEXTS --device $DEV $TL --track 0 --methods blend,continue \
   --transition 2.0 --out "$OUT/timeline_${DEV}_transition2.json" > "$OUT/timeline2.log" 2>&1
 stamp "timeline (2-s transition): exit $?"
 tail -6 "$OUT/timeline2.log"
-timeout "${FS_S:-300}" python bench/few_step.py --dataset $DS --texts $TEXTS --device $DEV $FS $CK \
+timeout "${FS_S:-270}" python bench/few_step.py --dataset $DS --texts $TEXTS --device $DEV $FS $CK \
   --out "$OUT/few_step_$DEV.json" > "$OUT/few_step.log" 2>&1
 stamp "few_step: exit $?"
 tail -8 "$OUT/few_step.log"
