@@ -21,7 +21,11 @@ setup(
     python_requires=">=3.10",
     packages=PACKAGES,
     package_dir={f"robotmdm.{p}": p for p in SUBPACKAGES},
-    package_data={"robotmdm.robot": ["assets/*.xml"]},
+    package_data={
+        "robotmdm.robot": ["assets/*.xml"],
+        # The web viewer's page, script and vendored three.js (robotmdm serve).
+        "robotmdm.learn": ["app/viewer/*.html", "app/viewer/*.js", "app/viewer/vendor/*"],
+    },
     py_modules=["cli"],
     install_requires=[
         # Our simulator, FK, collision checks and renderer are Warp kernels (CPU and CUDA).
@@ -47,7 +51,14 @@ setup(
         "matplotlib>=3.8,<4",
     ],
     extras_require={
-        "test": ["pytest>=8,<10", "ruff>=0.6,<1"],
+        # onnx / onnxruntime: the ONNX policy test; playwright drives Debian's chromium (apt-get
+        # install chromium; its own browsers are never downloaded) in the viewer's browser test.
+        "test": ["pytest>=8,<10", "ruff>=0.6,<1", "onnx>=1.16,<2", "onnxruntime>=1.18,<2", "playwright>=1.40,<2"],
+        # ONNX export of the policy and running it (export-onnx, track --policy x.onnx).
+        "deploy": ["onnx>=1.16,<2", "onnxruntime>=1.18,<2"],
+        # robotmdm serve: nothing beyond the standard library (http.server) and the three.js
+        # vendored in learn/app/viewer/vendor; the extra stays for future viewer dependencies.
+        "viewer": [],
     },
     entry_points={"console_scripts": ["robotmdm=cli:main"]},
 )

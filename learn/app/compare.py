@@ -24,6 +24,10 @@ import numpy as np
 from robotmdm.learn.checkpoint import shipped
 from robotmdm.render.annotate import SIM_GHOST_OFFSET, TrackCaption, errors_text, still_rows, tile_label
 from robotmdm.render.video import (
+    IMAGE_EXTENSIONS,
+    MAX_SHEET_FRAMES,
+    OUTPUT_EXTENSIONS_TEXT,
+    VIDEO_EXTENSIONS,
     Caption,
     RenderConfig,
     grid,
@@ -32,6 +36,7 @@ from robotmdm.render.video import (
     write_png,
     write_video,
 )
+from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError, require_file
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.motion import Motion
@@ -84,14 +89,14 @@ def render_tracked_to_file(
     ghost_offset: tuple[float, float, float] | None = None,
 ) -> Path:
     """``robotmdm render --sim POLICY``: simulate ``motion`` with the policy and render the simulated
-    robot (.mp4 or .png as :func:`render_to_file`), the reference motion a translucent ghost beside
+    robot (a video or a .png as :func:`render_to_file`), the reference motion a translucent ghost beside
     it (``ghost_offset``, default :data:`SIM_GHOST_OFFSET`), the tracking errors in the caption."""
     config = dataclasses.replace(config or RenderConfig())
     config.validate()
     config.ghost_offset = tuple(ghost_offset) if ghost_offset is not None else SIM_GHOST_OFFSET
     ext = Path(out).suffix.lower()
-    if ext not in (".mp4", ".png"):  # fail before the simulation
-        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use .mp4 or .png")
+    if ext not in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS:  # fail before the simulation
+        raise InputError(f"--out {out}: unknown extension {ext or '(none)'!r}; use {OUTPUT_EXTENSIONS_TEXT}")
     result = track_motion(policy, motion, device=config.device)
     base = caption or Caption.from_motion(motion)
     model = f"{base.model} (simulated)" if base.model else "simulated"
@@ -119,18 +124,18 @@ class CompareConfig:
     prompt: str
     """Text prompt both models generate from."""
     out: str
-    """Output: a video (.mp4) or a still (.png: one row of ``still_frames`` frames per tile); a JSON
-    summary is written beside it (same name, .json)."""
+    """Output: a video (.webm VP8 for browsers, .mp4 MPEG-4 Part 2) or a still (.png: one row of
+    ``still_frames`` frames per tile); a JSON summary is written beside it (same name, .json)."""
     still_frames: int = 6
     """Frames per row of a .png still, evenly spaced over the motion."""
     mdm: str = shipped("mdm.pt")
     """MDM checkpoint (from ``train-mdm``)."""
     robotmdm: str = shipped("robotmdm.pt")
     """RobotMDM checkpoint (from ``finetune``)."""
-    policy: str | None = None
-    """Tracking policy checkpoint; None: no simulated row."""
-    critic: str | None = None
-    """Motion-critic checkpoint; None: no Realism in the labels."""
+    policy: str | None = shipped("policy.pt")
+    """Tracking policy checkpoint (default: the shipped one); None: no simulated row."""
+    critic: str | None = shipped("critic.pt")
+    """Motion-critic checkpoint (default: the shipped one); None: no Realism in the labels."""
     seed: int = 0
     """Sampling seed, the same for both models."""
     seconds: float = 5.0
@@ -140,7 +145,7 @@ class CompareConfig:
     steps: int | None = None
     """Sampling steps (None: every diffusion step)."""
     text_cache: str | None = None
-    """Caption-embedding cache (None: each checkpoint's own ``<ckpt>.texts.npz``)."""
+    """Caption-embedding cache (None: the per-user cache, seeded from a ``<ckpt>.texts.npz`` beside a checkpoint)."""
     allow_encoder: bool = True
     """Load the sentence encoder for prompts missing from the cache."""
     torch_device: str = "cpu"
@@ -173,10 +178,10 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
     ``motions_out``, if given, receives the generated motions (name -> Motion) for further use.
     """
     out = Path(config.out)
-    if out.suffix.lower() not in (".mp4", ".png"):
-        raise InputError(f"--out {out}: compare writes an .mp4 video or a .png still")
-    if config.still_frames < 1:
-        raise InputError(f"--still-frames: must be >= 1, got {config.still_frames}")
+    if out.suffix.lower() not in VIDEO_EXTENSIONS + IMAGE_EXTENSIONS:
+        raise InputError(f"--out {out}: compare writes a video or a still: {OUTPUT_EXTENSIONS_TEXT}")
+    if not 1 <= config.still_frames <= MAX_SHEET_FRAMES:
+        raise InputError(f"--still-frames: 1 to {MAX_SHEET_FRAMES} frames, got {config.still_frames}")
     if not config.seconds > 0:
         raise InputError(f"--seconds: must be positive, got {config.seconds}")
     config.render.validate()
@@ -189,7 +194,12 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
     policy = require_file(config.policy, "--policy", "tracking policy checkpoint") if config.policy else None
     critic_path = require_file(config.critic, "--critic", "critic checkpoint") if config.critic else None
 
+    # Steps: generate (2), Realism, simulate, render (a tile each), write.
+    n_tiles = len(models) * (2 if policy is not None else 1)
+    bar = progress(total=len(models) + 2 + n_tiles + (policy is not None), desc="compare", unit="step")
+    bar.set_postfix(now="generating", refresh=True)
     motions = generate_pair(config, models)
+    bar.update(len(models))
     if motions_out is not None:
         motions_out.update(motions)
 
@@ -200,23 +210,29 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
 
         critic = load_critic(critic_path, config.torch_device)
         realism = {name: realism_of(critic, m.features) for name, m in motions.items()}
+    bar.update(1)
 
     tracked = {}
     if policy is not None:
+        bar.set_postfix(now="simulating", refresh=True)
         results = track_motions(policy, list(motions.values()), device=config.render.device, seed=config.seed)
         tracked = dict(zip(motions, results, strict=True))
+        bar.update(1)
+    bar.set_postfix(now="rendering", refresh=True)
 
     tiles, labels = [], []
     for name, m in motions.items():
         cap = Caption(prompt=config.prompt, model="", realism=None)
         tiles.append(render_frames(m, config.render, caption=cap))
         labels.append(tile_label(name, "kinematic", realism[name]))
+        bar.update(1)
     if tracked:
         sim_config = dataclasses.replace(config.render, ghost_offset=SIM_GHOST_OFFSET)
         for name, r in tracked.items():
             cap = TrackCaption(extra=errors_text(r.errors, r.fell, r.fall_time_s))
             tiles.append(render_frames(r.states, sim_config, ghost=motions[name], caption=cap))
             labels.append(tile_label(name, "simulated", realism[name]))
+            bar.update(1)
     if out.suffix.lower() == ".png":
         write_png(still_rows(tiles, labels, config.still_frames), out)
     else:
@@ -250,4 +266,7 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
         "critic": str(critic_path) if critic_path is not None else None,
     }
     atomic_write_json(out.with_suffix(".json"), summary)
+    bar.set_postfix(now="done", refresh=False)
+    bar.update(1)
+    bar.close()
     return summary

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,7 +22,9 @@ import torch
 from tqdm import tqdm
 
 from robotmdm.kernels.tracking import ERROR_TERMS, TERMINATION_CAUSES, TrackingConfig
+from robotmdm.learn.rl.mujoco_engine import MujocoEngineConfig, make_mujoco_tracking_env
 from robotmdm.learn.rl.tracking_env import make_tracking_env
+from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, resample_states
 
@@ -42,6 +43,10 @@ class TrackConfig:
     """Simulate this long [s]; None: each motion's own duration."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task settings (window, action scale); RSI and auto-reset are overridden."""
+    engine: str = "warp"
+    """Simulator: 'warp' (ours, kernels/) or 'mujoco' (MuJoCo C, learn/rl/mujoco_engine.py: sim-to-sim)."""
+    mujoco: MujocoEngineConfig = field(default_factory=MujocoEngineConfig)
+    """MuJoCo engine options (integrator, envelope, self-collisions; worlds and seed are set here)."""
 
 
 @dataclass
@@ -62,12 +67,25 @@ class TrackResult:
     """Mean tracking reward per policy step before the fall."""
 
 
-def _policy(policy, device):
-    from robotmdm.learn.rl.ppo.runner import load_policy
+ENGINES = ("warp", "mujoco")
+"""Simulators that track: ours (Warp) and MuJoCo C."""
 
-    if isinstance(policy, str | Path):
-        return load_policy(policy, device=device)
-    return policy.to(device).eval()
+
+def _policy(policy, device):
+    from robotmdm.learn.rl.onnx_policy import load_any_policy
+
+    return load_any_policy(policy, device)
+
+
+def make_env(engine: str, motions, fps, task, world_count, device, randomize, seed, mujoco=None):
+    """The tracking env of ``engine`` ('warp' or 'mujoco', with ``mujoco`` options) over ``motions``."""
+    if engine == "warp":
+        return make_tracking_env(motions, fps, task, world_count, device, randomize, seed)
+    if engine != "mujoco":
+        raise InputError(f"--engine: unknown {engine!r}, expected one of {', '.join(ENGINES)}")
+    if randomize:
+        raise InputError("--randomize: the MuJoCo engine runs the nominal robot only")
+    return make_mujoco_tracking_env(motions, fps, task, world_count, seed, mujoco)
 
 
 def _check_policy(ac, env) -> None:
@@ -78,6 +96,18 @@ def _check_policy(ac, env) -> None:
         )
 
 
+MAX_TRACK_SECONDS = 3600.0
+"""Longest simulated tracking :func:`simulate_tracking` runs [s] (it keeps every state of every world)."""
+
+
+def check_track_seconds(seconds: float | None, flag: str = "--seconds") -> None:
+    """InputError unless ``seconds`` is None or a finite duration in (0, MAX_TRACK_SECONDS]."""
+    if seconds is None:
+        return
+    if not (math.isfinite(seconds) and 0 < seconds <= MAX_TRACK_SECONDS):
+        raise InputError(f"{flag}: must be in (0, {MAX_TRACK_SECONDS:g}] s, got {seconds}")
+
+
 def simulate_tracking(
     policy, motions: list[np.ndarray], fps: float = MOTION_FPS, config: TrackConfig | None = None
 ) -> list[TrackResult]:
@@ -86,8 +116,9 @@ def simulate_tracking(
     cfg = config or TrackConfig()
     if not motions:
         raise InputError("simulate_tracking: no motions given")
+    check_track_seconds(cfg.seconds)
     task = TrackingConfig(**{**cfg.task.__dict__, "auto_reset": False, "max_episode_steps": 1 << 30})
-    env = make_tracking_env(motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed)
+    env = make_env(cfg.engine, motions, fps, task, len(motions), cfg.device, cfg.randomize, cfg.seed, cfg.mujoco)
     ac = _policy(policy, env.device)
     _check_policy(ac, env)
     W, dt = env.num_envs, env.rollout.policy_dt
@@ -114,8 +145,10 @@ def simulate_tracking(
 
     record()
     env.task.clear_errors()
-    with torch.no_grad():
+    bar = progress(total=steps, desc="simulating", unit="step")
+    with torch.no_grad(), bar:
         for k in range(steps):
+            bar.update(1)
             obs, reward, dones, _ = env.step(ac.policy(obs))
             record()
             active = ((k + 1) * dt <= durations + 1e-9) & (fell_step < 0)
@@ -178,6 +211,10 @@ class EvaluateTrackingConfig:
     """Show a tqdm progress bar."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task (window, action scale); RSI at frame 0 and auto-reset are forced."""
+    engine: str = "warp"
+    """Simulator: 'warp' (ours) or 'mujoco' (MuJoCo C on the CPU, nominal robot: sim-to-sim)."""
+    mujoco: MujocoEngineConfig = field(default_factory=MujocoEngineConfig)
+    """MuJoCo engine options (worlds and seed are set here)."""
 
 
 def _mean_ci(x: np.ndarray) -> dict[str, float]:
@@ -189,7 +226,8 @@ def _mean_ci(x: np.ndarray) -> dict[str, float]:
 def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS, config=None) -> dict[str, Any]:
     """Table 3: the five tracking errors and the fall rate, each mean +- 95 % interval over episodes."""
     cfg = config or EvaluateTrackingConfig()
-    steps = int(round(cfg.episode_seconds / 0.02))
+    check_track_seconds(cfg.episode_seconds)
+    steps = max(1, int(round(cfg.episode_seconds / 0.02)))
     task = TrackingConfig(
         **{
             **cfg.task.__dict__,
@@ -199,7 +237,7 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
             "seed": cfg.seed,
         }
     )
-    env = make_tracking_env(motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed)
+    env = make_env(cfg.engine, motions, fps, task, cfg.episodes, cfg.device, cfg.randomize, cfg.seed, cfg.mujoco)
     ac = _policy(policy, env.device)
     _check_policy(ac, env)
     obs = env.reset()
