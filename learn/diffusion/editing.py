@@ -365,15 +365,20 @@ def sample_plan(
         reports[:] = [ConstraintReport() for _ in range(B)]
     norm = model.normalizer
 
-    def impose(x0: torch.Tensor, last: bool = False) -> torch.Tensor:
-        """x0 (B, N, 47) normalised -> constrained, for the motions that have constraints."""
-        if all(op is None for op in ops):
-            return x0
-        x = norm.denormalize(x0)
+    def impose_physical(x: torch.Tensor, last: bool = False) -> torch.Tensor:
+        """x (B, N, 47) in physical units -> constrained, for the motions that have constraints."""
         for b, op in enumerate(ops):
             if op is not None:
                 x[b] = op(x[b], reports[b] if (reports is not None and last) else None)
-        return norm.normalize(x)
+        return x
+
+    def impose(x0: torch.Tensor) -> torch.Tensor:
+        """x0 (B, N, 47) normalised -> constrained (normalised). The normaliser reads a column that was
+        constant in training as its constant, so the final motion is constrained in physical units
+        (:func:`impose_physical`) after the last step, never through this round trip."""
+        if all(op is None for op in ops):
+            return x0
+        return norm.normalize(impose_physical(norm.denormalize(x0)))
 
     def predict(windows: list[Window], xw: torch.Tensor, mask: torch.Tensor, t: int) -> torch.Tensor:
         emb = text_table[torch.as_tensor([w.text for w in windows], device=dev)]
@@ -384,7 +389,6 @@ def sample_plan(
             out.append(model.guided_x0(xw[sl], tt, emb[sl], mask[sl], guidance))
         return torch.cat(out)
 
-    last_t = 0
     if plan.method == "blend":
         windows = sorted(plan.windows, key=lambda w: w.length)  # less padding per chunk
         idx, mask = _gather(windows, N, dev)
@@ -400,10 +404,10 @@ def sample_plan(
             xw = table[idx] * mask[..., None]
             x0w = predict(windows, xw, mask, t)
             num = torch.zeros(B * N, D, device=dev).index_add_(0, flat_idx, x0w[mask] * flat_w[:, None])
-            return impose((num / den).reshape(B, N, D), last=t == last_t)
+            return impose((num / den).reshape(B, N, D))
 
         x0 = reverse_loop(scheduler, x0_fn, (B, N, D), dev, generator, steps, sampler)
-        return norm.denormalize(x0)
+        return impose_physical(norm.denormalize(x0), last=True)
 
     # 'continue': the windows of order k (one per motion at most) after those of order k - 1.
     done = torch.zeros(B, N, D, device=dev)  # normalised, finished frames
@@ -426,5 +430,5 @@ def sample_plan(
         table[idx[mask & ~known]] = x0w[mask & ~known]
     x = norm.denormalize(done)
     if any(op is not None for op in ops):  # constraints on the joined motion (the windows ran free)
-        x = norm.denormalize(impose(norm.normalize(x), last=True))
+        x = impose_physical(x, last=True)
     return x
