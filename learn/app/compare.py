@@ -100,7 +100,10 @@ def render_tracked_to_file(
     result = track_motion(policy, motion, device=config.device)
     base = caption or Caption.from_motion(motion)
     model = f"{base.model} (simulated)" if base.model else "simulated"
-    cap = TrackCaption(base.prompt, model, base.realism, errors_text(result.errors, result.fell, result.fall_time_s))
+    cap = TrackCaption(
+        prompt=base.prompt, model=model, realism=base.realism, segments=base.segments,
+        extra=errors_text(result.errors, result.fell, result.fall_time_s),
+    )  # fmt: skip
     return render_to_file(result.states, out, config, ghost=motion, caption=cap, frame=frame, sheet_frames=sheet_frames)
 
 
