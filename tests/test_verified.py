@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import train_tiny_mdm
 
 import cli
 from robotmdm.learn.app.verified import select_verified
@@ -27,36 +28,10 @@ CERT_KEYS = {
 
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory) -> dict[str, str]:
-    from robotmdm.learn.diffusion.mdm import MDMConfig
-    from robotmdm.learn.diffusion.scheduler import SchedulerConfig
-    from robotmdm.learn.diffusion.text_encoder import EMBED_DIM, EmbeddingCache
-    from robotmdm.learn.diffusion.train_mdm import TrainClip, TrainMDMConfig, train_mdm
-    from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
-
     if not (POLICY.is_file() and CRITIC.is_file()):
         pytest.skip("shipped checkpoints/policy.pt and checkpoints/critic.pt are needed")
     tmp = tmp_path_factory.mktemp("verified")
-    rng = np.random.default_rng(0)
-    cache_path = tmp / "mdm.pt.texts.npz"
-    v = rng.normal(size=(len(PROMPTS), EMBED_DIM)).astype(np.float32)
-    cache = EmbeddingCache(cache_path)
-    cache.put(PROMPTS, v / np.linalg.norm(v, axis=1, keepdims=True))
-    cache.save()
-    clips = []
-    for k, cap in enumerate(PROMPTS):
-        t = np.arange(60) / 30.0
-        f = np.zeros((60, FEATURE_DIM), np.float32)
-        f[:, 0] = 0.45
-        q = 0.1 * np.sin(2 * np.pi * (0.5 + 0.5 * k) * t[:, None] + rng.uniform(0, 6, 20))
-        f[:, JOINT_POS], f[:, JOINT_VEL] = q, np.gradient(q, 1 / 30.0, axis=0)
-        clips.append(TrainClip(f, [cap]))
-    cfg = TrainMDMConfig(
-        out=str(tmp / "mdm.pt"), text_cache=str(cache_path), allow_encoder=False, minutes=None, max_steps=4,
-        batch_size=4, lr=1e-3, ema_decay=0.9,
-        model=MDMConfig(d_model=32, num_layers=1, num_heads=2, ff_dim=64, dropout=0.0, max_frames=60),
-        diffusion=SchedulerConfig(num_train_timesteps=10),
-    )  # fmt: skip
-    train_mdm(cfg, clips=clips)
+    cfg, _, _ = train_tiny_mdm(tmp, PROMPTS)
     return {"mdm": cfg.out, "dir": str(tmp)}
 
 
