@@ -64,6 +64,17 @@ class TrainerConfig:
     resume: bool = True
     """Continue from ``out`` when it exists (False: start over and overwrite)."""
 
+    def validate(self, min_batch: int = 1) -> None:
+        """One InputError line for a shared field out of range (each trainer checks its own fields after)."""
+        if self.batch_size < min_batch:
+            raise InputError(f"batch_size must be >= {min_batch}, got {self.batch_size}")
+        if self.minutes is None and self.max_steps is None:
+            raise InputError("give a budget: minutes or max_steps")
+        if self.minutes is not None and self.minutes < 0:
+            raise InputError(f"minutes must be >= 0, got {self.minutes}")
+        if self.lr <= 0:
+            raise InputError(f"lr must be positive, got {self.lr}")
+
 
 class MotionBatcher:
     """Random batches of (cropped clip, caption index), drawn from one ``torch.Generator``.

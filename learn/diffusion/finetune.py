@@ -111,14 +111,7 @@ def _validate(config: FinetuneConfig) -> None:
         raise InputError("finetune: no starting MDM checkpoint given (--mdm)")
     if not config.critic:
         raise InputError("finetune: no critic checkpoint given (--critic)")
-    if config.batch_size < 1:
-        raise InputError(f"batch_size must be >= 1, got {config.batch_size}")
-    if config.minutes is None and config.max_steps is None:
-        raise InputError("give a budget: minutes or max_steps")
-    if config.minutes is not None and config.minutes < 0:
-        raise InputError(f"minutes must be >= 0, got {config.minutes}")
-    if config.lr <= 0:
-        raise InputError(f"lr must be positive, got {config.lr}")
+    config.validate()
     if not np.isfinite(config.beta) or config.beta < 0:
         raise InputError(f"beta must be finite and >= 0, got {config.beta}")
     if config.value_cap is not None and not np.isfinite(config.value_cap):

@@ -250,14 +250,7 @@ def clips_hash(clips: list[TrainClip]) -> str:
 
 
 def _validate(config: TrainMDMConfig) -> None:
-    if config.batch_size < 1:
-        raise InputError(f"batch_size must be >= 1, got {config.batch_size}")
-    if config.minutes is None and config.max_steps is None:
-        raise InputError("give a budget: minutes or max_steps")
-    if config.minutes is not None and config.minutes < 0:
-        raise InputError(f"minutes must be >= 0, got {config.minutes}")
-    if config.lr <= 0:
-        raise InputError(f"lr must be positive, got {config.lr}")
+    config.validate()
     if config.length_buckets < 1 or config.log_every < 1:
         raise InputError("length_buckets and log_every must be >= 1")
     if config.lr_warmup_steps < 0:

@@ -183,10 +183,7 @@ def train_evaluator(
     data_hash: str | None = None,
 ) -> dict[str, Any]:
     """Train (or resume) the evaluator; returns {'path', 'steps', 'losses' (this run), 'loss'}."""
-    if config.minutes is None and config.max_steps is None:
-        raise InputError("give a budget: minutes or max_steps")
-    if config.batch_size < 2:
-        raise InputError(f"batch_size must be >= 2 (negatives come from the batch), got {config.batch_size}")
+    config.validate(min_batch=2)  # the contrastive loss takes its negatives from the batch
     if clips is None:
         if not config.dataset:
             raise InputError("train-evaluator: no dataset given")
