@@ -1080,7 +1080,11 @@ def _add_controller(sub) -> None:
     x = sub.add_parser("export-model", help="slim MDM / RobotMDM / evaluator checkpoint (weights only) to ship")
     x.add_argument("checkpoint", help="training checkpoint (train-mdm, finetune or train-evaluator)")
     x.add_argument("--out", type=output_file, required=True, help="slim checkpoint to write (a .json card beside it)")
-    x.add_argument("--dtype", default="float16", help="storage dtype of the parameters: float16, bfloat16, float32")
+    x.add_argument(
+        "--dtype",
+        default="float16",
+        help="storage dtype of the parameters: float16, bfloat16, float32, int8 (per-row scaled matrices)",
+    )
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")

@@ -133,7 +133,59 @@ def load_checkpoint(
         raise InputError(f"{path}: cannot read checkpoint ({type(err).__name__})") from None
     if not isinstance(blob, dict) or blob.get("kind") != kind or "state" not in blob:
         raise InputError(f"{path}: not a {kind!r} checkpoint")
-    return blob["state"], card
+    state = blob["state"]
+    if isinstance(state, dict) and state.get("parameter_dtype") == "int8":
+        state = _dequantize_state(path, state)
+    return state, card
+
+
+INT8_MIN_NUMEL = 1024
+"""Parameters with fewer elements (biases, norms, small tables) stay float16 in an int8 export."""
+
+
+def quantize_int8(weights: dict[str, torch.Tensor], names: set[str]) -> tuple[dict, dict]:
+    """Symmetric per-row int8 of the matrices among ``names`` (floating, >= 2-D, >= INT8_MIN_NUMEL elements).
+
+    Row r of a weight W (out x in...) is stored as q_r = round(W_r / s_r) in [-127, 127] with
+    s_r = max|W_r| / 127 (float32), so |W - s q| <= s / 2 elementwise: the error is relative to each output
+    channel's own range. Returns (weights with the int8 tensors in place, {name: s (out,)}); other floating
+    parameters are float16, buffers and integer tensors unchanged.
+    """
+    out, scales = {}, {}
+    for k, v in weights.items():
+        v = v.detach().to("cpu")
+        if k in names and v.is_floating_point() and v.dim() >= 2 and v.numel() >= INT8_MIN_NUMEL:
+            w = v.float().reshape(v.shape[0], -1)
+            s = (w.abs().amax(dim=1) / 127.0).clamp_min(torch.finfo(torch.float32).tiny)
+            out[k] = torch.round(w / s[:, None]).clamp(-127, 127).to(torch.int8).reshape(v.shape).clone()
+            scales[k] = s.clone()
+        elif k in names and v.is_floating_point():
+            out[k] = v.to(torch.float16).clone()
+        else:
+            out[k] = v.clone()
+    return out, scales
+
+
+def dequantize_int8(weights: dict[str, torch.Tensor], scales: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """Inverse of :func:`quantize_int8`: W = s q (float32) for every name in ``scales``."""
+    out = dict(weights)
+    for k, s in scales.items():
+        q = weights[k]
+        out[k] = (q.float().reshape(q.shape[0], -1) * s.float()[:, None]).reshape(q.shape)
+    return out
+
+
+def _dequantize_state(path: Path, state: dict[str, Any]) -> dict[str, Any]:
+    """An int8 slim export's state with its weights back in float32 (every loader reads it unchanged)."""
+    scales = state.get("int8_scales")
+    if not isinstance(scales, dict):
+        raise InputError(f"{path}: int8 export without its scales (damaged or written by another tool)")
+    state = dict(state)
+    if "ema" in state:
+        state["ema"] = dict(state["ema"], model=dequantize_int8(state["ema"]["model"], scales))
+    else:
+        state["model"] = dequantize_int8(state["model"], scales)
+    return state
 
 
 def _read_or_repair_card(path: Path) -> dict[str, Any]:

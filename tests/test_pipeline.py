@@ -130,6 +130,11 @@ def test_tiny_pipeline_end_to_end(uninterrupted):
     assert sorted(p.name for p in ship.glob("*.pt")) == names
     _, _, card = load_mdm(ship / "robotmdm.pt")
     assert card["slim"] and card["steps"] == rcard["steps"]  # the export ships the refreshed RobotMDM
+    # ... and the MDM's caption index, which generate reads for both models (checkpoints/ layout).
+    from robotmdm.learn.diffusion.caption_index import CaptionIndex
+
+    assert (ship / "captions.npz").read_bytes() == (uninterrupted / "mdm.pt.captions.npz").read_bytes()
+    assert len(CaptionIndex.load(str(ship / "captions.npz")).texts) > 0
     # A second call skips every stage.
     r = _run(uninterrupted, "--resume")
     assert r.returncode == 0, r.stderr[-2000:]

@@ -9,7 +9,7 @@ from test_finetune import CAPTIONS, fake_cache, ft_config, save_critic, syntheti
 
 import cli
 from robotmdm.learn.app.export import export_slim
-from robotmdm.learn.checkpoint import read_card
+from robotmdm.learn.checkpoint import INT8_MIN_NUMEL, dequantize_int8, load_checkpoint, quantize_int8, read_card
 from robotmdm.learn.diffusion.finetune import finetune
 from robotmdm.learn.diffusion.train_mdm import load_mdm, train_mdm
 from robotmdm.learn.evaluation.evaluator import EvaluatorConfig, TrainEvaluatorConfig, load_evaluator, train_evaluator
@@ -80,7 +80,7 @@ def test_slim_refuses_resume_and_bad_inputs(trained, tmp_path):
     with pytest.raises(InputError, match="slim export"):
         train_mdm(cfg, clips=clips)
     with pytest.raises(InputError, match="float16"):
-        export_slim(base.out, tmp_path / "x.pt", dtype="int8")
+        export_slim(base.out, tmp_path / "x.pt", dtype="int4")
     save_critic(tmp_path / "critic.pt", velocity_critic())
     with pytest.raises(InputError, match="motion_critic"):
         export_slim(tmp_path / "critic.pt", tmp_path / "y.pt")
@@ -92,5 +92,58 @@ def test_cli_export_model(trained, tmp_path, capsys):
     out = tmp_path / "m.pt"
     assert cli.main(["export-model", base.out, "--out", str(out)]) == 0
     assert "wrote" in capsys.readouterr().out and out.is_file()
+    # train-mdm's caption index travels with the export (generate's nearest-caption report reads it).
+    assert (tmp_path / "m.pt.captions.npz").read_bytes() == open(base.out + ".captions.npz", "rb").read()
     assert cli.main(["export-model", str(tmp_path / "missing.pt"), "--out", str(out)]) == 2
     assert "missing.pt" in capsys.readouterr().err
+
+
+def test_int8_rows_round_to_half_a_step_and_small_tensors_stay_float16():
+    g = torch.Generator().manual_seed(0)
+    w = {
+        "big": torch.randn(64, 48, generator=g) * torch.logspace(-3, 1, 64)[:, None],  # rows of very different range
+        "conv": torch.randn(16, 8, 12, generator=g),
+        "small": torch.randn(8, 8, generator=g),
+        "bias": torch.randn(64, generator=g),
+        "buffer": torch.randn(64, 48, generator=g),
+        "zero": torch.zeros(32, 40),
+    }
+    q, scales = quantize_int8(w, {"big", "conv", "small", "bias", "zero"})
+    assert set(scales) == {"big", "conv", "zero"} and 8 * 8 < INT8_MIN_NUMEL
+    assert q["big"].dtype == torch.int8 and q["small"].dtype == torch.float16 and q["bias"].dtype == torch.float16
+    assert torch.equal(q["buffer"], w["buffer"])  # not a parameter: untouched
+    back = dequantize_int8(q, scales)
+    for k in ("big", "conv"):
+        rows = w[k].reshape(w[k].shape[0], -1)
+        err = (back[k] - w[k]).reshape_as(rows).abs()
+        step = rows.abs().amax(1) / 127
+        assert torch.all(err <= step[:, None] / 2 + 1e-7 * rows.abs().amax(1)[:, None])
+        assert torch.all(err.amax(1) > 0)  # rounding happened in every row
+        assert int(q[k].abs().max()) == 127  # each row's largest element maps to +-127
+    assert torch.equal(back["zero"], w["zero"])
+
+
+def test_int8_export_loads_with_the_same_loaders(trained, tmp_path):
+    tmp, clips, base, _, ev = trained
+    fp16, int8 = tmp_path / "mdm16.pt", tmp_path / "mdm8.pt"
+    export_slim(base.out, fp16)
+    export_slim(base.out, int8, dtype="int8")
+    state, card = load_checkpoint(int8, "mdm")
+    assert card["parameter_dtype"] == "int8" and state["int8_scales"]
+    weights = state["ema"]["model"]
+    assert not any(v.dtype == torch.int8 for v in weights.values())
+    assert all(weights[k].dtype == torch.float32 for k in state["int8_scales"])
+    assert int8.stat().st_size < 0.8 * fp16.stat().st_size
+    a, b = _denoise(load_mdm(fp16)[0]), _denoise(load_mdm(int8)[0])
+    err = (a - b).abs().max() / a.abs().max()
+    assert 0 < err < 5e-2
+    # A resumed or fine-tuned run starting from it is refused as from any slim export.
+    cfg = type(base)(**{**base.__dict__, "out": str(int8), "max_steps": 30})
+    with pytest.raises(InputError, match="slim export"):
+        train_mdm(cfg, clips=clips)
+    ev8 = tmp_path / "ev8.pt"
+    export_slim(ev.out, ev8, dtype="int8")
+    feats = [c.features for c in clips]
+    e_full, e8 = load_evaluator(ev.out)[0].embed_motions(feats), load_evaluator(ev8)[0].embed_motions(feats)
+    cos = (e_full * e8).sum(1) / (torch.as_tensor(e_full).norm(dim=1) * torch.as_tensor(e8).norm(dim=1)).numpy()
+    assert cos.min() > 0.99

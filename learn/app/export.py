@@ -14,6 +14,11 @@ error 2^-11 ~ 5e-4 is far below the spread between training runs); buffers (the 
 normaliser's mean and std, positional tables) stay float32. Loading casts back to float32 through
 ``load_state_dict``. The export keeps the checkpoint kind, so every loader reads it unchanged; its
 state carries ``slim: True`` and training refuses to resume from it with one clear line.
+
+``--dtype int8`` stores each weight matrix as int8 with one float32 scale per output row
+(:func:`robotmdm.learn.checkpoint.quantize_int8`; about half the float16 size) and the other
+parameters as float16; ``load_checkpoint`` turns it back into float32 weights, so the loaders do not
+change either. What it costs in the generated motions is measured by ``bench/export_int8.py``.
 """
 
 from __future__ import annotations
@@ -23,12 +28,12 @@ from typing import Any
 
 import torch
 
-from robotmdm.learn.checkpoint import load_checkpoint, read_card, save_checkpoint
+from robotmdm.learn.checkpoint import load_checkpoint, quantize_int8, read_card, save_checkpoint
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.fileio import sha256_file
+from robotmdm.robot.fileio import atomic_write_bytes, sha256_file
 
-DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32}
-"""Storage dtypes a slim export may use for parameters."""
+DTYPES = {"float16": torch.float16, "bfloat16": torch.bfloat16, "float32": torch.float32, "int8": torch.int8}
+"""Storage dtypes a slim export may use for parameters (int8: per-row scaled matrices, the rest float16)."""
 
 
 def _cast_parameters(weights: dict[str, torch.Tensor], param_names: set[str], dtype: torch.dtype):
@@ -53,8 +58,12 @@ def _param_names(kind: str, state: dict[str, Any]) -> set[str]:
     return {name for name, _ in module.named_parameters()}
 
 
-def export_slim(src: str | Path, dst: str | Path, dtype: str = "float16") -> Path:
-    """Write the slim export of an ``mdm`` or ``evaluator`` checkpoint ``src`` to ``dst`` (atomic, with card)."""
+def export_slim(src: str | Path, dst: str | Path, dtype: str = "float16", captions: bool = True) -> Path:
+    """Write the slim export of an ``mdm`` or ``evaluator`` checkpoint ``src`` to ``dst`` (atomic, with card).
+
+    ``captions``: also copy the training-caption index ``<src>.captions.npz`` (train-mdm's, read by
+    ``generate`` for a prompt's nearest captions) to ``<dst>.captions.npz`` when it exists.
+    """
     if dtype not in DTYPES:
         raise InputError(f"--dtype {dtype}: must be one of {', '.join(DTYPES)}")
     kind = read_card(src).get("kind")
@@ -64,20 +73,29 @@ def export_slim(src: str | Path, dst: str | Path, dtype: str = "float16") -> Pat
     names = _param_names(kind, state)
     keep = ("model_config", "data_hash", "step", "wall_time_s")
     slim: dict[str, Any] = {k: state[k] for k in keep if k in state}
+    weights = state["ema"]["model"] if kind == "mdm" else state["model"]
+    if dtype == "int8":
+        stored, slim["int8_scales"] = quantize_int8(weights, names)
+    else:
+        stored = _cast_parameters(weights, names, DTYPES[dtype])
     if kind == "mdm":
         ema = state["ema"]
         slim["ema"] = {
-            "model": _cast_parameters(ema["model"], names, DTYPES[dtype]),
+            "model": stored,
             "num_updates": int(ema.get("num_updates", 0)),
             "decay": float(ema.get("decay", 0.0)),
         }
         slim["diffusion_config"] = state["diffusion_config"]
     else:
-        slim["model"] = _cast_parameters(state["model"], names, DTYPES[dtype])
+        slim["model"] = stored
     slim["slim"] = True
     slim["parameter_dtype"] = dtype
     card = {k: v for k, v in card.items() if k not in ("kind", "version", "file", "bytes", "sha256", "saved_at")}
     card["exported_from"] = {"file": Path(src).name, "sha256": sha256_file(src)}
     card["slim"] = True
     card["parameter_dtype"] = dtype
-    return save_checkpoint(dst, kind, slim, card)
+    out = save_checkpoint(dst, kind, slim, card)
+    index = Path(str(src) + ".captions.npz")
+    if captions and index.is_file():
+        atomic_write_bytes(Path(str(dst) + ".captions.npz"), index.read_bytes())
+    return out
