@@ -1,8 +1,11 @@
-"""Simulator throughput: our Warp kernels vs Newton's SolverMuJoCo vs MuJoCo C, plus a robustness run.
+"""Simulator throughput: our Warp kernels vs MuJoCo Warp, Newton's SolverMuJoCo and MuJoCo C, plus a robustness run.
 
 world-steps/s = physics steps x worlds / s; env-steps/s = policy steps (decimation 5) x worlds / s.
-Both engines load robot/assets/biped.xml, run dt = 4 ms with decimation 5 and capture the policy
-step in a CUDA graph on GPU. MuJoCo C (``mj_step``, one thread, CPU) is the CPU reference.
+All engines load robot/assets/biped.xml, run dt = 4 ms with decimation 5 and capture the policy
+step in a CUDA graph on GPU. MuJoCo Warp and Newton run in three configurations each (as shipped,
+floor contacts only, solver tuned at equal accuracy: bench/gpu_engines.py states them), and our
+records carry the ratio to each engine's fastest. MuJoCo C (``mj_step``, one thread, CPU) is the
+CPU reference.
 
 Robustness: 10^6 world-steps with random actions, full randomisation and pushes; reports the NaN
 resets (target 0) and device memory before / after.
@@ -47,7 +50,15 @@ class BenchConfig:
     robustness_world_steps: int = 1_000_000
     """World-steps of the robustness run (0 skips it)."""
     newton: bool = True
-    """Also time Newton's SolverMuJoCo."""
+    """Also time Newton's SolverMuJoCo (bench/gpu_engines.py: three configurations)."""
+    mujoco_warp: bool = True
+    """Also time MuJoCo Warp directly (bench/gpu_engines.py: three configurations)."""
+    engine_worlds: list[int] | None = None
+    """World counts of MuJoCo Warp and Newton (None: ``worlds``)."""
+    accuracy_worlds: int = 64
+    """Worlds of the equal-accuracy check of the tuned solver settings."""
+    accuracy_steps: int = 50
+    """Policy steps of the equal-accuracy check."""
     out: Path = DEFAULT_OUT
     """JSON output path."""
 
@@ -106,63 +117,6 @@ def bench_ours(cfg: BenchConfig, world_count: int) -> dict:
         "env_steps_per_s": env_steps,
         "nan_resets": int(sim.nan_reset_total.numpy()[0]),
         "cuda_graph": bool(sim.device.is_cuda and sim.config.cuda_graph),
-    }
-
-
-def bench_newton(cfg: BenchConfig, world_count: int) -> dict:
-    import newton
-    import warp as wp
-
-    from robotmdm.robot.description import MJCF_PATH
-
-    if not wp.get_device(cfg.device).is_cuda:
-        raise RuntimeError("skipped on CPU: SolverMuJoCo's Warp backend is a GPU path")
-    robot = newton.ModelBuilder()
-    newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
-    robot.add_mjcf(str(MJCF_PATH))
-    scene = newton.ModelBuilder()
-    newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
-    scene.replicate(robot, world_count)  # the MJCF brings its own floor plane
-    model = scene.finalize(device=cfg.device)
-    solver = newton.solvers.SolverMuJoCo(model)
-    s0, s1 = model.state(), model.state()
-    control = model.control()
-    newton.eval_fk(model, model.joint_q, model.joint_qd, s0)
-
-    def policy_step():
-        nonlocal s0, s1
-        for _ in range(cfg.decimation):
-            s0.clear_forces()
-            solver.step(s0, s1, control, None, cfg.dt)
-            s0, s1 = s1, s0
-
-    policy_step()  # compile
-    graph = None
-    if cfg.decimation % 2 == 0:
-        with wp.ScopedCapture(device=cfg.device) as cap:
-            policy_step()
-        graph = cap.graph
-    else:
-        # Odd decimation swaps the states: capture two policy steps so the buffers line up.
-        with wp.ScopedCapture(device=cfg.device) as cap:
-            policy_step()
-            policy_step()
-        graph = cap.graph
-    per_launch = 1 if cfg.decimation % 2 == 0 else 2
-    launches = max(cfg.steps // per_launch, 1)
-    wp.capture_launch(graph)
-    wp.synchronize_device(cfg.device)
-    t0 = time.perf_counter()
-    for _ in range(launches):
-        wp.capture_launch(graph)
-    wp.synchronize_device(cfg.device)
-    elapsed = time.perf_counter() - t0
-    env_steps = launches * per_launch * world_count / elapsed
-    return {
-        "engine": "newton-SolverMuJoCo",
-        "world_steps_per_s": env_steps * cfg.decimation,
-        "env_steps_per_s": env_steps,
-        "cuda_graph": True,
     }
 
 
@@ -268,7 +222,7 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
         records.append(rec)
         rate = rec.get("world_steps_per_s")
         print(
-            f"  {rec['engine']:<26} W={world_count:<6} "
+            f"  {_label(rec):<40} W={world_count:<6} "
             + (f"{rate:>14,.0f} world-steps/s" if rate else rec["skipped"])
             + f"  ({setup_s:.0f} s)",
             flush=True,
@@ -294,22 +248,42 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
     # The CPU reference runs on the host whatever the device.
     rec, dt = timed(bench_mujoco_c, cfg)
     add(rec, 1, dt)
-    if cfg.newton:
-        for w in cfg.worlds:
-            rec, dt = timed(bench_newton, cfg, w)
-            if "skipped" in rec:
-                rec["engine"] = "newton-SolverMuJoCo"
-            add(rec, w, dt)
+    # The GPU engines (bench/gpu_engines.py): MuJoCo Warp, then Newton, each as shipped, floor
+    # contacts only and with the solver tuned at equal accuracy.
+    engines = tuple(e for e, on in (("mujoco-warp", cfg.mujoco_warp), ("newton-SolverMuJoCo", cfg.newton)) if on)
+    if engines:
+        from gpu_engines import EngineBenchConfig, bench_engines
+
+        ecfg = EngineBenchConfig(
+            device=cfg.device, worlds=list(cfg.engine_worlds or cfg.worlds), steps=cfg.steps,
+            decimation=cfg.decimation, dt=cfg.dt, engines=engines, accuracy_worlds=cfg.accuracy_worlds,
+            accuracy_steps=cfg.accuracy_steps,
+        )  # fmt: skip
+        bench_engines(ecfg, add)
     return records
 
 
 def _add_ratios(records: list[dict]) -> None:
-    """Ratio to Newton at the same device and world count (None where Newton has no number)."""
+    """Ratio to Newton as shipped at the same device and world count (None where Newton has no
+    number), and to the fastest configuration of MuJoCo Warp and of Newton at that world count."""
     newton_rate = {
         r["world_count"]: r["world_steps_per_s"]
         for r in records
-        if r["engine"] == "newton-SolverMuJoCo" and "world_steps_per_s" in r
+        if r["engine"] == "newton-SolverMuJoCo" and r.get("config", "shipped") == "shipped" and "world_steps_per_s" in r
     }
+    best: dict[str, dict[int, dict]] = {}
+    for r in records:
+        if r["engine"] in ("mujoco-warp", "newton-SolverMuJoCo") and "world_steps_per_s" in r:
+            b = best.setdefault(r["engine"], {})
+            if r["world_count"] not in b or r["world_steps_per_s"] > b[r["world_count"]]["world_steps_per_s"]:
+                b[r["world_count"]] = r
+    for r in records:
+        if r["engine"] != "robotmdm-warp":
+            continue
+        for engine, key in (("mujoco-warp", "mujoco_warp"), ("newton-SolverMuJoCo", "newton")):
+            f = best.get(engine, {}).get(r["world_count"])
+            r[f"ratio_vs_{key}_fastest"] = r["world_steps_per_s"] / f["world_steps_per_s"] if f else None
+            r[f"{key}_fastest_config"] = f["config"] if f else None
     mujoco_c = [
         r["world_steps_per_s"] for r in records if r["engine"] == "mujoco-C-mj_step" and "world_steps_per_s" in r
     ]
@@ -322,9 +296,13 @@ def _add_ratios(records: list[dict]) -> None:
         r["ratio_vs_mujoco_c"] = r["world_steps_per_s"] / mujoco_c[0] if mujoco_c and "world_steps_per_s" in r else None
 
 
+def _label(r: dict) -> str:
+    return r["engine"] + (f"[{r['config']}]" if r.get("config") else "")
+
+
 def print_table(records: list[dict]) -> None:
     head = (
-        f"{'engine':<26}{'device':<8}{'worlds':>8}{'world-steps/s':>16}{'env-steps/s':>14}{'vs newton':>11}"
+        f"{'engine':<40}{'device':<8}{'worlds':>8}{'world-steps/s':>16}{'env-steps/s':>14}{'vs newton':>11}"
         f"{'vs mj_step':>12}  note"
     )
     print(head)
@@ -337,10 +315,18 @@ def print_table(records: list[dict]) -> None:
             note = f"nan resets {r['nan_resets']}" + (
                 f", {r['world_steps']:,} world-steps" if "world_steps" in r else ""
             )
+        if r.get("ratio_vs_mujoco_warp_fastest") or r.get("ratio_vs_newton_fastest"):
+            note += ", ".join(
+                f"{r[f'ratio_vs_{k}_fastest']:.2f}x {k} [{r[f'{k}_fastest_config']}]"
+                for k in ("mujoco_warp", "newton")
+                if r.get(f"ratio_vs_{k}_fastest")
+            )
+        if r.get("solver") and r.get("config") == "floor_only_tuned":
+            note = (note + "; " if note else "") + r["solver"]
         if r.get("memory_growth_mb") is not None:
             note += f", {r['pushes']:,} pushes, memory growth {r['memory_growth_mb']:+.1f} MB after episode 1"
         print(
-            f"{r['engine']:<26}{r['device']:<8}{r['world_count']:>8}"
+            f"{_label(r):<40}{r['device']:<8}{r['world_count']:>8}"
             f"{(f'{ws:,.0f}' if ws else '-'):>16}{(f'{es:,.0f}' if es else '-'):>14}"
             f"{(f'{ratio:.2f}' if ratio else '-'):>11}{(f'{ratio_c:.2f}' if ratio_c else '-'):>12}  {note}"
         )
@@ -353,6 +339,10 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     p.add_argument("--steps", type=int, default=None, help="policy steps per measurement")
     p.add_argument("--quick", action="store_true", help="tiny budget (CPU smoke run)")
     p.add_argument("--no-newton", action="store_true", help="skip Newton's SolverMuJoCo")
+    p.add_argument("--no-mujoco-warp", action="store_true", help="skip MuJoCo Warp")
+    p.add_argument("--engine-worlds", type=int, nargs="+", default=None, help="MuJoCo Warp / Newton world counts")
+    p.add_argument("--accuracy-worlds", type=int, default=64, help="worlds of the tuned solver's accuracy check")
+    p.add_argument("--accuracy-steps", type=int, default=50, help="policy steps of the accuracy check")
     p.add_argument("--robustness-world-steps", type=int, default=None, help="0 skips the robustness run")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON output")
     a = p.parse_args(argv)
@@ -371,8 +361,10 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     if a.quick and a.worlds is None and not gpu:
         worlds = [1, 16]
     return BenchConfig(
-        device=device, worlds=worlds, steps=steps, robustness_world_steps=rob, newton=not a.no_newton, out=a.out
-    )
+        device=device, worlds=worlds, steps=steps, robustness_world_steps=rob, newton=not a.no_newton, out=a.out,
+        mujoco_warp=not a.no_mujoco_warp, engine_worlds=a.engine_worlds, accuracy_worlds=a.accuracy_worlds,
+        accuracy_steps=a.accuracy_steps,
+    )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

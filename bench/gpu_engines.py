@@ -1,0 +1,390 @@
+"""MuJoCo Warp and Newton's SolverMuJoCo on our MJCF, in the configurations of issue 22 (item 1).
+
+Both engines load robot/assets/biped.xml (or an edited copy), run dt = 4 ms with ``decimation``
+physics steps per policy step, start every world in the MJCF's keyframe with PD targets at the
+default pose (as ``bench_ours`` does), and time the policy step captured in a CUDA graph on GPU
+(plain launches on Warp's CPU device, where both run too: a rehearsal at tiny world counts).
+
+Configurations (the ``config`` field of each JSON record):
+
+- ``shipped``: the MJCF as it is: every geom pair that MuJoCo's filters allow can collide (the
+  robot's own links against each other as well as against the floor), default solver
+  (Newton, 100 iterations, 50 line-search iterations, pyramidal cone, tolerance 1e-8).
+- ``floor_only``: an MJCF copy where robot geoms have contype 1 / conaffinity 0 and the floor
+  contype 0 / conaffinity 1, so only robot-floor pairs pass the bit test
+  ``(contype_a & conaffinity_b) | (contype_b & conaffinity_a)``: the contact set our engine
+  simulates (penalty ground contact; self-collision is detected, not resolved).
+- ``floor_only_tuned``: ``floor_only`` with the cheapest solver setting of ``TUNING_CANDIDATES``
+  (iterations, ls_iterations, cone) that keeps "equal accuracy": the trajectory of
+  ``accuracy_worlds`` worlds over ``accuracy_steps`` policy steps (random initial joint rates
+  ~N(0, 0.5) rad/s, the same in both runs) stays within ``tol_root_m`` of the root position and
+  ``tol_joint_rad`` of every joint angle of ``floor_only``'s trajectory. Every candidate's
+  measured differences are in the record (``tuning_candidates``).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+CONFIGS = ("shipped", "floor_only", "floor_only_tuned")
+
+
+@dataclass(frozen=True)
+class SolverTuning:
+    """MuJoCo solver settings of one configuration."""
+
+    iterations: int = 100
+    """Maximum constraint-solver iterations (MuJoCo's default 100; it stops earlier at tolerance)."""
+    ls_iterations: int = 50
+    """Maximum line-search iterations per solver iteration (default 50; a compile-time constant in
+    MuJoCo Warp, so each value is one more compile)."""
+    cone: str = "pyramidal"
+    """Friction cone: 'pyramidal' (MuJoCo's default) or 'elliptic'."""
+
+    def label(self) -> str:
+        return f"iterations={self.iterations}, ls_iterations={self.ls_iterations}, cone={self.cone}"
+
+
+DEFAULT_TUNING = SolverTuning()
+TUNING_CANDIDATES = (
+    SolverTuning(1, 4, "pyramidal"),
+    SolverTuning(2, 4, "pyramidal"),
+    SolverTuning(1, 4, "elliptic"),
+    SolverTuning(4, 8, "pyramidal"),
+    SolverTuning(10, 20, "pyramidal"),
+)
+"""Tried cheapest first (fewer iterations, then the cone); the first within tolerance is used."""
+
+
+@dataclass
+class EngineBenchConfig:
+    """What :func:`bench_engines` measures."""
+
+    device: str
+    """Warp device ('cpu', 'cuda:0')."""
+    worlds: list[int]
+    """World counts timed per configuration."""
+    steps: int
+    """Policy steps timed per measurement (after one warm-up step and the graph capture)."""
+    decimation: int = 5
+    """Physics steps per policy step."""
+    dt: float = 0.004
+    """Physics timestep [s]."""
+    engines: tuple[str, ...] = ("mujoco-warp", "newton-SolverMuJoCo")
+    """Engines to time."""
+    accuracy_worlds: int = 64
+    """Worlds of the equal-accuracy check."""
+    accuracy_steps: int = 50
+    """Policy steps of the equal-accuracy check (50 = 1 s)."""
+    tol_root_m: float = 1.0e-3
+    """Largest root-position difference to floor_only's trajectory counted as equal accuracy [m]."""
+    tol_joint_rad: float = 1.0e-2
+    """Largest joint-angle difference to floor_only's trajectory counted as equal accuracy [rad]."""
+    nconmax: int = 48
+    """Contacts allocated per world (MuJoCo C finds at most 8 while the robot stands)."""
+    njmax: int = 192
+    """Constraint rows allocated per world."""
+
+
+def floor_only_mjcf(src: Path, dst_dir: Path) -> Path:
+    """Write a copy of ``src`` where only robot-floor geom pairs pass MuJoCo's contype/conaffinity
+    test (robot geoms 1/0, the floor 0/1); returns its path. The shipped MJCF has no file assets,
+    so the copy compiles from any folder."""
+    import mujoco
+
+    spec = mujoco.MjSpec.from_file(str(src))
+    floors = 0
+    for g in spec.geoms:
+        if g.type == mujoco.mjtGeom.mjGEOM_PLANE:
+            g.contype, g.conaffinity = 0, 1
+            floors += 1
+        else:
+            g.contype, g.conaffinity = 1, 0
+    if floors != 1:
+        raise RuntimeError(f"{src}: expected one floor plane, found {floors}")
+    dst = Path(dst_dir) / "biped_floor_only.xml"
+    dst.write_text(spec.to_xml())
+    return dst
+
+
+def colliding_pairs(mjcf: Path) -> int:
+    """Geom pairs that MuJoCo's filters (parent-child, excludes, contype/conaffinity) let collide."""
+    import mujoco
+
+    m = mujoco.MjModel.from_xml_path(str(mjcf))
+    excluded = {int(s) for s in m.exclude_signature}
+    n = 0
+    for a in range(m.ngeom):
+        for b in range(a + 1, m.ngeom):
+            ba, bb = int(m.geom_bodyid[a]), int(m.geom_bodyid[b])
+            if ba == bb:
+                continue
+            if not ((m.geom_contype[a] & m.geom_conaffinity[b]) or (m.geom_contype[b] & m.geom_conaffinity[a])):
+                continue
+            pa, pb = int(m.body_parentid[ba]), int(m.body_parentid[bb])
+            if ba != 0 and bb != 0 and (pa == bb or pb == ba):  # parent-child (filterparent)
+                continue
+            if (min(ba, bb) << 16) + max(ba, bb) in excluded:
+                continue
+            n += 1
+    return n
+
+
+# ----------------------------------------------------------------------------------------------
+# engines: build, perturb, step, read back
+# ----------------------------------------------------------------------------------------------
+class MujocoWarpSim:
+    """MuJoCo Warp (``mujoco_warp``) directly: mjw.put_model / put_data, mjw.step in place."""
+
+    engine = "mujoco-warp"
+
+    def __init__(self, mjcf: Path, world_count: int, tuning: SolverTuning, cfg: EngineBenchConfig):
+        import mujoco
+        import mujoco_warp as mjw
+        import warp as wp
+
+        self.mjw, self.wp, self.device = mjw, wp, cfg.device
+        m = mujoco.MjModel.from_xml_path(str(mjcf))
+        m.opt.timestep = cfg.dt
+        m.opt.iterations = tuning.iterations
+        m.opt.ls_iterations = tuning.ls_iterations
+        m.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC if tuning.cone == "elliptic" else mujoco.mjtCone.mjCONE_PYRAMIDAL
+        d = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, d, 0)  # standing; ctrl = the keyframe's PD targets
+        mujoco.mj_forward(m, d)
+        self.nq, self.W, self.decimation = m.nq, world_count, cfg.decimation
+        with wp.ScopedDevice(cfg.device):
+            self.m = mjw.put_model(m)
+            self.d = mjw.put_data(m, d, nworld=world_count, nconmax=cfg.nconmax, njmax=cfg.njmax)
+
+    def perturb_joint_rates(self, qd: np.ndarray) -> None:
+        """Set the hinge rates (W, 20) [rad/s] (the free joint's 6 stay at rest)."""
+        v = self.d.qvel.numpy()
+        v[:, 6:] = qd
+        self.d.qvel.assign(v)
+
+    def policy_step(self) -> None:
+        for _ in range(self.decimation):
+            self.mjw.step(self.m, self.d)
+
+    def qpos(self) -> np.ndarray:
+        """(W, 27): root position (3), root quaternion (4), joint angles (20)."""
+        return self.d.qpos.numpy().copy()
+
+    def contacts(self) -> dict:
+        nacon = int(self.d.nacon.numpy()[0])
+        return {
+            "contacts_per_world": nacon / self.W,
+            "max_constraint_rows": int(self.d.nefc.numpy().max()),
+            "contact_overflow": bool(nacon >= int(self.d.naconmax)),
+        }
+
+
+class NewtonSim:
+    """Newton (``newton.ModelBuilder.add_mjcf`` + ``replicate``) stepped by SolverMuJoCo."""
+
+    engine = "newton-SolverMuJoCo"
+    _models: dict = {}  # (mjcf, W, device) -> Newton model: the slow part, shared by the tunings
+
+    def __init__(self, mjcf: Path, world_count: int, tuning: SolverTuning, cfg: EngineBenchConfig):
+        import newton
+        import warp as wp
+
+        self.newton, self.wp, self.device = newton, wp, cfg.device
+        key = (str(mjcf), world_count, cfg.device)
+        if key not in NewtonSim._models:
+            NewtonSim._models.clear()  # one model at a time: 16384 worlds are large
+            robot = newton.ModelBuilder()
+            newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
+            robot.add_mjcf(str(mjcf))
+            scene = newton.ModelBuilder()
+            newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+            scene.replicate(robot, world_count)  # the MJCF brings its own floor plane
+            NewtonSim._models[key] = scene.finalize(device=cfg.device)
+        self.model = model = NewtonSim._models[key]
+        self.solver = newton.solvers.SolverMuJoCo(
+            model, iterations=tuning.iterations, ls_iterations=tuning.ls_iterations, cone=tuning.cone,
+            nconmax=cfg.nconmax, njmax=cfg.njmax,
+        )  # fmt: skip
+        self.s0, self.s1 = model.state(), model.state()
+        self.control = model.control()
+        newton.eval_fk(model, model.joint_q, model.joint_qd, self.s0)
+        self.W, self.decimation, self.dt = world_count, cfg.decimation, cfg.dt
+
+    def perturb_joint_rates(self, qd: np.ndarray) -> None:
+        v = self.s0.joint_qd.numpy().reshape(self.W, -1)
+        v[:, 6:] = qd
+        self.s0.joint_qd.assign(v.reshape(-1))
+
+    def policy_step(self) -> None:
+        for _ in range(self.decimation):
+            self.s0.clear_forces()
+            self.solver.step(self.s0, self.s1, self.control, None, self.dt)
+            self.s0, self.s1 = self.s1, self.s0
+
+    def qpos(self) -> np.ndarray:
+        return self.s0.joint_q.numpy().reshape(self.W, -1).copy()
+
+    def contacts(self) -> dict:
+        d = self.solver.mjw_data
+        nacon = int(d.nacon.numpy()[0])
+        return {
+            "contacts_per_world": nacon / self.W,
+            "max_constraint_rows": int(d.nefc.numpy().max()),
+            "contact_overflow": bool(nacon >= int(d.naconmax)),
+        }
+
+
+ENGINES = {MujocoWarpSim.engine: MujocoWarpSim, NewtonSim.engine: NewtonSim}
+
+
+# ----------------------------------------------------------------------------------------------
+# measurements
+# ----------------------------------------------------------------------------------------------
+def time_policy_steps(sim, steps: int) -> dict:
+    """World-steps/s of ``steps`` policy steps: one CUDA graph per policy step on GPU (two when
+    an odd decimation swaps Newton's two states), plain launches on the CPU."""
+    wp = sim.wp
+    sim.policy_step()  # compile and load every module
+    wp.synchronize_device(sim.device)
+    cuda = wp.get_device(sim.device).is_cuda
+    per_launch = 2 if isinstance(sim, NewtonSim) and sim.decimation % 2 == 1 else 1
+    if cuda:
+        with wp.ScopedCapture(device=sim.device, force_module_load=True) as cap:
+            for _ in range(per_launch):
+                sim.policy_step()
+        launch = lambda: wp.capture_launch(cap.graph)  # noqa: E731
+        launch()
+    else:
+        per_launch = 1
+        launch = sim.policy_step
+    wp.synchronize_device(sim.device)
+    launches = max(steps // per_launch, 1)
+    t0 = time.perf_counter()
+    for _ in range(launches):
+        launch()
+    wp.synchronize_device(sim.device)
+    elapsed = time.perf_counter() - t0
+    env_steps = launches * per_launch * sim.W / elapsed
+    q = sim.qpos()
+    return {
+        "world_steps_per_s": env_steps * sim.decimation,
+        "env_steps_per_s": env_steps,
+        "cuda_graph": bool(cuda),
+        "finite": bool(np.isfinite(q).all()),
+        "root_height_m_mean": float(q[:, 2].mean()),
+        **sim.contacts(),
+    }
+
+
+def trajectory(cls, mjcf: Path, tuning: SolverTuning, cfg: EngineBenchConfig) -> np.ndarray:
+    """qpos (steps + 1, W, 27) from the keyframe with joint rates ~N(0, 0.5) rad/s (seed 0)."""
+    sim = cls(mjcf, cfg.accuracy_worlds, tuning, cfg)
+    rng = np.random.default_rng(0)
+    sim.perturb_joint_rates(rng.normal(0.0, 0.5, (cfg.accuracy_worlds, 20)))
+    out = [sim.qpos()]
+    for _ in range(cfg.accuracy_steps):
+        sim.policy_step()
+        out.append(sim.qpos())
+    return np.stack(out)
+
+
+def trajectory_difference(a: np.ndarray, b: np.ndarray) -> dict:
+    """Largest differences of two (T, W, 27) qpos trajectories: root position [m], joints [rad]."""
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        return {"max_root_pos_diff_m": float("inf"), "max_joint_diff_rad": float("inf")}
+    return {
+        "max_root_pos_diff_m": float(np.linalg.norm(a[..., :3] - b[..., :3], axis=-1).max()),
+        "max_joint_diff_rad": float(np.abs(a[..., 7:] - b[..., 7:]).max()),
+    }
+
+
+def choose_tuning(cls, mjcf: Path, cfg: EngineBenchConfig, log=print) -> tuple[SolverTuning | None, list[dict]]:
+    """The first of TUNING_CANDIDATES whose trajectory stays within tolerance of the default's."""
+    ref = trajectory(cls, mjcf, DEFAULT_TUNING, cfg)
+    tried = []
+    chosen = None
+    for cand in TUNING_CANDIDATES:
+        t0 = time.perf_counter()
+        try:
+            diff = trajectory_difference(trajectory(cls, mjcf, cand, cfg), ref)
+        except Exception as err:  # an engine may refuse a setting: note it and go on
+            tried.append({"tuning": cand.label(), "error": f"{type(err).__name__}: {err}"})
+            continue
+        ok = diff["max_root_pos_diff_m"] <= cfg.tol_root_m and diff["max_joint_diff_rad"] <= cfg.tol_joint_rad
+        tried.append({"tuning": cand.label(), **diff, "within_tolerance": bool(ok)})
+        log(
+            f"    {cls.engine} {cand.label()}: root {diff['max_root_pos_diff_m']:.2e} m, "
+            f"joints {diff['max_joint_diff_rad']:.2e} rad -> {'ok' if ok else 'no'} ({time.perf_counter() - t0:.0f} s)"
+        )
+        if ok:
+            chosen = cand
+            break
+    return chosen, tried
+
+
+def bench_engines(cfg: EngineBenchConfig, add, log=print) -> None:
+    """Time every engine of ``cfg.engines`` in the three CONFIGS at every world count; ``add(record,
+    world_count, wall_s)`` receives each record as it is measured (the caller saves as it goes)."""
+    import warp as wp
+
+    from robotmdm.robot.description import MJCF_PATH
+
+    tmp = Path(tempfile.mkdtemp(prefix="robotmdm_engines_"))
+    floor = floor_only_mjcf(MJCF_PATH, tmp)
+    pairs = {"shipped": colliding_pairs(MJCF_PATH), "floor_only": colliding_pairs(floor)}
+    pairs["floor_only_tuned"] = pairs["floor_only"]
+    for engine in cfg.engines:
+        cls = ENGINES[engine]
+        try:
+            __import__("mujoco_warp" if engine == "mujoco-warp" else "newton")
+        except ImportError as err:
+            for config in CONFIGS:
+                for w in cfg.worlds:
+                    add({"engine": engine, "config": config, "skipped": f"not installed: {err}"}, w, 0.0)
+            continue
+        t0 = time.perf_counter()
+        try:
+            tuned, tried = choose_tuning(cls, floor, cfg, log)
+        except Exception as err:
+            tuned, tried = None, [{"error": f"{type(err).__name__}: {err}"}]
+        accuracy = {
+            "accuracy_check": {
+                "worlds": cfg.accuracy_worlds,
+                "policy_steps": cfg.accuracy_steps,
+                "initial_joint_rate_std_radps": 0.5,
+                "tol_root_m": cfg.tol_root_m,
+                "tol_joint_rad": cfg.tol_joint_rad,
+                "reference": "floor_only, " + DEFAULT_TUNING.label(),
+                "wall_s": time.perf_counter() - t0,
+            },
+            "tuning_candidates": tried,
+        }
+        for config in CONFIGS:
+            mjcf = MJCF_PATH if config == "shipped" else floor
+            tuning = tuned if config == "floor_only_tuned" else DEFAULT_TUNING
+            for w in cfg.worlds:
+                t0 = time.perf_counter()
+                base = {
+                    "engine": engine,
+                    "config": config,
+                    "colliding_geom_pairs": pairs[config],
+                    "solver": None if tuning is None else tuning.label(),
+                }
+                if config == "floor_only_tuned":
+                    base.update(accuracy)
+                if tuning is None:
+                    rec = {**base, "skipped": "no tuning candidate within tolerance (see tuning_candidates)"}
+                else:
+                    try:
+                        rec = {**base, **time_policy_steps(cls(mjcf, w, tuning, cfg), cfg.steps)}
+                    except Exception as err:  # one failed configuration must not lose the others
+                        rec = {**base, "skipped": f"{type(err).__name__}: {err}"}
+                add(rec, w, time.perf_counter() - t0)
+                wp.synchronize_device(cfg.device)
+    NewtonSim._models.clear()
