@@ -1,18 +1,18 @@
 """The motion-tracking task on top of :class:`robotmdm.kernels.rollout.Rollout` (paper stage 1).
 
 Per world the task keeps a reference clip and a time in it. Every policy step (all device work,
-no host round trips):
+no host round trips; steps 2-5 run as the rollout's post-step hook, so on CUDA they are one graph):
 
 1. ``apply_action``: PD targets = reference joint positions at t + action_scale * a_t.
 2. the rollout steps the physics (decimation substeps).
 3. ``advance``: t += policy_dt; when the clip ends the world jumps to a new random clip at its
    first frame, keeping its physical state (as in the paper).
-4. ``observe``: the reference window m_t (frames at t + k * stride / fps, k = 0..K-1, linearly
-   interpolated, clamped at the clip's end), proprioception, the tracking reward (below), the
-   termination flags and the tracking-error accumulators of Table 3.
+4. ``observe`` (one fused kernel): the reference window m_t (frames at t + k * stride / fps,
+   k = 0..K-1, linearly interpolated, clamped at the clip's end), proprioception, the tracking
+   reward (below), the termination flags and the tracking-error accumulators of Table 3.
 5. ``reset_done``: worlds that terminated or timed out start again by reference-state
    initialisation (RSI): a random clip, a random frame, the robot placed in that frame's state
-   with a random heading; their domain randomisation is resampled.
+   with a random heading, and their first observation; their domain randomisation is resampled.
 
 Everything is compared in the heading frame, so the reference needs no world anchoring.
 
@@ -155,6 +155,45 @@ def ref_rotvec(ref: wp.array2d(dtype=wp.float32), start: int, length: int, fps: 
     )
 
 
+@wp.func
+def write_observation(
+    worldid: int,
+    ref: wp.array2d(dtype=wp.float32),
+    start: int,
+    length: int,
+    fps: float,
+    t: float,
+    window_frames: int,
+    window_stride: int,
+    q: wp.quat,
+    w_body: wp.vec3,
+    joint_q: wp.array2d(dtype=wp.float32),
+    joint_qd: wp.array2d(dtype=wp.float32),
+    action: wp.array2d(dtype=wp.float32),
+    obs_out: wp.array2d(dtype=wp.float32),
+):
+    """Row ``worldid`` of the observation: gravity and angular velocity in the root frame, q, qd,
+    the action, then the reference window m_t (frames t + k stride / fps, k < window_frames)."""
+    J = joint_q.shape[1]
+    F = 7 + 2 * J
+    base = 6 + 3 * J
+    for k in range(window_frames):
+        tk = t + float(k * window_stride) / fps
+        for col in range(F):
+            obs_out[worldid, base + k * F + col] = ref_value(ref, start, length, fps, tk, col)
+    g_body = wp.quat_rotate_inv(q, wp.vec3(0.0, 0.0, -1.0))
+    obs_out[worldid, 0] = g_body[0]
+    obs_out[worldid, 1] = g_body[1]
+    obs_out[worldid, 2] = g_body[2]
+    obs_out[worldid, 3] = w_body[0]
+    obs_out[worldid, 4] = w_body[1]
+    obs_out[worldid, 5] = w_body[2]
+    for j in range(J):
+        obs_out[worldid, 6 + j] = joint_q[worldid, j]
+        obs_out[worldid, 6 + J + j] = joint_qd[worldid, j]
+        obs_out[worldid, 6 + 2 * J + j] = action[worldid, j]
+
+
 # ----------------------------------------------------------------------------------------------
 # kernels
 # ----------------------------------------------------------------------------------------------
@@ -234,10 +273,11 @@ def observe_kernel(
     joint_qd: wp.array2d(dtype=wp.float32),
     joint_tau: wp.array2d(dtype=wp.float32),
     action: wp.array2d(dtype=wp.float32),
-    prev_action: wp.array2d(dtype=wp.float32),
     nonfoot_contact: wp.array(dtype=wp.int32),
     nan_reset: wp.array(dtype=wp.int32),
     compute_reward: int,
+    # State in/out:
+    prev_action_io: wp.array2d(dtype=wp.float32),
     # Outputs:
     obs_out: wp.array2d(dtype=wp.float32),
     reward_out: wp.array(dtype=wp.float32),
@@ -248,36 +288,21 @@ def observe_kernel(
     error_sum_out: wp.array2d(dtype=wp.float32),
     error_count_out: wp.array(dtype=wp.int32),
 ):
-    """One thread per world: observation, reward, termination, error accumulators."""
+    """One thread per world: observation, reward, termination, error accumulators; with
+    ``compute_reward`` also a_{t-1} <- a_t for the next step's action-rate term."""
     worldid = wp.tid()
     c = clip[worldid]
     start = clip_start[c]
     length = clip_len[c]
     t = time[worldid]
     J = joint_q.shape[1]
-    F = 7 + 2 * J
 
-    # Reference window m_t: frames t + k stride / fps.
-    base = 6 + 3 * J
-    for k in range(window_frames):
-        tk = t + float(k * window_stride) / fps
-        for col in range(F):
-            obs_out[worldid, base + k * F + col] = ref_value(ref, start, length, fps, tk, col)
-
-    # Proprioception.
+    # Observation: proprioception and the reference window m_t.
     q = root_quat[worldid]
-    g_body = wp.quat_rotate_inv(q, wp.vec3(0.0, 0.0, -1.0))
     w_body = root_ang_vel_body[worldid]
-    obs_out[worldid, 0] = g_body[0]
-    obs_out[worldid, 1] = g_body[1]
-    obs_out[worldid, 2] = g_body[2]
-    obs_out[worldid, 3] = w_body[0]
-    obs_out[worldid, 4] = w_body[1]
-    obs_out[worldid, 5] = w_body[2]
-    for j in range(J):
-        obs_out[worldid, 6 + j] = joint_q[worldid, j]
-        obs_out[worldid, 6 + J + j] = joint_qd[worldid, j]
-        obs_out[worldid, 6 + 2 * J + j] = action[worldid, j]
+    write_observation(
+        worldid, ref, start, length, fps, t, window_frames, window_stride, q, w_body, joint_q, joint_qd, action, obs_out
+    )
 
     if compute_reward == 0:
         return
@@ -323,8 +348,9 @@ def observe_kernel(
             e_lower += wp.abs(dqj)
         tau_n = joint_tau[worldid, j] / torque_limit[worldid % torque_limit.shape[0], j]
         e_tau += tau_n * tau_n
-        da = action[worldid, j] - prev_action[worldid, j]
+        da = action[worldid, j] - prev_action_io[worldid, j]
         e_rate += da * da
+        prev_action_io[worldid, j] = action[worldid, j]  # a_{t-1} of the next step's rate term
     dh = root_pos[worldid][2] - h_ref
     dv = wp.vec3(v_h[0] - v_ref[0], v_h[1] - v_ref[1], 0.0)
     dw = w_h - w_ref
@@ -390,6 +416,8 @@ def reset_done_kernel(
     height_clearance: float,
     random_frame: int,
     random_heading: int,
+    window_frames: int,
+    window_stride: int,
     # Inputs:
     fixed_clip: wp.array(dtype=wp.int32),
     use_fixed_clip: int,
@@ -412,8 +440,10 @@ def reset_done_kernel(
     joint_target_io: wp.array2d(dtype=wp.float32),
     # Outputs:
     reset_mask_out: wp.array(dtype=wp.int32),
+    obs_out: wp.array2d(dtype=wp.float32),
 ):
-    """Reference-state initialisation of the worlds that terminated or timed out."""
+    """Reference-state initialisation of the worlds that terminated or timed out, and their first
+    observation (the other worlds keep the one ``observe_kernel`` wrote this step)."""
     worldid = wp.tid()
     if force_all == 0 and terminated[worldid] == 0 and time_out[worldid] == 0:
         reset_mask_out[worldid] = 0
@@ -455,7 +485,8 @@ def reset_done_kernel(
     )
     root_lin_vel_io[worldid] = wp.quat_rotate(q_yaw, v_h)
     w_world = wp.vec3(0.0, 0.0, ref_value(ref, start, length, fps, t, 3))
-    root_ang_vel_io[worldid] = wp.quat_rotate_inv(q, w_world)
+    w_body = wp.quat_rotate_inv(q, w_world)
+    root_ang_vel_io[worldid] = w_body
     J = joint_q_io.shape[1]
     for j in range(J):
         qj = ref_value(ref, start, length, fps, t, 7 + j)
@@ -464,6 +495,10 @@ def reset_done_kernel(
         joint_target_io[worldid, j] = qj
         action_io[worldid, j] = 0.0
         prev_action_io[worldid, j] = 0.0
+    write_observation(
+        worldid, ref, start, length, fps, t, window_frames, window_stride, q, w_body, joint_q_io, joint_qd_io,
+        action_io, obs_out,
+    )  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------
@@ -525,6 +560,7 @@ class TrackingTask:
         upper = np.zeros(J, dtype=np.int32)
         upper[rollout.robot.upper_body_dofs] = 1
         self.is_upper = wp.array(upper, dtype=wp.int32, device=d)
+        rollout.add_post_step_hook(self._after_physics)  # in the rollout's CUDA graph on GPU
         self.views = {}
         try:
             for name in (
@@ -551,7 +587,12 @@ class TrackingTask:
         self._observe(compute_reward=0)
 
     def step(self) -> None:
-        """One policy step with the actions in ``self.action`` (see the module docstring)."""
+        """One policy step with the actions in ``self.action`` (see the module docstring).
+
+        Two launches: the PD targets, then the rollout's policy step, whose post-step hook
+        (:meth:`_after_physics`) advances the reference, observes, rewards and resets, so that on
+        CUDA all of it after the targets is one graph (kernels/rollout.py captures its hooks).
+        """
         cfg, ro, refs = self.config, self.rollout, self.refs
         W, J = self.world_count, ro.robot.joint_count
         wp.launch(
@@ -571,18 +612,22 @@ class TrackingTask:
             device=ro.device,
         )
         ro.step()
+
+    def _after_physics(self, ro) -> None:
+        """The rollout's post-step hook (device launches only; captured in its CUDA graph): advance
+        the reference time, observe + reward + terminations (+ a_{t-1} <- a_t), RSI of the worlds
+        that ended (the reset kernel writes their first observation)."""
+        cfg, refs = self.config, self.refs
         wp.launch(
             advance_kernel,
-            dim=W,
+            dim=self.world_count,
             inputs=[refs.length, refs.count, refs.fps, ro.policy_dt, cfg.seed],
             outputs=[self.clip, self.time, self.episode_step, self.rng_counter],
             device=ro.device,
         )
         self._observe(compute_reward=1)
-        wp.copy(self.prev_action, self.action)
         if cfg.auto_reset:
             self._reset(force_all=0)
-            self._observe(compute_reward=0)
 
     def start_clips(self, clip_ids) -> None:
         """Put world i at the first frame of clip ``clip_ids[i]`` (heading 0, at the origin), then
@@ -628,10 +673,10 @@ class TrackingTask:
                 st.joint_qd,
                 st.joint_tau,
                 self.action,
-                self.prev_action,
                 ro.contact.nonfoot_contact,
                 ro.nan_reset,
                 compute_reward,
+                self.prev_action,
             ],
             outputs=[
                 self.obs,
@@ -661,6 +706,8 @@ class TrackingTask:
                 cfg.rsi_height_clearance,
                 int(cfg.rsi_random_frame and not fixed),
                 int(cfg.rsi_random_heading and not fixed),
+                cfg.window_frames,
+                cfg.window_stride,
                 self._fixed_clip,
                 int(fixed),
                 self.terminated,
@@ -680,7 +727,7 @@ class TrackingTask:
                 st.joint_qd,
                 ro.control.joint_target,
             ],
-            outputs=[self.reset_mask],
+            outputs=[self.reset_mask, self.obs],
             device=ro.device,
         )
         ro.randomization.resample(self.reset_mask)

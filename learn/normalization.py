@@ -121,9 +121,14 @@ class RunningMeanVar(nn.Module):
     @torch.no_grad()
     def merge(self, mean_b: torch.Tensor, var_b: torch.Tensor, count_b: float | torch.Tensor) -> None:
         """Fold in another running estimate (population variance ``var_b`` over ``count_b`` samples)."""
-        n_b = torch.as_tensor(count_b, dtype=torch.float64, device=self.count.device)
-        if float(n_b) <= 0:
-            return
+        if isinstance(count_b, torch.Tensor):
+            n_b = count_b.to(dtype=torch.float64, device=self.count.device)
+            if float(n_b) <= 0:
+                return
+        else:  # a host number stays one (a float64 kernel argument): no device copy or sync per batch
+            n_b = float(count_b)
+            if n_b <= 0:
+                return
         mean_b = mean_b.to(self.mean)
         var_b = var_b.to(self.var)
         n_a = self.count

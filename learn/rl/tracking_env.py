@@ -65,7 +65,10 @@ class TrackingEnv:
         return self._obs.clone()
 
     def step(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, Any]]:
-        self._action.copy_(actions.detach().clamp(-10.0, 10.0))
+        """One policy step. No host synchronisation: ``infos["episode"]`` always holds the means
+        over the worlds whose episode ended this step, as 0-d device tensors that are NaN when none
+        ended (the runner skips those steps)."""
+        torch.clamp(actions.detach(), -10.0, 10.0, out=self._action)
         self.task.step()
         reward = self._reward.clone()
         dones = (self._terminated | self._time_out).bool()
@@ -73,18 +76,22 @@ class TrackingEnv:
         self._episode_return += reward
         self._episode_terms += self._terms
         self._episode_length += 1
-        infos: dict[str, Any] = {"time_outs": time_outs, "log": {}}
-        if bool(dones.any()):
-            ended = dones
-            episode = {"return": self._episode_return[ended].mean(), "length": self._episode_length[ended].mean()}
-            for k, name in enumerate(REWARD_TERMS):
-                episode[f"reward_{name}"] = self._episode_terms[ended, k].mean()
-            episode["fall_rate"] = self._terminated.bool()[ended].float().mean()
-            infos["episode"] = episode
-            self._episode_return[ended] = 0.0
-            self._episode_terms[ended] = 0.0
-            self._episode_length[ended] = 0.0
-        return self._obs.clone(), reward, dones, infos
+        # Means over the ended worlds as masked sums / count (0 / 0 = NaN when none ended).
+        ended = dones.to(reward.dtype)
+        n = ended.sum()
+        episode = {
+            "return": (self._episode_return * ended).sum() / n,
+            "length": (self._episode_length * ended).sum() / n,
+        }
+        term_means = (self._episode_terms * ended[:, None]).sum(0) / n
+        for k, name in enumerate(REWARD_TERMS):
+            episode[f"reward_{name}"] = term_means[k]
+        episode["fall_rate"] = (self._terminated.to(reward.dtype) * ended).sum() / n
+        keep = 1.0 - ended
+        self._episode_return.mul_(keep)
+        self._episode_terms.mul_(keep[:, None])
+        self._episode_length.mul_(keep)
+        return self._obs.clone(), reward, dones, {"time_outs": time_outs, "log": {}, "episode": episode}
 
     def tracking_errors(self) -> dict[str, float]:
         """Mean Table-3 tracking errors over every world and step since the last clear."""

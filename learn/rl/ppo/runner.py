@@ -235,9 +235,14 @@ class OnPolicyRunner:
             for group in ("episode", "log"):
                 for k, v in (infos.get(group) or {}).items():
                     name = f"{group}/{k}"
-                    value = v.detach().double().mean() if isinstance(v, torch.Tensor) else float(v)
-                    term_sums[name] = term_sums.get(name, 0.0) + value
-                    term_counts[name] = term_counts.get(name, 0) + 1
+                    if isinstance(v, torch.Tensor):  # on the device: NaN (no episode ended) counts nothing
+                        value = v.detach().double().mean()
+                        seen = torch.isfinite(value)
+                        term_sums[name] = term_sums.get(name, 0.0) + torch.where(seen, value, 0.0)
+                        term_counts[name] = term_counts.get(name, 0) + seen.long()
+                    else:
+                        term_sums[name] = term_sums.get(name, 0.0) + float(v)
+                        term_counts[name] = term_counts.get(name, 0) + 1
         masks = torch.stack(ended_steps).cpu()
         returns, lengths = torch.stack(return_steps).cpu(), torch.stack(length_steps).cpu()
         for t in range(masks.shape[0]):  # step-major, environment order: as the episodes ended
@@ -256,7 +261,8 @@ class OnPolicyRunner:
             "mean_step_reward": mean_reward,
             **metrics,
         }
-        row.update({k: _scalar(term_sums[k]) / term_counts[k] for k in term_sums})
+        counts = {k: int(c) for k, c in term_counts.items()}  # one host read per iteration
+        row.update({k: _scalar(term_sums[k]) / counts[k] for k in term_sums if counts[k] > 0})
         return row
 
     def _tensorboard(self):
