@@ -86,9 +86,10 @@ class EngineBenchConfig:
     tol_joint_rad: float = 1.0e-2
     """Largest joint-angle difference to floor_only's trajectory counted as equal accuracy [rad]."""
     nconmax: int = 48
-    """Contacts allocated per world (MuJoCo C finds at most 8 while the robot stands)."""
+    """MuJoCo Warp: contacts allocated per world (MuJoCo C finds at most 8 while the robot stands;
+    Newton sizes its own)."""
     njmax: int = 192
-    """Constraint rows allocated per world."""
+    """MuJoCo Warp: constraint rows allocated per world."""
 
 
 def floor_only_mjcf(src: Path, dst_dir: Path) -> Path:
@@ -135,6 +136,15 @@ def colliding_pairs(mjcf: Path) -> int:
     return n
 
 
+def quiet_iteration_limit(mjw, model) -> None:
+    """A capped solver reaching its iteration limit is the point of the tuned setting: drop that
+    warning (one device printf per world and step), keep the contact-overflow ones."""
+    try:
+        model.opt.warn_overflow = int(model.opt.warn_overflow) & ~int(mjw.OverflowType.ITERATIONS)
+    except (AttributeError, TypeError):  # another mujoco_warp version: leave its warnings on
+        pass
+
+
 # ----------------------------------------------------------------------------------------------
 # engines: build, perturb, step, read back
 # ----------------------------------------------------------------------------------------------
@@ -161,6 +171,7 @@ class MujocoWarpSim:
         with wp.ScopedDevice(cfg.device):
             self.m = mjw.put_model(m)
             self.d = mjw.put_data(m, d, nworld=world_count, nconmax=cfg.nconmax, njmax=cfg.njmax)
+        quiet_iteration_limit(mjw, self.m)
 
     def perturb_joint_rates(self, qd: np.ndarray) -> None:
         """Set the hinge rates (W, 20) [rad/s] (the free joint's 6 stay at rest)."""
@@ -207,10 +218,13 @@ class NewtonSim:
             scene.replicate(robot, world_count)  # the MJCF brings its own floor plane
             NewtonSim._models[key] = scene.finalize(device=cfg.device)
         self.model = model = NewtonSim._models[key]
+        # Newton sizes its own contact buffers (it raises nconmax to what MuJoCo Warp requires).
         self.solver = newton.solvers.SolverMuJoCo(
-            model, iterations=tuning.iterations, ls_iterations=tuning.ls_iterations, cone=tuning.cone,
-            nconmax=cfg.nconmax, njmax=cfg.njmax,
-        )  # fmt: skip
+            model, iterations=tuning.iterations, ls_iterations=tuning.ls_iterations, cone=tuning.cone
+        )
+        import mujoco_warp as mjw
+
+        quiet_iteration_limit(mjw, self.solver.mjw_model)
         self.s0, self.s1 = model.state(), model.state()
         self.control = model.control()
         newton.eval_fk(model, model.joint_q, model.joint_qd, self.s0)

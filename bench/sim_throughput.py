@@ -316,7 +316,7 @@ def print_table(records: list[dict]) -> None:
                 f", {r['world_steps']:,} world-steps" if "world_steps" in r else ""
             )
         if r.get("ratio_vs_mujoco_warp_fastest") or r.get("ratio_vs_newton_fastest"):
-            note += ", ".join(
+            note += ("; " if note else "") + ", ".join(
                 f"{r[f'ratio_vs_{k}_fastest']:.2f}x {k} [{r[f'{k}_fastest_config']}]"
                 for k in ("mujoco_warp", "newton")
                 if r.get(f"ratio_vs_{k}_fastest")

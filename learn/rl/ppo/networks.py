@@ -134,7 +134,9 @@ class ActorCritic(nn.Module):
 
     def distribution(self, nobs: torch.Tensor) -> Normal:
         mu = self.actor(self._trunk_input(nobs))
-        return Normal(mu, self.log_std.exp().expand_as(mu))
+        # validate_args=False: torch's argument checks (``if not valid.all()``) read a device value
+        # back, a host synchronisation per construction and per log_prob (every step, every minibatch).
+        return Normal(mu, self.log_std.exp().expand_as(mu), validate_args=False)
 
     def value(self, nobs: torch.Tensor) -> torch.Tensor:
         """V(s), shape (batch,)."""

@@ -1,0 +1,409 @@
+"""End-to-end throughput of the tracking environment and PPO: what a user waits for (issue 22, item 2).
+
+Per world count, with train-policy's networks and PPO settings (learn/rl/train_policy.py) on
+procedural clips (robot/library):
+
+- ``physics``: the plain Rollout (randomised, no task): env-steps/s of the simulator alone;
+- ``env``: TrackingEnv.step with zero actions (physics, reference, observation, reward,
+  termination, reset), no policy;
+- ``collection``: the rollout loop with the policy in it (``PPO.act``: normaliser update,
+  inference, sampling; ``env.step``; ``PPO.process_env_step``: storage), num_steps_per_env steps
+  per rollout, storage cleared between rollouts;
+- ``iteration``: whole PPO iterations (``OnPolicyRunner.learn``: collection, GAE, 5 epochs x 4
+  minibatches of updates, logging), env-steps/s = iterations x worlds x num_steps_per_env / the
+  runner's own iteration wall time (checkpoint writes excluded).
+
+These headline passes are unsynchronised inside (one synchronisation at the end). A separate
+profiled pass times each stage with a synchronisation around it (the rollout's stages through
+``Rollout.profiling()``, which runs them uncaptured): its per-stage table says where the time goes,
+its total is not the headline rate.
+
+Writes docs/bench/ppo_throughput_<dev>.json (dev: cpu, h100, h200 or cuda), saving after every
+measurement; prints a table. CPU rehearsal: ``python bench/ppo_throughput.py --device cpu --quick``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+GPU_WORLDS = (4096, 16384)
+
+
+@dataclass
+class PpoBenchConfig:
+    """Command-line configuration of the benchmark."""
+
+    device: str
+    """'cpu' or 'cuda:0'."""
+    worlds: list[int]
+    """World counts."""
+    rollouts: int = 4
+    """Rollouts (of num_steps_per_env steps) timed in the env and collection passes."""
+    iterations: int = 3
+    """Whole PPO iterations timed (after one warm-up iteration)."""
+    profile_rollouts: int = 1
+    """Rollouts (plus one update) of the synchronised per-stage profile; 0 skips it."""
+    clips: int = 16
+    """Procedural reference clips tracked."""
+    budget_s: float = 480.0
+    """Wall-clock budget [s]: measurements that would start after it are skipped."""
+    torch_threads: int | None = None
+    """torch.set_num_threads (None: torch's default; 1 on a shared CPU avoids oversubscription)."""
+    out: Path = field(default_factory=lambda: ROOT / "docs" / "bench" / "ppo_throughput_cpu.json")
+    """JSON output path."""
+
+
+def _sync(device) -> None:
+    import torch
+    import warp as wp
+
+    if str(device).startswith("cuda"):
+        torch.cuda.synchronize()
+    wp.synchronize_device(str(device))
+
+
+def _card(device: str) -> str:
+    import platform
+
+    import warp as wp
+
+    d = wp.get_device(device)
+    return str(d.name) if d.is_cuda else (platform.processor() or platform.machine())
+
+
+def _clips(n: int) -> list[np.ndarray]:
+    """``n`` procedural clips, families in sorted order, seed 0 (clean: no defects, no artifacts)."""
+    from robotmdm.robot.library import FAMILIES, generate_clip
+
+    rng = np.random.default_rng(0)
+    names = sorted(FAMILIES)
+    return [generate_clip(names[i % len(names)], rng, defective=False).solved.features for i in range(n)]
+
+
+def _runner(clips, world_count: int, device: str, log_dir: str):
+    """The train-policy environment and runner (its default networks, PPO and task settings)."""
+    from robotmdm.learn.rl.ppo.runner import OnPolicyRunner
+    from robotmdm.learn.rl.tracking_env import make_tracking_env
+    from robotmdm.learn.rl.train_policy import TrainPolicyConfig
+
+    tp = TrainPolicyConfig()
+    env = make_tracking_env(clips, 30.0, tp.task, world_count, device, True, 0)
+    rcfg = dataclasses.replace(
+        tp.runner, seed=0, log_dir=log_dir, progress=False, tensorboard=False, save_interval=0, max_iterations=0
+    )
+    return env, OnPolicyRunner(env, rcfg)
+
+
+def bench_physics(cfg: PpoBenchConfig, world_count: int, steps: int) -> dict:
+    import warp as wp
+
+    from robotmdm.kernels.rollout import Rollout, RolloutConfig
+
+    sim = Rollout(RolloutConfig(world_count=world_count, device=cfg.device, randomize=True, seed=0))
+    for _ in range(2):  # compile, capture
+        sim.step()
+    wp.synchronize_device(sim.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        sim.step()
+    wp.synchronize_device(sim.device)
+    return {"stage": "physics", "env_steps_per_s": steps * world_count / (time.perf_counter() - t0)}
+
+
+def bench_env(env, cfg: PpoBenchConfig, steps: int) -> dict:
+    import torch
+
+    zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+    env.reset()
+    for _ in range(2):
+        env.step(zeros)
+    _sync(cfg.device)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(zeros)
+    _sync(cfg.device)
+    return {"stage": "env", "env_steps_per_s": steps * env.num_envs / (time.perf_counter() - t0)}
+
+
+def _collect(env, alg, obs, steps: int, timer=None):
+    """``steps`` steps of the runner's rollout loop; ``timer(name)`` a context per stage or None."""
+    stage = timer or (lambda name: contextlib.nullcontext())
+    for _ in range(steps):
+        with stage("act (normaliser, inference, sampling)"):
+            actions = alg.act(obs)
+        with stage("env.step"):
+            obs, rewards, dones, infos = env.step(actions)
+        with stage("process_env_step (storage)"):
+            alg.process_env_step(rewards, dones, infos)
+    return obs
+
+
+def bench_collection(env, runner, cfg: PpoBenchConfig) -> dict:
+    alg, T = runner.alg, runner.cfg.num_steps_per_env
+    obs = env.reset()
+    obs = _collect(env, alg, obs, T)  # warm-up rollout
+    alg.storage.clear()
+    _sync(cfg.device)
+    t0 = time.perf_counter()
+    for _ in range(cfg.rollouts):
+        obs = _collect(env, alg, obs, T)
+        alg.storage.clear()
+    _sync(cfg.device)
+    rate = cfg.rollouts * T * env.num_envs / (time.perf_counter() - t0)
+    return {"stage": "collection", "env_steps_per_s": rate, "num_steps_per_env": T}
+
+
+def bench_iterations(env, runner, cfg: PpoBenchConfig) -> dict:
+    runner.obs = None  # fresh episodes
+    runner.cfg.max_iterations = runner.iteration + 1  # warm-up iteration
+    runner.learn()
+    w0, i0 = runner.wall_time_s, runner.iteration
+    runner.cfg.max_iterations = runner.iteration + cfg.iterations
+    t0 = time.perf_counter()
+    runner.learn()
+    wall = time.perf_counter() - t0
+    n = runner.iteration - i0
+    iter_s = runner.wall_time_s - w0
+    steps = n * env.num_envs * runner.cfg.num_steps_per_env
+    return {
+        "stage": "iteration",
+        "env_steps_per_s": steps / iter_s,
+        "iterations": n,
+        "iteration_s": iter_s / n,
+        "learn_wall_s_with_checkpoint": wall,
+        "mean_step_reward": runner.last_metrics.get("mean_step_reward"),
+    }
+
+
+def profile(env, runner, cfg: PpoBenchConfig) -> dict:
+    """Per-stage times [ms per policy step] with a synchronisation around each stage."""
+    times: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def timer(name):
+        _sync(cfg.device)
+        t0 = time.perf_counter()
+        yield
+        _sync(cfg.device)
+        times[name] = times.get(name, 0.0) + (time.perf_counter() - t0) * 1e3
+
+    alg, T = runner.alg, runner.cfg.num_steps_per_env
+    obs = env.reset()
+    steps = cfg.profile_rollouts * T
+    with env.rollout.profiling() as sim_times:
+        for _ in range(cfg.profile_rollouts):
+            obs = _collect(env, alg, obs, T, timer)
+            with timer("compute_returns (GAE)"):
+                alg.compute_returns(obs)
+            with timer("update (5 epochs x 4 minibatches)"):
+                alg.update()
+    rows = {name: ms / steps for name, ms in times.items()}
+    inside = {f"  env.step / {k}": sum(v) / steps for k, v in sim_times.items()}
+    rows.update(inside)
+    other = rows.get("env.step", 0.0) - sum(inside.values())
+    rows["  env.step / other (apply_action, torch views, episode log)"] = other
+    total = sum(times.values())
+    return {
+        "stage": "profile",
+        "ms_per_policy_step": rows,
+        "total_ms_per_policy_step": total / steps,
+        "synchronised_env_steps_per_s": steps * env.num_envs / (total / 1e3),
+        "note": "synchronised around every stage, rollout stages uncaptured: shares, not the headline rate",
+    }
+
+
+def graph_check(cfg: PpoBenchConfig, clips, world_count: int = 256, steps: int = 60) -> dict:
+    """The env step as the rollout's CUDA graph against the same step uncaptured (inside
+    ``Rollout.profiling()``): two environments from the same seeds, the same random actions, and the
+    largest differences of observation and reward plus the done flags that disagree (0 expected:
+    the same kernels in the same order). On the CPU both are uncaptured (a check of the harness)."""
+    import torch
+
+    from robotmdm.learn.rl.tracking_env import make_tracking_env
+    from robotmdm.learn.rl.train_policy import TrainPolicyConfig
+
+    task = dataclasses.replace(TrainPolicyConfig().task, max_episode_steps=20)  # resets every 20 steps
+    envs = [make_tracking_env(clips, 30.0, task, world_count, cfg.device, True, 0) for _ in range(2)]
+    gen = torch.Generator(device="cpu").manual_seed(0)
+    obs = [e.reset() for e in envs]
+    d_obs = float((obs[0] - obs[1]).abs().max())
+    d_rew, bad_dones = 0.0, 0
+    for _ in range(steps):
+        a = torch.randn(world_count, envs[0].num_actions, generator=gen).to(envs[0].device)
+        o0, r0, d0, _ = envs[0].step(a)
+        with envs[1].rollout.profiling():
+            o1, r1, d1, _ = envs[1].step(a)
+        d_obs = max(d_obs, float((o0 - o1).abs().max()))
+        d_rew = max(d_rew, float((r0 - r1).abs().max()))
+        bad_dones += int((d0 != d1).sum())
+    return {
+        "stage": "graph_check",
+        "steps": steps,
+        "max_obs_diff": d_obs,
+        "max_reward_diff": d_rew,
+        "done_mismatches": bad_dones,
+        "resets": "max_episode_steps 20",
+    }
+
+
+def run(cfg: PpoBenchConfig, save) -> list[dict]:
+    import torch
+    import warp as wp
+
+    wp.config.quiet = True
+    wp.init()
+    if cfg.torch_threads:
+        torch.set_num_threads(cfg.torch_threads)
+    start = time.perf_counter()
+    card = _card(cfg.device)
+    records: list[dict] = []
+    clips = _clips(cfg.clips)
+
+    def add(rec: dict, world_count: int, wall_s: float) -> None:
+        rec.update({"device": cfg.device, "card": card, "world_count": world_count, "wall_s": wall_s})
+        records.append(rec)
+        rate = rec.get("env_steps_per_s") or rec.get("synchronised_env_steps_per_s")
+        msg = f"{rate:>14,.0f} env-steps/s" if rate else rec.get("skipped", "")
+        if "max_obs_diff" in rec:
+            msg = f"max |obs diff| {rec['max_obs_diff']:.3g}, max |reward diff| {rec['max_reward_diff']:.3g}, "
+            msg += f"{rec['done_mismatches']} done mismatches"
+        print(f"  {rec['stage']:<12} W={world_count:<6} {msg}  ({wall_s:.0f} s)", flush=True)
+        save(records)
+
+    def timed(stage: str, world_count: int, fn, *args) -> None:
+        if time.perf_counter() - start > cfg.budget_s:
+            add({"stage": stage, "skipped": f"wall-clock budget {cfg.budget_s:.0f} s spent"}, world_count, 0.0)
+            return
+        t0 = time.perf_counter()
+        try:
+            rec = fn(*args)
+        except Exception as err:  # report and go on
+            rec = {"stage": stage, "skipped": f"{type(err).__name__}: {err}"}
+        add(rec, world_count, time.perf_counter() - t0)
+
+    timed("graph_check", 256, graph_check, cfg, clips)
+    for w in cfg.worlds:
+        T = 24
+        timed("physics", w, bench_physics, cfg, w, cfg.rollouts * T)
+        if time.perf_counter() - start > cfg.budget_s:
+            continue
+        with tempfile.TemporaryDirectory() as log_dir:
+            t0 = time.perf_counter()
+            env, runner = _runner(clips, w, cfg.device, log_dir)
+            print(f"  built env + runner for {w} worlds ({time.perf_counter() - t0:.0f} s)", flush=True)
+            timed("env", w, bench_env, env, cfg, cfg.rollouts * T)
+            timed("collection", w, bench_collection, env, runner, cfg)
+            timed("iteration", w, bench_iterations, env, runner, cfg)
+            if cfg.profile_rollouts > 0:
+                timed("profile", w, profile, env, runner, cfg)
+            del env, runner
+        if str(cfg.device).startswith("cuda"):
+            torch.cuda.empty_cache()
+    return records
+
+
+def print_table(records: list[dict]) -> None:
+    stages = ("physics", "env", "collection", "iteration")
+    worlds = sorted({r["world_count"] for r in records if r["stage"] in stages})
+    head = f"{'env-steps/s':<14}" + "".join(f"{f'W={w}':>16}" for w in worlds)
+    print(head)
+    print("-" * len(head))
+    by = {(r["stage"], r["world_count"]): r for r in records}
+    for s in stages:
+        cells = []
+        for w in worlds:
+            r = by.get((s, w), {})
+            v = r.get("env_steps_per_s")
+            cells.append(f"{v:>16,.0f}" if v else f"{'-':>16}")
+        print(f"{s:<14}" + "".join(cells))
+    for r in records:
+        if r["stage"] == "graph_check" and "max_obs_diff" in r:
+            print(
+                f"\nCUDA graph vs uncaptured env step, W={r['world_count']}, {r['steps']} steps: max |obs diff| "
+                f"{r['max_obs_diff']:.3g}, max |reward diff| {r['max_reward_diff']:.3g}, "
+                f"{r['done_mismatches']} done mismatches"
+            )
+    for w in worlds:
+        p = by.get(("profile", w))
+        if not p or "ms_per_policy_step" not in p:
+            continue
+        print(f"\nprofile, W={w} (synchronised, uncaptured; ms per policy step):")
+        total = p["total_ms_per_policy_step"]
+        for name, ms in p["ms_per_policy_step"].items():
+            share = "" if name.startswith("  ") else f"{ms / total:>8.1%}"
+            print(f"  {name:<62}{ms:>10.3f}{share}")
+        print(f"  {'total':<62}{total:>10.3f}")
+
+
+def parse_args(argv: list[str] | None = None) -> PpoBenchConfig:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda where present)")
+    p.add_argument("--worlds", type=int, nargs="+", default=None, help="world counts (GPU: 4096 16384)")
+    p.add_argument("--rollouts", type=int, default=None, help="rollouts timed in the env and collection passes")
+    p.add_argument("--iterations", type=int, default=None, help="whole PPO iterations timed")
+    p.add_argument("--profile-rollouts", type=int, default=1, help="rollouts of the profiled pass (0: none)")
+    p.add_argument("--clips", type=int, default=16, help="procedural reference clips")
+    p.add_argument("--budget-s", type=float, default=480.0, help="wall-clock budget [s]")
+    p.add_argument("--quick", action="store_true", help="tiny CPU rehearsal")
+    p.add_argument("--torch-threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    p.add_argument("--out", type=Path, default=None, help="JSON output (default docs/bench/ppo_throughput_<dev>.json)")
+    a = p.parse_args(argv)
+    import warp as wp
+
+    wp.config.quiet = True
+    device = a.device or ("cuda:0" if wp.is_cuda_available() else "cpu")
+    device = "cuda:0" if device == "cuda" else device
+    gpu = device.startswith("cuda")
+    worlds = a.worlds or (list(GPU_WORLDS) if gpu else ([4, 16] if a.quick else [64, 256]))
+    rollouts = a.rollouts or (1 if a.quick else 4)
+    iterations = a.iterations or (1 if a.quick else 3)
+    out = a.out
+    if out is None:
+        name = _card(device).lower() if gpu else "cpu"
+        dev = next((k for k in ("h100", "h200") if k in name), "cuda" if gpu else "cpu")
+        out = ROOT / "docs" / "bench" / f"ppo_throughput_{dev}.json"
+    return PpoBenchConfig(
+        device=device, worlds=worlds, rollouts=rollouts, iterations=iterations, profile_rollouts=a.profile_rollouts,
+        clips=a.clips, budget_s=a.budget_s, out=out, torch_threads=a.torch_threads,
+    )  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    from robotmdm.robot.fileio import atomic_write_json
+
+    cfg = parse_args(argv)
+    print(f"ppo throughput on {cfg.device}: worlds {cfg.worlds}", flush=True)
+    records = run(cfg, save=lambda recs: atomic_write_json(cfg.out, {"config": _config_json(cfg), "records": recs}))
+    print()
+    print_table(records)
+    print(f"\nwrote {cfg.out}")
+    return 0
+
+
+def _config_json(cfg: PpoBenchConfig) -> dict:
+    from robotmdm.learn.rl.train_policy import TrainPolicyConfig
+
+    tp = TrainPolicyConfig()
+    return {
+        "bench": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(cfg).items()},
+        "runner": {
+            "num_steps_per_env": tp.runner.num_steps_per_env,
+            "policy": dataclasses.asdict(tp.runner.policy),
+            "ppo": dataclasses.asdict(tp.runner.ppo),
+        },
+        "task": dataclasses.asdict(tp.task),
+    }
+
+
+if __name__ == "__main__":
+    sys.exit(main())
