@@ -104,3 +104,91 @@ def test_table3_random_start_frames(robot):
         rows[start] = evaluate_tracking(str(policy), [clip], 30.0, cfg)
         assert rows[start]["random_start"] is start and rows[start]["lower_dof_deg"]["ci95"] >= 0.0
     assert rows[True]["upper_dof_deg"]["mean"] > 2.0 * rows[False]["upper_dof_deg"]["mean"]
+
+
+# -- the fast env step (issue 22): fused observation on reset, no host sync, same results -----------
+def _moving_clip(robot, n=45, amplitude=0.3):
+    clip = _standing_clip(robot, n)
+    t = np.arange(n) / 30.0
+    q = robot.default_joint_pos + amplitude * np.sin(2 * np.pi * t[:, None] + np.arange(robot.joint_count))
+    clip[:, M.JOINT_POS] = q
+    clip[:, M.JOINT_VEL] = np.gradient(q, 1 / 30.0, axis=0)
+    return clip
+
+
+def _short_episode_env(robot, device, worlds=6):
+    from robotmdm.kernels.rollout import RolloutConfig
+    from robotmdm.kernels.tracking import TrackingConfig
+    from robotmdm.learn.rl.tracking_env import TrackingEnv, TrackingEnvConfig
+
+    cfg = TrackingEnvConfig(
+        rollout=RolloutConfig(world_count=worlds, device=device, randomize=True, seed=3),
+        task=TrackingConfig(max_episode_steps=3, seed=3),  # time-outs every 3 steps, falls from random actions
+    )
+    return TrackingEnv([_moving_clip(robot), _standing_clip(robot, 40, 0.05)], 30.0, cfg)
+
+
+@pytest.mark.parametrize("device", warp_devices())
+def test_reset_observation_equals_a_full_observe_pass(robot, device):
+    """The reset kernel writes the observation of the worlds it resets; the old step observed every
+    world once more after the resets. Both must give the same rows, bit for bit."""
+    env = _short_episode_env(robot, device)
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    resets = 0
+    for _ in range(8):
+        env.step(torch.randn(env.num_envs, env.num_actions, generator=gen).to(env.device))
+        resets += int(env.task.views["reset_mask"].sum())
+        fused = env.task.views["obs"].clone()
+        env.task._observe(compute_reward=0)  # the old second pass over every world
+        torch.testing.assert_close(env.task.views["obs"], fused, rtol=0, atol=0)
+    assert resets >= env.num_envs  # every world was reset at least once
+
+
+def test_episode_log_means_without_host_sync(robot):
+    """infos['episode'] (masked sums / count, NaN when no episode ended) equals the mean over the
+    ended worlds by boolean indexing (the old, synchronising form), to float32 summation order."""
+    env = _short_episode_env(robot, "cpu")
+    env.reset()
+    gen = torch.Generator().manual_seed(1)
+    ret = torch.zeros(env.num_envs)
+    length = torch.zeros(env.num_envs)
+    ended_any = 0
+    for _ in range(7):
+        _, reward, dones, info = env.step(torch.randn(env.num_envs, env.num_actions, generator=gen))
+        ret += reward
+        length += 1
+        ep = info["episode"]
+        if dones.any():
+            ended_any += 1
+            torch.testing.assert_close(ep["return"], ret[dones].mean(), rtol=1e-6, atol=1e-6)
+            torch.testing.assert_close(ep["length"], length[dones].mean(), rtol=0, atol=0)
+        else:
+            assert torch.isnan(ep["return"]) and torch.isnan(ep["fall_rate"])
+        ret[dones] = 0.0
+        length[dones] = 0.0
+    assert ended_any >= 2
+
+
+def test_tiny_ppo_on_the_tracking_env_is_reproducible(robot, tmp_path):
+    """A fixed-seed tiny PPO run through the hooked env step and the device-side episode log gives
+    the same parameters twice, and logs the episode terms."""
+    from robotmdm.kernels.tracking import PROPRIO_DIM
+    from robotmdm.learn.rl.ppo.algorithm import PPOConfig
+    from robotmdm.learn.rl.ppo.networks import PolicyConfig
+    from robotmdm.learn.rl.ppo.runner import OnPolicyRunner, RunnerConfig
+
+    params = []
+    for k in range(2):
+        env = _short_episode_env(robot, "cpu", worlds=4)
+        cfg = RunnerConfig(
+            seed=0, num_steps_per_env=6, max_iterations=2, log_dir=str(tmp_path / str(k)), progress=False,
+            tensorboard=False, save_interval=0, ppo=PPOConfig(num_mini_batches=2, num_learning_epochs=1),
+            policy=PolicyConfig(actor_hidden=(32,), critic_hidden=(32,), motion_encoder_start=PROPRIO_DIM,
+                                motion_encoder_hidden=(16,), motion_latent_dim=8),
+        )  # fmt: skip
+        runner = OnPolicyRunner(env, cfg)
+        summary = runner.learn()
+        assert np.isfinite(summary["metrics"]["episode/return"])
+        params.append(torch.cat([p.detach().flatten() for p in runner.actor_critic.parameters()]))
+    torch.testing.assert_close(params[0], params[1], rtol=0, atol=0)
