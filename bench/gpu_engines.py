@@ -14,8 +14,9 @@ Configurations (the ``config`` field of each JSON record):
   contype 0 / conaffinity 1, so only robot-floor pairs pass the bit test
   ``(contype_a & conaffinity_b) | (contype_b & conaffinity_a)``: the contact set our engine
   simulates (penalty ground contact; self-collision is detected, not resolved).
-- ``floor_only_tuned``: ``floor_only`` with the cheapest solver setting of ``TUNING_CANDIDATES``
-  (iterations, ls_iterations, cone) that keeps "equal accuracy": the trajectory of
+- ``floor_only_tuned``: ``floor_only`` with the fastest solver setting of ``TUNING_CANDIDATES``
+  (iterations, ls_iterations, cone; timed at the first world count) that keeps "equal accuracy":
+  the trajectory of
   ``accuracy_worlds`` worlds over ``accuracy_steps`` policy steps (random initial joint rates
   ~N(0, 0.5) rad/s, the same in both runs) stays within ``tol_root_m`` of the root position and
   ``tol_joint_rad`` of every joint angle of ``floor_only``'s trajectory. Every candidate's
@@ -54,11 +55,12 @@ DEFAULT_TUNING = SolverTuning()
 TUNING_CANDIDATES = (
     SolverTuning(1, 4, "pyramidal"),
     SolverTuning(2, 4, "pyramidal"),
-    SolverTuning(1, 4, "elliptic"),
     SolverTuning(4, 8, "pyramidal"),
+    SolverTuning(2, 4, "elliptic"),
+    SolverTuning(4, 8, "elliptic"),
     SolverTuning(10, 20, "pyramidal"),
 )
-"""Tried cheapest first (fewer iterations, then the cone); the first within tolerance is used."""
+"""Every one is checked for accuracy; the fastest of those within tolerance (timed) is used."""
 
 
 @dataclass
@@ -318,11 +320,12 @@ def trajectory_difference(a: np.ndarray, b: np.ndarray) -> dict:
     }
 
 
-def choose_tuning(cls, mjcf: Path, cfg: EngineBenchConfig, log=print) -> tuple[SolverTuning | None, list[dict]]:
-    """The first of TUNING_CANDIDATES whose trajectory stays within tolerance of the default's."""
+def accurate_tunings(cls, mjcf: Path, cfg: EngineBenchConfig, log=print) -> tuple[list[SolverTuning], list[dict]]:
+    """The TUNING_CANDIDATES whose trajectory stays within tolerance of the default solver's, and a
+    record of every candidate's measured differences."""
     ref = trajectory(cls, mjcf, DEFAULT_TUNING, cfg)
-    tried = []
-    chosen = None
+    tried: list[dict] = []
+    ok_list: list[SolverTuning] = []
     for cand in TUNING_CANDIDATES:
         t0 = time.perf_counter()
         try:
@@ -332,14 +335,35 @@ def choose_tuning(cls, mjcf: Path, cfg: EngineBenchConfig, log=print) -> tuple[S
             continue
         ok = diff["max_root_pos_diff_m"] <= cfg.tol_root_m and diff["max_joint_diff_rad"] <= cfg.tol_joint_rad
         tried.append({"tuning": cand.label(), **diff, "within_tolerance": bool(ok)})
+        if ok:
+            ok_list.append(cand)
         log(
             f"    {cls.engine} {cand.label()}: root {diff['max_root_pos_diff_m']:.2e} m, "
             f"joints {diff['max_joint_diff_rad']:.2e} rad -> {'ok' if ok else 'no'} ({time.perf_counter() - t0:.0f} s)"
         )
-        if ok:
-            chosen = cand
-            break
-    return chosen, tried
+    return ok_list, tried
+
+
+def fastest_tuning(cls, mjcf: Path, world_count: int, cands, tried: list[dict], cfg: EngineBenchConfig, log=print):
+    """Time every accurate candidate at ``world_count`` (a quarter of the steps) and return the
+    fastest; the rates go into its ``tried`` entry."""
+    best, best_rate = None, 0.0
+    for cand in cands:
+        try:
+            rate = time_policy_steps(cls(mjcf, world_count, cand, cfg), max(cfg.steps // 4, 5))["world_steps_per_s"]
+        except Exception as err:
+            rate, note = 0.0, f"{type(err).__name__}: {err}"
+        else:
+            note = None
+        for t in tried:
+            if t.get("tuning") == cand.label():
+                t[f"trial_world_steps_per_s_at_{world_count}"] = rate
+                if note:
+                    t["trial_error"] = note
+        log(f"    {cls.engine} {cand.label()}: {rate:,.0f} world-steps/s at {world_count} worlds (trial)")
+        if rate > best_rate:
+            best, best_rate = cand, rate
+    return best
 
 
 def bench_engines(cfg: EngineBenchConfig, add, log=print) -> None:
@@ -364,9 +388,9 @@ def bench_engines(cfg: EngineBenchConfig, add, log=print) -> None:
             continue
         t0 = time.perf_counter()
         try:
-            tuned, tried = choose_tuning(cls, floor, cfg, log)
+            accurate, tried = accurate_tunings(cls, floor, cfg, log)
         except Exception as err:
-            tuned, tried = None, [{"error": f"{type(err).__name__}: {err}"}]
+            accurate, tried = [], [{"error": f"{type(err).__name__}: {err}"}]
         accuracy = {
             "accuracy_check": {
                 "worlds": cfg.accuracy_worlds,
@@ -375,15 +399,19 @@ def bench_engines(cfg: EngineBenchConfig, add, log=print) -> None:
                 "tol_root_m": cfg.tol_root_m,
                 "tol_joint_rad": cfg.tol_joint_rad,
                 "reference": "floor_only, " + DEFAULT_TUNING.label(),
+                "selection": "the fastest candidate within tolerance, timed at the first world count",
                 "wall_s": time.perf_counter() - t0,
             },
             "tuning_candidates": tried,
         }
-        for config in CONFIGS:
-            mjcf = MJCF_PATH if config == "shipped" else floor
-            tuning = tuned if config == "floor_only_tuned" else DEFAULT_TUNING
-            for w in cfg.worlds:
+        tuned = None
+        for w in cfg.worlds:  # world count outer: Newton's model of each MJCF is built once per count
+            for config in CONFIGS:
+                mjcf = MJCF_PATH if config == "shipped" else floor
                 t0 = time.perf_counter()
+                if config == "floor_only_tuned" and tuned is None and accurate:
+                    tuned = fastest_tuning(cls, floor, w, accurate, tried, cfg, log)
+                tuning = tuned if config == "floor_only_tuned" else DEFAULT_TUNING
                 base = {
                     "engine": engine,
                     "config": config,
