@@ -208,17 +208,19 @@ def profile(env, runner, cfg: PpoBenchConfig) -> dict:
             with timer("update (5 epochs x 4 minibatches)"):
                 alg.update()
     rows = {name: ms / steps for name, ms in times.items()}
-    inside = {f"  env.step / {k}": sum(v) / steps for k, v in sim_times.items()}
-    rows.update(inside)
-    other = rows.get("env.step", 0.0) - sum(inside.values())
-    rows["  env.step / other (apply_action, torch views, episode log)"] = other
+    rows.update({f"  env.step / {k}": sum(v) / steps for k, v in sim_times.items()})
     total = sum(times.values())
     return {
         "stage": "profile",
         "ms_per_policy_step": rows,
         "total_ms_per_policy_step": total / steps,
         "synchronised_env_steps_per_s": steps * env.num_envs / (total / 1e3),
-        "note": "synchronised around every stage, rollout stages uncaptured: shares, not the headline rate",
+        "note": (
+            "synchronised around every stage, rollout stages uncaptured: shares, not the headline rate; the "
+            "env.step rows are the rollout's stages, and hook:_after_physics (the task: advance, observe + "
+            "reward, RSI) includes the RSI's body_kinematics / contact_flags / self_collision, which their own "
+            "rows count as well"
+        ),
     }
 
 
@@ -343,6 +345,8 @@ def print_table(records: list[dict]) -> None:
             share = "" if name.startswith("  ") else f"{ms / total:>8.1%}"
             print(f"  {name:<62}{ms:>10.3f}{share}")
         print(f"  {'total':<62}{total:>10.3f}")
+        print("  (hook:_after_physics includes the RSI's body_kinematics / contact_flags / self_collision,")
+        print("   which their own rows count as well)")
 
 
 def parse_args(argv: list[str] | None = None) -> PpoBenchConfig:

@@ -146,7 +146,9 @@ class PPO:
         lr /= 1.5 if KL > 2 kl*, lr *= 1.5 if KL < kl* / 2.
         """
         cfg, ac = self.cfg, self.actor_critic
-        sums = dict(value_loss=0.0, surrogate_loss=0.0, entropy=0.0, kl=0.0, clip_fraction=0.0)
+        # Loss sums stay on the device (float64, the same additions as host floats) and are read
+        # once at the end: a read per minibatch would stall the queue behind every optimiser step.
+        sums: dict[str, Any] = dict(value_loss=0.0, surrogate_loss=0.0, entropy=0.0, kl=0.0, clip_fraction=0.0)
         n = 0
         for b in self.storage.minibatches(cfg.num_mini_batches, cfg.num_learning_epochs):
             dist = ac.distribution(b.observations)
@@ -192,13 +194,13 @@ class PPO:
             self.optimizer.step()
 
             n += 1
-            sums["value_loss"] += float(value_loss.detach())
-            sums["surrogate_loss"] += float(surrogate.detach())
-            sums["entropy"] += float(entropy.detach())
-            sums["kl"] += float(kl)
-            sums["clip_fraction"] += float(((ratio.detach() - 1.0).abs() > cfg.clip_param).float().mean())
+            sums["value_loss"] += value_loss.detach().double()
+            sums["surrogate_loss"] += surrogate.detach().double()
+            sums["entropy"] += entropy.detach().double()
+            sums["kl"] += kl.double()
+            sums["clip_fraction"] += ((ratio.detach() - 1.0).abs() > cfg.clip_param).float().mean().double()
         self.storage.clear()
-        out = {k: v / max(n, 1) for k, v in sums.items()}
+        out = {k: float(v) / max(n, 1) for k, v in sums.items()}
         out["learning_rate"] = self.learning_rate
         out["action_std"] = float(ac.log_std.detach().exp().mean())
         return out
