@@ -12,10 +12,12 @@
 # set before; mujoco_warp imports without absl/etils). A fresh machine compiles ~2 min of Warp
 # kernels for Newton / MuJoCo Warp inside the sim part, and ~40 s of ours inside the PPO part.
 #
-# Environment (CPU rehearsal: DEVICE=cpu WORLDS="4 16" STEPS=5 ACC_WORLDS=4 ACC_STEPS=10 ROB=0):
+# Environment (CPU rehearsal: DEVICE=cpu WORLDS="4 16" STEPS=8 ACC_WORLDS=4 ACC_STEPS=10 ROB=0
+#   PPO_ARGS="--rollouts 1 --iterations 1 --torch-threads 1"; 42 s with a warm Warp kernel cache):
 #   DEVICE (cuda), WORLDS ("4096 16384"), STEPS (policy steps per sim timing, 200), ROB (robustness
 #   world-steps, 1000000), ACC_WORLDS / ACC_STEPS (equal-accuracy check, 64 / 50), PPO_S (PPO part
-#   limit, 210), BUDGET_S (whole script, 530), PPO_ARGS (extra ppo_throughput.py flags).
+#   limit, 210), BUDGET_S (whole script, 530), PPO_ARGS (extra ppo_throughput.py flags), MJW_WHEEL
+#   (a mujoco_warp wheel to install into /tmp/site with --no-deps when it is not importable).
 set -u
 OUT=${OUT:?set OUT}
 export PYTHONPATH=${PYTHONPATH:-/tmp/site}:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
@@ -27,6 +29,9 @@ BUDGET_S=${BUDGET_S:-530}
 LOGS=$(mktemp -d)
 nvidia-smi --query-gpu=name,memory.used,memory.total --format=csv,noheader 2>/dev/null || echo "no nvidia-smi"
 python -c "import warp, mujoco, torch; print('warp', warp.__version__, 'mujoco', mujoco.__version__, 'torch', torch.__version__)"
+if ! python -c "import mujoco_warp" 2>/dev/null && [ -n "${MJW_WHEEL:-}" ]; then  # the carried wheel, no deps
+  pip install --quiet --no-deps --target /tmp/site "$MJW_WHEEL" 2>&1 | tail -1
+fi
 python -c "import mujoco_warp, newton; print('mujoco_warp ok, newton', newton.__version__)" 2>&1 | tail -1
 
 # 1. PPO loop (first: the numbers users wait for; ours compile here, shared by the sim part).
@@ -38,7 +43,8 @@ grep -E "^  (graph_check|physics|env|collection|iteration|profile) " "$LOGS/ppo_
 
 # 2. Simulators (what is left, less 25 s for the tar and the table).
 left=$(( BUDGET_S - ($(date +%s) - t0) - 25 ))
-timeout "$left" python bench/sim_throughput.py --device "$DEVICE" --worlds $WORLDS --steps "${STEPS:-200}" \
+timeout "$left" python bench/sim_throughput.py --device "$DEVICE" --worlds $WORLDS --engine-worlds $WORLDS \
+  --steps "${STEPS:-200}" \
   --robustness-world-steps "${ROB:-1000000}" --accuracy-worlds "${ACC_WORLDS:-64}" \
   --accuracy-steps "${ACC_STEPS:-50}" --out "$OUT/sim_throughput.json" > "$LOGS/sim_throughput.log" 2>&1
 echo "sim part: rc $? after $(( $(date +%s) - t0 )) s (limit $left s)"

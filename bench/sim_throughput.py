@@ -54,7 +54,8 @@ class BenchConfig:
     mujoco_warp: bool = True
     """Also time MuJoCo Warp directly (bench/gpu_engines.py: three configurations)."""
     engine_worlds: list[int] | None = None
-    """World counts of MuJoCo Warp and Newton (None: ``worlds``)."""
+    """World counts of MuJoCo Warp and Newton (None: ``worlds`` on CUDA, none on the CPU, where both
+    run too but slowly and compile ~1 min on first use: ask for them with --engine-worlds)."""
     accuracy_worlds: int = 64
     """Worlds of the equal-accuracy check of the tuned solver settings."""
     accuracy_steps: int = 50
@@ -251,11 +252,14 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
     # The GPU engines (bench/gpu_engines.py): MuJoCo Warp, then Newton, each as shipped, floor
     # contacts only and with the solver tuned at equal accuracy.
     engines = tuple(e for e, on in (("mujoco-warp", cfg.mujoco_warp), ("newton-SolverMuJoCo", cfg.newton)) if on)
-    if engines:
+    engine_worlds = cfg.engine_worlds or (cfg.worlds if wp.get_device(cfg.device).is_cuda else [])
+    if engines and not engine_worlds:
+        print("  MuJoCo Warp / Newton: not on the CPU unless --engine-worlds is given", flush=True)
+    if engines and engine_worlds:
         from gpu_engines import EngineBenchConfig, bench_engines
 
         ecfg = EngineBenchConfig(
-            device=cfg.device, worlds=list(cfg.engine_worlds or cfg.worlds), steps=cfg.steps,
+            device=cfg.device, worlds=list(engine_worlds), steps=cfg.steps,
             decimation=cfg.decimation, dt=cfg.dt, engines=engines, accuracy_worlds=cfg.accuracy_worlds,
             accuracy_steps=cfg.accuracy_steps,
         )  # fmt: skip
@@ -340,7 +344,10 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     p.add_argument("--quick", action="store_true", help="tiny budget (CPU smoke run)")
     p.add_argument("--no-newton", action="store_true", help="skip Newton's SolverMuJoCo")
     p.add_argument("--no-mujoco-warp", action="store_true", help="skip MuJoCo Warp")
-    p.add_argument("--engine-worlds", type=int, nargs="+", default=None, help="MuJoCo Warp / Newton world counts")
+    p.add_argument(
+        "--engine-worlds", type=int, nargs="+", default=None,
+        help="MuJoCo Warp / Newton world counts (default: --worlds on CUDA, none on the CPU)",
+    )  # fmt: skip
     p.add_argument("--accuracy-worlds", type=int, default=64, help="worlds of the tuned solver's accuracy check")
     p.add_argument("--accuracy-steps", type=int, default=50, help="policy steps of the accuracy check")
     p.add_argument("--robustness-world-steps", type=int, default=None, help="0 skips the robustness run")
