@@ -120,6 +120,49 @@ def _scalar(v: Any) -> float:
     return float(v.float().mean()) if isinstance(v, torch.Tensor) else float(v)
 
 
+def _accumulate(group: str, values: dict[str, Any], sums: dict[Any, Any], counts: dict[Any, Any]) -> None:
+    """Add one step's logged values to the running sums, on the device: a tensor's mean that is NaN
+    (the environment's "no episode ended this step") counts nothing. When every value is a 0-d tensor
+    of one dtype (TrackingEnv's episode terms) they are summed as one stacked vector: a few kernel
+    launches per step instead of a few per term, the same float64 additions."""
+    if not values:
+        return
+    vals = list(values.values())
+    if all(isinstance(v, torch.Tensor) and v.dim() == 0 for v in vals) and len({v.dtype for v in vals}) == 1:
+        key = (group, *values)
+        vec = torch.stack([v.detach() for v in vals]).double()
+        seen = torch.isfinite(vec)
+        sums[key] = sums.get(key, 0.0) + torch.where(seen, vec, 0.0)
+        counts[key] = counts.get(key, 0) + seen.long()
+        return
+    for k, v in values.items():
+        name = f"{group}/{k}"
+        if isinstance(v, torch.Tensor):
+            value = v.detach().double().mean()
+            seen = torch.isfinite(value)
+            sums[name] = sums.get(name, 0.0) + torch.where(seen, value, 0.0)
+            counts[name] = counts.get(name, 0) + seen.long()
+        else:
+            sums[name] = sums.get(name, 0.0) + float(v)
+            counts[name] = counts.get(name, 0) + 1
+
+
+def _means(sums: dict[Any, Any], counts: dict[Any, Any]) -> dict[str, float]:
+    """name -> mean over the steps that logged it (names never logged are left out)."""
+    out: dict[str, float] = {}
+    for key, total in sums.items():
+        if isinstance(key, tuple):  # a stacked group: (group, name, name, ...)
+            group, names = key[0], key[1:]
+            t = total.cpu().tolist()
+            c = counts[key].cpu().tolist()
+            out.update({f"{group}/{n}": t[i] / c[i] for i, n in enumerate(names) if c[i] > 0})
+        else:
+            c = int(counts[key])
+            if c > 0:
+                out[key] = _scalar(total) / c
+    return out
+
+
 class OnPolicyRunner:
     """Drives a :class:`VecEnv` with :class:`PPO`: ``learn()`` until ``max_iterations`` or the budget."""
 
@@ -233,16 +276,7 @@ class OnPolicyRunner:
             self._ep_return.masked_fill_(ended, 0.0)
             self._ep_length.masked_fill_(ended, 0.0)
             for group in ("episode", "log"):
-                for k, v in (infos.get(group) or {}).items():
-                    name = f"{group}/{k}"
-                    if isinstance(v, torch.Tensor):  # on the device: NaN (no episode ended) counts nothing
-                        value = v.detach().double().mean()
-                        seen = torch.isfinite(value)
-                        term_sums[name] = term_sums.get(name, 0.0) + torch.where(seen, value, 0.0)
-                        term_counts[name] = term_counts.get(name, 0) + seen.long()
-                    else:
-                        term_sums[name] = term_sums.get(name, 0.0) + float(v)
-                        term_counts[name] = term_counts.get(name, 0) + 1
+                _accumulate(group, infos.get(group) or {}, term_sums, term_counts)
         masks = torch.stack(ended_steps).cpu()
         returns, lengths = torch.stack(return_steps).cpu(), torch.stack(length_steps).cpu()
         for t in range(masks.shape[0]):  # step-major, environment order: as the episodes ended
@@ -261,8 +295,8 @@ class OnPolicyRunner:
             "mean_step_reward": mean_reward,
             **metrics,
         }
-        counts = {k: int(c) for k, c in term_counts.items()}  # one host read per iteration
-        row.update({k: _scalar(term_sums[k]) / counts[k] for k in term_sums if counts[k] > 0})
+        means = _means(term_sums, term_counts)  # one host read per iteration
+        row.update(means)
         return row
 
     def _tensorboard(self):
