@@ -192,3 +192,22 @@ def test_tiny_ppo_on_the_tracking_env_is_reproducible(robot, tmp_path):
         assert np.isfinite(summary["metrics"]["episode/return"])
         params.append(torch.cat([p.detach().flatten() for p in runner.actor_critic.parameters()]))
     torch.testing.assert_close(params[0], params[1], rtol=0, atol=0)
+
+
+@pytest.mark.cuda
+def test_graph_step_equals_uncaptured_step(robot):
+    """On CUDA the env step (physics + the task's hook) is one captured graph; inside
+    Rollout.profiling() the same launches run uncaptured. Same seeds, same actions: same results."""
+    envs = [_short_episode_env(robot, "cuda:0", worlds=32) for _ in range(2)]
+    obs = [e.reset() for e in envs]
+    torch.testing.assert_close(obs[0], obs[1], rtol=0, atol=0)
+    gen = torch.Generator().manual_seed(2)
+    for _ in range(12):
+        a = torch.randn(32, envs[0].num_actions, generator=gen).to("cuda:0")
+        o0, r0, d0, _ = envs[0].step(a)
+        with envs[1].rollout.profiling():
+            o1, r1, d1, _ = envs[1].step(a)
+        torch.testing.assert_close(o0, o1, rtol=0, atol=0)
+        torch.testing.assert_close(r0, r1, rtol=0, atol=0)
+        assert torch.equal(d0, d1)
+    assert envs[0].rollout._graph is not None  # the first env really ran the captured graph
