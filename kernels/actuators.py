@@ -42,8 +42,10 @@ def torque_speed_limit(tau: float, qd: float, tau_peak: float, max_speed: float)
     return limit
 
 
-@wp.kernel
-def actuator_torque_kernel(
+@wp.func
+def actuator_torque_world(
+    worldid: int,
+    jointid: int,
     # Model:
     actuator_kp: wp.array2d(dtype=float),
     actuator_kd: wp.array2d(dtype=float),
@@ -61,7 +63,8 @@ def actuator_torque_kernel(
     joint_tau_out: wp.array2d(dtype=float),
     dof_kd_out: wp.array2d(dtype=float),
 ):
-    worldid, jointid = wp.tid()
+    """Eqs. (1)-(3) and the delay ring buffer for hinge ``jointid`` of world ``worldid``: writes the
+    target into slot ``head``, reads the delayed one, writes tau and the effective implicit gain."""
     K = target_history_out.shape[1]
     head = history_head_in[worldid]
     target_history_out[worldid, head, jointid] = joint_target_in[worldid, jointid]
@@ -83,6 +86,44 @@ def actuator_torque_kernel(
         kd_eff = 0.0
     joint_tau_out[worldid, jointid] = tau
     dof_kd_out[worldid, jointid] = kd_eff
+
+
+@wp.kernel
+def actuator_torque_kernel(
+    # Model:
+    actuator_kp: wp.array2d(dtype=float),
+    actuator_kd: wp.array2d(dtype=float),
+    actuator_torque_limit: wp.array2d(dtype=float),
+    actuator_max_speed: wp.array2d(dtype=float),
+    action_delay_steps: wp.array(dtype=wp.int32),
+    # State in:
+    joint_q_in: wp.array2d(dtype=float),
+    joint_qd_in: wp.array2d(dtype=float),
+    # Inputs:
+    joint_target_in: wp.array2d(dtype=float),
+    history_head_in: wp.array(dtype=wp.int32),
+    # Outputs:
+    target_history_out: wp.array3d(dtype=float),
+    joint_tau_out: wp.array2d(dtype=float),
+    dof_kd_out: wp.array2d(dtype=float),
+):
+    worldid, jointid = wp.tid()
+    actuator_torque_world(
+        worldid,
+        jointid,
+        actuator_kp,
+        actuator_kd,
+        actuator_torque_limit,
+        actuator_max_speed,
+        action_delay_steps,
+        joint_q_in,
+        joint_qd_in,
+        joint_target_in,
+        history_head_in,
+        target_history_out,
+        joint_tau_out,
+        dof_kd_out,
+    )
 
 
 @wp.kernel

@@ -217,7 +217,7 @@ def compute_body_kinematics(model, state) -> None:
 
 
 @wp.func
-def mass_matrix_and_bias_world(
+def rnea_bias_world(
     worldid: int,
     # Model:
     body_parent: wp.array(dtype=wp.int32),
@@ -228,10 +228,8 @@ def mass_matrix_and_bias_world(
     body_inertia: wp.array2d(dtype=wp.vec3),
     body_iquat: wp.array2d(dtype=wp.quat),
     joint_damping: wp.array2d(dtype=float),
-    joint_armature: wp.array2d(dtype=float),
     # State in:
     root_lin_vel_in: wp.array(dtype=wp.vec3),
-    root_ang_vel_in: wp.array(dtype=wp.vec3),
     joint_qd_in: wp.array2d(dtype=float),
     body_q_in: wp.array2d(dtype=wp.transform),
     body_qd_in: wp.array2d(dtype=wp.spatial_vector),
@@ -244,16 +242,11 @@ def mass_matrix_and_bias_world(
     body_cmass: wp.array2d(dtype=float),
     body_cinertia: wp.array2d(dtype=wp.mat33),
     # Outputs:
-    mass_matrix_out: wp.array3d(dtype=float),
     bias_out: wp.array2d(dtype=float),
 ):
-    """M(q) (CRBA, armature included) and bias(q, qd) (RNEA, damping included) of one world.
-
-    Scratch and ``mass_matrix_out`` are indexed with the world last: dof_ang / dof_lin (D, W),
-    body_vec (B, 8, W), body_cmass / body_cinertia (B, W), mass_matrix_out (D, D, W); ``bias_out``
-    is (W, D)."""
+    """bias(q, qd) (RNEA, damping included) of one world, the motion subspaces (cdof) and the
+    composite inertias (m, h, I_O) of every subtree, which the CRBA reads."""
     B = body_parent.shape[0]
-    D = mass_matrix_out.shape[0]
     mw = worldid % body_mass.shape[0]
     iw = worldid % body_inertia.shape[0]
     qw = worldid % body_iquat.shape[0]
@@ -333,7 +326,6 @@ def mass_matrix_and_bias_world(
 
     # Bias: bias_i = S_i . F_body(i) (+ joint damping).
     dw = worldid % joint_damping.shape[0]
-    aw = worldid % joint_armature.shape[0]
     for bodyid in range(B):
         n = body_vec[bodyid, F_ANG, worldid]
         f = body_vec[bodyid, F_LIN, worldid]
@@ -343,7 +335,26 @@ def mass_matrix_and_bias_world(
                 bias += joint_damping[dw, dofid - 6] * joint_qd_in[worldid, dofid - 6]
             bias_out[worldid, dofid] = bias
 
-    # CRBA.
+
+@wp.func
+def crba_world(
+    worldid: int,
+    # Model:
+    body_parent: wp.array(dtype=wp.int32),
+    joint_armature: wp.array2d(dtype=float),
+    # Scratch (from rnea_bias_world):
+    dof_ang: wp.array2d(dtype=wp.vec3),
+    dof_lin: wp.array2d(dtype=wp.vec3),
+    body_vec: wp.array3d(dtype=wp.vec3),
+    body_cmass: wp.array2d(dtype=float),
+    body_cinertia: wp.array2d(dtype=wp.mat33),
+    # Outputs:
+    mass_matrix_out: wp.array3d(dtype=float),
+):
+    """The full symmetric M(q) (CRBA, armature included), zeros outside the tree's sparsity."""
+    B = body_parent.shape[0]
+    D = mass_matrix_out.shape[0]
+    aw = worldid % joint_armature.shape[0]
     for i in range(D):
         for j in range(D):
             mass_matrix_out[i, j, worldid] = 0.0
@@ -367,6 +378,91 @@ def mass_matrix_and_bias_world(
                 ancestor = body_parent[ancestor]
     for dofid in range(6, D):
         mass_matrix_out[dofid, dofid, worldid] = mass_matrix_out[dofid, dofid, worldid] + joint_armature[aw, dofid - 6]
+
+
+@wp.func
+def crba_tree_world(
+    worldid: int,
+    # Model:
+    body_parent: wp.array(dtype=wp.int32),
+    joint_armature: wp.array2d(dtype=float),
+    # Scratch (from rnea_bias_world):
+    dof_ang: wp.array2d(dtype=wp.vec3),
+    dof_lin: wp.array2d(dtype=wp.vec3),
+    body_vec: wp.array3d(dtype=wp.vec3),
+    body_cmass: wp.array2d(dtype=float),
+    body_cinertia: wp.array2d(dtype=wp.mat33),
+    # Outputs:
+    mass_matrix_out: wp.array3d(dtype=float),
+):
+    """The lower triangle of M(q) on the tree's sparsity only: M[i, k] for k = i and every dof k
+    of an ancestor of i's body (k < i), armature included; nothing else is written (the entries
+    M[i, k] of dofs on different branches are structurally zero, and :func:`ldl_tree_solve_world`
+    reads none of them). Same values as :func:`crba_world` on those entries."""
+    B = body_parent.shape[0]
+    D = mass_matrix_out.shape[0]
+    aw = worldid % joint_armature.shape[0]
+    for bodyid in range(B):
+        m = body_cmass[bodyid, worldid]
+        h = body_vec[bodyid, H_VEC, worldid]
+        I_O = body_cinertia[bodyid, worldid]
+        for i in range(body_dof_begin(bodyid), body_dof_end(bodyid)):
+            fn, ff = inertia_mul(m, h, I_O, dof_ang[i, worldid], dof_lin[i, worldid])
+            for k in range(body_dof_begin(bodyid), i + 1):
+                mass_matrix_out[i, k, worldid] = wp.dot(dof_ang[k, worldid], fn) + wp.dot(dof_lin[k, worldid], ff)
+            ancestor = body_parent[bodyid]
+            while ancestor >= 0:
+                for k in range(body_dof_begin(ancestor), body_dof_end(ancestor)):
+                    mass_matrix_out[i, k, worldid] = wp.dot(dof_ang[k, worldid], fn) + wp.dot(dof_lin[k, worldid], ff)
+                ancestor = body_parent[ancestor]
+    for dofid in range(6, D):
+        mass_matrix_out[dofid, dofid, worldid] = mass_matrix_out[dofid, dofid, worldid] + joint_armature[aw, dofid - 6]
+
+
+@wp.func
+def mass_matrix_and_bias_world(
+    worldid: int,
+    # Model:
+    body_parent: wp.array(dtype=wp.int32),
+    joint_axis: wp.array(dtype=wp.vec3),
+    joint_anchor: wp.array(dtype=wp.vec3),
+    gravity: wp.array(dtype=wp.vec3),
+    body_mass: wp.array2d(dtype=float),
+    body_inertia: wp.array2d(dtype=wp.vec3),
+    body_iquat: wp.array2d(dtype=wp.quat),
+    joint_damping: wp.array2d(dtype=float),
+    joint_armature: wp.array2d(dtype=float),
+    # State in:
+    root_lin_vel_in: wp.array(dtype=wp.vec3),
+    root_ang_vel_in: wp.array(dtype=wp.vec3),
+    joint_qd_in: wp.array2d(dtype=float),
+    body_q_in: wp.array2d(dtype=wp.transform),
+    body_qd_in: wp.array2d(dtype=wp.spatial_vector),
+    body_com_world_in: wp.array2d(dtype=wp.vec3),
+    body_f_ext_in: wp.array2d(dtype=wp.spatial_vector),
+    # Scratch (world index last, see sim_model.world_minor):
+    dof_ang: wp.array2d(dtype=wp.vec3),
+    dof_lin: wp.array2d(dtype=wp.vec3),
+    body_vec: wp.array3d(dtype=wp.vec3),
+    body_cmass: wp.array2d(dtype=float),
+    body_cinertia: wp.array2d(dtype=wp.mat33),
+    # Outputs:
+    mass_matrix_out: wp.array3d(dtype=float),
+    bias_out: wp.array2d(dtype=float),
+):
+    """M(q) (CRBA, armature included) and bias(q, qd) (RNEA, damping included) of one world.
+
+    Scratch and ``mass_matrix_out`` are indexed with the world last: dof_ang / dof_lin (D, W),
+    body_vec (B, 8, W), body_cmass / body_cinertia (B, W), mass_matrix_out (D, D, W); ``bias_out``
+    is (W, D)."""
+    rnea_bias_world(
+        worldid, body_parent, joint_axis, joint_anchor, gravity, body_mass, body_inertia, body_iquat,
+        joint_damping, root_lin_vel_in, joint_qd_in, body_q_in, body_qd_in, body_com_world_in, body_f_ext_in,
+        dof_ang, dof_lin, body_vec, body_cmass, body_cinertia, bias_out,
+    )  # fmt: skip
+    crba_world(
+        worldid, body_parent, joint_armature, dof_ang, dof_lin, body_vec, body_cmass, body_cinertia, mass_matrix_out
+    )
 
 
 @wp.func
@@ -399,6 +495,64 @@ def cholesky_solve_world(worldid: int, A: wp.array3d(dtype=float), x: wp.array2d
         for k in range(i + 1, D):
             t -= A[k, i, worldid] * x[k, worldid]
         x[i, worldid] = t / A[i, i, worldid]
+
+
+@wp.func
+def dof_parent(body_parent: wp.array(dtype=wp.int32), dofid: int):
+    """Parent dof lambda(i) of dof i in the tree (-1 for dof 0): the root's six dofs form a chain
+    0 -> 1 -> ... -> 5; a hinge's parent is the last dof of its parent body. lambda(i) < i."""
+    if dofid < 6:
+        return dofid - 1
+    return body_dof_end(body_parent[dofid - 5]) - 1
+
+
+@wp.func
+def ldl_tree_solve_world(
+    worldid: int, body_parent: wp.array(dtype=wp.int32), A: wp.array3d(dtype=float), x: wp.array2d(dtype=float)
+):
+    """Solve A x = b in place for one world with the tree-sparse L^T D L factorisation (Featherstone,
+    Rigid Body Dynamics Algorithms, sec. 6.5, the LTDL algorithm; MuJoCo's mj_factorM does the same).
+
+    A (D, D, W) is SPD with nonzeros only at A[i, k], k = i or k an ancestor dof of i (lower triangle,
+    as :func:`crba_tree_world` writes it); it is overwritten by L (unit lower, on the same pattern)
+    and D (on the diagonal), A = L^T D L. Because dof parents precede their children, the
+    factorisation creates no fill-in outside the ancestor pattern:
+
+        for k = D-1 .. 0:  for each ancestor i of k (nearest first):
+            a = A[k, i] / A[k, k];  A[i, j] -= a A[k, j] for j = i and every ancestor j of i;  A[k, i] = a
+
+    Cost: sum over dofs of depth^2 / 2 multiply-adds (about 800 for the 26-dof biped) instead of the
+    dense Cholesky's D^3 / 6 (about 2,900). x (D, W) holds b on entry, the solution on exit:
+    x <- L^-T b (descendants first), x <- D^-1 x, x <- L^-1 x (ancestors first)."""
+    D = A.shape[0]
+    for r in range(D):
+        k = D - 1 - r
+        inv_kk = 1.0 / wp.max(A[k, k, worldid], 1.0e-12)
+        i = dof_parent(body_parent, k)
+        while i >= 0:
+            a = A[k, i, worldid] * inv_kk
+            j = i
+            while j >= 0:
+                A[i, j, worldid] = A[i, j, worldid] - a * A[k, j, worldid]
+                j = dof_parent(body_parent, j)
+            A[k, i, worldid] = a
+            i = dof_parent(body_parent, i)
+    # x <- L^-T x: (L^T y)_j = y_j + sum over descendants i of j of L[i, j] y_i.
+    for r in range(D):
+        i = D - 1 - r
+        xi = x[i, worldid]
+        j = dof_parent(body_parent, i)
+        while j >= 0:
+            x[j, worldid] = x[j, worldid] - A[i, j, worldid] * xi
+            j = dof_parent(body_parent, j)
+    # x <- D^-1 x, then x <- L^-1 x: (L x)_i = x_i + sum over ancestors j of i of L[i, j] x_j.
+    for i in range(D):
+        t = x[i, worldid] / wp.max(A[i, i, worldid], 1.0e-12)
+        j = dof_parent(body_parent, i)
+        while j >= 0:
+            t -= A[i, j, worldid] * x[j, worldid]
+            j = dof_parent(body_parent, j)
+        x[i, worldid] = t
 
 
 @wp.kernel

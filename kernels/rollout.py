@@ -58,6 +58,12 @@ class RolloutConfig:
     """Seed of the per-world random streams (wp.rand_init(seed, worldid))."""
     cuda_graph: bool = True
     """Capture the policy step in a CUDA graph (CUDA devices only)."""
+    cpu_graph: bool = True
+    """Capture the policy step once on the CPU too (Warp's CPU graph, replayed in C++ without the
+    Python cost of each wp.launch); CPU devices only."""
+    solver: str = "auto"
+    """Dynamics path (integrator.SOLVERS): 'dense' (the CUDA one), 'tree' (actuators fused in, M on the
+    tree's sparsity, L^T D L: the CPU one) or 'auto' (tree on the CPU, dense on CUDA)."""
     self_collision: bool = True
     """Detect self-collisions between non-adjacent shapes once per policy step."""
     self_collision_margin: float = 0.0
@@ -254,6 +260,10 @@ class Rollout:
             raise InputError(f"decimation must be >= 1, got {cfg.decimation}")
         if not cfg.dt > 0.0:
             raise InputError(f"dt must be > 0, got {cfg.dt}")
+        from robotmdm.kernels.integrator import SOLVERS
+
+        if cfg.solver not in SOLVERS:
+            raise InputError(f"solver must be one of {SOLVERS}, got {cfg.solver!r}")
         self.robot = robot if robot is not None else load_robot()
         self.device = d = resolve_device(cfg.device)
         W = self.world_count = int(cfg.world_count)
@@ -377,7 +387,8 @@ class Rollout:
         """
         if targets is not None:
             self._set_targets(targets)
-        use_graph = self.config.cuda_graph and self.device.is_cuda and self._timer is None
+        cfg = self.config
+        use_graph = self._timer is None and (cfg.cuda_graph if self.device.is_cuda else cfg.cpu_graph)
         if use_graph:
             if self._graph is None:
                 with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
@@ -447,7 +458,9 @@ class Rollout:
         with self._stage("pushes"):
             self.randomization.apply_pushes(state_in.body_f_ext, dt)
         with self._stage("actuators_dynamics_integrate"):
-            integrator.compute_dynamics_and_integrate(self.model, state_in, state_out, self.control, dt)
+            integrator.compute_dynamics_and_integrate(
+                self.model, state_in, state_out, self.control, dt, self.config.solver
+            )
 
     def _policy_step(self) -> None:
         a, b = self.state, self._state_tmp
