@@ -126,8 +126,10 @@ def _make_wrench(force: wp.vec3, torque: wp.vec3):
 # ----------------------------------------------------------------------------------------------
 # kernels
 # ----------------------------------------------------------------------------------------------
-@wp.kernel
-def ground_contact_kernel(
+@wp.func
+def ground_contact_shape(
+    worldid: int,
+    shapeid: int,
     # Model:
     shape_start: wp.array(dtype=wp.int32),
     point_body: wp.array(dtype=wp.int32),
@@ -152,11 +154,8 @@ def ground_contact_kernel(
     nonfoot_contact_out: wp.array(dtype=wp.int32),
     penetration_out: wp.array(dtype=wp.float32),
 ):
-    """One thread per (world, shape): forces of the shape's contact points, contact flag.
-
-    nonfoot_contact_out and penetration_out (max depth per world) must be zeroed before launch.
-    """
-    worldid, shapeid = wp.tid()
+    """Forces of the contact points of shape ``shapeid`` of world ``worldid`` (added into
+    body_f_ext_out), its contact flag, the world's non-foot flag and deepest penetration."""
     mu = shape_friction[worldid % shape_friction.shape[0], shapeid]
     touching = int(0)
     for pointid in range(shape_start[shapeid], shape_start[shapeid + 1]):
@@ -200,6 +199,62 @@ def ground_contact_kernel(
     shape_contact_out[worldid, shapeid] = touching
     if touching != 0 and shape_is_foot[shapeid] == 0:
         nonfoot_contact_out[worldid] = 1
+
+
+@wp.kernel
+def ground_contact_kernel(
+    # Model:
+    shape_start: wp.array(dtype=wp.int32),
+    point_body: wp.array(dtype=wp.int32),
+    point_local: wp.array(dtype=wp.vec3),
+    point_radius: wp.array(dtype=wp.float32),
+    shape_is_foot: wp.array(dtype=wp.int32),
+    shape_friction: wp.array2d(dtype=wp.float32),
+    stiffness: float,
+    damping: float,
+    friction_stiffness: float,
+    friction_damping: float,
+    margin: float,
+    # State in:
+    body_q_in: wp.array2d(dtype=wp.transform),
+    body_qd_in: wp.array2d(dtype=wp.spatial_vector),
+    # State in/out (friction anchors, one per world and point):
+    anchor_io: wp.array2d(dtype=wp.vec3),
+    anchor_active_io: wp.array2d(dtype=wp.int32),
+    # Outputs:
+    body_f_ext_out: wp.array2d(dtype=wp.spatial_vector),
+    shape_contact_out: wp.array2d(dtype=wp.int32),
+    nonfoot_contact_out: wp.array(dtype=wp.int32),
+    penetration_out: wp.array(dtype=wp.float32),
+):
+    """One thread per (world, shape): forces of the shape's contact points, contact flag.
+
+    nonfoot_contact_out and penetration_out (max depth per world) must be zeroed before launch.
+    """
+    worldid, shapeid = wp.tid()
+    ground_contact_shape(
+        worldid,
+        shapeid,
+        shape_start,
+        point_body,
+        point_local,
+        point_radius,
+        shape_is_foot,
+        shape_friction,
+        stiffness,
+        damping,
+        friction_stiffness,
+        friction_damping,
+        margin,
+        body_q_in,
+        body_qd_in,
+        anchor_io,
+        anchor_active_io,
+        body_f_ext_out,
+        shape_contact_out,
+        nonfoot_contact_out,
+        penetration_out,
+    )
 
 
 def _foot_bodies(robot: RobotDescription) -> np.ndarray:

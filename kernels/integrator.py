@@ -42,7 +42,9 @@ from __future__ import annotations
 import warp as wp
 
 from robotmdm.kernels.actuators import actuator_torque_world, compute_actuator_torques
+from robotmdm.kernels.contact import ground_contact_shape
 from robotmdm.kernels.dynamics import (
+    body_kinematics_world,
     cholesky_solve_world,
     compute_body_kinematics,
     crba_tree_world,
@@ -50,6 +52,7 @@ from robotmdm.kernels.dynamics import (
     mass_matrix_and_bias_world,
     rnea_bias_world,
 )
+from robotmdm.kernels.randomization import push_world
 
 # Forward simulation only (PPO needs no gradients): skipping the adjoints halves the compile time.
 wp.set_module_options({"enable_backward": False})
@@ -216,8 +219,9 @@ def dynamics_integrate_kernel(
     )  # fmt: skip
 
 
-@wp.kernel
-def actuate_dynamics_integrate_tree_kernel(
+@wp.func
+def actuate_dynamics_integrate_tree_world(
+    worldid: int,
     dt: float,
     limit_ke: float,
     limit_kd: float,
@@ -279,7 +283,6 @@ def actuate_dynamics_integrate_tree_kernel(
     implicit terms, the tree-sparse L^T D L solve of (4), integration. Same equations as the
     actuator kernel followed by :func:`dynamics_integrate_kernel`; the factorisation differs only in
     float rounding (it skips the structural zeros)."""
-    worldid = wp.tid()
     J = joint_q_in.shape[1]
     for jointid in range(J):
         actuator_torque_world(
@@ -303,6 +306,341 @@ def actuate_dynamics_integrate_tree_kernel(
         worldid, dt, solution, root_pos_in, root_quat_in, root_lin_vel_in, root_ang_vel_in, joint_q_in, joint_qd_in,
         qacc_out, root_pos_out, root_quat_out, root_lin_vel_out, root_ang_vel_out, joint_q_out, joint_qd_out,
     )  # fmt: skip
+
+
+@wp.kernel(module="unique")
+def actuate_dynamics_integrate_tree_kernel(
+    dt: float,
+    limit_ke: float,
+    limit_kd: float,
+    # Model:
+    body_parent: wp.array(dtype=wp.int32),
+    joint_axis: wp.array(dtype=wp.vec3),
+    joint_anchor: wp.array(dtype=wp.vec3),
+    joint_lower: wp.array(dtype=float),
+    joint_upper: wp.array(dtype=float),
+    gravity: wp.array(dtype=wp.vec3),
+    body_mass: wp.array2d(dtype=float),
+    body_inertia: wp.array2d(dtype=wp.vec3),
+    body_iquat: wp.array2d(dtype=wp.quat),
+    joint_damping: wp.array2d(dtype=float),
+    joint_armature: wp.array2d(dtype=float),
+    actuator_kp: wp.array2d(dtype=float),
+    actuator_kd: wp.array2d(dtype=float),
+    actuator_torque_limit: wp.array2d(dtype=float),
+    actuator_max_speed: wp.array2d(dtype=float),
+    action_delay_steps: wp.array(dtype=wp.int32),
+    # State in:
+    root_pos_in: wp.array(dtype=wp.vec3),
+    root_quat_in: wp.array(dtype=wp.quat),
+    root_lin_vel_in: wp.array(dtype=wp.vec3),
+    root_ang_vel_in: wp.array(dtype=wp.vec3),
+    joint_q_in: wp.array2d(dtype=float),
+    joint_qd_in: wp.array2d(dtype=float),
+    body_q_in: wp.array2d(dtype=wp.transform),
+    body_qd_in: wp.array2d(dtype=wp.spatial_vector),
+    body_com_world_in: wp.array2d(dtype=wp.vec3),
+    body_f_ext_in: wp.array2d(dtype=wp.spatial_vector),
+    # Control:
+    joint_target_in: wp.array2d(dtype=float),
+    dof_f_applied_in: wp.array2d(dtype=float),
+    history_head_io: wp.array(dtype=wp.int32),
+    target_history_io: wp.array3d(dtype=float),
+    # Scratch (world index last, see sim_model.world_minor):
+    dof_kd: wp.array2d(dtype=float),
+    dof_ang: wp.array2d(dtype=wp.vec3),
+    dof_lin: wp.array2d(dtype=wp.vec3),
+    body_vec: wp.array3d(dtype=wp.vec3),
+    body_cmass: wp.array2d(dtype=float),
+    body_cinertia: wp.array2d(dtype=wp.mat33),
+    system: wp.array3d(dtype=float),
+    solution: wp.array2d(dtype=float),
+    # State out:
+    joint_tau_out: wp.array2d(dtype=float),
+    bias_out: wp.array2d(dtype=float),
+    qacc_out: wp.array2d(dtype=float),
+    root_pos_out: wp.array(dtype=wp.vec3),
+    root_quat_out: wp.array(dtype=wp.quat),
+    root_lin_vel_out: wp.array(dtype=wp.vec3),
+    root_ang_vel_out: wp.array(dtype=wp.vec3),
+    joint_q_out: wp.array2d(dtype=float),
+    joint_qd_out: wp.array2d(dtype=float),
+):
+    """One thread per world: :func:`actuate_dynamics_integrate_tree_world` (a Warp module of its own,
+    so that CUDA never compiles it)."""
+    worldid = wp.tid()
+    actuate_dynamics_integrate_tree_world(
+        worldid,
+        dt,
+        limit_ke,
+        limit_kd,
+        body_parent,
+        joint_axis,
+        joint_anchor,
+        joint_lower,
+        joint_upper,
+        gravity,
+        body_mass,
+        body_inertia,
+        body_iquat,
+        joint_damping,
+        joint_armature,
+        actuator_kp,
+        actuator_kd,
+        actuator_torque_limit,
+        actuator_max_speed,
+        action_delay_steps,
+        root_pos_in,
+        root_quat_in,
+        root_lin_vel_in,
+        root_ang_vel_in,
+        joint_q_in,
+        joint_qd_in,
+        body_q_in,
+        body_qd_in,
+        body_com_world_in,
+        body_f_ext_in,
+        joint_target_in,
+        dof_f_applied_in,
+        history_head_io,
+        target_history_io,
+        dof_kd,
+        dof_ang,
+        dof_lin,
+        body_vec,
+        body_cmass,
+        body_cinertia,
+        system,
+        solution,
+        joint_tau_out,
+        bias_out,
+        qacc_out,
+        root_pos_out,
+        root_quat_out,
+        root_lin_vel_out,
+        root_ang_vel_out,
+        joint_q_out,
+        joint_qd_out,
+    )
+
+
+@wp.kernel(module="unique")
+def physics_step_fused_kernel(
+    # Contact model (contact.GroundContact):
+    shape_start: wp.array(dtype=wp.int32),
+    point_body: wp.array(dtype=wp.int32),
+    point_local: wp.array(dtype=wp.vec3),
+    point_radius: wp.array(dtype=wp.float32),
+    shape_is_foot: wp.array(dtype=wp.int32),
+    shape_friction: wp.array2d(dtype=wp.float32),
+    contact_stiffness: float,
+    contact_damping: float,
+    friction_stiffness: float,
+    friction_damping: float,
+    contact_margin: float,
+    # Pushes (randomization.DomainRandomization; push_enabled 0 switches them off):
+    push_enabled: int,
+    push_interval: float,
+    push_force_lo: float,
+    push_force_hi: float,
+    push_duration_lo: float,
+    push_duration_hi: float,
+    # Contact and push state in/out:
+    anchor_io: wp.array2d(dtype=wp.vec3),
+    anchor_active_io: wp.array2d(dtype=wp.int32),
+    push_rng_io: wp.array(dtype=wp.uint32),
+    push_timer_io: wp.array(dtype=wp.float32),
+    push_left_io: wp.array(dtype=wp.float32),
+    push_force_io: wp.array(dtype=wp.vec3),
+    push_count_io: wp.array(dtype=wp.int32),
+    # Contact outputs:
+    shape_contact_out: wp.array2d(dtype=wp.int32),
+    nonfoot_contact_out: wp.array(dtype=wp.int32),
+    penetration_out: wp.array(dtype=wp.float32),
+    # Model (kinematics):
+    body_pos: wp.array(dtype=wp.vec3),
+    body_quat: wp.array(dtype=wp.quat),
+    body_com: wp.array2d(dtype=wp.vec3),
+    dt: float,
+    limit_ke: float,
+    limit_kd: float,
+    # Model:
+    body_parent: wp.array(dtype=wp.int32),
+    joint_axis: wp.array(dtype=wp.vec3),
+    joint_anchor: wp.array(dtype=wp.vec3),
+    joint_lower: wp.array(dtype=float),
+    joint_upper: wp.array(dtype=float),
+    gravity: wp.array(dtype=wp.vec3),
+    body_mass: wp.array2d(dtype=float),
+    body_inertia: wp.array2d(dtype=wp.vec3),
+    body_iquat: wp.array2d(dtype=wp.quat),
+    joint_damping: wp.array2d(dtype=float),
+    joint_armature: wp.array2d(dtype=float),
+    actuator_kp: wp.array2d(dtype=float),
+    actuator_kd: wp.array2d(dtype=float),
+    actuator_torque_limit: wp.array2d(dtype=float),
+    actuator_max_speed: wp.array2d(dtype=float),
+    action_delay_steps: wp.array(dtype=wp.int32),
+    # State in:
+    root_pos_in: wp.array(dtype=wp.vec3),
+    root_quat_in: wp.array(dtype=wp.quat),
+    root_lin_vel_in: wp.array(dtype=wp.vec3),
+    root_ang_vel_in: wp.array(dtype=wp.vec3),
+    joint_q_in: wp.array2d(dtype=float),
+    joint_qd_in: wp.array2d(dtype=float),
+    body_q_in: wp.array2d(dtype=wp.transform),
+    body_qd_in: wp.array2d(dtype=wp.spatial_vector),
+    body_com_world_in: wp.array2d(dtype=wp.vec3),
+    body_f_ext_in: wp.array2d(dtype=wp.spatial_vector),
+    # Control:
+    joint_target_in: wp.array2d(dtype=float),
+    dof_f_applied_in: wp.array2d(dtype=float),
+    history_head_io: wp.array(dtype=wp.int32),
+    target_history_io: wp.array3d(dtype=float),
+    # Scratch (world index last, see sim_model.world_minor):
+    dof_kd: wp.array2d(dtype=float),
+    dof_ang: wp.array2d(dtype=wp.vec3),
+    dof_lin: wp.array2d(dtype=wp.vec3),
+    body_vec: wp.array3d(dtype=wp.vec3),
+    body_cmass: wp.array2d(dtype=float),
+    body_cinertia: wp.array2d(dtype=wp.mat33),
+    system: wp.array3d(dtype=float),
+    solution: wp.array2d(dtype=float),
+    # State out:
+    joint_tau_out: wp.array2d(dtype=float),
+    bias_out: wp.array2d(dtype=float),
+    qacc_out: wp.array2d(dtype=float),
+    root_pos_out: wp.array(dtype=wp.vec3),
+    root_quat_out: wp.array(dtype=wp.quat),
+    root_lin_vel_out: wp.array(dtype=wp.vec3),
+    root_ang_vel_out: wp.array(dtype=wp.vec3),
+    joint_q_out: wp.array2d(dtype=float),
+    joint_qd_out: wp.array2d(dtype=float),
+):
+    """One physics step of one world in one thread (the CPU path): the phases 1-3 of :func:`step`,
+    i.e. the body kinematics of state_in (dynamics.body_kinematics_world, into state_in's body_q,
+    body_qd, body_com_world), its external wrenches (zeroed, then ground contact shape by shape as
+    contact.ground_contact_kernel and the random push as randomization.push_kernel, in that order),
+    then actuators, dynamics and integration (:func:`actuate_dynamics_integrate_tree_world`). Warp
+    runs the threads of a CPU launch one after the other, so this gives the floats of the separate
+    kernels of the tree path."""
+    worldid = wp.tid()
+    body_kinematics_world(
+        worldid,
+        body_parent,
+        body_pos,
+        body_quat,
+        joint_axis,
+        joint_anchor,
+        body_com,
+        root_pos_in,
+        root_quat_in,
+        root_lin_vel_in,
+        root_ang_vel_in,
+        joint_q_in,
+        joint_qd_in,
+        body_q_in,
+        body_qd_in,
+        body_com_world_in,
+    )
+    for bodyid in range(body_f_ext_in.shape[1]):
+        body_f_ext_in[worldid, bodyid] = wp.spatial_vector()
+    nonfoot_contact_out[worldid] = 0
+    penetration_out[worldid] = 0.0
+    for shapeid in range(shape_contact_out.shape[1]):
+        ground_contact_shape(
+            worldid,
+            shapeid,
+            shape_start,
+            point_body,
+            point_local,
+            point_radius,
+            shape_is_foot,
+            shape_friction,
+            contact_stiffness,
+            contact_damping,
+            friction_stiffness,
+            friction_damping,
+            contact_margin,
+            body_q_in,
+            body_qd_in,
+            anchor_io,
+            anchor_active_io,
+            body_f_ext_in,
+            shape_contact_out,
+            nonfoot_contact_out,
+            penetration_out,
+        )
+    if push_enabled != 0:
+        push_world(
+            worldid,
+            dt,
+            push_interval,
+            push_force_lo,
+            push_force_hi,
+            push_duration_lo,
+            push_duration_hi,
+            0,
+            push_rng_io,
+            push_timer_io,
+            push_left_io,
+            push_force_io,
+            push_count_io,
+            body_f_ext_in,
+        )
+    actuate_dynamics_integrate_tree_world(
+        worldid,
+        dt,
+        limit_ke,
+        limit_kd,
+        body_parent,
+        joint_axis,
+        joint_anchor,
+        joint_lower,
+        joint_upper,
+        gravity,
+        body_mass,
+        body_inertia,
+        body_iquat,
+        joint_damping,
+        joint_armature,
+        actuator_kp,
+        actuator_kd,
+        actuator_torque_limit,
+        actuator_max_speed,
+        action_delay_steps,
+        root_pos_in,
+        root_quat_in,
+        root_lin_vel_in,
+        root_ang_vel_in,
+        joint_q_in,
+        joint_qd_in,
+        body_q_in,
+        body_qd_in,
+        body_com_world_in,
+        body_f_ext_in,
+        joint_target_in,
+        dof_f_applied_in,
+        history_head_io,
+        target_history_io,
+        dof_kd,
+        dof_ang,
+        dof_lin,
+        body_vec,
+        body_cmass,
+        body_cinertia,
+        system,
+        solution,
+        joint_tau_out,
+        bias_out,
+        qacc_out,
+        root_pos_out,
+        root_quat_out,
+        root_lin_vel_out,
+        root_ang_vel_out,
+        joint_q_out,
+        joint_qd_out,
+    )
 
 
 SOLVERS = ("auto", "dense", "tree")

@@ -167,6 +167,50 @@ def resample_kernel(
         push_rng_io[worldid] = pstate
 
 
+@wp.func
+def push_world(
+    worldid: int,
+    # Inputs:
+    dt: float,
+    push_interval: float,
+    force_lo: float,
+    force_hi: float,
+    duration_lo: float,
+    duration_hi: float,
+    root_body: int,
+    # State in/out:
+    push_rng_io: wp.array(dtype=wp.uint32),
+    push_timer_io: wp.array(dtype=wp.float32),
+    push_left_io: wp.array(dtype=wp.float32),
+    push_force_io: wp.array(dtype=wp.vec3),
+    push_count_io: wp.array(dtype=wp.int32),
+    # Outputs:
+    body_f_ext_out: wp.array2d(dtype=wp.spatial_vector),
+):
+    """Count down to the next push of world ``worldid``, start it, apply it while it lasts.
+
+    The push is a force at the root's frame origin (zero torque about it), world frame.
+    """
+    timer = push_timer_io[worldid] - dt
+    if timer <= 0.0:
+        state = push_rng_io[worldid]
+        # Push direction: horizontal, angle U(0, 2 pi); magnitude U(10, 50) N; duration U(0.05, 0.2) s.
+        angle = wp.randf(state, 0.0, 2.0 * wp.pi)
+        magnitude = wp.randf(state, force_lo, force_hi)
+        push_force_io[worldid] = wp.vec3(magnitude * wp.cos(angle), magnitude * wp.sin(angle), 0.0)
+        push_left_io[worldid] = wp.randf(state, duration_lo, duration_hi)
+        # Next push: exponential waiting time with mean push_interval.
+        timer = -push_interval * wp.log(wp.max(1.0 - wp.randf(state), 1.0e-7))
+        push_rng_io[worldid] = state
+        push_count_io[worldid] = push_count_io[worldid] + 1
+    push_timer_io[worldid] = timer
+    left = push_left_io[worldid]
+    if left > 0.0:
+        f = push_force_io[worldid]
+        wp.atomic_add(body_f_ext_out, worldid, root_body, wp.spatial_vector(f, wp.vec3(0.0)))
+        push_left_io[worldid] = left - dt
+
+
 @wp.kernel
 def push_kernel(
     # Inputs:
@@ -186,29 +230,24 @@ def push_kernel(
     # Outputs:
     body_f_ext_out: wp.array2d(dtype=wp.spatial_vector),
 ):
-    """One thread per world: count down to the next push, start it, apply it while it lasts.
-
-    The push is a force at the root's frame origin (zero torque about it), world frame.
-    """
+    """One thread per world: :func:`push_world`."""
     worldid = wp.tid()
-    timer = push_timer_io[worldid] - dt
-    if timer <= 0.0:
-        state = push_rng_io[worldid]
-        # Push direction: horizontal, angle U(0, 2 pi); magnitude U(10, 50) N; duration U(0.05, 0.2) s.
-        angle = wp.randf(state, 0.0, 2.0 * wp.pi)
-        magnitude = wp.randf(state, force_lo, force_hi)
-        push_force_io[worldid] = wp.vec3(magnitude * wp.cos(angle), magnitude * wp.sin(angle), 0.0)
-        push_left_io[worldid] = wp.randf(state, duration_lo, duration_hi)
-        # Next push: exponential waiting time with mean push_interval.
-        timer = -push_interval * wp.log(wp.max(1.0 - wp.randf(state), 1.0e-7))
-        push_rng_io[worldid] = state
-        push_count_io[worldid] = push_count_io[worldid] + 1
-    push_timer_io[worldid] = timer
-    left = push_left_io[worldid]
-    if left > 0.0:
-        f = push_force_io[worldid]
-        wp.atomic_add(body_f_ext_out, worldid, root_body, wp.spatial_vector(f, wp.vec3(0.0)))
-        push_left_io[worldid] = left - dt
+    push_world(
+        worldid,
+        dt,
+        push_interval,
+        force_lo,
+        force_hi,
+        duration_lo,
+        duration_hi,
+        root_body,
+        push_rng_io,
+        push_timer_io,
+        push_left_io,
+        push_force_io,
+        push_count_io,
+        body_f_ext_out,
+    )
 
 
 class DomainRandomization:

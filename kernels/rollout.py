@@ -64,6 +64,9 @@ class RolloutConfig:
     solver: str = "auto"
     """Dynamics path (integrator.SOLVERS): 'dense' (the CUDA one), 'tree' (actuators fused in, M on the
     tree's sparsity, L^T D L: the CPU one) or 'auto' (tree on the CPU, dense on CUDA)."""
+    fused_step: bool = True
+    """With the tree solver on the CPU: one kernel per physics step and world (body kinematics,
+    contact, pushes, actuators, dynamics, integration: integrator.physics_step_fused_kernel)."""
     self_collision: bool = True
     """Detect self-collisions between non-adjacent shapes once per policy step."""
     self_collision_margin: float = 0.0
@@ -260,12 +263,13 @@ class Rollout:
             raise InputError(f"decimation must be >= 1, got {cfg.decimation}")
         if not cfg.dt > 0.0:
             raise InputError(f"dt must be > 0, got {cfg.dt}")
-        from robotmdm.kernels.integrator import SOLVERS
+        from robotmdm.kernels.integrator import SOLVERS, resolve_solver
 
         if cfg.solver not in SOLVERS:
             raise InputError(f"solver must be one of {SOLVERS}, got {cfg.solver!r}")
         self.robot = robot if robot is not None else load_robot()
         self.device = d = resolve_device(cfg.device)
+        self._fused = bool(cfg.fused_step and d.is_cpu and resolve_solver(cfg.solver, d) == "tree")
         W = self.world_count = int(cfg.world_count)
         rcfg = cfg.randomization if cfg.randomize else RandomizationConfig(enabled=False)
         self.model = build_model(
@@ -450,6 +454,10 @@ class Rollout:
         from robotmdm.kernels import dynamics, integrator
 
         dt = self.config.dt
+        if self._fused:
+            with self._stage("physics_step_fused"):
+                self._fused_physics_step(state_in, state_out)
+            return
         with self._stage("body_kinematics"):
             dynamics.compute_body_kinematics(self.model, state_in)
         with self._stage("contact"):
@@ -461,6 +469,39 @@ class Rollout:
             integrator.compute_dynamics_and_integrate(
                 self.model, state_in, state_out, self.control, dt, self.config.solver
             )
+
+    def _fused_physics_step(self, state_in, state_out) -> None:
+        """The CPU path: one launch, one thread per world (integrator.physics_step_fused_kernel)."""
+        from robotmdm.kernels.integrator import physics_step_fused_kernel
+
+        m, c, ctl, rnd = self.model, self.contact, self.control, self.randomization
+        p, rc = c.params, rnd.config
+        wp.launch(
+            physics_step_fused_kernel,
+            dim=self.world_count,
+            inputs=[
+                c.shape_start, c.point_body, c.point_local, c.point_radius, c.shape_is_foot, m.shape_friction,
+                p.stiffness, p.damping, p.friction_stiffness, p.friction_damping, p.margin,
+                int(rc.enabled and rc.push), rc.push_interval, rc.push_force[0], rc.push_force[1],
+                rc.push_duration[0], rc.push_duration[1],
+                c.anchor, c.anchor_active, rnd.push_rng, rnd.push_timer, rnd.push_left, rnd.push_force,
+                rnd.push_count, c.shape_contact, c.nonfoot_contact, c.penetration,
+                m.body_pos, m.body_quat, m.body_com,
+                float(self.config.dt), m.joint_limit_ke, m.joint_limit_kd, m.body_parent, m.joint_axis,
+                m.joint_anchor, m.joint_lower, m.joint_upper, m.gravity, m.body_mass, m.body_inertia, m.body_iquat,
+                m.joint_damping, m.joint_armature, m.actuator_kp, m.actuator_kd, m.actuator_torque_limit,
+                m.actuator_max_speed, m.action_delay_steps,
+                state_in.root_pos, state_in.root_quat, state_in.root_lin_vel, state_in.root_ang_vel,
+                state_in.joint_q, state_in.joint_qd, state_in.body_q, state_in.body_qd, state_in.body_com_world,
+                state_in.body_f_ext,
+                ctl.joint_target, ctl.dof_f_applied, ctl.history_head, ctl.target_history,
+                m.scratch_dof_kd, m.scratch_dof_ang, m.scratch_dof_lin, m.scratch_body_vec, m.scratch_body_mass,
+                m.scratch_body_inertia, m.scratch_mass, m.scratch_solution,
+                state_out.joint_tau, state_out.bias, state_out.qacc, state_out.root_pos, state_out.root_quat,
+                state_out.root_lin_vel, state_out.root_ang_vel, state_out.joint_q, state_out.joint_qd,
+            ],
+            device=self.device,
+        )  # fmt: skip
 
     def _policy_step(self) -> None:
         a, b = self.state, self._state_tmp
