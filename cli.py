@@ -1119,7 +1119,11 @@ def _add_controller(sub) -> None:
 def _profile(args: argparse.Namespace) -> int:
     from robotmdm.kernels.rollout import profile_text
 
-    print(profile_text(device=args.device, world_count=args.worlds, steps=args.steps))
+    print(
+        profile_text(
+            device=args.device, world_count=args.worlds, steps=args.steps, per_kernel_path=args.per_kernel_path
+        )
+    )
     return 0
 
 
@@ -1128,6 +1132,11 @@ def _add_profile(sub) -> None:
     p.add_argument("--device", type=device_name, default=None, help="cpu or cuda (default: cuda where present)")
     p.add_argument("--worlds", type=positive_int, default=64, help="number of parallel worlds")
     p.add_argument("--steps", type=positive_int, default=20, help="policy steps to time")
+    p.add_argument(
+        "--per-kernel-path",
+        action="store_true",
+        help="profile the CUDA path on any device (dense solver, one kernel per stage, no CPU graph)",
+    )
 
 
 # ----------------------------------------------------------------------------------------------

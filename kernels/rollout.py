@@ -301,6 +301,8 @@ class Rollout:
         self._post_step_hooks: list[Callable[[Rollout], None]] = []
         self._graph = None
         self._timer: dict[str, list[float]] | None = None
+        self._replay = False
+        self.profile_ops: dict[str, list[int]] = {}
         self.views = None
         self.steps_taken = 0
 
@@ -419,20 +421,45 @@ class Rollout:
         }
 
     @contextlib.contextmanager
-    def profiling(self):
-        """Within the block, steps run uncaptured and each stage is timed (synchronised):
-        yields a dict stage name -> list of durations [ms]."""
+    def profiling(self, replay: bool = False):
+        """Within the block, steps run uncaptured and each stage is timed: yields a dict stage name ->
+        list of durations [ms].
+
+        replay False: each stage synchronised with wp.ScopedTimer (its wp.launch calls from Python and
+        its kernels). replay True (CPU only): each stage is recorded into a CPU graph and replayed once,
+        so the duration is the stage's kernels without the Python cost of wp.launch; the number of
+        graph operations (kernel launches + memsets) of each call goes to ``self.profile_ops``."""
+        if replay and not self.device.is_cpu:
+            raise ValueError("profiling(replay=True) is a CPU mode")
         self._timer = {}
+        self._replay = bool(replay)
+        self.profile_ops: dict[str, list[int]] = {}
         try:
             yield self._timer
         finally:
             self._timer = None
+            self._replay = False
 
     # -- internals -------------------------------------------------------------------------------
     def _stage(self, name: str):
         if self._timer is None:
             return contextlib.nullcontext()
+        if self._replay:
+            return self._replayed_stage(name)
         return wp.ScopedTimer(name, print=False, dict=self._timer, synchronize=True)
+
+    @contextlib.contextmanager
+    def _replayed_stage(self, name: str):
+        """Record the stage's device work into a CPU graph, then run it once, timed."""
+        import time
+
+        with wp.ScopedCapture(device=self.device) as capture:
+            yield
+        t0 = time.perf_counter()
+        wp.capture_launch(capture.graph)
+        self._timer.setdefault(name, []).append((time.perf_counter() - t0) * 1e3)
+        apic = getattr(capture.graph, "_apic_capture", None)  # Warp 1.19's CPU graph: its op count
+        self.profile_ops.setdefault(name, []).append(int(getattr(apic, "operation_count", -1)))
 
     def _set_targets(self, targets) -> None:
         if isinstance(targets, wp.array):
@@ -639,26 +666,42 @@ def _to_numpy(x):
     return x
 
 
-def profile_text(device: str | None = None, world_count: int = 64, steps: int = 20) -> str:
-    """``robotmdm profile``: time each stage of the policy step (synchronised wp.ScopedTimer per
-    launch group, uncaptured) and, on CUDA, each kernel (wp.timing_begin / timing_end)."""
+def profile_text(
+    device: str | None = None, world_count: int = 64, steps: int = 20, per_kernel_path: bool = False
+) -> str:
+    """``robotmdm profile``: time each stage of the policy step (uncaptured) and, on CUDA, each kernel
+    (wp.timing_begin / timing_end); on the CPU, each stage's kernels replayed from a CPU graph (no
+    Python launch cost), the graph operations (launches + memsets) per stage and the captured policy
+    step that :meth:`Rollout.step` runs. ``per_kernel_path``: the CUDA path (dense solver, one kernel
+    per stage, no CPU graph) instead of the CPU default (one fused kernel per physics step)."""
+    import time
+
     if world_count < 1 or steps < 1:
         raise InputError(f"profile: --worlds and --steps must be >= 1, got {world_count}, {steps}")
     if device not in (None, "cpu") and not str(device).startswith("cuda"):
         raise InputError(f"profile: --device must be cpu or cuda, got {device!r}")
     dev = resolve_device("cuda:0" if device == "cuda" else device)
-    sim = Rollout(RolloutConfig(world_count=world_count, device=str(dev)))
+    path = dict(solver="dense", fused_step=False, cpu_graph=False) if per_kernel_path else {}
+    sim = Rollout(RolloutConfig(world_count=world_count, device=str(dev), **path))
     sim.step()  # compile
     with sim.profiling() as times:
         for _ in range(steps):
             sim.step()
     total = sum(sum(v) for v in times.values())
+    if sim._fused:
+        name = "fused (one kernel per physics step and world, tree solver)"
+    else:
+        name = f"per-kernel ({integrator_solver(sim)} solver)"
+    graph = (sim.config.cuda_graph if dev.is_cuda else sim.config.cpu_graph) and "graph" or "no graph"
     lines = [
-        f"device {dev}, {world_count} worlds, {steps} policy steps x {sim.config.decimation} physics steps",
+        f"device {dev}, {world_count} worlds, {steps} policy steps x {sim.config.decimation} physics steps; "
+        f"step path: {name}, {graph}",
+        "",
+        "Stages, uncaptured and synchronised (kernels + the Python cost of each wp.launch):",
         f"{'stage':<32}{'calls':>8}{'total [ms]':>12}{'per call [ms]':>15}{'share':>8}",
     ]
-    for name, v in sorted(times.items(), key=lambda kv: -sum(kv[1])):
-        lines.append(f"{name:<32}{len(v):>8}{sum(v):>12.2f}{sum(v) / len(v):>15.3f}{sum(v) / total:>8.1%}")
+    for stage, v in sorted(times.items(), key=lambda kv: -sum(kv[1])):
+        lines.append(f"{stage:<32}{len(v):>8}{sum(v):>12.2f}{sum(v) / len(v):>15.3f}{sum(v) / total:>8.1%}")
     env_steps = steps * world_count / (total / 1e3)
     lines.append(f"{'total':<32}{'':>8}{total:>12.2f}   ({env_steps:,.0f} env-steps/s uncaptured, synchronised)")
     if dev.is_cuda:
@@ -672,4 +715,49 @@ def profile_text(device: str | None = None, world_count: int = 64, steps: int = 
         lines += ["", f"{'CUDA kernel':<56}{'calls':>8}{'total [ms]':>12}"]
         for name, v in sorted(per_kernel.items(), key=lambda kv: -sum(kv[1])):
             lines.append(f"{name:<56}{len(v):>8}{sum(v):>12.3f}")
+        return "\n".join(lines)
+
+    # CPU: each stage's kernels alone (recorded into a CPU graph, replayed once each call).
+    with sim.profiling(replay=True) as kernel_times:
+        for _ in range(steps):
+            sim._policy_step()
+    ops = sim.profile_ops
+    ktotal = sum(sum(v) for v in kernel_times.values())
+    lines += [
+        "",
+        "Kernels per stage, replayed from a CPU graph (no Python launch cost); ops = launches + memsets:",
+        f"{'stage':<32}{'calls':>8}{'ops/call':>10}{'total [ms]':>12}{'per call [ms]':>15}{'share':>8}",
+    ]
+    for stage, v in sorted(kernel_times.items(), key=lambda kv: -sum(kv[1])):
+        lines.append(
+            f"{stage:<32}{len(v):>8}{max(ops[stage]):>10}{sum(v):>12.2f}{sum(v) / len(v):>15.3f}{sum(v) / ktotal:>8.1%}"
+        )
+    per_policy = sum(sum(o) for o in ops.values()) / steps
+    dec = sim.config.decimation
+    physics = sum(sum(o) for k, o in ops.items() if len(o) == dec * steps) / (dec * steps)
+    lines.append(
+        f"{'total':<32}{'':>8}{per_policy:>10.0f}{ktotal:>12.2f}   "
+        f"(graph ops per policy step {per_policy:.0f}, per physics step {physics:.0f})"
+    )
+    # What Rollout.step runs: the whole policy step as one CPU graph (when cpu_graph is on).
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            sim.step()
+        wp.synchronize_device(dev)
+        best = min(best, time.perf_counter() - t0)
+    rate = steps * world_count / best
+    how = "one CPU graph replay" if sim.config.cpu_graph else "uncaptured"
+    lines.append(
+        f"Rollout.step ({how}): {best / steps * 1e3:.3f} ms per policy step, {rate:,.0f} env-steps/s, "
+        f"{rate * dec:,.0f} world-steps/s (best of 3 x {steps})"
+    )
     return "\n".join(lines)
+
+
+def integrator_solver(sim: Rollout) -> str:
+    """The dynamics path a rollout's physics steps take ('dense' or 'tree')."""
+    from robotmdm.kernels.integrator import resolve_solver
+
+    return resolve_solver(sim.config.solver, sim.device)

@@ -140,12 +140,19 @@ def test_torch_views_alias_state_and_targets(robot, device):
 
 
 def test_profiling_times_every_stage(robot):
-    sim = _sim(robot, "cpu", world_count=2)
+    sim = _sim(robot, "cpu", world_count=2, solver="dense", fused_step=False)
     with sim.profiling() as times:
         sim.step()
     for stage in ("body_kinematics", "contact", "actuators_dynamics_integrate", "nan_guard", "self_collision"):
         assert stage in times and len(times[stage]) >= 1
     assert len(times["actuators_dynamics_integrate"]) == 5
+    # The CPU default: one fused kernel per physics step; replayed stages count their graph ops.
+    sim = _sim(robot, "cpu", world_count=2)
+    with sim.profiling(replay=True) as times:
+        sim.step()
+    assert len(times["physics_step_fused"]) == 5 and sim.profile_ops["physics_step_fused"] == [1] * 5
+    for stage in ("body_kinematics", "contact_flags", "nan_guard", "self_collision"):
+        assert stage in times and min(sim.profile_ops[stage]) >= 1
 
 
 def test_bad_inputs_give_clear_errors(robot):
