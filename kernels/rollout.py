@@ -297,6 +297,8 @@ class Rollout:
             from robotmdm.kernels.fk import kinematics_model
 
             self._kin = kinematics_model(self.robot, d)
+            # World frames of the collision shapes (the pair test reads shapes, not bodies).
+            self._shape_tf = wp.zeros((W, self.robot.shape_count), dtype=wp.transform, device=d)
 
         self._post_step_hooks: list[Callable[[Rollout], None]] = []
         self._graph = None
@@ -615,12 +617,14 @@ class Rollout:
             self._state_tmp.clear_forces()
             self.contact.apply(st.body_q, st.body_qd, self._state_tmp.body_f_ext, self.model.shape_friction)
         if self._kin is not None:
+            from robotmdm.kernels.fk import shape_transforms_warp
             from robotmdm.kernels.self_collision import pair_contacts_warp
 
             with self._stage("self_collision"):
+                shape_transforms_warp(self._kin, st.body_q, self._shape_tf)
                 pair_contacts_warp(
                     self._kin,
-                    st.body_q,
+                    self._shape_tf,
                     float(self.config.self_collision_margin),
                     self.self_collision_count,
                     self.self_collision_min_dist,

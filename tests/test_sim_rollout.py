@@ -174,3 +174,22 @@ def test_cuda_graph_matches_uncaptured(robot):
         b.step()
     assert a._graph is not None
     np.testing.assert_allclose(a.state.joint_q.numpy(), b.state.joint_q.numpy(), atol=1e-5)
+
+
+@pytest.mark.parametrize("device", warp_devices())
+def test_self_collision_outputs_match_the_exact_test(robot, device):
+    """The rollout's per-policy-step self-collision outputs equal self_collision_contacts on its body
+    poses (the pair test reads the shapes' world frames, not the bodies')."""
+    from robotmdm.kernels.self_collision import self_collision_contacts
+    from robotmdm.kernels.warp_util import transforms_to_numpy
+
+    sim = _sim(robot, device, world_count=4, randomize=False)
+    rng = np.random.default_rng(0)
+    lo, hi = robot.joint_range.T
+    for _ in range(20):
+        sim.step(rng.uniform(lo, hi, (4, robot.joint_count)).astype(np.float32))
+    pos, quat = transforms_to_numpy(sim.state.body_q.numpy())
+    flags, counts, min_dist = self_collision_contacts(robot, pos, quat, 0.0)
+    np.testing.assert_array_equal(sim.self_collision_count.numpy(), counts)
+    np.testing.assert_array_equal(sim.self_collision_body.numpy() != 0, flags)
+    np.testing.assert_allclose(sim.self_collision_min_dist.numpy(), min_dist, atol=1e-5)
