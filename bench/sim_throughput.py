@@ -40,6 +40,8 @@ class BenchConfig:
     """World counts to time."""
     steps: int
     """Policy steps timed per measurement (after warm-up)."""
+    repeats: int = 1
+    """Timed measurements per engine and world count; the best is reported (3 on the CPU)."""
     decimation: int = 5
     """Physics steps per policy step."""
     dt: float = 0.004
@@ -94,19 +96,28 @@ def bench_ours(cfg: BenchConfig, world_count: int) -> dict:
     for _ in range(2):  # compile, capture the graph
         sim.step(targets)
     wp.synchronize_device(sim.device)
-    t0 = time.perf_counter()
-    for _ in range(cfg.steps):
-        sim.step(targets)
-    wp.synchronize_device(sim.device)
-    elapsed = time.perf_counter() - t0
+    elapsed = float("inf")
+    for _ in range(max(cfg.repeats, 1)):
+        t0 = time.perf_counter()
+        for _ in range(cfg.steps):
+            sim.step(targets)
+        wp.synchronize_device(sim.device)
+        elapsed = min(elapsed, time.perf_counter() - t0)
     env_steps = cfg.steps * world_count / elapsed
-    return {
+    rec = {
         "engine": "robotmdm-warp",
         "world_steps_per_s": env_steps * cfg.decimation,
         "env_steps_per_s": env_steps,
         "nan_resets": int(sim.nan_reset_total.numpy()[0]),
         "cuda_graph": bool(sim.device.is_cuda and sim.config.cuda_graph),
     }
+    if sim.device.is_cpu:
+        from robotmdm.kernels.rollout import integrator_solver
+
+        rec["cpu_graph"] = bool(sim.config.cpu_graph)
+        rec["step_path"] = "fused" if sim._fused else "per-kernel"
+        rec["solver"] = integrator_solver(sim)
+    return rec
 
 
 def bench_newton(cfg: BenchConfig, world_count: int) -> dict:
@@ -177,13 +188,18 @@ def bench_mujoco_c(cfg: BenchConfig) -> dict:
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     rng = np.random.default_rng(0)
-    physics_steps = cfg.steps * cfg.decimation
-    t0 = time.perf_counter()
-    for i in range(physics_steps):
-        if i % cfg.decimation == 0:
-            d.ctrl[:] = robot.default_joint_pos + rng.normal(0.0, 0.05, robot.joint_count)
-        mujoco.mj_step(m, d)
-    elapsed = time.perf_counter() - t0
+    # At least 5,000 steps (20 s simulated) per measurement, best of cfg.repeats.
+    physics_steps = max(cfg.steps * cfg.decimation, 5000)
+    ctrl = robot.default_joint_pos + rng.normal(0.0, 0.05, (physics_steps // cfg.decimation + 1, robot.joint_count))
+    elapsed = float("inf")
+    for _ in range(max(cfg.repeats, 1)):
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        t0 = time.perf_counter()
+        for i in range(physics_steps):
+            if i % cfg.decimation == 0:
+                d.ctrl[:] = ctrl[i // cfg.decimation]
+            mujoco.mj_step(m, d)
+        elapsed = min(elapsed, time.perf_counter() - t0)
     return {
         "engine": "mujoco-C-mj_step",
         "world_steps_per_s": physics_steps / elapsed,
@@ -265,6 +281,7 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
 
     def add(rec: dict, world_count: int, setup_s: float) -> None:
         rec.update({"device": cfg.device, "card": card, "world_count": world_count, "wall_s": setup_s})
+        rec.update({"repeats": cfg.repeats, "load_avg_1min": os.getloadavg()[0], "host_cpus": os.cpu_count()})
         records.append(rec)
         rate = rec.get("world_steps_per_s")
         print(
@@ -300,6 +317,15 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
             if "skipped" in rec:
                 rec["engine"] = "newton-SolverMuJoCo"
             add(rec, w, dt)
+    # bench/roofline.py: FLOPs and bytes per world-step, and each CUDA row's fraction of the H100's limits.
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from roofline import annotate
+
+    est = annotate(records)
+    if est is not None:
+        records.append(est)
+        if save is not None:
+            save(records)
     return records
 
 
@@ -337,6 +363,11 @@ def print_table(records: list[dict]) -> None:
             note = f"nan resets {r['nan_resets']}" + (
                 f", {r['world_steps']:,} world-steps" if "world_steps" in r else ""
             )
+        if r.get("roofline"):
+            rf = r["roofline"]
+            note += f", {rf['fraction_of_roofline']:.1%} of the {rf['limited_by']} roofline (bench/roofline.py)"
+        if r.get("engine") == "roofline-estimate":
+            note = f"{r['flops_per_world_step']:,.0f} FLOP, {r['bytes_per_world_step']:,.0f} B per world-step"
         if r.get("memory_growth_mb") is not None:
             note += f", {r['pushes']:,} pushes, memory growth {r['memory_growth_mb']:+.1f} MB after episode 1"
         print(
@@ -351,6 +382,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda where present)")
     p.add_argument("--worlds", type=int, nargs="+", default=None, help="world counts (default per device)")
     p.add_argument("--steps", type=int, default=None, help="policy steps per measurement")
+    p.add_argument("--repeats", type=int, default=None, help="timed runs per row, best kept (default: CPU 3, GPU 1)")
     p.add_argument("--quick", action="store_true", help="tiny budget (CPU smoke run)")
     p.add_argument("--no-newton", action="store_true", help="skip Newton's SolverMuJoCo")
     p.add_argument("--robustness-world-steps", type=int, default=None, help="0 skips the robustness run")
@@ -364,14 +396,21 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
         device = "cuda:0"
     gpu = device.startswith("cuda")
     worlds = a.worlds or (list(GPU_WORLDS) if gpu else list(CPU_WORLDS))
-    steps = a.steps or (20 if a.quick else (200 if gpu else 50))
+    steps = a.steps or (20 if a.quick else (200 if gpu else 400))
+    repeats = a.repeats or (1 if gpu else 3)
     rob = a.robustness_world_steps
     if rob is None:
         rob = 20_000 if a.quick else 1_000_000
     if a.quick and a.worlds is None and not gpu:
         worlds = [1, 16]
     return BenchConfig(
-        device=device, worlds=worlds, steps=steps, robustness_world_steps=rob, newton=not a.no_newton, out=a.out
+        device=device,
+        worlds=worlds,
+        steps=steps,
+        repeats=repeats,
+        robustness_world_steps=rob,
+        newton=not a.no_newton,
+        out=a.out,
     )
 
 
