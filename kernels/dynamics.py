@@ -1,4 +1,4 @@
-"""Floating-base articulated dynamics in reduced coordinates (CRBA + RNEA + dense Cholesky).
+"""Floating-base articulated dynamics in reduced coordinates (CRBA + RNEA + Cholesky or tree L^T D L).
 
 Choice: the joint-space mass matrix M(q) is built explicitly with the composite-rigid-body
 algorithm (CRBA) and the bias forces with the recursive Newton-Euler algorithm (RNEA, qdd = 0);
@@ -6,7 +6,10 @@ the system is then solved with a dense Cholesky factorisation, one thread per wo
 a 26 x 26 factorisation is ~3k flops). We do not use the articulated-body algorithm (ABA) because
 the integrator (MuJoCo implicitfast) solves (M + dt (Kd + D) + dt^2 K_lim) qdd = rhs: the implicit
 velocity terms must be added to M itself, which ABA never forms; CRBA gives M directly and its
-result is compared entry by entry with MuJoCo's ``mj_fullM``.
+result is compared entry by entry with MuJoCo's ``mj_fullM``. Two solves of the same system:
+:func:`cholesky_solve_world` (dense, the CUDA path: regular loops, coalesced) and
+:func:`ldl_tree_solve_world` (Featherstone's L^T D L on the tree's sparsity, with
+:func:`crba_tree_world` writing only the ancestor entries: the CPU path, ~1/4 of the work).
 
 Free-joint convention (MuJoCo's): qpos = (root position, root quaternion), qd[0:3] = world-frame
 linear velocity of the root origin, qd[3:6] = angular velocity in the root body frame. Armature

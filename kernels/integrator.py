@@ -30,7 +30,11 @@ Phases (each graph capturable: no host syncs, no allocations):
    ``state_in.body_f_ext`` (the caller zeroes it, ``state_in.clear_forces()``, and may add
    disturbance wrenches before calling step).
 3. :func:`compute_dynamics_and_integrate`: actuators, CRBA + RNEA, Cholesky solve of (4),
-   integration (5)-(6) into state_out.
+   integration (5)-(6) into state_out ('dense'; 'tree', the CPU default: one kernel with the
+   actuators, M on the tree's sparsity, L^T D L, see :data:`SOLVERS`).
+
+:func:`physics_step_fused_kernel` is the CPU rollout's physics step: phases 1-3 (with ground contact
+and pushes) in one thread per world, one launch per step.
 
 :func:`step` runs the three; then swap ``state_in, state_out``. Note that after step the body_*
 fields of state_out are not updated yet (the next step's phase 1 does it); call

@@ -10,8 +10,17 @@ One policy step (50 Hz) = ``decimation`` (5) physics steps of dt = 4 ms. Each ph
 After the last physics step: a NaN/Inf guard (a world whose state is not finite or blows up is
 reset to the standing keyframe and counted), the body kinematics and contact flags of the final
 state, and the self-collision check (one detection per world per policy step). The whole policy
-step is one CUDA graph on GPU (captured at the first call), and there are no host round trips in
+step is one graph, captured at the first call: a CUDA graph on GPU, Warp's CPU graph on the CPU
+(replayed in C++: no Python cost per wp.launch); there are no host round trips in
 :meth:`Rollout.step`; torch tensors from :attr:`Rollout.views` alias the Warp arrays (zero copy).
+
+Two step paths, the same equations (``RolloutConfig.solver`` / ``fused_step``):
+* CUDA: one kernel per stage (1, 2, 3 above; 9 graph operations per physics step), the dense
+  Cholesky solve; coalesced world-minor scratch.
+* CPU: phases 1-3 in one kernel per physics step and world (integrator.physics_step_fused_kernel),
+  M only on the tree's sparsity and the tree-sparse L^T D L solve (a quarter of the dense
+  factorisation's work). It equals the separate kernels of the tree path exactly, and the CUDA path
+  to float32 rounding (tests/test_sim_cpu_path.py).
 
 Hooks for the task layer (observations, rewards, terminations): ``add_post_step_hook(fn)``
 registers ``fn(rollout)`` that launches Warp kernels at the end of every policy step; it is
@@ -609,7 +618,7 @@ class Rollout:
         from robotmdm.kernels import dynamics
 
         st = self.state
-        with self._stage("body_kinematics"):
+        with self._stage("observe_kinematics"):
             dynamics.compute_body_kinematics(self.model, st)
         with self._stage("contact_flags"):
             # Flags and penetration of the final state (the wrenches go to the scratch state's
@@ -738,7 +747,8 @@ def profile_text(
         )
     per_policy = sum(sum(o) for o in ops.values()) / steps
     dec = sim.config.decimation
-    physics = sum(sum(o) for k, o in ops.items() if len(o) == dec * steps) / (dec * steps)
+    # The stages of _physics_step run decimation times per policy step, the others once.
+    physics = sum(sum(o) for o in ops.values() if len(o) == dec * steps) / (dec * steps)
     lines.append(
         f"{'total':<32}{'':>8}{per_policy:>10.0f}{ktotal:>12.2f}   "
         f"(graph ops per policy step {per_policy:.0f}, per physics step {physics:.0f})"

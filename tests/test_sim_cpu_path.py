@@ -104,7 +104,7 @@ def test_profile_shows_the_fused_split_and_graph_ops(robot):
     text = profile_text("cpu", world_count=2, steps=2)
     assert "physics_step_fused" in text and "per physics step 1)" in text and "Rollout.step (one CPU graph" in text
     old = profile_text("cpu", world_count=2, steps=2, per_kernel_path=True)
-    assert "actuators_dynamics_integrate" in old and "per physics step 8)" in old
+    assert "actuators_dynamics_integrate" in old and "per physics step 9)" in old
 
 
 def test_bad_solver_is_one_clear_error(robot):

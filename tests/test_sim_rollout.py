@@ -151,7 +151,7 @@ def test_profiling_times_every_stage(robot):
     with sim.profiling(replay=True) as times:
         sim.step()
     assert len(times["physics_step_fused"]) == 5 and sim.profile_ops["physics_step_fused"] == [1] * 5
-    for stage in ("body_kinematics", "contact_flags", "nan_guard", "self_collision"):
+    for stage in ("observe_kinematics", "contact_flags", "nan_guard", "self_collision"):
         assert stage in times and min(sim.profile_ops[stage]) >= 1
 
 
