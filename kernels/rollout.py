@@ -313,7 +313,7 @@ class Rollout:
         self._graph = None
         self._timer: dict[str, list[float]] | None = None
         self._replay = False
-        self.profile_ops: dict[str, list[int]] = {}
+        self.profile_graphs: list[tuple[str, object, int]] = []
         self.views = None
         self.steps_taken = 0
 
@@ -437,14 +437,16 @@ class Rollout:
         list of durations [ms].
 
         replay False: each stage synchronised with wp.ScopedTimer (its wp.launch calls from Python and
-        its kernels). replay True (CPU only): each stage is recorded into a CPU graph and replayed once,
-        so the duration is the stage's kernels without the Python cost of wp.launch; the number of
-        graph operations (kernel launches + memsets) of each call goes to ``self.profile_ops``."""
+        its kernels). replay True (CPU only): each stage is recorded into a CPU graph of its own and
+        run from it; ``self.profile_graphs`` gets (stage, graph, graph operations = kernel launches +
+        memsets) in the order of the policy step, so that replaying them in turn is a policy step
+        without the Python cost of wp.launch (:func:`profile_text` times them so); the yielded
+        durations are then those of each first replay."""
         if replay and not self.device.is_cpu:
             raise ValueError("profiling(replay=True) is a CPU mode")
         self._timer = {}
         self._replay = bool(replay)
-        self.profile_ops: dict[str, list[int]] = {}
+        self.profile_graphs = []
         try:
             yield self._timer
         finally:
@@ -461,7 +463,7 @@ class Rollout:
 
     @contextlib.contextmanager
     def _replayed_stage(self, name: str):
-        """Record the stage's device work into a CPU graph, then run it once, timed."""
+        """Record the stage's device work into a CPU graph, keep it, then run it once."""
         import time
 
         with wp.ScopedCapture(device=self.device) as capture:
@@ -470,7 +472,7 @@ class Rollout:
         wp.capture_launch(capture.graph)
         self._timer.setdefault(name, []).append((time.perf_counter() - t0) * 1e3)
         apic = getattr(capture.graph, "_apic_capture", None)  # Warp 1.19's CPU graph: its op count
-        self.profile_ops.setdefault(name, []).append(int(getattr(apic, "operation_count", -1)))
+        self.profile_graphs.append((name, capture.graph, int(getattr(apic, "operation_count", -1))))
 
     def _set_targets(self, targets) -> None:
         if isinstance(targets, wp.array):
@@ -730,15 +732,25 @@ def profile_text(
             lines.append(f"{name:<56}{len(v):>8}{sum(v):>12.3f}")
         return "\n".join(lines)
 
-    # CPU: each stage's kernels alone (recorded into a CPU graph, replayed once each call).
-    with sim.profiling(replay=True) as kernel_times:
-        for _ in range(steps):
-            sim._policy_step()
-    ops = sim.profile_ops
+    # CPU: each stage's kernels alone: the policy step recorded as one CPU graph per stage, then
+    # replayed stage by stage (the first replay is a warm-up), timing each graph launch.
+    with sim.profiling(replay=True):
+        sim._policy_step()
+    graphs = sim.profile_graphs
+    kernel_times: dict[str, list[float]] = {}
+    ops: dict[str, list[int]] = {}
+    for rep in range(steps + 1):
+        for stage, graph, n_ops in graphs:
+            t0 = time.perf_counter()
+            wp.capture_launch(graph)
+            if rep > 0:
+                kernel_times.setdefault(stage, []).append((time.perf_counter() - t0) * 1e3)
+                ops.setdefault(stage, []).append(n_ops)
     ktotal = sum(sum(v) for v in kernel_times.values())
     lines += [
         "",
-        "Kernels per stage, replayed from a CPU graph (no Python launch cost); ops = launches + memsets:",
+        "Kernels per stage, replayed from one CPU graph per stage (no Python launch cost; ~1 us per graph",
+        "launch included); ops = graph operations (kernel launches + memsets) per call:",
         f"{'stage':<32}{'calls':>8}{'ops/call':>10}{'total [ms]':>12}{'per call [ms]':>15}{'share':>8}",
     ]
     for stage, v in sorted(kernel_times.items(), key=lambda kv: -sum(kv[1])):

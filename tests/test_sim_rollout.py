@@ -150,9 +150,12 @@ def test_profiling_times_every_stage(robot):
     sim = _sim(robot, "cpu", world_count=2)
     with sim.profiling(replay=True) as times:
         sim.step()
-    assert len(times["physics_step_fused"]) == 5 and sim.profile_ops["physics_step_fused"] == [1] * 5
+    assert len(times["physics_step_fused"]) == 5
+    stages = [name for name, _, _ in sim.profile_graphs]
+    ops = {name: n for name, _, n in sim.profile_graphs}
+    assert stages[:5] == ["physics_step_fused"] * 5 and ops["physics_step_fused"] == 1
     for stage in ("observe_kinematics", "contact_flags", "nan_guard", "self_collision"):
-        assert stage in times and min(sim.profile_ops[stage]) >= 1
+        assert stage in times and ops[stage] >= 1
 
 
 def test_bad_inputs_give_clear_errors(robot):
