@@ -310,6 +310,8 @@ class Rollout:
             self._shape_tf = wp.zeros((W, self.robot.shape_count), dtype=wp.transform, device=d)
 
         self._post_step_hooks: list[Callable[[Rollout], None]] = []
+        # On the CPU, a numpy view of the PD targets (the same memory; _set_targets writes it).
+        self._joint_target_host = self.control.joint_target.numpy() if d.is_cpu else None
         self._graph = None
         self._timer: dict[str, list[float]] | None = None
         self._replay = False
@@ -475,6 +477,14 @@ class Rollout:
         self.profile_graphs.append((name, capture.graph, int(getattr(apic, "operation_count", -1))))
 
     def _set_targets(self, targets) -> None:
+        if self.device.is_cpu and not (isinstance(targets, wp.array) and not targets.device.is_cpu):
+            # CPU: the targets array is host memory, written through a numpy view (no Warp array per
+            # step: wp.array(numpy) + wp.copy cost ~35 us, about a policy step of one world).
+            host = _to_numpy(targets)
+            if np.shape(host) != (self.world_count, self.robot.joint_count):
+                raise InputError(f"step: targets must have shape ({self.world_count}, {self.robot.joint_count})")
+            np.copyto(self._joint_target_host, host, casting="same_kind")
+            return
         if isinstance(targets, wp.array):
             src = targets
         else:
