@@ -80,14 +80,23 @@ def _memory_mb(device: str) -> float | None:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def bench_ours(cfg: BenchConfig, world_count: int) -> dict:
+def bench_ours(cfg: BenchConfig, world_count: int, per_kernel: bool = False) -> dict:
+    """Our rollout, randomised, default targets. ``per_kernel``: the CUDA path (dense solver, one
+    kernel per stage, uncaptured) on the CPU, i.e. the CPU path before issue 22."""
     import warp as wp
 
     from robotmdm.kernels.rollout import Rollout, RolloutConfig
 
+    path = dict(solver="dense", fused_step=False, cpu_graph=False) if per_kernel else {}
     sim = Rollout(
         RolloutConfig(
-            world_count=world_count, dt=cfg.dt, decimation=cfg.decimation, device=cfg.device, randomize=True, seed=0
+            world_count=world_count,
+            dt=cfg.dt,
+            decimation=cfg.decimation,
+            device=cfg.device,
+            randomize=True,
+            seed=0,
+            **path,
         )
     )
     targets = wp.array(
@@ -105,7 +114,7 @@ def bench_ours(cfg: BenchConfig, world_count: int) -> dict:
         elapsed = min(elapsed, time.perf_counter() - t0)
     env_steps = cfg.steps * world_count / elapsed
     rec = {
-        "engine": "robotmdm-warp",
+        "engine": "robotmdm-warp-per-kernel" if per_kernel else "robotmdm-warp",
         "world_steps_per_s": env_steps * cfg.decimation,
         "env_steps_per_s": env_steps,
         "nan_resets": int(sim.nan_reset_total.numpy()[0]),
@@ -305,6 +314,10 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
     for w in cfg.worlds:
         rec, dt = timed(bench_ours, cfg, w)
         add(rec, w, dt)
+    if not cfg.device.startswith("cuda"):  # the CPU path before the fused step, same run
+        for w in cfg.worlds:
+            rec, dt = timed(bench_ours, cfg, w, True)
+            add(rec, w, dt)
     if cfg.robustness_world_steps > 0:
         rec, dt = timed(robustness, cfg, max(cfg.worlds))
         add(rec, max(cfg.worlds), dt)
