@@ -311,10 +311,14 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
             rec = {"engine": getattr(fn, "engine", fn.__name__), "skipped": f"{type(err).__name__}: {err}"}
         return rec, time.perf_counter() - t0
 
+    cpu = not cfg.device.startswith("cuda")
+    # On a shared CPU the load changes during the run: MuJoCo C is timed first and again at the end,
+    # and the faster of the two is the reference of the ratios.
+    mujoco_first = timed(bench_mujoco_c, cfg) if cpu else None
     for w in cfg.worlds:
         rec, dt = timed(bench_ours, cfg, w)
         add(rec, w, dt)
-    if not cfg.device.startswith("cuda"):  # the CPU path before the fused step, same run
+    if cpu:  # the CPU path before the fused step, same run
         for w in cfg.worlds:
             rec, dt = timed(bench_ours, cfg, w, True)
             add(rec, w, dt)
@@ -323,6 +327,10 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
         add(rec, max(cfg.worlds), dt)
     # The CPU reference runs on the host whatever the device.
     rec, dt = timed(bench_mujoco_c, cfg)
+    if mujoco_first is not None and mujoco_first[0].get("world_steps_per_s", 0) > rec.get("world_steps_per_s", 0):
+        rec, dt = mujoco_first
+    if mujoco_first is not None and "world_steps_per_s" in rec:
+        rec["timed_at"] = "best of the run's start and end"
     add(rec, 1, dt)
     if cfg.newton:
         for w in cfg.worlds:
