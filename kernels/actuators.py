@@ -109,21 +109,9 @@ def actuator_torque_kernel(
 ):
     worldid, jointid = wp.tid()
     actuator_torque_world(
-        worldid,
-        jointid,
-        actuator_kp,
-        actuator_kd,
-        actuator_torque_limit,
-        actuator_max_speed,
-        action_delay_steps,
-        joint_q_in,
-        joint_qd_in,
-        joint_target_in,
-        history_head_in,
-        target_history_out,
-        joint_tau_out,
-        dof_kd_out,
-    )
+        worldid, jointid, actuator_kp, actuator_kd, actuator_torque_limit, actuator_max_speed, action_delay_steps,
+        joint_q_in, joint_qd_in, joint_target_in, history_head_in, target_history_out, joint_tau_out, dof_kd_out,
+    )  # fmt: skip
 
 
 @wp.kernel

@@ -233,28 +233,10 @@ def ground_contact_kernel(
     """
     worldid, shapeid = wp.tid()
     ground_contact_shape(
-        worldid,
-        shapeid,
-        shape_start,
-        point_body,
-        point_local,
-        point_radius,
-        shape_is_foot,
-        shape_friction,
-        stiffness,
-        damping,
-        friction_stiffness,
-        friction_damping,
-        margin,
-        body_q_in,
-        body_qd_in,
-        anchor_io,
-        anchor_active_io,
-        body_f_ext_out,
-        shape_contact_out,
-        nonfoot_contact_out,
-        penetration_out,
-    )
+        worldid, shapeid, shape_start, point_body, point_local, point_radius, shape_is_foot, shape_friction, stiffness,
+        damping, friction_stiffness, friction_damping, margin, body_q_in, body_qd_in, anchor_io, anchor_active_io,
+        body_f_ext_out, shape_contact_out, nonfoot_contact_out, penetration_out,
+    )  # fmt: skip
 
 
 def _foot_bodies(robot: RobotDescription) -> np.ndarray:

@@ -233,21 +233,9 @@ def push_kernel(
     """One thread per world: :func:`push_world`."""
     worldid = wp.tid()
     push_world(
-        worldid,
-        dt,
-        push_interval,
-        force_lo,
-        force_hi,
-        duration_lo,
-        duration_hi,
-        root_body,
-        push_rng_io,
-        push_timer_io,
-        push_left_io,
-        push_force_io,
-        push_count_io,
-        body_f_ext_out,
-    )
+        worldid, dt, push_interval, force_lo, force_hi, duration_lo, duration_hi, root_body, push_rng_io, push_timer_io,
+        push_left_io, push_force_io, push_count_io, body_f_ext_out,
+    )  # fmt: skip
 
 
 class DomainRandomization:
