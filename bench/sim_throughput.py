@@ -8,7 +8,11 @@ Robustness: 10^6 world-steps with random actions, full randomisation and pushes;
 resets (target 0) and device memory before / after.
 
 Writes docs/bench/sim_throughput.json (one record per engine, device, card, world count) and
-prints a table. CPU smoke run: ``python bench/sim_throughput.py --device cpu --quick``.
+prints a table. CPU smoke run: ``python bench/sim_throughput.py --device cpu --quick``. On the CPU
+every row is the best of 3 runs, our per-kernel path (the CUDA one) is timed beside the fused CPU
+path, and MuJoCo C at the start and the end of the run; each record has the load average. On CUDA a
+``roofline-estimate`` record (bench/roofline.py) gives FLOPs and bytes per world-step, and each of
+our rows its fraction of the H100's limits.
 """
 
 from __future__ import annotations
