@@ -312,7 +312,7 @@ def actuate_dynamics_integrate_tree_world(
     )  # fmt: skip
 
 
-@wp.kernel(module="unique")
+@wp.kernel(module="unique", enable_backward=False)
 def actuate_dynamics_integrate_tree_kernel(
     dt: float,
     limit_ke: float,
@@ -384,7 +384,7 @@ def actuate_dynamics_integrate_tree_kernel(
     )  # fmt: skip
 
 
-@wp.kernel(module="unique")
+@wp.kernel(module="unique", enable_backward=False)
 def physics_step_fused_kernel(
     # Contact model (contact.GroundContact):
     shape_start: wp.array(dtype=wp.int32),
