@@ -11,7 +11,11 @@ Robustness: 10^6 world-steps with random actions, full randomisation and pushes;
 resets (target 0) and device memory before / after.
 
 Writes docs/bench/sim_throughput.json (one record per engine, device, card, world count) and
-prints a table. CPU smoke run: ``python bench/sim_throughput.py --device cpu --quick``.
+prints a table. CPU smoke run: ``python bench/sim_throughput.py --device cpu --quick``. On the CPU
+every row is the best of 3 runs, our per-kernel path (the CUDA one) is timed beside the fused CPU
+path, and MuJoCo C at the start and the end of the run; each record has the load average. On CUDA a
+``roofline-estimate`` record (bench/roofline.py) gives FLOPs and bytes per world-step, and each of
+our rows its fraction of the H100's limits.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ class BenchConfig:
     """World counts to time."""
     steps: int
     """Policy steps timed per measurement (after warm-up)."""
+    repeats: int = 1
+    """Timed measurements per engine and world count; the best is reported (3 on the CPU)."""
     decimation: int = 5
     """Physics steps per policy step."""
     dt: float = 0.004
@@ -90,14 +96,23 @@ def _memory_mb(device: str) -> float | None:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def bench_ours(cfg: BenchConfig, world_count: int) -> dict:
+def bench_ours(cfg: BenchConfig, world_count: int, per_kernel: bool = False) -> dict:
+    """Our rollout, randomised, default targets. ``per_kernel``: the CUDA path (dense solver, one
+    kernel per stage, uncaptured) on the CPU, i.e. the CPU path before issue 22."""
     import warp as wp
 
     from robotmdm.kernels.rollout import Rollout, RolloutConfig
 
+    path = dict(solver="dense", fused_step=False, cpu_graph=False) if per_kernel else {}
     sim = Rollout(
         RolloutConfig(
-            world_count=world_count, dt=cfg.dt, decimation=cfg.decimation, device=cfg.device, randomize=True, seed=0
+            world_count=world_count,
+            dt=cfg.dt,
+            decimation=cfg.decimation,
+            device=cfg.device,
+            randomize=True,
+            seed=0,
+            **path,
         )
     )
     targets = wp.array(
@@ -106,19 +121,28 @@ def bench_ours(cfg: BenchConfig, world_count: int) -> dict:
     for _ in range(2):  # compile, capture the graph
         sim.step(targets)
     wp.synchronize_device(sim.device)
-    t0 = time.perf_counter()
-    for _ in range(cfg.steps):
-        sim.step(targets)
-    wp.synchronize_device(sim.device)
-    elapsed = time.perf_counter() - t0
+    elapsed = float("inf")
+    for _ in range(max(cfg.repeats, 1)):
+        t0 = time.perf_counter()
+        for _ in range(cfg.steps):
+            sim.step(targets)
+        wp.synchronize_device(sim.device)
+        elapsed = min(elapsed, time.perf_counter() - t0)
     env_steps = cfg.steps * world_count / elapsed
-    return {
-        "engine": "robotmdm-warp",
+    rec = {
+        "engine": "robotmdm-warp-per-kernel" if per_kernel else "robotmdm-warp",
         "world_steps_per_s": env_steps * cfg.decimation,
         "env_steps_per_s": env_steps,
         "nan_resets": int(sim.nan_reset_total.numpy()[0]),
         "cuda_graph": bool(sim.device.is_cuda and sim.config.cuda_graph),
     }
+    if sim.device.is_cpu:
+        from robotmdm.kernels.rollout import integrator_solver
+
+        rec["cpu_graph"] = bool(sim.config.cpu_graph)
+        rec["step_path"] = "fused" if sim._fused else "per-kernel"
+        rec["solver"] = integrator_solver(sim)
+    return rec
 
 
 def bench_mujoco_c(cfg: BenchConfig) -> dict:
@@ -132,13 +156,18 @@ def bench_mujoco_c(cfg: BenchConfig) -> dict:
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, 0)
     rng = np.random.default_rng(0)
-    physics_steps = cfg.steps * cfg.decimation
-    t0 = time.perf_counter()
-    for i in range(physics_steps):
-        if i % cfg.decimation == 0:
-            d.ctrl[:] = robot.default_joint_pos + rng.normal(0.0, 0.05, robot.joint_count)
-        mujoco.mj_step(m, d)
-    elapsed = time.perf_counter() - t0
+    # At least 5,000 steps (20 s simulated) per measurement, best of cfg.repeats.
+    physics_steps = max(cfg.steps * cfg.decimation, 5000)
+    ctrl = robot.default_joint_pos + rng.normal(0.0, 0.05, (physics_steps // cfg.decimation + 1, robot.joint_count))
+    elapsed = float("inf")
+    for _ in range(max(cfg.repeats, 1)):
+        mujoco.mj_resetDataKeyframe(m, d, 0)
+        t0 = time.perf_counter()
+        for i in range(physics_steps):
+            if i % cfg.decimation == 0:
+                d.ctrl[:] = ctrl[i // cfg.decimation]
+            mujoco.mj_step(m, d)
+        elapsed = min(elapsed, time.perf_counter() - t0)
     return {
         "engine": "mujoco-C-mj_step",
         "world_steps_per_s": physics_steps / elapsed,
@@ -220,6 +249,7 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
 
     def add(rec: dict, world_count: int, setup_s: float) -> None:
         rec.update({"device": cfg.device, "card": card, "world_count": world_count, "wall_s": setup_s})
+        rec.update({"repeats": cfg.repeats, "load_avg_1min": os.getloadavg()[0], "host_cpus": os.cpu_count()})
         records.append(rec)
         rate = rec.get("world_steps_per_s")
         print(
@@ -240,14 +270,26 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
             rec = {"engine": getattr(fn, "engine", fn.__name__), "skipped": f"{type(err).__name__}: {err}"}
         return rec, time.perf_counter() - t0
 
+    cpu = not cfg.device.startswith("cuda")
+    # On a shared CPU the load changes during the run: MuJoCo C is timed first and again at the end,
+    # and the faster of the two is the reference of the ratios.
+    mujoco_first = timed(bench_mujoco_c, cfg) if cpu else None
     for w in cfg.worlds:
         rec, dt = timed(bench_ours, cfg, w)
         add(rec, w, dt)
+    if cpu:  # the CPU path before the fused step, same run
+        for w in cfg.worlds:
+            rec, dt = timed(bench_ours, cfg, w, True)
+            add(rec, w, dt)
     if cfg.robustness_world_steps > 0:
         rec, dt = timed(robustness, cfg, max(cfg.worlds))
         add(rec, max(cfg.worlds), dt)
     # The CPU reference runs on the host whatever the device.
     rec, dt = timed(bench_mujoco_c, cfg)
+    if mujoco_first is not None and mujoco_first[0].get("world_steps_per_s", 0) > rec.get("world_steps_per_s", 0):
+        rec, dt = mujoco_first
+    if mujoco_first is not None and "world_steps_per_s" in rec:
+        rec["timed_at"] = "best of the run's start and end"
     add(rec, 1, dt)
     # The GPU engines (bench/gpu_engines.py): MuJoCo Warp, then Newton, each as shipped, floor
     # contacts only and with the solver tuned at equal accuracy.
@@ -264,6 +306,15 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
             accuracy_steps=cfg.accuracy_steps,
         )  # fmt: skip
         bench_engines(ecfg, add)
+    # bench/roofline.py: FLOPs and bytes per world-step, and each CUDA row's fraction of the H100's limits.
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from roofline import annotate
+
+    est = annotate(records)
+    if est is not None:
+        records.append(est)
+        if save is not None:
+            save(records)
     return records
 
 
@@ -327,6 +378,11 @@ def print_table(records: list[dict]) -> None:
             )
         if r.get("solver") and r.get("config") == "floor_only_tuned":
             note = (note + "; " if note else "") + r["solver"]
+        if r.get("roofline"):
+            rf = r["roofline"]
+            note += f", {rf['fraction_of_roofline']:.1%} of the {rf['limited_by']} roofline (bench/roofline.py)"
+        if r.get("engine") == "roofline-estimate":
+            note = f"{r['flops_per_world_step']:,.0f} FLOP, {r['bytes_per_world_step']:,.0f} B per world-step"
         if r.get("memory_growth_mb") is not None:
             note += f", {r['pushes']:,} pushes, memory growth {r['memory_growth_mb']:+.1f} MB after episode 1"
         print(
@@ -341,6 +397,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     p.add_argument("--device", default=None, help="cpu or cuda (default: cuda where present)")
     p.add_argument("--worlds", type=int, nargs="+", default=None, help="world counts (default per device)")
     p.add_argument("--steps", type=int, default=None, help="policy steps per measurement")
+    p.add_argument("--repeats", type=int, default=None, help="timed runs per row, best kept (default: CPU 3, GPU 1)")
     p.add_argument("--quick", action="store_true", help="tiny budget (CPU smoke run)")
     p.add_argument("--no-newton", action="store_true", help="skip Newton's SolverMuJoCo")
     p.add_argument("--no-mujoco-warp", action="store_true", help="skip MuJoCo Warp")
@@ -361,16 +418,17 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
         device = "cuda:0"
     gpu = device.startswith("cuda")
     worlds = a.worlds or (list(GPU_WORLDS) if gpu else list(CPU_WORLDS))
-    steps = a.steps or (20 if a.quick else (200 if gpu else 50))
+    steps = a.steps or (20 if a.quick else (200 if gpu else 400))
+    repeats = a.repeats or (1 if gpu else 3)
     rob = a.robustness_world_steps
     if rob is None:
         rob = 20_000 if a.quick else 1_000_000
     if a.quick and a.worlds is None and not gpu:
         worlds = [1, 16]
     return BenchConfig(
-        device=device, worlds=worlds, steps=steps, robustness_world_steps=rob, newton=not a.no_newton, out=a.out,
-        mujoco_warp=not a.no_mujoco_warp, engine_worlds=a.engine_worlds, accuracy_worlds=a.accuracy_worlds,
-        accuracy_steps=a.accuracy_steps,
+        device=device, worlds=worlds, steps=steps, repeats=repeats, robustness_world_steps=rob,
+        newton=not a.no_newton, out=a.out, mujoco_warp=not a.no_mujoco_warp, engine_worlds=a.engine_worlds,
+        accuracy_worlds=a.accuracy_worlds, accuracy_steps=a.accuracy_steps,
     )  # fmt: skip
 
 

@@ -10,8 +10,17 @@ One policy step (50 Hz) = ``decimation`` (5) physics steps of dt = 4 ms. Each ph
 After the last physics step: a NaN/Inf guard (a world whose state is not finite or blows up is
 reset to the standing keyframe and counted), the body kinematics and contact flags of the final
 state, and the self-collision check (one detection per world per policy step). The whole policy
-step is one CUDA graph on GPU (captured at the first call), and there are no host round trips in
+step is one graph, captured at the first call: a CUDA graph on GPU, Warp's CPU graph on the CPU
+(replayed in C++: no Python cost per wp.launch); there are no host round trips in
 :meth:`Rollout.step`; torch tensors from :attr:`Rollout.views` alias the Warp arrays (zero copy).
+
+Two step paths, the same equations (``RolloutConfig.solver`` / ``fused_step``):
+* CUDA: one kernel per stage (1, 2, 3 above; 9 graph operations per physics step), the dense
+  Cholesky solve; coalesced world-minor scratch.
+* CPU: phases 1-3 in one kernel per physics step and world (integrator.physics_step_fused_kernel),
+  M only on the tree's sparsity and the tree-sparse L^T D L solve (a quarter of the dense
+  factorisation's work). It equals the separate kernels of the tree path exactly, and the CUDA path
+  to float32 rounding (tests/test_sim_cpu_path.py).
 
 Hooks for the task layer (observations, rewards, terminations): ``add_post_step_hook(fn)``
 registers ``fn(rollout)`` that launches Warp kernels at the end of every policy step; it is
@@ -58,6 +67,15 @@ class RolloutConfig:
     """Seed of the per-world random streams (wp.rand_init(seed, worldid))."""
     cuda_graph: bool = True
     """Capture the policy step in a CUDA graph (CUDA devices only)."""
+    cpu_graph: bool = True
+    """Capture the policy step once on the CPU too (Warp's CPU graph, replayed in C++ without the
+    Python cost of each wp.launch); CPU devices only."""
+    solver: str = "auto"
+    """Dynamics path (integrator.SOLVERS): 'dense' (the CUDA one), 'tree' (actuators fused in, M on the
+    tree's sparsity, L^T D L: the CPU one) or 'auto' (tree on the CPU, dense on CUDA)."""
+    fused_step: bool = True
+    """With the tree solver on the CPU: one kernel per physics step and world (body kinematics,
+    contact, pushes, actuators, dynamics, integration: integrator.physics_step_fused_kernel)."""
     self_collision: bool = True
     """Detect self-collisions between non-adjacent shapes once per policy step."""
     self_collision_margin: float = 0.0
@@ -254,8 +272,13 @@ class Rollout:
             raise InputError(f"decimation must be >= 1, got {cfg.decimation}")
         if not cfg.dt > 0.0:
             raise InputError(f"dt must be > 0, got {cfg.dt}")
+        from robotmdm.kernels.integrator import SOLVERS, resolve_solver
+
+        if cfg.solver not in SOLVERS:
+            raise InputError(f"solver must be one of {SOLVERS}, got {cfg.solver!r}")
         self.robot = robot if robot is not None else load_robot()
         self.device = d = resolve_device(cfg.device)
+        self._fused = bool(cfg.fused_step and d.is_cpu and resolve_solver(cfg.solver, d) == "tree")
         W = self.world_count = int(cfg.world_count)
         rcfg = cfg.randomization if cfg.randomize else RandomizationConfig(enabled=False)
         self.model = build_model(
@@ -283,10 +306,16 @@ class Rollout:
             from robotmdm.kernels.fk import kinematics_model
 
             self._kin = kinematics_model(self.robot, d)
+            # World frames of the collision shapes (the pair test reads shapes, not bodies).
+            self._shape_tf = wp.zeros((W, self.robot.shape_count), dtype=wp.transform, device=d)
 
         self._post_step_hooks: list[Callable[[Rollout], None]] = []
+        # On the CPU, a numpy view of the PD targets (the same memory; _set_targets writes it).
+        self._joint_target_host = self.control.joint_target.numpy() if d.is_cpu else None
         self._graph = None
         self._timer: dict[str, list[float]] | None = None
+        self._replay = False
+        self.profile_graphs: list[tuple[str, object, int]] = []
         self.views = None
         self.steps_taken = 0
 
@@ -377,7 +406,8 @@ class Rollout:
         """
         if targets is not None:
             self._set_targets(targets)
-        use_graph = self.config.cuda_graph and self.device.is_cuda and self._timer is None
+        cfg = self.config
+        use_graph = self._timer is None and (cfg.cuda_graph if self.device.is_cuda else cfg.cpu_graph)
         if use_graph:
             if self._graph is None:
                 with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
@@ -404,22 +434,57 @@ class Rollout:
         }
 
     @contextlib.contextmanager
-    def profiling(self):
-        """Within the block, steps run uncaptured and each stage is timed (synchronised):
-        yields a dict stage name -> list of durations [ms]."""
+    def profiling(self, replay: bool = False):
+        """Within the block, steps run uncaptured and each stage is timed: yields a dict stage name ->
+        list of durations [ms].
+
+        replay False: each stage synchronised with wp.ScopedTimer (its wp.launch calls from Python and
+        its kernels). replay True (CPU only): each stage is recorded into a CPU graph of its own and
+        run from it; ``self.profile_graphs`` gets (stage, graph, graph operations = kernel launches +
+        memsets) in the order of the policy step, so that replaying them in turn is a policy step
+        without the Python cost of wp.launch (:func:`profile_text` times them so); the yielded
+        durations are then those of each first replay."""
+        if replay and not self.device.is_cpu:
+            raise ValueError("profiling(replay=True) is a CPU mode")
         self._timer = {}
+        self._replay = bool(replay)
+        self.profile_graphs = []
         try:
             yield self._timer
         finally:
             self._timer = None
+            self._replay = False
 
     # -- internals -------------------------------------------------------------------------------
     def _stage(self, name: str):
         if self._timer is None:
             return contextlib.nullcontext()
+        if self._replay:
+            return self._replayed_stage(name)
         return wp.ScopedTimer(name, print=False, dict=self._timer, synchronize=True)
 
+    @contextlib.contextmanager
+    def _replayed_stage(self, name: str):
+        """Record the stage's device work into a CPU graph, keep it, then run it once."""
+        import time
+
+        with wp.ScopedCapture(device=self.device) as capture:
+            yield
+        t0 = time.perf_counter()
+        wp.capture_launch(capture.graph)
+        self._timer.setdefault(name, []).append((time.perf_counter() - t0) * 1e3)
+        apic = getattr(capture.graph, "_apic_capture", None)  # Warp 1.19's CPU graph: its op count
+        self.profile_graphs.append((name, capture.graph, int(getattr(apic, "operation_count", -1))))
+
     def _set_targets(self, targets) -> None:
+        if self.device.is_cpu and not (isinstance(targets, wp.array) and not targets.device.is_cpu):
+            # CPU: the targets array is host memory, written through a numpy view (no Warp array per
+            # step: wp.array(numpy) + wp.copy cost ~35 us, about a policy step of one world).
+            host = _to_numpy(targets)
+            if np.shape(host) != (self.world_count, self.robot.joint_count):
+                raise InputError(f"step: targets must have shape ({self.world_count}, {self.robot.joint_count})")
+            np.copyto(self._joint_target_host, host, casting="same_kind")
+            return
         if isinstance(targets, wp.array):
             src = targets
         else:
@@ -439,6 +504,10 @@ class Rollout:
         from robotmdm.kernels import dynamics, integrator
 
         dt = self.config.dt
+        if self._fused:
+            with self._stage("physics_step_fused"):
+                self._fused_physics_step(state_in, state_out)
+            return
         with self._stage("body_kinematics"):
             dynamics.compute_body_kinematics(self.model, state_in)
         with self._stage("contact"):
@@ -447,7 +516,42 @@ class Rollout:
         with self._stage("pushes"):
             self.randomization.apply_pushes(state_in.body_f_ext, dt)
         with self._stage("actuators_dynamics_integrate"):
-            integrator.compute_dynamics_and_integrate(self.model, state_in, state_out, self.control, dt)
+            integrator.compute_dynamics_and_integrate(
+                self.model, state_in, state_out, self.control, dt, self.config.solver
+            )
+
+    def _fused_physics_step(self, state_in, state_out) -> None:
+        """The CPU path: one launch, one thread per world (integrator.physics_step_fused_kernel)."""
+        from robotmdm.kernels.integrator import physics_step_fused_kernel
+
+        m, c, ctl, rnd = self.model, self.contact, self.control, self.randomization
+        p, rc = c.params, rnd.config
+        wp.launch(
+            physics_step_fused_kernel,
+            dim=self.world_count,
+            inputs=[
+                c.shape_start, c.point_body, c.point_local, c.point_radius, c.shape_is_foot, m.shape_friction,
+                p.stiffness, p.damping, p.friction_stiffness, p.friction_damping, p.margin,
+                int(rc.enabled and rc.push), rc.push_interval, rc.push_force[0], rc.push_force[1],
+                rc.push_duration[0], rc.push_duration[1],
+                c.anchor, c.anchor_active, rnd.push_rng, rnd.push_timer, rnd.push_left, rnd.push_force,
+                rnd.push_count, c.shape_contact, c.nonfoot_contact, c.penetration,
+                m.body_pos, m.body_quat, m.body_com,
+                float(self.config.dt), m.joint_limit_ke, m.joint_limit_kd, m.body_parent, m.joint_axis,
+                m.joint_anchor, m.joint_lower, m.joint_upper, m.gravity, m.body_mass, m.body_inertia, m.body_iquat,
+                m.joint_damping, m.joint_armature, m.actuator_kp, m.actuator_kd, m.actuator_torque_limit,
+                m.actuator_max_speed, m.action_delay_steps,
+                state_in.root_pos, state_in.root_quat, state_in.root_lin_vel, state_in.root_ang_vel,
+                state_in.joint_q, state_in.joint_qd, state_in.body_q, state_in.body_qd, state_in.body_com_world,
+                state_in.body_f_ext,
+                ctl.joint_target, ctl.dof_f_applied, ctl.history_head, ctl.target_history,
+                m.scratch_dof_kd, m.scratch_dof_ang, m.scratch_dof_lin, m.scratch_body_vec, m.scratch_body_mass,
+                m.scratch_body_inertia, m.scratch_mass, m.scratch_solution,
+                state_out.joint_tau, state_out.bias, state_out.qacc, state_out.root_pos, state_out.root_quat,
+                state_out.root_lin_vel, state_out.root_ang_vel, state_out.joint_q, state_out.joint_qd,
+            ],
+            device=self.device,
+        )  # fmt: skip
 
     def _policy_step(self) -> None:
         a, b = self.state, self._state_tmp
@@ -526,7 +630,7 @@ class Rollout:
         from robotmdm.kernels import dynamics
 
         st = self.state
-        with self._stage("body_kinematics"):
+        with self._stage("observe_kinematics"):
             dynamics.compute_body_kinematics(self.model, st)
         with self._stage("contact_flags"):
             # Flags and penetration of the final state (the wrenches go to the scratch state's
@@ -534,12 +638,14 @@ class Rollout:
             self._state_tmp.clear_forces()
             self.contact.apply(st.body_q, st.body_qd, self._state_tmp.body_f_ext, self.model.shape_friction)
         if self._kin is not None:
+            from robotmdm.kernels.fk import shape_transforms_warp
             from robotmdm.kernels.self_collision import pair_contacts_warp
 
             with self._stage("self_collision"):
+                shape_transforms_warp(self._kin, st.body_q, self._shape_tf)
                 pair_contacts_warp(
                     self._kin,
-                    st.body_q,
+                    self._shape_tf,
                     float(self.config.self_collision_margin),
                     self.self_collision_count,
                     self.self_collision_min_dist,
@@ -585,26 +691,42 @@ def _to_numpy(x):
     return x
 
 
-def profile_text(device: str | None = None, world_count: int = 64, steps: int = 20) -> str:
-    """``robotmdm profile``: time each stage of the policy step (synchronised wp.ScopedTimer per
-    launch group, uncaptured) and, on CUDA, each kernel (wp.timing_begin / timing_end)."""
+def profile_text(
+    device: str | None = None, world_count: int = 64, steps: int = 20, per_kernel_path: bool = False
+) -> str:
+    """``robotmdm profile``: time each stage of the policy step (uncaptured) and, on CUDA, each kernel
+    (wp.timing_begin / timing_end); on the CPU, each stage's kernels replayed from a CPU graph (no
+    Python launch cost), the graph operations (launches + memsets) per stage and the captured policy
+    step that :meth:`Rollout.step` runs. ``per_kernel_path``: the CUDA path (dense solver, one kernel
+    per stage, no CPU graph) instead of the CPU default (one fused kernel per physics step)."""
+    import time
+
     if world_count < 1 or steps < 1:
         raise InputError(f"profile: --worlds and --steps must be >= 1, got {world_count}, {steps}")
     if device not in (None, "cpu") and not str(device).startswith("cuda"):
         raise InputError(f"profile: --device must be cpu or cuda, got {device!r}")
     dev = resolve_device("cuda:0" if device == "cuda" else device)
-    sim = Rollout(RolloutConfig(world_count=world_count, device=str(dev)))
+    path = dict(solver="dense", fused_step=False, cpu_graph=False) if per_kernel_path else {}
+    sim = Rollout(RolloutConfig(world_count=world_count, device=str(dev), **path))
     sim.step()  # compile
     with sim.profiling() as times:
         for _ in range(steps):
             sim.step()
     total = sum(sum(v) for v in times.values())
+    if sim._fused:
+        name = "fused (one kernel per physics step and world, tree solver)"
+    else:
+        name = f"per-kernel ({integrator_solver(sim)} solver)"
+    graph = (sim.config.cuda_graph if dev.is_cuda else sim.config.cpu_graph) and "graph" or "no graph"
     lines = [
-        f"device {dev}, {world_count} worlds, {steps} policy steps x {sim.config.decimation} physics steps",
+        f"device {dev}, {world_count} worlds, {steps} policy steps x {sim.config.decimation} physics steps; "
+        f"step path: {name}, {graph}",
+        "",
+        "Stages, uncaptured and synchronised (kernels + the Python cost of each wp.launch):",
         f"{'stage':<32}{'calls':>8}{'total [ms]':>12}{'per call [ms]':>15}{'share':>8}",
     ]
-    for name, v in sorted(times.items(), key=lambda kv: -sum(kv[1])):
-        lines.append(f"{name:<32}{len(v):>8}{sum(v):>12.2f}{sum(v) / len(v):>15.3f}{sum(v) / total:>8.1%}")
+    for stage, v in sorted(times.items(), key=lambda kv: -sum(kv[1])):
+        lines.append(f"{stage:<32}{len(v):>8}{sum(v):>12.2f}{sum(v) / len(v):>15.3f}{sum(v) / total:>8.1%}")
     env_steps = steps * world_count / (total / 1e3)
     lines.append(f"{'total':<32}{'':>8}{total:>12.2f}   ({env_steps:,.0f} env-steps/s uncaptured, synchronised)")
     if dev.is_cuda:
@@ -618,4 +740,60 @@ def profile_text(device: str | None = None, world_count: int = 64, steps: int = 
         lines += ["", f"{'CUDA kernel':<56}{'calls':>8}{'total [ms]':>12}"]
         for name, v in sorted(per_kernel.items(), key=lambda kv: -sum(kv[1])):
             lines.append(f"{name:<56}{len(v):>8}{sum(v):>12.3f}")
+        return "\n".join(lines)
+
+    # CPU: each stage's kernels alone: the policy step recorded as one CPU graph per stage, then
+    # replayed stage by stage (the first replay is a warm-up), timing each graph launch.
+    with sim.profiling(replay=True):
+        sim._policy_step()
+    graphs = sim.profile_graphs
+    kernel_times: dict[str, list[float]] = {}
+    ops: dict[str, list[int]] = {}
+    for rep in range(steps + 1):
+        for stage, graph, n_ops in graphs:
+            t0 = time.perf_counter()
+            wp.capture_launch(graph)
+            if rep > 0:
+                kernel_times.setdefault(stage, []).append((time.perf_counter() - t0) * 1e3)
+                ops.setdefault(stage, []).append(n_ops)
+    ktotal = sum(sum(v) for v in kernel_times.values())
+    lines += [
+        "",
+        "Kernels per stage, replayed from one CPU graph per stage (no Python launch cost; ~1 us per graph",
+        "launch included); ops = graph operations (kernel launches + memsets) per call:",
+        f"{'stage':<32}{'calls':>8}{'ops/call':>10}{'total [ms]':>12}{'per call [ms]':>15}{'share':>8}",
+    ]
+    for stage, v in sorted(kernel_times.items(), key=lambda kv: -sum(kv[1])):
+        lines.append(
+            f"{stage:<32}{len(v):>8}{max(ops[stage]):>10}{sum(v):>12.2f}{sum(v) / len(v):>15.3f}{sum(v) / ktotal:>8.1%}"
+        )
+    per_policy = sum(sum(o) for o in ops.values()) / steps
+    dec = sim.config.decimation
+    # The stages of _physics_step run decimation times per policy step, the others once.
+    physics = sum(sum(o) for o in ops.values() if len(o) == dec * steps) / (dec * steps)
+    lines.append(
+        f"{'total':<32}{'':>8}{per_policy:>10.0f}{ktotal:>12.2f}   "
+        f"(graph ops per policy step {per_policy:.0f}, per physics step {physics:.0f})"
+    )
+    # What Rollout.step runs: the whole policy step as one CPU graph (when cpu_graph is on).
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            sim.step()
+        wp.synchronize_device(dev)
+        best = min(best, time.perf_counter() - t0)
+    rate = steps * world_count / best
+    how = "one CPU graph replay" if sim.config.cpu_graph else "uncaptured"
+    lines.append(
+        f"Rollout.step ({how}): {best / steps * 1e3:.3f} ms per policy step, {rate:,.0f} env-steps/s, "
+        f"{rate * dec:,.0f} world-steps/s (best of 3 x {steps})"
+    )
     return "\n".join(lines)
+
+
+def integrator_solver(sim: Rollout) -> str:
+    """The dynamics path a rollout's physics steps take ('dense' or 'tree')."""
+    from robotmdm.kernels.integrator import resolve_solver
+
+    return resolve_solver(sim.config.solver, sim.device)

@@ -140,12 +140,22 @@ def test_torch_views_alias_state_and_targets(robot, device):
 
 
 def test_profiling_times_every_stage(robot):
-    sim = _sim(robot, "cpu", world_count=2)
+    sim = _sim(robot, "cpu", world_count=2, solver="dense", fused_step=False)
     with sim.profiling() as times:
         sim.step()
     for stage in ("body_kinematics", "contact", "actuators_dynamics_integrate", "nan_guard", "self_collision"):
         assert stage in times and len(times[stage]) >= 1
     assert len(times["actuators_dynamics_integrate"]) == 5
+    # The CPU default: one fused kernel per physics step; replayed stages count their graph ops.
+    sim = _sim(robot, "cpu", world_count=2)
+    with sim.profiling(replay=True) as times:
+        sim.step()
+    assert len(times["physics_step_fused"]) == 5
+    stages = [name for name, _, _ in sim.profile_graphs]
+    ops = {name: n for name, _, n in sim.profile_graphs}
+    assert stages[:5] == ["physics_step_fused"] * 5 and ops["physics_step_fused"] == 1
+    for stage in ("observe_kinematics", "contact_flags", "nan_guard", "self_collision"):
+        assert stage in times and ops[stage] >= 1
 
 
 def test_bad_inputs_give_clear_errors(robot):
@@ -167,3 +177,22 @@ def test_cuda_graph_matches_uncaptured(robot):
         b.step()
     assert a._graph is not None
     np.testing.assert_allclose(a.state.joint_q.numpy(), b.state.joint_q.numpy(), atol=1e-5)
+
+
+@pytest.mark.parametrize("device", warp_devices())
+def test_self_collision_outputs_match_the_exact_test(robot, device):
+    """The rollout's per-policy-step self-collision outputs equal self_collision_contacts on its body
+    poses (the pair test reads the shapes' world frames, not the bodies')."""
+    from robotmdm.kernels.self_collision import self_collision_contacts
+    from robotmdm.kernels.warp_util import transforms_to_numpy
+
+    sim = _sim(robot, device, world_count=4, randomize=False)
+    rng = np.random.default_rng(0)
+    lo, hi = robot.joint_range.T
+    for _ in range(20):
+        sim.step(rng.uniform(lo, hi, (4, robot.joint_count)).astype(np.float32))
+    pos, quat = transforms_to_numpy(sim.state.body_q.numpy())
+    flags, counts, min_dist = self_collision_contacts(robot, pos, quat, 0.0)
+    np.testing.assert_array_equal(sim.self_collision_count.numpy(), counts)
+    np.testing.assert_array_equal(sim.self_collision_body.numpy() != 0, flags)
+    np.testing.assert_allclose(sim.self_collision_min_dist.numpy(), min_dist, atol=1e-5)
