@@ -194,16 +194,17 @@ def test_tiny_ppo_on_the_tracking_env_is_reproducible(robot, tmp_path):
     torch.testing.assert_close(params[0], params[1], rtol=0, atol=0)
 
 
-@pytest.mark.cuda
-def test_graph_step_equals_uncaptured_step(robot):
-    """On CUDA the env step (physics + the task's hook) is one captured graph; inside
-    Rollout.profiling() the same launches run uncaptured. Same seeds, same actions: same results."""
-    envs = [_short_episode_env(robot, "cuda:0", worlds=32) for _ in range(2)]
+@pytest.mark.parametrize("device", warp_devices())
+def test_graph_step_equals_uncaptured_step(robot, device):
+    """The env step (physics + the task's hook) is one captured graph (a CUDA graph on GPU, a Warp
+    CPU graph on the CPU); inside Rollout.profiling() the same launches run uncaptured. Same seeds,
+    same actions: same results, bit for bit."""
+    envs = [_short_episode_env(robot, device, worlds=32) for _ in range(2)]
     obs = [e.reset() for e in envs]
     torch.testing.assert_close(obs[0], obs[1], rtol=0, atol=0)
     gen = torch.Generator().manual_seed(2)
     for _ in range(12):
-        a = torch.randn(32, envs[0].num_actions, generator=gen).to("cuda:0")
+        a = torch.randn(32, envs[0].num_actions, generator=gen).to(envs[0].device)
         o0, r0, d0, _ = envs[0].step(a)
         with envs[1].rollout.profiling():
             o1, r1, d1, _ = envs[1].step(a)
