@@ -924,7 +924,8 @@ def _train_critic(args: argparse.Namespace) -> int:
         max_iterations=args.max_iterations, resume=not args.no_resume, max_clips=args.max_clips,
         validate_clips=args.validate_clips, init=args.init, extra_motions=args.extra_motions,
         members=args.members, kappa=args.kappa, num_epochs=args.epochs, num_minibatches=args.minibatches,
-        input_noise=args.input_noise, fall_penalty=args.fall_penalty,
+        input_noise=args.input_noise, fall_penalty=args.fall_penalty, adversarial_eps=args.adversarial_eps,
+        adversarial_steps=args.adversarial_steps,
     )  # fmt: skip
     print(json.dumps(train_motion_critic(cfg), indent=2, default=str))
     return 0
@@ -1063,6 +1064,11 @@ def _add_controller(sub) -> None:
     c.add_argument("--minibatches", type=positive_int, default=1, help="Adam updates per pass")
     c.add_argument("--input-noise", type=nonneg_float, default=0.0, help="input-noise augmentation [training std]")
     c.add_argument("--fall-penalty", type=nonneg_float, default=0.0, help="reward subtracted at a fall in the targets")
+    c.add_argument(
+        "--adversarial-eps", type=nonneg_float, default=0.0,
+        help="also fit each minibatch at its worst input within +-eps training std per column (0: off)",
+    )  # fmt: skip
+    c.add_argument("--adversarial-steps", type=positive_int, default=1, help="signed-gradient steps of that search")
 
     x = sub.add_parser("export-policy", help="write a slim policy checkpoint (weights only) to ship or warm-start")
     x.add_argument("checkpoint", help="full ppo_policy checkpoint (runs/policy/model_XXXXXX.pt)")

@@ -17,7 +17,10 @@ learn/normalization.py, and every variant trained here with ``--train``):
 Variants (``--train``; Alg. 1 rollouts of the frozen policy, ``--train-worlds`` worlds):
 ``paper`` (1 member, 5 epochs of 1 minibatch), ``paper_mb`` (1 member, 8 minibatches), ``ens4``
 (4 members, bootstrap, 8 minibatches, kappa 1), ``ens4_aug`` (ens4 + input noise 0.1 std + fall
-penalty 1). Every trained critic is kept in ``--work`` (and copied to ``--keep`` when given).
+penalty 1), and adversarially trained ones (each minibatch also fitted at its worst input within
+0.1 training std per column, ``CriticConfig.adversarial_eps``): ``paper_mb_adv`` (paper_mb + 1-step
+FGSM), ``paper_mb_adv02`` (FGSM at 0.2 std), ``paper_mb_pgd`` (3-step PGD), ``ens4_adv`` (ens4 + FGSM +
+fall penalty 1). Every trained critic is kept in ``--work`` (and copied to ``--keep`` when given).
 
 CPU (small settings, about 10 minutes on 2 cores)::
 
@@ -50,6 +53,12 @@ VARIANTS = {
     "paper_mb": {"members": 1, "num_epochs": 5, "num_minibatches": 8},
     "ens4": {"members": 4, "kappa": 1.0, "num_epochs": 5, "num_minibatches": 8},
     "ens4_aug": {"members": 4, "kappa": 1.0, "num_epochs": 5, "num_minibatches": 8, "input_noise": 0.1,
+                 "fall_penalty": 1.0},
+    "paper_mb_adv": {"members": 1, "num_epochs": 5, "num_minibatches": 8, "adversarial_eps": 0.1},
+    "paper_mb_pgd": {"members": 1, "num_epochs": 5, "num_minibatches": 8, "adversarial_eps": 0.1,
+                     "adversarial_steps": 3},
+    "paper_mb_adv02": {"members": 1, "num_epochs": 5, "num_minibatches": 8, "adversarial_eps": 0.2},
+    "ens4_adv": {"members": 4, "kappa": 1.0, "num_epochs": 5, "num_minibatches": 8, "adversarial_eps": 0.1,
                  "fall_penalty": 1.0},
 }  # fmt: skip
 

@@ -9,6 +9,8 @@
 #      0.1-std nudge test; the two ensembles kept in $OUT;
 #   3. bench/generate_verified.py: generate --candidates 16 --verify for one prompt on the card.
 #
+# VARIANTS (default "paper_mb ens4 ens4_aug") and KEEP (default "ens4 ens4_aug") choose the trained variants
+# and those copied to $OUT (bench/critic_robustness.py's VARIANTS, e.g. paper_mb_adv paper_mb_pgd ens4_adv).
 # $OUT gets at most 8 files: critic_robustness_gpu.json, critic_robustness.log, generate_verified_gpu.json,
 # critic_ens4.pt(.json), critic_ens4_aug.pt(.json) (about 10 MB each). CONFIG=tiny PKG=/tmp/pkg_x rehearses it
 # on the CPU.
@@ -33,9 +35,9 @@ fi
 python cli.py pipeline --config "$CONFIG" --out "$RUN" --resume --stages dataset,texts 2>&1 | tail -2
 stamp "dataset and texts"
 timeout "${CR_S:-390}" python bench/critic_robustness.py --dataset "$RUN/dataset" \
-  --train paper_mb ens4 ens4_aug --train-worlds $WORLDS --train-steps $STEPS \
+  --train ${VARIANTS:-paper_mb ens4 ens4_aug} --train-worlds $WORLDS --train-steps $STEPS \
   --train-minutes "${TRAIN_MIN:-1.0}" --train-iterations "${TRAIN_IT:-300}" --work runs/critic_robustness_$CONFIG \
-  --keep "$OUT" --keep-variants ens4 ens4_aug \
+  --keep "$OUT" --keep-variants ${KEEP:-ens4 ens4_aug} \
   --generate MDM=checkpoints/mdm.pt RobotMDM=checkpoints/robotmdm.pt --count $COUNT --gen-seconds $SEC \
   --gen-steps $GSTEPS --texts "$RUN/texts.npz" --no-encoder --device $DEV --sim-device $SIM \
   --val-worlds $VALW --val-steps $VALS --nudge-clips $NUDGE --nudge-steps 20 \

@@ -16,6 +16,7 @@ from robotmdm.learn.rl.critic import (
     CriticConfig,
     MotionCritic,
     Trajectories,
+    adversarial_windows,
     critic_spearman,
     critic_targets,
     discounted_returns,
@@ -353,3 +354,54 @@ def test_fall_penalty_lowers_targets_only_at_failures():
     assert torch.all(pen[:, 1:] <= base[:, 1:] + 1e-6)
     # at a failure step the target drops by exactly the penalty (nothing flows back across it)
     torch.testing.assert_close((base - pen)[:, 1:][fell], torch.full((int(fell.sum()),), 2.0))
+
+
+def test_adversarial_windows_stay_in_the_box_and_raise_the_value():
+    torch.manual_seed(0)
+    critic = MotionCritic(future_frames=1, hidden=(16, 16), members=3, kappa=1.0)
+    x = torch.randn(32, 2, 47)
+    bound = torch.rand(47) * 0.2 + 0.01
+    with torch.no_grad():
+        v0 = critic.pessimistic(x)
+    fgsm = adversarial_windows(critic, x, bound, steps=1)
+    xg = x.clone().requires_grad_(True)
+    (g,) = torch.autograd.grad(critic.pessimistic(xg).sum(), xg)
+    torch.testing.assert_close(fgsm, x + bound * g.sign())  # one step: Goodfellow et al.'s FGSM exactly
+    pgd = adversarial_windows(critic, x, bound, steps=6)
+    for xa in (fgsm, pgd):
+        assert not xa.requires_grad
+        assert torch.all((xa - x).abs() <= bound + 1e-6)
+        with torch.no_grad():
+            assert torch.all(critic.pessimistic(xa) >= v0 - 1e-5) and (critic.pessimistic(xa) > v0).float().mean() > 0.9
+    assert all(p.grad is None for p in critic.parameters())  # the search leaves the weights alone
+    with torch.no_grad():
+        assert critic.pessimistic(pgd).mean() >= critic.pessimistic(fgsm).mean() - 1e-4
+
+
+def test_adversarial_training_makes_the_critic_harder_to_nudge(tmp_path):
+    """The reward depends on columns 0-3 only; the other 43 carry no signal. Same data, seed and updates:
+    fitting each minibatch also at its worst input within 0.3 std (CriticConfig.adversarial_eps) lowers
+    what a 0.1-std PGD nudge of the irrelevant columns gains on held-out windows (where the true gain is 0),
+    and the critic ranks returns at least as well."""
+
+    def data(n, seed):
+        t = synthetic(num_envs=n, steps=48, future_frames=1, seed=seed)
+        t.rewards = torch.exp(-t.windows[..., :4].abs().mean((-1, -2)))
+        return t
+
+    train, held = data(64, 0), data(48, 1)
+    gains, rhos = {}, {}
+    for eps in (0.0, 0.3):
+        cfg = _small(tmp_path / f"eps{eps}", hidden=(64, 64), batch_size=1024, num_epochs=4, learning_rate=1e-3,
+                     max_iterations=12, seed=0, adversarial_eps=eps)  # fmt: skip
+        critic = train_critic(cfg, train).critic
+        x = held.windows.reshape(-1, 2, 47)[::5]
+        bound = 0.1 * critic.normalizer.std.clone()
+        bound[:4] = 0.0  # nudge only the columns the reward ignores
+        xa = adversarial_windows(critic, x, bound, steps=10)
+        with torch.no_grad():
+            gains[eps] = float((critic(xa) - critic(x)).mean())
+        rhos[eps] = critic_spearman(critic, held, gamma=cfg.gamma)
+    print(f"nudge gain plain {gains[0.0]:.3f} adversarial {gains[0.3]:.3f}; Spearman {rhos}")
+    assert gains[0.0] > 0.2 and gains[0.3] < 0.75 * gains[0.0]
+    assert rhos[0.3] >= rhos[0.0] - 0.05 and rhos[0.3] > 0.6

@@ -86,6 +86,13 @@ class CriticConfig:
     fall_penalty: float = 0.0
     """Subtracted from the reward of a step that ends in a failure (termination, not a time-out): the
     return already stops at a fall (Eq. 3's (1 - done)); this also makes the fall itself cost."""
+    adversarial_eps: float = 0.0
+    """Adversarial training (robust regression): each minibatch is also fitted at its worst nearby input,
+    x' = argmax_{|x' - x|_inf <= eps std_c} v_pess(x') (the direction a generator would push the critic, Eq. 7),
+    with the clean window's target; eps in units of each column's training std (0: off)."""
+    adversarial_steps: int = 1
+    """Signed-gradient ascent steps that find x' (1: FGSM, x' = x + eps std sign(grad v); more: PGD with
+    step 2.5 eps / steps, projected onto the box)."""
     max_grad_norm: float = 1.0
     """Global gradient-norm clip."""
     normalizer_batches: int = 1
@@ -599,8 +606,12 @@ def train_critic(
                     xb = x[idx]
                     if cfg.input_noise > 0:
                         xb = xb + torch.randn_like(xb) * noise_std
-                    w = weights[idx]
-                    err = (critic.member_values(xb) - targets[idx]).square()  # Eq. 5, per member
+                    w, tb = weights[idx], targets[idx]
+                    if cfg.adversarial_eps > 0:
+                        xa = adversarial_windows(critic, xb, cfg.adversarial_eps * critic.normalizer.std,
+                                                 cfg.adversarial_steps)  # fmt: skip
+                        xb, w, tb = torch.cat([xb, xa]), torch.cat([w, w]), torch.cat([tb, tb])
+                    err = (critic.member_values(xb) - tb).square()  # Eq. 5, per member
                     loss = ((err * w).sum(0) / w.sum(0).clamp(min=1.0)).mean()
                     opt.zero_grad(set_to_none=True)
                     loss.backward()
@@ -634,6 +645,20 @@ def train_critic(
         bar.close()
     path = save(stopped_by)  # always (again) at the end, with the reason it stopped
     return CriticResult(critic.eval(), path, iteration, stopped_by, dict(metrics))
+
+
+def adversarial_windows(critic: MotionCritic, x: torch.Tensor, bound: torch.Tensor, steps: int = 1) -> torch.Tensor:
+    """The windows in the box |x' - x| <= bound (per feature column, (47,)) that raise the critic's pessimistic
+    value most, by ``steps`` of signed-gradient ascent (Goodfellow et al.'s FGSM for 1 step, Madry et al.'s
+    PGD for more); x: (N, K + 1, 47). The critic's parameters get no gradient; returns a detached tensor."""
+    bound = bound.to(x.dtype)
+    step = bound if steps == 1 else 2.5 * bound / steps
+    xa = x.detach()
+    for _ in range(steps):
+        xa = xa.requires_grad_(True)
+        (g,) = torch.autograd.grad(critic.pessimistic(xa).sum(), xa)
+        xa = torch.minimum(torch.maximum(xa.detach() + step * g.sign(), x - bound), x + bound)
+    return xa.detach()
 
 
 def load_critic(

@@ -68,7 +68,8 @@ class TrackingEnv:
         """One policy step. No host synchronisation: ``infos["episode"]`` always holds the means
         over the worlds whose episode ended this step, as 0-d device tensors that are NaN when none
         ended (the runner skips those steps)."""
-        torch.clamp(actions.detach(), -10.0, 10.0, out=self._action)
+        self._action.copy_(actions.detach())  # from any device (a host tensor to a CUDA env too)
+        self._action.clamp_(-10.0, 10.0)
         self.task.step()
         reward = self._reward.clone()
         dones = (self._terminated | self._time_out).bool()

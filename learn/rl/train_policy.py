@@ -216,6 +216,10 @@ class TrainCriticConfig:
     """Input-noise augmentation, in units of each column's training std (0: off)."""
     fall_penalty: float = 0.0
     """Reward subtracted at a failure (termination, not a time-out) in the critic's targets."""
+    adversarial_eps: float = 0.0
+    """Adversarial training bound, in units of each column's training std (0: off; CriticConfig)."""
+    adversarial_steps: int = 1
+    """Signed-gradient steps of the adversarial search (1: FGSM)."""
 
 
 def _resolve_policy(path: str) -> Path:
@@ -267,7 +271,8 @@ def train_motion_critic(config: TrainCriticConfig) -> dict[str, Any]:
         seed=cfg.seed, dataset_hash=ds.data_hash, policy_checkpoint=str(policy_path),
         batch_size=min(262144, cfg.worlds * cfg.rollout_steps), init=cfg.init, extra_motions=cfg.extra_motions,
         members=cfg.members, kappa=cfg.kappa, num_epochs=cfg.num_epochs, num_minibatches=cfg.num_minibatches,
-        input_noise=cfg.input_noise, fall_penalty=cfg.fall_penalty,
+        input_noise=cfg.input_noise, fall_penalty=cfg.fall_penalty, adversarial_eps=cfg.adversarial_eps,
+        adversarial_steps=cfg.adversarial_steps,
     )  # fmt: skip
     resume = latest_checkpoint(cfg.out, prefix="critic_") if cfg.resume else None
     result = train_critic(ccfg, data, resume=resume, device=env.device)
