@@ -20,9 +20,11 @@ Imports: robot and the shared ``learn`` modules only, so that every subsystem ma
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import csv
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -263,3 +265,29 @@ class CsvLog:
             if new:
                 w.writeheader()
             w.writerow(row)
+
+
+SMALL_BATCH_ROWS = 256
+"""Largest batch that :func:`small_batch_threads` runs on one CPU thread."""
+
+
+@contextlib.contextmanager
+def small_batch_threads(device, rows: int) -> Iterator[None]:
+    """Torch's intra-op threads set to 1 inside the block when it runs small batches on the CPU.
+
+    A small network on a few hundred rows or fewer (the tracking policy on W worlds, one act per
+    policy step) gains little from a second thread. When the other cores are busy, OpenMP's threads
+    wait for each other instead: 32 ms against 0.2 ms per act of the shipped policy on 4 worlds on the
+    2-core development machine (load average 3.5), 117 ms against 4.7 ms on 256. ``device``: a torch or
+    Warp device or its name; ``rows``: the batch size of the block's calls. Restores the count after.
+    """
+    cpu = str(getattr(device, "alias", device)).startswith("cpu")
+    if not cpu or rows > SMALL_BATCH_ROWS or torch.get_num_threads() == 1:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

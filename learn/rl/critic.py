@@ -45,7 +45,7 @@ from robotmdm.learn.normalization import FeatureNormalizer
 from robotmdm.learn.rl.ppo.networks import MLP
 from robotmdm.learn.rl.ppo.runner import latest_checkpoint, rng_state, seed_everything, set_rng_state
 from robotmdm.learn.rl.ppo.storage import compute_gae
-from robotmdm.learn.training import CsvLog, WallClock
+from robotmdm.learn.training import CsvLog, WallClock, small_batch_threads
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM
 
@@ -418,13 +418,14 @@ def record_trajectories(
     """
     obs = env.reset() if obs is None else obs
     ws, rs, ds, ts = [], [], [], []
-    for _ in range(num_steps):
-        ws.append(windows().clone())
-        obs, rewards, dones, infos = env.step(act(obs))
-        rs.append(rewards.float())
-        ds.append(dones.bool())
-        time_outs = (infos or {}).get("time_outs")
-        ts.append(torch.zeros_like(ds[-1]) if time_outs is None else time_outs.bool())
+    with small_batch_threads(obs.device, obs.shape[0]):
+        for _ in range(num_steps):
+            ws.append(windows().clone())
+            obs, rewards, dones, infos = env.step(act(obs))
+            rs.append(rewards.float())
+            ds.append(dones.bool())
+            time_outs = (infos or {}).get("time_outs")
+            ts.append(torch.zeros_like(ds[-1]) if time_outs is None else time_outs.bool())
     traj = Trajectories(
         windows=torch.stack(ws),
         rewards=torch.stack(rs),

@@ -25,6 +25,7 @@ from tqdm import tqdm
 from robotmdm.kernels.tracking import ERROR_TERMS, TERMINATION_CAUSES, TrackingConfig
 from robotmdm.learn.rl.mujoco_engine import MujocoEngineConfig, make_mujoco_tracking_env
 from robotmdm.learn.rl.tracking_env import make_tracking_env
+from robotmdm.learn.training import small_batch_threads
 from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, resample_states
@@ -150,7 +151,7 @@ def simulate_tracking(
     record()
     env.task.clear_errors()
     bar = progress(total=steps, desc="simulating", unit="step")
-    with torch.no_grad(), bar:
+    with torch.no_grad(), bar, small_batch_threads(env.device, W):
         for k in range(steps):
             bar.update(1)
             obs, reward, dones, _ = env.step(ac.policy(obs))
@@ -256,7 +257,7 @@ def evaluate_tracking(policy, motions: list[np.ndarray], fps: float = MOTION_FPS
     terminated, cause = env.task.views["terminated"], env.task.views["termination_cause"]
     bits = torch.tensor([1 << k for k in range(len(TERMINATION_CAUSES))], dtype=cause.dtype, device=env.device)
     by_cause = torch.zeros(env.num_envs, len(bits), device=env.device)  # (W, causes) terminations
-    with torch.no_grad():
+    with torch.no_grad(), small_batch_threads(env.device, env.num_envs):
         for _ in tqdm(range(steps), disable=not cfg.progress, desc="evaluate tracking"):
             obs, _, _, _ = env.step(ac.policy(obs))
             falls += terminated.float()
