@@ -36,7 +36,7 @@ from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkp
 from robotmdm.learn.rl.ppo.algorithm import PPO, PPOConfig
 from robotmdm.learn.rl.ppo.env_api import VecEnv
 from robotmdm.learn.rl.ppo.networks import ActorCritic, PolicyConfig
-from robotmdm.learn.training import CsvLog, WallClock
+from robotmdm.learn.training import CsvLog, WallClock, small_batch_threads
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
 
@@ -261,22 +261,23 @@ class OnPolicyRunner:
         ended_steps, return_steps, length_steps = [], [], []
         obs = self.obs
         assert obs is not None
-        for _ in range(self.cfg.num_steps_per_env):
-            actions = alg.act(obs)
-            obs, rewards, dones, infos = env.step(actions)
-            obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
-            alg.process_env_step(rewards, dones, infos)
-            # Episode bookkeeping (undiscounted returns of finished episodes, for the log).
-            self._ep_return += rewards
-            self._ep_length += 1
-            ended = dones.bool()
-            ended_steps.append(ended)
-            return_steps.append(self._ep_return.clone())
-            length_steps.append(self._ep_length.clone())
-            self._ep_return.masked_fill_(ended, 0.0)
-            self._ep_length.masked_fill_(ended, 0.0)
-            for group in ("episode", "log"):
-                _accumulate(group, infos.get(group) or {}, term_sums, term_counts)
+        with small_batch_threads(self.device, env.num_envs):  # act on W rows: one CPU thread for small W
+            for _ in range(self.cfg.num_steps_per_env):
+                actions = alg.act(obs)
+                obs, rewards, dones, infos = env.step(actions)
+                obs, rewards, dones = obs.to(self.device), rewards.to(self.device), dones.to(self.device)
+                alg.process_env_step(rewards, dones, infos)
+                # Episode bookkeeping (undiscounted returns of finished episodes, for the log).
+                self._ep_return += rewards
+                self._ep_length += 1
+                ended = dones.bool()
+                ended_steps.append(ended)
+                return_steps.append(self._ep_return.clone())
+                length_steps.append(self._ep_length.clone())
+                self._ep_return.masked_fill_(ended, 0.0)
+                self._ep_length.masked_fill_(ended, 0.0)
+                for group in ("episode", "log"):
+                    _accumulate(group, infos.get(group) or {}, term_sums, term_counts)
         masks = torch.stack(ended_steps).cpu()
         returns, lengths = torch.stack(return_steps).cpu(), torch.stack(length_steps).cpu()
         for t in range(masks.shape[0]):  # step-major, environment order: as the episodes ended
