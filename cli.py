@@ -241,7 +241,8 @@ def _compare(args: argparse.Namespace) -> int:
     from robotmdm.render.video import RenderConfig
 
     config = CompareConfig(
-        prompt=args.prompt,
+        prompt=args.prompt or "",
+        timeline=args.timeline,
         out=args.out,
         mdm=args.mdm,
         robotmdm=args.robotmdm,
@@ -326,7 +327,10 @@ def _add_render(sub) -> None:
     )
 
     m = sub.add_parser("compare", help="MDM vs RobotMDM for one prompt and seed: kinematic and simulated, a grid video")
-    m.add_argument("--prompt", required=True, help="text prompt")
+    m.add_argument("--prompt", default=None, help="text prompt (or --timeline)")
+    m.add_argument(
+        "--timeline", default=None, help="'0-4: text; 4-7: text' (seconds) or a .json/.csv of segments, as generate"
+    )
     m.add_argument(
         "--out",
         type=output_file,

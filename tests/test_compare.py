@@ -195,6 +195,51 @@ def test_compare_end_to_end(policy, tmp_path, capsys):
     assert still[:H].std() > 0 and still[H + 6 :].std() > 0
 
 
+def test_still_frame_indices():
+    from robotmdm.learn.app.compare import still_frame_indices
+
+    np.testing.assert_array_equal(still_frame_indices(31, 4, None, 30.0), [0, 10, 20, 30])
+    # 1 s and 1.5 s segments, 4 frames: 2 + 2 at the centres of equal parts of each segment.
+    segs = [(0.0, 1.0, "a"), (1.0, 2.5, "b")]
+    np.testing.assert_array_equal(still_frame_indices(75, 4, segs, 30.0), [7, 22, 41, 63])
+    # A short segment still gets a frame.
+    segs = [(0.0, 0.2, "a"), (0.2, 10.0, "b")]
+    idx = still_frame_indices(300, 3, segs, 30.0)
+    assert idx[0] == 3 and len(idx) == 4
+
+
+def test_compare_timeline(policy, tmp_path, capsys):
+    """``compare --timeline``: both models render the timeline, the still has frames from every segment and
+    the captions follow the segments; the summary holds the segments."""
+    from robotmdm.render.video import Caption
+
+    m = _tiny_models(tmp_path)
+    timeline = f"0-1: {PROMPT}; 1-2.5: a robot squats"
+    out = tmp_path / "tl.png"
+    argv = ["compare", "--timeline", timeline, "--out", str(out), "--mdm", m["mdm"], "--robotmdm", m["robotmdm"]]
+    argv += ["--policy", policy, "--critic", m["critic"], "--seed", "1", "--still-frames", "4", "--steps", "3"]
+    argv += ["--text-cache", m["cache"], "--no-encoder", "--width", str(W), "--height", str(H), "--device", "cpu"]
+    assert cli.main(argv) == 0 and f"wrote {out}" in capsys.readouterr().out
+    import cv2
+
+    still = cv2.imread(str(out))  # 2 x 2 rows (kinematic, simulated), 4 frames: 2 per segment
+    assert still.shape == (4 * H + 3 * 6, 4 * W + 3 * 4, 3)
+    summary = json.loads(out.with_suffix(".json").read_text())
+    assert [s["text"] for s in summary["timeline"]] == [PROMPT, "a robot squats"]
+    assert summary["seconds"] == pytest.approx(2.5) and set(summary["models"]) == {"MDM", "RobotMDM"}
+    for row in summary["models"].values():
+        assert set(row["tracking_errors"]) >= {"root_rot_deg"}
+    segs = [(s["start_s"], s["end_s"], s["text"]) for s in summary["timeline"]]
+    cap = Caption(segments=segs)
+    assert PROMPT in cap.text(22 / 30.0) and "squats" in cap.text(41 / 30.0)
+    # Exactly one of --prompt / --timeline; a bad timeline fails before any work.
+    base = ["compare", "--out", str(tmp_path / "x.png"), "--mdm", m["mdm"], "--robotmdm", m["robotmdm"]]
+    for extra in ([], ["--prompt", PROMPT, "--timeline", timeline], ["--timeline", "0-1 a robot waves"]):
+        assert cli.main(base + extra) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and ("--timeline" in err or "--prompt" in err), err
+
+
 def test_compare_missing_checkpoints(tmp_path, capsys):
     base = ["compare", "--prompt", PROMPT, "--out", str(tmp_path / "c.mp4")]
     assert cli.main(base + ["--mdm", str(tmp_path / "mdm.pt")]) == 2

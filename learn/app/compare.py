@@ -6,11 +6,14 @@
   reference motion as a translucent ghost beside it, the tracking errors in the caption.
 * :func:`export_tracked_usd` (``robotmdm export-usd --sim POLICY``): the simulated trajectory as a
   USD stage; the layer's meta holds the errors, the fall and the policy.
-* :func:`compare` (``robotmdm compare``): MDM vs RobotMDM for one prompt and seed. Both models
-  sample from the same seed (``learn.diffusion.generate.generate``); the grid video has the kinematic
+* :func:`compare` (``robotmdm compare``): MDM vs RobotMDM for one prompt (or one timeline of prompts,
+  ``--timeline``) and seed. Both models sample from the same seed (``learn.diffusion.generate.generate``,
+  or ``learn.diffusion.timeline.generate_composed`` for a timeline); the grid video has the kinematic
   motions on top and, with a policy, their simulated tracking below (reference as ghost). Each
   tile is labelled with the model, the Realism (with a critic, ``learn.rl.critic.realism``) and the
-  tracking errors; a JSON summary with the same numbers is written beside the video.
+  tracking errors, its caption shows the prompt active at each time; a JSON summary with the same
+  numbers is written beside the video. A .png still of a timeline spreads its frames over the segments
+  (each segment gets frames in proportion to its length, at least one), so every caption is seen.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import numpy as np
 
 from robotmdm.learn.checkpoint import shipped
 from robotmdm.render.annotate import SIM_GHOST_OFFSET, TrackCaption, errors_text, still_rows, tile_label
+from robotmdm.render.scene import as_states
 from robotmdm.render.video import (
     IMAGE_EXTENSIONS,
     MAX_SHEET_FRAMES,
@@ -39,7 +43,7 @@ from robotmdm.render.video import (
 from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError, require_file
 from robotmdm.robot.fileio import atomic_write_json
-from robotmdm.robot.motion import Motion
+from robotmdm.robot.motion import Motion, resample_states
 
 
 def track_motions(policy: str | Path, motions: list[Motion], device: str | None = None, seed: int = 0) -> list:
@@ -122,10 +126,10 @@ def export_tracked_usd(motion: Motion, policy: str | Path, out: str | Path, devi
 # ----------------------------------------------------------------------------------------------
 @dataclass
 class CompareConfig:
-    """``robotmdm compare``: MDM vs RobotMDM for one prompt and seed."""
+    """``robotmdm compare``: MDM vs RobotMDM for one prompt (or timeline) and seed."""
 
     prompt: str
-    """Text prompt both models generate from."""
+    """Text prompt both models generate from ("" with ``timeline``)."""
     out: str
     """Output: a video (.webm VP8 for browsers, .mp4 MPEG-4 Part 2) or a still (.png: one row of
     ``still_frames`` frames per tile); a JSON summary is written beside it (same name, .json)."""
@@ -142,7 +146,10 @@ class CompareConfig:
     seed: int = 0
     """Sampling seed, the same for both models."""
     seconds: float = 5.0
-    """Motion length [s]."""
+    """Motion length [s] (not with ``timeline``: its segments give the length)."""
+    timeline: str | None = None
+    """Segments instead of ``prompt``: inline ``"0-4: text; 4-7: text"`` [s] or a .json / .csv file, as
+    ``generate --timeline`` (``learn.diffusion.timeline``; windows joined by its default method)."""
     guidance: float = 2.5
     """Classifier-free guidance scale s."""
     steps: int | None = None
@@ -158,19 +165,47 @@ class CompareConfig:
 
 
 def generate_pair(config: CompareConfig, models: dict[str, Path]) -> dict[str, Motion]:
-    """One motion of ``config.prompt`` from each checkpoint of ``models`` (name -> path), same seed."""
+    """One motion of ``config.prompt`` (or ``config.timeline``) from each checkpoint of ``models``
+    (name -> path), same seed."""
     from robotmdm.learn.diffusion.generate import generate
+    from robotmdm.learn.diffusion.timeline import ComposeConfig, generate_composed
 
     motions: dict[str, Motion] = {}
     for name, ckpt in models.items():
-        (m,) = generate(
-            ckpt, [config.prompt], seconds=config.seconds, samples=1, seed=config.seed, guidance=config.guidance,
-            device=config.torch_device, text_cache=config.text_cache, steps=config.steps,
-            allow_encoder=config.allow_encoder,
-        )  # fmt: skip
+        if config.timeline is not None:
+            (m,) = generate_composed(
+                ComposeConfig(
+                    checkpoint=str(ckpt), timeline=config.timeline, seed=config.seed, guidance=config.guidance,
+                    steps=config.steps, device=config.torch_device, text_cache=config.text_cache,
+                    allow_encoder=config.allow_encoder,
+                )
+            )  # fmt: skip
+        else:
+            (m,) = generate(
+                ckpt, [config.prompt], seconds=config.seconds, samples=1, seed=config.seed, guidance=config.guidance,
+                device=config.torch_device, text_cache=config.text_cache, steps=config.steps,
+                allow_encoder=config.allow_encoder,
+            )  # fmt: skip
         m.meta["model"] = name
         motions[name] = m
     return motions
+
+
+def still_frame_indices(
+    n_frames: int, k: int, segments: list[tuple[float, float, str]] | None, fps: float
+) -> np.ndarray:
+    """Frames of a .png still row: ``k`` evenly spaced over the motion, or, for a timeline (``segments``:
+    (start [s], end [s], text)), k_i = max(1, round(k d_i / D)) at the centres of k_i equal parts of
+    segment i (d_i its length, D the total), so that every segment's caption appears. Sorted, unique."""
+    if not segments:
+        return np.unique(np.round(np.linspace(0, n_frames - 1, k)).astype(int))
+    total = segments[-1][1] - segments[0][0]
+    idx = []
+    for start, end, _ in segments:
+        ki = max(1, round(k * (end - start) / total))
+        t = start + (np.arange(ki) + 0.5) * (end - start) / ki
+        idx.append(np.floor(t * fps).astype(int))
+    return np.unique(np.clip(np.concatenate(idx), 0, n_frames - 1))
 
 
 def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None) -> dict:
@@ -185,6 +220,12 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
         raise InputError(f"--out {out}: compare writes a video or a still: {OUTPUT_EXTENSIONS_TEXT}")
     if not 1 <= config.still_frames <= MAX_SHEET_FRAMES:
         raise InputError(f"--still-frames: 1 to {MAX_SHEET_FRAMES} frames, got {config.still_frames}")
+    if (config.timeline is None) == (not config.prompt):
+        raise InputError("compare: give --prompt or --timeline (one of them)")
+    if config.timeline is not None:
+        from robotmdm.learn.diffusion.timeline import parse_timeline
+
+        parse_timeline(config.timeline)  # fail on a bad timeline before any work
     if not config.seconds > 0:
         raise InputError(f"--seconds: must be positive, got {config.seconds}")
     config.render.validate()
@@ -223,21 +264,30 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
         bar.update(1)
     bar.set_postfix(now="rendering", refresh=True)
 
+    first = next(iter(motions.values()))
+    segments = Caption.from_motion(first).segments  # a timeline's (start, end, text); None for one prompt
+    still = out.suffix.lower() == ".png"
+    # A still renders only its frames (the caption of frame i reads the time i / fps: the same picture).
+    frames = None
+    if still:
+        shown = as_states(first)
+        shown = resample_states(shown, config.render.fps) if config.render.fps is not None else shown
+        frames = still_frame_indices(shown.n_frames, config.still_frames, segments, shown.fps)
     tiles, labels = [], []
     for name, m in motions.items():
-        cap = Caption(prompt=config.prompt, model="", realism=None)
-        tiles.append(render_frames(m, config.render, caption=cap))
+        cap = Caption(prompt=config.prompt, model="", realism=None, segments=segments)
+        tiles.append(render_frames(m, config.render, caption=cap, frames=frames))
         labels.append(tile_label(name, "kinematic", realism[name]))
         bar.update(1)
     if tracked:
         sim_config = dataclasses.replace(config.render, ghost_offset=SIM_GHOST_OFFSET)
         for name, r in tracked.items():
-            cap = TrackCaption(extra=errors_text(r.errors, r.fell, r.fall_time_s))
-            tiles.append(render_frames(r.states, sim_config, ghost=motions[name], caption=cap))
+            cap = TrackCaption(segments=segments, extra=errors_text(r.errors, r.fell, r.fall_time_s))
+            tiles.append(render_frames(r.states, sim_config, ghost=motions[name], caption=cap, frames=frames))
             labels.append(tile_label(name, "simulated", realism[name]))
             bar.update(1)
-    if out.suffix.lower() == ".png":
-        write_png(still_rows(tiles, labels, config.still_frames), out)
+    if still:
+        write_png(still_rows(tiles, labels, len(frames)), out)
     else:
         video = grid(tiles, labels, columns=len(motions))
         fps = config.render.fps or next(iter(motions.values())).fps
@@ -245,8 +295,9 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
 
     summary = {
         "prompt": config.prompt,
+        "timeline": first.meta.get("timeline") if config.timeline is not None else None,
         "seed": config.seed,
-        "seconds": config.seconds,
+        "seconds": first.duration_s if config.timeline is not None else config.seconds,
         "output": str(out),
         "models": {
             name: {
