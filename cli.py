@@ -437,7 +437,6 @@ def _generate(args: argparse.Namespace) -> int:
             steps=args.steps,
             sampler=args.sampler,
             transition_s=args.transition,
-            **({"lead_in_s": args.lead_in} if args.lead_in is not None else {}),
             method=args.transition_method,
             keyframes=args.keyframe or [],
             root_path=args.root_path,
@@ -576,12 +575,6 @@ def _add_mdm(sub) -> None:
     )
     g.add_argument("--transition", type=nonneg_float, default=1.0, help="overlap of neighbouring windows [s]")
     g.add_argument("--transition-method", choices=["blend", "continue"], default="blend", help="how windows join")
-    g.add_argument(
-        "--lead-in",
-        type=nonneg_float,
-        default=None,
-        help="blend: each window starts this long before its crossfade, discarded [s] (default 1.5)",
-    )
     g.add_argument(
         "--keyframe", action="append", default=None, help="TIME=motion.npz[:FRAME], TIME=pose.json or keyframes.json"
     )

@@ -1,9 +1,8 @@
 """Timelines: how the windows are joined, measured at the seams, and what a long timeline costs.
 
 For each join (``hard``: independent segments cut together, no overlap; ``blend``: overlapping windows
-averaged at every reverse step, each window after the first starting ``--lead-in`` before its crossfade;
-``blend0``: the same without the lead-in; ``continue``: each window inpaints its first frames from the
-previous one) it samples random 6-segment timelines of ``--seconds`` (segment lengths drawn in [5, 15] s and
+averaged at every reverse step; ``continue``: each window inpaints its first frames from the previous
+one) it samples random 6-segment timelines of ``--seconds`` (segment lengths drawn in [5, 15] s and
 rescaled to the total; prompts from the dataset's test captions) with the given checkpoint, and
 compares frames near a seam (within ``--seam-s`` of a segment boundary) with the frames inside the
 segments:
@@ -100,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.learn.checkpoint import shipped
     from robotmdm.learn.diffusion.generate import sampling_generator
     from robotmdm.learn.diffusion.text_encoder import TextEmbedder
-    from robotmdm.learn.diffusion.timeline import LEAD_IN_S, sample_timelines
+    from robotmdm.learn.diffusion.timeline import sample_timelines
     from robotmdm.learn.diffusion.train_mdm import load_mdm
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.fileio import atomic_write_json
@@ -114,9 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--segments", type=int, default=6)
     ap.add_argument("--steps", type=int, default=None, help="sampling steps (default: all)")
     ap.add_argument("--transition", type=float, default=1.0, help="window overlap [s]")
-    ap.add_argument("--lead-in", type=float, default=None, help="blend lead-in [s] (default: the generator's)")
     ap.add_argument("--seam-s", type=float, default=0.5, help="frames within this of a boundary are 'seam' [s]")
-    ap.add_argument("--methods", default="hard,blend0,blend,continue")
+    ap.add_argument("--methods", default="hard,blend,continue")
     ap.add_argument("--track", type=int, default=0, help="also track this many 30-s timelines (blend)")
     ap.add_argument("--track-segments", type=int, default=3, help="segments of each tracked 30-s timeline")
     ap.add_argument("--policy", default=shipped("policy.pt"))
@@ -124,7 +122,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "timeline_cpu.json"))
     args = ap.parse_args(argv)
-    lead_in = LEAD_IN_S if args.lead_in is None else args.lead_in
 
     model, sched, card = load_mdm(args.checkpoint, args.device)
     fps = model.config.fps
@@ -146,18 +143,14 @@ def main(argv: list[str] | None = None) -> int:
         "segments": args.segments,
         "steps": args.steps or sched.num_train_timesteps,
         "transition_s": args.transition,
-        "lead_in_s": lead_in,
         "seam_s": args.seam_s,
         "methods": {},
     }
     embedder.embed(list(dict.fromkeys(s.text for tl in timelines for s in tl)), "prompt")  # encoder outside timing
     sample_timelines(model, sched, timelines[:1], embedder, steps=2)  # warm-up (CUDA context, kernels)
     for method in args.methods.split(","):
-        join, overlap, lead = {
-            "hard": ("blend", 0.0, 0.0),
-            "blend0": ("blend", args.transition, 0.0),
-        }.get(method, (method, args.transition, lead_in))
-        kw = dict(steps=args.steps, transition_s=overlap, method=join, lead_in_s=lead)
+        join, overlap = ("blend", 0.0) if method == "hard" else (method, args.transition)
+        kw = dict(steps=args.steps, transition_s=overlap, method=join)
         feats, ranges, wall, cpu = [], [], [], []
         for k, tl in enumerate(timelines):  # one at a time (batch 1): each is timed
             sync()
@@ -189,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
         tls = random_timelines(captions, args.track, 30.0, args.track_segments, rng)
         feats, _ = sample_timelines(
             model, sched, tls, embedder, generator=sampling_generator(args.seed + 1, args.device), steps=args.steps,
-            transition_s=args.transition, method="blend", lead_in_s=lead_in,
+            transition_s=args.transition, method="blend",
         )  # fmt: skip
         res = evaluate_tracking(
             args.policy,

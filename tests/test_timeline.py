@@ -50,23 +50,10 @@ def _constant_denoiser(model: MDM, values: torch.Tensor) -> None:
     model.guided_x0 = guided_x0
 
 
-def _startup_denoiser(model: MDM, values: torch.Tensor, start: int, length: int) -> None:
-    """x0 = values[text row] * clip((i - start) / length, 0, 1) at window frame i: every window starts
-    at 0 (rest) and moves to its pose in ``length`` frames, as the shipped denoiser does in ~1.3 s."""
-
-    def guided_x0(x_t, t, text_emb, mask, guidance):
-        row = text_emb[:, 0].round().long()
-        i = torch.arange(x_t.shape[1], dtype=x_t.dtype)
-        ramp = ((i - start) / length).clamp(0.0, 1.0)
-        return values[row][:, None, :] * ramp[None, :, None] * mask[..., None]
-
-    model.guided_x0 = guided_x0
-
-
-def _plan(ranges, max_frames, transition, method, batch=1, lead_in=0):
+def _plan(ranges, max_frames, transition, method, batch=1):
     windows = []
     for b in range(batch):
-        windows += plan_windows(ranges, list(range(len(ranges))), max_frames, transition, method, b, lead_in)
+        windows += plan_windows(ranges, list(range(len(ranges))), max_frames, transition, method, b)
     return WindowPlan(ranges[-1][1], batch, windows, method)
 
 
@@ -108,21 +95,6 @@ def test_plan_windows_cover_fit_and_crossfade():
         assert np.all(w.weight > 0)
         total[w.start : w.start + w.length] += w.weight
     np.testing.assert_allclose(total, 1.0, atol=1e-12)  # crossfades sum to one: x0 is a convex blend
-    # A lead-in: every window but the first starts with 12 frames at weight 0, then its crossfade;
-    # the weights still sum to one (pieces of at least 2h frames: shorter ones overlap three ways).
-    lead = _plan([(0, 45), (45, 200), (200, 256)], 60, 20, "blend", lead_in=12)
-    lead.validate(60)
-    total = np.zeros(256)
-    for w in lead.windows:
-        assert w.length <= 60
-        pad = 12 if w.order > 0 else 0
-        np.testing.assert_array_equal(w.weight[:pad], 0.0)
-        assert w.weight[pad] > 0
-        total[w.start : w.start + w.length] += w.weight
-    np.testing.assert_allclose(total, 1.0, atol=1e-12)
-    # The lead-in is capped at half of what the transition leaves in a window.
-    capped = _plan([(0, 100)], 60, 20, "blend", lead_in=99).windows
-    assert max(int(np.argmax(w.weight > 0)) for w in capped) == (60 - 20) // 2 and max(w.length for w in capped) <= 60
     cont = _plan(ranges, 60, 20, "continue")
     assert cont.windows[0].context == 0 and all(w.context == 20 for w in cont.windows[1:])
     with pytest.raises(InputError, match="no room"):
@@ -205,29 +177,6 @@ def test_seams_blend_crossfades_where_a_hard_cut_jumps():
     q = (x[:, JOINT_POS] - model.normalizer.mean[JOINT_POS]) / std
     torch.testing.assert_close(q[:50], torch.zeros(50, 20), atol=1e-5, rtol=0)
     torch.testing.assert_close(q[50:], torch.ones(50, 20), atol=1e-5, rtol=0)
-
-
-def test_lead_in_keeps_a_windows_startup_move_out_of_the_seam():
-    """Windows that start at rest and move to their pose in 10 frames (window frames 10-20): without a
-    lead-in the incoming window's move is crossfaded into the seam (frame steps over twice the crossfade's)
-    and into the join of two windows of one segment (the pose dips); with a 20-frame lead-in it happens at
-    weight 0: the seam is the crossfade alone (<= 1 / (2h) per frame) and the segment holds its pose."""
-    model, sched = _random_mdm()
-    values = torch.zeros(2, FEATURE_DIM)
-    values[1, JOINT_POS] = 1.0
-    _startup_denoiser(model, values, 10, 10)
-    emb = torch.zeros(2, EMBED_DIM)
-    emb[1, 0] = 1.0
-    ranges, std, mean = [(0, 40), (40, 120)], model.normalizer.std[JOINT_POS], model.normalizer.mean[JOINT_POS]
-    steps = {}
-    for lead in (0, 20):
-        x = sample_plan(model, sched, _plan(ranges, 60, 20, "blend", lead_in=lead), emb, steps=3)[0]
-        q = (x[:, JOINT_POS] - mean) / std
-        steps[lead] = (q[31:51] - q[30:50]).abs().max().item()  # the seam's overlap, frames 30-50
-        held = torch.allclose(q[50:], torch.ones(70, 20), atol=1e-5, rtol=0)
-        assert held == (lead > 0)
-    assert steps[0] > 2.0 / 20
-    assert steps[20] <= 1.0 / 20 + 1e-5
 
 
 def test_timeline_batch_is_seeded_and_finite():

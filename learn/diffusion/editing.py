@@ -66,7 +66,7 @@ class Window:
     text: int
     """Row of the text-embedding table that conditions it."""
     weight: np.ndarray
-    """Blend weights (length,) >= 0 ('blend'): the crossfade with the neighbouring windows (0 on a lead-in)."""
+    """Blend weights (length,) > 0 ('blend'): the crossfade with the neighbouring windows."""
     context: int = 0
     """Leading frames copied from the previous window ('continue')."""
     order: int = 0

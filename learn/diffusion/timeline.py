@@ -58,9 +58,6 @@ from robotmdm.robot.motion import (
 )
 
 BODY_PARTS = ("upper", "lower")
-LEAD_IN_S = 1.5
-"""Default lead-in of a 'blend' window [s]: the shipped denoiser's start-up move lasts about 1.3 s
-(frames 10-40 of every window, ``bench/timeline.py``), so its seams need at least that."""
 
 
 @dataclass
@@ -159,28 +156,20 @@ def plan_windows(
     transition: int,
     method: str = "blend",
     timeline: int = 0,
-    lead_in: int = 0,
 ) -> list[Window]:
     """Windows over contiguous frame ranges [a_i, b_i) with text rows ``texts[i]``.
 
     Each range is split into pieces that fit the denoiser with their margins. 'blend': piece [a, b)
-    gets the window [a - h - l, b + h) (h = transition // 2, l = ``lead_in`` for every piece but the
-    first, clipped to the motion) with crossfade weights that are 0 on the l lead-in frames and ramp
-    over [a - h, a + h) and [b - h, b + h) where a neighbour is, so that neighbouring weights sum to one.
-    The lead-in frames are denoised and discarded: the denoiser starts every window from near its rest
-    pose and moves into the prompt's pose within its first ~1.3 s (``bench/timeline.py``), a move that
-    the crossfade would otherwise keep. l is at most (max_frames - 2 h) // 2, so a piece keeps room.
-    'continue': piece k gets the window [a - c, b) with c = transition context frames.
+    gets the window [a - h, b + h) (h = transition // 2, clipped to the motion) with crossfade weights
+    that ramp over [a - h, a + h) and [b - h, b + h) where a neighbour is, so that neighbouring weights
+    sum to one. 'continue': piece k gets the window [a - c, b) with c = transition context frames.
     """
     if method not in METHODS:
         raise InputError(f"--transition-method must be one of {METHODS}, got {method!r}")
-    if lead_in < 0:
-        raise InputError(f"--lead-in must be >= 0, got {lead_in} frames")
     n = ranges[-1][1]
     h = transition // 2 if method == "blend" else transition
     margin = 2 * h if method == "blend" else h
-    lead = min(lead_in, max(max_frames - margin, 0) // 2) if method == "blend" else 0
-    core_max = max_frames - margin - lead
+    core_max = max_frames - margin
     if core_max < 1:
         raise InputError(f"--transition: {transition} frames leave no room in the model's {max_frames}-frame window")
     pieces: list[tuple[int, int, int]] = []
@@ -194,13 +183,11 @@ def plan_windows(
             c = min(h, a)
             windows.append(Window(timeline, a - c, b - a + c, text, np.ones(b - a + c), context=c, order=order))
             continue
-        s, e = max(a - h - lead, 0), min(b + h, n)
+        s, e = max(a - h, 0), min(b + h, n)
         f = np.arange(s, e) + 0.5
         w = np.ones(e - s)
-        if a > 0:
-            w[f < a - h] = 0.0  # the lead-in
-            if h > 0:
-                w *= np.clip((f - (a - h)) / (2 * h), 0.0, 1.0)
+        if h > 0 and a > 0:
+            w *= np.clip((f - (a - h)) / (2 * h), 0.0, 1.0)
         if h > 0 and b < n:
             w *= np.clip(((b + h) - f) / (2 * h), 0.0, 1.0)
         windows.append(Window(timeline, s, e - s, text, w, order=order))
@@ -396,9 +383,6 @@ class ComposeConfig:
     """'ddpm' or 'ddim' (None: the model's)."""
     transition_s: float = 1.0
     """Overlap of neighbouring windows [s] ('continue': context frames taken from the previous window)."""
-    lead_in_s: float = LEAD_IN_S
-    """'blend': each window after the first starts this long before its crossfade, at weight 0 [s]
-    (:func:`plan_windows`; 0: none)."""
     method: str = "blend"
     """How windows join: 'blend' or 'continue' (learn/diffusion/editing.py)."""
     keyframes: list[str] = field(default_factory=list)
@@ -465,7 +449,6 @@ def sample_timelines(
     sampler: str | None = None,
     transition_s: float = 1.0,
     method: str = "blend",
-    lead_in_s: float = LEAD_IN_S,
     constraint: Constraints | None = None,
     batch_size: int = 64,
     reports: list[ConstraintReport] | None = None,
@@ -479,10 +462,10 @@ def sample_timelines(
     ranges = [segment_frames(segs, fps) for segs in timelines]
     texts = list(dict.fromkeys(s.text for segs in timelines for s in segs))
     row = {t: i for i, t in enumerate(texts)}
-    transition, lead = int(round(transition_s * fps)), int(round(lead_in_s * fps))
+    transition = int(round(transition_s * fps))
     windows = []
     for b, (segs, rg) in enumerate(zip(timelines, ranges)):
-        windows += plan_windows(rg, [row[s.text] for s in segs], model.config.max_frames, transition, method, b, lead)
+        windows += plan_windows(rg, [row[s.text] for s in segs], model.config.max_frames, transition, method, b)
     plan = WindowPlan(n_frames, len(timelines), windows, method)
     dev = next(model.parameters()).device
     emb = torch.from_numpy(embedder.embed(texts, "prompt")).to(dev)
@@ -505,8 +488,6 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         raise InputError(f"--guidance must be finite, got {cfg.guidance}")
     if not cfg.transition_s >= 0:
         raise InputError(f"--transition must be >= 0 s, got {cfg.transition_s}")
-    if not cfg.lead_in_s >= 0:
-        raise InputError(f"--lead-in must be >= 0 s, got {cfg.lead_in_s}")
     model, scheduler, card = load_mdm(cfg.checkpoint, cfg.device, use_ema=cfg.use_ema)
     fps = model.config.fps
     if cfg.timeline is not None:
@@ -525,8 +506,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
     reports: list[ConstraintReport] = []
     feats, ranges = sample_timelines(
         model, scheduler, timelines, embedder, guidance=cfg.guidance, generator=g, steps=cfg.steps,
-        sampler=cfg.sampler, transition_s=cfg.transition_s, method=cfg.method, lead_in_s=cfg.lead_in_s,
-        constraint=constraint,
+        sampler=cfg.sampler, transition_s=cfg.transition_s, method=cfg.method, constraint=constraint,
         batch_size=cfg.batch_size, reports=reports,
     )  # fmt: skip
     transition = int(round(cfg.transition_s * fps))
@@ -551,7 +531,6 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
             "timeline": [{"start_s": a / fps, "end_s": e / fps, "text": s.text} for s, (a, e) in zip(segs, rg)],
             "transition_s": transition / fps,
             "transition_method": cfg.method,
-            "lead_in_s": cfg.lead_in_s if cfg.method == "blend" else 0.0,
         }
         if constraint is not None:
             meta["constraints"] = {
