@@ -2,10 +2,10 @@
 
 For each join (``hard``: independent segments cut together, no overlap; ``blend``: overlapping windows
 averaged at every reverse step; ``continue``: each window inpaints its first frames from the previous
-one) it samples random 6-segment timelines of ``--seconds`` (segment lengths drawn in [5, 15] s and
-rescaled to the total; prompts from the dataset's test captions) with the given checkpoint, and
-compares frames near a seam (within ``--seam-s`` of a segment boundary) with the frames inside the
-segments:
+one; ``JOIN@S``: that join with an overlap of S seconds instead of ``--transition``) it samples random
+6-segment timelines of ``--seconds`` (segment lengths drawn in [5, 15] s and rescaled to the total;
+prompts from the dataset's test captions) with the given checkpoint, and compares frames near a seam
+(within ``--seam-s`` of a segment boundary) with the frames inside the segments:
 
 - joint-speed violations (``kernels.motion_checks``: any joint faster than its actuator's top speed)
   from the motion's joint-velocity columns, and from central differences of its joint positions;
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.learn.checkpoint import shipped
     from robotmdm.learn.diffusion.generate import sampling_generator
     from robotmdm.learn.diffusion.text_encoder import TextEmbedder
-    from robotmdm.learn.diffusion.timeline import sample_timelines
+    from robotmdm.learn.diffusion.timeline import ComposeConfig, sample_timelines
     from robotmdm.learn.diffusion.train_mdm import load_mdm
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.fileio import atomic_write_json
@@ -112,9 +112,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="timeline length [s]")
     ap.add_argument("--segments", type=int, default=6)
     ap.add_argument("--steps", type=int, default=None, help="sampling steps (default: all)")
-    ap.add_argument("--transition", type=float, default=1.0, help="window overlap [s]")
+    ap.add_argument("--transition", type=float, default=None, help="window overlap [s] (default: the generator's)")
     ap.add_argument("--seam-s", type=float, default=0.5, help="frames within this of a boundary are 'seam' [s]")
-    ap.add_argument("--methods", default="hard,blend,continue")
+    ap.add_argument("--methods", default="hard,blend@1,blend,continue", help="joins; JOIN@S: with an S-second overlap")
     ap.add_argument("--track", type=int, default=0, help="also track this many 30-s timelines (blend)")
     ap.add_argument("--track-segments", type=int, default=3, help="segments of each tracked 30-s timeline")
     ap.add_argument("--policy", default=shipped("policy.pt"))
@@ -122,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "timeline_cpu.json"))
     args = ap.parse_args(argv)
+    if args.transition is None:
+        args.transition = ComposeConfig.transition_s
 
     model, sched, card = load_mdm(args.checkpoint, args.device)
     fps = model.config.fps
@@ -149,7 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     embedder.embed(list(dict.fromkeys(s.text for tl in timelines for s in tl)), "prompt")  # encoder outside timing
     sample_timelines(model, sched, timelines[:1], embedder, steps=2)  # warm-up (CUDA context, kernels)
     for method in args.methods.split(","):
-        join, overlap = ("blend", 0.0) if method == "hard" else (method, args.transition)
+        join, _, at = method.partition("@")
+        overlap = 0.0 if join == "hard" else float(at) if at else args.transition
+        join = "blend" if join == "hard" else join
         kw = dict(steps=args.steps, transition_s=overlap, method=join)
         feats, ranges, wall, cpu = [], [], [], []
         for k, tl in enumerate(timelines):  # one at a time (batch 1): each is timed
@@ -169,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         stats["s_per_timeline_batch1"] = wall
         stats["cpu_s_per_timeline_batch1"] = cpu  # process CPU time, all threads (a loaded machine's wall is longer)
+        stats["load_average_1min_after"] = os.getloadavg()[0]
         doc["methods"][method] = stats
         print(
             f"{method}: {np.mean(wall):.1f} s wall, {np.mean(cpu):.1f} s CPU per {args.seconds:g}-s timeline",

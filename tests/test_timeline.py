@@ -95,6 +95,15 @@ def test_plan_windows_cover_fit_and_crossfade():
         assert np.all(w.weight > 0)
         total[w.start : w.start + w.length] += w.weight
     np.testing.assert_allclose(total, 1.0, atol=1e-12)  # crossfades sum to one: x0 is a convex blend
+    # A long transition next to a short segment: the overlap there shrinks to half the shorter piece less
+    # a frame, so the 16-frame segment still reaches weight 1 in its middle and no frame is in three windows.
+    short = _plan([(0, 50), (50, 66), (66, 120)], 60, 40, "blend")
+    total = np.zeros(120)
+    for w in short.windows:
+        total[w.start : w.start + w.length] += w.weight
+    np.testing.assert_allclose(total, 1.0, atol=1e-12)
+    mid = next(w for w in short.windows if w.text == 1)
+    assert (mid.start, mid.length) == (50 - 7, 16 + 2 * 7) and np.all(mid.weight[14:16] == 1.0)
     cont = _plan(ranges, 60, 20, "continue")
     assert cont.windows[0].context == 0 and all(w.context == 20 for w in cont.windows[1:])
     with pytest.raises(InputError, match="no room"):

@@ -160,13 +160,14 @@ def plan_windows(
     """Windows over contiguous frame ranges [a_i, b_i) with text rows ``texts[i]``.
 
     Each range is split into pieces that fit the denoiser with their margins. 'blend': piece [a, b)
-    gets the window [a - h, b + h) (h = transition // 2, clipped to the motion) with crossfade weights
-    that ramp over [a - h, a + h) and [b - h, b + h) where a neighbour is, so that neighbouring weights
-    sum to one. 'continue': piece k gets the window [a - c, b) with c = transition context frames.
+    gets the window [a - h_a, b + h_b) (clipped to the motion) with crossfade weights that ramp over
+    [a - h_a, a + h_a) and [b - h_b, b + h_b) where a neighbour is, so that neighbouring weights sum to
+    one; at each boundary h = min(transition // 2, half of each neighbouring piece less a frame), so that
+    a short segment still reaches weight 1 in its middle instead of being crossfaded through. 'continue': piece k
+    gets the window [a - c, b) with c = transition context frames.
     """
     if method not in METHODS:
         raise InputError(f"--transition-method must be one of {METHODS}, got {method!r}")
-    n = ranges[-1][1]
     h = transition // 2 if method == "blend" else transition
     margin = 2 * h if method == "blend" else h
     core_max = max_frames - margin
@@ -177,19 +178,23 @@ def plan_windows(
         k = -(-(b - a) // core_max)
         edges = np.linspace(a, b, k + 1).round().astype(int)
         pieces += [(int(lo), int(hi), text) for lo, hi in zip(edges[:-1], edges[1:])]
+    # Half-overlap at each boundary between piece k - 1 and piece k (index k = 1 .. len - 1).
+    size = [b - a for a, b, _ in pieces]
+    half = [0] + [max(min(h, size[k - 1] // 2 - 1, size[k] // 2 - 1), 0) for k in range(1, len(pieces))] + [0]
     windows = []
     for order, (a, b, text) in enumerate(pieces):
         if method == "continue":
             c = min(h, a)
             windows.append(Window(timeline, a - c, b - a + c, text, np.ones(b - a + c), context=c, order=order))
             continue
-        s, e = max(a - h, 0), min(b + h, n)
+        ha, hb = half[order], half[order + 1]
+        s, e = a - ha, b + hb
         f = np.arange(s, e) + 0.5
         w = np.ones(e - s)
-        if h > 0 and a > 0:
-            w *= np.clip((f - (a - h)) / (2 * h), 0.0, 1.0)
-        if h > 0 and b < n:
-            w *= np.clip(((b + h) - f) / (2 * h), 0.0, 1.0)
+        if ha > 0:
+            w *= np.clip((f - (a - ha)) / (2 * ha), 0.0, 1.0)
+        if hb > 0:
+            w *= np.clip(((b + hb) - f) / (2 * hb), 0.0, 1.0)
         windows.append(Window(timeline, s, e - s, text, w, order=order))
     return windows
 
