@@ -438,6 +438,7 @@ def _generate(args: argparse.Namespace) -> int:
             sampler=args.sampler,
             transition_s=args.transition,
             method=args.transition_method,
+            raw_seams=args.raw_seams,
             keyframes=args.keyframe or [],
             root_path=args.root_path,
             body_from=args.body_from,
@@ -573,8 +574,11 @@ def _add_mdm(sub) -> None:
     g.add_argument(
         "--timeline", default=None, help="'0-4: text; 4-7: text' (seconds) or a .json/.csv of segments: one long motion"
     )
-    g.add_argument("--transition", type=nonneg_float, default=1.0, help="overlap of neighbouring windows [s]")
+    g.add_argument("--transition", type=nonneg_float, default=4.0, help="overlap of neighbouring windows [s]")
     g.add_argument("--transition-method", choices=["blend", "continue"], default="blend", help="how windows join")
+    g.add_argument(
+        "--raw-seams", action="store_true", help="keep a timeline's seams as sampled (not projected onto joint speeds)"
+    )
     g.add_argument(
         "--keyframe", action="append", default=None, help="TIME=motion.npz[:FRAME], TIME=pose.json or keyframes.json"
     )

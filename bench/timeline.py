@@ -12,6 +12,10 @@ prompts from the dataset's test captions) with the given checkpoint, and compare
 - RMS joint acceleration [rad/s^2] (second differences of the joint positions);
 - the mismatch between the velocity columns and the positions' differences [rad/s].
 
+Each join is measured as sampled (``JOIN:raw``; ``hard`` only so) and with the seams projected onto the
+joint speed and acceleration limits as ``generate`` does by default (``JOIN``:
+``learn.diffusion.timeline.limit_seams`` on the same samples; its time is added to the wall time).
+
 It also times one timeline of ``--seconds`` (wall clock, batch 1) and, with ``--track N``, tracks N
 timelines of 30 s with the shipped policy (Table 3 protocol, 30-s episodes: the fall rate).
 
@@ -99,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.learn.checkpoint import shipped
     from robotmdm.learn.diffusion.generate import sampling_generator
     from robotmdm.learn.diffusion.text_encoder import TextEmbedder
-    from robotmdm.learn.diffusion.timeline import ComposeConfig, sample_timelines
+    from robotmdm.learn.diffusion.timeline import ComposeConfig, SeamLimitConfig, limit_seams, sample_timelines
     from robotmdm.learn.diffusion.train_mdm import load_mdm
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.fileio import atomic_write_json
@@ -114,7 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=None, help="sampling steps (default: all)")
     ap.add_argument("--transition", type=float, default=None, help="window overlap [s] (default: the generator's)")
     ap.add_argument("--seam-s", type=float, default=0.5, help="frames within this of a boundary are 'seam' [s]")
-    ap.add_argument("--methods", default="hard,blend@1,blend,continue", help="joins; JOIN@S: with an S-second overlap")
+    ap.add_argument("--methods", default="hard,blend@1,blend,continue@1", help="joins; JOIN@S: an S-second overlap")
     ap.add_argument("--track", type=int, default=0, help="also track this many 30-s timelines (blend)")
     ap.add_argument("--track-segments", type=int, default=3, help="segments of each tracked 30-s timeline")
     ap.add_argument("--policy", default=shipped("policy.pt"))
@@ -154,8 +158,9 @@ def main(argv: list[str] | None = None) -> int:
         join, _, at = method.partition("@")
         overlap = 0.0 if join == "hard" else float(at) if at else args.transition
         join = "blend" if join == "hard" else join
-        kw = dict(steps=args.steps, transition_s=overlap, method=join)
-        feats, ranges, wall, cpu = [], [], [], []
+        raw = SeamLimitConfig(speed_fraction=0.0)
+        kw = dict(steps=args.steps, transition_s=overlap, method=join, seam_limit=raw)
+        feats, limited, ranges, wall, cpu, wall_lim = [], [], [], [], [], []
         for k, tl in enumerate(timelines):  # one at a time (batch 1): each is timed
             sync()
             t0, c0 = time.perf_counter(), time.process_time()
@@ -165,18 +170,24 @@ def main(argv: list[str] | None = None) -> int:
             sync()
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
-            feats.append(f[0])
+            feats.append(f[0].float().cpu().numpy())
             ranges += rg
-        feats = [f.float().cpu().numpy() for f in feats]
-        stats = seam_stats(
-            feats, ranges, fps, int(round(args.seam_s * fps)), "cuda" if args.device.startswith("cuda") else "cpu"
-        )
-        stats["s_per_timeline_batch1"] = wall
-        stats["cpu_s_per_timeline_batch1"] = cpu  # process CPU time, all threads (a loaded machine's wall is longer)
-        stats["load_average_1min_after"] = os.getloadavg()[0]
-        doc["methods"][method] = stats
+            # The default's seams: the same samples projected onto the joint limits (timed on their own).
+            t1 = time.perf_counter()
+            limited.append(limit_seams(feats[-1], [a for a, _ in rg[0][1:]], fps)[0])
+            wall_lim.append(time.perf_counter() - t1)
+        dev = "cuda" if args.device.startswith("cuda") else "cpu"
+        rows = {method: feats} if method == "hard" else {f"{method}:raw": feats, method: limited}
+        for name, fs in rows.items():
+            stats = seam_stats(fs, ranges, fps, int(round(args.seam_s * fps)), dev)
+            stats["s_per_timeline_batch1"] = list(np.add(wall, wall_lim)) if fs is limited else wall
+            stats["cpu_s_per_timeline_batch1"] = cpu  # process CPU time of the sampling, all threads
+            stats["seam_limit_s_per_timeline"] = wall_lim
+            stats["load_average_1min_after"] = os.getloadavg()[0]
+            doc["methods"][name] = stats
         print(
-            f"{method}: {np.mean(wall):.1f} s wall, {np.mean(cpu):.1f} s CPU per {args.seconds:g}-s timeline",
+            f"{method}: {np.mean(wall):.1f} s wall, {np.mean(cpu):.1f} s CPU per {args.seconds:g}-s timeline "
+            f"(+ {np.mean(wall_lim):.2f} s for the seam projection)",
             flush=True,
         )
         atomic_write_json(args.out, doc)

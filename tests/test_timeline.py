@@ -188,6 +188,39 @@ def test_seams_blend_crossfades_where_a_hard_cut_jumps():
     torch.testing.assert_close(q[50:], torch.ones(50, 20), atol=1e-5, rtol=0)
 
 
+def test_limit_seams_keeps_the_seam_under_the_joint_speed_limits():
+    """A pose switch at a seam faster than the arm servos (a 1.2 rad step of the elbow in one frame, as
+    the denoiser makes where two prompts meet): after limit_seams every joint is within 0.9 of its top
+    speed around the seam, frames away from it are untouched, the velocity columns follow the positions,
+    and a seam that already holds the limits is left as it is."""
+    from robotmdm.learn.diffusion.timeline import SeamLimitConfig, limit_seams
+    from robotmdm.robot.description import load_robot
+    from robotmdm.robot.motion import joint_velocities
+
+    fps, n, seam = 30.0, 240, 120
+    vmax = load_robot().actuator_max_speed
+    t = np.arange(n) / fps
+    f = np.zeros((n, FEATURE_DIM), np.float32)
+    q = 0.2 * np.sin(2 * np.pi * 0.4 * t[:, None] + np.arange(20))  # slow: at most 0.5 rad/s
+    q[seam:, 17] += 1.2  # right elbow
+    f[:, JOINT_POS], f[:, JOINT_VEL] = q, joint_velocities(q, fps)
+    assert np.abs(f[:, JOINT_VEL]).max(axis=0)[17] > 10 * vmax[17] / 4.8
+    out, moved = limit_seams(f, [seam], fps, SeamLimitConfig(half_width_s=1.0))
+    v = joint_velocities(out[:, JOINT_POS].astype(np.float64), fps)
+    assert np.all(np.abs(v[seam - 24 : seam + 24]) <= 0.9 * vmax + 1e-3)
+    assert 0.3 < moved[0] <= 0.6  # the step becomes a ramp: half of it on each side at most
+    np.testing.assert_array_equal(out[: seam - 30], f[: seam - 30])
+    np.testing.assert_array_equal(out[seam + 30 :], f[seam + 30 :])
+    np.testing.assert_allclose(out[seam - 5 : seam + 5, JOINT_VEL], v[seam - 5 : seam + 5], atol=1e-4)
+    smooth = f.copy()
+    smooth[:, JOINT_POS.start + 17] -= 1.2 * (np.arange(n) >= seam)  # the slow motion alone
+    smooth[:, JOINT_VEL] = joint_velocities(smooth[:, JOINT_POS].astype(np.float64), fps)
+    same, _ = limit_seams(smooth, [seam], fps)
+    np.testing.assert_allclose(same, smooth, atol=1e-6)
+    raw, _ = limit_seams(f, [seam], fps, SeamLimitConfig(speed_fraction=0.0))
+    np.testing.assert_array_equal(raw, f)
+
+
 def test_timeline_batch_is_seeded_and_finite():
     model, sched = _random_mdm()
     emb = torch.nn.functional.normalize(torch.randn(3, EMBED_DIM), dim=-1)

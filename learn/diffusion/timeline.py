@@ -200,6 +200,74 @@ def plan_windows(
 
 
 # ------------------------------------------------------------------------------------------------
+# Seams within the joint speed limits
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class SeamLimitConfig:
+    """The speed-limited transition at each seam of a timeline (:func:`limit_seams`)."""
+
+    speed_fraction: float = 0.9
+    """Joint speeds at a seam are kept under this fraction of the actuator's top speed (0: off)."""
+    accel_fraction: float = 0.5
+    """... and joint accelerations under this fraction of tau_max / (M_jj + armature)
+    (``robot.mocap.feasibility.joint_limits``)."""
+    half_width_s: float = 1.0
+    """Frames within this of a seam are projected [s]; the correction fades out over the outer fifth."""
+
+
+def limit_seams(
+    features: np.ndarray, seams: list[int], fps: float, config: SeamLimitConfig | None = None
+) -> tuple[np.ndarray, list[float]]:
+    """The joint positions of the region [c - w, c + w) around each seam c projected onto the robot's joint
+    speed and acceleration limits: the closest trajectory y to x (least squares) with
+    |y(t + 1) - y(t)| fps <= f_v vmax_j and |y(t + 1) - 2 y(t) + y(t - 1)| fps^2 <= f_a amax_j, the
+    projection of imported mocap (``robot.mocap.feasibility.project_trajectories``, ADMM); where two
+    prompts meet, the denoiser switches pose faster than the arm servos can (up to 18 rad/s against
+    4.8, ``bench/timeline.py``), and this is the fastest transition the robot can follow. Frames where
+    x already holds the limits stay as they are; the correction d = y - x is faded to 0 over the outer
+    fifth of each region (smoothstep), and the joint-velocity columns take the new positions' central
+    differences where d acts. ``features`` (N, 47); returns the new features and, per seam, the largest
+    joint correction [rad]."""
+    from scipy.ndimage import gaussian_filter1d, maximum_filter1d
+
+    from robotmdm.robot.description import load_robot
+    from robotmdm.robot.mocap.feasibility import FeasibilityConfig, joint_limits, project_trajectories
+
+    cfg = config or SeamLimitConfig()
+    out = np.asarray(features, dtype=np.float64).copy()
+    n = out.shape[0]
+    if cfg.speed_fraction <= 0 or not seams or n < 4:
+        return out.astype(features.dtype), [0.0] * len(seams)
+    lim = joint_limits(
+        load_robot(), FeasibilityConfig(speed_fraction=cfg.speed_fraction, accel_fraction=max(cfg.accel_fraction, 1e-9))
+    )
+    half = max(int(round(cfg.half_width_s * fps)), 2)
+    moved = []
+    for c in seams:
+        lo, hi = max(int(c) - half, 0), min(int(c) + half, n)
+        x = out[lo:hi, JOINT_POS]
+        y = project_trajectories(x, fps, vmax=lim["vmax"], amax=lim["amax"] if cfg.accel_fraction > 0 else None)
+        d = y - x
+        k = max((hi - lo) // 5, 1)
+        r = (np.arange(k) + 0.5) / k
+        fade = np.ones(hi - lo)
+        fade[:k] = r * r * (3 - 2 * r)
+        fade[-k:] = fade[:k][::-1]
+        d *= fade[:, None]
+        moved.append(float(np.abs(d).max()))
+        out[lo:hi, JOINT_POS] = x + d
+        # Velocity columns: the new positions' central differences where the correction acts (a mask
+        # dilated by 3 frames and softened), the sampled columns elsewhere.
+        act = maximum_filter1d((np.abs(d) > 1e-4).astype(np.float64), 7, axis=0)
+        m = np.clip(2.0 * gaussian_filter1d(act, 1.5, axis=0), 0.0, 1.0)
+        q = out[max(lo - 1, 0) : min(hi + 1, n), JOINT_POS]
+        first = 1 if lo > 0 else 0
+        g = np.gradient(q, 1.0 / fps, axis=0)[first : first + hi - lo]
+        out[lo:hi, JOINT_VEL] = m * g + (1.0 - m) * out[lo:hi, JOINT_VEL]
+    return out.astype(features.dtype), moved
+
+
+# ------------------------------------------------------------------------------------------------
 # Constraints from files
 # ------------------------------------------------------------------------------------------------
 def _pose_keyframe(doc: dict, frame: int, where: str, joint_names: list[str]) -> Keyframe:
@@ -386,10 +454,14 @@ class ComposeConfig:
     """Sampling steps (None: all diffusion steps)."""
     sampler: str | None = None
     """'ddpm' or 'ddim' (None: the model's)."""
-    transition_s: float = 1.0
-    """Overlap of neighbouring windows [s] ('continue': context frames taken from the previous window)."""
+    transition_s: float = 4.0
+    """Overlap of neighbouring windows [s] ('continue': context frames taken from the previous window); at
+    most half of the model's window, and at a short segment the blend's overlap shrinks to fit
+    (:func:`plan_windows`)."""
     method: str = "blend"
     """How windows join: 'blend' or 'continue' (learn/diffusion/editing.py)."""
+    raw_seams: bool = False
+    """Keep the seams as sampled (no :func:`limit_seams` projection onto the joint speed limits)."""
     keyframes: list[str] = field(default_factory=list)
     """Keyframe specs (:func:`parse_keyframes`)."""
     root_path: str | None = None
@@ -442,6 +514,17 @@ def _timeline_frames(timelines: list[list[Segment]], fps: float) -> int:
     return n.pop()
 
 
+def usable_transition(transition_s: float, fps: float, max_frames: int) -> int:
+    """The overlap in frames: ``transition_s`` rounded to frames, at most half of the model's window (the
+    default 4 s does not fit a small model's window)."""
+    return min(int(round(transition_s * fps)), max_frames // 2)
+
+
+def holds_joints(constraint: Constraints | None) -> bool:
+    """Whether a constraint fixes joint positions (keyframes, a fixed body): :func:`limit_seams` is skipped."""
+    return constraint is not None and bool(constraint.keyframes or constraint.fixed_mask is not None)
+
+
 def sample_timelines(
     model,
     scheduler,
@@ -452,13 +535,17 @@ def sample_timelines(
     generator: torch.Generator | None = None,
     steps: int | None = None,
     sampler: str | None = None,
-    transition_s: float = 1.0,
+    transition_s: float = 4.0,
     method: str = "blend",
     constraint: Constraints | None = None,
     batch_size: int = 64,
     reports: list[ConstraintReport] | None = None,
+    seam_limit: SeamLimitConfig | None = None,
 ) -> tuple[torch.Tensor, list[list[tuple[int, int]]]]:
     """One motion per timeline (all of one length), in one batch of windows; each with ``constraint``.
+    The seams between segments are then kept within the joint speed limits (:func:`limit_seams` with
+    ``seam_limit``, default :class:`SeamLimitConfig`; ``SeamLimitConfig(speed_fraction=0)``: raw), unless
+    a constraint holds joint positions (keyframes, a fixed body), which the projection would move.
 
     Returns the de-normalised features (B, N, 47) and each timeline's segment frame ranges.
     """
@@ -467,7 +554,7 @@ def sample_timelines(
     ranges = [segment_frames(segs, fps) for segs in timelines]
     texts = list(dict.fromkeys(s.text for segs in timelines for s in segs))
     row = {t: i for i, t in enumerate(texts)}
-    transition = int(round(transition_s * fps))
+    transition = usable_transition(transition_s, fps, model.config.max_frames)
     windows = []
     for b, (segs, rg) in enumerate(zip(timelines, ranges)):
         windows += plan_windows(rg, [row[s.text] for s in segs], model.config.max_frames, transition, method, b)
@@ -480,6 +567,11 @@ def sample_timelines(
             constraints=[constraint] * len(timelines) if constraint is not None else None,
             batch_size=batch_size, reports=reports,
         )  # fmt: skip
+    if not holds_joints(constraint) and any(len(rg) > 1 for rg in ranges):
+        out = feats.float().cpu().numpy()
+        for b, rg in enumerate(ranges):
+            out[b], _ = limit_seams(out[b], [a for a, _ in rg[1:]], fps, seam_limit)
+        feats = torch.from_numpy(out).to(feats.device)
     return feats, ranges
 
 
@@ -513,8 +605,9 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         model, scheduler, timelines, embedder, guidance=cfg.guidance, generator=g, steps=cfg.steps,
         sampler=cfg.sampler, transition_s=cfg.transition_s, method=cfg.method, constraint=constraint,
         batch_size=cfg.batch_size, reports=reports,
+        seam_limit=SeamLimitConfig(speed_fraction=0.0) if cfg.raw_seams else None,
     )  # fmt: skip
-    transition = int(round(cfg.transition_s * fps))
+    transition = usable_transition(cfg.transition_s, fps, model.config.max_frames)
     feats = feats.float().cpu().numpy()
     from robotmdm.robot.description import load_robot
 
@@ -536,6 +629,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
             "timeline": [{"start_s": a / fps, "end_s": e / fps, "text": s.text} for s, (a, e) in zip(segs, rg)],
             "transition_s": transition / fps,
             "transition_method": cfg.method,
+            "seams_speed_limited": len(segs) > 1 and not cfg.raw_seams and not holds_joints(constraint),
         }
         if constraint is not None:
             meta["constraints"] = {
