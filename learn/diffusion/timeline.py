@@ -226,8 +226,8 @@ def limit_seams(
     4.8, ``bench/timeline.py``), and this is the fastest transition the robot can follow. Frames where
     x already holds the limits stay as they are; the correction d = y - x is faded to 0 over the outer
     fifth of each region (smoothstep), and the joint-velocity columns take the new positions' central
-    differences where d acts. ``features`` (N, 47); returns the new features and, per seam, the largest
-    joint correction [rad]."""
+    differences (held within the speed bound) where d acts. ``features`` (N, 47); returns the new
+    features and, per seam, the largest joint correction [rad]."""
     from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
     from robotmdm.robot.description import load_robot
@@ -263,6 +263,9 @@ def limit_seams(
         q = out[max(lo - 1, 0) : min(hi + 1, n), JOINT_POS]
         first = 1 if lo > 0 else 0
         g = np.gradient(q, 1.0 / fps, axis=0)[first : first + hi - lo]
+        # Where the fade hands back to the sampled motion the positions may still be too fast: the rewritten
+        # columns hold the limit (the policy reads them as its reference speed).
+        g = np.clip(g, -lim["vmax"], lim["vmax"])
         out[lo:hi, JOINT_VEL] = m * g + (1.0 - m) * out[lo:hi, JOINT_VEL]
     return out.astype(features.dtype), moved
 
