@@ -241,7 +241,8 @@ def _compare(args: argparse.Namespace) -> int:
     from robotmdm.render.video import RenderConfig
 
     config = CompareConfig(
-        prompt=args.prompt,
+        prompt=args.prompt or "",
+        timeline=args.timeline,
         out=args.out,
         mdm=args.mdm,
         robotmdm=args.robotmdm,
@@ -326,7 +327,10 @@ def _add_render(sub) -> None:
     )
 
     m = sub.add_parser("compare", help="MDM vs RobotMDM for one prompt and seed: kinematic and simulated, a grid video")
-    m.add_argument("--prompt", required=True, help="text prompt")
+    m.add_argument("--prompt", default=None, help="text prompt (or --timeline)")
+    m.add_argument(
+        "--timeline", default=None, help="'0-4: text; 4-7: text' (seconds) or a .json/.csv of segments, as generate"
+    )
     m.add_argument(
         "--out",
         type=output_file,
@@ -434,6 +438,7 @@ def _generate(args: argparse.Namespace) -> int:
             sampler=args.sampler,
             transition_s=args.transition,
             method=args.transition_method,
+            raw_seams=args.raw_seams,
             keyframes=args.keyframe or [],
             root_path=args.root_path,
             body_from=args.body_from,
@@ -569,8 +574,11 @@ def _add_mdm(sub) -> None:
     g.add_argument(
         "--timeline", default=None, help="'0-4: text; 4-7: text' (seconds) or a .json/.csv of segments: one long motion"
     )
-    g.add_argument("--transition", type=nonneg_float, default=1.0, help="overlap of neighbouring windows [s]")
+    g.add_argument("--transition", type=nonneg_float, default=4.0, help="overlap of neighbouring windows [s]")
     g.add_argument("--transition-method", choices=["blend", "continue"], default="blend", help="how windows join")
+    g.add_argument(
+        "--raw-seams", action="store_true", help="keep a timeline's seams as sampled (not projected onto joint speeds)"
+    )
     g.add_argument(
         "--keyframe", action="append", default=None, help="TIME=motion.npz[:FRAME], TIME=pose.json or keyframes.json"
     )
