@@ -57,7 +57,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "export_int8_cpu.json"))
     args = ap.parse_args(argv)
-    torch.manual_seed(args.seed)
 
     families = load_paraphrases()
     prompts = [p for fam in sorted(families) for p in families[fam][: args.per_family]]
@@ -83,18 +82,17 @@ def main(argv: list[str] | None = None) -> int:
         for spec in args.models.split(","):
             name, path = spec.split("=", 1)
             q_path = export_slim(path, Path(tmp) / f"{name}_int8.pt", "int8")
-            state, _ = load_checkpoint(path, "mdm")
-            q_state, _ = load_checkpoint(q_path, "mdm")
-            w, wq = state["ema"]["model"], q_state["ema"]["model"]
-            rel = 0.0  # largest row error of the int8 matrices, relative to the row's largest |w|
-            for k in q_state["int8_scales"]:
-                row_err = (w[k].float() - wq[k]).abs().amax(dim=-1)
-                rel = max(rel, float((row_err / w[k].float().abs().amax(dim=-1).clamp_min(1e-30)).max()))
             t0 = time.perf_counter()
             model, sched, _ = load_mdm(path)
+            q_model, q_sched, _ = load_mdm(q_path)
+            w, wq = model.state_dict(), q_model.state_dict()
+            rel = 0.0  # largest row error of the int8 matrices, relative to the row's largest |w|
+            for k in load_checkpoint(q_path, "mdm")[0]["int8_scales"]:
+                w_r, q_r = w[k].reshape(w[k].shape[0], -1), wq[k].reshape(w[k].shape[0], -1)
+                err = (w_r - q_r).abs().amax(dim=1) / w_r.abs().amax(dim=1).clamp_min(1e-30)
+                rel = max(rel, float(err.max()))
             ref = sample(model, sched, args.seed)
             spread = sample(model, sched, args.seed + 1)
-            q_model, q_sched, _ = load_mdm(q_path)
             out = sample(q_model, q_sched, args.seed)
             e_ref, e_q = evaluator.embed_motions(list(ref)), evaluator.embed_motions(list(out))
             cos = np.sum(e_ref * e_q, 1) / (np.linalg.norm(e_ref, axis=1) * np.linalg.norm(e_q, axis=1))

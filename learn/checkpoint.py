@@ -143,6 +143,16 @@ INT8_MIN_NUMEL = 1024
 """Parameters with fewer elements (biases, norms, small tables) stay float16 in an int8 export."""
 
 
+def int8_rows(w: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Symmetric per-row int8 of ``w`` (rows, ...): q = round(w_r / s_r) with s_r = max|w_r| / 127, so that
+    |w - s q| <= s / 2. Returns (q int8, the shape of ``w``; s float32 (rows,)). Also the caption index's
+    storage (learn.diffusion.caption_index)."""
+    rows = w.float().reshape(w.shape[0], -1)
+    s = (rows.abs().amax(dim=1) / 127.0).clamp_min(torch.finfo(torch.float32).tiny)
+    q = torch.round(rows / s[:, None]).clamp(-127, 127).to(torch.int8).reshape(w.shape)
+    return q.contiguous(), s
+
+
 def quantize_int8(weights: dict[str, torch.Tensor], names: set[str]) -> tuple[dict, dict]:
     """Symmetric per-row int8 of the matrices among ``names`` (floating, >= 2-D, >= INT8_MIN_NUMEL elements).
 
@@ -155,10 +165,7 @@ def quantize_int8(weights: dict[str, torch.Tensor], names: set[str]) -> tuple[di
     for k, v in weights.items():
         v = v.detach().to("cpu")
         if k in names and v.is_floating_point() and v.dim() >= 2 and v.numel() >= INT8_MIN_NUMEL:
-            w = v.float().reshape(v.shape[0], -1)
-            s = (w.abs().amax(dim=1) / 127.0).clamp_min(torch.finfo(torch.float32).tiny)
-            out[k] = torch.round(w / s[:, None]).clamp(-127, 127).to(torch.int8).reshape(v.shape).clone()
-            scales[k] = s.clone()
+            out[k], scales[k] = int8_rows(v)
         elif k in names and v.is_floating_point():
             out[k] = v.to(torch.float16).clone()
         else:

@@ -13,7 +13,9 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+import torch
 
+from robotmdm.learn.checkpoint import int8_rows
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_save_npz
 
@@ -36,9 +38,8 @@ class CaptionIndex:
         self.vectors = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
 
     def save(self, path: str | Path) -> Path:
-        scale = np.maximum(np.abs(self.vectors).max(axis=1), 1e-12) / 127.0
-        q = np.round(self.vectors / scale[:, None]).astype(np.int8)
-        return atomic_save_npz(path, texts=np.array(self.texts, dtype=str), q=q, scale=scale.astype(np.float32))
+        q, scale = int8_rows(torch.from_numpy(self.vectors))
+        return atomic_save_npz(path, texts=np.array(self.texts, dtype=str), q=q.numpy(), scale=scale.numpy())
 
     @classmethod
     def load(cls, path: str | Path) -> CaptionIndex:
