@@ -574,6 +574,7 @@ def _add_mdm(sub) -> None:
     g.add_argument(
         "--timeline", default=None, help="'0-4: text; 4-7: text' (seconds) or a .json/.csv of segments: one long motion"
     )
+    # default: learn.diffusion.timeline.DEFAULT_TRANSITION_S (a literal: --help imports no torch; tests check it)
     g.add_argument("--transition", type=nonneg_float, default=4.0, help="overlap of neighbouring windows [s]")
     g.add_argument("--transition-method", choices=["blend", "continue"], default="blend", help="how windows join")
     g.add_argument(

@@ -377,3 +377,11 @@ def test_caption_follows_the_timeline():
     cap = Caption.from_motion(m)
     assert '"walk"' in cap.text(1.9) and '"wave"' in cap.text(2.0) and '"wave"' in cap.text(3.0)
     assert Caption.from_motion(Motion(features=m.features, texts=["sit"])).text(2.5).startswith('"sit"')
+
+
+def test_cli_transition_default_is_the_library_default():
+    import cli
+    from robotmdm.learn.diffusion.timeline import DEFAULT_TRANSITION_S, ComposeConfig
+
+    args = cli.build_parser().parse_args(["generate", "--prompt", "a person waves", "--out", "x"])
+    assert args.transition == DEFAULT_TRANSITION_S == ComposeConfig().transition_s

@@ -59,6 +59,9 @@ from robotmdm.robot.motion import (
 
 BODY_PARTS = ("upper", "lower")
 
+DEFAULT_TRANSITION_S = 4.0
+"""Default overlap of neighbouring windows [s] (docs/RESULTS.md, issue 20: the 4-s blend, seams projected)."""
+
 
 @dataclass
 class Segment:
@@ -457,7 +460,7 @@ class ComposeConfig:
     """Sampling steps (None: all diffusion steps)."""
     sampler: str | None = None
     """'ddpm' or 'ddim' (None: the model's)."""
-    transition_s: float = 4.0
+    transition_s: float = DEFAULT_TRANSITION_S
     """Overlap of neighbouring windows [s] ('continue': context frames taken from the previous window); at
     most half of the model's window, and at a short segment the blend's overlap shrinks to fit
     (:func:`plan_windows`)."""
@@ -538,7 +541,7 @@ def sample_timelines(
     generator: torch.Generator | None = None,
     steps: int | None = None,
     sampler: str | None = None,
-    transition_s: float = 4.0,
+    transition_s: float = DEFAULT_TRANSITION_S,
     method: str = "blend",
     constraint: Constraints | None = None,
     batch_size: int = 64,
