@@ -1,0 +1,33 @@
+#!/bin/bash
+# Two independent trainings side by side on the one card, one call (under the 10-minute limit):
+#   bench/gpu_policy_broad.sh (issue 17: the tracking policy fine-tuned on the library, its augmented copies
+#   and, with MOCAP=DIR, imported real mocap) and bench/gpu_generator.sh (issues 16 and 18: MDM continued,
+#   RobotMDM fine-tuned against the adversarially trained critic, the paraphrase test).
+# Neither result is a timing, so sharing the card costs only wall time; each script keeps to its own budget
+# (END_S; MDM_MIN + FT_MIN + PARA_S). $OUT gets at most 8 files: policy.pt, mdm_shipped.pt,
+# robotmdm_paper.pt, robotmdm_guided.pt, policy_logs.tgz, generator_logs.tgz (with paraphrase_gpu.json).
+# Needs the Warp parts installed in /tmp/site (docs/GPU.md) and .gpu/texts.npz.
+# CPU rehearsal: see the two scripts' own rehearsal lines; both at once:
+#   CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 DEV=cpu BATCH=4 MDM_MIN=0.3 FT_MIN=0.2 SAMPLES=1 \
+#   PER_FAMILY=1 STEPS=4 PARA_S=300 TEXTS=runs/full_local/texts.npz OUT=/tmp/o bash bench/gpu_policy_and_generator.sh
+set -u
+OUT=${OUT:?set OUT}
+mkdir -p "$OUT/p" "$OUT/g"
+t0=$(date +%s)
+OUT="$OUT/p" bash bench/gpu_policy_broad.sh > /tmp/policy_broad.log 2>&1 &
+pp=$!
+CLIPS=3600 OUT="$OUT/g" bash bench/gpu_generator.sh > /tmp/generator.log 2>&1 &
+pg=$!
+wait $pp
+echo "policy: exit $? after $(($(date +%s) - t0)) s"
+wait $pg
+echo "generator: exit $? after $(($(date +%s) - t0)) s"
+cp /tmp/policy_broad.log "$OUT/p/"
+cp /tmp/generator.log "$OUT/g/"
+[ -f "$OUT/p/policy.pt" ] && mv "$OUT/p/policy.pt" "$OUT/"
+for f in mdm_shipped.pt robotmdm_paper.pt robotmdm_guided.pt; do [ -f "$OUT/g/$f" ] && mv "$OUT/g/$f" "$OUT/"; done
+tar czf "$OUT/policy_logs.tgz" -C "$OUT/p" . && rm -rf "$OUT/p"
+tar czf "$OUT/generator_logs.tgz.tmp" -C "$OUT/g" . && rm -rf "$OUT/g" && mv "$OUT/generator_logs.tgz.tmp" "$OUT/generator_logs.tgz"
+tail -5 /tmp/policy_broad.log
+tail -14 /tmp/generator.log
+ls -la "$OUT"
