@@ -58,6 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu", help="torch device of sampling")
     ap.add_argument("--sim-device", default=None, help="Warp device (default: CUDA where present)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--critic", default=None, help="also score every model's motions by this critic's Realism")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "table3_protocols_cpu.json"))
     args = ap.parse_args(argv)
     test = load_dataset(args.dataset).split("test")
@@ -69,6 +70,15 @@ def main(argv: list[str] | None = None) -> int:
         "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
         "settings": vars(args), "rows": {}, "times_s": {},
     }  # fmt: skip
+    critic = None
+    if args.critic:
+        # Issue 16's range check: Realism of generated motions against the best dataset clip's (test split).
+        from robotmdm.learn.rl.critic import load_critic, realism_of_motions
+
+        critic = load_critic(args.critic, args.device)
+        data_r = realism_of_motions(critic, [c.features for c in test])
+        out["realism_dataset_test"] = {"mean": float(np.nanmean(data_r)), "max": float(np.nanmax(data_r)),
+                                       "clips": int(np.isfinite(data_r).sum()), "critic": args.critic}  # fmt: skip
     for spec in args.models:
         name, _, ckpt = spec.partition("=")
         t0 = time.perf_counter()
@@ -77,6 +87,13 @@ def main(argv: list[str] | None = None) -> int:
                                   allow_encoder=not args.no_encoder)  # fmt: skip
         feats = [m.features for m in ms]
         out["times_s"][f"{name}/generate"] = time.perf_counter() - t0
+        if critic is not None:
+            r = realism_of_motions(critic, feats)
+            top = out["realism_dataset_test"]["max"]
+            out.setdefault("realism", {})[name] = {
+                "mean": float(np.nanmean(r)), "p99": float(np.nanpercentile(r, 99)), "max": float(np.nanmax(r)),
+                "fraction_above_best_dataset_clip": float(np.mean(r > top)),
+            }  # fmt: skip
         for proto in args.protocols:
             t = time.perf_counter()
             cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, device=args.sim_device,
@@ -90,6 +107,10 @@ def main(argv: list[str] | None = None) -> int:
     for row, r in out["rows"].items():
         cells = [f"{r[c]['mean']:.3f} +- {r[c]['ci95']:.3f}" for c in cols]
         print(f"{row:40s} " + " ".join(f"{c:>20s}" for c in cells))
+    for name, r in out.get("realism", {}).items():
+        print(f"Realism {name}: mean {r['mean']:.2f}, max {r['max']:.2f}, "
+              f"{100 * r['fraction_above_best_dataset_clip']:.1f} % above the best test clip "
+              f"({out['realism_dataset_test']['max']:.2f})")  # fmt: skip
     print(f"wrote {args.out} ({sum(out['times_s'].values()):.0f} s)")
     return 0 if np.isfinite([r["fall_rate"]["mean"] for r in out["rows"].values()]).all() else 1
 
