@@ -912,6 +912,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds, device=args.device,
         seed=args.seed, minutes=args.minutes, max_iterations=args.max_iterations, resume=not args.no_resume,
         randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init, extra_motions=args.extra_motions,
+        extra_repeat=args.extra_repeat,
     )  # fmt: skip
     res = train_policy(cfg)
     print(
@@ -1044,6 +1045,11 @@ def _add_controller(sub) -> None:
         "--extra-motions", action="append", default=[], metavar="DIR",
         help="also track these motions: a folder of .npz files (robotmdm generate) or a dataset folder (its "
         "--split clips: dataset augment, import-bvh); repeatable",
+    )  # fmt: skip
+    t.add_argument(
+        "--extra-repeat", action="append", type=positive_int, default=[], metavar="K",
+        help="list the i-th --extra-motions source K times (clips are drawn uniformly, so K times its share of "
+        "episodes); one per source in order, missing ones 1; repeatable",
     )  # fmt: skip
     t.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")

@@ -11,6 +11,11 @@
 # progress.csv (one row per PPO iteration), train.log (the last lines), timing.txt.
 # EXTRA=DIR adds one more --extra-motions source (the paper's Sec. 4.3: a folder of motions from
 # `robotmdm generate --model mdm|robotmdm ... --out DIR`, for a policy tailored to that generator).
+# MOCAP=DIR adds an imported real-mocap dataset (`dataset import-bvh`, e.g. the CMU training set of
+# bench/fetch_cmu_sets.py; carry it) as one more --extra-motions source, listed K times so that
+# about MOCAP_SHARE (default 0.4) of the episodes start on it: RSI draws a clip uniformly from all
+# listed, so K = round(share / (1 - share) * (other clips) / (mocap clips)), at least 1 (--extra-repeat;
+# the counts and the share reached go to timing.txt).
 # CPU rehearsal: CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 OUT=/tmp/o bash bench/gpu_policy_broad.sh
 set -uo pipefail
 : "${OUT:?set OUT}"
@@ -34,6 +39,34 @@ echo "library built at $(el) s" | tee -a "$OUT/timing.txt"
 python cli.py dataset augment "$W/lib" --out "$W/aug" --copies "$COPIES" --only-augmented --workers "$WORKERS" \
     --quiet > "$OUT/augment.json" || exit 1
 echo "augmented at $(el) s" | tee -a "$OUT/timing.txt"
+# Sources after the augmented copies: EXTRA (listed once), then MOCAP (listed K times).
+SRC=(--extra-motions "$W/aug")
+REP=(--extra-repeat 1)
+[ -n "${EXTRA:-}" ] && SRC+=(--extra-motions "$EXTRA") && REP+=(--extra-repeat 1)
+if [ -n "${MOCAP:-}" ]; then
+    K=$(python - "$W/lib" "$W/aug" "$MOCAP" "${EXTRA:-}" "${MOCAP_SHARE:-0.4}" 2>> "$OUT/timing.txt" <<'PY'
+import sys
+from pathlib import Path
+from robotmdm.robot.dataset import load_dataset
+from robotmdm.robot.motion import load_motion_folder
+lib, aug, mocap, extra, share = sys.argv[1:6]
+share = float(share)
+if not 0.0 < share < 1.0:
+    sys.exit(f"MOCAP_SHARE={share}: must lie in (0, 1)")
+other = len(load_dataset(lib).split("train")) + len(load_dataset(aug).split("train"))
+if extra:
+    other += len(load_dataset(extra).split("train")) if (Path(extra) / "manifest.json").is_file() else len(load_motion_folder(extra)[0])
+m = len(load_dataset(mocap).split("train"))
+if m == 0:
+    sys.exit(f"{mocap}: no train clips")
+k = max(1, round(share / (1.0 - share) * other / m))
+print(k)
+print(f"mocap {mocap}: {m} clips x {k} beside {other} others: {k * m / (k * m + other):.2f} of episodes", file=sys.stderr)
+PY
+    ) || exit 1
+    SRC+=(--extra-motions "$MOCAP")
+    REP+=(--extra-repeat "$K")
+fi
 # Training budget: what is left before END_S, less 60 s for start-up (Warp's first compile), the
 # final save and export.
 MIN=$(python -c "print(max(0.2, min($TRAIN_MIN_MAX, ($END_S - $(el) - 60) / 60)))")
@@ -46,7 +79,7 @@ echo "train-policy budget $MIN min" | tee -a "$OUT/timing.txt"
     done
 ) &
 SAVER=$!
-python cli.py train-policy --dataset "$W/lib" --extra-motions "$W/aug" ${EXTRA:+--extra-motions "$EXTRA"} --init checkpoints/policy.pt \
+python cli.py train-policy --dataset "$W/lib" "${SRC[@]}" "${REP[@]}" --init checkpoints/policy.pt \
     --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
     > "$W/train.log" 2>&1
 RC=$?

@@ -4,6 +4,7 @@
 import json
 
 import numpy as np
+import pytest
 
 import cli
 from robotmdm.robot.dataset import load_dataset
@@ -40,3 +41,31 @@ def test_extra_motions_warm_start_and_bad_path(tmp_path, capsys):
            "--extra-motions", str(tmp_path / "nope")]  # fmt: skip
     assert cli.main(bad) == 2
     assert "nope: --extra-motions folder not found" in capsys.readouterr().err
+
+
+def test_extra_repeat_lists_a_source_k_times(tmp_path, capsys):
+    from robotmdm.learn.rl.train_policy import load_extra_motions
+    from robotmdm.robot.errors import InputError
+
+    ds, gen = tmp_path / "ds", tmp_path / "gen"
+    assert cli.main(["dataset", "build", "--out", str(ds), "--clips", "6", "--quiet"]) == 0
+    train = load_dataset(ds).split("train")
+    gen.mkdir()
+    for k in range(2):
+        Motion(np.asarray(train[k].features), train[k].fps, ["generated"], {}).save(gen / f"m{k}.npz")
+    fps = float(train[0].fps)
+    once, h1 = load_extra_motions([str(ds), str(gen)], "train", fps)
+    rep, h3 = load_extra_motions([str(ds), str(gen)], "train", fps, [1, 3])
+    assert len(once) == len(train) + 2 and len(rep) == len(train) + 3 * 2
+    # The generated source's two motions, three times over, in order, after the dataset's clips.
+    tail = rep[len(train) :]
+    for i, m in enumerate(tail):
+        np.testing.assert_array_equal(m, once[len(train) + i % 2])
+    assert h1[0] == h3[0] and h3[1] == h1[1] + "x3"  # a repeated source changes the training data's hash
+    with pytest.raises(InputError, match="--extra-repeat: 2 values for 1 --extra-motions sources"):
+        load_extra_motions([str(gen)], "train", fps, [2, 2])
+    capsys.readouterr()
+    bad = ["train-policy", "--dataset", str(ds), "--out", str(tmp_path / "p"), "--worlds", "8", "--device", "cpu",
+           "--extra-motions", str(gen), "--extra-repeat", "0"]  # fmt: skip
+    assert cli.main(bad) == 2
+    assert "--extra-repeat" in capsys.readouterr().err

@@ -66,6 +66,11 @@ class TrainPolicyConfig:
     """Motions tracked besides the split's clips (the paper's Sec. 4.3 retraining on generated
     motions, or a broader distribution): each a folder of ``.npz`` motion files (robotmdm generate)
     or a dataset folder (its ``split`` clips: imported mocap, ``dataset augment`` copies)."""
+    extra_repeat: list[int] = field(default_factory=list)
+    """How many times each ``extra_motions`` source's motions are listed, in the order of the
+    sources (missing entries: 1). RSI draws a clip uniformly from the list, so a source of m clips
+    repeated k times starts k m / (total listed) of the episodes: the way to give a small source
+    (a few dozen real mocap clips beside thousands of library clips) a fixed share."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, reward, terminations, episode length."""
     runner: Any = field(default_factory=_default_runner)
@@ -87,9 +92,18 @@ def _clips(dataset: str, split: str, max_clips: int | None):
     return ds, clips, fps.pop()
 
 
-def load_extra_motions(paths: list[str], split: str, fps: float) -> tuple[list[np.ndarray], list[str]]:
+def load_extra_motions(
+    paths: list[str], split: str, fps: float, repeat: list[int] | None = None
+) -> tuple[list[np.ndarray], list[str]]:
     """Features of every extra motion source (a dataset folder: its ``split`` clips; otherwise a
-    folder of ``.npz`` motions) and one content hash per source; all must be at ``fps``."""
+    folder of ``.npz`` motions), each source's list repeated ``repeat[i]`` times (missing: 1), and
+    one content hash per source (with ``xK`` appended when repeated); all must be at ``fps``."""
+    repeat = list(repeat or [])
+    if len(repeat) > len(paths):
+        raise InputError(f"--extra-repeat: {len(repeat)} values for {len(paths)} --extra-motions sources")
+    for k in repeat:
+        if int(k) < 1:
+            raise InputError(f"--extra-repeat: {k} is not a positive integer")
     import hashlib
 
     from robotmdm.robot.dataset import load_dataset, read_manifest
@@ -97,7 +111,8 @@ def load_extra_motions(paths: list[str], split: str, fps: float) -> tuple[list[n
 
     motions: list[np.ndarray] = []
     hashes: list[str] = []
-    for path in paths:
+    for i, path in enumerate(paths):
+        k = int(repeat[i]) if i < len(repeat) else 1
         p = Path(path)
         if (p / "manifest.json").is_file():
             read_manifest(p)
@@ -117,8 +132,8 @@ def load_extra_motions(paths: list[str], split: str, fps: float) -> tuple[list[n
             raise InputError(f"{p}: --extra-motions folder not found")
         if rates != {fps}:
             raise InputError(f"{p}: motions at {sorted(rates)} fps, the dataset's at {fps:g} fps")
-        motions += feats
-        hashes.append(digest)
+        motions += feats * k  # the same arrays k times: k times the source's share of RSI draws
+        hashes.append(digest if k == 1 else f"{digest}x{k}")
     return motions, hashes
 
 
@@ -139,7 +154,7 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     # Several processes (torchrun): one GPU and its own worlds (seed + rank) per rank, learn/distributed.py.
     device = str(dev) if ctx.enabled else cfg.device
     ds, clips, fps = _clips(cfg.dataset, cfg.split, cfg.max_clips)
-    extra, extra_hashes = load_extra_motions(list(cfg.extra_motions), cfg.split, fps)
+    extra, extra_hashes = load_extra_motions(list(cfg.extra_motions), cfg.split, fps, list(cfg.extra_repeat))
     motions = [c.features for c in clips] + extra
     env = _env(motions, fps, cfg.task, cfg.worlds, device, cfg.randomize, cfg.seed + ctx.rank)
     # The checkpoint names what it was trained on: the dataset's hash, combined with the extras'.
