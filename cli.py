@@ -448,6 +448,10 @@ def _generate(args: argparse.Namespace) -> int:
             allow_encoder=not args.no_encoder,
             use_ema=not args.no_ema,
         )
+        if args.candidates is not None or args.verify:
+            from robotmdm.learn.app.verified import generate_composed_verified
+
+            return _write_verified(lambda: generate_composed_verified(config, _select_config(args)), args)
         motions = generate_composed(config)
         for path, m in zip(save_motions(motions, args.out), motions):
             limit = 100 * m.meta["joint_limit_violation"]
@@ -458,7 +462,14 @@ def _generate(args: argparse.Namespace) -> int:
 
         raise InputError("generate: give --prompt (or --timeline)")
     if args.candidates is not None or args.verify:
-        return _generate_verified(args, checkpoint)
+        from robotmdm.learn.app.verified import VerifiedGenerateConfig, generate_verified
+
+        cfg = VerifiedGenerateConfig(
+            **vars(_select_config(args)), checkpoint=checkpoint, prompts=args.prompt, seconds=args.seconds,
+            guidance=args.guidance, steps=args.steps, sampler=args.sampler, text_cache=args.text_cache,
+            use_ema=not args.no_ema, allow_encoder=not args.no_encoder,
+        )  # fmt: skip
+        return _write_verified(lambda: generate_verified(cfg), args)
     motions = generate(
         checkpoint,
         args.prompt,
@@ -478,24 +489,28 @@ def _generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _generate_verified(args: argparse.Namespace, checkpoint: str) -> int:
-    import sys
-
-    from robotmdm.learn.app.verified import VerifiedGenerateConfig, generate_verified_to_folder
+def _select_config(args: argparse.Namespace):
+    """``generate --candidates N [--verify]``: the ranking and verification settings."""
+    from robotmdm.learn.app.verified import SelectConfig
     from robotmdm.robot.errors import InputError
 
     if args.samples != 1:
         raise InputError("--samples: --candidates returns one motion per prompt (the best of N); leave --samples 1")
-    cfg = VerifiedGenerateConfig(
-        checkpoint=checkpoint, prompts=args.prompt, verify=args.verify,
-        candidates=16 if args.candidates is None else args.candidates,
-        top_k=args.verify_top, critic=args.critic, policy=args.policy, seconds=args.seconds, seed=args.seed,
-        guidance=args.guidance, steps=args.steps, sampler=args.sampler, device=args.device,
-        sim_device=args.sim_device, randomize=args.randomize, text_cache=args.text_cache,
-        use_ema=not args.no_ema, allow_encoder=not args.no_encoder,
+    return SelectConfig(
+        candidates=16 if args.candidates is None else args.candidates, verify=args.verify, top_k=args.verify_top,
+        critic=args.critic, policy=args.policy, device=args.device, sim_device=args.sim_device,
+        randomize=args.randomize, seed=args.seed,
     )  # fmt: skip
-    paths, res = generate_verified_to_folder(cfg, args.out)
-    for path, m in zip(paths, res.motions):
+
+
+def _write_verified(run, args: argparse.Namespace) -> int:
+    """Run ``run()`` (a VerifiedResult), write its motions and verification.json, print one line per motion."""
+    import sys
+
+    from robotmdm.learn.app.verified import write_verified
+
+    res = run()
+    for path, m in zip(write_verified(res, args.out), res.motions):
         s, c = m.meta["selection"], m.meta.get("certificate")
         line = f"wrote {path} (best of {s['candidates']} by the critic, Realism {s['realism_pessimistic']:.2f}"
         if c is not None:

@@ -17,10 +17,24 @@ joint speed and acceleration limits as ``generate`` does by default (``JOIN``:
 ``learn.diffusion.timeline.limit_seams`` on the same samples; its time is added to the wall time).
 
 It also times one timeline of ``--seconds`` (wall clock, batch 1) and, with ``--track N``, tracks N
-timelines of 30 s with the shipped policy (Table 3 protocol, 30-s episodes: the fall rate).
+timelines of 30 s with the shipped policy (Table 3 protocol, 30-s episodes: the fall rate). ``--timelines 0``
+(or ``--methods ''``) skips the seam part; the tracked timelines are drawn after the seam part's, so the same
+``--seed`` and ``--timelines`` give the same tracked timelines.
+
+With ``--track-candidates N`` (> 1) each tracked timeline gets N candidates (all in one sampling batch) and
+one is chosen by the verified path of ``generate --candidates N --verify`` (``learn.app.verified.
+select_candidates``: the critic's ranking, the best ``--verify-top`` K tracked on the NOMINAL robot, seed
+``--seed``, the best-ranked one that did not fall). Three picks per timeline are then tracked once each, from
+the start to the end of the timeline (``learn.rl.track.simulate_tracking``): ``first`` (candidate 0, no
+selection), ``critic`` (the critic's best of N, no simulation) and ``verified``; each on (a) the nominal robot
+(for ``verified`` the certificate's own rollout again: the fraction that did not fall is the fraction of
+timelines with a passing certificate) and (b) the domain-randomised robot with pushes under seed ``--seed +
+1000``, which the verification never saw (the held-out number).
 
     python bench/timeline.py --dataset runs/full_local/dataset --texts runs/full_local/texts.npz \\
         --timelines 4 --out docs/bench/timeline_cpu.json
+    python bench/timeline.py --dataset runs/full_local/dataset --texts runs/full_local/texts.npz \
+        --timelines 1 --methods '' --track 20 --track-candidates 4 --out docs/bench/timeline_verified_cpu.json
 
 Writes the JSON (``--out``) and prints a table.
 """
@@ -96,6 +110,99 @@ def random_timelines(captions: list[str], count: int, seconds: float, segments: 
     return out
 
 
+def fall_interval(fell: np.ndarray) -> dict:
+    """Fall rate of a 0/1 array with its 95 % intervals: the normal one (mean +- 1.96 std / sqrt(n), as
+    ``learn.rl.track.evaluate_tracking``) and Wilson's score interval (better for few timelines or rates near 0)."""
+    x = np.asarray(fell, dtype=np.float64)
+    n, p, z = len(x), float(x.mean()), 1.96
+    ci = float(z * x.std(ddof=1) / np.sqrt(n)) if n > 1 else 0.0
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return {"mean": p, "ci95": ci, "wilson95": [float(centre - half), float(centre + half)], "fell": int(x.sum()),
+            "of": n}  # fmt: skip
+
+
+def tracked_row(results) -> dict:
+    """Fall rate, causes and mean Table 3 errors of ``learn.rl.track.TrackResult`` s (one per timeline)."""
+    from robotmdm.kernels.tracking import ERROR_TERMS, TERMINATION_CAUSES
+
+    fell = np.array([r.fell for r in results])
+    return {
+        "fall_rate": fall_interval(fell),
+        "fall_rate_by_cause": {c: float(np.mean([c in r.fall_causes for r in results])) for c in TERMINATION_CAUSES},
+        "mean_fall_time_s": float(np.mean([r.fall_time_s for r in results if r.fell])) if fell.any() else None,
+        **{e: float(np.mean([r.errors[e] for r in results])) for e in ERROR_TERMS},
+        "mean_reward": float(np.mean([r.mean_reward for r in results])),
+    }
+
+
+def track_verified(model, sched, tls, embedder, args, fps: float) -> dict:
+    """``--track-candidates N``: candidates of every timeline in one batch, the verified pick, and the
+    first / critic / verified picks tracked on the nominal and the randomised robot (module docstring)."""
+    import torch
+
+    from robotmdm.learn.app.verified import SelectConfig, select_candidates
+    from robotmdm.learn.diffusion.generate import sampling_generator
+    from robotmdm.learn.diffusion.timeline import sample_timelines
+    from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
+    from robotmdm.robot.motion import Motion
+
+    n, t = args.track_candidates, len(tls)
+    k = min(args.verify_top or n, n)
+    sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
+    sync()
+    t0 = time.perf_counter()
+    feats, _ = sample_timelines(
+        model, sched, [tl for tl in tls for _ in range(n)], embedder, generator=sampling_generator(args.seed + 1,
+        args.device), steps=args.steps, transition_s=args.transition, method="blend", batch_size=args.batch_size,
+    )  # fmt: skip
+    sync()
+    sample_s = time.perf_counter() - t0
+    feats = [f.float().cpu().numpy() for f in feats]
+    labels = [f"timeline {r} ({' | '.join(s.text for s in tl)})" for r, tl in enumerate(tls)]
+
+    def candidates() -> list:
+        return [Motion(features=f, fps=fps, texts=[s.text for s in tls[i // n]], meta={"sample": i % n})
+                for i, f in enumerate(feats)]  # fmt: skip
+
+    sel = dict(candidates=n, top_k=k, critic=args.critic, policy=args.policy, device=args.device, seed=args.seed)
+    by_critic = select_candidates(candidates(), labels, SelectConfig(**sel, verify=False), sample_s=sample_s)
+    verified = select_candidates(candidates(), labels, SelectConfig(**sel, verify=True), sample_s=sample_s)
+    picks = {"first": [r * n for r in range(t)], "critic": by_critic.picks, "verified": verified.picks}
+    certs = [m.meta["certificate"] for m in verified.motions]
+    doc: dict = {
+        "timelines": t,
+        "candidates": n,
+        "verify_top": k,
+        "verification": {"robot": "nominal", "seed": args.seed, "passed": int(sum(c["passed"] for c in certs)),
+                         "proof_rate": float(np.mean([c["passed"] for c in certs])), "failures": verified.failures},
+        "protocol": "each pick tracked once from the timeline's first frame to its end (learn.rl.track."
+                    "simulate_tracking, 30-s timelines); fall = any termination",  # fmt: skip
+        "picks": {name: [int(i % n) for i in p] for name, p in picks.items()},
+        "timeline_texts": [[s.text for s in tl] for tl in tls],
+        "timings_s": {"sample_s": sample_s, "rank_s": verified.timings_s["rank_s"],
+                      "verify_s": verified.timings_s["verify_s"]},
+        "rows": {},
+    }  # fmt: skip
+    names = list(picks)
+    motions = [feats[i] for name in names for i in picks[name]]
+    held_out = args.seed + 1000
+    for robot, randomize, seed in (("nominal", False, args.seed), ("randomized", True, held_out)):
+        t1 = time.perf_counter()
+        res = simulate_tracking(args.policy, motions, fps, TrackConfig(device=None, randomize=randomize, seed=seed))
+        doc["timings_s"][f"track_{robot}_s"] = time.perf_counter() - t1
+        for j, name in enumerate(names):
+            row = tracked_row(res[j * t : (j + 1) * t])
+            row["seed"] = seed
+            if robot == "nominal" and name == "verified":
+                same = sum(r.fell == c["fell"] for r, c in zip(res[j * t : (j + 1) * t], certs))
+                row["note"] = ("the verification's own rollout (nominal robot, same seed) again: its fall rate is "
+                               "1 - the proof rate (the fraction of timelines with a passing certificate)")  # fmt: skip
+                row["agrees_with_certificates"] = f"{same} of {t}"
+            doc["rows"].setdefault(name, {})[robot] = row
+    return doc
+
+
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     import torch
@@ -121,13 +228,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default="hard,blend@1,blend,continue@1", help="joins; JOIN@S: an S-second overlap")
     ap.add_argument("--track", type=int, default=0, help="also track this many 30-s timelines (blend)")
     ap.add_argument("--track-segments", type=int, default=3, help="segments of each tracked 30-s timeline")
+    ap.add_argument("--track-candidates", type=int, default=1, help="candidates per tracked timeline (> 1: verified)")
+    ap.add_argument("--verify-top", type=int, default=None, help="candidates tracked per timeline (default: all)")
+    ap.add_argument("--batch-size", type=int, default=64, help="windows per denoiser call")
     ap.add_argument("--policy", default=shipped("policy.pt"))
+    ap.add_argument("--critic", default=shipped("critic.pt"), help="critic that ranks the candidates")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "timeline_cpu.json"))
     args = ap.parse_args(argv)
     if args.transition is None:
         args.transition = ComposeConfig.transition_s
+    if args.track_candidates < 1 or (args.verify_top is not None and args.verify_top < 1):
+        ap.error("--track-candidates and --verify-top must be >= 1")
+    methods = [m for m in args.methods.split(",") if m] if args.timelines > 0 else []
 
     model, sched, card = load_mdm(args.checkpoint, args.device)
     fps = model.config.fps
@@ -152,9 +266,10 @@ def main(argv: list[str] | None = None) -> int:
         "seam_s": args.seam_s,
         "methods": {},
     }
-    embedder.embed(list(dict.fromkeys(s.text for tl in timelines for s in tl)), "prompt")  # encoder outside timing
-    sample_timelines(model, sched, timelines[:1], embedder, steps=2)  # warm-up (CUDA context, kernels)
-    for method in args.methods.split(","):
+    if methods:
+        embedder.embed(list(dict.fromkeys(s.text for tl in timelines for s in tl)), "prompt")  # encoder outside timing
+        sample_timelines(model, sched, timelines[:1], embedder, steps=2)  # warm-up (CUDA context, kernels)
+    for method in methods:
         join, _, at = method.partition("@")
         overlap = 0.0 if join == "hard" else float(at) if at else args.transition
         join = "blend" if join == "hard" else join
@@ -196,6 +311,20 @@ def main(argv: list[str] | None = None) -> int:
         from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
 
         tls = random_timelines(captions, args.track, 30.0, args.track_segments, rng)
+    if args.track and args.track_candidates > 1:
+        embedder.embed(list(dict.fromkeys(s.text for tl in tls for s in tl)), "prompt")  # encoder outside timing
+        doc["tracking_verified"] = tv = track_verified(model, sched, tls, embedder, args, fps)
+        atomic_write_json(args.out, doc)
+        print(f"verified selection of {tv['candidates']} candidates per 30-s timeline, {tv['timelines']} timelines "
+              f"(sampling {tv['timings_s']['sample_s']:.0f} s, verification {tv['timings_s']['verify_s']:.0f} s); "
+              f"fall rate [95 % Wilson]:")  # fmt: skip
+        print("| pick | nominal robot | randomised robot, pushes (held-out seed) |")
+        print("|---|---:|---:|")
+        for name, row in tv["rows"].items():
+            cells = [row[r]["fall_rate"] for r in ("nominal", "randomized")]
+            print(f"| {name} | " + " | ".join(f"{c['mean']:.3f} [{c['wilson95'][0]:.2f}, {c['wilson95'][1]:.2f}]"
+                                               for c in cells) + " |")  # fmt: skip
+    elif args.track:
         feats, _ = sample_timelines(
             model, sched, tls, embedder, generator=sampling_generator(args.seed + 1, args.device), steps=args.steps,
             transition_s=args.transition, method="blend",

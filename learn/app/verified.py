@@ -1,15 +1,16 @@
 """Physics-verified generation (issue #16 scope 5): best-of-N sampling ranked by the critic, and with
 ``verify`` the simulator as the judge.
 
-For every prompt:
+For every request (a prompt, or with :func:`generate_composed_verified` a timeline or a constrained prompt):
 
 1. sample N candidate motions with the real sampler (:func:`robotmdm.learn.diffusion.generate.generate`,
-   unchanged: classifier-free guidance, all diffusion steps unless told otherwise);
+   or for timelines and constraints :func:`robotmdm.learn.diffusion.timeline.generate_composed`; unchanged:
+   classifier-free guidance, all diffusion steps unless told otherwise);
 2. rank them by the critic's pessimistic Realism, (1 / n_w) sum_t [mean_e v_e(m_t) - kappa std_e v_e(m_t)]
    (:func:`robotmdm.learn.rl.critic.realism_of_motions`; for a single critic simply its Realism);
 3. without ``verify``: return the top-ranked one;
-   with ``verify``: track the top k of every prompt with the frozen policy in our simulator, all
-   prompts' candidates in one batch of worlds (:func:`robotmdm.learn.rl.track.simulate_tracking`),
+   with ``verify``: track the top k of every request with the frozen policy in our simulator, all
+   requests' candidates in one batch of worlds (:func:`robotmdm.learn.rl.track.simulate_tracking`),
    and return the best-ranked candidate that did not fall, with its certificate. When all k fell,
    the one that stood longest is returned, its certificate names the failure, and the result's
    ``failures`` holds one line for the caller to print.
@@ -18,6 +19,8 @@ The certificate (``meta["certificate"]``, so it travels into the .npz, USD and C
 fall time and cause, the five Table 3 tracking errors, the mean reward, the lowest point of any
 non-foot shape over the simulated rollout [m], and the frame rates of joint-limit violations and
 self-collisions of the generated motion and of the simulated one (kernels/motion_checks.py).
+
+Steps 2-3 are :func:`select_candidates`, shared by both samplers (and by ``bench/timeline.py --track-candidates``).
 """
 
 from __future__ import annotations
@@ -25,50 +28,61 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import Motion
 
+if TYPE_CHECKING:
+    from robotmdm.learn.diffusion.timeline import ComposeConfig
+
 
 @dataclass
-class VerifiedGenerateConfig:
-    """``robotmdm generate --candidates N [--verify]``."""
+class SelectConfig:
+    """How one of N candidates per request is chosen: the critic's ranking and, with ``verify``, the simulator
+    (:func:`select_candidates`)."""
 
-    checkpoint: str
-    """MDM / RobotMDM checkpoint that samples the candidates."""
-    prompts: list[str] = field(default_factory=list)
-    """Text prompts; one motion is returned per prompt."""
     candidates: int = 16
-    """N: motions sampled per prompt."""
+    """N: motions sampled per request (a prompt or a timeline)."""
     verify: bool = False
-    """Track the best ``top_k`` candidates of every prompt in the simulator and keep one that did not fall."""
+    """Track the best ``top_k`` candidates of every request in the simulator and keep one that did not fall."""
     top_k: int = 4
-    """Candidates per prompt tracked with ``verify`` (the critic's best k)."""
+    """Candidates per request tracked with ``verify`` (the critic's best k)."""
     critic: str | None = None
     """Critic checkpoint that ranks the candidates (None: the shipped checkpoints/critic.pt)."""
     kappa: float | None = None
     """Pessimism of an ensemble critic's ranking value (None: the critic's own kappa)."""
     policy: str | None = None
     """Tracking policy of ``verify`` (None: the shipped checkpoints/policy.pt)."""
-    seconds: float = 10.0
-    """Length of every motion [s]."""
-    seed: int = 0
-    """Seed of the sampling noise (and of the simulator's streams)."""
-    guidance: float = 2.5
-    """Classifier-free guidance scale."""
-    steps: int | None = None
-    """Sampling steps (None: all diffusion steps)."""
-    sampler: str | None = None
-    """'ddpm' or 'ddim' (None: the model's)."""
     device: str = "cpu"
     """Torch device of sampling and ranking."""
     sim_device: str | None = None
     """Warp device of the verification rollouts (None: CUDA where present)."""
     randomize: bool = False
     """Verify on the domain-randomised robot with pushes (off: the nominal robot)."""
+    seed: int = 0
+    """Seed of the simulator's streams (and, in :class:`VerifiedGenerateConfig`, of the sampling noise)."""
+
+
+@dataclass(kw_only=True)
+class VerifiedGenerateConfig(SelectConfig):
+    """``robotmdm generate --candidates N [--verify]`` (single prompts; timelines and constraints:
+    :func:`generate_composed_verified`)."""
+
+    checkpoint: str
+    """MDM / RobotMDM checkpoint that samples the candidates."""
+    prompts: list[str] = field(default_factory=list)
+    """Text prompts; one motion is returned per prompt."""
+    seconds: float = 10.0
+    """Length of every motion [s]."""
+    guidance: float = 2.5
+    """Classifier-free guidance scale."""
+    steps: int | None = None
+    """Sampling steps (None: all diffusion steps)."""
+    sampler: str | None = None
+    """'ddpm' or 'ddim' (None: the model's)."""
     text_cache: str | None = None
     """Embedding cache (None: the one beside the checkpoint)."""
     use_ema: bool = True
@@ -79,14 +93,16 @@ class VerifiedGenerateConfig:
 
 @dataclass
 class VerifiedResult:
-    """What :func:`generate_verified` returns."""
+    """What :func:`select_candidates` (and so :func:`generate_verified`, :func:`generate_composed_verified`) returns."""
 
     motions: list[Motion]
-    """One motion per prompt, its ``meta['selection']`` (and with verify ``meta['certificate']``) filled in."""
+    """One motion per request, its ``meta['selection']`` (and with verify ``meta['certificate']``) filled in."""
     failures: list[str]
-    """One line per prompt none of whose tracked candidates stayed up."""
+    """One line per request none of whose tracked candidates stayed up."""
     timings_s: dict[str, float]
     """Wall time of sampling, ranking and verification [s]."""
+    picks: list[int] = field(default_factory=list)
+    """Per request, the index of the returned motion in the candidate list (request-major)."""
 
 
 def certificates(
@@ -142,11 +158,9 @@ def select_verified(ranked: list[int], certs: dict[int, dict]) -> tuple[int, boo
     return max(ranked, key=lambda i: certs[i]["fall_time_s"] or 0.0), False
 
 
-def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
-    """Best-of-N generation ranked by the critic, optionally verified in simulation (module docstring)."""
+def check_select(config: SelectConfig) -> tuple[str, str]:
+    """InputError for bad counts or missing checkpoints; returns the critic's and the policy's paths."""
     from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.diffusion.generate import generate
-    from robotmdm.learn.rl.critic import load_critic, realism_of_motions
 
     cfg = config
     if cfg.candidates < 1:
@@ -158,12 +172,26 @@ def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
     for p, flag in ((critic_path, "--critic"), (policy_path if cfg.verify else None, "--policy")):
         if p is not None and not Path(p).exists():
             raise InputError(f"{flag} {p}: no such checkpoint")
-    t0 = time.perf_counter()
-    motions = generate(
-        cfg.checkpoint, cfg.prompts, seconds=cfg.seconds, samples=cfg.candidates, seed=cfg.seed,
-        guidance=cfg.guidance, device=cfg.device, text_cache=cfg.text_cache, steps=cfg.steps,
-        sampler=cfg.sampler, use_ema=cfg.use_ema, allow_encoder=cfg.allow_encoder,
-    )  # fmt: skip
+    return str(critic_path), str(policy_path)
+
+
+def select_candidates(
+    motions: list[Motion], labels: list[str], config: SelectConfig, sample_s: float = 0.0
+) -> VerifiedResult:
+    """One motion per request from ``config.candidates`` candidates each (module docstring, steps 2-3).
+
+    ``motions``: len(labels) * N candidates, request-major (request r's are ``motions[r * N : (r + 1) * N]``);
+    ``labels``: one name per request for the failure lines (a quoted prompt, a timeline); ``sample_s``: the
+    sampling's wall time [s], reported in the timings. The chosen motions' meta gets ``selection`` (and with
+    ``verify`` ``certificate``); all requests' tracked candidates run in one batch of worlds.
+    """
+    from robotmdm.learn.rl.critic import load_critic, realism_of_motions
+
+    cfg = config
+    critic_path, policy_path = check_select(cfg)
+    n, n_req = cfg.candidates, len(labels)
+    if len(motions) != n * n_req:
+        raise ValueError(f"select_candidates: {len(motions)} motions for {n_req} requests of {n} candidates")
     t1 = time.perf_counter()
     critic = load_critic(critic_path, cfg.device)
     if cfg.kappa is not None:
@@ -171,10 +199,9 @@ def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
     feats = [m.features for m in motions]
     mean_r = realism_of_motions(critic, feats)
     pess_r = realism_of_motions(critic, feats, pessimistic=True)
-    n, n_prompts = cfg.candidates, len(motions) // cfg.candidates
-    # Candidates of prompt p are motions[p * n : (p + 1) * n] (prompt-major); rank best first.
-    order = [p * n + np.argsort(-np.nan_to_num(pess_r[p * n : (p + 1) * n], nan=-np.inf), kind="stable")
-             for p in range(n_prompts)]  # fmt: skip
+    # Rank each request's candidates best first (NaN last; ties keep the sampling order).
+    order = [r * n + np.argsort(-np.nan_to_num(pess_r[r * n : (r + 1) * n], nan=-np.inf), kind="stable")
+             for r in range(n_req)]  # fmt: skip
     t2 = time.perf_counter()
     certs: dict[int, dict] = {}
     if cfg.verify:
@@ -184,26 +211,25 @@ def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
                         strict=True):  # fmt: skip
             certs[i] = c
     t3 = time.perf_counter()
-    chosen, failures = [], []
-    for p, o in enumerate(order):
+    chosen, failures, picks = [], [], []
+    for r, o in enumerate(order):
         pick, passed = int(o[0]), None
         if cfg.verify:
             tried = [int(i) for i in o[: cfg.top_k]]
             pick, passed = select_verified(tried, certs)
             if not passed:
                 failures.append(
-                    f"generate --verify: none of the {len(tried)} tracked candidates for {cfg.prompts[p]!r} "
+                    f"generate --verify: none of the {len(tried)} tracked candidates for {labels[r]} "
                     f"stayed up; returning the one that stood longest ({certs[pick]['failure']})"
                 )
         m = motions[pick]
-        rank = int(np.flatnonzero(o == pick)[0])
         m.meta["selection"] = {
             "candidates": n,
             "rank_by": "critic pessimistic realism (mean - kappa std over the ensemble)",
             "critic": str(critic_path),
             "kappa": critic.kappa,
             "members": critic.num_members,
-            "critic_rank": rank,
+            "critic_rank": int(np.flatnonzero(o == pick)[0]),
             "realism": float(mean_r[pick]),
             "realism_pessimistic": float(pess_r[pick]),
             "candidate_realism_pessimistic": [float(pess_r[i]) for i in o],
@@ -212,23 +238,63 @@ def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
             m.meta["selection"]["verified"] = len(o[: cfg.top_k])
             m.meta["certificate"] = {**certs[pick], "passed": passed}
         chosen.append(m)
-    timings = {"sample_s": t1 - t0, "rank_s": t2 - t1, "verify_s": t3 - t2, "total_s": t3 - t0}
-    return VerifiedResult(chosen, failures, timings)
+        picks.append(pick)
+    timings = {"sample_s": sample_s, "rank_s": t2 - t1, "verify_s": t3 - t2, "total_s": sample_s + t3 - t1}
+    return VerifiedResult(chosen, failures, timings, picks)
 
 
-def generate_verified_to_folder(config: VerifiedGenerateConfig, out: str | Path) -> tuple[list[Path], VerifiedResult]:
-    """:func:`generate_verified`, then write the motions (``NNN_<prompt>_<sample>.npz``, the selection and
-    certificate in their meta) and ``out/verification.json`` (the same records, one per prompt), atomically."""
+def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
+    """Best-of-N generation ranked by the critic, optionally verified in simulation (module docstring)."""
+    from robotmdm.learn.diffusion.generate import generate
+
+    cfg = config
+    check_select(cfg)
+    t0 = time.perf_counter()
+    motions = generate(
+        cfg.checkpoint, cfg.prompts, seconds=cfg.seconds, samples=cfg.candidates, seed=cfg.seed,
+        guidance=cfg.guidance, device=cfg.device, text_cache=cfg.text_cache, steps=cfg.steps,
+        sampler=cfg.sampler, use_ema=cfg.use_ema, allow_encoder=cfg.allow_encoder,
+    )  # fmt: skip
+    labels = [repr(p) for p in cfg.prompts]
+    return select_candidates(motions, labels, cfg, sample_s=time.perf_counter() - t0)
+
+
+def generate_composed_verified(compose: ComposeConfig, select: SelectConfig) -> VerifiedResult:
+    """:func:`generate_verified` for a timeline and/or constraints: the candidates are
+    :func:`robotmdm.learn.diffusion.timeline.generate_composed` with ``samples`` = ``select.candidates``
+    (its output is request-major: the timeline's N samples, or N per prompt), then :func:`select_candidates`."""
+    from dataclasses import replace
+
+    from robotmdm.learn.diffusion.timeline import generate_composed
+
+    check_select(select)
+    t0 = time.perf_counter()
+    motions = generate_composed(replace(compose, samples=select.candidates))
+    if compose.timeline is not None:
+        labels = [f"the timeline {compose.timeline!r}"]
+    else:
+        labels = [repr(p) for p in compose.prompts]
+    return select_candidates(motions, labels, select, sample_s=time.perf_counter() - t0)
+
+
+def write_verified(res: VerifiedResult, out: str | Path) -> list[Path]:
+    """The motions of ``res`` (``NNN_<prompt>_<sample>.npz``, the selection and certificate in their meta) and
+    ``out/verification.json`` (the same records, one per request), atomically."""
     from robotmdm.learn.diffusion.generate import save_motions
     from robotmdm.robot.fileio import atomic_write_json
 
-    res = generate_verified(config)
     paths = save_motions(res.motions, out)
     records = [
-        {"file": p.name, "prompt": m.meta.get("prompt"), "selection": m.meta["selection"],
-         "certificate": m.meta.get("certificate")}
+        {"file": p.name, "prompt": m.meta.get("prompt"), "timeline": m.meta.get("timeline"),
+         "selection": m.meta["selection"], "certificate": m.meta.get("certificate")}
         for p, m in zip(paths, res.motions, strict=True)
     ]  # fmt: skip
     atomic_write_json(Path(out) / "verification.json", {"motions": records, "failures": res.failures,
                                                         "timings_s": res.timings_s})  # fmt: skip
-    return paths, res
+    return paths
+
+
+def generate_verified_to_folder(config: VerifiedGenerateConfig, out: str | Path) -> tuple[list[Path], VerifiedResult]:
+    """:func:`generate_verified`, then :func:`write_verified`."""
+    res = generate_verified(config)
+    return write_verified(res, out), res
