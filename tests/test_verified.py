@@ -102,3 +102,122 @@ def test_generate_candidates_bad_input(tiny, tmp_path):
     assert cli.main(_argv(tiny, tmp_path / "a", "--candidates", "0")) == 2
     assert cli.main(_argv(tiny, tmp_path / "b", "--candidates", "2", "--samples", "2")) == 2
     assert cli.main(_argv(tiny, tmp_path / "c", "--candidates", "2", "--critic", str(tmp_path / "nope.pt"))) == 2
+
+
+# ---------------------------------------------------------------------------------------------- timelines
+def test_generate_timeline_verify_end_to_end(tiny, tmp_path, capsys):
+    """``generate --timeline ... --candidates 2 --verify``: one motion of the timeline's length, selected and
+    certified like a prompt's."""
+    out = tmp_path / "tl"
+    spec = f"0-1.5: {PROMPTS[0]}; 1.5-3: {PROMPTS[1]}"
+    argv = ["generate", "--checkpoint", tiny["mdm"], "--timeline", spec, "--steps", "3", "--no-encoder",
+            "--out", str(out), "--sim-device", "cpu", "--candidates", "2", "--verify", "--verify-top", "2"]  # fmt: skip
+    assert cli.main(argv) == 0
+    captured = capsys.readouterr()
+    report = json.loads((out / "verification.json").read_text())
+    assert len(report["motions"]) == 1 and len(list(out.glob("*.npz"))) == 1
+    rec = report["motions"][0]
+    m = Motion.load(out / rec["file"])
+    assert m.n_frames == 90 and m.texts == PROMPTS and [s["end_s"] for s in m.meta["timeline"]] == [1.5, 3.0]
+    assert m.meta["selection"] == rec["selection"] and m.meta["certificate"] == rec["certificate"]
+    assert rec["selection"]["candidates"] == 2 and rec["selection"]["verified"] == 2
+    assert set(rec["certificate"]) == CERT_KEYS and rec["certificate"]["simulated_seconds"] == pytest.approx(89 / 30)
+    assert rec["timeline"] == m.meta["timeline"] and m.meta["sample"] in (0, 1)
+    if not rec["certificate"]["passed"]:
+        assert f"the timeline {spec!r}" in captured.err
+    assert "best of 2 by the critic" in captured.out and "verified: " in captured.out
+    assert cli.main(argv[:-6] + ["--candidates", "2", "--samples", "2"]) == 2  # one motion per timeline
+
+
+def test_select_candidates_rule(monkeypatch):
+    """The shared selection path on hand-made scores and certificates: request-major groups, ranked by the
+    (pessimistic) critic value, only the top k tracked, the best-ranked one that stood, else the longest-standing."""
+    import robotmdm.learn.app.verified as verified
+    import robotmdm.learn.rl.critic as critic_mod
+
+    class FakeCritic:
+        kappa, num_members = 1.0, 1
+
+    # Candidate i: column 0 = its score, column 1 = its fall time [s] (0: it stood).
+    # Request 0 ranks 1, 3, 2, 0; request 1 ranks 5, 6, 4, 7.
+    table = {0: (0.1, 0.0), 1: (0.9, 1.0), 2: (0.5, 0.0), 3: (0.7, 2.0),
+             4: (0.3, 0.5), 5: (0.8, 3.0), 6: (0.6, 2.0), 7: (0.2, 0.0)}  # fmt: skip
+    motions = [Motion(features=np.full((40, 47), i, np.float32), meta={"sample": i % 4}) for i in range(8)]
+    tracked = []
+
+    def fake_certs(feats, fps, policy, **kw):
+        ids = [int(f[0, 0]) for f in feats]
+        tracked.extend(ids)
+        return [{"fell": table[i][1] > 0, "fall_time_s": table[i][1] or None,
+                 "failure": f"fell at {table[i][1]:.2f} s" if table[i][1] else None} for i in ids]  # fmt: skip
+
+    monkeypatch.setattr(critic_mod, "load_critic", lambda path, device: FakeCritic())
+
+    def fake_realism(critic, feats, pessimistic=False):
+        return np.array([table[int(f[0, 0])][0] for f in feats])
+
+    monkeypatch.setattr(critic_mod, "realism_of_motions", fake_realism)
+    monkeypatch.setattr(verified, "certificates", fake_certs)
+    cfg = verified.SelectConfig(candidates=4, verify=True, top_k=3, critic=str(CRITIC), policy=str(POLICY))
+    res = verified.select_candidates(motions, ["'req a'", "the timeline 'x'"], cfg)
+    assert sorted(tracked) == [1, 2, 3, 4, 5, 6]  # the top 3 of each request, in one call
+    # Request 0: 1 fell, 3 fell, 2 stood -> 2 (critic rank 2). Request 1: 5, 6, 4 all fell -> 5 stood longest.
+    assert res.picks == [2, 5]
+    assert [m.meta["selection"]["critic_rank"] for m in res.motions] == [2, 0]
+    assert [m.meta["certificate"]["passed"] for m in res.motions] == [True, False]
+    assert res.motions[0].meta["selection"]["candidate_realism_pessimistic"] == [0.9, 0.7, 0.5, 0.1]
+    assert len(res.failures) == 1 and "the timeline 'x'" in res.failures[0] and "fell at 3.00 s" in res.failures[0]
+    # Without verify: the critic's best of each request, nothing tracked.
+    tracked.clear()
+    res = verified.select_candidates(motions, ["a", "b"], verified.SelectConfig(candidates=4, critic=str(CRITIC)))
+    assert res.picks == [1, 5] and not tracked and "certificate" not in res.motions[0].meta
+    with pytest.raises(ValueError, match="7 motions for 2 requests"):
+        verified.select_candidates(motions[:7], ["a", "b"], cfg)
+
+
+def test_bench_timeline_track_verified(tiny, tmp_path):
+    """``bench/timeline.py --track-candidates``'s function on the tiny MDM: the picks, the proof rate equal to
+    the certificates, the nominal re-run of the verified picks agreeing with them, both robots' rows."""
+    import argparse
+    import importlib.util
+
+    from robotmdm.learn.diffusion.text_encoder import TextEmbedder
+    from robotmdm.learn.diffusion.timeline import Segment
+    from robotmdm.learn.diffusion.train_mdm import load_mdm
+
+    spec = importlib.util.spec_from_file_location("bench_timeline", REPO / "bench" / "timeline.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    model, sched, _ = load_mdm(tiny["mdm"], "cpu")
+    tls = [[Segment(0.0, 1.0, PROMPTS[0]), Segment(1.0, 2.5, PROMPTS[1])],
+           [Segment(0.0, 1.5, PROMPTS[1]), Segment(1.5, 2.5, PROMPTS[0])]]  # fmt: skip
+    args = argparse.Namespace(track_candidates=3, verify_top=2, device="cpu", seed=0, steps=2, transition=0.5,
+                              batch_size=64, critic=str(CRITIC), policy=str(POLICY))  # fmt: skip
+    doc = bench.track_verified(model, sched, tls, TextEmbedder(tiny["mdm"] + ".texts.npz", allow_encoder=False), args,
+                               model.config.fps)  # fmt: skip
+    assert doc["timelines"] == 2 and doc["candidates"] == 3 and doc["verify_top"] == 2
+    assert doc["picks"]["first"] == [0, 0]
+    assert all(0 <= p < 3 for p in doc["picks"]["critic"] + doc["picks"]["verified"])
+    ver = doc["rows"]["verified"]
+    assert ver["nominal"]["agrees_with_certificates"] == "2 of 2"
+    assert doc["verification"]["proof_rate"] == pytest.approx(1.0 - ver["nominal"]["fall_rate"]["mean"])
+    for name in ("first", "critic", "verified"):
+        for robot, seed in (("nominal", 0), ("randomized", 1000)):
+            row = doc["rows"][name][robot]
+            fr = row["fall_rate"]
+            assert row["seed"] == seed and fr["of"] == 2 and fr["mean"] == fr["fell"] / 2
+            assert fr["wilson95"][0] <= fr["mean"] <= fr["wilson95"][1] and np.isfinite(row["root_rot_deg"])
+    assert doc["timings_s"]["sample_s"] > 0 and doc["timings_s"]["verify_s"] > 0
+
+
+def test_fall_interval_wilson():
+    """Wilson's interval against hand-computed values (0 of 20: [0, 0.161]; 4 of 20: [0.081, 0.416])."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_timeline", REPO / "bench" / "timeline.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    lo, hi = bench.fall_interval(np.zeros(20))["wilson95"]
+    assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(0.1611, abs=1e-4)
+    r = bench.fall_interval(np.r_[np.ones(4), np.zeros(16)])
+    assert r["mean"] == 0.2 and r["fell"] == 4 and r["wilson95"] == pytest.approx([0.0807, 0.4160], abs=1e-4)
