@@ -136,9 +136,10 @@ def tracked_row(results) -> dict:
     }
 
 
-def track_verified(model, sched, tls, embedder, args, fps: float) -> dict:
+def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> dict:
     """``--track-candidates N``: candidates of every timeline in one batch, the verified pick, and the
-    first / critic / verified picks tracked on the nominal and the randomised robot (module docstring)."""
+    first / critic / verified picks tracked on the nominal and the randomised robot (module docstring).
+    ``save(doc)``, when given, is called after the verification and after each robot's rows."""
     import torch
 
     from robotmdm.learn.app.verified import SelectConfig, select_candidates
@@ -184,6 +185,8 @@ def track_verified(model, sched, tls, embedder, args, fps: float) -> dict:
                       "verify_s": verified.timings_s["verify_s"]},
         "rows": {},
     }  # fmt: skip
+    save = save or (lambda d: None)
+    save(doc)
     names = list(picks)
     motions = [feats[i] for name in names for i in picks[name]]
     held_out = args.seed + 1000
@@ -200,6 +203,7 @@ def track_verified(model, sched, tls, embedder, args, fps: float) -> dict:
                                "1 - the proof rate (the fraction of timelines with a passing certificate)")  # fmt: skip
                 row["agrees_with_certificates"] = f"{same} of {t}"
             doc["rows"].setdefault(name, {})[robot] = row
+        save(doc)
     return doc
 
 
@@ -313,8 +317,12 @@ def main(argv: list[str] | None = None) -> int:
         tls = random_timelines(captions, args.track, 30.0, args.track_segments, rng)
     if args.track and args.track_candidates > 1:
         embedder.embed(list(dict.fromkeys(s.text for tl in tls for s in tl)), "prompt")  # encoder outside timing
-        doc["tracking_verified"] = tv = track_verified(model, sched, tls, embedder, args, fps)
-        atomic_write_json(args.out, doc)
+
+        def save(part: dict) -> None:
+            doc["tracking_verified"] = part
+            atomic_write_json(args.out, doc)
+
+        tv = track_verified(model, sched, tls, embedder, args, fps, save)
         print(f"verified selection of {tv['candidates']} candidates per 30-s timeline, {tv['timelines']} timelines "
               f"(sampling {tv['timings_s']['sample_s']:.0f} s, verification {tv['timings_s']['verify_s']:.0f} s); "
               f"fall rate [95 % Wilson]:")  # fmt: skip
