@@ -127,6 +127,23 @@ def test_generate_timeline_verify_end_to_end(tiny, tmp_path, capsys):
         assert f"the timeline {spec!r}" in captured.err
     assert "best of 2 by the critic" in captured.out and "verified: " in captured.out
     assert cli.main(argv[:-6] + ["--candidates", "2", "--samples", "2"]) == 2  # one motion per timeline
+    # Constrained prompts: generate_composed's candidates are prompt-major, so each prompt gets its own motion.
+    out2 = tmp_path / "path"
+    argv2 = _argv(tiny, out2, "--root-path", "0.9:0.2,0", "--candidates", "3")
+    assert cli.main(argv2) == 0
+    recs = json.loads((out2 / "verification.json").read_text())["motions"]
+    assert [r["prompt"] for r in recs] == PROMPTS and all(r["selection"]["candidates"] == 3 for r in recs)
+    assert all(Motion.load(out2 / r["file"]).meta["constraints"]["root_path"] == "0.9:0.2,0" for r in recs)
+    from robotmdm.learn.diffusion.timeline import ComposeConfig, generate_composed
+    from robotmdm.learn.rl.critic import load_critic, realism_of_motions
+
+    cands = generate_composed(ComposeConfig(checkpoint=tiny["mdm"], prompts=PROMPTS, seconds=1, samples=3, steps=3,
+                                            root_path="0.9:0.2,0", allow_encoder=False))  # fmt: skip
+    scores = realism_of_motions(load_critic(CRITIC), [m.features for m in cands], pessimistic=True)
+    for p, rec in enumerate(recs):
+        assert [m.meta["prompt"] for m in cands[3 * p : 3 * p + 3]] == [PROMPTS[p]] * 3
+        got = rec["selection"]["candidate_realism_pessimistic"]
+        assert got == pytest.approx(sorted(scores[3 * p : 3 * p + 3], reverse=True), abs=1e-5)
 
 
 def test_select_candidates_rule(monkeypatch):
