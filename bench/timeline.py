@@ -29,7 +29,8 @@ the start to the end of the timeline (``learn.rl.track.simulate_tracking``): ``f
 selection), ``critic`` (the critic's best of N, no simulation) and ``verified``; each on (a) the nominal robot
 (for ``verified`` the certificate's own rollout again: the fraction that did not fall is the fraction of
 timelines with a passing certificate) and (b) the domain-randomised robot with pushes under seed ``--seed +
-1000``, which the verification never saw (the held-out number).
+1000``, which the verification never saw (the held-out number). Each pick is tracked in its own batch of worlds
+with the same seed, so timeline r meets the same randomised robot and pushes in every row (paired rows).
 
     python bench/timeline.py --dataset runs/full_local/dataset --texts runs/full_local/texts.npz \\
         --timelines 4 --out docs/bench/timeline_cpu.json
@@ -187,21 +188,24 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
     }  # fmt: skip
     save = save or (lambda d: None)
     save(doc)
-    names = list(picks)
-    motions = [feats[i] for name in names for i in picks[name]]
     held_out = args.seed + 1000
     for robot, randomize, seed in (("nominal", False, args.seed), ("randomized", True, held_out)):
-        t1 = time.perf_counter()
-        res = simulate_tracking(args.policy, motions, fps, TrackConfig(device=None, randomize=randomize, seed=seed))
-        doc["timings_s"][f"track_{robot}_s"] = time.perf_counter() - t1
-        for j, name in enumerate(names):
-            row = tracked_row(res[j * t : (j + 1) * t])
+        doc["timings_s"][f"track_{robot}_s"] = 0.0
+        for name, idx in picks.items():
+            # One batch of T worlds per pick with the same seed: world r (timeline r) draws the same masses,
+            # frictions and pushes in every row (kernels/randomization.py: streams by seed, world id and count).
+            t1 = time.perf_counter()
+            res = simulate_tracking(args.policy, [feats[i] for i in idx], fps,
+                                    TrackConfig(device=None, randomize=randomize, seed=seed))  # fmt: skip
+            doc["timings_s"][f"track_{robot}_s"] += time.perf_counter() - t1
+            row = tracked_row(res)
             row["seed"] = seed
             if robot == "nominal" and name == "verified":
-                same = sum(r.fell == c["fell"] for r, c in zip(res[j * t : (j + 1) * t], certs))
+                same = sum(r.fell == c["fell"] for r, c in zip(res, certs))
                 row["note"] = ("the verification's own rollout (nominal robot, same seed) again: its fall rate is "
                                "1 - the proof rate (the fraction of timelines with a passing certificate)")  # fmt: skip
                 row["agrees_with_certificates"] = f"{same} of {t}"
+            row["fell_per_timeline"] = [bool(r.fell) for r in res]
             doc["rows"].setdefault(name, {})[robot] = row
         save(doc)
     return doc
