@@ -225,6 +225,12 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
             assert row["seed"] == seed and fr["of"] == 2 and fr["mean"] == fr["fell"] / 2
             assert fr["wilson95"][0] <= fr["mean"] <= fr["wilson95"][1] and np.isfinite(row["root_rot_deg"])
     assert doc["timings_s"]["sample_s"] > 0 and doc["timings_s"]["verify_s"] > 0
+    # Paired rows: where two rows picked the same candidate of a timeline, it met the same randomised robot.
+    rows, picks = doc["rows"], doc["picks"]
+    for a, b in (("first", "critic"), ("first", "verified"), ("critic", "verified")):
+        for r in range(2):
+            if picks[a][r] == picks[b][r]:
+                assert rows[a]["randomized"]["fell_per_timeline"][r] == rows[b]["randomized"]["fell_per_timeline"][r]
 
 
 def test_fall_interval_wilson():
