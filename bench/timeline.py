@@ -351,9 +351,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tracking: fall rate {res['fall_rate']['mean']:.3f} over {args.track} 30-s timelines")
         atomic_write_json(args.out, doc)
 
-    print("| join | frames | speed viol. (columns) | speed viol. (differences) | joint acc. RMS [rad/s^2] ", end="")
-    print("| vel. mismatch [rad/s] |")
-    print("|---|---|---:|---:|---:|---:|")
+    if doc["methods"]:
+        print("| join | frames | speed viol. (columns) | speed viol. (differences) | joint acc. RMS [rad/s^2] ", end="")
+        print("| vel. mismatch [rad/s] |")
+        print("|---|---|---:|---:|---:|---:|")
     for method, st in doc["methods"].items():
         for zone in ("seam", "inside"):
             s = st[zone]
