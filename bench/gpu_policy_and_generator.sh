@@ -5,7 +5,8 @@
 #   RobotMDM fine-tuned against the adversarially trained critic, the paraphrase test).
 # Neither result is a timing, so sharing the card costs only wall time; each script keeps to its own budget
 # (END_S; MDM_MIN + FT_MIN + PARA_S). $OUT gets at most 8 files: policy.pt, mdm_shipped.pt,
-# robotmdm_paper.pt, robotmdm_guided.pt, policy_logs.tgz, generator_logs.tgz (with paraphrase_gpu.json).
+# robotmdm_paper.pt, robotmdm_guided.pt, policy_logs.tgz, generator_logs.tgz (with paraphrase_gpu.json) and,
+# with TIMELINE=1, timeline.tgz (bench/gpu_timeline.sh PARTS=verified: issue 20's verified timeline tracking).
 # Needs the Warp parts installed in /tmp/site (docs/GPU.md) and .gpu/texts.npz.
 # CPU rehearsal: see the two scripts' own rehearsal lines; both at once:
 #   CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 DEV=cpu BATCH=4 MDM_MIN=0.3 FT_MIN=0.2 SAMPLES=1 \
@@ -18,10 +19,22 @@ OUT="$OUT/p" bash bench/gpu_policy_broad.sh > /tmp/policy_broad.log 2>&1 &
 pp=$!
 CLIPS=3600 OUT="$OUT/g" bash bench/gpu_generator.sh > /tmp/generator.log 2>&1 &
 pg=$!
+if [ -n "${TIMELINE:-}" ]; then  # issue 20: the verified timeline tracking beside them (fall rates, not timings)
+  mkdir -p "$OUT/t"
+  OUT="$OUT/t" PARTS=verified TLV_S="${TLV_S:-420}" bash bench/gpu_timeline.sh > /tmp/timeline.log 2>&1 &
+  pt=$!
+fi
 wait $pp
 echo "policy: exit $? after $(($(date +%s) - t0)) s"
 wait $pg
 echo "generator: exit $? after $(($(date +%s) - t0)) s"
+if [ -n "${pt:-}" ]; then
+  wait $pt
+  echo "timeline: exit $? after $(($(date +%s) - t0)) s"
+  cp /tmp/timeline.log "$OUT/t/"
+  tar czf "$OUT/timeline.tgz" -C "$OUT/t" . && rm -rf "$OUT/t"
+  tail -8 /tmp/timeline.log
+fi
 cp /tmp/policy_broad.log "$OUT/p/"
 cp /tmp/generator.log "$OUT/g/"
 [ -f "$OUT/p/policy.pt" ] && mv "$OUT/p/policy.pt" "$OUT/"
