@@ -172,6 +172,12 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
     verified = select_candidates(candidates(), labels, SelectConfig(**sel, verify=True), sample_s=sample_s)
     picks = {"first": [r * n for r in range(t)], "critic": by_critic.picks, "verified": verified.picks}
     certs = [m.meta["certificate"] for m in verified.motions]
+    robust = None
+    if getattr(args, "verify_randomized", False):
+        # Verification on the randomised robot with pushes (generate --verify --randomize), under the
+        # verification's seed: a different draw of masses, frictions and pushes from the held-out check's.
+        robust = select_candidates(candidates(), labels, SelectConfig(**sel, verify=True, randomize=True))
+        picks["verified_randomized"] = robust.picks
     doc: dict = {
         "timelines": t,
         "candidates": n,
@@ -181,6 +187,10 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
         "protocol": "each pick tracked once from the timeline's first frame to its end (learn.rl.track."
                     "simulate_tracking, 30-s timelines); fall = any termination",  # fmt: skip
         "picks": {name: [int(i % n) for i in p] for name, p in picks.items()},
+        "verification_randomized": None if robust is None else {
+            "robot": "randomized", "seed": args.seed,
+            "passed": int(sum(m.meta["certificate"]["passed"] for m in robust.motions)),
+            "verify_s": robust.timings_s["verify_s"], "failures": robust.failures},
         "timeline_texts": [[s.text for s in tl] for tl in tls],
         "timings_s": {"sample_s": sample_s, "rank_s": verified.timings_s["rank_s"],
                       "verify_s": verified.timings_s["verify_s"]},
@@ -238,6 +248,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--track-segments", type=int, default=3, help="segments of each tracked 30-s timeline")
     ap.add_argument("--track-candidates", type=int, default=1, help="candidates per tracked timeline (> 1: verified)")
     ap.add_argument("--verify-top", type=int, default=None, help="candidates tracked per timeline (default: all)")
+    ap.add_argument("--verify-randomized", action="store_true",
+                    help="also verify on the randomised robot (seed --seed; the held-out check uses --seed + 1000)")
     ap.add_argument("--batch-size", type=int, default=64, help="windows per denoiser call")
     ap.add_argument("--policy", default=shipped("policy.pt"))
     ap.add_argument("--critic", default=shipped("critic.pt"), help="critic that ranks the candidates")

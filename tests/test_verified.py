@@ -209,7 +209,7 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
     tls = [[Segment(0.0, 1.0, PROMPTS[0]), Segment(1.0, 2.5, PROMPTS[1])],
            [Segment(0.0, 1.5, PROMPTS[1]), Segment(1.5, 2.5, PROMPTS[0])]]  # fmt: skip
     args = argparse.Namespace(track_candidates=3, verify_top=2, device="cpu", seed=0, steps=2, transition=0.5,
-                              batch_size=64, critic=str(CRITIC), policy=str(POLICY))  # fmt: skip
+                              batch_size=64, critic=str(CRITIC), policy=str(POLICY), verify_randomized=True)  # fmt: skip
     doc = bench.track_verified(model, sched, tls, TextEmbedder(tiny["mdm"] + ".texts.npz", allow_encoder=False), args,
                                model.config.fps)  # fmt: skip
     assert doc["timelines"] == 2 and doc["candidates"] == 3 and doc["verify_top"] == 2
@@ -218,7 +218,11 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
     ver = doc["rows"]["verified"]
     assert ver["nominal"]["agrees_with_certificates"] == "2 of 2"
     assert doc["verification"]["proof_rate"] == pytest.approx(1.0 - ver["nominal"]["fall_rate"]["mean"])
-    for name in ("first", "critic", "verified"):
+    # --verify-randomized: a fourth pick, verified on the randomised robot under the verification's seed.
+    vr = doc["verification_randomized"]
+    assert vr["robot"] == "randomized" and vr["seed"] == 0 and 0 <= vr["passed"] <= 2
+    assert all(0 <= p < 3 for p in doc["picks"]["verified_randomized"])
+    for name in ("first", "critic", "verified", "verified_randomized"):
         for robot, seed in (("nominal", 0), ("randomized", 1000)):
             row = doc["rows"][name][robot]
             fr = row["fall_rate"]
