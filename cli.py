@@ -499,7 +499,7 @@ def _select_config(args: argparse.Namespace):
     return SelectConfig(
         candidates=16 if args.candidates is None else args.candidates, verify=args.verify, top_k=args.verify_top,
         critic=args.critic, policy=args.policy, device=args.device, sim_device=args.sim_device,
-        randomize=args.randomize, seed=args.seed,
+        randomize=args.randomize, draws=args.verify_draws, seed=args.seed,
     )  # fmt: skip
 
 
@@ -515,6 +515,8 @@ def _write_verified(run, args: argparse.Namespace) -> int:
         line = f"wrote {path} (best of {s['candidates']} by the critic, Realism {s['realism_pessimistic']:.2f}"
         if c is not None:
             line += ", verified: " + ("did not fall" if not c["fell"] else c["failure"])
+            if c.get("draws", 1) > 1:
+                line += f"; stood on {c['stood_draws']} of {c['draws']} randomised robots"
         print(line + ")")
     for f in res.failures:
         print(f, file=sys.stderr)
@@ -625,6 +627,10 @@ def _add_mdm(sub) -> None:
     g.add_argument("--policy", default=None, help="tracking policy of --verify (default: checkpoints/policy.pt)")
     g.add_argument("--sim-device", default=None, help="Warp device of --verify (default: CUDA where present)")
     g.add_argument("--randomize", action="store_true", help="--verify on the randomised robot with pushes")
+    g.add_argument(
+        "--verify-draws", type=positive_int, default=1,
+        help="with --verify --randomize: randomised robots each candidate must stand on (its certificate: the worst)",
+    )  # fmt: skip
 
     e = sub.add_parser("train-evaluator", help="train the text/motion evaluator for R-precision, FID, ...")
     _add_training_args(e, "checkpoints/evaluator.pt")

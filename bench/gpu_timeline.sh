@@ -70,7 +70,7 @@ if has verified; then
 # TRACK_CAND candidates each, verified on the nominal robot; the JSON is written after the verification and
 # after each robot's rows.
 timeout "${TLV_S:-240}" python bench/timeline.py --dataset $DS --texts $TEXTS --device $DEV $TL $CRITIC --methods '' \
-  --track-candidates "${TRACK_CAND:-4}" ${VERIFY_RAND:+--verify-randomized} --out "$OUT/timeline_verified_$DEV.json" > "$OUT/timeline_verified.log" 2>&1
+  --track-candidates "${TRACK_CAND:-4}" ${VERIFY_RAND:+--verify-randomized --verify-draws "${VERIFY_DRAWS:-4}"} --out "$OUT/timeline_verified_$DEV.json" > "$OUT/timeline_verified.log" 2>&1
 stamp "timeline verified: exit $?"
 grep -v Warp "$OUT/timeline_verified.log" | tail -8
 fi

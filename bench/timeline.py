@@ -176,7 +176,8 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
     if getattr(args, "verify_randomized", False):
         # Verification on the randomised robot with pushes (generate --verify --randomize), under the
         # verification's seed: a different draw of masses, frictions and pushes from the held-out check's.
-        robust = select_candidates(candidates(), labels, SelectConfig(**sel, verify=True, randomize=True))
+        draws = getattr(args, "verify_draws", 1)
+        robust = select_candidates(candidates(), labels, SelectConfig(**sel, verify=True, randomize=True, draws=draws))
         picks["verified_randomized"] = robust.picks
     doc: dict = {
         "timelines": t,
@@ -188,7 +189,7 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
                     "simulate_tracking, 30-s timelines); fall = any termination",  # fmt: skip
         "picks": {name: [int(i % n) for i in p] for name, p in picks.items()},
         "verification_randomized": None if robust is None else {
-            "robot": "randomized", "seed": args.seed,
+            "robot": "randomized", "seed": args.seed, "draws": getattr(args, "verify_draws", 1),
             "passed": int(sum(m.meta["certificate"]["passed"] for m in robust.motions)),
             "verify_s": robust.timings_s["verify_s"], "failures": robust.failures},
         "timeline_texts": [[s.text for s in tl] for tl in tls],
@@ -248,8 +249,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--track-segments", type=int, default=3, help="segments of each tracked 30-s timeline")
     ap.add_argument("--track-candidates", type=int, default=1, help="candidates per tracked timeline (> 1: verified)")
     ap.add_argument("--verify-top", type=int, default=None, help="candidates tracked per timeline (default: all)")
-    ap.add_argument("--verify-randomized", action="store_true",
-                    help="also verify on the randomised robot (seed --seed; the held-out check uses --seed + 1000)")
+    ap.add_argument(
+        "--verify-randomized",
+        action="store_true",
+        help="also verify on the randomised robot (seed --seed; the held-out check uses --seed + 1000)",
+    )
+    ap.add_argument("--verify-draws", type=int, default=1, help="randomised robots per candidate (--verify-randomized)")
     ap.add_argument("--batch-size", type=int, default=64, help="windows per denoiser call")
     ap.add_argument("--policy", default=shipped("policy.pt"))
     ap.add_argument("--critic", default=shipped("critic.pt"), help="critic that ranks the candidates")

@@ -23,6 +23,7 @@ CERT_KEYS = {
     "fell", "fall_time_s", "failure", "tracking_errors", "mean_reward", "nonfoot_clearance_m",
     "joint_limit_frame_rate", "self_collision_frame_rate", "simulated_joint_limit_frame_rate",
     "simulated_self_collision_frame_rate", "simulated_seconds", "policy", "randomized_robot", "passed",
+    "draws", "stood_draws",
 }  # fmt: skip
 
 
@@ -98,8 +99,58 @@ def test_select_verified_rule():
     assert select_verified([0, 3], certs) == (3, False)  # none stood: the one that stood longest
 
 
+def test_select_candidates_draws(monkeypatch):
+    """--verify-draws R: every tracked candidate runs on R randomised robots (R worlds), its certificate is
+    the worst draw's, and it passes only if it stood on all R; when none passes, the most draws stood wins."""
+    import robotmdm.learn.app.verified as verified
+    import robotmdm.learn.rl.critic as critic_mod
+
+    class FakeCritic:
+        kappa, num_members = 1.0, 1
+
+    # Candidate i's fall time [s] on draw d (0: stood). Ranking by score: 0, 1, 2.
+    falls = {0: (0.0, 1.5, 0.0), 1: (0.0, 0.0, 0.0), 2: (2.0, 0.5, 0.0)}
+    scores = {0: 0.9, 1: 0.5, 2: 0.1}
+    motions = [Motion(features=np.full((40, 47), i, np.float32), meta={"sample": i}) for i in range(3)]
+    calls = []
+
+    def fake_certs(feats, fps, policy, **kw):
+        calls.append(kw)
+        ids = [int(f[0, 0]) for f in feats]
+        assert ids == [0, 1, 2] * 3  # draw-major: world d * 3 + j holds candidate j's draw d
+        out = []
+        for w, i in enumerate(ids):
+            t = falls[i][w // 3]
+            out.append({"fell": t > 0, "fall_time_s": t or None, "failure": f"fell at {t:.2f} s" if t else None,
+                        "mean_reward": 0.5 - 0.1 * (w // 3)})  # fmt: skip
+        return out
+
+    monkeypatch.setattr(critic_mod, "load_critic", lambda path, device: FakeCritic())
+    monkeypatch.setattr(critic_mod, "realism_of_motions", lambda c, f, pessimistic=False:
+                        np.array([scores[int(x[0, 0])] for x in f]))  # fmt: skip
+    monkeypatch.setattr(verified, "certificates", fake_certs)
+    cfg = verified.SelectConfig(candidates=3, verify=True, top_k=3, randomize=True, draws=3, critic=str(CRITIC),
+                                policy=str(POLICY))  # fmt: skip
+    res = verified.select_candidates(motions, ["'p'"], cfg)
+    assert calls[0]["randomize"] is True and res.picks == [1]  # 0 fell on draw 1; 1 stood on all three
+    c = res.motions[0].meta["certificate"]
+    assert c["passed"] and c["draws"] == 3 and c["stood_draws"] == 3 and c["mean_reward"] == pytest.approx(0.3)
+    # Candidate 1 now falls on two draws: none passes; 0 stood on 2 of 3 draws, 1 and 2 on 1 -> 0, with its
+    # worst draw's fall (1.5 s), although 1 stood longer in its worst draw (3 s).
+    falls[1] = (0.0, 3.0, 3.0)
+    res = verified.select_candidates(motions, ["'p'"], cfg)
+    c = res.motions[0].meta["certificate"]
+    assert res.picks == [0] and not c["passed"] and c["stood_draws"] == 2 and c["fall_time_s"] == 1.5
+    # worst_draw: the earliest fall of several.
+    w = verified.worst_draw([{"fell": True, "fall_time_s": 2.0, "mean_reward": 0.1},
+                             {"fell": True, "fall_time_s": 0.5, "mean_reward": 0.9}])  # fmt: skip
+    assert w["fall_time_s"] == 0.5 and w["stood_draws"] == 0 and w["draws"] == 2
+
+
 def test_generate_candidates_bad_input(tiny, tmp_path):
     assert cli.main(_argv(tiny, tmp_path / "a", "--candidates", "0")) == 2
+    # several robots only on the randomised robot
+    assert cli.main(_argv(tiny, tmp_path / "d", "--candidates", "2", "--verify", "--verify-draws", "2")) == 2
     assert cli.main(_argv(tiny, tmp_path / "b", "--candidates", "2", "--samples", "2")) == 2
     assert cli.main(_argv(tiny, tmp_path / "c", "--candidates", "2", "--critic", str(tmp_path / "nope.pt"))) == 2
 
@@ -209,7 +260,8 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
     tls = [[Segment(0.0, 1.0, PROMPTS[0]), Segment(1.0, 2.5, PROMPTS[1])],
            [Segment(0.0, 1.5, PROMPTS[1]), Segment(1.5, 2.5, PROMPTS[0])]]  # fmt: skip
     args = argparse.Namespace(track_candidates=3, verify_top=2, device="cpu", seed=0, steps=2, transition=0.5,
-                              batch_size=64, critic=str(CRITIC), policy=str(POLICY), verify_randomized=True)  # fmt: skip
+                              batch_size=64, critic=str(CRITIC), policy=str(POLICY),
+                              verify_randomized=True)  # fmt: skip
     doc = bench.track_verified(model, sched, tls, TextEmbedder(tiny["mdm"] + ".texts.npz", allow_encoder=False), args,
                                model.config.fps)  # fmt: skip
     assert doc["timelines"] == 2 and doc["candidates"] == 3 and doc["verify_top"] == 2

@@ -62,6 +62,10 @@ class SelectConfig:
     """Warp device of the verification rollouts (None: CUDA where present)."""
     randomize: bool = False
     """Verify on the domain-randomised robot with pushes (off: the nominal robot)."""
+    draws: int = 1
+    """Randomised robots each tracked candidate must stand on (``randomize`` only): the candidate is tracked in
+    ``draws`` worlds, each with its own masses, frictions, actuators and pushes, and its certificate is the worst
+    draw's (the first to fall, else the lowest mean reward), with the count that stood."""
     seed: int = 0
     """Seed of the simulator's streams (and, in :class:`VerifiedGenerateConfig`, of the sampling noise)."""
 
@@ -155,7 +159,19 @@ def select_verified(ranked: list[int], certs: dict[int, dict]) -> tuple[int, boo
     ok = [i for i in ranked if not certs[i]["fell"]]
     if ok:
         return ok[0], True
-    return max(ranked, key=lambda i: certs[i]["fall_time_s"] or 0.0), False
+    # None stood: the one that stood on the most robots (several draws), then the longest.
+    return max(ranked, key=lambda i: (certs[i].get("stood_draws", 0), certs[i]["fall_time_s"] or 0.0)), False
+
+
+def worst_draw(draws: list[dict[str, Any]]) -> dict[str, Any]:
+    """One certificate from a candidate's draws (one per randomised robot): the worst one (the earliest fall,
+    else the lowest mean reward), with ``draws`` and ``stood_draws`` (how many of them did not fall)."""
+    fell = [c for c in draws if c["fell"]]
+    if len(draws) == 1:
+        worst = draws[0]
+    else:
+        worst = min(fell, key=lambda c: c["fall_time_s"]) if fell else min(draws, key=lambda c: c["mean_reward"])
+    return {**worst, "draws": len(draws), "stood_draws": len(draws) - len(fell)}
 
 
 def check_select(config: SelectConfig) -> tuple[str, str]:
@@ -165,6 +181,10 @@ def check_select(config: SelectConfig) -> tuple[str, str]:
     cfg = config
     if cfg.candidates < 1:
         raise InputError(f"--candidates: must be >= 1, got {cfg.candidates}")
+    if cfg.draws < 1:
+        raise InputError(f"--verify-draws: must be >= 1, got {cfg.draws}")
+    if cfg.draws > 1 and not (cfg.verify and cfg.randomize):
+        raise InputError("--verify-draws: several robots need --verify --randomize (the nominal robot is one robot)")
     if cfg.verify and cfg.top_k < 1:
         raise InputError(f"--verify-top: must be >= 1, got {cfg.top_k}")
     critic_path = cfg.critic or shipped("critic.pt")
@@ -206,10 +226,11 @@ def select_candidates(
     certs: dict[int, dict] = {}
     if cfg.verify:
         tracked = [int(i) for o in order for i in o[: cfg.top_k]]
-        for i, c in zip(tracked, certificates([feats[i] for i in tracked], motions[0].fps, policy_path,
-                                               device=cfg.sim_device, randomize=cfg.randomize, seed=cfg.seed),
-                        strict=True):  # fmt: skip
-            certs[i] = c
+        # Draw d of every tracked candidate runs in world d * len(tracked) + j: its own randomised robot.
+        runs = certificates([feats[i] for _ in range(cfg.draws) for i in tracked], motions[0].fps, policy_path,
+                            device=cfg.sim_device, randomize=cfg.randomize, seed=cfg.seed)  # fmt: skip
+        for j, i in enumerate(tracked):
+            certs[i] = worst_draw(runs[j :: len(tracked)])
     t3 = time.perf_counter()
     chosen, failures, picks = [], [], []
     for r, o in enumerate(order):
