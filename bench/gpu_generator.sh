@@ -60,12 +60,7 @@ for n in paper guided; do tail -c 400 "$RUN/finetune_$n.log" | tr '\r' '\n' | ta
 
 # 3. Paraphrase test of the shipped MDM and the new models.
 if [ "$PARA_S" -gt 0 ]; then
-  python -c 'import sys
-from robotmdm.learn.diffusion.text_encoder import EmbeddingCache
-c = EmbeddingCache(sys.argv[3])
-c.merge_file(sys.argv[1])
-c.merge_file(sys.argv[2])
-c.save()' "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz "$RUN/eval_texts.npz"
+  python bench/merge_texts.py "$RUN/eval_texts.npz" "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz
   models=mdm=checkpoints/mdm.pt,new_mdm=$RUN/slim/mdm_shipped.pt
   for n in paper guided; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \

@@ -97,12 +97,7 @@ out.write_text(json.dumps(rows, indent=2) + "\n")
 print(json.dumps({k: {kk: v[kk] for kk in ("steps_this_run", "train_loss_last100", "val_loss")} for k, v in rows.items()}))
 EOF
 if [ "$PARA_S" -gt 0 ]; then
-  python -c 'import sys
-from robotmdm.learn.diffusion.text_encoder import EmbeddingCache
-c = EmbeddingCache(sys.argv[3])
-c.merge_file(sys.argv[1])
-c.merge_file(sys.argv[2])
-c.save()' "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz "$RUN/eval_texts.npz"
+  python bench/merge_texts.py "$RUN/eval_texts.npz" "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz
   models=mdm=checkpoints/mdm.pt
   for p in shipped paper; do [ -f "$RUN/slim/mdm_$p.pt" ] && models="$models,new_$p=$RUN/slim/mdm_$p.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
