@@ -271,8 +271,14 @@ def full_config() -> PipelineConfig:
         # The shipped critic's recipe (session 6, docs/CRITIC.md): 8 minibatches per epoch and 3-step PGD
         # adversarial training at 0.1 std (nudge gain 0.107 against 0.682 without, same Spearman).
         critic=TrainCriticConfig(
-            worlds=4096, rollout_steps=64, device=cuda, minutes=8.0, max_iterations=300, num_minibatches=8,
-            adversarial_eps=0.1, adversarial_steps=3,
+            worlds=4096,
+            rollout_steps=64,
+            device=cuda,
+            minutes=8.0,
+            max_iterations=300,
+            num_minibatches=8,
+            adversarial_eps=0.1,
+            adversarial_steps=3,
         ),  # fmt: skip
         texts=TextStageConfig(cache="checkpoints/texts.npz", allow_encoder=True),
         mdm=TrainMDMConfig(minutes=8.0, max_steps=200_000, batch_size=256, device="cuda", checkpoint_minutes=2.0),
