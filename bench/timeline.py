@@ -256,6 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--verify-draws", type=int, default=1, help="randomised robots per candidate (--verify-randomized)")
     ap.add_argument("--batch-size", type=int, default=64, help="windows per denoiser call")
+    ap.add_argument("--timing-only", action="store_true", help="time the joins, skip the seam statistics (no Warp)")
     ap.add_argument("--policy", default=shipped("policy.pt"))
     ap.add_argument("--critic", default=shipped("critic.pt"), help="critic that ranks the candidates")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -319,7 +320,8 @@ def main(argv: list[str] | None = None) -> int:
         dev = "cuda" if args.device.startswith("cuda") else "cpu"
         rows = {method: feats} if method == "hard" else {f"{method}:raw": feats, method: limited}
         for name, fs in rows.items():
-            stats = seam_stats(fs, ranges, fps, int(round(args.seam_s * fps)), dev)
+            # --timing-only: no seam statistics (they need Warp's motion checks; a torch-only GPU call times).
+            stats = {} if args.timing_only else seam_stats(fs, ranges, fps, int(round(args.seam_s * fps)), dev)
             stats["s_per_timeline_batch1"] = list(np.add(wall, wall_lim)) if fs is limited else wall
             stats["cpu_s_per_timeline_batch1"] = cpu  # process CPU time of the sampling, all threads
             stats["seam_limit_s_per_timeline"] = wall_lim
@@ -368,12 +370,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tracking: fall rate {res['fall_rate']['mean']:.3f} over {args.track} 30-s timelines")
         atomic_write_json(args.out, doc)
 
-    if doc["methods"]:
+    if doc["methods"] and not args.timing_only:
         print("| join | frames | speed viol. (columns) | speed viol. (differences) | joint acc. RMS [rad/s^2] ", end="")
         print("| vel. mismatch [rad/s] |")
         print("|---|---|---:|---:|---:|---:|")
     for method, st in doc["methods"].items():
-        for zone in ("seam", "inside"):
+        for zone in ("seam", "inside") if not args.timing_only else ():
             s = st[zone]
             print(
                 f"| {method} | {zone} | {s['speed_violation_columns']:.4f} | {s['speed_violation_differences']:.4f} "
