@@ -1033,19 +1033,13 @@ def _evaluate_tracking(args: argparse.Namespace) -> int:
 
 def _motion_set(args: argparse.Namespace):
     """Motions from --motions DIR (.npz files) or a dataset split (--dataset DIR --split NAME)."""
-    from robotmdm.robot.errors import InputError
     from robotmdm.robot.motion import load_motion_folder
 
     if args.motions:
         return load_motion_folder(args.motions)
-    from robotmdm.robot.dataset import load_dataset
+    from robotmdm.robot.dataset import load_dataset_motions
 
-    clips = load_dataset(args.dataset).split(args.split)
-    if getattr(args, "clean_only", False):
-        clips = [c for c in clips if not c.meta.get("defects")]
-    if not clips:
-        raise InputError(f"{args.dataset}: split {args.split!r} has no (clean) clips")
-    return [c.features for c in clips], float(clips[0].fps)
+    return load_dataset_motions(args.dataset, args.split, getattr(args, "clean_only", False))
 
 
 def _add_controller(sub) -> None:

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -130,18 +129,14 @@ def _drop_tpose(text: str) -> tuple[str, bool]:
     return "\n".join(lines) + "\n", True
 
 
-def _write_atomic(path: Path, data: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(data, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def build(git_dir: str, out: Path, commit: str) -> dict:
+    from robotmdm.robot.fileio import atomic_write_bytes
+
     present = set(_git(git_dir, "ls-tree", "-r", "--name-only", commit).decode().split("\n"))
     report: dict = {"repository": "DragonForgedTheArtist/IClone-CMU-Mocap", "commit": commit, "sets": {}}
     out.mkdir(parents=True, exist_ok=True)
     mapping = {"mapping": CC_BASE_MAPPING, "units": "cm", "up_axis": "y"}
-    _write_atomic(out / "cc_base_mapping.json", json.dumps(mapping, indent=1))
+    atomic_write_bytes(out / "cc_base_mapping.json", json.dumps(mapping, indent=1).encode())
     for name, table in (("train", TRAIN), ("heldout", HELDOUT)):
         bvh_dir = out / name / "bvh"
         bvh_dir.mkdir(parents=True, exist_ok=True)
@@ -166,10 +161,10 @@ def build(git_dir: str, out: Path, commit: str) -> dict:
                 n = int(next(x for x in head if x.startswith("Frames:")).split()[1])
                 dt = float(next(x for x in head if x.startswith("Frame Time:")).split()[2])
                 seconds += n * dt
-                _write_atomic(bvh_dir / f"{trial}.bvh", text)
+                atomic_write_bytes(bvh_dir / f"{trial}.bvh", text.encode())
                 rows.append(f"{trial}\t{caption}\ttrain")
                 by_subject[subject] += 1
-        _write_atomic(out / name / "caps.tsv", "file\tcaption\tsplit\n" + "\n".join(rows) + "\n")
+        atomic_write_bytes(out / name / "caps.tsv", ("file\tcaption\tsplit\n" + "\n".join(rows) + "\n").encode())
         report["sets"][name] = {
             "subjects": sorted(table),
             "clips": len(rows),
@@ -178,7 +173,7 @@ def build(git_dir: str, out: Path, commit: str) -> dict:
             "missing_in_snapshot": missing,
             "tpose_frame_dropped": tposed,
         }
-    _write_atomic(out / "sets.json", json.dumps(report, indent=1))
+    atomic_write_bytes(out / "sets.json", json.dumps(report, indent=1).encode())
     return report
 
 

@@ -173,10 +173,10 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
     picks = {"first": [r * n for r in range(t)], "critic": by_critic.picks, "verified": verified.picks}
     certs = [m.meta["certificate"] for m in verified.motions]
     robust = None
-    if getattr(args, "verify_randomized", False):
+    if args.verify_randomized:
         # Verification on the randomised robot with pushes (generate --verify --randomize), under the
         # verification's seed: a different draw of masses, frictions and pushes from the held-out check's.
-        draws = getattr(args, "verify_draws", 1)
+        draws = args.verify_draws
         robust = select_candidates(candidates(), labels, SelectConfig(**sel, verify=True, randomize=True, draws=draws))
         picks["verified_randomized"] = robust.picks
     doc: dict = {
@@ -189,7 +189,7 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
                     "simulate_tracking, 30-s timelines); fall = any termination",  # fmt: skip
         "picks": {name: [int(i % n) for i in p] for name, p in picks.items()},
         "verification_randomized": None if robust is None else {
-            "robot": "randomized", "seed": args.seed, "draws": getattr(args, "verify_draws", 1),
+            "robot": "randomized", "seed": args.seed, "draws": args.verify_draws,
             "passed": int(sum(m.meta["certificate"]["passed"] for m in robust.motions)),
             "verify_s": robust.timings_s["verify_s"], "failures": robust.failures},
         "timeline_texts": [[s.text for s in tl] for tl in tls],

@@ -47,27 +47,13 @@ def parse_set(spec: str) -> tuple[str, str, str, bool, tuple[int, float] | None]
     return name, path, split or "train", flag == "clean", protocol
 
 
-def load_set(path: str, split: str, clean: bool):
-    """(list of (n, 47) features, fps) of a dataset split or a folder of .npz motions."""
-    from robotmdm.robot.motion import load_motion_folder
-
-    if not (Path(path) / "manifest.json").is_file():
-        return load_motion_folder(path)
-    from robotmdm.robot.dataset import load_dataset
-
-    clips = load_dataset(path).split(split)
-    if clean:
-        clips = [c for c in clips if not c.meta.get("defects")]
-    if not clips:
-        raise SystemExit(f"{path}: split {split!r} has no{' clean' if clean else ''} clips")
-    return [c.features for c in clips], float(clips[0].fps)
-
-
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from robotmdm.kernels.tracking import ERROR_TERMS
     from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
+    from robotmdm.robot.dataset import load_dataset_motions
     from robotmdm.robot.fileio import atomic_write_json
+    from robotmdm.robot.motion import load_motion_folder
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--policies", nargs="+", required=True, help="NAME=CHECKPOINT ...")
@@ -92,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     }  # fmt: skip
     cols = (*ERROR_TERMS, "fall_rate")
     for set_name, path, split, clean, protocol in sets:
-        motions, fps = load_set(path, split, clean)
+        is_dataset = (Path(path) / "manifest.json").is_file()
+        motions, fps = load_dataset_motions(path, split, clean) if is_dataset else load_motion_folder(path)
         episodes, seconds = protocol or (args.episodes, args.seconds)
         for pol_name, ckpt in policies:
             t0 = time.perf_counter()

@@ -193,9 +193,24 @@ def load_dataset(path: str | Path, verify_hash: bool = True) -> Dataset:
     return Dataset(folder, clips, manifest["info"], manifest["data_hash"])
 
 
+def load_dataset_motions(
+    path: str | Path, split: str = "train", clean_only: bool = False
+) -> tuple[list[np.ndarray], float]:
+    """Features (n_i, 47) and fps of a dataset's ``split`` clips (with ``clean_only``: those without
+    injected defects), the motions `evaluate tracking --dataset` and bench/tracking_real.py track."""
+    clips = load_dataset(path).split(split)
+    if clean_only:
+        clips = [c for c in clips if not c.meta.get("defects")]
+    if not clips:
+        raise InputError(f"{path}: split {split!r} has no (clean) clips")
+    return [c.features for c in clips], float(clips[0].fps)
+
+
 # ----------------------------------------------------------------------------------------------
 # Building with a cache, and statistics.
 # ----------------------------------------------------------------------------------------------
+
+
 def build_dataset(out_dir: str | Path, config=None, progress: bool = True) -> tuple[Path, bool, float]:
     """Build the procedural library into ``out_dir`` unless it already holds the same build.
 

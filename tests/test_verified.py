@@ -261,7 +261,7 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
            [Segment(0.0, 1.5, PROMPTS[1]), Segment(1.5, 2.5, PROMPTS[0])]]  # fmt: skip
     args = argparse.Namespace(track_candidates=3, verify_top=2, device="cpu", seed=0, steps=2, transition=0.5,
                               batch_size=64, critic=str(CRITIC), policy=str(POLICY),
-                              verify_randomized=True)  # fmt: skip
+                              verify_randomized=True, verify_draws=1)  # fmt: skip
     doc = bench.track_verified(model, sched, tls, TextEmbedder(tiny["mdm"] + ".texts.npz", allow_encoder=False), args,
                                model.config.fps)  # fmt: skip
     assert doc["timelines"] == 2 and doc["candidates"] == 3 and doc["verify_top"] == 2
