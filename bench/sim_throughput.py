@@ -96,14 +96,23 @@ def _memory_mb(device: str) -> float | None:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def bench_ours(cfg: BenchConfig, world_count: int, per_kernel: bool = False) -> dict:
-    """Our rollout, randomised, default targets. ``per_kernel``: the CUDA path (dense solver, one
-    kernel per stage, uncaptured) on the CPU, i.e. the CPU path before issue 22."""
+OUR_PATHS = {
+    "default": {},
+    "per-kernel": dict(solver="dense", fused_step=False, cpu_graph=False),
+    "fused-tree": dict(solver="tree", fused_step=True),
+}
+"""Step paths of our rollout that the benchmark times: 'default' (the device's own: the fused tree step
+on the CPU, the per-kernel dense one on CUDA), 'per-kernel' (the CUDA path, uncaptured: on the CPU the
+path before issue 22), 'fused-tree' (the CPU's fused kernel on CUDA, one thread per world)."""
+
+
+def bench_ours(cfg: BenchConfig, world_count: int, path_name: str = "default") -> dict:
+    """Our rollout, randomised, default targets, on the step path ``path_name`` (:data:`OUR_PATHS`)."""
     import warp as wp
 
     from robotmdm.kernels.rollout import Rollout, RolloutConfig
 
-    path = dict(solver="dense", fused_step=False, cpu_graph=False) if per_kernel else {}
+    path = OUR_PATHS[path_name]
     sim = Rollout(
         RolloutConfig(
             world_count=world_count,
@@ -130,18 +139,18 @@ def bench_ours(cfg: BenchConfig, world_count: int, per_kernel: bool = False) -> 
         elapsed = min(elapsed, time.perf_counter() - t0)
     env_steps = cfg.steps * world_count / elapsed
     rec = {
-        "engine": "robotmdm-warp-per-kernel" if per_kernel else "robotmdm-warp",
+        "engine": "robotmdm-warp" if path_name == "default" else f"robotmdm-warp-{path_name}",
         "world_steps_per_s": env_steps * cfg.decimation,
         "env_steps_per_s": env_steps,
         "nan_resets": int(sim.nan_reset_total.numpy()[0]),
         "cuda_graph": bool(sim.device.is_cuda and sim.config.cuda_graph),
     }
-    if sim.device.is_cpu:
-        from robotmdm.kernels.rollout import integrator_solver
+    from robotmdm.kernels.rollout import integrator_solver
 
+    if sim.device.is_cpu:
         rec["cpu_graph"] = bool(sim.config.cpu_graph)
-        rec["step_path"] = "fused" if sim._fused else "per-kernel"
-        rec["solver"] = integrator_solver(sim)
+    rec["step_path"] = "fused" if sim.fused_step_active else "per-kernel"
+    rec["solver"] = integrator_solver(sim)
     return rec
 
 
@@ -277,10 +286,10 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
     for w in cfg.worlds:
         rec, dt = timed(bench_ours, cfg, w)
         add(rec, w, dt)
-    if cpu:  # the CPU path before the fused step, same run
-        for w in cfg.worlds:
-            rec, dt = timed(bench_ours, cfg, w, True)
-            add(rec, w, dt)
+    # Same run: on the CPU the path before the fused step; on CUDA the fused tree step beside its default.
+    for w in cfg.worlds:
+        rec, dt = timed(bench_ours, cfg, w, "per-kernel" if cpu else "fused-tree")
+        add(rec, w, dt)
     if cfg.robustness_world_steps > 0:
         rec, dt = timed(robustness, cfg, max(cfg.worlds))
         add(rec, max(cfg.worlds), dt)
@@ -333,7 +342,7 @@ def _add_ratios(records: list[dict]) -> None:
             if r["world_count"] not in b or r["world_steps_per_s"] > b[r["world_count"]]["world_steps_per_s"]:
                 b[r["world_count"]] = r
     for r in records:
-        if r["engine"] != "robotmdm-warp":
+        if r["engine"] not in ("robotmdm-warp", "robotmdm-warp-fused-tree"):
             continue
         for engine, key in (("mujoco-warp", "mujoco_warp"), ("newton-SolverMuJoCo", "newton")):
             f = best.get(engine, {}).get(r["world_count"])

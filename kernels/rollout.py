@@ -19,7 +19,8 @@ Two step paths, the same equations (``RolloutConfig.solver`` / ``fused_step``):
   Cholesky solve; coalesced world-minor scratch.
 * CPU: phases 1-3 in one kernel per physics step and world (integrator.physics_step_fused_kernel),
   M only on the tree's sparsity and the tree-sparse L^T D L solve (a quarter of the dense
-  factorisation's work). It equals the separate kernels of the tree path exactly, and the CUDA path
+  factorisation's work). CUDA takes this path too with ``solver='tree'`` (bench/sim_throughput.py
+  times both there). It equals the separate kernels of the tree path exactly, and the CUDA path
   to float32 rounding (tests/test_sim_cpu_path.py).
 
 Hooks for the task layer (observations, rewards, terminations): ``add_post_step_hook(fn)``
@@ -74,8 +75,9 @@ class RolloutConfig:
     """Dynamics path (integrator.SOLVERS): 'dense' (the CUDA one), 'tree' (actuators fused in, M on the
     tree's sparsity, L^T D L: the CPU one) or 'auto' (tree on the CPU, dense on CUDA)."""
     fused_step: bool = True
-    """With the tree solver on the CPU: one kernel per physics step and world (body kinematics,
-    contact, pushes, actuators, dynamics, integration: integrator.physics_step_fused_kernel)."""
+    """With the tree solver (the CPU default; on CUDA with ``solver='tree'``): one kernel per physics
+    step and world (body kinematics, contact, pushes, actuators, dynamics, integration:
+    integrator.physics_step_fused_kernel)."""
     self_collision: bool = True
     """Detect self-collisions between non-adjacent shapes once per policy step."""
     self_collision_margin: float = 0.0
@@ -278,7 +280,8 @@ class Rollout:
             raise InputError(f"solver must be one of {SOLVERS}, got {cfg.solver!r}")
         self.robot = robot if robot is not None else load_robot()
         self.device = d = resolve_device(cfg.device)
-        self._fused = bool(cfg.fused_step and d.is_cpu and resolve_solver(cfg.solver, d) == "tree")
+        # The fused step needs the tree solver: the CPU default ('auto'), on CUDA only when asked for.
+        self._fused = bool(cfg.fused_step and resolve_solver(cfg.solver, d) == "tree")
         W = self.world_count = int(cfg.world_count)
         rcfg = cfg.randomization if cfg.randomize else RandomizationConfig(enabled=False)
         self.model = build_model(
@@ -455,6 +458,11 @@ class Rollout:
             self._timer = None
             self._replay = False
 
+    @property
+    def fused_step_active(self) -> bool:
+        """True when each physics step is the one fused kernel (tree solver and ``fused_step``)."""
+        return self._fused
+
     # -- internals -------------------------------------------------------------------------------
     def _stage(self, name: str):
         if self._timer is None:
@@ -521,7 +529,8 @@ class Rollout:
             )
 
     def _fused_physics_step(self, state_in, state_out) -> None:
-        """The CPU path: one launch, one thread per world (integrator.physics_step_fused_kernel)."""
+        """The CPU path (and CUDA's with ``solver='tree'``): one launch, one thread per world
+        (integrator.physics_step_fused_kernel)."""
         from robotmdm.kernels.integrator import physics_step_fused_kernel
 
         m, c, ctl, rnd = self.model, self.contact, self.control, self.randomization
@@ -713,7 +722,7 @@ def profile_text(
         for _ in range(steps):
             sim.step()
     total = sum(sum(v) for v in times.values())
-    if sim._fused:
+    if sim.fused_step_active:
         name = "fused (one kernel per physics step and world, tree solver)"
     else:
         name = f"per-kernel ({integrator_solver(sim)} solver)"

@@ -41,7 +41,7 @@ def _run(robot, policy_steps: int, **kw) -> dict[str, np.ndarray]:
     out["push_count"] = sim.randomization.push_count.numpy()
     out["nan_reset_total"] = sim.nan_reset_total.numpy()
     out["contact_seen"] = np.array(contact_seen)
-    out["fused"] = np.array(sim._fused)
+    out["fused"] = np.array(sim.fused_step_active)
     return out
 
 
