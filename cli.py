@@ -933,7 +933,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds, device=args.device,
         seed=args.seed, minutes=args.minutes, max_iterations=args.max_iterations, resume=not args.no_resume,
         randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init, extra_motions=args.extra_motions,
-        extra_repeat=args.extra_repeat,
+        extra_repeat=args.extra_repeat, anchor_coef=args.anchor_coef,
     )  # fmt: skip
     res = train_policy(cfg)
     print(
@@ -1065,6 +1065,11 @@ def _add_controller(sub) -> None:
         "--extra-repeat", action="append", type=positive_int, default=[], metavar="K",
         help="list the i-th --extra-motions source K times (clips are drawn uniformly, so K times its share of "
         "episodes); one per source in order, missing ones 1; repeatable",
+    )  # fmt: skip
+    t.add_argument(
+        "--anchor-coef", type=nonneg_float, default=0.0, metavar="C",
+        help="with --init: keep the policy near it on the --split clips (C KL(pi_init || pi) on the worlds "
+        "tracking them) so that a fine-tune on --extra-motions does not forget them; 0: off",
     )  # fmt: skip
     t.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")

@@ -7,6 +7,8 @@
 # (END_S; MDM_MIN + FT_MIN + PARA_S). $OUT gets at most 8 files: policy.pt, mdm_shipped.pt,
 # robotmdm_paper.pt, robotmdm_guided.pt, policy_logs.tgz, generator_logs.tgz (with paraphrase_gpu.json) and,
 # with TIMELINE=1, timeline.tgz (bench/gpu_timeline.sh PARTS=verified: issue 20's verified timeline tracking).
+# With ANCHOR_AB=C a second policy fine-tune runs beside the first on the same data with --anchor-coef C
+# (issue 17: does the anchor keep the library?); its export comes back as policy_anchor.pt (8 files then).
 # Needs the Warp parts installed in /tmp/site (docs/GPU.md) and .gpu/texts.npz.
 # CPU rehearsal: see the two scripts' own rehearsal lines; both at once:
 #   CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 DEV=cpu BATCH=4 MDM_MIN=0.3 FT_MIN=0.2 SAMPLES=1 \
@@ -15,8 +17,13 @@ set -u
 OUT=${OUT:?set OUT}
 mkdir -p "$OUT/p" "$OUT/g"
 t0=$(date +%s)
-OUT="$OUT/p" bash bench/gpu_policy_broad.sh > /tmp/policy_broad.log 2>&1 &
+W=runs/broad OUT="$OUT/p" bash bench/gpu_policy_broad.sh > /tmp/policy_broad.log 2>&1 &
 pp=$!
+if [ -n "${ANCHOR_AB:-}" ]; then
+  W=runs/broad_anchor SHARE_FROM=runs/broad ANCHOR="$ANCHOR_AB" OUT="$OUT/p/anchor" bash bench/gpu_policy_broad.sh \
+    > /tmp/policy_anchor.log 2>&1 &
+  pa=$!
+fi
 CLIPS=3600 OUT="$OUT/g" bash bench/gpu_generator.sh > /tmp/generator.log 2>&1 &
 pg=$!
 if [ -n "${TIMELINE:-}" ]; then  # issue 20: the verified timeline tracking beside them (fall rates, not timings)
@@ -26,6 +33,12 @@ if [ -n "${TIMELINE:-}" ]; then  # issue 20: the verified timeline tracking besi
 fi
 wait $pp
 echo "policy: exit $? after $(($(date +%s) - t0)) s"
+if [ -n "${pa:-}" ]; then
+  wait $pa
+  echo "policy (anchor $ANCHOR_AB): exit $? after $(($(date +%s) - t0)) s"
+  cp /tmp/policy_anchor.log "$OUT/p/anchor/"
+  [ -f "$OUT/p/anchor/policy.pt" ] && mv "$OUT/p/anchor/policy.pt" "$OUT/policy_anchor.pt"
+fi
 wait $pg
 echo "generator: exit $? after $(($(date +%s) - t0)) s"
 if [ -n "${pt:-}" ]; then

@@ -16,6 +16,9 @@
 # about MOCAP_SHARE (default 0.4) of the episodes start on it: RSI draws a clip uniformly from all
 # listed, so K = round(share / (1 - share) * (other clips) / (mocap clips)), at least 1 (--extra-repeat;
 # the counts and the share reached go to timing.txt).
+# ANCHOR=C passes --anchor-coef C (keep the shipped policy's actions on the library's own clips: issue 17's
+# guard against forgetting them). SHARE_FROM=W2 uses the library and augmented copies another run of this
+# script is building in W2 (waits for them, up to 400 s) instead of building its own: two variants side by side.
 # CPU rehearsal: CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 OUT=/tmp/o bash bench/gpu_policy_broad.sh
 set -uo pipefail
 : "${OUT:?set OUT}"
@@ -34,17 +37,27 @@ W=${W:-runs/broad}
 T0=$(date +%s)
 el() { echo $(($(date +%s) - T0)); }
 mkdir -p "$OUT" "$W"
-python cli.py dataset build --out "$W/lib" --clips "$CLIPS" --workers "$WORKERS" --quiet || exit 1
-echo "library built at $(el) s" | tee -a "$OUT/timing.txt"
-python cli.py dataset augment "$W/lib" --out "$W/aug" --copies "$COPIES" --only-augmented --workers "$WORKERS" \
-    --quiet > "$OUT/augment.json" || exit 1
-echo "augmented at $(el) s" | tee -a "$OUT/timing.txt"
+LIB=$W/lib AUG=$W/aug
+if [ -n "${SHARE_FROM:-}" ]; then
+    LIB=$SHARE_FROM/lib AUG=$SHARE_FROM/aug
+    for _ in $(seq 400); do [ -f "$SHARE_FROM/augmented.done" ] && break; sleep 1; done
+    [ -f "$SHARE_FROM/augmented.done" ] || { echo "SHARE_FROM=$SHARE_FROM: no datasets after 400 s"; exit 1; }
+    echo "library and augmented copies of $SHARE_FROM at $(el) s" | tee -a "$OUT/timing.txt"
+else
+    rm -f "$W/augmented.done"
+    python cli.py dataset build --out "$LIB" --clips "$CLIPS" --workers "$WORKERS" --quiet || exit 1
+    echo "library built at $(el) s" | tee -a "$OUT/timing.txt"
+    python cli.py dataset augment "$LIB" --out "$AUG" --copies "$COPIES" --only-augmented --workers "$WORKERS" \
+        --quiet > "$OUT/augment.json" || exit 1
+    touch "$W/augmented.done"
+    echo "augmented at $(el) s" | tee -a "$OUT/timing.txt"
+fi
 # Sources after the augmented copies: EXTRA (listed once), then MOCAP (listed K times).
-SRC=(--extra-motions "$W/aug")
+SRC=(--extra-motions "$AUG")
 REP=(--extra-repeat 1)
 [ -n "${EXTRA:-}" ] && SRC+=(--extra-motions "$EXTRA") && REP+=(--extra-repeat 1)
 if [ -n "${MOCAP:-}" ]; then
-    K=$(python - "$W/lib" "$W/aug" "$MOCAP" "${EXTRA:-}" "${MOCAP_SHARE:-0.4}" 2>> "$OUT/timing.txt" <<'PY'
+    K=$(python - "$LIB" "$AUG" "$MOCAP" "${EXTRA:-}" "${MOCAP_SHARE:-0.4}" 2>> "$OUT/timing.txt" <<'PY'
 import sys
 from pathlib import Path
 from robotmdm.robot.dataset import load_dataset
@@ -79,7 +92,7 @@ echo "train-policy budget $MIN min" | tee -a "$OUT/timing.txt"
     done
 ) &
 SAVER=$!
-python cli.py train-policy --dataset "$W/lib" "${SRC[@]}" "${REP[@]}" --init checkpoints/policy.pt \
+python cli.py train-policy --dataset "$LIB" "${SRC[@]}" "${REP[@]}" --init checkpoints/policy.pt ${ANCHOR:+--anchor-coef "$ANCHOR"} \
     --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
     > "$W/train.log" 2>&1
 RC=$?

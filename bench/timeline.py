@@ -282,6 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         "checkpoint": str(args.checkpoint),
         "checkpoint_sha256": card.get("sha256"),
         "device": args.device,
+        "seed": args.seed,
         "card": torch.cuda.get_device_name() if args.device.startswith("cuda") else platform.machine(),
         "threads": torch.get_num_threads(),
         "timelines": args.timelines,

@@ -69,3 +69,26 @@ def test_extra_repeat_lists_a_source_k_times(tmp_path, capsys):
            "--extra-motions", str(gen), "--extra-repeat", "0"]  # fmt: skip
     assert cli.main(bad) == 2
     assert "--extra-repeat" in capsys.readouterr().err
+
+
+def test_anchor_coef_keeps_the_init_policy_on_the_split_clips(tmp_path, capsys):
+    ds, gen = tmp_path / "ds", tmp_path / "gen"
+    assert cli.main(["dataset", "build", "--out", str(ds), "--clips", "6", "--quiet"]) == 0
+    clip = load_dataset(ds).split("train")[0]
+    gen.mkdir()
+    Motion(np.asarray(clip.features)[::-1].copy(), clip.fps, ["generated"], {}).save(gen / "m0.npz")
+    with open(cli.DEFAULT_POLICY + ".json") as f:
+        shipped_iterations = json.load(f)["iterations"]
+    base = ["train-policy", "--dataset", str(ds), "--max-clips", "3", "--worlds", "8", "--device", "cpu",
+            "--max-iterations", str(shipped_iterations + 1), "--extra-motions", str(gen)]  # fmt: skip
+    capsys.readouterr()
+    assert cli.main([*base, "--out", str(tmp_path / "p0"), "--anchor-coef", "1"]) == 2
+    assert "--anchor-coef needs --init" in capsys.readouterr().err
+    assert cli.main([*base, "--out", str(tmp_path / "p1"), "--anchor-coef", "1", "--init", cli.DEFAULT_POLICY]) == 0
+    rows = (tmp_path / "p1" / "progress.csv").read_text().splitlines()
+    first = dict(zip(rows[0].split(","), rows[1].split(",")))
+    # The anchor is the init policy: one iteration's updates move the policy a KL of the adaptive
+    # schedule's size from it, on the worlds that track the split's own clips.
+    assert 0.0 <= float(first["anchor_kl"]) < 0.5, first
+    card = json.loads((tmp_path / "p1" / f"model_{shipped_iterations + 1:06d}.pt.json").read_text())
+    assert card["config"]["ppo"]["anchor_coef"] == 1.0

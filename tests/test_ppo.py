@@ -259,3 +259,64 @@ def test_resume_rejects_wrong_env(tmp_path):
     path = OnPolicyRunner(PointMass(16), _config(tmp_path, max_iterations=1)).learn()["checkpoint"]
     with pytest.raises(InputError, match="environments"):
         OnPolicyRunner(PointMass(8), _config(tmp_path, max_iterations=1)).load(path)
+
+
+# ---------------------------------------------------------------------------------------------
+# Anchor term (a behaviour-regularised fine-tune that does not forget what the warm start could do)
+# ---------------------------------------------------------------------------------------------
+class ShiftedPointMass(PointMass):
+    """The point mass of a new task: the target is 0.5 m beyond the goal the observation names."""
+
+    def step(self, actions):
+        a = actions[:, 0].clamp(-1.0, 1.0)
+        reward = -(self.goal + 0.5 - (self.x + (self.v + 2.0 * a * self.dt) * self.dt)).abs()  # x after the step
+        obs, _, dones, infos = super().step(actions)
+        return obs, reward, dones, infos
+
+
+def _anchored(tmp_path, base_ckpt, coef: float, mask_fn=None, iterations: int = 15):
+    """``iterations`` more PPO iterations from the warm start (whose counter continues) on the new task."""
+    ppo = PPOConfig(gamma=0.95, entropy_coef=0.0, learning_rate=3e-3, anchor_coef=coef)
+    cfg = _config(tmp_path, ppo=ppo, max_iterations=read_card(base_ckpt)["iterations"] + iterations)
+    runner = OnPolicyRunner(ShiftedPointMass(256, seed=5), cfg)
+    runner.warm_start(base_ckpt)
+    if coef > 0:
+        runner.alg.set_anchor(load_policy(base_ckpt), mask_fn)
+    runner.learn()
+    return runner
+
+
+def test_anchor_kl_is_the_gaussian_kl(tmp_path):
+    ac = ActorCritic(2, 3, PolicyConfig(actor_hidden=(8,), critic_hidden=(8,), init_noise_std=0.7))
+    anchor = ActorCritic(2, 3, PolicyConfig(actor_hidden=(8,), critic_hidden=(8,), init_noise_std=0.4))
+    alg = PPO(ac, PPOConfig(anchor_coef=1.0), num_envs=4, num_steps=2)
+    alg.set_anchor(anchor)
+    mu, mu_a = torch.randn(6, 3), torch.randn(6, 3)
+    w = torch.tensor([1.0, 0.0, 1.0, 1.0, 0.0, 1.0])
+    sigma = torch.full((6, 3), 0.7)
+    ref = torch.distributions.kl_divergence(
+        torch.distributions.Normal(mu_a, torch.full((6, 3), 0.4)), torch.distributions.Normal(mu, sigma)
+    ).sum(-1)
+    torch.testing.assert_close(alg._anchor_kl(mu, sigma, mu_a, w), (ref * w).sum() / w.sum())
+    assert float(alg._anchor_kl(mu, sigma, mu_a, torch.zeros(6))) == 0.0  # nothing anchored: no term
+    with pytest.raises(ValueError, match="anchor_coef"):
+        PPO(ac, PPOConfig(), num_envs=4, num_steps=2).set_anchor(anchor)
+
+
+def test_anchor_keeps_the_old_task_and_a_zero_mask_changes_nothing(tmp_path):
+    base = OnPolicyRunner(PointMass(256, seed=0), _config(tmp_path / "base", max_iterations=25))
+    base.learn()
+    ckpt = str(base.last_checkpoint)
+    assert final_distance(base.actor_critic) < 0.05
+    free = _anchored(tmp_path / "free", ckpt, 0.0, iterations=50)
+    anchored = _anchored(tmp_path / "anchored", ckpt, 1.0, iterations=50)
+    # The new task pulls the policy 0.5 m off the old goal (measured 0.35 after 50 iterations); the anchor
+    # holds it on the old one (measured 0.008).
+    assert final_distance(free.actor_critic) > 0.2, final_distance(free.actor_critic)
+    assert final_distance(anchored.actor_critic) < 0.05, final_distance(anchored.actor_critic)
+    assert "anchor_kl" in anchored.last_metrics and "anchor_kl" not in free.last_metrics
+    # A mask that anchors no world leaves the fine-tune exactly as without the term.
+    free3 = _anchored(tmp_path / "free3", ckpt, 0.0, iterations=3)
+    masked = _anchored(tmp_path / "masked", ckpt, 1.0, mask_fn=lambda: torch.zeros(256, dtype=torch.bool), iterations=3)
+    for a, b in zip(masked.actor_critic.parameters(), free3.actor_critic.parameters()):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)

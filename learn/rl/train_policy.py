@@ -71,6 +71,10 @@ class TrainPolicyConfig:
     sources (missing entries: 1). RSI draws a clip uniformly from the list, so a source of m clips
     repeated k times starts k m / (total listed) of the episodes: the way to give a small source
     (a few dozen real mocap clips beside thousands of library clips) a fixed share."""
+    anchor_coef: float = 0.0
+    """> 0: keep the policy near the ``init`` policy on the split's own clips (PPO's anchor term,
+    learn.rl.ppo.algorithm.PPO.set_anchor: c KL(pi_init || pi) on the worlds that track them), so that
+    a fine-tune on ``extra_motions`` does not forget them; the extras are learnt freely. Needs ``init``."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, reward, terminations, episode length."""
     runner: Any = field(default_factory=_default_runner)
@@ -150,6 +154,10 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     from robotmdm.learn.rl.ppo.runner import OnPolicyRunner, latest_checkpoint
 
     cfg = config
+    if cfg.anchor_coef < 0:
+        raise InputError(f"--anchor-coef must be >= 0, got {cfg.anchor_coef}")
+    if cfg.anchor_coef > 0 and cfg.init is None:
+        raise InputError("--anchor-coef needs --init (the policy to stay near)")
     ctx, dev = ddp.init_distributed(cfg.device)
     # Several processes (torchrun): one GPU and its own worlds (seed + rank) per rank, learn/distributed.py.
     device = str(dev) if ctx.enabled else cfg.device
@@ -165,9 +173,14 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
         data_hash = hashlib.sha256("+".join([ds.data_hash, *extra_hashes]).encode()).hexdigest()
     rcfg = dataclasses.replace(
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
-        dataset_hash=data_hash,
+        dataset_hash=data_hash, ppo=dataclasses.replace(cfg.runner.ppo, anchor_coef=float(cfg.anchor_coef)),
     )  # fmt: skip
     runner = OnPolicyRunner(env, rcfg)
+    if cfg.anchor_coef > 0:  # the split's clips come first in ``motions``: clip index < len(clips)
+        from robotmdm.learn.rl.ppo.runner import load_policy
+
+        clip_of_world, n_own = env.task.views["clip"], len(clips)
+        runner.alg.set_anchor(load_policy(cfg.init, runner.device), lambda: clip_of_world < n_own)
     resumed = latest_checkpoint(cfg.out) if cfg.resume else None
     if resumed is not None:
         runner.load(resumed)
@@ -178,6 +191,7 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     summary["warm_start"] = cfg.init if resumed is None else None
     summary["clips"] = len(clips)
     summary["extra_motions"] = len(extra)
+    summary["anchor_coef"] = float(cfg.anchor_coef)
     return summary
 
 

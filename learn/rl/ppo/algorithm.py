@@ -56,6 +56,9 @@ class PPOConfig:
     """Global gradient-norm clip."""
     normalize_advantages: bool = True
     """Standardise advantages over each rollout."""
+    anchor_coef: float = 0.0
+    """Weight c_a of the anchor term (a behaviour-regularised fine-tune, see :meth:`PPO.set_anchor`):
+    L += c_a E_w[KL(pi_anchor(.|s) || pi(.|s))] over the samples the anchor's mask selects. 0: off."""
 
 
 class PPO:
@@ -76,6 +79,27 @@ class PPO:
         self.optimizer = torch.optim.Adam(self.actor_critic.parameters(), lr=self.learning_rate)
         self.storage = RolloutStorage(num_envs, num_steps, actor_critic.num_obs, actor_critic.num_actions, self.device)
         self._pending: dict[str, torch.Tensor] | None = None
+        self.anchor: ActorCritic | None = None
+        self._anchor_mask = None
+
+    def set_anchor(self, anchor: ActorCritic, mask_fn=None) -> None:
+        """Keep the policy near ``anchor`` (a frozen copy of the warm start) where ``mask_fn()`` says.
+
+        Fine-tuning on new motions forgets old ones (catastrophic forgetting): the anchor term
+        c_a KL(pi_anchor || pi) on the states of the motions the warm start already tracks keeps its
+        actions there, while the other states learn freely. ``anchor`` maps raw observations with its
+        own frozen normaliser; ``mask_fn()`` -> (num_envs,) bool or float, called before every act
+        (None: every sample). With Gaussians of state-independent std,
+
+            KL(N(mu_a, s_a) || N(mu, s)) = sum_i log(s_i / s_a,i) + (s_a,i^2 + (mu_a,i - mu_i)^2) / (2 s_i^2) - 1/2.
+        """
+        if self.cfg.anchor_coef <= 0:
+            raise ValueError("set_anchor needs PPOConfig.anchor_coef > 0")
+        self.anchor = anchor.to(self.device).eval()
+        for prm in self.anchor.parameters():
+            prm.requires_grad_(False)
+        self._anchor_mask = mask_fn
+        self.storage.enable_anchor()
 
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
@@ -98,6 +122,12 @@ class PPO:
             mu=dist.mean,
             sigma=dist.stddev,
         )
+        if self.anchor is not None:
+            w = self._anchor_mask() if self._anchor_mask is not None else None
+            self._pending["anchor_mu"] = self.anchor.policy(obs)
+            self._pending["anchor_w"] = (
+                torch.ones(obs.shape[0], device=self.device) if w is None else w.to(self.device, torch.float32)
+            )
         return actions
 
     @torch.no_grad()
@@ -124,6 +154,8 @@ class PPO:
             p["log_probs"],
             p["mu"],
             p["sigma"],
+            p.get("anchor_mu"),
+            p.get("anchor_w"),
         )
         self._pending = None
 
@@ -186,6 +218,10 @@ class PPO:
             else:
                 value_loss = (values - b.returns).square().mean()
             loss = surrogate + cfg.value_loss_coef * value_loss - cfg.entropy_coef * entropy
+            if self.anchor is not None:
+                anchor_kl = self._anchor_kl(dist.mean, dist.stddev, b.anchor_mu, b.anchor_w)
+                loss = loss + cfg.anchor_coef * anchor_kl
+                sums["anchor_kl"] = sums.get("anchor_kl", 0.0) + anchor_kl.detach().double()
 
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -204,6 +240,13 @@ class PPO:
         out["learning_rate"] = self.learning_rate
         out["action_std"] = float(ac.log_std.detach().exp().mean())
         return out
+
+    def _anchor_kl(self, mu, sigma, anchor_mu, weight) -> torch.Tensor:
+        """Weighted mean over the minibatch of KL(pi_anchor || pi) (:meth:`set_anchor`); 0 when no
+        sample is anchored."""
+        s_a = self.anchor.log_std.exp().expand_as(anchor_mu)
+        kl = (torch.log(sigma / s_a) + (s_a.square() + (anchor_mu - mu).square()) / (2 * sigma.square()) - 0.5).sum(-1)
+        return (kl * weight).sum() / weight.sum().clamp(min=1.0)
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:

@@ -442,12 +442,15 @@ def export_policy(src: str | Path, dst: str | Path) -> Path:
 
 
 def load_policy(path: str | Path, device: str | torch.device = "cpu") -> ActorCritic:
-    """The frozen actor-critic of a ``ppo_policy`` checkpoint (eval mode, no gradients)."""
+    """The frozen actor-critic of a ``ppo_policy`` checkpoint (eval mode, no gradients). Loading
+    leaves torch's random stream as it was (the networks' random initialisation, overwritten here,
+    draws from a forked stream), so a training that loads a policy on the side samples as without it."""
     state, _ = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
     arch = state["arch"]
     fields = {f.name for f in dataclasses.fields(PolicyConfig)}
     cfg = PolicyConfig(**{k: v for k, v in arch["policy"].items() if k in fields})
-    ac = ActorCritic(arch["num_obs"], arch["num_actions"], cfg)
+    with torch.random.fork_rng(devices=[]):
+        ac = ActorCritic(arch["num_obs"], arch["num_actions"], cfg)
     check_shapes(path, ac, state["alg"]["model"])
     ac.load_state_dict(state["alg"]["model"])
     ac.to(device).eval().requires_grad_(False)

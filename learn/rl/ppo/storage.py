@@ -54,6 +54,10 @@ class Batch:
     log_probs: torch.Tensor
     mu: torch.Tensor
     sigma: torch.Tensor
+    anchor_mu: torch.Tensor | None = None
+    """The anchor policy's mean action (PPO.set_anchor), or None."""
+    anchor_w: torch.Tensor | None = None
+    """Weight of each sample in the anchor term (1: anchored, 0: free), or None."""
 
 
 class RolloutStorage:
@@ -75,9 +79,17 @@ class RolloutStorage:
         self.log_probs = z()
         self.advantages = z()
         self.returns = z()
+        self.anchor_mu: torch.Tensor | None = None
+        self.anchor_w: torch.Tensor | None = None
         self.step = 0
 
-    def add(self, obs, actions, rewards, dones, values, log_probs, mu, sigma) -> None:
+    def enable_anchor(self) -> None:
+        """Also keep the anchor policy's mean action and the anchor weight of every sample."""
+        n_act = self.actions.shape[-1]
+        self.anchor_mu = torch.zeros(self.num_steps, self.num_envs, n_act, device=self.device)
+        self.anchor_w = torch.zeros(self.num_steps, self.num_envs, device=self.device)
+
+    def add(self, obs, actions, rewards, dones, values, log_probs, mu, sigma, anchor_mu=None, anchor_w=None) -> None:
         if self.step >= self.num_steps:
             raise RuntimeError("RolloutStorage is full: call clear() after update()")
         t = self.step
@@ -89,6 +101,11 @@ class RolloutStorage:
         self.log_probs[t].copy_(log_probs)
         self.mu[t].copy_(mu)
         self.sigma[t].copy_(sigma)
+        if self.anchor_mu is not None:
+            if anchor_mu is None or anchor_w is None:
+                raise RuntimeError("RolloutStorage: anchor enabled, add() needs anchor_mu and anchor_w")
+            self.anchor_mu[t].copy_(anchor_mu)
+            self.anchor_w[t].copy_(anchor_w)
         self.step += 1
 
     def clear(self) -> None:
@@ -120,6 +137,8 @@ class RolloutStorage:
                 self.sigma,
             )
         ]
+        if self.anchor_mu is not None:
+            fields += [flat(self.anchor_mu), flat(self.anchor_w)]
         for _ in range(num_epochs):
             perm = torch.randperm(n, device=self.device)
             for i in range(num_mini_batches):
