@@ -13,7 +13,8 @@
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
 #    `timeout PARA_S`.
 # $OUT gets mdm_shipped.pt, robotmdm_paper.pt, robotmdm_guided.pt (slim float16 exports, 4.7 MB each, cards
-# inside the tarball), paraphrase_gpu.json and generator_logs.tgz (cards, logs, metrics).
+# inside the tarball), paraphrase_gpu.json and generator_logs.tgz (cards, logs, metrics); with TL_TIMING=1
+# also timeline_timing.json (step 4).
 # CPU rehearsal: CLIPS=240 DEV=cpu BATCH=4 MDM_MIN=0.3 FT_MIN=0.2 SAMPLES=1 PER_FAMILY=1 STEPS=4 PARA_S=600 \
 #   TEXTS=runs/full_local/texts.npz OUT=/tmp/o bash bench/gpu_generator.sh
 set -u
@@ -68,9 +69,18 @@ if [ "$PARA_S" -gt 0 ]; then
     --text-cache "$RUN/eval_texts.npz" --no-encoder --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -4
   stamp "paraphrase test done"
 fi
+# 4. TL_TIMING=1: issue 20's 60-s 6-segment timeline timing (<= 3 s on an H100), alone on the card at the end
+#    (torch only: --timing-only skips the seam statistics, which need Warp).
+if [ -n "${TL_TIMING:-}" ]; then
+  timeout "${TL_S:-150}" python bench/timeline.py --dataset "$RUN/dataset" --texts "$RUN/texts.npz" --device "$DEV" \
+    --timelines "${TL_N:-4}" --methods blend,blend@1 --timing-only ${STEPS:+--steps "$STEPS"} \
+    --out "$OUT/timeline_timing.json" > "$RUN/timeline_timing.log" 2>&1
+  tail -3 "$RUN/timeline_timing.log"
+  stamp "timeline timing done"
+fi
 rm -f "$OUT/mdm_presets_logs.tgz"
 tar czf "$OUT/generator_logs.tgz" --ignore-failed-read -C "$RUN" gpu_train_mdm.log train_shipped.log finetune_paper.log finetune_guided.log \
-  paraphrase.log slim/mdm_shipped.pt.json slim/robotmdm_paper.pt.json slim/robotmdm_guided.pt.json \
+  paraphrase.log timeline_timing.log slim/mdm_shipped.pt.json slim/robotmdm_paper.pt.json slim/robotmdm_guided.pt.json \
   robotmdm_paper.pt.csv robotmdm_guided.pt.csv -C "$OUT" mdm_presets_metrics.json 2> /dev/null
 rm -f "$OUT/mdm_presets_metrics.json"
 ls -la "$OUT"
