@@ -499,7 +499,7 @@ def _select_config(args: argparse.Namespace):
     return SelectConfig(
         candidates=16 if args.candidates is None else args.candidates, verify=args.verify, top_k=args.verify_top,
         critic=args.critic, policy=args.policy, device=args.device, sim_device=args.sim_device,
-        randomize=args.randomize, draws=args.verify_draws, seed=args.seed,
+        randomize=args.randomize, draws=args.verify_draws, seed=args.seed, rounds=args.verify_rounds,
     )  # fmt: skip
 
 
@@ -630,6 +630,11 @@ def _add_mdm(sub) -> None:
     g.add_argument(
         "--verify-draws", type=positive_int, default=1,
         help="with --verify --randomize: randomised robots each candidate must stand on (its certificate: the worst)",
+    )  # fmt: skip
+    g.add_argument(
+        "--verify-rounds", type=positive_int, default=1, metavar="R",
+        help="with --verify: when none of a prompt's (or timeline's) tracked candidates stands, sample N fresh ones "
+        "and verify again, up to R rounds in all",
     )  # fmt: skip
 
     e = sub.add_parser("train-evaluator", help="train the text/motion evaluator for R-precision, FID, ...")

@@ -153,6 +153,18 @@ def test_generate_candidates_bad_input(tiny, tmp_path):
     assert cli.main(_argv(tiny, tmp_path / "d", "--candidates", "2", "--verify", "--verify-draws", "2")) == 2
     assert cli.main(_argv(tiny, tmp_path / "b", "--candidates", "2", "--samples", "2")) == 2
     assert cli.main(_argv(tiny, tmp_path / "c", "--candidates", "2", "--critic", str(tmp_path / "nope.pt"))) == 2
+    assert cli.main(_argv(tiny, tmp_path / "e", "--candidates", "2", "--verify-rounds", "2")) == 2  # needs --verify
+
+
+def test_generate_verify_rounds_end_to_end(tiny, tmp_path):
+    out = tmp_path / "gen"
+    assert cli.main(_argv(tiny, out, "--candidates", "2", "--verify", "--verify-top", "1", "--verify-rounds", "2")) == 0
+    report = json.loads((out / "verification.json").read_text())
+    for rec in report["motions"]:
+        sel, cert = rec["selection"], rec["certificate"]
+        # A pick that failed in round 1 was sampled again; one that passed in round 1 was not.
+        assert sel["round"] <= sel["rounds"] and sel["rounds"] == (1 if sel["round"] == 1 and cert["passed"] else 2)
+        assert Motion.load(out / rec["file"]).meta["selection"] == sel
 
 
 # ---------------------------------------------------------------------------------------------- timelines
@@ -241,6 +253,57 @@ def test_select_candidates_rule(monkeypatch):
     assert res.picks == [1, 5] and not tracked and "certificate" not in res.motions[0].meta
     with pytest.raises(ValueError, match="7 motions for 2 requests"):
         verified.select_candidates(motions[:7], ["a", "b"], cfg)
+
+
+def test_select_in_rounds_resamples_only_what_failed(monkeypatch):
+    """--verify-rounds R: a request whose tracked candidates all fell is sampled again (fresh noise per round)
+    until one passes or R rounds are used; the others are not sampled again; the longest-standing pick over
+    all rounds is kept when none passes."""
+    import robotmdm.learn.app.verified as verified
+    import robotmdm.learn.rl.critic as critic_mod
+
+    class FakeCritic:
+        kappa, num_members = 1.0, 1
+
+    # A candidate's feature value encodes (request, round, index); its fall time [s] (0: stood) is looked up.
+    falls = {(0, 0): 0.0, (1, 0): 1.0, (1, 1): 2.0, (1, 2): 0.0, (2, 0): 1.5, (2, 1): 0.5, (2, 2): 0.7}
+    sampled = []
+
+    def sample(requests, k):
+        sampled.append((list(requests), k))
+        return [Motion(features=np.full((40, 47), 100 * r + 10 * k + i, np.float32), meta={"sample": i})
+                for r in requests for i in range(2)]  # fmt: skip
+
+    def fake_certs(feats, fps, policy, **kw):
+        out = []
+        for f in feats:
+            v = int(f[0, 0])
+            assert v % 10 == 0  # top_k 1: only each round's best-ranked candidate (index 0) is tracked
+            t = falls[(v // 100, (v // 10) % 10)]
+            out.append({"fell": t > 0, "fall_time_s": t or None, "failure": f"fell at {t:.2f} s" if t else None})
+        return out
+
+    monkeypatch.setattr(critic_mod, "load_critic", lambda path, device: FakeCritic())
+    monkeypatch.setattr(verified, "certificates", fake_certs)
+    # Index 0 ranks first in every request (a higher score), so it is the pick whenever it stands.
+    monkeypatch.setattr(critic_mod, "realism_of_motions",
+                        lambda c, feats, pessimistic=False: np.array([1.0 - int(f[0, 0]) % 10 for f in feats]))
+    cfg = verified.SelectConfig(candidates=2, verify=True, top_k=1, critic=str(CRITIC), policy=str(POLICY), rounds=3)
+    res = verified.select_in_rounds(sample, ["'a'", "'b'", "'c'"], cfg)
+    # Request 0 passes in round 1; request 1 passes in round 3; request 2 never does.
+    assert sampled == [([0, 1, 2], 0), ([1, 2], 1), ([1, 2], 2)]
+    sel = [m.meta["selection"] for m in res.motions]
+    assert [(s["round"], s["rounds"]) for s in sel] == [(1, 1), (3, 3), (1, 3)]  # c: round 1's stood longest
+    assert [m.meta["certificate"]["passed"] for m in res.motions] == [True, True, False]
+    assert [int(m.features[0, 0]) for m in res.motions] == [0, 120, 200]
+    assert res.picks == [0, 6 + 4 + 0, 4]  # indices into all rounds' candidates, in sampling order
+    assert len(res.failures) == 1 and "'c' (3 rounds of 2)" in res.failures[0] and "fell at 1.50 s" in res.failures[0]
+    # One round: exactly select_candidates on the first sample.
+    sampled.clear()
+    one = verified.select_in_rounds(sample, ["'a'", "'b'", "'c'"], verified.SelectConfig(**{**vars(cfg), "rounds": 1}))
+    assert sampled == [([0, 1, 2], 0)] and len(one.failures) == 2
+    with pytest.raises(verified.InputError, match="--verify-rounds: .* need --verify"):
+        verified.check_select(verified.SelectConfig(rounds=2, critic=str(CRITIC)))
 
 
 def test_bench_timeline_track_verified(tiny, tmp_path):

@@ -21,6 +21,8 @@ non-foot shape over the simulated rollout [m], and the frame rates of joint-limi
 self-collisions of the generated motion and of the simulated one (kernels/motion_checks.py).
 
 Steps 2-3 are :func:`select_candidates`, shared by both samplers (and by ``bench/timeline.py --track-candidates``).
+With ``rounds`` R > 1 (``generate --verify-rounds R``, :func:`select_in_rounds`), a request none of whose tracked
+candidates stood is sampled again, N fresh candidates at a time, up to R rounds.
 """
 
 from __future__ import annotations
@@ -68,6 +70,14 @@ class SelectConfig:
     draw's (the first to fall, else the lowest mean reward), with the count that stood."""
     seed: int = 0
     """Seed of the simulator's streams (and, in :class:`VerifiedGenerateConfig`, of the sampling noise)."""
+    rounds: int = 1
+    """With ``verify``: sampling rounds per request at most (:func:`select_in_rounds`). A request none of whose
+    tracked candidates stood gets ``candidates`` fresh ones (new sampling noise) in the next round; the first
+    round's pick that passes is returned, else the one that stood longest over all rounds."""
+
+
+ROUND_SEED_STRIDE = 1000
+"""Round k samples with seed + k * ROUND_SEED_STRIDE (fresh noise, reproducible)."""
 
 
 @dataclass(kw_only=True)
@@ -187,6 +197,10 @@ def check_select(config: SelectConfig) -> tuple[str, str]:
         raise InputError("--verify-draws: several robots need --verify --randomize (the nominal robot is one robot)")
     if cfg.verify and cfg.top_k < 1:
         raise InputError(f"--verify-top: must be >= 1, got {cfg.top_k}")
+    if cfg.rounds < 1:
+        raise InputError(f"--verify-rounds: must be >= 1, got {cfg.rounds}")
+    if cfg.rounds > 1 and not cfg.verify:
+        raise InputError("--verify-rounds: further rounds re-sample what failed verification; they need --verify")
     critic_path = cfg.critic or shipped("critic.pt")
     policy_path = cfg.policy or shipped("policy.pt")
     for p, flag in ((critic_path, "--critic"), (policy_path if cfg.verify else None, "--policy")):
@@ -264,20 +278,69 @@ def select_candidates(
     return VerifiedResult(chosen, failures, timings, picks)
 
 
+def select_in_rounds(sample, labels: list[str], config: SelectConfig) -> VerifiedResult:
+    """:func:`select_candidates` in up to ``config.rounds`` rounds. ``sample(requests, k)`` returns round k's
+    candidates: ``config.candidates`` motions for each listed request (indices into ``labels``), request-major,
+    with fresh sampling noise per round. Round k + 1 samples again only for the requests whose pick failed
+    verification in round k. A request keeps the first pick that passes, else the one that stood longest over
+    all its rounds (:func:`select_verified`'s rule). The motions' ``meta['selection']`` gets ``round`` (which
+    round's candidate it is) and ``rounds`` (how many the request used); ``picks`` index the candidates of all
+    rounds in the order they were sampled. ``rounds`` = 1 is :func:`select_candidates` on ``sample(all, 0)``."""
+    cfg = config
+    t0 = time.perf_counter()
+    first = sample(list(range(len(labels))), 0)
+    res = select_candidates(first, labels, cfg, sample_s=time.perf_counter() - t0)
+    chosen, picks, timings = list(res.motions), list(res.picks), dict(res.timings_s)
+    used = [1] * len(labels)
+    for m in chosen:
+        m.meta["selection"]["round"] = 1
+    failed = [r for r, m in enumerate(chosen) if cfg.verify and not m.meta["certificate"]["passed"]]
+    offset, k = len(first), 1
+    while failed and k < cfg.rounds:
+        t0 = time.perf_counter()
+        fresh = sample(failed, k)
+        again = select_candidates(fresh, [labels[r] for r in failed], cfg, sample_s=time.perf_counter() - t0)
+        for key, v in again.timings_s.items():
+            timings[key] = timings.get(key, 0.0) + v
+        still = []
+        for j, r in enumerate(failed):
+            m = again.motions[j]
+            m.meta["selection"]["round"] = k + 1
+            used[r] = k + 1
+            best, _ = select_verified([0, 1], {0: chosen[r].meta["certificate"], 1: m.meta["certificate"]})
+            if best == 1:  # it passed (the old one had not), or stood longer
+                chosen[r], picks[r] = m, offset + again.picks[j]
+            if not m.meta["certificate"]["passed"]:
+                still.append(r)
+        offset += len(fresh)
+        failed, k = still, k + 1
+    failures = list(res.failures) if cfg.rounds == 1 else [
+        f"generate --verify: none of the {min(cfg.top_k, cfg.candidates) * used[r]} tracked candidates for "
+        f"{labels[r]} ({used[r]} round{'s' if used[r] > 1 else ''} of {cfg.candidates}) stayed up; returning the "
+        f"one that stood longest ({chosen[r].meta['certificate']['failure']})"
+        for r in failed
+    ]  # fmt: skip
+    for r, m in enumerate(chosen):
+        m.meta["selection"]["rounds"] = used[r]
+    return VerifiedResult(chosen, failures, timings, picks)
+
+
 def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
     """Best-of-N generation ranked by the critic, optionally verified in simulation (module docstring)."""
     from robotmdm.learn.diffusion.generate import generate
 
     cfg = config
     check_select(cfg)
-    t0 = time.perf_counter()
-    motions = generate(
-        cfg.checkpoint, cfg.prompts, seconds=cfg.seconds, samples=cfg.candidates, seed=cfg.seed,
-        guidance=cfg.guidance, device=cfg.device, text_cache=cfg.text_cache, steps=cfg.steps,
-        sampler=cfg.sampler, use_ema=cfg.use_ema, allow_encoder=cfg.allow_encoder,
-    )  # fmt: skip
-    labels = [repr(p) for p in cfg.prompts]
-    return select_candidates(motions, labels, cfg, sample_s=time.perf_counter() - t0)
+
+    def sample(requests: list[int], k: int) -> list[Motion]:
+        return generate(
+            cfg.checkpoint, [cfg.prompts[r] for r in requests], seconds=cfg.seconds, samples=cfg.candidates,
+            seed=cfg.seed + k * ROUND_SEED_STRIDE, guidance=cfg.guidance, device=cfg.device,
+            text_cache=cfg.text_cache, steps=cfg.steps, sampler=cfg.sampler, use_ema=cfg.use_ema,
+            allow_encoder=cfg.allow_encoder,
+        )  # fmt: skip
+
+    return select_in_rounds(sample, [repr(p) for p in cfg.prompts], cfg)
 
 
 def generate_composed_verified(compose: ComposeConfig, select: SelectConfig) -> VerifiedResult:
@@ -289,13 +352,18 @@ def generate_composed_verified(compose: ComposeConfig, select: SelectConfig) -> 
     from robotmdm.learn.diffusion.timeline import generate_composed
 
     check_select(select)
-    t0 = time.perf_counter()
-    motions = generate_composed(replace(compose, samples=select.candidates))
+
+    def sample(requests: list[int], k: int) -> list[Motion]:
+        cfg = replace(compose, samples=select.candidates, seed=compose.seed + k * ROUND_SEED_STRIDE)
+        if compose.timeline is None:
+            cfg = replace(cfg, prompts=[compose.prompts[r] for r in requests])
+        return generate_composed(cfg)
+
     if compose.timeline is not None:
         labels = [f"the timeline {compose.timeline!r}"]
     else:
         labels = [repr(p) for p in compose.prompts]
-    return select_candidates(motions, labels, select, sample_s=time.perf_counter() - t0)
+    return select_in_rounds(sample, labels, select)
 
 
 def write_verified(res: VerifiedResult, out: str | Path) -> list[Path]:
