@@ -286,8 +286,11 @@ def test_select_in_rounds_resamples_only_what_failed(monkeypatch):
     monkeypatch.setattr(critic_mod, "load_critic", lambda path, device: FakeCritic())
     monkeypatch.setattr(verified, "certificates", fake_certs)
     # Index 0 ranks first in every request (a higher score), so it is the pick whenever it stands.
-    monkeypatch.setattr(critic_mod, "realism_of_motions",
-                        lambda c, feats, pessimistic=False: np.array([1.0 - int(f[0, 0]) % 10 for f in feats]))
+    monkeypatch.setattr(
+        critic_mod,
+        "realism_of_motions",
+        lambda c, feats, pessimistic=False: np.array([1.0 - int(f[0, 0]) % 10 for f in feats]),
+    )
     cfg = verified.SelectConfig(candidates=2, verify=True, top_k=1, critic=str(CRITIC), policy=str(POLICY), rounds=3)
     res = verified.select_in_rounds(sample, ["'a'", "'b'", "'c'"], cfg)
     # Request 0 passes in round 1; request 1 passes in round 3; request 2 never does.
