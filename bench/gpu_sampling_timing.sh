@@ -21,3 +21,6 @@ nvidia-smi --query-gpu=name --format=csv,noheader 2> /dev/null || true
 python bench/timeline.py --dataset "$DS" --texts "$TEXTS" --device "$DEV" --timelines "${TL_N:-4}" \
   --methods blend,blend@1 --timing-only ${STEPS:+--steps "$STEPS"} --out "$OUT/timeline_timing.json" \
   2>&1 | tee "$OUT/timeline_timing.log" | tail -4
+if [ "${GEN:-1}" != 0 ]; then
+  python bench/generate.py --half --repeats 3 --out "$OUT/generate_gpu.json" 2>&1 | tee "$OUT/generate_gpu.log" | tail -8
+fi
