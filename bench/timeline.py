@@ -31,6 +31,11 @@ selection), ``critic`` (the critic's best of N, no simulation) and ``verified``;
 timelines with a passing certificate) and (b) the domain-randomised robot with pushes under seed ``--seed +
 1000``, which the verification never saw (the held-out number). Each pick is tracked in its own batch of worlds
 with the same seed, so timeline r meets the same randomised robot and pushes in every row (paired rows).
+``--verify-rounds R`` adds a fourth pick, ``verified_rounds``: ``generate --verify-rounds R``'s rule
+(``select_in_rounds``): a timeline whose verified pick fell gets N fresh candidates (sampling seed + k * 1000 in
+round k), up to R rounds. ``--save-candidates F.npz`` keeps the first round's candidates (the expensive part on
+a CPU); ``--load-candidates F.npz`` verifies and tracks them again without sampling (same ``--seed``,
+``--track``, ``--track-segments`` and ``--track-candidates``).
 
     python bench/timeline.py --dataset runs/full_local/dataset --texts runs/full_local/texts.npz \\
         --timelines 4 --out docs/bench/timeline_cpu.json
@@ -137,35 +142,66 @@ def tracked_row(results) -> dict:
     }
 
 
+def load_candidates(path: str, texts: list[list[str]], n: int) -> list[np.ndarray]:
+    """Candidates saved by ``--save-candidates`` for the same timelines and N (else a one-line error)."""
+    try:
+        with np.load(path) as z:
+            feats, saved_n, saved = z["features"], int(z["candidates"]), [str(x) for x in z["texts"]]
+    except (OSError, KeyError, ValueError) as e:
+        raise SystemExit(f"--load-candidates {path}: not a candidates file ({e})") from None
+    if saved_n != n or saved != [" | ".join(x) for x in texts]:
+        raise SystemExit(f"--load-candidates {path}: saved for other timelines or N ({saved_n}); same --seed, "
+                         "--track, --track-segments and --track-candidates as the run that saved it")  # fmt: skip
+    return list(feats)
+
+
 def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> dict:
     """``--track-candidates N``: candidates of every timeline in one batch, the verified pick, and the
     first / critic / verified picks tracked on the nominal and the randomised robot (module docstring).
     ``save(doc)``, when given, is called after the verification and after each robot's rows."""
     import torch
 
-    from robotmdm.learn.app.verified import SelectConfig, select_candidates
+    from robotmdm.learn.app.verified import ROUND_SEED_STRIDE, SelectConfig, select_candidates, select_in_rounds
     from robotmdm.learn.diffusion.generate import sampling_generator
     from robotmdm.learn.diffusion.timeline import sample_timelines
     from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
+    from robotmdm.robot.fileio import atomic_save_npz
     from robotmdm.robot.motion import Motion
 
     n, t = args.track_candidates, len(tls)
     k = min(args.verify_top or n, n)
     sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
+    texts = [[s.text for s in tl] for tl in tls]
+
+    def sample(requests: list[int], round_k: int) -> list[np.ndarray]:
+        """N candidates of each listed timeline, round ``round_k``'s noise (generate --verify-rounds' seeds)."""
+        seed = args.seed + 1 + round_k * ROUND_SEED_STRIDE
+        f, _ = sample_timelines(
+            model, sched, [tls[r] for r in requests for _ in range(n)], embedder,
+            generator=sampling_generator(seed, args.device), steps=args.steps, transition_s=args.transition,
+            method="blend", batch_size=args.batch_size,
+        )  # fmt: skip
+        return [x.float().cpu().numpy() for x in f]
+
     sync()
     t0 = time.perf_counter()
-    feats, _ = sample_timelines(
-        model, sched, [tl for tl in tls for _ in range(n)], embedder, generator=sampling_generator(args.seed + 1,
-        args.device), steps=args.steps, transition_s=args.transition, method="blend", batch_size=args.batch_size,
-    )  # fmt: skip
+    if args.load_candidates:
+        feats = load_candidates(args.load_candidates, texts, n)
+    else:
+        feats = sample(list(range(t)), 0)
     sync()
     sample_s = time.perf_counter() - t0
-    feats = [f.float().cpu().numpy() for f in feats]
+    if args.save_candidates and not args.load_candidates:
+        atomic_save_npz(args.save_candidates, features=np.stack(feats), candidates=n, texts=np.array(
+            [" | ".join(x) for x in texts]), seed=args.seed, fps=fps)  # fmt: skip
     labels = [f"timeline {r} ({' | '.join(s.text for s in tl)})" for r, tl in enumerate(tls)]
 
+    def motions(fs: list[np.ndarray], requests: list[int]) -> list:
+        return [Motion(features=f, fps=fps, texts=texts[requests[i // n]], meta={"sample": i % n})
+                for i, f in enumerate(fs)]  # fmt: skip
+
     def candidates() -> list:
-        return [Motion(features=f, fps=fps, texts=[s.text for s in tls[i // n]], meta={"sample": i % n})
-                for i, f in enumerate(feats)]  # fmt: skip
+        return motions(feats, list(range(t)))
 
     sel = dict(candidates=n, top_k=k, critic=args.critic, policy=args.policy, device=args.device, seed=args.seed)
     by_critic = select_candidates(candidates(), labels, SelectConfig(**sel, verify=False), sample_s=sample_s)
@@ -179,6 +215,23 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
         draws = args.verify_draws
         robust = select_candidates(candidates(), labels, SelectConfig(**sel, verify=True, randomize=True, draws=draws))
         picks["verified_randomized"] = robust.picks
+    rounds = None
+    if args.verify_rounds > 1:
+        # generate --verify-rounds: timelines whose verified pick fell get N fresh candidates per round.
+        pool = list(feats)
+
+        def sample_round(requests: list[int], round_k: int) -> list:
+            if round_k == 0:
+                return candidates()
+            fresh = sample(requests, round_k)
+            pool.extend(fresh)
+            return motions(fresh, requests)
+
+        t1 = time.perf_counter()
+        rounds = select_in_rounds(sample_round, labels, SelectConfig(**sel, verify=True, rounds=args.verify_rounds))
+        feats = pool
+        picks["verified_rounds"] = rounds.picks
+        rounds_s = time.perf_counter() - t1
     doc: dict = {
         "timelines": t,
         "candidates": n,
@@ -187,12 +240,21 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
                          "proof_rate": float(np.mean([c["passed"] for c in certs])), "failures": verified.failures},
         "protocol": "each pick tracked once from the timeline's first frame to its end (learn.rl.track."
                     "simulate_tracking, 30-s timelines); fall = any termination",  # fmt: skip
-        "picks": {name: [int(i % n) for i in p] for name, p in picks.items()},
+        "picks": {name: [int(i % n) for i in p] for name, p in picks.items() if name != "verified_rounds"},
+        "verification_rounds": None if rounds is None else {
+            "robot": "nominal", "seed": args.seed, "rounds": args.verify_rounds,
+            "round_seed": f"sampling seed + 1 + k * {ROUND_SEED_STRIDE} in round k (0-based)",
+            "passed": int(sum(m.meta["certificate"]["passed"] for m in rounds.motions)),
+            "rounds_used": [int(m.meta["selection"]["rounds"]) for m in rounds.motions],
+            "pick_round_and_sample": [[int(m.meta["selection"]["round"]), int(m.meta["sample"])]
+                                      for m in rounds.motions],
+            "wall_s": rounds_s, "failures": rounds.failures},
         "verification_randomized": None if robust is None else {
             "robot": "randomized", "seed": args.seed, "draws": args.verify_draws,
             "passed": int(sum(m.meta["certificate"]["passed"] for m in robust.motions)),
             "verify_s": robust.timings_s["verify_s"], "failures": robust.failures},
         "timeline_texts": [[s.text for s in tl] for tl in tls],
+        "candidates_file": args.load_candidates or args.save_candidates,
         "timings_s": {"sample_s": sample_s, "rank_s": verified.timings_s["rank_s"],
                       "verify_s": verified.timings_s["verify_s"]},
         "rows": {},
@@ -255,6 +317,14 @@ def main(argv: list[str] | None = None) -> int:
         help="also verify on the randomised robot (seed --seed; the held-out check uses --seed + 1000)",
     )
     ap.add_argument("--verify-draws", type=int, default=1, help="randomised robots per candidate (--verify-randomized)")
+    ap.add_argument(
+        "--verify-rounds",
+        type=int,
+        default=1,
+        help="also the generate --verify-rounds R pick: failed timelines re-sampled, up to R rounds",
+    )
+    ap.add_argument("--save-candidates", default=None, help="write the sampled candidates here (.npz)")
+    ap.add_argument("--load-candidates", default=None, help="verify and track these saved candidates, no sampling")
     ap.add_argument("--batch-size", type=int, default=64, help="windows per denoiser call")
     ap.add_argument("--timing-only", action="store_true", help="time the joins, skip the seam statistics (no Warp)")
     ap.add_argument("--policy", default=shipped("policy.pt"))
@@ -265,8 +335,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.transition is None:
         args.transition = ComposeConfig.transition_s
-    if args.track_candidates < 1 or (args.verify_top is not None and args.verify_top < 1):
-        ap.error("--track-candidates and --verify-top must be >= 1")
+    if args.track_candidates < 1 or (args.verify_top is not None and args.verify_top < 1) or args.verify_rounds < 1:
+        ap.error("--track-candidates, --verify-top and --verify-rounds must be >= 1")
     methods = [m for m in args.methods.split(",") if m] if args.timelines > 0 else []
 
     model, sched, card = load_mdm(args.checkpoint, args.device)

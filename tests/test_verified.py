@@ -327,7 +327,8 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
            [Segment(0.0, 1.5, PROMPTS[1]), Segment(1.5, 2.5, PROMPTS[0])]]  # fmt: skip
     args = argparse.Namespace(track_candidates=3, verify_top=2, device="cpu", seed=0, steps=2, transition=0.5,
                               batch_size=64, critic=str(CRITIC), policy=str(POLICY),
-                              verify_randomized=True, verify_draws=1)  # fmt: skip
+                              verify_randomized=True, verify_draws=1, verify_rounds=2,
+                              save_candidates=str(tmp_path / "cand.npz"), load_candidates=None)  # fmt: skip
     doc = bench.track_verified(model, sched, tls, TextEmbedder(tiny["mdm"] + ".texts.npz", allow_encoder=False), args,
                                model.config.fps)  # fmt: skip
     assert doc["timelines"] == 2 and doc["candidates"] == 3 and doc["verify_top"] == 2
@@ -353,6 +354,22 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
         for r in range(2):
             if picks[a][r] == picks[b][r]:
                 assert rows[a]["randomized"]["fell_per_timeline"][r] == rows[b]["randomized"]["fell_per_timeline"][r]
+    # --verify-rounds 2: a timeline whose round-1 pick passed keeps it; one that failed used a second round.
+    vro = doc["verification_rounds"]
+    for r in range(2):
+        assert vro["rounds_used"][r] == (2 if rows["verified"]["nominal"]["fell_per_timeline"][r] else 1)
+        assert vro["pick_round_and_sample"][r][0] <= vro["rounds_used"][r]
+        if vro["rounds_used"][r] == 1:
+            assert vro["pick_round_and_sample"][r] == [1, picks["verified"][r]]
+            assert rows["verified_rounds"]["nominal"]["fell_per_timeline"][r] is False
+    assert vro["passed"] >= doc["verification"]["passed"]
+    # --save-candidates / --load-candidates: the same candidates verified again without sampling, same picks.
+    args.load_candidates, args.verify_rounds = args.save_candidates, 1
+    again = bench.track_verified(model, sched, tls, None, args, model.config.fps)
+    assert again["picks"] == picks and again["verification_rounds"] is None
+    assert again["rows"]["verified"]["nominal"] == rows["verified"]["nominal"]
+    with pytest.raises(SystemExit, match="saved for other timelines"):
+        bench.load_candidates(args.save_candidates, [["x"], ["y"]], 3)
 
 
 def test_fall_interval_wilson():
