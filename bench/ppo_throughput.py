@@ -3,9 +3,11 @@
 Per world count, with train-policy's networks and PPO settings (learn/rl/train_policy.py) on
 procedural clips (robot/library):
 
-- ``physics``: the plain Rollout (randomised, no task): env-steps/s of the simulator alone;
+- ``physics``: the plain Rollout (randomised, no task, self-collision detection off as in the tracking
+  env): env-steps/s of the simulator alone;
 - ``env``: TrackingEnv.step with zero actions (physics, reference, observation, reward,
-  termination, reset), no policy;
+  termination, reset), no policy; ``env_self_collision``: the same with the rollout's self-collision
+  detection on, as every tracking env ran before it was turned off there (nothing in the task reads it);
 - ``collection``: the rollout loop with the policy in it (``PPO.act``: normaliser update,
   inference, sampling; ``env.step``; ``PPO.process_env_step``: storage), num_steps_per_env steps
   per rollout, storage cleared between rollouts;
@@ -109,7 +111,9 @@ def bench_physics(cfg: PpoBenchConfig, world_count: int, steps: int) -> dict:
 
     from robotmdm.kernels.rollout import Rollout, RolloutConfig
 
-    sim = Rollout(RolloutConfig(world_count=world_count, device=cfg.device, randomize=True, seed=0))
+    sim = Rollout(
+        RolloutConfig(world_count=world_count, device=cfg.device, randomize=True, seed=0, self_collision=False)
+    )
     for _ in range(2):  # compile, capture
         sim.step()
     wp.synchronize_device(sim.device)
@@ -118,6 +122,48 @@ def bench_physics(cfg: PpoBenchConfig, world_count: int, steps: int) -> dict:
         sim.step()
     wp.synchronize_device(sim.device)
     return {"stage": "physics", "env_steps_per_s": steps * world_count / (time.perf_counter() - t0)}
+
+
+def bench_env_self_collision(env, clips, cfg: PpoBenchConfig, steps: int) -> dict:
+    """The env step with and without the rollout's self-collision detection, timed in alternating blocks of
+    one rollout each (the same load on both on a shared machine): ``env_self_collision`` is the train-policy
+    env (``env``) rebuilt with detection on. Rates over all blocks and of the fastest block of each."""
+    import torch
+
+    from robotmdm.learn.rl.tracking_env import TrackingEnv, TrackingEnvConfig
+
+    rollout = dataclasses.replace(env.config.rollout, self_collision=True)
+    on = TrackingEnv(clips, 30.0, TrackingEnvConfig(rollout=rollout, task=env.config.task))
+    zeros = torch.zeros(env.num_envs, env.num_actions, device=env.device)
+    T = 24  # one rollout of train-policy's num_steps_per_env
+    blocks = max(1, steps // T)
+    times: dict[str, list[float]] = {"off": [], "on": []}
+    for e in (env, on):
+        e.reset()
+        for _ in range(2):
+            e.step(zeros)
+    for _ in range(blocks):
+        for name, e in (("off", env), ("on", on)):
+            _sync(cfg.device)
+            t0 = time.perf_counter()
+            for _ in range(T):
+                e.step(zeros)
+            _sync(cfg.device)
+            times[name].append(time.perf_counter() - t0)
+    rate = {k: blocks * T * env.num_envs / sum(v) for k, v in times.items()}
+    best = {k: T * env.num_envs / min(v) for k, v in times.items()}
+    return {
+        "stage": "env_self_collision",
+        "env_steps_per_s": rate["on"],
+        "best_block_env_steps_per_s": best["on"],
+        "without": {"env_steps_per_s": rate["off"], "best_block_env_steps_per_s": best["off"]},
+        "speedup_without": rate["off"] / rate["on"],
+        "speedup_without_best_blocks": best["off"] / best["on"],
+        "blocks": blocks,
+        "steps_per_block": T,
+        "what": "TrackingEnv.step (zero actions) with the rollout's self-collision detection on; 'without' is the "
+        "same env with it off (the default), timed in alternating blocks",
+    }
 
 
 def bench_env(env, cfg: PpoBenchConfig, steps: int) -> dict:
@@ -304,6 +350,7 @@ def run(cfg: PpoBenchConfig, save) -> list[dict]:
             env, runner = _runner(clips, w, cfg.device, log_dir)
             print(f"  built env + runner for {w} worlds ({time.perf_counter() - t0:.0f} s)", flush=True)
             timed("env", w, bench_env, env, cfg, cfg.rollouts * T)
+            timed("env_self_collision", w, bench_env_self_collision, env, clips, cfg, cfg.rollouts * T)
             timed("collection", w, bench_collection, env, runner, cfg)
             timed("iteration", w, bench_iterations, env, runner, cfg)
             if cfg.profile_rollouts > 0:
@@ -315,9 +362,9 @@ def run(cfg: PpoBenchConfig, save) -> list[dict]:
 
 
 def print_table(records: list[dict]) -> None:
-    stages = ("physics", "env", "collection", "iteration")
+    stages = ("physics", "env", "env_self_collision", "collection", "iteration")
     worlds = sorted({r["world_count"] for r in records if r["stage"] in stages})
-    head = f"{'env-steps/s':<14}" + "".join(f"{f'W={w}':>16}" for w in worlds)
+    head = f"{'env-steps/s':<20}" + "".join(f"{f'W={w}':>16}" for w in worlds)
     print(head)
     print("-" * len(head))
     by = {(r["stage"], r["world_count"]): r for r in records}
@@ -327,8 +374,13 @@ def print_table(records: list[dict]) -> None:
             r = by.get((s, w), {})
             v = r.get("env_steps_per_s")
             cells.append(f"{v:>16,.0f}" if v else f"{'-':>16}")
-        print(f"{s:<14}" + "".join(cells))
+        print(f"{s:<20}" + "".join(cells))
     for r in records:
+        if r["stage"] == "env_self_collision" and "speedup_without" in r:
+            print(
+                f"\nenv step without / with self-collision detection, W={r['world_count']} ({r['blocks']} alternating "
+                f"blocks): {r['speedup_without']:.2f}x (fastest blocks {r['speedup_without_best_blocks']:.2f}x)"
+            )
         if r["stage"] == "graph_check" and "max_obs_diff" in r:
             print(
                 f"\nCUDA graph vs uncaptured env step, W={r['world_count']}, {r['steps']} steps: max |obs diff| "

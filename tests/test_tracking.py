@@ -212,3 +212,36 @@ def test_graph_step_equals_uncaptured_step(robot, device):
         torch.testing.assert_close(r0, r1, rtol=0, atol=0)
         assert torch.equal(d0, d1)
     assert envs[0].rollout._graph is not None  # the first env really ran the captured graph
+
+
+@pytest.mark.parametrize("device", warp_devices())
+def test_self_collision_detection_off_by_default_changes_nothing(robot, device):
+    """The tracking env builds its rollout without self-collision detection (the task reads none of it):
+    with detection on, the same seeds and actions give the same observations, rewards and done flags bit
+    for bit (through falls, time-outs and resets), and only the detecting env fills the statistics."""
+    import dataclasses
+
+    from robotmdm.kernels.tracking import TrackingConfig
+    from robotmdm.learn.rl.tracking_env import TrackingEnv, TrackingEnvConfig, make_tracking_env
+
+    assert TrackingEnvConfig().rollout.self_collision is False
+    made = make_tracking_env([_standing_clip(robot)], 30.0, TrackingConfig(), 2, device, False, 0)
+    assert made.rollout.config.self_collision is False
+    base = _short_episode_env(robot, device, worlds=16).config
+    off, on = (TrackingEnv([_moving_clip(robot), _standing_clip(robot, 40, 0.05)], 30.0, dataclasses.replace(
+        base, rollout=dataclasses.replace(base.rollout, self_collision=flag))) for flag in (False, True))  # fmt: skip
+    torch.testing.assert_close(off.reset(), on.reset(), rtol=0, atol=0)
+    gen = torch.Generator().manual_seed(5)
+    dones = 0
+    for _ in range(15):
+        a = 2.0 * torch.randn(16, off.num_actions, generator=gen).to(off.device)
+        o0, r0, d0, _ = off.step(a)
+        o1, r1, d1, _ = on.step(a)
+        torch.testing.assert_close(o0, o1, rtol=0, atol=0)
+        torch.testing.assert_close(r0, r1, rtol=0, atol=0)
+        assert torch.equal(d0, d1)
+        dones += int(d0.sum())
+    assert dones > 16  # time-outs every 3 steps at least: the resets were exercised
+    # Only the detecting env computed the smallest pair distance (reset to 1e9 and lowered by every pose).
+    assert np.all(on.rollout.self_collision_min_dist.numpy() < 1.0)
+    assert np.all(off.rollout.self_collision_min_dist.numpy() == 0.0)

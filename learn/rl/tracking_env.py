@@ -23,8 +23,12 @@ from robotmdm.kernels.tracking import ERROR_TERMS, PROPRIO_DIM, REWARD_TERMS, Tr
 class TrackingEnvConfig:
     """Configuration of the tracking environment."""
 
-    rollout: RolloutConfig = field(default_factory=RolloutConfig)
-    """Simulator: worlds, dt, decimation, randomisation, device, seed."""
+    rollout: RolloutConfig = field(default_factory=lambda: RolloutConfig(self_collision=False))
+    """Simulator: worlds, dt, decimation, randomisation, device, seed. Self-collision detection is off by
+    default: the tracking task (observation, reward, terminations, RSI) reads none of its statistics, and
+    at 16384 worlds on an H100 it was the largest stage of the env step (3.5 of 10.3 ms per policy step,
+    docs/RESULTS.md). Turn it on (``RolloutConfig(self_collision=True)``) to read
+    ``env.rollout.self_collision_*`` while tracking; the dynamics do not depend on it."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, action scale, episode length, terminations."""
 
@@ -105,6 +109,9 @@ def make_tracking_env(
     motions: list[np.ndarray], fps: float, task: TrackingConfig, world_count: int, device, randomize: bool, seed: int
 ) -> TrackingEnv:
     """A :class:`TrackingEnv` of ``world_count`` worlds over ``motions`` (each (n_i, 47) features at
-    ``fps`` [Hz]); ``seed`` seeds the simulator's random streams, ``task`` is used as given."""
-    rollout = RolloutConfig(world_count=world_count, device=device, randomize=randomize, seed=seed)
+    ``fps`` [Hz]); ``seed`` seeds the simulator's random streams, ``task`` is used as given. Self-collision
+    detection is off (:attr:`TrackingEnvConfig.rollout`: nothing in the task reads it)."""
+    rollout = RolloutConfig(
+        world_count=world_count, device=device, randomize=randomize, seed=seed, self_collision=False
+    )
     return TrackingEnv(list(motions), fps, TrackingEnvConfig(rollout=rollout, task=task))
