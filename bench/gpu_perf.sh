@@ -39,7 +39,7 @@ ppo_s=${PPO_S:-210}
 timeout "$ppo_s" python bench/ppo_throughput.py --device "$DEVICE" --worlds $WORLDS \
   --budget-s $((ppo_s - 40)) --out "$OUT/ppo_throughput.json" ${PPO_ARGS:-} > "$LOGS/ppo_throughput.log" 2>&1
 echo "ppo part: rc $? after $(( $(date +%s) - t0 )) s"
-grep -E "^  (graph_check|physics|env|collection|iteration|profile) " "$LOGS/ppo_throughput.log" | tail -12
+grep -E "^  (graph_check|physics|env|env_self_collision|collection|iteration|profile) " "$LOGS/ppo_throughput.log" | tail -14
 
 # 2. Simulators (what is left, less 25 s for the tar and the table).
 left=$(( BUDGET_S - ($(date +%s) - t0) - 25 ))
