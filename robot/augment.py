@@ -14,6 +14,12 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
 * a crouch: knee += d, hip pitch -= d / 2, ankle pitch -= d / 2 (thigh and shank of about equal
   length: the ankle stays under the hip and the foot keeps its pitch), which lowers the root;
 * a toe-out: left hip yaw -= y, right hip yaw += y;
+* a higher step: in each swing phase of a foot (its sole off the ground, from the source's
+  contacts) hip pitch -= h b(t), knee += 2 h b(t), ankle pitch -= h b(t) with the bump
+  b(t) = sin^2(pi (t - t0) / (t1 - t0)) over the phase [t0, t1]: the thigh swings forward by h and
+  the shank back by h, so the ankle rises by about 2 l (1 - cos h) (l: thigh ~ shank length) above
+  where it was, not forward, with the foot's pitch kept, and b = 0 where the foot is down (humans
+  lift the swing foot higher than the library's gaits, up to a thigh 80 deg from the vertical);
 * arm and neck posture offsets: shoulder pitch, shoulder roll (away from the body), elbow bend,
   neck pitch (looking down);
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
@@ -59,6 +65,10 @@ class AugmentConfig:
     """Extra knee bend d =U(a, b) [rad] (hip and ankle pitch take -d / 2 each)."""
     toe_out_rad: tuple[float, float] = (-0.1, 0.35)
     """Hip yaw toe-out y =U(a, b) [rad] (left -y, right +y)."""
+    step_height_rad: tuple[float, float] = (0.0, 0.6)
+    """Extra swing-phase hip flexion h =U(a, b) [rad] (knee +2 h, ankle -h at the bump's peak)."""
+    min_swing_s: float = 0.15
+    """Swing phases shorter than this get no higher step [s] (contact flicker, shuffles)."""
     shoulder_pitch_rad: float = 0.4
     """Shoulder pitch offset =U(-this, this) [rad], both arms."""
     shoulder_roll_rad: float = 0.3
@@ -113,6 +123,20 @@ def _warp_states(states, rng, cfg: AugmentConfig):
     return out, {"speed": float(s), "warp_amplitude": float(a), "warp_period_s": float(period)}
 
 
+def swing_bump(swing: np.ndarray, min_frames: int) -> np.ndarray:
+    """b(t) (n,) in [0, 1]: sin^2(pi (t - t0 + 1) / (L + 1)) over each run t0 <= t < t0 + L of True
+    frames of ``swing`` (n,) bool at least ``min_frames`` long, 0 elsewhere (it would be zero one frame
+    before and after the run: the lifted foot leaves and meets the ground where the source's did)."""
+    d = np.diff(np.concatenate([[0], np.asarray(swing, dtype=np.int8), [0]]))
+    out = np.zeros(len(swing))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        if b - a < min_frames:
+            continue
+        t = np.arange(a, b)
+        out[a:b] = np.sin(np.pi * (t - a + 1) / (b - a + 1)) ** 2
+    return out
+
+
 def augment_features(
     features: np.ndarray, fps: float, rng: np.random.Generator, cfg: AugmentConfig, robot: RobotDescription
 ) -> tuple[np.ndarray, dict]:
@@ -135,6 +159,8 @@ def augment_features(
     sr = rng.uniform(0.0, cfg.shoulder_roll_rad, 2)
     el = rng.uniform(0.0, cfg.elbow_rad, 2)
     neck = rng.uniform(*cfg.neck_pitch_rad)
+    step = rng.uniform(*cfg.step_height_rad)
+    lo, hi = robot.joint_range[:, 0], robot.joint_range[:, 1]
     e_x, e_y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
     off = quat_mul(quat_from_axis_angle(e_y, pitch), quat_from_axis_angle(e_x, roll))
     quat = quat_mul(st.root_quat, np.broadcast_to(off, st.root_quat.shape))
@@ -144,11 +170,18 @@ def augment_features(
         q[:, j(f"{side}_knee")] += crouch
         q[:, j(f"{side}_ankle_pitch")] += -crouch / 2
         q[:, j(f"{side}_hip_yaw")] += toe if side == "right" else -toe
+        lift = step * swing_bump(~contacts[:, k], int(np.ceil(cfg.min_swing_s * fps)))
+        # At most what keeps all three joints inside their ranges (so the foot's pitch is kept exactly).
+        hp, kn, an = j(f"{side}_hip_pitch"), j(f"{side}_knee"), j(f"{side}_ankle_pitch")
+        room = np.minimum.reduce([q[:, hp] - lo[hp], (hi[kn] - q[:, kn]) / 2.0, q[:, an] - lo[an]])
+        lift = np.clip(lift, 0.0, np.maximum(room - 1e-3, 0.0))
+        q[:, j(f"{side}_hip_pitch")] -= lift
+        q[:, j(f"{side}_knee")] += 2.0 * lift
+        q[:, j(f"{side}_ankle_pitch")] -= lift
         q[:, j(f"{side}_shoulder_pitch")] += sp[k]
         q[:, j(f"{side}_shoulder_roll")] += sr[k] if side == "left" else -sr[k]
         q[:, j(f"{side}_elbow")] -= el[k]
     q[:, j("neck_pitch")] += neck
-    lo, hi = robot.joint_range[:, 0], robot.joint_range[:, 1]
     q = np.clip(q, lo, hi)
     pos = st.root_pos.copy()
     pos[:, 2] -= ground_offset(sole_heights(robot, pos, quat, q), contacts)
@@ -162,7 +195,8 @@ def augment_features(
         out = mirror_features(out)
     params.update(
         tilt_pitch_deg=float(np.degrees(pitch)), tilt_roll_deg=float(np.degrees(roll)), crouch_rad=float(crouch),
-        toe_out_rad=float(toe), shoulder_pitch_rad=sp.tolist(), shoulder_roll_rad=sr.tolist(), elbow_rad=el.tolist(),
+        toe_out_rad=float(toe), step_height_rad=float(step),
+        shoulder_pitch_rad=sp.tolist(), shoulder_roll_rad=sr.tolist(), elbow_rad=el.tolist(),
         neck_pitch_rad=float(neck), mirrored=mirrored,
     )  # fmt: skip
     return out, params

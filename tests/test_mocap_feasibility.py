@@ -185,3 +185,52 @@ def test_rebalance_moves_the_body_not_the_feet(robot):
     k1 = robot_keypoints_np(robot, new.root_pos, new.root_quat, new.joint_pos)
     feet = [KP[n] for n in ("left_ankle", "right_ankle", "left_toe", "right_toe")]
     assert np.abs(k1[:, feet, :2] - k0[:, feet, :2]).max() < 0.02
+
+
+def test_swing_bump_lifts_only_swing_phases():
+    from robotmdm.robot.augment import swing_bump
+
+    swing = np.zeros(40, dtype=bool)
+    swing[5:15] = True  # a 10-frame swing
+    swing[20:22] = True  # a 2-frame flicker: below min_frames
+    b = swing_bump(swing, min_frames=4)
+    assert np.all(b[~swing] == 0) and np.all(b[20:22] == 0)
+    assert np.all(b[5:15] > 0) and b.max() <= 1.0 and np.argmax(b) in (9, 10)
+    np.testing.assert_allclose(b[5:15], b[5:15][::-1], atol=1e-12)  # symmetric over the phase
+
+
+def test_higher_step_raises_the_swing_foot_and_keeps_the_stance(robot):
+    """Only the step-height augmentation (every other draw degenerate, no warp, no projection): joints
+    of frames with both feet down are untouched, the swing sole rises at mid-swing by about
+    2 l (1 - cos h), and the foot keeps its pitch (hip + knee + ankle changes sum to zero)."""
+    from robotmdm.robot.augment import augment_features
+    from robotmdm.robot.library import LibraryConfig, generate_clip
+    from robotmdm.robot.motion import JOINT_POS
+
+    walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=4.0, max_duration=4.0))
+    feats = walk.solved.features
+    cfg = AugmentConfig(
+        speed=(1.0, 1.0), warp_amplitude=0.0, tilt_pitch_deg=(0.0, 0.0), tilt_roll_deg=0.0, crouch_rad=(0.0, 0.0),
+        toe_out_rad=(0.0, 0.0), shoulder_pitch_rad=0.0, shoulder_roll_rad=0.0, elbow_rad=0.0,
+        neck_pitch_rad=(0.0, 0.0), step_height_rad=(0.5, 0.5), mirror_prob=0.0, project=False,
+    )  # fmt: skip
+    out, p = augment_features(feats, FPS, np.random.default_rng(0), cfg, robot)
+    assert p["step_height_rad"] == 0.5 and out.shape == feats.shape
+    s0, s1 = states_from_features(feats, FPS), states_from_features(out, FPS)
+    sole0 = sole_heights(robot, s0.root_pos, s0.root_quat, s0.joint_pos)
+    sole1 = sole_heights(robot, s1.root_pos, s1.root_quat, s1.joint_pos)
+    down = sole0 <= cfg.contact_height  # (n, 2) the source's contacts
+    both = down.all(axis=1)
+    assert both.sum() > 5 and (~down).any()
+    np.testing.assert_allclose(out[both][:, JOINT_POS], feats[both][:, JOINT_POS], atol=1e-6)
+    names = list(robot.joint_names)
+    for k, side in enumerate(("left", "right")):
+        dq = out[:, JOINT_POS] - feats[:, JOINT_POS]
+        chain = [names.index(f"{side}_{n}") for n in ("hip_pitch", "knee", "ankle_pitch")]
+        np.testing.assert_allclose(dq[:, chain].sum(axis=1), 0.0, atol=1e-6)  # foot pitch kept
+        rise = sole1[:, k] - sole0[:, k]
+        assert rise.min() > -1e-3  # no foot goes lower
+        # Mid-swing of the longest swing phase of this foot: the bump is near 1 there.
+        d = np.diff(np.concatenate([[0], (~down[:, k]).astype(np.int8), [0]]))
+        a, b = max(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)), key=lambda r: r[1] - r[0])
+        assert rise[(a + b) // 2] > 0.02, (side, rise[a:b])
