@@ -68,7 +68,7 @@ if sim:
         name = r["engine"] + (f"[{r['config']}]" if r.get("config") else "")
         rate = r.get("world_steps_per_s")
         note = r.get("skipped", "")[:60]
-        if r["engine"] in ("robotmdm-warp", "robotmdm-warp-fused-tree"):
+        if r["engine"] in ("robotmdm-warp", "robotmdm-warp-fused-tree", "robotmdm-warp-no-self-collision"):
             note = " ".join(
                 f"{r[f'ratio_vs_{k}_fastest']:.2f}x {k}[{r[f'{k}_fastest_config']}]"
                 for k in ("mujoco_warp", "newton") if r.get(f"ratio_vs_{k}_fastest")

@@ -100,10 +100,16 @@ OUR_PATHS = {
     "default": {},
     "per-kernel": dict(solver="dense", fused_step=False, cpu_graph=False),
     "fused-tree": dict(solver="tree", fused_step=True),
+    "no-self-collision": dict(self_collision=False),
 }
 """Step paths of our rollout that the benchmark times: 'default' (the device's own: the fused tree step
 on the CPU, the per-kernel dense one on CUDA), 'per-kernel' (the CUDA path, uncaptured: on the CPU the
-path before issue 22), 'fused-tree' (the CPU's fused kernel on CUDA, one thread per world)."""
+path before issue 22), 'fused-tree' (the CPU's fused kernel on CUDA, one thread per world),
+'no-self-collision' (the default path without the once-per-policy-step self-collision check: what the
+tracking environment runs since it reads none of it, and the contact set of MuJoCo Warp's and Newton's
+floor-only configuration)."""
+OUR_ENGINES = tuple("robotmdm-warp" + ("" if k == "default" else f"-{k}") for k in OUR_PATHS)
+"""Engine names of our step paths' records (the robustness run's is not among them)."""
 
 
 def bench_ours(cfg: BenchConfig, world_count: int, path_name: str = "default") -> dict:
@@ -290,6 +296,9 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
     for w in cfg.worlds:
         rec, dt = timed(bench_ours, cfg, w, "per-kernel" if cpu else "fused-tree")
         add(rec, w, dt)
+    for w in cfg.worlds:
+        rec, dt = timed(bench_ours, cfg, w, "no-self-collision")
+        add(rec, w, dt)
     if cfg.robustness_world_steps > 0:
         rec, dt = timed(robustness, cfg, max(cfg.worlds))
         add(rec, max(cfg.worlds), dt)
@@ -342,7 +351,7 @@ def _add_ratios(records: list[dict]) -> None:
             if r["world_count"] not in b or r["world_steps_per_s"] > b[r["world_count"]]["world_steps_per_s"]:
                 b[r["world_count"]] = r
     for r in records:
-        if r["engine"] not in ("robotmdm-warp", "robotmdm-warp-fused-tree"):
+        if r["engine"] not in OUR_ENGINES:
             continue
         for engine, key in (("mujoco-warp", "mujoco_warp"), ("newton-SolverMuJoCo", "newton")):
             f = best.get(engine, {}).get(r["world_count"])
