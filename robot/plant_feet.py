@@ -1,0 +1,135 @@
+"""Planting the feet of a generated motion: the root's path re-derived from the feet on the ground.
+
+A denoiser predicts the root's velocity and yaw rate beside the joint angles, and nothing ties the
+two together: a generated "standing, nodding" motion can drift at 0.1 m/s with both feet still,
+so its planted feet slide. The tracking policy cannot follow that
+(the robot has to step or lean to move its root, and falls; on generated 30-s timelines the
+reference's contact-foot speed separates the motions that fell from those that stood with an AUC of
+0.87, docs/RESULTS.md). The library's own clips have the root solved from the stance foot
+(robot/library/base.py ``finalize``); :func:`plant_feet` does the same for any motion, frame by frame:
+
+With r_k(t) the horizontal position of foot k relative to the root in the heading frame (forward
+kinematics of the joints and the root tilt, heading 0), psi(t) the heading and xy(t) the root's
+horizontal position, a foot is on the ground where its lowest point is below ``contact_height``
+(root height, tilt and joints as generated), except that of two low feet that move against each other
+faster than ``step_speed`` only the slower one (in the world, as generated) is (a shuffling step:
+the other foot is stepping, however low; a drift of the whole body moves both feet alike), and
+planted over t -> t + 1 where it is on the ground in both frames. Then
+
+* position: with planted feet P, each keeps its world position (their mean where two disagree),
+      xy(t+1) = xy(t) + mean_{k in P} [R(psi(t)) r_k(t) - R(psi(t+1)) r_k(t+1)];
+  with none (in the air), the generated velocity.
+
+The heading keeps its generated yaw rate: the library's turns pivot on planted feet (``finalize``'s
+extra yaw), and the policy tracks such pivots. Joints, root height, tilt and heading are kept, so
+only the root's horizontal path changes (and the velocity columns with it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from robotmdm.robot.description import RobotDescription, load_robot
+
+
+@dataclass
+class PlantConfig:
+    """Settings of :func:`plant_feet`."""
+
+    contact_height: float = 0.025
+    """A foot whose lowest point is below this height can be on the ground [m]."""
+    step_speed: float = 0.2
+    """Two low feet moving against each other faster than this are one stance and one step (a
+    shuffle): only the slower one in the world is on the ground [m/s]."""
+
+
+def _rot(v: np.ndarray, angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
+
+
+def _on_ground(robot, st, fps: float, cfg: PlantConfig) -> tuple[np.ndarray, np.ndarray]:
+    """World xy of the foot bodies (n, 2, 2) [m] and on-ground flags (n, 2) of motion states ``st``:
+    low feet; where both are low but move against each other faster than ``cfg.step_speed`` (one of
+    them is stepping, however low), only the slower of the two in the world."""
+    from robotmdm.robot.kinematics import forward_kinematics
+    from robotmdm.robot.mocap.feasibility import sole_heights
+
+    bp, _ = forward_kinematics(robot, st.root_pos, st.root_quat, st.joint_pos)
+    feet = bp[:, robot.foot_bodies, :2]
+    on = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos) < cfg.contact_height
+    if len(feet) < 2:
+        return feet, on
+    v = np.linalg.norm(np.gradient(feet, axis=0), axis=-1) * fps  # (n, 2) world speeds
+    v_rel = np.linalg.norm(np.gradient(feet[:, 0] - feet[:, 1], axis=0), axis=-1) * fps  # (n,)
+    stepping = on.all(axis=1) & (v_rel > cfg.step_speed)
+    slower = np.stack([v[:, 0] <= v[:, 1], v[:, 1] < v[:, 0]], axis=1)
+    on = np.where(stepping[:, None], slower, on)
+    return feet, on
+
+
+def foot_slide(
+    features: np.ndarray, fps: float, robot: RobotDescription | None = None, cfg: PlantConfig | None = None
+) -> dict:
+    """How fast the feet on the ground slide in a (n, 47) motion: mean horizontal speed of planted
+    feet [m/s] (foot-frames on the ground, as :func:`plant_feet` finds them, in two consecutive
+    frames) and the fraction of foot-frames planted."""
+    from robotmdm.robot.motion import states_from_features
+
+    robot = robot or load_robot()
+    st = states_from_features(np.asarray(features, dtype=np.float64), fps)
+    feet, on = _on_ground(robot, st, fps, cfg or PlantConfig())
+    planted = on[1:] & on[:-1]
+    speed = np.linalg.norm(np.diff(feet, axis=0), axis=-1) * fps  # (n - 1, 2)
+    return {
+        "planted_speed_mps": float(speed[planted].mean()) if planted.any() else 0.0,
+        "planted_frac": float(planted.mean()) if planted.size else 0.0,
+    }
+
+
+def plant_feet(
+    features: np.ndarray, fps: float, robot: RobotDescription | None = None, cfg: PlantConfig | None = None
+) -> tuple[np.ndarray, dict]:
+    """The (n, 47) motion with its root path re-derived from the planted feet (module docstring).
+    Returns the new features (float32) and a report: planted-foot speed before and after [m/s],
+    planted fraction, frames with both feet planted, largest change of the root position [m]."""
+    from robotmdm.robot.kinematics import forward_kinematics
+    from robotmdm.robot.motion import MotionStates, features_from_states, heading_decompose, states_from_features
+
+    robot = robot or load_robot()
+    cfg = cfg or PlantConfig()
+    f = np.asarray(features, dtype=np.float64)
+    st = states_from_features(f, fps)
+    n = st.n_frames
+    before = foot_slide(f, fps, robot, cfg)
+    if n < 2:
+        return f.astype(np.float32), {"slide_before_mps": before["planted_speed_mps"], "slide_after_mps":
+                                      before["planted_speed_mps"], "planted_frac": 0.0, "double_frac": 0.0,
+                                      "max_root_shift_m": 0.0}  # fmt: skip
+    psi_gen, q_rel = heading_decompose(st.root_quat)
+    bp, _ = forward_kinematics(robot, np.zeros((n, 3)), q_rel, st.joint_pos)
+    r = bp[:, robot.foot_bodies, :2]  # (n, 2, 2) feet relative to the root, heading frame [m]
+    _, on = _on_ground(robot, st, fps, cfg)  # (n, 2)
+    planted = on[1:] & on[:-1]  # (n - 1, 2)
+    rw = np.stack([_rot(r[:, k], psi_gen) for k in range(2)], axis=1)  # (n, 2, 2) in the world's axes
+    # Root step of each planted foot, R(psi_t) r_k(t) - R(psi_t+1) r_k(t+1); their mean; else as generated.
+    steps = rw[:-1] - rw[1:]  # (n - 1, 2, 2)
+    count = planted.sum(axis=1, keepdims=True)
+    planted_step = (steps * planted[..., None]).sum(axis=1) / np.maximum(count, 1)
+    step = np.where(count > 0, planted_step, np.diff(st.root_pos[:, :2], axis=0))
+    xy = st.root_pos[0, :2] + np.concatenate([np.zeros((1, 2)), np.cumsum(step, axis=0)])
+    pos = np.concatenate([xy, st.root_pos[:, 2:3]], axis=1)
+    new = MotionStates(pos, st.root_quat, st.joint_pos, st.joint_vel, fps)
+    out = features_from_states(new)
+    out[:, 7:] = f[:, 7:]  # joints and their velocity columns exactly as generated
+    after = foot_slide(out, fps, robot, cfg)
+    report = {
+        "slide_before_mps": before["planted_speed_mps"],
+        "slide_after_mps": after["planted_speed_mps"],
+        "planted_frac": before["planted_frac"],
+        "double_frac": float(planted.all(axis=1).mean()),
+        "max_root_shift_m": float(np.linalg.norm(pos[:, :2] - st.root_pos[:, :2], axis=1).max()),
+    }
+    return out.astype(np.float32), report
