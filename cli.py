@@ -439,6 +439,7 @@ def _generate(args: argparse.Namespace) -> int:
             transition_s=args.transition,
             method=args.transition_method,
             raw_seams=args.raw_seams,
+            plant_feet=args.plant_feet,
             keyframes=args.keyframe or [],
             root_path=args.root_path,
             body_from=args.body_from,
@@ -467,7 +468,7 @@ def _generate(args: argparse.Namespace) -> int:
         cfg = VerifiedGenerateConfig(
             **vars(_select_config(args)), checkpoint=checkpoint, prompts=args.prompt, seconds=args.seconds,
             guidance=args.guidance, steps=args.steps, sampler=args.sampler, text_cache=args.text_cache,
-            use_ema=not args.no_ema, allow_encoder=not args.no_encoder,
+            use_ema=not args.no_ema, allow_encoder=not args.no_encoder, plant_feet=args.plant_feet,
         )  # fmt: skip
         return _write_verified(lambda: generate_verified(cfg), args)
     motions = generate(
@@ -483,6 +484,7 @@ def _generate(args: argparse.Namespace) -> int:
         sampler=args.sampler,
         use_ema=not args.no_ema,
         allow_encoder=not args.no_encoder,
+        plant_feet=args.plant_feet,
     )
     for path, m in zip(save_motions(motions, args.out), motions):
         print(f"wrote {path} (joint-limit violations in {100 * m.meta['joint_limit_violation']:.1f}% of frames)")
@@ -597,6 +599,10 @@ def _add_mdm(sub) -> None:
     g.add_argument(
         "--raw-seams", action="store_true", help="keep a timeline's seams as sampled (not projected onto joint speeds)"
     )
+    g.add_argument(
+        "--plant-feet", action="store_true",
+        help="re-derive the root's path from the planted feet so they do not slide (not with --root-path)",
+    )  # fmt: skip
     g.add_argument(
         "--keyframe", action="append", default=None, help="TIME=motion.npz[:FRAME], TIME=pose.json or keyframes.json"
     )

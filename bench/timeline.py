@@ -35,7 +35,9 @@ with the same seed, so timeline r meets the same randomised robot and pushes in 
 (``select_in_rounds``): a timeline whose verified pick fell gets N fresh candidates (sampling seed + k * 1000 in
 round k), up to R rounds. ``--save-candidates F.npz`` keeps the first round's candidates (the expensive part on
 a CPU); ``--load-candidates F.npz`` verifies and tracks them again without sampling (same ``--seed``,
-``--track``, ``--track-segments`` and ``--track-candidates``).
+``--track``, ``--track-segments`` and ``--track-candidates``). ``--plant-feet`` re-derives every candidate's
+root path from its planted feet before the selection (``generate --plant-feet``, robot/plant_feet.py; the
+saved candidates stay as sampled, so one sampling serves both).
 
     python bench/timeline.py --dataset runs/full_local/dataset --texts runs/full_local/texts.npz \\
         --timelines 4 --out docs/bench/timeline_cpu.json
@@ -173,6 +175,14 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
     sync = torch.cuda.synchronize if args.device.startswith("cuda") else (lambda: None)
     texts = [[s.text for s in tl] for tl in tls]
 
+    def plant(fs: list[np.ndarray]) -> list[np.ndarray]:
+        """--plant-feet: each candidate's root path from its planted feet (generate --plant-feet)."""
+        if not args.plant_feet:
+            return fs
+        from robotmdm.robot.plant_feet import plant_feet
+
+        return [plant_feet(f, fps)[0] for f in fs]
+
     def sample(requests: list[int], round_k: int) -> list[np.ndarray]:
         """N candidates of each listed timeline, round ``round_k``'s noise (generate --verify-rounds' seeds)."""
         seed = args.seed + 1 + round_k * ROUND_SEED_STRIDE
@@ -186,14 +196,17 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
     sync()
     t0 = time.perf_counter()
     if args.load_candidates:
-        feats = load_candidates(args.load_candidates, texts, n)
+        raw = load_candidates(args.load_candidates, texts, n)
     else:
-        feats = sample(list(range(t)), 0)
+        raw = sample(list(range(t)), 0)
     sync()
     sample_s = time.perf_counter() - t0
     if args.save_candidates and not args.load_candidates:
-        atomic_save_npz(args.save_candidates, features=np.stack(feats), candidates=n, texts=np.array(
+        atomic_save_npz(args.save_candidates, features=np.stack(raw), candidates=n, texts=np.array(
             [" | ".join(x) for x in texts]), seed=args.seed, fps=fps)  # fmt: skip
+    t0 = time.perf_counter()
+    feats = plant(raw)
+    plant_s = time.perf_counter() - t0
     labels = [f"timeline {r} ({' | '.join(s.text for s in tl)})" for r, tl in enumerate(tls)]
 
     def motions(fs: list[np.ndarray], requests: list[int]) -> list:
@@ -223,7 +236,7 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
         def sample_round(requests: list[int], round_k: int) -> list:
             if round_k == 0:
                 return candidates()
-            fresh = sample(requests, round_k)
+            fresh = plant(sample(requests, round_k))
             pool.extend(fresh)
             return motions(fresh, requests)
 
@@ -255,7 +268,8 @@ def track_verified(model, sched, tls, embedder, args, fps: float, save=None) -> 
             "verify_s": robust.timings_s["verify_s"], "failures": robust.failures},
         "timeline_texts": [[s.text for s in tl] for tl in tls],
         "candidates_file": args.load_candidates or args.save_candidates,
-        "timings_s": {"sample_s": sample_s, "rank_s": verified.timings_s["rank_s"],
+        "plant_feet": bool(args.plant_feet),
+        "timings_s": {"sample_s": sample_s, "plant_s": plant_s, "rank_s": verified.timings_s["rank_s"],
                       "verify_s": verified.timings_s["verify_s"]},
         "rows": {},
     }  # fmt: skip
@@ -323,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
         default=1,
         help="also the generate --verify-rounds R pick: failed timelines re-sampled, up to R rounds",
     )
+    ap.add_argument("--plant-feet", action="store_true", help="generate --plant-feet on every tracked candidate")
     ap.add_argument("--save-candidates", default=None, help="write the sampled candidates here (.npz)")
     ap.add_argument("--load-candidates", default=None, help="verify and track these saved candidates, no sampling")
     ap.add_argument("--batch-size", type=int, default=64, help="windows per denoiser call")

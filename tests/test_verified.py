@@ -328,7 +328,8 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
     args = argparse.Namespace(track_candidates=3, verify_top=2, device="cpu", seed=0, steps=2, transition=0.5,
                               batch_size=64, critic=str(CRITIC), policy=str(POLICY),
                               verify_randomized=True, verify_draws=1, verify_rounds=2,
-                              save_candidates=str(tmp_path / "cand.npz"), load_candidates=None)  # fmt: skip
+                              save_candidates=str(tmp_path / "cand.npz"), load_candidates=None,
+                              plant_feet=False)  # fmt: skip
     doc = bench.track_verified(model, sched, tls, TextEmbedder(tiny["mdm"] + ".texts.npz", allow_encoder=False), args,
                                model.config.fps)  # fmt: skip
     assert doc["timelines"] == 2 and doc["candidates"] == 3 and doc["verify_top"] == 2
@@ -370,6 +371,11 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
     assert again["rows"]["verified"]["nominal"] == rows["verified"]["nominal"]
     with pytest.raises(SystemExit, match="saved for other timelines"):
         bench.load_candidates(args.save_candidates, [["x"], ["y"]], 3)
+    # --plant-feet: the same saved candidates, planted before the selection (recorded in the JSON).
+    args.plant_feet = True
+    planted = bench.track_verified(model, sched, tls, None, args, model.config.fps)
+    assert planted["plant_feet"] is True and again["plant_feet"] is False and planted["timings_s"]["plant_s"] > 0
+    assert planted["rows"]["first"]["nominal"]["fall_rate"]["of"] == 2
 
 
 def test_fall_interval_wilson():
@@ -383,3 +389,28 @@ def test_fall_interval_wilson():
     assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(0.1611, abs=1e-4)
     r = bench.fall_interval(np.r_[np.ones(4), np.zeros(16)])
     assert r["mean"] == 0.2 and r["fell"] == 4 and r["wilson95"] == pytest.approx([0.0807, 0.4160], abs=1e-4)
+
+
+def test_generate_plant_feet(tiny, tmp_path, capsys):
+    """``generate --plant-feet`` (single prompts, a timeline, with --candidates): the same samples with the
+    root path from the planted feet, the report in the meta; refused beside --root-path."""
+    from robotmdm.robot.motion import JOINT_POS, ROOT_HEIGHT, ROOT_YAW_RATE
+
+    raw, planted = tmp_path / "raw", tmp_path / "planted"
+    assert cli.main(_argv(tiny, raw)) == 0 and cli.main(_argv(tiny, planted, "--plant-feet")) == 0
+    for name in sorted(p.name for p in raw.glob("*.npz")):
+        a, b = Motion.load(raw / name), Motion.load(planted / name)
+        assert "plant_feet" not in a.meta
+        rep = b.meta["plant_feet"]
+        assert rep["slide_after_mps"] <= rep["slide_before_mps"] + 1e-6
+        for cols in (JOINT_POS, ROOT_HEIGHT, ROOT_YAW_RATE):  # same sample: only the root's path differs
+            np.testing.assert_allclose(b.features[:, cols], a.features[:, cols], atol=1e-5)
+    spec = f"0-1.5: {PROMPTS[0]}; 1.5-3: {PROMPTS[1]}"
+    tl = ["generate", "--checkpoint", tiny["mdm"], "--timeline", spec, "--steps", "3", "--no-encoder",
+          "--out", str(tmp_path / "tl"), "--sim-device", "cpu", "--plant-feet"]  # fmt: skip
+    assert cli.main(tl + ["--candidates", "2"]) == 0
+    (m,) = [Motion.load(p) for p in (tmp_path / "tl").glob("*.npz")]
+    assert "plant_feet" in m.meta and m.n_frames == 90
+    capsys.readouterr()
+    assert cli.main(_argv(tiny, tmp_path / "bad", "--plant-feet", "--root-path", "0.9:0.2,0")) == 2
+    assert "--plant-feet" in capsys.readouterr().err

@@ -103,6 +103,8 @@ class VerifiedGenerateConfig(SelectConfig):
     """Sample with the EMA weights."""
     allow_encoder: bool = True
     """Load the sentence encoder for prompts missing from the cache."""
+    plant_feet: bool = False
+    """Re-derive each candidate's root path from its planted feet before ranking (robot/plant_feet.py)."""
 
 
 @dataclass
@@ -337,7 +339,7 @@ def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
             cfg.checkpoint, [cfg.prompts[r] for r in requests], seconds=cfg.seconds, samples=cfg.candidates,
             seed=cfg.seed + k * ROUND_SEED_STRIDE, guidance=cfg.guidance, device=cfg.device,
             text_cache=cfg.text_cache, steps=cfg.steps, sampler=cfg.sampler, use_ema=cfg.use_ema,
-            allow_encoder=cfg.allow_encoder,
+            allow_encoder=cfg.allow_encoder, plant_feet=cfg.plant_feet,
         )  # fmt: skip
 
     return select_in_rounds(sample, [repr(p) for p in cfg.prompts], cfg)

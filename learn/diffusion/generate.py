@@ -161,12 +161,15 @@ def generate(
     allow_encoder: bool = True,
     progress: bool = True,
     warn_unknown: bool = True,
+    plant_feet: bool = False,
 ) -> list[Motion]:
     """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
 
     ``text_cache``: embedding cache file (default: the one written by training beside the checkpoint).
     ``progress``: a tqdm bar on stderr over the reverse steps, shown once sampling has taken 1 s.
     ``warn_unknown``: one stderr line per prompt far from every training caption (see the module docstring).
+    ``plant_feet``: re-derive each motion's root path from its planted feet (robot/plant_feet.py); the
+    report goes into the meta (``plant_feet``).
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:
@@ -210,11 +213,15 @@ def generate(
         ]
     feats = torch.cat(chunks).cpu().numpy().astype(np.float32)
     from robotmdm.robot.description import load_robot
+    from robotmdm.robot.plant_feet import plant_feet as plant_motion
 
     joint_range = load_robot().joint_range
     motions = []
     for k, f in enumerate(feats):
         prompt = prompts[k // samples]
+        planted = None
+        if plant_feet:
+            f, planted = plant_motion(f, fps)
         meta = {
             "prompt": prompt,
             "sample": k % samples,
@@ -227,6 +234,8 @@ def generate(
             "joint_limit_violation": joint_limit_violation(f, joint_range),
             **familiarity[k // samples],
         }
+        if planted is not None:
+            meta["plant_feet"] = planted
         motions.append(Motion(features=f, fps=fps, texts=[prompt], meta=meta))
     return motions
 

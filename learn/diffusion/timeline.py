@@ -468,6 +468,8 @@ class ComposeConfig:
     """How windows join: 'blend' or 'continue' (learn/diffusion/editing.py)."""
     raw_seams: bool = False
     """Keep the seams as sampled (no :func:`limit_seams` projection onto the joint speed limits)."""
+    plant_feet: bool = False
+    """Re-derive each motion's root path from its planted feet (robot/plant_feet.py; not with a root path)."""
     keyframes: list[str] = field(default_factory=list)
     """Keyframe specs (:func:`parse_keyframes`)."""
     root_path: str | None = None
@@ -602,6 +604,8 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         if not cfg.seconds > 0 or int(round(cfg.seconds * fps)) < 1:
             raise InputError(f"--seconds must be positive, got {cfg.seconds}")
         timelines = [[Segment(0.0, cfg.seconds, p)] for p in prompts for _ in range(cfg.samples)]
+    if cfg.plant_feet and cfg.root_path:
+        raise InputError("--plant-feet: the root follows --root-path there; leave one of them out")
     constraint = build_constraints(cfg, _timeline_frames(timelines, fps), fps)
     cache = cfg.text_cache if cfg.text_cache is not None else str(cfg.checkpoint) + ".texts.npz"
     embedder = TextEmbedder(cache, allow_encoder=cfg.allow_encoder)
@@ -621,6 +625,11 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
     motions = []
     for b, (segs, rg) in enumerate(zip(timelines, ranges)):
         f = feats[b]
+        planted = None
+        if cfg.plant_feet:
+            from robotmdm.robot.plant_feet import plant_feet
+
+            f, planted = plant_feet(f, fps)
         prompt = segs[0].text if len(segs) == 1 else " | ".join(s.text for s in segs)
         meta = {
             "prompt": prompt,
@@ -637,6 +646,8 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
             "transition_method": cfg.method,
             "seams_speed_limited": len(segs) > 1 and not cfg.raw_seams and not holds_joints(constraint),
         }
+        if planted is not None:
+            meta["plant_feet"] = planted
         if constraint is not None:
             meta["constraints"] = {
                 "keyframes": cfg.keyframes,
