@@ -5,6 +5,8 @@ and its mean; rows:
 
 - one per model (MDM, RobotMDM, ...): motions generated from the paraphrases;
 - ``dataset``: the dataset's test clips of each family (the evaluator's ceiling on real motions);
+- with ``--plant-feet``, ``MODEL+plant``: the same motions with the root path from the planted feet
+  (``generate --plant-feet``, robot/plant_feet.py);
 - ``text``: the sentence encoder alone: the family of the paraphrase's nearest training caption
   (cosine), i.e. whether the captions cover the phrasing at all (scope 6 of issue 18).
 
@@ -38,6 +40,7 @@ from robotmdm.learn.evaluation.paraphrases import (
 )
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.plant_feet import foot_slide, plant_feet
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,6 +63,7 @@ def main() -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--text-cache", default="runs/paraphrase_texts.npz", help="embedding cache (.npz)")
     ap.add_argument("--no-encoder", action="store_true", help="cache only (a machine without the encoder)")
+    ap.add_argument("--plant-feet", action="store_true", help="also score each model's motions planted (MODEL+plant)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "paraphrase_cpu.json"))
     args = ap.parse_args()
     t_start = time.perf_counter()
@@ -107,20 +111,27 @@ def main() -> int:
         )  # fmt: skip
         gen_s = time.perf_counter() - t0
         labels = [f for f in truth for _ in range(args.samples)]
-        pred = retrieve_family(evaluator.embed_motions([m.features for m in motions]), names, centroids)
-        confusions: dict[str, dict[str, int]] = {}
-        for t, p in zip(labels, pred):
-            if t != p:
-                confusions.setdefault(t, {}).setdefault(p, 0)
-                confusions[t][p] += 1
-        rows[name] = {
-            "checkpoint": ckpt,
-            "top1": per_family_top1(labels, pred),
-            "confusions": confusions,
-            "joint_limit_violation_mean": float(np.mean([m.meta["joint_limit_violation"] for m in motions])),
-            "generation_s": round(gen_s, 1),
-            "per_prompt": {p: pred[k * args.samples : (k + 1) * args.samples] for k, p in enumerate(prompts)},
-        }
+        variants = [(name, [m.features for m in motions])]
+        if args.plant_feet:  # the same samples with the root path from the planted feet (generate --plant-feet)
+            variants.append((name + "+plant", [plant_feet(m.features, m.fps)[0] for m in motions]))
+        for row_name, feats in variants:
+            pred = retrieve_family(evaluator.embed_motions(feats), names, centroids)
+            confusions: dict[str, dict[str, int]] = {}
+            for t, p in zip(labels, pred):
+                if t != p:
+                    confusions.setdefault(t, {}).setdefault(p, 0)
+                    confusions[t][p] += 1
+            rows[row_name] = {
+                "checkpoint": ckpt,
+                "plant_feet": row_name.endswith("+plant"),
+                "top1": per_family_top1(labels, pred),
+                "confusions": confusions,
+                "joint_limit_violation_mean": float(np.mean([m.meta["joint_limit_violation"] for m in motions])),
+                "planted_foot_speed_mps_mean": float(np.mean([foot_slide(f, m.fps)["planted_speed_mps"]
+                                                              for f, m in zip(feats, motions)])),
+                "generation_s": round(gen_s, 1),
+                "per_prompt": {p: pred[k * args.samples : (k + 1) * args.samples] for k, p in enumerate(prompts)},
+            }  # fmt: skip
         print(f"{name}: {len(motions)} motions in {gen_s:.0f} s", file=sys.stderr, flush=True)
 
     for r in rows.values():
