@@ -11,7 +11,9 @@ CPU (small)::
         --gen-seconds 5 --gen-steps 10 --episodes 64 --seconds 10 --out docs/bench/table3_protocols_cpu.json
 
 GPU (full protocol): ``--motions 10000 --gen-seconds 10 --episodes 2048 --seconds 30 --device cuda``.
-Prints a table and writes JSON; each finished row is written at once (a cut-short call keeps them).
+``--plant-feet`` adds rows ``NAME+plant``: the same motions with the root path from the planted feet
+(``generate --plant-feet``, robot/plant_feet.py). Prints a table and writes JSON; each finished row is
+written at once (a cut-short call keeps them).
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.fileio import atomic_write_json
+    from robotmdm.robot.plant_feet import foot_slide, plant_feet
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", required=True, help="dataset folder (test captions)")
@@ -59,6 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sim-device", default=None, help="Warp device (default: CUDA where present)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--critic", default=None, help="also score every model's motions by this critic's Realism")
+    ap.add_argument("--plant-feet", action="store_true", help="also track each model's motions planted (NAME+plant)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "table3_protocols_cpu.json"))
     args = ap.parse_args(argv)
     test = load_dataset(args.dataset).split("test")
@@ -94,14 +98,22 @@ def main(argv: list[str] | None = None) -> int:
                 "mean": float(np.nanmean(r)), "p99": float(np.nanpercentile(r, 99)), "max": float(np.nanmax(r)),
                 "fraction_above_best_dataset_clip": float(np.mean(r > top)),
             }  # fmt: skip
-        for proto in args.protocols:
-            t = time.perf_counter()
-            cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, device=args.sim_device,
-                                         seed=args.seed, progress=False, **PROTOCOLS[proto])  # fmt: skip
-            res = evaluate_tracking(args.policy, feats, ms[0].fps, cfg)
-            out["rows"][f"{name} {proto}"] = {k: res[k] for k in (*ERROR_TERMS, "fall_rate", "falls_per_episode")}
-            out["times_s"][f"{name}/{proto}"] = time.perf_counter() - t
-            atomic_write_json(Path(args.out), out)
+        variants = [(name, feats)]
+        if args.plant_feet:  # the same motions with the root path from the planted feet (generate --plant-feet)
+            variants.append((name + "+plant", [plant_feet(f, ms[0].fps)[0] for f in feats]))
+        for row_name, fs in variants:
+            out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(
+                np.mean([foot_slide(f, ms[0].fps)["planted_speed_mps"] for f in fs]))  # fmt: skip
+            for proto in args.protocols:
+                t = time.perf_counter()
+                cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,
+                                             device=args.sim_device, seed=args.seed, progress=False,
+                                             **PROTOCOLS[proto])  # fmt: skip
+                res = evaluate_tracking(args.policy, fs, ms[0].fps, cfg)
+                keys = (*ERROR_TERMS, "fall_rate", "falls_per_episode")
+                out["rows"][f"{row_name} {proto}"] = {k: res[k] for k in keys}
+                out["times_s"][f"{row_name}/{proto}"] = time.perf_counter() - t
+                atomic_write_json(Path(args.out), out)
     cols = (*ERROR_TERMS, "fall_rate")
     print(f"{'row':40s} " + " ".join(f"{c:>20s}" for c in cols))
     for row, r in out["rows"].items():
