@@ -439,7 +439,7 @@ def _generate(args: argparse.Namespace) -> int:
             transition_s=args.transition,
             method=args.transition_method,
             raw_seams=args.raw_seams,
-            plant_feet=args.plant_feet,
+            plant_feet=_plant_feet(args),
             keyframes=args.keyframe or [],
             root_path=args.root_path,
             body_from=args.body_from,
@@ -468,7 +468,7 @@ def _generate(args: argparse.Namespace) -> int:
         cfg = VerifiedGenerateConfig(
             **vars(_select_config(args)), checkpoint=checkpoint, prompts=args.prompt, seconds=args.seconds,
             guidance=args.guidance, steps=args.steps, sampler=args.sampler, text_cache=args.text_cache,
-            use_ema=not args.no_ema, allow_encoder=not args.no_encoder, plant_feet=args.plant_feet,
+            use_ema=not args.no_ema, allow_encoder=not args.no_encoder, plant_feet=_plant_feet(args),
         )  # fmt: skip
         return _write_verified(lambda: generate_verified(cfg), args)
     motions = generate(
@@ -484,11 +484,20 @@ def _generate(args: argparse.Namespace) -> int:
         sampler=args.sampler,
         use_ema=not args.no_ema,
         allow_encoder=not args.no_encoder,
-        plant_feet=args.plant_feet,
+        plant_feet=_plant_feet(args),
     )
     for path, m in zip(save_motions(motions, args.out), motions):
         print(f"wrote {path} (joint-limit violations in {100 * m.meta['joint_limit_violation']:.1f}% of frames)")
     return 0
+
+
+def _plant_feet(args: argparse.Namespace) -> bool:
+    """``generate``'s foot planting: on unless --no-plant-feet, or a --root-path sets the root's path."""
+    from robotmdm.robot.errors import InputError
+
+    if args.plant_feet and args.no_plant_feet:
+        raise InputError("--plant-feet and --no-plant-feet: give one of them")
+    return args.plant_feet or (not args.no_plant_feet and not args.root_path)
 
 
 def _select_config(args: argparse.Namespace):
@@ -601,8 +610,10 @@ def _add_mdm(sub) -> None:
     )
     g.add_argument(
         "--plant-feet", action="store_true",
-        help="re-derive the root's path from the planted feet so they do not slide (not with --root-path)",
+        help="re-derive the root's path from the planted feet so they do not slide (the default, except with "
+        "--root-path, which it cannot be combined with)",
     )  # fmt: skip
+    g.add_argument("--no-plant-feet", action="store_true", help="keep the root's path as sampled (feet may slide)")
     g.add_argument(
         "--keyframe", action="append", default=None, help="TIME=motion.npz[:FRAME], TIME=pose.json or keyframes.json"
     )

@@ -66,7 +66,7 @@ if [ "$PARA_S" -gt 0 ]; then
   for n in paper guided; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
     --samples "${SAMPLES:-4}" --per-family "${PER_FAMILY:-8}" ${STEPS:+--steps "$STEPS"} \
-    --text-cache "$RUN/eval_texts.npz" --no-encoder --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -4
+    --text-cache "$RUN/eval_texts.npz" --no-encoder --plant-feet --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -4
   stamp "paraphrase test done"
 fi
 # 4. TL_TIMING=1: issue 20's 60-s 6-segment timeline timing (<= 3 s on an H100), alone on the card at the end

@@ -70,7 +70,15 @@ if has verified; then
 # TRACK_CAND candidates each, verified on the nominal robot; the JSON is written after the verification and
 # after each robot's rows.
 timeout "${TLV_S:-240}" python bench/timeline.py --dataset $DS --texts $TEXTS --device $DEV $TL $CRITIC --methods '' \
-  --track-candidates "${TRACK_CAND:-4}" ${VERIFY_RAND:+--verify-randomized --verify-draws "${VERIFY_DRAWS:-4}"} --out "$OUT/timeline_verified_$DEV.json" > "$OUT/timeline_verified.log" 2>&1
+  --track-candidates "${TRACK_CAND:-4}" ${VERIFY_RAND:+--verify-randomized --verify-draws "${VERIFY_DRAWS:-4}"} \
+  --save-candidates /tmp/timeline_cand.npz --out "$OUT/timeline_verified_$DEV.json" > "$OUT/timeline_verified.log" 2>&1
 stamp "timeline verified: exit $?"
 grep -v Warp "$OUT/timeline_verified.log" | tail -8
+# The same candidates with their feet planted (generate's default since session 12), no new sampling.
+timeout "${TLP_S:-120}" python bench/timeline.py --dataset $DS --texts $TEXTS --device $DEV $TL $CRITIC --methods '' \
+  --track-candidates "${TRACK_CAND:-4}" ${VERIFY_RAND:+--verify-randomized --verify-draws "${VERIFY_DRAWS:-4}"} \
+  --load-candidates /tmp/timeline_cand.npz --plant-feet --out "$OUT/timeline_verified_plant_$DEV.json" \
+  > "$OUT/timeline_verified_plant.log" 2>&1
+stamp "timeline verified, planted: exit $?"
+grep -v Warp "$OUT/timeline_verified_plant.log" | tail -8
 fi

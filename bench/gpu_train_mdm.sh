@@ -102,7 +102,7 @@ if [ "$PARA_S" -gt 0 ]; then
   for p in shipped paper; do [ -f "$RUN/slim/mdm_$p.pt" ] && models="$models,new_$p=$RUN/slim/mdm_$p.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
     --samples "${SAMPLES:-4}" --per-family "${PER_FAMILY:-8}" ${STEPS:+--steps "$STEPS"} \
-    --text-cache "$RUN/eval_texts.npz" --no-encoder --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -3
+    --text-cache "$RUN/eval_texts.npz" --no-encoder --plant-feet --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -3
   stamp "paraphrase test done"
 fi
 tar czf "$OUT/mdm_presets_logs.tgz" -C "$RUN" train_shipped.log train_paper.log mdm_shipped.pt.json mdm_paper.pt.json paraphrase.log 2> /dev/null

@@ -78,7 +78,8 @@ def test_generate_candidates_ranks_by_critic(tiny, tmp_path):
     out = tmp_path / "gen"
     assert cli.main(_argv(tiny, out, "--candidates", "4")) == 0
     report = json.loads((out / "verification.json").read_text())
-    all4 = generate(tiny["mdm"], PROMPTS, seconds=1, samples=4, seed=0, steps=3, allow_encoder=False)
+    all4 = generate(tiny["mdm"], PROMPTS, seconds=1, samples=4, seed=0, steps=3, allow_encoder=False,
+                    plant_feet=True)  # the CLI's default: candidates are ranked with their feet planted
     scores = realism_of_motions(load_critic(CRITIC), [m.features for m in all4], pessimistic=True)
     for p, rec in enumerate(report["motions"]):
         assert "certificate" not in rec or rec["certificate"] is None
@@ -392,14 +393,17 @@ def test_fall_interval_wilson():
 
 
 def test_generate_plant_feet(tiny, tmp_path, capsys):
-    """``generate --plant-feet`` (single prompts, a timeline, with --candidates): the same samples with the
-    root path from the planted feet, the report in the meta; refused beside --root-path."""
+    """``generate`` plants the feet by default (single prompts, a timeline, with --candidates): the same samples
+    as --no-plant-feet with the root path from the planted feet, the report in the meta; not with --root-path
+    (there the default keeps the sampled root, and an explicit --plant-feet is refused)."""
     from robotmdm.robot.motion import JOINT_POS, ROOT_HEIGHT, ROOT_YAW_RATE
 
-    raw, planted = tmp_path / "raw", tmp_path / "planted"
-    assert cli.main(_argv(tiny, raw)) == 0 and cli.main(_argv(tiny, planted, "--plant-feet")) == 0
+    raw, planted, explicit = tmp_path / "raw", tmp_path / "planted", tmp_path / "explicit"
+    assert cli.main(_argv(tiny, raw, "--no-plant-feet")) == 0 and cli.main(_argv(tiny, planted)) == 0
+    assert cli.main(_argv(tiny, explicit, "--plant-feet")) == 0
     for name in sorted(p.name for p in raw.glob("*.npz")):
         a, b = Motion.load(raw / name), Motion.load(planted / name)
+        np.testing.assert_array_equal(Motion.load(explicit / name).features, b.features)
         assert "plant_feet" not in a.meta
         rep = b.meta["plant_feet"]
         assert rep["slide_after_mps"] <= rep["slide_before_mps"] + 1e-6
@@ -411,6 +415,9 @@ def test_generate_plant_feet(tiny, tmp_path, capsys):
     assert cli.main(tl + ["--candidates", "2"]) == 0
     (m,) = [Motion.load(p) for p in (tmp_path / "tl").glob("*.npz")]
     assert "plant_feet" in m.meta and m.n_frames == 90
+    assert cli.main(_argv(tiny, tmp_path / "path", "--root-path", "0.9:0.2,0")) == 0
+    assert all("plant_feet" not in Motion.load(p).meta for p in (tmp_path / "path").glob("*.npz"))
     capsys.readouterr()
     assert cli.main(_argv(tiny, tmp_path / "bad", "--plant-feet", "--root-path", "0.9:0.2,0")) == 2
     assert "--plant-feet" in capsys.readouterr().err
+    assert cli.main(_argv(tiny, tmp_path / "bad2", "--plant-feet", "--no-plant-feet")) == 2
