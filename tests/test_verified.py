@@ -78,8 +78,9 @@ def test_generate_candidates_ranks_by_critic(tiny, tmp_path):
     out = tmp_path / "gen"
     assert cli.main(_argv(tiny, out, "--candidates", "4")) == 0
     report = json.loads((out / "verification.json").read_text())
-    all4 = generate(tiny["mdm"], PROMPTS, seconds=1, samples=4, seed=0, steps=3, allow_encoder=False,
-                    plant_feet=True)  # the CLI's default: candidates are ranked with their feet planted
+    all4 = generate(
+        tiny["mdm"], PROMPTS, seconds=1, samples=4, seed=0, steps=3, allow_encoder=False, plant_feet=True
+    )  # the CLI's default: candidates are ranked with their feet planted
     scores = realism_of_motions(load_critic(CRITIC), [m.features for m in all4], pessimistic=True)
     for p, rec in enumerate(report["motions"]):
         assert "certificate" not in rec or rec["certificate"] is None
