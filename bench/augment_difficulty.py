@@ -26,14 +26,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 ALONE = {
-    "time warp": dict(speed=(0.8, 1.25), warp_amplitude=0.15),
-    "root tilt": dict(tilt_pitch_deg=(-3.0, 12.0), tilt_roll_deg=4.0),
-    "crouch": dict(crouch_rad=(0.0, 0.6)),
-    "toe-out": dict(toe_out_rad=(-0.1, 0.35)),
-    "higher step": dict(step_height_rad=(0.0, 0.6)),
-    "arms and neck": dict(shoulder_pitch_rad=0.4, shoulder_roll_rad=0.3, elbow_rad=1.2, neck_pitch_rad=(0.0, 0.5)),
+    "time warp": ("speed", "warp_amplitude"),
+    "root tilt": ("tilt_pitch_deg", "tilt_roll_deg"),
+    "crouch": ("crouch_rad",),
+    "toe-out": ("toe_out_rad",),
+    "higher step": ("step_height_rad",),
+    "arms and neck": ("shoulder_pitch_rad", "shoulder_roll_rad", "elbow_rad", "neck_pitch_rad"),
 }
-"""Each augmentation's own draws (the shipped defaults of AugmentConfig)."""
+"""Each augmentation's AugmentConfig fields; a row "X alone" keeps their shipped defaults."""
 
 
 def configs() -> dict:
@@ -46,8 +46,8 @@ def configs() -> dict:
     )  # fmt: skip
     base = AugmentConfig(copies=1)
     out: dict = {"originals": None}
-    for name, draws in ALONE.items():
-        out[f"{name} alone"] = dataclasses.replace(base, **{**none, **draws})
+    for name, fields in ALONE.items():
+        out[f"{name} alone"] = dataclasses.replace(base, **{**none, **{f: getattr(base, f) for f in fields}})
     out["default without the higher step"] = dataclasses.replace(base, step_height_rad=(0.0, 0.0))
     out["default (all, mirrors 0.5)"] = base
     return out

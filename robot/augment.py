@@ -175,9 +175,9 @@ def augment_features(
         hp, kn, an = j(f"{side}_hip_pitch"), j(f"{side}_knee"), j(f"{side}_ankle_pitch")
         room = np.minimum.reduce([q[:, hp] - lo[hp], (hi[kn] - q[:, kn]) / 2.0, q[:, an] - lo[an]])
         lift = np.clip(lift, 0.0, np.maximum(room - 1e-3, 0.0))
-        q[:, j(f"{side}_hip_pitch")] -= lift
-        q[:, j(f"{side}_knee")] += 2.0 * lift
-        q[:, j(f"{side}_ankle_pitch")] -= lift
+        q[:, hp] -= lift
+        q[:, kn] += 2.0 * lift
+        q[:, an] -= lift
         q[:, j(f"{side}_shoulder_pitch")] += sp[k]
         q[:, j(f"{side}_shoulder_roll")] += sr[k] if side == "left" else -sr[k]
         q[:, j(f"{side}_elbow")] -= el[k]

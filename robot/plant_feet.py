@@ -4,8 +4,8 @@ A denoiser predicts the root's velocity and yaw rate beside the joint angles, an
 two together: a generated "standing, nodding" motion can drift at 0.1 m/s with both feet still,
 so its planted feet slide. The tracking policy cannot follow that
 (the robot has to step or lean to move its root, and falls; on generated 30-s timelines the
-reference's contact-foot speed separates the motions that fell from those that stood with an AUC of
-0.87, docs/RESULTS.md). The library's own clips have the root solved from the stance foot
+reference's planted-foot speed separates the motions that fell from those that stood with an AUC of
+0.66-0.87 over four seeds, docs/RESULTS.md). The library's own clips have the root solved from the stance foot
 (robot/library/base.py ``finalize``); :func:`plant_feet` does the same for any motion, frame by frame:
 
 With r_k(t) the horizontal position of foot k relative to the root in the heading frame (forward
@@ -45,11 +45,6 @@ class PlantConfig:
     shuffle): only the slower one in the world is on the ground [m/s]."""
 
 
-def _rot(v: np.ndarray, angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    return np.stack([c * v[..., 0] - s * v[..., 1], s * v[..., 0] + c * v[..., 1]], axis=-1)
-
-
 def _on_ground(robot, st, fps: float, cfg: PlantConfig) -> tuple[np.ndarray, np.ndarray]:
     """World xy of the foot bodies (n, 2, 2) [m] and on-ground flags (n, 2) of motion states ``st``:
     low feet; where both are low but move against each other faster than ``cfg.step_speed`` (one of
@@ -70,6 +65,16 @@ def _on_ground(robot, st, fps: float, cfg: PlantConfig) -> tuple[np.ndarray, np.
     return feet, on
 
 
+def _slide(feet: np.ndarray, on: np.ndarray, fps: float) -> dict:
+    """Planted-foot speed [m/s] and planted fraction from :func:`_on_ground`'s feet and flags."""
+    planted = on[1:] & on[:-1]
+    speed = np.linalg.norm(np.diff(feet, axis=0), axis=-1) * fps  # (n - 1, 2)
+    return {
+        "planted_speed_mps": float(speed[planted].mean()) if planted.any() else 0.0,
+        "planted_frac": float(planted.mean()) if planted.size else 0.0,
+    }
+
+
 def foot_slide(
     features: np.ndarray, fps: float, robot: RobotDescription | None = None, cfg: PlantConfig | None = None
 ) -> dict:
@@ -80,13 +85,7 @@ def foot_slide(
 
     robot = robot or load_robot()
     st = states_from_features(np.asarray(features, dtype=np.float64), fps)
-    feet, on = _on_ground(robot, st, fps, cfg or PlantConfig())
-    planted = on[1:] & on[:-1]
-    speed = np.linalg.norm(np.diff(feet, axis=0), axis=-1) * fps  # (n - 1, 2)
-    return {
-        "planted_speed_mps": float(speed[planted].mean()) if planted.any() else 0.0,
-        "planted_frac": float(planted.mean()) if planted.size else 0.0,
-    }
+    return _slide(*_on_ground(robot, st, fps, cfg or PlantConfig()), fps)
 
 
 def plant_feet(
@@ -96,24 +95,27 @@ def plant_feet(
     Returns the new features (float32) and a report: planted-foot speed before and after [m/s],
     planted fraction, frames with both feet planted, largest change of the root position [m]."""
     from robotmdm.robot.kinematics import forward_kinematics
-    from robotmdm.robot.motion import MotionStates, features_from_states, heading_decompose, states_from_features
+    from robotmdm.robot.motion import (
+        JOINT_POS,
+        MotionStates,
+        features_from_states,
+        heading_decompose,
+        states_from_features,
+    )
+    from robotmdm.robot.rotations import rotate_z
 
     robot = robot or load_robot()
     cfg = cfg or PlantConfig()
     f = np.asarray(features, dtype=np.float64)
     st = states_from_features(f, fps)
     n = st.n_frames
-    before = foot_slide(f, fps, robot, cfg)
-    if n < 2:
-        return f.astype(np.float32), {"slide_before_mps": before["planted_speed_mps"], "slide_after_mps":
-                                      before["planted_speed_mps"], "planted_frac": 0.0, "double_frac": 0.0,
-                                      "max_root_shift_m": 0.0}  # fmt: skip
+    feet, on = _on_ground(robot, st, fps, cfg)  # (n, 2, 2) world xy, (n, 2) on-ground flags
+    before = _slide(feet, on, fps)
     psi_gen, q_rel = heading_decompose(st.root_quat)
     bp, _ = forward_kinematics(robot, np.zeros((n, 3)), q_rel, st.joint_pos)
     r = bp[:, robot.foot_bodies, :2]  # (n, 2, 2) feet relative to the root, heading frame [m]
-    _, on = _on_ground(robot, st, fps, cfg)  # (n, 2)
     planted = on[1:] & on[:-1]  # (n - 1, 2)
-    rw = np.stack([_rot(r[:, k], psi_gen) for k in range(2)], axis=1)  # (n, 2, 2) in the world's axes
+    rw = rotate_z(r, psi_gen[:, None])  # (n, 2, 2) in the world's axes
     # Root step of each planted foot, R(psi_t) r_k(t) - R(psi_t+1) r_k(t+1); their mean; else as generated.
     steps = rw[:-1] - rw[1:]  # (n - 1, 2, 2)
     count = planted.sum(axis=1, keepdims=True)
@@ -122,14 +124,17 @@ def plant_feet(
     xy = st.root_pos[0, :2] + np.concatenate([np.zeros((1, 2)), np.cumsum(step, axis=0)])
     pos = np.concatenate([xy, st.root_pos[:, 2:3]], axis=1)
     new = MotionStates(pos, st.root_quat, st.joint_pos, st.joint_vel, fps)
-    out = features_from_states(new)
-    out[:, 7:] = f[:, 7:]  # joints and their velocity columns exactly as generated
+    if n > 1:
+        out = features_from_states(new)
+        out[:, JOINT_POS.start :] = f[:, JOINT_POS.start :]  # joints and their velocity columns exactly as generated
+    else:
+        out = f.copy()  # one frame: no path to re-derive (and no velocity to recompute)
     after = foot_slide(out, fps, robot, cfg)
     report = {
         "slide_before_mps": before["planted_speed_mps"],
         "slide_after_mps": after["planted_speed_mps"],
         "planted_frac": before["planted_frac"],
-        "double_frac": float(planted.all(axis=1).mean()),
+        "double_frac": float(planted.all(axis=1).mean()) if n > 1 else 0.0,
         "max_root_shift_m": float(np.linalg.norm(pos[:, :2] - st.root_pos[:, :2], axis=1).max()),
     }
     return out.astype(np.float32), report

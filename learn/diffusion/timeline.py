@@ -620,6 +620,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
     transition = usable_transition(cfg.transition_s, fps, model.config.max_frames)
     feats = feats.float().cpu().numpy()
     from robotmdm.robot.description import load_robot
+    from robotmdm.robot.plant_feet import plant_feet
 
     joint_range = load_robot().joint_range
     motions = []
@@ -627,8 +628,6 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         f = feats[b]
         planted = None
         if cfg.plant_feet:
-            from robotmdm.robot.plant_feet import plant_feet
-
             f, planted = plant_feet(f, fps)
         prompt = segs[0].text if len(segs) == 1 else " | ".join(s.text for s in segs)
         meta = {
