@@ -6,7 +6,11 @@
 # Neither result is a timing, so sharing the card costs only wall time; each script keeps to its own budget
 # (END_S; MDM_MIN + FT_MIN + PARA_S). $OUT gets at most 8 files: policy.pt, mdm_shipped.pt,
 # robotmdm_paper.pt, robotmdm_guided.pt, policy_logs.tgz, generator_logs.tgz (with paraphrase_gpu.json) and,
-# with TIMELINE=1, timeline.tgz (bench/gpu_timeline.sh PARTS=verified: issue 20's verified timeline tracking).
+# with TIMELINE=1 or TABLE3=1, evals.tgz: TIMELINE=1 runs bench/gpu_timeline.sh PARTS=verified (issue 20's verified
+# timeline tracking), TABLE3=1 bench/table3_protocols.py --plant-feet on the shipped MDM and RobotMDM (issue 16:
+# T3_MOTIONS motions per model, default 2048, and as many 30-s episodes per protocol; its own dataset build
+# unless T3_DS names one; budget
+# T3_S, default 520 s; the JSON is saved after every row, RobotMDM's rows first).
 # With ANCHOR_AB=C a second policy fine-tune runs beside the first on the same data with --anchor-coef C
 # (issue 17: does the anchor keep the library?); its export comes back as policy_anchor.pt (8 files then).
 # Needs the Warp parts installed in /tmp/site (docs/GPU.md) and .gpu/texts.npz.
@@ -27,9 +31,20 @@ fi
 CLIPS=3600 OUT="$OUT/g" bash bench/gpu_generator.sh > /tmp/generator.log 2>&1 &
 pg=$!
 if [ -n "${TIMELINE:-}" ]; then  # issue 20: the verified timeline tracking beside them (fall rates, not timings)
-  mkdir -p "$OUT/t"
-  OUT="$OUT/t" PARTS=verified TLV_S="${TLV_S:-420}" bash bench/gpu_timeline.sh > /tmp/timeline.log 2>&1 &
+  mkdir -p "$OUT/e"
+  OUT="$OUT/e" PARTS=verified TLV_S="${TLV_S:-420}" bash bench/gpu_timeline.sh > /tmp/timeline.log 2>&1 &
   pt=$!
+fi
+if [ -n "${TABLE3:-}" ]; then  # issue 16: the shipped generators as sampled and planted (fall rates, not timings)
+  mkdir -p "$OUT/e"
+  T3_DS=${T3_DS:-runs/t3/dataset}  # built here unless it exists (the full config's library: the caption cache's)
+  ( { [ -f "$T3_DS/manifest.json" ] || python cli.py dataset build --out "$T3_DS" --clips 3600 --seed 0 --workers 4 --quiet; } &&
+    timeout "${T3_S:-520}" python bench/table3_protocols.py --dataset "$T3_DS" --texts "${TEXTS:-.gpu/texts.npz}" \
+      --no-encoder --device "${DEV:-cuda}" --motions "${T3_MOTIONS:-2048}" --episodes "${T3_MOTIONS:-2048}" --seconds 30 \
+      --models "RobotMDM=checkpoints/robotmdm.pt" "MDM=checkpoints/mdm.pt" --critic checkpoints/critic.pt \
+      --protocols first_frame/nominal random_frame/nominal random_frame/randomised --plant-feet --seed 1 \
+      --out "$OUT/e/table3_plant_gpu.json" ) > /tmp/table3.log 2>&1 &
+  p3=$!
 fi
 wait $pp
 echo "policy: exit $? after $(($(date +%s) - t0)) s"
@@ -44,10 +59,16 @@ echo "generator: exit $? after $(($(date +%s) - t0)) s"
 if [ -n "${pt:-}" ]; then
   wait $pt
   echo "timeline: exit $? after $(($(date +%s) - t0)) s"
-  cp /tmp/timeline.log "$OUT/t/"
-  tar czf "$OUT/timeline.tgz" -C "$OUT/t" . && rm -rf "$OUT/t"
+  cp /tmp/timeline.log "$OUT/e/"
   tail -8 /tmp/timeline.log
 fi
+if [ -n "${p3:-}" ]; then
+  wait $p3
+  echo "table3: exit $? after $(($(date +%s) - t0)) s"
+  cp /tmp/table3.log "$OUT/e/"
+  tail -16 /tmp/table3.log
+fi
+[ -d "$OUT/e" ] && tar czf "$OUT/evals.tgz" -C "$OUT/e" . && rm -rf "$OUT/e"
 cp /tmp/policy_broad.log "$OUT/p/"
 cp /tmp/generator.log "$OUT/g/"
 [ -f "$OUT/p/policy.pt" ] && mv "$OUT/p/policy.pt" "$OUT/"
