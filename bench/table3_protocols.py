@@ -12,8 +12,18 @@ CPU (small)::
 
 GPU (full protocol): ``--motions 10000 --gen-seconds 10 --episodes 2048 --seconds 30 --device cuda``.
 ``--plant-feet`` adds rows ``NAME+plant``: the same motions with the root path from the planted feet
-(``generate --plant-feet``, robot/plant_feet.py). Prints a table and writes JSON; each finished row is
-written at once (a cut-short call keeps them).
+(``generate --plant-feet``, robot/plant_feet.py). ``--verified N`` (issue #16 item 7, "verified best-of-16")
+samples N candidates per prompt instead of one; the plain rows track each prompt's first candidate (no
+selection), the rows ``NAME+verifiedN`` (and ``NAME+plant+verifiedN``) what ``generate --candidates N --verify``
+returns from the same candidates (learn.app.verified.select_candidates: the critic's best ``--verify-top-k``
+tracked once from the first frame on the nominal robot, the best-ranked that stood). Prints a table and writes
+JSON; each finished row is written at once (a cut-short call keeps them).
+
+CPU, verified best-of-16 (the rows of docs/RESULTS.md)::
+
+    python bench/table3_protocols.py --dataset runs/full_local/dataset --texts runs/full_local/texts.npz \
+        --motions 24 --verified 16 --episodes 256 --seconds 30 --protocols first_frame/nominal \
+        random_frame/nominal random_frame/randomised --plant-feet --seed 2 --out docs/bench/table3_verified_cpu.json
 """
 
 from __future__ import annotations
@@ -39,11 +49,13 @@ PROTOCOLS = {
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from robotmdm.kernels.tracking import ERROR_TERMS
+    from robotmdm.learn.app.verified import SelectConfig, select_candidates
     from robotmdm.learn.checkpoint import shipped
     from robotmdm.learn.diffusion.generate import generate_for_prompts
     from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.fileio import atomic_write_json
+    from robotmdm.robot.motion import Motion
     from robotmdm.robot.plant_feet import foot_slide, plant_feet
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -63,8 +75,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--critic", default=None, help="also score every model's motions by this critic's Realism")
     ap.add_argument("--plant-feet", action="store_true", help="also track each model's motions planted (NAME+plant)")
+    ap.add_argument(
+        "--verified",
+        type=int,
+        default=0,
+        metavar="N",
+        help="N candidates per prompt: plain rows track the first, NAME+verifiedN the verified pick",
+    )
+    ap.add_argument("--verify-top-k", type=int, default=4, help="candidates per prompt tracked by --verified")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "table3_protocols_cpu.json"))
     args = ap.parse_args(argv)
+    if args.verified == 1 or args.verified < 0:
+        ap.error(f"--verified {args.verified}: give N >= 2 candidates per prompt (or 0 for none)")
     test = load_dataset(args.dataset).split("test")
     captions = [c.captions[0] for c in test if c.captions]
     prompts = [captions[k % len(captions)] for k in range(args.motions)]
@@ -86,9 +108,11 @@ def main(argv: list[str] | None = None) -> int:
     for spec in args.models:
         name, _, ckpt = spec.partition("=")
         t0 = time.perf_counter()
-        ms = generate_for_prompts(Path(ckpt), prompts, args.gen_seconds, args.seed, steps=args.gen_steps,
-                                  device=args.device, batch_size=256, text_cache=args.texts,
-                                  allow_encoder=not args.no_encoder)  # fmt: skip
+        per = max(args.verified, 1)  # candidates per prompt, request-major
+        cands = generate_for_prompts(Path(ckpt), [p for p in prompts for _ in range(per)], args.gen_seconds,
+                                     args.seed, steps=args.gen_steps, device=args.device, batch_size=256,
+                                     text_cache=args.texts, allow_encoder=not args.no_encoder)  # fmt: skip
+        ms = cands[::per]  # each prompt's first candidate: the plain rows (no selection)
         feats = [m.features for m in ms]
         out["times_s"][f"{name}/generate"] = time.perf_counter() - t0
         if critic is not None:
@@ -101,6 +125,31 @@ def main(argv: list[str] | None = None) -> int:
         variants = [(name, feats)]
         if args.plant_feet:  # the same motions with the root path from the planted feet (generate --plant-feet)
             variants.append((name + "+plant", [plant_feet(f, ms[0].fps)[0] for f in feats]))
+        if args.verified:  # generate --candidates N --verify on the same candidates, as sampled and planted
+            sel = SelectConfig(
+                candidates=per,
+                verify=True,
+                top_k=args.verify_top_k,
+                critic=args.critic,
+                policy=args.policy,
+                device=args.device,
+                sim_device=args.sim_device,
+                seed=args.seed,
+            )
+            sources = [("", [m.features for m in cands])]
+            if args.plant_feet:
+                sources.append(("+plant", [plant_feet(m.features, m.fps)[0] for m in cands]))
+            for tag, cf in sources:
+                t = time.perf_counter()
+                res = select_candidates([Motion(f, cands[0].fps) for f in cf], [repr(p) for p in prompts], sel)
+                row = f"{name}{tag}+verified{per}"
+                out["times_s"][f"{row}/select"] = time.perf_counter() - t
+                out.setdefault("verification", {})[row] = {
+                    "passed": int(sum(m.meta["certificate"]["passed"] for m in res.motions)),
+                    "of": len(res.motions), "top_k": min(args.verify_top_k, per),
+                    "critic_rank_of_pick": [m.meta["selection"]["critic_rank"] for m in res.motions],
+                }  # fmt: skip
+                variants.append((row, [m.features for m in res.motions]))
         for row_name, fs in variants:
             out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(
                 np.mean([foot_slide(f, ms[0].fps)["planted_speed_mps"] for f in fs]))  # fmt: skip
@@ -115,14 +164,16 @@ def main(argv: list[str] | None = None) -> int:
                 out["times_s"][f"{row_name}/{proto}"] = time.perf_counter() - t
                 atomic_write_json(Path(args.out), out)
     cols = (*ERROR_TERMS, "fall_rate")
-    print(f"{'row':40s} " + " ".join(f"{c:>20s}" for c in cols))
+    print(f"{'row':44s} " + " ".join(f"{c:>20s}" for c in cols))
     for row, r in out["rows"].items():
         cells = [f"{r[c]['mean']:.3f} +- {r[c]['ci95']:.3f}" for c in cols]
-        print(f"{row:40s} " + " ".join(f"{c:>20s}" for c in cells))
+        print(f"{row:44s} " + " ".join(f"{c:>20s}" for c in cells))
     for name, r in out.get("realism", {}).items():
         print(f"Realism {name}: mean {r['mean']:.2f}, max {r['max']:.2f}, "
               f"{100 * r['fraction_above_best_dataset_clip']:.1f} % above the best test clip "
               f"({out['realism_dataset_test']['max']:.2f})")  # fmt: skip
+    for row, v in out.get("verification", {}).items():
+        print(f"{row}: {v['passed']} of {v['of']} prompts with a passing certificate (top {v['top_k']} tracked)")
     print(f"wrote {args.out} ({sum(out['times_s'].values()):.0f} s)")
     return 0 if np.isfinite([r["fall_rate"]["mean"] for r in out["rows"].values()]).all() else 1
 
