@@ -10,7 +10,8 @@
 # timeline tracking), TABLE3=1 bench/table3_protocols.py --plant-feet on the shipped MDM and RobotMDM (issue 16:
 # T3_MOTIONS motions per model, default 2048, and as many 30-s episodes per protocol; its own dataset build
 # unless T3_DS names one; budget
-# T3_S, default 520 s; the JSON is saved after every row, RobotMDM's rows first).
+# T3_S, default 520 s; the JSON is saved after every row, RobotMDM's rows first; T3_ARGS adds flags, e.g.
+# "--verified 16" with T3_MOTIONS=256: the verified best-of-16 rows; planting runs on one CPU core, ~0.05 s a motion).
 # With ANCHOR_AB=C a second policy fine-tune runs beside the first on the same data with --anchor-coef C
 # (issue 17: does the anchor keep the library?); its export comes back as policy_anchor.pt (8 files then).
 # Needs the Warp parts installed in /tmp/site (docs/GPU.md) and .gpu/texts.npz.
@@ -43,7 +44,7 @@ if [ -n "${TABLE3:-}" ]; then  # issue 16: the shipped generators as sampled and
       --no-encoder --device "${DEV:-cuda}" --motions "${T3_MOTIONS:-2048}" --episodes "${T3_MOTIONS:-2048}" --seconds 30 \
       --models "RobotMDM=checkpoints/robotmdm.pt" "MDM=checkpoints/mdm.pt" --critic checkpoints/critic.pt \
       --protocols first_frame/nominal random_frame/nominal random_frame/randomised --plant-feet --seed 1 \
-      --out "$OUT/e/table3_plant_gpu.json" ) > /tmp/table3.log 2>&1 &
+      ${T3_ARGS:-} --out "$OUT/e/table3_plant_gpu.json" ) > /tmp/table3.log 2>&1 &
   p3=$!
 fi
 wait $pp
