@@ -24,7 +24,8 @@ CPU, verified best-of-16 (the rows of docs/RESULTS.md)::
     python bench/table3_protocols.py --dataset runs/full_local/dataset --texts runs/full_local/texts.npz \
         --motions 16 --verified 16 --episodes 256 --seconds 30 --protocols first_frame/nominal \
         random_frame/nominal random_frame/randomised --plant-feet --critic checkpoints/critic.pt \
-        --models RobotMDM=checkpoints/robotmdm.pt MDM=checkpoints/mdm.pt --seed 2 --out docs/bench/table3_verified_cpu.json
+        --models RobotMDM=checkpoints/robotmdm.pt MDM=checkpoints/mdm.pt --seed 2 \
+        --out docs/bench/table3_verified_cpu.json
 """
 
 from __future__ import annotations
