@@ -422,3 +422,44 @@ def test_generate_plant_feet(tiny, tmp_path, capsys):
     assert cli.main(_argv(tiny, tmp_path / "bad", "--plant-feet", "--root-path", "0.9:0.2,0")) == 2
     assert "--plant-feet" in capsys.readouterr().err
     assert cli.main(_argv(tiny, tmp_path / "bad2", "--plant-feet", "--no-plant-feet")) == 2
+
+
+def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
+    """``bench/table3_protocols.py --verified N`` on the tiny MDM: the plain row tracks each prompt's first of its N
+    candidates, the NAME+verifiedN row one of that prompt's critic's best k (what select_candidates returns), and the
+    JSON counts the certificates."""
+    import importlib.util
+
+    import robotmdm.learn.rl.track as track
+    from robotmdm.learn.diffusion.generate import generate_for_prompts
+    from robotmdm.robot.clip import Clip
+    from robotmdm.robot.dataset import write_dataset
+
+    standing = np.zeros((60, 47), np.float32)
+    standing[:, 0] = 0.45
+    write_dataset(tmp_path / "ds", [Clip(standing, [p], "test", {"clip_id": f"c{k}"}) for k, p in enumerate(PROMPTS)],
+                  {})  # fmt: skip
+    tracked, real = [], track.evaluate_tracking
+    monkeypatch.setattr(track, "evaluate_tracking", lambda policy, fs, fps, cfg: tracked.append(fs) or real(
+        policy, fs, fps, cfg))  # fmt: skip
+    spec = importlib.util.spec_from_file_location("bench_table3", REPO / "bench" / "table3_protocols.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out, texts = tmp_path / "t3.json", tiny["mdm"] + ".texts.npz"
+    argv = ["--dataset", str(tmp_path / "ds"), "--models", f"tiny={tiny['mdm']}", "--texts", texts, "--no-encoder",
+            "--motions", "2", "--verified", "3", "--verify-top-k", "2", "--gen-seconds", "1", "--gen-steps", "3",
+            "--episodes", "2", "--seconds", "1", "--protocols", "first_frame/nominal", "--sim-device", "cpu",
+            "--out", str(out)]  # fmt: skip
+    assert bench.main(argv) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["rows"]) == {"tiny first_frame/nominal", "tiny+verified3 first_frame/nominal"}
+    v = doc["verification"]["tiny+verified3"]
+    assert v["of"] == 2 and 0 <= v["passed"] <= 2 and v["top_k"] == 2 and set(v["critic_rank_of_pick"]) <= {0, 1}
+    cands = [m.features for m in generate_for_prompts(tiny["mdm"], [p for p in PROMPTS for _ in range(3)], 1.0, 0,
+                                                       steps=3, text_cache=texts)]  # fmt: skip
+    plain, verified = tracked
+    for r in range(2):
+        np.testing.assert_array_equal(plain[r], cands[3 * r])
+        assert any(np.array_equal(verified[r], c) for c in cands[3 * r : 3 * r + 3])
+    with pytest.raises(SystemExit):
+        bench.main([*argv[:-2], "--verified", "1", "--out", str(out)])
