@@ -5,7 +5,7 @@ the joint-angle RMS distance [deg] and of the root's final horizontal distance [
 over prompts. Prints a table and writes JSON.
 
     python bench/candidate_diversity.py --dataset runs/full_local/dataset --texts runs/full_local/texts.npz \\
-        --prompts 8 --candidates 8 --out docs/bench/candidate_diversity_cpu.json
+        --prompts 8 --candidates 8 --seed 2 --out docs/bench/candidate_diversity_cpu.json
 """
 
 from __future__ import annotations

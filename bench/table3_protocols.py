@@ -124,9 +124,19 @@ def main(argv: list[str] | None = None) -> int:
                 "mean": float(np.nanmean(r)), "p99": float(np.nanpercentile(r, 99)), "max": float(np.nanmax(r)),
                 "fraction_above_best_dataset_clip": float(np.mean(r > top)),
             }  # fmt: skip
-        variants = [(name, feats)]
+        # Every candidate as sampled ("") and, with --plant-feet, planted once ("+plant"); a row is a list of
+        # candidate indices into one of these (its planted-foot speed from plant_feet's report where there is one).
+        fps, raw = cands[0].fps, [m.features for m in cands]
+        sources = {"": raw}
         if args.plant_feet:  # the same motions with the root path from the planted feet (generate --plant-feet)
-            variants.append((name + "+plant", [plant_feet(f, ms[0].fps)[0] for f in feats]))
+            planted = [plant_feet(f, fps) for f in raw]
+            sources["+plant"] = [f for f, _ in planted]
+            slide = {"": [rep["slide_before_mps"] for _, rep in planted],
+                     "+plant": [rep["slide_after_mps"] for _, rep in planted]}  # fmt: skip
+        else:
+            slide = {}  # measured per row below, on the rows' motions only
+        first = list(range(0, len(cands), per))
+        variants = [(name + tag, tag, first) for tag in sources]
         if args.verified:  # generate --candidates N --verify on the same candidates, as sampled and planted
             sel = SelectConfig(
                 candidates=per,
@@ -138,12 +148,9 @@ def main(argv: list[str] | None = None) -> int:
                 sim_device=args.sim_device,
                 seed=args.seed,
             )
-            sources = [("", [m.features for m in cands])]
-            if args.plant_feet:
-                sources.append(("+plant", [plant_feet(m.features, m.fps)[0] for m in cands]))
-            for tag, cf in sources:
+            for tag, cf in sources.items():
                 t = time.perf_counter()
-                res = select_candidates([Motion(f, cands[0].fps) for f in cf], [repr(p) for p in prompts], sel)
+                res = select_candidates([Motion(f, fps) for f in cf], [repr(p) for p in prompts], sel)
                 row = f"{name}{tag}+verified{per}"
                 out["times_s"][f"{row}/select"] = time.perf_counter() - t
                 out.setdefault("verification", {})[row] = {
@@ -151,16 +158,20 @@ def main(argv: list[str] | None = None) -> int:
                     "of": len(res.motions), "top_k": min(args.verify_top_k, per),
                     "critic_rank_of_pick": [m.meta["selection"]["critic_rank"] for m in res.motions],
                 }  # fmt: skip
-                variants.append((row, [m.features for m in res.motions]))
-        for row_name, fs in variants:
-            out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(
-                np.mean([foot_slide(f, ms[0].fps)["planted_speed_mps"] for f in fs]))  # fmt: skip
+                variants.append((row, tag, list(res.picks)))
+        for row_name, tag, idx in variants:
+            fs = [sources[tag][i] for i in idx]
+            if tag in slide:
+                speeds = [slide[tag][i] for i in idx]
+            else:
+                speeds = [foot_slide(f, fps)["planted_speed_mps"] for f in fs]
+            out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(np.mean(speeds))
             for proto in args.protocols:
                 t = time.perf_counter()
                 cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,
                                              device=args.sim_device, seed=args.seed, progress=False,
                                              **PROTOCOLS[proto])  # fmt: skip
-                res = evaluate_tracking(args.policy, fs, ms[0].fps, cfg)
+                res = evaluate_tracking(args.policy, fs, fps, cfg)
                 keys = (*ERROR_TERMS, "fall_rate", "falls_per_episode")
                 out["rows"][f"{row_name} {proto}"] = {k: res[k] for k in keys}
                 out["times_s"][f"{row_name}/{proto}"] = time.perf_counter() - t
