@@ -20,7 +20,11 @@
 #   PER_FAMILY=1 STEPS=4 PARA_S=300 TEXTS=runs/full_local/texts.npz OUT=/tmp/o bash bench/gpu_policy_and_generator.sh
 set -u
 OUT=${OUT:?set OUT}
-mkdir -p "$OUT/p" "$OUT/g"
+mkdir -p "$OUT/p" "$OUT/g" /tmp/pkg
+# The package for the jobs started from here (the sub-scripts set it up too, but not before TABLE3 needs it:
+# session 14 lost its Table 3 job to "No module named robotmdm").
+ln -sfn "$PWD" /tmp/pkg/robotmdm
+export PYTHONPATH="${PYTHONPATH:+$PYTHONPATH:}/tmp/pkg:$PWD" PYTHONUNBUFFERED=1
 t0=$(date +%s)
 W=runs/broad OUT="$OUT/p" bash bench/gpu_policy_broad.sh > /tmp/policy_broad.log 2>&1 &
 pp=$!
