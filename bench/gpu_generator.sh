@@ -10,6 +10,7 @@
 #    trained one of issue 16), two variants side by side on the card for FT_MIN minutes each, the same data,
 #    seed, lr and batch: "paper" (Eq. 7 on the conditional single-step prediction) and "guided" (the critic
 #    term on the guided x0, --critic-guidance 2.5, what sampling produces: issue 16 scope 4);
+#    FT_VARIANTS=paper (or guided) runs one of them;
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
 #    `timeout PARA_S`.
 # $OUT gets mdm_shipped.pt, robotmdm_paper.pt, robotmdm_guided.pt (slim float16 exports, 4.7 MB each, cards
@@ -51,13 +52,20 @@ ft() { # name extra-args...
   python cli.py export-model "$RUN/robotmdm_$name.pt" --out "$RUN/slim/robotmdm_$name.pt" | tail -1
   cp "$RUN/slim/robotmdm_$name.pt" "$OUT/"
 }
-ft paper &
-p1=$!
-ft guided --critic-guidance 2.5 &
-p2=$!
-wait $p1 $p2
+# FT_VARIANTS: which of the two (default both; session 14's CPU paraphrase test: "guided" ignored the prompt,
+# mean top-1 0.07 against the paper form's 0.43, so FT_VARIANTS=paper gives the card to the one worth keeping).
+pids=()
+for v in ${FT_VARIANTS:-paper guided}; do
+  case $v in
+    paper) ft paper & ;;
+    guided) ft guided --critic-guidance 2.5 & ;;
+    *) echo "FT_VARIANTS: unknown variant $v (paper, guided)"; exit 2 ;;
+  esac
+  pids+=($!)
+done
+wait "${pids[@]}"
 stamp "fine-tunes done"
-for n in paper guided; do tail -c 400 "$RUN/finetune_$n.log" | tr '\r' '\n' | tail -1; done
+for n in ${FT_VARIANTS:-paper guided}; do tail -c 400 "$RUN/finetune_$n.log" | tr '\r' '\n' | tail -1; done
 
 # 3. Paraphrase test of the shipped MDM and the new models.
 if [ "$PARA_S" -gt 0 ]; then
