@@ -16,8 +16,11 @@
 #   PPO_ARGS="--rollouts 1 --iterations 1 --torch-threads 1"; 42 s with a warm Warp kernel cache):
 #   DEVICE (cuda), WORLDS ("4096 16384"), STEPS (policy steps per sim timing, 200), ROB (robustness
 #   world-steps, 1000000), ACC_WORLDS / ACC_STEPS (equal-accuracy check, 64 / 50), PPO_S (PPO part
-#   limit, 210), BUDGET_S (whole script, 530), PPO_ARGS (extra ppo_throughput.py flags), MJW_WHEEL
-#   (a mujoco_warp wheel to install into /tmp/site with --no-deps when it is not importable).
+#   limit, 210; 0 skips the PPO part), BUDGET_S (whole script, 530), PPO_ARGS (extra ppo_throughput.py flags),
+#   SIM_ARGS (extra sim_throughput.py flags), MJW_WHEEL (a mujoco_warp wheel to install into /tmp/site with
+#   --no-deps when it is not importable).
+# Session 14 ran out of the sim part's time before Newton's rows (MuJoCo Warp's compile and tuning took most of
+# it); Newton's rows alone, beside ours and MuJoCo C in the same run: PPO_S=0 SIM_ARGS=--no-mujoco-warp.
 set -u
 OUT=${OUT:?set OUT}
 export PYTHONPATH=${PYTHONPATH:-/tmp/site}:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
@@ -36,17 +39,19 @@ python -c "import mujoco_warp, newton; print('mujoco_warp ok, newton', newton.__
 
 # 1. PPO loop (first: the numbers users wait for; ours compile here, shared by the sim part).
 ppo_s=${PPO_S:-210}
-timeout "$ppo_s" python bench/ppo_throughput.py --device "$DEVICE" --worlds $WORLDS \
-  --budget-s $((ppo_s - 40)) --out "$OUT/ppo_throughput.json" ${PPO_ARGS:-} > "$LOGS/ppo_throughput.log" 2>&1
-echo "ppo part: rc $? after $(( $(date +%s) - t0 )) s"
-grep -E "^  (graph_check|physics|env|env_self_collision|collection|iteration|profile) " "$LOGS/ppo_throughput.log" | tail -14
+if [ "$ppo_s" -gt 0 ]; then
+  timeout "$ppo_s" python bench/ppo_throughput.py --device "$DEVICE" --worlds $WORLDS \
+    --budget-s $((ppo_s - 40)) --out "$OUT/ppo_throughput.json" ${PPO_ARGS:-} > "$LOGS/ppo_throughput.log" 2>&1
+  echo "ppo part: rc $? after $(( $(date +%s) - t0 )) s"
+  grep -E "^  (graph_check|physics|env|env_self_collision|collection|iteration|profile) " "$LOGS/ppo_throughput.log" | tail -14
+fi
 
 # 2. Simulators (what is left, less 25 s for the tar and the table).
 left=$(( BUDGET_S - ($(date +%s) - t0) - 25 ))
 timeout "$left" python bench/sim_throughput.py --device "$DEVICE" --worlds $WORLDS --engine-worlds $WORLDS \
   --steps "${STEPS:-200}" \
   --robustness-world-steps "${ROB:-1000000}" --accuracy-worlds "${ACC_WORLDS:-64}" \
-  --accuracy-steps "${ACC_STEPS:-50}" --out "$OUT/sim_throughput.json" > "$LOGS/sim_throughput.log" 2>&1
+  --accuracy-steps "${ACC_STEPS:-50}" ${SIM_ARGS:-} --out "$OUT/sim_throughput.json" > "$LOGS/sim_throughput.log" 2>&1
 echo "sim part: rc $? after $(( $(date +%s) - t0 )) s (limit $left s)"
 
 tar -czf "$OUT/logs.tar.gz" -C "$LOGS" . 2>/dev/null

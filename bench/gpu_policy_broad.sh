@@ -16,6 +16,8 @@
 # about MOCAP_SHARE (default 0.4) of the episodes start on it: RSI draws a clip uniformly from all
 # listed, so K = round(share / (1 - share) * (other clips) / (mocap clips)), at least 1 (--extra-repeat;
 # the counts and the share reached go to timing.txt).
+# POLICY_INIT=P warm-starts from P instead of checkpoints/policy.pt (and anchors to it with ANCHOR), e.g. the last
+# GPU run's policy.pt carried in, to continue a fine-tune over several calls.
 # ANCHOR=C passes --anchor-coef C (keep the shipped policy's actions on the library's own clips: issue 17's
 # guard against forgetting them). SHARE_FROM=W2 uses the library and augmented copies another run of this
 # script is building in W2 (waits for them, up to 400 s) instead of building its own: two variants side by side.
@@ -92,7 +94,7 @@ echo "train-policy budget $MIN min" | tee -a "$OUT/timing.txt"
     done
 ) &
 SAVER=$!
-python cli.py train-policy --dataset "$LIB" "${SRC[@]}" "${REP[@]}" --init checkpoints/policy.pt ${ANCHOR:+--anchor-coef "$ANCHOR"} \
+python cli.py train-policy --dataset "$LIB" "${SRC[@]}" "${REP[@]}" --init "${POLICY_INIT:-checkpoints/policy.pt}" ${ANCHOR:+--anchor-coef "$ANCHOR"} \
     --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
     > "$W/train.log" 2>&1
 RC=$?
