@@ -114,8 +114,8 @@ def main(argv=None) -> int:
             f"{r['s_per_batch']:>10.3f}{r['ms_per_motion']:>11.1f}"
         )
     doc = {
-        "what": f"seconds per batch of {args.seconds:g}-second motions, {args.steps} denoiser steps (DDPM over an evenly spaced "
-        f"schedule; DDIM costs the same per step), classifier-free guidance 2.5",
+        "what": f"seconds per batch of {args.seconds:g}-second motions, {args.steps} denoiser steps (DDPM over an "
+        f"evenly spaced schedule; DDIM costs the same per step), classifier-free guidance 2.5",
         "weights": "random (default MDMConfig shape); timing does not depend on the weights",
         "torch": torch.__version__,
         "host": platform.node(),

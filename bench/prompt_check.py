@@ -121,4 +121,4 @@ if __name__ == "__main__":
         raise SystemExit(main())
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2)
+        raise SystemExit(2) from None

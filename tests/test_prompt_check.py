@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import train_tiny_mdm
 
 REPO = Path(__file__).resolve().parents[1]
@@ -46,7 +45,8 @@ def test_prompt_check_rows(setup):
     out = setup["tmp"] / "pc.json"
     argv = ["--dataset", setup["ds"], "--prompt", PROMPTS[0], "--family", "wave_one_hand", "--samples", "3",
             "--seconds", "1", "--steps", "3", "--models", f"a={setup['mdm']},b={setup['mdm']}",
-            "--evaluator", str(EVALUATOR), "--text-cache", setup["cache"], "--no-encoder", "--out", str(out)]  # fmt: skip
+            "--evaluator", str(EVALUATOR), "--text-cache", setup["cache"], "--no-encoder",
+            "--out", str(out)]  # fmt: skip
     assert _bench().main(argv) == 0
     doc = json.loads(out.read_text())
     assert set(doc["rows"]) == {"a", "b"}
