@@ -1327,27 +1327,14 @@ def _command_name(args: argparse.Namespace) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     from robotmdm.robot.console import set_verbose
-    from robotmdm.robot.errors import InputError
+    from robotmdm.robot.errors import run_reporting_user_errors
 
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as done:  # --help (0) or a bad argument (2, its one line already printed)
         return int(done.code or 0)
     set_verbose(getattr(args, "verbose", False))
-    try:
-        code = COMMANDS[_command_name(args)](args)
-    except InputError as err:
-        print(f"robotmdm: error: {err}", file=sys.stderr)
-        return 2
-    except OSError as err:
-        if err.filename is None:  # not about a file the user named: a real failure, keep the traceback
-            raise
-        print(f"robotmdm: error: {err.filename}: {err.strerror or type(err).__name__}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("robotmdm: interrupted", file=sys.stderr)
-        return 130
-    return int(code or 0)
+    return run_reporting_user_errors(lambda: COMMANDS[_command_name(args)](args), "robotmdm")
 
 
 if __name__ == "__main__":

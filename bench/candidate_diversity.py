@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -73,4 +75,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "candidate_diversity"))

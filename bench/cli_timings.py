@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "docs" / "bench" / "cli_timings.json"
 
@@ -123,4 +125,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_reporting_user_errors(main, "cli_timings"))

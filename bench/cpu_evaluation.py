@@ -118,10 +118,6 @@ def main(argv: list[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
-    from robotmdm.robot.errors import InputError
+    from robotmdm.robot.errors import run_reporting_user_errors
 
-    try:
-        raise SystemExit(main())
-    except InputError as err:  # a user error: one line, exit status 2
-        print(f"cpu_evaluation: error: {err}", file=sys.stderr)
-        raise SystemExit(2) from None
+    raise SystemExit(run_reporting_user_errors(main, "cpu_evaluation"))

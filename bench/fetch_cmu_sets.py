@@ -27,6 +27,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 COMMIT = "79529f962ade3274163af53cd92179cee2ed9407"
 """The snapshot the lists below were chosen from (its newest commit on 2026-12-18)."""
 
@@ -196,4 +198,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "fetch_cmu_sets"))

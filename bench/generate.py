@@ -19,6 +19,8 @@ from pathlib import Path
 
 import torch
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "docs" / "bench" / "generate.json"
 
@@ -131,4 +133,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_reporting_user_errors(main, "generate"))

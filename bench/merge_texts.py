@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import sys
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 
 def main(argv: list[str] | None = None) -> int:
     from robotmdm.learn.diffusion.text_encoder import EmbeddingCache
@@ -24,4 +26,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_reporting_user_errors(main, "merge_texts"))

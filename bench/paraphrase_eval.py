@@ -39,6 +39,7 @@ from robotmdm.learn.evaluation.paraphrases import (
     retrieve_family,
 )
 from robotmdm.robot.dataset import load_dataset
+from robotmdm.robot.errors import run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.plant_feet import foot_slide, plant_feet
 
@@ -168,4 +169,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_reporting_user_errors(main, "paraphrase_eval"))

@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 VOLATILE_KEYS = {
     "save_id", "saved_at", "finished_at", "created", "wall_time_s", "timing_s", "steps_per_s", "sha256",
     "checkpoint_sha256", "source_sha256", "start_sha256", "critic_sha256", "hardware", "bytes", "outputs",
@@ -155,4 +157,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "pipeline_fingerprint"))

@@ -13,10 +13,11 @@ CPU only (the CPU path is deterministic); 16 worlds, 3 iterations of 8 steps, sm
 from __future__ import annotations
 
 import hashlib
-import sys
 import tempfile
 
 import numpy as np
+
+from robotmdm.robot.errors import run_reporting_user_errors
 
 
 def main() -> int:
@@ -54,4 +55,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "ppo_fingerprint"))

@@ -29,13 +29,14 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from robotmdm.robot.errors import run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 GPU_WORLDS = (4096, 16384)
@@ -462,4 +463,4 @@ def _config_json(cfg: PpoBenchConfig) -> dict:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "ppo_throughput"))

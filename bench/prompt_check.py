@@ -28,7 +28,7 @@ from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.evaluation.evaluator import load_evaluator
 from robotmdm.learn.evaluation.paraphrases import family_centroids, retrieve_family
 from robotmdm.robot.dataset import load_dataset
-from robotmdm.robot.errors import InputError
+from robotmdm.robot.errors import InputError, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -117,8 +117,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    try:
-        raise SystemExit(main())
-    except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        raise SystemExit(2) from None
+    raise SystemExit(run_reporting_user_errors(main, "prompt_check"))

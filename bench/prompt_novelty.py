@@ -22,6 +22,7 @@ import numpy as np
 from robotmdm.learn.diffusion.caption_index import KNOWN_PROMPT_COSINE, CaptionIndex
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.evaluation.paraphrases import PARAPHRASES_PATH, load_paraphrases, load_unrelated
+from robotmdm.robot.errors import run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,4 +84,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_reporting_user_errors(main, "prompt_novelty"))

@@ -23,6 +23,7 @@ from robotmdm.render.raycast import render_images
 from robotmdm.render.scene import build_scene, self_colliding_bodies
 from robotmdm.render.video import Caption, RenderConfig, cameras_for, draw_text, write_video
 from robotmdm.robot.description import load_robot
+from robotmdm.robot.errors import run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.motion import MotionStates, joint_velocities
 from robotmdm.robot.rotations import quat_from_yaw
@@ -130,4 +131,4 @@ def main(argv: list[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_reporting_user_errors(main, "render"))

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from robotmdm.robot.description import load_robot
+from robotmdm.robot.errors import run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.mocap.retarget import RetargetConfig, retarget_clips, robot_keypoints_np
 from robotmdm.robot.mocap.synthetic import robot_source
@@ -114,4 +115,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_reporting_user_errors(main, "retarget"))

@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -53,4 +55,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "sim_parity"))

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OUT = ROOT / "docs" / "bench" / "sim_throughput.json"
 GPU_WORLDS = (1024, 4096, 16384)
@@ -469,4 +471,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "sim_throughput"))

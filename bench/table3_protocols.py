@@ -39,6 +39,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from robotmdm.robot.errors import run_reporting_user_errors
+
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = {
     "first_frame/nominal": {"random_start": False, "randomize": False},
@@ -192,4 +194,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "table3_protocols"))

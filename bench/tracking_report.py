@@ -13,9 +13,10 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import sys
 import time
 from pathlib import Path
+
+from robotmdm.robot.errors import run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 COLUMNS = [
@@ -90,4 +91,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(run_reporting_user_errors(main, "tracking_report"))

@@ -57,6 +57,7 @@ from robotmdm.learn.diffusion import mdm as mdm_module  # noqa: E402
 from robotmdm.learn.diffusion.mdm import PRESETS  # noqa: E402
 from robotmdm.learn.diffusion.text_encoder import EMBED_DIM  # noqa: E402
 from robotmdm.learn.diffusion.train_mdm import MDMTrainer, TrainClip, TrainMDMConfig, caption_table  # noqa: E402
+from robotmdm.robot.errors import run_reporting_user_errors  # noqa: E402
 from robotmdm.robot.motion import FEATURE_DIM, MOTION_FPS  # noqa: E402
 
 
@@ -268,4 +269,4 @@ def main() -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_reporting_user_errors(main, "train_mdm_throughput"))

@@ -1,5 +1,7 @@
 """User-facing errors. ``cli.py`` prints them as one line and exits with status 2."""
 
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -18,3 +20,25 @@ def require_file(path: str | Path | None, flag: str, what: str, hint: str = "") 
     if not p.is_file():
         raise InputError(f"{flag} {p}: {what} not found" + (f" ({hint})" if hint else ""))
     return p
+
+
+def run_reporting_user_errors(fn: Callable[[], int | None], prog: str) -> int:
+    """Run ``fn`` (a command's or a script's main) and return its exit status.
+
+    A user error is one line on stderr, ``<prog>: error: <message>``, and status 2: an InputError, or an
+    OSError about a file (its name and the reason). Ctrl-C is ``<prog>: interrupted`` and status 130.
+    Anything else is a bug and keeps its traceback.
+    """
+    try:
+        return int(fn() or 0)
+    except InputError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        if err.filename is None:  # not about a file the user named: a real failure, keep the traceback
+            raise
+        print(f"{prog}: error: {err.filename}: {err.strerror or type(err).__name__}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
