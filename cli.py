@@ -32,6 +32,15 @@ def _float_arg(text: str, flag: str) -> float:
     return value
 
 
+def _value_cap_arg(text: str) -> float | None:
+    """finetune --value-cap: a number, 'none' (no cap) or 'data' (resolved by finetune; 10 stands in)."""
+    if text.lower() == "none":
+        return None
+    if text.lower() == "data":
+        return 10.0
+    return _float_arg(text, "--value-cap")
+
+
 # ----------------------------------------------------------------------------------------------
 # argument types: every numeric, device and output flag is checked here, while parsing, before any
 # heavy import or work (_Parser prints "robotmdm: error: CMD: argument --flag: ..." and exits 2)
@@ -806,7 +815,8 @@ def _finetune(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         lr=args.lr,
         beta=args.beta,
-        value_cap=None if args.value_cap.lower() == "none" else _float_arg(args.value_cap, "--value-cap"),
+        value_cap=_value_cap_arg(args.value_cap),
+        value_cap_from_data=args.value_cap.lower() == "data",
         critic_guidance=args.critic_guidance,
         batch_size=args.batch_size,
         ema_decay=args.ema_decay,
@@ -896,7 +906,11 @@ def _add_robotmdm(sub) -> None:
     f.add_argument("--max-steps", type=positive_int, default=None, help="stop at this total step count")
     f.add_argument("--lr", type=positive_float, default=1e-5, help="AdamW learning rate")
     f.add_argument("--beta", type=nonneg_float, default=0.001, help="weight of the critic term (paper: 0.001)")
-    f.add_argument("--value-cap", default="10", help="cap of v(m_t) in the critic term ('none': the paper's Eq. 7)")
+    f.add_argument(
+        "--value-cap",
+        default="10",
+        help="cap of v(m_t) in the critic term ('none': the paper's Eq. 7; 'data': the best training clip's Realism)",
+    )
     f.add_argument("--critic-guidance", type=finite_float, default=None,
                    help="score the guided x0 at this scale (default: the conditional prediction)")  # fmt: skip
     f.add_argument("--batch-size", type=positive_int, default=256, help="motions per step (paper: 256)")

@@ -11,7 +11,7 @@ import torch
 
 import cli
 from robotmdm.learn.checkpoint import read_card, save_checkpoint
-from robotmdm.learn.diffusion.finetune import FinetuneConfig, finetune, finetune_loss
+from robotmdm.learn.diffusion.finetune import FinetuneConfig, data_value_cap, finetune, finetune_loss
 from robotmdm.learn.diffusion.generate import sample_motions
 from robotmdm.learn.diffusion.mdm import MDMConfig
 from robotmdm.learn.diffusion.scheduler import SchedulerConfig
@@ -206,6 +206,32 @@ def test_value_cap_bounds_the_critic_term_and_its_gradient():
     assert float(grad.abs().max()) == 0.0
     high = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g(), value_cap=float(v.max()) + 1)
     torch.testing.assert_close(high.loss, free.loss)
+
+
+def test_value_cap_from_data_is_the_best_training_clip(trained, tmp_path, capsys):
+    """--value-cap data caps at the highest Realism of any training clip (checked against the windows
+    computed here), records it on the card, and the CLI resolves it the same way."""
+    tmp, clips, base = trained
+    critic = load_critic(tmp / "critic.pt")
+    best = max(float(realism_per_motion(critic, torch.from_numpy(c.features[None]))[0]) for c in clips)
+    assert data_value_cap(critic, clips, TINY.max_frames) == pytest.approx(best, abs=1e-5)
+    # Truncated to the model's frames: the cap of 30-frame prefixes is that of the prefixes.
+    short = max(float(realism_per_motion(critic, torch.from_numpy(c.features[None, :30]))[0]) for c in clips)
+    assert data_value_cap(critic, clips, 30) == pytest.approx(short, abs=1e-5)
+    cfg = ft_config(tmp_path, base, tmp / "critic.pt", max_steps=2, value_cap_from_data=True)
+    finetune(cfg, clips=clips)
+    assert read_card(cfg.out)["value_cap"] == pytest.approx(best, abs=1e-5)
+    with pytest.raises(InputError, match="value_cap is None"):
+        finetune(ft_config(tmp_path, base, tmp / "critic.pt", value_cap=None, value_cap_from_data=True), clips=clips)
+    data = _write_dataset(tmp_path / "ds", clips)
+    out = tmp_path / "cli.pt"
+    args = ["finetune", "--mdm", base.out, "--critic", str(tmp / "critic.pt"), "--dataset", str(data)]
+    args += ["--out", str(out), "--text-cache", base.text_cache, "--no-encoder", "--max-steps", "1"]
+    assert cli.main(args + ["--batch-size", "4", "--value-cap", "data"]) == 0
+    train = [c for k, c in enumerate(clips) if k % 4 != 3]  # _write_dataset's train split
+    assert read_card(out)["value_cap"] == pytest.approx(data_value_cap(critic, train, TINY.max_frames), abs=1e-5)
+    assert cli.main(args + ["--value-cap", "high", "--no-resume"]) == 2
+    assert "--value-cap high" in capsys.readouterr().err
 
 
 def test_finetune_raises_realism_and_keeps_l_mdm_bounded(trained):

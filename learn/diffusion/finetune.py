@@ -52,7 +52,7 @@ from robotmdm.learn.diffusion.train_mdm import (
     loss_counts,
     training_loss,
 )
-from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_per_motion
+from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_of_motions, realism_per_motion
 from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
@@ -85,6 +85,11 @@ class FinetuneConfig(TrainerConfig):
     off its data, and without the cap Eq. 7 rewards pushing the motion further there (the tiny
     pipeline's Realism ran to ~1e3). The cap removes that gradient and leaves Eq. 7 unchanged below
     it. The logged Realism is uncapped. None: the paper's Eq. 7 as written."""
+    value_cap_from_data: bool = False
+    """Cap at the critic's data range instead of ``value_cap``: the highest Realism of any training clip
+    under this critic (:func:`data_value_cap`). Above it v is an extrapolation off every motion the critic
+    was fitted on, so Eq. 7 gets no gradient there (issue #16: 'no motion above the best dataset clip').
+    The card records the resolved cap."""
     critic_guidance: float | None = None
     """Where the critic term scores (issue #16 scope 4). None: the conditional prediction p(M_d, d, c),
     as the paper. A scale s: the classifier-free-guided prediction x0_u + s (x0_c - x0_u) at the same
@@ -120,6 +125,8 @@ def _validate(config: FinetuneConfig) -> None:
         raise InputError(f"critic_guidance must be finite or None, got {config.critic_guidance}")
     if Path(config.out).resolve() == Path(config.mdm).resolve():
         raise InputError(f"{config.out}: the output must differ from the starting checkpoint")
+    if config.value_cap_from_data and config.value_cap is None:
+        raise InputError("value_cap_from_data needs a cap to replace; value_cap is None (the uncapped Eq. 7)")
 
 
 @dataclass
@@ -168,6 +175,18 @@ def finetune_loss(
     r = realism_per_motion(critic, features, mask)
     realism = r[~torch.isnan(r)].mean() if bool((~torch.isnan(r)).any()) else r.new_zeros(())
     return FinetuneLoss(out.l_mdm - beta * critic_term, out.l_mdm, critic_term, realism, features)
+
+
+@torch.no_grad()
+def data_value_cap(critic: MotionCritic, clips: list[TrainClip], max_frames: int, batch: int = 256) -> float:
+    """The highest Realism (mean pessimistic window value, as :meth:`MotionCritic.objective`) of the clips' first
+    ``max_frames`` frames under ``critic``: the top of the critic's data range."""
+    motions = [c.features[:max_frames] for c in clips]
+    r = realism_of_motions(critic, motions, batch=batch, pessimistic=True)  # the v that Eq. 7 maximises
+    r = r[np.isfinite(r)]
+    if r.size == 0:
+        raise InputError("value cap from data: no training clip is longer than the critic's window")
+    return float(r.max())
 
 
 def _load_start(path: Path, device: torch.device) -> tuple[MDM, DiffusionScheduler, dict, dict]:
@@ -245,6 +264,9 @@ def finetune(
     too_short = [i for i, c in enumerate(clips) if min(c.features.shape[0], model.config.max_frames) < critic.window]
     if too_short:
         raise InputError(f"finetune: clip {too_short[0]} is shorter than the critic's window of {critic.window} frames")
+    value_cap = config.value_cap
+    if config.value_cap_from_data:
+        value_cap = data_value_cap(critic, clips, model.config.max_frames)
 
     torch.manual_seed(config.seed)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -319,6 +341,7 @@ def finetune(
             "train_clips": len(clips),
             "finetuned_from": finetuned_from,
             "critic": {"path": str(config.critic), "sha256": critic_hash, "window": critic.window},
+            "value_cap": value_cap,
             "metrics": summary(),
         }
         save_checkpoint(out, CHECKPOINT_KIND, st, card)
@@ -344,7 +367,7 @@ def finetune(
             assert keep is not None
             res = finetune_loss(
                 net, scheduler, critic, x[shard], text[shard], mask_t[shard], config.beta, t=rn.t[shard],
-                noise=rn.noise[shard], keep_cond=keep[shard], value_cap=config.value_cap,
+                noise=rn.noise[shard], keep_cond=keep[shard], value_cap=value_cap,
             )  # fmt: skip
             # Shares of the global means: L_MDM over valid frames x columns, the critic term and the
             # Realism over motions (every clip is longer than the critic's window, so no motion is NaN).
@@ -357,7 +380,7 @@ def finetune(
         else:
             res = finetune_loss(
                 model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all,
-                value_cap=config.value_cap, critic_guidance=config.critic_guidance,
+                value_cap=value_cap, critic_guidance=config.critic_guidance,
             )  # fmt: skip
             loss = res.loss
             total, l_mdm = float(res.loss.detach()), float(res.l_mdm.detach())
