@@ -818,6 +818,7 @@ def _finetune(args: argparse.Namespace) -> int:
         value_cap=_value_cap_arg(args.value_cap),
         value_cap_from_data=args.value_cap.lower() == "data",
         critic_guidance=args.critic_guidance,
+        critic_max_step_fraction=args.critic_max_step_fraction,
         batch_size=args.batch_size,
         ema_decay=args.ema_decay,
         checkpoint_minutes=args.checkpoint_minutes,
@@ -913,6 +914,8 @@ def _add_robotmdm(sub) -> None:
     )
     f.add_argument("--critic-guidance", type=finite_float, default=None,
                    help="score the guided x0 at this scale (default: the conditional prediction)")  # fmt: skip
+    f.add_argument("--critic-max-step-fraction", type=positive_float, default=None,
+                   help="critic term only where d < this fraction of the steps (default: all)")  # fmt: skip
     f.add_argument("--batch-size", type=positive_int, default=256, help="motions per step (paper: 256)")
     f.add_argument("--ema-decay", type=unit_float, default=0.9999, help="EMA decay of the weights")
     f.add_argument("--checkpoint-minutes", type=positive_float, default=5.0, help="checkpoint period [min]")

@@ -10,10 +10,11 @@
 #    trained one of issue 16), two variants side by side on the card for FT_MIN minutes each, the same data,
 #    seed, lr and batch: "paper" (Eq. 7 on the conditional single-step prediction) and "guided" (the critic
 #    term on the guided x0, --critic-guidance 2.5, what sampling produces: issue 16 scope 4);
-#    FT_VARIANTS=paper (or guided) runs one of them;
+#    FT_VARIANTS=paper (or guided) runs one of them; "capdata" (--value-cap data: the critic term capped at the
+#    best training clip's Realism, issue 16's range target) is a third on request (FT_VARIANTS="paper capdata");
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
 #    `timeout PARA_S`.
-# $OUT gets mdm_shipped.pt, robotmdm_paper.pt, robotmdm_guided.pt (slim float16 exports, 4.7 MB each, cards
+# $OUT gets mdm_shipped.pt, robotmdm_<variant>.pt (slim float16 exports, 4.7 MB each, cards
 # inside the tarball), paraphrase_gpu.json and generator_logs.tgz (cards, logs, metrics); with TL_TIMING=1
 # also timeline_timing.json (step 4).
 # CPU rehearsal: CLIPS=240 DEV=cpu BATCH=4 MDM_MIN=0.3 FT_MIN=0.2 SAMPLES=1 PER_FAMILY=1 STEPS=4 PARA_S=600 \
@@ -59,7 +60,8 @@ for v in ${FT_VARIANTS:-paper guided}; do
   case $v in
     paper) ft paper & ;;
     guided) ft guided --critic-guidance 2.5 & ;;
-    *) echo "FT_VARIANTS: unknown variant $v (paper, guided)"; exit 2 ;;
+    capdata) ft capdata --value-cap data & ;;
+    *) echo "FT_VARIANTS: unknown variant $v (paper, guided, capdata)"; exit 2 ;;
   esac
   pids+=($!)
 done
@@ -71,7 +73,7 @@ for n in ${FT_VARIANTS:-paper guided}; do tail -c 400 "$RUN/finetune_$n.log" | t
 if [ "$PARA_S" -gt 0 ]; then
   python bench/merge_texts.py "$RUN/eval_texts.npz" "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz
   models=mdm=checkpoints/mdm.pt,new_mdm=$RUN/slim/mdm_shipped.pt
-  for n in paper guided; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
+  for n in paper guided capdata; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
     --samples "${SAMPLES:-4}" --per-family "${PER_FAMILY:-8}" ${STEPS:+--steps "$STEPS"} \
     --text-cache "$RUN/eval_texts.npz" --no-encoder --plant-feet --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -4
@@ -88,8 +90,8 @@ if [ -n "${TL_TIMING:-}" ]; then
 fi
 rm -f "$OUT/mdm_presets_logs.tgz"
 tar czf "$OUT/generator_logs.tgz" --ignore-failed-read -C "$RUN" gpu_train_mdm.log train_shipped.log finetune_paper.log finetune_guided.log \
-  paraphrase.log timeline_timing.log slim/mdm_shipped.pt.json slim/robotmdm_paper.pt.json slim/robotmdm_guided.pt.json \
-  robotmdm_paper.pt.csv robotmdm_guided.pt.csv -C "$OUT" mdm_presets_metrics.json 2> /dev/null
+  finetune_capdata.log paraphrase.log timeline_timing.log slim/mdm_shipped.pt.json slim/robotmdm_paper.pt.json \
+  slim/robotmdm_guided.pt.json slim/robotmdm_capdata.pt.json robotmdm_paper.pt.csv robotmdm_guided.pt.csv robotmdm_capdata.pt.csv -C "$OUT" mdm_presets_metrics.json 2> /dev/null
 rm -f "$OUT/mdm_presets_metrics.json"
 ls -la "$OUT"
 stamp "all done"

@@ -208,6 +208,28 @@ def test_value_cap_bounds_the_critic_term_and_its_gradient():
     torch.testing.assert_close(high.loss, free.loss)
 
 
+def test_critic_term_only_at_low_noise():
+    """critic_max_step: the term is (1 / B) sum over the motions noised at d < d_max, and the others send it
+    no gradient; d_max above every step is Eq. 7 unchanged."""
+    model, sched, critic, x, emb, mask, g = _eq7_batch()
+    t = torch.tensor([3, 40, 10, 49])
+    noise = torch.randn(x.shape, generator=g())
+    keep = torch.ones(4, dtype=torch.bool)
+    kw = dict(beta=0.01, t=t, noise=noise, keep_cond=keep)
+    free = finetune_loss(model, sched, critic, x, emb, mask, **kw)
+    v, valid = window_values(critic, free.features.detach(), mask)
+    low = finetune_loss(model, sched, critic, x, emb, mask, critic_max_step=25, **kw)
+    expected = float(v[[0, 2]].sum()) / 4  # motions 0 and 2 are noised at d < 25
+    assert float(low.critic_term) == pytest.approx(expected, rel=1e-5)
+    torch.testing.assert_close(low.l_mdm, free.l_mdm)
+    (grad,) = torch.autograd.grad(low.critic_term, low.features)
+    assert float(grad[[1, 3]].abs().max()) == 0.0 and float(grad[[0, 2]].abs().max()) > 0.0
+    every = finetune_loss(model, sched, critic, x, emb, mask, critic_max_step=50, **kw)
+    torch.testing.assert_close(every.loss, free.loss)
+    with pytest.raises(InputError, match="critic_max_step_fraction"):
+        finetune(FinetuneConfig(mdm="a", critic="b", dataset="c", critic_max_step_fraction=1.5))
+
+
 def test_value_cap_from_data_is_the_best_training_clip(trained, tmp_path, capsys):
     """--value-cap data caps at the highest Realism of any training clip (checked against the windows
     computed here), records it on the card, and the CLI resolves it the same way."""

@@ -95,6 +95,11 @@ class FinetuneConfig(TrainerConfig):
     as the paper. A scale s: the classifier-free-guided prediction x0_u + s (x0_c - x0_u) at the same
     noised M_d and step d (what each step of the sampler actually produces with guidance s; one more
     unconditional forward per step). L_MDM stays on the conditional prediction either way."""
+    critic_max_step_fraction: float | None = None
+    """Apply the critic term only to motions noised at a step d < fraction * T (the clean end of the chain);
+    the others contribute L_MDM alone. What a motion shows (walk or turn, which hand) is settled at high noise
+    and its physical detail at low noise (beyond the paper, issue #16: the Eq. 7 fine-tune trades the prompt's
+    content for trackability when it scores every step). None: every d, as the paper."""
     batch_size: int = 256
     """Motions per step (paper: 256)."""
     weight_decay: float = 0.0
@@ -123,6 +128,9 @@ def _validate(config: FinetuneConfig) -> None:
         raise InputError(f"value_cap must be finite or None, got {config.value_cap}")
     if config.critic_guidance is not None and not np.isfinite(config.critic_guidance):
         raise InputError(f"critic_guidance must be finite or None, got {config.critic_guidance}")
+    f = config.critic_max_step_fraction
+    if f is not None and not (np.isfinite(f) and 0 < f <= 1):
+        raise InputError(f"critic_max_step_fraction must be in (0, 1], got {f}")
     if Path(config.out).resolve() == Path(config.mdm).resolve():
         raise InputError(f"{config.out}: the output must differ from the starting checkpoint")
     if config.value_cap_from_data and config.value_cap is None:
@@ -159,10 +167,13 @@ def finetune_loss(
     keep_cond: torch.Tensor | None = None,
     value_cap: float | None = None,
     critic_guidance: float | None = None,
+    critic_max_step: int | None = None,
 ) -> FinetuneLoss:
     """Eq. 7 for one batch of normalised motions ``x0`` (B, n, 47) with mask (B, n), see the module docstring;
     ``value_cap``: sum min(v, cap) over the windows (see :attr:`FinetuneConfig.value_cap`);
-    ``critic_guidance``: score the guided prediction at that scale (see :attr:`FinetuneConfig.critic_guidance`)."""
+    ``critic_guidance``: score the guided prediction at that scale (see :attr:`FinetuneConfig.critic_guidance`);
+    ``critic_max_step``: only motions noised at d < this score (see :attr:`FinetuneConfig.critic_max_step_fraction`).
+    """
     out = training_loss(model, scheduler, x0, text_emb, mask, generator, t=t, noise=noise, keep_cond=keep_cond)
     scored = out.x0_pred
     if critic_guidance is not None:  # x0 = x0_u + s (x0_c - x0_u) at the same M_d, d (Ho & Salimans Eq. 6)
@@ -171,7 +182,10 @@ def finetune_loss(
     v, valid = critic.objective(features, mask)  # the (pessimistic, for an ensemble) v of each window
     if value_cap is not None:
         v = v.clamp(max=value_cap) * valid.to(v.dtype)  # zero gradient above the cap; masked windows stay 0
-    critic_term = v.sum(-1).mean()
+    per_motion = v.sum(-1)
+    if critic_max_step is not None:  # (1 / B) sum over the motions noised at d < d_max
+        per_motion = per_motion * (out.t < critic_max_step).to(per_motion.dtype)
+    critic_term = per_motion.mean()
     r = realism_per_motion(critic, features, mask)
     realism = r[~torch.isnan(r)].mean() if bool((~torch.isnan(r)).any()) else r.new_zeros(())
     return FinetuneLoss(out.l_mdm - beta * critic_term, out.l_mdm, critic_term, realism, features)
@@ -264,6 +278,9 @@ def finetune(
     too_short = [i for i, c in enumerate(clips) if min(c.features.shape[0], model.config.max_frames) < critic.window]
     if too_short:
         raise InputError(f"finetune: clip {too_short[0]} is shorter than the critic's window of {critic.window} frames")
+    critic_max_step = None
+    if config.critic_max_step_fraction is not None:
+        critic_max_step = max(1, round(config.critic_max_step_fraction * scheduler.num_train_timesteps))
     value_cap = config.value_cap
     if config.value_cap_from_data:
         value_cap = data_value_cap(critic, clips, model.config.max_frames)
@@ -367,7 +384,7 @@ def finetune(
             assert keep is not None
             res = finetune_loss(
                 net, scheduler, critic, x[shard], text[shard], mask_t[shard], config.beta, t=rn.t[shard],
-                noise=rn.noise[shard], keep_cond=keep[shard], value_cap=value_cap,
+                noise=rn.noise[shard], keep_cond=keep[shard], value_cap=value_cap, critic_max_step=critic_max_step,
             )  # fmt: skip
             # Shares of the global means: L_MDM over valid frames x columns, the critic term and the
             # Realism over motions (every clip is longer than the critic's window, so no motion is NaN).
@@ -380,7 +397,7 @@ def finetune(
         else:
             res = finetune_loss(
                 model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all,
-                value_cap=value_cap, critic_guidance=config.critic_guidance,
+                value_cap=value_cap, critic_guidance=config.critic_guidance, critic_max_step=critic_max_step,
             )  # fmt: skip
             loss = res.loss
             total, l_mdm = float(res.loss.detach()), float(res.l_mdm.detach())
