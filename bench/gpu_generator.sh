@@ -11,7 +11,9 @@
 #    seed, lr and batch: "paper" (Eq. 7 on the conditional single-step prediction) and "guided" (the critic
 #    term on the guided x0, --critic-guidance 2.5, what sampling produces: issue 16 scope 4);
 #    FT_VARIANTS=paper (or guided) runs one of them; "capdata" (--value-cap data: the critic term capped at the
-#    best training clip's Realism, issue 16's range target) is a third on request (FT_VARIANTS="paper capdata");
+#    best training clip's Realism, issue 16's range target) and "low50" (--critic-max-step-fraction 0.5: the critic
+#    term only at the clean half of the chain; session 15's CPU A/B: paraphrase top-1 0.677 vs 0.556, no motion
+#    above the best test clip, falls unchanged) on request (FT_VARIANTS="paper low50");
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
 #    `timeout PARA_S`.
 # $OUT gets mdm_shipped.pt, robotmdm_<variant>.pt (slim float16 exports, 4.7 MB each, cards
@@ -61,7 +63,8 @@ for v in ${FT_VARIANTS:-paper guided}; do
     paper) ft paper & ;;
     guided) ft guided --critic-guidance 2.5 & ;;
     capdata) ft capdata --value-cap data & ;;
-    *) echo "FT_VARIANTS: unknown variant $v (paper, guided, capdata)"; exit 2 ;;
+    low50) ft low50 --critic-max-step-fraction 0.5 & ;;
+    *) echo "FT_VARIANTS: unknown variant $v (paper, guided, capdata, low50)"; exit 2 ;;
   esac
   pids+=($!)
 done
@@ -73,7 +76,7 @@ for n in ${FT_VARIANTS:-paper guided}; do tail -c 400 "$RUN/finetune_$n.log" | t
 if [ "$PARA_S" -gt 0 ]; then
   python bench/merge_texts.py "$RUN/eval_texts.npz" "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz
   models=mdm=checkpoints/mdm.pt,new_mdm=$RUN/slim/mdm_shipped.pt
-  for n in paper guided capdata; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
+  for n in paper guided capdata low50; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
     --samples "${SAMPLES:-4}" --per-family "${PER_FAMILY:-8}" ${STEPS:+--steps "$STEPS"} \
     --text-cache "$RUN/eval_texts.npz" --no-encoder --plant-feet --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -4
@@ -90,8 +93,8 @@ if [ -n "${TL_TIMING:-}" ]; then
 fi
 rm -f "$OUT/mdm_presets_logs.tgz"
 tar czf "$OUT/generator_logs.tgz" --ignore-failed-read -C "$RUN" gpu_train_mdm.log train_shipped.log finetune_paper.log finetune_guided.log \
-  finetune_capdata.log paraphrase.log timeline_timing.log slim/mdm_shipped.pt.json slim/robotmdm_paper.pt.json \
-  slim/robotmdm_guided.pt.json slim/robotmdm_capdata.pt.json robotmdm_paper.pt.csv robotmdm_guided.pt.csv robotmdm_capdata.pt.csv -C "$OUT" mdm_presets_metrics.json 2> /dev/null
+  finetune_capdata.log finetune_low50.log paraphrase.log timeline_timing.log slim/mdm_shipped.pt.json slim/robotmdm_paper.pt.json \
+  slim/robotmdm_guided.pt.json slim/robotmdm_capdata.pt.json slim/robotmdm_low50.pt.json robotmdm_paper.pt.csv robotmdm_guided.pt.csv robotmdm_capdata.pt.csv robotmdm_low50.pt.csv -C "$OUT" mdm_presets_metrics.json 2> /dev/null
 rm -f "$OUT/mdm_presets_metrics.json"
 ls -la "$OUT"
 stamp "all done"
