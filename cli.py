@@ -32,12 +32,10 @@ def _float_arg(text: str, flag: str) -> float:
     return value
 
 
-def _value_cap_arg(text: str) -> float | None:
-    """finetune --value-cap: a number, 'none' (no cap) or 'data' (resolved by finetune; 10 stands in)."""
-    if text.lower() == "none":
-        return None
-    if text.lower() == "data":
-        return 10.0
+def _value_cap_arg(text: str) -> float | str | None:
+    """finetune --value-cap: a number, 'none' (no cap) or 'data' (resolved by finetune from the training clips)."""
+    if text.lower() in ("none", "data"):
+        return None if text.lower() == "none" else "data"
     return _float_arg(text, "--value-cap")
 
 
@@ -816,7 +814,6 @@ def _finetune(args: argparse.Namespace) -> int:
         lr=args.lr,
         beta=args.beta,
         value_cap=_value_cap_arg(args.value_cap),
-        value_cap_from_data=args.value_cap.lower() == "data",
         critic_guidance=args.critic_guidance,
         critic_max_step_fraction=args.critic_max_step_fraction,
         batch_size=args.batch_size,

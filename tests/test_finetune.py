@@ -240,11 +240,11 @@ def test_value_cap_from_data_is_the_best_training_clip(trained, tmp_path, capsys
     # Truncated to the model's frames: the cap of 30-frame prefixes is that of the prefixes.
     short = max(float(realism_per_motion(critic, torch.from_numpy(c.features[None, :30]))[0]) for c in clips)
     assert data_value_cap(critic, clips, 30) == pytest.approx(short, abs=1e-5)
-    cfg = ft_config(tmp_path, base, tmp / "critic.pt", max_steps=2, value_cap_from_data=True)
+    cfg = ft_config(tmp_path, base, tmp / "critic.pt", max_steps=2, value_cap="data")
     finetune(cfg, clips=clips)
     assert read_card(cfg.out)["value_cap"] == pytest.approx(best, abs=1e-5)
-    with pytest.raises(InputError, match="value_cap is None"):
-        finetune(ft_config(tmp_path, base, tmp / "critic.pt", value_cap=None, value_cap_from_data=True), clips=clips)
+    with pytest.raises(InputError, match="value_cap must be finite, 'data' or None"):
+        finetune(ft_config(tmp_path, base, tmp / "critic.pt", value_cap="best"), clips=clips)
     data = _write_dataset(tmp_path / "ds", clips)
     out = tmp_path / "cli.pt"
     args = ["finetune", "--mdm", base.out, "--critic", str(tmp / "critic.pt"), "--dataset", str(data)]

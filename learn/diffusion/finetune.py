@@ -79,17 +79,14 @@ class FinetuneConfig(TrainerConfig):
     rate) keeps L_MDM within a few percent while Realism rises; raise it for short runs."""
     beta: float = 0.001
     """Weight of the critic term (paper: 0.001), applied to the per-motion sum over windows."""
-    value_cap: float | None = 10.0
+    value_cap: float | str | None = 10.0
     """The critic term sums min(v(m_t), value_cap). The tracking reward lies in [0, 1] and gamma is
     0.9, so no motion's true value exceeds 1 / (1 - 0.9) = 10; a larger v is the MLP extrapolating
     off its data, and without the cap Eq. 7 rewards pushing the motion further there (the tiny
     pipeline's Realism ran to ~1e3). The cap removes that gradient and leaves Eq. 7 unchanged below
-    it. The logged Realism is uncapped. None: the paper's Eq. 7 as written."""
-    value_cap_from_data: bool = False
-    """Cap at the critic's data range instead of ``value_cap``: the highest Realism of any training clip
-    under this critic (:func:`data_value_cap`). Above it v is an extrapolation off every motion the critic
-    was fitted on, so Eq. 7 gets no gradient there (issue #16: 'no motion above the best dataset clip').
-    The card records the resolved cap."""
+    it. The logged Realism is uncapped. None: the paper's Eq. 7 as written. 'data': the critic's data
+    range, the highest Realism of any training clip under this critic (:func:`data_value_cap`; issue #16:
+    'no motion above the best dataset clip'); the card records the resolved cap."""
     critic_guidance: float | None = None
     """Where the critic term scores (issue #16 scope 4). None: the conditional prediction p(M_d, d, c),
     as the paper. A scale s: the classifier-free-guided prediction x0_u + s (x0_c - x0_u) at the same
@@ -124,8 +121,10 @@ def _validate(config: FinetuneConfig) -> None:
     config.validate()
     if not np.isfinite(config.beta) or config.beta < 0:
         raise InputError(f"beta must be finite and >= 0, got {config.beta}")
-    if config.value_cap is not None and not np.isfinite(config.value_cap):
-        raise InputError(f"value_cap must be finite or None, got {config.value_cap}")
+    cap = config.value_cap
+    valid_cap = cap == "data" if isinstance(cap, str) else cap is None or bool(np.isfinite(cap))
+    if not valid_cap:
+        raise InputError(f"value_cap must be finite, 'data' or None, got {cap!r}")
     if config.critic_guidance is not None and not np.isfinite(config.critic_guidance):
         raise InputError(f"critic_guidance must be finite or None, got {config.critic_guidance}")
     f = config.critic_max_step_fraction
@@ -133,8 +132,6 @@ def _validate(config: FinetuneConfig) -> None:
         raise InputError(f"critic_max_step_fraction must be in (0, 1], got {f}")
     if Path(config.out).resolve() == Path(config.mdm).resolve():
         raise InputError(f"{config.out}: the output must differ from the starting checkpoint")
-    if config.value_cap_from_data and config.value_cap is None:
-        raise InputError("value_cap_from_data needs a cap to replace; value_cap is None (the uncapped Eq. 7)")
 
 
 @dataclass
@@ -197,10 +194,7 @@ def data_value_cap(critic: MotionCritic, clips: list[TrainClip], max_frames: int
     ``max_frames`` frames under ``critic``: the top of the critic's data range."""
     motions = [c.features[:max_frames] for c in clips]
     r = realism_of_motions(critic, motions, batch=batch, pessimistic=True)  # the v that Eq. 7 maximises
-    r = r[np.isfinite(r)]
-    if r.size == 0:
-        raise InputError("value cap from data: no training clip is longer than the critic's window")
-    return float(r.max())
+    return float(np.nanmax(r))  # NaN: a clip shorter than a window (finetune refuses those before)
 
 
 def _load_start(path: Path, device: torch.device) -> tuple[MDM, DiffusionScheduler, dict, dict]:
@@ -282,7 +276,7 @@ def finetune(
     if config.critic_max_step_fraction is not None:
         critic_max_step = max(1, round(config.critic_max_step_fraction * scheduler.num_train_timesteps))
     value_cap = config.value_cap
-    if config.value_cap_from_data:
+    if value_cap == "data":
         value_cap = data_value_cap(critic, clips, model.config.max_frames)
 
     torch.manual_seed(config.seed)
