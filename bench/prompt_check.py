@@ -26,7 +26,7 @@ import numpy as np
 from robotmdm.learn.diffusion.generate import generate
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.evaluation.evaluator import load_evaluator
-from robotmdm.learn.evaluation.paraphrases import family_centroids, retrieve_family
+from robotmdm.learn.evaluation.paraphrases import RETRIEVAL_RULES, FamilyRetriever
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.errors import InputError, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--text-cache", default=None, help="embedding cache (.npz)")
     ap.add_argument("--no-encoder", action="store_true", help="cache only")
+    ap.add_argument("--retrieval", choices=RETRIEVAL_RULES, default="nearest", help="family rule (paraphrases.py)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "prompt_check_cpu.json"))
     args = ap.parse_args(argv)
     if args.samples < 1:
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     cap_family = [c.meta["family"] for c in train for _ in c.captions]
     embedder = TextEmbedder(args.text_cache, allow_encoder=not args.no_encoder)
     evaluator, _ = load_evaluator(args.evaluator, args.device)
-    names, centroids = family_centroids(evaluator.embed_texts(embedder.embed(cap_text, "caption")), cap_family)
+    retrieve = FamilyRetriever(evaluator.embed_texts(embedder.embed(cap_text, "caption")), cap_family, args.retrieval)
 
     rows = {}
     for spec in args.models.split(","):
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             ckpt, [args.prompt], seconds=args.seconds, samples=args.samples, seed=args.seed, guidance=args.guidance,
             device=args.device, text_cache=args.text_cache, steps=args.steps, allow_encoder=not args.no_encoder,
         )  # fmt: skip
-        pred = retrieve_family(evaluator.embed_motions([m.features for m in motions]), names, centroids)
+        pred = retrieve(evaluator.embed_motions([m.features for m in motions]))
         jl = [float(m.meta["joint_limit_violation"]) for m in motions]
         rows[name] = {
             "checkpoint": ckpt,
@@ -107,6 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         "steps": args.steps or "all",
         "guidance": args.guidance,
         "seed": args.seed,
+        "retrieval": args.retrieval,
         "device": args.device,
         "hardware": platform.processor() or platform.machine(),
         "rows": rows,

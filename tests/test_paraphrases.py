@@ -7,11 +7,13 @@ import pytest
 
 from robotmdm.learn.diffusion.caption_index import CaptionIndex, caption_index_path, prompt_familiarity
 from robotmdm.learn.evaluation.paraphrases import (
+    FamilyRetriever,
     family_centroids,
     load_paraphrases,
     load_unrelated,
     per_family_top1,
     retrieve_family,
+    retrieve_family_nearest,
 )
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.library import FAMILIES, LibraryConfig, build_library
@@ -35,6 +37,21 @@ def test_family_retrieval_by_nearest_centroid():
     pred = retrieve_family(np.array([[1.0, 1.0], [9.0, 0.0], [4.0, 1.0]]), names, cent)
     assert pred == ["a", "b", "a"]
     assert per_family_top1(["a", "b", "b"], pred) == {"a": 1.0, "b": 0.5}
+
+
+def test_nearest_caption_retrieval_respects_a_family_of_several_clusters():
+    # Family a has two clusters (x = 0 and x = 20), so its centroid (10, 0.5) lies between them; b sits at x = 12.
+    emb = np.array([[0.0, 0.0], [0.0, 1.0], [20.0, 0.0], [20.0, 1.0], [12.0, 0.0], [12.0, 1.0]])
+    fam = ["a", "a", "a", "a", "b", "b"]
+    motions = np.array([[19.0, 0.5], [12.5, 0.5], [0.5, 0.5]])
+    assert FamilyRetriever(emb, fam, "centroid")(motions) == ["b", "b", "a"]  # the centroid rule misses the first
+    assert FamilyRetriever(emb, fam, "nearest", k=2)(motions) == ["a", "b", "a"]
+    # k larger than a family's caption count averages over all of them: b's mean distance from (12.5, .5) is ~0.71.
+    assert retrieve_family_nearest(motions[1:2], emb, fam, k=10) == ["b"]
+    with pytest.raises(ValueError, match="rule"):
+        FamilyRetriever(emb, fam, "median")
+    with pytest.raises(ValueError, match="k must"):
+        retrieve_family_nearest(motions, emb, fam, k=0)
 
 
 def test_caption_index_round_trip_nearest_and_warning(tmp_path, capsys):

@@ -25,8 +25,17 @@ from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.physdiff import sample_physdiff
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.train_mdm import load_mdm
+from robotmdm.learn.evaluation import table2 as table2_module
 from robotmdm.learn.evaluation.evaluator import EvaluatorConfig, TrainEvaluatorConfig, train_evaluator
-from robotmdm.learn.evaluation.table2 import COLUMNS, NOT_RUN, EvalClip, Table2Config, _generate, evaluate_table2
+from robotmdm.learn.evaluation.table2 import (
+    COLUMNS,
+    NOT_RUN,
+    PENDING,
+    EvalClip,
+    Table2Config,
+    _generate,
+    evaluate_table2,
+)
 from robotmdm.learn.rl.critic import load_critic, realism_per_motion
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
@@ -139,6 +148,30 @@ def test_table2_extra_row_is_sampled_like_robotmdm(models):
     assert "| RobotMDM copy |" in res["paths"][1].read_text()
     with pytest.raises(InputError, match="one of the paper's rows"):
         evaluate_table2(_config(tmp, base, ft, ev, extra_models={"MDM": ft.out}), clips=test)
+
+
+def test_table2_cut_off_run_keeps_its_finished_rows(models, monkeypatch):
+    """The files are rewritten after every row: a run killed during RobotMDM leaves Dataset and MDM on disk."""
+    tmp, base, ft, ev, test = models
+    real = table2_module.metrics.replicate
+    calls = []
+
+    def replicate(fn, r, seed):
+        calls.append(1)
+        if len(calls) == 3:  # Dataset, MDM, then RobotMDM (PhysDiff is not run)
+            raise KeyboardInterrupt
+        return real(fn, r, seed)
+
+    monkeypatch.setattr(table2_module.metrics, "replicate", replicate)
+    cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2cut"), replications=1)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate_table2(cfg, clips=test)
+    doc = json.loads((tmp / "t2cut.json").read_text())
+    assert doc["complete"] is False and doc["rows"]["RobotMDM"] == PENDING and doc["rows"]["PhysDiff"] == NOT_RUN
+    assert np.isfinite(doc["rows"]["MDM"]["fid"]["mean"]) and "Dataset" in doc["details"]
+    assert "| RobotMDM | pending" in (tmp / "t2cut.md").read_text()
+    monkeypatch.setattr(table2_module.metrics, "replicate", real)
+    assert json.loads(evaluate_table2(cfg, clips=test)["paths"][0].read_text())["complete"] is True
 
 
 def test_table2_bad_inputs(models):

@@ -48,6 +48,8 @@ ROWS = ("Dataset", "MDM", "PhysDiff", "RobotMDM")
 COLUMNS = ("r_precision_top3", "fid", "multimodal_dist", "diversity", "multimodality", "realism")
 """Table columns (JSON keys, as render/figures.py reads them)."""
 NOT_RUN = "not run"
+PENDING = "pending"
+"""A row not computed yet in a file written mid-run (``complete`` is false)."""
 
 
 @dataclass
@@ -261,20 +263,6 @@ def evaluate_table2(
 
         return once
 
-    details: dict[str, Any] = {}
-    rows: dict[str, Any] = {}
-    for name in (*ROWS, *cfg.extra_models):
-        if status[name] != "run":
-            rows[name] = NOT_RUN
-            details[name] = NOT_RUN
-            continue
-        # The same seed for every row: the same caption draws per replication across rows.
-        with fast_matmul(device):
-            res = metrics.replicate(run_row(name), cfg.replications, cfg.seed)
-        rows[name] = _row_cells(res)
-        details[name] = {m: {"mean": v[0], "ci95": v[1]} for m, v in res.items()}
-    bar.close()
-
     notes = [f"{n} test motions, R = {cfg.replications} replications, guidance {cfg.guidance}."]
     notes.append("Dataset MultiModality does not apply (one motion per caption).")
     if status["PhysDiff"] != "run":
@@ -284,29 +272,50 @@ def evaluate_table2(
     def ckpt(path: str | None) -> dict[str, Any] | None:
         return None if path is None else {"path": str(path), "sha256": sha256_file(path)}
 
-    doc = {
-        "rows": rows,
-        "note": note,
-        "status": status,
-        "details": details,
-        "n_motions": n,
-        "replications": cfg.replications,
-        "config": dataclasses.asdict(cfg),
-        "checkpoints": {
-            "mdm": ckpt(cfg.mdm),
-            "robotmdm": ckpt(cfg.robotmdm),
-            **{name: ckpt(path) for name, path in cfg.extra_models.items()},
-            "critic": ckpt(cfg.critic),
-            "evaluator": ckpt(cfg.evaluator),
-            "policy": ckpt(cfg.policy) if cfg.policy and Path(cfg.policy).is_file() else None,
-        },
-        "robotmdm_finetuned_from": card_rmdm.get("finetuned_from"),
-        "wall_time_s": time.monotonic() - t_start,
-        "device": str(device),
+    checkpoints = {
+        "mdm": ckpt(cfg.mdm),
+        "robotmdm": ckpt(cfg.robotmdm),
+        **{name: ckpt(path) for name, path in cfg.extra_models.items()},
+        "critic": ckpt(cfg.critic),
+        "evaluator": ckpt(cfg.evaluator),
+        "policy": ckpt(cfg.policy) if cfg.policy and Path(cfg.policy).is_file() else None,
     }
     out = Path(cfg.out)
-    json_path = atomic_write_json(out.with_name(out.name + ".json"), doc)
-    md_path = atomic_write_bytes(out.with_name(out.name + ".md"), table_markdown(doc).encode())
+    order = (*ROWS, *cfg.extra_models)
+
+    def write(rows: dict[str, Any], details: dict[str, Any]) -> list[Path]:
+        """Both files with the rows so far; rows still to run are "pending" (a cut-off run keeps what finished)."""
+        doc = {
+            "rows": {name: rows.get(name, PENDING) for name in order},
+            "note": note,
+            "status": status,
+            "details": details,
+            "complete": len(rows) == len(order),
+            "n_motions": n,
+            "replications": cfg.replications,
+            "config": dataclasses.asdict(cfg),
+            "checkpoints": checkpoints,
+            "robotmdm_finetuned_from": card_rmdm.get("finetuned_from"),
+            "wall_time_s": time.monotonic() - t_start,
+            "device": str(device),
+        }
+        json_path = atomic_write_json(out.with_name(out.name + ".json"), doc)
+        md_path = atomic_write_bytes(out.with_name(out.name + ".md"), table_markdown(doc).encode())
+        return [json_path, md_path]
+
+    rows: dict[str, Any] = {name: NOT_RUN for name in order if status[name] != "run"}
+    details: dict[str, Any] = dict(rows)
+    for name in order:
+        if name in rows:
+            continue
+        # The same seed for every row: the same caption draws per replication across rows.
+        with fast_matmul(device):
+            res = metrics.replicate(run_row(name), cfg.replications, cfg.seed)
+        rows[name] = _row_cells(res)
+        details[name] = {m: {"mean": v[0], "ci95": v[1]} for m, v in res.items()}
+        write(rows, details)
+    bar.close()
+    json_path, md_path = write(rows, details)
     return {"paths": [json_path, md_path], "rows": rows, "details": details, "note": note}
 
 
@@ -317,8 +326,8 @@ def table_markdown(doc: dict[str, Any], digits: int = 3) -> str:
     lines += ["| | " + " | ".join(headers) + " |", "|---|" + "---:|" * len(headers)]
     for name in doc["rows"]:  # the paper's rows first (the order they were computed in), then the extras
         row = doc["rows"][name]
-        if row == NOT_RUN:
-            cells = [NOT_RUN] * len(COLUMNS)
+        if isinstance(row, str):  # NOT_RUN or PENDING
+            cells = [row] * len(COLUMNS)
         else:
             cells = [
                 "-" if row[k] is None else f"{row[k]['mean']:.{digits}f} ± {row[k]['ci95']:.{digits}f}" for k in COLUMNS
