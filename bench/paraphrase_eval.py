@@ -42,7 +42,7 @@ from robotmdm.learn.evaluation.paraphrases import (
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.errors import InputError, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
-from robotmdm.robot.plant_feet import foot_slide, plant_feet
+from robotmdm.robot.plant_feet import foot_slide, plant_feet_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -133,7 +133,8 @@ def main() -> int:
         labels = [f for f in truth for _ in range(args.samples)]
         variants = [(name, [m.features for m in motions])]
         if args.plant_feet:  # the same samples with the root path from the planted feet (generate --plant-feet)
-            variants.append((name + "+plant", [plant_feet(m.features, m.fps)[0] for m in motions]))
+            planted = plant_feet_many([m.features for m in motions], motions[0].fps)
+            variants.append((name + "+plant", [f for f, _ in planted]))
         for row_name, feats in variants:
             pred, by_rule = retrieve(evaluator.embed_motions(feats))
             confusions: dict[str, dict[str, int]] = {}

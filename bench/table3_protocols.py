@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.fileio import atomic_write_json
     from robotmdm.robot.motion import Motion
-    from robotmdm.robot.plant_feet import foot_slide, plant_feet
+    from robotmdm.robot.plant_feet import foot_slide, plant_feet_many
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", required=True, help="dataset folder (test captions)")
@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
         fps, raw = cands[0].fps, [m.features for m in cands]
         sources = {"": raw}
         if args.plant_feet:  # the same motions with the root path from the planted feet (generate --plant-feet)
-            planted = [plant_feet(f, fps) for f in raw]
+            planted = plant_feet_many(raw, fps)
             sources["+plant"] = [f for f, _ in planted]
             slide = {"": [rep["slide_before_mps"] for _, rep in planted],
                      "+plant": [rep["slide_after_mps"] for _, rep in planted]}  # fmt: skip

@@ -6,7 +6,7 @@ import pytest
 from robotmdm.robot.library import LibraryConfig, generate_clip
 from robotmdm.robot.library.defects import add_foot_sliding
 from robotmdm.robot.motion import JOINT_POS, ROOT_HEIGHT, ROOT_ROT, ROOT_YAW_RATE, states_from_features
-from robotmdm.robot.plant_feet import PlantConfig, foot_slide, plant_feet
+from robotmdm.robot.plant_feet import PlantConfig, foot_slide, plant_feet, plant_feet_many
 
 FPS = 30.0
 CFG = LibraryConfig(min_duration=5.0, max_duration=5.0)
@@ -67,3 +67,24 @@ def test_plant_feet_short_and_airborne():
     assert out.shape == (1, 47) and rep["max_root_shift_m"] == 0.0
     out, rep = plant_feet(solved.features, FPS)
     assert np.isfinite(out).all() and rep["planted_frac"] < 1.0  # in the air for part of the jump
+
+
+def test_plant_feet_many_matches_one_at_a_time_in_order():
+    """The process-parallel batch gives each motion exactly what plant_feet gives it, in input order."""
+    motions = [_clip(f, s).features for s, f in enumerate(["walk_forward", "stand_idle", "turn_in_place"] * 6)]
+    motions[4] = motions[4][:1]  # a one-frame motion among them
+    serial = [plant_feet(m, FPS) for m in motions]
+    for workers in (1, 2):
+        batch = plant_feet_many(motions, FPS, workers=workers)
+        assert len(batch) == len(motions)
+        for (a, ra), (b, rb) in zip(serial, batch):
+            np.testing.assert_array_equal(a, b)
+            assert ra == rb
+
+
+def test_cross_matches_numpy():
+    from robotmdm.robot.rotations import cross
+
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(7, 4, 3)), rng.normal(size=(4, 3))
+    np.testing.assert_allclose(cross(a, b), np.cross(a, b), rtol=1e-12, atol=1e-12)

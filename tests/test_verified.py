@@ -463,3 +463,38 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
         assert any(np.array_equal(verified[r], c) for c in cands[3 * r : 3 * r + 3])
     with pytest.raises(SystemExit):
         bench.main([*argv[:-2], "--verified", "1", "--out", str(out)])
+
+
+def test_generate_for_prompts_samples_exactly_the_entries_asked_for(tiny, monkeypatch):
+    """No surplus samples: len(prompts) motions in calls of at most MAX_MOTIONS_PER_CALL, each entry its own
+    noise (also across calls), reproducible for a seed."""
+    import robotmdm.learn.diffusion.generate as gen
+
+    calls, real = [], gen.generate
+    monkeypatch.setattr(gen, "generate", lambda ckpt, ps, **kw: calls.append(len(ps)) or real(ckpt, ps, **kw))
+    monkeypatch.setattr(gen, "MAX_MOTIONS_PER_CALL", 3)
+    prompts = [PROMPTS[0]] * 4 + [PROMPTS[1]]
+    kw = dict(steps=3, text_cache=tiny["mdm"] + ".texts.npz")
+    ms = gen.generate_for_prompts(tiny["mdm"], prompts, 1.0, 0, **kw)
+    assert calls == [3, 2] and [m.meta["prompt"] for m in ms] == prompts
+    same_prompt = [m.features for m in ms[:4]]  # entries 0-2 in the first call, entry 3 in the second
+    assert all(not np.array_equal(same_prompt[i], same_prompt[j]) for i in range(4) for j in range(i + 1, 4))
+    again = gen.generate_for_prompts(tiny["mdm"], prompts, 1.0, 0, **kw)
+    assert all(np.array_equal(a.features, b.features) for a, b in zip(ms, again))
+
+
+def test_generate_for_prompts_warns_once_per_unknown_prompt(monkeypatch, capsys):
+    import robotmdm.learn.diffusion.generate as gen
+    from robotmdm.robot.motion import Motion
+
+    def fake(ckpt, ps, **kw):
+        assert kw["warn_unknown"] is False and kw["samples"] == 1
+        known = {"a robot waves": True, "a cat jumps": False}
+        near = [["a robot jumps", 0.4]]
+        meta = [{"prompt": p, "prompt_known": known[p], "prompt_cosine": 0.4, "nearest_captions": near} for p in ps]
+        return [Motion(features=np.zeros((2, 47), np.float32), fps=20, texts=[m["prompt"]], meta=m) for m in meta]
+
+    monkeypatch.setattr(gen, "generate", fake)
+    ms = gen.generate_for_prompts("x.pt", ["a cat jumps", "a robot waves", "a cat jumps"], 1.0, 0)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(ms) == 3 and len(err) == 1 and "'a cat jumps' is far from every training caption" in err[0]

@@ -30,7 +30,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robotmdm.learn.diffusion.caption_index import CaptionIndex, caption_index_path, prompt_familiarity
+from robotmdm.learn.diffusion.caption_index import (
+    CaptionIndex,
+    caption_index_path,
+    prompt_familiarity,
+    unknown_prompt_warning,
+)
 from robotmdm.learn.diffusion.mdm import MDM
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts, checkpoint_text_cache
@@ -253,27 +258,30 @@ def generate_for_prompts(
     text_cache: str | Path | None = None,
     allow_encoder: bool = False,
 ) -> list[Motion]:
-    """One motion per entry of ``prompts`` (repeats allowed), in that order, sampled in large batches.
+    """One motion per entry of ``prompts`` (repeats allowed, each its own noise), in that order, sampled in
+    batches of ``batch_size``.
 
-    One :func:`generate` call over the distinct prompts, each with as many samples as the most
-    repeated prompt has entries (surplus samples are dropped), so the device sees batches of
-    ``batch_size`` motions instead of one small batch per prompt.
+    Exactly ``len(prompts)`` motions are sampled, in :func:`generate` calls of at most
+    ``MAX_MOTIONS_PER_CALL`` (the first with ``seed``, chunk c > 0 with a seed derived from (seed, c)), so a
+    benchmark can ask for the paper's 10,000 motions and more. A prompt far from every training caption is
+    warned about once, however often it repeats. (Until session 16 every distinct prompt got as many samples
+    as the most repeated one had entries and the surplus was dropped: 8,432 motions sampled for 4,000 asked
+    from the 527 distinct test captions.)
     """
-    unique = list(dict.fromkeys(prompts))
-    row = {p: k for k, p in enumerate(unique)}
-    counts = dict.fromkeys(unique, 0)
-    for p in prompts:
-        counts[p] += 1
-    per = max(counts.values())
-    motions = generate(
-        ckpt, unique, seconds=seconds, samples=per, seed=seed, guidance=guidance, device=device,
-        text_cache=text_cache, steps=steps, allow_encoder=allow_encoder, batch_size=batch_size,
-    )  # fmt: skip
-    used = dict.fromkeys(unique, 0)
-    out = []
-    for p in prompts:  # motions[k * per + j] is sample j of unique[k] (prompt-major)
-        out.append(motions[row[p] * per + used[p]])
-        used[p] += 1
+    out: list[Motion] = []
+    for c, i in enumerate(range(0, len(prompts), MAX_MOTIONS_PER_CALL)):
+        chunk_seed = seed if c == 0 else int(np.random.SeedSequence([seed, c]).generate_state(1)[0])
+        out += generate(
+            ckpt, prompts[i : i + MAX_MOTIONS_PER_CALL], seconds=seconds, samples=1, seed=chunk_seed,
+            guidance=guidance, device=device, text_cache=text_cache, steps=steps, allow_encoder=allow_encoder,
+            batch_size=batch_size, warn_unknown=False,
+        )  # fmt: skip
+    warned = set()
+    for m in out:
+        p = m.meta["prompt"]
+        if m.meta.get("prompt_known") is False and p not in warned:
+            warned.add(p)
+            print(unknown_prompt_warning(p, m.meta["prompt_cosine"], m.meta["nearest_captions"][0][0]), file=sys.stderr)
     return out
 
 
