@@ -850,6 +850,7 @@ def _evaluate_table2(args: argparse.Namespace) -> int:
         mm_generations=args.mm_generations,
         guidance=args.guidance,
         steps=args.steps,
+        sampler=args.sampler,
         physdiff_timestep=args.physdiff_timestep,
         batch_size=args.batch_size,
         seed=args.seed,
@@ -941,6 +942,7 @@ def _add_robotmdm(sub) -> None:
     t.add_argument("--mm-generations", type=positive_int, default=30, help="generations per caption for MultiModality")
     t.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale")
     t.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
+    t.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: each model's)")
     t.add_argument("--physdiff-timestep", type=nonneg_int, default=1, help="diffusion step of the PhysDiff projection")
     t.add_argument("--batch-size", type=positive_int, default=256, help="motions per generation batch")
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")

@@ -182,6 +182,22 @@ def test_table2_bad_inputs(models):
         evaluate_table2(_config(tmp, base, ft, ev, replications=0), clips=test)
     with pytest.raises(InputError, match="evaluator"):
         evaluate_table2(_config(tmp, base, ft, ev, evaluator=""), clips=test)
+    with pytest.raises(InputError, match="sampler"):
+        evaluate_table2(_config(tmp, base, ft, ev, sampler="euler"), clips=test)
+
+
+def test_table2_sampler_reaches_every_generated_row(models, monkeypatch):
+    """--sampler ddim: the generated rows are sampled with DDIM (the Dataset row is unchanged)."""
+    tmp, base, ft, ev, test = models
+    seen = []
+    real = table2_module.sample_motions
+    monkeypatch.setattr(table2_module, "sample_motions", lambda *a, **kw: seen.append(a[7]) or real(*a, **kw))
+    ddim = evaluate_table2(_config(tmp, base, ft, ev, out=str(tmp / "t2d"), replications=1, sampler="ddim"), clips=test)
+    assert seen and set(seen) == {"ddim"}
+    seen.clear()
+    ddpm = evaluate_table2(_config(tmp, base, ft, ev, out=str(tmp / "t2p"), replications=1), clips=test)
+    assert set(seen) == {None}
+    assert ddim["rows"]["Dataset"] == ddpm["rows"]["Dataset"] and ddim["rows"]["MDM"] != ddpm["rows"]["MDM"]
 
 
 def test_physdiff_sampler(models):

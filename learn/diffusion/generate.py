@@ -253,6 +253,7 @@ def generate_for_prompts(
     *,
     guidance: float = 2.5,
     steps: int | None = None,
+    sampler: str | None = None,
     device: str = "cpu",
     batch_size: int = 64,
     text_cache: str | Path | None = None,
@@ -273,8 +274,8 @@ def generate_for_prompts(
         chunk_seed = seed if c == 0 else int(np.random.SeedSequence([seed, c]).generate_state(1)[0])
         out += generate(
             ckpt, prompts[i : i + MAX_MOTIONS_PER_CALL], seconds=seconds, samples=1, seed=chunk_seed,
-            guidance=guidance, device=device, text_cache=text_cache, steps=steps, allow_encoder=allow_encoder,
-            batch_size=batch_size, warn_unknown=False,
+            guidance=guidance, device=device, text_cache=text_cache, steps=steps, sampler=sampler,
+            allow_encoder=allow_encoder, batch_size=batch_size, warn_unknown=False,
         )  # fmt: skip
     warned = set()
     for m in out:

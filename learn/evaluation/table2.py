@@ -89,6 +89,8 @@ class Table2Config:
     """Classifier-free guidance scale."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps, 50)."""
+    sampler: str | None = None
+    """Reverse process of every generated row: 'ddpm', 'ddim' or None (each model's own, DDPM as trained)."""
     physdiff_timestep: int = 1
     """Diffusion timestep d of PhysDiff's single projection (see learn/diffusion/physdiff.py)."""
     batch_size: int = 256
@@ -121,6 +123,8 @@ def _validate(c: Table2Config) -> None:
         raise InputError(f"mm_texts must be >= 1, got {c.mm_texts}")
     if c.batch_size < 1:
         raise InputError(f"batch_size must be >= 1, got {c.batch_size}")
+    if c.sampler not in (None, "ddpm", "ddim"):
+        raise InputError(f"sampler must be 'ddpm', 'ddim' or None, got {c.sampler!r}")
 
 
 def _test_clips(dataset: str) -> list[EvalClip]:
@@ -219,7 +223,9 @@ def evaluate_table2(
     mm_texts = min(cfg.mm_texts, n)
 
     def model_sampler(model, sched) -> Sampler:
-        return lambda e, f, g, ln: sample_motions(model, sched, e, f, cfg.guidance, g, cfg.steps, lengths=ln)
+        return lambda e, f, g, ln: sample_motions(
+            model, sched, e, f, cfg.guidance, g, cfg.steps, cfg.sampler, lengths=ln
+        )
 
     samplers: dict[str, Sampler] = {name: model_sampler(m, sched) for name, (m, sched, _) in generators.items()}
     status = {"Dataset": "run", **dict.fromkeys(samplers, "run")}
@@ -228,7 +234,7 @@ def evaluate_table2(
     if projection is not None:
         proj = projection
         samplers["PhysDiff"] = lambda e, f, g, ln: sample_physdiff(
-            mdm, sched_mdm, e, f, proj, (cfg.physdiff_timestep,), cfg.guidance, g, cfg.steps, lengths=ln
+            mdm, sched_mdm, e, f, proj, (cfg.physdiff_timestep,), cfg.guidance, g, cfg.steps, cfg.sampler, lengths=ln
         )
         status["PhysDiff"] = "run"
     else:
