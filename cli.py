@@ -107,20 +107,6 @@ output_folder = _writable(folder=True)
 """argparse type of an output folder: it (or its nearest existing parent) must be writable."""
 
 
-def _name_value_pairs(items: list[str], flag: str, form: str = "NAME=VALUE") -> dict[str, str]:
-    """``["A=x", "B=y"]`` -> ``{"A": "x", "B": "y"}``; one clear error (naming ``form``) for an item
-    without a name, an '=' or a value."""
-    from robotmdm.robot.errors import InputError
-
-    out = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or not name or not value:
-            raise InputError(f"{flag} {item!r}: expected {form}")
-        out[name] = value
-    return out
-
-
 def command(name: str):
     def register(fn):
         COMMANDS[name] = fn
@@ -832,12 +818,13 @@ def _finetune(args: argparse.Namespace) -> int:
 @command("evaluate table2")
 def _evaluate_table2(args: argparse.Namespace) -> int:
     from robotmdm.learn.evaluation.table2 import Table2Config, evaluate_table2
+    from robotmdm.robot.errors import name_value_pairs
 
     config = Table2Config(
         dataset=args.dataset,
         mdm=args.mdm,
         robotmdm=args.robotmdm,
-        extra_models=_name_value_pairs(args.extra, "--extra", "NAME=CHECKPOINT"),
+        extra_models=name_value_pairs(args.extra, "--extra", "NAME=CHECKPOINT"),
         critic=args.critic,
         evaluator=args.evaluator,
         policy=args.policy,
@@ -1238,8 +1225,9 @@ def _pipeline(args: argparse.Namespace) -> int:
     out = args.out or f"runs/pipeline_{args.config}"
     if args.adopt:
         from robotmdm.learn.app.pipeline import adopt_checkpoints
+        from robotmdm.robot.errors import name_value_pairs
 
-        pairs = _name_value_pairs([p for p in args.adopt.split(",") if p.strip()], "--adopt", "STAGE=FILE[,STAGE=FILE]")
+        pairs = name_value_pairs([p for p in args.adopt.split(",") if p.strip()], "--adopt", "STAGE=FILE[,STAGE=FILE]")
         print(f"adopted: {', '.join(adopt_checkpoints(config, out, pairs))}")
     # run_pipeline prints the summary; a stop on a budget is not an error (--resume continues).
     run_pipeline(config, out, minutes_per_stage=args.minutes_per_stage, resume=args.resume, stages=stages)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robotmdm.robot.errors import run_reporting_user_errors
+from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,8 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     test = load_dataset(args.dataset).split("test")
     prompts = [c.captions[0] for c in test if c.captions][: args.prompts]
     out = {"what": __doc__.splitlines()[0], "settings": vars(args), "prompts": prompts, "rows": {}}
-    for spec in args.models:
-        name, _, ckpt = spec.partition("=")
+    for name, ckpt in name_value_pairs(args.models, "--models", "NAME=CHECKPOINT").items():
         ms = generate_for_prompts(Path(ckpt), [p for p in prompts for _ in range(args.candidates)], args.seconds,
                                   args.seed, steps=args.steps, text_cache=args.texts)  # fmt: skip
         joint_rms, root_dist = [], []

@@ -46,7 +46,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from robotmdm.robot.errors import run_reporting_user_errors
+from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -130,8 +130,7 @@ def generated_set(args, fps: float):
     rng = np.random.default_rng(args.seed)
     prompts = [captions[i] for i in rng.choice(len(captions), min(args.count, len(captions)), replace=False)]
     feats, model = [], []
-    for spec in args.generate:
-        name, _, ckpt = spec.partition("=")
+    for name, ckpt in name_value_pairs(args.generate, "--generate", "NAME=CHECKPOINT").items():
         ms = generate_for_prompts(Path(ckpt), prompts, args.gen_seconds, args.seed, steps=args.gen_steps,
                                   device=args.device, batch_size=256, text_cache=args.texts,
                                   allow_encoder=not args.no_encoder)  # fmt: skip
@@ -211,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     times: dict[str, float] = {}
     t0 = time.perf_counter()
-    critics = dict(c.split("=", 1) for c in args.critics)
+    critics = name_value_pairs(args.critics, "--critics", "NAME=CHECKPOINT")
     critics.update(train_variants(args.train, args))
     times["train_s"] = time.perf_counter() - t0
     if args.keep:

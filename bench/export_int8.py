@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from robotmdm.robot.errors import run_reporting_user_errors
+from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -81,8 +81,7 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for spec in args.models.split(","):
-            name, path = spec.split("=", 1)
+        for name, path in name_value_pairs(args.models.split(","), "--models", "NAME=CHECKPOINT").items():
             q_path = export_slim(path, Path(tmp) / f"{name}_int8.pt", "int8")
             t0 = time.perf_counter()
             model, sched, _ = load_mdm(path)

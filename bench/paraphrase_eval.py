@@ -40,7 +40,7 @@ from robotmdm.learn.evaluation.paraphrases import (
     per_family_top1,
 )
 from robotmdm.robot.dataset import load_dataset
-from robotmdm.robot.errors import InputError, run_reporting_user_errors
+from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.plant_feet import foot_slide, plant_feet_many
 
@@ -120,10 +120,8 @@ def main() -> int:
             "motions": len(test),
         }
 
-    for spec in [] if args.models == "none" else args.models.split(","):
-        if "=" not in spec:
-            raise InputError(f"--models: {spec!r} is not name=checkpoint")
-        name, ckpt = spec.split("=", 1)
+    models = {} if args.models == "none" else name_value_pairs(args.models.split(","), "--models", "NAME=CHECKPOINT")
+    for name, ckpt in models.items():
         t0 = time.perf_counter()
         motions = generate(
             ckpt, prompts, seconds=args.seconds, samples=args.samples, seed=args.seed, guidance=args.guidance,

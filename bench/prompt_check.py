@@ -28,7 +28,7 @@ from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.evaluation.evaluator import load_evaluator
 from robotmdm.learn.evaluation.paraphrases import RETRIEVAL_RULES, FamilyRetriever
 from robotmdm.robot.dataset import load_dataset
-from robotmdm.robot.errors import InputError, run_reporting_user_errors
+from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,10 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     retrieve = FamilyRetriever(evaluator.embed_texts(embedder.embed(cap_text, "caption")), cap_family, args.retrieval)
 
     rows = {}
-    for spec in args.models.split(","):
-        if "=" not in spec:
-            raise InputError(f"--models: {spec!r} is not name=checkpoint")
-        name, ckpt = spec.split("=", 1)
+    for name, ckpt in name_value_pairs(args.models.split(","), "--models", "NAME=CHECKPOINT").items():
         t0 = time.perf_counter()
         motions = generate(
             ckpt, [args.prompt], seconds=args.seconds, samples=args.samples, seed=args.seed, guidance=args.guidance,

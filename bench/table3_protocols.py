@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from robotmdm.robot.errors import run_reporting_user_errors
+from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 PROTOCOLS = {
@@ -110,8 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         data_r = realism_of_motions(critic, [c.features for c in test])
         out["realism_dataset_test"] = {"mean": float(np.nanmean(data_r)), "max": float(np.nanmax(data_r)),
                                        "clips": int(np.isfinite(data_r).sum()), "critic": args.critic}  # fmt: skip
-    for spec in args.models:
-        name, _, ckpt = spec.partition("=")
+    for name, ckpt in name_value_pairs(args.models, "--models", "NAME=CHECKPOINT").items():
         t0 = time.perf_counter()
         per = max(args.verified, 1)  # candidates per prompt, request-major
         cands = generate_for_prompts(Path(ckpt), [p for p in prompts for _ in range(per)], args.gen_seconds,

@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from robotmdm.robot.errors import run_reporting_user_errors
+from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "tracking_real_cpu.json"))
     args = ap.parse_args(argv)
-    policies = [p.partition("=")[::2] for p in args.policies]
+    policies = list(name_value_pairs(args.policies, "--policies", "NAME=CHECKPOINT").items())
     for name, ckpt in policies:
         if not name or not Path(ckpt).is_file():
             raise SystemExit(f"--policies {name}={ckpt}: no such checkpoint")

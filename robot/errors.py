@@ -22,6 +22,20 @@ def require_file(path: str | Path | None, flag: str, what: str, hint: str = "") 
     return p
 
 
+def name_value_pairs(items: list[str], flag: str, form: str = "NAME=VALUE") -> dict[str, str]:
+    """``["A=x", "B=y"]`` -> ``{"A": "x", "B": "y"}`` (in order); one clear error naming ``flag`` and ``form`` for
+    an item without a name, an '=' or a value, or a name given twice."""
+    out: dict[str, str] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name or not value:
+            raise InputError(f"{flag} {item!r}: expected {form}")
+        if name in out:
+            raise InputError(f"{flag} {item!r}: the name {name!r} is given twice")
+        out[name] = value
+    return out
+
+
 def run_reporting_user_errors(fn: Callable[[], int | None], prog: str) -> int:
     """Run ``fn`` (a command's or a script's main) and return its exit status.
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from robotmdm.robot.errors import InputError, run_reporting_user_errors
+from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -77,3 +77,20 @@ def test_bench_script_bad_dataset_is_one_line(script, tmp_path):
     assert res.returncode == 2, res.stderr
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"{Path(script).stem}: error: ") and str(missing) in lines[0]
+
+
+def test_name_value_pairs():
+    assert name_value_pairs(["B=y", "A=x=1"], "--models") == {"B": "y", "A": "x=1"}
+    assert list(name_value_pairs(["B=y", "A=x"], "--models")) == ["B", "A"]  # the order given
+    for bad in (["mdm.pt"], ["=x"], ["A="]):
+        with pytest.raises(InputError, match="expected NAME=CHECKPOINT"):
+            name_value_pairs(bad, "--models", "NAME=CHECKPOINT")
+    with pytest.raises(InputError, match="'A' is given twice"):
+        name_value_pairs(["A=x", "A=y"], "--models")
+
+
+def test_bench_script_bad_name_checkpoint_is_one_line(tmp_path):
+    argv = [sys.executable, str(ROOT / "bench" / "tracking_real.py"), "--policies", "checkpoints/policy.pt"]
+    res = subprocess.run([*argv, "--sets", "a=b"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert res.returncode == 2
+    assert res.stderr.strip() == "tracking_real: error: --policies 'checkpoints/policy.pt': expected NAME=CHECKPOINT"
