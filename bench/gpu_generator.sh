@@ -13,13 +13,15 @@
 #    FT_VARIANTS=paper (or guided) runs one of them; "capdata" (--value-cap data: the critic term capped at the
 #    best training clip's Realism, issue 16's range target) and "low50" (--critic-max-step-fraction 0.5: the critic
 #    term only at the clean half of the chain; session 15's CPU A/B: paraphrase top-1 0.677 vs 0.556, no motion
-#    above the best test clip, falls unchanged) on request (FT_VARIANTS="paper low50");
+#    above the best test clip, falls unchanged) on request (FT_VARIANTS="paper low50"); "low20" (the critic term at
+#    d < 0.2 T only) and "low50b3" (low50 with beta 3e-4): session 16's CPU A/B (docs/RESULTS.md);
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
 #    `timeout PARA_S`.
 # $OUT gets mdm_shipped.pt, robotmdm_<variant>.pt (slim float16 exports, 4.7 MB each, cards
 # inside the tarball), paraphrase_gpu.json and generator_logs.tgz (cards, logs, metrics); with TL_TIMING=1
 # also timeline_timing.json (step 4).
-# CPU rehearsal: CLIPS=240 DEV=cpu BATCH=4 MDM_MIN=0.3 FT_MIN=0.2 SAMPLES=1 PER_FAMILY=1 STEPS=4 PARA_S=600 \
+# CPU rehearsal (70 s with PARA_S=0; CLIPS=240 draws captions the full cache lacks):
+#   CLIPS=3600 DEV=cpu BATCH=4 MDM_MIN=0.3 FT_MIN=0.2 SAMPLES=1 PER_FAMILY=1 STEPS=4 PARA_S=600 \
 #   TEXTS=runs/full_local/texts.npz OUT=/tmp/o bash bench/gpu_generator.sh
 set -u
 OUT=${OUT:-/tmp/gpu_out}
@@ -64,7 +66,9 @@ for v in ${FT_VARIANTS:-paper guided}; do
     guided) ft guided --critic-guidance 2.5 & ;;
     capdata) ft capdata --value-cap data & ;;
     low50) ft low50 --critic-max-step-fraction 0.5 & ;;
-    *) echo "FT_VARIANTS: unknown variant $v (paper, guided, capdata, low50)"; exit 2 ;;
+    low20) ft low20 --critic-max-step-fraction 0.2 & ;;
+    low50b3) ft low50b3 --critic-max-step-fraction 0.5 --beta 3e-4 & ;;
+    *) echo "FT_VARIANTS: unknown variant $v (paper, guided, capdata, low50, low20, low50b3)"; exit 2 ;;
   esac
   pids+=($!)
 done
@@ -76,7 +80,7 @@ for n in ${FT_VARIANTS:-paper guided}; do tail -c 400 "$RUN/finetune_$n.log" | t
 if [ "$PARA_S" -gt 0 ]; then
   python bench/merge_texts.py "$RUN/eval_texts.npz" "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz
   models=mdm=checkpoints/mdm.pt,new_mdm=$RUN/slim/mdm_shipped.pt
-  for n in paper guided capdata low50; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
+  for n in paper guided capdata low50 low20 low50b3; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
     --samples "${SAMPLES:-4}" --per-family "${PER_FAMILY:-8}" ${STEPS:+--steps "$STEPS"} \
     --text-cache "$RUN/eval_texts.npz" --no-encoder --plant-feet --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -4
