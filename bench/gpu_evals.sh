@@ -13,8 +13,8 @@
 #    protocol) and T3_EPISODES 30-s episodes per protocol -> $OUT/table3_gpu.json.
 # The dataset (the full library, seed 0: its test split for Table 2, its captions for Table 3) is built unless
 # it is there. Budgets [s]: T2_S, T3_S. .gpu/texts.npz must be on the machine (carried or left by an earlier
-# call of the same warm machine). T2_S=0 skips Table 2; T3_PLANT=0 drops the planted rows (plant_feet runs on
-# the host, one motion at a time: it, not the card, bounded session 16's Table 3 call).
+# call of the same warm machine). T2_S=0 skips Table 2; T3_PLANT=0 drops the planted rows (planting runs on the
+# host's cores, robot/plant_feet.plant_feet_many).
 # CPU rehearsal (about 3 min on 2 cores):
 #   DS=runs/full_local/dataset TEXTS=runs/full_local/texts.npz DEV=cpu R=1 T2_ARGS="--max-motions 32 --mm-texts 2
 #   --mm-generations 10 --steps 4 --batch-size 64" T3_MOTIONS=4 T3_EPISODES=8 T3_ARGS="--gen-steps 4 --seconds 2"
@@ -26,12 +26,8 @@ DS=${DS:-runs/full/dataset}
 TEXTS=${TEXTS:-.gpu/texts.npz}
 R=${R:-20}
 MODELS=${MODELS:-MDM=checkpoints/mdm.pt RobotMDM=checkpoints/robotmdm.pt}
-mkdir -p "$OUT" /tmp/pkg
-ln -sfn "$PWD" /tmp/pkg/robotmdm
-export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
-command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.used --format=csv,noheader
-t0=$(date +%s)
-stamp() { echo "[$(($(date +%s) - t0)) s] $*"; }
+mkdir -p "$OUT"
+. bench/gpu_env.sh
 [ -f "$TEXTS" ] || { echo "no caption embeddings at $TEXTS (carry .gpu/texts.npz)"; exit 2; }
 read -r -a specs <<< "$MODELS"
 [ "${#specs[@]}" -ge 2 ] || { echo "MODELS: at least two NAME=CHECKPOINT (the MDM and RobotMDM rows)"; exit 2; }

@@ -31,14 +31,12 @@ MDM_MIN=${MDM_MIN:-4.5}
 FT_MIN=${FT_MIN:-1.5}
 PARA_S=${PARA_S:-75}
 BATCH=${BATCH:-256}
-mkdir -p "$OUT" "$RUN/slim" /tmp/pkg
-ln -sfn "$PWD" /tmp/pkg/robotmdm
-export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
+VARIANTS=${FT_VARIANTS:-paper guided}
+mkdir -p "$OUT" "$RUN/slim"
+. bench/gpu_env.sh
 if ! python -c "import mujoco" 2> /dev/null && ls .whl/*.whl > /dev/null 2>&1; then
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl 2>&1 | tail -1
 fi
-t0=$(date +%s)
-stamp() { echo "[$(($(date +%s) - t0)) s] $*"; }
 
 # 1. MDM (its script builds the dataset, trains, exports the slim copy to $RUN/slim and $OUT).
 OUT="$OUT" RUN="$RUN" DEV="$DEV" BATCH="$BATCH" PRESETS=shipped SHIPPED_MIN="$MDM_MIN" PARA_S=0 \
@@ -60,7 +58,7 @@ ft() { # name extra-args...
 # FT_VARIANTS: which of the two (default both; session 14's CPU paraphrase test: "guided" ignored the prompt,
 # mean top-1 0.07 against the paper form's 0.43, so FT_VARIANTS=paper gives the card to the one worth keeping).
 pids=()
-for v in ${FT_VARIANTS:-paper guided}; do
+for v in $VARIANTS; do
   case $v in
     paper) ft paper & ;;
     guided) ft guided --critic-guidance 2.5 & ;;
@@ -74,13 +72,13 @@ for v in ${FT_VARIANTS:-paper guided}; do
 done
 wait "${pids[@]}"
 stamp "fine-tunes done"
-for n in ${FT_VARIANTS:-paper guided}; do tail -c 400 "$RUN/finetune_$n.log" | tr '\r' '\n' | tail -1; done
+for n in $VARIANTS; do tail -c 400 "$RUN/finetune_$n.log" | tr '\r' '\n' | tail -1; done
 
 # 3. Paraphrase test of the shipped MDM and the new models.
 if [ "$PARA_S" -gt 0 ]; then
   python bench/merge_texts.py "$RUN/eval_texts.npz" "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz
   models=mdm=checkpoints/mdm.pt,new_mdm=$RUN/slim/mdm_shipped.pt
-  for n in paper guided capdata low50 low20 low50b3; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
+  for n in $VARIANTS; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && models="$models,robotmdm_$n=$RUN/slim/robotmdm_$n.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
     --samples "${SAMPLES:-4}" --per-family "${PER_FAMILY:-8}" ${STEPS:+--steps "$STEPS"} \
     --text-cache "$RUN/eval_texts.npz" --no-encoder --plant-feet --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -4
@@ -96,9 +94,9 @@ if [ -n "${TL_TIMING:-}" ]; then
   stamp "timeline timing done"
 fi
 rm -f "$OUT/mdm_presets_logs.tgz"
-tar czf "$OUT/generator_logs.tgz" --ignore-failed-read -C "$RUN" gpu_train_mdm.log train_shipped.log finetune_paper.log finetune_guided.log \
-  finetune_capdata.log finetune_low50.log paraphrase.log timeline_timing.log slim/mdm_shipped.pt.json slim/robotmdm_paper.pt.json \
-  slim/robotmdm_guided.pt.json slim/robotmdm_capdata.pt.json slim/robotmdm_low50.pt.json robotmdm_paper.pt.csv robotmdm_guided.pt.csv robotmdm_capdata.pt.csv robotmdm_low50.pt.csv -C "$OUT" mdm_presets_metrics.json 2> /dev/null
+logs=(gpu_train_mdm.log train_shipped.log paraphrase.log timeline_timing.log slim/mdm_shipped.pt.json)
+for v in $VARIANTS; do logs+=("finetune_$v.log" "slim/robotmdm_$v.pt.json" "robotmdm_$v.pt.csv"); done
+tar czf "$OUT/generator_logs.tgz" --ignore-failed-read -C "$RUN" "${logs[@]}" -C "$OUT" mdm_presets_metrics.json 2> /dev/null
 rm -f "$OUT/mdm_presets_metrics.json"
 ls -la "$OUT"
 stamp "all done"

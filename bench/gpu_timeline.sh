@@ -25,12 +25,8 @@ CONFIG=${CONFIG:-full}
 PARTS=${PARTS:-timeline,transition2,few_step,verified}
 has() { case ",$PARTS," in *",$1,"*) return 0 ;; esac; return 1; }
 OUT=${OUT:-/tmp/gpu_out}
-mkdir -p "$OUT" /tmp/pkg
-ln -sfn "$PWD" /tmp/pkg/robotmdm
-export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
-command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.used --format=csv,noheader
-t0=$(date +%s)
-stamp() { echo "[$(( $(date +%s) - t0 )) s] $*"; }
+mkdir -p "$OUT"
+. bench/gpu_env.sh
 if [ "$CONFIG" = full ]; then
   DS=runs/full/dataset TEXTS=.gpu/texts.npz DEV=cuda
   python cli.py dataset build --out $DS --workers 8 --quiet  # cached when it is there

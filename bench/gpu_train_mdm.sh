@@ -34,12 +34,8 @@ LR_WARMUP=${LR_WARMUP:-200}
 TEXTS=${TEXTS:-.gpu/texts.npz}
 DEV=${DEV:-cuda}
 SHAPE_ARGS=${SHAPE_ARGS:-}
-mkdir -p "$OUT" "$RUN" /tmp/pkg
-ln -sfn "$PWD" /tmp/pkg/robotmdm
-export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
-t0=$(date +%s)
-stamp() { echo "[$(($(date +%s) - t0)) s] $*"; }
-command -v nvidia-smi > /dev/null && nvidia-smi --query-gpu=name,memory.used --format=csv,noheader
+mkdir -p "$OUT" "$RUN"
+. bench/gpu_env.sh
 
 [ -f "$TEXTS" ] || { echo "no caption embeddings at $TEXTS (carry .gpu/texts.npz)"; exit 2; }
 cp "$TEXTS" "$RUN/texts.npz"

@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     policies = list(name_value_pairs(args.policies, "--policies", "NAME=CHECKPOINT").items())
     for name, ckpt in policies:
-        if not name or not Path(ckpt).is_file():
+        if not Path(ckpt).is_file():
             raise SystemExit(f"--policies {name}={ckpt}: no such checkpoint")
     sets = [parse_set(s) for s in args.sets]
     doc: dict = {

@@ -148,7 +148,7 @@ def _plant_chunk(args: tuple[list[np.ndarray], float]) -> list[tuple[np.ndarray,
 
 def plant_feet_many(motions: list[np.ndarray], fps: float, workers: int | None = None) -> list[tuple[np.ndarray, dict]]:
     """:func:`plant_feet` of every (n_i, 47) motion, in order, over ``workers`` processes (default: the
-    usable cores, at most 16; 1: in this process). Planting is host-side numpy, ~35 ms per 10-s motion
+    usable cores, at most 16; 1: in this process). Planting is host-side numpy, ~26 ms per 9-s motion
     on one core; session 16's H100 Table 3 call spent minutes on it for 8,432 motions one at a time."""
     import os
 

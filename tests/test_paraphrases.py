@@ -54,6 +54,19 @@ def test_nearest_caption_retrieval_respects_a_family_of_several_clusters():
         retrieve_family_nearest(motions, emb, fam, k=0)
 
 
+def test_unknown_prompt_is_warned_once_however_often_it_repeats(capsys):
+    """generate_for_prompts repeats prompts (one entry per motion): the warning comes once per distinct prompt."""
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=(4, 384)).astype(np.float32)
+    index = CaptionIndex([f"caption {i}" for i in range(4)], v)
+    far = rng.normal(size=(1, 384))
+    prompts = ["a cat jumps", "a robot waves", "a cat jumps"]
+    info = prompt_familiarity(prompts, np.concatenate([far, v[[2]], far]), index, threshold=0.5)
+    assert [i["prompt_known"] for i in info] == [False, True, False]
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "'a cat jumps' is far from every training caption" in err[0]
+
+
 def test_caption_index_round_trip_nearest_and_warning(tmp_path, capsys):
     rng = np.random.default_rng(0)
     v = rng.normal(size=(5, 384)).astype(np.float32)

@@ -481,20 +481,3 @@ def test_generate_for_prompts_samples_exactly_the_entries_asked_for(tiny, monkey
     assert all(not np.array_equal(same_prompt[i], same_prompt[j]) for i in range(4) for j in range(i + 1, 4))
     again = gen.generate_for_prompts(tiny["mdm"], prompts, 1.0, 0, **kw)
     assert all(np.array_equal(a.features, b.features) for a, b in zip(ms, again))
-
-
-def test_generate_for_prompts_warns_once_per_unknown_prompt(monkeypatch, capsys):
-    import robotmdm.learn.diffusion.generate as gen
-    from robotmdm.robot.motion import Motion
-
-    def fake(ckpt, ps, **kw):
-        assert kw["warn_unknown"] is False and kw["samples"] == 1
-        known = {"a robot waves": True, "a cat jumps": False}
-        near = [["a robot jumps", 0.4]]
-        meta = [{"prompt": p, "prompt_known": known[p], "prompt_cosine": 0.4, "nearest_captions": near} for p in ps]
-        return [Motion(features=np.zeros((2, 47), np.float32), fps=20, texts=[m["prompt"]], meta=m) for m in meta]
-
-    monkeypatch.setattr(gen, "generate", fake)
-    ms = gen.generate_for_prompts("x.pt", ["a cat jumps", "a robot waves", "a cat jumps"], 1.0, 0)
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(ms) == 3 and len(err) == 1 and "'a cat jumps' is far from every training caption" in err[0]

@@ -66,28 +66,25 @@ def caption_index_path(model_ckpt: str | Path) -> Path | None:
     return own if own.is_file() else (shared if shared.is_file() else None)
 
 
-def unknown_prompt_warning(prompt: str, best: float, nearest: str, threshold: float = KNOWN_PROMPT_COSINE) -> str:
-    """The one stderr line for a prompt whose best cosine to a training caption is below ``threshold``."""
-    return (
-        f"warning: prompt {prompt!r} is far from every training caption (best cosine {best:.2f} < "
-        f"{threshold:.2f}, nearest: {nearest!r}); the motion may not follow it"
-    )
-
-
 def prompt_familiarity(
     prompts: Sequence[str], emb: np.ndarray, index: CaptionIndex | None, threshold: float = KNOWN_PROMPT_COSINE,
     warn: bool = True,
 ) -> list[dict]:  # fmt: skip
     """Per prompt: {'nearest_captions': [[text, cosine], ...], 'prompt_cosine', 'prompt_known'} (cosine None
-    and known None without an index); one stderr line per prompt below ``threshold`` when ``warn``."""
+    and known None without an index); one stderr line per distinct prompt below ``threshold`` when ``warn``."""
     if index is None:
         return [{"nearest_captions": [], "prompt_cosine": None, "prompt_known": None} for _ in prompts]
-    out = []
+    out, warned = [], set()
     for p, near in zip(prompts, index.nearest(emb, 3)):
         best = near[0][1]
         known = best >= threshold
-        if warn and not known:
-            print(unknown_prompt_warning(p, best, near[0][0], threshold), file=sys.stderr)
+        if warn and not known and p not in warned:  # once per distinct prompt, however often it repeats
+            warned.add(p)
+            print(
+                f"warning: prompt {p!r} is far from every training caption (best cosine {best:.2f} < "
+                f"{threshold:.2f}, nearest: {near[0][0]!r}); the motion may not follow it",
+                file=sys.stderr,
+            )
         out.append({"nearest_captions": [[t, round(c, 4)] for t, c in near], "prompt_cosine": round(best, 4),
                     "prompt_known": bool(known)})  # fmt: skip
     return out

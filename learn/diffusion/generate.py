@@ -30,12 +30,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robotmdm.learn.diffusion.caption_index import (
-    CaptionIndex,
-    caption_index_path,
-    prompt_familiarity,
-    unknown_prompt_warning,
-)
+from robotmdm.learn.diffusion.caption_index import CaptionIndex, caption_index_path, prompt_familiarity
 from robotmdm.learn.diffusion.mdm import MDM
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts, checkpoint_text_cache
@@ -265,9 +260,9 @@ def generate_for_prompts(
     Exactly ``len(prompts)`` motions are sampled, in :func:`generate` calls of at most
     ``MAX_MOTIONS_PER_CALL`` (the first with ``seed``, chunk c > 0 with a seed derived from (seed, c)), so a
     benchmark can ask for the paper's 10,000 motions and more. A prompt far from every training caption is
-    warned about once, however often it repeats. (Until session 16 every distinct prompt got as many samples
-    as the most repeated one had entries and the surplus was dropped: 8,432 motions sampled for 4,000 asked
-    from the 527 distinct test captions.)
+    warned about once per call (prompt_familiarity), however often it repeats. (Until session 16 every
+    distinct prompt got as many samples as the most repeated one had entries and the surplus was dropped:
+    8,432 motions sampled for 4,000 asked from the 527 distinct test captions.)
     """
     out: list[Motion] = []
     for c, i in enumerate(range(0, len(prompts), MAX_MOTIONS_PER_CALL)):
@@ -275,14 +270,8 @@ def generate_for_prompts(
         out += generate(
             ckpt, prompts[i : i + MAX_MOTIONS_PER_CALL], seconds=seconds, samples=1, seed=chunk_seed,
             guidance=guidance, device=device, text_cache=text_cache, steps=steps, sampler=sampler,
-            allow_encoder=allow_encoder, batch_size=batch_size, warn_unknown=False,
+            allow_encoder=allow_encoder, batch_size=batch_size,
         )  # fmt: skip
-    warned = set()
-    for m in out:
-        p = m.meta["prompt"]
-        if m.meta.get("prompt_known") is False and p not in warned:
-            warned.add(p)
-            print(unknown_prompt_warning(p, m.meta["prompt_cosine"], m.meta["nearest_captions"][0][0]), file=sys.stderr)
     return out
 
 
