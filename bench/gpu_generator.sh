@@ -15,6 +15,9 @@
 #    term only at the clean half of the chain; session 15's CPU A/B: paraphrase top-1 0.677 vs 0.556, no motion
 #    above the best test clip, falls unchanged) on request (FT_VARIANTS="paper low50"); "low20" (the critic term at
 #    d < 0.2 T only) and "low50b3" (low50 with beta 3e-4): session 16's CPU A/B (docs/RESULTS.md);
+#    low20b3 (low20 at beta 3e-4) and low10 (d < 0.1 T): session 17's screening. FT_STEPS=<n> stops each fine-tune
+#    at n steps (variants side by side then compare at equal strength; FT_MIN stays the wall-clock budget);
+#    SCREEN_R=<R> adds a screening Table 2 of the MDM and the variants (step 3b);
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
 #    `timeout PARA_S`.
 # $OUT gets mdm_shipped.pt, robotmdm_<variant>.pt (slim float16 exports, 4.7 MB each, cards
@@ -28,6 +31,7 @@ OUT=${OUT:-/tmp/gpu_out}
 RUN=${RUN:-/tmp/mdm_run}
 DEV=${DEV:-cuda}
 MDM_MIN=${MDM_MIN:-4.5}
+TEXTS=${TEXTS:-.gpu/texts.npz}
 FT_MIN=${FT_MIN:-1.5}
 PARA_S=${PARA_S:-75}
 BATCH=${BATCH:-256}
@@ -38,10 +42,21 @@ if ! python -c "import mujoco" 2> /dev/null && ls .whl/*.whl > /dev/null 2>&1; t
   python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl 2>&1 | tail -1
 fi
 
-# 1. MDM (its script builds the dataset, trains, exports the slim copy to $RUN/slim and $OUT).
-OUT="$OUT" RUN="$RUN" DEV="$DEV" BATCH="$BATCH" PRESETS=shipped SHIPPED_MIN="$MDM_MIN" PARA_S=0 \
-  INIT_SHIPPED="${INIT:-checkpoints/mdm.pt}" bash bench/gpu_train_mdm.sh > "$RUN/gpu_train_mdm.log" 2>&1
-grep "\] \|steps\|loss" "$RUN/gpu_train_mdm.log" | tail -6
+# 1. MDM (its script builds the dataset, trains, exports the slim copy to $RUN/slim and $OUT). MDM_MIN=0: no
+#    MDM training; the fine-tunes start from INIT (default checkpoints/mdm.pt) itself, so MDM's rows measured
+#    before stay valid.
+if [ "$MDM_MIN" = 0 ]; then
+  [ -f "$TEXTS" ] || { echo "no caption embeddings at $TEXTS (carry .gpu/texts.npz)"; exit 2; }
+  cp "$TEXTS" "$RUN/texts.npz"
+  [ -f "$RUN/dataset/manifest.json" ] ||
+    python cli.py dataset build --out "$RUN/dataset" --clips "${CLIPS:-3600}" --seed 0 --workers "$(nproc)" --quiet 2>&1 | tail -1
+  cp "${INIT:-checkpoints/mdm.pt}" "$RUN/mdm_shipped.pt"
+  cp "$RUN/mdm_shipped.pt" "$RUN/slim/mdm_shipped.pt"
+else
+  OUT="$OUT" RUN="$RUN" DEV="$DEV" BATCH="$BATCH" PRESETS=shipped SHIPPED_MIN="$MDM_MIN" PARA_S=0 \
+    INIT_SHIPPED="${INIT:-checkpoints/mdm.pt}" bash bench/gpu_train_mdm.sh > "$RUN/gpu_train_mdm.log" 2>&1
+  grep "\] \|steps\|loss" "$RUN/gpu_train_mdm.log" | tail -6
+fi
 stamp "mdm done"
 [ -f "$RUN/mdm_shipped.pt" ] || { echo "no MDM checkpoint at $RUN/mdm_shipped.pt"; exit 1; }
 
@@ -51,7 +66,7 @@ ft() { # name extra-args...
   shift
   python cli.py finetune --mdm "$RUN/mdm_shipped.pt" --critic checkpoints/critic.pt --dataset "$RUN/dataset" \
     --text-cache "$RUN/texts.npz" --no-encoder --minutes "$FT_MIN" --lr 3e-5 --beta 1e-3 --batch-size "$BATCH" \
-    --seed 1 --device "$DEV" --out "$RUN/robotmdm_$name.pt" "$@" > "$RUN/finetune_$name.log" 2>&1
+    --seed 1 --device "$DEV" ${FT_STEPS:+--max-steps "$FT_STEPS"} --out "$RUN/robotmdm_$name.pt" "$@" > "$RUN/finetune_$name.log" 2>&1
   python cli.py export-model "$RUN/robotmdm_$name.pt" --out "$RUN/slim/robotmdm_$name.pt" | tail -1
   cp "$RUN/slim/robotmdm_$name.pt" "$OUT/"
 }
@@ -66,7 +81,9 @@ for v in $VARIANTS; do
     low50) ft low50 --critic-max-step-fraction 0.5 & ;;
     low20) ft low20 --critic-max-step-fraction 0.2 & ;;
     low50b3) ft low50b3 --critic-max-step-fraction 0.5 --beta 3e-4 & ;;
-    *) echo "FT_VARIANTS: unknown variant $v (paper, guided, capdata, low50, low20, low50b3)"; exit 2 ;;
+    low20b3) ft low20b3 --critic-max-step-fraction 0.2 --beta 3e-4 & ;;
+    low10) ft low10 --critic-max-step-fraction 0.1 & ;;
+    *) echo "FT_VARIANTS: unknown variant $v (paper, guided, capdata, low50, low20, low50b3, low20b3, low10)"; exit 2 ;;
   esac
   pids+=($!)
 done
@@ -84,6 +101,22 @@ if [ "$PARA_S" -gt 0 ]; then
     --text-cache "$RUN/eval_texts.npz" --no-encoder --plant-feet --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -4
   stamp "paraphrase test done"
 fi
+# 3b. SCREEN_R=<R>: a screening Table 2 (learn/evaluation/table2.py at R replications, 540 test motions) of the MDM
+#    and every new variant, side by side in one run, under `timeout SCREEN_S` -> $OUT/table2_screen.json, .md:
+#    which variant keeps FID and R-precision nearest MDM's (the full R = 20 run is bench/gpu_evals.sh).
+if [ -n "${SCREEN_R:-}" ]; then
+  extra=()
+  for n in $VARIANTS; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && extra+=(--extra "$n=$RUN/slim/robotmdm_$n.pt"); done
+  if [ "${#extra[@]}" -gt 0 ]; then
+    rm_row=${extra[1]#*=}
+    timeout "${SCREEN_S:-240}" python cli.py evaluate table2 --dataset "$RUN/dataset" --mdm "$RUN/slim/mdm_shipped.pt" \
+      --robotmdm "$rm_row" "${extra[@]:2}" --critic checkpoints/critic.pt --evaluator checkpoints/evaluator.pt \
+      --text-cache "$RUN/texts.npz" --no-encoder --replications "$SCREEN_R" --batch-size 1024 --device "$DEV" \
+      ${SCREEN_ARGS:-} --out "$OUT/table2_screen" > "$RUN/table2_screen.log" 2>&1
+    tail -c 1500 "$RUN/table2_screen.log" | tr '\r' '\n' | grep -v "^table2:" | tail -8
+    stamp "screening table 2 done"
+  fi
+fi
 # 4. TL_TIMING=1: issue 20's 60-s 6-segment timeline timing (<= 3 s on an H100), alone on the card at the end
 #    (torch only: --timing-only skips the seam statistics, which need Warp).
 if [ -n "${TL_TIMING:-}" ]; then
@@ -94,7 +127,7 @@ if [ -n "${TL_TIMING:-}" ]; then
   stamp "timeline timing done"
 fi
 rm -f "$OUT/mdm_presets_logs.tgz"
-logs=(gpu_train_mdm.log train_shipped.log paraphrase.log timeline_timing.log slim/mdm_shipped.pt.json)
+logs=(gpu_train_mdm.log train_shipped.log paraphrase.log timeline_timing.log table2_screen.log slim/mdm_shipped.pt.json)
 for v in $VARIANTS; do logs+=("finetune_$v.log" "slim/robotmdm_$v.pt.json" "robotmdm_$v.pt.csv"); done
 tar czf "$OUT/generator_logs.tgz" --ignore-failed-read -C "$RUN" "${logs[@]}" -C "$OUT" mdm_presets_metrics.json 2> /dev/null
 rm -f "$OUT/mdm_presets_metrics.json"
