@@ -1014,6 +1014,15 @@ def _export_model(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("blend-models")
+def _blend_models(args: argparse.Namespace) -> int:
+    from robotmdm.learn.diffusion.blend import blend_mdm
+
+    path = blend_mdm(args.base, args.tuned, args.alpha, args.out)
+    print(f"wrote {path} (alpha {args.alpha:g}: {1 - args.alpha:g} x {args.base} + {args.alpha:g} x {args.tuned})")
+    return 0
+
+
 @command("track")
 def _track(args: argparse.Namespace) -> int:
     from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
@@ -1151,6 +1160,14 @@ def _add_controller(sub) -> None:
         default="float16",
         help="storage dtype of the parameters: float16, bfloat16, float32, int8 (per-row scaled matrices)",
     )
+
+    x = sub.add_parser(
+        "blend-models", help="weight-space blend of an MDM and its RobotMDM fine-tune: base + alpha (tuned - base)"
+    )
+    x.add_argument("base", help="the base MDM checkpoint (alpha 0)")
+    x.add_argument("tuned", help="its fine-tune, e.g. RobotMDM (alpha 1)")
+    x.add_argument("--alpha", type=float, required=True, help="blend weight in [0, 1] of the fine-tune")
+    x.add_argument("--out", type=output_file, required=True, help="slim checkpoint to write (a .json card beside it)")
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")

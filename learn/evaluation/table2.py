@@ -302,6 +302,7 @@ def evaluate_table2(
             "config": dataclasses.asdict(cfg),
             "checkpoints": checkpoints,
             "robotmdm_finetuned_from": card_rmdm.get("finetuned_from"),
+            "robotmdm_blend": card_rmdm.get("blend"),  # a blend-models checkpoint: base, fine-tune and alpha
             "wall_time_s": time.monotonic() - t_start,
             "device": str(device),
         }

@@ -1,0 +1,119 @@
+"""Weight-space blends of an MDM and its fine-tune (learn/diffusion/blend.py, `robotmdm blend-models`): the end
+points are the two models, the midpoint is the mean of their weights, the denoiser's output moves along the line,
+and mismatched inputs are refused with one line."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from test_finetune import (
+    CAPTIONS,
+    TINY,
+    fake_cache,
+    ft_config,
+    save_critic,
+    synthetic_clips,
+    train_base,
+    velocity_critic,
+)
+
+import cli
+from robotmdm.learn.checkpoint import load_checkpoint, save_checkpoint
+from robotmdm.learn.diffusion.blend import blend_mdm
+from robotmdm.learn.diffusion.finetune import finetune
+from robotmdm.learn.diffusion.train_mdm import load_mdm
+from robotmdm.robot.errors import InputError
+from robotmdm.robot.fileio import sha256_file
+
+
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory):
+    """A tiny MDM and a 6-step fine-tune of it against the velocity critic."""
+    torch.set_num_threads(1)
+    tmp = tmp_path_factory.mktemp("blend")
+    clips = synthetic_clips()
+    fake_cache(tmp / "texts.npz", CAPTIONS)
+    base = train_base(tmp, clips, steps=20)
+    save_critic(tmp / "critic.pt", velocity_critic())
+    ft = ft_config(tmp, base, tmp / "critic.pt", max_steps=6)
+    finetune(ft, clips=clips)
+    return tmp, base.out, ft.out
+
+
+def _ema(path):
+    return load_checkpoint(path, "mdm")[0]["ema"]["model"]
+
+
+def _denoise(path):
+    model = load_mdm(path)[0]
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(2, 30, model.config.feature_dim, generator=g)
+    text = torch.randn(2, model.config.text_dim, generator=g)
+    with torch.no_grad():
+        return model.guided_x0(x, torch.tensor([3, 17]), text, torch.ones(2, 30, dtype=torch.bool), 2.5)
+
+
+def test_end_points_and_midpoint(pair, tmp_path):
+    _, base, tuned = pair
+    w0, w1 = _ema(base), _ema(tuned)
+    moved = [k for k in w0 if w0[k].is_floating_point() and not torch.equal(w0[k], w1[k])]
+    assert moved, "the fine-tune changed no weight: the test would not see a blend"
+    for alpha, ref in ((0.0, w0), (1.0, w1)):
+        w = _ema(blend_mdm(base, tuned, alpha, tmp_path / f"b{alpha}.pt"))
+        for k in w0:  # float16 storage: within its rounding of the end point
+            torch.testing.assert_close(w[k].float(), ref[k].float(), rtol=2e-3, atol=1e-4)
+    wm = _ema(blend_mdm(base, tuned, 0.5, tmp_path / "mid.pt"))
+    for k in moved:
+        torch.testing.assert_close(wm[k].float(), 0.5 * (w0[k].float() + w1[k].float()), rtol=2e-3, atol=1e-4)
+    # The normaliser is a buffer: copied bit for bit.
+    assert torch.equal(wm["normalizer.std"], w0["normalizer.std"])
+    # The denoiser's output at the midpoint lies between the two models' (first order in the weights).
+    y0, y1, ym = _denoise(base), _denoise(tuned), _denoise(tmp_path / "mid.pt")
+    assert (y1 - y0).abs().max() > 1e-4
+    lin = 0.5 * (y0 + y1)
+    assert (ym - lin).abs().max() < 0.25 * (y1 - y0).abs().max()
+
+
+def test_card_records_sources_and_loads_like_any_mdm(pair, tmp_path):
+    _, base, tuned = pair
+    out = blend_mdm(base, tuned, 0.85, tmp_path / "b.pt")
+    _, card = load_checkpoint(out, "mdm")
+    assert card["blend"]["alpha"] == 0.85
+    assert card["blend"]["base"]["sha256"] == sha256_file(base)
+    assert card["blend"]["tuned"]["sha256"] == sha256_file(tuned)
+    assert card["slim"] and card["parameter_dtype"] == "float16"
+    model, sched, _ = load_mdm(out)
+    assert model.config == TINY and sched.config.num_train_timesteps == 50
+
+
+def test_refuses_mismatched_inputs(pair, tmp_path):
+    _, base, tuned = pair
+    with pytest.raises(InputError, match="alpha"):
+        blend_mdm(base, tuned, 1.5, tmp_path / "x.pt")
+    with pytest.raises(InputError, match="differ from both"):
+        blend_mdm(base, tuned, 0.5, tuned)
+    state, card = load_checkpoint(tuned, "mdm")
+    # Another model configuration.
+    other = {**state, "model_config": {**state["model_config"], "dropout": 0.5}}
+    save_checkpoint(tmp_path / "other.pt", "mdm", other, {"config": card["config"]})
+    with pytest.raises(InputError, match="model_config"):
+        blend_mdm(base, tmp_path / "other.pt", 0.5, tmp_path / "x.pt")
+    # Same shape, another normalisation: not a fine-tune of the base.
+    state["ema"]["model"]["normalizer.std"] = state["ema"]["model"]["normalizer.std"] * 2
+    save_checkpoint(tmp_path / "renorm.pt", "mdm", state, {k: card[k] for k in ("config",)})
+    with pytest.raises(InputError, match="normalizer.std"):
+        blend_mdm(base, tmp_path / "renorm.pt", 0.5, tmp_path / "x.pt")
+
+
+def test_cli_one_line_errors(pair, tmp_path, capsys):
+    _, base, tuned = pair
+    assert cli.main(["blend-models", base, tuned, "--alpha", "0.5", "--out", str(tmp_path / "ok.pt")]) == 0
+    assert "alpha 0.5" in capsys.readouterr().out
+    assert cli.main(["blend-models", base, tuned, "--alpha", "-0.1", "--out", str(tmp_path / "no.pt")]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--alpha" in err[0]
+    assert cli.main(["blend-models", base, str(tmp_path / "missing.pt"), "--alpha", "0.5", "--out",
+                     str(tmp_path / "no.pt")]) != 0  # fmt: skip
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.pt" in err[0]
+    assert not (tmp_path / "no.pt").exists()
