@@ -1166,7 +1166,7 @@ def _add_controller(sub) -> None:
     )
     x.add_argument("base", help="the base MDM checkpoint (alpha 0)")
     x.add_argument("tuned", help="its fine-tune, e.g. RobotMDM (alpha 1)")
-    x.add_argument("--alpha", type=float, required=True, help="blend weight in [0, 1] of the fine-tune")
+    x.add_argument("--alpha", type=unit_float, required=True, help="blend weight in [0, 1] of the fine-tune")
     x.add_argument("--out", type=output_file, required=True, help="slim checkpoint to write (a .json card beside it)")
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")

@@ -81,6 +81,8 @@ def test_card_records_sources_and_loads_like_any_mdm(pair, tmp_path):
     assert card["blend"]["alpha"] == 0.85
     assert card["blend"]["base"]["sha256"] == sha256_file(base)
     assert card["blend"]["tuned"]["sha256"] == sha256_file(tuned)
+    assert card["blend"]["tuned_card"]["finetuned_from"]["sha256"] == sha256_file(base)  # the recipe travels
+    assert card["blend"]["tuned_card"]["config"]["beta"] == 0.005
     assert card["slim"] and card["parameter_dtype"] == "float16"
     model, sched, _ = load_mdm(out)
     assert model.config == TINY and sched.config.num_train_timesteps == 50

@@ -30,6 +30,9 @@ from robotmdm.learn.checkpoint import load_checkpoint, save_checkpoint
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, sha256_file
 
+TUNED_CARD_KEYS = ("config", "steps", "critic", "finetuned_from", "value_cap", "hardware", "wall_time_s", "metrics")
+"""Fields of the fine-tune's card that a blend's card keeps under ``blend.tuned_card``."""
+
 
 def _weights(state: dict[str, Any]) -> dict[str, torch.Tensor]:
     return state["ema"]["model"]
@@ -45,7 +48,7 @@ def blend_mdm(base: str | Path, tuned: str | Path, alpha: float, dst: str | Path
     if dst.resolve() in (base.resolve(), tuned.resolve()):
         raise InputError(f"{dst}: the output must differ from both inputs")
     s0, card0 = load_checkpoint(base, "mdm")
-    s1, _ = load_checkpoint(tuned, "mdm")
+    s1, card1 = load_checkpoint(tuned, "mdm")
     for key in ("model_config", "diffusion_config"):
         if s0[key] != s1[key]:
             raise InputError(f"{tuned}: its {key} differs from {base}'s; a blend needs the same model")
@@ -78,6 +81,8 @@ def blend_mdm(base: str | Path, tuned: str | Path, alpha: float, dst: str | Path
         "alpha": float(alpha),
         "base": {"path": str(base), "sha256": sha256_file(base)},
         "tuned": {"path": str(tuned), "sha256": sha256_file(tuned)},
+        # How the fine-tune was made (its recipe, critic, start point and card), so the blend's card alone says it.
+        "tuned_card": {k: card1[k] for k in TUNED_CARD_KEYS if k in card1},
     }
     card["slim"] = True
     card["parameter_dtype"] = "float16"
