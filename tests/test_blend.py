@@ -6,21 +6,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_finetune import (
-    CAPTIONS,
-    TINY,
-    fake_cache,
-    ft_config,
-    save_critic,
-    synthetic_clips,
-    train_base,
-    velocity_critic,
-)
+from test_finetune import TINY, mdm_and_finetune
 
 import cli
 from robotmdm.learn.checkpoint import load_checkpoint, save_checkpoint
 from robotmdm.learn.diffusion.blend import blend_mdm
-from robotmdm.learn.diffusion.finetune import finetune
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
@@ -31,12 +21,7 @@ def pair(tmp_path_factory):
     """A tiny MDM and a 6-step fine-tune of it against the velocity critic."""
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("blend")
-    clips = synthetic_clips()
-    fake_cache(tmp / "texts.npz", CAPTIONS)
-    base = train_base(tmp, clips, steps=20)
-    save_critic(tmp / "critic.pt", velocity_critic())
-    ft = ft_config(tmp, base, tmp / "critic.pt", max_steps=6)
-    finetune(ft, clips=clips)
+    _, base, ft = mdm_and_finetune(tmp, base_steps=20, ft_steps=6)
     return tmp, base.out, ft.out
 
 

@@ -116,6 +116,19 @@ def ft_config(tmp_path, base: TrainMDMConfig, critic_path, **kw) -> FinetuneConf
     return FinetuneConfig(**d)
 
 
+def mdm_and_finetune(tmp_path, base_steps: int, ft_steps: int):
+    """A tiny MDM (``base_steps``) on the synthetic clips, the velocity critic file and its ``ft_steps``-step
+    RobotMDM fine-tune, all under ``tmp_path``: (clips, base config, fine-tune config). Shared by the tests of what
+    reads both models (slim export, blends, Table 2)."""
+    clips = synthetic_clips()
+    fake_cache(tmp_path / "texts.npz", CAPTIONS)
+    base = train_base(tmp_path, clips, steps=base_steps)
+    save_critic(tmp_path / "critic.pt", velocity_critic())
+    ft = ft_config(tmp_path, base, tmp_path / "critic.pt", max_steps=ft_steps)
+    finetune(ft, clips=clips)
+    return clips, base, ft
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A tiny MDM trained on synthetic clips, a velocity critic file and the caption cache."""

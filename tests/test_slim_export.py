@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_finetune import CAPTIONS, fake_cache, ft_config, save_critic, synthetic_clips, train_base, velocity_critic
+from test_finetune import mdm_and_finetune, save_critic, velocity_critic
 
 import cli
 from robotmdm.learn.app.export import export_slim
 from robotmdm.learn.checkpoint import INT8_MIN_NUMEL, dequantize_int8, load_checkpoint, quantize_int8, read_card
-from robotmdm.learn.diffusion.finetune import finetune
 from robotmdm.learn.diffusion.train_mdm import load_mdm, train_mdm
 from robotmdm.learn.evaluation.evaluator import EvaluatorConfig, TrainEvaluatorConfig, load_evaluator, train_evaluator
 from robotmdm.robot.errors import InputError
@@ -20,12 +19,7 @@ from robotmdm.robot.errors import InputError
 def trained(tmp_path_factory):
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("slim")
-    clips = synthetic_clips()
-    fake_cache(tmp / "texts.npz", CAPTIONS)
-    base = train_base(tmp, clips, steps=20)
-    save_critic(tmp / "critic.pt", velocity_critic())
-    ft = ft_config(tmp, base, tmp / "critic.pt", max_steps=4)
-    finetune(ft, clips=clips)
+    clips, base, ft = mdm_and_finetune(tmp, base_steps=20, ft_steps=4)
     ev = TrainEvaluatorConfig(
         out=str(tmp / "evaluator.pt"), text_cache=base.text_cache, allow_encoder=False, minutes=None, max_steps=4,
         batch_size=8, lr=1e-3, model=EvaluatorConfig(hidden=16, embed_dim=8, max_frames=90),

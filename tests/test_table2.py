@@ -8,18 +8,9 @@ import json
 import numpy as np
 import pytest
 import torch
-from test_finetune import (
-    CAPTIONS,
-    fake_cache,
-    ft_config,
-    save_critic,
-    synthetic_clips,
-    train_base,
-    velocity_critic,
-)
+from test_finetune import mdm_and_finetune, synthetic_clips
 
 import cli
-from robotmdm.learn.diffusion.finetune import finetune
 from robotmdm.learn.diffusion.generate import sample_motions
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.physdiff import sample_physdiff
@@ -45,12 +36,7 @@ from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
 def models(tmp_path_factory):
     torch.set_num_threads(1)
     tmp = tmp_path_factory.mktemp("t2")
-    clips = synthetic_clips()
-    fake_cache(tmp / "texts.npz", CAPTIONS)
-    base = train_base(tmp, clips, steps=60)
-    save_critic(tmp / "critic.pt", velocity_critic())
-    ft = ft_config(tmp, base, tmp / "critic.pt", max_steps=10)
-    finetune(ft, clips=clips)
+    clips, base, ft = mdm_and_finetune(tmp, base_steps=60, ft_steps=10)
     ev = TrainEvaluatorConfig(
         out=str(tmp / "evaluator.pt"),
         text_cache=base.text_cache,
