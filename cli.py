@@ -1023,6 +1023,15 @@ def _blend_models(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("compose-models")
+def _compose_models(args: argparse.Namespace) -> int:
+    from robotmdm.learn.diffusion.blend import compose_mdm
+
+    path = compose_mdm(args.base, args.refiner, args.switch_fraction, args.out)
+    print(f"wrote {path} ({args.base} at t >= {args.switch_fraction:g} T, {args.refiner} below)")
+    return 0
+
+
 @command("track")
 def _track(args: argparse.Namespace) -> int:
     from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
@@ -1168,6 +1177,20 @@ def _add_controller(sub) -> None:
     x.add_argument("tuned", help="its fine-tune, e.g. RobotMDM (alpha 1)")
     x.add_argument("--alpha", type=unit_float, required=True, help="blend weight in [0, 1] of the fine-tune")
     x.add_argument("--out", type=output_file, required=True, help="slim checkpoint to write (a .json card beside it)")
+
+    x = sub.add_parser(
+        "compose-models",
+        help="one MDM from two: the base at the noisy steps, its fine-tune (the refiner) at the clean end of the chain",
+    )
+    x.add_argument("base", help="the base MDM checkpoint (denoises t >= fraction x T)")
+    x.add_argument("refiner", help="its fine-tune, e.g. RobotMDM (denoises t < fraction x T)")
+    x.add_argument(
+        "--switch-fraction",
+        type=unit_float,
+        required=True,
+        help="share of the chain, from the clean end, the refiner denoises",
+    )
+    x.add_argument("--out", type=output_file, required=True, help="checkpoint to write (a .json card beside it)")
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")

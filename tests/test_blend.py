@@ -1,16 +1,22 @@
 """Weight-space blends of an MDM and its fine-tune (learn/diffusion/blend.py, `robotmdm blend-models`): the end
 points are the two models, the midpoint is the mean of their weights, the denoiser's output moves along the line,
-and mismatched inputs are refused with one line."""
+and mismatched inputs are refused with one line. Composites (`robotmdm compose-models`, SwitchedMDM): each step goes
+to the base or the refiner by its t, and they are refused where a plain MDM is needed."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 import torch
-from test_finetune import TINY, mdm_and_finetune
+from test_finetune import TINY, ft_config, mdm_and_finetune, synthetic_clips
 
 import cli
+from robotmdm.learn.app.export import export_slim
 from robotmdm.learn.checkpoint import load_checkpoint, save_checkpoint
-from robotmdm.learn.diffusion.blend import blend_mdm
+from robotmdm.learn.diffusion.blend import blend_mdm, compose_mdm
+from robotmdm.learn.diffusion.finetune import finetune
+from robotmdm.learn.diffusion.mdm import SwitchedMDM
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
@@ -104,3 +110,58 @@ def test_cli_one_line_errors(pair, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing.pt" in err[0]
     assert not (tmp_path / "no.pt").exists()
+
+
+def _denoise_at(model, t: list[int]):
+    g = torch.Generator().manual_seed(1)
+    B = len(t)
+    x = torch.randn(B, 30, model.config.feature_dim, generator=g)
+    text = torch.randn(B, model.config.text_dim, generator=g)
+    with torch.no_grad():
+        return model.guided_x0(x, torch.tensor(t), text, torch.ones(B, 30, dtype=torch.bool), 2.5)
+
+
+def test_composite_routes_each_step_to_its_model(pair, tmp_path):
+    _, base, tuned = pair
+    out = compose_mdm(base, tuned, 0.2, tmp_path / "sw.pt")  # T = 50: the refiner at t < 10
+    sw, sched, card = load_mdm(out)
+    assert isinstance(sw, SwitchedMDM) and sw.switch_step == 10
+    assert card["composite"]["switch_step"] == 10 and card["composite"]["tuned"]["sha256"] == sha256_file(tuned)
+    m0, m1 = load_mdm(base)[0], load_mdm(tuned)[0]
+    t = [0, 9, 10, 49]  # a mixed batch: each sample by its own t
+    y, y0, y1 = _denoise_at(sw, t), _denoise_at(m0, t), _denoise_at(m1, t)
+    assert (y0 - y1).abs().max() > 1e-4, "base and fine-tune agree: the test would not see the routing"
+    scale = y0.abs().max()
+    for b, step in enumerate(t):  # float16 storage of both parts: within its rounding
+        ref = y1[b] if step < 10 else y0[b]
+        assert (y[b] - ref).abs().max() < 5e-3 * scale, step
+    # Sampling runs through it like any MDM, and differs from the base's chain only through the clean steps.
+    from robotmdm.learn.diffusion.generate import sample_motions
+
+    text = torch.randn(2, sw.config.text_dim, generator=torch.Generator().manual_seed(2))
+    a = sample_motions(sw, sched, text, 30, generator=torch.Generator().manual_seed(3))
+    b = sample_motions(m0, sched, text, 30, generator=torch.Generator().manual_seed(3))
+    assert a.shape == b.shape and torch.isfinite(a).all() and not torch.allclose(a, b)
+
+
+def test_composite_refusals(pair, tmp_path):
+    _, base, tuned = pair
+    with pytest.raises(InputError, match="switch-fraction"):
+        compose_mdm(base, tuned, 0.0, tmp_path / "x.pt")
+    sw = compose_mdm(base, tuned, 0.5, tmp_path / "sw.pt")
+    with pytest.raises(InputError, match="composed checkpoint"):
+        blend_mdm(base, sw, 0.5, tmp_path / "x.pt")
+    with pytest.raises(InputError, match="composed checkpoint"):
+        export_slim(sw, tmp_path / "x.pt")
+    assert cli.main(["compose-models", base, tuned, "--switch-fraction", "1.5", "--out", str(tmp_path / "y.pt")]) == 2
+    assert cli.main(["compose-models", base, tuned, "--switch-fraction", "0.3", "--out", str(tmp_path / "z.pt")]) == 0
+    assert load_mdm(tmp_path / "z.pt")[0].switch_step == 15
+
+
+def test_finetune_refuses_a_composite(pair, tmp_path):
+    tmp, base, tuned = pair
+    sw = compose_mdm(base, tuned, 0.2, tmp_path / "sw.pt")
+    start = SimpleNamespace(out=str(sw), text_cache=str(tmp / "texts.npz"))  # ft_config reads these two
+    cfg = ft_config(tmp_path, start, tmp / "critic.pt", max_steps=1)
+    with pytest.raises(InputError, match="composed checkpoint"):
+        finetune(cfg, clips=synthetic_clips())

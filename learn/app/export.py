@@ -70,6 +70,8 @@ def export_slim(src: str | Path, dst: str | Path, dtype: str = "float16", captio
     if kind not in ("mdm", "evaluator"):
         raise InputError(f"{src}: slim export handles 'mdm' and 'evaluator' checkpoints, not {kind!r}")
     state, card = load_checkpoint(src, kind)
+    if "refiner" in state:
+        raise InputError(f"{src}: a composed checkpoint (compose-models) is already slim; export its parts instead")
     names = _param_names(kind, state)
     keep = ("model_config", "data_hash", "step", "wall_time_s")
     slim: dict[str, Any] = {k: state[k] for k in keep if k in state}

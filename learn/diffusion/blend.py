@@ -16,10 +16,18 @@ base, so they do); buffers that are not learnt (the feature normaliser, position
 blend of two normalisations would de-normalise neither model's outputs correctly. The EMA weights are the ones
 blended (what generation uses). The output is a slim export (float16 parameters, as ``export-model``) whose card
 records both sources (path, SHA-256) and alpha; ``generate`` and the evaluations load it unchanged.
+
+A **composite** (``robotmdm compose-models``, :func:`compose_mdm`) splits the reverse chain instead of the weights:
+the base denoises the noisy steps t >= f T and the fine-tune the clean steps t < f T
+(:class:`~robotmdm.learn.diffusion.mdm.SwitchedMDM`). A fine-tune made with ``--critic-max-step-fraction f`` was
+scored by the critic only at t < f T, so the composite keeps what the base settles at high noise (the motion's
+content) and takes the fine-tune's physical detail. It stores both weight sets (twice a slim MDM's size) and
+loads through ``load_mdm`` like any MDM; it cannot be fine-tuned, blended or exported again.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -29,9 +37,6 @@ import torch
 from robotmdm.learn.checkpoint import load_checkpoint, save_checkpoint
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, sha256_file
-
-TUNED_CARD_KEYS = ("config", "steps", "critic", "finetuned_from", "value_cap", "hardware", "wall_time_s", "metrics")
-"""Fields of the fine-tune's card that a blend's card keeps under ``blend.tuned_card``."""
 
 
 def _weights(state: dict[str, Any]) -> dict[str, torch.Tensor]:
@@ -44,50 +49,110 @@ def blend_mdm(base: str | Path, tuned: str | Path, alpha: float, dst: str | Path
     names or shapes) or their normaliser buffers differ."""
     if not (np.isfinite(alpha) and 0.0 <= alpha <= 1.0):
         raise InputError(f"--alpha: must be in [0, 1] (0: the base model, 1: the fine-tune), got {alpha}")
+    pair = _load_pair(base, tuned, dst, "a blend")
+    w0, w1 = _weights(pair.s0), _weights(pair.s1)
+    blended: dict[str, torch.Tensor] = {}
+    for name, a in w0.items():
+        if name in pair.params and a.is_floating_point():
+            a32, b32 = a.detach().float().cpu(), w1[name].detach().float().cpu()
+            blended[name] = (a32 + alpha * (b32 - a32)).to(torch.float16)
+        else:  # buffers: equal in both (checked)
+            blended[name] = a.detach().cpu().clone()
+    state = _slim_state(pair.s0, blended)
+    return _save(pair, state, dst, "blend", {"alpha": float(alpha)})
+
+
+def compose_mdm(base: str | Path, refiner: str | Path, switch_fraction: float, dst: str | Path) -> Path:
+    """Write a composite of two 'mdm' checkpoints to ``dst``: ``base``'s weights at the diffusion steps
+    t >= switch_fraction * T and ``refiner``'s at t < switch_fraction * T (see the module docstring; float16
+    parameters, atomic, with card). The same refusals as :func:`blend_mdm`."""
+    if not (np.isfinite(switch_fraction) and 0.0 < switch_fraction <= 1.0):
+        raise InputError(f"--switch-fraction: must be in (0, 1] (the share of the chain the refiner denoises), "
+                         f"got {switch_fraction}")  # fmt: skip
+    pair = _load_pair(base, refiner, dst, "a composite")
+    T = int(pair.s0["diffusion_config"]["num_train_timesteps"])
+    switch_step = int(round(switch_fraction * T))
+    state = _slim_state(pair.s0, _half(_weights(pair.s0), pair.params))
+    state["refiner"] = {"model": _half(_weights(pair.s1), pair.params), "switch_step": switch_step}
+    extra = {"switch_fraction": float(switch_fraction), "switch_step": switch_step, "num_train_timesteps": T}
+    return _save(pair, state, dst, "composite", extra)
+
+
+TUNED_CARD_KEYS = ("config", "steps", "critic", "finetuned_from", "value_cap", "hardware", "wall_time_s", "metrics")
+"""Fields of the fine-tune's card that a blend's or composite's card keeps under ``<kind>.tuned_card``."""
+
+
+@dataclass
+class _Pair:
+    base: Path
+    tuned: Path
+    s0: dict[str, Any]
+    s1: dict[str, Any]
+    card0: dict[str, Any]
+    card1: dict[str, Any]
+    params: set[str]
+    """Names of the learnt parameters (the rest are buffers, which must agree)."""
+
+
+def _load_pair(base: str | Path, tuned: str | Path, dst: str | Path, what: str) -> _Pair:
     base, tuned, dst = Path(base), Path(tuned), Path(dst)
     if dst.resolve() in (base.resolve(), tuned.resolve()):
         raise InputError(f"{dst}: the output must differ from both inputs")
     s0, card0 = load_checkpoint(base, "mdm")
     s1, card1 = load_checkpoint(tuned, "mdm")
+    for path, state in ((base, s0), (tuned, s1)):
+        if "refiner" in state:
+            raise InputError(f"{path}: a composed checkpoint (compose-models); give its parts instead")
     for key in ("model_config", "diffusion_config"):
         if s0[key] != s1[key]:
-            raise InputError(f"{tuned}: its {key} differs from {base}'s; a blend needs the same model")
+            raise InputError(f"{tuned}: its {key} differs from {base}'s; {what} needs the same model")
     w0, w1 = _weights(s0), _weights(s1)
     if set(w0) != set(w1):
         raise InputError(f"{tuned}: its weight names differ from {base}'s ({len(set(w0) ^ set(w1))} not shared)")
     from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 
     params = {name for name, _ in MDM(MDMConfig.from_dict(s0["model_config"])).named_parameters()}
-    blended: dict[str, torch.Tensor] = {}
     for name, a in w0.items():
         b = w1[name]
         if a.shape != b.shape:
             raise InputError(f"{tuned}: weight {name} has shape {tuple(b.shape)}, {base} {tuple(a.shape)}")
-        if name not in params or not a.is_floating_point():
-            if not torch.equal(a.float(), b.float()):
-                raise InputError(f"{tuned}: buffer {name} differs from {base}'s (not a fine-tune of it)")
-            blended[name] = a.detach().cpu().clone()
-            continue
-        a32, b32 = a.detach().float().cpu(), b.detach().float().cpu()
-        blended[name] = (a32 + alpha * (b32 - a32)).to(torch.float16)
+        if (name not in params or not a.is_floating_point()) and not torch.equal(a.float(), b.float()):
+            raise InputError(f"{tuned}: buffer {name} differs from {base}'s (not a fine-tune of it)")
+    return _Pair(base, tuned, s0, s1, card0, card1, params)
+
+
+def _half(weights: dict[str, torch.Tensor], params: set[str]) -> dict[str, torch.Tensor]:
+    """Learnt floating-point parameters as float16 (a slim export's storage), buffers unchanged."""
+    out = {}
+    for k, v in weights.items():
+        half = k in params and v.is_floating_point()
+        out[k] = v.detach().cpu().to(torch.float16 if half else v.dtype).clone()
+    return out
+
+
+def _slim_state(s0: dict[str, Any], weights: dict[str, torch.Tensor]) -> dict[str, Any]:
     keep = ("model_config", "data_hash", "step", "wall_time_s", "diffusion_config")
     state: dict[str, Any] = {k: s0[k] for k in keep if k in s0}
-    state["ema"] = {"model": blended, "num_updates": int(s0["ema"].get("num_updates", 0)),
+    state["ema"] = {"model": weights, "num_updates": int(s0["ema"].get("num_updates", 0)),
                     "decay": float(s0["ema"].get("decay", 0.0))}  # fmt: skip
     state["slim"] = True
     state["parameter_dtype"] = "float16"
-    card = {k: card0[k] for k in ("config", "data_hash", "steps", "train_clips") if k in card0}
-    card["blend"] = {
-        "alpha": float(alpha),
-        "base": {"path": str(base), "sha256": sha256_file(base)},
-        "tuned": {"path": str(tuned), "sha256": sha256_file(tuned)},
-        # How the fine-tune was made (its recipe, critic, start point and card), so the blend's card alone says it.
-        "tuned_card": {k: card1[k] for k in TUNED_CARD_KEYS if k in card1},
+    return state
+
+
+def _save(pair: _Pair, state: dict[str, Any], dst: str | Path, kind: str, extra: dict[str, Any]) -> Path:
+    card = {k: pair.card0[k] for k in ("config", "data_hash", "steps", "train_clips") if k in pair.card0}
+    card[kind] = {
+        **extra,
+        "base": {"path": str(pair.base), "sha256": sha256_file(pair.base)},
+        "tuned": {"path": str(pair.tuned), "sha256": sha256_file(pair.tuned)},
+        # How the fine-tune was made (its recipe, critic, start point and card), so this card alone says it.
+        "tuned_card": {k: pair.card1[k] for k in TUNED_CARD_KEYS if k in pair.card1},
     }
     card["slim"] = True
     card["parameter_dtype"] = "float16"
     out = save_checkpoint(dst, "mdm", state, card)
-    index = Path(str(base) + ".captions.npz")  # the training-caption index (both share the base's data)
+    index = Path(str(pair.base) + ".captions.npz")  # the training-caption index (both share the base's data)
     if index.is_file():
         atomic_write_bytes(Path(str(dst) + ".captions.npz"), index.read_bytes())
     return out

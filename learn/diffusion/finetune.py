@@ -199,6 +199,8 @@ def data_value_cap(critic: MotionCritic, clips: list[TrainClip], max_frames: int
 
 def _load_start(path: Path, device: torch.device) -> tuple[MDM, DiffusionScheduler, dict, dict]:
     state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
+    if "refiner" in state:
+        raise InputError(f"{path}: a composed checkpoint (compose-models) is not fine-tuned; fine-tune its base MDM")
     model = MDM(MDMConfig.from_dict(state["model_config"]))
     weights = state["ema"]["model"]
     check_shapes(path, model, weights)

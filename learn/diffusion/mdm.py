@@ -255,3 +255,43 @@ class MDM(nn.Module):
         )
         x0_c, x0_u = out[:B], out[B:]
         return x0_u + guidance * (x0_c - x0_u)
+
+
+class SwitchedMDM(MDM):
+    """Two denoisers along one reverse chain: this model's own weights at the noisy steps t >= ``switch_step`` and
+    ``refiner``'s at the clean steps t < ``switch_step`` (``robotmdm compose-models``, learn/diffusion/blend.py).
+
+    What a motion shows is settled at high noise, its physical detail at low noise (the premise of
+    ``finetune --critic-max-step-fraction``): with MDM as the base and its RobotMDM fine-tune as the refiner, the
+    chain keeps MDM's content and takes the fine-tune's physical corrections. Both must share the feature
+    normaliser (a fine-tune keeps its base's); each sample of a batch is routed by its own t, so training-style
+    batches of mixed steps work too. Sampling, guidance and every consumer of :class:`MDM` see one model.
+    """
+
+    def __init__(self, config: MDMConfig, refiner: MDM, switch_step: int):
+        super().__init__(config)
+        if refiner.config != config:
+            raise InputError("SwitchedMDM: the refiner's model config differs from the base's")
+        if switch_step < 0:
+            raise InputError(f"SwitchedMDM: switch_step must be >= 0, got {switch_step}")
+        self.refiner = refiner
+        self.switch_step = int(switch_step)
+
+    def forward(
+        self,
+        x_t: torch.Tensor,
+        t: torch.Tensor,
+        text_emb: torch.Tensor,
+        mask: torch.Tensor,
+        keep_cond: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """As :meth:`MDM.forward`; sample b is denoised by the refiner where t_b < switch_step."""
+        B = x_t.shape[0]
+        t = torch.as_tensor(t, device=x_t.device).reshape(-1).expand(B)
+        low = t < self.switch_step
+        if not bool(low.any()):
+            return super().forward(x_t, t, text_emb, mask, keep_cond)
+        if bool(low.all()):
+            return self.refiner(x_t, t, text_emb, mask, keep_cond)
+        out = super().forward(x_t, t, text_emb, mask, keep_cond)
+        return torch.where(low[:, None, None], self.refiner(x_t, t, text_emb, mask, keep_cond), out)
