@@ -293,5 +293,8 @@ class SwitchedMDM(MDM):
             return super().forward(x_t, t, text_emb, mask, keep_cond)
         if bool(low.all()):
             return self.refiner(x_t, t, text_emb, mask, keep_cond)
-        out = super().forward(x_t, t, text_emb, mask, keep_cond)
-        return torch.where(low[:, None, None], self.refiner(x_t, t, text_emb, mask, keep_cond), out)
+        out = torch.empty_like(x_t)  # a mixed batch: each model on its own rows only
+        for rows, net in ((low, self.refiner), (~low, super().forward)):
+            kc = keep_cond[rows] if keep_cond is not None else None
+            out[rows] = net(x_t[rows], t[rows], text_emb[rows], mask[rows], kc)
+        return out

@@ -264,10 +264,7 @@ def load_mdm(
     """Load a trained denoiser (EMA weights by default), its scheduler and card; model in eval mode."""
     state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
     config = MDMConfig.from_dict(state["model_config"])
-    model = MDM(config)
     weights = state["ema"]["model"] if use_ema else state["model"]
-    check_shapes(path, model, weights)
-    model.load_state_dict(weights)
     if "refiner" in state:  # compose-models: a second denoiser for the clean end of the chain (SwitchedMDM)
         from robotmdm.learn.diffusion.mdm import SwitchedMDM
 
@@ -275,7 +272,11 @@ def load_mdm(
         check_shapes(path, refiner, state["refiner"]["model"])
         refiner.load_state_dict(state["refiner"]["model"])
         model = SwitchedMDM(config, refiner, int(state["refiner"]["switch_step"]))
-        model.load_state_dict({**weights, **{f"refiner.{k}": v for k, v in state["refiner"]["model"].items()}})
+        weights = {**weights, **{f"refiner.{k}": v for k, v in state["refiner"]["model"].items()}}
+    else:
+        model = MDM(config)
+    check_shapes(path, model, weights)
+    model.load_state_dict(weights)
     scheduler = DiffusionScheduler(SchedulerConfig(**state["diffusion_config"]))
     return model.to(device).eval(), scheduler, card
 

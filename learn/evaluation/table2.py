@@ -302,7 +302,8 @@ def evaluate_table2(
             "config": dataclasses.asdict(cfg),
             "checkpoints": checkpoints,
             "robotmdm_finetuned_from": card_rmdm.get("finetuned_from"),
-            "robotmdm_blend": card_rmdm.get("blend"),  # a blend-models checkpoint: base, fine-tune and alpha
+            # blend-models / compose-models checkpoints: their base, fine-tune and alpha or switch step
+            "robotmdm_derived_from": card_rmdm.get("blend") or card_rmdm.get("composite"),
             "wall_time_s": time.monotonic() - t_start,
             "device": str(device),
         }
