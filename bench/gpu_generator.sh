@@ -15,7 +15,9 @@
 #    term only at the clean half of the chain; session 15's CPU A/B: paraphrase top-1 0.677 vs 0.556, no motion
 #    above the best test clip, falls unchanged) on request (FT_VARIANTS="paper low50"); "low20" (the critic term at
 #    d < 0.2 T only) and "low50b3" (low50 with beta 3e-4): session 16's CPU A/B (docs/RESULTS.md);
-#    low20b3 (low20 at beta 3e-4) and low10 (d < 0.1 T): session 17's screening. FT_STEPS=<n> stops each fine-tune
+#    low20b3 (low20 at beta 3e-4) and low10 (d < 0.1 T): session 17's screening; clean0 (L_MDM on the clips without
+#    a defect label, no critic term, lr 1e-4), clean20 (low20 on those clips) and crit20 (low20 on the 70 % of clips
+#    the critic rates highest): session 18's data filter (finetune --data-filter). FT_STEPS=<n> stops each fine-tune
 #    at n steps (variants side by side then compare at equal strength; FT_MIN stays the wall-clock budget);
 #    SCREEN_R=<R> adds a screening Table 2 of the MDM and the variants (step 3b);
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
@@ -83,7 +85,11 @@ for v in $VARIANTS; do
     low50b3) ft low50b3 --critic-max-step-fraction 0.5 --beta 3e-4 & ;;
     low20b3) ft low20b3 --critic-max-step-fraction 0.2 --beta 3e-4 & ;;
     low10) ft low10 --critic-max-step-fraction 0.1 & ;;
-    *) echo "FT_VARIANTS: unknown variant $v (paper, guided, capdata, low50, low20, low50b3, low20b3, low10)"; exit 2 ;;
+    clean0) ft clean0 --data-filter clean --beta 0 --lr 1e-4 & ;;
+    clean20) ft clean20 --data-filter clean --critic-max-step-fraction 0.2 & ;;
+    crit20) ft crit20 --data-filter critic --critic-max-step-fraction 0.2 & ;;
+    *) echo "FT_VARIANTS: unknown variant $v (paper guided capdata low50 low20 low50b3 low20b3 low10 clean0 clean20" \
+      "crit20)"; exit 2 ;;
   esac
   pids+=($!)
 done

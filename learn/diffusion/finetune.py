@@ -29,6 +29,8 @@ the global means, DDP averages the gradients, and rank 0 keeps the EMA, the log 
 from __future__ import annotations
 
 import csv
+import hashlib
+import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -58,6 +60,7 @@ from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
 
 LOG_FIELDS = ("step", "loss", "l_mdm", "critic_term", "realism", "wall_time_s")
+DATA_FILTERS = ("all", "clean", "critic")
 
 
 @dataclass
@@ -97,6 +100,14 @@ class FinetuneConfig(TrainerConfig):
     the others contribute L_MDM alone. What a motion shows (walk or turn, which hand) is settled at high noise
     and its physical detail at low noise (beyond the paper, issue #16: the Eq. 7 fine-tune trades the prompt's
     content for trackability when it scores every step). None: every d, as the paper."""
+    data_filter: str = "all"
+    """Which training clips L_MDM learns from (beyond the paper, issue #16). 'all': every clip, as the paper. 'clean':
+    only clips without a defect label (the procedural library labels the infeasible variants it injects under the
+    same captions as the feasible ones: MDM learnt to reproduce them); unlabelled data keeps every clip. 'critic': the
+    ``data_keep_fraction`` of clips with the highest Realism under the frozen critic (any data, labels or not). The
+    generator then learns the feasible part of the data as data, instead of only through the critic's gradient."""
+    data_keep_fraction: float = 0.7
+    """With ``data_filter='critic'``: the fraction of training clips kept (those of highest Realism)."""
     batch_size: int = 256
     """Motions per step (paper: 256)."""
     weight_decay: float = 0.0
@@ -130,6 +141,11 @@ def _validate(config: FinetuneConfig) -> None:
     f = config.critic_max_step_fraction
     if f is not None and not (np.isfinite(f) and 0 < f <= 1):
         raise InputError(f"critic_max_step_fraction must be in (0, 1], got {f}")
+    if config.data_filter not in DATA_FILTERS:
+        raise InputError(f"data_filter must be one of {', '.join(DATA_FILTERS)}, got {config.data_filter!r}")
+    k = config.data_keep_fraction
+    if not (np.isfinite(k) and 0 < k <= 1):
+        raise InputError(f"data_keep_fraction must be in (0, 1], got {k}")
     if Path(config.out).resolve() == Path(config.mdm).resolve():
         raise InputError(f"{config.out}: the output must differ from the starting checkpoint")
 
@@ -195,6 +211,37 @@ def data_value_cap(critic: MotionCritic, clips: list[TrainClip], max_frames: int
     motions = [c.features[:max_frames] for c in clips]
     r = realism_of_motions(critic, motions, batch=batch, pessimistic=True)  # the v that Eq. 7 maximises
     return float(np.nanmax(r))  # NaN: a clip shorter than a window (finetune refuses those before)
+
+
+def filter_training_clips(
+    clips: list[TrainClip],
+    mode: str,
+    critic: MotionCritic | None = None,
+    max_frames: int = 0,
+    keep_fraction: float = 1.0,
+) -> tuple[list[TrainClip], dict[str, Any]]:
+    """The clips ``finetune --data-filter mode`` trains on, and what the filter did ({'mode', 'kept', 'of', and for
+    'critic' 'keep_fraction' and 'min_realism': the lowest kept Realism}). 'all' keeps every clip; 'clean' those with
+    no defect label; 'critic' the ``ceil(keep_fraction * N)`` clips of highest Realism (mean pessimistic window
+    value of the first ``max_frames`` frames, as Eq. 7 scores it; ties keep the dataset order)."""
+    info: dict[str, Any] = {"mode": mode, "of": len(clips)}
+    if mode == "all":
+        kept = list(clips)
+    elif mode == "clean":
+        kept = [c for c in clips if not c.defects]
+    elif mode == "critic":
+        if critic is None:
+            raise InputError("data_filter 'critic' needs the critic")
+        r = realism_of_motions(critic, [c.features[:max_frames] for c in clips], pessimistic=True)
+        r = np.where(np.isfinite(r), r, -np.inf)  # a clip shorter than the window never ranks first
+        n_keep = max(1, int(np.ceil(keep_fraction * len(clips) - 1e-9)))
+        order = np.argsort(-r, kind="stable")[:n_keep]
+        kept = [clips[i] for i in sorted(order)]
+        info |= {"keep_fraction": keep_fraction, "min_realism": float(r[order[-1]])}
+    else:
+        raise InputError(f"data_filter must be one of {', '.join(DATA_FILTERS)}, got {mode!r}")
+    info["kept"] = len(kept)
+    return kept, info
 
 
 def _load_start(path: Path, device: torch.device) -> tuple[MDM, DiffusionScheduler, dict, dict]:
@@ -263,6 +310,16 @@ def finetune(
         critic = load_critic(config.critic, device, frozen=True)
     critic = critic.to(device).eval().requires_grad_(False)
     critic_hash = sha256_file(config.critic) if Path(config.critic).is_file() else None
+    clips, data_filter = filter_training_clips(
+        clips, config.data_filter, critic, model.config.max_frames, config.data_keep_fraction
+    )
+    if not clips:
+        raise InputError(f"{config.dataset or 'clips'}: --data-filter {config.data_filter} keeps no clip")
+    if config.data_filter == "clean" and data_filter["kept"] == data_filter["of"] and ctx.is_main:
+        print(f"finetune: --data-filter clean: no clip carries a defect label; all {data_filter['of']} kept",
+              file=sys.stderr)  # fmt: skip
+    if config.data_filter != "all":  # resume only on the same filtered set
+        data_hash = hashlib.sha256(f"{data_hash}|{data_filter}".encode()).hexdigest()
     if embedder is None:
         embedder = TextEmbedder(
             checkpoint_text_cache(start_path, config.text_cache), allow_encoder=config.allow_encoder
@@ -352,6 +409,7 @@ def finetune(
             "wall_time_s": wall,
             "device": str(device),
             "train_clips": len(clips),
+            "data_filter": data_filter,
             "finetuned_from": finetuned_from,
             "critic": {"path": str(config.critic), "sha256": critic_hash, "window": critic.window},
             "value_cap": value_cap,

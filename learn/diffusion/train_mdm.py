@@ -101,6 +101,9 @@ class TrainClip:
 
     features: np.ndarray
     captions: list[str]
+    defects: tuple[str, ...] = ()
+    """Defects the dataset labels the clip with (the procedural library's injected ones, robot/library); empty for
+    a clean clip and for data without labels (imported mocap)."""
 
 
 @dataclass
@@ -237,7 +240,10 @@ def clips_from_dataset(dataset_dir: str | Path, split: str = "train") -> tuple[l
     except ImportError:
         raise InputError("robotmdm.robot.dataset is not available in this checkout") from None
     ds = load_dataset(dataset_dir)
-    clips = [TrainClip(np.asarray(c.features, np.float32), list(c.captions)) for c in ds.split(split)]
+    clips = [
+        TrainClip(np.asarray(c.features, np.float32), list(c.captions), tuple(c.meta.get("defects", ())))
+        for c in ds.split(split)
+    ]
     return clips, str(ds.data_hash)
 
 
