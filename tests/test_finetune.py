@@ -129,16 +129,21 @@ def mdm_and_finetune(tmp_path, base_steps: int, ft_steps: int):
     return clips, base, ft
 
 
+def tiny_setup(tmp, n_clips: int = 4, steps: int = 150):
+    """A tiny MDM trained on ``n_clips`` synthetic clips, a velocity critic file and the caption cache under ``tmp``:
+    (tmp, clips, base config)."""
+    torch.set_num_threads(1)
+    clips = synthetic_clips(n_clips)
+    fake_cache(tmp / "texts.npz", CAPTIONS)
+    base = train_base(tmp, clips, steps=steps)
+    save_critic(tmp / "critic.pt", velocity_critic())
+    return tmp, clips, base
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
     """A tiny MDM trained on synthetic clips, a velocity critic file and the caption cache."""
-    torch.set_num_threads(1)
-    tmp = tmp_path_factory.mktemp("ft")
-    clips = synthetic_clips()
-    fake_cache(tmp / "texts.npz", CAPTIONS)
-    base = train_base(tmp, clips)
-    save_critic(tmp / "critic.pt", velocity_critic())
-    return tmp, clips, base
+    return tiny_setup(tmp_path_factory.mktemp("ft"))
 
 
 def _eval_batch(model, clips, table, seed=0):

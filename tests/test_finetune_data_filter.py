@@ -16,27 +16,12 @@ from robotmdm.learn.diffusion.text_encoder import EmbeddingCache
 from robotmdm.learn.diffusion.train_mdm import clips_from_dataset, load_mdm
 from robotmdm.learn.rl.critic import load_critic, realism_per_motion
 from robotmdm.robot.errors import InputError
-from tests.test_finetune import (
-    CAPTIONS,
-    TINY,
-    fake_cache,
-    ft_config,
-    save_critic,
-    synthetic_clips,
-    train_base,
-    velocity_critic,
-)
+from tests.test_finetune import CAPTIONS, TINY, ft_config, tiny_setup
 
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory):
-    torch.set_num_threads(1)
-    tmp = tmp_path_factory.mktemp("ftf")
-    clips = synthetic_clips(8)
-    fake_cache(tmp / "texts.npz", CAPTIONS)
-    cfg = train_base(tmp, clips, steps=120)
-    save_critic(tmp / "critic.pt", velocity_critic())
-    return tmp, clips, cfg
+    return tiny_setup(tmp_path_factory.mktemp("ftf"), n_clips=8, steps=120)
 
 
 def test_filters_keep_what_they_say(base):
