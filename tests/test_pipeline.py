@@ -16,6 +16,7 @@ such a stage stops on its budget, refuses to continue without ``--resume`` and c
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -23,13 +24,15 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 import torch
 
 import cli
-from robotmdm.learn.app.pipeline import STAGES, full_config, preset, run_pipeline, tiny_config
+from robotmdm.learn.app.pipeline import STAGES, config_hash, full_config, preset, run_pipeline, tiny_config
+from robotmdm.learn.app.pipeline.rundir import strip_budgets
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -267,6 +270,26 @@ def test_other_config_in_run_dir_is_refused(tmp_path, capsys):
     assert cli.main(["pipeline", "--config", "tiny", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "another configuration" in err[0]
+    # A run folder that stored its config: the message names the settings that differ.
+    cfg = asdict(tiny_config())
+    cfg["finetune"]["beta"] = 0.5
+    (out / "pipeline.json").write_text(json.dumps({"preset": "tiny", "config_sha256": "x", "config": cfg}))
+    assert cli.main(["pipeline", "--config", "tiny", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "(differs in finetune.beta)" in err[0]
+
+
+def test_later_fields_at_their_defaults_keep_the_hash():
+    """A field added to a stage config later (finetune --data-filter) leaves the hash of a config at its default
+    unchanged, so run folders made before it still resume; any other value is another configuration."""
+    cfg = full_config()
+    before = strip_budgets(asdict(cfg))
+    for key in ("data_filter", "data_keep_fraction"):
+        del before["finetune"][key]  # the config as the code wrote it before the fields existed
+    old_hash = hashlib.sha256(json.dumps(before, sort_keys=True, default=str).encode()).hexdigest()
+    assert config_hash(cfg) == old_hash
+    cfg.finetune.data_filter = "clean"
+    assert config_hash(cfg) != old_hash
 
 
 @pytest.mark.slow

@@ -34,9 +34,38 @@ def strip_budgets(obj: Any) -> Any:
     return obj
 
 
+HASH_NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {
+    ("finetune", "data_filter"): "all",
+    ("finetune", "data_keep_fraction"): 0.7,
+}
+"""Fields added to a stage's config after run folders were made with it, and their defaults (which do what the code
+did before the field existed). At these values a field is left out of the hash, so an older run folder still resumes;
+any other value is a different configuration."""
+
+
+def hashed_config(config: PipelineConfig | dict[str, Any]) -> dict[str, Any]:
+    """The part of a config (or of its stored dict) that the hash covers: no budgets, no later field left at its
+    neutral default."""
+    d = strip_budgets(asdict(config) if isinstance(config, PipelineConfig) else config)
+    for (section, key), neutral in HASH_NEUTRAL_DEFAULTS.items():
+        if isinstance(d.get(section), dict) and key in d[section] and d[section][key] == neutral:
+            del d[section][key]
+    return d
+
+
 def config_hash(config: PipelineConfig) -> str:
-    text = json.dumps(strip_budgets(asdict(config)), sort_keys=True, default=str)
+    text = json.dumps(hashed_config(config), sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _differences(old: Any, new: Any, prefix: str = "") -> list[str]:
+    """Dotted names of the settings that differ between two hashed configs (a key in one only counts)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out: list[str] = []
+        for k in sorted(set(old) | set(new), key=str):
+            out += _differences(old.get(k), new.get(k), f"{prefix}{k}.")
+        return out
+    return [] if old == new else [prefix.rstrip(".")]
 
 
 @dataclass
@@ -251,8 +280,11 @@ def open_run(cfg: PipelineConfig, run: RunDir) -> str:
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise InputError(f"{meta_path}: not valid JSON; choose a new --out") from None
         if meta.get("config_sha256") != chash:
+            stored = meta.get("config")
+            diff = _differences(hashed_config(stored), hashed_config(cfg)) if isinstance(stored, dict) else []
+            where = f" (differs in {', '.join(diff[:4])}{', ...' if len(diff) > 4 else ''})" if diff else ""
             raise InputError(
-                f"{run.root}: holds a run of another configuration (preset {meta.get('preset')!r}); "
+                f"{run.root}: holds a run of another configuration (preset {meta.get('preset')!r}){where}; "
                 f"choose a new --out for preset {cfg.name!r}"
             )
     else:
