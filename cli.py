@@ -804,6 +804,7 @@ def _finetune(args: argparse.Namespace) -> int:
         critic_max_step_fraction=args.critic_max_step_fraction,
         data_filter=args.data_filter,
         data_keep_fraction=args.data_keep_fraction,
+        policy=args.policy,
         batch_size=args.batch_size,
         ema_decay=args.ema_decay,
         checkpoint_minutes=args.checkpoint_minutes,
@@ -903,10 +904,11 @@ def _add_robotmdm(sub) -> None:
                    help="score the guided x0 at this scale (default: the conditional prediction)")  # fmt: skip
     f.add_argument("--critic-max-step-fraction", type=positive_float, default=None,
                    help="critic term only where d < this fraction of the steps (default: all)")  # fmt: skip
-    f.add_argument("--data-filter", choices=("all", "clean", "critic"), default="all",
-                   help="L_MDM data: all (paper), clean (no defect label), critic (top Realism)")  # fmt: skip
+    f.add_argument("--data-filter", choices=("all", "clean", "critic", "tracked"), default="all",
+                   help="L_MDM data: all (paper), clean (no defect label), critic, tracked (no fall)")  # fmt: skip
     f.add_argument("--data-keep-fraction", type=unit_float, default=0.7,
-                   help="with --data-filter critic: the fraction of clips kept (default 0.7)")  # fmt: skip
+                   help="with --data-filter critic or tracked: the fraction of clips kept (default 0.7)")  # fmt: skip
+    f.add_argument("--policy", default=None, help="with --data-filter tracked: the tracking policy checkpoint")
     f.add_argument("--batch-size", type=positive_int, default=256, help="motions per step (paper: 256)")
     f.add_argument("--ema-decay", type=unit_float, default=0.9999, help="EMA decay of the weights")
     f.add_argument("--checkpoint-minutes", type=positive_float, default=5.0, help="checkpoint period [min]")

@@ -1,8 +1,10 @@
-"""finetune --data-filter: L_MDM on the clips without a defect label, or on those the critic rates highest."""
+"""finetune --data-filter: L_MDM on the clips without a defect label, or on those the critic or one simulated
+tracking with the policy ranks highest."""
 
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +19,8 @@ from robotmdm.learn.diffusion.train_mdm import clips_from_dataset, load_mdm
 from robotmdm.learn.rl.critic import load_critic, realism_per_motion
 from robotmdm.robot.errors import InputError
 from tests.test_finetune import CAPTIONS, TINY, ft_config, tiny_setup
+
+POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "policy.pt"
 
 
 @pytest.fixture(scope="module")
@@ -39,6 +43,24 @@ def test_filters_keep_what_they_say(base):
     assert info["kept"] == 3 and info["min_realism"] == pytest.approx(sorted(r)[-3], abs=1e-5)
     with pytest.raises(InputError, match="data_filter"):
         filter_training_clips(clips, "best")
+    # 'tracked': ranked by what the tracker measured on the model's frames: no fall first, then the reward.
+    seen = []
+    fell = np.array([k % 4 == 1 for k in range(8)])
+    reward = np.array([0.9, 0.99, 0.5, 0.8, 0.95, 0.2, 0.7, 0.6])
+
+    def tracker(motions):
+        seen.extend(m.shape[0] for m in motions)
+        return fell, reward
+
+    kept, info = filter_training_clips(clips, "tracked", max_frames=70, keep_fraction=0.5, tracker=tracker)
+    # Standing clips by reward: 4 (0.95), 0 (0.9), 3 (0.8), 6 (0.7); clip 1 (0.99) fell, so it ranks after them.
+    assert [id(c) for c in kept] == [id(clips[i]) for i in (0, 3, 4, 6)]
+    assert info == {"mode": "tracked", "of": 8, "kept": 4, "keep_fraction": 0.5, "fell": 2, "min_reward": 0.7}
+    assert seen == [min(c.features.shape[0], 70) for c in clips]
+    kept, _ = filter_training_clips(clips, "tracked", max_frames=70, keep_fraction=0.85, tracker=tracker)
+    assert [id(c) for c in kept] == [id(clips[i]) for i in (0, 1, 2, 3, 4, 6, 7)]  # 7 of 8: the fallen 1 by reward
+    with pytest.raises(InputError, match="needs a tracking policy"):
+        filter_training_clips(clips, "tracked")
 
 
 def test_the_filter_reaches_training(base, tmp_path):
@@ -83,8 +105,34 @@ def test_cli_data_filter(base, tmp_path, capsys):
     assert "fine-tuned on other data" in capsys.readouterr().err
     assert cli.main(args + ["--data-filter", "critic", "--data-keep-fraction", "0", "--no-resume"]) == 2
     assert "data_keep_fraction must be in (0, 1]" in capsys.readouterr().err
+    assert cli.main(args + ["--data-filter", "tracked", "--no-resume"]) == 2
+    assert "needs a tracking policy (--policy)" in capsys.readouterr().err
+    if POLICY.is_file():  # the shipped policy tracks the 8 clips once on the CPU and the better half is kept
+        tracked = ["--data-filter", "tracked", "--policy", str(POLICY), "--data-keep-fraction", "0.5", "--no-resume"]
+        assert cli.main(args + tracked + ["--device", "cpu"]) == 0
+        f = read_card(out)["data_filter"]
+        assert f["mode"] == "tracked" and f["kept"] == 4 and f["of"] == 8 and len(f["policy"]["sha256"]) == 64
     # Unlabelled data: 'clean' keeps everything and says so on stderr.
     plain = write_dataset(tmp_path / "plain", [dataclasses.replace(r, meta={}) for r in rows], {"name": "tiny"})
     args[args.index(str(data))] = str(plain)
     assert cli.main(args + ["--data-filter", "clean", "--no-resume"]) == 0
     assert "no clip carries a defect label; all 8 kept" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not POLICY.is_file(), reason="shipped checkpoints/policy.pt is needed")
+def test_policy_tracker_is_simulate_tracking():
+    """The 'tracked' filter's tracker is simulate_tracking's fall flags and rewards, chunked into batches of worlds."""
+    from robotmdm.learn.diffusion.finetune import policy_tracker
+    from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
+    from robotmdm.robot.library import LibraryConfig, generate_clip
+
+    lib = LibraryConfig(min_duration=2.0, max_duration=2.0)
+    names = [("stand_idle", False), ("walk_forward", False), ("jump_up", True)]
+    motions = [
+        generate_clip(n, np.random.default_rng(k), lib, defective=d).solved.features for k, (n, d) in enumerate(names)
+    ]
+    expected = simulate_tracking(str(POLICY), motions, config=TrackConfig(device="cpu"))
+    fell, reward = policy_tracker(str(POLICY), "cpu", batch=2)(motions)
+    assert fell.tolist() == [r.fell for r in expected] and not fell[0]  # the robot stands
+    # Other batch sizes round the float32 simulation differently (1e-6 relative here).
+    np.testing.assert_allclose(reward, [r.mean_reward for r in expected], rtol=1e-4)

@@ -284,7 +284,7 @@ def test_later_fields_at_their_defaults_keep_the_hash():
     unchanged, so run folders made before it still resume; any other value is another configuration."""
     cfg = full_config()
     before = strip_budgets(asdict(cfg))
-    for key in ("data_filter", "data_keep_fraction"):
+    for key in ("data_filter", "data_keep_fraction", "policy"):
         del before["finetune"][key]  # the config as the code wrote it before the fields existed
     old_hash = hashlib.sha256(json.dumps(before, sort_keys=True, default=str).encode()).hexdigest()
     assert config_hash(cfg) == old_hash

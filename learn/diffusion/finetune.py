@@ -31,6 +31,7 @@ from __future__ import annotations
 import csv
 import hashlib
 import sys
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -60,7 +61,7 @@ from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
 
 LOG_FIELDS = ("step", "loss", "l_mdm", "critic_term", "realism", "wall_time_s")
-DATA_FILTERS = ("all", "clean", "critic")
+DATA_FILTERS = ("all", "clean", "critic", "tracked")
 
 
 @dataclass
@@ -105,9 +106,15 @@ class FinetuneConfig(TrainerConfig):
     only clips without a defect label (the procedural library labels the infeasible variants it injects under the
     same captions as the feasible ones: MDM learnt to reproduce them); unlabelled data keeps every clip. 'critic': the
     ``data_keep_fraction`` of clips with the highest Realism under the frozen critic (any data, labels or not). The
-    generator then learns the feasible part of the data as data, instead of only through the critic's gradient."""
+    generator then learns the feasible part of the data as data, instead of only through the critic's gradient.
+    'tracked': the same fraction ranked by one simulated tracking with ``policy``."""
     data_keep_fraction: float = 0.7
-    """With ``data_filter='critic'``: the fraction of training clips kept (those of highest Realism)."""
+    """With ``data_filter='critic'`` or ``'tracked'``: the fraction of training clips kept (the best ranked)."""
+    policy: str | None = None
+    """Tracking policy for ``data_filter='tracked'``: every training clip is tracked once in our simulator (nominal
+    robot, from its first frame, its first max_frames frames), the clips are ranked (no fall first, then by mean
+    tracking reward) and the top ``data_keep_fraction`` kept: the physics itself as the filter, for data without
+    defect labels such as imported mocap."""
     batch_size: int = 256
     """Motions per step (paper: 256)."""
     weight_decay: float = 0.0
@@ -146,6 +153,8 @@ def _validate(config: FinetuneConfig) -> None:
     k = config.data_keep_fraction
     if not (np.isfinite(k) and 0 < k <= 1):
         raise InputError(f"data_keep_fraction must be in (0, 1], got {k}")
+    if config.data_filter == "tracked" and not config.policy:
+        raise InputError("data_filter 'tracked' needs a tracking policy (--policy)")
     if Path(config.out).resolve() == Path(config.mdm).resolve():
         raise InputError(f"{config.out}: the output must differ from the starting checkpoint")
 
@@ -213,17 +222,41 @@ def data_value_cap(critic: MotionCritic, clips: list[TrainClip], max_frames: int
     return float(np.nanmax(r))  # NaN: a clip shorter than a window (finetune refuses those before)
 
 
+Tracker = Callable[[list[np.ndarray]], tuple[np.ndarray, np.ndarray]]
+"""Motions (n_i, 47) -> (fell (N,) bool, mean tracking reward per policy step before any fall (N,)), one simulated
+tracking of each (``data_filter='tracked'``)."""
+
+
+def policy_tracker(policy: str, device: str | None = None, batch: int = 1024) -> Tracker:
+    """A :data:`Tracker` that tracks motions with ``policy`` in our simulator (nominal robot, first frame on),
+    ``batch`` worlds at a time."""
+
+    def track(motions: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+        from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
+
+        cfg = TrackConfig(device=device)
+        results = []
+        for start in tqdm(range(0, len(motions), batch), desc="tracking the training clips", disable=None):
+            results += simulate_tracking(policy, motions[start : start + batch], config=cfg)
+        return np.array([r.fell for r in results], bool), np.array([r.mean_reward for r in results], np.float64)
+
+    return track
+
+
 def filter_training_clips(
     clips: list[TrainClip],
     mode: str,
     critic: MotionCritic | None = None,
     max_frames: int = 0,
     keep_fraction: float = 1.0,
+    tracker: Tracker | None = None,
 ) -> tuple[list[TrainClip], dict[str, Any]]:
     """The clips ``finetune --data-filter mode`` trains on, and what the filter did ({'mode', 'kept', 'of', and for
     'critic' 'keep_fraction' and 'min_realism': the lowest kept Realism}). 'all' keeps every clip; 'clean' those with
     no defect label; 'critic' the ``ceil(keep_fraction * N)`` clips of highest Realism (mean pessimistic window
-    value of the first ``max_frames`` frames, as Eq. 7 scores it; ties keep the dataset order)."""
+    value of the first ``max_frames`` frames, as Eq. 7 scores it; ties keep the dataset order); 'tracked' the same
+    fraction ranked by what the ``tracker`` measured on those frames: clips performed without a fall first, then by
+    mean tracking reward (the physics that the critic learns to predict; info adds 'fell' and 'min_reward')."""
     info: dict[str, Any] = {"mode": mode, "of": len(clips)}
     if mode == "all":
         kept = list(clips)
@@ -238,6 +271,14 @@ def filter_training_clips(
         order = np.argsort(-r, kind="stable")[:n_keep]
         kept = [clips[i] for i in sorted(order)]
         info |= {"keep_fraction": keep_fraction, "min_realism": float(r[order[-1]])}
+    elif mode == "tracked":
+        if tracker is None:
+            raise InputError("data_filter 'tracked' needs a tracking policy (--policy)")
+        fell, reward = tracker([c.features[:max_frames] for c in clips])
+        n_keep = max(1, int(np.ceil(keep_fraction * len(clips) - 1e-9)))
+        order = np.lexsort((-reward, fell))[:n_keep]  # not fallen first, then the highest reward; stable
+        kept = [clips[i] for i in sorted(order)]
+        info |= {"keep_fraction": keep_fraction, "fell": int(fell.sum()), "min_reward": float(reward[order[-1]])}
     else:
         raise InputError(f"data_filter must be one of {', '.join(DATA_FILTERS)}, got {mode!r}")
     info["kept"] = len(kept)
@@ -310,9 +351,15 @@ def finetune(
         critic = load_critic(config.critic, device, frozen=True)
     critic = critic.to(device).eval().requires_grad_(False)
     critic_hash = sha256_file(config.critic) if Path(config.critic).is_file() else None
+    tracker = None
+    if config.data_filter == "tracked":
+        assert config.policy is not None  # _validate
+        tracker = policy_tracker(config.policy, "cpu" if device.type == "cpu" else None)
     clips, data_filter = filter_training_clips(
-        clips, config.data_filter, critic, model.config.max_frames, config.data_keep_fraction
+        clips, config.data_filter, critic, model.config.max_frames, config.data_keep_fraction, tracker
     )
+    if config.data_filter == "tracked":
+        data_filter["policy"] = {"path": str(config.policy), "sha256": sha256_file(config.policy)}
     if not clips:
         raise InputError(f"{config.dataset or 'clips'}: --data-filter {config.data_filter} keeps no clip")
     if config.data_filter == "clean" and data_filter["kept"] == data_filter["of"] and ctx.is_main:

@@ -37,6 +37,7 @@ def strip_budgets(obj: Any) -> Any:
 HASH_NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {
     ("finetune", "data_filter"): "all",
     ("finetune", "data_keep_fraction"): 0.7,
+    ("finetune", "policy"): None,
 }
 """Fields added to a stage's config after run folders were made with it, and their defaults (which do what the code
 did before the field existed). At these values a field is left out of the hash, so an older run folder still resumes;
