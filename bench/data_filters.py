@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         raise InputError(f"--dataset {args.dataset}: no clip carries a defect label; nothing to compare against")
     critic = load_critic(args.critic)
     fell_reward = policy_tracker(args.policy, args.device)([c.features[: args.max_frames] for c in clips])
+    clean = np.array([not c.defects for c in clips])
     rows: list[dict] = []
 
     def row(name: str, mode: str, keep: float = 1.0) -> None:
@@ -60,6 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             "filter": name,
             "kept": len(kept),
             "clean_share": float(np.mean([not c.defects for c in kept])),
+            "defective_dropped": sum(1 for c in clips if c.defects and id(c) not in ids),
             "dropped_by_defect": {d: [dropped[d], n] for d, n in sorted(labelled.items())},
             "info": info,
         })  # fmt: skip
@@ -69,10 +71,13 @@ def main(argv: list[str] | None = None) -> int:
     for k in args.keep:
         row(f"critic {k:g}", "critic", k)
         row(f"tracked {k:g}", "tracked", k)
-    print(f"{'filter':<18}{'kept':>7}{'clean share':>13}  dropped of each defect")
+    fell = fell_reward[0]
+    print(f"tracked once: {int(fell.sum())} of {len(clips)} clips fall (clean {fell[clean].mean():.3f}, "
+          f"defective {fell[~clean].mean():.3f})")  # fmt: skip
+    print(f"{'filter':<18}{'kept':>7}{'clean share':>13}{'defective dropped':>19}  dropped of each defect")
     for r in rows:
         drops = ", ".join(f"{d} {a}/{n}" for d, (a, n) in r["dropped_by_defect"].items())
-        print(f"{r['filter']:<18}{r['kept']:>7}{r['clean_share']:>13.3f}  {drops}")
+        print(f"{r['filter']:<18}{r['kept']:>7}{r['clean_share']:>13.3f}{r['defective_dropped']:>19}  {drops}")
     doc = {
         "benchmark": "bench/data_filters.py",
         "command": " ".join(sys.argv),
@@ -82,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
         "policy": args.policy,
         "max_frames": args.max_frames,
         "tracked_fell": int(fell_reward[0].sum()),
+        "tracked_fall_rate": {
+            "clean": float(fell_reward[0][clean].mean()),
+            "defective": float(fell_reward[0][~clean].mean()),
+        },
         "device": args.device,
         "hardware": platform.processor() or platform.machine(),
         "wall_s": time.perf_counter() - t0,

@@ -56,7 +56,7 @@ from robotmdm.learn.diffusion.train_mdm import (
     training_loss,
 )
 from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_of_motions, realism_per_motion
-from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock
+from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock, added_later
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
 
@@ -101,16 +101,16 @@ class FinetuneConfig(TrainerConfig):
     the others contribute L_MDM alone. What a motion shows (walk or turn, which hand) is settled at high noise
     and its physical detail at low noise (beyond the paper, issue #16: the Eq. 7 fine-tune trades the prompt's
     content for trackability when it scores every step). None: every d, as the paper."""
-    data_filter: str = "all"
+    data_filter: str = added_later("all")
     """Which training clips L_MDM learns from (beyond the paper, issue #16). 'all': every clip, as the paper. 'clean':
     only clips without a defect label (the procedural library labels the infeasible variants it injects under the
     same captions as the feasible ones: MDM learnt to reproduce them); unlabelled data keeps every clip. 'critic': the
     ``data_keep_fraction`` of clips with the highest Realism under the frozen critic (any data, labels or not). The
     generator then learns the feasible part of the data as data, instead of only through the critic's gradient.
     'tracked': the same fraction ranked by one simulated tracking with ``policy``."""
-    data_keep_fraction: float = 0.7
+    data_keep_fraction: float = added_later(0.7)
     """With ``data_filter='critic'`` or ``'tracked'``: the fraction of training clips kept (the best ranked)."""
-    policy: str | None = None
+    policy: str | None = added_later(None)
     """Tracking policy for ``data_filter='tracked'``: every training clip is tracked once in our simulator (nominal
     robot, from its first frame, its first max_frames frames), the clips are ranked (no fall first, then by mean
     tracking reward) and the top ``data_keep_fraction`` kept: the physics itself as the filter, for data without
@@ -243,6 +243,13 @@ def policy_tracker(policy: str, device: str | None = None, batch: int = 1024) ->
     return track
 
 
+def _best_fraction(clips: list[TrainClip], order: np.ndarray, keep_fraction: float) -> tuple[list[TrainClip], int]:
+    """The first ``ceil(keep_fraction * N)`` clips of ``order`` (indices, best first), in dataset order, and the index
+    of the last one kept."""
+    top = order[: max(1, int(np.ceil(keep_fraction * len(clips) - 1e-9)))]
+    return [clips[i] for i in sorted(top)], int(top[-1])
+
+
 def filter_training_clips(
     clips: list[TrainClip],
     mode: str,
@@ -267,18 +274,15 @@ def filter_training_clips(
             raise InputError("data_filter 'critic' needs the critic")
         r = realism_of_motions(critic, [c.features[:max_frames] for c in clips], pessimistic=True)
         r = np.where(np.isfinite(r), r, -np.inf)  # a clip shorter than the window never ranks first
-        n_keep = max(1, int(np.ceil(keep_fraction * len(clips) - 1e-9)))
-        order = np.argsort(-r, kind="stable")[:n_keep]
-        kept = [clips[i] for i in sorted(order)]
-        info |= {"keep_fraction": keep_fraction, "min_realism": float(r[order[-1]])}
+        kept, last = _best_fraction(clips, np.argsort(-r, kind="stable"), keep_fraction)
+        info |= {"keep_fraction": keep_fraction, "min_realism": float(r[last])}
     elif mode == "tracked":
         if tracker is None:
             raise InputError("data_filter 'tracked' needs a tracking policy (--policy)")
         fell, reward = tracker([c.features[:max_frames] for c in clips])
-        n_keep = max(1, int(np.ceil(keep_fraction * len(clips) - 1e-9)))
-        order = np.lexsort((-reward, fell))[:n_keep]  # not fallen first, then the highest reward; stable
-        kept = [clips[i] for i in sorted(order)]
-        info |= {"keep_fraction": keep_fraction, "fell": int(fell.sum()), "min_reward": float(reward[order[-1]])}
+        order = np.lexsort((-reward, fell))  # not fallen first, then the highest reward; stable
+        kept, last = _best_fraction(clips, order, keep_fraction)
+        info |= {"keep_fraction": keep_fraction, "fell": int(fell.sum()), "min_reward": float(reward[last])}
     else:
         raise InputError(f"data_filter must be one of {', '.join(DATA_FILTERS)}, got {mode!r}")
     info["kept"] = len(kept)
@@ -344,6 +348,8 @@ def finetune(
     ctx, device = ddp.init_distributed(config.device)
     if ctx.enabled and config.critic_guidance is not None:
         raise InputError("critic_guidance: not supported with several processes yet (run finetune on one)")
+    if ctx.enabled and config.data_filter == "tracked":  # every rank would simulate every clip
+        raise InputError("data_filter 'tracked': not supported with several processes yet (run finetune on one)")
     ddp.check_batch(config.batch_size, ctx)
 
     model, scheduler, start_state, start_card = _load_start(start_path, device)
@@ -354,7 +360,7 @@ def finetune(
     tracker = None
     if config.data_filter == "tracked":
         assert config.policy is not None  # _validate
-        tracker = policy_tracker(config.policy, "cpu" if device.type == "cpu" else None)
+        tracker = policy_tracker(config.policy, "cpu" if device.type == "cpu" else f"cuda:{device.index or 0}")
     clips, data_filter = filter_training_clips(
         clips, config.data_filter, critic, model.config.max_frames, config.data_keep_fraction, tracker
     )

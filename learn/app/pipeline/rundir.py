@@ -10,11 +10,12 @@ import hashlib
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
 from robotmdm.learn.app.pipeline.config import PipelineConfig
+from robotmdm.learn.training import HASH_NEUTRAL
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_file
 
@@ -34,21 +35,22 @@ def strip_budgets(obj: Any) -> Any:
     return obj
 
 
-HASH_NEUTRAL_DEFAULTS: dict[tuple[str, str], Any] = {
-    ("finetune", "data_filter"): "all",
-    ("finetune", "data_keep_fraction"): 0.7,
-    ("finetune", "policy"): None,
-}
-"""Fields added to a stage's config after run folders were made with it, and their defaults (which do what the code
-did before the field existed). At these values a field is left out of the hash, so an older run folder still resumes;
-any other value is a different configuration."""
+def _neutral_defaults() -> list[tuple[str, str, Any]]:
+    """(stage, field, default) of every stage-config field made with
+    :func:`~robotmdm.learn.training.added_later`, read from the stage configs' field metadata."""
+    out = []
+    for f in fields(PipelineConfig):
+        section = f.default_factory() if f.default_factory is not MISSING else None
+        if is_dataclass(section):
+            out += [(f.name, g.name, g.default) for g in fields(section) if g.metadata.get(HASH_NEUTRAL)]
+    return out
 
 
 def hashed_config(config: PipelineConfig | dict[str, Any]) -> dict[str, Any]:
     """The part of a config (or of its stored dict) that the hash covers: no budgets, no later field left at its
     neutral default."""
     d = strip_budgets(asdict(config) if isinstance(config, PipelineConfig) else config)
-    for (section, key), neutral in HASH_NEUTRAL_DEFAULTS.items():
+    for section, key, neutral in _neutral_defaults():
         if isinstance(d.get(section), dict) and key in d[section] and d[section][key] == neutral:
             del d[section][key]
     return d
