@@ -7,9 +7,9 @@ import json
 from pathlib import Path
 
 import pytest
+from test_finetune import synthetic_clips
 
 from robotmdm.robot.errors import InputError
-from tests.test_finetune import synthetic_clips
 
 REPO = Path(__file__).resolve().parents[1]
 EVALUATOR = REPO / "checkpoints" / "evaluator.pt"

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from test_finetune import CAPTIONS, TINY, ft_config, tiny_setup
 
 import cli
 from robotmdm.learn.checkpoint import read_card
@@ -18,7 +19,6 @@ from robotmdm.learn.diffusion.text_encoder import EmbeddingCache
 from robotmdm.learn.diffusion.train_mdm import clips_from_dataset, load_mdm
 from robotmdm.learn.rl.critic import load_critic, realism_per_motion
 from robotmdm.robot.errors import InputError
-from tests.test_finetune import CAPTIONS, TINY, ft_config, tiny_setup
 
 POLICY = Path(__file__).resolve().parents[1] / "checkpoints" / "policy.pt"
 

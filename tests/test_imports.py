@@ -167,3 +167,18 @@ def test_layer_check_catches_an_upward_import(tmp_path):
     assert ("robotmdm.learn.app.pipeline", "_stage", 1) in got or ("robotmdm.learn.app.pipeline._stage", "", 1) in got
     assert layer_of("robotmdm.learn.app.pipeline") not in LAYERS["render"]
     assert layer_of("robotmdm.render.video") == "render" and "render" not in LAYERS["learn.rl"]
+
+
+def test_tests_import_their_helpers_as_top_level_modules():
+    """tests/ is not a package: pytest puts the folder itself on sys.path, so a shared helper is
+    ``from test_finetune import ...``. ``from tests.test_finetune import ...`` resolves only when the
+    repository root happens to be on sys.path too (``python -m pytest``, a PYTHONPATH), and CI has
+    neither: session 18's submission failed collection that way."""
+    bad = []
+    for path in sorted((REPO / "tests").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            bad += [f"{path.name}:{node.lineno} {n}" for n in names if n == "tests" or n.startswith("tests.")]
+    assert not bad, f"imports through a `tests` package: {bad}"
