@@ -42,6 +42,7 @@ from robotmdm.learn.evaluation.paraphrases import (
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.library.caption_language import families_that_can_caption
 from robotmdm.robot.plant_feet import foot_slide, plant_feet_many
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -86,6 +87,10 @@ def main() -> int:
     cap_text = [t for c in train for t in c.captions]
     cap_family = [c.meta["family"] for c in train for _ in c.captions]
     overlap = sorted(set(prompts) & set(cap_text))
+    # Stronger than the overlap with this dataset's captions: prompts some draw of a template could render.
+    renderable = {p: fams for p in prompts if (fams := families_that_can_caption(p))}
+    if renderable:
+        print(f"warning: {len(renderable)} prompts can be rendered by a library caption template: {sorted(renderable)}")
     embedder = TextEmbedder(args.text_cache, allow_encoder=not args.no_encoder)
     cap_emb = embedder.embed(cap_text, "caption")
     prompt_emb = embedder.embed(prompts, "prompt")
@@ -176,6 +181,7 @@ def main() -> int:
         "seed": args.seed,
         "retrieval": args.retrieval,
         "prompts_equal_to_a_training_caption": overlap,
+        "prompts_a_caption_template_can_render": renderable,
         "rows": rows,
         "wall_s": round(time.perf_counter() - t_start, 1),
     }

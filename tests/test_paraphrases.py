@@ -17,6 +17,7 @@ from robotmdm.learn.evaluation.paraphrases import (
 )
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.library import FAMILIES, LibraryConfig, build_library
+from robotmdm.robot.library.caption_language import families_that_can_caption
 
 
 def test_every_family_has_held_out_prompts_unlike_the_library_captions():
@@ -25,9 +26,22 @@ def test_every_family_has_held_out_prompts_unlike_the_library_captions():
     assert all(len(p) >= 4 and len(set(p)) == len(p) for p in para.values())
     unrelated = load_unrelated()
     assert len(unrelated) >= 20 and not set(unrelated) & {p for v in para.values() for p in v}
-    clips = build_library(LibraryConfig(n_clips=2 * len(FAMILIES), workers=1))
-    captions = {c for clip in clips for c in clip.captions}
-    assert not captions & {p for v in para.values() for p in v}
+    # Not only the captions of one built library: no draw of any template may render a held-out prompt.
+    producible = {p: fams for v in para.values() for p in v if (fams := families_that_can_caption(p))}
+    assert not producible, f"held-out prompts that a caption template can render: {producible}"
+
+
+def test_caption_patterns_accept_every_library_caption_and_reject_others():
+    """The check above can fail: every caption of a built library matches its own family's pattern,
+    and a sentence one word away from a template does not."""
+    clips = build_library(LibraryConfig(n_clips=4 * len(FAMILIES), workers=1))
+    for clip in clips:
+        for caption in clip.captions:
+            assert clip.meta["family"] in families_that_can_caption(caption), caption
+    assert families_that_can_caption("a man looks around curiously") == ["look_around"]
+    assert families_that_can_caption("a person waves") == ["wave_one_hand"]
+    assert families_that_can_caption("a man looks around curiously twice") == []
+    assert families_that_can_caption("a cat looks around curiously") == []
 
 
 def test_family_retrieval_by_nearest_centroid():
