@@ -33,9 +33,20 @@ def _float_arg(text: str, flag: str) -> float:
 
 
 def _value_cap_arg(text: str) -> float | str | None:
-    """finetune --value-cap: a number, 'none' (no cap) or 'data' (resolved by finetune from the training clips)."""
-    if text.lower() in ("none", "data"):
-        return None if text.lower() == "none" else "data"
+    """finetune --value-cap: a number, 'none' (no cap), 'data' or 'data:Q' (resolved by finetune from the training
+    clips: their best Realism, or its Q-quantile)."""
+    from robotmdm.learn.diffusion.finetune import data_cap_quantile
+    from robotmdm.robot.errors import InputError
+
+    low = text.lower()
+    if low == "none":
+        return None
+    if low == "data" or low.startswith("data:"):
+        try:
+            data_cap_quantile(low)
+        except InputError:
+            raise InputError(f"--value-cap {text}: expected 'data:Q' with 0 < Q <= 1") from None
+        return low
     return _float_arg(text, "--value-cap")
 
 
@@ -898,7 +909,8 @@ def _add_robotmdm(sub) -> None:
     f.add_argument(
         "--value-cap",
         default="10",
-        help="cap of v(m_t) in the critic term ('none': the paper's Eq. 7; 'data': the best training clip's Realism)",
+        help="cap of v(m_t) in the critic term ('none': the paper's Eq. 7; 'data': the best training clip's Realism; "
+        "'data:Q': its Q-quantile, e.g. data:0.999)",
     )
     f.add_argument("--critic-guidance", type=finite_float, default=None,
                    help="score the guided x0 at this scale (default: the conditional prediction)")  # fmt: skip

@@ -261,8 +261,16 @@ def test_value_cap_from_data_is_the_best_training_clip(trained, tmp_path, capsys
     cfg = ft_config(tmp_path, base, tmp / "critic.pt", max_steps=2, value_cap="data")
     finetune(cfg, clips=clips)
     assert read_card(cfg.out)["value_cap"] == pytest.approx(best, abs=1e-5)
-    with pytest.raises(InputError, match="value_cap must be finite, 'data' or None"):
-        finetune(ft_config(tmp_path, base, tmp / "critic.pt", value_cap="best"), clips=clips)
+    # 'data:Q': the Q-quantile of the same per-clip Realism (numpy's linear interpolation).
+    per_clip = [float(realism_per_motion(critic, torch.from_numpy(c.features[None]))[0]) for c in clips]
+    q_cap = data_value_cap(critic, clips, TINY.max_frames, quantile=0.5)
+    assert q_cap == pytest.approx(float(np.quantile(per_clip, 0.5)), abs=1e-5) and q_cap < best
+    cfg_q = ft_config(tmp_path / "q", base, tmp / "critic.pt", max_steps=2, value_cap="data:0.5")
+    finetune(cfg_q, clips=clips)
+    assert read_card(cfg_q.out)["value_cap"] == pytest.approx(q_cap, abs=1e-5)
+    for bad in ("best", "data:0", "data:1.5", "data:x", "data:"):
+        with pytest.raises(InputError, match="value_cap must be finite, 'data', 'data:Q'"):
+            finetune(ft_config(tmp_path, base, tmp / "critic.pt", value_cap=bad), clips=clips)
     data = _write_dataset(tmp_path / "ds", clips)
     out = tmp_path / "cli.pt"
     args = ["finetune", "--mdm", base.out, "--critic", str(tmp / "critic.pt"), "--dataset", str(data)]
@@ -272,6 +280,8 @@ def test_value_cap_from_data_is_the_best_training_clip(trained, tmp_path, capsys
     assert read_card(out)["value_cap"] == pytest.approx(data_value_cap(critic, train, TINY.max_frames), abs=1e-5)
     assert cli.main(args + ["--value-cap", "high", "--no-resume"]) == 2
     assert "--value-cap high" in capsys.readouterr().err
+    assert cli.main(args + ["--value-cap", "data:2", "--no-resume"]) == 2
+    assert "--value-cap data:2: expected 'data:Q' with 0 < Q <= 1" in capsys.readouterr().err
 
 
 def test_finetune_raises_realism_and_keeps_l_mdm_bounded(trained):

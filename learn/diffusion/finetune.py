@@ -90,7 +90,9 @@ class FinetuneConfig(TrainerConfig):
     pipeline's Realism ran to ~1e3). The cap removes that gradient and leaves Eq. 7 unchanged below
     it. The logged Realism is uncapped. None: the paper's Eq. 7 as written. 'data': the critic's data
     range, the highest Realism of any training clip under this critic (:func:`data_value_cap`; issue #16:
-    'no motion above the best dataset clip'); the card records the resolved cap."""
+    'no motion above the best dataset clip'). 'data:Q' (0 < Q <= 1): the Q-quantile of the training clips'
+    Realism instead of their maximum, which one outlier clip sets (session 18: the best training clip, 9.865,
+    sat above the best test clip, 9.859; the 0.999-quantile is 9.853). The card records the resolved cap."""
     critic_guidance: float | None = None
     """Where the critic term scores (issue #16 scope 4). None: the conditional prediction p(M_d, d, c),
     as the paper. A scale s: the classifier-free-guided prediction x0_u + s (x0_c - x0_u) at the same
@@ -140,9 +142,10 @@ def _validate(config: FinetuneConfig) -> None:
     if not np.isfinite(config.beta) or config.beta < 0:
         raise InputError(f"beta must be finite and >= 0, got {config.beta}")
     cap = config.value_cap
-    valid_cap = cap == "data" if isinstance(cap, str) else cap is None or bool(np.isfinite(cap))
-    if not valid_cap:
-        raise InputError(f"value_cap must be finite, 'data' or None, got {cap!r}")
+    if isinstance(cap, str):
+        data_cap_quantile(cap)  # raises on anything but 'data' or 'data:Q'
+    elif cap is not None and not np.isfinite(cap):
+        raise InputError(f"value_cap must be finite, 'data', 'data:Q' or None, got {cap!r}")
     if config.critic_guidance is not None and not np.isfinite(config.critic_guidance):
         raise InputError(f"critic_guidance must be finite or None, got {config.critic_guidance}")
     f = config.critic_max_step_fraction
@@ -214,12 +217,27 @@ def finetune_loss(
 
 
 @torch.no_grad()
-def data_value_cap(critic: MotionCritic, clips: list[TrainClip], max_frames: int, batch: int = 256) -> float:
+def data_cap_quantile(cap: str) -> float:
+    """The quantile that a value cap 'data' (1.0: the maximum) or 'data:Q' names; InputError for anything else."""
+    name, sep, q_text = cap.partition(":")
+    try:
+        q = float(q_text) if sep else 1.0
+    except ValueError:
+        q = float("nan")
+    if name != "data" or not (0.0 < q <= 1.0):
+        raise InputError(f"value_cap must be finite, 'data', 'data:Q' (0 < Q <= 1) or None, got {cap!r}")
+    return q
+
+
+def data_value_cap(
+    critic: MotionCritic, clips: list[TrainClip], max_frames: int, batch: int = 256, quantile: float = 1.0
+) -> float:
     """The highest Realism (mean pessimistic window value, as :meth:`MotionCritic.objective`) of the clips' first
-    ``max_frames`` frames under ``critic``: the top of the critic's data range."""
+    ``max_frames`` frames under ``critic``, the top of the critic's data range; ``quantile`` < 1: that quantile of
+    the clips' Realism (linear interpolation) instead of the maximum."""
     motions = [c.features[:max_frames] for c in clips]
     r = realism_of_motions(critic, motions, batch=batch, pessimistic=True)  # the v that Eq. 7 maximises
-    return float(np.nanmax(r))  # NaN: a clip shorter than a window (finetune refuses those before)
+    return float(np.nanquantile(r, quantile))  # NaN: a clip shorter than a window (finetune refuses those before)
 
 
 Tracker = Callable[[list[np.ndarray]], tuple[np.ndarray, np.ndarray]]
@@ -388,8 +406,8 @@ def finetune(
     if config.critic_max_step_fraction is not None:
         critic_max_step = max(1, round(config.critic_max_step_fraction * scheduler.num_train_timesteps))
     value_cap = config.value_cap
-    if value_cap == "data":
-        value_cap = data_value_cap(critic, clips, model.config.max_frames)
+    if isinstance(value_cap, str):
+        value_cap = data_value_cap(critic, clips, model.config.max_frames, quantile=data_cap_quantile(value_cap))
 
     torch.manual_seed(config.seed)
     opt = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
