@@ -11,6 +11,10 @@ family of its nearest captions, the default; centroid: the family of the nearest
 - ``text``: the sentence encoder alone: the family of the paraphrase's nearest training caption
   (cosine), i.e. whether the captions cover the phrasing at all (scope 6 of issue 18).
 
+``--train-captions N`` is the control: N distinct captions per family drawn (with --seed) from the train
+split replace the paraphrases, so a model row says how well the generator follows prompts it was trained
+on; the gap to the paraphrase row is what unfamiliar phrasing costs.
+
     python bench/paraphrase_eval.py --dataset runs/full/dataset            # CPU, shipped checkpoints
     python bench/paraphrase_eval.py --dataset D --device cuda --samples 4 --out docs/bench/paraphrase_gpu.json
 
@@ -40,12 +44,25 @@ from robotmdm.learn.evaluation.paraphrases import (
     per_family_top1,
 )
 from robotmdm.robot.dataset import load_dataset
-from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
+from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.library.caption_language import families_that_can_caption
 from robotmdm.robot.plant_feet import foot_slide, plant_feet_many
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def training_caption_prompts(train, families: list[str], n: int, seed: int) -> dict[str, list[str]]:
+    """``n`` distinct training captions per family (sorted, then drawn with ``seed``); a family with fewer
+    than ``n`` captions in the train split is an error."""
+    rng = np.random.default_rng(seed)
+    out = {}
+    for fam in families:
+        caps = sorted({t for c in train if c.meta.get("family") == fam for t in c.captions})
+        if len(caps) < n:
+            raise InputError(f"--train-captions {n}: family {fam!r} has {len(caps)} training captions")
+        out[fam] = [caps[i] for i in rng.choice(len(caps), size=n, replace=False)]
+    return out
 
 
 def main() -> int:
@@ -58,6 +75,11 @@ def main() -> int:
     ap.add_argument("--evaluator", default="checkpoints/evaluator.pt")
     ap.add_argument("--paraphrases", default=str(PARAPHRASES_PATH))
     ap.add_argument("--per-family", type=int, default=None, help="prompts per family (default: all)")
+    ap.add_argument(
+        "--offset", type=int, default=0,
+        help="skip this many prompts per family first: '--per-family 4' is the measured half, "
+        "'--offset 4 --per-family 4' the other half, for tuning sampler settings without touching the measured one",
+    )  # fmt: skip
     ap.add_argument("--samples", type=int, default=1, help="motions per prompt")
     ap.add_argument("--seconds", type=float, default=6.0, help="motion length [s]")
     ap.add_argument("--steps", type=int, default=None, help="sampling steps (default: all 50)")
@@ -70,19 +92,31 @@ def main() -> int:
         "--retrieval", choices=RETRIEVAL_RULES, default="nearest",
         help="family rule for 'top1' (learn/evaluation/paraphrases.py); every row also has both in top1_by_rule",
     )  # fmt: skip
+    ap.add_argument(
+        "--train-captions", type=int, default=None, metavar="N",
+        help="control: N training captions per family (drawn with --seed) instead of the paraphrases",
+    )  # fmt: skip
     ap.add_argument("--plant-feet", action="store_true", help="also score each model's motions planted (MODEL+plant)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "paraphrase_cpu.json"))
     args = ap.parse_args()
     t_start = time.perf_counter()
 
+    ds = load_dataset(args.dataset)
+    train = [c for c in ds.split("train") if c.captions and c.meta.get("family")]
     para = load_paraphrases(args.paraphrases)
-    if args.per_family is not None:
-        para = {f: p[: args.per_family] for f, p in para.items()}
+    if args.train_captions is not None:
+        if args.train_captions < 1:
+            raise InputError(f"--train-captions must be >= 1, got {args.train_captions}")
+        para = training_caption_prompts(train, sorted(para), args.train_captions, args.seed)
+    if args.offset < 0 or (args.per_family is not None and args.per_family < 1):
+        raise InputError("--offset must be >= 0 and --per-family >= 1")
+    stop = None if args.per_family is None else args.offset + args.per_family
+    para = {f: p[args.offset : stop] for f, p in para.items()}
+    if not all(para.values()):
+        raise InputError(f"--offset {args.offset} leaves a family without prompts in {args.paraphrases}")
     prompts = [p for f in sorted(para) for p in para[f]]
     truth = [f for f in sorted(para) for _ in para[f]]
 
-    ds = load_dataset(args.dataset)
-    train = [c for c in ds.split("train") if c.captions and c.meta.get("family")]
     test = [c for c in ds.split("test") if c.meta.get("family") in para]
     cap_text = [t for c in train for t in c.captions]
     cap_family = [c.meta["family"] for c in train for _ in c.captions]
@@ -173,6 +207,8 @@ def main() -> int:
         "dataset": str(args.dataset),
         "dataset_hash": ds.data_hash,
         "families": len(para),
+        "offset": args.offset,
+        "train_captions": args.train_captions,
         "prompts": len(prompts),
         "samples_per_prompt": args.samples,
         "seconds": args.seconds,

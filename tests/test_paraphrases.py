@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -18,6 +22,8 @@ from robotmdm.learn.evaluation.paraphrases import (
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.library import FAMILIES, LibraryConfig, build_library
 from robotmdm.robot.library.caption_language import families_that_can_caption
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_every_family_has_held_out_prompts_unlike_the_library_captions():
@@ -102,3 +108,22 @@ def test_caption_index_round_trip_nearest_and_warning(tmp_path, capsys):
     assert prompt_familiarity(["x"], far, None)[0]["prompt_cosine"] is None
     with pytest.raises(InputError, match="not a caption index"):
         CaptionIndex.load(tmp_path / "missing.npz")
+
+
+def _paraphrase_eval():
+    spec = importlib.util.spec_from_file_location("paraphrase_eval", REPO / "bench" / "paraphrase_eval.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_training_caption_control_draws_distinct_captions_of_each_family():
+    mod = _paraphrase_eval()
+    clip = lambda fam, caps: SimpleNamespace(meta={"family": fam}, captions=caps)  # noqa: E731
+    train = [clip("a", ["a1", "a2"]), clip("a", ["a2", "a3"]), clip("b", ["b1", "b2"]), clip(None, ["x"])]
+    got = mod.training_caption_prompts(train, ["a", "b"], 2, seed=0)
+    assert set(got) == {"a", "b"} and len(set(got["a"])) == 2 and set(got["a"]) <= {"a1", "a2", "a3"}
+    assert set(got["b"]) == {"b1", "b2"}
+    assert got == mod.training_caption_prompts(train, ["a", "b"], 2, seed=0)  # the seed fixes the draw
+    with pytest.raises(InputError, match="family 'b' has 2 training captions"):
+        mod.training_caption_prompts(train, ["a", "b"], 3, seed=0)
