@@ -855,6 +855,7 @@ def _evaluate_table2(args: argparse.Namespace) -> int:
         physdiff_timestep=args.physdiff_timestep,
         batch_size=args.batch_size,
         seed=args.seed,
+        save_embeddings=args.save_embeddings,
         device=args.device,
     )
     res = evaluate_table2(config)
@@ -952,6 +953,11 @@ def _add_robotmdm(sub) -> None:
     t.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: each model's)")
     t.add_argument("--physdiff-timestep", type=nonneg_int, default=1, help="diffusion step of the PhysDiff projection")
     t.add_argument("--batch-size", type=positive_int, default=256, help="motions per generation batch")
+    t.add_argument(
+        "--save-embeddings", action="store_true",
+        help="also write <out>.embeddings.npz: evaluator embeddings of the test clips and of each row's motions "
+        "(first replication) with the clips' families, for bench/fid_by_family.py",
+    )  # fmt: skip
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
     t.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
 

@@ -16,6 +16,7 @@ from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.physdiff import sample_physdiff
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.train_mdm import load_mdm
+from robotmdm.learn.evaluation import metrics
 from robotmdm.learn.evaluation import table2 as table2_module
 from robotmdm.learn.evaluation.evaluator import EvaluatorConfig, TrainEvaluatorConfig, train_evaluator
 from robotmdm.learn.evaluation.table2 import (
@@ -134,6 +135,22 @@ def test_table2_extra_row_is_sampled_like_robotmdm(models):
     assert "| RobotMDM copy |" in res["paths"][1].read_text()
     with pytest.raises(InputError, match="one of the paper's rows"):
         evaluate_table2(_config(tmp, base, ft, ev, extra_models={"MDM": ft.out}), clips=test)
+
+
+def test_table2_saved_embeddings_reproduce_the_fid_column(models):
+    """--save-embeddings: the reference and each generated row's first-replication embeddings, with the clips'
+    families; at R = 1 the FID of the saved arrays is the row's FID."""
+    tmp, base, ft, ev, test = models
+    test = [EvalClip(c.features, c.captions, f"fam{i % 3}") for i, c in enumerate(test)]
+    cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2e"), replications=1, save_embeddings=True)
+    res = evaluate_table2(cfg, clips=test)
+    with np.load(tmp / "t2e.embeddings.npz") as z:
+        assert sorted(z.files) == ["family", "motions/MDM", "motions/RobotMDM", "reference"]
+        assert list(z["family"]) == [c.family for c in test]
+        for row in ("MDM", "RobotMDM"):
+            assert z[f"motions/{row}"].shape == z["reference"].shape
+            saved_fid = metrics.fid(z[f"motions/{row}"], z["reference"])
+            assert saved_fid == pytest.approx(res["details"][row]["fid"]["mean"], rel=1e-4, abs=1e-6)
 
 
 def test_table2_cut_off_run_keeps_its_finished_rows(models, monkeypatch):

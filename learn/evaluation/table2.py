@@ -41,7 +41,7 @@ from robotmdm.learn.evaluation import metrics
 from robotmdm.learn.evaluation.evaluator import load_evaluator
 from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_of_motions
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_file
+from robotmdm.robot.fileio import atomic_save_npz, atomic_write_bytes, atomic_write_json, sha256_file
 
 ROWS = ("Dataset", "MDM", "PhysDiff", "RobotMDM")
 """Table rows in the paper's order."""
@@ -97,6 +97,11 @@ class Table2Config:
     """Motions per generation batch."""
     seed: int = 0
     """Seed of caption choice, generation and the metrics' random pairs."""
+    save_embeddings: bool = False
+    """Also write '<out>.embeddings.npz': the evaluator's motion embeddings of the test clips ('reference', (n, d)),
+    their library families ('family', (n,) str, '' where the dataset has none) and, per generated row, those of the
+    first replication's motions ('motions/<row>', (n, d), in test-clip order), for analyses after the run
+    (bench/fid_by_family.py)."""
     device: str = "cpu"
     """Torch device of the models (the simulator picks its own unless the policy runs there too)."""
     progress: bool = True
@@ -109,6 +114,8 @@ class EvalClip:
 
     features: np.ndarray
     captions: list[str]
+    family: str = ""
+    """The clip's library family (meta 'family'; '' if the dataset has none)."""
 
 
 def _validate(c: Table2Config) -> None:
@@ -131,7 +138,11 @@ def _test_clips(dataset: str) -> list[EvalClip]:
     from robotmdm.robot.dataset import load_dataset
 
     ds = load_dataset(dataset)
-    return [EvalClip(np.asarray(c.features, np.float32), list(c.captions)) for c in ds.split("test") if c.captions]
+    return [
+        EvalClip(np.asarray(c.features, np.float32), list(c.captions), str(c.meta.get("family", "")))
+        for c in ds.split("test")
+        if c.captions
+    ]
 
 
 Sampler = Callable[[torch.Tensor, int, torch.Generator, np.ndarray], torch.Tensor]
@@ -203,7 +214,9 @@ def evaluate_table2(
             raise InputError(f"{paths[name]}: frame rate {model.config.fps} differs from the MDM's {fps}")
     max_frames = min(evaluator.config.max_frames, *(m.config.max_frames for m, _, _ in generators.values()))
     min_frames = max(4, critic.window)
-    clips = [EvalClip(c.features[:max_frames], c.captions) for c in clips if c.features.shape[0] >= min_frames]
+    clips = [
+        EvalClip(c.features[:max_frames], c.captions, c.family) for c in clips if c.features.shape[0] >= min_frames
+    ]
     if cfg.max_motions is not None:
         clips = clips[: cfg.max_motions]
     n = len(clips)
@@ -241,6 +254,7 @@ def evaluate_table2(
         status["PhysDiff"] = f"{NOT_RUN}: no tracking policy given (--policy)"
 
     dataset_realism = _realism(critic, reference)
+    first_replication: dict[str, np.ndarray] = {}  # row -> (n, d) motion embeddings of its first replication
     bar = tqdm(total=cfg.replications * (1 + len(samplers)), desc="table2", disable=None if cfg.progress else True)
 
     def run_row(name: str) -> Callable[[np.random.Generator], dict[str, float]]:
@@ -256,6 +270,7 @@ def evaluate_table2(
             g = sampling_generator(int(rng.integers(2**62)), device)
             motions = _generate(samplers[name], text_emb, lengths, cfg.batch_size, g)
             m_eval = evaluator.embed_motions(motions)
+            first_replication.setdefault(name, m_eval)
             mm_idx = rng.choice(n, mm_texts, replace=False)
             mm_emb_text = text_emb[torch.from_numpy(np.repeat(mm_idx, cfg.mm_generations)).to(device)]
             mm_motions = _generate(
@@ -307,6 +322,13 @@ def evaluate_table2(
             "wall_time_s": time.monotonic() - t_start,
             "device": str(device),
         }
+        if cfg.save_embeddings:
+            atomic_save_npz(
+                out.with_name(out.name + ".embeddings.npz"),
+                reference=np.asarray(ref_emb, np.float32),
+                family=np.array([c.family for c in clips], dtype=str),
+                **{f"motions/{k}": np.asarray(v, np.float32) for k, v in first_replication.items()},
+            )
         json_path = atomic_write_json(out.with_name(out.name + ".json"), doc)
         md_path = atomic_write_bytes(out.with_name(out.name + ".md"), table_markdown(doc).encode())
         return [json_path, md_path]

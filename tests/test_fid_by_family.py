@@ -1,0 +1,66 @@
+"""bench/fid_by_family.py: Table 2's FID split over the families, from evaluate table2 --save-embeddings."""
+
+from __future__ import annotations
+
+import importlib.util
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_fid_by_family", REPO / "bench" / "fid_by_family.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _data(seed=0, n_per=40, d=6):
+    rng = np.random.default_rng(seed)
+    fam = np.repeat(["a", "b", "c"], n_per)
+    centres = {"a": 0.0, "b": 3.0, "c": -3.0}
+    ref = np.stack([rng.normal(centres[f], 1.0, d) for f in fam])
+    return ref, fam, rng
+
+
+def test_the_family_that_differs_carries_the_fid():
+    mod = _bench()
+    ref, fam, rng = _data()
+    gen = ref + rng.normal(0, 1e-3, ref.shape)  # every family as the data ...
+    gen[fam == "b"] += 1.5  # ... but b, shifted
+    split = mod.family_split(ref, fam, gen)
+    assert split["b"]["share"] > 0.99 and split["b"]["fid_if_real"] < 1e-3
+    assert abs(split["a"]["share"]) < 0.01 and abs(split["c"]["share"]) < 0.01
+    assert split["b"]["mean_shift"] > 10 * max(split["a"]["mean_shift"], split["c"]["mean_shift"])
+    assert split["b"]["clips"] == 40
+
+
+def test_a_collapsed_family_has_a_small_spread_ratio():
+    mod = _bench()
+    ref, fam, _ = _data(1)
+    gen = ref.copy()
+    gen[fam == "c"] = ref[fam == "c"].mean(0)  # every c motion the same: the mode, no variety
+    split = mod.family_split(ref, fam, gen)
+    assert split["c"]["spread_ratio"] < 1e-6 and split["a"]["spread_ratio"] == pytest.approx(1.0)
+    assert split["c"]["mean_shift"] < 1e-6 and split["c"]["share"] > 0.9
+
+
+def test_round_trip_and_bad_file(tmp_path):
+    ref, fam, rng = _data(2)
+    path = tmp_path / "t2.embeddings.npz"
+    np.savez(path, reference=ref, family=fam, **{"motions/MDM": ref + rng.normal(0, 0.3, ref.shape)})
+    res = subprocess.run([sys.executable, str(REPO / "bench" / "fid_by_family.py"), "--embeddings", str(path)],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "t2.embeddings.fid_by_family.json").is_file() and "| family |" in res.stdout
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"not a zip")
+    res = subprocess.run([sys.executable, str(REPO / "bench" / "fid_by_family.py"), "--embeddings", str(bad)],
+                         capture_output=True, text=True, timeout=120, cwd=tmp_path)  # fmt: skip
+    lines = res.stderr.strip().splitlines()
+    assert res.returncode == 2 and len(lines) == 1 and "not a Table 2 embeddings file" in lines[0]
