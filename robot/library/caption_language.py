@@ -13,8 +13,10 @@ alternatives they can take:
   ``samples`` draws per defect setting (slot values are picked from short lists by parameter
   thresholds, so a few dozen draws see all of them).
 
-A sentence matches a family's pattern iff some draw of its templates can render it (up to the
-whitespace and comma tidying of :func:`base.expand`), for the vocabulary observed.
+Every sentence that some draw of a family's templates renders (for the vocabulary observed) matches the
+family's pattern. The pattern is slightly looser than the templates: a space between two pieces may also be
+missing or doubled (:func:`base.expand` tidies the spaces an empty optional slot leaves), so a check that no
+prompt matches errs on the safe side.
 """
 
 from __future__ import annotations
