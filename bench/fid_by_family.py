@@ -15,6 +15,10 @@ the motions of the first replication, in test-clip order) and, for each generate
     python cli.py evaluate table2 ... --out runs/t2 --save-embeddings
     python bench/fid_by_family.py --embeddings runs/t2.embeddings.npz --out docs/bench/fid_by_family_cpu.json
 
+With ``--dataset D`` (the dataset of the Table 2 run) a reference row ``real clean training clips`` gives each
+family's mean shift of the train split's clips without a defect label, embedded by ``--evaluator`` the same way
+(first ``max_frames`` frames): how far a generator that reproduced the feasible training clips exactly would sit.
+
 The FID here is of one replication (Table 2 averages R of them).
 """
 
@@ -68,9 +72,38 @@ def family_split(ref: np.ndarray, fam: np.ndarray, gen: np.ndarray) -> dict[str,
     return out
 
 
+def clean_training_shift(ref: np.ndarray, fam: np.ndarray, dataset: str, evaluator: str) -> dict[str, dict]:
+    """Per family of ``fam``: the mean shift (as in :func:`family_split`) of the dataset's clean training clips."""
+    from robotmdm.learn.evaluation.evaluator import load_evaluator
+    from robotmdm.robot.dataset import load_dataset
+
+    model, _ = load_evaluator(evaluator, "cpu")
+    train = load_dataset(dataset).split("train")
+    scale = float(np.sqrt(((ref - ref.mean(0)) ** 2).sum(1).mean()))
+    out = {}
+    for f in sorted(set(fam)):
+        clips = [c.features[: model.config.max_frames] for c in train if c.meta.get("family") == f]
+        clean = [
+            c.features[: model.config.max_frames]
+            for c in train
+            if c.meta.get("family") == f and not c.meta.get("defects")
+        ]
+        if not clean:
+            continue
+        emb = model.embed_motions(clean)
+        out[f] = {
+            "clips": len(clean),
+            "of": len(clips),
+            "mean_shift": float(np.linalg.norm(emb.mean(0) - ref[fam == f].mean(0))) / scale,
+        }
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--embeddings", required=True, help="<out>.embeddings.npz of evaluate table2 --save-embeddings")
+    ap.add_argument("--dataset", default=None, help="the Table 2 run's dataset: adds the clean training clips' row")
+    ap.add_argument("--evaluator", default="checkpoints/evaluator.pt", help="with --dataset: the run's evaluator")
     ap.add_argument("--top", type=int, default=8, help="families per row in the printed table")
     ap.add_argument("--out", default=None, help="JSON path (default: beside the embeddings, .fid_by_family.json)")
     args = ap.parse_args()
@@ -93,6 +126,12 @@ def main() -> int:
                 f"| {f or '(none)'} | {v['clips']} | {v['share']:.2f} | {v['fid_if_real']:.3f} | "
                 f"{v['mean_shift']:.3f} | {v['spread_ratio']:.2f} |"
             )
+    if args.dataset is not None:
+        floor = clean_training_shift(ref, fam, args.dataset, args.evaluator)
+        doc["real_clean_training_clips"] = floor
+        worst = sorted(floor.items(), key=lambda kv: -kv[1]["mean_shift"])[: args.top]
+        print("\nreal clean training clips (the floor), largest mean shifts:")
+        print(", ".join(f"{f} {v['mean_shift']:.3f}" for f, v in worst))
     doc["wall_s"] = time.perf_counter() - t0
     out = args.out or str(Path(args.embeddings).with_suffix("")) + ".fid_by_family.json"
     atomic_write_json(out, doc)

@@ -64,3 +64,23 @@ def test_round_trip_and_bad_file(tmp_path):
                          capture_output=True, text=True, timeout=120, cwd=tmp_path)  # fmt: skip
     lines = res.stderr.strip().splitlines()
     assert res.returncode == 2 and len(lines) == 1 and "not a Table 2 embeddings file" in lines[0]
+
+
+@pytest.mark.skipif(not (REPO / "checkpoints" / "evaluator.pt").is_file(), reason="shipped evaluator needed")
+def test_clean_training_row_is_zero_for_train_copies_and_skips_defective_families(tmp_path):
+    """--dataset's floor row: train clips identical to the test clips sit at shift 0; a family whose training
+    clips all carry a defect label has no floor."""
+    from test_fid_floor import family_dataset
+
+    from robotmdm.learn.evaluation.evaluator import load_evaluator
+    from robotmdm.robot.dataset import load_dataset
+
+    evaluator = REPO / "checkpoints" / "evaluator.pt"
+    ds_path = family_dataset(tmp_path / "ds", defective_family="family_3")
+    test = load_dataset(ds_path).split("test")
+    model, _ = load_evaluator(evaluator, "cpu")
+    ref = model.embed_motions([c.features[: model.config.max_frames] for c in test])
+    fam = np.array([c.meta["family"] for c in test])
+    floor = _bench().clean_training_shift(ref, fam, str(ds_path), str(evaluator))
+    assert "family_3" not in floor and len(floor) == 7
+    assert all(v["mean_shift"] < 1e-5 and v["clips"] == v["of"] == 1 for v in floor.values())

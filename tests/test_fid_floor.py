@@ -22,7 +22,7 @@ def _bench():
     return mod
 
 
-def _dataset(path, defective_family: str | None = None):
+def family_dataset(path, defective_family: str | None = None):
     from robotmdm.robot.clip import Clip
     from robotmdm.robot.dataset import write_dataset
 
@@ -38,13 +38,13 @@ def _dataset(path, defective_family: str | None = None):
 @pytest.mark.skipif(not EVALUATOR.is_file(), reason="shipped checkpoints/evaluator.pt is needed")
 def test_identical_stand_ins_score_zero_and_a_family_without_clean_clips_is_refused(tmp_path, capsys):
     out = tmp_path / "floor.json"
-    argv = ["--dataset", str(_dataset(tmp_path / "ds")), "--evaluator", str(EVALUATOR), "--draws", "2"]
+    argv = ["--dataset", str(family_dataset(tmp_path / "ds")), "--evaluator", str(EVALUATOR), "--draws", "2"]
     assert _bench().main(argv + ["--out", str(out)]) == 0
     doc = json.loads(out.read_text())
     # Every stand-in is its test clip itself: FID 0 up to the matrix square root's round-off, for both rows.
     assert doc["rows"]["any"]["fid_mean"] == pytest.approx(0, abs=1e-3)
     assert doc["rows"]["clean"]["fid_mean"] == pytest.approx(0, abs=1e-3)
     assert doc["test_clips"] == 8 and doc["train_defective_fraction"] == 0
-    bad = _dataset(tmp_path / "bad", defective_family="family_3")
+    bad = family_dataset(tmp_path / "bad", defective_family="family_3")
     with pytest.raises(InputError, match="family 'family_3': no training clip"):
         _bench().main(["--dataset", str(bad), "--evaluator", str(EVALUATOR), "--draws", "2", "--out", str(out)])
