@@ -216,7 +216,6 @@ def finetune_loss(
     return FinetuneLoss(out.l_mdm - beta * critic_term, out.l_mdm, critic_term, realism, features)
 
 
-@torch.no_grad()
 def data_cap_quantile(cap: str) -> float:
     """The quantile that a value cap 'data' (1.0: the maximum) or 'data:Q' names; InputError for anything else."""
     name, sep, q_text = cap.partition(":")
@@ -229,6 +228,7 @@ def data_cap_quantile(cap: str) -> float:
     return q
 
 
+@torch.no_grad()
 def data_value_cap(
     critic: MotionCritic, clips: list[TrainClip], max_frames: int, batch: int = 256, quantile: float = 1.0
 ) -> float:
