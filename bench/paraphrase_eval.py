@@ -123,8 +123,12 @@ def main() -> int:
     overlap = sorted(set(prompts) & set(cap_text))
     # Stronger than the overlap with this dataset's captions: prompts some draw of a template could render.
     renderable = {p: fams for p in prompts if (fams := families_that_can_caption(p))}
-    if renderable:
-        print(f"warning: {len(renderable)} prompts can be rendered by a library caption template: {sorted(renderable)}")
+    if renderable and args.train_captions is None:  # held-out prompts should not be: the control's all are
+        print(
+            f"warning: {len(renderable)} held-out prompts can be rendered by a library caption template: "
+            f"{sorted(renderable)}",
+            file=sys.stderr,
+        )
     embedder = TextEmbedder(args.text_cache, allow_encoder=not args.no_encoder)
     cap_emb = embedder.embed(cap_text, "caption")
     prompt_emb = embedder.embed(prompts, "prompt")
