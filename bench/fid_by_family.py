@@ -51,43 +51,44 @@ def read_embeddings(path: str | Path) -> tuple[np.ndarray, np.ndarray, dict[str,
     return ref, fam, rows
 
 
-def family_split(ref: np.ndarray, fam: np.ndarray, gen: np.ndarray) -> dict[str, dict[str, float]]:
-    """Per family: fid_if_real, share, mean_shift, spread_ratio, clips (see the module docstring)."""
-    total = fid(gen, ref)
-    scale = float(np.sqrt(((ref - ref.mean(0)) ** 2).sum(1).mean()))
+def rms_spread(emb: np.ndarray) -> float:
+    """RMS distance of the rows of ``emb`` (n, d) from their mean."""
+    return float(np.sqrt(((emb - emb.mean(0)) ** 2).sum(1).mean()))
+
+
+def family_split(ref: np.ndarray, fam: np.ndarray, gen: np.ndarray, total: float) -> dict[str, dict[str, float]]:
+    """Per family: fid_if_real, share, mean_shift, spread_ratio, clips (see the module docstring); ``total``: the
+    FID of ``gen`` against ``ref``."""
+    scale = rms_spread(ref)
     out = {}
     for f in sorted(set(fam)):
         m = fam == f
         fixed = gen.copy()
         fixed[m] = ref[m]
         f_real = fid(fixed, ref)
-        spread = lambda x: float(np.sqrt(((x - x.mean(0)) ** 2).sum(1).mean()))  # noqa: E731
         out[f] = {
             "clips": int(m.sum()),
             "fid_if_real": f_real,
             "share": (total - f_real) / total if total > 0 else 0.0,
             "mean_shift": float(np.linalg.norm(gen[m].mean(0) - ref[m].mean(0))) / scale,
-            "spread_ratio": spread(gen[m]) / max(spread(ref[m]), 1e-12),
+            "spread_ratio": rms_spread(gen[m]) / max(rms_spread(ref[m]), 1e-12),
         }
     return out
 
 
 def clean_training_shift(ref: np.ndarray, fam: np.ndarray, dataset: str, evaluator: str) -> dict[str, dict]:
-    """Per family of ``fam``: the mean shift (as in :func:`family_split`) of the dataset's clean training clips."""
+    """Per family of ``fam``: the mean shift (as in :func:`family_split`) of the dataset's clean training clips
+    (the evaluator crops them to its max_frames, as Table 2 does)."""
     from robotmdm.learn.evaluation.evaluator import load_evaluator
     from robotmdm.robot.dataset import load_dataset
 
     model, _ = load_evaluator(evaluator, "cpu")
     train = load_dataset(dataset).split("train")
-    scale = float(np.sqrt(((ref - ref.mean(0)) ** 2).sum(1).mean()))
+    scale = rms_spread(ref)
     out = {}
     for f in sorted(set(fam)):
-        clips = [c.features[: model.config.max_frames] for c in train if c.meta.get("family") == f]
-        clean = [
-            c.features[: model.config.max_frames]
-            for c in train
-            if c.meta.get("family") == f and not c.meta.get("defects")
-        ]
+        clips = [c for c in train if c.meta.get("family") == f]
+        clean = [c.features for c in clips if not c.meta.get("defects")]
         if not clean:
             continue
         emb = model.embed_motions(clean)
@@ -114,8 +115,8 @@ def main() -> int:
     doc: dict = {"benchmark": "bench/fid_by_family.py", "command": " ".join(sys.argv), "clips": int(ref.shape[0])}
     doc["rows"] = {}
     for name, gen in rows.items():
-        split = family_split(ref, fam, gen)
         total = fid(gen, ref)
+        split = family_split(ref, fam, gen, total)
         spread_all = float(np.mean([v["spread_ratio"] for v in split.values()]))
         doc["rows"][name] = {"fid": total, "mean_spread_ratio": spread_all, "families": split}
         print(f"\n{name}: FID {total:.3f} (one replication), mean spread ratio {spread_all:.3f}")

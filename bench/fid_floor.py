@@ -54,14 +54,13 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     ds = load_dataset(args.dataset)
     evaluator, _ = load_evaluator(args.evaluator, "cpu")
-    n_max = evaluator.config.max_frames
     test = [c for c in ds.split("test") if c.captions and c.meta.get("family")]
     train = [c for c in ds.split("train") if c.captions and c.meta.get("family")]
     if not test or not train:
         raise InputError(f"--dataset {args.dataset}: needs test and train clips with captions and a family")
 
-    def embed(clips):
-        return evaluator.embed_motions([np.asarray(c.features[:n_max], np.float32) for c in clips])
+    def embed(clips):  # embed_motions crops to the evaluator's max_frames, as Table 2 does
+        return evaluator.embed_motions([np.asarray(c.features, np.float32) for c in clips])
 
     ref, train_emb = embed(test), embed(train)
     test_families = [c.meta["family"] for c in test]

@@ -33,7 +33,7 @@ def test_the_family_that_differs_carries_the_fid():
     ref, fam, rng = _data()
     gen = ref + rng.normal(0, 1e-3, ref.shape)  # every family as the data ...
     gen[fam == "b"] += 1.5  # ... but b, shifted
-    split = mod.family_split(ref, fam, gen)
+    split = mod.family_split(ref, fam, gen, mod.fid(gen, ref))
     assert split["b"]["share"] > 0.99 and split["b"]["fid_if_real"] < 1e-3
     assert abs(split["a"]["share"]) < 0.01 and abs(split["c"]["share"]) < 0.01
     assert split["b"]["mean_shift"] > 10 * max(split["a"]["mean_shift"], split["c"]["mean_shift"])
@@ -45,7 +45,7 @@ def test_a_collapsed_family_has_a_small_spread_ratio():
     ref, fam, _ = _data(1)
     gen = ref.copy()
     gen[fam == "c"] = ref[fam == "c"].mean(0)  # every c motion the same: the mode, no variety
-    split = mod.family_split(ref, fam, gen)
+    split = mod.family_split(ref, fam, gen, mod.fid(gen, ref))
     assert split["c"]["spread_ratio"] < 1e-6 and split["a"]["spread_ratio"] == pytest.approx(1.0)
     assert split["c"]["mean_shift"] < 1e-6 and split["c"]["share"] > 0.9
 
