@@ -67,7 +67,9 @@ def test_every_bench_script_reports_user_errors_in_one_line():
     assert not missing, missing
 
 
-@pytest.mark.parametrize("script", ["table3_protocols.py", "paraphrase_eval.py", "fid_floor.py", "data_filters.py"])
+@pytest.mark.parametrize(
+    "script", ["table3_protocols.py", "paraphrase_eval.py", "fid_floor.py", "data_filters.py", "family_features.py"]
+)
 def test_bench_script_bad_dataset_is_one_line(script, tmp_path):
     missing = tmp_path / "no_such_dataset"
     res = subprocess.run(
