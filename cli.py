@@ -416,6 +416,7 @@ def _train_mdm(args: argparse.Namespace) -> int:
         init=args.init,
         lr_warmup_steps=args.lr_warmup_steps,
         compile=args.compile,
+        data_filter=args.data_filter,
     )
     res = train_mdm(config)
     print(f"wrote {res['path']} ({res['steps']} steps, loss {res['loss']}, {res['wall_time_s']:.0f} s)")
@@ -594,6 +595,10 @@ def _add_mdm(sub) -> None:
     t.add_argument("--init", default=None, help="warm start from this MDM checkpoint or slim export (same shape)")
     t.add_argument("--lr-warmup-steps", type=nonneg_int, default=0, help="linear lr warm-up of this run [steps]")
     t.add_argument("--compile", action="store_true", help="torch.compile the denoiser (CUDA, long runs)")
+    t.add_argument(
+        "--data-filter", choices=["all", "clean"], default="all",
+        help="training clips: all (the paper), or clean: only those without a defect label (unlabelled data keeps all)",
+    )  # fmt: skip
     t.add_argument("--max-frames", type=positive_int, default=300, help="longest motion [frames]")
     t.add_argument("--cond-drop", type=unit_float, default=0.1, help="probability of dropping the text in training")
 

@@ -6,6 +6,9 @@
 # 1. MDM at the shipped shape (4 x 256), continued from checkpoints/mdm.pt (or INIT=<slim.pt>) for
 #    MDM_MIN minutes (bench/gpu_train_mdm.sh with PRESETS=shipped; the dataset is built there: mujoco comes
 #    from the carried .whl wheels);
+#    MDM_PRESETS="shipped clean" PARALLEL=1 trains, side by side from the same INIT, the all-data continuation
+#    ("shipped", the MDM row) and the clean-data one (train-mdm --data-filter clean, issue 16); FT_BASE=clean
+#    starts the fine-tunes from the clean one, whose row the screening Table 2 adds as "mdm_clean";
 # 2. RobotMDM fine-tuned from that MDM against the shipped critic (checkpoints/critic.pt, the adversarially
 #    trained one of issue 16), two variants side by side on the card for FT_MIN minutes each, the same data,
 #    seed, lr and batch: "paper" (Eq. 7 on the conditional single-step prediction) and "guided" (the critic
@@ -43,6 +46,8 @@ FT_MIN=${FT_MIN:-1.5}
 PARA_S=${PARA_S:-75}
 BATCH=${BATCH:-256}
 VARIANTS=${FT_VARIANTS:-paper guided}
+MDM_PRESETS=${MDM_PRESETS:-shipped}
+FT_BASE=${FT_BASE:-shipped}
 mkdir -p "$OUT" "$RUN/slim"
 . bench/gpu_env.sh
 if ! python -c "import mujoco" 2> /dev/null && ls .whl/*.whl > /dev/null 2>&1; then
@@ -60,18 +65,20 @@ if [ "$MDM_MIN" = 0 ]; then
   cp "${INIT:-checkpoints/mdm.pt}" "$RUN/mdm_shipped.pt"
   cp "$RUN/mdm_shipped.pt" "$RUN/slim/mdm_shipped.pt"
 else
-  OUT="$OUT" RUN="$RUN" DEV="$DEV" BATCH="$BATCH" PRESETS=shipped SHIPPED_MIN="$MDM_MIN" PARA_S=0 \
+  OUT="$OUT" RUN="$RUN" DEV="$DEV" BATCH="$BATCH" PRESETS="$MDM_PRESETS" SHIPPED_MIN="$MDM_MIN" PARA_S=0 \
     INIT_SHIPPED="${INIT:-checkpoints/mdm.pt}" bash bench/gpu_train_mdm.sh > "$RUN/gpu_train_mdm.log" 2>&1
   grep "\] \|steps\|loss" "$RUN/gpu_train_mdm.log" | tail -6
 fi
 stamp "mdm done"
-[ -f "$RUN/mdm_shipped.pt" ] || { echo "no MDM checkpoint at $RUN/mdm_shipped.pt"; exit 1; }
+for p in $MDM_PRESETS; do
+  [ -f "$RUN/mdm_$p.pt" ] || { echo "no MDM checkpoint at $RUN/mdm_$p.pt"; exit 1; }
+done
 
 # 2. Two fine-tunes side by side (each a small share of the card).
 ft() { # name extra-args...
   local name=$1
   shift
-  python cli.py finetune --mdm "$RUN/mdm_shipped.pt" --critic checkpoints/critic.pt --dataset "$RUN/dataset" \
+  python cli.py finetune --mdm "$RUN/mdm_$FT_BASE.pt" --critic checkpoints/critic.pt --dataset "$RUN/dataset" \
     --text-cache "$RUN/texts.npz" --no-encoder --minutes "$FT_MIN" --lr 3e-5 --beta 1e-3 --batch-size "$BATCH" \
     --seed 1 --device "$DEV" ${FT_STEPS:+--max-steps "$FT_STEPS"} --out "$RUN/robotmdm_$name.pt" "$@" > "$RUN/finetune_$name.log" 2>&1
   python cli.py export-model "$RUN/robotmdm_$name.pt" --out "$RUN/slim/robotmdm_$name.pt" | tail -1
@@ -127,6 +134,7 @@ fi
 if [ -n "${SCREEN_R:-}" ]; then
   extra=()
   for n in $VARIANTS; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && extra+=(--extra "$n=$RUN/slim/robotmdm_$n.pt"); done
+  for p in $MDM_PRESETS; do [ "$p" != shipped ] && extra+=(--extra "mdm_$p=$RUN/slim/mdm_$p.pt"); done
   if [ "${#extra[@]}" -gt 0 ]; then
     rm_row=${extra[1]#*=}
     timeout "${SCREEN_S:-240}" python cli.py evaluate table2 --dataset "$RUN/dataset" --mdm "$RUN/slim/mdm_shipped.pt" \
@@ -147,7 +155,8 @@ if [ -n "${TL_TIMING:-}" ]; then
   stamp "timeline timing done"
 fi
 rm -f "$OUT/mdm_presets_logs.tgz"
-logs=(gpu_train_mdm.log train_shipped.log paraphrase.log timeline_timing.log table2_screen.log slim/mdm_shipped.pt.json)
+logs=(gpu_train_mdm.log train_shipped.log train_clean.log paraphrase.log timeline_timing.log table2_screen.log
+  slim/mdm_shipped.pt.json slim/mdm_clean.pt.json)
 for v in $VARIANTS; do logs+=("finetune_$v.log" "slim/robotmdm_$v.pt.json" "robotmdm_$v.pt.csv"); done
 tar czf "$OUT/generator_logs.tgz" --ignore-failed-read -C "$RUN" "${logs[@]}" -C "$OUT" mdm_presets_metrics.json 2> /dev/null
 rm -f "$OUT/mdm_presets_metrics.json"

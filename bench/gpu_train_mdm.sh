@@ -18,7 +18,10 @@
 # with `robotmdm pipeline --config full --stages dataset,texts`). Multi-run recipe: carry the previous
 # call's slim exports and pass INIT_SHIPPED=<slim.pt> / INIT_PAPER=<slim.pt>: the run continues from their
 # weights (step count, EMA count and wall time carry on; fresh Adam with LR_WARMUP steps of warm-up).
-# PRESETS="paper" trains only that one (default "shipped paper").
+# PRESETS="paper" trains only that one (default "shipped paper"); "clean" is the shipped shape on the clips without a
+# defect label (train-mdm --data-filter clean, from INIT_SHIPPED as "shipped": issue 16's clean continuation), and
+# PARALLEL=1 trains the presets side by side (each a share of the card, the same wall clock: "shipped clean" is the
+# equal-compute pair of all-data and clean-data continuations).
 # Rehearsal on the CPU: CLIPS=240 DEV=cpu BATCH=4 SHIPPED_MIN=0.3 PAPER_MIN=0.3 SAMPLES=1 PER_FAMILY=1 PARA_S=900
 # TEXTS=<cache of those captions>.
 set -u
@@ -42,11 +45,12 @@ cp "$TEXTS" "$RUN/texts.npz"
 python cli.py dataset build --out "$RUN/dataset" --clips "$CLIPS" --seed 0 --workers "$(nproc)" --quiet 2>&1 | tail -1
 stamp "dataset ready"
 
-train() { # name preset minutes init
+train() { # name preset minutes init [extra train-mdm args...]
   local name=$1 preset=$2 minutes=$3 init=${4:-}
+  shift 4
   python cli.py train-mdm --dataset "$RUN/dataset" --out "$RUN/mdm_$name.pt" --text-cache "$RUN/texts.npz" \
     --no-encoder --preset "$preset" $SHAPE_ARGS --minutes "$minutes" --batch-size "$BATCH" --lr "$LR" \
-    --checkpoint-minutes 1 --device "$DEV" ${init:+--init "$init" --lr-warmup-steps "$LR_WARMUP"} \
+    --checkpoint-minutes 1 --device "$DEV" ${init:+--init "$init" --lr-warmup-steps "$LR_WARMUP"} "$@" \
     > "$RUN/train_$name.log" 2>&1
   tail -c 600 "$RUN/train_$name.log" | tr '\r' '\n' | tail -2
   python cli.py export-model "$RUN/mdm_$name.pt" --out "$RUN/slim/mdm_$name.pt" | tail -1
@@ -61,19 +65,25 @@ train() { # name preset minutes init
   stamp "$name done"
 }
 mkdir -p "$RUN/slim"
+pids=()
 for p in ${PRESETS:-shipped paper}; do
   case $p in
-    shipped) train shipped shipped "$SHIPPED_MIN" "${INIT_SHIPPED:-}" ;;
-    paper) train paper paper "$PAPER_MIN" "${INIT_PAPER:-}" ;;
+    shipped) train shipped shipped "$SHIPPED_MIN" "${INIT_SHIPPED:-}" & ;;
+    clean) train clean shipped "$SHIPPED_MIN" "${INIT_SHIPPED:-}" --data-filter clean & ;;
+    paper) train paper paper "$PAPER_MIN" "${INIT_PAPER:-}" & ;;
+    *) echo "PRESETS: unknown preset $p (shipped clean paper)"; exit 2 ;;
   esac
+  pids+=($!)
+  [ -n "${PARALLEL:-}" ] || wait $!
 done
+wait "${pids[@]}"
 
 python - "$RUN" "$OUT/mdm_presets_metrics.json" << 'EOF'
 import json, sys
 from pathlib import Path
 run, out = Path(sys.argv[1]), Path(sys.argv[2])
 rows = {}
-for name in ("shipped", "paper"):
+for name in ("shipped", "clean", "paper"):
     p = run / f"mdm_{name}.pt.json"
     if not p.is_file():
         continue
@@ -85,7 +95,7 @@ for name in ("shipped", "paper"):
         "batch_size": card["config"]["batch_size"], "lr": card["config"]["lr"],
         "minutes_this_run": card["config"]["minutes"], "init": card["config"].get("init"),
         "train_loss_last100": card["metrics"].get("loss"), "val_loss": card["metrics"].get("val_loss"),
-        "data_hash": card["data_hash"], "train_clips": card.get("train_clips"),
+        "data_hash": card["data_hash"], "train_clips": card.get("train_clips"), "data_filter": card.get("data_filter"),
     }
     r = rows[name]
     r["steps_per_s_this_run"] = r["steps_this_run"] / (60.0 * r["minutes_this_run"]) if r["minutes_this_run"] else None
@@ -95,12 +105,13 @@ EOF
 if [ "$PARA_S" -gt 0 ]; then
   python bench/merge_texts.py "$RUN/eval_texts.npz" "$RUN/texts.npz" learn/evaluation/paraphrases.texts.npz
   models=mdm=checkpoints/mdm.pt
-  for p in shipped paper; do [ -f "$RUN/slim/mdm_$p.pt" ] && models="$models,new_$p=$RUN/slim/mdm_$p.pt"; done
+  for p in shipped clean paper; do [ -f "$RUN/slim/mdm_$p.pt" ] && models="$models,new_$p=$RUN/slim/mdm_$p.pt"; done
   timeout "$PARA_S" python bench/paraphrase_eval.py --dataset "$RUN/dataset" --models "$models" --device "$DEV" \
     --samples "${SAMPLES:-4}" --per-family "${PER_FAMILY:-8}" ${STEPS:+--steps "$STEPS"} \
     --text-cache "$RUN/eval_texts.npz" --no-encoder --plant-feet --out "$OUT/paraphrase_gpu.json" 2> "$RUN/paraphrase.log" | tail -3
   stamp "paraphrase test done"
 fi
-tar czf "$OUT/mdm_presets_logs.tgz" -C "$RUN" train_shipped.log train_paper.log mdm_shipped.pt.json mdm_paper.pt.json paraphrase.log 2> /dev/null
+tar czf "$OUT/mdm_presets_logs.tgz" --ignore-failed-read -C "$RUN" train_shipped.log train_clean.log train_paper.log \
+  mdm_shipped.pt.json mdm_clean.pt.json mdm_paper.pt.json paraphrase.log 2> /dev/null
 ls -la "$OUT"
 stamp "all done"

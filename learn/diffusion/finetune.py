@@ -29,7 +29,6 @@ the global means, DDP averages the gradients, and rank 0 keeps the EMA, the log 
 from __future__ import annotations
 
 import csv
-import hashlib
 import sys
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -48,10 +47,12 @@ from robotmdm.learn.diffusion.text_encoder import TextEmbedder, checkpoint_text_
 from robotmdm.learn.diffusion.train_mdm import (
     CHECKPOINT_KIND,
     TrainClip,
+    clean_clips,
     clips_from_dataset,
     clips_hash,
     draw_step_noise,
     embed_captions,
+    filtered_data_hash,
     loss_counts,
     training_loss,
 )
@@ -286,7 +287,7 @@ def filter_training_clips(
     if mode == "all":
         kept = list(clips)
     elif mode == "clean":
-        kept = [c for c in clips if not c.defects]
+        kept = clean_clips(clips)
     elif mode == "critic":
         if critic is None:
             raise InputError("data_filter 'critic' needs the critic")
@@ -389,8 +390,7 @@ def finetune(
     if config.data_filter == "clean" and data_filter["kept"] == data_filter["of"] and ctx.is_main:
         print(f"finetune: --data-filter clean: no clip carries a defect label; all {data_filter['of']} kept",
               file=sys.stderr)  # fmt: skip
-    if config.data_filter != "all":  # resume only on the same filtered set
-        data_hash = hashlib.sha256(f"{data_hash}|{data_filter}".encode()).hexdigest()
+    data_hash = filtered_data_hash(data_hash, data_filter)  # resume only on the same filtered set
     if embedder is None:
         embedder = TextEmbedder(
             checkpoint_text_cache(start_path, config.text_cache), allow_encoder=config.allow_encoder

@@ -46,7 +46,7 @@ from robotmdm.learn.diffusion.caption_index import CaptionIndex
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
-from robotmdm.learn.training import EMA, DeviceBatcher, MotionBatcher, TrainerConfig, WallClock
+from robotmdm.learn.training import EMA, DeviceBatcher, MotionBatcher, TrainerConfig, WallClock, added_later
 from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import JOINT_POS, JOINT_VEL, pad_motions
@@ -89,6 +89,11 @@ class TrainMDMConfig(TrainerConfig):
     lr_warmup_steps: int = 0
     """Linear learning-rate warm-up over this many steps from the start of a fresh or warm-started run
     (a fresh Adam's first updates are full-size; 0: none)."""
+    data_filter: str = added_later("all")
+    """Which training clips Eq. 6 learns from. 'all': every clip (the paper's MDM). 'clean': only the clips without a
+    defect label (the procedural library labels the infeasible variants it injects under the same captions as the
+    feasible ones); unlabelled data keeps every clip. With ``init``: the recipe of issue 16 that continues a trained
+    MDM on the feasible clips, with its own EMA and schedule, before (or instead of) a critic fine-tune."""
     model: MDMConfig = field(default_factory=MDMConfig)
     """Denoiser shape."""
     diffusion: SchedulerConfig = field(default_factory=SchedulerConfig)
@@ -247,6 +252,22 @@ def clips_from_dataset(dataset_dir: str | Path, split: str = "train") -> tuple[l
     return clips, str(ds.data_hash)
 
 
+TRAIN_DATA_FILTERS = ("all", "clean")
+"""``train-mdm --data-filter`` choices (finetune has more: learn/diffusion/finetune.py DATA_FILTERS)."""
+
+
+def clean_clips(clips: list[TrainClip]) -> list[TrainClip]:
+    """The clips without a defect label, in dataset order (``--data-filter clean`` of train-mdm and finetune)."""
+    return [c for c in clips if not c.defects]
+
+
+def filtered_data_hash(data_hash: str, data_filter: dict[str, Any]) -> str:
+    """The data hash of a filtered training set: a run resumes only on the same filter of the same data."""
+    if data_filter.get("mode", "all") == "all":
+        return data_hash
+    return hashlib.sha256(f"{data_hash}|{data_filter}".encode()).hexdigest()
+
+
 def clips_hash(clips: list[TrainClip]) -> str:
     h = hashlib.sha256()
     for c in clips:
@@ -261,6 +282,8 @@ def _validate(config: TrainMDMConfig) -> None:
         raise InputError("length_buckets and log_every must be >= 1")
     if config.lr_warmup_steps < 0:
         raise InputError(f"lr_warmup_steps must be >= 0, got {config.lr_warmup_steps}")
+    if config.data_filter not in TRAIN_DATA_FILTERS:
+        raise InputError(f"data_filter must be one of {', '.join(TRAIN_DATA_FILTERS)}, got {config.data_filter!r}")
     config.diffusion.validate()
 
 
@@ -456,8 +479,18 @@ def train_mdm(
     if not clips:
         raise InputError(f"{config.dataset or 'clips'}: no training clips with captions")
     data_hash = data_hash or clips_hash(clips)
+    data_filter: dict[str, Any] = {"mode": config.data_filter, "of": len(clips)}
+    if config.data_filter == "clean":
+        clips = clean_clips(clips)
+        if not clips:
+            raise InputError(f"{config.dataset or 'clips'}: --data-filter clean keeps no clip (every one is defective)")
+    data_filter["kept"] = len(clips)
+    data_hash = filtered_data_hash(data_hash, data_filter)
     out = Path(config.out)
     ctx, device = ddp.init_distributed(config.device)
+    if config.data_filter == "clean" and data_filter["kept"] == data_filter["of"] and ctx.is_main:
+        print(f"train-mdm: --data-filter clean: no clip carries a defect label; all {data_filter['of']} kept",
+              file=sys.stderr)  # fmt: skip
     ddp.check_batch(config.batch_size, ctx)
     if embedder is None:
         cache = config.text_cache or str(out) + ".texts.npz"
@@ -531,6 +564,7 @@ def train_mdm(
             "wall_time_s": st["wall_time_s"],
             "device": str(device),
             "train_clips": len(clips),
+            "data_filter": data_filter,
             "metrics": {"loss": loss} | extra_metrics,
             "lineage": lineage,
         }
