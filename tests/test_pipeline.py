@@ -280,15 +280,19 @@ def test_other_config_in_run_dir_is_refused(tmp_path, capsys):
 
 
 def test_later_fields_at_their_defaults_keep_the_hash():
-    """A field added to a stage config later (finetune --data-filter) leaves the hash of a config at its default
+    """A field added to a stage config later (finetune and train-mdm --data-filter) leaves the hash of a config at its default
     unchanged, so run folders made before it still resume; any other value is another configuration."""
     cfg = full_config()
     before = strip_budgets(asdict(cfg))
     for key in ("data_filter", "data_keep_fraction", "policy"):
         del before["finetune"][key]  # the config as the code wrote it before the fields existed
+    del before["mdm"]["data_filter"]  # train-mdm --data-filter (session 20)
     old_hash = hashlib.sha256(json.dumps(before, sort_keys=True, default=str).encode()).hexdigest()
     assert config_hash(cfg) == old_hash
     cfg.finetune.data_filter = "clean"
+    assert config_hash(cfg) != old_hash
+    cfg.finetune.data_filter = "all"
+    cfg.mdm.data_filter = "clean"
     assert config_hash(cfg) != old_hash
 
 
