@@ -280,8 +280,8 @@ def test_other_config_in_run_dir_is_refused(tmp_path, capsys):
 
 
 def test_later_fields_at_their_defaults_keep_the_hash():
-    """A field added to a stage config later (finetune and train-mdm --data-filter) leaves the hash of a config at its default
-    unchanged, so run folders made before it still resume; any other value is another configuration."""
+    """A field added to a stage config later (finetune and train-mdm --data-filter) leaves the hash of a config at
+    its default unchanged, so run folders made before it still resume; any other value is another configuration."""
     cfg = full_config()
     before = strip_budgets(asdict(cfg))
     for key in ("data_filter", "data_keep_fraction", "policy"):
