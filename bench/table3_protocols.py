@@ -92,7 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.verified == 1 or args.verified < 0:
         ap.error(f"--verified {args.verified}: give N >= 2 candidates per prompt (or 0 for none)")
-    test = load_dataset(args.dataset).split("test")
+    dataset = load_dataset(args.dataset)
+    test = dataset.split("test")
     captions = [c.captions[0] for c in test if c.captions]
     prompts = [captions[k % len(captions)] for k in range(args.motions)]
     out = {
@@ -103,13 +104,18 @@ def main(argv: list[str] | None = None) -> int:
     }  # fmt: skip
     critic = None
     if args.critic:
-        # Issue 16's range check: Realism of generated motions against the best dataset clip's (test split).
+        # Issue 16's range check: Realism of generated motions against the best dataset clip's, of the test split
+        # (the stricter reference of earlier runs) and of every split (the range of the data the critic learnt on).
         from robotmdm.learn.rl.critic import load_critic, realism_of_motions
 
         critic = load_critic(args.critic, args.device)
         data_r = realism_of_motions(critic, [c.features for c in test])
         out["realism_dataset_test"] = {"mean": float(np.nanmean(data_r)), "max": float(np.nanmax(data_r)),
                                        "clips": int(np.isfinite(data_r).sum()), "critic": args.critic}  # fmt: skip
+        all_r = realism_of_motions(critic, [c.features for c in dataset.clips])
+        best = int(np.nanargmax(all_r))
+        out["realism_dataset_all"] = {"max": float(all_r[best]), "split_of_max": dataset.clips[best].split,
+                                      "clips": int(np.isfinite(all_r).sum())}  # fmt: skip
     for name, ckpt in name_value_pairs(args.models, "--models", "NAME=CHECKPOINT").items():
         t0 = time.perf_counter()
         per = max(args.verified, 1)  # candidates per prompt, request-major
@@ -125,7 +131,8 @@ def main(argv: list[str] | None = None) -> int:
             top = out["realism_dataset_test"]["max"]
             out.setdefault("realism", {})[name] = {
                 "mean": float(np.nanmean(r)), "p99": float(np.nanpercentile(r, 99)), "max": float(np.nanmax(r)),
-                "fraction_above_best_dataset_clip": float(np.mean(r > top)),
+                "fraction_above_best_dataset_clip": float(np.mean(r > top)),  # the test split's best (earlier runs)
+                "fraction_above_best_clip_any_split": float(np.mean(r > out["realism_dataset_all"]["max"])),
             }  # fmt: skip
         # Every candidate as sampled ("") and, with --plant-feet, planted once ("+plant"); a row is a list of
         # candidate indices into one of these (its planted-foot speed from plant_feet's report where there is one).
@@ -185,9 +192,10 @@ def main(argv: list[str] | None = None) -> int:
         cells = [f"{r[c]['mean']:.3f} +- {r[c]['ci95']:.3f}" for c in cols]
         print(f"{row:44s} " + " ".join(f"{c:>20s}" for c in cells))
     for name, r in out.get("realism", {}).items():
-        print(f"Realism {name}: mean {r['mean']:.2f}, max {r['max']:.2f}, "
-              f"{100 * r['fraction_above_best_dataset_clip']:.1f} % above the best test clip "
-              f"({out['realism_dataset_test']['max']:.2f})")  # fmt: skip
+        print(f"Realism {name}: mean {r['mean']:.2f}, max {r['max']:.4f}, "
+              f"{100 * r['fraction_above_best_dataset_clip']:.2f} % above the best test clip "
+              f"({out['realism_dataset_test']['max']:.4f}), {100 * r['fraction_above_best_clip_any_split']:.2f} % "
+              f"above the best clip of any split ({out['realism_dataset_all']['max']:.4f})")  # fmt: skip
     for row, v in out.get("verification", {}).items():
         print(f"{row}: {v['passed']} of {v['of']} prompts with a passing certificate (top {v['top_k']} tracked)")
     print(f"wrote {args.out} ({sum(out['times_s'].values()):.0f} s)")

@@ -465,6 +465,43 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
         bench.main([*argv[:-2], "--verified", "1", "--out", str(out)])
 
 
+def test_bench_table3_realism_range_of_every_split(tiny, tmp_path):
+    """Issue 16's range check in ``bench/table3_protocols.py --critic``: generated Realism against the best test clip
+    and against the best clip of any split (the data the critic learnt on), each the critic's own value."""
+    import importlib.util
+
+    from robotmdm.learn.rl.critic import load_critic, realism_of_motions
+    from robotmdm.robot.clip import Clip
+    from robotmdm.robot.dataset import load_dataset, write_dataset
+
+    t = np.arange(60) / 30.0
+    clips = []
+    for k, split in enumerate(["train", "train", "val", "test"]):
+        f = np.zeros((60, 47), np.float32)
+        f[:, 0] = 0.45
+        f[:, 7:27] = 0.1 * k * np.sin(2 * np.pi * t)[:, None]  # joint positions: each clip its own amplitude
+        clips.append(Clip(f, [PROMPTS[k % 2]], split, {"clip_id": f"c{k}"}))
+    write_dataset(tmp_path / "ds", clips, {})
+    spec = importlib.util.spec_from_file_location("bench_table3", REPO / "bench" / "table3_protocols.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "t3.json"
+    argv = ["--dataset", str(tmp_path / "ds"), "--models", f"tiny={tiny['mdm']}", "--texts",
+            tiny["mdm"] + ".texts.npz", "--no-encoder", "--motions", "2", "--gen-seconds", "1", "--gen-steps", "3",
+            "--episodes", "2", "--seconds", "1", "--protocols", "first_frame/nominal", "--sim-device", "cpu",
+            "--critic", str(CRITIC), "--out", str(out)]  # fmt: skip
+    assert bench.main(argv) == 0
+    doc = json.loads(out.read_text())
+    ds = load_dataset(tmp_path / "ds")
+    r = realism_of_motions(load_critic(str(CRITIC), "cpu"), [c.features for c in ds.clips])
+    assert doc["realism_dataset_all"]["max"] == pytest.approx(float(np.nanmax(r)), abs=1e-5)
+    assert doc["realism_dataset_all"]["split_of_max"] == ds.clips[int(np.nanargmax(r))].split
+    assert doc["realism_dataset_test"]["max"] == pytest.approx(float(r[3]), abs=1e-5)
+    assert doc["realism_dataset_all"]["max"] >= doc["realism_dataset_test"]["max"]
+    g = doc["realism"]["tiny"]
+    assert 0 <= g["fraction_above_best_clip_any_split"] <= g["fraction_above_best_dataset_clip"] <= 1
+
+
 def test_generate_for_prompts_samples_exactly_the_entries_asked_for(tiny, monkeypatch):
     """No surplus samples: len(prompts) motions in calls of at most MAX_MOTIONS_PER_CALL, each entry its own
     noise (also across calls), reproducible for a seed."""
