@@ -73,6 +73,8 @@ stamp "mdm done"
 for p in $MDM_PRESETS; do
   [ -f "$RUN/mdm_$p.pt" ] || { echo "no MDM checkpoint at $RUN/mdm_$p.pt"; exit 1; }
 done
+# Without an all-data MDM trained here (MDM_PRESETS=clean), the shipped MDM is the screening's MDM row.
+[ -f "$RUN/slim/mdm_shipped.pt" ] || cp checkpoints/mdm.pt "$RUN/slim/mdm_shipped.pt"
 
 # 2. Two fine-tunes side by side (each a small share of the card).
 ft() { # name extra-args...
