@@ -75,3 +75,52 @@ def test_all_is_the_paper_and_keeps_the_hash(tmp_path):
     assert ca["data_filter"] == {"mode": "all", "of": 4, "kept": 4}
     assert ca["data_hash"] != cb["data_hash"] and len(cb["data_hash"]) == 64
     assert np.isfinite(ca["metrics"]["loss"])
+
+
+def _labelled_dataset(tmp_path, defects=("too_fast", None, "jitter", None)):
+    """A dataset folder of synthetic_clips, all in the train split, clip k labelled with ``defects[k]``."""
+    from robotmdm.robot.dataset import Clip, write_dataset
+
+    clips = [
+        Clip(c.features, c.captions, "train", {"defects": [d]} if d else {}, fps=30.0)
+        for c, d in zip(synthetic_clips(), defects)
+    ]
+    write_dataset(tmp_path / "ds", clips, {"name": "labelled"})
+    return tmp_path / "ds"
+
+
+def test_cli_continues_an_mdm_on_the_clean_clips(tmp_path, capsys):
+    """The user's recipe: train (or take) an MDM, then `train-mdm --init it --data-filter clean`; the step count and the
+    EMA carry on, the card says what was kept and where it started, bad data is one line and exit 2."""
+    from robotmdm.learn.checkpoint import read_card
+
+    fake_cache(tmp_path / "texts.npz")
+    ds = _labelled_dataset(tmp_path)
+    tiny = ["--d-model", "64", "--layers", "2", "--heads", "4", "--ff-dim", "128", "--max-frames", "90"]
+    common = ["--dataset", str(ds), "--batch-size", "4", "--text-cache", str(tmp_path / "texts.npz"), "--no-encoder"]
+    base = tmp_path / "mdm.pt"
+    assert cli.main(["train-mdm", *common, "--out", str(base), "--max-steps", "4", *tiny]) == 0
+    clean = tmp_path / "mdm_clean.pt"
+    argv = [
+        "train-mdm",
+        *common,
+        "--out",
+        str(clean),
+        "--init",
+        str(base),
+        "--data-filter",
+        "clean",
+        "--max-steps",
+        "7",
+    ]
+    assert cli.main([*argv, *tiny]) == 0
+    card = read_card(clean)
+    assert card["steps"] == 7 and card["data_filter"] == {"mode": "clean", "of": 4, "kept": 2}
+    assert card["lineage"][-1]["steps"] == 4 and card["lineage"][-1]["init"] == str(base)
+    assert read_card(base)["data_filter"] == {"mode": "all", "of": 4, "kept": 4}
+    capsys.readouterr()
+    bad = _labelled_dataset(tmp_path / "bad", defects=("jitter",) * 4)
+    argv = ["train-mdm", *common[2:], "--dataset", str(bad), "--out", str(tmp_path / "b.pt"), "--data-filter", "clean"]
+    assert cli.main([*argv, *tiny]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "keeps no clip" in err[0] and "Traceback" not in err[0]
