@@ -302,6 +302,7 @@ def test_finetune_raises_realism_and_keeps_l_mdm_bounded(trained):
     assert np.mean([r["realism"] for r in log[-10:]]) > np.mean([r["realism"] for r in log[:10]])
     card = read_card(cfg.out)
     assert card["kind"] == "mdm" and card["finetuned_from"]["path"] == base.out
+    assert card["finetuned_from"]["data_filter"] == read_card(base.out)["data_filter"]  # the start's history travels
     assert card["critic"]["sha256"] and card["steps"] == 60
     assert {"l_mdm", "critic_term", "realism", "loss"} <= set(card["metrics"])
     with open(cfg.out + ".csv", newline="") as f:

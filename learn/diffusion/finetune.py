@@ -18,7 +18,8 @@ value, :func:`critic.realism_per_motion`) and the total loss.
 
 Checkpoints are of kind 'mdm' with the same state layout as train-mdm's, so :func:`load_mdm` and
 ``robotmdm generate`` load them unchanged; the card adds ``finetuned_from`` (path, SHA-256 and steps
-of the starting checkpoint) and ``critic`` (path and SHA-256). Exact resume: model, EMA, optimiser,
+of the starting checkpoint, and its card's ``lineage`` and ``data_filter`` where it has them) and ``critic`` (path and
+SHA-256). Exact resume: model, EMA, optimiser,
 step counter and both RNG states.
 
 Several GPUs (``torchrun``): as train-mdm (learn/distributed.py), each rank takes its rows of the same
@@ -416,6 +417,8 @@ def finetune(
     step, wall_prev = 0, 0.0
     log_path = out.with_name(out.name + ".csv")
     finetuned_from = {"path": str(start_path), "sha256": sha256_file(start_path), "steps": start_card.get("steps")}
+    # The start's own history travels with the fine-tune (e.g. an MDM continued by `train-mdm --data-filter clean`).
+    finetuned_from |= {k: start_card[k] for k in ("lineage", "data_filter") if start_card.get(k)}
 
     if config.resume and out.is_file():
         state, card = load_checkpoint(out, CHECKPOINT_KIND, map_location=device)
