@@ -34,7 +34,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def side_prompts(clips, per_family: int) -> list[dict]:
     """The first ``per_family`` clips of each side family whose first caption names a side (no both-arms variant):
-    [{'family', 'prompt', 'side' (as built), 'real' (as read from the clip)}], in dataset order."""
+    [{'family', 'prompt', 'side' (as built), 'read': {'real': the side read from the clip}}] in dataset order; the
+    models' sides join 'read' under their names."""
     out, count = [], defaultdict(int)
     for c in clips:
         fam, params = c.meta.get("family"), c.meta.get("params", {})
@@ -44,14 +45,15 @@ def side_prompts(clips, per_family: int) -> list[dict]:
             continue
         count[fam] += 1
         out.append({"family": fam, "prompt": c.captions[0], "side": params["side"],
-                    "real": side_of_motion(c.features, fam)})  # fmt: skip
+                    "read": {"real": side_of_motion(c.features, fam)}})  # fmt: skip
     return out
 
 
-def per_family_accuracy(items: list[dict], key: str) -> dict[str, float]:
+def per_family_accuracy(items: list[dict], row: str) -> dict[str, float]:
+    """Per family: the share of ``items`` whose side read for ``row`` ('real' or a model) is the side as built."""
     hits = defaultdict(list)
     for it in items:
-        hits[it["family"]].append(it[key] == it["side"])
+        hits[it["family"]].append(it["read"][row] == it["side"])
     return {f: float(np.mean(h)) for f, h in sorted(hits.items())}
 
 
@@ -87,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
                                        steps=args.steps, device=args.device, text_cache=args.text_cache,
                                        allow_encoder=not args.no_encoder)  # fmt: skip
         for it, m in zip(items, motions):
-            it[name] = side_of_motion(m.features, it["family"])
+            it["read"][name] = side_of_motion(m.features, it["family"])
         times[name] = round(time.perf_counter() - t0, 1)
 
     rows = {"real": per_family_accuracy(items, "real")} | {n: per_family_accuracy(items, n) for n in models}

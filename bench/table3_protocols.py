@@ -109,10 +109,10 @@ def main(argv: list[str] | None = None) -> int:
         from robotmdm.learn.rl.critic import load_critic, realism_of_motions
 
         critic = load_critic(args.critic, args.device)
-        data_r = realism_of_motions(critic, [c.features for c in test])
+        all_r = realism_of_motions(critic, [c.features for c in dataset.clips])  # one pass; the test split a subset
+        data_r = all_r[np.array([c.split == "test" for c in dataset.clips])]
         out["realism_dataset_test"] = {"mean": float(np.nanmean(data_r)), "max": float(np.nanmax(data_r)),
                                        "clips": int(np.isfinite(data_r).sum()), "critic": args.critic}  # fmt: skip
-        all_r = realism_of_motions(critic, [c.features for c in dataset.clips])
         best = int(np.nanargmax(all_r))
         out["realism_dataset_all"] = {"max": float(all_r[best]), "split_of_max": dataset.clips[best].split,
                                       "clips": int(np.isfinite(all_r).sum())}  # fmt: skip

@@ -6,14 +6,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robotmdm.learn.evaluation.sides import JOINT_ORDER, RULES, side_named_in, side_of_motion
+from robotmdm.learn.evaluation.sides import ARM_JOINTS, LEG_JOINTS, RULES, side_named_in, side_of_motion
 from robotmdm.robot.description import load_robot
 from robotmdm.robot.library import FAMILIES, generate_clip
 from robotmdm.robot.mirror import mirror_features
 
 
-def test_joint_order_is_the_robots():
-    assert tuple(load_robot().joint_names) == JOINT_ORDER
+def test_the_rules_read_the_robots_limbs():
+    names = load_robot().joint_names
+    for side in ("left", "right"):
+        arm = [names[i] for i in ARM_JOINTS[side]]
+        assert arm == [f"{side}_shoulder_pitch", f"{side}_shoulder_roll", f"{side}_shoulder_yaw", f"{side}_elbow"]
+        assert [names[i] for i in LEG_JOINTS[side]] == [f"{side}_hip_pitch", f"{side}_knee"]
     assert set(RULES) <= set(FAMILIES)
 
 
@@ -77,10 +81,10 @@ def test_side_accuracy_bench_picks_prompts_that_name_a_side():
     for it in items:
         src = next(c for c in clips if c.captions[0] == it["prompt"])
         assert not src.meta["params"].get("both") and side_named_in(it["prompt"]) is not None
-        assert it["real"] == it["side"] == src.meta["params"]["side"]
-    fake = [dict(it, model=("left" if k % 2 else "right")) for k, it in enumerate(items)]
+        assert it["read"]["real"] == it["side"] == src.meta["params"]["side"]
+    fake = [dict(it, read={"model": "left" if k % 2 else "right"}) for k, it in enumerate(items)]
     acc = bench.per_family_accuracy(fake, "model")
     for fam, a in acc.items():
-        mine = [it["model"] == it["side"] for it in fake if it["family"] == fam]
+        mine = [it["read"]["model"] == it["side"] for it in fake if it["family"] == fam]
         assert a == pytest.approx(sum(mine) / len(mine))
     assert bench.per_family_accuracy(items, "real") == {f: 1.0 for f in acc}

@@ -23,19 +23,13 @@ import re
 
 import numpy as np
 
+from robotmdm.robot.library.base import L_HIP_PITCH, L_KNEE, LEFT_ARM, R_HIP_PITCH, R_KNEE, RIGHT_ARM
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, ROOT_VEL_XY, ROOT_YAW_RATE
 
-JOINT_ORDER = (
-    "left_hip_yaw", "left_hip_roll", "left_hip_pitch", "left_knee", "left_ankle_pitch",
-    "right_hip_yaw", "right_hip_roll", "right_hip_pitch", "right_knee", "right_ankle_pitch",
-    "left_shoulder_pitch", "left_shoulder_roll", "left_shoulder_yaw", "left_elbow",
-    "right_shoulder_pitch", "right_shoulder_roll", "right_shoulder_yaw", "right_elbow",
-    "neck_pitch", "head_yaw",
-)  # fmt: skip
-"""The robot's joint order (robot/assets MJCF, ``load_robot().joint_names``; tests/test_sides.py checks it)."""
-
-_ARM = ("shoulder_pitch", "shoulder_roll", "shoulder_yaw", "elbow")
-_LEG = ("hip_pitch", "knee")
+ARM_JOINTS = {"left": LEFT_ARM, "right": RIGHT_ARM}
+"""Shoulder pitch / roll / yaw and elbow of each arm (joint indices of robot/library/base.py)."""
+LEG_JOINTS = {"left": [L_HIP_PITCH, L_KNEE], "right": [R_HIP_PITCH, R_KNEE]}
+"""Hip pitch and knee of each leg."""
 RULES = {
     **dict.fromkeys(("jab", "uppercut", "wave_one_hand", "raise_arms", "lift_dumbbell_overhead"), "arm"),
     **dict.fromkeys(("kick_forward", "balance_one_leg"), "leg"),
@@ -46,10 +40,6 @@ RULES = {
 
 _LEFT_WORDS = re.compile(r"\b(left|counter-?clockwise|anti-?clockwise)\b")
 _RIGHT_WORDS = re.compile(r"\b(right|clockwise)\b")
-
-
-def _joints(limb: tuple[str, ...], side: str) -> list[int]:
-    return [JOINT_ORDER.index(f"{side}_{j}") for j in limb]
 
 
 def side_of_motion(features: np.ndarray, family: str) -> str:
@@ -65,8 +55,8 @@ def side_of_motion(features: np.ndarray, family: str) -> str:
     if rule == "lateral":
         return "left" if f[:, ROOT_VEL_XY.start + 1].sum() > 0 else "right"
     q = f[:, JOINT_POS]
-    limb = _ARM if rule == "arm" else _LEG
-    span = {s: float(np.ptp(q[:, _joints(limb, s)], axis=0).sum()) for s in ("left", "right")}
+    limb = ARM_JOINTS if rule == "arm" else LEG_JOINTS
+    span = {s: float(np.ptp(q[:, limb[s]], axis=0).sum()) for s in ("left", "right")}
     return "left" if span["left"] > span["right"] else "right"
 
 
