@@ -728,6 +728,14 @@ def _dataset_import_bvh(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("dataset import-deepmimic")
+def _dataset_import_deepmimic(args: argparse.Namespace) -> int:
+    from robotmdm.robot.mocap.importer import import_deepmimic
+
+    print(import_deepmimic(args.src_dir, args.out, args.character, args.captions, _import_config(args)).text())
+    return 0
+
+
 @command("dataset augment")
 def _dataset_augment(args: argparse.Namespace) -> int:
     import json
@@ -787,6 +795,18 @@ def _add_dataset_import(s) -> None:
     b.add_argument("--units", default="auto", help="auto, m, cm, mm, inch, cmu or metres per unit")
     b.add_argument("--up-axis", default="auto", help="auto, x, y or z (optionally -x, ...)")
     common(b)
+    d = s.add_parser(
+        "import-deepmimic", help="retarget a folder of DeepMimic humanoid3d motion files with a captions CSV/TSV"
+    )
+    d.add_argument(
+        "src_dir", help="folder of DeepMimic motion files (*.txt, *.json with 'Frames'; searched recursively)"
+    )
+    d.add_argument(
+        "--character", default=None,
+        help="DeepMimic character file (default: humanoid3d.txt in SRC_DIR or its parent)",
+    )  # fmt: skip
+    d.add_argument("--captions", required=True, help="CSV/TSV: file, caption[, split]")
+    common(d)
     a = s.add_parser("augment", help="augmented copies (tilt, crouch, toe-out, arm posture, time warp, mirror)")
     a.add_argument("src", help="dataset folder")
     a.add_argument("--out", type=output_folder, required=True, help="output dataset folder")
@@ -818,6 +838,7 @@ def _finetune(args: argparse.Namespace) -> int:
         value_cap=_value_cap_arg(args.value_cap),
         critic_guidance=args.critic_guidance,
         critic_max_step_fraction=args.critic_max_step_fraction,
+        critic_columns=args.critic_columns,
         data_filter=args.data_filter,
         data_keep_fraction=args.data_keep_fraction,
         policy=args.policy,
@@ -922,6 +943,8 @@ def _add_robotmdm(sub) -> None:
                    help="score the guided x0 at this scale (default: the conditional prediction)")  # fmt: skip
     f.add_argument("--critic-max-step-fraction", type=positive_float, default=None,
                    help="critic term only where d < this fraction of the steps (default: all)")  # fmt: skip
+    f.add_argument("--critic-columns", choices=("all", "lower"), default="all",
+                   help="columns the critic term may move: all (paper) or lower (root and legs only)")  # fmt: skip
     f.add_argument("--data-filter", choices=("all", "clean", "critic", "tracked"), default="all",
                    help="L_MDM data: all (paper), clean (no defect label), critic, tracked (no fall)")  # fmt: skip
     f.add_argument("--data-keep-fraction", type=unit_float, default=0.7,

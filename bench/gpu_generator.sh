@@ -25,7 +25,8 @@
 #    clean20b6 (beta 6e-4), clean20b5d (beta 5e-4, --value-cap data: shipped in session 18) and its label-free
 #    counterparts crit20b5d (the critic's top 70 %) and track20b5d (the 70 % the shipped policy tracks best);
 #    clean20b5q (clean20b5d capped at the training clips' 0.999-quantile of Realism, --value-cap data:0.999:
-#    session 19, for issue 16's "no motion above the best test clip"). FT_STEPS=<n> stops each fine-tune
+#    session 19, for issue 16's "no motion above the best test clip"); clean20b5ql (clean20b5q with the critic's
+#    gradient on the root and leg columns only, --critic-columns lower: session 21). FT_STEPS=<n> stops each fine-tune
 #    at n steps (variants side by side then compare at equal strength; FT_MIN stays the wall-clock budget);
 #    SCREEN_R=<R> adds a screening Table 2 of the MDM and the variants (step 3b);
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
@@ -108,11 +109,13 @@ for v in $VARIANTS; do
     clean20b6) ft clean20b6 --data-filter clean --critic-max-step-fraction 0.2 --beta 6e-4 & ;;
     clean20b5d) ft clean20b5d --data-filter clean --critic-max-step-fraction 0.2 --beta 5e-4 --value-cap data & ;;
     clean20b5q) ft clean20b5q --data-filter clean --critic-max-step-fraction 0.2 --beta 5e-4 --value-cap data:0.999 & ;;
+    clean20b5ql) ft clean20b5ql --data-filter clean --critic-max-step-fraction 0.2 --beta 5e-4 --value-cap data:0.999 \
+      --critic-columns lower & ;;
     crit20b5d) ft crit20b5d --data-filter critic --critic-max-step-fraction 0.2 --beta 5e-4 --value-cap data & ;;
     track20b5d) ft track20b5d --data-filter tracked --policy checkpoints/policy.pt --critic-max-step-fraction 0.2 \
       --beta 5e-4 --value-cap data & ;;
     *) echo "FT_VARIANTS: unknown variant $v (paper guided capdata low50 low20 low50b3 low20b3 low10 clean0 clean20" \
-      "crit20 all0 clean0s clean20b3 clean20b6 clean20b5d clean20b5q crit20b5d track20b5d)"; exit 2 ;;
+      "crit20 all0 clean0s clean20b3 clean20b6 clean20b5d clean20b5q clean20b5ql crit20b5d track20b5d)"; exit 2 ;;
   esac
   pids+=($!)
 done

@@ -11,7 +11,13 @@ import torch
 
 import cli
 from robotmdm.learn.checkpoint import read_card, save_checkpoint
-from robotmdm.learn.diffusion.finetune import FinetuneConfig, data_value_cap, finetune, finetune_loss
+from robotmdm.learn.diffusion.finetune import (
+    FinetuneConfig,
+    critic_gradient_columns,
+    data_value_cap,
+    finetune,
+    finetune_loss,
+)
 from robotmdm.learn.diffusion.generate import sample_motions
 from robotmdm.learn.diffusion.mdm import MDMConfig
 from robotmdm.learn.diffusion.scheduler import SchedulerConfig
@@ -333,6 +339,35 @@ def test_resume_is_exact(trained):
     b.max_steps = 7
     with pytest.raises(InputError, match="another critic"):
         finetune(b, clips=clips)
+
+
+def test_critic_gradient_reaches_only_the_chosen_columns():
+    """critic_columns='lower': the critic term and the Realism are unchanged, its gradient reaches the root and leg
+    columns as before and none of the arm / neck columns (which the velocity critic does read)."""
+    from robotmdm.robot.description import load_robot
+
+    model, sched, critic, x, emb, mask, g = _eq7_batch()
+    robot = load_robot()
+    legs, upper = robot.lower_body_dofs, robot.upper_body_dofs
+    keep = critic_gradient_columns("lower")
+    assert critic_gradient_columns("all") is None
+    assert keep.sum() == JOINT_POS.start + 2 * len(legs) and bool(keep[: JOINT_POS.start].all())
+    assert not bool(keep[JOINT_POS.start + upper].any()) and not bool(keep[JOINT_VEL.start + upper].any())
+
+    def grads(mask_cols):
+        res = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g(), critic_column_mask=mask_cols)
+        (grad,) = torch.autograd.grad(res.critic_term, res.features)
+        return res, grad
+
+    free, g_all = grads(None)
+    low, g_low = grads(keep)
+    torch.testing.assert_close(low.critic_term, free.critic_term)
+    torch.testing.assert_close(low.realism, free.realism)
+    assert float(g_all[..., JOINT_VEL.start + upper].abs().max()) > 0.0  # the critic reads the arms ...
+    assert float(g_low[..., JOINT_VEL.start + upper].abs().max()) == 0.0  # ... but may not move them
+    torch.testing.assert_close(g_low[..., JOINT_VEL.start + legs], g_all[..., JOINT_VEL.start + legs])
+    with pytest.raises(InputError, match="critic_columns"):
+        finetune(FinetuneConfig(mdm="a", critic="b", dataset="c", critic_columns="arms"))
 
 
 def test_bad_inputs(trained, tmp_path):

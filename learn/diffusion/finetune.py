@@ -59,11 +59,30 @@ from robotmdm.learn.diffusion.train_mdm import (
 )
 from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_of_motions, realism_per_motion
 from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock, added_later
+from robotmdm.robot.description import load_robot
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
+from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
 
 LOG_FIELDS = ("step", "loss", "l_mdm", "critic_term", "realism", "wall_time_s")
 DATA_FILTERS = ("all", "clean", "critic", "tracked")
+CRITIC_COLUMNS = ("all", "lower")
+
+
+def critic_gradient_columns(columns: str) -> torch.Tensor | None:
+    """Bool (47,) mask of the feature columns that ``critic_columns`` lets the critic term's gradient reach (None:
+    every column). 'lower': ROOT_HEIGHT, ROOT_VEL_XY, ROOT_YAW_RATE, ROOT_ROT and the leg DoFs' JOINT_POS and
+    JOINT_VEL columns (robot/motion.py layout; the leg DoFs are the robot's ``lower_body_dofs``)."""
+    if columns == "all":
+        return None
+    if columns != "lower":
+        raise InputError(f"critic_columns must be one of {', '.join(CRITIC_COLUMNS)}, got {columns!r}")
+    legs = load_robot().lower_body_dofs
+    keep = torch.zeros(FEATURE_DIM, dtype=torch.bool)
+    keep[: JOINT_POS.start] = True  # the root block: height, planar velocity, yaw rate, rotation vector
+    keep[JOINT_POS.start + legs] = True
+    keep[JOINT_VEL.start + legs] = True
+    return keep
 
 
 @dataclass
@@ -105,6 +124,12 @@ class FinetuneConfig(TrainerConfig):
     the others contribute L_MDM alone. What a motion shows (walk or turn, which hand) is settled at high noise
     and its physical detail at low noise (beyond the paper, issue #16: the Eq. 7 fine-tune trades the prompt's
     content for trackability when it scores every step). None: every d, as the paper."""
+    critic_columns: str = added_later("all")
+    """Which feature columns the critic term's gradient reaches (beyond the paper, issue #16). 'all': every column,
+    as Eq. 7. 'lower': the root (height, planar velocity, yaw rate, tilt) and the leg joints' positions and velocities
+    only; the arm and neck columns still enter the critic, but detached, so Eq. 7 cannot move them (sessions 19-20:
+    the FID that the fine-tune adds sits mostly in the arm-gesture families, where the critic pulls the arms off the
+    data). The critic still scores the whole motion; only where its gradient may act changes."""
     data_filter: str = added_later("all")
     """Which training clips L_MDM learns from (beyond the paper, issue #16). 'all': every clip, as the paper. 'clean':
     only clips without a defect label (the procedural library labels the infeasible variants it injects under the
@@ -153,6 +178,7 @@ def _validate(config: FinetuneConfig) -> None:
     f = config.critic_max_step_fraction
     if f is not None and not (np.isfinite(f) and 0 < f <= 1):
         raise InputError(f"critic_max_step_fraction must be in (0, 1], got {f}")
+    critic_gradient_columns(config.critic_columns)  # raises on an unknown choice
     if config.data_filter not in DATA_FILTERS:
         raise InputError(f"data_filter must be one of {', '.join(DATA_FILTERS)}, got {config.data_filter!r}")
     k = config.data_keep_fraction
@@ -195,18 +221,24 @@ def finetune_loss(
     value_cap: float | None = None,
     critic_guidance: float | None = None,
     critic_max_step: int | None = None,
+    critic_column_mask: torch.Tensor | None = None,
 ) -> FinetuneLoss:
     """Eq. 7 for one batch of normalised motions ``x0`` (B, n, 47) with mask (B, n), see the module docstring;
     ``value_cap``: sum min(v, cap) over the windows (see :attr:`FinetuneConfig.value_cap`);
     ``critic_guidance``: score the guided prediction at that scale (see :attr:`FinetuneConfig.critic_guidance`);
-    ``critic_max_step``: only motions noised at d < this score (see :attr:`FinetuneConfig.critic_max_step_fraction`).
+    ``critic_max_step``: only motions noised at d < this score (see :attr:`FinetuneConfig.critic_max_step_fraction`);
+    ``critic_column_mask``: (47,) bool, the columns the critic term's gradient reaches
+    (:func:`critic_gradient_columns`).
     """
     out = training_loss(model, scheduler, x0, text_emb, mask, generator, t=t, noise=noise, keep_cond=keep_cond)
     scored = out.x0_pred
     if critic_guidance is not None:  # x0 = x0_u + s (x0_c - x0_u) at the same M_d, d (Ho & Salimans Eq. 6)
         scored = model.guided_x0(out.x_t, out.t, text_emb, mask, float(critic_guidance))
     features = model.normalizer.denormalize(scored)  # robot features; padded frames are masked below
-    v, valid = critic.objective(features, mask)  # the (pessimistic, for an ensemble) v of each window
+    scored_features = features
+    if critic_column_mask is not None:  # the same values; d v / d x is zero in the detached columns
+        scored_features = torch.where(critic_column_mask.to(features.device), features, features.detach())
+    v, valid = critic.objective(scored_features, mask)  # the (pessimistic, for an ensemble) v of each window
     if value_cap is not None:
         v = v.clamp(max=value_cap) * valid.to(v.dtype)  # zero gradient above the cap; masked windows stay 0
     per_motion = v.sum(-1)
@@ -406,6 +438,7 @@ def finetune(
     critic_max_step = None
     if config.critic_max_step_fraction is not None:
         critic_max_step = max(1, round(config.critic_max_step_fraction * scheduler.num_train_timesteps))
+    column_mask = critic_gradient_columns(config.critic_columns)
     value_cap = config.value_cap
     if isinstance(value_cap, str):
         value_cap = data_value_cap(critic, clips, model.config.max_frames, quantile=data_cap_quantile(value_cap))
@@ -513,6 +546,7 @@ def finetune(
             res = finetune_loss(
                 net, scheduler, critic, x[shard], text[shard], mask_t[shard], config.beta, t=rn.t[shard],
                 noise=rn.noise[shard], keep_cond=keep[shard], value_cap=value_cap, critic_max_step=critic_max_step,
+                critic_column_mask=column_mask,
             )  # fmt: skip
             # Shares of the global means: L_MDM over valid frames x columns, the critic term and the
             # Realism over motions (every clip is longer than the critic's window, so no motion is NaN).
@@ -526,6 +560,7 @@ def finetune(
             res = finetune_loss(
                 model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all,
                 value_cap=value_cap, critic_guidance=config.critic_guidance, critic_max_step=critic_max_step,
+                critic_column_mask=column_mask,
             )  # fmt: skip
             loss = res.loss
             total, l_mdm = float(res.loss.detach()), float(res.l_mdm.detach())
