@@ -1,4 +1,5 @@
-"""The two import pipelines: a HumanML3D folder or a folder of BVH files -> a robot dataset.
+"""The import pipelines: a HumanML3D folder, a folder of BVH files or of DeepMimic motion files -> a robot
+dataset.
 
 read (per file; a bad file is reported by name and skipped, the rest goes on) -> canonical
 keypoints at 30 fps -> batched retargeting (robot/mocap/retarget.py) -> projection onto the robot's
@@ -34,7 +35,7 @@ DEFECT_SKATE_CM_S = 5.0
 
 @dataclass
 class ImportConfig:
-    """Settings of both import pipelines."""
+    """Settings of the import pipelines."""
 
     min_seconds: float = 2.0
     """Motions shorter than this are dropped [s]."""
@@ -311,19 +312,26 @@ def import_humanml3d(src: str | Path, out: str | Path, cfg: ImportConfig | None 
 _HEADER = {"file", "filename", "name", "path", "clip", "motion"}
 
 
+CAPTION_SUFFIXES = (".bvh", ".txt", ".json")
+"""Motion-file suffixes a captions row may name a file with (BVH; DeepMimic's JSON ``.txt`` / ``.json``)."""
+
+
 def caption_key(cell: str) -> str:
-    """The file named by a captions row: its path relative to the BVH folder, '/'-separated,
-    without a ``.bvh`` suffix (``sub/walk.bvh`` -> ``sub/walk``; ``walk`` -> ``walk``)."""
+    """The file named by a captions row: its path relative to the motion folder, '/'-separated,
+    without a ``.bvh``, ``.txt`` or ``.json`` suffix (``sub/walk.bvh`` -> ``sub/walk``;
+    ``humanoid3d_walk.txt`` -> ``humanoid3d_walk``; ``walk`` -> ``walk``)."""
     key = cell.strip().replace("\\", "/")
     while key.startswith("./"):
         key = key[2:]
-    return key[:-4] if key.lower().endswith(".bvh") else key
+    low = key.lower()
+    suffix = next((x for x in CAPTION_SUFFIXES if low.endswith(x)), "")
+    return key[: len(key) - len(suffix)]
 
 
 def read_captions(path: str | Path) -> dict[str, tuple[list[str], str | None]]:
     """CSV/TSV side file: ``file, caption[, split]`` rows -> {file key: (captions, split)}.
 
-    ``file`` is a file name or a path relative to the BVH folder (:func:`caption_key`); a bare
+    ``file`` is a file name or a path relative to the motion folder (:func:`caption_key`); a bare
     name matches the file of that name in any subfolder when only one has it. Several rows for one
     file give several captions; a caption cell may also hold several captions separated by ``|``.
     A first row whose first cell is ``file``/``name``/... is a header. A UTF-8 BOM is dropped.
@@ -354,6 +362,48 @@ def read_captions(path: str | Path) -> dict[str, tuple[list[str], str | None]]:
     return out
 
 
+class _FileNames:
+    """Names of the motion files of a folder: each file is named by its path relative to the folder
+    without its suffix; a stem shared by files in several folders is ambiguous: such files get path-based
+    ids (``sub__walk``) and need path-keyed captions."""
+
+    def __init__(self, files: list[Path], src_dir: Path):
+        self.rel = {f: f.relative_to(src_dir).with_suffix("").as_posix() for f in files}
+        self.stem_files: dict[str, list[Path]] = {}
+        for f in files:
+            self.stem_files.setdefault(f.stem, []).append(f)
+        self.src_dir = src_dir
+        self.by_rel: dict[str, list[Path]] = {}
+        for f in files:
+            self.by_rel.setdefault(self.rel[f], []).append(f)
+
+    def unused_captions(self, caps: dict, captions: str | Path, suffix: str) -> list[str]:
+        """One problem per captions key that names no file."""
+        keys = sorted(set(caps) - set(self.rel.values()) - set(self.stem_files))
+        return [f"{captions}: captions for {k!r} but no {k}{suffix} in {self.src_dir}" for k in keys]
+
+    def caption_key(self, f: Path, caps: dict, captions: str | Path) -> tuple[str | None, str | None]:
+        """(key of ``f``'s captions, None) or (None, why it has none)."""
+        twins = self.by_rel[self.rel[f]]
+        if len(twins) > 1:
+            listed = ", ".join(g.name for g in twins)
+            return None, f"{f}: {len(twins)} files are named {self.rel[f]!r} but for their suffix ({listed}), skipped"
+        key = self.rel[f] if self.rel[f] in caps else f.stem
+        if key not in caps:
+            return None, f"{f}: no caption in {captions}, skipped"
+        same = self.stem_files[f.stem]
+        if len(same) > 1 and key == f.stem and self.rel[f] != f.stem:
+            others = ", ".join(self.rel[g] for g in same)
+            return None, (
+                f"{f}: ambiguous caption {f.stem!r}: {len(same)} files have that name ({others}); "
+                f"name the file by its path ({self.rel[f]}) in {captions}, skipped"
+            )
+        return key, None
+
+    def clip_id(self, f: Path) -> str:
+        return self.rel[f].replace("/", "__") if len(self.stem_files[f.stem]) > 1 else f.stem
+
+
 def import_bvh(
     src_dir: str | Path,
     captions: str | Path,
@@ -379,28 +429,14 @@ def import_bvh(
     units = opts.get("units", cfg.units)
     up = opts.get("up_axis", cfg.up_axis)
     summary = ImportSummary(source=f"BVH {src_dir}", clips_in=len(files))
-    # Files are named by their path relative to src_dir; a stem shared by files in several
-    # folders is ambiguous: such files get path-based ids and need path-keyed captions.
-    rel = {f: f.relative_to(src_dir).with_suffix("").as_posix() for f in files}
-    stem_files: dict[str, list[Path]] = {}
-    for f in files:
-        stem_files.setdefault(f.stem, []).append(f)
-    for key in sorted(set(caps) - set(rel.values()) - set(stem_files)):
-        summary.skipped.append(f"{captions}: captions for {key!r} but no {key}.bvh in {src_dir}")
+    names = _FileNames(files, src_dir)
+    summary.skipped += names.unused_captions(caps, captions, ".bvh")
     sources: list[_Source] = []
     fps = cfg.retarget.fps
     for f in _tqdm(files, desc="reading", unit="file", disable=not cfg.progress):
-        shared = len(stem_files[f.stem]) > 1
-        key = rel[f] if rel[f] in caps else f.stem
-        if key not in caps:
-            summary.skipped.append(f"{f}: no caption in {captions}, skipped")
-            continue
-        if shared and key == f.stem and rel[f] != f.stem:
-            others = ", ".join(rel[g] for g in stem_files[f.stem])
-            summary.skipped.append(
-                f"{f}: ambiguous caption {f.stem!r}: {len(stem_files[f.stem])} files have that name ({others}); "
-                f"name the file by its path ({rel[f]}) in {captions}, skipped"
-            )
+        key, problem = names.caption_key(f, caps, captions)
+        if problem:
+            summary.skipped.append(problem)
             continue
         try:
             kp, kinfo = bvh_keypoints(parse_bvh(f), user_map, units, up, fps)
@@ -409,7 +445,7 @@ def import_bvh(
             continue
         summary.flagged += [f"{f}: {w}" for w in kinfo.get("warnings", [])]
         texts, split = caps[key]
-        clip_id = rel[f].replace("/", "__") if shared else f.stem
+        clip_id = names.clip_id(f)
         params = {k: kinfo[k] for k in ("mapping", "metres_per_unit", "source_fps")}
         groups = [(0, len(kp), texts)]
         s = _Source(clip_id, kp, groups, split or "train", str(f), params)
@@ -424,3 +460,146 @@ def import_bvh(
         "mapping": str(mapping) if mapping else None,
     }
     return _run(sources, summary, "bvh", Path(out), cfg, info)
+
+
+# ----------------------------------------------------------------------------------------------
+# DeepMimic
+# ----------------------------------------------------------------------------------------------
+MIRROR_SUFFIX = "_mirror"
+"""DeepMimic names a left/right mirrored copy of a clip ``<clip>_mirror`` (data/motions/long/)."""
+CHARACTER_NAME = "humanoid3d.txt"
+"""The character file looked for in the motion folder and its parent when none is given."""
+
+
+def find_character(src_dir: str | Path) -> Path:
+    """``humanoid3d.txt`` holding a ``Skeleton`` in ``src_dir`` or its parent, else an InputError."""
+    from robotmdm.robot.mocap.deepmimic import load_json
+
+    src_dir = Path(src_dir)
+    for d in (src_dir, src_dir.parent):
+        p = d / CHARACTER_NAME
+        if p.is_file():
+            try:
+                if isinstance(data := load_json(p, "character file"), dict) and "Skeleton" in data:
+                    return p
+            except InputError:
+                continue
+    raise InputError(
+        f"{src_dir}: no DeepMimic character file ({CHARACTER_NAME} with a 'Skeleton' in the folder or its "
+        f"parent); pass --character FILE (DeepMimic's data/characters/{CHARACTER_NAME})"
+    )
+
+
+def import_deepmimic(
+    src_dir: str | Path,
+    out: str | Path,
+    character: str | Path | None = None,
+    captions: str | Path | None = None,
+    cfg: ImportConfig | None = None,
+) -> ImportSummary:
+    """Import every DeepMimic motion file (``*.txt`` / ``*.json`` whose JSON has ``Frames``) under ``src_dir``,
+    with captions from a CSV/TSV side file (:func:`read_captions`), for the skeleton of ``character``
+    (default: :func:`find_character`).
+
+    Files whose JSON has no ``Frames`` (the character file, other DeepMimic settings) are reported as
+    skipped and not counted as clips in; a file that is not valid JSON is counted and reported as
+    skipped. A clip named ``<clip>_mirror`` is the source's own mirror of ``<clip>``: when ``<clip>`` is
+    imported too, it is not read but made from ``<clip>`` by ``mirror_features`` (with its own
+    captions, or the original's mirrored; in the original's split), like HumanML3D's ``M`` clips; a
+    mirror clip imported without its original gets no second mirror.
+    """
+    from robotmdm.robot.mocap.deepmimic import deepmimic_keypoints, load_json, motion_from_json, parse_character
+
+    cfg = cfg or ImportConfig()
+    src_dir = Path(src_dir)
+    if not src_dir.is_dir():
+        raise InputError(f"{src_dir}: DeepMimic motion folder not found")
+    if captions is None:
+        raise InputError("--captions: captions file not given (DeepMimic motion files carry no text)")
+    caps = read_captions(captions)
+    char_path = Path(character) if character is not None else find_character(src_dir)
+    skeleton = parse_character(char_path)
+    skip = {Path(captions).resolve()}
+    files = sorted(
+        f
+        for f in src_dir.rglob("*")
+        if f.suffix.lower() in (".txt", ".json") and f.is_file() and f.resolve() not in skip
+    )
+    if not files:
+        raise InputError(f"{src_dir}: empty folder, no .txt or .json motion files")
+    summary = ImportSummary(source=f"DeepMimic {src_dir}")
+    names = _FileNames(files, src_dir)
+    summary.skipped += names.unused_captions(caps, captions, ".txt")
+    ids = {names.clip_id(f): f for f in files}
+    keys = {f: names.caption_key(f, caps, captions) for f in files}
+    not_motion = 0
+    fps = cfg.retarget.fps
+
+    def is_twin(f: Path) -> bool:
+        """A ``_mirror`` file whose captioned original is in the folder."""
+        cid = names.clip_id(f)
+        orig = ids.get(cid[: -len(MIRROR_SUFFIX)]) if cid.endswith(MIRROR_SUFFIX) else None
+        return orig is not None and keys[orig][0] is not None
+
+    def read(f: Path, mirrored_source: bool) -> _Source | None:
+        nonlocal not_motion
+        key, problem = keys[f]
+        try:
+            data = load_json(f, "motion file")
+        except InputError as err:
+            summary.skipped.append(f"{err}, skipped")
+            return None
+        if not isinstance(data, dict) or "Frames" not in data:
+            not_motion += 1
+            what = "a character file (Skeleton)" if isinstance(data, dict) and "Skeleton" in data else "JSON"
+            summary.skipped.append(f"{f}: not a motion file ({what} without 'Frames'), skipped")
+            return None
+        if problem:
+            summary.skipped.append(problem)
+            return None
+        try:
+            kp, kinfo = deepmimic_keypoints(motion_from_json(data, skeleton, f), fps)
+        except InputError as err:
+            summary.skipped.append(f"{err}, skipped")
+            return None
+        summary.flagged += [f"{f}: {w}" for w in kinfo.get("warnings", [])]
+        texts, split = caps[key]
+        params = {k: kinfo[k] for k in ("mapping", "source_fps", "loop", "timing")}
+        params["mirrored_source"] = mirrored_source
+        clip_id = names.clip_id(f)
+        s = _Source(clip_id, kp, [(0, len(kp), texts)], split or "train", str(f), params)
+        if cfg.mirror and not mirrored_source:
+            s.mirror_id = "M" + clip_id
+            s.mirror_groups = [(0, len(kp), [mirror_caption(t) for t in texts])]
+        return s
+
+    by_id: dict[str, _Source] = {}
+    twins = [f for f in files if is_twin(f)]
+    rest = [f for f in files if f not in set(twins)]
+    for f in _tqdm(rest, desc="reading", unit="file", disable=not cfg.progress):
+        s = read(f, names.clip_id(f).endswith(MIRROR_SUFFIX))
+        if s is not None:
+            by_id[s.clip_id] = s
+    for f in twins:
+        cid = names.clip_id(f)
+        orig = by_id.get(cid[: -len(MIRROR_SUFFIX)])
+        key, problem = keys[f]
+        if orig is None:  # the original was skipped: the mirror is a clip of its own
+            s = read(f, True)
+            if s is not None:
+                by_id[s.clip_id] = s
+        elif key is not None or cfg.mirror:  # made from its original by mirror_features in _run
+            texts = caps[key][0] if key is not None else [mirror_caption(t) for t in orig.groups[0][2]]
+            orig.mirror_id, orig.mirror_groups = cid, [(0, len(orig.keypoints), texts)]
+            orig.params["mirror_file"] = str(f)
+        else:
+            summary.skipped.append(problem)
+    summary.clips_in = len(files) - not_motion
+    sources = sorted(by_id.values(), key=lambda s: s.clip_id)
+    info = {
+        "source": "deepmimic",
+        "src": str(src_dir),
+        "captions": str(captions),
+        "character": str(char_path),
+    }
+    return _run(sources, summary, "deepmimic", Path(out), cfg, info)

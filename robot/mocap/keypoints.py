@@ -293,6 +293,20 @@ def resample_keypoints(kp: np.ndarray, fps_in: float, fps_out: float) -> np.ndar
     return kp[i0] * (1.0 - w) + kp[i0 + 1] * w
 
 
+def resample_keypoints_at(kp: np.ndarray, times: np.ndarray, fps_out: float) -> np.ndarray:
+    """Linear resampling of (T, K, 3) positions at increasing frame times (T,) [s] to a constant rate from
+    the first frame to the last: frame i of the output lies at times[0] + i / fps_out."""
+    t = kp.shape[0]
+    if t < 2:
+        return np.array(kp, dtype=np.float64, copy=True)
+    span = float(times[-1] - times[0])
+    t_out = times[0] + np.arange(int(np.floor(span * fps_out + 1e-9)) + 1) / fps_out
+    # Interval [times[i0], times[i0 + 1]] holding each output time; w its fraction along it.
+    i0 = np.clip(np.searchsorted(times, t_out, side="right") - 1, 0, t - 2)
+    w = ((t_out - times[i0]) / (times[i0 + 1] - times[i0]))[:, None, None]
+    return kp[i0] * (1.0 - w) + kp[i0 + 1] * w
+
+
 MAX_POSITION_M = 1000.0
 """Keypoints farther than this from the origin [m] are absurd (a corrupt frame, wrong units)."""
 MAX_SPEED_M_S = 30.0
@@ -303,16 +317,20 @@ UP_WARN_DEG = 35.0
 """Flag (keep, with a warning) a clip whose median pelvis->head tilt from vertical exceeds this."""
 
 
-def check_plausible(kp: np.ndarray, what: str, fps: float) -> list[str]:
+def check_plausible(kp: np.ndarray, what: str, fps: float, axes_known: bool = False) -> list[str]:
     """Refuse (InputError) canonical keypoints (T, K, 3) [m, z up] that cannot be a person standing
     on the ground: absurd positions, teleporting frames, a body lying along the ground in most
-    frames (the up axis is wrong). Returns warnings for suspicious but kept clips."""
+    frames (the up axis is wrong). Returns warnings for suspicious but kept clips.
+
+    ``axes_known``: the format fixes units and up axis (DeepMimic): the messages do not suggest
+    --units / --up-axis, a body lying down is the motion itself."""
+    units = "" if axes_known else " or wrong --units"
     far = np.abs(kp).max(axis=(1, 2))
     if (far > MAX_POSITION_M).any():
         k = int(np.argmax(far > MAX_POSITION_M))
         raise InputError(
             f"{what}: absurd positions ({far[k]:.3g} m from the origin at frame {k + 1}; more than "
-            f"{MAX_POSITION_M:g} m): corrupt data or wrong --units"
+            f"{MAX_POSITION_M:g} m): corrupt data{units}"
         )
     warnings: list[str] = []
     if kp.shape[0] > 1:
@@ -321,17 +339,23 @@ def check_plausible(kp: np.ndarray, what: str, fps: float) -> list[str]:
             k = int(np.argmax(speed > MAX_SPEED_M_S))
             raise InputError(
                 f"{what}: the pelvis jumps {speed[k] / fps:.3g} m between frames {k + 1} and {k + 2} "
-                f"({speed[k]:.3g} m/s; more than {MAX_SPEED_M_S:g} m/s): corrupt frames or wrong --units"
+                f"({speed[k]:.3g} m/s; more than {MAX_SPEED_M_S:g} m/s): corrupt frames{units}"
             )
     d = kp[:, KP["head"]] - kp[:, KP["pelvis"]]
     n = np.linalg.norm(d, axis=-1)
     tilt = np.degrees(np.arccos(np.clip(d[:, 2] / np.maximum(n, 1e-12), -1.0, 1.0)))
     med = float(np.median(tilt))
     if med > UP_REFUSE_DEG:
+        if axes_known:
+            raise InputError(
+                f"{what}: the body lies down: the pelvis->head direction is {med:.0f} deg from vertical in half "
+                f"the frames (more than {UP_REFUSE_DEG:g}; the robot would lie down)"
+            )
         raise InputError(
             f"{what}: implausible up axis: the pelvis->head direction is {med:.0f} deg from vertical in "
             f"half the frames (the robot would lie down); pass --up-axis x, y or z (optionally signed)"
         )
     if med > UP_WARN_DEG:
-        warnings.append(f"median pelvis->head tilt {med:.0f} deg from vertical (is the up axis right?)")
+        why = "(a bent-over or lying motion)" if axes_known else "(is the up axis right?)"
+        warnings.append(f"median pelvis->head tilt {med:.0f} deg from vertical {why}")
     return warnings
