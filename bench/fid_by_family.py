@@ -17,7 +17,10 @@ the motions of the first replication, in test-clip order) and, for each generate
 
 With ``--dataset D`` (the dataset of the Table 2 run) a reference row ``real clean training clips`` gives each
 family's mean shift of the train split's clips without a defect label, embedded by ``--evaluator`` the same way
-(first ``max_frames`` frames): how far a generator that reproduced the feasible training clips exactly would sit.
+(first ``max_frames`` frames): how far a generator that reproduced the feasible training clips exactly would sit;
+and per generated row ``fid_clean_subset``, the FID over the test clips without a defect label only (the generated
+motions of those clips' captions against those clips): Table 2's reference holds the library's defective variants
+too, which a generator meant to avoid them is not asked to reproduce.
 
 The FID here is of one replication (Table 2 averages R of them).
 """
@@ -100,6 +103,18 @@ def clean_training_shift(ref: np.ndarray, fam: np.ndarray, dataset: str, evaluat
     return out
 
 
+def clean_test_mask(fam: np.ndarray, dataset: str) -> np.ndarray:
+    """(n,) bool: which test clips (in the embeddings' order, the dataset's test split) carry no defect label; the
+    dataset must be the Table 2 run's (its test families must match the embeddings' in order)."""
+    from robotmdm.robot.dataset import load_dataset
+
+    test = load_dataset(dataset).split("test")
+    families = np.array([c.meta.get("family", "") for c in test], dtype=str)
+    if families.shape != fam.shape or not bool((families == fam).all()):
+        raise InputError(f"{dataset}: its test split does not match the embeddings' test clips (not the run's dataset)")
+    return np.array([not c.meta.get("defects") for c in test], dtype=bool)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--embeddings", required=True, help="<out>.embeddings.npz of evaluate table2 --save-embeddings")
@@ -128,6 +143,14 @@ def main() -> int:
                 f"{v['mean_shift']:.3f} | {v['spread_ratio']:.2f} |"
             )
     if args.dataset is not None:
+        clean = clean_test_mask(fam, args.dataset)
+        print(f"\nFID over the {int(clean.sum())} test clips without a defect label (of {clean.size}):")
+        for name, gen in rows.items():
+            doc["rows"][name]["fid_clean_subset"] = fid(gen[clean], ref[clean])
+            print(
+                f"  {name:<24} {doc['rows'][name]['fid_clean_subset']:.3f} (all clips {doc['rows'][name]['fid']:.3f})"
+            )
+        doc["clean_test_clips"] = int(clean.sum())
         floor = clean_training_shift(ref, fam, args.dataset, args.evaluator)
         doc["real_clean_training_clips"] = floor
         worst = sorted(floor.items(), key=lambda kv: -kv[1]["mean_shift"])[: args.top]

@@ -70,7 +70,7 @@ def test_every_bench_script_reports_user_errors_in_one_line():
 @pytest.mark.parametrize(
     "script",
     ["table3_protocols.py", "paraphrase_eval.py", "fid_floor.py", "data_filters.py", "family_features.py",
-     "side_accuracy.py", "critic_gradient_share.py"],
+     "side_accuracy.py", "critic_gradient_share.py", "held_out_loss.py"],
 )  # fmt: skip
 def test_bench_script_bad_dataset_is_one_line(script, tmp_path):
     missing = tmp_path / "no_such_dataset"

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from robotmdm.robot.errors import InputError
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -84,3 +86,23 @@ def test_clean_training_row_is_zero_for_train_copies_and_skips_defective_familie
     floor = _bench().clean_training_shift(ref, fam, str(ds_path), str(evaluator))
     assert "family_3" not in floor and len(floor) == 7
     assert all(v["mean_shift"] < 1e-5 and v["clips"] == v["of"] == 1 for v in floor.values())
+
+
+def test_clean_test_mask_follows_the_defect_labels_and_refuses_another_dataset(tmp_path):
+    """fid_clean_subset's mask: the test clips without a defect label, in test-split order; a dataset whose test
+    families differ from the embeddings' is refused."""
+    from test_finetune import synthetic_clips
+
+    from robotmdm.robot.clip import Clip
+    from robotmdm.robot.dataset import write_dataset
+
+    rows = []
+    for k, c in enumerate(synthetic_clips(6)):
+        meta = {"clip_id": f"t{k}", "family": f"family_{k % 3}", "defects": ["jitter"] if k in (1, 4) else []}
+        rows.append(Clip(c.features, c.captions, "test", meta, 30.0))
+    ds = write_dataset(tmp_path / "ds", rows, {"name": "mask"})
+    fam = np.array([f"family_{k % 3}" for k in range(6)])
+    mask = _bench().clean_test_mask(fam, str(ds))
+    assert mask.tolist() == [True, False, True, True, False, True]
+    with pytest.raises(InputError, match="does not match"):
+        _bench().clean_test_mask(fam[::-1].copy(), str(ds))
