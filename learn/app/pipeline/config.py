@@ -253,10 +253,11 @@ def tiny_config() -> PipelineConfig:
 
 def full_config() -> PipelineConfig:
     """The GPU configuration of the shipped checkpoints: 3,600 clips, 4096 worlds, full-size models. Its finetune
-    stage is the paper's Eq. 7 on every clip; the shipped RobotMDM (session 18) came from a later recipe run by
-    bench/gpu_generator.sh (variant clean20b5d: ``data_filter='clean'``, ``critic_max_step_fraction=0.2``,
-    ``beta=5e-4``, ``value_cap='data'``, 785 steps; docs/RESULTS.md "Session 18"), kept out of this preset so that
-    its run folders keep their hash.
+    stage is the paper's Eq. 7 on every clip; the shipped RobotMDM (session 21) came from a later two-stage recipe run
+    by bench/gpu_generator.sh: MDM continued on the clean clips (``train-mdm --data-filter clean``), then variant
+    clean20b5ql (``data_filter='clean'``, ``critic_max_step_fraction=0.2``, ``beta=5e-4``, ``value_cap='data:0.999'``,
+    ``critic_columns='lower'``, 785 steps; docs/RESULTS.md "Session 21"), kept out of this preset so that its run
+    folders keep their hash.
 
     Every training stage has an 8-minute budget and the whole call 9 minutes, so each call fits a
     10-minute GPU session; run ``robotmdm pipeline --config full --resume`` until it reports done
