@@ -758,6 +758,7 @@ def _import_config(args: argparse.Namespace):
         units=getattr(args, "units", "auto"),
         up_axis=getattr(args, "up_axis", "auto"),
         progress=not args.quiet,
+        repeat_loops=not getattr(args, "no_repeat_loops", False),
         feasibility=FeasibilityConfig(enabled=not args.no_project, balance=args.rebalance),
     )
 
@@ -806,6 +807,8 @@ def _add_dataset_import(s) -> None:
         help="DeepMimic character file (default: humanoid3d.txt in SRC_DIR or its parent)",
     )  # fmt: skip
     d.add_argument("--captions", required=True, help="CSV/TSV: file, caption[, split]")
+    d.add_argument("--no-repeat-loops", action="store_true",
+                   help="keep 'Loop: wrap' clips shorter than --min-seconds as one cycle (then dropped)")  # fmt: skip
     common(d)
     a = s.add_parser("augment", help="augmented copies (tilt, crouch, toe-out, arm posture, time warp, mirror)")
     a.add_argument("src", help="dataset folder")

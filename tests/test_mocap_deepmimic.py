@@ -23,6 +23,7 @@ from robotmdm.robot.mocap.deepmimic import (
     keypoint_offsets,
     parse_character,
     parse_motion,
+    repeat_loop,
     write_deepmimic_motion,
 )
 from robotmdm.robot.mocap.importer import ImportConfig, caption_key, import_deepmimic
@@ -401,15 +402,18 @@ def test_import_end_to_end(tmp_path):
     s = import_deepmimic(src, tmp_path / "out", captions=caps, cfg=ImportConfig(progress=False))
     ds = load_dataset(tmp_path / "out")
     c = {x.meta["clip_id"]: x for x in ds.clips}
-    # walk + its source mirror (made from walk: not a second mirror), raise + Mraise, solo_mirror alone
-    assert set(c) == {"walk", "walk_mirror", "raise", "Mraise", "solo_mirror"}, set(c)
+    # walk + its source mirror (made from walk: not a second mirror), raise + Mraise, solo_mirror alone, and the
+    # 0.97-s looping tiny repeated to 3 cycles (2.9 s) with its mirror
+    assert set(c) == {"walk", "walk_mirror", "raise", "Mraise", "solo_mirror", "tiny", "Mtiny"}, set(c)
+    assert c["tiny"].meta["params"]["loop_cycles"] == 3 and c["walk"].meta["params"]["loop_cycles"] == 1
+    assert c["tiny"].n_frames == 88
     assert c["walk_mirror"].captions == ["a person walks forward"] and c["walk_mirror"].meta["params"]["mirrored"]
     assert c["Mraise"].captions == ["a person raises the right arm forward", "someone lifts the right arm"]
     assert c["raise"].split == "val" and c["Mraise"].split == "val" and c["walk"].split == "train"
     assert c["solo_mirror"].meta["params"]["mirrored_source"] and not c["solo_mirror"].meta["params"]["mirrored"]
     assert c["walk"].n_frames == 90 and c["raise"].meta["params"]["loop"] == "none"
-    assert s.clips_in == 8 and s.clips_kept == 5 and (s.originals_kept, s.mirrors_kept) == (3, 2)
-    assert s.dropped_short == 2  # tiny and its mirror
+    assert s.clips_in == 8 and s.clips_kept == 7 and (s.originals_kept, s.mirrors_kept) == (4, 3)
+    assert s.dropped_short == 0
     assert s.keypoint_error_cm < 3.0
     text = "\n".join(s.skipped)
     for want in (
@@ -426,13 +430,42 @@ def test_import_end_to_end(tmp_path):
     assert np.median(c["walk"].features[:, 1]) > 0.3 and abs(np.median(c["walk"].features[:, 2])) < 0.05
 
 
+def test_loops_repeat_to_the_minimum_length(tmp_path, skeleton):
+    """repeat_loop: a 'wrap' clip of 0.967 s becomes ceil(2 / 0.967) = 3 cycles: each later cycle is frames 1 .. T-1
+    with the root moved on by the cycle's ground displacement (height kept) and the same rotations; a clip that
+    does not loop or is long enough is unchanged."""
+    f = walk_frames(1.0)  # 30 frames at 30 Hz, root along +x at 1 m/s, bobbing in y
+    f[:, 3] = 0.1 * np.arange(len(f)) / 29  # some lateral drift (z) too
+    m = motion(tmp_path, f, skeleton)
+    r, cycles = repeat_loop(m, 2.0)
+    assert cycles == 3 and len(r.dt) == 30 + 2 * 29 and r.dt[-1] == 0.0
+    assert float(r.dt[:-1].sum()) == pytest.approx(3 * 29 / 30)
+    shift = m.root_pos[-1] - m.root_pos[0]
+    shift[1] = 0.0
+    for k in (1, 2):
+        seg = slice(1 + 29 * k, 30 + 29 * k)
+        np.testing.assert_allclose(r.root_pos[seg], m.root_pos[1:] + k * shift, atol=1e-12)
+        np.testing.assert_allclose(r.local_quat[seg], m.local_quat[1:], atol=1e-12)
+    np.testing.assert_allclose(r.root_pos[:30], m.root_pos)
+    assert np.ptp(r.root_pos[:, 1]) == pytest.approx(np.ptp(m.root_pos[:, 1]))  # the height is not shifted
+    once = motion(tmp_path, f, skeleton, name="once.txt")
+    once.loop = "none"
+    assert repeat_loop(once, 2.0)[1] == 1 and repeat_loop(m, 0.9)[0] is m
+    # the importer: with repeat_loops off, the short looping clip is dropped again
+    src, caps = _source_folder(tmp_path / "imp")
+    s = import_deepmimic(src, tmp_path / "off", captions=caps, cfg=ImportConfig(progress=False, repeat_loops=False))
+    assert s.dropped_short == 2 and s.clips_kept == 5  # tiny and its mirror
+
+
 def test_import_deepmimic_cli(tmp_path, capsys):
     src, caps = _source_folder(tmp_path)
     char = src / "humanoid3d.txt"
     argv = ["dataset", "import-deepmimic", str(src), "--captions", str(caps), "--quiet", "--no-project"]
     assert cli.main([*argv, "--character", str(char), "--no-mirror", "--out", str(tmp_path / "o")]) == 0
     out = capsys.readouterr().out
-    assert "DeepMimic" in out and "clips kept           3 (3 originals, 0 mirrors" in out, out
+    assert "DeepMimic" in out and "clips kept           4 (4 originals, 0 mirrors" in out, out
+    assert cli.main([*argv, "--no-mirror", "--no-repeat-loops", "--out", str(tmp_path / "o1")]) == 0
+    assert "clips kept           3 (3 originals, 0 mirrors" in capsys.readouterr().out  # tiny dropped again
     # a missing character, a folder without one, a missing captions file: one line, status 2
     cases = [
         ([*argv, "--character", str(tmp_path / "nope.txt"), "--out", str(tmp_path / "x")], "nope.txt: character"),

@@ -284,6 +284,30 @@ def motion_from_json(data: object, skeleton: DeepMimicSkeleton, path: str | Path
     return DeepMimicMotion(skeleton, dt, a[:, 1:4].copy(), quat / norm[..., None], str(loop), path)
 
 
+def repeat_loop(motion: DeepMimicMotion, min_seconds: float) -> tuple[DeepMimicMotion, int]:
+    """A ``Loop: wrap`` clip repeated cycle after cycle until it lasts at least ``min_seconds`` [s]; (motion, cycles).
+
+    The last frame closes the cycle (its dt ends the clip): cycle k (k = 0, 1, ...) after the first is frames
+    1 .. T-1 again with the root moved on by k times the cycle's ground-plane displacement,
+    p_i^(k) = p_i + k (p_{T-1} - p_0) with the height component (y) of the displacement zeroed; rotations repeat as
+    they are. The heading is not turned per cycle: the source's pelvis yaw need not close over a cycle even on a
+    straight walk (humanoid3d_walk: 6.9 deg between its first and last frame while the root moves straight along x),
+    so a clip that really turns per cycle keeps that jump once per seam, as does a pose whose last frame differs from
+    its first (the projection's smoothing then acts on it). A clip that does not loop or is long enough is returned
+    as it is, with 1 cycle."""
+    duration = float(motion.dt[:-1].sum())
+    if motion.loop != "wrap" or duration <= 0 or duration >= min_seconds or len(motion.dt) < 3:
+        return motion, 1
+    cycles = int(np.ceil(min_seconds / duration))
+    shift = motion.root_pos[-1] - motion.root_pos[0]
+    shift[1] = 0.0  # ground plane only (y is up)
+    pos = [motion.root_pos] + [motion.root_pos[1:] + k * shift for k in range(1, cycles)]
+    quat = [motion.local_quat] + [motion.local_quat[1:]] * (cycles - 1)
+    dt = np.append(np.tile(motion.dt[:-1], cycles), 0.0)  # frame n lasts dt_(n mod (T - 1)); the last ends the clip
+    out = DeepMimicMotion(motion.skeleton, dt, np.concatenate(pos), np.concatenate(quat), motion.loop, motion.path)
+    return out, cycles
+
+
 def parse_motion(path: str | Path, skeleton: DeepMimicSkeleton) -> DeepMimicMotion:
     """Read a DeepMimic motion file (e.g. data/motions/humanoid3d_walk.txt) for ``skeleton``."""
     return motion_from_json(load_json(path, "motion file"), skeleton, path)

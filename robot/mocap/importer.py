@@ -47,6 +47,10 @@ class ImportConfig:
     """BVH up axis: auto, x, y, z (optionally signed)."""
     progress: bool = True
     """tqdm progress bars."""
+    repeat_loops: bool = True
+    """DeepMimic: a clip marked ``Loop: wrap`` that is shorter than ``min_seconds`` is repeated cycle after cycle
+    until it lasts ``min_seconds`` (:func:`robotmdm.robot.mocap.deepmimic.repeat_loop`; the clip's meta records
+    ``loop_cycles``); False: it stays one cycle (and is dropped as too short)."""
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
     """IK settings."""
     feasibility: FeasibilityConfig = field(default_factory=FeasibilityConfig)
@@ -508,7 +512,13 @@ def import_deepmimic(
     captions, or the original's mirrored; in the original's split), like HumanML3D's ``M`` clips; a
     mirror clip imported without its original gets no second mirror.
     """
-    from robotmdm.robot.mocap.deepmimic import deepmimic_keypoints, load_json, motion_from_json, parse_character
+    from robotmdm.robot.mocap.deepmimic import (
+        deepmimic_keypoints,
+        load_json,
+        motion_from_json,
+        parse_character,
+        repeat_loop,
+    )
 
     cfg = cfg or ImportConfig()
     src_dir = Path(src_dir)
@@ -558,7 +568,10 @@ def import_deepmimic(
             summary.skipped.append(problem)
             return None
         try:
-            kp, kinfo = deepmimic_keypoints(motion_from_json(data, skeleton, f), fps)
+            motion, cycles = motion_from_json(data, skeleton, f), 1
+            if cfg.repeat_loops:
+                motion, cycles = repeat_loop(motion, cfg.min_seconds)
+            kp, kinfo = deepmimic_keypoints(motion, fps)
         except InputError as err:
             summary.skipped.append(f"{err}, skipped")
             return None
@@ -566,6 +579,7 @@ def import_deepmimic(
         texts, split = caps[key]
         params = {k: kinfo[k] for k in ("mapping", "source_fps", "loop", "timing")}
         params["mirrored_source"] = mirrored_source
+        params["loop_cycles"] = cycles
         clip_id = names.clip_id(f)
         s = _Source(clip_id, kp, [(0, len(kp), texts)], split or "train", str(f), params)
         if cfg.mirror and not mirrored_source:
