@@ -79,14 +79,13 @@ def family_split(ref: np.ndarray, fam: np.ndarray, gen: np.ndarray, total: float
     return out
 
 
-def clean_training_shift(ref: np.ndarray, fam: np.ndarray, dataset: str, evaluator: str) -> dict[str, dict]:
-    """Per family of ``fam``: the mean shift (as in :func:`family_split`) of the dataset's clean training clips
-    (the evaluator crops them to its max_frames, as Table 2 does)."""
+def clean_training_shift(ref: np.ndarray, fam: np.ndarray, dataset, evaluator: str) -> dict[str, dict]:
+    """Per family of ``fam``: the mean shift (as in :func:`family_split`) of the clean training clips of ``dataset``
+    (a loaded robot.dataset.Dataset; the evaluator crops them to its max_frames, as Table 2 does)."""
     from robotmdm.learn.evaluation.evaluator import load_evaluator
-    from robotmdm.robot.dataset import load_dataset
 
     model, _ = load_evaluator(evaluator, "cpu")
-    train = load_dataset(dataset).split("train")
+    train = dataset.split("train")
     scale = rms_spread(ref)
     out = {}
     for f in sorted(set(fam)):
@@ -103,15 +102,14 @@ def clean_training_shift(ref: np.ndarray, fam: np.ndarray, dataset: str, evaluat
     return out
 
 
-def clean_test_mask(fam: np.ndarray, dataset: str) -> np.ndarray:
-    """(n,) bool: which test clips (in the embeddings' order, the dataset's test split) carry no defect label; the
-    dataset must be the Table 2 run's (its test families must match the embeddings' in order)."""
-    from robotmdm.robot.dataset import load_dataset
-
-    test = load_dataset(dataset).split("test")
+def clean_test_mask(fam: np.ndarray, dataset) -> np.ndarray:
+    """(n,) bool: which test clips (in the embeddings' order, the test split of ``dataset``, a loaded
+    robot.dataset.Dataset) carry no defect label; it must be the Table 2 run's dataset (its test families must match
+    the embeddings' in order)."""
+    test = dataset.split("test")
     families = np.array([c.meta.get("family", "") for c in test], dtype=str)
     if families.shape != fam.shape or not bool((families == fam).all()):
-        raise InputError(f"{dataset}: its test split does not match the embeddings' test clips (not the run's dataset)")
+        raise InputError(f"{dataset.path}: its test split does not match the embeddings' test clips (not the run's)")
     return np.array([not c.meta.get("defects") for c in test], dtype=bool)
 
 
@@ -143,7 +141,10 @@ def main() -> int:
                 f"{v['mean_shift']:.3f} | {v['spread_ratio']:.2f} |"
             )
     if args.dataset is not None:
-        clean = clean_test_mask(fam, args.dataset)
+        from robotmdm.robot.dataset import load_dataset
+
+        dataset = load_dataset(args.dataset)
+        clean = clean_test_mask(fam, dataset)
         print(f"\nFID over the {int(clean.sum())} test clips without a defect label (of {clean.size}):")
         for name, gen in rows.items():
             doc["rows"][name]["fid_clean_subset"] = fid(gen[clean], ref[clean])
@@ -151,7 +152,7 @@ def main() -> int:
                 f"  {name:<24} {doc['rows'][name]['fid_clean_subset']:.3f} (all clips {doc['rows'][name]['fid']:.3f})"
             )
         doc["clean_test_clips"] = int(clean.sum())
-        floor = clean_training_shift(ref, fam, args.dataset, args.evaluator)
+        floor = clean_training_shift(ref, fam, dataset, args.evaluator)
         doc["real_clean_training_clips"] = floor
         worst = sorted(floor.items(), key=lambda kv: -kv[1]["mean_shift"])[: args.top]
         print("\nreal clean training clips (the floor), largest mean shifts:")

@@ -83,7 +83,7 @@ def test_clean_training_row_is_zero_for_train_copies_and_skips_defective_familie
     model, _ = load_evaluator(evaluator, "cpu")
     ref = model.embed_motions([c.features[: model.config.max_frames] for c in test])
     fam = np.array([c.meta["family"] for c in test])
-    floor = _bench().clean_training_shift(ref, fam, str(ds_path), str(evaluator))
+    floor = _bench().clean_training_shift(ref, fam, load_dataset(ds_path), str(evaluator))
     assert "family_3" not in floor and len(floor) == 7
     assert all(v["mean_shift"] < 1e-5 and v["clips"] == v["of"] == 1 for v in floor.values())
 
@@ -94,7 +94,7 @@ def test_clean_test_mask_follows_the_defect_labels_and_refuses_another_dataset(t
     from test_finetune import synthetic_clips
 
     from robotmdm.robot.clip import Clip
-    from robotmdm.robot.dataset import write_dataset
+    from robotmdm.robot.dataset import load_dataset, write_dataset
 
     rows = []
     for k, c in enumerate(synthetic_clips(6)):
@@ -102,7 +102,7 @@ def test_clean_test_mask_follows_the_defect_labels_and_refuses_another_dataset(t
         rows.append(Clip(c.features, c.captions, "test", meta, 30.0))
     ds = write_dataset(tmp_path / "ds", rows, {"name": "mask"})
     fam = np.array([f"family_{k % 3}" for k in range(6)])
-    mask = _bench().clean_test_mask(fam, str(ds))
+    mask = _bench().clean_test_mask(fam, load_dataset(ds))
     assert mask.tolist() == [True, False, True, True, False, True]
     with pytest.raises(InputError, match="does not match"):
-        _bench().clean_test_mask(fam[::-1].copy(), str(ds))
+        _bench().clean_test_mask(fam[::-1].copy(), load_dataset(ds))

@@ -74,9 +74,9 @@ Why: humanoid3d has no toe or head joint, and its root joint sits at the height 
 while the other sources' pelvis (CMU Hips, SMPL pelvis) and the robot's lie above the hips (the
 robot's hips: 7 cm below the pelvis keypoint and 7 cm to the side). Retargeting keeps each segment's
 direction (robot/mocap/retarget.py), so a pelvis at hip height would lift every hip, knee and ankle
-target towards the pelvis (humanoid3d_walk: 2.4 cm mean keypoint error after retargeting and the neck
-pitch at its limit in every frame, against 2.0 cm and in no frame with the centre of the pelvis
-sphere, 7 cm above the root joint). The front of the sole gives the ankle -> toe direction of the
+target towards the pelvis (on humanoid3d_walk, during development: a larger keypoint error after
+retargeting and the neck pitch held at its limit, which the centre of the pelvis sphere, 7 cm above the
+root joint, avoids). The front of the sole gives the ankle -> toe direction of the
 robot's own toe keypoint (DeepMimic 20.5 deg, the robot 21 deg below the foot's forward axis), so a
 flat source foot is a flat robot foot. The head sphere's centre lies on the neck's y axis: the
 neck -> head direction is the neck's."""
@@ -291,10 +291,10 @@ def repeat_loop(motion: DeepMimicMotion, min_seconds: float) -> tuple[DeepMimicM
     1 .. T-1 again with the root moved on by k times the cycle's ground-plane displacement,
     p_i^(k) = p_i + k (p_{T-1} - p_0) with the height component (y) of the displacement zeroed; rotations repeat as
     they are. The heading is not turned per cycle: the source's pelvis yaw need not close over a cycle even on a
-    straight walk (humanoid3d_walk: 6.9 deg between its first and last frame while the root moves straight along x),
-    so a clip that really turns per cycle keeps that jump once per seam, as does a pose whose last frame differs from
-    its first (the projection's smoothing then acts on it). A clip that does not loop or is long enough is returned
-    as it is, with 1 cycle."""
+    straight walk (humanoid3d_walk's differs by several degrees between its first and last frame while the root
+    moves straight along x), so a clip that really turns per cycle keeps that jump once per seam, as does a pose
+    whose last frame differs from its first (the projection's smoothing then acts on it). A clip that does not loop
+    or is long enough is returned as it is, with 1 cycle."""
     duration = float(motion.dt[:-1].sum())
     if motion.loop != "wrap" or duration <= 0 or duration >= min_seconds or len(motion.dt) < 3:
         return motion, 1

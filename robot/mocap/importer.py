@@ -589,7 +589,8 @@ def import_deepmimic(
 
     by_id: dict[str, _Source] = {}
     twins = [f for f in files if is_twin(f)]
-    rest = [f for f in files if f not in set(twins)]
+    twin_set = set(twins)
+    rest = [f for f in files if f not in twin_set]
     for f in _tqdm(rest, desc="reading", unit="file", disable=not cfg.progress):
         s = read(f, names.clip_id(f).endswith(MIRROR_SUFFIX))
         if s is not None:

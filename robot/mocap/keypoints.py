@@ -285,12 +285,7 @@ def resample_keypoints(kp: np.ndarray, fps_in: float, fps_out: float) -> np.ndar
     t = kp.shape[0]
     if t < 2 or abs(fps_in - fps_out) < 1e-9:
         return np.array(kp, dtype=np.float64, copy=True)
-    duration = (t - 1) / fps_in
-    t_out = np.arange(int(np.floor(duration * fps_out + 1e-9)) + 1) / fps_out
-    x = t_out * fps_in
-    i0 = np.clip(np.floor(x).astype(np.int64), 0, t - 2)
-    w = (x - i0)[:, None, None]
-    return kp[i0] * (1.0 - w) + kp[i0 + 1] * w
+    return resample_keypoints_at(kp, np.arange(t) / fps_in, fps_out)  # frame i at i / fps_in
 
 
 def resample_keypoints_at(kp: np.ndarray, times: np.ndarray, fps_out: float) -> np.ndarray:
