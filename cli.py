@@ -842,6 +842,9 @@ def _finetune(args: argparse.Namespace) -> int:
         critic_guidance=args.critic_guidance,
         critic_max_step_fraction=args.critic_max_step_fraction,
         critic_columns=args.critic_columns,
+        anchor_coef=args.anchor_coef,
+        anchor=args.anchor,
+        anchor_columns=args.anchor_columns,
         data_filter=args.data_filter,
         data_keep_fraction=args.data_keep_fraction,
         policy=args.policy,
@@ -948,6 +951,12 @@ def _add_robotmdm(sub) -> None:
                    help="critic term only where d < this fraction of the steps (default: all)")  # fmt: skip
     f.add_argument("--critic-columns", choices=("all", "lower"), default="all",
                    help="columns the critic term may move: all (paper) or lower (root and legs only)")  # fmt: skip
+    f.add_argument("--anchor-coef", type=nonneg_float, default=0.0, metavar="L",
+                   help="hold --anchor-columns near a frozen teacher MDM's prediction, weight L (0: off)")  # fmt: skip
+    f.add_argument("--anchor", default=None, metavar="MDM",
+                   help="the teacher of --anchor-coef (default: the starting --mdm)")  # fmt: skip
+    f.add_argument("--anchor-columns", choices=("upper", "all"), default="upper",
+                   help="columns the anchor holds: upper (arm and neck DoFs, default) or all")  # fmt: skip
     f.add_argument("--data-filter", choices=("all", "clean", "critic", "tracked"), default="all",
                    help="L_MDM data: all (paper), clean (no defect label), critic, tracked (no fall)")  # fmt: skip
     f.add_argument("--data-keep-fraction", type=unit_float, default=0.7,

@@ -26,7 +26,10 @@
 #    counterparts crit20b5d (the critic's top 70 %) and track20b5d (the 70 % the shipped policy tracks best);
 #    clean20b5q (clean20b5d capped at the training clips' 0.999-quantile of Realism, --value-cap data:0.999:
 #    session 19, for issue 16's "no motion above the best test clip"); clean20b5ql (clean20b5q with the critic's
-#    gradient on the root and leg columns only, --critic-columns lower: session 21). FT_STEPS=<n> stops each fine-tune
+#    gradient on the root and leg columns only, --critic-columns lower: session 21); anc2ql (clean20b5ql with the
+#    arm and neck columns anchored to the starting MDM's predictions, --anchor-coef 2: session 22) and anc2qlc /
+#    anc8qlc (the same from the clean-data MDM at CLEAN_MDM, default .gpu/mdm_clean.pt, its arms anchored to the
+#    shipped MDM at weight 2 / 8). FT_STEPS=<n> stops each fine-tune
 #    at n steps (variants side by side then compare at equal strength; FT_MIN stays the wall-clock budget);
 #    SCREEN_R=<R> adds a screening Table 2 of the MDM and the variants (step 3b);
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
@@ -78,10 +81,14 @@ done
 [ -f "$RUN/slim/mdm_shipped.pt" ] || cp checkpoints/mdm.pt "$RUN/slim/mdm_shipped.pt"
 
 # 2. Two fine-tunes side by side (each a small share of the card).
-ft() { # name extra-args...
-  local name=$1
-  shift
-  python cli.py finetune --mdm "$RUN/mdm_$FT_BASE.pt" --critic checkpoints/critic.pt --dataset "$RUN/dataset" \
+ft() { # name extra-args...: from the FT_BASE MDM
+  ft_from "$RUN/mdm_$FT_BASE.pt" "$@"
+}
+ft_from() { # start name extra-args...
+  local start=$1 name=$2
+  shift 2
+  [ -f "$start" ] || { echo "no starting MDM at $start"; return 1; }
+  python cli.py finetune --mdm "$start" --critic checkpoints/critic.pt --dataset "$RUN/dataset" \
     --text-cache "$RUN/texts.npz" --no-encoder --minutes "$FT_MIN" --lr 3e-5 --beta 1e-3 --batch-size "$BATCH" \
     --seed 1 --device "$DEV" ${FT_STEPS:+--max-steps "$FT_STEPS"} --out "$RUN/robotmdm_$name.pt" "$@" > "$RUN/finetune_$name.log" 2>&1
   python cli.py export-model "$RUN/robotmdm_$name.pt" --out "$RUN/slim/robotmdm_$name.pt" | tail -1
@@ -89,6 +96,7 @@ ft() { # name extra-args...
 }
 # FT_VARIANTS: which of the two (default both; session 14's CPU paraphrase test: "guided" ignored the prompt,
 # mean top-1 0.07 against the paper form's 0.43, so FT_VARIANTS=paper gives the card to the one worth keeping).
+QL="--data-filter clean --critic-max-step-fraction 0.2 --beta 5e-4 --value-cap data:0.999 --critic-columns lower"
 pids=()
 for v in $VARIANTS; do
   case $v in
@@ -111,11 +119,15 @@ for v in $VARIANTS; do
     clean20b5q) ft clean20b5q --data-filter clean --critic-max-step-fraction 0.2 --beta 5e-4 --value-cap data:0.999 & ;;
     clean20b5ql) ft clean20b5ql --data-filter clean --critic-max-step-fraction 0.2 --beta 5e-4 --value-cap data:0.999 \
       --critic-columns lower & ;;
+    anc2ql) ft anc2ql $QL --anchor-coef 2 & ;;
+    anc2qlc) ft_from "${CLEAN_MDM:-.gpu/mdm_clean.pt}" anc2qlc $QL --anchor checkpoints/mdm.pt --anchor-coef 2 & ;;
+    anc8qlc) ft_from "${CLEAN_MDM:-.gpu/mdm_clean.pt}" anc8qlc $QL --anchor checkpoints/mdm.pt --anchor-coef 8 & ;;
     crit20b5d) ft crit20b5d --data-filter critic --critic-max-step-fraction 0.2 --beta 5e-4 --value-cap data & ;;
     track20b5d) ft track20b5d --data-filter tracked --policy checkpoints/policy.pt --critic-max-step-fraction 0.2 \
       --beta 5e-4 --value-cap data & ;;
     *) echo "FT_VARIANTS: unknown variant $v (paper guided capdata low50 low20 low50b3 low20b3 low10 clean0 clean20" \
-      "crit20 all0 clean0s clean20b3 clean20b6 clean20b5d clean20b5q clean20b5ql crit20b5d track20b5d)"; exit 2 ;;
+      "crit20 all0 clean0s clean20b3 clean20b6 clean20b5d clean20b5q clean20b5ql anc2ql anc2qlc anc8qlc crit20b5d" \
+      "track20b5d)"; exit 2 ;;
   esac
   pids+=($!)
 done

@@ -284,7 +284,15 @@ def test_later_fields_at_their_defaults_keep_the_hash():
     its default unchanged, so run folders made before it still resume; any other value is another configuration."""
     cfg = full_config()
     before = strip_budgets(asdict(cfg))
-    for key in ("data_filter", "data_keep_fraction", "policy", "critic_columns"):
+    for key in (
+        "data_filter",
+        "data_keep_fraction",
+        "policy",
+        "critic_columns",
+        "anchor_coef",
+        "anchor",
+        "anchor_columns",
+    ):
         del before["finetune"][key]  # the config as the code wrote it before the fields existed
     del before["mdm"]["data_filter"]  # train-mdm --data-filter (session 20)
     old_hash = hashlib.sha256(json.dumps(before, sort_keys=True, default=str).encode()).hexdigest()
@@ -296,6 +304,9 @@ def test_later_fields_at_their_defaults_keep_the_hash():
     assert config_hash(cfg) != old_hash
     cfg.mdm.data_filter = "all"
     cfg.finetune.critic_columns = "lower"  # finetune --critic-columns (session 21)
+    assert config_hash(cfg) != old_hash
+    cfg.finetune.critic_columns = "all"
+    cfg.finetune.anchor_coef = 1.0  # finetune --anchor-coef (session 22)
     assert config_hash(cfg) != old_hash
 
 

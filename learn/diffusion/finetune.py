@@ -12,6 +12,15 @@ critic applies its own normalisation inside :meth:`MotionCritic.objective`. Wind
 are masked out, so only valid frames contribute. The critic's parameters are frozen; gradients flow
 through it into the denoiser.
 
+Beyond the paper (issue #16), an optional anchor to a frozen teacher MDM q (by default the starting checkpoint):
+
+    L  += lambda * sum_{valid frames, columns in C} (M^ - q(M_d, d, c))^2 / (valid frames x |C|)
+
+at the same noised M_d, step d and caption drop as the student, in the student's normalised units (the units of
+L_MDM). With C the arm and neck columns ('upper'), the fine-tune may change the root and legs, where the critic
+and the clean data act, while the arms stay where the teacher puts them (sessions 19-21: the FID every fine-tune
+adds sits in the arm-gesture families, which L_MDM on the clean clips alone moves off the data).
+
 Logged per step (CSV beside the checkpoint, ``<out>.csv``, and the card's ``metrics``): L_MDM, the
 critic term (1 / B) sum_b sum_t v(m_t), the batch Realism (mean over motions of the mean window
 value, :func:`critic.realism_per_motion`) and the total loss.
@@ -64,9 +73,10 @@ from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
 
-LOG_FIELDS = ("step", "loss", "l_mdm", "critic_term", "realism", "wall_time_s")
+LOG_FIELDS = ("step", "loss", "l_mdm", "critic_term", "realism", "wall_time_s", "anchor")
 DATA_FILTERS = ("all", "clean", "critic", "tracked")
 CRITIC_COLUMNS = ("all", "lower")
+ANCHOR_COLUMNS = ("upper", "all")
 
 
 def critic_gradient_columns(columns: str) -> torch.Tensor | None:
@@ -83,6 +93,19 @@ def critic_gradient_columns(columns: str) -> torch.Tensor | None:
     keep[JOINT_POS.start + legs] = True
     keep[JOINT_VEL.start + legs] = True
     return keep
+
+
+def anchor_column_mask(columns: str) -> torch.Tensor:
+    """Bool (47,) mask of the feature columns the teacher anchor holds (:attr:`FinetuneConfig.anchor_columns`):
+    'upper', the arm and neck DoFs' JOINT_POS and JOINT_VEL columns (every column that
+    ``critic_gradient_columns('lower')`` leaves out); 'all', every column."""
+    if columns == "all":
+        return torch.ones(FEATURE_DIM, dtype=torch.bool)
+    if columns != "upper":
+        raise InputError(f"anchor_columns must be one of {', '.join(ANCHOR_COLUMNS)}, got {columns!r}")
+    lower = critic_gradient_columns("lower")
+    assert lower is not None
+    return ~lower
 
 
 @dataclass
@@ -144,6 +167,16 @@ class FinetuneConfig(TrainerConfig):
     robot, from its first frame, its first max_frames frames), the clips are ranked (no fall first, then by mean
     tracking reward) and the top ``data_keep_fraction`` kept: the physics itself as the filter, for data without
     defect labels such as imported mocap."""
+    anchor_coef: float = added_later(0.0)
+    """Weight lambda of the teacher anchor (beyond the paper, issue #16; module docstring): the mean squared
+    distance, in MDM's normalised units, between the fine-tune's x_0 prediction and the frozen teacher's at the same
+    noised motion, step and caption drop, over ``anchor_columns``. 0: off (the paper)."""
+    anchor: str | None = added_later(None)
+    """Teacher MDM checkpoint of the anchor (kind 'mdm'; its EMA weights). None: the starting checkpoint ``mdm``
+    (e.g. start from a clean-data MDM and anchor its arms to the shipped MDM with ``anchor='checkpoints/mdm.pt'``)."""
+    anchor_columns: str = added_later("upper")
+    """Columns the anchor holds: 'upper' (the arm and neck DoFs, the columns ``critic_columns='lower'`` keeps the
+    critic from moving) or 'all'."""
     batch_size: int = 256
     """Motions per step (paper: 256)."""
     weight_decay: float = 0.0
@@ -179,6 +212,11 @@ def _validate(config: FinetuneConfig) -> None:
     if f is not None and not (np.isfinite(f) and 0 < f <= 1):
         raise InputError(f"critic_max_step_fraction must be in (0, 1], got {f}")
     critic_gradient_columns(config.critic_columns)  # raises on an unknown choice
+    anchor_column_mask(config.anchor_columns)
+    if not np.isfinite(config.anchor_coef) or config.anchor_coef < 0:
+        raise InputError(f"anchor_coef must be finite and >= 0, got {config.anchor_coef}")
+    if config.anchor and config.anchor_coef == 0:
+        raise InputError(f"anchor {config.anchor!r} given with anchor_coef 0: set --anchor-coef > 0 or drop --anchor")
     if config.data_filter not in DATA_FILTERS:
         raise InputError(f"data_filter must be one of {', '.join(DATA_FILTERS)}, got {config.data_filter!r}")
     k = config.data_keep_fraction
@@ -204,6 +242,9 @@ class FinetuneLoss:
     """Batch Realism: mean over motions of their mean window value (scalar)."""
     features: torch.Tensor
     """The prediction p(M_d, d, c) de-normalised to robot features, (B, n, 47)."""
+    anchor: torch.Tensor
+    """Teacher anchor: mean squared distance to the teacher's prediction over the valid frames and the anchored
+    columns (scalar; 0 without a teacher). ``loss`` holds it times the anchor coefficient."""
 
 
 def finetune_loss(
@@ -222,13 +263,17 @@ def finetune_loss(
     critic_guidance: float | None = None,
     critic_max_step: int | None = None,
     critic_column_mask: torch.Tensor | None = None,
+    teacher: MDM | None = None,
+    anchor_coef: float = 0.0,
+    anchor_columns: torch.Tensor | None = None,
 ) -> FinetuneLoss:
     """Eq. 7 for one batch of normalised motions ``x0`` (B, n, 47) with mask (B, n), see the module docstring;
     ``value_cap``: sum min(v, cap) over the windows (see :attr:`FinetuneConfig.value_cap`);
     ``critic_guidance``: score the guided prediction at that scale (see :attr:`FinetuneConfig.critic_guidance`);
     ``critic_max_step``: only motions noised at d < this score (see :attr:`FinetuneConfig.critic_max_step_fraction`);
     ``critic_column_mask``: (47,) bool, the columns the critic term's gradient reaches
-    (:func:`critic_gradient_columns`).
+    (:func:`critic_gradient_columns`); ``teacher``, ``anchor_coef``, ``anchor_columns`` ((47,) bool, default every
+    column): the teacher anchor (:attr:`FinetuneConfig.anchor_coef`), evaluated without gradient through the teacher.
     """
     out = training_loss(model, scheduler, x0, text_emb, mask, generator, t=t, noise=noise, keep_cond=keep_cond)
     scored = out.x0_pred
@@ -247,7 +292,54 @@ def finetune_loss(
     critic_term = per_motion.mean()
     r = realism_per_motion(critic, features, mask)
     realism = r[~torch.isnan(r)].mean() if bool((~torch.isnan(r)).any()) else r.new_zeros(())
-    return FinetuneLoss(out.l_mdm - beta * critic_term, out.l_mdm, critic_term, realism, features)
+    anchor = out.l_mdm.new_zeros(())
+    if teacher is not None:
+        q_args = (out.x0_pred, out.x_t, out.t, text_emb, mask, out.keep_cond)
+        anchor = teacher_anchor(teacher, *q_args, anchor_columns)
+    loss = out.l_mdm + anchor_coef * anchor - beta * critic_term
+    return FinetuneLoss(loss, out.l_mdm, critic_term, realism, features, anchor)
+
+
+def teacher_anchor(
+    teacher: MDM,
+    x0_pred: torch.Tensor,
+    x_t: torch.Tensor,
+    t: torch.Tensor,
+    text_emb: torch.Tensor,
+    mask: torch.Tensor,
+    keep_cond: torch.Tensor,
+    columns: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """sum_{valid frames, columns} (x0_pred - q(x_t, t, c))^2 / (valid frames x columns): the student's prediction
+    ``x0_pred`` (B, n, 47, the student's normalised units) against the frozen ``teacher``'s at the same ``x_t``, steps
+    ``t`` (B,) and caption drop ``keep_cond`` (B,), over the (47,) bool ``columns`` (None: all). The teacher runs
+    in eval mode without gradient. Both models must share one normaliser (:func:`check_same_normalizer`): the
+    noised input means the same motion to both only then."""
+    with torch.no_grad():
+        was_training = teacher.training
+        teacher.eval()
+        q = teacher(x_t, t, text_emb, mask, keep_cond)
+        teacher.train(was_training)
+    m = mask.to(x0_pred.dtype)[..., None]
+    sq = (x0_pred - q) ** 2 * m
+    width = x0_pred.shape[-1]
+    if columns is not None:
+        sq = sq[..., columns.to(x0_pred.device)]
+        width = int(columns.sum())
+    return sq.sum() / (m.sum() * width).clamp(min=1.0)
+
+
+def check_same_normalizer(path: str | Path, teacher: MDM, model: MDM) -> None:
+    """InputError unless the teacher at ``path`` normalises features as the student does (same mean and std per
+    column to 1e-6 of the std): a noised motion in one model's z-scores is another motion in the other's."""
+    a, b = teacher.normalizer, model.normalizer
+    scale = b.std.abs().clamp(min=1e-12)
+    off = torch.maximum((a.mean - b.mean).abs() / scale, (a.std - b.std).abs() / scale).max()
+    if float(off) > 1e-6:
+        raise InputError(
+            f"{path}: the anchor's normaliser differs from the starting MDM's (by {float(off):.3g} std); "
+            "anchor to an MDM trained or continued from the same data statistics"
+        )
 
 
 def data_cap_quantile(cap: str) -> float:
@@ -439,6 +531,16 @@ def finetune(
     if config.critic_max_step_fraction is not None:
         critic_max_step = max(1, round(config.critic_max_step_fraction * scheduler.num_train_timesteps))
     column_mask = critic_gradient_columns(config.critic_columns)
+    teacher, anchor_info, anchor_mask = None, None, None
+    if config.anchor_coef > 0:
+        teacher_path = Path(config.anchor or config.mdm)
+        teacher = _load_start(teacher_path, device)[0].eval().requires_grad_(False)
+        check_same_normalizer(teacher_path, teacher, model)
+        anchor_mask = anchor_column_mask(config.anchor_columns).to(device)
+        anchor_info = {
+            "path": str(teacher_path), "sha256": sha256_file(teacher_path), "coef": float(config.anchor_coef),
+            "columns": config.anchor_columns,
+        }  # fmt: skip
     value_cap = config.value_cap
     if isinstance(value_cap, str):
         value_cap = data_value_cap(critic, clips, model.config.max_frames, quantile=data_cap_quantile(value_cap))
@@ -465,6 +567,8 @@ def finetune(
             raise InputError(f"{out}: was fine-tuned with another critic; use --no-resume")
         if state["data_hash"] != data_hash:
             raise InputError(f"{out}: was fine-tuned on other data (hash {state['data_hash'][:12]}); use --no-resume")
+        if ft.get("anchor_sha256") != (anchor_info or {}).get("sha256"):
+            raise InputError(f"{out}: was fine-tuned with another teacher anchor (or none); use --no-resume")
         check_shapes(out, model, state["model"])
         model.load_state_dict(state["model"])
         ema.load_state_dict(state["ema"])
@@ -487,7 +591,7 @@ def finetune(
 
     def summary() -> dict[str, float | None]:
         tail = rows[-100:]
-        keys = ("loss", "l_mdm", "critic_term", "realism")
+        keys = ("loss", "l_mdm", "critic_term", "realism", "anchor")
         return {k: (float(np.mean([r[k] for r in tail])) if tail else None) for k in keys}
 
     def checkpoint() -> None:
@@ -507,7 +611,11 @@ def finetune(
             "model_config": model.config.to_dict(),
             "diffusion_config": asdict(scheduler.config),
             "data_hash": data_hash,
-            "finetune": {"start_sha256": finetuned_from["sha256"], "critic_sha256": critic_hash},
+            "finetune": {
+                "start_sha256": finetuned_from["sha256"],
+                "critic_sha256": critic_hash,
+                "anchor_sha256": (anchor_info or {}).get("sha256"),
+            },  # fmt: skip
         }
         card = {
             "config": asdict(config),
@@ -520,6 +628,7 @@ def finetune(
             "finetuned_from": finetuned_from,
             "critic": {"path": str(config.critic), "sha256": critic_hash, "window": critic.window},
             "value_cap": value_cap,
+            "anchor": anchor_info,
             "metrics": summary(),
         }
         save_checkpoint(out, CHECKPOINT_KIND, st, card)
@@ -546,24 +655,26 @@ def finetune(
             res = finetune_loss(
                 net, scheduler, critic, x[shard], text[shard], mask_t[shard], config.beta, t=rn.t[shard],
                 noise=rn.noise[shard], keep_cond=keep[shard], value_cap=value_cap, critic_max_step=critic_max_step,
-                critic_column_mask=column_mask,
+                critic_column_mask=column_mask, teacher=teacher, anchor_coef=config.anchor_coef,
+                anchor_columns=anchor_mask,
             )  # fmt: skip
-            # Shares of the global means: L_MDM over valid frames x columns, the critic term and the
-            # Realism over motions (every clip is longer than the critic's window, so no motion is NaN).
+            # Shares of the global means: L_MDM and the anchor over valid frames (x columns), the critic term
+            # and the Realism over motions (every clip is longer than the critic's window, so no motion is NaN).
             w_mdm = ddp.shard_weight(loss_counts(mask_t[shard], x.shape[-1])[0], loss_counts(mask_t, x.shape[-1])[0], 1)
             w_b = ddp.shard_weight(float(shard.numel()), float(config.batch_size), 1)
-            parts = torch.stack([res.l_mdm * w_mdm, res.critic_term * w_b, res.realism * w_b])
-            loss = ctx.world_size * (parts[0] - config.beta * parts[1])
-            l_mdm, critic_term, realism = ddp.all_reduce_sum(parts.detach().clone()).tolist()
-            total = l_mdm - config.beta * critic_term
+            parts = torch.stack([res.l_mdm * w_mdm, res.critic_term * w_b, res.realism * w_b, res.anchor * w_mdm])
+            loss = ctx.world_size * (parts[0] + config.anchor_coef * parts[3] - config.beta * parts[1])
+            l_mdm, critic_term, realism, anchor = ddp.all_reduce_sum(parts.detach().clone()).tolist()
+            total = l_mdm + config.anchor_coef * anchor - config.beta * critic_term
         else:
             res = finetune_loss(
                 model, scheduler, critic, x, text, mask_t, config.beta, g, keep_cond=keep_all,
                 value_cap=value_cap, critic_guidance=config.critic_guidance, critic_max_step=critic_max_step,
-                critic_column_mask=column_mask,
+                critic_column_mask=column_mask, teacher=teacher, anchor_coef=config.anchor_coef,
+                anchor_columns=anchor_mask,
             )  # fmt: skip
             loss = res.loss
-            total, l_mdm = float(res.loss.detach()), float(res.l_mdm.detach())
+            total, l_mdm, anchor = float(res.loss.detach()), float(res.l_mdm.detach()), float(res.anchor.detach())
             critic_term, realism = float(res.critic_term.detach()), float(res.realism.detach())
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -580,6 +691,7 @@ def finetune(
             "critic_term": critic_term,
             "realism": realism,
             "wall_time_s": clock.wall_time_s(),
+            "anchor": anchor,
         }
         rows.append(r)
         unlogged.append(r)

@@ -129,6 +129,8 @@ class LossOutput:
     """Noised input M_d, normalised, shape (B, n, 47)."""
     t: torch.Tensor
     """Diffusion steps d, shape (B,)."""
+    keep_cond: torch.Tensor
+    """Caption kept (True) or dropped (False) for each motion, shape (B,)."""
 
 
 def training_loss(
@@ -166,7 +168,7 @@ def training_loss(
     per_sample = sq / count
     l_mdm = sq.sum() / count.sum()
     l_vel = velocity_consistency(model, x0_pred, mask) if velocity_weight > 0 else x0.new_zeros(())
-    return LossOutput(l_mdm + velocity_weight * l_vel, l_mdm, per_sample, l_vel, x0_pred, x_t, t)
+    return LossOutput(l_mdm + velocity_weight * l_vel, l_mdm, per_sample, l_vel, x0_pred, x_t, t, keep_cond)
 
 
 def velocity_consistency(model: MDM, x0_pred: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
