@@ -1093,8 +1093,9 @@ def _blend_models(args: argparse.Namespace) -> int:
 def _compose_models(args: argparse.Namespace) -> int:
     from robotmdm.learn.diffusion.blend import compose_mdm
 
-    path = compose_mdm(args.base, args.refiner, args.switch_fraction, args.out)
-    print(f"wrote {path} ({args.base} at t >= {args.switch_fraction:g} T, {args.refiner} below)")
+    path = compose_mdm(args.base, args.refiner, args.switch_fraction, args.out, args.columns)
+    where = "" if args.columns == "all" else f" on the {args.columns} columns ({args.base} on the rest)"
+    print(f"wrote {path} ({args.base} at t >= {args.switch_fraction:g} T, {args.refiner} below{where})")
     return 0
 
 
@@ -1256,6 +1257,10 @@ def _add_controller(sub) -> None:
         required=True,
         help="share of the chain, from the clean end, the refiner denoises",
     )
+    x.add_argument(
+        "--columns", choices=("all", "lower", "upper"), default="all",
+        help="feature columns the refiner sets where it denoises: all (default), lower (root and legs), upper (arms)",
+    )  # fmt: skip
     x.add_argument("--out", type=output_file, required=True, help="checkpoint to write (a .json card beside it)")
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")

@@ -31,7 +31,8 @@
 #    anc8qlc (the same from the clean-data MDM at CLEAN_MDM, default .gpu/mdm_clean.pt, its arms anchored to the
 #    shipped MDM at weight 2 / 8). FT_STEPS=<n> stops each fine-tune
 #    at n steps (variants side by side then compare at equal strength; FT_MIN stays the wall-clock budget);
-#    SCREEN_R=<R> adds a screening Table 2 of the MDM and the variants (step 3b);
+#    SCREEN_R=<R> adds a screening Table 2 of the MDM and the variants (step 3b), SCREEN_EXTRA="NAME=CKPT ..." more
+#    rows there (e.g. a compose-models composite made before the script);
 # 3. the paraphrase test (bench/paraphrase_eval.py) of the shipped MDM and the three new models under
 #    `timeout PARA_S`.
 # $OUT gets mdm_shipped.pt, robotmdm_<variant>.pt (slim float16 exports, 4.7 MB each, cards
@@ -152,6 +153,7 @@ if [ -n "${SCREEN_R:-}" ]; then
   extra=()
   for n in $VARIANTS; do [ -f "$RUN/slim/robotmdm_$n.pt" ] && extra+=(--extra "$n=$RUN/slim/robotmdm_$n.pt"); done
   for p in $MDM_PRESETS; do [ "$p" != shipped ] && extra+=(--extra "mdm_$p=$RUN/slim/mdm_$p.pt"); done
+  for e in ${SCREEN_EXTRA:-}; do extra+=(--extra "$e"); done # NAME=CHECKPOINT rows made before the call's jobs
   if [ "${#extra[@]}" -gt 0 ]; then
     rm_row=${extra[1]#*=}
     timeout "${SCREEN_S:-240}" python cli.py evaluate table2 --dataset "$RUN/dataset" --mdm "$RUN/slim/mdm_shipped.pt" \

@@ -59,6 +59,26 @@ ROOT_YAW_RATE = 3
 ROOT_ROT = slice(4, 7)
 JOINT_POS = slice(7, 7 + NUM_JOINTS)
 JOINT_VEL = slice(7 + NUM_JOINTS, 7 + 2 * NUM_JOINTS)
+FEATURE_COLUMN_GROUPS = ("all", "lower", "upper")
+"""Names of the feature-column groups of :func:`feature_columns`."""
+
+
+def feature_columns(group: str) -> np.ndarray:
+    """Bool (FEATURE_DIM,) mask of a group of feature columns: 'all'; 'lower', the root block (ROOT_HEIGHT,
+    ROOT_VEL_XY, ROOT_YAW_RATE, ROOT_ROT) and the leg DoFs' JOINT_POS and JOINT_VEL columns (the robot's
+    ``lower_body_dofs``); 'upper', the rest: the arm and neck DoFs' JOINT_POS and JOINT_VEL columns."""
+    if group not in FEATURE_COLUMN_GROUPS:
+        raise InputError(f"feature columns must be one of {', '.join(FEATURE_COLUMN_GROUPS)}, got {group!r}")
+    if group == "all":
+        return np.ones(FEATURE_DIM, dtype=bool)
+    from robotmdm.robot.description import load_robot
+
+    legs = load_robot().lower_body_dofs
+    lower = np.zeros(FEATURE_DIM, dtype=bool)
+    lower[: JOINT_POS.start] = True
+    lower[JOINT_POS.start + legs] = True
+    lower[JOINT_VEL.start + legs] = True
+    return lower if group == "lower" else ~lower
 
 
 @dataclass

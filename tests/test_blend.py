@@ -20,6 +20,7 @@ from robotmdm.learn.diffusion.mdm import SwitchedMDM
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
+from robotmdm.robot.motion import feature_columns
 
 
 @pytest.fixture(scope="module")
@@ -142,6 +143,31 @@ def test_composite_routes_each_step_to_its_model(pair, tmp_path):
     a = sample_motions(sw, sched, text, 30, generator=torch.Generator().manual_seed(3))
     b = sample_motions(m0, sched, text, 30, generator=torch.Generator().manual_seed(3))
     assert a.shape == b.shape and torch.isfinite(a).all() and not torch.allclose(a, b)
+
+
+def test_composite_split_by_columns(pair, tmp_path):
+    """--columns lower over the whole chain: the fine-tune's prediction on the root and leg columns, the base's on the
+    arm and neck columns, at every step; the card and the CLI carry the split."""
+    _, base, tuned = pair
+    out = compose_mdm(base, tuned, 1.0, tmp_path / "cols.pt", columns="lower")
+    sw, _, card = load_mdm(out)
+    assert sw.switch_step == 50 and sw.columns == "lower" and card["composite"]["columns"] == "lower"
+    lower = torch.from_numpy(feature_columns("lower"))
+    m0, m1 = load_mdm(base)[0], load_mdm(tuned)[0]
+    t = [0, 25, 49]
+    y, y0, y1 = _denoise_at(sw, t), _denoise_at(m0, t), _denoise_at(m1, t)
+    assert (y0 - y1)[..., lower].abs().max() > 1e-4 and (y0 - y1)[..., ~lower].abs().max() > 1e-4
+    tol = 5e-3 * y0.abs().max()  # float16 storage of both parts
+    assert (y - y1)[..., lower].abs().max() < tol and (y - y0)[..., ~lower].abs().max() < tol
+    # Below a switch fraction the base predicts every column.
+    half = load_mdm(compose_mdm(base, tuned, 0.5, tmp_path / "half.pt", columns="lower"))[0]
+    y = _denoise_at(half, [49])
+    assert (y - _denoise_at(m0, [49])).abs().max() < tol
+    with pytest.raises(InputError, match="--columns"):
+        compose_mdm(base, tuned, 1.0, tmp_path / "x.pt", columns="arms")
+    args = ["compose-models", base, tuned, "--switch-fraction", "1", "--columns", "upper", "--out"]
+    assert cli.main([*args, str(tmp_path / "u.pt")]) == 0
+    assert load_mdm(tmp_path / "u.pt")[0].columns == "upper"
 
 
 def test_composite_refusals(pair, tmp_path):

@@ -21,8 +21,10 @@ A **composite** (``robotmdm compose-models``, :func:`compose_mdm`) splits the re
 the base denoises the noisy steps t >= f T and the fine-tune the clean steps t < f T
 (:class:`~robotmdm.learn.diffusion.mdm.SwitchedMDM`). A fine-tune made with ``--critic-max-step-fraction f`` was
 scored by the critic only at t < f T, so the composite keeps what the base settles at high noise (the motion's
-content) and takes the fine-tune's physical detail. It stores both weight sets (twice a slim MDM's size) and
-loads through ``load_mdm`` like any MDM; it cannot be fine-tuned, blended or exported again.
+content) and takes the fine-tune's physical detail; with ``columns`` it splits by feature column as well (the
+fine-tune's root and legs, the base's arms: both models run at each such step). It stores both weight sets
+(twice a slim MDM's size) and loads through ``load_mdm`` like any MDM; it cannot be fine-tuned, blended or exported
+again.
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ import torch
 from robotmdm.learn.checkpoint import load_checkpoint, save_checkpoint
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, sha256_file
+from robotmdm.robot.motion import FEATURE_COLUMN_GROUPS
 
 
 def _weights(state: dict[str, Any]) -> dict[str, torch.Tensor]:
@@ -62,19 +65,26 @@ def blend_mdm(base: str | Path, tuned: str | Path, alpha: float, dst: str | Path
     return _save(pair, state, dst, "blend", {"alpha": float(alpha)})
 
 
-def compose_mdm(base: str | Path, refiner: str | Path, switch_fraction: float, dst: str | Path) -> Path:
+def compose_mdm(
+    base: str | Path, refiner: str | Path, switch_fraction: float, dst: str | Path, columns: str = "all"
+) -> Path:
     """Write a composite of two 'mdm' checkpoints to ``dst``: ``base``'s weights at the diffusion steps
-    t >= switch_fraction * T and ``refiner``'s at t < switch_fraction * T (see the module docstring; float16
-    parameters, atomic, with card). The same refusals as :func:`blend_mdm`."""
+    t >= switch_fraction * T and ``refiner``'s at t < switch_fraction * T, there on the feature-column group
+    ``columns`` only ('all', 'lower': the root and legs, 'upper'; the base predicts the other columns; see
+    :class:`~robotmdm.learn.diffusion.mdm.SwitchedMDM`); float16 parameters, atomic, with card. The same refusals as
+    :func:`blend_mdm`."""
     if not (np.isfinite(switch_fraction) and 0.0 < switch_fraction <= 1.0):
         raise InputError(f"--switch-fraction: must be in (0, 1] (the share of the chain the refiner denoises), "
                          f"got {switch_fraction}")  # fmt: skip
+    if columns not in FEATURE_COLUMN_GROUPS:
+        raise InputError(f"--columns: must be one of {', '.join(FEATURE_COLUMN_GROUPS)}, got {columns!r}")
     pair = _load_pair(base, refiner, dst, "a composite")
     T = int(pair.s0["diffusion_config"]["num_train_timesteps"])
     switch_step = int(round(switch_fraction * T))
     state = _slim_state(pair.s0, _half(_weights(pair.s0), pair.params))
-    state["refiner"] = {"model": _half(_weights(pair.s1), pair.params), "switch_step": switch_step}
-    extra = {"switch_fraction": float(switch_fraction), "switch_step": switch_step, "num_train_timesteps": T}
+    state["refiner"] = {"model": _half(_weights(pair.s1), pair.params), "switch_step": switch_step, "columns": columns}
+    extra = {"switch_fraction": float(switch_fraction), "switch_step": switch_step, "num_train_timesteps": T,
+             "columns": columns}  # fmt: skip
     return _save(pair, state, dst, "composite", extra)
 
 

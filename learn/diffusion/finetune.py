@@ -68,10 +68,9 @@ from robotmdm.learn.diffusion.train_mdm import (
 )
 from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_of_motions, realism_per_motion
 from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock, added_later
-from robotmdm.robot.description import load_robot
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
-from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL
+from robotmdm.robot.motion import feature_columns
 
 LOG_FIELDS = ("step", "loss", "l_mdm", "critic_term", "realism", "wall_time_s", "anchor")
 DATA_FILTERS = ("all", "clean", "critic", "tracked")
@@ -81,31 +80,20 @@ ANCHOR_COLUMNS = ("upper", "all")
 
 def critic_gradient_columns(columns: str) -> torch.Tensor | None:
     """Bool (47,) mask of the feature columns that ``critic_columns`` lets the critic term's gradient reach (None:
-    every column). 'lower': ROOT_HEIGHT, ROOT_VEL_XY, ROOT_YAW_RATE, ROOT_ROT and the leg DoFs' JOINT_POS and
-    JOINT_VEL columns (robot/motion.py layout; the leg DoFs are the robot's ``lower_body_dofs``)."""
-    if columns == "all":
-        return None
-    if columns != "lower":
+    every column). 'lower': the root block and the leg DoFs' JOINT_POS and JOINT_VEL columns
+    (robot/motion.py :func:`feature_columns`)."""
+    if columns not in CRITIC_COLUMNS:
         raise InputError(f"critic_columns must be one of {', '.join(CRITIC_COLUMNS)}, got {columns!r}")
-    legs = load_robot().lower_body_dofs
-    keep = torch.zeros(FEATURE_DIM, dtype=torch.bool)
-    keep[: JOINT_POS.start] = True  # the root block: height, planar velocity, yaw rate, rotation vector
-    keep[JOINT_POS.start + legs] = True
-    keep[JOINT_VEL.start + legs] = True
-    return keep
+    return None if columns == "all" else torch.from_numpy(feature_columns(columns))
 
 
 def anchor_column_mask(columns: str) -> torch.Tensor:
     """Bool (47,) mask of the feature columns the teacher anchor holds (:attr:`FinetuneConfig.anchor_columns`):
     'upper', the arm and neck DoFs' JOINT_POS and JOINT_VEL columns (every column that
     ``critic_gradient_columns('lower')`` leaves out); 'all', every column."""
-    if columns == "all":
-        return torch.ones(FEATURE_DIM, dtype=torch.bool)
-    if columns != "upper":
+    if columns not in ANCHOR_COLUMNS:
         raise InputError(f"anchor_columns must be one of {', '.join(ANCHOR_COLUMNS)}, got {columns!r}")
-    lower = critic_gradient_columns("lower")
-    assert lower is not None
-    return ~lower
+    return torch.from_numpy(feature_columns(columns))
 
 
 @dataclass

@@ -32,7 +32,7 @@ from torch import nn
 from robotmdm.learn.diffusion.text_encoder import EMBED_DIM
 from robotmdm.learn.normalization import feature_std_floor, live_columns
 from robotmdm.robot.errors import InputError
-from robotmdm.robot.motion import FEATURE_DIM, MOTION_FPS
+from robotmdm.robot.motion import FEATURE_DIM, MOTION_FPS, feature_columns
 
 
 @dataclass
@@ -266,9 +266,15 @@ class SwitchedMDM(MDM):
     chain keeps MDM's content and takes the fine-tune's physical corrections. Both must share the feature
     normaliser (a fine-tune keeps its base's); each sample of a batch is routed by its own t, so training-style
     batches of mixed steps work too. Sampling, guidance and every consumer of :class:`MDM` see one model.
+
+    ``columns`` splits the prediction by feature column as well (robot/motion.py :func:`feature_columns`): where the
+    refiner denoises, x0 = m * x0_refiner + (1 - m) * x0_base with m the group's (47,) mask, both models at the same
+    x_t. With 'lower' and switch_step = T the fine-tune sets the root and the legs along the whole chain and the base
+    the arms and neck (issue #16: the FID every fine-tune adds sits in the arm families, its tracking gain in the
+    legs); 'all' (default) is the plain step split.
     """
 
-    def __init__(self, config: MDMConfig, refiner: MDM, switch_step: int):
+    def __init__(self, config: MDMConfig, refiner: MDM, switch_step: int, columns: str = "all"):
         super().__init__(config)
         if refiner.config != config:
             raise InputError("SwitchedMDM: the refiner's model config differs from the base's")
@@ -276,6 +282,9 @@ class SwitchedMDM(MDM):
             raise InputError(f"SwitchedMDM: switch_step must be >= 0, got {switch_step}")
         self.refiner = refiner
         self.switch_step = int(switch_step)
+        self.columns = columns
+        self.refiner_columns = None if columns == "all" else torch.from_numpy(feature_columns(columns))
+        """(47,) bool: the columns the refiner's prediction sets where it denoises (None: every column)."""
 
     def forward(
         self,
@@ -285,16 +294,26 @@ class SwitchedMDM(MDM):
         mask: torch.Tensor,
         keep_cond: torch.Tensor | None = None,
     ) -> torch.Tensor:
-        """As :meth:`MDM.forward`; sample b is denoised by the refiner where t_b < switch_step."""
+        """As :meth:`MDM.forward`; sample b is denoised by the refiner where t_b < switch_step (on its columns only
+        when ``columns`` is not 'all')."""
         B = x_t.shape[0]
         t = torch.as_tensor(t, device=x_t.device).reshape(-1).expand(B)
         low = t < self.switch_step
+        refine = self.refiner if self.refiner_columns is None else self._refine_columns
         if not bool(low.any()):
             return super().forward(x_t, t, text_emb, mask, keep_cond)
         if bool(low.all()):
-            return self.refiner(x_t, t, text_emb, mask, keep_cond)
+            return refine(x_t, t, text_emb, mask, keep_cond)
         out = torch.empty_like(x_t)  # a mixed batch: each model on its own rows only
-        for rows, net in ((low, self.refiner), (~low, super().forward)):
+        for rows, net in ((low, refine), (~low, super().forward)):
             kc = keep_cond[rows] if keep_cond is not None else None
             out[rows] = net(x_t[rows], t[rows], text_emb[rows], mask[rows], kc)
         return out
+
+    def _refine_columns(
+        self, x_t: torch.Tensor, t: torch.Tensor, text_emb: torch.Tensor, mask: torch.Tensor, keep_cond
+    ) -> torch.Tensor:
+        assert self.refiner_columns is not None
+        base = super().forward(x_t, t, text_emb, mask, keep_cond)
+        ref = self.refiner(x_t, t, text_emb, mask, keep_cond)
+        return torch.where(self.refiner_columns.to(x_t.device), ref, base)

@@ -302,7 +302,8 @@ def load_mdm(
         refiner = MDM(config)
         check_shapes(path, refiner, state["refiner"]["model"])
         refiner.load_state_dict(state["refiner"]["model"])
-        model = SwitchedMDM(config, refiner, int(state["refiner"]["switch_step"]))
+        columns = state["refiner"].get("columns", "all")  # composites made before the column split: 'all'
+        model = SwitchedMDM(config, refiner, int(state["refiner"]["switch_step"]), columns)
         weights = {**weights, **{f"refiner.{k}": v for k, v in state["refiner"]["model"].items()}}
     else:
         model = MDM(config)
