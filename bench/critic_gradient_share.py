@@ -13,8 +13,6 @@ velocities together; the robot's ``lower_body_dofs`` / ``upper_body_dofs``), and
 from __future__ import annotations
 
 import argparse
-import platform
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +23,7 @@ from robotmdm.learn.rl.critic import load_critic
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.description import load_robot
 from robotmdm.robot.errors import InputError, run_reporting_user_errors
-from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.fileio import write_benchmark_json
 from robotmdm.robot.motion import JOINT_POS, JOINT_VEL, ROOT_ROT, pad_motions
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -79,21 +77,20 @@ def main(argv=None) -> int:
     for name, s in shares.items():
         print(f"  {name:<10} {s:.3f}")
     print("  largest columns: " + ", ".join(f"{int(c)} ({energy[c] / total:.3f})" for c in top))
-    doc = {
-        "benchmark": "bench/critic_gradient_share.py",
-        "command": " ".join(sys.argv),
-        "dataset": args.dataset,
-        "dataset_hash": ds.data_hash,
-        "critic": args.critic,
-        "mdm": args.mdm,
-        "clips": len(clips),
-        "frames": args.frames,
-        "hardware": platform.processor() or platform.machine(),
-        "share": shares,
-        "top_columns": {str(int(c)): float(energy[c] / total) for c in top},
-    }
-    atomic_write_json(args.out, doc)
-    print(f"wrote {args.out}")
+    write_benchmark_json(
+        args.out,
+        "bench/critic_gradient_share.py",
+        {
+            "dataset": args.dataset,
+            "dataset_hash": ds.data_hash,
+            "critic": args.critic,
+            "mdm": args.mdm,
+            "clips": len(clips),
+            "frames": args.frames,
+            "share": shares,
+            "top_columns": {str(int(c)): float(energy[c] / total) for c in top},
+        },
+    )
     return 0
 
 

@@ -13,8 +13,6 @@ defect were dropped. The label-free rows tell how well a filter would do on data
 from __future__ import annotations
 
 import argparse
-import platform
-import sys
 import time
 from collections import Counter
 
@@ -24,7 +22,7 @@ from robotmdm.learn.diffusion.finetune import filter_training_clips, policy_trac
 from robotmdm.learn.diffusion.train_mdm import clips_from_dataset
 from robotmdm.learn.rl.critic import load_critic
 from robotmdm.robot.errors import InputError, run_reporting_user_errors
-from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.fileio import write_benchmark_json
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,26 +76,25 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         drops = ", ".join(f"{d} {a}/{n}" for d, (a, n) in r["dropped_by_defect"].items())
         print(f"{r['filter']:<18}{r['kept']:>7}{r['clean_share']:>13.3f}{r['defective_dropped']:>19}  {drops}")
-    doc = {
-        "benchmark": "bench/data_filters.py",
-        "command": " ".join(sys.argv),
-        "dataset": args.dataset,
-        "dataset_hash": data_hash,
-        "critic": args.critic,
-        "policy": args.policy,
-        "max_frames": args.max_frames,
-        "tracked_fell": int(fell_reward[0].sum()),
-        "tracked_fall_rate": {
-            "clean": float(fell_reward[0][clean].mean()),
-            "defective": float(fell_reward[0][~clean].mean()),
+    write_benchmark_json(
+        args.out,
+        "bench/data_filters.py",
+        {
+            "dataset": args.dataset,
+            "dataset_hash": data_hash,
+            "critic": args.critic,
+            "policy": args.policy,
+            "max_frames": args.max_frames,
+            "tracked_fell": int(fell_reward[0].sum()),
+            "tracked_fall_rate": {
+                "clean": float(fell_reward[0][clean].mean()),
+                "defective": float(fell_reward[0][~clean].mean()),
+            },
+            "device": args.device,
+            "wall_s": time.perf_counter() - t0,
+            "rows": rows,
         },
-        "device": args.device,
-        "hardware": platform.processor() or platform.machine(),
-        "wall_s": time.perf_counter() - t0,
-        "rows": rows,
-    }
-    atomic_write_json(args.out, doc)
-    print(f"wrote {args.out}")
+    )
     return 0
 
 

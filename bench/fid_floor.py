@@ -15,8 +15,6 @@ shows why the floor must keep the family mix: dropping clips changes the familie
 from __future__ import annotations
 
 import argparse
-import platform
-import sys
 import time
 
 import numpy as np
@@ -25,7 +23,7 @@ from robotmdm.learn.evaluation import metrics
 from robotmdm.learn.evaluation.evaluator import load_evaluator
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.errors import InputError, run_reporting_user_errors
-from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.fileio import write_benchmark_json
 
 
 def resampled_embeddings(
@@ -79,23 +77,22 @@ def main(argv: list[str] | None = None) -> int:
         r = rows[name]
         print(f"{'random train clip, same family, ' + name:<48}{r['fid_mean']:>13.3f} +- {r['fid_std']:.3f}")
     print(f"{'(the clean test clips alone, family mix changed)':<48}{rows['clean test clips only']['fid']:>20.3f}")
-    doc = {
-        "benchmark": "bench/fid_floor.py",
-        "command": " ".join(sys.argv),
-        "dataset": args.dataset,
-        "dataset_hash": str(ds.data_hash),
-        "evaluator": args.evaluator,
-        "test_clips": len(test),
-        "test_defective_fraction": float(1 - test_clean.mean()),
-        "train_clips": len(train),
-        "train_defective_fraction": float(1 - clean.mean()),
-        "seed": args.seed,
-        "hardware": platform.processor() or platform.machine(),
-        "wall_s": time.perf_counter() - t0,
-        "rows": rows,
-    }
-    atomic_write_json(args.out, doc)
-    print(f"wrote {args.out}")
+    write_benchmark_json(
+        args.out,
+        "bench/fid_floor.py",
+        {
+            "dataset": args.dataset,
+            "dataset_hash": str(ds.data_hash),
+            "evaluator": args.evaluator,
+            "test_clips": len(test),
+            "test_defective_fraction": float(1 - test_clean.mean()),
+            "train_clips": len(train),
+            "train_defective_fraction": float(1 - clean.mean()),
+            "seed": args.seed,
+            "wall_s": time.perf_counter() - t0,
+            "rows": rows,
+        },
+    )
     return 0
 
 

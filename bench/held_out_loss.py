@@ -11,13 +11,11 @@ over those without a defect label and over those with one (the same draws per cl
 from __future__ import annotations
 
 import argparse
-import platform
-import sys
 
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.diffusion.train_mdm import clean_clips, clips_from_dataset, held_out_loss, load_mdm
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
-from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.fileio import write_benchmark_json
 
 
 def main(argv=None) -> int:
@@ -46,19 +44,18 @@ def main(argv=None) -> int:
         print(
             f"{name:<24}" + "".join(f"{rows[name][k]:18.4f}" if rows[name][k] is not None else " " * 18 for k in sets)
         )
-    doc = {
-        "benchmark": "bench/held_out_loss.py",
-        "command": " ".join(sys.argv),
-        "dataset": args.dataset,
-        "dataset_hash": data_hash,
-        "split": args.split,
-        "clips": {k: len(v) for k, v in sets.items()},
-        "seed": args.seed,
-        "hardware": platform.processor() or platform.machine(),
-        "rows": rows,
-    }
-    atomic_write_json(args.out, doc)
-    print(f"wrote {args.out}")
+    write_benchmark_json(
+        args.out,
+        "bench/held_out_loss.py",
+        {
+            "dataset": args.dataset,
+            "dataset_hash": data_hash,
+            "split": args.split,
+            "clips": {k: len(v) for k, v in sets.items()},
+            "seed": args.seed,
+            "rows": rows,
+        },
+    )
     return 0
 
 

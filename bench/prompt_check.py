@@ -15,8 +15,6 @@ Prints one row per model and writes the JSON (--out) with every motion's family 
 from __future__ import annotations
 
 import argparse
-import platform
-import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -29,7 +27,7 @@ from robotmdm.learn.evaluation.evaluator import load_evaluator
 from robotmdm.learn.evaluation.paraphrases import RETRIEVAL_RULES, FamilyRetriever
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
-from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.fileio import write_benchmark_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -95,23 +93,22 @@ def main(argv: list[str] | None = None) -> int:
         fams = ", ".join(f"{f} {n}" for f, n in r["families"].items())
         jl = f"{100 * r['joint_limit_violation_mean']:.1f} %, {100 * r['joint_limit_violation_max']:.1f} %"
         print(f"{name:<16}{h:>9}{jl:>32}  {fams}")
-    doc = {
-        "benchmark": "bench/prompt_check.py",
-        "command": " ".join(sys.argv),
-        "prompt": args.prompt,
-        "family": args.family,
-        "samples": args.samples,
-        "seconds": args.seconds,
-        "steps": args.steps or "all",
-        "guidance": args.guidance,
-        "seed": args.seed,
-        "retrieval": args.retrieval,
-        "device": args.device,
-        "hardware": platform.processor() or platform.machine(),
-        "rows": rows,
-    }
-    atomic_write_json(args.out, doc)
-    print(f"wrote {args.out}")
+    write_benchmark_json(
+        args.out,
+        "bench/prompt_check.py",
+        {
+            "prompt": args.prompt,
+            "family": args.family,
+            "samples": args.samples,
+            "seconds": args.seconds,
+            "steps": args.steps or "all",
+            "guidance": args.guidance,
+            "seed": args.seed,
+            "retrieval": args.retrieval,
+            "device": args.device,
+            "rows": rows,
+        },
+    )
     return 0
 
 

@@ -15,8 +15,6 @@ Prints a table (family x model) and writes the JSON (--out) with every prompt's 
 from __future__ import annotations
 
 import argparse
-import platform
-import sys
 import time
 from collections import defaultdict
 from pathlib import Path
@@ -27,7 +25,7 @@ from robotmdm.learn.diffusion.generate import generate_for_prompts
 from robotmdm.learn.evaluation.sides import RULES, side_named_in, side_of_motion
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
-from robotmdm.robot.fileio import atomic_write_json
+from robotmdm.robot.fileio import write_benchmark_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -100,25 +98,24 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{f:<24}{counts[f]:>4}" + "".join(f"{rows[n][f]:>12.2f}" for n in rows))
     means = {n: float(np.mean(list(r.values()))) for n, r in rows.items()}
     print(f"{'mean over families':<28}" + "".join(f"{means[n]:>12.3f}" for n in rows))
-    doc = {
-        "benchmark": "bench/side_accuracy.py",
-        "command": " ".join(sys.argv),
-        "dataset": args.dataset,
-        "dataset_hash": ds.data_hash,
-        "seconds": args.seconds,
-        "steps": args.steps or "all",
-        "guidance": args.guidance,
-        "seed": args.seed,
-        "device": args.device,
-        "hardware": platform.processor() or platform.machine(),
-        "prompts_per_family": counts,
-        "accuracy": rows,
-        "mean_over_families": means,
-        "generation_s": times,
-        "per_prompt": items,
-    }
-    atomic_write_json(args.out, doc)
-    print(f"wrote {args.out}")
+    write_benchmark_json(
+        args.out,
+        "bench/side_accuracy.py",
+        {
+            "dataset": args.dataset,
+            "dataset_hash": ds.data_hash,
+            "seconds": args.seconds,
+            "steps": args.steps or "all",
+            "guidance": args.guidance,
+            "seed": args.seed,
+            "device": args.device,
+            "prompts_per_family": counts,
+            "accuracy": rows,
+            "mean_over_families": means,
+            "generation_s": times,
+            "per_prompt": items,
+        },
+    )
     return 0
 
 

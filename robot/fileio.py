@@ -95,6 +95,23 @@ def atomic_write_json(path: str | Path, obj: Any) -> Path:
     return atomic_write_bytes(path, text.encode())
 
 
+def write_benchmark_json(path: str | Path, benchmark: str, fields: dict[str, Any]) -> Path:
+    """A benchmark script's result: {'benchmark': ``benchmark`` (its path, e.g. 'bench/fid_floor.py'), 'command': the
+    command line, 'hardware': the processor, then ``fields``} written atomically to ``path``; prints 'wrote <path>'."""
+    import platform
+    import sys
+
+    doc = {
+        "benchmark": benchmark,
+        "command": " ".join(sys.argv),
+        "hardware": platform.processor() or platform.machine(),
+        **fields,
+    }
+    out = atomic_write_json(path, doc)
+    print(f"wrote {path}")
+    return out
+
+
 def atomic_save_npz(path: str | Path, **arrays: Any) -> Path:
     """``np.savez_compressed`` through :func:`atomic_write` (the name is kept exactly)."""
     import numpy as np

@@ -301,13 +301,10 @@ def teacher_anchor(
     """sum_{valid frames, columns} (x0_pred - q(x_t, t, c))^2 / (valid frames x columns): the student's prediction
     ``x0_pred`` (B, n, 47, the student's normalised units) against the frozen ``teacher``'s at the same ``x_t``, steps
     ``t`` (B,) and caption drop ``keep_cond`` (B,), over the (47,) bool ``columns`` (None: all). The teacher runs
-    in eval mode without gradient. Both models must share one normaliser (:func:`check_same_normalizer`): the
-    noised input means the same motion to both only then."""
+    without gradient, as given (:func:`finetune` loads it frozen in eval mode). Both models must share one normaliser
+    (:func:`check_same_normalizer`): the noised input means the same motion to both only then."""
     with torch.no_grad():
-        was_training = teacher.training
-        teacher.eval()
         q = teacher(x_t, t, text_emb, mask, keep_cond)
-        teacher.train(was_training)
     m = mask.to(x0_pred.dtype)[..., None]
     sq = (x0_pred - q) ** 2 * m
     width = x0_pred.shape[-1]
