@@ -431,6 +431,11 @@ def _generate(args: argparse.Namespace) -> int:
     if args.timeline or args.keyframe or args.root_path or args.keep_body or args.body_from:
         from robotmdm.learn.diffusion.timeline import ComposeConfig, generate_composed
 
+        if args.guidance_interval is not None:
+            from robotmdm.robot.errors import InputError
+
+            raise InputError("--guidance-interval: not supported with --timeline, --keyframe, --root-path, --keep-body")
+
         config = ComposeConfig(
             checkpoint=checkpoint,
             timeline=args.timeline,
@@ -474,6 +479,7 @@ def _generate(args: argparse.Namespace) -> int:
             **vars(_select_config(args)), checkpoint=checkpoint, prompts=args.prompt, seconds=args.seconds,
             guidance=args.guidance, steps=args.steps, sampler=args.sampler, text_cache=args.text_cache,
             use_ema=not args.no_ema, allow_encoder=not args.no_encoder, plant_feet=_plant_feet(args),
+            guidance_interval=args.guidance_interval,
         )  # fmt: skip
         return _write_verified(lambda: generate_verified(cfg), args)
     motions = generate(
@@ -490,6 +496,7 @@ def _generate(args: argparse.Namespace) -> int:
         use_ema=not args.no_ema,
         allow_encoder=not args.no_encoder,
         plant_feet=_plant_feet(args),
+        guidance_interval=args.guidance_interval,
     )
     for path, m in zip(save_motions(motions, args.out), motions):
         print(f"wrote {path} (joint-limit violations in {100 * m.meta['joint_limit_violation']:.1f}% of frames)")
@@ -633,6 +640,11 @@ def _add_mdm(sub) -> None:
     g.add_argument("--samples", type=positive_int, default=1, help="motions per prompt")
     g.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
     g.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale s")
+    g.add_argument(
+        "--guidance-interval", type=unit_float, nargs=2, metavar=("LO", "HI"), default=None,
+        help="apply the guidance only at noise fractions in (LO, HI] of the reverse process (0 1: every step, the "
+        "default); elsewhere the conditional prediction alone, one pass instead of two",
+    )  # fmt: skip
     g.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
     g.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: the model's)")
     g.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
@@ -882,6 +894,7 @@ def _evaluate_table2(args: argparse.Namespace) -> int:
         mm_texts=args.mm_texts,
         mm_generations=args.mm_generations,
         guidance=args.guidance,
+        guidance_interval=args.guidance_interval,
         steps=args.steps,
         sampler=args.sampler,
         physdiff_timestep=args.physdiff_timestep,
@@ -989,6 +1002,11 @@ def _add_robotmdm(sub) -> None:
     t.add_argument("--mm-texts", type=nonneg_int, default=100, help="captions for MultiModality")
     t.add_argument("--mm-generations", type=positive_int, default=30, help="generations per caption for MultiModality")
     t.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale")
+    t.add_argument(
+        "--guidance-interval", type=unit_float, nargs=2, metavar=("LO", "HI"), default=None,
+        help="apply the guidance only at noise fractions in (LO, HI] of the reverse process (0 1: every step, the "
+        "default); elsewhere the conditional prediction alone, one pass instead of two",
+    )  # fmt: skip
     t.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
     t.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: each model's)")
     t.add_argument("--physdiff-timestep", type=nonneg_int, default=1, help="diffusion step of the PhysDiff projection")

@@ -84,6 +84,10 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=6.0, help="motion length [s]")
     ap.add_argument("--steps", type=int, default=None, help="sampling steps (default: all 50)")
     ap.add_argument("--guidance", type=float, default=2.5)
+    ap.add_argument(
+        "--guidance-interval", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+        help="guidance only at noise fractions in (LO, HI] (generate --guidance-interval; default: every step)",
+    )  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--text-cache", default="runs/paraphrase_texts.npz", help="embedding cache (.npz)")
@@ -169,6 +173,7 @@ def main() -> int:
         motions = generate(
             ckpt, prompts, seconds=args.seconds, samples=args.samples, seed=args.seed, guidance=args.guidance,
             device=args.device, text_cache=args.text_cache, steps=args.steps, allow_encoder=not args.no_encoder,
+            guidance_interval=args.guidance_interval,
         )  # fmt: skip
         gen_s = time.perf_counter() - t0
         labels = [f for f in truth for _ in range(args.samples)]
@@ -218,6 +223,7 @@ def main() -> int:
         "seconds": args.seconds,
         "steps": args.steps or "all",
         "guidance": args.guidance,
+        "guidance_interval": args.guidance_interval,
         "seed": args.seed,
         "retrieval": args.retrieval,
         "prompts_equal_to_a_training_caption": overlap,

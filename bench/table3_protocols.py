@@ -72,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gen-seconds", type=float, default=10.0)
     ap.add_argument("--gen-steps", type=int, default=None, help="sampling steps (default: all)")
     ap.add_argument("--gen-sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: each model's)")
+    ap.add_argument(
+        "--gen-guidance-interval", type=float, nargs=2, metavar=("LO", "HI"), default=None,
+        help="guidance only at noise fractions in (LO, HI] (generate --guidance-interval; default: every step)",
+    )  # fmt: skip
     ap.add_argument("--episodes", type=int, default=2048)
     ap.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
     ap.add_argument("--protocols", nargs="*", default=list(PROTOCOLS), help=f"some of {list(PROTOCOLS)}")
@@ -121,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         per = max(args.verified, 1)  # candidates per prompt, request-major
         cands = generate_for_prompts(Path(ckpt), [p for p in prompts for _ in range(per)], args.gen_seconds,
                                      args.seed, steps=args.gen_steps, sampler=args.gen_sampler,
-                                     device=args.device, batch_size=256,
+                                     device=args.device, batch_size=256, guidance_interval=args.gen_guidance_interval,
                                      text_cache=args.texts, allow_encoder=not args.no_encoder)  # fmt: skip
         ms = cands[::per]  # each prompt's first candidate: the plain rows (no selection)
         feats = [m.features for m in ms]

@@ -25,8 +25,8 @@ from robotmdm.learn.evaluation.table2 import (
     PENDING,
     EvalClip,
     Table2Config,
-    _generate,
     evaluate_table2,
+    sample_in_length_order,
 )
 from robotmdm.learn.rl.critic import load_critic, realism_per_motion
 from robotmdm.robot.errors import InputError
@@ -203,6 +203,22 @@ def test_table2_sampler_reaches_every_generated_row(models, monkeypatch):
     assert ddim["rows"]["Dataset"] == ddpm["rows"]["Dataset"] and ddim["rows"]["MDM"] != ddpm["rows"]["MDM"]
 
 
+def test_table2_guidance_interval_reaches_every_generated_row(models, monkeypatch):
+    """--guidance-interval: every generated row's sampler gets it, the note names it, a bad one is refused."""
+    tmp, base, ft, ev, test = models
+    seen = []
+    real = table2_module.sample_motions
+    monkeypatch.setattr(
+        table2_module, "sample_motions", lambda *a, **kw: seen.append(kw["guidance_interval"]) or real(*a, **kw)
+    )
+    cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2gi"), replications=1, guidance_interval=(0.2, 0.6))
+    res = evaluate_table2(cfg, clips=test)
+    assert seen and set(seen) == {(0.2, 0.6)}
+    assert "noise fractions (0.2, 0.6]" in res["note"]
+    with pytest.raises(InputError, match="--guidance-interval"):
+        evaluate_table2(_config(tmp, base, ft, ev, guidance_interval=(0.6, 0.2)), clips=test)
+
+
 def test_physdiff_sampler(models):
     tmp, base, *_ = models
     model, sched, _ = load_mdm(base.out)
@@ -274,7 +290,7 @@ def test_generate_chunks_padded_batches_in_input_order():
 
     lengths = np.array([30, 12, 30, 7, 21, 12, 9])
     emb = torch.arange(7.0)[:, None].repeat(1, 384)
-    motions = _generate(sampler, emb, lengths, 3, torch.Generator())
+    motions = sample_in_length_order(sampler, emb, lengths, 3, torch.Generator())
     assert [m.shape for m in motions] == [(n, FEATURE_DIM) for n in lengths]
     assert all(m.dtype == np.float32 and np.all(m == i) for i, m in enumerate(motions))
     # Sorted by length, chunks of 3, each padded to its longest motion.

@@ -93,6 +93,8 @@ class VerifiedGenerateConfig(SelectConfig):
     """Length of every motion [s]."""
     guidance: float = 2.5
     """Classifier-free guidance scale."""
+    guidance_interval: tuple[float, float] | None = None
+    """Noise fractions (lo, hi] where the guidance applies (generate's ``guidance_interval``; None: every step)."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps)."""
     sampler: str | None = None
@@ -339,7 +341,7 @@ def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
             cfg.checkpoint, [cfg.prompts[r] for r in requests], seconds=cfg.seconds, samples=cfg.candidates,
             seed=cfg.seed + k * ROUND_SEED_STRIDE, guidance=cfg.guidance, device=cfg.device,
             text_cache=cfg.text_cache, steps=cfg.steps, sampler=cfg.sampler, use_ema=cfg.use_ema,
-            allow_encoder=cfg.allow_encoder, plant_feet=cfg.plant_feet,
+            allow_encoder=cfg.allow_encoder, plant_feet=cfg.plant_feet, guidance_interval=cfg.guidance_interval,
         )  # fmt: skip
 
     return select_in_rounds(sample, [repr(p) for p in cfg.prompts], cfg)

@@ -8,6 +8,12 @@ frames out of every attention, so the padding never influences a motion's valid 
 Each motion's meta holds the prompt, seed, guidance, steps, checkpoint and the fraction of frames
 with a joint position outside the robot's joint range (``joint_limit_violation``).
 
+Guidance in a limited interval (Kynkaanniemi et al. 2024, "Applying Guidance in a Limited Interval Improves Sample
+and Distribution Quality in Diffusion Models"): with ``guidance_interval=(lo, hi)`` the scale s applies only at the
+steps t whose noise fraction u = (t + 1) / T lies in (lo, hi]; elsewhere x0 is the conditional prediction alone
+(s = 1: one forward pass instead of two). At high noise guidance pulls every sample of a prompt towards the same
+few motions; at low noise it has little left to decide.
+
 Prompts the model does not know: a checkpoint's caption index (:class:`CaptionIndex`, the training
 captions and their sentence embeddings, ``<checkpoint>.captions.npz`` or ``captions.npz`` beside it)
 gives every prompt its nearest training captions and their cosine similarity; a prompt whose best
@@ -73,6 +79,27 @@ def sampling_generator(seed: int, device: torch.device | str) -> torch.Generator
     return torch.Generator(device=dev if dev.type == "cuda" else "cpu").manual_seed(int(seed))
 
 
+def check_guidance_interval(
+    interval: Sequence[float] | None, name: str = "guidance_interval"
+) -> tuple[float, float] | None:
+    """``interval`` as a (lo, hi) pair of floats with 0 <= lo < hi <= 1 (noise fractions), or None (every step)."""
+    if interval is None:
+        return None
+    vals = tuple(float(v) for v in interval)
+    if len(vals) != 2 or not all(np.isfinite(vals)) or not 0.0 <= vals[0] < vals[1] <= 1.0:
+        raise InputError(f"{name}: expected LO HI with 0 <= LO < HI <= 1 (noise fractions), got {interval}")
+    return vals[0], vals[1]
+
+
+def guidance_at(t: int, num_train_timesteps: int, guidance: float, interval: tuple[float, float] | None) -> float:
+    """The guidance scale of reverse step t (0 .. T-1): ``guidance`` where the step's noise fraction
+    u = (t + 1) / T lies in the interval (lo, hi], else 1 (the conditional prediction); every step when None."""
+    if interval is None:
+        return guidance
+    u = (t + 1) / num_train_timesteps
+    return guidance if interval[0] < u <= interval[1] else 1.0
+
+
 @contextlib.contextmanager
 def fast_matmul(device: torch.device | str) -> Iterator[None]:
     """TF32 matrix products on CUDA inside the block (about 3x the float32 rate on H100), restored after.
@@ -109,6 +136,7 @@ def sample_motions(
     lengths: Sequence[int] | np.ndarray | None = None,
     x_T: torch.Tensor | None = None,
     progress: tqdm | None = None,
+    guidance_interval: tuple[float, float] | None = None,
 ) -> torch.Tensor:
     """Sample B motions for text embeddings ``text_emb`` (B, 384) in one padded batch of ``n_frames``.
 
@@ -116,10 +144,12 @@ def sample_motions(
     ``n_frames``); the denoiser's key-padding mask hides the rest. ``x_T``: (B, n_frames, 47) initial
     noise in the normalised space (None: drawn from ``generator``). Returns de-normalised (B, n_frames, 47)
     features, zero on padded frames f >= lengths[b]. ``progress``: a tqdm bar advanced once per reverse step.
+    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (:func:`guidance_at`; None: every step).
     """
     dev = text_emb.device
     B = text_emb.shape[0]
     mask = frame_mask(check_lengths(lengths, B, n_frames), n_frames, dev)
+    interval = check_guidance_interval(guidance_interval)
     gdev = generator.device if generator is not None else dev
     scheduler.set_timesteps(steps)
     shape = (B, n_frames, model.config.feature_dim)
@@ -131,7 +161,8 @@ def sample_motions(
         raise InputError(f"x_T: expected initial noise of shape {shape}, got {tuple(x_T.shape)}")
     for t in scheduler.timesteps.tolist():
         tt = torch.full((B,), t, dtype=torch.long, device=dev)
-        x0 = model.guided_x0(x, tt, text_emb, mask, guidance)
+        s_t = guidance_at(t, scheduler.config.num_train_timesteps, guidance, interval)
+        x0 = model.guided_x0(x, tt, text_emb, mask, s_t)
         if gdev != dev:  # the step's noise comes from the generator's device
             x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
         else:
@@ -162,6 +193,7 @@ def generate(
     progress: bool = True,
     warn_unknown: bool = True,
     plant_feet: bool = False,
+    guidance_interval: Sequence[float] | None = None,
 ) -> list[Motion]:
     """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
 
@@ -170,6 +202,7 @@ def generate(
     ``warn_unknown``: one stderr line per prompt far from every training caption (see the module docstring).
     ``plant_feet``: re-derive each motion's root path from its planted feet (robot/plant_feet.py); the
     report goes into the meta (``plant_feet``).
+    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (:func:`guidance_at`; None: every step).
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:
@@ -185,6 +218,7 @@ def generate(
         raise InputError(f"--seconds: must be a positive number, got {seconds}")
     if not np.isfinite(guidance):
         raise InputError(f"guidance must be finite, got {guidance}")
+    interval = check_guidance_interval(guidance_interval, "--guidance-interval")
     check_device(device, "--device")
     model, scheduler, card = load_mdm(model_ckpt, device, use_ema=use_ema)
     fps = model.config.fps
@@ -207,7 +241,16 @@ def generate(
     with fast_matmul(device), bar:
         chunks = [
             sample_motions(
-                model, scheduler, text[i : i + batch_size], n_frames, guidance, g, steps, sampler, progress=bar
+                model,
+                scheduler,
+                text[i : i + batch_size],
+                n_frames,
+                guidance,
+                g,
+                steps,
+                sampler,
+                progress=bar,
+                guidance_interval=interval,
             )
             for i in starts
         ]
@@ -227,6 +270,7 @@ def generate(
             "sample": k % samples,
             "seed": seed,
             "guidance": guidance,
+            "guidance_interval": list(interval) if interval is not None else None,
             "steps": int(len(scheduler.timesteps)),
             "sampler": sampler or scheduler.config.sampler,
             "checkpoint": str(model_ckpt),
@@ -253,6 +297,7 @@ def generate_for_prompts(
     batch_size: int = 64,
     text_cache: str | Path | None = None,
     allow_encoder: bool = False,
+    guidance_interval: Sequence[float] | None = None,
 ) -> list[Motion]:
     """One motion per entry of ``prompts`` (repeats allowed, each its own noise), in that order, sampled in
     batches of ``batch_size``.
@@ -270,7 +315,7 @@ def generate_for_prompts(
         out += generate(
             ckpt, prompts[i : i + MAX_MOTIONS_PER_CALL], seconds=seconds, samples=1, seed=chunk_seed,
             guidance=guidance, device=device, text_cache=text_cache, steps=steps, sampler=sampler,
-            allow_encoder=allow_encoder, batch_size=batch_size,
+            allow_encoder=allow_encoder, batch_size=batch_size, guidance_interval=guidance_interval,
         )  # fmt: skip
     return out
 

@@ -33,7 +33,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robotmdm.learn.diffusion.generate import fast_matmul, sample_motions, sampling_generator
+from robotmdm.learn.diffusion.generate import (
+    check_guidance_interval,
+    fast_matmul,
+    sample_motions,
+    sampling_generator,
+)
 from robotmdm.learn.diffusion.physdiff import Projection, policy_projection, sample_physdiff
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, checkpoint_text_cache
 from robotmdm.learn.diffusion.train_mdm import load_mdm
@@ -87,6 +92,9 @@ class Table2Config:
     """Generations per caption for MultiModality (HumanML3D: 30; at least 10)."""
     guidance: float = 2.5
     """Classifier-free guidance scale."""
+    guidance_interval: tuple[float, float] | None = None
+    """Noise fractions (lo, hi] where the guidance applies, the conditional prediction elsewhere
+    (learn/diffusion/generate.py :func:`guidance_at`); None: every step. Every generated row but PhysDiff's."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps, 50)."""
     sampler: str | None = None
@@ -132,9 +140,11 @@ def _validate(c: Table2Config) -> None:
         raise InputError(f"batch_size must be >= 1, got {c.batch_size}")
     if c.sampler not in (None, "ddpm", "ddim"):
         raise InputError(f"sampler must be 'ddpm', 'ddim' or None, got {c.sampler!r}")
+    check_guidance_interval(c.guidance_interval, "--guidance-interval")
 
 
-def _test_clips(dataset: str) -> list[EvalClip]:
+def load_test_clips(dataset: str) -> list[EvalClip]:
+    """The dataset's test clips that have captions, in dataset order."""
     from robotmdm.robot.dataset import load_dataset
 
     ds = load_dataset(dataset)
@@ -150,7 +160,7 @@ Sampler = Callable[[torch.Tensor, int, torch.Generator, np.ndarray], torch.Tenso
 (B, n, 47), motion b valid on its first lengths[b] frames."""
 
 
-def _generate(
+def sample_in_length_order(
     sampler: Sampler, emb: torch.Tensor, lengths: np.ndarray, batch: int, g: torch.Generator
 ) -> list[np.ndarray]:
     """One motion (lengths[i], 47) float32 per row i of ``emb`` (B, 384), in input order.
@@ -197,7 +207,7 @@ def evaluate_table2(
     if clips is None:
         if not cfg.dataset:
             raise InputError("evaluate table2: no dataset given (--dataset)")
-        clips = _test_clips(cfg.dataset)
+        clips = load_test_clips(cfg.dataset)
     for name in cfg.extra_models:
         if name in ROWS:
             raise InputError(f"extra_models: row name {name!r} is one of the paper's rows {ROWS}")
@@ -234,10 +244,11 @@ def evaluate_table2(
     reference = [c.features for c in clips]
     ref_emb = evaluator.embed_motions(reference)
     mm_texts = min(cfg.mm_texts, n)
+    interval = check_guidance_interval(cfg.guidance_interval)
 
     def model_sampler(model, sched) -> Sampler:
         return lambda e, f, g, ln: sample_motions(
-            model, sched, e, f, cfg.guidance, g, cfg.steps, cfg.sampler, lengths=ln
+            model, sched, e, f, cfg.guidance, g, cfg.steps, cfg.sampler, lengths=ln, guidance_interval=interval
         )
 
     samplers: dict[str, Sampler] = {name: model_sampler(m, sched) for name, (m, sched, _) in generators.items()}
@@ -268,12 +279,12 @@ def evaluate_table2(
                 bar.update(1)
                 return out
             g = sampling_generator(int(rng.integers(2**62)), device)
-            motions = _generate(samplers[name], text_emb, lengths, cfg.batch_size, g)
+            motions = sample_in_length_order(samplers[name], text_emb, lengths, cfg.batch_size, g)
             m_eval = evaluator.embed_motions(motions)
             first_replication.setdefault(name, m_eval)
             mm_idx = rng.choice(n, mm_texts, replace=False)
             mm_emb_text = text_emb[torch.from_numpy(np.repeat(mm_idx, cfg.mm_generations)).to(device)]
-            mm_motions = _generate(
+            mm_motions = sample_in_length_order(
                 samplers[name], mm_emb_text, np.repeat(lengths[mm_idx], cfg.mm_generations), cfg.batch_size, g
             )
             mm = evaluator.embed_motions(mm_motions).reshape(mm_texts, cfg.mm_generations, -1)
@@ -284,7 +295,8 @@ def evaluate_table2(
 
         return once
 
-    notes = [f"{n} test motions, R = {cfg.replications} replications, guidance {cfg.guidance}."]
+    where = "" if interval is None else f" at noise fractions ({interval[0]:g}, {interval[1]:g}] (1 elsewhere)"
+    notes = [f"{n} test motions, R = {cfg.replications} replications, guidance {cfg.guidance}{where}."]
     notes.append("Dataset MultiModality does not apply (one motion per caption).")
     if status["PhysDiff"] != "run":
         notes.append(f"PhysDiff {status['PhysDiff']}.")
