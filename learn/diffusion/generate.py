@@ -11,8 +11,9 @@ with a joint position outside the robot's joint range (``joint_limit_violation``
 Guidance in a limited interval (Kynkaanniemi et al. 2024, "Applying Guidance in a Limited Interval Improves Sample
 and Distribution Quality in Diffusion Models"): with ``guidance_interval=(lo, hi)`` the scale s applies only at the
 steps t whose noise fraction u = (t + 1) / T lies in (lo, hi]; elsewhere x0 is the conditional prediction alone
-(s = 1: one forward pass instead of two). At high noise guidance pulls every sample of a prompt towards the same
-few motions; at low noise it has little left to decide.
+(s = 1: one forward pass instead of two). On the paper's image models guidance at high noise costs variety; on
+our MDM the prompt is settled at high noise, and the clean half of the chain can go unguided (docs/RESULTS.md,
+"Session 23 (CPU)").
 
 Prompts the model does not know: a checkpoint's caption index (:class:`CaptionIndex`, the training
 captions and their sentence embeddings, ``<checkpoint>.captions.npz`` or ``captions.npz`` beside it)
