@@ -36,7 +36,7 @@ from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.learn.evaluation import metrics
 from robotmdm.learn.evaluation.evaluator import load_evaluator
-from robotmdm.learn.evaluation.table2 import EvalClip, load_test_clips, sample_in_length_order
+from robotmdm.learn.evaluation.table2 import load_test_clips, sample_in_length_order
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import write_benchmark_json
 
@@ -77,12 +77,13 @@ def main(argv=None) -> int:
     models = name_value_pairs(args.models, "--models", "NAME=CHECKPOINT")
     dev = torch.device(args.device)
     evaluator, _ = load_evaluator(args.evaluator, dev)
-    clips = [c for c in load_test_clips(args.dataset)][: args.max_motions]
+    clips = load_test_clips(args.dataset)[: args.max_motions]
     if len(clips) < metrics.R_PRECISION_BATCH:
         raise InputError(f"{args.dataset}: {len(clips)} test clips with captions; R-precision needs 32")
     rng = np.random.default_rng(args.seed)
     captions = [c.captions[rng.integers(len(c.captions))] for c in clips]
     emb = TextEmbedder(args.text_cache, allow_encoder=False).embed(captions, "caption")
+    text_eval = evaluator.embed_texts(emb)
     protocol = {"dataset": args.dataset, "max_motions": len(clips), "seed": args.seed, "evaluator": args.evaluator}
     out = Path(args.out)
     rows: dict[str, dict] = {}
@@ -92,16 +93,19 @@ def main(argv=None) -> int:
             rows = old.get("rows", {})
     t_start = time.monotonic()
     todo = [(m, s) for m in models for s in settings if f"{m} {s}" not in rows]
+    loaded: dict[str, tuple] = {}  # model name -> (model, scheduler, clip lengths, reference embeddings)
     bar = tqdm(todo, desc="guidance settings", unit="row")
-    for name, setting in bar:
+    for done, (name, setting) in enumerate(bar):
         if args.budget_min is not None and time.monotonic() - t_start > 60 * args.budget_min:
-            print(f"budget of {args.budget_min} min spent; {len(todo) - len(rows)} row(s) left for the next run")
+            print(f"budget of {args.budget_min} min spent; {len(todo) - done} row(s) left for the next run")
             break
         bar.set_postfix_str(f"{name} {setting}")
-        model, sched, _ = load_mdm(models[name], dev)
-        mf = min(evaluator.config.max_frames, model.config.max_frames)
-        cut = [EvalClip(c.features[:mf], c.captions, c.family) for c in clips]
-        lengths = np.array([c.features.shape[0] for c in cut])
+        if name not in loaded:
+            model, sched, _ = load_mdm(models[name], dev)
+            mf = min(evaluator.config.max_frames, model.config.max_frames)
+            feats = [c.features[:mf] for c in clips]
+            loaded = {name: (model, sched, np.array([f.shape[0] for f in feats]), evaluator.embed_motions(feats))}
+        model, sched, lengths, ref = loaded[name]
         scale, interval = settings[setting]
         sched.set_timesteps(None)
         T = sched.config.num_train_timesteps
@@ -115,9 +119,8 @@ def main(argv=None) -> int:
             text, g = torch.from_numpy(emb).to(dev), sampling_generator(SAMPLING_SEED, dev)
             motions = sample_in_length_order(sampler, text, lengths, args.batch_size, g)
         sample_s = time.perf_counter() - t0
-        ref = evaluator.embed_motions([c.features for c in cut])
         res = metrics.protocol_metrics(
-            evaluator.embed_texts(emb), evaluator.embed_motions(motions), ref, np.random.default_rng(args.seed)
+            text_eval, evaluator.embed_motions(motions), ref, np.random.default_rng(args.seed)
         )
         rows[f"{name} {setting}"] = {
             "model": name, "checkpoint": models[name], "setting": setting, "guidance": scale,

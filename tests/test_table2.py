@@ -212,9 +212,11 @@ def test_table2_guidance_interval_reaches_every_generated_row(models, monkeypatc
         table2_module, "sample_motions", lambda *a, **kw: seen.append(kw["guidance_interval"]) or real(*a, **kw)
     )
     cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2gi"), replications=1, guidance_interval=(0.2, 0.6))
-    res = evaluate_table2(cfg, clips=test)
+    cfg.physdiff_timestep = 12  # on the 5-step schedule
+    res = evaluate_table2(cfg, clips=test, projection=_still)
     assert seen and set(seen) == {(0.2, 0.6)}
     assert "noise fractions (0.2, 0.6]" in res["note"]
+    assert "PhysDiff's row is guided at every step" in res["note"] and res["rows"]["PhysDiff"] != NOT_RUN
     with pytest.raises(InputError, match="--guidance-interval"):
         evaluate_table2(_config(tmp, base, ft, ev, guidance_interval=(0.6, 0.2)), clips=test)
 

@@ -300,6 +300,8 @@ def evaluate_table2(
     notes.append("Dataset MultiModality does not apply (one motion per caption).")
     if status["PhysDiff"] != "run":
         notes.append(f"PhysDiff {status['PhysDiff']}.")
+    elif interval is not None:
+        notes.append("PhysDiff's row is guided at every step (its sampler takes no interval).")
     note = " ".join(notes)
 
     def ckpt(path: str | None) -> dict[str, Any] | None:
