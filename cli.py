@@ -255,6 +255,7 @@ def _compare(args: argparse.Namespace) -> int:
         seed=args.seed,
         seconds=args.seconds,
         guidance=args.guidance,
+        guidance_interval=args.guidance_interval,
         steps=args.steps,
         text_cache=args.text_cache,
         allow_encoder=not args.no_encoder,
@@ -265,6 +266,15 @@ def _compare(args: argparse.Namespace) -> int:
     summary = compare(config)
     print(f"wrote {summary['output']}")
     return 0
+
+
+def _add_guidance_interval(parser) -> None:
+    """``--guidance-interval LO HI`` of every sampling subcommand (learn/diffusion/scheduler.py ``guidance_at``)."""
+    parser.add_argument(
+        "--guidance-interval", type=unit_float, nargs=2, metavar=("LO", "HI"), default=None,
+        help="apply the guidance only at noise fractions in (LO, HI] of the reverse process (0 1: every step, the "
+        "default); elsewhere the conditional prediction alone, one pass instead of two",
+    )  # fmt: skip
 
 
 def _add_render(sub) -> None:
@@ -359,6 +369,7 @@ def _add_render(sub) -> None:
     m.add_argument("--seed", type=nonneg_int, default=0, help="sampling seed, the same for both models")
     m.add_argument("--seconds", type=positive_float, default=5.0, help="motion length [s] (default: 5)")
     m.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale s")
+    _add_guidance_interval(m)
     m.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
     m.add_argument(
         "--text-cache",
@@ -431,11 +442,6 @@ def _generate(args: argparse.Namespace) -> int:
     if args.timeline or args.keyframe or args.root_path or args.keep_body or args.body_from:
         from robotmdm.learn.diffusion.timeline import ComposeConfig, generate_composed
 
-        if args.guidance_interval is not None:
-            from robotmdm.robot.errors import InputError
-
-            raise InputError("--guidance-interval: not supported with --timeline, --keyframe, --root-path, --keep-body")
-
         config = ComposeConfig(
             checkpoint=checkpoint,
             timeline=args.timeline,
@@ -444,6 +450,7 @@ def _generate(args: argparse.Namespace) -> int:
             samples=args.samples,
             seed=args.seed,
             guidance=args.guidance,
+            guidance_interval=args.guidance_interval,
             steps=args.steps,
             sampler=args.sampler,
             transition_s=args.transition,
@@ -640,11 +647,7 @@ def _add_mdm(sub) -> None:
     g.add_argument("--samples", type=positive_int, default=1, help="motions per prompt")
     g.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
     g.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale s")
-    g.add_argument(
-        "--guidance-interval", type=unit_float, nargs=2, metavar=("LO", "HI"), default=None,
-        help="apply the guidance only at noise fractions in (LO, HI] of the reverse process (0 1: every step, the "
-        "default); elsewhere the conditional prediction alone, one pass instead of two",
-    )  # fmt: skip
+    _add_guidance_interval(g)
     g.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
     g.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: the model's)")
     g.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
@@ -1002,11 +1005,7 @@ def _add_robotmdm(sub) -> None:
     t.add_argument("--mm-texts", type=nonneg_int, default=100, help="captions for MultiModality")
     t.add_argument("--mm-generations", type=positive_int, default=30, help="generations per caption for MultiModality")
     t.add_argument("--guidance", type=finite_float, default=2.5, help="classifier-free guidance scale")
-    t.add_argument(
-        "--guidance-interval", type=unit_float, nargs=2, metavar=("LO", "HI"), default=None,
-        help="apply the guidance only at noise fractions in (LO, HI] of the reverse process (0 1: every step, the "
-        "default); elsewhere the conditional prediction alone, one pass instead of two",
-    )  # fmt: skip
+    _add_guidance_interval(t)
     t.add_argument("--steps", type=positive_int, default=None, help="sampling steps (default: all diffusion steps)")
     t.add_argument("--sampler", choices=["ddpm", "ddim"], default=None, help="sampler (default: each model's)")
     t.add_argument("--physdiff-timestep", type=nonneg_int, default=1, help="diffusion step of the PhysDiff projection")

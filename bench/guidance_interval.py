@@ -25,13 +25,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robotmdm.learn.diffusion.generate import (
-    check_guidance_interval,
-    fast_matmul,
-    guidance_at,
-    sample_motions,
-    sampling_generator,
-)
+from robotmdm.learn.diffusion.generate import fast_matmul, sample_motions, sampling_generator
+from robotmdm.learn.diffusion.scheduler import check_guidance_interval, guidance_at
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.learn.evaluation import metrics

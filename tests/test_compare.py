@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -193,6 +194,20 @@ def test_compare_end_to_end(policy, tmp_path, capsys):
     still = cv2.imread(str(png))
     assert s["output"] == str(png) and still.shape == (2 * H + 6, 4 * W + 3 * 4, 3)
     assert still[:H].std() > 0 and still[H + 6 :].std() > 0
+    # --guidance-interval reaches both models' sampling (each motion is generate's with it) and the summary.
+    from robotmdm.learn.app.compare import generate_pair
+    from robotmdm.learn.diffusion.generate import generate
+
+    gi = dataclasses.replace(cfg, guidance_interval=(0.5, 1.0))
+    pair = generate_pair(gi, {"MDM": Path(m["mdm"]), "RobotMDM": Path(m["robotmdm"])})
+    for name, ckpt in (("MDM", m["mdm"]), ("RobotMDM", m["robotmdm"])):
+        (ref,) = generate(
+            ckpt, [PROMPT], seconds=0.5, seed=3, text_cache=m["cache"], allow_encoder=False, guidance_interval=(0.5, 1)
+        )
+        np.testing.assert_array_equal(pair[name].features, ref.features)
+        assert pair[name].meta["guidance_interval"] == [0.5, 1.0]
+    s = compare(dataclasses.replace(gi, out=str(tmp_path / "gi.png"), still_frames=2))
+    assert s["guidance_interval"] == [0.5, 1.0] and summary["guidance_interval"] is None
 
 
 def test_still_frame_indices():

@@ -1,6 +1,6 @@
 """Guidance in a limited interval (generate --guidance-interval): which steps are guided, bit-identity with the
-plain sampler where the interval is the whole chain, agreement with a reverse loop written out by hand, and the
-clear refusal of a bad interval."""
+plain sampler where the interval is the whole chain, agreement with a reverse loop written out by hand, the
+timeline sampler's agreement with the plain one, and the clear refusal of a bad interval."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import torch
 from test_mdm import PROMPTS, TINY, fake_cache, synthetic_clips, tiny_config
 
 import cli
-from robotmdm.learn.diffusion.generate import check_guidance_interval, generate, guidance_at, sample_motions
+from robotmdm.learn.diffusion.generate import generate, sample_motions
 from robotmdm.learn.diffusion.mdm import MDM
-from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig, check_guidance_interval, guidance_at
 from robotmdm.learn.diffusion.text_encoder import EMBED_DIM
 from robotmdm.learn.diffusion.train_mdm import train_mdm
 from robotmdm.robot.errors import InputError
@@ -100,9 +100,14 @@ def test_generate_records_the_interval_and_the_cli_refuses_a_bad_one(tmp_path, c
         code = cli.main([*base, "--guidance-interval", *bad])
         err = capsys.readouterr().err
         assert code == 2 and "--guidance-interval" in err and len(err.strip().splitlines()) == 1
-    code = cli.main([*base, "--guidance-interval", "0.2", "0.6", "--timeline", "0-1: a robot waves"])
-    err = capsys.readouterr().err
-    assert code == 2 and "not supported with --timeline" in err and len(err.strip().splitlines()) == 1
+    # A one-segment timeline of the same prompt is the same motion (one window: the plain sampler), interval too.
+    tl = str(tmp_path / "tl")
+    timeline = ["--timeline", f"0-1: {PROMPTS[0]}", "--out", tl]
+    assert cli.main([*base, "--guidance-interval", "0.2", "0.6", *timeline]) == 0
+    capsys.readouterr()
+    (saved_tl,) = sorted((tmp_path / "tl").glob("*.npz"))
+    np.testing.assert_allclose(np.load(saved_tl)["features"], inter.features, atol=1e-5)
+    assert json.loads(saved_tl.with_suffix(".json").read_text())["guidance_interval"] == [0.2, 0.6]
 
 
 EVALUATOR = Path(__file__).resolve().parents[1] / "checkpoints" / "evaluator.pt"

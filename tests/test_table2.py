@@ -206,17 +206,22 @@ def test_table2_sampler_reaches_every_generated_row(models, monkeypatch):
 def test_table2_guidance_interval_reaches_every_generated_row(models, monkeypatch):
     """--guidance-interval: every generated row's sampler gets it, the note names it, a bad one is refused."""
     tmp, base, ft, ev, test = models
-    seen = []
-    real = table2_module.sample_motions
+    seen, seen_physdiff = [], []
+    real, real_physdiff = table2_module.sample_motions, table2_module.sample_physdiff
     monkeypatch.setattr(
         table2_module, "sample_motions", lambda *a, **kw: seen.append(kw["guidance_interval"]) or real(*a, **kw)
+    )
+    monkeypatch.setattr(
+        table2_module,
+        "sample_physdiff",
+        lambda *a, **kw: seen_physdiff.append(kw["guidance_interval"]) or real_physdiff(*a, **kw),
     )
     cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2gi"), replications=1, guidance_interval=(0.2, 0.6))
     cfg.physdiff_timestep = 12  # on the 5-step schedule
     res = evaluate_table2(cfg, clips=test, projection=_still)
     assert seen and set(seen) == {(0.2, 0.6)}
+    assert seen_physdiff and set(seen_physdiff) == {(0.2, 0.6)} and res["rows"]["PhysDiff"] != NOT_RUN
     assert "noise fractions (0.2, 0.6]" in res["note"]
-    assert "PhysDiff's row is guided at every step" in res["note"] and res["rows"]["PhysDiff"] != NOT_RUN
     with pytest.raises(InputError, match="--guidance-interval"):
         evaluate_table2(_config(tmp, base, ft, ev, guidance_interval=(0.6, 0.2)), clips=test)
 
@@ -228,6 +233,11 @@ def test_physdiff_sampler(models):
     a = sample_motions(model, sched, emb, 30, 2.5, torch.Generator().manual_seed(4), steps=5)
     b = sample_physdiff(model, sched, emb, 30, _still, (), 2.5, torch.Generator().manual_seed(4), steps=5)
     torch.testing.assert_close(a, b, rtol=0, atol=0)  # no projection: plain MDM sampling
+    gi = dict(steps=5, guidance_interval=(0.5, 1))
+    a_i = sample_motions(model, sched, emb, 30, 2.5, torch.Generator().manual_seed(4), **gi)
+    b_i = sample_physdiff(model, sched, emb, 30, _still, (), 2.5, torch.Generator().manual_seed(4), **gi)
+    torch.testing.assert_close(a_i, b_i, rtol=0, atol=0)  # and with a guidance interval
+    assert (a_i - a).abs().max() > 1e-4
     calls = []
 
     def project(motions):

@@ -158,6 +158,13 @@ def test_one_window_plan_is_the_plain_sampler():
     plan = WindowPlan(50, 1, [Window(0, 0, 50, 0, np.ones(50))])
     ours = sample_plan(model, sched, plan, emb, 2.5, torch.Generator().manual_seed(4), steps=10)
     torch.testing.assert_close(ours, plain, atol=1e-5, rtol=1e-5)
+    # --guidance-interval: the same scale schedule as the plain sampler's (which tests/test_guidance_interval.py
+    # checks against a reverse loop written by hand), and a different motion from the every-step one.
+    kw = dict(steps=10, guidance_interval=(0.5, 1.0))
+    plain_i = sample_motions(model, sched, emb, 50, 2.5, torch.Generator().manual_seed(4), **kw)
+    ours_i = sample_plan(model, sched, plan, emb, 2.5, torch.Generator().manual_seed(4), **kw)
+    torch.testing.assert_close(ours_i, plain_i, atol=1e-5, rtol=1e-5)
+    assert (ours_i - ours).abs().max() > 1e-3
 
 
 def test_seams_blend_crossfades_where_a_hard_cut_jumps():

@@ -152,6 +152,8 @@ class CompareConfig:
     ``generate --timeline`` (``learn.diffusion.timeline``; windows joined by its default method)."""
     guidance: float = 2.5
     """Classifier-free guidance scale s."""
+    guidance_interval: tuple[float, float] | None = None
+    """Noise fractions (lo, hi] where the guidance applies (``generate --guidance-interval``; None: every step)."""
     steps: int | None = None
     """Sampling steps (None: every diffusion step)."""
     text_cache: str | None = None
@@ -176,15 +178,15 @@ def generate_pair(config: CompareConfig, models: dict[str, Path]) -> dict[str, M
             (m,) = generate_composed(
                 ComposeConfig(
                     checkpoint=str(ckpt), timeline=config.timeline, seed=config.seed, guidance=config.guidance,
-                    steps=config.steps, device=config.torch_device, text_cache=config.text_cache,
-                    allow_encoder=config.allow_encoder,
+                    guidance_interval=config.guidance_interval, steps=config.steps, device=config.torch_device,
+                    text_cache=config.text_cache, allow_encoder=config.allow_encoder,
                 )
             )  # fmt: skip
         else:
             (m,) = generate(
                 ckpt, [config.prompt], seconds=config.seconds, samples=1, seed=config.seed, guidance=config.guidance,
                 device=config.torch_device, text_cache=config.text_cache, steps=config.steps,
-                allow_encoder=config.allow_encoder,
+                allow_encoder=config.allow_encoder, guidance_interval=config.guidance_interval,
             )  # fmt: skip
         m.meta["model"] = name
         motions[name] = m
@@ -297,6 +299,8 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
         "prompt": config.prompt,
         "timeline": first.meta.get("timeline") if config.timeline is not None else None,
         "seed": config.seed,
+        "guidance": config.guidance,
+        "guidance_interval": list(config.guidance_interval) if config.guidance_interval is not None else None,
         "seconds": first.duration_s if config.timeline is not None else config.seconds,
         "output": str(out),
         "models": {

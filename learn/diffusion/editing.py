@@ -46,7 +46,7 @@ import numpy as np
 import torch
 
 from robotmdm.learn.diffusion.mdm import MDM
-from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, NUM_JOINTS, ROOT_VEL_XY, ROOT_YAW_RATE
 
@@ -347,13 +347,18 @@ def sample_plan(
     constraints: list[Constraints | None] | None = None,
     batch_size: int = 64,
     reports: list[ConstraintReport] | None = None,
+    guidance_interval: tuple[float, float] | None = None,
 ) -> torch.Tensor:
     """Sample the B motions of ``plan`` (module docstring); returns de-normalised (B, N, 47) features.
 
     ``text_table``: (T, 384) embeddings that ``Window.text`` indexes; ``constraints``: one per motion
     (None: free); ``batch_size``: windows per denoiser call; ``reports``: filled per motion.
+    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (scheduler.guidance_at; None: every
+    step); every window of a step gets the same scale.
     """
     plan.validate(model.config.max_frames)
+    interval = check_guidance_interval(guidance_interval)
+    n_train = scheduler.config.num_train_timesteps
     dev = text_table.device
     B, N, D = plan.batch, plan.n_frames, model.config.feature_dim
     ops: list[ConstraintOperator | None] = [None] * B
@@ -382,11 +387,12 @@ def sample_plan(
 
     def predict(windows: list[Window], xw: torch.Tensor, mask: torch.Tensor, t: int) -> torch.Tensor:
         emb = text_table[torch.as_tensor([w.text for w in windows], device=dev)]
+        s_t = guidance_at(t, n_train, guidance, interval)
         out = []
         for s in range(0, len(windows), batch_size):
             sl = slice(s, s + batch_size)
             tt = torch.full((xw[sl].shape[0],), t, dtype=torch.long, device=dev)
-            out.append(model.guided_x0(xw[sl], tt, emb[sl], mask[sl], guidance))
+            out.append(model.guided_x0(xw[sl], tt, emb[sl], mask[sl], s_t))
         return torch.cat(out)
 
     if plan.method == "blend":

@@ -39,7 +39,7 @@ from tqdm import tqdm
 
 from robotmdm.learn.diffusion.caption_index import CaptionIndex, caption_index_path, prompt_familiarity
 from robotmdm.learn.diffusion.mdm import MDM
-from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts, checkpoint_text_cache
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.robot.devices import check_device
@@ -78,27 +78,6 @@ def sampling_generator(seed: int, device: torch.device | str) -> torch.Generator
     """
     dev = torch.device(device)
     return torch.Generator(device=dev if dev.type == "cuda" else "cpu").manual_seed(int(seed))
-
-
-def check_guidance_interval(
-    interval: Sequence[float] | None, name: str = "guidance_interval"
-) -> tuple[float, float] | None:
-    """``interval`` as a (lo, hi) pair of floats with 0 <= lo < hi <= 1 (noise fractions), or None (every step)."""
-    if interval is None:
-        return None
-    vals = tuple(float(v) for v in interval)
-    if len(vals) != 2 or not all(np.isfinite(vals)) or not 0.0 <= vals[0] < vals[1] <= 1.0:
-        raise InputError(f"{name}: expected LO HI with 0 <= LO < HI <= 1 (noise fractions), got {interval}")
-    return vals[0], vals[1]
-
-
-def guidance_at(t: int, num_train_timesteps: int, guidance: float, interval: tuple[float, float] | None) -> float:
-    """The guidance scale of reverse step t (0 .. T-1): ``guidance`` where the step's noise fraction
-    u = (t + 1) / T lies in the interval (lo, hi], else 1 (the conditional prediction); every step when None."""
-    if interval is None:
-        return guidance
-    u = (t + 1) / num_train_timesteps
-    return guidance if interval[0] < u <= interval[1] else 1.0
 
 
 @contextlib.contextmanager
@@ -145,7 +124,8 @@ def sample_motions(
     ``n_frames``); the denoiser's key-padding mask hides the rest. ``x_T``: (B, n_frames, 47) initial
     noise in the normalised space (None: drawn from ``generator``). Returns de-normalised (B, n_frames, 47)
     features, zero on padded frames f >= lengths[b]. ``progress``: a tqdm bar advanced once per reverse step.
-    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (:func:`guidance_at`; None: every step).
+    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (scheduler.guidance_at; None:
+    every step).
     """
     dev = text_emb.device
     B = text_emb.shape[0]
@@ -203,7 +183,8 @@ def generate(
     ``warn_unknown``: one stderr line per prompt far from every training caption (see the module docstring).
     ``plant_feet``: re-derive each motion's root path from its planted feet (robot/plant_feet.py); the
     report goes into the meta (``plant_feet``).
-    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (:func:`guidance_at`; None: every step).
+    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (scheduler.guidance_at; None:
+    every step).
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:

@@ -29,7 +29,7 @@ import torch
 
 from robotmdm.learn.diffusion.generate import check_lengths, frame_mask
 from robotmdm.learn.diffusion.mdm import MDM
-from robotmdm.learn.diffusion.scheduler import DiffusionScheduler
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at
 from robotmdm.robot.errors import InputError
 
 Projection = Callable[[list[np.ndarray]], list[np.ndarray]]
@@ -91,13 +91,16 @@ def sample_physdiff(
     steps: int | None = None,
     sampler: str | None = None,
     lengths: Sequence[int] | np.ndarray | None = None,
+    guidance_interval: tuple[float, float] | None = None,
 ) -> torch.Tensor:
     """Sample B motions with physics projections at the timesteps ``project_at``; de-normalised (B, n, 47).
 
     ``text_emb``: (B, 384); ``lengths``: (B,) ints in [1, n_frames] (None: all ``n_frames``), padded
-    frames f >= lengths[b] of the result are zero. Without projections (``project_at`` empty) the result
-    equals :func:`learn.diffusion.generate.sample_motions` for the same generator state and lengths.
+    frames f >= lengths[b] of the result are zero. ``guidance_interval``: (lo, hi) noise fractions where ``guidance``
+    applies (scheduler.guidance_at; None: every step). Without projections (``project_at`` empty) the result
+    equals :func:`learn.diffusion.generate.sample_motions` for the same generator state, lengths and interval.
     """
+    interval = check_guidance_interval(guidance_interval)
     dev = text_emb.device
     B = text_emb.shape[0]
     lens = check_lengths(lengths, B, n_frames)
@@ -112,7 +115,8 @@ def sample_physdiff(
     x = torch.randn((B, n_frames, model.config.feature_dim), generator=generator, device=gdev).to(dev)
     for t in schedule:
         tt = torch.full((B,), t, dtype=torch.long, device=dev)
-        x0 = model.guided_x0(x, tt, text_emb, mask, guidance)
+        s_t = guidance_at(t, scheduler.config.num_train_timesteps, guidance, interval)
+        x0 = model.guided_x0(x, tt, text_emb, mask, s_t)
         if t in project_at:
             # Steps 1-3 of the module docstring: de-normalise, simulate each motion over its valid frames,
             # re-normalise there; padded frames keep the denoiser's x_0.

@@ -26,6 +26,7 @@ The denoiser predicts x_0 (MDM, and RobotMDM's Eq. 6), so ``step`` takes ``model
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import torch
@@ -190,3 +191,26 @@ class DiffusionScheduler:
 
     def to_dict(self) -> dict:
         return asdict(self.config)
+
+
+# Guidance in a limited interval (Kynkaanniemi et al. 2024): the reverse schedule of the guidance scale, shared by
+# every sampler (learn/diffusion/generate.py, editing.py, physdiff.py).
+def check_guidance_interval(
+    interval: Sequence[float] | None, name: str = "guidance_interval"
+) -> tuple[float, float] | None:
+    """``interval`` as a (lo, hi) pair of floats with 0 <= lo < hi <= 1 (noise fractions), or None (every step)."""
+    if interval is None:
+        return None
+    vals = tuple(float(v) for v in interval)
+    if len(vals) != 2 or not all(math.isfinite(v) for v in vals) or not 0.0 <= vals[0] < vals[1] <= 1.0:
+        raise InputError(f"{name}: expected LO HI with 0 <= LO < HI <= 1 (noise fractions), got {interval}")
+    return vals[0], vals[1]
+
+
+def guidance_at(t: int, num_train_timesteps: int, guidance: float, interval: tuple[float, float] | None) -> float:
+    """The guidance scale of reverse step t (0 .. T-1): ``guidance`` where the step's noise fraction
+    u = (t + 1) / T lies in the interval (lo, hi], else 1 (the conditional prediction); every step when None."""
+    if interval is None:
+        return guidance
+    u = (t + 1) / num_train_timesteps
+    return guidance if interval[0] < u <= interval[1] else 1.0

@@ -41,6 +41,7 @@ from robotmdm.learn.diffusion.editing import (
     sample_plan,
 )
 from robotmdm.learn.diffusion.generate import fast_matmul, joint_limit_violation, sampling_generator
+from robotmdm.learn.diffusion.scheduler import check_guidance_interval
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.robot.errors import InputError
@@ -456,6 +457,9 @@ class ComposeConfig:
     """Seed of the sampling noise."""
     guidance: float = 2.5
     """Classifier-free guidance scale s."""
+    guidance_interval: tuple[float, float] | None = None
+    """Noise fractions (lo, hi] where the guidance applies (learn/diffusion/scheduler.py ``guidance_at``; None: every
+    step)."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps)."""
     sampler: str | None = None
@@ -549,11 +553,13 @@ def sample_timelines(
     batch_size: int = 64,
     reports: list[ConstraintReport] | None = None,
     seam_limit: SeamLimitConfig | None = None,
+    guidance_interval: tuple[float, float] | None = None,
 ) -> tuple[torch.Tensor, list[list[tuple[int, int]]]]:
     """One motion per timeline (all of one length), in one batch of windows; each with ``constraint``.
     The seams between segments are then kept within the joint speed limits (:func:`limit_seams` with
     ``seam_limit``, default :class:`SeamLimitConfig`; ``SeamLimitConfig(speed_fraction=0)``: raw), unless
     a constraint holds joint positions (keyframes, a fixed body), which the projection would move.
+    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (None: every step).
 
     Returns the de-normalised features (B, N, 47) and each timeline's segment frame ranges.
     """
@@ -573,7 +579,7 @@ def sample_timelines(
         feats = sample_plan(
             model, scheduler, plan, emb, guidance, generator, steps, sampler,
             constraints=[constraint] * len(timelines) if constraint is not None else None,
-            batch_size=batch_size, reports=reports,
+            batch_size=batch_size, reports=reports, guidance_interval=guidance_interval,
         )  # fmt: skip
     if not holds_joints(constraint) and any(len(rg) > 1 for rg in ranges):
         out = feats.float().cpu().numpy()
@@ -591,6 +597,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         raise InputError(f"--samples must be >= 1, got {cfg.samples}")
     if not math.isfinite(cfg.guidance):
         raise InputError(f"--guidance must be finite, got {cfg.guidance}")
+    interval = check_guidance_interval(cfg.guidance_interval, "--guidance-interval")
     if not cfg.transition_s >= 0:
         raise InputError(f"--transition must be >= 0 s, got {cfg.transition_s}")
     model, scheduler, card = load_mdm(cfg.checkpoint, cfg.device, use_ema=cfg.use_ema)
@@ -615,7 +622,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         model, scheduler, timelines, embedder, guidance=cfg.guidance, generator=g, steps=cfg.steps,
         sampler=cfg.sampler, transition_s=cfg.transition_s, method=cfg.method, constraint=constraint,
         batch_size=cfg.batch_size, reports=reports,
-        seam_limit=SeamLimitConfig(speed_fraction=0.0) if cfg.raw_seams else None,
+        seam_limit=SeamLimitConfig(speed_fraction=0.0) if cfg.raw_seams else None, guidance_interval=interval,
     )  # fmt: skip
     transition = usable_transition(cfg.transition_s, fps, model.config.max_frames)
     feats = feats.float().cpu().numpy()
@@ -635,6 +642,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
             "sample": b % cfg.samples,
             "seed": cfg.seed,
             "guidance": cfg.guidance,
+            "guidance_interval": list(interval) if interval is not None else None,
             "steps": int(len(scheduler.timesteps)),
             "sampler": cfg.sampler or scheduler.config.sampler,
             "checkpoint": str(cfg.checkpoint),

@@ -33,13 +33,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robotmdm.learn.diffusion.generate import (
-    check_guidance_interval,
-    fast_matmul,
-    sample_motions,
-    sampling_generator,
-)
+from robotmdm.learn.diffusion.generate import fast_matmul, sample_motions, sampling_generator
 from robotmdm.learn.diffusion.physdiff import Projection, policy_projection, sample_physdiff
+from robotmdm.learn.diffusion.scheduler import check_guidance_interval
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, checkpoint_text_cache
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.learn.evaluation import metrics
@@ -94,7 +90,7 @@ class Table2Config:
     """Classifier-free guidance scale."""
     guidance_interval: tuple[float, float] | None = None
     """Noise fractions (lo, hi] where the guidance applies, the conditional prediction elsewhere
-    (learn/diffusion/generate.py :func:`guidance_at`); None: every step. Every generated row but PhysDiff's."""
+    (learn/diffusion/scheduler.py :func:`guidance_at`); None: every step. Every generated row, PhysDiff's too."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps, 50)."""
     sampler: str | None = None
@@ -258,8 +254,9 @@ def evaluate_table2(
     if projection is not None:
         proj = projection
         samplers["PhysDiff"] = lambda e, f, g, ln: sample_physdiff(
-            mdm, sched_mdm, e, f, proj, (cfg.physdiff_timestep,), cfg.guidance, g, cfg.steps, cfg.sampler, lengths=ln
-        )
+            mdm, sched_mdm, e, f, proj, (cfg.physdiff_timestep,), cfg.guidance, g, cfg.steps, cfg.sampler, lengths=ln,
+            guidance_interval=interval,
+        )  # fmt: skip
         status["PhysDiff"] = "run"
     else:
         status["PhysDiff"] = f"{NOT_RUN}: no tracking policy given (--policy)"
@@ -300,8 +297,6 @@ def evaluate_table2(
     notes.append("Dataset MultiModality does not apply (one motion per caption).")
     if status["PhysDiff"] != "run":
         notes.append(f"PhysDiff {status['PhysDiff']}.")
-    elif interval is not None:
-        notes.append("PhysDiff's row is guided at every step (its sampler takes no interval).")
     note = " ".join(notes)
 
     def ckpt(path: str | None) -> dict[str, Any] | None:
