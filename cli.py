@@ -268,12 +268,13 @@ def _compare(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_guidance_interval(parser) -> None:
+def _add_guidance_interval(parser, help: str | None = None) -> None:
     """``--guidance-interval LO HI`` of every sampling subcommand (learn/diffusion/scheduler.py ``guidance_at``)."""
     parser.add_argument(
         "--guidance-interval", type=unit_float, nargs=2, metavar=("LO", "HI"), default=None,
-        help="apply the guidance only at noise fractions in (LO, HI] of the reverse process (0 1: every step, the "
-        "default); elsewhere the conditional prediction alone, one pass instead of two",
+        help=help or "apply the guidance only at noise fractions in (LO, HI] of the reverse process, elsewhere the "
+        "conditional prediction alone (one pass instead of two); default: the model card's recommendation "
+        "(recommend-sampling), else every step (0 1)",
     )  # fmt: skip
 
 
@@ -1116,6 +1117,22 @@ def _compose_models(args: argparse.Namespace) -> int:
     return 0
 
 
+@command("recommend-sampling")
+def _recommend_sampling(args: argparse.Namespace) -> int:
+    from robotmdm.learn.diffusion.generate import SAMPLING_CARD_KEY, recommend_sampling
+
+    if (args.guidance_interval is None) == (not args.clear):
+        from robotmdm.robot.errors import InputError
+
+        raise InputError("recommend-sampling: give --guidance-interval LO HI or --clear")
+    card = recommend_sampling(args.checkpoint, None if args.clear else args.guidance_interval, args.measured)
+    rec = card[SAMPLING_CARD_KEY]
+    said = "cleared" if rec is None else f"guidance at noise fractions ({rec['guidance_interval'][0]:g}, "
+    said += "" if rec is None else f"{rec['guidance_interval'][1]:g}]"
+    print(f"{args.checkpoint}: sampling recommendation {said} (used when no --guidance-interval is given)")
+    return 0
+
+
 @command("track")
 def _track(args: argparse.Namespace) -> int:
     from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
@@ -1279,6 +1296,16 @@ def _add_controller(sub) -> None:
         help="feature columns the refiner sets where it denoises: all (default), lower (root and legs), upper (arms)",
     )  # fmt: skip
     x.add_argument("--out", type=output_file, required=True, help="checkpoint to write (a .json card beside it)")
+
+    x = sub.add_parser(
+        "recommend-sampling",
+        help="record in an MDM / RobotMDM card the guidance interval that generate, compare, demo, serve and "
+        "evaluate table2 use when none is given",
+    )  # fmt: skip
+    x.add_argument("checkpoint", help="MDM or RobotMDM checkpoint whose card (.json beside it) gets the setting")
+    _add_guidance_interval(x, "the noise fractions (LO, HI] where the guidance is to apply (0 1: every step)")
+    x.add_argument("--clear", action="store_true", help="remove the recommendation (every step again)")
+    x.add_argument("--measured", default=None, help="where the setting was measured, e.g. 'docs/RESULTS.md, ...'")
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")
     k.add_argument("--motion", required=True, help="motion file (.npz)")

@@ -110,6 +110,49 @@ def test_generate_records_the_interval_and_the_cli_refuses_a_bad_one(tmp_path, c
     assert json.loads(saved_tl.with_suffix(".json").read_text())["guidance_interval"] == [0.2, 0.6]
 
 
+def test_model_card_recommendation_is_the_default_and_an_argument_overrides_it(tmp_path, capsys):
+    from robotmdm.learn.checkpoint import load_checkpoint, read_card
+    from robotmdm.learn.diffusion.generate import card_guidance_interval, recommend_sampling
+
+    fake_cache(tmp_path / "texts.npz")
+    cfg = tiny_config(tmp_path, max_steps=2)
+    train_mdm(cfg, clips=synthetic_clips())
+    kw = dict(seconds=1.0, steps=5, text_cache=cfg.text_cache, allow_encoder=False)
+    plain = generate(cfg.out, PROMPTS[:1], **kw)[0]
+    inter = generate(cfg.out, PROMPTS[:1], guidance_interval=[0.5, 1.0], **kw)[0]
+    assert plain.meta["guidance_interval_from"] == "default" and inter.meta["guidance_interval_from"] == "argument"
+    assert cli.main(["recommend-sampling", cfg.out, "--guidance-interval", "0.5", "1", "--measured", "test"]) == 0
+    assert "(0.5, 1]" in capsys.readouterr().out
+    card = read_card(cfg.out)
+    assert card["sampling"] == {"guidance_interval": [0.5, 1.0], "measured": "test"}
+    load_checkpoint(cfg.out, "mdm")  # the checkpoint and its hash are untouched: it still verifies
+    rec = generate(cfg.out, PROMPTS[:1], **kw)[0]
+    assert rec.meta["guidance_interval"] == [0.5, 1.0] and rec.meta["guidance_interval_from"] == "model card"
+    np.testing.assert_array_equal(rec.features, inter.features)
+    every = generate(cfg.out, PROMPTS[:1], guidance_interval=[0, 1], **kw)[0]  # the argument wins: every step
+    np.testing.assert_array_equal(every.features, plain.features)
+    assert every.meta["guidance_interval_from"] == "argument"
+    recommend_sampling(cfg.out, None)
+    assert card_guidance_interval(read_card(cfg.out)) is None
+    np.testing.assert_array_equal(generate(cfg.out, PROMPTS[:1], **kw)[0].features, plain.features)
+    # Refusals, one line each: no setting, both, a critic's card, a missing file, a broken recommendation.
+    (tmp_path / "x.pt").write_bytes(b"")
+    (tmp_path / "x.pt.json").write_text('{"kind": "critic"}')
+    for argv, msg in [
+        ([cfg.out], "give --guidance-interval LO HI or --clear"),
+        ([cfg.out, "--clear", "--guidance-interval", "0.5", "1"], "give --guidance-interval LO HI or --clear"),
+        ([str(tmp_path / "x.pt"), "--clear"], "expected an MDM or RobotMDM"),
+        ([str(tmp_path / "none.pt"), "--clear"], "checkpoint not found"),
+    ]:
+        assert cli.main(["recommend-sampling", *argv]) == 2
+        err = capsys.readouterr().err.strip()
+        assert msg in err and len(err.splitlines()) == 1, err
+    card["sampling"] = {"guidance_interval": [0.9, 0.1]}
+    Path(cfg.out + ".json").write_text(json.dumps(card))
+    with pytest.raises(InputError, match="model card 'sampling'"):
+        generate(cfg.out, PROMPTS[:1], **kw)
+
+
 EVALUATOR = Path(__file__).resolve().parents[1] / "checkpoints" / "evaluator.pt"
 
 

@@ -4,6 +4,7 @@ tiny MDM, tiny fine-tuned RobotMDM, tiny evaluator and a hand-made velocity crit
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -224,6 +225,39 @@ def test_table2_guidance_interval_reaches_every_generated_row(models, monkeypatc
     assert "noise fractions (0.2, 0.6]" in res["note"]
     with pytest.raises(InputError, match="--guidance-interval"):
         evaluate_table2(_config(tmp, base, ft, ev, guidance_interval=(0.6, 0.2)), clips=test)
+
+
+def test_table2_rows_take_their_model_cards_guidance_interval(models, tmp_path):
+    """Without --guidance-interval each row samples as generate would: with its card's recommendation; the JSON
+    and the note say which rows took one; --guidance-interval overrides every card."""
+    import shutil
+
+    from robotmdm.learn.diffusion.generate import recommend_sampling
+
+    tmp, base, ft, ev, test = models
+    ft_rec = tmp_path / "robotmdm.pt"
+    shutil.copy(ft.out, ft_rec)
+    shutil.copy(ft.out + ".json", str(ft_rec) + ".json")
+    recommend_sampling(ft_rec, (0.5, 1.0), "a test")
+    kw = dict(replications=1, extra_models={"plain": ft.out})
+    res = evaluate_table2(
+        _config(tmp, base, ft, ev, robotmdm=str(ft_rec), out=str(tmp_path / "card"), **kw), clips=test
+    )
+    used = json.loads(Path(res["paths"][0]).read_text())["guidance_intervals"]
+    assert used["RobotMDM"] == {"interval": [0.5, 1.0], "from": "model card"}
+    assert used["MDM"] == used["plain"] == {"interval": None, "from": "default"}
+    assert "from the model card: RobotMDM at noise fractions (0.5, 1]" in res["note"]
+    explicit = dict(guidance_interval=(0.5, 1.0), extra_models={"plain": ft.out}, replications=1)
+    ref = evaluate_table2(_config(tmp, base, ft, ev, out=str(tmp_path / "arg"), **explicit), clips=test)
+    assert res["rows"]["RobotMDM"] == ref["rows"]["RobotMDM"]  # the card's interval is the argument's
+    assert res["rows"]["plain"] != ref["rows"]["plain"]  # ... and a row without a card samples every step
+    every = dict(guidance_interval=(0.0, 1.0), replications=1)
+    over = evaluate_table2(
+        _config(tmp, base, ft, ev, robotmdm=str(ft_rec), out=str(tmp_path / "over"), **every), clips=test
+    )
+    over_used = json.loads(Path(over["paths"][0]).read_text())["guidance_intervals"]
+    assert over_used["RobotMDM"] == {"interval": [0.0, 1.0], "from": "argument"}
+    assert over["rows"]["RobotMDM"] == res["rows"]["plain"]
 
 
 def test_physdiff_sampler(models):

@@ -308,6 +308,7 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
                 "checkpoint": str(models[name]),
                 "realism": realism[name],
                 "joint_limit_violation": motions[name].meta.get("joint_limit_violation"),
+                "guidance_interval": motions[name].meta.get("guidance_interval"),  # the one used (card or argument)
                 **(
                     {
                         "tracking_errors": dict(tracked[name].errors),

@@ -144,7 +144,7 @@ class Viewer:
 
     def generate(self, prompt: str, model: str, seconds: float, seed: int, candidates: int = 1) -> dict[str, Any]:
         """Sample one motion (module docstring); returns its id, body frames and Realism."""
-        from robotmdm.learn.diffusion.generate import sample_motions, sampling_generator
+        from robotmdm.learn.diffusion.generate import card_guidance_interval, sample_motions, sampling_generator
         from robotmdm.learn.rl.critic import realism
         from robotmdm.robot.motion import states_from_features
 
@@ -160,14 +160,14 @@ class Viewer:
                 "candidates: best-of-N selection is not available in this build (give Viewer a choose hook)"
             )
         t0 = time.perf_counter()
-        mdm, scheduler, _ = self.models[model]
+        mdm, scheduler, card = self.models[model]
         with self.lock, self._torch.no_grad():
             emb = self.embedder.embed([prompt], "prompt")
             text = self._torch.from_numpy(np.repeat(emb, max(candidates, 1), axis=0)).to(self.config.device)
             n = int(round(seconds * mdm.config.fps))
             x = sample_motions(
                 mdm, scheduler, text, n, self.config.guidance, sampling_generator(seed, self.config.device),
-                self.config.steps,
+                self.config.steps, guidance_interval=card_guidance_interval(card, model),
             )  # fmt: skip
             feats = x.cpu().numpy().astype(np.float32)
             pick = self.choose(list(feats)) if candidates > 1 else 0

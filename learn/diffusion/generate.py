@@ -32,6 +32,7 @@ import re
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -78,6 +79,54 @@ def sampling_generator(seed: int, device: torch.device | str) -> torch.Generator
     """
     dev = torch.device(device)
     return torch.Generator(device=dev if dev.type == "cuda" else "cpu").manual_seed(int(seed))
+
+
+SAMPLING_CARD_KEY = "sampling"
+"""The model card's recommended sampling settings: ``{"guidance_interval": [lo, hi], "measured": "..."}``, written by
+``robotmdm model-card --guidance-interval``; read when a caller gives no interval."""
+
+
+def card_guidance_interval(card: dict[str, Any], path: str | Path = "checkpoint") -> tuple[float, float] | None:
+    """The guidance interval that the model card of ``path`` recommends (``sampling.guidance_interval``), or None."""
+    rec = card.get(SAMPLING_CARD_KEY)
+    if rec is None:
+        return None
+    if not isinstance(rec, dict):
+        raise InputError(f"{path}: model card '{SAMPLING_CARD_KEY}' must be a JSON object, got {type(rec).__name__}")
+    return check_guidance_interval(rec.get("guidance_interval"), f"{path}: model card '{SAMPLING_CARD_KEY}'")
+
+
+def resolve_guidance_interval(
+    requested: Sequence[float] | None,
+    card: dict[str, Any],
+    path: str | Path = "checkpoint",
+    name: str = "guidance_interval",
+) -> tuple[tuple[float, float] | None, str]:
+    """The interval a sampling run uses and where it came from: ``requested`` when given ("argument"; (0, 1) is
+    every step), else the model card's recommendation ("model card"), else None, every step ("default")."""
+    interval = check_guidance_interval(requested, name)
+    if interval is not None:
+        return interval, "argument"
+    rec = card_guidance_interval(card, path)
+    return (rec, "model card") if rec is not None else (None, "default")
+
+
+def recommend_sampling(
+    path: str | Path, guidance_interval: Sequence[float] | None, measured: str | None = None
+) -> dict[str, Any]:
+    """Write (``guidance_interval`` (lo, hi)) or clear (None) the sampling recommendation in the model card of the
+    MDM / RobotMDM checkpoint ``path``; ``measured``: where the setting was measured (a docs reference). The
+    checkpoint file and its hash are untouched. Returns the card."""
+    from robotmdm.learn.checkpoint import read_card, update_card
+
+    if not Path(path).is_file():
+        raise InputError(f"{path}: checkpoint not found")
+    card = read_card(path)
+    if card.get("kind") != "mdm":
+        raise InputError(f"{path}: is a {card.get('kind')!r} checkpoint, expected an MDM or RobotMDM ('mdm')")
+    interval = check_guidance_interval(guidance_interval, "--guidance-interval")
+    rec = None if interval is None else {"guidance_interval": list(interval), "measured": measured}
+    return update_card(path, **{SAMPLING_CARD_KEY: rec})
 
 
 @contextlib.contextmanager
@@ -183,8 +232,9 @@ def generate(
     ``warn_unknown``: one stderr line per prompt far from every training caption (see the module docstring).
     ``plant_feet``: re-derive each motion's root path from its planted feet (robot/plant_feet.py); the
     report goes into the meta (``plant_feet``).
-    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (scheduler.guidance_at; None:
-    every step).
+    ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (scheduler.guidance_at; None: the
+    model card's recommendation, else every step; (0, 1): every step). The meta records the interval used and
+    where it came from (``guidance_interval_from``: argument, model card or default).
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:
@@ -200,9 +250,10 @@ def generate(
         raise InputError(f"--seconds: must be a positive number, got {seconds}")
     if not np.isfinite(guidance):
         raise InputError(f"guidance must be finite, got {guidance}")
-    interval = check_guidance_interval(guidance_interval, "--guidance-interval")
+    check_guidance_interval(guidance_interval, "--guidance-interval")
     check_device(device, "--device")
     model, scheduler, card = load_mdm(model_ckpt, device, use_ema=use_ema)
+    interval, interval_from = resolve_guidance_interval(guidance_interval, card, model_ckpt, "--guidance-interval")
     fps = model.config.fps
     n_frames = int(round(seconds * fps))
     if not 1 <= n_frames <= model.config.max_frames:
@@ -253,6 +304,7 @@ def generate(
             "seed": seed,
             "guidance": guidance,
             "guidance_interval": list(interval) if interval is not None else None,
+            "guidance_interval_from": interval_from,
             "steps": int(len(scheduler.timesteps)),
             "sampler": sampler or scheduler.config.sampler,
             "checkpoint": str(model_ckpt),

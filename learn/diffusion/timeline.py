@@ -40,7 +40,12 @@ from robotmdm.learn.diffusion.editing import (
     WindowPlan,
     sample_plan,
 )
-from robotmdm.learn.diffusion.generate import fast_matmul, joint_limit_violation, sampling_generator
+from robotmdm.learn.diffusion.generate import (
+    fast_matmul,
+    joint_limit_violation,
+    resolve_guidance_interval,
+    sampling_generator,
+)
 from robotmdm.learn.diffusion.scheduler import check_guidance_interval
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts
 from robotmdm.learn.diffusion.train_mdm import load_mdm
@@ -458,8 +463,8 @@ class ComposeConfig:
     guidance: float = 2.5
     """Classifier-free guidance scale s."""
     guidance_interval: tuple[float, float] | None = None
-    """Noise fractions (lo, hi] where the guidance applies (learn/diffusion/scheduler.py ``guidance_at``; None: every
-    step)."""
+    """Noise fractions (lo, hi] where the guidance applies (learn/diffusion/scheduler.py ``guidance_at``; None: the
+    model card's recommendation, else every step)."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps)."""
     sampler: str | None = None
@@ -597,10 +602,13 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         raise InputError(f"--samples must be >= 1, got {cfg.samples}")
     if not math.isfinite(cfg.guidance):
         raise InputError(f"--guidance must be finite, got {cfg.guidance}")
-    interval = check_guidance_interval(cfg.guidance_interval, "--guidance-interval")
+    check_guidance_interval(cfg.guidance_interval, "--guidance-interval")
     if not cfg.transition_s >= 0:
         raise InputError(f"--transition must be >= 0 s, got {cfg.transition_s}")
     model, scheduler, card = load_mdm(cfg.checkpoint, cfg.device, use_ema=cfg.use_ema)
+    interval, interval_from = resolve_guidance_interval(
+        cfg.guidance_interval, card, cfg.checkpoint, "--guidance-interval"
+    )
     fps = model.config.fps
     if cfg.timeline is not None:
         timelines = [parse_timeline(cfg.timeline)] * cfg.samples
@@ -643,6 +651,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
             "seed": cfg.seed,
             "guidance": cfg.guidance,
             "guidance_interval": list(interval) if interval is not None else None,
+            "guidance_interval_from": interval_from,
             "steps": int(len(scheduler.timesteps)),
             "sampler": cfg.sampler or scheduler.config.sampler,
             "checkpoint": str(cfg.checkpoint),

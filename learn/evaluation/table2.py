@@ -33,7 +33,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robotmdm.learn.diffusion.generate import fast_matmul, sample_motions, sampling_generator
+from robotmdm.learn.diffusion.generate import (
+    fast_matmul,
+    resolve_guidance_interval,
+    sample_motions,
+    sampling_generator,
+)
 from robotmdm.learn.diffusion.physdiff import Projection, policy_projection, sample_physdiff
 from robotmdm.learn.diffusion.scheduler import check_guidance_interval
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, checkpoint_text_cache
@@ -90,7 +95,8 @@ class Table2Config:
     """Classifier-free guidance scale."""
     guidance_interval: tuple[float, float] | None = None
     """Noise fractions (lo, hi] where the guidance applies, the conditional prediction elsewhere
-    (learn/diffusion/scheduler.py :func:`guidance_at`); None: every step. Every generated row, PhysDiff's too."""
+    (learn/diffusion/scheduler.py :func:`guidance_at`), for every generated row, PhysDiff's too; None: each row's
+    model card recommendation (generate's default), else every step."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps, 50)."""
     sampler: str | None = None
@@ -240,14 +246,21 @@ def evaluate_table2(
     reference = [c.features for c in clips]
     ref_emb = evaluator.embed_motions(reference)
     mm_texts = min(cfg.mm_texts, n)
-    interval = check_guidance_interval(cfg.guidance_interval)
+    # Each row's interval: --guidance-interval for all, else its model card's recommendation (what generate uses).
+    intervals = {
+        name: resolve_guidance_interval(cfg.guidance_interval, card, paths[name], "--guidance-interval")
+        for name, (_, _, card) in generators.items()
+    }
+    intervals["PhysDiff"] = intervals["MDM"]
 
-    def model_sampler(model, sched) -> Sampler:
+    def model_sampler(model, sched, interval) -> Sampler:
         return lambda e, f, g, ln: sample_motions(
             model, sched, e, f, cfg.guidance, g, cfg.steps, cfg.sampler, lengths=ln, guidance_interval=interval
         )
 
-    samplers: dict[str, Sampler] = {name: model_sampler(m, sched) for name, (m, sched, _) in generators.items()}
+    samplers: dict[str, Sampler] = {
+        name: model_sampler(m, sched, intervals[name][0]) for name, (m, sched, _) in generators.items()
+    }
     status = {"Dataset": "run", **dict.fromkeys(samplers, "run")}
     if projection is None and cfg.policy is not None:
         projection = policy_projection(cfg.policy, fps)
@@ -255,7 +268,7 @@ def evaluate_table2(
         proj = projection
         samplers["PhysDiff"] = lambda e, f, g, ln: sample_physdiff(
             mdm, sched_mdm, e, f, proj, (cfg.physdiff_timestep,), cfg.guidance, g, cfg.steps, cfg.sampler, lengths=ln,
-            guidance_interval=interval,
+            guidance_interval=intervals["PhysDiff"][0],
         )  # fmt: skip
         status["PhysDiff"] = "run"
     else:
@@ -292,8 +305,14 @@ def evaluate_table2(
 
         return once
 
-    where = "" if interval is None else f" at noise fractions ({interval[0]:g}, {interval[1]:g}] (1 elsewhere)"
-    notes = [f"{n} test motions, R = {cfg.replications} replications, guidance {cfg.guidance}{where}."]
+    def where(interval) -> str:
+        return "" if interval is None else f" at noise fractions ({interval[0]:g}, {interval[1]:g}] (1 elsewhere)"
+
+    shared = check_guidance_interval(cfg.guidance_interval)
+    notes = [f"{n} test motions, R = {cfg.replications} replications, guidance {cfg.guidance}{where(shared)}."]
+    from_card = [f"{name}{where(i)}" for name, (i, src) in intervals.items() if src == "model card" and name in status]
+    if from_card:
+        notes.append(f"Guidance interval from the model card: {', '.join(from_card)}.")
     notes.append("Dataset MultiModality does not apply (one motion per caption).")
     if status["PhysDiff"] != "run":
         notes.append(f"PhysDiff {status['PhysDiff']}.")
@@ -324,6 +343,9 @@ def evaluate_table2(
             "n_motions": n,
             "replications": cfg.replications,
             "config": dataclasses.asdict(cfg),
+            "guidance_intervals": {  # per row: the interval used and where from (argument, model card, default)
+                name: {"interval": None if i is None else list(i), "from": src} for name, (i, src) in intervals.items()
+            },
             "checkpoints": checkpoints,
             "robotmdm_finetuned_from": card_rmdm.get("finetuned_from"),
             # blend-models / compose-models checkpoints: their base, fine-tune and alpha or switch step
