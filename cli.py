@@ -1111,7 +1111,7 @@ def _blend_models(args: argparse.Namespace) -> int:
 def _compose_models(args: argparse.Namespace) -> int:
     from robotmdm.learn.diffusion.blend import compose_mdm
 
-    path = compose_mdm(args.base, args.refiner, args.switch_fraction, args.out, args.columns)
+    path = compose_mdm(args.base, args.refiner, args.switch_fraction, args.out, args.columns, args.base_by_reference)
     where = "" if args.columns == "all" else f" on the {args.columns} columns ({args.base} on the rest)"
     print(f"wrote {path} ({args.base} at t >= {args.switch_fraction:g} T, {args.refiner} below{where})")
     return 0
@@ -1294,6 +1294,11 @@ def _add_controller(sub) -> None:
     x.add_argument(
         "--columns", choices=("all", "lower", "upper"), default="all",
         help="feature columns the refiner sets where it denoises: all (default), lower (root and legs), upper (arms)",
+    )  # fmt: skip
+    x.add_argument(
+        "--base-by-reference", action="store_true",
+        help="store the base as its path (relative to --out's folder) and SHA-256 instead of its weights: half the "
+        "size; the two files must then stay together",
     )  # fmt: skip
     x.add_argument("--out", type=output_file, required=True, help="checkpoint to write (a .json card beside it)")
 

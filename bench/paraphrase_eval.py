@@ -190,6 +190,7 @@ def main() -> int:
                     confusions[t][p] += 1
             rows[row_name] = {
                 "checkpoint": ckpt,
+                "guidance_interval_used": motions[0].meta["guidance_interval"],  # the argument's or the model card's
                 "plant_feet": row_name.endswith("+plant"),
                 "top1": per_family_top1(labels, pred),
                 "top1_by_rule": {rule: per_family_top1(labels, p) for rule, p in by_rule.items()},

@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         jl = [float(m.meta["joint_limit_violation"]) for m in motions]
         rows[name] = {
             "checkpoint": ckpt,
+            "guidance_interval_used": motions[0].meta["guidance_interval"],  # the model card's unless given
             "families": dict(Counter(pred).most_common()),
             "hit_rate": None if args.family is None else float(np.mean([p == args.family for p in pred])),
             "joint_limit_violation_mean": float(np.mean(jl)),

@@ -170,6 +170,42 @@ def test_composite_split_by_columns(pair, tmp_path):
     assert load_mdm(tmp_path / "u.pt")[0].columns == "upper"
 
 
+def test_composite_with_the_base_by_reference(pair, tmp_path, capsys):
+    """--base-by-reference: the base's weights come from its own file (the same predictions as the base itself on the
+    base's columns), the file is about half the embedded composite's size, and a moved or changed base is refused."""
+    import shutil
+
+    _, base, tuned = pair
+    slim_base, slim_tuned = export_slim(base, tmp_path / "mdm.pt"), export_slim(tuned, tmp_path / "ft.pt")
+    emb = compose_mdm(slim_base, slim_tuned, 1.0, tmp_path / "emb.pt", columns="lower")
+    ref = compose_mdm(slim_base, slim_tuned, 1.0, tmp_path / "ref.pt", columns="lower", base_by_reference=True)
+    assert ref.stat().st_size < 0.6 * emb.stat().st_size
+    sw, _, card = load_mdm(ref)
+    assert card["composite"]["base_by_reference"]
+    assert load_checkpoint(ref, "mdm")[0]["base_reference"]["file"] == "mdm.pt"
+    t = [0, 25, 49]
+    torch.testing.assert_close(_denoise_at(sw, t), _denoise_at(load_mdm(emb)[0], t), rtol=0, atol=0)
+    lower = torch.from_numpy(feature_columns("lower"))
+    y, y0 = _denoise_at(sw, t), _denoise_at(load_mdm(slim_base)[0], t)
+    torch.testing.assert_close(y[..., ~lower], y0[..., ~lower], rtol=0, atol=0)
+    # Moved away from its base, or beside a base that changed: one line each, through the CLI too.
+    (tmp_path / "away").mkdir()
+    shutil.copy(ref, tmp_path / "away" / "ref.pt")
+    shutil.copy(str(ref) + ".json", tmp_path / "away" / "ref.pt.json")
+    with pytest.raises(InputError, match="is not beside it"):
+        load_mdm(tmp_path / "away" / "ref.pt")
+    export_slim(tuned, tmp_path / "mdm.pt")  # another model where the base was
+    with pytest.raises(InputError, match="has changed since it was composed"):
+        load_mdm(ref)
+    gen = ["generate", "--checkpoint", str(ref), "--prompt", "a robot waves", "--seconds", "0.5", "--no-encoder"]
+    code = cli.main([*gen, "--text-cache", str(tmp_path / "none.npz"), "--out", str(tmp_path / "g")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "has changed since it was composed" in err and len(err.splitlines()) == 1
+    args = ["compose-models", base, tuned, "--switch-fraction", "1", "--base-by-reference", "--out"]
+    assert cli.main([*args, str(tmp_path / "cli.pt")]) == 0
+    assert load_checkpoint(tmp_path / "cli.pt", "mdm")[0]["base_reference"]["sha256"] == sha256_file(base)
+
+
 def test_composite_refusals(pair, tmp_path):
     _, base, tuned = pair
     with pytest.raises(InputError, match="switch-fraction"):

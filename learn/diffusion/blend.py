@@ -23,12 +23,13 @@ the base denoises the noisy steps t >= f T and the fine-tune the clean steps t <
 scored by the critic only at t < f T, so the composite keeps what the base settles at high noise (the motion's
 content) and takes the fine-tune's physical detail; with ``columns`` it splits by feature column as well (the
 fine-tune's root and legs, the base's arms: both models run at each such step). It stores both weight sets
-(twice a slim MDM's size) and loads through ``load_mdm`` like any MDM; it cannot be fine-tuned, blended or exported
-again.
+(twice a slim MDM's size), or with ``--base-by-reference`` the refiner's and the base's path and SHA-256, and loads
+through ``load_mdm`` like any MDM; it cannot be fine-tuned, blended or exported again.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -66,13 +67,22 @@ def blend_mdm(base: str | Path, tuned: str | Path, alpha: float, dst: str | Path
 
 
 def compose_mdm(
-    base: str | Path, refiner: str | Path, switch_fraction: float, dst: str | Path, columns: str = "all"
+    base: str | Path,
+    refiner: str | Path,
+    switch_fraction: float,
+    dst: str | Path,
+    columns: str = "all",
+    base_by_reference: bool = False,
 ) -> Path:
     """Write a composite of two 'mdm' checkpoints to ``dst``: ``base``'s weights at the diffusion steps
     t >= switch_fraction * T and ``refiner``'s at t < switch_fraction * T, there on the feature-column group
     ``columns`` only ('all', 'lower': the root and legs, 'upper'; the base predicts the other columns; see
     :class:`~robotmdm.learn.diffusion.mdm.SwitchedMDM`); float16 parameters, atomic, with card. The same refusals as
-    :func:`blend_mdm`."""
+    :func:`blend_mdm`.
+
+    ``base_by_reference``: store the base as its path relative to ``dst``'s folder and its SHA-256 instead of its
+    weights (half the size; what the repository ships beside checkpoints/mdm.pt); loading reads the base from
+    there and refuses, with one line, a base that is missing or has changed."""
     if not (np.isfinite(switch_fraction) and 0.0 < switch_fraction <= 1.0):
         raise InputError(f"--switch-fraction: must be in (0, 1] (the share of the chain the refiner denoises), "
                          f"got {switch_fraction}")  # fmt: skip
@@ -81,11 +91,34 @@ def compose_mdm(
     pair = _load_pair(base, refiner, dst, "a composite")
     T = int(pair.s0["diffusion_config"]["num_train_timesteps"])
     switch_step = int(round(switch_fraction * T))
-    state = _slim_state(pair.s0, _half(_weights(pair.s0), pair.params))
+    state = _slim_state(pair.s0, {} if base_by_reference else _half(_weights(pair.s0), pair.params))
     state["refiner"] = {"model": _half(_weights(pair.s1), pair.params), "switch_step": switch_step, "columns": columns}
     extra = {"switch_fraction": float(switch_fraction), "switch_step": switch_step, "num_train_timesteps": T,
-             "columns": columns}  # fmt: skip
+             "columns": columns, "base_by_reference": bool(base_by_reference)}  # fmt: skip
+    if base_by_reference:
+        rel = os.path.relpath(Path(base).resolve(), Path(dst).resolve().parent)
+        state[BASE_REFERENCE] = {"file": Path(rel).as_posix(), "sha256": sha256_file(base)}
     return _save(pair, state, dst, "composite", extra)
+
+
+BASE_REFERENCE = "base_reference"
+"""State key of a composite that names its base checkpoint ({"file": path relative to the composite's folder,
+"sha256"}) instead of holding its weights."""
+
+
+def referenced_base_weights(path: str | Path, state: dict[str, Any], device: str | torch.device) -> dict[str, Any]:
+    """The EMA weights of the base that the composite ``path`` (its ``state``) references, after checking that the
+    file exists, is the one composed (SHA-256) and has the composite's model and diffusion configs."""
+    ref = state[BASE_REFERENCE]
+    base = Path(path).resolve().parent / ref["file"]
+    if not base.is_file():
+        raise InputError(f"{path}: its base MDM {ref['file']} is not beside it ({base}); keep the two together")
+    if sha256_file(base) != ref["sha256"]:
+        raise InputError(f"{path}: its base MDM {base} has changed since it was composed; compose the two again")
+    s0, _ = load_checkpoint(base, "mdm", map_location=device)
+    if "refiner" in s0 or any(s0[k] != state[k] for k in ("model_config", "diffusion_config")):
+        raise InputError(f"{path}: its base {base} is not a plain MDM of the same model and diffusion configs")
+    return _weights(s0)
 
 
 TUNED_CARD_KEYS = ("config", "steps", "critic", "finetuned_from", "value_cap", "hardware", "wall_time_s", "metrics")

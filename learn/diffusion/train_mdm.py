@@ -297,7 +297,11 @@ def load_mdm(
     config = MDMConfig.from_dict(state["model_config"])
     weights = state["ema"]["model"] if use_ema else state["model"]
     if "refiner" in state:  # compose-models: a second denoiser for the clean end of the chain (SwitchedMDM)
+        from robotmdm.learn.diffusion.blend import BASE_REFERENCE, referenced_base_weights
         from robotmdm.learn.diffusion.mdm import SwitchedMDM
+
+        if BASE_REFERENCE in state:  # compose-models --base-by-reference: the base's weights are in its own file
+            weights = referenced_base_weights(path, state, device)
 
         refiner = MDM(config)
         check_shapes(path, refiner, state["refiner"]["model"])
