@@ -458,6 +458,7 @@ def _generate(args: argparse.Namespace) -> int:
             method=args.transition_method,
             raw_seams=args.raw_seams,
             plant_feet=_plant_feet(args),
+            project_limits=args.project_limits,
             keyframes=args.keyframe or [],
             root_path=args.root_path,
             body_from=args.body_from,
@@ -487,7 +488,7 @@ def _generate(args: argparse.Namespace) -> int:
             **vars(_select_config(args)), checkpoint=checkpoint, prompts=args.prompt, seconds=args.seconds,
             guidance=args.guidance, steps=args.steps, sampler=args.sampler, text_cache=args.text_cache,
             use_ema=not args.no_ema, allow_encoder=not args.no_encoder, plant_feet=_plant_feet(args),
-            guidance_interval=args.guidance_interval,
+            guidance_interval=args.guidance_interval, project_limits=args.project_limits,
         )  # fmt: skip
         return _write_verified(lambda: generate_verified(cfg), args)
     motions = generate(
@@ -505,6 +506,7 @@ def _generate(args: argparse.Namespace) -> int:
         allow_encoder=not args.no_encoder,
         plant_feet=_plant_feet(args),
         guidance_interval=args.guidance_interval,
+        project_limits=args.project_limits,
     )
     for path, m in zip(save_motions(motions, args.out), motions):
         print(f"wrote {path} (joint-limit violations in {100 * m.meta['joint_limit_violation']:.1f}% of frames)")
@@ -638,6 +640,11 @@ def _add_mdm(sub) -> None:
         "--root-path, which it cannot be combined with)",
     )  # fmt: skip
     g.add_argument("--no-plant-feet", action="store_true", help="keep the root's path as sampled (feet may slide)")
+    g.add_argument(
+        "--project-limits", action="store_true",
+        help="project each motion onto the robot's joint ranges, speeds and accelerations (smoothed, timing kept; "
+        "as import-bvh does for mocap); the motion's .json says what changed",
+    )  # fmt: skip
     g.add_argument(
         "--keyframe", action="append", default=None, help="TIME=motion.npz[:FRAME], TIME=pose.json or keyframes.json"
     )

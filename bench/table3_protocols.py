@@ -12,7 +12,9 @@ CPU (small)::
 
 GPU (full protocol): ``--motions 10000 --gen-seconds 10 --episodes 2048 --seconds 30 --device cuda``.
 ``--plant-feet`` adds rows ``NAME+plant``: the same motions with the root path from the planted feet
-(``generate --plant-feet``, robot/plant_feet.py). ``--verified N`` (issue #16 item 7, "verified best-of-16")
+(``generate --plant-feet``, robot/plant_feet.py); ``--project-limits`` rows ``NAME+limits``: the same motions projected
+onto the joint limits (``generate --project-limits``). Every row records its mean fraction of frames outside a joint
+range (``joint_limit_frames_mean``). ``--verified N`` (issue #16 item 7, "verified best-of-16")
 samples N candidates per prompt instead of one; the plain rows track each prompt's first candidate (no
 selection), the rows ``NAME+verifiedN`` (and ``NAME+plant+verifiedN``) what ``generate --candidates N --verify``
 returns from the same candidates (learn.app.verified.select_candidates: the critic's best ``--verify-top-k``
@@ -55,9 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.kernels.tracking import ERROR_TERMS
     from robotmdm.learn.app.verified import SelectConfig, select_candidates
     from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.diffusion.generate import generate_for_prompts
+    from robotmdm.learn.diffusion.generate import generate_for_prompts, joint_limit_violation, project_onto_limits
     from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
     from robotmdm.robot.dataset import load_dataset
+    from robotmdm.robot.description import load_robot
     from robotmdm.robot.fileio import atomic_write_json
     from robotmdm.robot.motion import Motion
     from robotmdm.robot.plant_feet import foot_slide, plant_feet_many
@@ -84,6 +87,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--critic", default=None, help="also score every model's motions by this critic's Realism")
     ap.add_argument("--plant-feet", action="store_true", help="also track each model's motions planted (NAME+plant)")
+    ap.add_argument(
+        "--project-limits", action="store_true",
+        help="also track each model's motions projected onto the joint limits (NAME+limits: generate --project-limits)",
+    )  # fmt: skip
     ap.add_argument(
         "--verified",
         type=int,
@@ -120,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
         best = int(np.nanargmax(all_r))
         out["realism_dataset_all"] = {"max": float(all_r[best]), "split_of_max": dataset.clips[best].split,
                                       "clips": int(np.isfinite(all_r).sum())}  # fmt: skip
+    joint_range = load_robot().joint_range
     for name, ckpt in name_value_pairs(args.models, "--models", "NAME=CHECKPOINT").items():
         t0 = time.perf_counter()
         per = max(args.verified, 1)  # candidates per prompt, request-major
@@ -149,6 +157,8 @@ def main(argv: list[str] | None = None) -> int:
                      "+plant": [rep["slide_after_mps"] for _, rep in planted]}  # fmt: skip
         else:
             slide = {}  # measured per row below, on the rows' motions only
+        if args.project_limits:  # the same motions projected onto the joint limits (generate --project-limits)
+            sources["+limits"] = [project_onto_limits(f, fps, joint_range)[0] for f in raw]
         first = list(range(0, len(cands), per))
         variants = [(name + tag, tag, first) for tag in sources]
         if args.verified:  # generate --candidates N --verify on the same candidates, as sampled and planted
@@ -180,6 +190,8 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 speeds = [foot_slide(f, fps)["planted_speed_mps"] for f in fs]
             out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(np.mean(speeds))
+            jl = [joint_limit_violation(f, joint_range) for f in fs]
+            out.setdefault("joint_limit_frames_mean", {})[row_name] = float(np.mean(jl))
             for proto in args.protocols:
                 t = time.perf_counter()
                 cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,

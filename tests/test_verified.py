@@ -465,6 +465,33 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
         bench.main([*argv[:-2], "--verified", "1", "--out", str(out)])
 
 
+def test_bench_table3_project_limits_rows(tiny, tmp_path):
+    """``bench/table3_protocols.py --project-limits``: a NAME+limits row tracks the same motions projected onto the
+    joint limits, and every row records its joint-limit frames (none for the projected row)."""
+    import importlib.util
+
+    from robotmdm.robot.clip import Clip
+    from robotmdm.robot.dataset import write_dataset
+
+    standing = np.zeros((60, 47), np.float32)
+    standing[:, 0] = 0.45
+    write_dataset(tmp_path / "ds", [Clip(standing, [p], "test", {"clip_id": f"c{k}"}) for k, p in enumerate(PROMPTS)],
+                  {})  # fmt: skip
+    spec = importlib.util.spec_from_file_location("bench_table3_limits", REPO / "bench" / "table3_protocols.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    out = tmp_path / "t3.json"
+    argv = ["--dataset", str(tmp_path / "ds"), "--models", f"tiny={tiny['mdm']}", "--texts", tiny["mdm"] + ".texts.npz",
+            "--no-encoder", "--motions", "2", "--project-limits", "--gen-seconds", "1", "--gen-steps", "3",
+            "--episodes", "2", "--seconds", "1", "--protocols", "first_frame/nominal", "--sim-device", "cpu",
+            "--out", str(out)]  # fmt: skip
+    assert bench.main(argv) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["rows"]) == {"tiny first_frame/nominal", "tiny+limits first_frame/nominal"}
+    assert set(doc["joint_limit_frames_mean"]) == {"tiny", "tiny+limits"}
+    assert doc["joint_limit_frames_mean"]["tiny+limits"] == 0.0 and doc["joint_limit_frames_mean"]["tiny"] >= 0.0
+
+
 def test_bench_table3_realism_range_of_every_split(tiny, tmp_path):
     """Issue 16's range check in ``bench/table3_protocols.py --critic``: generated Realism against the best test clip
     and against the best clip of any split (the data the critic learnt on), each the critic's own value."""

@@ -107,6 +107,8 @@ class VerifiedGenerateConfig(SelectConfig):
     """Load the sentence encoder for prompts missing from the cache."""
     plant_feet: bool = False
     """Re-derive each candidate's root path from its planted feet before ranking (robot/plant_feet.py)."""
+    project_limits: bool = False
+    """Project each candidate onto the robot's joint limits before ranking (generate's ``project_limits``)."""
 
 
 @dataclass
@@ -342,6 +344,7 @@ def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
             seed=cfg.seed + k * ROUND_SEED_STRIDE, guidance=cfg.guidance, device=cfg.device,
             text_cache=cfg.text_cache, steps=cfg.steps, sampler=cfg.sampler, use_ema=cfg.use_ema,
             allow_encoder=cfg.allow_encoder, plant_feet=cfg.plant_feet, guidance_interval=cfg.guidance_interval,
+            project_limits=cfg.project_limits,
         )  # fmt: skip
 
     return select_in_rounds(sample, [repr(p) for p in cfg.prompts], cfg)

@@ -224,6 +224,7 @@ def generate(
     warn_unknown: bool = True,
     plant_feet: bool = False,
     guidance_interval: Sequence[float] | None = None,
+    project_limits: bool = False,
 ) -> list[Motion]:
     """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
 
@@ -235,6 +236,8 @@ def generate(
     ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (scheduler.guidance_at; None: the
     model card's recommendation, else every step; (0, 1): every step). The meta records the interval used and
     where it came from (``guidance_interval_from``: argument, model card or default).
+    ``project_limits``: project each motion onto the robot's joint ranges, speeds and accelerations
+    (:func:`project_onto_limits`) before planting its feet; the meta's ``limits_projection`` says what changed.
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:
@@ -295,7 +298,9 @@ def generate(
     motions = []
     for k, f in enumerate(feats):
         prompt = prompts[k // samples]
-        planted = None
+        planted = projected = None
+        if project_limits:
+            f, projected = project_onto_limits(f, fps, joint_range)
         if plant_feet:
             f, planted = plant_motion(f, fps)
         meta = {
@@ -314,8 +319,28 @@ def generate(
         }
         if planted is not None:
             meta["plant_feet"] = planted
+        if projected is not None:
+            meta["limits_projection"] = projected
         motions.append(Motion(features=f, fps=fps, texts=[prompt], meta=meta))
     return motions
+
+
+def project_onto_limits(features: np.ndarray, fps: float, joint_range: np.ndarray) -> tuple[np.ndarray, dict]:
+    """A generated motion (n, 47) projected onto the robot's joint ranges (kept 0.02 rad inside), per-class joint
+    speeds and accelerations, zero-phase smoothed at 6 Hz, feet back on the ground: the projection that
+    ``dataset import-bvh`` applies to mocap (robot/mocap/feasibility.py ``project_features``, default settings).
+    Returns the float32 features and a report: its frame counts and changes, and the fraction of frames outside a
+    joint range before and after."""
+    from robotmdm.robot.mocap.feasibility import project_features
+
+    before = joint_limit_violation(features, joint_range)
+    out, report = project_features(np.asarray(features, np.float64), fps)
+    out = np.asarray(out, np.float32)
+    return out, {
+        **report,
+        "joint_limit_violation_before": before,
+        "joint_limit_violation_after": joint_limit_violation(out, joint_range),
+    }
 
 
 def generate_for_prompts(

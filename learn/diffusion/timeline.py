@@ -43,6 +43,7 @@ from robotmdm.learn.diffusion.editing import (
 from robotmdm.learn.diffusion.generate import (
     fast_matmul,
     joint_limit_violation,
+    project_onto_limits,
     resolve_guidance_interval,
     sampling_generator,
 )
@@ -479,6 +480,9 @@ class ComposeConfig:
     """Keep the seams as sampled (no :func:`limit_seams` projection onto the joint speed limits)."""
     plant_feet: bool = False
     """Re-derive each motion's root path from its planted feet (robot/plant_feet.py; not with a root path)."""
+    project_limits: bool = False
+    """Project each motion onto the robot's joint ranges, speeds and accelerations after sampling (generate's
+    ``project_limits``; a keyframed or kept joint may move by the projection)."""
     keyframes: list[str] = field(default_factory=list)
     """Keyframe specs (:func:`parse_keyframes`)."""
     root_path: str | None = None
@@ -641,7 +645,9 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
     motions = []
     for b, (segs, rg) in enumerate(zip(timelines, ranges)):
         f = feats[b]
-        planted = None
+        planted = projected = None
+        if cfg.project_limits:
+            f, projected = project_onto_limits(f, fps, joint_range)
         if cfg.plant_feet:
             f, planted = plant_feet(f, fps)
         prompt = segs[0].text if len(segs) == 1 else " | ".join(s.text for s in segs)
@@ -664,6 +670,8 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         }
         if planted is not None:
             meta["plant_feet"] = planted
+        if projected is not None:
+            meta["limits_projection"] = projected
         if constraint is not None:
             meta["constraints"] = {
                 "keyframes": cfg.keyframes,
