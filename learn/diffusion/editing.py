@@ -39,14 +39,13 @@ the constraints (legs that step with the imposed root velocity, a body that reac
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
 from robotmdm.learn.diffusion.mdm import MDM
-from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at, reverse_loop
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, NUM_JOINTS, ROOT_VEL_XY, ROOT_YAW_RATE
 
@@ -296,31 +295,6 @@ class ConstraintOperator:
             q = x[k.frame, JOINT_POS][cols].double().cpu().numpy()
             out.append(float(np.degrees(np.sqrt(np.mean((q - k.values[JOINT_POS][cols]) ** 2)))))
         return out
-
-
-def reverse_loop(
-    scheduler: DiffusionScheduler,
-    x0_fn: Callable[[torch.Tensor, int], torch.Tensor],
-    shape: tuple[int, ...],
-    device: torch.device,
-    generator: torch.Generator | None,
-    steps: int | None,
-    sampler: str | None,
-) -> torch.Tensor:
-    """The reverse process with any x_0 predictor: x_T ~ N(0, I); x_prev = step(x0_fn(x_t, t), t, x_t).
-
-    Returns the last step's x_0 (normalised), shape ``shape``.
-    """
-    gdev = generator.device if generator is not None else device
-    scheduler.set_timesteps(steps)
-    x = torch.randn(shape, generator=generator, device=gdev).to(device)
-    for t in scheduler.timesteps.tolist():
-        x0 = x0_fn(x, t)
-        if gdev != device:
-            x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(device)
-        else:
-            x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
-    return x
 
 
 def _gather(plan_windows: list[Window], n_frames: int, device) -> tuple[torch.Tensor, torch.Tensor]:

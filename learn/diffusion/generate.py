@@ -40,7 +40,7 @@ from tqdm import tqdm
 
 from robotmdm.learn.diffusion.caption_index import CaptionIndex, caption_index_path, prompt_familiarity
 from robotmdm.learn.diffusion.mdm import MDM
-from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at, reverse_loop
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder, check_texts, checkpoint_text_cache
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.robot.devices import check_device
@@ -180,25 +180,14 @@ def sample_motions(
     B = text_emb.shape[0]
     mask = frame_mask(check_lengths(lengths, B, n_frames), n_frames, dev)
     interval = check_guidance_interval(guidance_interval)
-    gdev = generator.device if generator is not None else dev
-    scheduler.set_timesteps(steps)
-    shape = (B, n_frames, model.config.feature_dim)
-    if x_T is None:
-        x = torch.randn(shape, generator=generator, device=gdev).to(dev)
-    elif tuple(x_T.shape) == shape:
-        x = x_T.to(dev)
-    else:
-        raise InputError(f"x_T: expected initial noise of shape {shape}, got {tuple(x_T.shape)}")
-    for t in scheduler.timesteps.tolist():
+    n_train = scheduler.config.num_train_timesteps
+
+    def x0_fn(x: torch.Tensor, t: int) -> torch.Tensor:
         tt = torch.full((B,), t, dtype=torch.long, device=dev)
-        s_t = guidance_at(t, scheduler.config.num_train_timesteps, guidance, interval)
-        x0 = model.guided_x0(x, tt, text_emb, mask, s_t)
-        if gdev != dev:  # the step's noise comes from the generator's device
-            x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
-        else:
-            x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
-        if progress is not None:
-            progress.update(1)
+        return model.guided_x0(x, tt, text_emb, mask, guidance_at(t, n_train, guidance, interval))
+
+    shape = (B, n_frames, model.config.feature_dim)
+    x = reverse_loop(scheduler, x0_fn, shape, dev, generator, steps, sampler, x_T=x_T, progress=progress)
     return torch.where(mask[..., None], model.normalizer.denormalize(x), 0.0)
 
 

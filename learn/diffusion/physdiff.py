@@ -29,7 +29,7 @@ import torch
 
 from robotmdm.learn.diffusion.generate import check_lengths, frame_mask
 from robotmdm.learn.diffusion.mdm import MDM
-from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at
+from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, check_guidance_interval, guidance_at, reverse_loop
 from robotmdm.robot.errors import InputError
 
 Projection = Callable[[list[np.ndarray]], list[np.ndarray]]
@@ -105,25 +105,23 @@ def sample_physdiff(
     B = text_emb.shape[0]
     lens = check_lengths(lengths, B, n_frames)
     mask = frame_mask(lens, n_frames, dev)
-    gdev = generator.device if generator is not None else dev
     scheduler.set_timesteps(steps)
     schedule = scheduler.timesteps.tolist()
     missing = sorted(set(int(d) for d in project_at) - set(schedule))
     if missing:
         raise InputError(f"PhysDiff: projection timesteps {missing} are not in the sampling schedule {schedule[:5]}...")
     project_at = set(int(d) for d in project_at)
-    x = torch.randn((B, n_frames, model.config.feature_dim), generator=generator, device=gdev).to(dev)
-    for t in schedule:
+    n_train = scheduler.config.num_train_timesteps
+
+    def x0_fn(x: torch.Tensor, t: int) -> torch.Tensor:
         tt = torch.full((B,), t, dtype=torch.long, device=dev)
-        s_t = guidance_at(t, scheduler.config.num_train_timesteps, guidance, interval)
-        x0 = model.guided_x0(x, tt, text_emb, mask, s_t)
+        x0 = model.guided_x0(x, tt, text_emb, mask, guidance_at(t, n_train, guidance, interval))
         if t in project_at:
             # Steps 1-3 of the module docstring: de-normalise, simulate each motion over its valid frames,
             # re-normalise there; padded frames keep the denoiser's x_0.
             sim = _project_padded(project, model.normalizer.denormalize(x0).float().cpu().numpy(), lens)
             x0 = torch.where(mask[..., None], model.normalizer.normalize(torch.from_numpy(sim).to(dev, x0.dtype)), x0)
-        if gdev != dev:
-            x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(dev)
-        else:
-            x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
+        return x0
+
+    x = reverse_loop(scheduler, x0_fn, (B, n_frames, model.config.feature_dim), dev, generator, steps, sampler)
     return torch.where(mask[..., None], model.normalizer.denormalize(x), 0.0)

@@ -26,7 +26,7 @@ The denoiser predicts x_0 (MDM, and RobotMDM's Eq. 6), so ``step`` takes ``model
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 
 import torch
@@ -193,8 +193,8 @@ class DiffusionScheduler:
         return asdict(self.config)
 
 
-# Guidance in a limited interval (Kynkaanniemi et al. 2024): the reverse schedule of the guidance scale, shared by
-# every sampler (learn/diffusion/generate.py, editing.py, physdiff.py).
+# Guidance in a limited interval (Kynkaanniemi et al. 2024): the reverse schedule of the guidance scale, and the
+# reverse loop itself, shared by every sampler (learn/diffusion/generate.py, editing.py, physdiff.py).
 def check_guidance_interval(
     interval: Sequence[float] | None, name: str = "guidance_interval"
 ) -> tuple[float, float] | None:
@@ -214,3 +214,38 @@ def guidance_at(t: int, num_train_timesteps: int, guidance: float, interval: tup
         return guidance
     u = (t + 1) / num_train_timesteps
     return guidance if interval[0] < u <= interval[1] else 1.0
+
+
+def reverse_loop(
+    scheduler: DiffusionScheduler,
+    x0_fn: Callable[[torch.Tensor, int], torch.Tensor],
+    shape: tuple[int, ...],
+    device: torch.device | str,
+    generator: torch.Generator | None = None,
+    steps: int | None = None,
+    sampler: str | None = None,
+    x_T: torch.Tensor | None = None,
+    progress=None,
+) -> torch.Tensor:
+    """The reverse process with any x_0 predictor, the one loop every sampler runs: x_T ~ N(0, I) (drawn on the
+    generator's device, or the given ``x_T`` of ``shape``), then x_prev = step(x0_fn(x_t, t), t, x_t) over the
+    schedule of ``steps``. Returns the last step's output (normalised, ``shape``); ``progress``: a tqdm bar advanced
+    once per step."""
+    device = torch.device(device)
+    gdev = generator.device if generator is not None else device
+    scheduler.set_timesteps(steps)
+    if x_T is None:
+        x = torch.randn(shape, generator=generator, device=gdev).to(device)
+    elif tuple(x_T.shape) == tuple(shape):
+        x = x_T.to(device)
+    else:
+        raise InputError(f"x_T: expected initial noise of shape {tuple(shape)}, got {tuple(x_T.shape)}")
+    for t in scheduler.timesteps.tolist():
+        x0 = x0_fn(x, t)
+        if gdev != device:  # the step's noise comes from the generator's device
+            x = scheduler.step(x0.to(gdev), t, x.to(gdev), generator=generator, sampler=sampler).to(device)
+        else:
+            x = scheduler.step(x0, t, x, generator=generator, sampler=sampler)
+        if progress is not None:
+            progress.update(1)
+    return x
