@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_mdm import PROMPTS, TINY, fake_cache, synthetic_clips, tiny_config
+from test_mdm import PROMPTS, TINY, fake_cache, synthetic_clips, tiny_config, tiny_sampler
 
 import cli
 from robotmdm.learn.diffusion.generate import generate, sample_motions
@@ -80,10 +80,7 @@ def test_whole_interval_is_the_plain_sampler_and_a_part_matches_a_hand_written_l
 
 
 def test_generate_records_the_interval_and_the_cli_refuses_a_bad_one(tmp_path, capsys):
-    fake_cache(tmp_path / "texts.npz")
-    cfg = tiny_config(tmp_path, max_steps=2)
-    train_mdm(cfg, clips=synthetic_clips())
-    kw = dict(seconds=1.0, steps=5, text_cache=cfg.text_cache, allow_encoder=False)
+    cfg, kw = tiny_sampler(tmp_path)
     inter = generate(cfg.out, PROMPTS[:1], guidance_interval=[0.2, 0.6], **kw)[0]
     assert inter.meta["guidance_interval"] == [0.2, 0.6]
     assert generate(cfg.out, PROMPTS[:1], **kw)[0].meta["guidance_interval"] is None
@@ -114,10 +111,7 @@ def test_model_card_recommendation_is_the_default_and_an_argument_overrides_it(t
     from robotmdm.learn.checkpoint import load_checkpoint, read_card
     from robotmdm.learn.diffusion.generate import card_guidance_interval, recommend_sampling
 
-    fake_cache(tmp_path / "texts.npz")
-    cfg = tiny_config(tmp_path, max_steps=2)
-    train_mdm(cfg, clips=synthetic_clips())
-    kw = dict(seconds=1.0, steps=5, text_cache=cfg.text_cache, allow_encoder=False)
+    cfg, kw = tiny_sampler(tmp_path)
     plain = generate(cfg.out, PROMPTS[:1], **kw)[0]
     inter = generate(cfg.out, PROMPTS[:1], guidance_interval=[0.5, 1.0], **kw)[0]
     assert plain.meta["guidance_interval_from"] == "default" and inter.meta["guidance_interval_from"] == "argument"

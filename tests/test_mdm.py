@@ -80,6 +80,15 @@ def tiny_config(tmp_path, **kw) -> TrainMDMConfig:
     return TrainMDMConfig(**base)
 
 
+def tiny_sampler(tmp_path) -> tuple[TrainMDMConfig, dict]:
+    """A tiny MDM trained 2 steps in ``tmp_path`` (caption cache beside it) and the keyword arguments of
+    ``generate`` that sample it quickly: 1-s motions, 5 steps, the cache only."""
+    fake_cache(tmp_path / "texts.npz")
+    cfg = tiny_config(tmp_path, max_steps=2)
+    train_mdm(cfg, clips=synthetic_clips())
+    return cfg, dict(seconds=1.0, steps=5, text_cache=cfg.text_cache, allow_encoder=False)
+
+
 def test_forward_shapes_mask_and_guidance():
     torch.manual_seed(0)
     model = MDM(TINY).eval()

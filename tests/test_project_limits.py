@@ -8,11 +8,10 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from test_mdm import PROMPTS, fake_cache, synthetic_clips, tiny_config
+from test_mdm import PROMPTS, tiny_sampler
 
 import cli
 from robotmdm.learn.diffusion.generate import generate, joint_limit_violation, project_onto_limits
-from robotmdm.learn.diffusion.train_mdm import train_mdm
 from robotmdm.robot.description import load_robot
 from robotmdm.robot.motion import JOINT_POS, MotionStates, features_from_states, joint_velocities
 
@@ -53,10 +52,7 @@ def test_a_joint_past_its_range_comes_back_and_a_feasible_motion_stays():
 
 
 def test_generate_timeline_and_cli_project_their_motions(tmp_path, capsys):
-    fake_cache(tmp_path / "texts.npz")
-    cfg = tiny_config(tmp_path, max_steps=2)
-    train_mdm(cfg, clips=synthetic_clips())
-    kw = dict(seconds=1.0, steps=5, text_cache=cfg.text_cache, allow_encoder=False)
+    cfg, kw = tiny_sampler(tmp_path)
     raw = generate(cfg.out, PROMPTS[:1], **kw)[0]
     proj = generate(cfg.out, PROMPTS[:1], project_limits=True, **kw)[0]
     joint_range = load_robot().joint_range
