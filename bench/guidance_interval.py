@@ -7,7 +7,9 @@ clips with captions, each clip's caption drawn once with ``--seed`` and kept for
 the same sampling seed for every setting), embedded by the evaluator: R-precision top 1-3, FID against the clips,
 MultiModal distance, Diversity (learn/evaluation/metrics.py ``protocol_metrics``, one replication), and the
 sampling time. Rows are written as they finish; a second run with the same --out and protocol skips the rows it
-holds (--budget-min stops between rows).
+holds (--budget-min stops between rows). ``--project-limits`` scores the same samples a second time projected onto
+the joint limits (rows ``NAME SETTING+limits``, ``generate --project-limits``); every row records its joint-limit
+frames.
 
     python bench/guidance_interval.py --dataset runs/full_local/dataset --text-cache runs/full_local/texts.npz \\
         --models MDM=checkpoints/mdm.pt --settings 2.5 2.5@0.5:1 --max-motions 256 \\
@@ -25,13 +27,20 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from robotmdm.learn.diffusion.generate import fast_matmul, sample_motions, sampling_generator
+from robotmdm.learn.diffusion.generate import (
+    fast_matmul,
+    joint_limit_violation,
+    project_onto_limits,
+    sample_motions,
+    sampling_generator,
+)
 from robotmdm.learn.diffusion.scheduler import check_guidance_interval, guidance_at
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.diffusion.train_mdm import load_mdm
 from robotmdm.learn.evaluation import metrics
 from robotmdm.learn.evaluation.evaluator import load_evaluator
 from robotmdm.learn.evaluation.table2 import load_test_clips, sample_in_length_order
+from robotmdm.robot.description import load_robot
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import write_benchmark_json
 
@@ -64,6 +73,11 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the caption draw and the metrics' random pairs")
     p.add_argument("--device", default="cpu")
     p.add_argument("--budget-min", type=float, default=None, help="stop between rows after this many minutes")
+    p.add_argument(
+        "--project-limits", action="store_true",
+        help="also score each row's motions projected onto the joint limits (rows 'NAME SETTING+limits': generate "
+        "--project-limits), from the same samples",
+    )  # fmt: skip
     p.add_argument("--out", default="docs/bench/guidance_interval_cpu.json")
     args = p.parse_args(argv)
     if args.max_motions < metrics.R_PRECISION_BATCH:
@@ -87,7 +101,9 @@ def main(argv=None) -> int:
         if old.get("protocol") == protocol:
             rows = old.get("rows", {})
     t_start = time.monotonic()
-    todo = [(m, s) for m in models for s in settings if f"{m} {s}" not in rows]
+    wanted = ("", "+limits") if args.project_limits else ("",)
+    todo = [(m, s) for m in models for s in settings if any(f"{m} {s}{v}" not in rows for v in wanted)]
+    joint_range = load_robot().joint_range
     loaded: dict[str, tuple] = {}  # model name -> (model, scheduler, clip lengths, reference embeddings)
     bar = tqdm(todo, desc="guidance settings", unit="row")
     for done, (name, setting) in enumerate(bar):
@@ -114,14 +130,19 @@ def main(argv=None) -> int:
             text, g = torch.from_numpy(emb).to(dev), sampling_generator(SAMPLING_SEED, dev)
             motions = sample_in_length_order(sampler, text, lengths, args.batch_size, g)
         sample_s = time.perf_counter() - t0
-        res = metrics.protocol_metrics(
-            text_eval, evaluator.embed_motions(motions), ref, np.random.default_rng(args.seed)
-        )
-        rows[f"{name} {setting}"] = {
-            "model": name, "checkpoint": models[name], "setting": setting, "guidance": scale,
-            "guidance_interval": list(interval) if interval else None, "guided_steps": int(guided),
-            "steps": len(sched.timesteps), "sample_s": sample_s, **res,
-        }  # fmt: skip
+        variants = {"": motions}
+        if args.project_limits:  # the same samples projected onto the joint limits (generate --project-limits)
+            fps = model.config.fps
+            variants["+limits"] = [project_onto_limits(np.asarray(f), fps, joint_range)[0] for f in motions]
+        for tag, fs in variants.items():
+            rng_metrics = np.random.default_rng(args.seed)
+            res = metrics.protocol_metrics(text_eval, evaluator.embed_motions(fs), ref, rng_metrics)
+            rows[f"{name} {setting}{tag}"] = {
+                "model": name, "checkpoint": models[name], "setting": setting + tag, "guidance": scale,
+                "guidance_interval": list(interval) if interval else None, "guided_steps": int(guided),
+                "steps": len(sched.timesteps), "sample_s": sample_s, "projected": bool(tag),
+                "joint_limit_frames_mean": float(np.mean([joint_limit_violation(f, joint_range) for f in fs])), **res,
+            }  # fmt: skip
         write_benchmark_json(out, "bench/guidance_interval.py", {"protocol": protocol, "rows": rows})
     print(f"{'model':<12}{'setting':<14}{'guided':>7}{'R top-3':>9}{'FID':>8}{'MM dist':>9}{'Divers.':>9}{'time':>9}")
     for r in rows.values():

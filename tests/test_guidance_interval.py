@@ -194,3 +194,10 @@ def test_bench_rows_resume_and_the_whole_interval_equals_the_plain_setting(tmp_p
     assert again["tiny 2.5@0.5:1"]["fid"] != a["fid"]
     printed = capsys.readouterr().out
     assert "tiny        2.5@0.5:1" in printed
+    # --project-limits: the rows without their projected twin are sampled again, the rest skipped; the twin scores the
+    # same samples projected (no joint-limit frame left).
+    assert bench.main([*args, "--settings", "2.5", "--project-limits"]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    raw, lim = rows["tiny 2.5"], rows["tiny 2.5+limits"]
+    assert lim["projected"] and not raw["projected"] and lim["joint_limit_frames_mean"] == 0.0
+    assert raw["fid"] == a["fid"] and lim["sample_s"] == raw["sample_s"] and "tiny 2.5@0.5:1+limits" not in rows
