@@ -1134,8 +1134,7 @@ def _recommend_sampling(args: argparse.Namespace) -> int:
         raise InputError("recommend-sampling: give --guidance-interval LO HI or --clear")
     card = recommend_sampling(args.checkpoint, None if args.clear else args.guidance_interval, args.measured)
     rec = card[SAMPLING_CARD_KEY]
-    said = "cleared" if rec is None else f"guidance at noise fractions ({rec['guidance_interval'][0]:g}, "
-    said += "" if rec is None else f"{rec['guidance_interval'][1]:g}]"
+    said = "cleared" if rec is None else "guidance at noise fractions ({:g}, {:g}]".format(*rec["guidance_interval"])
     print(f"{args.checkpoint}: sampling recommendation {said} (used when no --guidance-interval is given)")
     return 0
 

@@ -133,7 +133,7 @@ def main(argv=None) -> int:
         variants = {"": motions}
         if args.project_limits:  # the same samples projected onto the joint limits (generate --project-limits)
             fps = model.config.fps
-            variants["+limits"] = [project_onto_limits(np.asarray(f), fps, joint_range)[0] for f in motions]
+            variants["+limits"] = [project_onto_limits(f, fps)[0] for f in motions]
         for tag, fs in variants.items():
             rng_metrics = np.random.default_rng(args.seed)
             res = metrics.protocol_metrics(text_eval, evaluator.embed_motions(fs), ref, rng_metrics)

@@ -158,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             slide = {}  # measured per row below, on the rows' motions only
         if args.project_limits:  # the same motions projected onto the joint limits (generate --project-limits)
-            sources["+limits"] = [project_onto_limits(f, fps, joint_range)[0] for f in raw]
+            sources["+limits"] = [project_onto_limits(f, fps)[0] for f in raw]
         first = list(range(0, len(cands), per))
         variants = [(name + tag, tag, first) for tag in sources]
         if args.verified:  # generate --candidates N --verify on the same candidates, as sampled and planted

@@ -34,7 +34,7 @@ def test_a_joint_past_its_range_comes_back_and_a_feasible_motion_stays():
     q[30:60, j] = hi[j] + 0.15  # held 0.15 rad past the upper limit for one second
     f = _standing(n, q)
     assert joint_limit_violation(f, robot.joint_range) > 0.3
-    out, report = project_onto_limits(f, FPS, robot.joint_range)
+    out, report = project_onto_limits(f, FPS)
     assert out.shape == f.shape and out.dtype == np.float32
     qo = out[:, JOINT_POS]
     assert (qo <= hi + 1e-6).all() and (qo >= lo - 1e-6).all()
@@ -47,7 +47,7 @@ def test_a_joint_past_its_range_comes_back_and_a_feasible_motion_stays():
     t = np.arange(n) / FPS
     slow = np.tile((lo + hi) / 2, (n, 1))
     slow[:, j] += 0.2 * (hi[j] - lo[j]) * np.sin(2 * np.pi * 0.5 * t)
-    same, rep = project_onto_limits(_standing(n, slow), FPS, robot.joint_range)
+    same, rep = project_onto_limits(_standing(n, slow), FPS)
     assert rep["frames_range_clipped"] == 0 and np.degrees(np.abs(same[:, JOINT_POS] - slow).max()) < 0.5
 
 
@@ -55,8 +55,7 @@ def test_generate_timeline_and_cli_project_their_motions(tmp_path, capsys):
     cfg, kw = tiny_sampler(tmp_path)
     raw = generate(cfg.out, PROMPTS[:1], **kw)[0]
     proj = generate(cfg.out, PROMPTS[:1], project_limits=True, **kw)[0]
-    joint_range = load_robot().joint_range
-    ref, report = project_onto_limits(raw.features, raw.fps, joint_range)  # planting is off: generate's default
+    ref, report = project_onto_limits(raw.features, raw.fps)  # planting is off: generate's default
     np.testing.assert_array_equal(proj.features, ref)
     assert proj.meta["limits_projection"] == report and "limits_projection" not in raw.meta
     assert report["joint_limit_violation_before"] == raw.meta["joint_limit_violation"]

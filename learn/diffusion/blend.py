@@ -113,9 +113,9 @@ def referenced_base_weights(path: str | Path, state: dict[str, Any], device: str
     base = Path(path).resolve().parent / ref["file"]
     if not base.is_file():
         raise InputError(f"{path}: its base MDM {ref['file']} is not beside it ({base}); keep the two together")
-    if sha256_file(base) != ref["sha256"]:
+    s0, card0 = load_checkpoint(base, "mdm", map_location=device)  # its card's SHA-256 is the file's (verified there)
+    if card0.get("sha256") != ref["sha256"]:
         raise InputError(f"{path}: its base MDM {base} has changed since it was composed; compose the two again")
-    s0, _ = load_checkpoint(base, "mdm", map_location=device)
     if "refiner" in s0 or any(s0[k] != state[k] for k in ("model_config", "diffusion_config")):
         raise InputError(f"{path}: its base {base} is not a plain MDM of the same model and diffusion configs")
     return _weights(s0)

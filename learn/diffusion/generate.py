@@ -83,7 +83,7 @@ def sampling_generator(seed: int, device: torch.device | str) -> torch.Generator
 
 SAMPLING_CARD_KEY = "sampling"
 """The model card's recommended sampling settings: ``{"guidance_interval": [lo, hi], "measured": "..."}``, written by
-``robotmdm model-card --guidance-interval``; read when a caller gives no interval."""
+``robotmdm recommend-sampling``; read when a caller gives no interval."""
 
 
 def card_guidance_interval(card: dict[str, Any], path: str | Path = "checkpoint") -> tuple[float, float] | None:
@@ -242,7 +242,7 @@ def generate(
         raise InputError(f"--seconds: must be a positive number, got {seconds}")
     if not np.isfinite(guidance):
         raise InputError(f"guidance must be finite, got {guidance}")
-    check_guidance_interval(guidance_interval, "--guidance-interval")
+    check_guidance_interval(guidance_interval, "--guidance-interval")  # refused before the model loads
     check_device(device, "--device")
     model, scheduler, card = load_mdm(model_ckpt, device, use_ema=use_ema)
     interval, interval_from = resolve_guidance_interval(guidance_interval, card, model_ckpt, "--guidance-interval")
@@ -280,18 +280,10 @@ def generate(
             for i in starts
         ]
     feats = torch.cat(chunks).cpu().numpy().astype(np.float32)
-    from robotmdm.robot.description import load_robot
-    from robotmdm.robot.plant_feet import plant_feet as plant_motion
-
-    joint_range = load_robot().joint_range
     motions = []
     for k, f in enumerate(feats):
         prompt = prompts[k // samples]
-        planted = projected = None
-        if project_limits:
-            f, projected = project_onto_limits(f, fps, joint_range)
-        if plant_feet:
-            f, planted = plant_motion(f, fps)
+        f, finished = finish_motion(f, fps, project_limits, plant_feet)
         meta = {
             "prompt": prompt,
             "sample": k % samples,
@@ -303,33 +295,46 @@ def generate(
             "sampler": sampler or scheduler.config.sampler,
             "checkpoint": str(model_ckpt),
             "checkpoint_steps": card.get("steps"),
-            "joint_limit_violation": joint_limit_violation(f, joint_range),
+            **finished,
             **familiarity[k // samples],
         }
-        if planted is not None:
-            meta["plant_feet"] = planted
-        if projected is not None:
-            meta["limits_projection"] = projected
         motions.append(Motion(features=f, fps=fps, texts=[prompt], meta=meta))
     return motions
 
 
-def project_onto_limits(features: np.ndarray, fps: float, joint_range: np.ndarray) -> tuple[np.ndarray, dict]:
+def project_onto_limits(features: np.ndarray, fps: float) -> tuple[np.ndarray, dict]:
     """A generated motion (n, 47) projected onto the robot's joint ranges (kept 0.02 rad inside), per-class joint
     speeds and accelerations, zero-phase smoothed at 6 Hz, feet back on the ground: the projection that
     ``dataset import-bvh`` applies to mocap (robot/mocap/feasibility.py ``project_features``, default settings).
     Returns the float32 features and a report: its frame counts and changes, and the fraction of frames outside a
     joint range before and after."""
+    from robotmdm.robot.description import load_robot
     from robotmdm.robot.mocap.feasibility import project_features
 
-    before = joint_limit_violation(features, joint_range)
-    out, report = project_features(np.asarray(features, np.float64), fps)
+    robot = load_robot()
+    out, report = project_features(np.asarray(features, np.float64), fps, robot)
     out = np.asarray(out, np.float32)
     return out, {
         **report,
-        "joint_limit_violation_before": before,
-        "joint_limit_violation_after": joint_limit_violation(out, joint_range),
+        "joint_limit_violation_before": joint_limit_violation(features, robot.joint_range),
+        "joint_limit_violation_after": joint_limit_violation(out, robot.joint_range),
     }
+
+
+def finish_motion(features: np.ndarray, fps: float, project_limits: bool, plant_feet: bool) -> tuple[np.ndarray, dict]:
+    """What every generating command does to a sampled motion (n, 47) before it is returned: the optional projection
+    onto the joint limits (:func:`project_onto_limits`), then the optional foot planting (robot/plant_feet.py).
+    Returns the features and their meta entries: ``joint_limit_violation`` and the reports of the steps that ran
+    (``limits_projection``, ``plant_feet``)."""
+    from robotmdm.robot.description import load_robot
+    from robotmdm.robot.plant_feet import plant_feet as plant_motion
+
+    meta: dict = {}
+    if project_limits:
+        features, meta["limits_projection"] = project_onto_limits(features, fps)
+    if plant_feet:
+        features, meta["plant_feet"] = plant_motion(features, fps)
+    return features, {"joint_limit_violation": joint_limit_violation(features, load_robot().joint_range), **meta}
 
 
 def generate_for_prompts(

@@ -42,8 +42,7 @@ from robotmdm.learn.diffusion.editing import (
 )
 from robotmdm.learn.diffusion.generate import (
     fast_matmul,
-    joint_limit_violation,
-    project_onto_limits,
+    finish_motion,
     resolve_guidance_interval,
     sampling_generator,
 )
@@ -606,7 +605,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
         raise InputError(f"--samples must be >= 1, got {cfg.samples}")
     if not math.isfinite(cfg.guidance):
         raise InputError(f"--guidance must be finite, got {cfg.guidance}")
-    check_guidance_interval(cfg.guidance_interval, "--guidance-interval")
+    check_guidance_interval(cfg.guidance_interval, "--guidance-interval")  # refused before the model loads
     if not cfg.transition_s >= 0:
         raise InputError(f"--transition must be >= 0 s, got {cfg.transition_s}")
     model, scheduler, card = load_mdm(cfg.checkpoint, cfg.device, use_ema=cfg.use_ema)
@@ -638,18 +637,9 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
     )  # fmt: skip
     transition = usable_transition(cfg.transition_s, fps, model.config.max_frames)
     feats = feats.float().cpu().numpy()
-    from robotmdm.robot.description import load_robot
-    from robotmdm.robot.plant_feet import plant_feet
-
-    joint_range = load_robot().joint_range
     motions = []
     for b, (segs, rg) in enumerate(zip(timelines, ranges)):
-        f = feats[b]
-        planted = projected = None
-        if cfg.project_limits:
-            f, projected = project_onto_limits(f, fps, joint_range)
-        if cfg.plant_feet:
-            f, planted = plant_feet(f, fps)
+        f, finished = finish_motion(feats[b], fps, cfg.project_limits, cfg.plant_feet)
         prompt = segs[0].text if len(segs) == 1 else " | ".join(s.text for s in segs)
         meta = {
             "prompt": prompt,
@@ -662,16 +652,12 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
             "sampler": cfg.sampler or scheduler.config.sampler,
             "checkpoint": str(cfg.checkpoint),
             "checkpoint_steps": card.get("steps"),
-            "joint_limit_violation": joint_limit_violation(f, joint_range),
+            **finished,
             "timeline": [{"start_s": a / fps, "end_s": e / fps, "text": s.text} for s, (a, e) in zip(segs, rg)],
             "transition_s": transition / fps,
             "transition_method": cfg.method,
             "seams_speed_limited": len(segs) > 1 and not cfg.raw_seams and not holds_joints(constraint),
         }
-        if planted is not None:
-            meta["plant_feet"] = planted
-        if projected is not None:
-            meta["limits_projection"] = projected
         if constraint is not None:
             meta["constraints"] = {
                 "keyframes": cfg.keyframes,
