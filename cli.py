@@ -913,6 +913,7 @@ def _evaluate_table2(args: argparse.Namespace) -> int:
         seed=args.seed,
         save_embeddings=args.save_embeddings,
         device=args.device,
+        resume=args.resume,
     )
     res = evaluate_table2(config)
     for path in res["paths"]:
@@ -1025,6 +1026,11 @@ def _add_robotmdm(sub) -> None:
     )  # fmt: skip
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
     t.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
+    t.add_argument(
+        "--resume", action="store_true",
+        help="continue <out>.json (rewritten after every replication): keep its replications, run the missing "
+        "ones; a larger --replications extends it; refused if written with other checkpoints, test set or settings",
+    )  # fmt: skip
 
     e = sub.add_parser(
         "embed-texts", help="precompute the text-embedding cache to ship to a machine without the encoder"

@@ -14,7 +14,8 @@
 # The dataset (the full library, seed 0: its test split for Table 2, its captions for Table 3) is built unless
 # it is there. Budgets [s]: T2_S, T3_S. .gpu/texts.npz must be on the machine (carried or left by an earlier
 # call of the same warm machine). T2_S=0 skips Table 2; T3_PLANT=0 drops the planted rows (planting runs on the
-# host's cores, robot/plant_feet.plant_feet_many).
+# host's cores, robot/plant_feet.plant_feet_many). T2_RESUME=<table2_gpu.json of a cut-off call> (carried) continues
+# that Table 2 (`evaluate table2 --resume`: its finished replications kept, the rest run).
 # CPU rehearsal (about 3 min on 2 cores):
 #   DS=runs/full_local/dataset TEXTS=runs/full_local/texts.npz DEV=cpu R=1 T2_ARGS="--max-motions 32 --mm-texts 2
 #   --mm-generations 10 --steps 4 --batch-size 64" T3_MOTIONS=4 T3_EPISODES=8 T3_ARGS="--gen-steps 4 --seconds 2"
@@ -40,10 +41,16 @@ done
 [ -f "$DS/manifest.json" ] || python cli.py dataset build --out "$DS" --clips 3600 --seed 0 --workers "$(nproc)" --quiet
 stamp "dataset ready"
 
+resume=()
+if [ -n "${T2_RESUME:-}" ]; then
+  [ -f "$T2_RESUME" ] || { echo "T2_RESUME: no file at $T2_RESUME"; exit 2; }
+  [ "$T2_RESUME" -ef "$OUT/table2_gpu.json" ] || cp "$T2_RESUME" "$OUT/table2_gpu.json"
+  resume=(--resume)
+fi
 extra=()
 for s in "${specs[@]:2}"; do extra+=(--extra "$s"); done
 [ "${T2_S:-540}" -gt 0 ] && timeout "${T2_S:-540}" python cli.py evaluate table2 --dataset "$DS" --mdm "${specs[0]#*=}" --robotmdm "${specs[1]#*=}" \
-  "${extra[@]}" --critic checkpoints/critic.pt --evaluator checkpoints/evaluator.pt --text-cache "$TEXTS" \
+  "${extra[@]}" "${resume[@]}" --critic checkpoints/critic.pt --evaluator checkpoints/evaluator.pt --text-cache "$TEXTS" \
   --no-encoder --replications "$R" --batch-size 1024 --device "$DEV" ${T2_ARGS:-} --out "$OUT/table2_gpu" \
   > "$OUT/table2.log" 2>&1 &
 p2=$!

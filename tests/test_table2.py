@@ -3,6 +3,7 @@ tiny MDM, tiny fine-tuned RobotMDM, tiny evaluator and a hand-made velocity crit
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -155,18 +156,18 @@ def test_table2_saved_embeddings_reproduce_the_fid_column(models):
 
 
 def test_table2_cut_off_run_keeps_its_finished_rows(models, monkeypatch):
-    """The files are rewritten after every row: a run killed during RobotMDM leaves Dataset and MDM on disk."""
+    """The files are rewritten after every replication: a run killed during RobotMDM leaves Dataset and MDM on disk."""
     tmp, base, ft, ev, test = models
-    real = table2_module.metrics.replicate
+    real = table2_module.metrics.replication_runs
     calls = []
 
-    def replicate(fn, r, seed):
+    def replication_runs(fn, r, seed, done, on_run):
         calls.append(1)
         if len(calls) == 3:  # Dataset, MDM, then RobotMDM (PhysDiff is not run)
             raise KeyboardInterrupt
-        return real(fn, r, seed)
+        return real(fn, r, seed, done, on_run)
 
-    monkeypatch.setattr(table2_module.metrics, "replicate", replicate)
+    monkeypatch.setattr(table2_module.metrics, "replication_runs", replication_runs)
     cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2cut"), replications=1)
     with pytest.raises(KeyboardInterrupt):
         evaluate_table2(cfg, clips=test)
@@ -174,8 +175,71 @@ def test_table2_cut_off_run_keeps_its_finished_rows(models, monkeypatch):
     assert doc["complete"] is False and doc["rows"]["RobotMDM"] == PENDING and doc["rows"]["PhysDiff"] == NOT_RUN
     assert np.isfinite(doc["rows"]["MDM"]["fid"]["mean"]) and "Dataset" in doc["details"]
     assert "| RobotMDM | pending" in (tmp / "t2cut.md").read_text()
-    monkeypatch.setattr(table2_module.metrics, "replicate", real)
+    monkeypatch.setattr(table2_module.metrics, "replication_runs", real)
     assert json.loads(evaluate_table2(cfg, clips=test)["paths"][0].read_text())["complete"] is True
+
+
+def _cut_after(monkeypatch, n: int) -> None:
+    """Make the n-th replication checkpoint of the run raise KeyboardInterrupt right after it is written."""
+    real = table2_module.metrics.replication_runs
+    count = [0]
+
+    def replication_runs(fn, r, seed, done, on_run):
+        def on(i, result):
+            on_run(i, result)
+            count[0] += 1
+            if count[0] == n:
+                raise KeyboardInterrupt
+
+        return real(fn, r, seed, done, on)
+
+    monkeypatch.setattr(table2_module.metrics, "replication_runs", replication_runs)
+
+
+def test_table2_resume_continues_a_cut_off_run_to_the_uninterrupted_result(models, monkeypatch):
+    """Cut off after RobotMDM's first of two replications, --resume runs only its second: the rows equal those of
+    a run never cut off (CPU sampling is deterministic), and the replications kept are named in the note."""
+    tmp, base, ft, ev, test = models
+    ref = evaluate_table2(_config(tmp, base, ft, ev, out=str(tmp / "t2ref")), clips=test)
+    cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2res"))
+    _cut_after(monkeypatch, 5)  # Dataset 2, MDM 2, RobotMDM 1
+    with pytest.raises(KeyboardInterrupt):
+        evaluate_table2(cfg, clips=test)
+    doc = json.loads((tmp / "t2res.json").read_text())
+    assert doc["rows"]["RobotMDM"] == PENDING and len(doc["replicates"]["RobotMDM"]) == 1
+    assert len(doc["replicates"]["MDM"]) == 2
+    monkeypatch.undo()
+    ran = []
+    real = table2_module.metrics.replication_runs
+    monkeypatch.setattr(
+        table2_module.metrics,
+        "replication_runs",
+        lambda fn, r, seed, done, on_run: real(fn, r, seed, done, lambda i, m: (ran.append(i), on_run(i, m))),
+    )
+    res = evaluate_table2(dataclasses.replace(cfg, resume=True), clips=test)
+    assert ran == [1]  # RobotMDM's second replication only
+    assert res["details"] == ref["details"]
+    assert "RobotMDM 1 of 2" in res["note"] and "MDM 2 of 2" in res["note"]
+
+
+def test_table2_resume_extends_r_and_refuses_other_settings(models):
+    """R = 1 resumed at R = 2 equals a direct R = 2 run; a file written with another guidance scale or checkpoint
+    is refused with both named."""
+    tmp, base, ft, ev, test = models
+    ref = evaluate_table2(_config(tmp, base, ft, ev, out=str(tmp / "t2r2")), clips=test)
+    cfg = _config(tmp, base, ft, ev, out=str(tmp / "t2ext"), replications=1)
+    evaluate_table2(cfg, clips=test)
+    res = evaluate_table2(dataclasses.replace(cfg, replications=2, resume=True), clips=test)
+    assert res["details"] == ref["details"]
+    with pytest.raises(InputError, match=r"t2ext.json: written with other inputs or settings \(guidance\)"):
+        evaluate_table2(dataclasses.replace(cfg, guidance=4.0, resume=True), clips=test)
+    with pytest.raises(InputError, match=r"\(checkpoints\)"):
+        evaluate_table2(dataclasses.replace(cfg, robotmdm=base.out, resume=True), clips=test)
+    (tmp / "t2bad.json").write_text("{not json")
+    with pytest.raises(InputError, match="t2bad.json: cannot resume"):
+        evaluate_table2(_config(tmp, base, ft, ev, out=str(tmp / "t2bad"), resume=True), clips=test)
+    # Without --resume the file is simply rewritten.
+    assert evaluate_table2(_config(tmp, base, ft, ev, out=str(tmp / "t2bad")), clips=test)["rows"]
 
 
 def test_table2_bad_inputs(models):

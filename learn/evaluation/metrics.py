@@ -20,7 +20,7 @@ randomness enters. Distances are Euclidean.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from scipy import linalg
@@ -131,15 +131,40 @@ def confidence_interval(values: np.ndarray) -> tuple[float, float]:
     return float(v.mean()), float(1.96 * v.std() / np.sqrt(len(v)))
 
 
+def replication_runs(
+    run_once: Callable[[np.random.Generator], dict[str, float]],
+    replications: int = 20,
+    seed: int = 0,
+    done: Sequence[dict[str, float]] = (),
+    on_run: Callable[[int, dict[str, float]], None] | None = None,
+) -> list[dict[str, float]]:
+    """The metrics of R replications, replication i run with the generator of ``SeedSequence(seed).spawn(R)[i]``.
+
+    That generator is the same for every R > i, so an earlier run's first replications with this seed (``done``, in
+    order) stand for replications 0..len(done) - 1 and only the rest run: a cut-off run resumes, a run at R = 10
+    extends to R = 20. ``on_run(i, metrics)`` is called after each replication run here (to checkpoint).
+    """
+    if replications < 1:
+        raise InputError(f"replications must be >= 1, got {replications}")
+    seeds = np.random.SeedSequence(seed).spawn(replications)
+    runs = [dict(r) for r in done[:replications]]
+    for i in range(len(runs), replications):
+        runs.append(run_once(np.random.default_rng(seeds[i])))
+        if on_run is not None:
+            on_run(i, runs[-1])
+    return runs
+
+
+def summarize(runs: Sequence[dict[str, float]]) -> dict[str, tuple[float, float]]:
+    """{metric: (mean, 95% half-width)} over replications (:func:`confidence_interval`)."""
+    return {k: confidence_interval([r[k] for r in runs]) for k in runs[0]}
+
+
 def replicate(
     run_once: Callable[[np.random.Generator], dict[str, float]], replications: int = 20, seed: int = 0
 ) -> dict[str, tuple[float, float]]:
     """Run one replication R times with independent generators; {metric: (mean, 95% half-width)}."""
-    if replications < 1:
-        raise InputError(f"replications must be >= 1, got {replications}")
-    seeds = np.random.SeedSequence(seed).spawn(replications)
-    runs = [run_once(np.random.default_rng(s)) for s in seeds]
-    return {k: confidence_interval([r[k] for r in runs]) for k in runs[0]}
+    return summarize(replication_runs(run_once, replications, seed))
 
 
 def protocol_metrics(

@@ -16,13 +16,16 @@ not apply: null). Without a tracking policy the PhysDiff row is written as "not 
 reason in the note, never dropped.
 
 Outputs: ``<out>.json`` (schema of render/figures.py: ``rows`` -> {column: {mean, ci95}} or
-"not run", plus ``note``, ``details`` (all metrics, top-1/2 included), ``config``, checkpoints and
-their hashes) and ``<out>.md`` (the markdown table), both written atomically.
+"not run", plus ``note``, ``details`` (all metrics, top-1/2 included), ``replicates`` (each row's metrics per
+replication), ``config``, checkpoints and their hashes) and ``<out>.md`` (the markdown table), both written
+atomically after every replication: a cut-off run keeps what finished and ``resume`` continues it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -116,6 +119,11 @@ class Table2Config:
     """Torch device of the models (the simulator picks its own unless the policy runs there too)."""
     progress: bool = True
     """Show a tqdm progress bar over replications."""
+    resume: bool = False
+    """Continue '<out>.json' if it exists: keep its replications (the file is rewritten after every replication,
+    ``replicates``) and run only the missing ones; a larger ``replications`` extends the run (replication i's
+    generator does not depend on R, :func:`metrics.replication_runs`). Refused when the file was written with other
+    checkpoints, test set, captions or settings (``fingerprint``)."""
 
 
 @dataclass
@@ -188,6 +196,48 @@ def _realism(critic: MotionCritic, motions: list[np.ndarray], batch: int = 256) 
 
 def _row_cells(result: dict[str, tuple[float, float]]) -> dict[str, Any]:
     return {k: ({"mean": result[k][0], "ci95": result[k][1]} if k in result else None) for k in COLUMNS}
+
+
+RESUME_FREE_FIELDS = frozenset(
+    {"dataset", "mdm", "robotmdm", "extra_models", "critic", "evaluator", "policy", "out", "text_cache"}
+    | {"allow_encoder", "replications", "save_embeddings", "progress", "resume"}
+)
+"""Config fields a resumed run may change: paths (their contents are compared by hash instead), R, what else is
+written and the display."""
+
+
+def _arrays_sha256(arrays: list[np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _mismatch(old: Any, new: Any) -> list[str]:
+    """Keys whose values differ between two fingerprints (dicts of JSON values)."""
+    if not isinstance(old, dict):
+        return ["fingerprint (none in the file)"]
+    return sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+
+
+def _resumed_replicates(cfg: Table2Config, fingerprint: dict[str, Any], order: tuple[str, ...]) -> dict[str, list]:
+    """The finished replications per row of '<out>.json' when ``cfg.resume`` and it matches ``fingerprint``."""
+    path = Path(cfg.out).with_name(Path(cfg.out).name + ".json")
+    if not cfg.resume or not path.is_file():
+        return {}
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise InputError(f"{path}: cannot resume from it ({e}); remove it or run without --resume") from e
+    differs = _mismatch(doc.get("fingerprint") if isinstance(doc, dict) else None, fingerprint)
+    if differs:
+        raise InputError(
+            f"{path}: written with other inputs or settings ({', '.join(differs)}); remove it or run without --resume"
+        )
+    reps = doc.get("replicates") or {}
+    return {name: list(reps[name]) for name in order if isinstance(reps.get(name), list)}
 
 
 def evaluate_table2(
@@ -321,7 +371,7 @@ def evaluate_table2(
     def ckpt(path: str | None) -> dict[str, Any] | None:
         return None if path is None else {"path": str(path), "sha256": sha256_file(path)}
 
-    checkpoints = {
+    checkpoints: dict[str, Any] = {
         "mdm": ckpt(cfg.mdm),
         "robotmdm": ckpt(cfg.robotmdm),
         **{name: ckpt(path) for name, path in cfg.extra_models.items()},
@@ -331,6 +381,34 @@ def evaluate_table2(
     }
     out = Path(cfg.out)
     order = (*ROWS, *cfg.extra_models)
+    # What a resumed run must share with the file it continues: every setting but paths and R, the checkpoints',
+    # test set's and captions' contents. JSON round trip: tuples compare as the lists read back.
+    fingerprint = json.loads(
+        json.dumps(
+            {
+                **{k: v for k, v in dataclasses.asdict(cfg).items() if k not in RESUME_FREE_FIELDS},
+                "rows": list(order),
+                "checkpoints": {k: None if v is None else v["sha256"] for k, v in checkpoints.items()},
+                "test_set_sha256": _arrays_sha256([*reference, lengths]),
+                "captions_sha256": _arrays_sha256([text_table.cpu().numpy(), *map(np.asarray, caption_rows)]),
+                "physdiff": status["PhysDiff"],
+            }
+        )
+    )
+    replicates: dict[str, list[dict[str, float]]] = _resumed_replicates(cfg, fingerprint, order)
+    reused = {name: min(len(v), cfg.replications) for name, v in replicates.items() if v}
+    if reused:
+        notes.append(
+            f"Resumed from {out.name}.json: "
+            + ", ".join(f"{name} {k} of {cfg.replications}" for name, k in reused.items())
+            + " replications kept."
+        )
+        note = " ".join(notes)
+    if cfg.save_embeddings and reused:  # the first replication's embeddings of the rows resumed past it
+        emb_path = out.with_name(out.name + ".embeddings.npz")
+        if emb_path.is_file():
+            with np.load(emb_path) as z:
+                first_replication.update({k[len("motions/") :]: z[k] for k in z.files if k.startswith("motions/")})
 
     def write(rows: dict[str, Any], details: dict[str, Any]) -> list[Path]:
         """Both files with the rows so far; rows still to run are "pending" (a cut-off run keeps what finished)."""
@@ -342,6 +420,8 @@ def evaluate_table2(
             "complete": len(rows) == len(order),
             "n_motions": n,
             "replications": cfg.replications,
+            "replicates": replicates,
+            "fingerprint": fingerprint,
             "config": dataclasses.asdict(cfg),
             "guidance_intervals": {  # per row: the interval used and where from (argument, model card, default)
                 name: {"interval": None if i is None else list(i), "from": src} for name, (i, src) in intervals.items()
@@ -369,9 +449,19 @@ def evaluate_table2(
     for name in order:
         if name in rows:
             continue
+        done = replicates.get(name, [])[: cfg.replications]
+        replicates[name] = list(done)
+        bar.update(len(done))
+
+        def checkpoint(i: int, result: dict[str, float], name: str = name) -> None:
+            replicates[name].append(result)
+            write(rows, details)
+
         # The same seed for every row: the same caption draws per replication across rows.
         with fast_matmul(device):
-            res = metrics.replicate(run_row(name), cfg.replications, cfg.seed)
+            runs = metrics.replication_runs(run_row(name), cfg.replications, cfg.seed, done, checkpoint)
+        replicates[name] = runs
+        res = metrics.summarize(runs)
         rows[name] = _row_cells(res)
         details[name] = {m: {"mean": v[0], "ci95": v[1]} for m, v in res.items()}
         write(rows, details)
