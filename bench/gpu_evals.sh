@@ -64,5 +64,5 @@ stamp "table2: exit $?"
 wait $p3
 stamp "table3: exit $?"
 tail -c 1500 "$OUT/table2.log" | tr '\r' '\n' | grep -v "^table2:" | tail -12
-tail -n 25 "$OUT/table3.log"
+[ -f "$OUT/table3.log" ] && tail -n 25 "$OUT/table3.log"
 ls -la "$OUT"
