@@ -10,7 +10,8 @@
 #    extra rows (no PhysDiff row: it needs the policy in the sampler) -> $OUT/table2_gpu.json, .md;
 # 2. Table 3 (bench/table3_protocols.py --plant-feet: issue 16's fall rates and tracking errors as sampled and
 #    planted, the critic's Realism of every motion) on T3_MOTIONS motions per model (default 4,000: 10,000, the paper's
-#    protocol) and T3_EPISODES 30-s episodes per protocol -> $OUT/table3_gpu.json.
+#    protocol) and T3_EPISODES 30-s episodes per protocol -> $OUT/table3_gpu.json (T3_SPLIT=1: one process per model
+#    side by side, $OUT/table3_gpu_<NAME>.json, each row as the joint run gives it: every model is seeded alike).
 # The dataset (the full library, seed 0: its test split for Table 2, its captions for Table 3) is built unless
 # it is there. Budgets [s]: T2_S, T3_S. .gpu/texts.npz must be on the machine (carried or left by an earlier
 # call of the same warm machine). T2_S=0 skips Table 2; T3_PLANT=0 drops the planted rows (planting runs on the
@@ -54,15 +55,24 @@ for s in "${specs[@]:2}"; do extra+=(--extra "$s"); done
   --no-encoder --replications "$R" --batch-size 1024 --device "$DEV" ${T2_ARGS:-} --out "$OUT/table2_gpu" \
   > "$OUT/table2.log" 2>&1 &
 p2=$!
-[ "${T3_S:-540}" -gt 0 ] && timeout "${T3_S:-540}" python bench/table3_protocols.py --dataset "$DS" --texts "$TEXTS" --no-encoder --device "$DEV" \
-  --motions "${T3_MOTIONS:-4000}" --episodes "${T3_EPISODES:-2048}" --models "${specs[@]}" \
-  --critic checkpoints/critic.pt --protocols first_frame/nominal random_frame/nominal random_frame/randomised \
-  $([ "${T3_PLANT:-1}" = 1 ] && echo --plant-feet) --seed 1 ${T3_ARGS:-} --out "$OUT/table3_gpu.json" > "$OUT/table3.log" 2>&1 &
-p3=$!
+table3() {  # table3 OUT_STEM MODEL_SPEC...
+  local stem=$1; shift
+  timeout "${T3_S:-540}" python bench/table3_protocols.py --dataset "$DS" --texts "$TEXTS" --no-encoder --device "$DEV" \
+    --motions "${T3_MOTIONS:-4000}" --episodes "${T3_EPISODES:-2048}" --models "$@" \
+    --critic checkpoints/critic.pt --protocols first_frame/nominal random_frame/nominal random_frame/randomised \
+    $([ "${T3_PLANT:-1}" = 1 ] && echo --plant-feet) --seed 1 ${T3_ARGS:-} --out "$OUT/$stem.json" > "$OUT/$stem.log" 2>&1
+}
+p3=()
+if [ "${T3_S:-540}" -gt 0 ]; then
+  if [ "${T3_SPLIT:-0}" = 1 ]; then  # one process per model, side by side: the same rows (seeded per model)
+    for s in "${specs[@]}"; do table3 "table3_gpu_${s%%=*}" "$s" & p3+=($!); done
+  else
+    table3 table3_gpu "${specs[@]}" & p3+=($!)
+  fi
+fi
 wait $p2
 stamp "table2: exit $?"
-wait $p3
-stamp "table3: exit $?"
+for p in "${p3[@]}"; do wait "$p"; stamp "table3 ($p): exit $?"; done
 tail -c 1500 "$OUT/table2.log" | tr '\r' '\n' | grep -v "^table2:" | tail -12
-[ -f "$OUT/table3.log" ] && tail -n 25 "$OUT/table3.log"
+for f in "$OUT"/table3*.log; do [ -f "$f" ] && tail -n 25 "$f"; done
 ls -la "$OUT"
