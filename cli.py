@@ -641,9 +641,10 @@ def _add_mdm(sub) -> None:
     )  # fmt: skip
     g.add_argument("--no-plant-feet", action="store_true", help="keep the root's path as sampled (feet may slide)")
     g.add_argument(
-        "--project-limits", action="store_true",
+        "--project-limits", action=argparse.BooleanOptionalAction, default=None,
         help="project each motion onto the robot's joint ranges, speeds and accelerations (smoothed, timing kept; "
-        "as import-bvh does for mocap); the motion's .json says what changed",
+        "as import-bvh does for mocap); the motion's .json says what changed. Default: the model card's "
+        "recommendation (recommend-sampling), else off",
     )  # fmt: skip
     g.add_argument(
         "--keyframe", action="append", default=None, help="TIME=motion.npz[:FRAME], TIME=pose.json or keyframes.json"
@@ -914,6 +915,7 @@ def _evaluate_table2(args: argparse.Namespace) -> int:
         save_embeddings=args.save_embeddings,
         device=args.device,
         resume=args.resume,
+        project_limits=args.project_limits,
     )
     res = evaluate_table2(config)
     for path in res["paths"]:
@@ -1027,6 +1029,11 @@ def _add_robotmdm(sub) -> None:
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
     t.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
     t.add_argument(
+        "--project-limits", action=argparse.BooleanOptionalAction, default=None,
+        help="project every generated row's motions onto the joint limits (generate --project-limits), or not; "
+        "default: each row's model card recommendation, else off",
+    )  # fmt: skip
+    t.add_argument(
         "--resume", action="store_true",
         help="continue <out>.json (rewritten after every replication): keep its replications, run the missing "
         "ones; a larger --replications extends it; refused if written with other checkpoints, test set or settings",
@@ -1134,14 +1141,17 @@ def _compose_models(args: argparse.Namespace) -> int:
 def _recommend_sampling(args: argparse.Namespace) -> int:
     from robotmdm.learn.diffusion.generate import SAMPLING_CARD_KEY, recommend_sampling
 
-    if (args.guidance_interval is None) == (not args.clear):
-        from robotmdm.robot.errors import InputError
-
-        raise InputError("recommend-sampling: give --guidance-interval LO HI or --clear")
-    card = recommend_sampling(args.checkpoint, None if args.clear else args.guidance_interval, args.measured)
+    card = recommend_sampling(args.checkpoint, args.guidance_interval, args.measured, args.project_limits, args.clear)
     rec = card[SAMPLING_CARD_KEY]
-    said = "cleared" if rec is None else "guidance at noise fractions ({:g}, {:g}]".format(*rec["guidance_interval"])
-    print(f"{args.checkpoint}: sampling recommendation {said} (used when no --guidance-interval is given)")
+    if rec is None:
+        print(f"{args.checkpoint}: sampling recommendation cleared (every step guided, no projection)")
+        return 0
+    said = []
+    if rec.get("guidance_interval") is not None:
+        said.append("guidance at noise fractions ({:g}, {:g}]".format(*rec["guidance_interval"]))
+    if rec.get("project_limits") is not None:
+        said.append(f"joint-limit projection {'on' if rec['project_limits'] else 'off'}")
+    print(f"{args.checkpoint}: sampling recommendation {', '.join(said)} (used where a command is not told otherwise)")
     return 0
 
 
@@ -1316,12 +1326,16 @@ def _add_controller(sub) -> None:
 
     x = sub.add_parser(
         "recommend-sampling",
-        help="record in an MDM / RobotMDM card the guidance interval that generate, compare, demo, serve and "
-        "evaluate table2 use when none is given",
+        help="record in an MDM / RobotMDM card the guidance interval and the joint-limit projection that generate, "
+        "compare, demo, serve and evaluate table2 use when none is given",
     )  # fmt: skip
     x.add_argument("checkpoint", help="MDM or RobotMDM checkpoint whose card (.json beside it) gets the setting")
     _add_guidance_interval(x, "the noise fractions (LO, HI] where the guidance is to apply (0 1: every step)")
-    x.add_argument("--clear", action="store_true", help="remove the recommendation (every step again)")
+    x.add_argument(
+        "--project-limits", action=argparse.BooleanOptionalAction, default=None,
+        help="project samples onto the robot's joint limits by default (generate --project-limits), or not",
+    )  # fmt: skip
+    x.add_argument("--clear", action="store_true", help="remove the recommendation (every step, no projection)")
     x.add_argument("--measured", default=None, help="where the setting was measured, e.g. 'docs/RESULTS.md, ...'")
 
     k = sub.add_parser("track", help="simulate tracking of a motion file; print tracking errors")

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from robotmdm.learn.diffusion.generate import (
     fast_matmul,
     joint_limit_violation,
-    project_onto_limits,
+    project_onto_limits_many,
     sample_motions,
     sampling_generator,
 )
@@ -133,7 +133,7 @@ def main(argv=None) -> int:
         variants = {"": motions}
         if args.project_limits:  # the same samples projected onto the joint limits (generate --project-limits)
             fps = model.config.fps
-            variants["+limits"] = [project_onto_limits(f, fps)[0] for f in motions]
+            variants["+limits"] = [f for f, _ in project_onto_limits_many(motions, fps)]
         for tag, fs in variants.items():
             rng_metrics = np.random.default_rng(args.seed)
             res = metrics.protocol_metrics(text_eval, evaluator.embed_motions(fs), ref, rng_metrics)

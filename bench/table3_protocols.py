@@ -11,15 +11,16 @@ CPU (small)::
         --gen-seconds 5 --gen-steps 10 --episodes 64 --seconds 10 --out docs/bench/table3_protocols_cpu.json
 
 GPU (full protocol): ``--motions 10000 --gen-seconds 10 --episodes 2048 --seconds 30 --device cuda``.
-``--plant-feet`` adds rows ``NAME+plant``: the same motions with the root path from the planted feet
-(``generate --plant-feet``, robot/plant_feet.py); ``--project-limits`` rows ``NAME+limits``: the same motions projected
-onto the joint limits (``generate --project-limits``). Every row records its mean fraction of frames outside a joint
-range (``joint_limit_frames_mean``). ``--verified N`` (issue #16 item 7, "verified best-of-16")
-samples N candidates per prompt instead of one; the plain rows track each prompt's first candidate (no
-selection), the rows ``NAME+verifiedN`` (and ``NAME+plant+verifiedN``) what ``generate --candidates N --verify``
-returns from the same candidates (learn.app.verified.select_candidates: the critic's best ``--verify-top-k``
-tracked once from the first frame on the nominal robot, the best-ranked that stood). Prints a table and writes
-JSON; each finished row is written at once (a cut-short call keeps them).
+``--plant-feet`` adds rows ``NAME+plant``: the same motions with the root path from the planted feet (``generate
+--plant-feet``, robot/plant_feet.py); ``--project-limits`` rows ``NAME+limits``: the same motions projected onto the
+joint limits (``generate --project-limits``), the plain rows then the raw samples whatever the model card recommends
+(without it every row is sampled as ``generate`` samples it, the card's projection included). Every row records its
+mean fraction of frames outside a joint range (``joint_limit_frames_mean``). ``--verified N`` (issue #16 item 7,
+"verified best-of-16") samples N candidates per prompt instead of one; the plain rows track each prompt's first
+candidate (no selection), the rows ``NAME+verifiedN`` (and ``NAME+plant+verifiedN``) what ``generate --candidates N
+--verify`` returns from the same candidates (learn.app.verified.select_candidates: the critic's best
+``--verify-top-k`` tracked once from the first frame on the nominal robot, the best-ranked that stood). Prints a table
+and writes JSON; each finished row is written at once (a cut-short call keeps them).
 
 CPU, verified best-of-16 (the rows of docs/RESULTS.md)::
 
@@ -57,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.kernels.tracking import ERROR_TERMS
     from robotmdm.learn.app.verified import SelectConfig, select_candidates
     from robotmdm.learn.checkpoint import shipped
-    from robotmdm.learn.diffusion.generate import generate_for_prompts, joint_limit_violation, project_onto_limits
+    from robotmdm.learn.diffusion.generate import generate_for_prompts, joint_limit_violation, project_onto_limits_many
     from robotmdm.learn.rl.track import EvaluateTrackingConfig, evaluate_tracking
     from robotmdm.robot.dataset import load_dataset
     from robotmdm.robot.description import load_robot
@@ -134,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
         cands = generate_for_prompts(Path(ckpt), [p for p in prompts for _ in range(per)], args.gen_seconds,
                                      args.seed, steps=args.gen_steps, sampler=args.gen_sampler,
                                      device=args.device, batch_size=256, guidance_interval=args.gen_guidance_interval,
-                                     text_cache=args.texts, allow_encoder=not args.no_encoder)  # fmt: skip
+                                     text_cache=args.texts, allow_encoder=not args.no_encoder,
+                                     project_limits=False if args.project_limits else None)  # fmt: skip
         ms = cands[::per]  # each prompt's first candidate: the plain rows (no selection)
         feats = [m.features for m in ms]
         out["times_s"][f"{name}/generate"] = time.perf_counter() - t0
@@ -158,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             slide = {}  # measured per row below, on the rows' motions only
         if args.project_limits:  # the same motions projected onto the joint limits (generate --project-limits)
-            sources["+limits"] = [project_onto_limits(f, fps)[0] for f in raw]
+            sources["+limits"] = [f for f, _ in project_onto_limits_many(raw, fps)]
         first = list(range(0, len(cands), per))
         variants = [(name + tag, tag, first) for tag in sources]
         if args.verified:  # generate --candidates N --verify on the same candidates, as sampled and planted

@@ -140,27 +140,15 @@ def plant_feet(
     return out.astype(np.float32), report
 
 
-def _plant_chunk(args: tuple[list[np.ndarray], float]) -> list[tuple[np.ndarray, dict]]:
-    features, fps = args
+def _plant_chunk(features: list[np.ndarray], fps: float) -> list[tuple[np.ndarray, dict]]:
     robot = load_robot()
     return [plant_feet(f, fps, robot) for f in features]
 
 
 def plant_feet_many(motions: list[np.ndarray], fps: float, workers: int | None = None) -> list[tuple[np.ndarray, dict]]:
     """:func:`plant_feet` of every (n_i, 47) motion, in order, over ``workers`` processes (default: the
-    usable cores, at most 16; 1: in this process). Planting is host-side numpy, ~26 ms per 9-s motion
-    on one core; session 16's H100 Table 3 call spent minutes on it for 8,432 motions one at a time."""
-    import os
+    usable cores, at most 16; 1: in this process; robot/parallel.py). Planting is host-side numpy, ~26 ms per 9-s
+    motion on one core; session 16's H100 Table 3 call spent minutes on it for 8,432 motions one at a time."""
+    from robotmdm.robot.parallel import map_in_chunks
 
-    if workers is None:
-        workers = min(16, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1)
-    workers = max(1, min(workers, len(motions) // 8 or 1))  # a few motions per process at least
-    if workers == 1:
-        robot = load_robot()
-        return [plant_feet(f, fps, robot) for f in motions]
-    import multiprocessing as mp
-
-    size = -(-len(motions) // (4 * workers))  # four chunks per worker balance uneven lengths
-    chunks = [(list(motions[i : i + size]), fps) for i in range(0, len(motions), size)]
-    with mp.get_context("spawn").Pool(workers) as pool:  # spawn: the caller may hold torch / Warp threads
-        return [r for part in pool.map(_plant_chunk, chunks) for r in part]
+    return map_in_chunks(_plant_chunk, motions, fps, workers)

@@ -126,15 +126,16 @@ def test_model_card_recommendation_is_the_default_and_an_argument_overrides_it(t
     every = generate(cfg.out, PROMPTS[:1], guidance_interval=[0, 1], **kw)[0]  # the argument wins: every step
     np.testing.assert_array_equal(every.features, plain.features)
     assert every.meta["guidance_interval_from"] == "argument"
-    recommend_sampling(cfg.out, None)
+    recommend_sampling(cfg.out, clear=True)
     assert card_guidance_interval(read_card(cfg.out)) is None
     np.testing.assert_array_equal(generate(cfg.out, PROMPTS[:1], **kw)[0].features, plain.features)
     # Refusals, one line each: no setting, both, a critic's card, a missing file, a broken recommendation.
     (tmp_path / "x.pt").write_bytes(b"")
     (tmp_path / "x.pt.json").write_text('{"kind": "critic"}')
     for argv, msg in [
-        ([cfg.out], "give --guidance-interval LO HI or --clear"),
-        ([cfg.out, "--clear", "--guidance-interval", "0.5", "1"], "give --guidance-interval LO HI or --clear"),
+        ([cfg.out], "give --guidance-interval LO HI, --project-limits / --no-project-limits, or --clear"),
+        ([cfg.out, "--clear", "--guidance-interval", "0.5", "1"], "--clear removes every setting; give it alone"),
+        ([cfg.out, "--clear", "--no-project-limits"], "--clear removes every setting; give it alone"),
         ([str(tmp_path / "x.pt"), "--clear"], "expected an MDM or RobotMDM"),
         ([str(tmp_path / "none.pt"), "--clear"], "checkpoint not found"),
     ]:

@@ -8,11 +8,18 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 from test_mdm import PROMPTS, tiny_sampler
 
 import cli
-from robotmdm.learn.diffusion.generate import generate, joint_limit_violation, project_onto_limits
+from robotmdm.learn.diffusion.generate import (
+    generate,
+    joint_limit_violation,
+    project_onto_limits,
+    project_onto_limits_many,
+)
 from robotmdm.robot.description import load_robot
+from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import JOINT_POS, MotionStates, features_from_states, joint_velocities
 
 FPS = 30.0
@@ -70,3 +77,63 @@ def test_generate_timeline_and_cli_project_their_motions(tmp_path, capsys):
         assert meta["limits_projection"]["joint_limit_violation_after"] == 0.0 and meta["joint_limit_violation"] == 0
         np.testing.assert_allclose(np.load(path)["features"], proj.features, atol=1e-4)
     assert "0.0% of frames" in capsys.readouterr().out
+
+
+def test_model_card_recommends_the_projection_and_arguments_override_it(tmp_path, capsys):
+    """``recommend-sampling --project-limits``: generate and timelines project by default, the meta says the setting
+    came from the card, ``--no-project-limits`` (False) gives the raw sample, and the guidance interval recorded
+    before is kept beside it; a card value that is not a boolean is refused."""
+    from robotmdm.learn.checkpoint import load_checkpoint, read_card
+    from robotmdm.learn.diffusion.generate import card_project_limits, resolve_project_limits
+    from robotmdm.learn.diffusion.timeline import ComposeConfig, generate_composed
+
+    cfg, kw = tiny_sampler(tmp_path)
+    raw = generate(cfg.out, PROMPTS[:1], **kw)[0]
+    proj = generate(cfg.out, PROMPTS[:1], project_limits=True, **kw)[0]
+    assert raw.meta["project_limits"] is False and raw.meta["project_limits_from"] == "default"
+    assert cli.main(["recommend-sampling", cfg.out, "--guidance-interval", "0", "1", "--measured", "m1"]) == 0
+    assert cli.main(["recommend-sampling", cfg.out, "--project-limits"]) == 0
+    assert "joint-limit projection on" in capsys.readouterr().out
+    card = read_card(cfg.out)
+    assert card["sampling"] == {"guidance_interval": [0.0, 1.0], "project_limits": True, "measured": "m1"}
+    load_checkpoint(cfg.out, "mdm")  # the checkpoint and its hash are untouched
+    by_card = generate(cfg.out, PROMPTS[:1], **kw)[0]
+    np.testing.assert_array_equal(by_card.features, proj.features)
+    assert by_card.meta["project_limits"] is True and by_card.meta["project_limits_from"] == "model card"
+    off = generate(cfg.out, PROMPTS[:1], project_limits=False, **kw)[0]
+    np.testing.assert_array_equal(off.features, raw.features)
+    assert off.meta["project_limits_from"] == "argument"
+    tl = ComposeConfig(checkpoint=cfg.out, prompts=PROMPTS[:1], seconds=1.0, steps=5, text_cache=cfg.text_cache,
+                       allow_encoder=False)  # fmt: skip
+    (m,) = generate_composed(tl)
+    assert m.meta["project_limits_from"] == "model card" and m.meta["joint_limit_violation"] == 0.0
+    # Through the CLI: --no-project-limits wins over the card.
+    base = ["generate", "--checkpoint", cfg.out, "--seconds", "1", "--steps", "5", "--no-encoder", "--text-cache",
+            cfg.text_cache, "--no-plant-feet", "--prompt", PROMPTS[0]]  # fmt: skip
+    assert cli.main([*base, "--no-project-limits", "--out", str(tmp_path / "raw")]) == 0
+    (path,) = sorted((tmp_path / "raw").glob("*.npz"))
+    np.testing.assert_allclose(np.load(path)["features"], raw.features, atol=1e-4)
+    assert resolve_project_limits(None, {}) == (False, "default")
+    card["sampling"]["project_limits"] = "yes"
+    with pytest.raises(InputError, match="project_limits' must be true or false"):
+        card_project_limits(card, cfg.out)
+
+
+def test_many_motions_over_processes_equal_one_at_a_time():
+    """project_onto_limits_many over two spawned processes (robot/parallel.py) returns, in order, what
+    project_onto_limits gives motion by motion: the same features and reports."""
+    robot = load_robot()
+    lo, hi = robot.joint_range[:, 0], robot.joint_range[:, 1]
+    rng = np.random.default_rng(0)
+    motions = []
+    for k in range(16):
+        n = 40 + 3 * k
+        q = np.tile((lo + hi) / 2, (n, 1)) + rng.normal(0, 0.3, (n, len(lo))).cumsum(axis=0) * 0.1
+        motions.append(_standing(n, q))
+    many = project_onto_limits_many(motions, FPS, workers=2)
+    assert [f.shape[0] for f, _ in many] == [m.shape[0] for m in motions]
+    for m, (f, rep) in zip(motions, many):
+        ref, ref_rep = project_onto_limits(m, FPS)
+        np.testing.assert_array_equal(f, ref)
+        assert rep == ref_rep
+    assert any(rep["frames_range_clipped"] > 0 for _, rep in many)

@@ -324,6 +324,42 @@ def test_table2_rows_take_their_model_cards_guidance_interval(models, tmp_path):
     assert over["rows"]["RobotMDM"] == res["rows"]["plain"]
 
 
+def test_table2_rows_take_their_model_cards_projection(models, tmp_path, monkeypatch):
+    """A card that recommends the joint-limit projection (recommend-sampling --project-limits) gets its row's motions
+    projected, as generate returns them (every test motion and the MultiModality ones), the other rows not; the JSON
+    and the note say so; project_limits=False / True override every card."""
+    import shutil
+
+    from robotmdm.learn.diffusion.generate import recommend_sampling
+
+    tmp, base, ft, ev, test = models
+    ft_rec = tmp_path / "robotmdm.pt"
+    shutil.copy(ft.out, ft_rec)
+    shutil.copy(ft.out + ".json", str(ft_rec) + ".json")
+    recommend_sampling(ft_rec, project_limits=True)
+    real = table2_module.project_onto_limits_many
+    seen: list[int] = []
+    monkeypatch.setattr(
+        table2_module, "project_onto_limits_many", lambda ms, fps: seen.extend(len(m) for m in ms) or real(ms, fps)
+    )
+
+    def run(out: str, **kw):
+        seen.clear()
+        cfg = _config(tmp, base, ft, ev, robotmdm=str(ft_rec), out=str(tmp_path / out), replications=1, **kw)
+        res = evaluate_table2(cfg, clips=test)
+        return res, json.loads(Path(res["paths"][0]).read_text())["projected_onto_limits"], list(seen)
+
+    res, used, calls = run("card")
+    assert used["RobotMDM"] == {"on": True, "from": "model card"} and used["MDM"] == {"on": False, "from": "default"}
+    assert len(calls) == len(test) + 2 * 10  # the test motions, then mm_texts x mm_generations
+    assert sorted(calls[: len(test)]) == sorted(c.features.shape[0] for c in test)
+    assert "Projected onto the joint limits (generate --project-limits): RobotMDM." in res["note"]
+    _, used, calls = run("off", project_limits=False)
+    assert used["RobotMDM"] == {"on": False, "from": "argument"} and calls == []
+    _, used, calls = run("on", project_limits=True)
+    assert used["MDM"] == {"on": True, "from": "argument"} and len(calls) == 2 * (len(test) + 20)
+
+
 def test_physdiff_sampler(models):
     tmp, base, *_ = models
     model, sched, _ = load_mdm(base.out)

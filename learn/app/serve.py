@@ -144,7 +144,13 @@ class Viewer:
 
     def generate(self, prompt: str, model: str, seconds: float, seed: int, candidates: int = 1) -> dict[str, Any]:
         """Sample one motion (module docstring); returns its id, body frames and Realism."""
-        from robotmdm.learn.diffusion.generate import card_guidance_interval, sample_motions, sampling_generator
+        from robotmdm.learn.diffusion.generate import (
+            card_guidance_interval,
+            card_project_limits,
+            project_onto_limits,
+            sample_motions,
+            sampling_generator,
+        )
         from robotmdm.learn.rl.critic import realism
         from robotmdm.robot.motion import states_from_features
 
@@ -170,6 +176,8 @@ class Viewer:
                 self.config.steps, guidance_interval=card_guidance_interval(card, model),
             )  # fmt: skip
             feats = x.cpu().numpy().astype(np.float32)
+            if card_project_limits(card, model):  # as generate returns it: onto the joint limits where the card says
+                feats = np.stack([project_onto_limits(f, float(mdm.config.fps))[0] for f in feats])
             pick = self.choose(list(feats)) if candidates > 1 else 0
             features = feats[pick]
             t_gen = time.perf_counter() - t0

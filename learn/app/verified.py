@@ -107,8 +107,9 @@ class VerifiedGenerateConfig(SelectConfig):
     """Load the sentence encoder for prompts missing from the cache."""
     plant_feet: bool = False
     """Re-derive each candidate's root path from its planted feet before ranking (robot/plant_feet.py)."""
-    project_limits: bool = False
-    """Project each candidate onto the robot's joint limits before ranking (generate's ``project_limits``)."""
+    project_limits: bool | None = None
+    """Project each candidate onto the robot's joint limits before ranking (generate's ``project_limits``; None: the
+    model card's recommendation, else off)."""
 
 
 @dataclass

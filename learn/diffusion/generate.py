@@ -82,8 +82,9 @@ def sampling_generator(seed: int, device: torch.device | str) -> torch.Generator
 
 
 SAMPLING_CARD_KEY = "sampling"
-"""The model card's recommended sampling settings: ``{"guidance_interval": [lo, hi], "measured": "..."}``, written by
-``robotmdm recommend-sampling``; read when a caller gives no interval."""
+"""The model card's recommended sampling settings: ``{"guidance_interval": [lo, hi], "project_limits": true,
+"measured": "..."}`` (each setting optional), written by ``robotmdm recommend-sampling``; each is read when a caller
+does not give that setting."""
 
 
 def card_guidance_interval(card: dict[str, Any], path: str | Path = "checkpoint") -> tuple[float, float] | None:
@@ -94,6 +95,33 @@ def card_guidance_interval(card: dict[str, Any], path: str | Path = "checkpoint"
     if not isinstance(rec, dict):
         raise InputError(f"{path}: model card '{SAMPLING_CARD_KEY}' must be a JSON object, got {type(rec).__name__}")
     return check_guidance_interval(rec.get("guidance_interval"), f"{path}: model card '{SAMPLING_CARD_KEY}'")
+
+
+def card_project_limits(card: dict[str, Any], path: str | Path = "checkpoint") -> bool | None:
+    """Whether the model card of ``path`` recommends projecting samples onto the joint limits
+    (``sampling.project_limits``), or None where it says nothing."""
+    rec = card.get(SAMPLING_CARD_KEY)
+    if rec is None:
+        return None
+    if not isinstance(rec, dict):
+        raise InputError(f"{path}: model card '{SAMPLING_CARD_KEY}' must be a JSON object, got {type(rec).__name__}")
+    value = rec.get("project_limits")
+    if value is not None and not isinstance(value, bool):
+        raise InputError(
+            f"{path}: model card '{SAMPLING_CARD_KEY}.project_limits' must be true or false, got {value!r}"
+        )
+    return value
+
+
+def resolve_project_limits(
+    requested: bool | None, card: dict[str, Any], path: str | Path = "checkpoint"
+) -> tuple[bool, str]:
+    """Whether a sampling run projects onto the joint limits and where that came from: ``requested`` when given
+    ("argument"), else the model card's recommendation ("model card"), else off ("default")."""
+    if requested is not None:
+        return bool(requested), "argument"
+    rec = card_project_limits(card, path)
+    return (rec, "model card") if rec is not None else (False, "default")
 
 
 def resolve_guidance_interval(
@@ -112,11 +140,16 @@ def resolve_guidance_interval(
 
 
 def recommend_sampling(
-    path: str | Path, guidance_interval: Sequence[float] | None, measured: str | None = None
+    path: str | Path,
+    guidance_interval: Sequence[float] | None = None,
+    measured: str | None = None,
+    project_limits: bool | None = None,
+    clear: bool = False,
 ) -> dict[str, Any]:
-    """Write (``guidance_interval`` (lo, hi)) or clear (None) the sampling recommendation in the model card of the
-    MDM / RobotMDM checkpoint ``path``; ``measured``: where the setting was measured (a docs reference). The
-    checkpoint file and its hash are untouched. Returns the card."""
+    """Record sampling recommendations in the model card of the MDM / RobotMDM checkpoint ``path``: the guidance
+    interval (lo, hi) and whether to project onto the joint limits, each kept as it was when None; ``clear`` removes
+    the whole recommendation. ``measured``: where the settings were measured (a docs reference). The checkpoint file
+    and its hash are untouched. Returns the card."""
     from robotmdm.learn.checkpoint import read_card, update_card
 
     if not Path(path).is_file():
@@ -124,8 +157,21 @@ def recommend_sampling(
     card = read_card(path)
     if card.get("kind") != "mdm":
         raise InputError(f"{path}: is a {card.get('kind')!r} checkpoint, expected an MDM or RobotMDM ('mdm')")
-    interval = check_guidance_interval(guidance_interval, "--guidance-interval")
-    rec = None if interval is None else {"guidance_interval": list(interval), "measured": measured}
+    if clear:
+        if guidance_interval is not None or project_limits is not None:
+            raise InputError("recommend-sampling: --clear removes every setting; give it alone")
+        return update_card(path, **{SAMPLING_CARD_KEY: None})
+    if guidance_interval is None and project_limits is None:
+        raise InputError("recommend-sampling: give --guidance-interval LO HI, --project-limits / --no-project-limits, "
+                         "or --clear")  # fmt: skip
+    card_project_limits(card, path)  # an existing recommendation must be well-formed before it is extended
+    rec = dict(card.get(SAMPLING_CARD_KEY) or {})
+    if guidance_interval is not None:
+        rec["guidance_interval"] = list(check_guidance_interval(guidance_interval, "--guidance-interval"))
+    if project_limits is not None:
+        rec["project_limits"] = bool(project_limits)
+    if measured is not None or "measured" not in rec:
+        rec["measured"] = measured
     return update_card(path, **{SAMPLING_CARD_KEY: rec})
 
 
@@ -213,7 +259,7 @@ def generate(
     warn_unknown: bool = True,
     plant_feet: bool = False,
     guidance_interval: Sequence[float] | None = None,
-    project_limits: bool = False,
+    project_limits: bool | None = None,
 ) -> list[Motion]:
     """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
 
@@ -227,6 +273,7 @@ def generate(
     where it came from (``guidance_interval_from``: argument, model card or default).
     ``project_limits``: project each motion onto the robot's joint ranges, speeds and accelerations
     (:func:`project_onto_limits`) before planting its feet; the meta's ``limits_projection`` says what changed.
+    None: the model card's recommendation, else off; the meta records where it came from (``project_limits_from``).
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:
@@ -246,6 +293,7 @@ def generate(
     check_device(device, "--device")
     model, scheduler, card = load_mdm(model_ckpt, device, use_ema=use_ema)
     interval, interval_from = resolve_guidance_interval(guidance_interval, card, model_ckpt, "--guidance-interval")
+    project, project_from = resolve_project_limits(project_limits, card, model_ckpt)
     fps = model.config.fps
     n_frames = int(round(seconds * fps))
     if not 1 <= n_frames <= model.config.max_frames:
@@ -281,9 +329,8 @@ def generate(
         ]
     feats = torch.cat(chunks).cpu().numpy().astype(np.float32)
     motions = []
-    for k, f in enumerate(feats):
+    for k, (f, finished) in enumerate(finish_motions(list(feats), fps, project, plant_feet)):
         prompt = prompts[k // samples]
-        f, finished = finish_motion(f, fps, project_limits, plant_feet)
         meta = {
             "prompt": prompt,
             "sample": k % samples,
@@ -291,6 +338,8 @@ def generate(
             "guidance": guidance,
             "guidance_interval": list(interval) if interval is not None else None,
             "guidance_interval_from": interval_from,
+            "project_limits": project,
+            "project_limits_from": project_from,
             "steps": int(len(scheduler.timesteps)),
             "sampler": sampler or scheduler.config.sampler,
             "checkpoint": str(model_ckpt),
@@ -308,33 +357,51 @@ def project_onto_limits(features: np.ndarray, fps: float) -> tuple[np.ndarray, d
     ``dataset import-bvh`` applies to mocap (robot/mocap/feasibility.py ``project_features``, default settings).
     Returns the float32 features and a report: its frame counts and changes, and the fraction of frames outside a
     joint range before and after."""
+    return project_onto_limits_many([features], fps, workers=1)[0]
+
+
+def project_onto_limits_many(
+    motions: Sequence[np.ndarray], fps: float, workers: int | None = None
+) -> list[tuple[np.ndarray, dict]]:
+    """:func:`project_onto_limits` of every (n_i, 47) motion, in order, over ``workers`` processes (default: the
+    usable cores, at most 16; 1: in this process; robot/parallel.py), the same result as one at a time."""
     from robotmdm.robot.description import load_robot
-    from robotmdm.robot.mocap.feasibility import project_features
+    from robotmdm.robot.mocap.feasibility import project_features_many
 
     robot = load_robot()
-    out, report = project_features(np.asarray(features, np.float64), fps, robot)
-    out = np.asarray(out, np.float32)
-    return out, {
-        **report,
-        "joint_limit_violation_before": joint_limit_violation(features, robot.joint_range),
-        "joint_limit_violation_after": joint_limit_violation(out, robot.joint_range),
-    }
+    done = project_features_many([np.asarray(f, np.float64) for f in motions], fps, workers)
+    out = []
+    for f, (g, report) in zip(motions, done):
+        g = np.asarray(g, np.float32)
+        out.append((g, {
+            **report,
+            "joint_limit_violation_before": joint_limit_violation(f, robot.joint_range),
+            "joint_limit_violation_after": joint_limit_violation(g, robot.joint_range),
+        }))  # fmt: skip
+    return out
 
 
-def finish_motion(features: np.ndarray, fps: float, project_limits: bool, plant_feet: bool) -> tuple[np.ndarray, dict]:
-    """What every generating command does to a sampled motion (n, 47) before it is returned: the optional projection
-    onto the joint limits (:func:`project_onto_limits`), then the optional foot planting (robot/plant_feet.py).
-    Returns the features and their meta entries: ``joint_limit_violation`` and the reports of the steps that ran
-    (``limits_projection``, ``plant_feet``)."""
+def finish_motions(
+    motions: Sequence[np.ndarray], fps: float, project_limits: bool, plant_feet: bool, workers: int | None = None
+) -> list[tuple[np.ndarray, dict]]:
+    """What every generating command does to sampled motions (n_i, 47) before they are returned, in order: the
+    optional projection onto the joint limits (:func:`project_onto_limits`), then the optional foot planting
+    (robot/plant_feet.py), each over ``workers`` processes (robot/parallel.py: default the usable cores for 8
+    motions and more, in this process below). Returns (features, meta entries) per motion: ``joint_limit_violation``
+    and the reports of the steps that ran (``limits_projection``, ``plant_feet``)."""
     from robotmdm.robot.description import load_robot
-    from robotmdm.robot.plant_feet import plant_feet as plant_motion
+    from robotmdm.robot.plant_feet import plant_feet_many
 
-    meta: dict = {}
+    feats = [np.asarray(f) for f in motions]
+    metas: list[dict] = [{} for _ in feats]
     if project_limits:
-        features, meta["limits_projection"] = project_onto_limits(features, fps)
+        for k, (f, rep) in enumerate(project_onto_limits_many(feats, fps, workers)):
+            feats[k], metas[k]["limits_projection"] = f, rep
     if plant_feet:
-        features, meta["plant_feet"] = plant_motion(features, fps)
-    return features, {"joint_limit_violation": joint_limit_violation(features, load_robot().joint_range), **meta}
+        for k, (f, rep) in enumerate(plant_feet_many(feats, fps, workers)):
+            feats[k], metas[k]["plant_feet"] = f, rep
+    joint_range = load_robot().joint_range
+    return [(f, {"joint_limit_violation": joint_limit_violation(f, joint_range), **m}) for f, m in zip(feats, metas)]
 
 
 def generate_for_prompts(
@@ -351,6 +418,7 @@ def generate_for_prompts(
     text_cache: str | Path | None = None,
     allow_encoder: bool = False,
     guidance_interval: Sequence[float] | None = None,
+    project_limits: bool | None = None,
 ) -> list[Motion]:
     """One motion per entry of ``prompts`` (repeats allowed, each its own noise), in that order, sampled in
     batches of ``batch_size``.
@@ -369,6 +437,7 @@ def generate_for_prompts(
             ckpt, prompts[i : i + MAX_MOTIONS_PER_CALL], seconds=seconds, samples=1, seed=chunk_seed,
             guidance=guidance, device=device, text_cache=text_cache, steps=steps, sampler=sampler,
             allow_encoder=allow_encoder, batch_size=batch_size, guidance_interval=guidance_interval,
+            project_limits=project_limits,
         )  # fmt: skip
     return out
 

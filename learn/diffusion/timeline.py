@@ -42,8 +42,9 @@ from robotmdm.learn.diffusion.editing import (
 )
 from robotmdm.learn.diffusion.generate import (
     fast_matmul,
-    finish_motion,
+    finish_motions,
     resolve_guidance_interval,
+    resolve_project_limits,
     sampling_generator,
 )
 from robotmdm.learn.diffusion.scheduler import check_guidance_interval
@@ -479,9 +480,10 @@ class ComposeConfig:
     """Keep the seams as sampled (no :func:`limit_seams` projection onto the joint speed limits)."""
     plant_feet: bool = False
     """Re-derive each motion's root path from its planted feet (robot/plant_feet.py; not with a root path)."""
-    project_limits: bool = False
+    project_limits: bool | None = None
     """Project each motion onto the robot's joint ranges, speeds and accelerations after sampling (generate's
-    ``project_limits``; a keyframed or kept joint may move by the projection)."""
+    ``project_limits``; a keyframed or kept joint may move by the projection); None: the model card's
+    recommendation, else off."""
     keyframes: list[str] = field(default_factory=list)
     """Keyframe specs (:func:`parse_keyframes`)."""
     root_path: str | None = None
@@ -612,6 +614,7 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
     interval, interval_from = resolve_guidance_interval(
         cfg.guidance_interval, card, cfg.checkpoint, "--guidance-interval"
     )
+    project, project_from = resolve_project_limits(cfg.project_limits, card, cfg.checkpoint)
     fps = model.config.fps
     if cfg.timeline is not None:
         timelines = [parse_timeline(cfg.timeline)] * cfg.samples
@@ -638,8 +641,9 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
     transition = usable_transition(cfg.transition_s, fps, model.config.max_frames)
     feats = feats.float().cpu().numpy()
     motions = []
+    finished_all = finish_motions(list(feats), fps, project, cfg.plant_feet)
     for b, (segs, rg) in enumerate(zip(timelines, ranges)):
-        f, finished = finish_motion(feats[b], fps, cfg.project_limits, cfg.plant_feet)
+        f, finished = finished_all[b]
         prompt = segs[0].text if len(segs) == 1 else " | ".join(s.text for s in segs)
         meta = {
             "prompt": prompt,
@@ -648,6 +652,8 @@ def generate_composed(config: ComposeConfig) -> list[Motion]:
             "guidance": cfg.guidance,
             "guidance_interval": list(interval) if interval is not None else None,
             "guidance_interval_from": interval_from,
+            "project_limits": project,
+            "project_limits_from": project_from,
             "steps": int(len(scheduler.timesteps)),
             "sampler": cfg.sampler or scheduler.config.sampler,
             "checkpoint": str(cfg.checkpoint),

@@ -38,7 +38,9 @@ from tqdm import tqdm
 
 from robotmdm.learn.diffusion.generate import (
     fast_matmul,
+    project_onto_limits_many,
     resolve_guidance_interval,
+    resolve_project_limits,
     sample_motions,
     sampling_generator,
 )
@@ -100,6 +102,9 @@ class Table2Config:
     """Noise fractions (lo, hi] where the guidance applies, the conditional prediction elsewhere
     (learn/diffusion/scheduler.py :func:`guidance_at`), for every generated row, PhysDiff's too; None: each row's
     model card recommendation (generate's default), else every step."""
+    project_limits: bool | None = None
+    """Project every generated row's motions onto the robot's joint limits (generate's ``project_limits``); None:
+    each row's model card recommendation (generate's default), else off. PhysDiff follows MDM."""
     steps: int | None = None
     """Sampling steps (None: all diffusion steps, 50)."""
     sampler: str | None = None
@@ -302,6 +307,14 @@ def evaluate_table2(
         for name, (_, _, card) in generators.items()
     }
     intervals["PhysDiff"] = intervals["MDM"]
+    projected = {
+        name: resolve_project_limits(cfg.project_limits, card, paths[name]) for name, (_, _, card) in generators.items()
+    }
+    projected["PhysDiff"] = projected["MDM"]
+
+    def finish(name: str, motions: list[np.ndarray]) -> list[np.ndarray]:
+        """A row's motions as generate returns them: projected onto the joint limits where the row is."""
+        return [f for f, _ in project_onto_limits_many(motions, fps)] if projected[name][0] else motions
 
     def model_sampler(model, sched, interval) -> Sampler:
         return lambda e, f, g, ln: sample_motions(
@@ -339,13 +352,16 @@ def evaluate_table2(
                 bar.update(1)
                 return out
             g = sampling_generator(int(rng.integers(2**62)), device)
-            motions = sample_in_length_order(samplers[name], text_emb, lengths, cfg.batch_size, g)
+            motions = finish(name, sample_in_length_order(samplers[name], text_emb, lengths, cfg.batch_size, g))
             m_eval = evaluator.embed_motions(motions)
             first_replication.setdefault(name, m_eval)
             mm_idx = rng.choice(n, mm_texts, replace=False)
             mm_emb_text = text_emb[torch.from_numpy(np.repeat(mm_idx, cfg.mm_generations)).to(device)]
-            mm_motions = sample_in_length_order(
-                samplers[name], mm_emb_text, np.repeat(lengths[mm_idx], cfg.mm_generations), cfg.batch_size, g
+            mm_motions = finish(
+                name,
+                sample_in_length_order(
+                    samplers[name], mm_emb_text, np.repeat(lengths[mm_idx], cfg.mm_generations), cfg.batch_size, g
+                ),
             )
             mm = evaluator.embed_motions(mm_motions).reshape(mm_texts, cfg.mm_generations, -1)
             out = metrics.protocol_metrics(t_eval, m_eval, ref_emb, rng, mm)
@@ -363,6 +379,9 @@ def evaluate_table2(
     from_card = [f"{name}{where(i)}" for name, (i, src) in intervals.items() if src == "model card" and name in status]
     if from_card:
         notes.append(f"Guidance interval from the model card: {', '.join(from_card)}.")
+    on = [name for name, (p, _) in projected.items() if p and name in status and status[name] == "run"]
+    if on:
+        notes.append(f"Projected onto the joint limits (generate --project-limits): {', '.join(on)}.")
     notes.append("Dataset MultiModality does not apply (one motion per caption).")
     if status["PhysDiff"] != "run":
         notes.append(f"PhysDiff {status['PhysDiff']}.")
@@ -425,6 +444,9 @@ def evaluate_table2(
             "config": dataclasses.asdict(cfg),
             "guidance_intervals": {  # per row: the interval used and where from (argument, model card, default)
                 name: {"interval": None if i is None else list(i), "from": src} for name, (i, src) in intervals.items()
+            },
+            "projected_onto_limits": {  # per row: projected or not, and where from (argument, model card, default)
+                name: {"on": p, "from": src} for name, (p, src) in projected.items()
             },
             "checkpoints": checkpoints,
             "robotmdm_finetuned_from": card_rmdm.get("finetuned_from"),

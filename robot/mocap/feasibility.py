@@ -272,10 +272,12 @@ def project_motion(
     fps: float,
     robot: RobotDescription | None = None,
     cfg: FeasibilityConfig | None = None,
+    soles: np.ndarray | None = None,
 ) -> tuple[MotionStates, dict]:
     """Project one retargeted clip (root_pos (T, 3) [m], root_quat (T, 4), joint_pos (T, J) [rad],
     contacts (T, 2) bool or None) onto the robot's limits. Returns the new states and a report of
-    what changed (frames clipped, peak speeds before/after, tilt, height, sole heights)."""
+    what changed (frames clipped, peak speeds before/after, tilt, height, sole heights). ``soles``: the input's
+    :func:`sole_heights` (T, 2) [m] where the caller has them already."""
     from robotmdm.robot.rotations import quat_from_rotvec, quat_from_yaw, quat_mul, quat_normalize, quat_to_rotvec
 
     robot = robot or load_robot()
@@ -292,12 +294,15 @@ def project_motion(
     root = project_trajectories(root, fps, smooth=lam) if lam > 0 else root
     pos = root[:, :3].copy()
     quat = quat_normalize(quat_mul(quat_from_yaw(root[:, 3]), quat_from_rotvec(root[:, 4:7])))
-    soles_before = sole_heights(robot, np.asarray(root_pos, dtype=np.float64), root_quat, q0)
-    if cfg.ground:
-        soles = sole_heights(robot, pos, quat, q)
-        c = np.zeros((len(q), 2), dtype=bool) if contacts is None else np.asarray(contacts, dtype=bool)
-        pos[:, 2] -= ground_offset(soles, c)
+    if soles is None:
+        soles = sole_heights(robot, np.asarray(root_pos, dtype=np.float64), root_quat, q0)
+    soles_before = soles
     soles_after = sole_heights(robot, pos, quat, q)
+    if cfg.ground:
+        c = np.zeros((len(q), 2), dtype=bool) if contacts is None else np.asarray(contacts, dtype=bool)
+        offset = ground_offset(soles_after, c)
+        pos[:, 2] -= offset
+        soles_after = soles_after - offset[:, None]  # a root shift in z moves every sole by as much
     states = MotionStates(pos, quat, q, joint_velocities(q, fps), fps)
     changed = np.abs(q - q0) > np.deg2rad(1.0)
     range_hit = (q0 < lim["lo"]) | (q0 > lim["hi"])
@@ -475,9 +480,25 @@ def project_features(features: np.ndarray, fps: float, robot=None, cfg: Feasibil
     st = states_from_features(features, fps)
     c = None
     robot = robot or load_robot()
+    soles = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos)
     if cfg is None or cfg.ground:
         # Contacts from the motion itself: a foot within 1 cm of the clip's lowest sole is down.
-        soles = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos)
         c = soles <= soles.min(axis=1, keepdims=True) + 0.01
-    new, report = project_motion(st.root_pos, st.root_quat, st.joint_pos, c, fps, robot, cfg)
+    new, report = project_motion(st.root_pos, st.root_quat, st.joint_pos, c, fps, robot, cfg, soles)
     return features_from_states(new), report
+
+
+def _project_chunk(features: list[np.ndarray], fps: float) -> list[tuple[np.ndarray, dict]]:
+    robot = load_robot()
+    return [project_features(f, fps, robot) for f in features]
+
+
+def project_features_many(
+    motions: list[np.ndarray], fps: float, workers: int | None = None
+) -> list[tuple[np.ndarray, dict]]:
+    """:func:`project_features` (default settings) of every (n_i, 47) motion, in order, over ``workers`` processes
+    (robot/parallel.py; default the usable cores, at most 16; 1: in this process): ~50 ms per 10-s motion on one
+    core, minutes for a benchmark's 10,000 one at a time."""
+    from robotmdm.robot.parallel import map_in_chunks
+
+    return map_in_chunks(_project_chunk, motions, fps, workers)
