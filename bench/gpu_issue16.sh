@@ -7,10 +7,11 @@
 # Three jobs side by side on the card:
 # 1. bench/gpu_evals.sh with T2_S=0 T3_SPLIT=1: Table 3 of the shipped MDM and RobotMDM, M3 motions each (default
 #    10,000, the paper's protocol), 2,048 x 30-s episodes per protocol, as generate samples each (its card's guidance
-#    interval) -> $OUT/table3_gpu_{MDM,RobotMDM}.json;
+#    interval), with P3=1 (default) as sampled and projected onto the joint limits (rows NAME and NAME+limits:
+#    bench/table3_protocols.py --project-limits) -> $OUT/table3_gpu_{MDM,RobotMDM}.json;
 # 2. and 3. bench/table3_protocols.py --verified 16 per model: MV prompts (default 512), 16 candidates each, the plain
 #    rows tracking each prompt's first candidate and NAME+verified16 what `generate --candidates 16 --verify` returns
-#    -> $OUT/verified_{MDM,RobotMDM}.json.
+#    (the model card's projection included) -> $OUT/verified_{MDM,RobotMDM}.json.
 # The dataset (the full library, seed 0) is built unless it is at D. Budget per job: S seconds (default 550).
 # CPU rehearsal (about 2 min on 2 cores):
 #   OUT=/tmp/ev D=runs/full_local/dataset TX=runs/full_local/texts.npz DEV=cpu M3=4 MV=2 EP=8
@@ -28,7 +29,8 @@ mkdir -p "$OUT"
   || exit 1
 stamp "dataset ready"
 DS=$D TEXTS=$TX DEV=$DEV T2_S=0 T3_S=$S T3_SPLIT=1 T3_PLANT=0 T3_MOTIONS=${M3:-10000} T3_EPISODES=${EP:-2048} \
-  T3_ARGS="${XA:-}" OUT=$OUT bash bench/gpu_evals.sh > "$OUT/evals.log" 2>&1 &
+  T3_ARGS="${XA:-} $([ "${P3:-1}" = 1 ] && echo --project-limits)" OUT=$OUT bash bench/gpu_evals.sh \
+  > "$OUT/evals.log" 2>&1 &
 for m in MDM=checkpoints/mdm.pt RobotMDM=checkpoints/robotmdm.pt; do
   n=${m%%=*}
   timeout "$S" python bench/table3_protocols.py --dataset "$D" --texts "$TX" --no-encoder --device "$DEV" \
