@@ -208,6 +208,7 @@ def test_compare_end_to_end(policy, tmp_path, capsys):
         assert pair[name].meta["guidance_interval"] == [0.5, 1.0]
     s = compare(dataclasses.replace(gi, out=str(tmp_path / "gi.png"), still_frames=2))
     assert s["guidance_interval"] == [0.5, 1.0] and summary["guidance_interval"] is None
+    assert {v["project_limits"] for v in s["models"].values()} == {False}  # the tiny models' cards say nothing
 
 
 def test_still_frame_indices():

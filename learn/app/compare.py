@@ -309,6 +309,7 @@ def compare(config: CompareConfig, motions_out: dict[str, Motion] | None = None)
                 "realism": realism[name],
                 "joint_limit_violation": motions[name].meta.get("joint_limit_violation"),
                 "guidance_interval": motions[name].meta.get("guidance_interval"),  # the one used (card or argument)
+                "project_limits": motions[name].meta.get("project_limits"),  # projected onto the joint limits (card)
                 **(
                     {
                         "tracking_errors": dict(tracked[name].errors),
