@@ -260,6 +260,7 @@ def generate(
     plant_feet: bool = False,
     guidance_interval: Sequence[float] | None = None,
     project_limits: bool | None = None,
+    workers: int | None = 1,
 ) -> list[Motion]:
     """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
 
@@ -274,6 +275,9 @@ def generate(
     ``project_limits``: project each motion onto the robot's joint ranges, speeds and accelerations
     (:func:`project_onto_limits`) before planting its feet; the meta's ``limits_projection`` says what changed.
     None: the model card's recommendation, else off; the meta records where it came from (``project_limits_from``).
+    ``workers``: host processes for the projection and the planting (:func:`finish_motions`; 1: this process; None:
+    the usable cores, for many motions: the calling script then needs the ``if __name__ == "__main__":`` guard of
+    spawned processes).
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:
@@ -329,7 +333,7 @@ def generate(
         ]
     feats = torch.cat(chunks).cpu().numpy().astype(np.float32)
     motions = []
-    for k, (f, finished) in enumerate(finish_motions(list(feats), fps, project, plant_feet)):
+    for k, (f, finished) in enumerate(finish_motions(list(feats), fps, project, plant_feet, workers)):
         prompt = prompts[k // samples]
         meta = {
             "prompt": prompt,
@@ -364,7 +368,8 @@ def project_onto_limits_many(
     motions: Sequence[np.ndarray], fps: float, workers: int | None = None
 ) -> list[tuple[np.ndarray, dict]]:
     """:func:`project_onto_limits` of every (n_i, 47) motion, in order, over ``workers`` processes (default: the
-    usable cores, at most 16; 1: in this process; robot/parallel.py), the same result as one at a time."""
+    usable cores, at most 16, spawned, so the calling script needs the ``__main__`` guard; 1: in this process;
+    robot/parallel.py), the same result as one at a time."""
     from robotmdm.robot.description import load_robot
     from robotmdm.robot.mocap.feasibility import project_features_many
 
@@ -382,13 +387,14 @@ def project_onto_limits_many(
 
 
 def finish_motions(
-    motions: Sequence[np.ndarray], fps: float, project_limits: bool, plant_feet: bool, workers: int | None = None
+    motions: Sequence[np.ndarray], fps: float, project_limits: bool, plant_feet: bool, workers: int | None = 1
 ) -> list[tuple[np.ndarray, dict]]:
-    """What every generating command does to sampled motions (n_i, 47) before they are returned, in order: the
-    optional projection onto the joint limits (:func:`project_onto_limits`), then the optional foot planting
-    (robot/plant_feet.py), each over ``workers`` processes (robot/parallel.py: default the usable cores for 8
-    motions and more, in this process below). Returns (features, meta entries) per motion: ``joint_limit_violation``
-    and the reports of the steps that ran (``limits_projection``, ``plant_feet``)."""
+    """What every generating command does to sampled motions (n_i, 47) before they are returned, in order: the optional
+    projection onto the joint limits (:func:`project_onto_limits`), then the optional foot planting
+    (robot/plant_feet.py), each over ``workers`` processes (robot/parallel.py; 1, the default: in this process;
+    None: the usable cores for 8 motions and more, spawned: the calling script needs the ``__main__`` guard).
+    Returns (features, meta entries) per motion: ``joint_limit_violation`` and the reports of the steps that ran
+    (``limits_projection``, ``plant_feet``)."""
     from robotmdm.robot.description import load_robot
     from robotmdm.robot.plant_feet import plant_feet_many
 
@@ -419,6 +425,7 @@ def generate_for_prompts(
     allow_encoder: bool = False,
     guidance_interval: Sequence[float] | None = None,
     project_limits: bool | None = None,
+    workers: int | None = None,
 ) -> list[Motion]:
     """One motion per entry of ``prompts`` (repeats allowed, each its own noise), in that order, sampled in
     batches of ``batch_size``.
@@ -428,7 +435,8 @@ def generate_for_prompts(
     benchmark can ask for the paper's 10,000 motions and more. A prompt far from every training caption is
     warned about once per call (prompt_familiarity), however often it repeats. (Until session 16 every
     distinct prompt got as many samples as the most repeated one had entries and the surplus was dropped:
-    8,432 motions sampled for 4,000 asked from the 527 distinct test captions.)
+    8,432 motions sampled for 4,000 asked from the 527 distinct test captions.) ``workers``: host processes of the
+    projection and planting (default the usable cores: a benchmark's thousands of motions; see :func:`generate`).
     """
     out: list[Motion] = []
     for c, i in enumerate(range(0, len(prompts), MAX_MOTIONS_PER_CALL)):
@@ -437,7 +445,7 @@ def generate_for_prompts(
             ckpt, prompts[i : i + MAX_MOTIONS_PER_CALL], seconds=seconds, samples=1, seed=chunk_seed,
             guidance=guidance, device=device, text_cache=text_cache, steps=steps, sampler=sampler,
             allow_encoder=allow_encoder, batch_size=batch_size, guidance_interval=guidance_interval,
-            project_limits=project_limits,
+            project_limits=project_limits, workers=workers,
         )  # fmt: skip
     return out
 
