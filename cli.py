@@ -278,6 +278,11 @@ def _add_guidance_interval(parser, help: str | None = None) -> None:
     )  # fmt: skip
 
 
+def _add_project_limits(parser, help: str) -> None:
+    """``--project-limits / --no-project-limits`` (None when neither: the model card's recommendation)."""
+    parser.add_argument("--project-limits", action=argparse.BooleanOptionalAction, default=None, help=help)
+
+
 def _add_render(sub) -> None:
     r = sub.add_parser(
         "render", help="render a motion to a video (.webm for browsers, .mp4) or a .png still / contact sheet"
@@ -640,9 +645,8 @@ def _add_mdm(sub) -> None:
         "--root-path, which it cannot be combined with)",
     )  # fmt: skip
     g.add_argument("--no-plant-feet", action="store_true", help="keep the root's path as sampled (feet may slide)")
-    g.add_argument(
-        "--project-limits", action=argparse.BooleanOptionalAction, default=None,
-        help="project each motion onto the robot's joint ranges, speeds and accelerations (smoothed, timing kept; "
+    _add_project_limits(
+        g, "project each motion onto the robot's joint ranges, speeds and accelerations (smoothed, timing kept; "
         "as import-bvh does for mocap); the motion's .json says what changed. Default: the model card's "
         "recommendation (recommend-sampling), else off",
     )  # fmt: skip
@@ -1028,9 +1032,8 @@ def _add_robotmdm(sub) -> None:
     )  # fmt: skip
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
     t.add_argument("--device", type=device_name, default="cpu", help="torch device (cpu, cuda)")
-    t.add_argument(
-        "--project-limits", action=argparse.BooleanOptionalAction, default=None,
-        help="project every generated row's motions onto the joint limits (generate --project-limits), or not; "
+    _add_project_limits(
+        t, "project every generated row's motions onto the joint limits (generate --project-limits), or not; "
         "default: each row's model card recommendation, else off",
     )  # fmt: skip
     t.add_argument(
@@ -1331,10 +1334,7 @@ def _add_controller(sub) -> None:
     )  # fmt: skip
     x.add_argument("checkpoint", help="MDM or RobotMDM checkpoint whose card (.json beside it) gets the setting")
     _add_guidance_interval(x, "the noise fractions (LO, HI] where the guidance is to apply (0 1: every step)")
-    x.add_argument(
-        "--project-limits", action=argparse.BooleanOptionalAction, default=None,
-        help="project samples onto the robot's joint limits by default (generate --project-limits), or not",
-    )  # fmt: skip
+    _add_project_limits(x, "project samples onto the joint limits by default (generate --project-limits), or not")
     x.add_argument("--clear", action="store_true", help="remove the recommendation (every step, no projection)")
     x.add_argument("--measured", default=None, help="where the setting was measured, e.g. 'docs/RESULTS.md, ...'")
 
