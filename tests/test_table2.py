@@ -354,6 +354,11 @@ def test_table2_rows_take_their_model_cards_projection(models, tmp_path, monkeyp
     assert len(calls) == len(test) + 2 * 10  # the test motions, then mm_texts x mm_generations
     assert sorted(calls[: len(test)]) == sorted(c.features.shape[0] for c in test)
     assert "Projected onto the joint limits (generate --project-limits): RobotMDM." in res["note"]
+    # A card changed beside the same checkpoint is refused on resume: its rows would mix two samplers.
+    recommend_sampling(ft_rec, project_limits=False)
+    with pytest.raises(InputError, match=r"\(projected_onto_limits\)"):
+        run("card", resume=True)
+    recommend_sampling(ft_rec, project_limits=True)
     _, used, calls = run("off", project_limits=False)
     assert used["RobotMDM"] == {"on": False, "from": "argument"} and calls == []
     _, used, calls = run("on", project_limits=True)

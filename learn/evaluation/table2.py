@@ -411,6 +411,9 @@ def evaluate_table2(
                 "test_set_sha256": _arrays_sha256([*reference, lengths]),
                 "captions_sha256": _arrays_sha256([text_table.cpu().numpy(), *map(np.asarray, caption_rows)]),
                 "physdiff": status["PhysDiff"],
+                # What the cards resolved to (a card may change beside an unchanged checkpoint).
+                "guidance_intervals": {k: None if i is None else list(i) for k, (i, _) in intervals.items()},
+                "projected_onto_limits": {k: on for k, (on, _) in projected.items()},
             }
         )
     )
