@@ -337,10 +337,12 @@ def test_table2_rows_take_their_model_cards_projection(models, tmp_path, monkeyp
     shutil.copy(ft.out, ft_rec)
     shutil.copy(ft.out + ".json", str(ft_rec) + ".json")
     recommend_sampling(ft_rec, project_limits=True)
-    real = table2_module.project_onto_limits_many
+    real = table2_module.finish_motions
     seen: list[int] = []
     monkeypatch.setattr(
-        table2_module, "project_onto_limits_many", lambda ms, fps: seen.extend(len(m) for m in ms) or real(ms, fps)
+        table2_module,
+        "finish_motions",
+        lambda ms, fps, *a, **kw: seen.extend(len(m) for m in ms) or real(ms, fps, *a, **kw),
     )
 
     def run(out: str, **kw):

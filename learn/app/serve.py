@@ -147,7 +147,7 @@ class Viewer:
         from robotmdm.learn.diffusion.generate import (
             card_guidance_interval,
             card_project_limits,
-            project_onto_limits,
+            finish_motions,
             sample_motions,
             sampling_generator,
         )
@@ -176,8 +176,9 @@ class Viewer:
                 self.config.steps, guidance_interval=card_guidance_interval(card, model),
             )  # fmt: skip
             feats = x.cpu().numpy().astype(np.float32)
-            if card_project_limits(card, model):  # as generate returns it: onto the joint limits where the card says
-                feats = np.stack([project_onto_limits(f, float(mdm.config.fps))[0] for f in feats])
+            # As generate returns them: onto the joint limits where the card says so (feet as sampled).
+            finished = finish_motions(list(feats), float(mdm.config.fps), bool(card_project_limits(card, model)), False)
+            feats = np.stack([f for f, _ in finished])
             pick = self.choose(list(feats)) if candidates > 1 else 0
             features = feats[pick]
             t_gen = time.perf_counter() - t0

@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from robotmdm.learn.diffusion.generate import (
     fast_matmul,
-    project_onto_limits_many,
+    finish_motions,
     resolve_guidance_interval,
     resolve_project_limits,
     sample_motions,
@@ -313,8 +313,11 @@ def evaluate_table2(
     projected["PhysDiff"] = projected["MDM"]
 
     def finish(name: str, motions: list[np.ndarray]) -> list[np.ndarray]:
-        """A row's motions as generate returns them: projected onto the joint limits where the row is."""
-        return [f for f, _ in project_onto_limits_many(motions, fps)] if projected[name][0] else motions
+        """A row's motions as generate returns them (projected onto the joint limits where the row is; feet as
+        sampled), over the host's cores."""
+        if not projected[name][0]:
+            return motions
+        return [f for f, _ in finish_motions(motions, fps, True, False, workers=None)]
 
     def model_sampler(model, sched, interval) -> Sampler:
         return lambda e, f, g, ln: sample_motions(
@@ -352,17 +355,16 @@ def evaluate_table2(
                 bar.update(1)
                 return out
             g = sampling_generator(int(rng.integers(2**62)), device)
-            motions = finish(name, sample_in_length_order(samplers[name], text_emb, lengths, cfg.batch_size, g))
-            m_eval = evaluator.embed_motions(motions)
-            first_replication.setdefault(name, m_eval)
+            motions = sample_in_length_order(samplers[name], text_emb, lengths, cfg.batch_size, g)
             mm_idx = rng.choice(n, mm_texts, replace=False)
             mm_emb_text = text_emb[torch.from_numpy(np.repeat(mm_idx, cfg.mm_generations)).to(device)]
-            mm_motions = finish(
-                name,
-                sample_in_length_order(
-                    samplers[name], mm_emb_text, np.repeat(lengths[mm_idx], cfg.mm_generations), cfg.batch_size, g
-                ),
+            mm_motions = sample_in_length_order(
+                samplers[name], mm_emb_text, np.repeat(lengths[mm_idx], cfg.mm_generations), cfg.batch_size, g
             )
+            done = finish(name, motions + mm_motions)  # one pass (one process pool) for both sets
+            motions, mm_motions = done[:n], done[n:]
+            m_eval = evaluator.embed_motions(motions)
+            first_replication.setdefault(name, m_eval)
             mm = evaluator.embed_motions(mm_motions).reshape(mm_texts, cfg.mm_generations, -1)
             out = metrics.protocol_metrics(t_eval, m_eval, ref_emb, rng, mm)
             out["realism"] = _realism(critic, motions)
