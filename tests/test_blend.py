@@ -227,3 +227,28 @@ def test_finetune_refuses_a_composite(pair, tmp_path):
     cfg = ft_config(tmp_path, start, tmp / "critic.pt", max_steps=1)
     with pytest.raises(InputError, match="composed checkpoint"):
         finetune(cfg, clips=synthetic_clips())
+
+
+def test_raw_weights_are_refused_where_only_the_ema_is_stored(pair, tmp_path, capsys):
+    """--no-ema asks for the raw training weights: a full checkpoint has them (and they differ from its EMA), a slim
+    export, blend or composite (the base of --base-by-reference included) holds only the EMA, so one line refuses it
+    instead of a KeyError or a silent swap for the EMA."""
+    _, base, tuned = pair
+    raw = load_mdm(base, use_ema=False)[0].state_dict()
+    full = load_checkpoint(base, "mdm")[0]
+    assert any(not torch.equal(raw[k], v) for k, v in full["ema"]["model"].items() if v.is_floating_point())
+    slim = export_slim(base, tmp_path / "mdm.pt")
+    made = [
+        slim,
+        blend_mdm(base, tuned, 0.5, tmp_path / "b.pt"),
+        compose_mdm(base, tuned, 0.5, tmp_path / "c.pt"),
+        compose_mdm(slim, export_slim(tuned, tmp_path / "ft.pt"), 0.5, tmp_path / "r.pt", base_by_reference=True),
+    ]
+    for path in made:
+        load_mdm(path)  # the EMA loads
+        with pytest.raises(InputError, match="holds only its EMA weights"):
+            load_mdm(path, use_ema=False)
+    gen = ["generate", "--checkpoint", str(made[-1]), "--prompt", "a robot waves", "--seconds", "0.5", "--no-ema"]
+    code = cli.main([*gen, "--no-encoder", "--text-cache", str(tmp_path / "none.npz"), "--out", str(tmp_path / "g")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "--no-ema" in err and len(err.splitlines()) == 1

@@ -41,7 +41,7 @@ import numpy as np
 import torch
 
 from robotmdm.learn import distributed as ddp
-from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, refuse_slim_resume, save_checkpoint
+from robotmdm.learn.checkpoint import check_shapes, is_slim, load_checkpoint, refuse_slim_resume, save_checkpoint
 from robotmdm.learn.diffusion.caption_index import CaptionIndex
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
@@ -292,8 +292,14 @@ def _validate(config: TrainMDMConfig) -> None:
 def load_mdm(
     path: str | Path, device: str | torch.device = "cpu", use_ema: bool = True
 ) -> tuple[MDM, DiffusionScheduler, dict[str, Any]]:
-    """Load a trained denoiser (EMA weights by default), its scheduler and card; model in eval mode."""
+    """Load a trained denoiser (EMA weights by default), its scheduler and card; model in eval mode.
+
+    ``use_ema=False`` (the raw training weights) is refused with one InputError line for a slim export (the shipped
+    checkpoints, blends, composites): it holds the EMA weights only."""
     state, card = load_checkpoint(path, CHECKPOINT_KIND, map_location=device)
+    if not use_ema and is_slim(state):
+        raise InputError(f"--no-ema: {path} is a slim export that holds only its EMA weights; drop --no-ema or give "
+                         "the training run's full checkpoint")  # fmt: skip
     config = MDMConfig.from_dict(state["model_config"])
     weights = state["ema"]["model"] if use_ema else state["model"]
     if "refiner" in state:  # compose-models: a second denoiser for the clean end of the chain (SwitchedMDM)
