@@ -11,11 +11,11 @@
 # progress.csv (one row per PPO iteration), train.log (the last lines), timing.txt.
 # EXTRA=DIR adds one more --extra-motions source (the paper's Sec. 4.3: a folder of motions from
 # `robotmdm generate --model mdm|robotmdm ... --out DIR`, for a policy tailored to that generator).
-# MOCAP=DIR adds an imported real-mocap dataset (`dataset import-bvh`, e.g. the CMU training set of
-# bench/fetch_cmu_sets.py; carry it) as one more --extra-motions source, listed K times so that
-# about MOCAP_SHARE (default 0.4) of the episodes start on it: RSI draws a clip uniformly from all
-# listed, so K = round(share / (1 - share) * (other clips) / (mocap clips)), at least 1 (--extra-repeat;
-# the counts and the share reached go to timing.txt).
+# MOCAP="DIR [DIR ...]" adds imported real-mocap datasets (`dataset import-bvh`, `import-deepmimic`, e.g. the CMU
+# training set of bench/fetch_cmu_sets.py and runs/deepmimic; carry them), each one more --extra-motions source,
+# all listed K times so that about MOCAP_SHARE (default 0.4) of the episodes start on one of their clips: RSI draws
+# a clip uniformly from all listed, so K = round(share / (1 - share) * (other clips) / (mocap clips, all sources)),
+# at least 1 (--extra-repeat; the counts and the share reached go to timing.txt).
 # POLICY_INIT=P warm-starts from P instead of checkpoints/policy.pt (and anchors to it with ANCHOR), e.g. the last
 # GPU run's policy.pt carried in, to continue a fine-tune over several calls.
 # ANCHOR=C passes --anchor-coef C (keep the shipped policy's actions on the library's own clips: issue 17's
@@ -59,28 +59,35 @@ SRC=(--extra-motions "$AUG")
 REP=(--extra-repeat 1)
 [ -n "${EXTRA:-}" ] && SRC+=(--extra-motions "$EXTRA") && REP+=(--extra-repeat 1)
 if [ -n "${MOCAP:-}" ]; then
-    K=$(python - "$LIB" "$AUG" "$MOCAP" "${EXTRA:-}" "${MOCAP_SHARE:-0.4}" 2>> "$OUT/timing.txt" <<'PY'
+    read -r -a MOCAPS <<< "$MOCAP"
+    K=$(python - "$LIB" "$AUG" "${EXTRA:-}" "${MOCAP_SHARE:-0.4}" "${MOCAPS[@]}" 2>> "$OUT/timing.txt" <<'PY'
 import sys
 from pathlib import Path
 from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.motion import load_motion_folder
-lib, aug, mocap, extra, share = sys.argv[1:6]
+lib, aug, extra, share = sys.argv[1:5]
+mocaps = sys.argv[5:]
 share = float(share)
 if not 0.0 < share < 1.0:
     sys.exit(f"MOCAP_SHARE={share}: must lie in (0, 1)")
 other = len(load_dataset(lib).split("train")) + len(load_dataset(aug).split("train"))
 if extra:
     other += len(load_dataset(extra).split("train")) if (Path(extra) / "manifest.json").is_file() else len(load_motion_folder(extra)[0])
-m = len(load_dataset(mocap).split("train"))
-if m == 0:
-    sys.exit(f"{mocap}: no train clips")
+counts = {d: len(load_dataset(d).split("train")) for d in mocaps}
+for d, n in counts.items():
+    if n == 0:
+        sys.exit(f"MOCAP: {d} has no train clips")
+m = sum(counts.values())
 k = max(1, round(share / (1.0 - share) * other / m))
 print(k)
-print(f"mocap {mocap}: {m} clips x {k} beside {other} others: {k * m / (k * m + other):.2f} of episodes", file=sys.stderr)
+per = ", ".join(f"{d} {n}" for d, n in counts.items())
+print(f"mocap ({per}): {m} clips x {k} beside {other} others: {k * m / (k * m + other):.2f} of episodes", file=sys.stderr)
 PY
     ) || exit 1
-    SRC+=(--extra-motions "$MOCAP")
-    REP+=(--extra-repeat "$K")
+    for d in "${MOCAPS[@]}"; do
+        SRC+=(--extra-motions "$d")
+        REP+=(--extra-repeat "$K")
+    done
 fi
 # Training budget: what is left before END_S, less 60 s for start-up (Warp's first compile), the
 # final save and export.
