@@ -3,6 +3,7 @@
 # docs/GPU.md; results in $OUT, each JSON written when its job ends):
 #
 #   MODELS="MDM=<mdm.pt> RobotMDM=<rm.pt> [NAME=<ckpt> ...]" OUT=$OUT bash bench/gpu_evals.sh
+# (with T2_S=0, Table 3 alone, one model is enough)
 #
 # Two jobs side by side on the card:
 # 1. Table 2 at R = 20 (learn/evaluation/table2.py, torch only: issue 18's R-precision, FID, MultiModal distance,
@@ -32,7 +33,8 @@ mkdir -p "$OUT"
 . bench/gpu_env.sh
 [ -f "$TEXTS" ] || { echo "no caption embeddings at $TEXTS (carry .gpu/texts.npz)"; exit 2; }
 read -r -a specs <<< "$MODELS"
-[ "${#specs[@]}" -ge 2 ] || { echo "MODELS: at least two NAME=CHECKPOINT (the MDM and RobotMDM rows)"; exit 2; }
+[ "${T2_S:-540}" -le 0 ] || [ "${#specs[@]}" -ge 2 ] \
+  || { echo "MODELS: at least two NAME=CHECKPOINT (Table 2's MDM and RobotMDM rows)"; exit 2; }
 for s in "${specs[@]}"; do
   case $s in
     *=*) [ -f "${s#*=}" ] || { echo "MODELS: no checkpoint at ${s#*=}"; exit 2; } ;;

@@ -129,6 +129,26 @@ def main(argv: list[str] | None = None) -> int:
         out["realism_dataset_all"] = {"max": float(all_r[best]), "split_of_max": dataset.clips[best].split,
                                       "clips": int(np.isfinite(all_r).sum())}  # fmt: skip
     joint_range = load_robot().joint_range
+
+    def track_rows(row_name: str, fs: list[np.ndarray], fps: float, speeds: list[float] | None) -> None:
+        """Track the motions ``fs`` under every protocol as rows ``row_name <protocol>``, writing the JSON after each
+        (``speeds``: their planted-foot speeds where planting measured them, else measured here)."""
+        if speeds is None:
+            speeds = [foot_slide(f, fps)["planted_speed_mps"] for f in fs]
+        out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(np.mean(speeds))
+        jl = [joint_limit_violation(f, joint_range) for f in fs]
+        out.setdefault("joint_limit_frames_mean", {})[row_name] = float(np.mean(jl))
+        for proto in args.protocols:
+            t = time.perf_counter()
+            cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,
+                                         device=args.sim_device, seed=args.seed, progress=False,
+                                         **PROTOCOLS[proto])  # fmt: skip
+            res = evaluate_tracking(args.policy, fs, fps, cfg)
+            keys = (*ERROR_TERMS, "fall_rate", "falls_per_episode")
+            out["rows"][f"{row_name} {proto}"] = {k: res[k] for k in keys}
+            out["times_s"][f"{row_name}/{proto}"] = time.perf_counter() - t
+            atomic_write_json(Path(args.out), out)
+
     for name, ckpt in name_value_pairs(args.models, "--models", "NAME=CHECKPOINT").items():
         t0 = time.perf_counter()
         per = max(args.verified, 1)  # candidates per prompt, request-major
@@ -148,21 +168,27 @@ def main(argv: list[str] | None = None) -> int:
                 "fraction_above_best_dataset_clip": float(np.mean(r > top)),  # the test split's best (earlier runs)
                 "fraction_above_best_clip_any_split": float(np.mean(r > out["realism_dataset_all"]["max"])),
             }  # fmt: skip
-        # Every candidate as sampled ("") and, with --plant-feet, planted once ("+plant"); a row is a list of
-        # candidate indices into one of these (its planted-foot speed from plant_feet's report where there is one).
+        # Every candidate as sampled ("") and, with --plant-feet, planted once ("+plant"), with --project-limits
+        # projected ("+limits"); a row is a list of candidate indices into one of these (its planted-foot speed from
+        # plant_feet's report where there is one). Each source's plain rows are tracked (and written) before the next
+        # source is made: planting and projecting 10,000 motions takes minutes of the host's cores, and a call cut
+        # short keeps the rows it finished.
         fps, raw = cands[0].fps, [m.features for m in cands]
-        sources = {"": raw}
+        sources = {"": raw}  # the plain rows: each prompt's first candidate, [::per]
+        slide: dict[str, list[float]] = {}  # planted-foot speeds from planting's report; the rest measured per row
+        track_rows(name, raw[::per], fps, None)
         if args.plant_feet:  # the same motions with the root path from the planted feet (generate --plant-feet)
+            t = time.perf_counter()
             planted = plant_feet_many(raw, fps)
+            out["times_s"][f"{name}+plant/plant_feet"] = time.perf_counter() - t
             sources["+plant"] = [f for f, _ in planted]
-            slide = {"": [rep["slide_before_mps"] for _, rep in planted],
-                     "+plant": [rep["slide_after_mps"] for _, rep in planted]}  # fmt: skip
-        else:
-            slide = {}  # measured per row below, on the rows' motions only
+            slide["+plant"] = [rep["slide_after_mps"] for _, rep in planted]
+            track_rows(name + "+plant", sources["+plant"][::per], fps, slide["+plant"][::per])
         if args.project_limits:  # the same motions projected onto the joint limits (generate --project-limits)
+            t = time.perf_counter()
             sources["+limits"] = [f for f, _ in project_onto_limits_many(raw, fps)]
-        first = list(range(0, len(cands), per))
-        variants = [(name + tag, tag, first) for tag in sources]
+            out["times_s"][f"{name}+limits/project"] = time.perf_counter() - t
+            track_rows(name + "+limits", sources["+limits"][::per], fps, None)
         if args.verified:  # generate --candidates N --verify on the same candidates, as sampled and planted
             sel = SelectConfig(
                 candidates=per,
@@ -174,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
                 sim_device=args.sim_device,
                 seed=args.seed,
             )
-            for tag, cf in sources.items():
+            for tag, cf in list(sources.items()):
                 t = time.perf_counter()
                 res = select_candidates([Motion(f, fps) for f in cf], [repr(p) for p in prompts], sel)
                 row = f"{name}{tag}+verified{per}"
@@ -184,26 +210,8 @@ def main(argv: list[str] | None = None) -> int:
                     "of": len(res.motions), "top_k": min(args.verify_top_k, per),
                     "critic_rank_of_pick": [m.meta["selection"]["critic_rank"] for m in res.motions],
                 }  # fmt: skip
-                variants.append((row, tag, list(res.picks)))
-        for row_name, tag, idx in variants:
-            fs = [sources[tag][i] for i in idx]
-            if tag in slide:
-                speeds = [slide[tag][i] for i in idx]
-            else:
-                speeds = [foot_slide(f, fps)["planted_speed_mps"] for f in fs]
-            out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(np.mean(speeds))
-            jl = [joint_limit_violation(f, joint_range) for f in fs]
-            out.setdefault("joint_limit_frames_mean", {})[row_name] = float(np.mean(jl))
-            for proto in args.protocols:
-                t = time.perf_counter()
-                cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,
-                                             device=args.sim_device, seed=args.seed, progress=False,
-                                             **PROTOCOLS[proto])  # fmt: skip
-                res = evaluate_tracking(args.policy, fs, fps, cfg)
-                keys = (*ERROR_TERMS, "fall_rate", "falls_per_episode")
-                out["rows"][f"{row_name} {proto}"] = {k: res[k] for k in keys}
-                out["times_s"][f"{row_name}/{proto}"] = time.perf_counter() - t
-                atomic_write_json(Path(args.out), out)
+                speeds = [slide[tag][i] for i in res.picks] if tag in slide else None
+                track_rows(row, [cf[i] for i in res.picks], fps, speeds)
     cols = (*ERROR_TERMS, "fall_rate")
     print(f"{'row':44s} " + " ".join(f"{c:>20s}" for c in cols))
     for row, r in out["rows"].items():

@@ -465,7 +465,7 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
         bench.main([*argv[:-2], "--verified", "1", "--out", str(out)])
 
 
-def test_bench_table3_project_limits_rows(tiny, tmp_path):
+def test_bench_table3_project_limits_rows(tiny, tmp_path, monkeypatch):
     """``bench/table3_protocols.py --project-limits``: a NAME+limits row tracks the same motions projected onto the
     joint limits, and every row records its joint-limit frames (none for the projected row)."""
     import importlib.util
@@ -490,6 +490,18 @@ def test_bench_table3_project_limits_rows(tiny, tmp_path):
     assert set(doc["rows"]) == {"tiny first_frame/nominal", "tiny+limits first_frame/nominal"}
     assert set(doc["joint_limit_frames_mean"]) == {"tiny", "tiny+limits"}
     assert doc["joint_limit_frames_mean"]["tiny+limits"] == 0.0 and doc["joint_limit_frames_mean"]["tiny"] >= 0.0
+    # The sampled rows are tracked and written before the projection starts: a run cut off while projecting (a GPU
+    # call's time limit; here the projection raises) keeps them on disk.
+    import robotmdm.learn.diffusion.generate as gen
+
+    def cut_off(*_a, **_k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(gen, "project_onto_limits_many", cut_off)
+    out.unlink()
+    with pytest.raises(KeyboardInterrupt):
+        bench.main(argv)
+    assert set(json.loads(out.read_text())["rows"]) == {"tiny first_frame/nominal"}
 
 
 def test_bench_table3_realism_range_of_every_split(tiny, tmp_path):
