@@ -374,7 +374,7 @@ def project_onto_limits_many(
     from robotmdm.robot.mocap.feasibility import project_features_many
 
     robot = load_robot()
-    done = project_features_many([np.asarray(f, np.float64) for f in motions], fps, workers)
+    done = project_features_many(list(motions), fps, workers)  # float64 inside (states_from_features)
     out = []
     for f, (g, report) in zip(motions, done):
         g = np.asarray(g, np.float32)

@@ -497,8 +497,8 @@ def project_features_many(
     motions: list[np.ndarray], fps: float, workers: int | None = None
 ) -> list[tuple[np.ndarray, dict]]:
     """:func:`project_features` (default settings) of every (n_i, 47) motion, in order, over ``workers`` processes
-    (robot/parallel.py; default the usable cores, at most 16; 1: in this process): ~50 ms per 10-s motion on one
-    core, minutes for a benchmark's 10,000 one at a time."""
+    (robot/parallel.py; default the usable cores, at most 16; 1: in this process): ~25 ms per 10-s motion on one
+    core (bench/projection_speed.py), minutes for a benchmark's 10,000 one at a time."""
     from robotmdm.robot.parallel import map_in_chunks
 
     return map_in_chunks(_project_chunk, motions, fps, workers)
