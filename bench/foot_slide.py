@@ -42,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.learn.checkpoint import shipped
     from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
     from robotmdm.robot.fileio import atomic_write_json
-    from robotmdm.robot.plant_feet import foot_slide, plant_feet
+    from robotmdm.robot.plant_feet import foot_slide_many, plant_feet
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("candidates", help="a .npz of bench/timeline.py --save-candidates")
@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         "plant_s": plant_s, "rows": {},
     }  # fmt: skip
     for name, fs in versions.items():
-        slide = np.array([foot_slide(f, fps)["planted_speed_mps"] for f in fs])
+        slide = np.array([r["planted_speed_mps"] for r in foot_slide_many(list(fs), fps)])
         row: dict = {"planted_foot_speed_mps": {"median": float(np.median(slide)), "mean": float(slide.mean())}}
         for robot, randomize, seed in (("nominal", False, args.seed), ("randomized", True, args.seed + 1000)):
             res = simulate_tracking(args.policy, fs, fps, TrackConfig(device=None, randomize=randomize, seed=seed))

@@ -47,7 +47,7 @@ from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.library.caption_language import families_that_can_caption
-from robotmdm.robot.plant_feet import foot_slide, plant_feet_many
+from robotmdm.robot.plant_feet import foot_slide_many, plant_feet_many
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -196,8 +196,8 @@ def main() -> int:
                 "top1_by_rule": {rule: per_family_top1(labels, p) for rule, p in by_rule.items()},
                 "confusions": confusions,
                 "joint_limit_violation_mean": float(np.mean([m.meta["joint_limit_violation"] for m in motions])),
-                "planted_foot_speed_mps_mean": float(np.mean([foot_slide(f, m.fps)["planted_speed_mps"]
-                                                              for f, m in zip(feats, motions)])),
+                "planted_foot_speed_mps_mean": float(np.mean([r["planted_speed_mps"]
+                                                              for r in foot_slide_many(feats, motions[0].fps)])),
                 "generation_s": round(gen_s, 1),
                 "per_prompt": {p: pred[k * args.samples : (k + 1) * args.samples] for k, p in enumerate(prompts)},
             }  # fmt: skip

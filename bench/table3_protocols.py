@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.robot.description import load_robot
     from robotmdm.robot.fileio import atomic_write_json
     from robotmdm.robot.motion import Motion
-    from robotmdm.robot.plant_feet import foot_slide, plant_feet_many
+    from robotmdm.robot.plant_feet import foot_slide_many, plant_feet_many
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--dataset", required=True, help="dataset folder (test captions)")
@@ -133,11 +133,13 @@ def main(argv: list[str] | None = None) -> int:
     def track_rows(row_name: str, fs: list[np.ndarray], fps: float, speeds: list[float] | None) -> None:
         """Track the motions ``fs`` under every protocol as rows ``row_name <protocol>``, writing the JSON after each
         (``speeds``: their planted-foot speeds where planting measured them, else measured here)."""
-        if speeds is None:
-            speeds = [foot_slide(f, fps)["planted_speed_mps"] for f in fs]
+        t = time.perf_counter()
+        if speeds is None:  # host numpy over the pool: ~29 ms per 10-s motion on one core, minutes for 10,000
+            speeds = [r["planted_speed_mps"] for r in foot_slide_many(fs, fps)]
         out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(np.mean(speeds))
         jl = [joint_limit_violation(f, joint_range) for f in fs]
         out.setdefault("joint_limit_frames_mean", {})[row_name] = float(np.mean(jl))
+        out["times_s"][f"{row_name}/foot_slide_and_limits"] = time.perf_counter() - t
         for proto in args.protocols:
             t = time.perf_counter()
             cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,

@@ -45,16 +45,22 @@ class PlantConfig:
     shuffle): only the slower one in the world is on the ground [m/s]."""
 
 
-def _on_ground(robot, st, fps: float, cfg: PlantConfig) -> tuple[np.ndarray, np.ndarray]:
-    """World xy of the foot bodies (n, 2, 2) [m] and on-ground flags (n, 2) of motion states ``st``:
-    low feet; where both are low but move against each other faster than ``cfg.step_speed`` (one of
-    them is stepping, however low), only the slower of the two in the world."""
+def _feet_and_low(robot, root_pos: np.ndarray, root_quat: np.ndarray, joint_pos: np.ndarray, cfg: PlantConfig):
+    """World xy of the foot bodies (n, 2, 2) [m] and low-foot flags (n, 2) of n frames (any frames: frame by frame)."""
     from robotmdm.robot.kinematics import forward_kinematics
     from robotmdm.robot.mocap.feasibility import sole_heights
 
-    bp, _ = forward_kinematics(robot, st.root_pos, st.root_quat, st.joint_pos)
-    feet = bp[:, robot.foot_bodies, :2]
-    on = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos) < cfg.contact_height
+    bp, bq = forward_kinematics(robot, root_pos, root_quat, joint_pos)
+    soles = sole_heights(robot, root_pos, root_quat, joint_pos, body_frames=(bp, bq))
+    return bp[:, robot.foot_bodies, :2], soles < cfg.contact_height
+
+
+def _on_ground(robot, st, fps: float, cfg: PlantConfig, feet_low=None) -> tuple[np.ndarray, np.ndarray]:
+    """World xy of the foot bodies (n, 2, 2) [m] and on-ground flags (n, 2) of motion states ``st``:
+    low feet; where both are low but move against each other faster than ``cfg.step_speed`` (one of
+    them is stepping, however low), only the slower of the two in the world. ``feet_low``: the
+    :func:`_feet_and_low` of ``st`` where the caller computed it already (over many motions at once)."""
+    feet, on = feet_low or _feet_and_low(robot, st.root_pos, st.root_quat, st.joint_pos, cfg)
     if len(feet) < 2:
         return feet, on
     v = np.linalg.norm(np.gradient(feet, axis=0), axis=-1) * fps  # (n, 2) world speeds
@@ -86,6 +92,46 @@ def foot_slide(
     robot = robot or load_robot()
     st = states_from_features(np.asarray(features, dtype=np.float64), fps)
     return _slide(*_on_ground(robot, st, fps, cfg or PlantConfig()), fps)
+
+
+FRAMES_PER_PASS = 50_000
+"""Frames of forward kinematics per pass in :func:`foot_slide_many` (about 0.3 GB of body poses)."""
+
+
+def _foot_slide_batch(motions: list[np.ndarray], arg: tuple[float, PlantConfig]) -> list[dict]:
+    """:func:`foot_slide` of every motion, the forward kinematics of many motions' frames in one pass
+    (FRAMES_PER_PASS at a time); only the per-motion differences stay per motion."""
+    from robotmdm.robot.motion import states_from_features
+
+    fps, cfg = arg
+    robot = load_robot()
+    out: list[dict] = []
+    i = 0
+    while i < len(motions):
+        group, frames = [], 0
+        while i < len(motions) and (not group or frames + len(motions[i]) <= FRAMES_PER_PASS):
+            group.append(states_from_features(np.asarray(motions[i], dtype=np.float64), fps))
+            frames += group[-1].n_frames
+            i += 1
+        cat = [np.concatenate([getattr(st, k) for st in group]) for k in ("root_pos", "root_quat", "joint_pos")]
+        feet, low = _feet_and_low(robot, *cat, cfg)
+        ends = np.cumsum([st.n_frames for st in group])
+        for st, a, b in zip(group, ends - [st.n_frames for st in group], ends):
+            out.append(_slide(*_on_ground(robot, st, fps, cfg, (feet[a:b], low[a:b])), fps))
+    return out
+
+
+def foot_slide_many(
+    motions: list[np.ndarray], fps: float, workers: int | None = None, cfg: PlantConfig | None = None
+) -> list[dict]:
+    """:func:`foot_slide` of every (n_i, 47) motion, in order, with the same numbers, over ``workers`` processes
+    (default: the usable cores, at most 16; 1: in this process; robot/parallel.py), each batching the forward
+    kinematics of its motions. One motion's FK is mostly numpy's per-body overhead (about 11 ms for a 150-frame
+    clip on one core, 2.5x the batched cost): session 27's H100 Table 3 of 10,000 motions spent about 300 s of a
+    470-s call measuring planted-foot speeds one motion at a time."""
+    from robotmdm.robot.parallel import map_in_chunks
+
+    return map_in_chunks(_foot_slide_batch, motions, (float(fps), cfg or PlantConfig()), workers)
 
 
 def plant_feet(

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
+from robotmdm.robot import plant_feet as plant_feet_module
 from robotmdm.robot.library import LibraryConfig, generate_clip
 from robotmdm.robot.library.defects import add_foot_sliding
 from robotmdm.robot.motion import JOINT_POS, ROOT_HEIGHT, ROOT_ROT, ROOT_YAW_RATE, states_from_features
-from robotmdm.robot.plant_feet import PlantConfig, foot_slide, plant_feet, plant_feet_many
+from robotmdm.robot.plant_feet import PlantConfig, foot_slide, foot_slide_many, plant_feet, plant_feet_many
 
 FPS = 30.0
 CFG = LibraryConfig(min_duration=5.0, max_duration=5.0)
@@ -80,6 +81,20 @@ def test_plant_feet_many_matches_one_at_a_time_in_order():
         for (a, ra), (b, rb) in zip(serial, batch):
             np.testing.assert_array_equal(a, b)
             assert ra == rb
+
+
+def test_foot_slide_many_matches_one_at_a_time(monkeypatch):
+    """The batched forward kinematics of foot_slide_many gives every motion what foot_slide gives it, in order,
+    also where a pass boundary falls between motions (FRAMES_PER_PASS shrunk) and for a one-frame motion."""
+    motions = [_clip(f, s).features for s, f in enumerate(["walk_forward", "stand_idle", "jump_up"] * 3)]
+    motions[4] = motions[4][:1]
+    drifted, _ = add_foot_sliding(np.random.default_rng(0), _clip("stand_idle").states)
+    motions.append(drifted)
+    serial = [foot_slide(m, FPS) for m in motions]
+    assert len({round(r["planted_speed_mps"], 6) for r in serial}) > 3  # the motions differ in what is measured
+    assert foot_slide_many(motions, FPS, workers=1) == serial
+    monkeypatch.setattr(plant_feet_module, "FRAMES_PER_PASS", 2 * len(motions[0]) + 1)
+    assert foot_slide_many(motions, FPS, workers=1) == serial
 
 
 def test_cross_matches_numpy():

@@ -254,11 +254,18 @@ def ground_offset(sole: np.ndarray, contacts: np.ndarray) -> np.ndarray:
     return np.minimum(off, lowest)
 
 
-def sole_heights(robot: RobotDescription, root_pos: np.ndarray, root_quat: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Lowest z of each foot's collision shapes [m], shape (T, 2) (left, right as robot.foot_bodies)."""
+def sole_heights(
+    robot: RobotDescription,
+    root_pos: np.ndarray,
+    root_quat: np.ndarray,
+    q: np.ndarray,
+    body_frames: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Lowest z of each foot's collision shapes [m], shape (T, 2) (left, right as robot.foot_bodies).
+    ``body_frames``: the poses' :func:`~robotmdm.robot.kinematics.forward_kinematics` where the caller has it."""
     from robotmdm.robot.kinematics import forward_kinematics, shape_frames, shape_z_extent
 
-    bp, bq = forward_kinematics(robot, root_pos, root_quat, q)
+    bp, bq = body_frames if body_frames is not None else forward_kinematics(robot, root_pos, root_quat, q)
     sp, sq = shape_frames(robot, bp, bq)
     lo = shape_z_extent(robot, sp, sq)[0]
     return np.stack([lo[:, robot.shape_body == fb].min(axis=1) for fb in robot.foot_bodies], axis=1)
