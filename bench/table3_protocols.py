@@ -100,10 +100,21 @@ def main(argv: list[str] | None = None) -> int:
         help="N candidates per prompt: plain rows track the first, NAME+verifiedN the verified pick",
     )
     ap.add_argument("--verify-top-k", type=int, default=4, help="candidates per prompt tracked by --verified")
+    ap.add_argument(
+        "--verify-randomize", action="store_true",
+        help="--verified certifies on the randomised robot with pushes (generate --verify --randomize; rows "
+        "NAME+verifiedNrK)",
+    )  # fmt: skip
+    ap.add_argument(
+        "--verify-draws", type=int, default=1, metavar="K",
+        help="with --verify-randomize: randomised robots each tracked candidate must stand on (--verify-draws)",
+    )  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "table3_protocols_cpu.json"))
     args = ap.parse_args(argv)
     if args.verified == 1 or args.verified < 0:
         ap.error(f"--verified {args.verified}: give N >= 2 candidates per prompt (or 0 for none)")
+    if args.verify_draws < 1 or (args.verify_draws > 1 and not args.verify_randomize):
+        ap.error(f"--verify-draws {args.verify_draws}: give K >= 1, and K > 1 only with --verify-randomize")
     dataset = load_dataset(args.dataset)
     test = dataset.split("test")
     captions = [c.captions[0] for c in test if c.captions]
@@ -201,11 +212,14 @@ def main(argv: list[str] | None = None) -> int:
                 device=args.device,
                 sim_device=args.sim_device,
                 seed=args.seed,
+                randomize=args.verify_randomize,
+                draws=args.verify_draws,
             )
+            certified_on = f"r{args.verify_draws}" if args.verify_randomize else ""  # the randomised robots' count
             for tag, cf in list(sources.items()):
                 t = time.perf_counter()
                 res = select_candidates([Motion(f, fps) for f in cf], [repr(p) for p in prompts], sel)
-                row = f"{name}{tag}+verified{per}"
+                row = f"{name}{tag}+verified{per}{certified_on}"
                 out["times_s"][f"{row}/select"] = time.perf_counter() - t
                 out.setdefault("verification", {})[row] = {
                     "passed": int(sum(m.meta["certificate"]["passed"] for m in res.motions)),

@@ -463,6 +463,24 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
         assert any(np.array_equal(verified[r], c) for c in cands[3 * r : 3 * r + 3])
     with pytest.raises(SystemExit):
         bench.main([*argv[:-2], "--verified", "1", "--out", str(out)])
+    # Certified on randomised robots (generate --verify --randomize --verify-draws K): its own row, and every pick's
+    # certificate is the worst of K randomised rollouts.
+    import robotmdm.learn.app.verified as verified_mod
+
+    certs, real_select = [], verified_mod.select_candidates
+
+    def spy(motions, requests, sel):
+        res = real_select(motions, requests, sel)
+        certs.extend(m.meta["certificate"] for m in res.motions)
+        return res
+
+    monkeypatch.setattr(verified_mod, "select_candidates", spy)
+    assert bench.main([*argv[:-2], "--verify-randomize", "--verify-draws", "2", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["rows"]) == {"tiny first_frame/nominal", "tiny+verified3r2 first_frame/nominal"}
+    assert len(certs) == 2 and all(c["randomized_robot"] and c["draws"] == 2 for c in certs)
+    with pytest.raises(SystemExit):  # several draws of the nominal robot would be one robot K times
+        bench.main([*argv[:-2], "--verify-draws", "2", "--out", str(out)])
 
 
 def test_bench_table3_project_limits_rows(tiny, tmp_path, monkeypatch):
