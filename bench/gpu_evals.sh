@@ -73,8 +73,9 @@ if [ "${T3_S:-540}" -gt 0 ]; then
   fi
 fi
 wait $p2
-stamp "table2: exit $?"
+rc2=$?
+if [ "${T2_S:-540}" -gt 0 ]; then stamp "table2: exit $rc2"; else stamp "table2: skipped (T2_S=0)"; fi
 for p in "${p3[@]}"; do wait "$p"; stamp "table3 ($p): exit $?"; done
-tail -c 1500 "$OUT/table2.log" | tr '\r' '\n' | grep -v "^table2:" | tail -12
+[ -f "$OUT/table2.log" ] && tail -c 1500 "$OUT/table2.log" | tr '\r' '\n' | grep -v "^table2:" | tail -12
 for f in "$OUT"/table3*.log; do [ -f "$f" ] && tail -n 25 "$f"; done
 ls -la "$OUT"
