@@ -770,7 +770,7 @@ def _dataset_augment(args: argparse.Namespace) -> int:
 
     from robotmdm.robot.augment import AugmentConfig, augment_dataset
 
-    cfg = AugmentConfig(copies=args.copies, seed=args.seed)
+    cfg = AugmentConfig(copies=args.copies, seed=args.seed, twist_deg=args.twist_deg)
     res = augment_dataset(args.src, args.out, cfg, not args.only_augmented, not args.quiet, args.workers)
     print(json.dumps(res, indent=2))
     return 0
@@ -845,6 +845,10 @@ def _add_dataset_import(s) -> None:
     a.add_argument("--only-augmented", action="store_true", help="write only the copies, not the source clips")
     a.add_argument("--workers", type=positive_int, default=1, help="worker processes (default: 1)")
     a.add_argument("--seed", type=nonneg_int, default=0, help="random seed (default: 0)")
+    a.add_argument(
+        "--twist-deg", type=nonneg_float, default=0.0,
+        help="pelvis twist peak up to this [deg], compensated at the hips, feet kept planted (default: 0, none)",
+    )  # fmt: skip
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -16,6 +16,7 @@
 # all listed K times so that about MOCAP_SHARE (default 0.4) of the episodes start on one of their clips: RSI draws
 # a clip uniformly from all listed, so K = round(share / (1 - share) * (other clips) / (mocap clips, all sources)),
 # at least 1 (--extra-repeat; the counts and the share reached go to timing.txt).
+# AUG_ARGS="..." adds options to `dataset augment`, e.g. "--twist-deg 25" (pelvis twists, robot/augment.py).
 # POLICY_INIT=P warm-starts from P instead of checkpoints/policy.pt (and anchors to it with ANCHOR), e.g. the last
 # GPU run's policy.pt carried in, to continue a fine-tune over several calls.
 # ANCHOR=C passes --anchor-coef C (keep the shipped policy's actions on the library's own clips: issue 17's
@@ -50,7 +51,7 @@ else
     python cli.py dataset build --out "$LIB" --clips "$CLIPS" --workers "$WORKERS" --quiet || exit 1
     echo "library built at $(el) s" | tee -a "$OUT/timing.txt"
     python cli.py dataset augment "$LIB" --out "$AUG" --copies "$COPIES" --only-augmented --workers "$WORKERS" \
-        --quiet > "$OUT/augment.json" || exit 1
+        ${AUG_ARGS:-} --quiet > "$OUT/augment.json" || exit 1
     touch "$W/augmented.done"
     echo "augmented at $(el) s" | tee -a "$OUT/timing.txt"
 fi

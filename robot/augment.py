@@ -22,6 +22,13 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
   lift the swing foot higher than the library's gaits, up to a thigh 80 deg from the vertical);
 * arm and neck posture offsets: shoulder pitch, shoulder roll (away from the body), elbow bend,
   neck pitch (looking down);
+* with ``twist_deg`` > 0 (off by default), a pelvis twist: the root turns about the vertical by a smooth
+  psi_off(t) = A sum_k sin(2 pi f_k t + phi_k) / max_t |sum_k ...| (three frequencies f_k in ``twist_hz``, peak A),
+  compensated at the hips (both hip yaws -= psi_off, so the thighs keep their heading in the world), and the root's
+  path re-derived from the planted feet afterwards (robot/plant_feet.py), so that the stance foot stays where it was
+  while the body turns over it. Real mocap twists and pivots the pelvis (the shared CMU clips: yaw rate p95 3.7
+  rad/s, p99 6.9) where the library's heading hardly moves (p95 0.33 rad/s; docs/TRACKING.md, session 27). Its draws
+  come from a stream of their own (``rng.spawn``), so the other draws of a copy do not depend on it;
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
 
 Then the feet are put back on the ground where the clip had them (the source's contacts: soles
@@ -77,6 +84,10 @@ class AugmentConfig:
     """Extra elbow bend =U(0, this) [rad]."""
     neck_pitch_rad: tuple[float, float] = (0.0, 0.5)
     """Neck pitch offset =U(a, b) [rad] (positive: looking down)."""
+    twist_deg: float = 0.0
+    """Pelvis twist peak A =U(0, this) [deg] (0: no twist; see the module docstring)."""
+    twist_hz: tuple[float, float] = (0.3, 1.5)
+    """Frequencies f_k =U(a, b) [Hz] of the twist's three sines."""
     mirror_prob: float = 0.5
     """Probability that a copy is also mirrored left/right."""
     contact_height: float = 0.01
@@ -123,6 +134,18 @@ def _warp_states(states, rng, cfg: AugmentConfig):
     return out, {"speed": float(s), "warp_amplitude": float(a), "warp_period_s": float(period)}
 
 
+def _twist(n: int, fps: float, rng: np.random.Generator, cfg: AugmentConfig) -> np.ndarray | None:
+    """psi_off (n,) [rad] of the pelvis twist (module docstring), or None when ``cfg.twist_deg`` is 0."""
+    if cfg.twist_deg <= 0.0:
+        return None
+    peak = np.deg2rad(rng.uniform(0.0, cfg.twist_deg))
+    freqs = rng.uniform(*cfg.twist_hz, 3)
+    phases = rng.uniform(0.0, 2.0 * np.pi, 3)
+    t = np.arange(n)[:, None] / fps
+    sig = np.sin(2.0 * np.pi * freqs * t + phases).sum(axis=1)
+    return peak * sig / max(float(np.abs(sig).max()), 1e-9)
+
+
 def swing_bump(swing: np.ndarray, min_frames: int) -> np.ndarray:
     """b(t) (n,) in [0, 1]: sin^2(pi (t - t0 + 1) / (L + 1)) over each run t0 <= t < t0 + L of True
     frames of ``swing`` (n,) bool at least ``min_frames`` long, 0 elsewhere (it would be zero one frame
@@ -164,12 +187,17 @@ def augment_features(
     e_x, e_y = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
     off = quat_mul(quat_from_axis_angle(e_y, pitch), quat_from_axis_angle(e_x, roll))
     quat = quat_mul(st.root_quat, np.broadcast_to(off, st.root_quat.shape))
+    twist = _twist(st.n_frames, fps, rng.spawn(1)[0], cfg)  # (n,) [rad]: its own stream (module docstring)
+    if twist is not None:
+        quat = quat_mul(quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), twist), quat)  # about the world vertical
     for k, side in enumerate(("left", "right")):
         q[:, j(f"{side}_hip_pitch")] += -pitch - crouch / 2
         q[:, j(f"{side}_hip_roll")] += -roll
         q[:, j(f"{side}_knee")] += crouch
         q[:, j(f"{side}_ankle_pitch")] += -crouch / 2
         q[:, j(f"{side}_hip_yaw")] += toe if side == "right" else -toe
+        if twist is not None:
+            q[:, j(f"{side}_hip_yaw")] -= twist  # the thigh keeps its world heading while the pelvis turns
         lift = step * swing_bump(~contacts[:, k], int(np.ceil(cfg.min_swing_s * fps)))
         # At most what keeps all three joints inside their ranges (so the foot's pitch is kept exactly).
         hp, kn, an = j(f"{side}_hip_pitch"), j(f"{side}_knee"), j(f"{side}_ankle_pitch")
@@ -190,6 +218,11 @@ def augment_features(
     else:
         new = MotionStates(pos, quat, q, joint_velocities(q, fps), fps)
     out = features_from_states(new)
+    if twist is not None:  # the body turns over the stance foot, not the foot under the pelvis
+        from robotmdm.robot.plant_feet import plant_feet
+
+        out, _ = plant_feet(out, fps, robot)
+        params["twist_peak_deg"] = float(np.degrees(np.abs(twist).max()))
     mirrored = bool(rng.uniform() < cfg.mirror_prob)
     if mirrored:
         out = mirror_features(out)

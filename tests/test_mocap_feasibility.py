@@ -234,3 +234,39 @@ def test_higher_step_raises_the_swing_foot_and_keeps_the_stance(robot):
         d = np.diff(np.concatenate([[0], (~down[:, k]).astype(np.int8), [0]]))
         a, b = max(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)), key=lambda r: r[1] - r[0])
         assert rise[(a + b) // 2] > 0.02, (side, rise[a:b])
+
+
+def test_pelvis_twist_turns_the_body_over_the_planted_feet(robot):
+    """The twist augmentation alone (every other draw degenerate, no warp, no projection): the root's heading moves by
+    psi_off (peak as drawn, yaw rates far above the library's), both hip yaws by -psi_off, the planted feet slide
+    hardly more than in the source, and the twist's own stream leaves every other draw of a copy as it was."""
+    from robotmdm.robot.augment import augment_features
+    from robotmdm.robot.library import LibraryConfig, generate_clip
+    from robotmdm.robot.motion import JOINT_POS, heading_decompose
+    from robotmdm.robot.plant_feet import foot_slide
+
+    walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=4.0, max_duration=4.0))
+    feats = walk.solved.features
+    only = dict(
+        speed=(1.0, 1.0), warp_amplitude=0.0, tilt_pitch_deg=(0.0, 0.0), tilt_roll_deg=0.0, crouch_rad=(0.0, 0.0),
+        toe_out_rad=(0.0, 0.0), shoulder_pitch_rad=0.0, shoulder_roll_rad=0.0, elbow_rad=0.0,
+        neck_pitch_rad=(0.0, 0.0), step_height_rad=(0.0, 0.0), mirror_prob=0.0, project=False,
+    )  # fmt: skip
+    out, p = augment_features(feats, FPS, np.random.default_rng(0), AugmentConfig(**only, twist_deg=25.0), robot)
+    same, p0 = augment_features(feats, FPS, np.random.default_rng(0), AugmentConfig(**only), robot)
+    np.testing.assert_allclose(same, feats, atol=1e-5)  # off by default: nothing changes
+    assert "twist_peak_deg" not in p0 and 0.0 < p["twist_peak_deg"] <= 25.0
+    s0, s1 = states_from_features(feats, FPS), states_from_features(out, FPS)
+    psi0, psi1 = (np.unwrap(heading_decompose(s.root_quat)[0]) for s in (s0, s1))
+    twist = psi1 - psi0
+    assert abs(np.degrees(np.abs(twist).max()) - p["twist_peak_deg"]) < 0.5
+    names = list(robot.joint_names)
+    for side in ("left", "right"):
+        hy = names.index(f"{side}_hip_yaw")
+        np.testing.assert_allclose(out[:, JOINT_POS][:, hy] - feats[:, JOINT_POS][:, hy], -twist, atol=2e-3)
+    assert np.percentile(np.abs(np.diff(psi1)) * FPS, 95) > 1.0 > np.percentile(np.abs(np.diff(psi0)) * FPS, 95)
+    assert foot_slide(out, FPS)["planted_speed_mps"] < foot_slide(feats, FPS)["planted_speed_mps"] + 0.01
+    # With every default draw on, the twist changes none of the other parameters a copy draws.
+    _, q_on = augment_features(feats, FPS, np.random.default_rng(5), AugmentConfig(twist_deg=25.0), robot)
+    _, q_off = augment_features(feats, FPS, np.random.default_rng(5), AugmentConfig(), robot)
+    assert {k: v for k, v in q_on.items() if k != "twist_peak_deg"} == q_off
