@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         """Track the motions ``fs`` under every protocol as rows ``row_name <protocol>``, writing the JSON after each
         (``speeds``: their planted-foot speeds where planting measured them, else measured here)."""
         t = time.perf_counter()
-        if speeds is None:  # host numpy over the pool: ~29 ms per 10-s motion on one core, minutes for 10,000
+        if speeds is None:  # host numpy over the pool: ~14 ms per 10-s motion on one core, minutes for 10,000
             speeds = [r["planted_speed_mps"] for r in foot_slide_many(fs, fps)]
         out.setdefault("planted_foot_speed_mps_mean", {})[row_name] = float(np.mean(speeds))
         jl = [joint_limit_violation(f, joint_range) for f in fs]

@@ -126,9 +126,10 @@ def foot_slide_many(
 ) -> list[dict]:
     """:func:`foot_slide` of every (n_i, 47) motion, in order, with the same numbers, over ``workers`` processes
     (default: the usable cores, at most 16; 1: in this process; robot/parallel.py), each batching the forward
-    kinematics of its motions. One motion's FK is mostly numpy's per-body overhead (about 11 ms for a 150-frame
-    clip on one core, 2.5x the batched cost): session 27's H100 Table 3 of 10,000 motions spent about 300 s of a
-    470-s call measuring planted-foot speeds one motion at a time."""
+    kinematics of its motions. One motion at a time, much of the FK is numpy's per-body overhead (on one core of the
+    development CPU: 11 ms for a 150-frame clip, 2.5x the batched cost; 14 ms for a 301-frame 10-s motion, 1.9x):
+    session 27's H100 Table 3 of 10,000 motions spent most of the 320 s its JSON does not time measuring planted-foot
+    speeds one motion at a time (20,000 motions at about 14 ms)."""
     from robotmdm.robot.parallel import map_in_chunks
 
     return map_in_chunks(_foot_slide_batch, motions, (float(fps), cfg or PlantConfig()), workers)
