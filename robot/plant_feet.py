@@ -95,7 +95,7 @@ def foot_slide(
 
 
 FRAMES_PER_PASS = 50_000
-"""Frames of forward kinematics per pass in :func:`foot_slide_many` (about 0.3 GB of body poses)."""
+"""Frames of forward kinematics per pass in :func:`foot_slide_many` (their body and shape poses: 126 MB in float64)."""
 
 
 def _foot_slide_batch(motions: list[np.ndarray], arg: tuple[float, PlantConfig]) -> list[dict]:
