@@ -769,8 +769,11 @@ def _dataset_augment(args: argparse.Namespace) -> int:
     import json
 
     from robotmdm.robot.augment import AugmentConfig, augment_dataset
+    from robotmdm.robot.errors import InputError
 
-    cfg = AugmentConfig(copies=args.copies, seed=args.seed, twist_deg=args.twist_deg)
+    if not 0.0 < args.twist_hz[0] <= args.twist_hz[1]:
+        raise InputError(f"--twist-hz {args.twist_hz[0]} {args.twist_hz[1]}: give 0 < LO <= HI [Hz]")
+    cfg = AugmentConfig(copies=args.copies, seed=args.seed, twist_deg=args.twist_deg, twist_hz=tuple(args.twist_hz))
     res = augment_dataset(args.src, args.out, cfg, not args.only_augmented, not args.quiet, args.workers)
     print(json.dumps(res, indent=2))
     return 0
@@ -848,6 +851,10 @@ def _add_dataset_import(s) -> None:
     a.add_argument(
         "--twist-deg", type=nonneg_float, default=0.0,
         help="pelvis twist peak up to this [deg], compensated at the hips, feet kept planted (default: 0, none)",
+    )  # fmt: skip
+    a.add_argument(
+        "--twist-hz", type=nonneg_float, nargs=2, metavar=("LO", "HI"), default=[0.3, 1.5],
+        help="frequencies of the twist's three sines [Hz] (default: 0.3 1.5)",
     )  # fmt: skip
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 

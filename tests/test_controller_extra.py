@@ -18,6 +18,14 @@ def test_extra_motions_warm_start_and_bad_path(tmp_path, capsys):
                      "--quiet"]) == 0  # fmt: skip
     n_aug = len(load_dataset(aug).split("train"))
     assert n_aug > 0 and all(c.meta.get("augmented_from") for c in load_dataset(aug).clips)
+    twisted = tmp_path / "aug_twist"
+    assert cli.main(["dataset", "augment", str(ds), "--out", str(twisted), "--copies", "1", "--only-augmented",
+                     "--twist-deg", "20", "--twist-hz", "0.5", "2", "--quiet"]) == 0  # fmt: skip
+    peaks = [c.meta["augment"]["twist_peak_deg"] for c in load_dataset(twisted).clips]
+    assert len(peaks) == len(load_dataset(aug).clips) and all(0.0 <= p <= 20.0 for p in peaks) and max(peaks) > 0
+    capsys.readouterr()
+    assert cli.main(["dataset", "augment", str(ds), "--out", str(tmp_path / "x"), "--twist-hz", "2", "1"]) == 2
+    assert "--twist-hz 2.0 1.0" in capsys.readouterr().err and not (tmp_path / "x").exists()
     gen.mkdir()
     clip = load_dataset(ds).split("train")[0]
     for k in range(2):
