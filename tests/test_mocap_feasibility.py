@@ -199,6 +199,16 @@ def test_swing_bump_lifts_only_swing_phases():
     np.testing.assert_allclose(b[5:15], b[5:15][::-1], atol=1e-12)  # symmetric over the phase
 
 
+def _only(**draws) -> AugmentConfig:
+    """An AugmentConfig whose every draw is degenerate (no warp, tilt, ..., mirror, projection) but ``draws``."""
+    base = dict(
+        speed=(1.0, 1.0), warp_amplitude=0.0, tilt_pitch_deg=(0.0, 0.0), tilt_roll_deg=0.0, crouch_rad=(0.0, 0.0),
+        toe_out_rad=(0.0, 0.0), shoulder_pitch_rad=0.0, shoulder_roll_rad=0.0, elbow_rad=0.0,
+        neck_pitch_rad=(0.0, 0.0), step_height_rad=(0.0, 0.0), mirror_prob=0.0, project=False,
+    )  # fmt: skip
+    return AugmentConfig(**(base | draws))
+
+
 def test_higher_step_raises_the_swing_foot_and_keeps_the_stance(robot):
     """Only the step-height augmentation (every other draw degenerate, no warp, no projection): joints
     of frames with both feet down are untouched, the swing sole rises at mid-swing by about
@@ -209,11 +219,7 @@ def test_higher_step_raises_the_swing_foot_and_keeps_the_stance(robot):
 
     walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=4.0, max_duration=4.0))
     feats = walk.solved.features
-    cfg = AugmentConfig(
-        speed=(1.0, 1.0), warp_amplitude=0.0, tilt_pitch_deg=(0.0, 0.0), tilt_roll_deg=0.0, crouch_rad=(0.0, 0.0),
-        toe_out_rad=(0.0, 0.0), shoulder_pitch_rad=0.0, shoulder_roll_rad=0.0, elbow_rad=0.0,
-        neck_pitch_rad=(0.0, 0.0), step_height_rad=(0.5, 0.5), mirror_prob=0.0, project=False,
-    )  # fmt: skip
+    cfg = _only(step_height_rad=(0.5, 0.5))
     out, p = augment_features(feats, FPS, np.random.default_rng(0), cfg, robot)
     assert p["step_height_rad"] == 0.5 and out.shape == feats.shape
     s0, s1 = states_from_features(feats, FPS), states_from_features(out, FPS)
@@ -247,13 +253,8 @@ def test_pelvis_twist_turns_the_body_over_the_planted_feet(robot):
 
     walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=4.0, max_duration=4.0))
     feats = walk.solved.features
-    only = dict(
-        speed=(1.0, 1.0), warp_amplitude=0.0, tilt_pitch_deg=(0.0, 0.0), tilt_roll_deg=0.0, crouch_rad=(0.0, 0.0),
-        toe_out_rad=(0.0, 0.0), shoulder_pitch_rad=0.0, shoulder_roll_rad=0.0, elbow_rad=0.0,
-        neck_pitch_rad=(0.0, 0.0), step_height_rad=(0.0, 0.0), mirror_prob=0.0, project=False,
-    )  # fmt: skip
-    out, p = augment_features(feats, FPS, np.random.default_rng(0), AugmentConfig(**only, twist_deg=25.0), robot)
-    same, p0 = augment_features(feats, FPS, np.random.default_rng(0), AugmentConfig(**only), robot)
+    out, p = augment_features(feats, FPS, np.random.default_rng(0), _only(twist_deg=25.0), robot)
+    same, p0 = augment_features(feats, FPS, np.random.default_rng(0), _only(), robot)
     np.testing.assert_allclose(same, feats, atol=1e-5)  # off by default: nothing changes
     assert "twist_peak_deg" not in p0 and 0.0 < p["twist_peak_deg"] <= 25.0
     s0, s1 = states_from_features(feats, FPS), states_from_features(out, FPS)
