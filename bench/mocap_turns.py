@@ -1,0 +1,153 @@
+"""How real mocap turns, and where a policy falls on it (issue #17): heading statistics per motion set, and per
+motion the fall time of each policy, optionally over the shared BVH clips imported with each projection variant.
+
+For every set ``NAME=DATASET`` (its train split, clips without injected defects; ``@N``: the first N):
+* the root's heading psi(t) (heading_decompose of the root orientation, unwrapped): yaw rate |dpsi/dt| p50 / p95 /
+  p99 [rad/s] over all frames, the heading range max - min per clip (median) [deg], and, over frames where the root
+  travels faster than 0.2 m/s over 1 s (a gait cycle), how far that travel direction is off the heading (p50 /
+  p90) [deg];
+* with ``--policies``: per motion, tracked once from its first frame on the nominal robot (seed 0), the fall time
+  [s] or None when it stands (:func:`robotmdm.learn.rl.track.simulate_tracking`), and the fall rate over
+  ``--episodes`` 5-s episodes (:func:`robotmdm.learn.rl.track.evaluate_tracking`, as `evaluate tracking` prints).
+
+``--import-variants BVH_DIR CAPTIONS OUT`` first imports the BVH files once per projection variant (default,
+``no_project``, ``no_smoothing``, ``speed_accel_off``, ``rebalance``; robot/mocap/feasibility.py FeasibilityConfig)
+into OUT/<variant> and adds each as a set. docs/TRACKING.md (session 27) ran (caps.tsv: the captions file of
+docs/TRACKING.md "Real human motion"):
+
+    python bench/mocap_turns.py --sets cmu131=runs/cmu cmu_train=runs/cmu_sets/train/dataset \\
+        cmu_heldout=runs/cmu_sets/heldout/dataset deepmimic=runs/deepmimic \\
+        --out docs/bench/mocap_turns_session27_cpu.json
+    python bench/mocap_turns.py --import-variants ../shared/data/cmu_bvh caps.tsv /tmp/cmu_variants \\
+        --policies shipped=checkpoints/policy.pt s27=.gpu/policy_broad.pt --episodes 256 \\
+        --out docs/bench/mocap_turns_variants_session27_cpu.json
+
+Prints a table and writes the JSON (atomically) after every set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
+
+ROOT = Path(__file__).resolve().parents[1]
+MOVING_MPS = 0.2
+"""Frames whose root travels faster than this [m/s] count for the travel-vs-heading angle."""
+TRAVEL_WINDOW_S = 1.0
+"""Window [s] of the travel direction (about a gait cycle)."""
+
+
+def variant_configs() -> dict:
+    """The projection variants of ``--import-variants`` (FeasibilityConfig per name)."""
+    from robotmdm.robot.mocap.feasibility import FeasibilityConfig
+
+    off = 1e6  # a fraction of the limit no motion reaches: the cap is off
+    return {
+        "default": FeasibilityConfig(),
+        "no_project": FeasibilityConfig(enabled=False),
+        "no_smoothing": FeasibilityConfig(cutoff_hz=0.0),
+        "speed_accel_off": FeasibilityConfig(speed_fraction=off, accel_fraction=off),
+        "rebalance": FeasibilityConfig(balance=True),
+    }
+
+
+def heading_stats(clips) -> dict:
+    """Yaw-rate, heading-range and travel-vs-heading statistics of clips (module docstring)."""
+    from robotmdm.robot.motion import heading_decompose, states_from_features
+
+    rates, off, ranges = [], [], []
+    for c in clips:
+        st = states_from_features(c.features, c.fps)
+        psi = np.unwrap(heading_decompose(st.root_quat)[0])
+        rates.append(np.abs(np.diff(psi)) * c.fps)
+        ranges.append(np.degrees(psi.max() - psi.min()))
+        # Travel over a gait cycle, (p(t + h) - p(t - h)) / 2h with 2h = TRAVEL_WINDOW_S: the instantaneous velocity of
+        # a walk sways sideways at every step (a library walk straight ahead: 19-34 deg off its heading).
+        h = max(1, int(round(TRAVEL_WINDOW_S * c.fps / 2)))
+        xy = st.root_pos[:, :2]
+        idx = np.arange(len(xy))
+        v = (xy[np.minimum(idx + h, len(xy) - 1)] - xy[np.maximum(idx - h, 0)]) / (2 * h / c.fps)
+        moving = np.linalg.norm(v, axis=1) > MOVING_MPS
+        ang = np.angle(np.exp(1j * (np.arctan2(v[:, 1], v[:, 0]) - psi)))[moving]
+        off.append(np.degrees(np.abs(ang)))
+    r, o = np.concatenate(rates), np.concatenate(off)
+    pct = lambda x, q: float(np.percentile(x, q)) if len(x) else float("nan")  # noqa: E731
+    return {
+        "clips": len(clips),
+        "yaw_rate_radps": {"p50": pct(r, 50), "p95": pct(r, 95), "p99": pct(r, 99)},
+        "travel_off_heading_deg": {"p50": pct(o, 50), "p90": pct(o, 90)},
+        "heading_range_deg_median": float(np.median(ranges)),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    sys.path.insert(0, str(ROOT))
+    from robotmdm.robot.dataset import load_dataset
+    from robotmdm.robot.fileio import atomic_write_json
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sets", nargs="*", default=[], help="NAME=DATASET[@N] ...")
+    ap.add_argument("--policies", nargs="*", default=[], help="NAME=CHECKPOINT ... (per-motion fall times)")
+    ap.add_argument("--import-variants", nargs=3, metavar=("BVH_DIR", "CAPTIONS", "OUT"), default=None)
+    ap.add_argument("--episodes", type=int, default=256, help="5-s episodes of each fall rate (default: 256)")
+    ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "mocap_turns_cpu.json"))
+    args = ap.parse_args(argv)
+    sets = name_value_pairs(args.sets, "--sets", "NAME=DATASET[@N]") if args.sets else {}
+    if args.import_variants:
+        from robotmdm.robot.mocap.importer import ImportConfig, import_bvh
+
+        src, caps, root = args.import_variants
+        for name, fc in variant_configs().items():
+            import_bvh(src, caps, Path(root) / name, cfg=ImportConfig(progress=False, feasibility=fc))
+            sets[name] = str(Path(root) / name)
+    if not sets:
+        raise InputError("give --sets NAME=DATASET ... or --import-variants BVH_DIR CAPTIONS OUT")
+    policies = name_value_pairs(args.policies, "--policies", "NAME=CHECKPOINT") if args.policies else {}
+    doc: dict = {"command": "python bench/mocap_turns.py " + " ".join(sys.argv[1:] if argv is None else argv),
+                 "sets": {}}  # fmt: skip
+    for name, spec in sets.items():
+        path, _, n = spec.partition("@")
+        clips = [c for c in load_dataset(path).split("train") if not c.meta.get("defects")][: int(n) if n else None]
+        if not clips:
+            raise InputError(f"--sets {name}={spec}: no train clips without defects")
+        row = heading_stats(clips)
+        if policies:
+            from robotmdm.learn.rl.track import (
+                EvaluateTrackingConfig,
+                TrackConfig,
+                evaluate_tracking,
+                simulate_tracking,
+            )
+
+            fs, fps = [c.features for c in clips], clips[0].fps
+            ids = [str(c.meta.get("clip_id", k)) for k, c in enumerate(clips)]
+            for pol, ckpt in policies.items():
+                res = simulate_tracking(ckpt, fs, fps, TrackConfig(device="cpu", seed=0))
+                ev = evaluate_tracking(ckpt, fs, fps, EvaluateTrackingConfig(
+                    episodes=args.episodes, episode_seconds=5.0, device="cpu", seed=0, progress=False))  # fmt: skip
+                row.setdefault("policies", {})[pol] = {
+                    "fall_time_s": {i: (r.fall_time_s if r.fell else None) for i, r in zip(ids, res)},
+                    "fall_rate_5s": ev["fall_rate"],
+                }
+        doc["sets"][name] = row
+        atomic_write_json(Path(args.out), doc)
+        y, o = row["yaw_rate_radps"], row["travel_off_heading_deg"]
+        print(f"{name} ({row['clips']} clips): yaw rate p50/p95/p99 {y['p50']:.2f}/{y['p95']:.2f}/{y['p99']:.2f} rad/s;"
+              f" travel off heading p50/p90 {o['p50']:.0f}/{o['p90']:.0f} deg; heading range median "
+              f"{row['heading_range_deg_median']:.0f} deg")  # fmt: skip
+        for pol, p in row.get("policies", {}).items():
+            times = " ".join(f"{i}:{'stands' if t is None else f'{t:.2f}'}" for i, t in p["fall_time_s"].items())
+            print(
+                f"  {pol}: falls {p['fall_rate_5s']['mean']:.3f} +- {p['fall_rate_5s']['ci95']:.3f}; fall times {times}"
+            )
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run_reporting_user_errors(main, "mocap_turns"))
