@@ -49,19 +49,23 @@ def forward_kinematics(
     return pos, quat
 
 
-def shape_frames(robot: RobotDescription, body_pos: np.ndarray, body_quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def shape_frames(
+    robot: RobotDescription, body_pos: np.ndarray, body_quat: np.ndarray, shapes: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """World frames of the collision shapes from body frames.
 
     Args:
         body_pos: shape (..., body_count, 3); body_quat: shape (..., body_count, 4).
+        shapes: indices of the shapes wanted, (S,) (None: all ``shape_count``).
 
     Returns:
-        shape_pos [m], shape (..., shape_count, 3), and shape_quat, shape (..., shape_count, 4).
+        shape_pos [m], shape (..., S, 3), and shape_quat, shape (..., S, 4).
     """
-    bp = body_pos[..., robot.shape_body, :]
-    bq = body_quat[..., robot.shape_body, :]
-    sp = bp + quat_rotate(bq, np.broadcast_to(robot.shape_pos, bp.shape))
-    sq = quat_mul(bq, np.broadcast_to(robot.shape_quat, bq.shape))
+    idx = np.arange(robot.shape_count) if shapes is None else np.asarray(shapes)
+    bp = body_pos[..., robot.shape_body[idx], :]
+    bq = body_quat[..., robot.shape_body[idx], :]
+    sp = bp + quat_rotate(bq, np.broadcast_to(robot.shape_pos[idx], bp.shape))
+    sq = quat_mul(bq, np.broadcast_to(robot.shape_quat[idx], bq.shape))
     return sp, sq
 
 
@@ -76,17 +80,19 @@ def highest_point(robot: RobotDescription, shape_pos: np.ndarray, shape_quat: np
 
 
 def shape_z_extent(
-    robot: RobotDescription, shape_pos: np.ndarray, shape_quat: np.ndarray
+    robot: RobotDescription, shape_pos: np.ndarray, shape_quat: np.ndarray, shapes: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Lowest and highest z of each collision shape [m], each of shape (..., shape_count)."""
+    """Lowest and highest z of each collision shape [m], each of shape (..., S): the frames of the shapes
+    ``shapes`` (None: all ``shape_count``), as :func:`shape_frames` gives them for the same ``shapes``."""
     from robotmdm.robot.description import GEOM_BOX, GEOM_CAPSULE, GEOM_SPHERE
 
+    idx = np.arange(robot.shape_count) if shapes is None else np.asarray(shapes)
     lo = np.zeros(shape_pos.shape[:-1])
     hi = np.zeros(shape_pos.shape[:-1])
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-    for s in range(robot.shape_count):
+    for k, s in enumerate(idx):
         t, size = robot.shape_type[s], robot.shape_size[s]
-        c, q = shape_pos[..., s, :], shape_quat[..., s, :]
+        c, q = shape_pos[..., k, :], shape_quat[..., k, :]
         if t == GEOM_SPHERE:
             half = np.full(c.shape[:-1], size[0])
         elif t == GEOM_CAPSULE:
@@ -97,6 +103,6 @@ def shape_z_extent(
             half = np.abs(pts[..., 2]).max(axis=-1)
         else:  # pragma: no cover - description.py only admits the three types
             raise ValueError(t)
-        lo[..., s] = c[..., 2] - half
-        hi[..., s] = c[..., 2] + half
+        lo[..., k] = c[..., 2] - half
+        hi[..., k] = c[..., 2] + half
     return lo, hi

@@ -126,10 +126,10 @@ def foot_slide_many(
 ) -> list[dict]:
     """:func:`foot_slide` of every (n_i, 47) motion, in order, with the same numbers, over ``workers`` processes
     (default: the usable cores, at most 16; 1: in this process; robot/parallel.py), each batching the forward
-    kinematics of its motions. One motion at a time, much of the FK is numpy's per-body overhead (on one core of the
-    development CPU: 11 ms for a 150-frame clip, 2.5x the batched cost; 14 ms for a 301-frame 10-s motion, 1.9x):
-    session 27's H100 Table 3 of 10,000 motions spent most of the 320 s its JSON does not time measuring planted-foot
-    speeds one motion at a time (20,000 motions at about 14 ms)."""
+    kinematics of its motions (sole_heights measures the feet's shapes only). On one core of the development CPU, a
+    301-frame 10-s motion: 13-15 ms one at a time, 5 ms batched. Session 27's H100 Table 3 of 10,000 motions left
+    320 s outside its JSON's timed stages, by this estimate (20,000 motions at ~14 ms) mostly measuring planted-foot
+    speeds one motion at a time."""
     from robotmdm.robot.parallel import map_in_chunks
 
     return map_in_chunks(_foot_slide_batch, motions, (float(fps), cfg or PlantConfig()), workers)

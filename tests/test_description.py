@@ -91,3 +91,24 @@ def test_bad_mjcf_is_a_clear_error(tmp_path):
         load_robot(bad)
     with pytest.raises(InputError, match="not found"):
         load_robot(tmp_path / "missing.xml")
+
+
+def test_shape_subset_equals_the_full_set(robot):
+    """shape_frames / shape_z_extent of a subset of shapes are the full set's rows for it (sole_heights asks for the
+    feet only), on random poses."""
+    rng = np.random.default_rng(0)
+    n = 16
+    root_pos = rng.normal(0.0, 0.1, (n, 3)) + [0.0, 0.0, 0.5]
+    root_quat = rng.normal(size=(n, 4))
+    root_quat /= np.linalg.norm(root_quat, axis=1, keepdims=True)
+    q = rng.uniform(robot.joint_range[:, 0], robot.joint_range[:, 1], (n, robot.joint_count))
+    bp, bq = forward_kinematics(robot, root_pos, root_quat, q)
+    sp, sq = shape_frames(robot, bp, bq)
+    lo, hi = shape_z_extent(robot, sp, sq)
+    subset = np.array([robot.shape_count - 1, 0, 3])
+    sp_s, sq_s = shape_frames(robot, bp, bq, subset)
+    np.testing.assert_array_equal(sp_s, sp[:, subset])
+    np.testing.assert_array_equal(sq_s, sq[:, subset])
+    lo_s, hi_s = shape_z_extent(robot, sp_s, sq_s, subset)
+    np.testing.assert_array_equal(lo_s, lo[:, subset])
+    np.testing.assert_array_equal(hi_s, hi[:, subset])

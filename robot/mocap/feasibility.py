@@ -266,9 +266,9 @@ def sole_heights(
     from robotmdm.robot.kinematics import forward_kinematics, shape_frames, shape_z_extent
 
     bp, bq = body_frames if body_frames is not None else forward_kinematics(robot, root_pos, root_quat, q)
-    sp, sq = shape_frames(robot, bp, bq)
-    lo = shape_z_extent(robot, sp, sq)[0]
-    return np.stack([lo[:, robot.shape_body == fb].min(axis=1) for fb in robot.foot_bodies], axis=1)
+    feet = np.flatnonzero(np.isin(robot.shape_body, robot.foot_bodies))  # only the feet's shapes are measured
+    lo = shape_z_extent(robot, *shape_frames(robot, bp, bq, feet), feet)[0]
+    return np.stack([lo[:, robot.shape_body[feet] == fb].min(axis=1) for fb in robot.foot_bodies], axis=1)
 
 
 def project_motion(
