@@ -773,7 +773,12 @@ def _dataset_augment(args: argparse.Namespace) -> int:
 
     if not 0.0 < args.twist_hz[0] <= args.twist_hz[1]:
         raise InputError(f"--twist-hz {args.twist_hz[0]} {args.twist_hz[1]}: give 0 < LO <= HI [Hz]")
-    cfg = AugmentConfig(copies=args.copies, seed=args.seed, twist_deg=args.twist_deg, twist_hz=tuple(args.twist_hz))
+    if not 0.0 < args.turn_window_s[0] <= args.turn_window_s[1]:
+        raise InputError(f"--turn-window-s {args.turn_window_s[0]} {args.turn_window_s[1]}: give 0 < LO <= HI [s]")
+    cfg = AugmentConfig(
+        copies=args.copies, seed=args.seed, twist_deg=args.twist_deg, twist_hz=tuple(args.twist_hz),
+        turn_deg=args.turn_deg, turn_window_s=tuple(args.turn_window_s),
+    )  # fmt: skip
     res = augment_dataset(args.src, args.out, cfg, not args.only_augmented, not args.quiet, args.workers)
     print(json.dumps(res, indent=2))
     return 0
@@ -855,6 +860,14 @@ def _add_dataset_import(s) -> None:
     a.add_argument(
         "--twist-hz", type=nonneg_float, nargs=2, metavar=("LO", "HI"), default=[0.3, 1.5],
         help="frequencies of the twist's three sines [Hz] (default: 0.3 1.5)",
+    )  # fmt: skip
+    a.add_argument(
+        "--turn-deg", type=nonneg_float, default=0.0,
+        help="turn while stepping by up to this in all [deg], planted feet keep their heading (default: 0, none)",
+    )  # fmt: skip
+    a.add_argument(
+        "--turn-window-s", type=nonneg_float, nargs=2, metavar=("LO", "HI"), default=[0.8, 2.5],
+        help="the turn is spread over a window of U(LO, HI) seconds of stepping (default: 0.8 2.5)",
     )  # fmt: skip
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 

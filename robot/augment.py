@@ -29,6 +29,17 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
   while the body turns over it. Real mocap twists and pivots the pelvis (the shared CMU clips: yaw rate p95 3.7
   rad/s, p99 6.9) where the library's heading hardly moves (p95 0.33 rad/s; docs/TRACKING.md, session 27). Its draws
   come from a stream of their own (``rng.spawn``), so the other draws of a copy do not depend on it;
+* with ``turn_deg`` > 0 (off by default), a turn while stepping: the heading gains psi_turn(t), a total
+  Theta = +-U(0, A) spread over the single-support frames of a window of ``turn_window_s`` (a sin^2 bump of the
+  window times the single-support indicator, so the body never turns with both feet down), and each leg's hip yaw
+  takes delta_k(t) = -(psi_turn(t) - c) over each of its stance phases [a, b] with c = (psi_turn(a) + psi_turn(b)) / 2,
+  so the planted foot keeps its heading in the world while the pelvis turns over it (it lands turned by +Delta / 2
+  and leaves at -Delta / 2, Delta the turn of that stance), eased from one stance's end value to the next stance's
+  start value over the swing in between (the swing foot leads into the turn). Each stance's Delta / 2 is capped at
+  ``turn_step_rad`` and at the hip yaw's room to its limits, so the total reached can be less than drawn (recorded as
+  ``turn_deg``). The root's path is re-derived from the planted feet, as for the twist. Real mocap turns while it
+  steps (the shared CMU clips: 135 deg of heading within their first steps, the hop 345 deg) where the library turns
+  at most 0.5 rad per step (``turn_in_place``, ``spin``). Its own stream too (a second ``rng.spawn``);
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
 
 Then the feet are put back on the ground where the clip had them (the source's contacts: soles
@@ -88,6 +99,12 @@ class AugmentConfig:
     """Pelvis twist peak A =U(0, this) [deg] (0: no twist; see the module docstring)."""
     twist_hz: tuple[float, float] = (0.3, 1.5)
     """Frequencies f_k =U(a, b) [Hz] of the twist's three sines."""
+    turn_deg: float = 0.0
+    """Turn while stepping: total Theta = +-U(0, this) [deg] (0: no turn; see the module docstring)."""
+    turn_window_s: tuple[float, float] = (0.8, 2.5)
+    """Length =U(a, b) [s] of the window the turn is spread over (centred on a random single-support frame)."""
+    turn_step_rad: float = 0.45
+    """Most hip-yaw offset a stance phase of the turn may take, Delta / 2 [rad] (hip yaw range +-0.6 rad)."""
     mirror_prob: float = 0.5
     """Probability that a copy is also mirrored left/right."""
     contact_height: float = 0.01
@@ -146,13 +163,75 @@ def _twist(n: int, fps: float, rng: np.random.Generator, cfg: AugmentConfig) -> 
     return peak * sig / max(float(np.abs(sig).max()), 1e-9)
 
 
+def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[(a, b), ...]: the runs a <= t < b of True frames of ``mask`` (n,) bool, in order."""
+    d = np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
+def _turn(
+    contacts: np.ndarray, hip_yaw: np.ndarray, fps: float, rng: np.random.Generator, cfg: AugmentConfig, room: tuple
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(psi_turn (n,) [rad], delta (n, 2) [rad] hip-yaw offsets of the left and right leg) of the turn while stepping
+    (module docstring), or None when ``cfg.turn_deg`` is 0 or the clip has no single-support frame.
+
+    Args:
+        contacts: (n, 2) bool, the feet (left, right) on the ground; hip_yaw: (n, 2) the hip yaws [rad] before the
+        turn; room: (lo (2,), hi (2,)) the hip yaws' joint limits [rad].
+    """
+    from robotmdm.robot.library.base import ease
+
+    if cfg.turn_deg <= 0.0:
+        return None
+    n = contacts.shape[0]
+    theta = np.deg2rad(rng.uniform(0.0, cfg.turn_deg)) * rng.choice([-1.0, 1.0])
+    width = rng.uniform(*cfg.turn_window_s) * fps  # [frames]
+    single = contacts.sum(axis=1) == 1
+    frames = np.flatnonzero(single)
+    if frames.size == 0:
+        return None
+    centre = frames[rng.integers(frames.size)]
+    u = (np.arange(n) - centre) / width + 0.5
+    w = np.where((u > 0.0) & (u < 1.0), np.sin(np.pi * u) ** 2, 0.0) * single
+    w[0] = 0.0  # psi_turn(0) = 0
+    if w.sum() <= 0.0:
+        return None
+    dpsi = theta * w / w.sum()  # (n,) heading gained between frame t - 1 and t
+    lo, hi = room
+    margin = 0.02  # [rad] kept from the limit
+    for k in range(2):
+        for a, b in runs_of(contacts[:, k]):
+            spread = abs(dpsi[a + 1 : b].sum())
+            fit = min((hi[k] - hip_yaw[a:b, k]).min(), (hip_yaw[a:b, k] - lo[k]).min()) - margin
+            fit = min(fit, cfg.turn_step_rad)
+            cap = 2.0 * max(fit, 0.0)
+            if spread > cap:
+                dpsi[a + 1 : b] *= cap / spread
+    psi = np.cumsum(dpsi)
+    delta = np.zeros((n, 2))
+    for k in range(2):
+        stances = runs_of(contacts[:, k])
+        if not stances:
+            continue
+        ends = []  # per stance: (a, b, value at a, value at b - 1)
+        for a, b in stances:
+            c = 0.5 * (psi[a] + psi[b - 1])
+            delta[a:b, k] = -(psi[a:b] - c)
+            ends.append((a, b, delta[a, k], delta[b - 1, k]))
+        delta[: ends[0][0], k] = ends[0][2]
+        delta[ends[-1][1] :, k] = ends[-1][3]
+        for (_, b0, _, v0), (a1, _, v1, _) in zip(ends[:-1], ends[1:]):  # swings: ease from one stance to the next
+            s = (np.arange(b0, a1) - b0 + 1) / (a1 - b0 + 1)
+            delta[b0:a1, k] = v0 + (v1 - v0) * ease(s)
+    return psi, delta
+
+
 def swing_bump(swing: np.ndarray, min_frames: int) -> np.ndarray:
     """b(t) (n,) in [0, 1]: sin^2(pi (t - t0 + 1) / (L + 1)) over each run t0 <= t < t0 + L of True
     frames of ``swing`` (n,) bool at least ``min_frames`` long, 0 elsewhere (it would be zero one frame
     before and after the run: the lifted foot leaves and meets the ground where the source's did)."""
-    d = np.diff(np.concatenate([[0], np.asarray(swing, dtype=np.int8), [0]]))
     out = np.zeros(len(swing))
-    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+    for a, b in runs_of(swing):
         if b - a < min_frames:
             continue
         t = np.arange(a, b)
@@ -210,6 +289,12 @@ def augment_features(
         q[:, j(f"{side}_shoulder_roll")] += sr[k] if side == "left" else -sr[k]
         q[:, j(f"{side}_elbow")] -= el[k]
     q[:, j("neck_pitch")] += neck
+    hy = [j("left_hip_yaw"), j("right_hip_yaw")]
+    turn = _turn(contacts, q[:, hy], fps, rng.spawn(1)[0], cfg, (lo[hy], hi[hy]))  # its own stream, after the twist's
+    if turn is not None:
+        psi_turn, delta = turn
+        quat = quat_mul(quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), psi_turn), quat)
+        q[:, hy] += delta
     q = np.clip(q, lo, hi)
     pos = st.root_pos.copy()
     pos[:, 2] -= ground_offset(sole_heights(robot, pos, quat, q), contacts)
@@ -218,11 +303,14 @@ def augment_features(
     else:
         new = MotionStates(pos, quat, q, joint_velocities(q, fps), fps)
     out = features_from_states(new)
-    if twist is not None:  # the body turns over the stance foot, not the foot under the pelvis
+    if twist is not None or turn is not None:  # the body turns over the stance foot, not the foot under the pelvis
         from robotmdm.robot.plant_feet import plant_feet
 
         out, _ = plant_feet(out, fps, robot)
+    if twist is not None:
         params["twist_peak_deg"] = float(np.degrees(np.abs(twist).max()))
+    if turn is not None:
+        params["turn_deg"] = float(np.degrees(turn[0][-1]))
     mirrored = bool(rng.uniform() < cfg.mirror_prob)
     if mirrored:
         out = mirror_features(out)

@@ -26,6 +26,13 @@ def test_extra_motions_warm_start_and_bad_path(tmp_path, capsys):
     capsys.readouterr()
     assert cli.main(["dataset", "augment", str(ds), "--out", str(tmp_path / "x"), "--twist-hz", "2", "1"]) == 2
     assert "--twist-hz 2.0 1.0" in capsys.readouterr().err and not (tmp_path / "x").exists()
+    turned = tmp_path / "aug_turn"
+    assert cli.main(["dataset", "augment", str(ds), "--out", str(turned), "--copies", "1", "--only-augmented",
+                     "--turn-deg", "120", "--turn-window-s", "1", "2", "--quiet"]) == 0  # fmt: skip
+    turns = [c.meta["augment"].get("turn_deg", 0.0) for c in load_dataset(turned).clips]
+    assert len(turns) == len(peaks) and all(abs(t) <= 120.0 for t in turns) and max(np.abs(turns)) > 10.0
+    assert cli.main(["dataset", "augment", str(ds), "--out", str(tmp_path / "y"), "--turn-window-s", "0", "1"]) == 2
+    assert "--turn-window-s 0.0 1.0" in capsys.readouterr().err and not (tmp_path / "y").exists()
     gen.mkdir()
     clip = load_dataset(ds).split("train")[0]
     for k in range(2):

@@ -271,3 +271,48 @@ def test_pelvis_twist_turns_the_body_over_the_planted_feet(robot):
     _, q_on = augment_features(feats, FPS, np.random.default_rng(5), AugmentConfig(twist_deg=25.0), robot)
     _, q_off = augment_features(feats, FPS, np.random.default_rng(5), AugmentConfig(), robot)
     assert {k: v for k, v in q_on.items() if k != "twist_peak_deg"} == q_off
+
+
+def test_turn_while_stepping_keeps_the_planted_feet_heading(robot):
+    """The turn augmentation alone (every other draw degenerate, no warp, no projection): the heading gains the
+    drawn total only while one foot is down, each planted foot keeps its heading in the world over its stance (the
+    pelvis turns over it at yaw rates far above the library's), the hip yaws stay in range, the planted feet slide
+    hardly more than in the source, and the turn's own stream leaves every other draw of a copy as it was."""
+    from robotmdm.robot.augment import augment_features, runs_of
+    from robotmdm.robot.kinematics import forward_kinematics
+    from robotmdm.robot.library import LibraryConfig, generate_clip
+    from robotmdm.robot.motion import JOINT_POS, heading_decompose
+    from robotmdm.robot.plant_feet import foot_slide
+
+    walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=6.0, max_duration=6.0))
+    feats = walk.solved.features
+    out, p = augment_features(feats, FPS, np.random.default_rng(2), _only(turn_deg=180.0), robot)
+    assert 45.0 < abs(p["turn_deg"]) <= 180.0, p
+    s0, s1 = states_from_features(feats, FPS), states_from_features(out, FPS)
+    psi0, psi1 = (np.unwrap(heading_decompose(s.root_quat)[0]) for s in (s0, s1))
+    turn = psi1 - psi0
+    assert abs(np.degrees(turn[-1]) - p["turn_deg"]) < 0.5 and abs(turn[0]) < 1e-6
+    on = sole_heights(robot, s0.root_pos, s0.root_quat, s0.joint_pos) <= 0.01  # (n, 2) the source's contacts
+    both = on.all(axis=1)
+    assert both.sum() > 5 and np.abs(np.diff(turn)[both[1:]]).max() < 1e-6  # no turn with both feet down
+    assert np.percentile(np.abs(np.diff(psi1)) * FPS, 95) > 1.5 > 0.1 > np.percentile(np.abs(np.diff(psi0)) * FPS, 95)
+    _, bq = forward_kinematics(robot, s1.root_pos, s1.root_quat, s1.joint_pos)
+    for k in range(2):
+        foot_yaw = np.unwrap(heading_decompose(bq[:, robot.foot_bodies[k]])[0])
+        stances = runs_of(on[:, k])
+        assert len(stances) >= 3
+        assert max(np.ptp(foot_yaw[a:b]) for a, b in stances) < np.deg2rad(0.5)
+    lo, hi = robot.joint_range[:, 0], robot.joint_range[:, 1]
+    assert (out[:, JOINT_POS] >= lo - 1e-6).all() and (out[:, JOINT_POS] <= hi + 1e-6).all()
+    assert foot_slide(out, FPS)["planted_speed_mps"] < foot_slide(feats, FPS)["planted_speed_mps"] + 0.01
+    same, p0 = augment_features(feats, FPS, np.random.default_rng(2), _only(), robot)
+    np.testing.assert_allclose(same, feats, atol=1e-5)  # off by default: nothing changes
+    assert "turn_deg" not in p0
+    # A standing clip (no single-support frame) gets no turn.
+    stand = generate_clip("stand_idle", np.random.default_rng(0), LibraryConfig(min_duration=3.0, max_duration=3.0))
+    _, ps = augment_features(stand.solved.features, FPS, np.random.default_rng(0), _only(turn_deg=180.0), robot)
+    assert "turn_deg" not in ps
+    # With every default draw on (the twist too), the turn changes none of the other parameters a copy draws.
+    _, q_on = augment_features(feats, FPS, np.random.default_rng(5), AugmentConfig(twist_deg=25, turn_deg=90), robot)
+    _, q_off = augment_features(feats, FPS, np.random.default_rng(5), AugmentConfig(twist_deg=25), robot)
+    assert {k: v for k, v in q_on.items() if k != "turn_deg"} == q_off
