@@ -775,9 +775,11 @@ def _dataset_augment(args: argparse.Namespace) -> int:
         raise InputError(f"--twist-hz {args.twist_hz[0]} {args.twist_hz[1]}: give 0 < LO <= HI [Hz]")
     if not 0.0 < args.turn_window_s[0] <= args.turn_window_s[1]:
         raise InputError(f"--turn-window-s {args.turn_window_s[0]} {args.turn_window_s[1]}: give 0 < LO <= HI [s]")
+    if not 0.0 <= args.turn_pivot <= 1.0:
+        raise InputError(f"--turn-pivot {args.turn_pivot}: give a share in [0, 1]")
     cfg = AugmentConfig(
         copies=args.copies, seed=args.seed, twist_deg=args.twist_deg, twist_hz=tuple(args.twist_hz),
-        turn_deg=args.turn_deg, turn_window_s=tuple(args.turn_window_s),
+        turn_deg=args.turn_deg, turn_window_s=tuple(args.turn_window_s), turn_pivot=args.turn_pivot,
     )  # fmt: skip
     res = augment_dataset(args.src, args.out, cfg, not args.only_augmented, not args.quiet, args.workers)
     print(json.dumps(res, indent=2))
@@ -868,6 +870,10 @@ def _add_dataset_import(s) -> None:
     a.add_argument(
         "--turn-window-s", type=nonneg_float, nargs=2, metavar=("LO", "HI"), default=[0.8, 2.5],
         help="the turn is spread over a window of U(LO, HI) seconds of stepping (default: 0.8 2.5)",
+    )  # fmt: skip
+    a.add_argument(
+        "--turn-pivot", type=nonneg_float, default=0.0,
+        help="up to this share of each step's turn pivots the planted foot, the rest at the hip (default: 0)",
     )  # fmt: skip
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -37,7 +37,9 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
   and leaves at -Delta / 2, Delta the turn of that stance), eased from one stance's end value to the next stance's
   start value over the swing in between (the swing foot leads into the turn). Each stance's Delta / 2 is capped at
   ``turn_step_rad`` and at the hip yaw's room to its limits, so the total reached can be less than drawn (recorded as
-  ``turn_deg``). The root's path is re-derived from the planted feet, as for the twist. Real mocap turns while it
+  ``turn_deg``). With ``turn_pivot`` > 0 a share p of each stance's turn is a pivot of the planted foot about its
+  ankle (delta_k scaled by 1 - p; the cap then applies to that part). The root's path is re-derived from the planted
+  feet, as for the twist. Real mocap turns while it
   steps (the shared CMU clips: 135 deg of heading within their first steps, the hop 345 deg) where the library turns
   at most 0.5 rad per step (``turn_in_place``, ``spin``). Its own stream too (a second ``rng.spawn``);
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
@@ -105,6 +107,10 @@ class AugmentConfig:
     """Length =U(a, b) [s] of the window the turn is spread over (centred on a random single-support frame)."""
     turn_step_rad: float = 0.45
     """Most hip-yaw offset a stance phase of the turn may take, Delta / 2 [rad] (hip yaw range +-0.6 rad)."""
+    turn_pivot: float = 0.0
+    """Share p =U(0, this) of each stance's turn taken by pivoting the planted foot with the pelvis (only the rest,
+    1 - p, goes to the hip yaw): real mocap pivots its stance foot (the shared CMU clips: 51 deg per stance at the
+    90th percentile, the CMU training set 18)."""
     mirror_prob: float = 0.5
     """Probability that a copy is also mirrored left/right."""
     contact_height: float = 0.01
@@ -171,8 +177,9 @@ def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def _turn(
     contacts: np.ndarray, hip_yaw: np.ndarray, fps: float, rng: np.random.Generator, cfg: AugmentConfig, room: tuple
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """(psi_turn (n,) [rad], delta (n, 2) [rad] hip-yaw offsets of the left and right leg) of the turn while stepping
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """(psi_turn (n,) [rad], delta (n, 2) [rad] hip-yaw offsets of the left and right leg, the hip yaw's share 1 - p)
+    of the turn while stepping
     (module docstring), or None when ``cfg.turn_deg`` is 0 or the clip has no single-support frame.
 
     Args:
@@ -191,6 +198,7 @@ def _turn(
     if frames.size == 0:
         return None
     centre = frames[rng.integers(frames.size)]
+    keep = 1.0 - (rng.uniform(0.0, cfg.turn_pivot) if cfg.turn_pivot > 0.0 else 0.0)  # the hip yaw's share, 1 - p
     u = (np.arange(n) - centre) / width + 0.5
     w = np.where((u > 0.0) & (u < 1.0), np.sin(np.pi * u) ** 2, 0.0) * single
     w[0] = 0.0  # psi_turn(0) = 0
@@ -204,7 +212,7 @@ def _turn(
             spread = abs(dpsi[a + 1 : b].sum())
             fit = min((hi[k] - hip_yaw[a:b, k]).min(), (hip_yaw[a:b, k] - lo[k]).min()) - margin
             fit = min(fit, cfg.turn_step_rad)
-            cap = 2.0 * max(fit, 0.0)
+            cap = 2.0 * max(fit, 0.0) / max(keep, 1e-6)
             if spread > cap:
                 dpsi[a + 1 : b] *= cap / spread
     psi = np.cumsum(dpsi)
@@ -223,7 +231,7 @@ def _turn(
         for (_, b0, _, v0), (a1, _, v1, _) in zip(ends[:-1], ends[1:]):  # swings: ease from one stance to the next
             s = (np.arange(b0, a1) - b0 + 1) / (a1 - b0 + 1)
             delta[b0:a1, k] = v0 + (v1 - v0) * ease(s)
-    return psi, delta
+    return psi, keep * delta, keep
 
 
 def swing_bump(swing: np.ndarray, min_frames: int) -> np.ndarray:
@@ -292,7 +300,7 @@ def augment_features(
     hy = [j("left_hip_yaw"), j("right_hip_yaw")]
     turn = _turn(contacts, q[:, hy], fps, rng.spawn(1)[0], cfg, (lo[hy], hi[hy]))  # its own stream, after the twist's
     if turn is not None:
-        psi_turn, delta = turn
+        psi_turn, delta, _ = turn
         quat = quat_mul(quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), psi_turn), quat)
         q[:, hy] += delta
     q = np.clip(q, lo, hi)
@@ -311,6 +319,8 @@ def augment_features(
         params["twist_peak_deg"] = float(np.degrees(np.abs(twist).max()))
     if turn is not None:
         params["turn_deg"] = float(np.degrees(turn[0][-1]))
+        if cfg.turn_pivot > 0.0:
+            params["turn_pivot"] = float(1.0 - turn[2])
     mirrored = bool(rng.uniform() < cfg.mirror_prob)
     if mirrored:
         out = mirror_features(out)

@@ -33,6 +33,8 @@ def test_extra_motions_warm_start_and_bad_path(tmp_path, capsys):
     assert len(turns) == len(peaks) and all(abs(t) <= 120.0 for t in turns) and max(np.abs(turns)) > 10.0
     assert cli.main(["dataset", "augment", str(ds), "--out", str(tmp_path / "y"), "--turn-window-s", "0", "1"]) == 2
     assert "--turn-window-s 0.0 1.0" in capsys.readouterr().err and not (tmp_path / "y").exists()
+    assert cli.main(["dataset", "augment", str(ds), "--out", str(tmp_path / "z"), "--turn-pivot", "1.5"]) == 2
+    assert "--turn-pivot 1.5" in capsys.readouterr().err and not (tmp_path / "z").exists()
     gen.mkdir()
     clip = load_dataset(ds).split("train")[0]
     for k in range(2):

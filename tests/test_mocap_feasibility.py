@@ -316,3 +316,32 @@ def test_turn_while_stepping_keeps_the_planted_feet_heading(robot):
     _, q_on = augment_features(feats, FPS, np.random.default_rng(5), AugmentConfig(twist_deg=25, turn_deg=90), robot)
     _, q_off = augment_features(feats, FPS, np.random.default_rng(5), AugmentConfig(twist_deg=25), robot)
     assert {k: v for k, v in q_on.items() if k != "turn_deg"} == q_off
+
+
+def test_turn_pivot_turns_the_planted_foot_by_its_share(robot):
+    """With --turn-pivot, a share p of each stance's turn pivots the planted foot about its ankle: over every stance
+    the foot's heading moves by p times the pelvis's turn, and its position stays planted."""
+    from robotmdm.robot.augment import augment_features, runs_of
+    from robotmdm.robot.kinematics import forward_kinematics
+    from robotmdm.robot.library import LibraryConfig, generate_clip
+    from robotmdm.robot.motion import heading_decompose
+    from robotmdm.robot.plant_feet import foot_slide
+
+    walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=6.0, max_duration=6.0))
+    feats = walk.solved.features
+    out, p = augment_features(feats, FPS, np.random.default_rng(2), _only(turn_deg=180.0, turn_pivot=1.0), robot)
+    share = p["turn_pivot"]
+    assert 0.0 < share <= 1.0 and abs(p["turn_deg"]) > 45.0, p
+    s0, s1 = states_from_features(feats, FPS), states_from_features(out, FPS)
+    on = sole_heights(robot, s0.root_pos, s0.root_quat, s0.joint_pos) <= 0.01
+    psi = np.unwrap(heading_decompose(s1.root_quat)[0]) - np.unwrap(heading_decompose(s0.root_quat)[0])
+    _, bq = forward_kinematics(robot, s1.root_pos, s1.root_quat, s1.joint_pos)
+    pivots = 0
+    for k in range(2):
+        foot_yaw = np.unwrap(heading_decompose(bq[:, robot.foot_bodies[k]])[0])
+        for a, b in runs_of(on[:, k]):
+            turned = psi[b - 1] - psi[a]
+            assert abs((foot_yaw[b - 1] - foot_yaw[a]) - share * turned) < np.deg2rad(0.5)
+            pivots += abs(share * turned) > np.deg2rad(5.0)
+    assert pivots >= 2
+    assert foot_slide(out, FPS)["planted_speed_mps"] < foot_slide(feats, FPS)["planted_speed_mps"] + 0.01
