@@ -5,7 +5,8 @@ For every set ``NAME=DATASET`` (its train split, clips without injected defects;
 * the root's heading psi(t) (heading_decompose of the root orientation, unwrapped): yaw rate |dpsi/dt| p50 / p95 /
   p99 [rad/s] over all frames, the heading range max - min per clip (median) [deg], and, over frames where the root
   travels faster than 0.2 m/s over 1 s (a gait cycle), how far that travel direction is off the heading (p50 /
-  p90) [deg];
+  p90) [deg], and how far a planted foot pivots: its heading change over each stance (sole within 1 cm of the
+  ground for at least 3 frames), p50 / p90 [deg];
 * with ``--policies``: per motion, tracked once from its first frame on the nominal robot (seed 0), the fall time
   [s] or None when it stands (:func:`robotmdm.learn.rl.track.simulate_tracking`), and the fall rate over
   ``--episodes`` 5-s episodes (:func:`robotmdm.learn.rl.track.evaluate_tracking`, as `evaluate tracking` prints).
@@ -38,6 +39,8 @@ from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_us
 ROOT = Path(__file__).resolve().parents[1]
 MOVING_MPS = 0.2
 """Frames whose root travels faster than this [m/s] count for the travel-vs-heading angle."""
+PLANTED_M = 0.01
+"""A sole within this height of the ground [m] is planted (the pivot statistic)."""
 TRAVEL_WINDOW_S = 1.0
 """Window [s] of the travel direction (about a gait cycle)."""
 
@@ -58,12 +61,22 @@ def variant_configs() -> dict:
 
 def heading_stats(clips) -> dict:
     """Yaw-rate, heading-range and travel-vs-heading statistics of clips (module docstring)."""
+    from robotmdm.robot.augment import runs_of
+    from robotmdm.robot.description import load_robot
+    from robotmdm.robot.kinematics import forward_kinematics
+    from robotmdm.robot.mocap.feasibility import sole_heights
     from robotmdm.robot.motion import heading_decompose, states_from_features
 
-    rates, off, ranges = [], [], []
+    robot = load_robot()
+    rates, off, ranges, pivots = [], [], [], []
     for c in clips:
         st = states_from_features(c.features, c.fps)
         psi = np.unwrap(heading_decompose(st.root_quat)[0])
+        _, body_quat = forward_kinematics(robot, st.root_pos, st.root_quat, st.joint_pos)
+        down = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos) <= PLANTED_M  # (n, 2)
+        for k, body in enumerate(robot.foot_bodies):
+            foot_psi = np.unwrap(heading_decompose(body_quat[:, body])[0])
+            pivots += [abs(foot_psi[b - 1] - foot_psi[a]) for a, b in runs_of(down[:, k]) if b - a >= 3]
         rates.append(np.abs(np.diff(psi)) * c.fps)
         ranges.append(np.degrees(psi.max() - psi.min()))
         # Travel over a gait cycle, (p(t + h) - p(t - h)) / 2h with 2h = TRAVEL_WINDOW_S: the instantaneous velocity of
@@ -75,13 +88,15 @@ def heading_stats(clips) -> dict:
         moving = np.linalg.norm(v, axis=1) > MOVING_MPS
         ang = np.angle(np.exp(1j * (np.arctan2(v[:, 1], v[:, 0]) - psi)))[moving]
         off.append(np.degrees(np.abs(ang)))
-    r, o = np.concatenate(rates), np.concatenate(off)
+    r, o, pv = np.concatenate(rates), np.concatenate(off), np.degrees(np.asarray(pivots))
     pct = lambda x, q: float(np.percentile(x, q)) if len(x) else float("nan")  # noqa: E731
     return {
         "clips": len(clips),
         "yaw_rate_radps": {"p50": pct(r, 50), "p95": pct(r, 95), "p99": pct(r, 99)},
         "travel_off_heading_deg": {"p50": pct(o, 50), "p90": pct(o, 90)},
         "heading_range_deg_median": float(np.median(ranges)),
+        "stances": len(pv),
+        "pivot_per_stance_deg": {"p50": pct(pv, 50), "p90": pct(pv, 90)},
     }
 
 
@@ -139,7 +154,8 @@ def main(argv: list[str] | None = None) -> int:
         y, o = row["yaw_rate_radps"], row["travel_off_heading_deg"]
         print(f"{name} ({row['clips']} clips): yaw rate p50/p95/p99 {y['p50']:.2f}/{y['p95']:.2f}/{y['p99']:.2f} rad/s;"
               f" travel off heading p50/p90 {o['p50']:.0f}/{o['p90']:.0f} deg; heading range median "
-              f"{row['heading_range_deg_median']:.0f} deg")  # fmt: skip
+              f"{row['heading_range_deg_median']:.0f} deg; planted-foot pivot per stance p50/p90 "
+              f"{row['pivot_per_stance_deg']['p50']:.1f}/{row['pivot_per_stance_deg']['p90']:.1f} deg")  # fmt: skip
         for pol, p in row.get("policies", {}).items():
             times = " ".join(f"{i}:{'stands' if t is None else f'{t:.2f}'}" for i, t in p["fall_time_s"].items())
             print(

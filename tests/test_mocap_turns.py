@@ -31,6 +31,23 @@ def test_heading_stats_know_a_turn_from_a_stand():
     assert t["yaw_rate_radps"]["p95"] > 0.2 and t["heading_range_deg_median"] > 20.0
     walk = bench.heading_stats([_clip("walk_forward", 1, "w")])
     assert walk["travel_off_heading_deg"]["p50"] < 5.0  # a straight walk goes where the pelvis faces
+    # The library turns on planted feet (a few degrees where the soles within 1 cm include the swing's ends).
+    assert t["stances"] >= 3 and t["pivot_per_stance_deg"]["p90"] < 10.0
+
+
+def test_pivot_statistic_sees_a_pivoting_stance_foot():
+    """A walk turned with --turn-pivot (robot/augment.py) pivots its planted feet by the share drawn."""
+    from robotmdm.robot.augment import AugmentConfig, augment_features
+    from robotmdm.robot.description import load_robot
+
+    walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=6.0, max_duration=6.0))
+    still = dict(speed=(1.0, 1.0), warp_amplitude=0.0, mirror_prob=0.0, project=False)
+    cfg = AugmentConfig(**still, turn_deg=180.0, turn_pivot=1.0)
+    out, p = augment_features(walk.solved.features, 30.0, np.random.default_rng(2), cfg, load_robot())
+    base = bench.heading_stats([Clip(walk.solved.features, ["w"], "train", {}, 30.0)])
+    turned = bench.heading_stats([Clip(out, ["w"], "train", {}, 30.0)])
+    assert turned["pivot_per_stance_deg"]["p90"] > base["pivot_per_stance_deg"]["p90"] + 10.0, (p, turned)
+    assert turned["heading_range_deg_median"] > 45.0
 
 
 def test_rows_per_motion_and_bad_input(tmp_path):
