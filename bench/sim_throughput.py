@@ -103,24 +103,39 @@ OUR_PATHS = {
     "per-kernel": dict(solver="dense", fused_step=False, cpu_graph=False),
     "fused-tree": dict(solver="tree", fused_step=True),
     "no-self-collision": dict(self_collision=False),
+    "block256": dict(block_dim=256),
+    "no-self-collision-block256": dict(self_collision=False, block_dim=256),
 }
 """Step paths of our rollout that the benchmark times: 'default' (the device's own: the fused tree step
 on the CPU, the per-kernel dense one on CUDA), 'per-kernel' (the CUDA path, uncaptured: on the CPU the
 path before issue 22), 'fused-tree' (the CPU's fused kernel on CUDA, one thread per world),
 'no-self-collision' (the default path without the once-per-policy-step self-collision check: what the
 tracking environment runs since it reads none of it, and the contact set of MuJoCo Warp's and Newton's
-floor-only configuration)."""
+floor-only configuration); '*block256': the same with every kernel launched at Warp's default of 256 threads per
+CUDA block, as all launches were before kernels.warp_util.launch picked the block size from the world count and
+the card's SMs (kernels.warp_util.block_dim_for), timed beside on CUDA."""
 OUR_ENGINES = tuple("robotmdm-warp" + ("" if k == "default" else f"-{k}") for k in OUR_PATHS)
 """Engine names of our step paths' records (the robustness run's is not among them)."""
 
 
 def bench_ours(cfg: BenchConfig, world_count: int, path_name: str = "default") -> dict:
     """Our rollout, randomised, default targets, on the step path ``path_name`` (:data:`OUR_PATHS`)."""
+    from robotmdm.kernels.warp_util import set_block_dim
+
+    path = dict(OUR_PATHS[path_name])
+    set_block_dim(path.pop("block_dim", None))
+    try:
+        return _bench_rollout(cfg, world_count, path_name, path)
+    finally:
+        set_block_dim(None)
+
+
+def _bench_rollout(cfg: BenchConfig, world_count: int, path_name: str, path: dict) -> dict:
     import warp as wp
 
-    from robotmdm.kernels.rollout import Rollout, RolloutConfig
+    from robotmdm.kernels.rollout import Rollout, RolloutConfig, integrator_solver
+    from robotmdm.kernels.warp_util import block_dim_for
 
-    path = OUR_PATHS[path_name]
     sim = Rollout(
         RolloutConfig(
             world_count=world_count,
@@ -152,9 +167,8 @@ def bench_ours(cfg: BenchConfig, world_count: int, path_name: str = "default") -
         "env_steps_per_s": env_steps,
         "nan_resets": int(sim.nan_reset_total.numpy()[0]),
         "cuda_graph": bool(sim.device.is_cuda and sim.config.cuda_graph),
+        "block_dim_per_world_launch": block_dim_for(sim.device, world_count) if sim.device.is_cuda else None,
     }
-    from robotmdm.kernels.rollout import integrator_solver
-
     if sim.device.is_cpu:
         rec["cpu_graph"] = bool(sim.config.cpu_graph)
     rec["step_path"] = "fused" if sim.fused_step_active else "per-kernel"
@@ -301,6 +315,11 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
     for w in cfg.worlds:
         rec, dt = timed(bench_ours, cfg, w, "no-self-collision")
         add(rec, w, dt)
+    if not cpu:  # the same two paths at Warp's default block size: the launches before block_dim_for
+        for name in ("block256", "no-self-collision-block256"):
+            for w in cfg.worlds:
+                rec, dt = timed(bench_ours, cfg, w, name)
+                add(rec, w, dt)
     if cfg.robustness_world_steps > 0:
         rec, dt = timed(robustness, cfg, max(cfg.worlds))
         add(rec, max(cfg.worlds), dt)

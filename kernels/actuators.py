@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from robotmdm.kernels.warp_util import launch
+
 # Forward simulation only (PPO needs no gradients): skipping the adjoints halves the compile time.
 wp.set_module_options({"enable_backward": False})
 
@@ -141,7 +143,7 @@ def compute_actuator_torques(model, state, control, tau_out=None) -> None:
     ``state.joint_tau``), shape (W, J); advances the delay ring buffer by one physics step."""
     tau_out = state.joint_tau if tau_out is None else tau_out
     W, J = model.world_count, model.joint_count
-    wp.launch(
+    launch(
         actuator_torque_kernel,
         dim=(W, J),
         inputs=[
@@ -158,7 +160,7 @@ def compute_actuator_torques(model, state, control, tau_out=None) -> None:
         outputs=[control.target_history, tau_out, model.scratch_dof_kd],
         device=model.device,
     )
-    wp.launch(
+    launch(
         advance_history_kernel,
         dim=W,
         inputs=[control.target_history.shape[1], control.history_head],
@@ -172,7 +174,7 @@ def reset_target_history(control, world_mask=None) -> None:
     W, K, J = control.target_history.shape
     device = control.target_history.device
     mask = world_mask if world_mask is not None else wp.zeros(1, dtype=wp.int32, device=device)
-    wp.launch(
+    launch(
         reset_history_kernel,
         dim=(W, K, J),
         inputs=[mask, 1 if world_mask is not None else 0, control.joint_target],

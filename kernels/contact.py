@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from robotmdm.kernels.warp_util import launch
 from robotmdm.robot.description import GEOM_BOX, GEOM_CAPSULE, GEOM_SPHERE, RobotDescription
 
 
@@ -303,7 +304,7 @@ class GroundContact:
         p = self.params
         self.nonfoot_contact.zero_()
         self.penetration.zero_()
-        wp.launch(
+        launch(
             ground_contact_kernel,
             dim=(self.world_count, self.robot.shape_count),
             inputs=[
@@ -329,7 +330,7 @@ class GroundContact:
 
     def reset_worlds(self, world_mask) -> None:
         """Forget the friction anchors of the worlds where world_mask (W,) int32 is non-zero."""
-        wp.launch(
+        launch(
             _reset_anchor_kernel,
             dim=(self.world_count, self.points.point_count),
             inputs=[world_mask],

@@ -47,6 +47,8 @@ from __future__ import annotations
 
 import warp as wp
 
+from robotmdm.kernels.warp_util import launch
+
 # Forward simulation only (PPO needs no gradients): skipping the adjoints halves the compile time.
 wp.set_module_options({"enable_backward": False})
 
@@ -197,7 +199,7 @@ def body_kinematics_kernel(
 def compute_body_kinematics(model, state) -> None:
     """Fill ``state.body_q``, ``state.body_qd`` and ``state.body_com_world`` from the state's
     generalised coordinates and velocities (one thread per world). Graph capturable."""
-    wp.launch(
+    launch(
         body_kinematics_kernel,
         dim=model.world_count,
         inputs=[
@@ -611,7 +613,7 @@ def compute_mass_matrix(model, state):
     W, D = model.world_count, model.scratch_solution.shape[0]
     mass = world_minor((D, D), W, wp.float32, model.device)
     bias = wp.zeros((W, D), dtype=wp.float32, device=model.device)
-    wp.launch(
+    launch(
         mass_matrix_kernel,
         dim=W,
         inputs=[

@@ -26,6 +26,7 @@ import warp as wp
 
 from robotmdm.kernels.warp_util import (
     as_batch,
+    launch,
     np_float,
     resolve_device,
     transforms_to_numpy,
@@ -237,7 +238,7 @@ def forward_kinematics_warp(
         body_tf_out: preallocated (N, body_count) transform array, written in place and returned.
     """
     n = root_pos.shape[0]
-    wp.launch(
+    launch(
         forward_kinematics_kernel,
         dim=n,
         inputs=[
@@ -259,7 +260,7 @@ def forward_kinematics_warp(
 
 def shape_transforms_warp(model: KinematicsModel, body_tf: wp.array, shape_tf_out: wp.array) -> wp.array:
     """Collision-shape world frames (N, shape_count) from body frames (N, body_count), in place."""
-    wp.launch(
+    launch(
         shape_transforms_kernel,
         dim=(body_tf.shape[0], model.shape_count),
         inputs=[model.shape_body, model.shape_pos, model.shape_quat, body_tf],

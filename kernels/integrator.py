@@ -57,6 +57,7 @@ from robotmdm.kernels.dynamics import (
     rnea_bias_world,
 )
 from robotmdm.kernels.randomization import push_world
+from robotmdm.kernels.warp_util import launch
 
 # Forward simulation only (PPO needs no gradients): skipping the adjoints halves the compile time.
 wp.set_module_options({"enable_backward": False})
@@ -543,7 +544,7 @@ def compute_dynamics_and_integrate(model, state_in, state_out, control, dt: floa
         _launch_tree(model, state_in, state_out, control, dt)
         return
     compute_actuator_torques(model, state_in, control, tau_out=state_out.joint_tau)
-    wp.launch(
+    launch(
         dynamics_integrate_kernel,
         dim=model.world_count,
         inputs=[
@@ -597,7 +598,7 @@ def compute_dynamics_and_integrate(model, state_in, state_out, control, dt: floa
 
 
 def _launch_tree(model, state_in, state_out, control, dt: float) -> None:
-    wp.launch(
+    launch(
         actuate_dynamics_integrate_tree_kernel,
         dim=model.world_count,
         inputs=[

@@ -34,7 +34,7 @@ import warp as wp
 
 from robotmdm.kernels.fk import KinematicsModel, forward_kinematics_warp, kinematics_model, shape_transforms_warp
 from robotmdm.kernels.self_collision import pair_contacts_warp
-from robotmdm.kernels.warp_util import np_float, wxyz_to_xyzw
+from robotmdm.kernels.warp_util import launch, np_float, wxyz_to_xyzw
 from robotmdm.robot.description import RobotDescription
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import JOINT_VEL, MOTION_FPS, states_from_features, validate_features
@@ -231,7 +231,7 @@ def check_motions(
         forward_kinematics_warp(model, rp, rq, jq, body_tf)
         shape_transforms_warp(model, body_tf, shape_tf)
         pair_contacts_warp(model, shape_tf, cfg.collision_margin, count, min_dist, flags)
-        wp.launch(
+        launch(
             frame_checks_kernel,
             dim=n,
             inputs=[

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from robotmdm.kernels.warp_util import launch
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -279,12 +281,12 @@ class DomainRandomization:
         """Force of the current push [N], world frame, shape (world_count,)."""
         self.push_count = wp.zeros(W, dtype=wp.int32, device=d)
         """Pushes started since construction, shape (world_count,)."""
-        wp.launch(init_rng_kernel, dim=W, inputs=[self.seed, W], outputs=[self.rng, self.push_rng], device=d)
+        launch(init_rng_kernel, dim=W, inputs=[self.seed, W], outputs=[self.rng, self.push_rng], device=d)
 
     def resample(self, world_mask: wp.array) -> None:
         """Draw new parameters for the worlds where world_mask (W,) int32 is non-zero."""
         c, m = self.config, self.model
-        wp.launch(
+        launch(
             resample_kernel,
             dim=self.world_count,
             inputs=[
@@ -335,7 +337,7 @@ class DomainRandomization:
         c = self.config
         if not (c.enabled and c.push):
             return
-        wp.launch(
+        launch(
             push_kernel,
             dim=self.world_count,
             inputs=[

@@ -39,7 +39,7 @@ import warp as wp
 
 from robotmdm.kernels.contact import ContactParams, GroundContact
 from robotmdm.kernels.randomization import DomainRandomization, RandomizationConfig
-from robotmdm.kernels.warp_util import resolve_device, wxyz_to_xyzw
+from robotmdm.kernels.warp_util import launch, resolve_device, wxyz_to_xyzw
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
 
@@ -371,7 +371,7 @@ class Rollout:
 
         self._world_mask.zero_()
         st = self.state
-        wp.launch(
+        launch(
             reset_worlds_kernel,
             dim=n,
             inputs=[
@@ -397,7 +397,7 @@ class Rollout:
         )
         self.randomization.resample(self._world_mask)
         self.forget_worlds(self._world_mask)
-        wp.launch(_masked_fill_kernel, dim=self.world_count, inputs=[self._world_mask, 0, self.nan_reset], device=d)
+        launch(_masked_fill_kernel, dim=self.world_count, inputs=[self._world_mask, 0, self.nan_reset], device=d)
         self.refresh_observables()
 
     def step(self, targets=None) -> None:
@@ -535,7 +535,7 @@ class Rollout:
 
         m, c, ctl, rnd = self.model, self.contact, self.control, self.randomization
         p, rc = c.params, rnd.config
-        wp.launch(
+        launch(
             physics_step_fused_kernel,
             dim=self.world_count,
             inputs=[
@@ -578,7 +578,7 @@ class Rollout:
                 hook(self)
 
     def _copy_state(self, src, dst) -> None:
-        wp.launch(
+        launch(
             _copy_state_kernel,
             dim=self.world_count,
             inputs=[
@@ -605,7 +605,7 @@ class Rollout:
     def _guard_and_observe(self) -> None:
         st, cfg = self.state, self.config
         with self._stage("nan_guard"):
-            wp.launch(
+            launch(
                 nan_guard_kernel,
                 dim=self.world_count,
                 inputs=[

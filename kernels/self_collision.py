@@ -35,7 +35,7 @@ import numpy as np
 import warp as wp
 
 from robotmdm.kernels.fk import KinematicsModel, kinematics_model, shape_transforms_warp
-from robotmdm.kernels.warp_util import as_batch, np_float, transforms_from_numpy, wxyz_to_xyzw
+from robotmdm.kernels.warp_util import as_batch, launch, np_float, transforms_from_numpy, wxyz_to_xyzw
 from robotmdm.robot.description import RobotDescription
 
 wp.set_module_options({"enable_backward": False})
@@ -351,7 +351,7 @@ def _shape_tf_array(model: KinematicsModel, body_pos: np.ndarray, body_quat: np.
 def pair_distances_warp(model: KinematicsModel, shape_tf: wp.array, dist_out: wp.array, cull: float = NO_CULL):
     """Device-level: signed distances (N, pair_count) of every self-collision pair, in place, from
     the shapes' world frames (N, shape_count) (``fk.shape_transforms_warp``)."""
-    wp.launch(
+    launch(
         pair_distance_kernel,
         dim=(shape_tf.shape[0], model.pair_count),
         inputs=[model.pair_shape, model.shape_type, model.shape_size, shape_tf, float(cull)],
@@ -375,7 +375,7 @@ def pair_contacts_warp(
     count_out.zero_()
     body_flag_out.zero_()
     min_dist_out.fill_(NO_CULL)
-    wp.launch(
+    launch(
         pair_contact_kernel,
         dim=(shape_tf.shape[0], model.pair_count),
         inputs=[
@@ -476,7 +476,7 @@ def shape_distances(
         return wp.array(as_batch(s, 3, "size").astype(np_float), dtype=wp.vec3, device=dev)
 
     out = wp.empty(m, dtype=wp.float32, device=dev)
-    wp.launch(
+    launch(
         shape_distance_kernel,
         dim=m,
         inputs=[

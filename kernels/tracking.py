@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from robotmdm.kernels.warp_util import launch
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM
 
@@ -595,7 +596,7 @@ class TrackingTask:
         """
         cfg, ro, refs = self.config, self.rollout, self.refs
         W, J = self.world_count, ro.robot.joint_count
-        wp.launch(
+        launch(
             apply_action_kernel,
             dim=(W, J),
             inputs=[
@@ -618,7 +619,7 @@ class TrackingTask:
         the reference time, observe + reward + terminations (+ a_{t-1} <- a_t), RSI of the worlds
         that ended (the reset kernel writes their first observation)."""
         cfg, refs = self.config, self.refs
-        wp.launch(
+        launch(
             advance_kernel,
             dim=self.world_count,
             inputs=[refs.length, refs.count, refs.fps, ro.policy_dt, cfg.seed],
@@ -647,7 +648,7 @@ class TrackingTask:
     # -- internals -------------------------------------------------------------------------------
     def _observe(self, compute_reward: int) -> None:
         cfg, ro, refs, st = self.config, self.rollout, self.refs, self.rollout.state
-        wp.launch(
+        launch(
             observe_kernel,
             dim=self.world_count,
             inputs=[
@@ -693,7 +694,7 @@ class TrackingTask:
 
     def _reset(self, force_all: int, fixed: bool = False) -> None:
         cfg, ro, refs, st = self.config, self.rollout, self.refs, self.rollout.state
-        wp.launch(
+        launch(
             reset_done_kernel,
             dim=self.world_count,
             inputs=[

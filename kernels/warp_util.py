@@ -89,3 +89,51 @@ def as_batch(x: np.ndarray, last: int, what: str) -> np.ndarray:
     if a.ndim != 2 or a.shape[1] != last:
         raise InputError(f"{what}: expected shape (N, {last}), got {tuple(np.shape(x))}")
     return a
+
+
+BLOCK_DIM_DEFAULT = 256
+"""Warp's own threads per CUDA block (what every launch used before :func:`launch`)."""
+_block_dim_override: int | None = None
+
+
+def set_block_dim(block_dim: int | None) -> None:
+    """Fix the CUDA threads per block of every later :func:`launch` (None: :func:`block_dim_for` picks). For
+    benchmarks comparing block sizes in one run; a captured CUDA graph keeps the size it was captured with."""
+    from robotmdm.robot.errors import InputError
+
+    global _block_dim_override
+    if block_dim is not None and (block_dim < 32 or block_dim > 1024 or block_dim % 32):
+        raise InputError(f"block_dim {block_dim}: give a multiple of 32 in [32, 1024]")
+    _block_dim_override = block_dim
+
+
+def block_dim_for(device, threads: int) -> int:
+    """CUDA threads per block for a launch of ``threads`` threads: the largest power of two from 32 (one warp) to
+    :data:`BLOCK_DIM_DEFAULT` that still gives every SM of the card a block. Our kernels run one thread per world
+    (or per world and body); at Warp's 256 a launch over 4,096 worlds is 16 blocks, i.e. 16 of an H100's 132 SMs
+    busy and the rest idle. Ignored on the CPU (Warp's CPU kernels loop over threads)."""
+    if _block_dim_override is not None:
+        return _block_dim_override
+    dev = wp.get_device(device)
+    if dev.is_cpu:
+        return BLOCK_DIM_DEFAULT
+    return block_dim_for_sms(int(getattr(dev, "sm_count", 0) or 0), threads)
+
+
+def block_dim_for_sms(sm_count: int, threads: int) -> int:
+    """:func:`block_dim_for` on a card of ``sm_count`` SMs: halve 256 while the launch would fill fewer blocks than
+    SMs, down to 32 (4,096 threads on 132 SMs: 32 per block, 128 blocks; 16,384: 64; 65,536 and more: 256)."""
+    b = BLOCK_DIM_DEFAULT
+    while b > 32 and threads < b * max(sm_count, 1):
+        b //= 2
+    return b
+
+
+def launch(kernel, dim, inputs=None, outputs=None, device=None, **kw) -> None:
+    """``wp.launch`` with the block size of :func:`block_dim_for` (the kernels' one launch helper)."""
+    threads = int(np.prod(dim)) if isinstance(dim, (tuple, list)) else int(dim)
+    device = wp.get_device(device)
+    wp.launch(
+        kernel, dim=dim, inputs=inputs or [], outputs=outputs or [], device=device,
+        block_dim=block_dim_for(device, threads), **kw,
+    )  # fmt: skip
