@@ -64,6 +64,9 @@ class PpoBenchConfig:
     """torch.set_num_threads (None: torch's default; 1 on a shared CPU avoids oversubscription)."""
     out: Path = field(default_factory=lambda: ROOT / "docs" / "bench" / "ppo_throughput_cpu.json")
     """JSON output path."""
+    block_dim: int | None = None
+    """CUDA threads per block of every Warp launch (None: kernels.warp_util.block_dim_for picks from the world
+    count and the card's SMs; 256: Warp's default, every launch before issue 22's block sizing)."""
 
 
 def _sync(device) -> None:
@@ -414,6 +417,7 @@ def parse_args(argv: list[str] | None = None) -> PpoBenchConfig:
     p.add_argument("--quick", action="store_true", help="tiny CPU rehearsal")
     p.add_argument("--torch-threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     p.add_argument("--out", type=Path, default=None, help="JSON output (default docs/bench/ppo_throughput_<dev>.json)")
+    p.add_argument("--block-dim", type=int, default=None, help="CUDA threads per block (default: from the SMs)")
     a = p.parse_args(argv)
     import warp as wp
 
@@ -431,14 +435,16 @@ def parse_args(argv: list[str] | None = None) -> PpoBenchConfig:
         out = ROOT / "docs" / "bench" / f"ppo_throughput_{dev}.json"
     return PpoBenchConfig(
         device=device, worlds=worlds, rollouts=rollouts, iterations=iterations, profile_rollouts=a.profile_rollouts,
-        clips=a.clips, budget_s=a.budget_s, out=out, torch_threads=a.torch_threads,
+        clips=a.clips, budget_s=a.budget_s, out=out, torch_threads=a.torch_threads, block_dim=a.block_dim,
     )  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
+    from robotmdm.kernels.warp_util import set_block_dim
     from robotmdm.robot.fileio import atomic_write_json
 
     cfg = parse_args(argv)
+    set_block_dim(cfg.block_dim)
     print(f"ppo throughput on {cfg.device}: worlds {cfg.worlds}", flush=True)
     records = run(cfg, save=lambda recs: atomic_write_json(cfg.out, {"config": _config_json(cfg), "records": recs}))
     print()

@@ -305,21 +305,17 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
     # On a shared CPU the load changes during the run: MuJoCo C is timed first and again at the end,
     # and the faster of the two is the reference of the ratios.
     mujoco_first = timed(bench_mujoco_c, cfg) if cpu else None
-    for w in cfg.worlds:
-        rec, dt = timed(bench_ours, cfg, w)
-        add(rec, w, dt)
-    # Same run: on the CPU the path before the fused step; on CUDA the fused tree step beside its default.
-    for w in cfg.worlds:
-        rec, dt = timed(bench_ours, cfg, w, "per-kernel" if cpu else "fused-tree")
-        add(rec, w, dt)
-    for w in cfg.worlds:
-        rec, dt = timed(bench_ours, cfg, w, "no-self-collision")
-        add(rec, w, dt)
-    if not cpu:  # the same two paths at Warp's default block size: the launches before block_dim_for
-        for name in ("block256", "no-self-collision-block256"):
-            for w in cfg.worlds:
-                rec, dt = timed(bench_ours, cfg, w, name)
-                add(rec, w, dt)
+    # Same run: on the CPU the path before the fused step; on CUDA each path beside itself at Warp's default block
+    # size (the launches before block_dim_for), then the fused tree step.
+    paths = (
+        ("default", "per-kernel", "no-self-collision")
+        if cpu
+        else ("default", "block256", "no-self-collision", "no-self-collision-block256", "fused-tree")
+    )
+    for name in paths:
+        for w in cfg.worlds:
+            rec, dt = timed(bench_ours, cfg, w, name)
+            add(rec, w, dt)
     if cfg.robustness_world_steps > 0:
         rec, dt = timed(robustness, cfg, max(cfg.worlds))
         add(rec, max(cfg.worlds), dt)
