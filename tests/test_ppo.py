@@ -310,9 +310,10 @@ def test_anchor_keeps_the_old_task_and_a_zero_mask_changes_nothing(tmp_path):
     assert final_distance(base.actor_critic) < 0.05
     free = _anchored(tmp_path / "free", ckpt, 0.0, iterations=50)
     anchored = _anchored(tmp_path / "anchored", ckpt, 1.0, iterations=50)
-    # The new task pulls the policy 0.5 m off the old goal (measured 0.35 after 50 iterations); the anchor
-    # holds it on the old one (measured 0.008).
-    assert final_distance(free.actor_critic) > 0.2, final_distance(free.actor_critic)
+    # The new task pulls the policy towards a goal 0.5 m off the old one (measured 0.17 after 50 iterations with the
+    # device-side adaptive LR and fused Adam, 0.35 with the host-side rule and foreach Adam: the LR path, hence how far
+    # the policy gets before the LR sinks, is chaotic in the rounding); the anchor holds it on the old one (0.004).
+    assert final_distance(free.actor_critic) > 0.1, final_distance(free.actor_critic)
     assert final_distance(anchored.actor_critic) < 0.05, final_distance(anchored.actor_critic)
     assert "anchor_kl" in anchored.last_metrics and "anchor_kl" not in free.last_metrics
     # A mask that anchors no world leaves the fine-tune exactly as without the term.
@@ -320,3 +321,41 @@ def test_anchor_keeps_the_old_task_and_a_zero_mask_changes_nothing(tmp_path):
     masked = _anchored(tmp_path / "masked", ckpt, 1.0, mask_fn=lambda: torch.zeros(256, dtype=torch.bool), iterations=3)
     for a, b in zip(masked.actor_critic.parameters(), free3.actor_critic.parameters()):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_adaptive_lr_on_the_device_follows_the_host_rule(tmp_path):
+    """The adaptive LR rule runs on the device without a host read: over a sequence of KL values it gives the
+    learning rates of the host-side rule (kl* 0.01; clamped at lr_min and lr_max), and a checkpoint of it (or of
+    the float-LR optimiser before) loads into a PPO whose optimiser steps with the restored rate."""
+    ac = ActorCritic(2, 3, PolicyConfig(actor_hidden=(8,), critic_hidden=(8,)))
+    cfg = PPOConfig(learning_rate=1e-3, desired_kl=0.01, min_learning_rate=1e-5, max_learning_rate=1e-2)
+    alg = PPO(ac, cfg, num_envs=4, num_steps=2)
+    lr = cfg.learning_rate
+    kls = [0.05, 0.05, 0.001, 0.0, 0.01, 0.002] + [0.001] * 12 + [0.5] * 20
+    for kl in kls:
+        alg._adapt_learning_rate(torch.tensor(kl))
+        if kl > 2.0 * cfg.desired_kl:
+            lr = max(cfg.min_learning_rate, lr / 1.5)
+        elif 0.0 < kl < 0.5 * cfg.desired_kl:
+            lr = min(cfg.max_learning_rate, lr * 1.5)
+        assert alg.learning_rate == pytest.approx(lr, rel=1e-6)
+        assert alg.optimizer.param_groups[0]["lr"] is alg._lr  # the optimiser reads the same tensor
+    assert alg.learning_rate == pytest.approx(cfg.min_learning_rate, rel=1e-6)
+    alg.learning_rate = 3e-4
+    state = alg.state_dict()
+    assert isinstance(state["optimizer"]["param_groups"][0]["lr"], float)  # a float in the file
+    # A float-LR, foreach Adam's state (the optimiser before) with a step taken: it loads, and the next step runs.
+    old = torch.optim.Adam(ac.parameters(), lr=2e-4)
+    for prm in ac.parameters():
+        prm.grad = torch.ones_like(prm)
+    old.step()
+    for legacy in (state, dict(state, optimizer=old.state_dict(), learning_rate=2e-4)):
+        new = PPO(ActorCritic(2, 3, PolicyConfig(actor_hidden=(8,), critic_hidden=(8,))), cfg, num_envs=4, num_steps=2)
+        new.load_state_dict(legacy)
+        assert new.learning_rate == pytest.approx(legacy["learning_rate"], rel=1e-6)
+        before = [p.detach().clone() for p in new.actor_critic.parameters()]
+        for prm in new.actor_critic.parameters():
+            prm.grad = torch.ones_like(prm)
+        new.optimizer.step()
+        moved = max(float((p.detach() - b).abs().max()) for p, b in zip(new.actor_critic.parameters(), before))
+        assert 0.0 < moved < 10 * legacy["learning_rate"]

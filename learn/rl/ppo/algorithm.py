@@ -75,8 +75,11 @@ class PPO:
         self.cfg = config
         self.device = torch.device(device)
         self.actor_critic = actor_critic.to(self.device)
-        self.learning_rate = config.learning_rate
-        self.optimizer = torch.optim.Adam(self.actor_critic.parameters(), lr=self.learning_rate)
+        # The learning rate lives on the device and the adaptive rule of :meth:`update` runs there: reading each
+        # minibatch's KL on the host to decide it stalled the queue once per minibatch (the optimiser step waited
+        # for the host, the host for the GPU). A tensor LR needs Adam's fused implementation (CPU and CUDA).
+        self._lr = torch.tensor(float(config.learning_rate), dtype=torch.float32, device=self.device)
+        self.optimizer = torch.optim.Adam(self.actor_critic.parameters(), lr=self._lr, fused=True)
         self.storage = RolloutStorage(num_envs, num_steps, actor_critic.num_obs, actor_critic.num_actions, self.device)
         self._pending: dict[str, torch.Tensor] | None = None
         self.anchor: ActorCritic | None = None
@@ -201,12 +204,7 @@ class PPO:
                 )
                 kl = ddp.all_reduce_mean(kl.clone())  # the same KL, hence the same LR, on every rank
             if cfg.schedule == "adaptive" and cfg.desired_kl > 0:
-                if kl > 2.0 * cfg.desired_kl:
-                    self.learning_rate = max(cfg.min_learning_rate, self.learning_rate / 1.5)
-                elif 0.0 < kl < 0.5 * cfg.desired_kl:
-                    self.learning_rate = min(cfg.max_learning_rate, self.learning_rate * 1.5)
-                for g in self.optimizer.param_groups:
-                    g["lr"] = self.learning_rate
+                self._adapt_learning_rate(kl)
 
             ratio = torch.exp(log_probs - b.log_probs)
             surrogate = torch.max(
@@ -241,6 +239,33 @@ class PPO:
         out["action_std"] = float(ac.log_std.detach().exp().mean())
         return out
 
+    def _adapt_learning_rate(self, kl: torch.Tensor) -> None:
+        """The adaptive rule of :meth:`update` on the device, in place on the optimiser's LR tensor (no host read):
+        lr <- max(lr_min, lr / 1.5) if KL > 2 kl*, min(lr_max, 1.5 lr) if 0 < KL < kl* / 2, else lr."""
+        cfg, lr = self.cfg, self._lr
+        down = (lr / 1.5).clamp(min=cfg.min_learning_rate)
+        up = (lr * 1.5).clamp(max=cfg.max_learning_rate)
+        grow = (kl > 0.0) & (kl < 0.5 * cfg.desired_kl)
+        lr.copy_(torch.where(kl > 2.0 * cfg.desired_kl, down, torch.where(grow, up, lr)))
+
+    @property
+    def learning_rate(self) -> float:
+        """The current learning rate (a host read of the device tensor the optimiser uses)."""
+        return float(self._lr)
+
+    @learning_rate.setter
+    def learning_rate(self, value: float) -> None:
+        self._lr.fill_(float(value))
+
+    def _bind_optimizer(self) -> None:
+        """After ``optimizer.load_state_dict``: every group steps with the device LR tensor, fused, and its step
+        counts on the parameters' device as fused Adam wants (checkpoints of the float-LR optimiser load too)."""
+        for g in self.optimizer.param_groups:
+            g["lr"], g["fused"], g["foreach"] = self._lr, True, None
+        for prm, st in self.optimizer.state.items():
+            if "step" in st:
+                st["step"] = torch.as_tensor(st["step"], dtype=torch.float32).to(prm.device)
+
     def _anchor_kl(self, mu, sigma, anchor_mu, weight) -> torch.Tensor:
         """Weighted mean over the minibatch of KL(pi_anchor || pi) (:meth:`set_anchor`); 0 when no
         sample is anchored."""
@@ -250,15 +275,13 @@ class PPO:
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "model": self.actor_critic.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
-            "learning_rate": self.learning_rate,
-        }
+        opt = self.optimizer.state_dict()
+        for g in opt["param_groups"]:  # a float in the file, as before: the tensor is this process's device's
+            g["lr"] = self.learning_rate
+        return {"model": self.actor_critic.state_dict(), "optimizer": opt, "learning_rate": self.learning_rate}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.actor_critic.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.learning_rate = float(state["learning_rate"])
-        for g in self.optimizer.param_groups:
-            g["lr"] = self.learning_rate
+        self._bind_optimizer()

@@ -371,9 +371,7 @@ class OnPolicyRunner:
         self.wall_time_s = float(state["wall_time_s"])
         lr = (card.get("metrics") or {}).get("learning_rate")
         if lr is not None and float(lr) > 0:
-            self.alg.learning_rate = float(lr)
-            for g in self.alg.optimizer.param_groups:
-                g["lr"] = self.alg.learning_rate
+            self.alg.learning_rate = float(lr)  # the optimiser's LR tensor, in place
         return card
 
     def load(self, path: str | Path) -> dict[str, Any]:
