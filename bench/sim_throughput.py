@@ -68,6 +68,8 @@ class BenchConfig:
     """Worlds of the equal-accuracy check of the tuned solver settings."""
     accuracy_steps: int = 50
     """Policy steps of the equal-accuracy check."""
+    block_sweep: bool = False
+    """On CUDA, also time the no-self-collision path at 32, 64 and 128 threads per block."""
     out: Path = DEFAULT_OUT
     """JSON output path."""
 
@@ -105,6 +107,8 @@ OUR_PATHS = {
     "no-self-collision": dict(self_collision=False),
     "block256": dict(block_dim=256),
     "no-self-collision-block256": dict(self_collision=False, block_dim=256),
+    "fused-tree-no-self-collision": dict(solver="tree", fused_step=True, self_collision=False),
+    **{f"no-self-collision-block{b}": dict(self_collision=False, block_dim=b) for b in (32, 64, 128)},
 }
 """Step paths of our rollout that the benchmark times: 'default' (the device's own: the fused tree step
 on the CPU, the per-kernel dense one on CUDA), 'per-kernel' (the CUDA path, uncaptured: on the CPU the
@@ -113,7 +117,9 @@ path before issue 22), 'fused-tree' (the CPU's fused kernel on CUDA, one thread 
 tracking environment runs since it reads none of it, and the contact set of MuJoCo Warp's and Newton's
 floor-only configuration); '*block256': the same with every kernel launched at Warp's default of 256 threads per
 CUDA block, as all launches were before kernels.warp_util.launch picked the block size from the world count and
-the card's SMs (kernels.warp_util.block_dim_for), timed beside on CUDA."""
+the card's SMs (kernels.warp_util.block_dim_for), timed beside on CUDA; 'fused-tree-no-self-collision': the fused
+tree step with the tracking env's contact set; with ``--block-sweep`` the no-self-collision path at 32, 64 and 128
+threads per block too (which size is best per world count: the rule of block_dim_for)."""
 OUR_ENGINES = tuple("robotmdm-warp" + ("" if k == "default" else f"-{k}") for k in OUR_PATHS)
 """Engine names of our step paths' records (the robustness run's is not among them)."""
 
@@ -311,6 +317,8 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
         ("default", "per-kernel", "no-self-collision")
         if cpu
         else ("default", "block256", "no-self-collision", "no-self-collision-block256", "fused-tree")
+        + ("fused-tree-no-self-collision",)
+        + (("no-self-collision-block32", "no-self-collision-block64", "no-self-collision-block128") * cfg.block_sweep)
     )
     for name in paths:
         for w in cfg.worlds:
@@ -443,6 +451,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     p.add_argument("--accuracy-worlds", type=int, default=64, help="worlds of the tuned solver's accuracy check")
     p.add_argument("--accuracy-steps", type=int, default=50, help="policy steps of the accuracy check")
     p.add_argument("--robustness-world-steps", type=int, default=None, help="0 skips the robustness run")
+    p.add_argument("--block-sweep", action="store_true", help="CUDA: no-self-collision at 32/64/128 per block too")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON output")
     a = p.parse_args(argv)
     import warp as wp
@@ -463,7 +472,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     return BenchConfig(
         device=device, worlds=worlds, steps=steps, repeats=repeats, robustness_world_steps=rob,
         newton=not a.no_newton, out=a.out, mujoco_warp=not a.no_mujoco_warp, engine_worlds=a.engine_worlds,
-        accuracy_worlds=a.accuracy_worlds, accuracy_steps=a.accuracy_steps,
+        accuracy_worlds=a.accuracy_worlds, accuracy_steps=a.accuracy_steps, block_sweep=a.block_sweep,
     )  # fmt: skip
 
 
