@@ -771,10 +771,9 @@ def _dataset_augment(args: argparse.Namespace) -> int:
     from robotmdm.robot.augment import AugmentConfig, augment_dataset
     from robotmdm.robot.errors import InputError
 
-    if not 0.0 < args.twist_hz[0] <= args.twist_hz[1]:
-        raise InputError(f"--twist-hz {args.twist_hz[0]} {args.twist_hz[1]}: give 0 < LO <= HI [Hz]")
-    if not 0.0 < args.turn_window_s[0] <= args.turn_window_s[1]:
-        raise InputError(f"--turn-window-s {args.turn_window_s[0]} {args.turn_window_s[1]}: give 0 < LO <= HI [s]")
+    for flag, (lo, hi), unit in (("--twist-hz", args.twist_hz, "Hz"), ("--turn-window-s", args.turn_window_s, "s")):
+        if not 0.0 < lo <= hi:
+            raise InputError(f"{flag} {lo} {hi}: give 0 < LO <= HI [{unit}]")
     if not 0.0 <= args.turn_pivot <= 1.0:
         raise InputError(f"--turn-pivot {args.turn_pivot}: give a share in [0, 1]")
     cfg = AugmentConfig(
@@ -855,26 +854,34 @@ def _add_dataset_import(s) -> None:
     a.add_argument("--only-augmented", action="store_true", help="write only the copies, not the source clips")
     a.add_argument("--workers", type=positive_int, default=1, help="worker processes (default: 1)")
     a.add_argument("--seed", type=nonneg_int, default=0, help="random seed (default: 0)")
-    a.add_argument(
-        "--twist-deg", type=nonneg_float, default=0.0,
-        help="pelvis twist peak up to this [deg], compensated at the hips, feet kept planted (default: 0, none)",
-    )  # fmt: skip
-    a.add_argument(
-        "--twist-hz", type=nonneg_float, nargs=2, metavar=("LO", "HI"), default=[0.3, 1.5],
-        help="frequencies of the twist's three sines [Hz] (default: 0.3 1.5)",
-    )  # fmt: skip
-    a.add_argument(
-        "--turn-deg", type=nonneg_float, default=0.0,
-        help="turn while stepping by up to this in all [deg], planted feet keep their heading (default: 0, none)",
-    )  # fmt: skip
-    a.add_argument(
-        "--turn-window-s", type=nonneg_float, nargs=2, metavar=("LO", "HI"), default=[0.8, 2.5],
-        help="the turn is spread over a window of U(LO, HI) seconds of stepping (default: 0.8 2.5)",
-    )  # fmt: skip
-    a.add_argument(
-        "--turn-pivot", type=nonneg_float, default=0.0,
-        help="up to this share of each step's turn pivots the planted foot, the rest at the hip (default: 0)",
-    )  # fmt: skip
+    for flag, default, metavar, text in (  # the pelvis twist and the turn while stepping (robot/augment.py)
+        (
+            "--twist-deg",
+            0.0,
+            None,
+            "pelvis twist peak up to this [deg], compensated at the hips, feet kept planted (default: 0, none)",
+        ),
+        ("--twist-hz", [0.3, 1.5], ("LO", "HI"), "frequencies of the twist's three sines [Hz] (default: 0.3 1.5)"),
+        (
+            "--turn-deg",
+            0.0,
+            None,
+            "turn while stepping by up to this in all [deg], planted feet keep their heading (default: 0, none)",
+        ),
+        (
+            "--turn-window-s",
+            [0.8, 2.5],
+            ("LO", "HI"),
+            "the turn is spread over a window of U(LO, HI) seconds of stepping (default: 0.8 2.5)",
+        ),
+        (
+            "--turn-pivot",
+            0.0,
+            None,
+            "up to this share of each step's turn pivots the planted foot, the rest at the hip (default: 0)",
+        ),
+    ):
+        a.add_argument(flag, type=nonneg_float, default=default, metavar=metavar, nargs=metavar and 2, help=text)
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
