@@ -39,9 +39,9 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
   ``turn_step_rad`` and at the hip yaw's room to its limits, so the total reached can be less than drawn (recorded as
   ``turn_deg``). With ``turn_pivot`` > 0 a share p of each stance's turn is a pivot of the planted foot about its
   ankle (delta_k scaled by 1 - p; the cap then applies to that part). The root's path is re-derived from the planted
-  feet, as for the twist. Real mocap turns while it
-  steps (the shared CMU clips: 135 deg of heading within their first steps, the hop 345 deg) where the library turns
-  at most 0.5 rad per step (``turn_in_place``, ``spin``). Its own stream too (a second ``rng.spawn``);
+  feet, as for the twist. Real mocap turns while it steps (the shared CMU clips: 135 deg of heading within their
+  first steps, the hop 345 deg) where the library turns at most 0.5 rad per step (``turn_in_place``, ``spin``). Its
+  draws come from a stream of their own too (a second ``rng.spawn``, after the twist's);
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
 
 Then the feet are put back on the ground where the clip had them (the source's contacts: soles
@@ -178,9 +178,9 @@ def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
 def _turn(
     contacts: np.ndarray, hip_yaw: np.ndarray, fps: float, rng: np.random.Generator, cfg: AugmentConfig, room: tuple
 ) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """(psi_turn (n,) [rad], delta (n, 2) [rad] hip-yaw offsets of the left and right leg, the hip yaw's share 1 - p)
-    of the turn while stepping
-    (module docstring), or None when ``cfg.turn_deg`` is 0 or the clip has no single-support frame.
+    """The turn while stepping (module docstring): psi_turn (n,) [rad], delta (n, 2) [rad] the hip-yaw offsets of the
+    left and right leg, and the hip yaw's share 1 - p; None when ``cfg.turn_deg`` is 0 or the clip has no
+    single-support frame.
 
     Args:
         contacts: (n, 2) bool, the feet (left, right) on the ground; hip_yaw: (n, 2) the hip yaws [rad] before the
