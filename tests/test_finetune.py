@@ -224,7 +224,7 @@ def test_value_cap_bounds_the_critic_term_and_its_gradient():
     v, valid = window_values(critic, free.features.detach(), mask)
     low = float(v[valid].min()) - 1.0
     capped = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g(), value_cap=low)
-    assert float(capped.critic_term) == pytest.approx(low * float(valid.sum()) / 4, rel=1e-5)
+    assert float(capped.critic_term.detach()) == pytest.approx(low * float(valid.sum()) / 4, rel=1e-5)
     torch.testing.assert_close(capped.realism, free.realism)  # the logged Realism is uncapped
     (grad,) = torch.autograd.grad(capped.critic_term, capped.features)
     assert float(grad.abs().max()) == 0.0
