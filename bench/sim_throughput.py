@@ -108,6 +108,7 @@ OUR_PATHS = {
     "block256": dict(block_dim=256),
     "no-self-collision-block256": dict(self_collision=False, block_dim=256),
     "fused-tree-no-self-collision": dict(solver="tree", fused_step=True, self_collision=False),
+    "tree-no-self-collision": dict(solver="tree", fused_step=False, self_collision=False),
     **{f"no-self-collision-block{b}": dict(self_collision=False, block_dim=b) for b in (32, 64, 128)},
 }
 """Step paths of our rollout that the benchmark times: 'default' (the device's own: the fused tree step
@@ -118,8 +119,10 @@ tracking environment runs since it reads none of it, and the contact set of MuJo
 floor-only configuration); '*block256': the same with every kernel launched at Warp's default of 256 threads per
 CUDA block, as all launches were before kernels.warp_util.launch picked the block size from the world count and
 the card's SMs (kernels.warp_util.block_dim_for), timed beside on CUDA; 'fused-tree-no-self-collision': the fused
-tree step with the tracking env's contact set; with ``--block-sweep`` the no-self-collision path at 32, 64 and 128
-threads per block too (which size is best per world count: the rule of block_dim_for)."""
+tree step with the tracking env's contact set, and 'tree-no-self-collision' the tree-sparse solver in the per-kernel
+path (its own kernel for kinematics and contact, one for actuators, dynamics and integration); with
+``--block-sweep`` the no-self-collision path at 32, 64 and 128 threads per block too (which size is best per world
+count: the rule of block_dim_for)."""
 OUR_ENGINES = tuple("robotmdm-warp" + ("" if k == "default" else f"-{k}") for k in OUR_PATHS)
 """Engine names of our step paths' records (the robustness run's is not among them)."""
 
@@ -317,7 +320,7 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
         ("default", "per-kernel", "no-self-collision")
         if cpu
         else ("default", "block256", "no-self-collision", "no-self-collision-block256", "fused-tree")
-        + ("fused-tree-no-self-collision",)
+        + ("fused-tree-no-self-collision", "tree-no-self-collision")
         + (("no-self-collision-block32", "no-self-collision-block64", "no-self-collision-block128") * cfg.block_sweep)
     )
     for name in paths:
