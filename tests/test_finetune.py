@@ -244,7 +244,7 @@ def test_critic_term_only_at_low_noise():
     v, valid = window_values(critic, free.features.detach(), mask)
     low = finetune_loss(model, sched, critic, x, emb, mask, critic_max_step=25, **kw)
     expected = float(v[[0, 2]].sum()) / 4  # motions 0 and 2 are noised at d < 25
-    assert float(low.critic_term) == pytest.approx(expected, rel=1e-5)
+    assert float(low.critic_term.detach()) == pytest.approx(expected, rel=1e-5)
     torch.testing.assert_close(low.l_mdm, free.l_mdm)
     (grad,) = torch.autograd.grad(low.critic_term, low.features)
     assert float(grad[[1, 3]].abs().max()) == 0.0 and float(grad[[0, 2]].abs().max()) > 0.0
@@ -446,6 +446,6 @@ def test_critic_on_the_guided_prediction():
     v, valid = window_values(critic, guided, mask)
     assert float(res.critic_term.detach()) == pytest.approx(float(v.sum()) / 4, rel=1e-5)
     paper = finetune_loss(model, sched, critic, x, emb, mask, beta=0.01, generator=g())
-    assert float((paper.features - res.features).abs().max()) > 1e-2  # another prediction was scored
+    assert float((paper.features - res.features).detach().abs().max()) > 1e-2  # another prediction was scored
     (-res.critic_term).backward()
     assert model.null_text.grad is not None and model.null_text.grad.abs().sum() > 0  # the unconditional pass
