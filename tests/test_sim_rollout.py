@@ -196,3 +196,22 @@ def test_self_collision_outputs_match_the_exact_test(robot, device):
     np.testing.assert_array_equal(sim.self_collision_count.numpy(), counts)
     np.testing.assert_array_equal(sim.self_collision_body.numpy() != 0, flags)
     np.testing.assert_allclose(sim.self_collision_min_dist.numpy(), min_dist, atol=1e-5)
+
+
+@pytest.mark.cuda
+def test_block_size_does_not_change_the_rollout(robot):
+    """The CUDA block size of every launch (kernels.warp_util.block_dim_for, or Warp's 256 before it) changes how
+    threads are grouped, not what they compute: the same randomised rollout at 32 and at 256 threads per block."""
+    from robotmdm.kernels.warp_util import set_block_dim
+
+    states = []
+    for block in (32, 256):
+        set_block_dim(block)
+        try:
+            sim = _sim(robot, "cuda:0", world_count=64, seed=3)
+            for _ in range(10):
+                sim.step()
+            states.append(sim.state.joint_q.numpy())
+        finally:
+            set_block_dim(None)
+    np.testing.assert_allclose(states[0], states[1], atol=1e-5)
