@@ -881,7 +881,8 @@ def _add_dataset_import(s) -> None:
             "up to this share of each step's turn pivots the planted foot, the rest at the hip (default: 0)",
         ),
     ):
-        a.add_argument(flag, type=nonneg_float, default=default, metavar=metavar, nargs=metavar and 2, help=text)
+        nargs = 2 if metavar else None  # LO HI pairs
+        a.add_argument(flag, type=nonneg_float, default=default, metavar=metavar, nargs=nargs, help=text)
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -61,19 +61,19 @@ def variant_configs() -> dict:
 
 def heading_stats(clips) -> dict:
     """Yaw-rate, heading-range and travel-vs-heading statistics of clips (module docstring)."""
-    from robotmdm.robot.augment import runs_of
     from robotmdm.robot.description import load_robot
     from robotmdm.robot.kinematics import forward_kinematics
     from robotmdm.robot.mocap.feasibility import sole_heights
-    from robotmdm.robot.motion import heading_decompose, states_from_features
+    from robotmdm.robot.motion import heading_decompose, runs_of, states_from_features
 
     robot = load_robot()
     rates, off, ranges, pivots = [], [], [], []
     for c in clips:
         st = states_from_features(c.features, c.fps)
         psi = np.unwrap(heading_decompose(st.root_quat)[0])
-        _, body_quat = forward_kinematics(robot, st.root_pos, st.root_quat, st.joint_pos)
-        down = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos) <= PLANTED_M  # (n, 2)
+        frames = forward_kinematics(robot, st.root_pos, st.root_quat, st.joint_pos)
+        body_quat = frames[1]
+        down = sole_heights(robot, st.root_pos, st.root_quat, st.joint_pos, body_frames=frames) <= PLANTED_M  # (n, 2)
         for k, body in enumerate(robot.foot_bodies):
             foot_psi = np.unwrap(heading_decompose(body_quat[:, body])[0])
             pivots += [abs(foot_psi[b - 1] - foot_psi[a]) for a, b in runs_of(down[:, k]) if b - a >= 3]

@@ -61,6 +61,7 @@ import numpy as np
 from robotmdm.robot.clip import Clip
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
+from robotmdm.robot.motion import runs_of
 
 
 @dataclass
@@ -167,12 +168,6 @@ def _twist(n: int, fps: float, rng: np.random.Generator, cfg: AugmentConfig) -> 
     t = np.arange(n)[:, None] / fps
     sig = np.sin(2.0 * np.pi * freqs * t + phases).sum(axis=1)
     return peak * sig / max(float(np.abs(sig).max()), 1e-9)
-
-
-def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[(a, b), ...]: the runs a <= t < b of True frames of ``mask`` (n,) bool, in order."""
-    d = np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
 def _turn(

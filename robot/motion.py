@@ -179,6 +179,12 @@ def states_from_features(
     )
 
 
+def runs_of(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[(a, b), ...]: the runs a <= t < b of True frames of ``mask`` (n,) bool, in order (contact phases, swings)."""
+    d = np.diff(np.concatenate([[0], np.asarray(mask, dtype=np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
 def joint_velocities(joint_pos: np.ndarray, fps: float) -> np.ndarray:
     """Central-difference joint velocities [rad/s] (one-sided at the ends), shape like joint_pos."""
     if joint_pos.shape[0] < 2:

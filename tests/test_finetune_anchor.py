@@ -94,7 +94,7 @@ def test_anchor_to_itself_starts_at_zero():
         student, sched, velocity_critic(), x, emb, mask, 0.0, torch.Generator().manual_seed(2), teacher=teacher,
         anchor_coef=1.0, anchor_columns=anchor_column_mask("all"),
     )  # fmt: skip
-    assert float(res.anchor) == 0.0
+    assert float(res.anchor.detach()) == 0.0
 
 
 @torch.no_grad()

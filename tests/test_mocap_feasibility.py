@@ -278,10 +278,10 @@ def test_turn_while_stepping_keeps_the_planted_feet_heading(robot):
     drawn total only while one foot is down, each planted foot keeps its heading in the world over its stance (the
     pelvis turns over it at yaw rates far above the library's), the hip yaws stay in range, the planted feet slide
     hardly more than in the source, and the turn's own stream leaves every other draw of a copy as it was."""
-    from robotmdm.robot.augment import augment_features, runs_of
+    from robotmdm.robot.augment import augment_features
     from robotmdm.robot.kinematics import forward_kinematics
     from robotmdm.robot.library import LibraryConfig, generate_clip
-    from robotmdm.robot.motion import JOINT_POS, heading_decompose
+    from robotmdm.robot.motion import JOINT_POS, heading_decompose, runs_of
     from robotmdm.robot.plant_feet import foot_slide
 
     walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=6.0, max_duration=6.0))
@@ -321,10 +321,10 @@ def test_turn_while_stepping_keeps_the_planted_feet_heading(robot):
 def test_turn_pivot_turns_the_planted_foot_by_its_share(robot):
     """With --turn-pivot, a share p of each stance's turn pivots the planted foot about its ankle: over every stance
     the foot's heading moves by p times the pelvis's turn, and its position stays planted."""
-    from robotmdm.robot.augment import augment_features, runs_of
+    from robotmdm.robot.augment import augment_features
     from robotmdm.robot.kinematics import forward_kinematics
     from robotmdm.robot.library import LibraryConfig, generate_clip
-    from robotmdm.robot.motion import heading_decompose
+    from robotmdm.robot.motion import heading_decompose, runs_of
     from robotmdm.robot.plant_feet import foot_slide
 
     walk = generate_clip("walk_forward", np.random.default_rng(3), LibraryConfig(min_duration=6.0, max_duration=6.0))

@@ -40,7 +40,7 @@ from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.kinematics import forward_kinematics
 from robotmdm.robot.mocap.feasibility import ground_offset
 from robotmdm.robot.mocap.keypoints import KEYPOINT_PARENT, KEYPOINTS, KP, ROBOT_KEYPOINTS, leg_length
-from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, joint_velocities
+from robotmdm.robot.motion import MOTION_FPS, MotionStates, features_from_states, joint_velocities, runs_of
 from robotmdm.robot.rotations import quat_normalize
 
 FEET = (("left_ankle", "left_toe"), ("right_ankle", "right_toe"))
@@ -379,12 +379,6 @@ def detect_contacts(kp: np.ndarray, fps: float, cfg: RetargetConfig) -> np.ndarr
     return out
 
 
-def segments(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[start, end) runs of True."""
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
-
-
 def foot_skate(kp: np.ndarray, contacts: np.ndarray, fps: float) -> float:
     """Mean horizontal speed of feet in contact (both ends of a step in contact) [m/s]."""
     mid = foot_points(kp)
@@ -399,7 +393,7 @@ def pin_targets(targets: np.ndarray, contacts: np.ndarray) -> np.ndarray:
     """Targets with each contact segment's ankle and toe xy fixed to the segment mean."""
     out = targets.copy()
     for f, names in enumerate(FEET):
-        for a, b in segments(contacts[:, f]):
+        for a, b in runs_of(contacts[:, f]):
             for n in names:
                 out[a:b, KP[n], :2] = targets[a:b, KP[n], :2].mean(axis=0)
     return out
