@@ -359,3 +359,26 @@ def test_adaptive_lr_on_the_device_follows_the_host_rule(tmp_path):
         new.optimizer.step()
         moved = max(float((p.detach() - b).abs().max()) for p, b in zip(new.actor_critic.parameters(), before))
         assert 0.0 < moved < 10 * legacy["learning_rate"]
+
+
+def test_evaluate_shares_the_motion_encoder_and_matches_separate_heads():
+    """``evaluate`` runs the motion encoder once for both heads: the mean, the std, V(s) and every parameter's
+    gradient of a loss on both are those of the actor and the critic each run on their own trunk input."""
+    torch.manual_seed(0)
+    cfg = PolicyConfig(actor_hidden=(16,), critic_hidden=(16,), motion_encoder_start=3, motion_latent_dim=4)
+    ac = ActorCritic(11, 2, cfg)
+    nobs = torch.randn(32, 11)
+    dist, values = ac.evaluate(nobs)
+    assert dist.mean.shape == (32, 2) and values.shape == (32,)
+    loss = dist.log_prob(torch.zeros(32, 2)).sum() + values.square().sum()
+    shared = torch.autograd.grad(loss, list(ac.parameters()))
+    mu = ac.actor(ac._trunk_input(nobs))
+    ref_values = ac.critic(ac._trunk_input(nobs)).squeeze(-1)
+    torch.testing.assert_close(dist.mean, mu)
+    torch.testing.assert_close(dist.stddev, ac.log_std.exp().expand_as(mu))
+    torch.testing.assert_close(values, ac.value(nobs))
+    ref = torch.distributions.Normal(mu, ac.log_std.exp().expand_as(mu))
+    ref_loss = ref.log_prob(torch.zeros(32, 2)).sum() + ref_values.square().sum()
+    for g, r in zip(shared, torch.autograd.grad(ref_loss, list(ac.parameters()))):
+        torch.testing.assert_close(g, r)
+    assert float(shared[list(dict(ac.named_parameters())).index("motion_encoder.0.weight")].abs().sum()) > 0

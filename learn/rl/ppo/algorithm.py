@@ -115,12 +115,12 @@ class PPO:
             else:
                 ac.update_normalizer(obs)
         nobs = ac.normalize(obs)
-        dist = ac.distribution(nobs)
+        dist, values = ac.evaluate(nobs)
         actions = dist.sample()
         self._pending = dict(
             obs=nobs,
             actions=actions,
-            values=ac.value(nobs),
+            values=values,
             log_probs=dist.log_prob(actions).sum(-1),
             mu=dist.mean,
             sigma=dist.stddev,
@@ -186,9 +186,8 @@ class PPO:
         sums: dict[str, Any] = dict(value_loss=0.0, surrogate_loss=0.0, entropy=0.0, kl=0.0, clip_fraction=0.0)
         n = 0
         for b in self.storage.minibatches(cfg.num_mini_batches, cfg.num_learning_epochs):
-            dist = ac.distribution(b.observations)
+            dist, values = ac.evaluate(b.observations)
             log_probs = dist.log_prob(b.actions).sum(-1)
-            values = ac.value(b.observations)
             entropy = dist.entropy().sum(-1).mean()
 
             with torch.no_grad():

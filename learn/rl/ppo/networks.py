@@ -94,7 +94,7 @@ class PolicyConfig:
 class ActorCritic(nn.Module):
     """pi(a | s) = N(mu(s), diag(exp(log_std))^2) and V(s), sharing one observation normaliser.
 
-    ``distribution``/``value`` take *normalised* observations (what the storage holds);
+    ``evaluate``/``value`` take *normalised* observations (what the storage holds);
     ``policy`` takes raw observations (deployment: normalise, then the mean action).
     """
 
@@ -132,15 +132,19 @@ class ActorCritic(nn.Module):
         start = self.config.motion_encoder_start
         return torch.cat([nobs[..., :start], self.motion_encoder(nobs[..., start:])], dim=-1)
 
-    def distribution(self, nobs: torch.Tensor) -> Normal:
-        mu = self.actor(self._trunk_input(nobs))
-        # validate_args=False: torch's argument checks (``if not valid.all()``) read a device value
-        # back, a host synchronisation per construction and per log_prob (every step, every minibatch).
-        return Normal(mu, self.log_std.exp().expand_as(mu), validate_args=False)
-
     def value(self, nobs: torch.Tensor) -> torch.Tensor:
         """V(s), shape (batch,)."""
         return self.critic(self._trunk_input(nobs)).squeeze(-1)
+
+    def evaluate(self, nobs: torch.Tensor) -> tuple[Normal, torch.Tensor]:
+        """``(pi(. | s), V(s))`` for normalised observations, shapes (batch, actions) and (batch,): the motion encoder
+        runs once for both heads (one encoder pass, forward and backward, fewer per batch than one call per head; its
+        gradient is the sum of both heads', as before)."""
+        x = self._trunk_input(nobs)
+        mu = self.actor(x)
+        # validate_args=False: torch's argument checks (``if not valid.all()``) read a device value
+        # back, a host synchronisation per construction and per log_prob (every step, every minibatch).
+        return Normal(mu, self.log_std.exp().expand_as(mu), validate_args=False), self.critic(x).squeeze(-1)
 
     @torch.no_grad()
     def policy(self, obs: torch.Tensor) -> torch.Tensor:
