@@ -1103,7 +1103,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         dataset=args.dataset, split=args.split, out=args.out, worlds=args.worlds, device=args.device,
         seed=args.seed, minutes=args.minutes, max_iterations=args.max_iterations, resume=not args.no_resume,
         randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init, extra_motions=args.extra_motions,
-        extra_repeat=args.extra_repeat, anchor_coef=args.anchor_coef,
+        extra_repeat=args.extra_repeat, anchor_coef=args.anchor_coef, cuda_graph_update=args.cuda_graph_update,
     )  # fmt: skip
     res = train_policy(cfg)
     print(
@@ -1277,6 +1277,10 @@ def _add_controller(sub) -> None:
         "--anchor-coef", type=nonneg_float, default=0.0, metavar="C",
         help="with --init: keep the policy near it on the --split clips (C KL(pi_init || pi) on the worlds "
         "tracking them) so that a fine-tune on --extra-motions does not forget them; 0: off",
+    )  # fmt: skip
+    t.add_argument(
+        "--cuda-graph-update", action="store_true",
+        help="on CUDA, replay each PPO minibatch step from a CUDA graph (the same updates, less launch overhead)",
     )  # fmt: skip
     t.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")

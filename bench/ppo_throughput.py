@@ -11,9 +11,13 @@ procedural clips (robot/library):
 - ``collection``: the rollout loop with the policy in it (``PPO.act``: normaliser update,
   inference, sampling; ``env.step``; ``PPO.process_env_step``: storage), num_steps_per_env steps
   per rollout, storage cleared between rollouts;
+- ``update``: ``PPO.update`` alone on one rollout (5 epochs x 4 minibatches), eager and, on CUDA, replayed
+  from a CUDA graph (``PPOConfig.cuda_graph_update``) in alternating blocks; env-steps/s = rollout samples /
+  update time;
 - ``iteration``: whole PPO iterations (``OnPolicyRunner.learn``: collection, GAE, 5 epochs x 4
   minibatches of updates, logging), env-steps/s = iterations x worlds x num_steps_per_env / the
-  runner's own iteration wall time (checkpoint writes excluded).
+  runner's own iteration wall time (checkpoint writes excluded); ``iteration_graph`` (CUDA): the same
+  with the update replayed from a CUDA graph.
 
 These headline passes are unsynchronised inside (one synchronisation at the end). A separate
 profiled pass times each stage with a synchronisation around it (the rollout's stages through
@@ -213,7 +217,46 @@ def bench_collection(env, runner, cfg: PpoBenchConfig) -> dict:
     return {"stage": "collection", "env_steps_per_s": rate, "num_steps_per_env": T}
 
 
-def bench_iterations(env, runner, cfg: PpoBenchConfig) -> dict:
+def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
+    """``PPO.update`` alone on one rollout's storage, eager and (CUDA) replayed from a CUDA graph
+    (PPOConfig.cuda_graph_update), in alternating blocks: ms per update and the ratio. The parameters move
+    (each update is a real one, on the same rollout), the work per update does not."""
+    alg, T = runner.alg, runner.cfg.num_steps_per_env
+    obs = _collect(env, alg, env.reset(), T)
+    alg.compute_returns(obs)
+    modes = (False, True) if str(cfg.device).startswith("cuda") else (False,)
+    times: dict[bool, list[float]] = {m: [] for m in modes}
+    was = alg.cfg.cuda_graph_update
+    for block in range(4):
+        for m in modes:
+            alg.cfg.cuda_graph_update = m
+            if block == 0:
+                alg.update()  # warm-up (and, graphed, the capture)
+            _sync(cfg.device)
+            t0 = time.perf_counter()
+            for _ in range(2):
+                alg.update()
+            _sync(cfg.device)
+            times[m].append((time.perf_counter() - t0) / 2)
+    alg.cfg.cuda_graph_update = was
+    eager = float(np.median(times[False]))
+    rec = {
+        "stage": "update",
+        "ms_per_update": 1e3 * eager,
+        "env_steps_per_s": T * env.num_envs / eager,
+        "minibatch_steps": alg.cfg.num_learning_epochs * alg.cfg.num_mini_batches,
+        "what": "PPO.update on one rollout (median of 4 blocks of 2); env_steps_per_s = rollout samples / update time",
+    }
+    if True in times:
+        graph = float(np.median(times[True]))
+        rec["cuda_graph"] = {"ms_per_update": 1e3 * graph, "env_steps_per_s": T * env.num_envs / graph}
+        rec["speedup_cuda_graph"] = eager / graph
+    return rec
+
+
+def bench_iterations(env, runner, cfg: PpoBenchConfig, graph_update: bool = False) -> dict:
+    """Whole iterations; ``graph_update``: with PPOConfig.cuda_graph_update on (the stage ``iteration_graph``)."""
+    runner.alg.cfg.cuda_graph_update = graph_update
     runner.obs = None  # fresh episodes
     runner.cfg.max_iterations = runner.iteration + 1  # warm-up iteration
     runner.learn()
@@ -225,8 +268,9 @@ def bench_iterations(env, runner, cfg: PpoBenchConfig) -> dict:
     n = runner.iteration - i0
     iter_s = runner.wall_time_s - w0
     steps = n * env.num_envs * runner.cfg.num_steps_per_env
+    runner.alg.cfg.cuda_graph_update = False
     return {
-        "stage": "iteration",
+        "stage": "iteration_graph" if graph_update else "iteration",
         "env_steps_per_s": steps / iter_s,
         "iterations": n,
         "iteration_s": iter_s / n,
@@ -356,7 +400,10 @@ def run(cfg: PpoBenchConfig, save) -> list[dict]:
             timed("env", w, bench_env, env, cfg, cfg.rollouts * T)
             timed("env_self_collision", w, bench_env_self_collision, env, clips, cfg, cfg.rollouts * T)
             timed("collection", w, bench_collection, env, runner, cfg)
+            timed("update", w, bench_update, env, runner, cfg)
             timed("iteration", w, bench_iterations, env, runner, cfg)
+            if str(cfg.device).startswith("cuda"):
+                timed("iteration_graph", w, bench_iterations, env, runner, cfg, True)
             if cfg.profile_rollouts > 0:
                 timed("profile", w, profile, env, runner, cfg)
             del env, runner
@@ -366,7 +413,7 @@ def run(cfg: PpoBenchConfig, save) -> list[dict]:
 
 
 def print_table(records: list[dict]) -> None:
-    stages = ("physics", "env", "env_self_collision", "collection", "iteration")
+    stages = ("physics", "env", "env_self_collision", "collection", "update", "iteration", "iteration_graph")
     worlds = sorted({r["world_count"] for r in records if r["stage"] in stages})
     head = f"{'env-steps/s':<20}" + "".join(f"{f'W={w}':>16}" for w in worlds)
     print(head)
@@ -384,6 +431,13 @@ def print_table(records: list[dict]) -> None:
             print(
                 f"\nenv step without / with self-collision detection, W={r['world_count']} ({r['blocks']} alternating "
                 f"blocks): {r['speedup_without']:.2f}x (fastest blocks {r['speedup_without_best_blocks']:.2f}x)"
+            )
+        if r["stage"] == "update" and "speedup_cuda_graph" in r:
+            print(
+                f"\nPPO.update, W={r['world_count']} ({r['minibatch_steps']} minibatch steps): "
+                f"{r['ms_per_update']:.1f} ms eager, {r['cuda_graph']['ms_per_update']:.1f} ms replayed from a "
+                "CUDA graph "
+                f"({r['speedup_cuda_graph']:.2f}x)"
             )
         if r["stage"] == "graph_check" and "max_obs_diff" in r:
             print(

@@ -23,6 +23,7 @@ from robotmdm.learn.rl.ppo import (
     latest_checkpoint,
     load_policy,
 )
+from robotmdm.learn.rl.ppo.graphed_step import GraphedStep
 
 
 class PointMass:
@@ -382,3 +383,61 @@ def test_evaluate_shares_the_motion_encoder_and_matches_separate_heads():
     for g, r in zip(shared, torch.autograd.grad(ref_loss, list(ac.parameters()))):
         torch.testing.assert_close(g, r)
     assert float(shared[list(dict(ac.named_parameters())).index("motion_encoder.0.weight")].abs().sum()) > 0
+
+
+def _filled_ppo(device: str, graph: bool, anchor: bool) -> PPO:
+    """A PPO with a motion encoder whose storage holds one synthetic rollout (seeded: two calls give the same)."""
+    torch.manual_seed(0)
+    pcfg = PolicyConfig(actor_hidden=(64, 32), critic_hidden=(64, 32), motion_encoder_start=4, motion_latent_dim=8)
+    cfg = PPOConfig(cuda_graph_update=graph, anchor_coef=0.5 if anchor else 0.0)
+    alg = PPO(ActorCritic(20, 3, pcfg), cfg, num_envs=64, num_steps=8, device=device)
+    if anchor:
+        alg.set_anchor(ActorCritic(20, 3, pcfg), lambda: torch.arange(64) % 2 == 0)
+    g = torch.Generator().manual_seed(1)
+    for _ in range(8):
+        alg.act(torch.randn(64, 20, generator=g).to(device))
+        dones = (torch.rand(64, generator=g) < 0.1).float()
+        alg.process_env_step(torch.randn(64, generator=g).to(device), dones.to(device), {})
+    alg.compute_returns(torch.randn(64, 20, generator=g).to(device))
+    return alg
+
+
+@pytest.mark.cuda
+@pytest.mark.parametrize("anchor", [False, True])
+def test_cuda_graph_update_matches_the_eager_update(anchor):
+    """The update replayed from a CUDA graph (PPOConfig.cuda_graph_update) takes the steps of the eager update:
+    the same parameters, learning rate and statistics after two updates (the second all replays), and after a
+    checkpoint is loaded into it (the graph is captured again)."""
+    if not torch.cuda.is_available():
+        pytest.skip("torch has no CUDA")
+    runs = {}
+    for graph in (False, True):
+        alg = _filled_ppo("cuda", graph, anchor)
+        stats = []
+        for k in range(2):
+            torch.manual_seed(10 + k)  # the minibatch permutations
+            stats.append(alg.update())  # the second update runs on the same rollout buffers again
+        runs[graph] = (alg, stats)
+    (eager, s_eager), (graphed, s_graph) = runs[False], runs[True]
+    assert graphed._graph is not None and graphed._graph.replays == 2 * 20 - 3  # 3 warm-up steps, then replays
+    for a, b in zip(graphed.actor_critic.parameters(), eager.actor_critic.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    for se, sg in zip(s_eager, s_graph):
+        assert se.keys() == sg.keys() and ("anchor_kl" in se) == anchor
+        for key in se:
+            assert sg[key] == pytest.approx(se[key], rel=1e-4, abs=1e-6), key
+    # A checkpoint loaded into the graphed PPO replaces Adam's state tensors: the next update captures anew.
+    graphed.load_state_dict(eager.state_dict())
+    assert graphed._graph is None
+    torch.manual_seed(12)
+    after_graph = graphed.update()
+    torch.manual_seed(12)
+    after_eager = eager.update()
+    assert after_graph["kl"] == pytest.approx(after_eager["kl"], rel=1e-4, abs=1e-7)
+    for a, b in zip(graphed.actor_critic.parameters(), eager.actor_critic.parameters()):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+
+
+def test_graphed_step_needs_cuda():
+    with pytest.raises(ValueError, match="CUDA"):
+        GraphedStep(lambda idx: None, 8, torch.device("cpu"))

@@ -75,6 +75,9 @@ class TrainPolicyConfig:
     """> 0: keep the policy near the ``init`` policy on the split's own clips (PPO's anchor term,
     learn.rl.ppo.algorithm.PPO.set_anchor: c KL(pi_init || pi) on the worlds that track them), so that
     a fine-tune on ``extra_motions`` does not forget them; the extras are learnt freely. Needs ``init``."""
+    cuda_graph_update: bool = False
+    """On CUDA, replay PPO's minibatch steps from a CUDA graph (PPOConfig.cuda_graph_update): the same updates,
+    less host overhead (bench/ppo_throughput.py's ``update`` row measures it)."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, reward, terminations, episode length."""
     runner: Any = field(default_factory=_default_runner)
@@ -173,7 +176,9 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
         data_hash = hashlib.sha256("+".join([ds.data_hash, *extra_hashes]).encode()).hexdigest()
     rcfg = dataclasses.replace(
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
-        dataset_hash=data_hash, ppo=dataclasses.replace(cfg.runner.ppo, anchor_coef=float(cfg.anchor_coef)),
+        dataset_hash=data_hash, ppo=dataclasses.replace(
+            cfg.runner.ppo, anchor_coef=float(cfg.anchor_coef), cuda_graph_update=bool(cfg.cuda_graph_update)
+        ),
     )  # fmt: skip
     runner = OnPolicyRunner(env, rcfg)
     if cfg.anchor_coef > 0:  # the split's clips come first in ``motions``: clip index < len(clips)

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from robotmdm.learn import distributed as ddp
+from robotmdm.learn.rl.ppo.graphed_step import GraphedStep
 from robotmdm.learn.rl.ppo.networks import ActorCritic, EmpiricalNormalizer
 from robotmdm.learn.rl.ppo.storage import RolloutStorage
 
@@ -56,6 +57,9 @@ class PPOConfig:
     """Global gradient-norm clip."""
     normalize_advantages: bool = True
     """Standardise advantages over each rollout."""
+    cuda_graph_update: bool = False
+    """On CUDA (one process), replay each minibatch step of the update from a CUDA graph (learn/rl/ppo/
+    graphed_step.py): the same maths without the host's per-kernel launch cost. No effect on the CPU."""
     anchor_coef: float = 0.0
     """Weight c_a of the anchor term (a behaviour-regularised fine-tune, see :meth:`PPO.set_anchor`):
     L += c_a E_w[KL(pi_anchor(.|s) || pi(.|s))] over the samples the anchor's mask selects. 0: off."""
@@ -84,6 +88,8 @@ class PPO:
         self._pending: dict[str, torch.Tensor] | None = None
         self.anchor: ActorCritic | None = None
         self._anchor_mask = None
+        self._sums: torch.Tensor | None = None
+        self._graph: GraphedStep | None = None
 
     def set_anchor(self, anchor: ActorCritic, mask_fn=None) -> None:
         """Keep the policy near ``anchor`` (a frozen copy of the warm start) where ``mask_fn()`` says.
@@ -98,6 +104,7 @@ class PPO:
         """
         if self.cfg.anchor_coef <= 0:
             raise ValueError("set_anchor needs PPOConfig.anchor_coef > 0")
+        self._reset_graph()
         self.anchor = anchor.to(self.device).eval()
         for prm in self.anchor.parameters():
             prm.requires_grad_(False)
@@ -179,64 +186,97 @@ class PPO:
         Adaptive LR: KL(old || new) of the diagonal Gaussians per minibatch,
             KL = sum_i log(s_i / s_old,i) + (s_old,i^2 + (mu_old,i - mu_i)^2) / (2 s_i^2) - 1/2,
         lr /= 1.5 if KL > 2 kl*, lr *= 1.5 if KL < kl* / 2.
+        On CUDA with ``cuda_graph_update`` (one process) every minibatch step after the first few is a replay of
+        one CUDA graph (learn/rl/ppo/graphed_step.py): the same kernels on the same numbers, launched at once.
         """
         cfg, ac = self.cfg, self.actor_critic
         # Loss sums stay on the device (float64, the same additions as host floats) and are read
         # once at the end: a read per minibatch would stall the queue behind every optimiser step.
-        sums: dict[str, Any] = dict(value_loss=0.0, surrogate_loss=0.0, entropy=0.0, kl=0.0, clip_fraction=0.0)
+        keys = self._stat_keys()
+        if self._sums is None or self._sums.numel() != len(keys):
+            self._sums = torch.zeros(len(keys), dtype=torch.float64, device=self.device)
+        self._sums.zero_()
+        graphed = self._graphed_step()
         n = 0
-        for b in self.storage.minibatches(cfg.num_mini_batches, cfg.num_learning_epochs):
-            dist, values = ac.evaluate(b.observations)
-            log_probs = dist.log_prob(b.actions).sum(-1)
-            entropy = dist.entropy().sum(-1).mean()
-
-            with torch.no_grad():
-                mu, sigma = dist.mean, dist.stddev
-                kl = (
-                    (
-                        torch.log(sigma / b.sigma)
-                        + (b.sigma.square() + (b.mu - mu).square()) / (2 * sigma.square())
-                        - 0.5
-                    )
-                    .sum(-1)
-                    .mean()
-                )
-                kl = ddp.all_reduce_mean(kl.clone())  # the same KL, hence the same LR, on every rank
-            if cfg.schedule == "adaptive" and cfg.desired_kl > 0:
-                self._adapt_learning_rate(kl)
-
-            ratio = torch.exp(log_probs - b.log_probs)
-            surrogate = torch.max(
-                -b.advantages * ratio, -b.advantages * ratio.clamp(1.0 - cfg.clip_param, 1.0 + cfg.clip_param)
-            ).mean()
-            if cfg.use_clipped_value_loss:
-                v_clipped = b.values + (values - b.values).clamp(-cfg.clip_param, cfg.clip_param)
-                value_loss = torch.max((values - b.returns).square(), (v_clipped - b.returns).square()).mean()
+        for idx in self.storage.minibatch_indices(cfg.num_mini_batches, cfg.num_learning_epochs):
+            if graphed is not None:
+                graphed(idx)
             else:
-                value_loss = (values - b.returns).square().mean()
-            loss = surrogate + cfg.value_loss_coef * value_loss - cfg.entropy_coef * entropy
-            if self.anchor is not None:
-                anchor_kl = self._anchor_kl(dist.mean, dist.stddev, b.anchor_mu, b.anchor_w)
-                loss = loss + cfg.anchor_coef * anchor_kl
-                sums["anchor_kl"] = sums.get("anchor_kl", 0.0) + anchor_kl.detach().double()
-
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            ddp.all_reduce_grads(ac.parameters())  # mean over ranks (no-op for one process)
-            nn.utils.clip_grad_norm_(ac.parameters(), cfg.max_grad_norm)
-            self.optimizer.step()
-
+                self._minibatch_step(idx)
             n += 1
-            sums["value_loss"] += value_loss.detach().double()
-            sums["surrogate_loss"] += surrogate.detach().double()
-            sums["entropy"] += entropy.detach().double()
-            sums["kl"] += kl.double()
-            sums["clip_fraction"] += ((ratio.detach() - 1.0).abs() > cfg.clip_param).float().mean().double()
         self.storage.clear()
-        out = {k: float(v) / max(n, 1) for k, v in sums.items()}
+        out = {k: float(v) / max(n, 1) for k, v in zip(keys, self._sums.tolist())}
         out["learning_rate"] = self.learning_rate
         out["action_std"] = float(ac.log_std.detach().exp().mean())
         return out
+
+    def _stat_keys(self) -> tuple[str, ...]:
+        """Names of the per-minibatch statistics :meth:`_minibatch_step` adds into ``self._sums``, in order."""
+        base = ("value_loss", "surrogate_loss", "entropy", "kl", "clip_fraction")
+        return base + ("anchor_kl",) if self.anchor is not None else base
+
+    def _minibatch_step(self, idx: torch.Tensor) -> None:
+        """One optimiser step on the rollout samples ``idx`` (shape (B,)), all on the device and in place (the
+        parameters, Adam's state, the LR tensor, ``self._sums``): what :meth:`update` runs or replays per
+        minibatch."""
+        cfg, ac = self.cfg, self.actor_critic
+        b = self.storage.batch(idx)
+        dist, values = ac.evaluate(b.observations)
+        log_probs = dist.log_prob(b.actions).sum(-1)
+        entropy = dist.entropy().sum(-1).mean()
+
+        with torch.no_grad():
+            mu, sigma = dist.mean, dist.stddev
+            kl = (
+                (torch.log(sigma / b.sigma) + (b.sigma.square() + (b.mu - mu).square()) / (2 * sigma.square()) - 0.5)
+                .sum(-1)
+                .mean()
+            )
+            kl = ddp.all_reduce_mean(kl.clone())  # the same KL, hence the same LR, on every rank
+        if cfg.schedule == "adaptive" and cfg.desired_kl > 0:
+            self._adapt_learning_rate(kl)
+
+        ratio = torch.exp(log_probs - b.log_probs)
+        surrogate = torch.max(
+            -b.advantages * ratio, -b.advantages * ratio.clamp(1.0 - cfg.clip_param, 1.0 + cfg.clip_param)
+        ).mean()
+        if cfg.use_clipped_value_loss:
+            v_clipped = b.values + (values - b.values).clamp(-cfg.clip_param, cfg.clip_param)
+            value_loss = torch.max((values - b.returns).square(), (v_clipped - b.returns).square()).mean()
+        else:
+            value_loss = (values - b.returns).square().mean()
+        loss = surrogate + cfg.value_loss_coef * value_loss - cfg.entropy_coef * entropy
+        stats = [value_loss, surrogate, entropy, kl, ((ratio - 1.0).abs() > cfg.clip_param).float().mean()]
+        if self.anchor is not None:
+            anchor_kl = self._anchor_kl(dist.mean, dist.stddev, b.anchor_mu, b.anchor_w)
+            loss = loss + cfg.anchor_coef * anchor_kl
+            stats.append(anchor_kl)
+
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        ddp.all_reduce_grads(ac.parameters())  # mean over ranks (no-op for one process)
+        nn.utils.clip_grad_norm_(ac.parameters(), cfg.max_grad_norm)
+        self.optimizer.step()
+        self._sums.add_(torch.stack([t.detach() for t in stats]).double())
+
+    def _graphed_step(self) -> GraphedStep | None:
+        """The CUDA-graph runner of :meth:`_minibatch_step`, made on first use; None where the update runs eagerly
+        (the CPU, ``cuda_graph_update`` off, or a process group: its all-reduces are not captured)."""
+        if not (self.cfg.cuda_graph_update and self.device.type == "cuda" and not ddp.context().enabled):
+            return None
+        size = self.storage.num_envs * self.storage.num_steps // self.cfg.num_mini_batches
+        if self._graph is None or self._graph.idx.numel() != size:
+            for g in self.optimizer.param_groups:  # Adam refuses capture otherwise; the same maths
+                g["capturable"] = True
+            self._graph = GraphedStep(self._minibatch_step, size, self.device)
+        return self._graph
+
+    def _reset_graph(self) -> None:
+        """What the captured step baked in changed (the anchor term, the optimiser's state tensors): capture again."""
+        if self._graph is not None:
+            self._graph.reset()
+            self.optimizer.zero_grad(set_to_none=True)  # drop the gradients living in the old graph's pool
+        self._graph = None
 
     def _adapt_learning_rate(self, kl: torch.Tensor) -> None:
         """The adaptive rule of :meth:`update` on the device, in place on the optimiser's LR tensor (no host read):
@@ -260,7 +300,7 @@ class PPO:
         """After ``optimizer.load_state_dict``: every group steps with the device LR tensor, fused, and its step
         counts on the parameters' device as fused Adam wants (checkpoints of the float-LR optimiser load too)."""
         for g in self.optimizer.param_groups:
-            g["lr"], g["fused"], g["foreach"] = self._lr, True, None
+            g["lr"], g["fused"], g["foreach"], g["capturable"] = self._lr, True, None, False
         for prm, st in self.optimizer.state.items():
             if "step" in st:
                 st["step"] = torch.as_tensor(st["step"], dtype=torch.float32).to(prm.device)
@@ -277,10 +317,12 @@ class PPO:
         opt = self.optimizer.state_dict()
         for g in opt["param_groups"]:  # a float in the file, as before: the tensor is this process's device's
             g["lr"] = self.learning_rate
+            g["capturable"] = False  # a CUDA-graph detail of this process (_graphed_step), not of the run
         return {"model": self.actor_critic.state_dict(), "optimizer": opt, "learning_rate": self.learning_rate}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.actor_critic.load_state_dict(state["model"])
+        self._reset_graph()  # the optimiser's state tensors are replaced below: a captured step would miss them
         self.optimizer.load_state_dict(state["optimizer"])
         self.learning_rate = float(state["learning_rate"])
         self._bind_optimizer()

@@ -119,28 +119,34 @@ class RolloutStorage:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         self.advantages.copy_(adv)
 
-    def minibatches(self, num_mini_batches: int, num_epochs: int) -> Iterator[Batch]:
-        """``num_epochs`` passes over a fresh random permutation, in ``num_mini_batches`` chunks."""
+    def minibatch_indices(self, num_mini_batches: int, num_epochs: int) -> Iterator[torch.Tensor]:
+        """``num_epochs`` passes over a fresh random permutation of the num_steps * num_envs flat samples, in
+        ``num_mini_batches`` chunks: index tensors of shape (n // num_mini_batches,), for :meth:`batch`."""
         n = self.num_envs * self.num_steps
         size = n // num_mini_batches
-        flat = lambda x: x.flatten(0, 1)  # noqa: E731
-        fields = [
-            flat(x)
-            for x in (
-                self.observations,
-                self.actions,
-                self.values,
-                self.advantages,
-                self.returns,
-                self.log_probs,
-                self.mu,
-                self.sigma,
-            )
-        ]
-        if self.anchor_mu is not None:
-            fields += [flat(self.anchor_mu), flat(self.anchor_w)]
         for _ in range(num_epochs):
             perm = torch.randperm(n, device=self.device)
             for i in range(num_mini_batches):
-                idx = perm[i * size : (i + 1) * size]
-                yield Batch(*(f[idx] for f in fields))
+                yield perm[i * size : (i + 1) * size]
+
+    def batch(self, idx: torch.Tensor) -> Batch:
+        """The flat samples ``idx`` (shape (B,)) of every buffer: a gather into new tensors, so the same call on a
+        fixed index tensor can be captured in a CUDA graph (the buffers never move)."""
+        fields = (
+            self.observations,
+            self.actions,
+            self.values,
+            self.advantages,
+            self.returns,
+            self.log_probs,
+            self.mu,
+            self.sigma,
+        )
+        if self.anchor_mu is not None:
+            fields += (self.anchor_mu, self.anchor_w)
+        return Batch(*(f.flatten(0, 1).index_select(0, idx) for f in fields))
+
+    def minibatches(self, num_mini_batches: int, num_epochs: int) -> Iterator[Batch]:
+        """The batches of :meth:`minibatch_indices`."""
+        for idx in self.minibatch_indices(num_mini_batches, num_epochs):
+            yield self.batch(idx)
