@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 
@@ -427,7 +428,7 @@ def test_cuda_graph_update_matches_the_eager_update(anchor):
         for key in se:
             assert sg[key] == pytest.approx(se[key], rel=1e-4, abs=1e-6), key
     # A checkpoint loaded into the graphed PPO replaces Adam's state tensors: the next update captures anew.
-    graphed.load_state_dict(eager.state_dict())
+    graphed.load_state_dict(copy.deepcopy(eager.state_dict()))  # Adam's loader keeps the tensors it is given
     assert graphed._graph is None
     torch.manual_seed(12)
     after_graph = graphed.update()
