@@ -1,7 +1,7 @@
 #!/bin/bash
 # Issue 22 items 1 and 2 on the card, in ONE call of at most 9 minutes (BUDGET_S, default 530 s):
-#   1. bench/ppo_throughput.py: physics / env / collection with the policy / whole PPO iterations at
-#      4096 and 16384 worlds, the synchronised per-stage profile, the CUDA-graph vs uncaptured check;
+#   1. bench/ppo_throughput.py: physics / env / collection with the policy / PPO.update eager and from a
+#      CUDA graph / whole PPO iterations (eager and graphed update) at 4096 and 16384 worlds, the synchronised per-stage profile, the CUDA-graph vs uncaptured check;
 #   2. bench/sim_throughput.py: ours, MuJoCo C, MuJoCo Warp and Newton (as shipped, floor contacts
 #      only, solver tuned at equal accuracy) at 4096 and 16384 worlds, ratios to each engine's fastest.
 # Each part runs under its own timeout and saves its JSON after every measurement, so a part cut
@@ -43,7 +43,7 @@ if [ "$ppo_s" -gt 0 ]; then
   timeout "$ppo_s" python bench/ppo_throughput.py --device "$DEVICE" --worlds $WORLDS \
     --budget-s $((ppo_s - 40)) --out "$OUT/ppo_throughput.json" ${PPO_ARGS:-} > "$LOGS/ppo_throughput.log" 2>&1
   echo "ppo part: rc $? after $(( $(date +%s) - t0 )) s"
-  grep -E "^  (graph_check|physics|env|env_self_collision|collection|iteration|profile) " "$LOGS/ppo_throughput.log" | tail -14
+  grep -E "^  (graph_check|physics|env|env_self_collision|collection|update|iteration|iteration_graph|profile) " "$LOGS/ppo_throughput.log" | tail -14
 fi
 
 # 2. Simulators (what is left, less 25 s for the tar and the table).
@@ -94,7 +94,10 @@ if ppo:
             print(f"{'profile (ms/step, synced)':<40}{r['world_count']:>8}  " + ", ".join(f"{k.split(' ')[0]} {v:.2f}" for v, k in top[:4]))
         else:
             rate = r.get("env_steps_per_s")
-            print(f"{r['stage']:<40}{r['world_count']:>8}{(f'{rate:,.0f}' if rate else '-'):>14}  {r.get('skipped', '')[:60]}")
+            note = r.get("skipped", "")[:60]
+            if r["stage"] == "update" and "speedup_cuda_graph" in r:
+                note = f"{r['ms_per_update']:.1f} ms eager, CUDA graph {r['cuda_graph']['ms_per_update']:.1f} ms ({r['speedup_cuda_graph']:.2f}x)"
+            print(f"{r['stage']:<40}{r['world_count']:>8}{(f'{rate:,.0f}' if rate else '-'):>14}  {note}")
 else:
     print("no ppo_throughput.json")
 PY
