@@ -420,6 +420,8 @@ def print_table(records: list[dict]) -> None:
     print("-" * len(head))
     by = {(r["stage"], r["world_count"]): r for r in records}
     for s in stages:
+        if not any(stage == s for stage, _ in by):  # e.g. iteration_graph: CUDA only
+            continue
         cells = []
         for w in worlds:
             r = by.get((s, w), {})
