@@ -1,7 +1,8 @@
 #!/bin/bash
 # Issue 22 items 1 and 2 on the card, in ONE call of at most 9 minutes (BUDGET_S, default 530 s):
 #   1. bench/ppo_throughput.py: physics / env / collection with the policy / PPO.update eager and from a
-#      CUDA graph / whole PPO iterations (eager and graphed update) at 4096 and 16384 worlds, the synchronised per-stage profile, the CUDA-graph vs uncaptured check;
+#      CUDA graph / whole PPO iterations (eager and graphed update) at 4096 and 16384 worlds, the
+#      synchronised per-stage profile, the CUDA-graph vs uncaptured check;
 #   2. bench/sim_throughput.py: ours, MuJoCo C, MuJoCo Warp and Newton (as shipped, floor contacts
 #      only, solver tuned at equal accuracy) at 4096 and 16384 worlds, ratios to each engine's fastest.
 # Each part runs under its own timeout and saves its JSON after every measurement, so a part cut

@@ -256,7 +256,7 @@ def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
 
 def bench_iterations(env, runner, cfg: PpoBenchConfig, graph_update: bool = False) -> dict:
     """Whole iterations; ``graph_update``: with PPOConfig.cuda_graph_update on (the stage ``iteration_graph``)."""
-    runner.alg.cfg.cuda_graph_update = graph_update
+    was, runner.alg.cfg.cuda_graph_update = runner.alg.cfg.cuda_graph_update, graph_update
     runner.obs = None  # fresh episodes
     runner.cfg.max_iterations = runner.iteration + 1  # warm-up iteration
     runner.learn()
@@ -268,7 +268,7 @@ def bench_iterations(env, runner, cfg: PpoBenchConfig, graph_update: bool = Fals
     n = runner.iteration - i0
     iter_s = runner.wall_time_s - w0
     steps = n * env.num_envs * runner.cfg.num_steps_per_env
-    runner.alg.cfg.cuda_graph_update = False
+    runner.alg.cfg.cuda_graph_update = was
     return {
         "stage": "iteration_graph" if graph_update else "iteration",
         "env_steps_per_s": steps / iter_s,

@@ -11,6 +11,7 @@ import warp as wp
 
 from robotmdm.robot.console import quiet_native_stderr, verbose
 from robotmdm.robot.devices import check_device
+from robotmdm.robot.errors import InputError
 
 wp.config.quiet = True
 
@@ -81,8 +82,6 @@ def transforms_to_numpy(tf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def as_batch(x: np.ndarray, last: int, what: str) -> np.ndarray:
     """``x`` as a float (N, last) array; a single row (last,) becomes (1, last)."""
-    from robotmdm.robot.errors import InputError
-
     a = np.asarray(x, dtype=np.float64)
     if a.ndim == 1:
         a = a[None]
@@ -99,8 +98,6 @@ _block_dim_override: int | None = None
 def set_block_dim(block_dim: int | None) -> None:
     """Fix the CUDA threads per block of every later :func:`launch` (None: :func:`block_dim_for` picks). For
     benchmarks comparing block sizes in one run; a captured CUDA graph keeps the size it was captured with."""
-    from robotmdm.robot.errors import InputError
-
     global _block_dim_override
     if block_dim is not None and (block_dim < 32 or block_dim > 1024 or block_dim % 32):
         raise InputError(f"block_dim {block_dim}: give a multiple of 32 in [32, 1024]")

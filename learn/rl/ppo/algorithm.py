@@ -205,9 +205,11 @@ class PPO:
                 self._minibatch_step(idx)
             n += 1
         self.storage.clear()
-        out = {k: float(v) / max(n, 1) for k, v in zip(keys, self._sums.tolist())}
-        out["learning_rate"] = self.learning_rate
-        out["action_std"] = float(ac.log_std.detach().exp().mean())
+        # One host read per update: the sums, the learning rate and the mean action std together.
+        tail = torch.stack([self._lr.double(), ac.log_std.detach().exp().mean().double()])
+        *sums, lr, std = torch.cat([self._sums, tail]).tolist()
+        out = {k: v / max(n, 1) for k, v in zip(keys, sums)}
+        out["learning_rate"], out["action_std"] = lr, std
         return out
 
     def _stat_keys(self) -> tuple[str, ...]:
