@@ -1279,8 +1279,9 @@ def _add_controller(sub) -> None:
         "tracking them) so that a fine-tune on --extra-motions does not forget them; 0: off",
     )  # fmt: skip
     t.add_argument(
-        "--cuda-graph-update", action="store_true",
-        help="on CUDA, replay each PPO minibatch step from a CUDA graph (the same updates, less launch overhead)",
+        "--cuda-graph-update", action=argparse.BooleanOptionalAction, default=True,
+        help="on CUDA, replay each PPO minibatch step from a CUDA graph (the same updates, less launch overhead; "
+        "default on, --no-cuda-graph-update for the eager update)",
     )  # fmt: skip
     t.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")

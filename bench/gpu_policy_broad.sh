@@ -22,7 +22,8 @@
 # ANCHOR=C passes --anchor-coef C (keep the shipped policy's actions on the library's own clips: issue 17's
 # guard against forgetting them). SHARE_FROM=W2 uses the library and augmented copies another run of this
 # script is building in W2 (waits for them, up to 400 s) instead of building its own: two variants side by side.
-# GRAPH_UPDATE=1 passes --cuda-graph-update (PPO's minibatch steps replayed from a CUDA graph).
+# GRAPH_UPDATE=0 passes --no-cuda-graph-update (the eager PPO update; by default its minibatch steps are replayed
+# from a CUDA graph).
 # CPU rehearsal: CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 OUT=/tmp/o bash bench/gpu_policy_broad.sh
 set -uo pipefail
 : "${OUT:?set OUT}"
@@ -103,8 +104,9 @@ echo "train-policy budget $MIN min" | tee -a "$OUT/timing.txt"
     done
 ) &
 SAVER=$!
+[ "${GRAPH_UPDATE:-1}" = 0 ] && EAGER_UPDATE=--no-cuda-graph-update
 python cli.py train-policy --dataset "$LIB" "${SRC[@]}" "${REP[@]}" --init "${POLICY_INIT:-checkpoints/policy.pt}" ${ANCHOR:+--anchor-coef "$ANCHOR"} \
-    ${GRAPH_UPDATE:+--cuda-graph-update} --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
+    ${EAGER_UPDATE:-} --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
     > "$W/train.log" 2>&1
 RC=$?
 kill "$SAVER" 2> /dev/null

@@ -109,3 +109,18 @@ def test_anchor_coef_keeps_the_init_policy_on_the_split_clips(tmp_path, capsys):
     assert 0.0 <= float(first["anchor_kl"]) < 0.5, first
     card = json.loads((tmp_path / "p1" / f"model_{shipped_iterations + 1:06d}.pt.json").read_text())
     assert card["config"]["ppo"]["anchor_coef"] == 1.0
+    # The card traces the fine-tune to the policy it started from, and the graphed update is the default.
+    assert card["config"]["warm_start"]["file"] == cli.DEFAULT_POLICY
+    with open(cli.DEFAULT_POLICY + ".json") as f:
+        assert card["config"]["warm_start"]["sha256"] == json.load(f)["sha256"]
+    assert card["config"]["ppo"]["cuda_graph_update"] is True
+    capsys.readouterr()
+    assert cli.main([*base, "--out", str(tmp_path / "p2"), "--init", str(tmp_path / "none.pt")]) == 2
+    assert "none.pt: checkpoint not found (--init)" in capsys.readouterr().err
+    assert not (tmp_path / "p2").exists() or not list((tmp_path / "p2").glob("model_*.pt"))
+
+
+def test_train_policy_graph_update_flag():
+    parse = cli.build_parser().parse_args
+    assert parse(["train-policy"]).cuda_graph_update is True
+    assert parse(["train-policy", "--no-cuda-graph-update"]).cuda_graph_update is False

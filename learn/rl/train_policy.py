@@ -75,13 +75,24 @@ class TrainPolicyConfig:
     """> 0: keep the policy near the ``init`` policy on the split's own clips (PPO's anchor term,
     learn.rl.ppo.algorithm.PPO.set_anchor: c KL(pi_init || pi) on the worlds that track them), so that
     a fine-tune on ``extra_motions`` does not forget them; the extras are learnt freely. Needs ``init``."""
-    cuda_graph_update: bool = False
+    cuda_graph_update: bool = True
     """On CUDA, replay PPO's minibatch steps from a CUDA graph (PPOConfig.cuda_graph_update): the same updates,
-    less host overhead (bench/ppo_throughput.py's ``update`` row measures it)."""
+    less host overhead (bench/ppo_throughput.py's ``update`` row measures it). False: the eager update."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, reward, terminations, episode length."""
     runner: Any = field(default_factory=_default_runner)
     """learn.rl.ppo.runner.RunnerConfig (PPO and network settings); seed/minutes/log_dir set from here."""
+
+
+def _warm_start_card(init: str | None) -> dict | None:
+    """The ``--init`` checkpoint as the card names it: its path and content hash."""
+    if init is None:
+        return None
+    from robotmdm.robot.fileio import sha256_file
+
+    if not Path(init).is_file():
+        raise InputError(f"{init}: checkpoint not found (--init)")
+    return {"file": str(init), "sha256": sha256_file(init)}
 
 
 def _clips(dataset: str, split: str, max_clips: int | None):
@@ -161,6 +172,7 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
         raise InputError(f"--anchor-coef must be >= 0, got {cfg.anchor_coef}")
     if cfg.anchor_coef > 0 and cfg.init is None:
         raise InputError("--anchor-coef needs --init (the policy to stay near)")
+    warm = _warm_start_card(cfg.init)  # before the env is built: a missing --init fails at once
     ctx, dev = ddp.init_distributed(cfg.device)
     # Several processes (torchrun): one GPU and its own worlds (seed + rank) per rank, learn/distributed.py.
     device = str(dev) if ctx.enabled else cfg.device
@@ -176,7 +188,7 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
         data_hash = hashlib.sha256("+".join([ds.data_hash, *extra_hashes]).encode()).hexdigest()
     rcfg = dataclasses.replace(
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
-        dataset_hash=data_hash, ppo=dataclasses.replace(
+        dataset_hash=data_hash, warm_start=warm, ppo=dataclasses.replace(
             cfg.runner.ppo, anchor_coef=float(cfg.anchor_coef), cuda_graph_update=bool(cfg.cuda_graph_update)
         ),
     )  # fmt: skip

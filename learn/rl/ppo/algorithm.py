@@ -57,9 +57,10 @@ class PPOConfig:
     """Global gradient-norm clip."""
     normalize_advantages: bool = True
     """Standardise advantages over each rollout."""
-    cuda_graph_update: bool = False
+    cuda_graph_update: bool = True
     """On CUDA (one process), replay each minibatch step of the update from a CUDA graph (learn/rl/ppo/
-    graphed_step.py): the same maths without the host's per-kernel launch cost. No effect on the CPU."""
+    graphed_step.py): the same maths without the host's per-kernel launch cost (3.9x faster updates at 4,096
+    worlds on an H200, docs/RESULTS.md session 30). No effect on the CPU or in a process group."""
     anchor_coef: float = 0.0
     """Weight c_a of the anchor term (a behaviour-regularised fine-tune, see :meth:`PPO.set_anchor`):
     L += c_a E_w[KL(pi_anchor(.|s) || pi(.|s))] over the samples the anchor's mask selects. 0: off."""

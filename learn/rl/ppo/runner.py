@@ -61,6 +61,9 @@ class RunnerConfig:
     """Folder for progress.csv, checkpoints and TensorBoard events."""
     dataset_hash: str | None = None
     """Hash of the motion dataset the environment tracks, copied into every checkpoint card."""
+    warm_start: dict | None = None
+    """The checkpoint the run started from, ``{"file": path, "sha256": hex}`` (None: from scratch), copied into
+    every checkpoint card so that a chain of fine-tunes can be traced back to its first policy."""
     progress: bool = True
     """Show a tqdm progress bar."""
     tensorboard: bool = True
