@@ -1093,6 +1093,7 @@ def _add_robotmdm(sub) -> None:
 # tracking controller (PPO) and critic (Alg. 1)
 # ----------------------------------------------------------------------------------------------
 DEFAULT_POLICY = _shipped("policy.pt")
+MOCAP_POLICY = _shipped("policy_mocap.pt")  # fine-tuned on real mocap (issue 17); not yet the critic's policy
 
 
 @command("train-policy")

@@ -1,0 +1,52 @@
+"""The shipped mocap policy (checkpoints/policy_mocap.pt, issue 17): its card traces it to the default policy, and
+on the shared CMU clips, imported as a user imports them, it falls in fewer 5-s episodes than the default policy."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import cli
+from robotmdm.robot.fileio import sha256_file
+from tests.test_mocap_bvh import CMU
+
+MOCAP_POLICY = cli.MOCAP_POLICY
+
+
+def _card(path: str) -> dict:
+    with open(path + ".json") as f:
+        return json.load(f)
+
+
+def test_card_traces_the_mocap_policy_to_the_default_one():
+    card, default = _card(MOCAP_POLICY), _card(cli.DEFAULT_POLICY)
+    assert card["kind"] == "ppo_policy" and card["slim"] and card["file"] == "policy_mocap.pt"
+    assert card["sha256"] == sha256_file(MOCAP_POLICY)
+    assert (card["num_obs"], card["num_actions"]) == (default["num_obs"], default["num_actions"])
+    shipped = card["shipped_as"]
+    assert default["sha256"] in shipped["trained_from"][0] and card["iterations"] > default["iterations"]
+    assert "critic" in shipped["not_the_default_because"]
+
+
+@pytest.mark.skipif(not CMU.is_dir(), reason="shared CMU BVH clips absent")
+def test_mocap_policy_falls_less_on_the_shared_cmu_clips(tmp_path, capsys):
+    caps = tmp_path / "caps.tsv"
+    caps.write_text(
+        "file\tcaption\tsplit\n"
+        "131_01\ta person starts walking, walks forward and stops\ttrain\n"
+        "131_02\ta person starts walking, walks forward and stops\ttrain\n"
+        "131_03\ta person starts hopping, hops and stops\ttrain\n"
+    )
+    ds = tmp_path / "cmu"
+    assert cli.main(["dataset", "import-bvh", str(CMU), "--captions", str(caps), "--out", str(ds), "--quiet"]) == 0
+    falls = {}
+    for name, policy in (("default", cli.DEFAULT_POLICY), ("mocap", MOCAP_POLICY)):
+        out = tmp_path / f"{name}.json"
+        argv = ["evaluate", "tracking", "--policy", policy, "--dataset", str(ds), "--split", "train",
+                "--episodes", "32", "--seconds", "5", "--device", "cpu", "--out", str(out)]  # fmt: skip
+        assert cli.main(argv) == 0
+        capsys.readouterr()
+        falls[name] = json.loads(out.read_text())["fall_rate"]["mean"]
+    # Measured (docs/TRACKING.md, session 30): the default policy falls in every episode, the mocap one in 75-83 %.
+    assert falls["default"] > 0.9 and falls["mocap"] < falls["default"] - 0.1, falls
