@@ -15,7 +15,7 @@
 # training set of bench/fetch_cmu_sets.py and runs/deepmimic; carry them), each one more --extra-motions source,
 # all listed K times so that about MOCAP_SHARE (default 0.4) of the episodes start on one of their clips: RSI draws
 # a clip uniformly from all listed, so K = round(share / (1 - share) * (other clips) / (mocap clips, all sources)),
-# at least 1 (--extra-repeat; the counts and the share reached go to timing.txt).
+# at least 1 (--extra-repeat; the counts and the share reached go to timing.txt). A folder listed twice weighs twice.
 # AUG_ARGS="..." adds options to `dataset augment`, e.g. "--twist-deg 25" (pelvis twists, robot/augment.py).
 # POLICY_INIT=P warm-starts from P instead of checkpoints/policy.pt (and anchors to it with ANCHOR), e.g. the last
 # GPU run's policy.pt carried in, to continue a fine-tune over several calls.
@@ -76,14 +76,14 @@ if not 0.0 < share < 1.0:
 other = len(load_dataset(lib).split("train")) + len(load_dataset(aug).split("train"))
 if extra:
     other += len(load_dataset(extra).split("train")) if (Path(extra) / "manifest.json").is_file() else len(load_motion_folder(extra)[0])
-counts = {d: len(load_dataset(d).split("train")) for d in mocaps}
-for d, n in counts.items():
+counts = [(d, len(load_dataset(d).split("train"))) for d in mocaps]  # a folder listed twice counts twice
+for d, n in counts:
     if n == 0:
         sys.exit(f"MOCAP: {d} has no train clips")
-m = sum(counts.values())
+m = sum(n for _, n in counts)
 k = max(1, round(share / (1.0 - share) * other / m))
 print(k)
-per = ", ".join(f"{d} {n}" for d, n in counts.items())
+per = ", ".join(f"{d} {n}" for d, n in counts)
 print(f"mocap ({per}): {m} clips x {k} beside {other} others: {k * m / (k * m + other):.2f} of episodes", file=sys.stderr)
 PY
     ) || exit 1
