@@ -1105,6 +1105,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         seed=args.seed, minutes=args.minutes, max_iterations=args.max_iterations, resume=not args.no_resume,
         randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init, extra_motions=args.extra_motions,
         extra_repeat=args.extra_repeat, anchor_coef=args.anchor_coef, cuda_graph_update=args.cuda_graph_update,
+        cuda_graph_act=args.cuda_graph_act,
     )  # fmt: skip
     res = train_policy(cfg)
     print(
@@ -1283,6 +1284,10 @@ def _add_controller(sub) -> None:
         "--cuda-graph-update", action=argparse.BooleanOptionalAction, default=True,
         help="on CUDA, replay each PPO minibatch step from a CUDA graph (the same updates, less launch overhead; "
         "default on, --no-cuda-graph-update for the eager update)",
+    )  # fmt: skip
+    t.add_argument(
+        "--cuda-graph-act", action=argparse.BooleanOptionalAction, default=False,
+        help="on CUDA, replay the rollout's policy inference from a CUDA graph (default off: not yet measured)",
     )  # fmt: skip
     t.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")

@@ -44,7 +44,7 @@ if [ "$ppo_s" -gt 0 ]; then
   timeout "$ppo_s" python bench/ppo_throughput.py --device "$DEVICE" --worlds $WORLDS \
     --budget-s $((ppo_s - 40)) --out "$OUT/ppo_throughput.json" ${PPO_ARGS:-} > "$LOGS/ppo_throughput.log" 2>&1
   echo "ppo part: rc $? after $(( $(date +%s) - t0 )) s"
-  grep -E "^  (graph_check|physics|env|env_self_collision|collection|update|iteration|iteration_graph|profile) " "$LOGS/ppo_throughput.log" | tail -14
+  grep -E "^  (graph_check|physics|env|env_self_collision|collection|collection_graph|update|iteration|iteration_graph|iteration_graph_act|profile) " "$LOGS/ppo_throughput.log" | tail -18
 fi
 
 # 2. Simulators (what is left, less 25 s for the tar and the table).

@@ -10,14 +10,15 @@ procedural clips (robot/library):
   detection on, as every tracking env ran before it was turned off there (nothing in the task reads it);
 - ``collection``: the rollout loop with the policy in it (``PPO.act``: normaliser update,
   inference, sampling; ``env.step``; ``PPO.process_env_step``: storage), num_steps_per_env steps
-  per rollout, storage cleared between rollouts;
+  per rollout, storage cleared between rollouts; ``collection_graph`` (CUDA): the same with ``act`` replayed from
+  a CUDA graph (``PPOConfig.cuda_graph_act``);
 - ``update``: ``PPO.update`` alone on one rollout (5 epochs x 4 minibatches), eager and, on CUDA, replayed
   from a CUDA graph (``PPOConfig.cuda_graph_update``) in alternating blocks; env-steps/s = rollout samples /
   update time;
 - ``iteration``: whole PPO iterations (``OnPolicyRunner.learn``: collection, GAE, 5 epochs x 4
   minibatches of updates, logging), env-steps/s = iterations x worlds x num_steps_per_env / the
   runner's own iteration wall time (checkpoint writes excluded); ``iteration_graph`` (CUDA): the same
-  with the update replayed from a CUDA graph.
+  with the update replayed from a CUDA graph; ``iteration_graph_act`` (CUDA): with ``act`` replayed as well.
 
 These headline passes are unsynchronised inside (one synchronisation at the end). A separate
 profiled pass times each stage with a synchronisation around it (the rollout's stages through
@@ -202,8 +203,10 @@ def _collect(env, alg, obs, steps: int, timer=None):
     return obs
 
 
-def bench_collection(env, runner, cfg: PpoBenchConfig) -> dict:
+def bench_collection(env, runner, cfg: PpoBenchConfig, graph_act: bool = False) -> dict:
+    """The rollout loop; ``graph_act``: with PPOConfig.cuda_graph_act on (the stage ``collection_graph``)."""
     alg, T = runner.alg, runner.cfg.num_steps_per_env
+    was, alg.cfg.cuda_graph_act = alg.cfg.cuda_graph_act, graph_act
     obs = env.reset()
     obs = _collect(env, alg, obs, T)  # warm-up rollout
     alg.storage.clear()
@@ -214,7 +217,8 @@ def bench_collection(env, runner, cfg: PpoBenchConfig) -> dict:
         alg.storage.clear()
     _sync(cfg.device)
     rate = cfg.rollouts * T * env.num_envs / (time.perf_counter() - t0)
-    return {"stage": "collection", "env_steps_per_s": rate, "num_steps_per_env": T}
+    alg.cfg.cuda_graph_act = was
+    return {"stage": "collection_graph" if graph_act else "collection", "env_steps_per_s": rate, "num_steps_per_env": T}
 
 
 def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
@@ -254,9 +258,12 @@ def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
     return rec
 
 
-def bench_iterations(env, runner, cfg: PpoBenchConfig, graph_update: bool = False) -> dict:
-    """Whole iterations; ``graph_update``: with PPOConfig.cuda_graph_update on (the stage ``iteration_graph``)."""
-    was, runner.alg.cfg.cuda_graph_update = runner.alg.cfg.cuda_graph_update, graph_update
+def bench_iterations(env, runner, cfg: PpoBenchConfig, graph_update: bool = False, graph_act: bool = False) -> dict:
+    """Whole iterations; ``graph_update``: with PPOConfig.cuda_graph_update on (the stage ``iteration_graph``), and
+    ``graph_act`` as well: with PPOConfig.cuda_graph_act on (``iteration_graph_act``)."""
+    pcfg = runner.alg.cfg
+    was = (pcfg.cuda_graph_update, pcfg.cuda_graph_act)
+    pcfg.cuda_graph_update, pcfg.cuda_graph_act = graph_update, graph_act
     runner.obs = None  # fresh episodes
     runner.cfg.max_iterations = runner.iteration + 1  # warm-up iteration
     runner.learn()
@@ -268,9 +275,9 @@ def bench_iterations(env, runner, cfg: PpoBenchConfig, graph_update: bool = Fals
     n = runner.iteration - i0
     iter_s = runner.wall_time_s - w0
     steps = n * env.num_envs * runner.cfg.num_steps_per_env
-    runner.alg.cfg.cuda_graph_update = was
+    pcfg.cuda_graph_update, pcfg.cuda_graph_act = was
     return {
-        "stage": "iteration_graph" if graph_update else "iteration",
+        "stage": ("iteration_graph_act" if graph_act else "iteration_graph") if graph_update else "iteration",
         "env_steps_per_s": steps / iter_s,
         "iterations": n,
         "iteration_s": iter_s / n,
@@ -400,10 +407,13 @@ def run(cfg: PpoBenchConfig, save) -> list[dict]:
             timed("env", w, bench_env, env, cfg, cfg.rollouts * T)
             timed("env_self_collision", w, bench_env_self_collision, env, clips, cfg, cfg.rollouts * T)
             timed("collection", w, bench_collection, env, runner, cfg)
+            if str(cfg.device).startswith("cuda"):
+                timed("collection_graph", w, bench_collection, env, runner, cfg, True)
             timed("update", w, bench_update, env, runner, cfg)
             timed("iteration", w, bench_iterations, env, runner, cfg)
             if str(cfg.device).startswith("cuda"):
                 timed("iteration_graph", w, bench_iterations, env, runner, cfg, True)
+                timed("iteration_graph_act", w, bench_iterations, env, runner, cfg, True, True)
             if cfg.profile_rollouts > 0:
                 timed("profile", w, profile, env, runner, cfg)
             del env, runner
@@ -413,7 +423,17 @@ def run(cfg: PpoBenchConfig, save) -> list[dict]:
 
 
 def print_table(records: list[dict]) -> None:
-    stages = ("physics", "env", "env_self_collision", "collection", "update", "iteration", "iteration_graph")
+    stages = (
+        "physics",
+        "env",
+        "env_self_collision",
+        "collection",
+        "collection_graph",
+        "update",
+        "iteration",
+        "iteration_graph",
+        "iteration_graph_act",
+    )
     worlds = sorted({r["world_count"] for r in records if r["stage"] in stages})
     head = f"{'env-steps/s':<20}" + "".join(f"{f'W={w}':>16}" for w in worlds)
     print(head)

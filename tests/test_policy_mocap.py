@@ -6,10 +6,10 @@ from __future__ import annotations
 import json
 
 import pytest
+from test_mocap_bvh import CMU
 
 import cli
 from robotmdm.robot.fileio import sha256_file
-from tests.test_mocap_bvh import CMU
 
 MOCAP_POLICY = cli.MOCAP_POLICY
 

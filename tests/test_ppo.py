@@ -441,4 +441,68 @@ def test_cuda_graph_update_matches_the_eager_update(anchor):
 
 def test_graphed_step_needs_cuda():
     with pytest.raises(ValueError, match="CUDA"):
-        GraphedStep(lambda idx: None, 8, torch.device("cpu"))
+        GraphedStep(lambda idx: None, torch.zeros(8, dtype=torch.long))
+
+
+def _acting_ppo(device: str, graph_act: bool, anchor: bool) -> PPO:
+    """A fresh PPO (seeded: two calls give the same networks) whose anchor, if any, covers the even worlds."""
+    torch.manual_seed(0)
+    pcfg = PolicyConfig(actor_hidden=(64, 32), critic_hidden=(64, 32), motion_encoder_start=4, motion_latent_dim=8)
+    cfg = PPOConfig(cuda_graph_act=graph_act, anchor_coef=0.5 if anchor else 0.0)
+    alg = PPO(ActorCritic(20, 3, pcfg), cfg, num_envs=64, num_steps=8, device=device)
+    if anchor:
+        alg.set_anchor(ActorCritic(20, 3, pcfg), lambda: torch.arange(64, device=device) % 2 == 0)
+    return alg
+
+
+def test_cuda_graph_act_is_the_eager_act_on_the_cpu():
+    """On the CPU ``cuda_graph_act`` changes nothing: the same samples, statistics and stored fields."""
+    runs = {}
+    for graph in (False, True):
+        alg, g = _acting_ppo("cpu", graph, anchor=True), torch.Generator().manual_seed(1)
+        torch.manual_seed(5)
+        outs = []
+        for _ in range(3):
+            alg.act(torch.randn(64, 20, generator=g))
+            outs.append({k: v.clone() for k, v in alg._pending.items()})
+        assert alg._act_graph is None
+        runs[graph] = (outs, alg.actor_critic.obs_normalizer.mean.clone())
+    for a, b in zip(runs[False][0], runs[True][0]):
+        assert a.keys() == b.keys() and {"anchor_mu", "anchor_w", "log_probs"} <= a.keys()
+        for k in a:
+            assert torch.equal(a[k], b[k]), k
+    assert torch.equal(runs[False][1], runs[True][1])
+
+
+@pytest.mark.cuda
+@pytest.mark.parametrize("anchor", [False, True])
+def test_cuda_graph_act_matches_the_eager_act(anchor):
+    """The rollout's act replayed from a CUDA graph (PPOConfig.cuda_graph_act): the same normaliser statistics,
+    normalised observations, values, means, stds and anchor fields as the eager act on the same observations;
+    actions are draws of the graph's own Gaussian (their log-probabilities agree with them) and fresh at every
+    replay."""
+    if not torch.cuda.is_available():
+        pytest.skip("torch has no CUDA")
+    algs = {graph: _acting_ppo("cuda", graph, anchor) for graph in (False, True)}
+    g = torch.Generator().manual_seed(3)
+    z = []
+    for _ in range(8):
+        obs = torch.randn(64, 20, generator=g).cuda()
+        outs = {}
+        for graph, alg in algs.items():
+            alg.act(obs)
+            outs[graph] = {k: v.clone() for k, v in alg._pending.items()}
+        eager, graphed = outs[False], outs[True]
+        assert eager.keys() == graphed.keys() and ("anchor_mu" in eager) == anchor
+        for k in eager.keys() - {"actions", "log_probs"}:
+            torch.testing.assert_close(graphed[k], eager[k], rtol=1e-5, atol=1e-6)
+        lp = torch.distributions.Normal(graphed["mu"], graphed["sigma"]).log_prob(graphed["actions"]).sum(-1)
+        torch.testing.assert_close(graphed["log_probs"], lp, rtol=1e-5, atol=1e-5)
+        z.append((graphed["actions"] - graphed["mu"]) / graphed["sigma"])
+    assert algs[True]._act_graph is not None and algs[True]._act_graph.replays == 8 - 3  # 3 warm-ups
+    norms = [algs[graph].actor_critic.obs_normalizer for graph in (True, False)]
+    for name in ("mean", "var", "count"):
+        torch.testing.assert_close(getattr(norms[0], name), getattr(norms[1], name))
+    replayed = torch.stack(z[3:])  # (5, 64, 3) standard-normal noise of the replays
+    assert all(not torch.equal(replayed[i], replayed[i + 1]) for i in range(4))  # new noise per replay
+    assert abs(float(replayed.mean())) < 0.15 and 0.85 < float(replayed.std()) < 1.15

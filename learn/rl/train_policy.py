@@ -78,6 +78,9 @@ class TrainPolicyConfig:
     cuda_graph_update: bool = True
     """On CUDA, replay PPO's minibatch steps from a CUDA graph (PPOConfig.cuda_graph_update): the same updates,
     less host overhead (bench/ppo_throughput.py's ``update`` row measures it). False: the eager update."""
+    cuda_graph_act: bool = False
+    """On CUDA, replay the rollout's inference (PPO.act) from a CUDA graph (PPOConfig.cuda_graph_act; off until a
+    card has measured it: bench/ppo_throughput.py's ``collection_graph`` row)."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, reward, terminations, episode length."""
     runner: Any = field(default_factory=_default_runner)
@@ -189,7 +192,8 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     rcfg = dataclasses.replace(
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
         dataset_hash=data_hash, warm_start=warm, ppo=dataclasses.replace(
-            cfg.runner.ppo, anchor_coef=float(cfg.anchor_coef), cuda_graph_update=bool(cfg.cuda_graph_update)
+            cfg.runner.ppo, anchor_coef=float(cfg.anchor_coef), cuda_graph_update=bool(cfg.cuda_graph_update),
+            cuda_graph_act=bool(cfg.cuda_graph_act),
         ),
     )  # fmt: skip
     runner = OnPolicyRunner(env, rcfg)

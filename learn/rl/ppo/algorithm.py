@@ -61,6 +61,10 @@ class PPOConfig:
     """On CUDA (one process), replay each minibatch step of the update from a CUDA graph (learn/rl/ppo/
     graphed_step.py): the same maths without the host's per-kernel launch cost (3.9x faster updates at 4,096
     worlds on an H200, docs/RESULTS.md session 30). No effect on the CPU or in a process group."""
+    cuda_graph_act: bool = False
+    """On CUDA (one process), replay the rollout's ``act`` (normaliser update, actor and critic forward, sampling,
+    log-probabilities, the anchor's mean) from a CUDA graph: each policy step's inference at one launch. Off until
+    a card has measured it (bench/ppo_throughput.py's ``collection_graph`` row). No effect on the CPU."""
     anchor_coef: float = 0.0
     """Weight c_a of the anchor term (a behaviour-regularised fine-tune, see :meth:`PPO.set_anchor`):
     L += c_a E_w[KL(pi_anchor(.|s) || pi(.|s))] over the samples the anchor's mask selects. 0: off."""
@@ -91,6 +95,8 @@ class PPO:
         self._anchor_mask = None
         self._sums: torch.Tensor | None = None
         self._graph: GraphedStep | None = None
+        self._act_graph: GraphedStep | None = None
+        self._act_out: dict[str, torch.Tensor] = {}
 
     def set_anchor(self, anchor: ActorCritic, mask_fn=None) -> None:
         """Keep the policy near ``anchor`` (a frozen copy of the warm start) where ``mask_fn()`` says.
@@ -115,7 +121,21 @@ class PPO:
     # ------------------------------------------------------------------ rollout
     @torch.no_grad()
     def act(self, obs: torch.Tensor, update_normalizer: bool = True) -> torch.Tensor:
-        """Sample a ~ pi(. | s) for raw observations; remembers what the storage needs."""
+        """Sample a ~ pi(. | s) for raw observations (W, num_obs); remembers what the storage needs.
+
+        With ``cuda_graph_act`` on CUDA the work is a replay of one CUDA graph, and the returned actions (and what
+        :meth:`process_env_step` stores) are the graph's output tensors, overwritten by the next ``act``: copy them
+        to keep them (the env and the storage do)."""
+        graphed = self._graphed_act(obs) if update_normalizer else None
+        if graphed is not None:
+            graphed(obs)
+        else:
+            self._act_step(obs, update_normalizer)
+        self._pending = dict(self._act_out)
+        return self._pending["actions"]
+
+    def _act_step(self, obs: torch.Tensor, update_normalizer: bool = True) -> None:
+        """The work of :meth:`act` on the device, its outputs in ``self._act_out`` (no host reads: capturable)."""
         ac = self.actor_critic
         if update_normalizer:
             if ddp.context().enabled and isinstance(ac.obs_normalizer, EmpiricalNormalizer):
@@ -125,7 +145,7 @@ class PPO:
         nobs = ac.normalize(obs)
         dist, values = ac.evaluate(nobs)
         actions = dist.sample()
-        self._pending = dict(
+        out = dict(
             obs=nobs,
             actions=actions,
             values=values,
@@ -135,11 +155,20 @@ class PPO:
         )
         if self.anchor is not None:
             w = self._anchor_mask() if self._anchor_mask is not None else None
-            self._pending["anchor_mu"] = self.anchor.policy(obs)
-            self._pending["anchor_w"] = (
-                torch.ones(obs.shape[0], device=self.device) if w is None else w.to(self.device, torch.float32)
-            )
-        return actions
+            out["anchor_mu"] = self.anchor.policy(obs)
+            ones = torch.ones(obs.shape[0], device=self.device)
+            out["anchor_w"] = ones if w is None else w.to(self.device, torch.float32)
+        self._act_out = out
+
+    def _graphed_act(self, obs: torch.Tensor) -> GraphedStep | None:
+        """The CUDA-graph runner of :meth:`_act_step` for observations shaped as ``obs``, made on first use; None
+        where ``act`` runs eagerly (the CPU, ``cuda_graph_act`` off, a process group: its all-reduce is not
+        captured)."""
+        if not (self.cfg.cuda_graph_act and self.device.type == "cuda" and not ddp.context().enabled):
+            return None
+        if self._act_graph is None or self._act_graph.input.shape != obs.shape:
+            self._act_graph = GraphedStep(self._act_step, obs.to(self.device, torch.float32))
+        return self._act_graph
 
     @torch.no_grad()
     def process_env_step(self, rewards: torch.Tensor, dones: torch.Tensor, infos: dict[str, Any]) -> None:
@@ -268,18 +297,19 @@ class PPO:
         if not (self.cfg.cuda_graph_update and self.device.type == "cuda" and not ddp.context().enabled):
             return None
         size = self.storage.num_envs * self.storage.num_steps // self.cfg.num_mini_batches
-        if self._graph is None or self._graph.idx.numel() != size:
+        if self._graph is None or self._graph.input.numel() != size:
             for g in self.optimizer.param_groups:  # Adam refuses capture otherwise; the same maths
                 g["capturable"] = True
-            self._graph = GraphedStep(self._minibatch_step, size, self.device)
+            self._graph = GraphedStep(self._minibatch_step, torch.zeros(size, dtype=torch.long, device=self.device))
         return self._graph
 
     def _reset_graph(self) -> None:
-        """What the captured step baked in changed (the anchor term, the optimiser's state tensors): capture again."""
+        """What the captured steps baked in changed (the anchor term, the optimiser's state tensors): capture again."""
         if self._graph is not None:
             self._graph.reset()
             self.optimizer.zero_grad(set_to_none=True)  # drop the gradients living in the old graph's pool
         self._graph = None
+        self._act_graph = None
 
     def _adapt_learning_rate(self, kl: torch.Tensor) -> None:
         """The adaptive rule of :meth:`update` on the device, in place on the optimiser's LR tensor (no host read):

@@ -1,4 +1,5 @@
-"""One training step replayed from a CUDA graph: the launch overhead of a small network's update, paid once.
+"""One step replayed from a CUDA graph: the launch overhead of a small network's update (or of the rollout's
+inference), paid once.
 
 PPO's update is 5 epochs x 4 minibatches of a ~0.5 M-parameter MLP. On a GPU each minibatch step (gather, forward,
 loss, backward, gradient clip, fused Adam, the adaptive LR rule) is a few hundred small kernels, and the host's
@@ -8,11 +9,13 @@ at 16,384, four times the data for the same time. A CUDA graph records the kerne
 them with one launch (torch.cuda.CUDAGraph; PyTorch's "whole-network capture").
 
 What the step reads and writes must stay at the same addresses between replays: the parameters, the optimiser's
-state (Adam with ``capturable=True``), the rollout buffers it gathers from, the index tensor :attr:`idx` the
-caller fills, and whatever statistics it accumulates in place. Gradients are allocated inside the graph's memory
-pool at capture (the step sets them to None first, so backward writes rather than accumulates). Python control
-flow in the step is frozen at capture: anything that changes it (an anchor set, a checkpoint loaded into the
-optimiser) must call :meth:`reset`.
+state (Adam with ``capturable=True``), the rollout buffers it gathers from, the input tensor :attr:`input` the
+caller fills (the minibatch's indices, or the observations the policy acts on), and whatever statistics it
+accumulates in place. Tensors the step creates come from the graph's memory pool: after the capture, each replay
+overwrites the same ones, so a caller that keeps them (as references the step stored) reads the newest replay's.
+Gradients are allocated inside that pool at capture (the step sets them to None first, so backward writes rather
+than accumulates). Python control flow in the step is frozen at capture: anything that changes it (an anchor set,
+a checkpoint loaded into the optimiser) must call :meth:`reset`.
 """
 
 from __future__ import annotations
@@ -23,20 +26,21 @@ import torch
 
 
 class GraphedStep:
-    """``step(idx)`` run eagerly for the first ``warmup`` calls (on a side stream, as capture requires), then
+    """``step(x)`` run eagerly for the first ``warmup`` calls (on a side stream, as capture requires), then
     captured once and replayed: every call does the same work on the same numbers as the eager step would.
 
-    ``step``: the whole training step on the device, in place, for an index tensor of shape (batch,) int64; it
-    must not read device values back to the host (no ``.item()``, ``float(t)``, data-dependent Python branches).
+    ``step``: the whole step on the device, in place, for an input tensor shaped and typed as ``input_like`` (a
+    minibatch's indices (batch,) int64, a batch of observations (W, num_obs) float32); it must not read device
+    values back to the host (no ``.item()``, ``float(t)``, data-dependent Python branches).
     """
 
-    def __init__(self, step: Callable[[torch.Tensor], None], batch_size: int, device: torch.device, warmup: int = 3):
-        if torch.device(device).type != "cuda":
-            raise ValueError(f"GraphedStep needs a CUDA device, not {device}")
+    def __init__(self, step: Callable[[torch.Tensor], None], input_like: torch.Tensor, warmup: int = 3):
+        if input_like.device.type != "cuda":
+            raise ValueError(f"GraphedStep needs a CUDA device, not {input_like.device}")
         self.step = step
         self.warmup = int(warmup)
-        self.idx = torch.zeros(int(batch_size), dtype=torch.long, device=device)
-        """The index tensor the captured step reads (shape (batch,)): :meth:`__call__` copies into it."""
+        self.input = torch.zeros_like(input_like)
+        """The tensor the captured step reads: :meth:`__call__` copies its argument into it."""
         self.graph: torch.cuda.CUDAGraph | None = None
         self._eager_calls = 0
         self.replays = 0
@@ -46,24 +50,24 @@ class GraphedStep:
         """Forget the graph (and its memory pool): the next calls warm up and capture again."""
         self.graph, self._eager_calls = None, 0
 
-    def __call__(self, idx: torch.Tensor) -> None:
-        if idx.shape != self.idx.shape:
-            raise ValueError(f"GraphedStep: index shape {tuple(idx.shape)}, captured for {tuple(self.idx.shape)}")
-        self.idx.copy_(idx)
+    def __call__(self, x: torch.Tensor) -> None:
+        if x.shape != self.input.shape:
+            raise ValueError(f"GraphedStep: input shape {tuple(x.shape)}, captured for {tuple(self.input.shape)}")
+        self.input.copy_(x)
         if self.graph is None and self._eager_calls < self.warmup:
             # Warm-up on a side stream: lazy initialisations (cuBLAS workspaces, autograd's and the optimiser's
             # state) happen here, outside the capture, and these steps are ordinary training steps.
-            side = torch.cuda.Stream(device=self.idx.device)
-            side.wait_stream(torch.cuda.current_stream(self.idx.device))
+            side = torch.cuda.Stream(device=self.input.device)
+            side.wait_stream(torch.cuda.current_stream(self.input.device))
             with torch.cuda.stream(side):
-                self.step(self.idx)
-            torch.cuda.current_stream(self.idx.device).wait_stream(side)
+                self.step(self.input)
+            torch.cuda.current_stream(self.input.device).wait_stream(side)
             self._eager_calls += 1
             return
         if self.graph is None:
             graph = torch.cuda.CUDAGraph()
             with torch.cuda.graph(graph):  # records the step; nothing runs until the replay below
-                self.step(self.idx)
+                self.step(self.input)
             self.graph = graph
         self.graph.replay()
         self.replays += 1
