@@ -386,14 +386,21 @@ def test_evaluate_shares_the_motion_encoder_and_matches_separate_heads():
     assert float(shared[list(dict(ac.named_parameters())).index("motion_encoder.0.weight")].abs().sum()) > 0
 
 
-def _filled_ppo(device: str, graph: bool, anchor: bool) -> PPO:
-    """A PPO with a motion encoder whose storage holds one synthetic rollout (seeded: two calls give the same)."""
+def _small_ppo(device: str, anchor: bool, **flags) -> PPO:
+    """A fresh PPO of 64 worlds with a motion encoder (seeded: two calls give the same networks), PPOConfig ``flags``;
+    its anchor, if any, covers the even worlds."""
     torch.manual_seed(0)
     pcfg = PolicyConfig(actor_hidden=(64, 32), critic_hidden=(64, 32), motion_encoder_start=4, motion_latent_dim=8)
-    cfg = PPOConfig(cuda_graph_update=graph, anchor_coef=0.5 if anchor else 0.0)
+    cfg = PPOConfig(anchor_coef=0.5 if anchor else 0.0, **flags)
     alg = PPO(ActorCritic(20, 3, pcfg), cfg, num_envs=64, num_steps=8, device=device)
     if anchor:
-        alg.set_anchor(ActorCritic(20, 3, pcfg), lambda: torch.arange(64) % 2 == 0)
+        alg.set_anchor(ActorCritic(20, 3, pcfg), lambda: torch.arange(64, device=device) % 2 == 0)
+    return alg
+
+
+def _filled_ppo(device: str, graph: bool, anchor: bool) -> PPO:
+    """A PPO whose storage holds one synthetic rollout (seeded: two calls give the same)."""
+    alg = _small_ppo(device, anchor, cuda_graph_update=graph)
     g = torch.Generator().manual_seed(1)
     for _ in range(8):
         alg.act(torch.randn(64, 20, generator=g).to(device))
@@ -444,22 +451,11 @@ def test_graphed_step_needs_cuda():
         GraphedStep(lambda idx: None, torch.zeros(8, dtype=torch.long))
 
 
-def _acting_ppo(device: str, graph_act: bool, anchor: bool) -> PPO:
-    """A fresh PPO (seeded: two calls give the same networks) whose anchor, if any, covers the even worlds."""
-    torch.manual_seed(0)
-    pcfg = PolicyConfig(actor_hidden=(64, 32), critic_hidden=(64, 32), motion_encoder_start=4, motion_latent_dim=8)
-    cfg = PPOConfig(cuda_graph_act=graph_act, anchor_coef=0.5 if anchor else 0.0)
-    alg = PPO(ActorCritic(20, 3, pcfg), cfg, num_envs=64, num_steps=8, device=device)
-    if anchor:
-        alg.set_anchor(ActorCritic(20, 3, pcfg), lambda: torch.arange(64, device=device) % 2 == 0)
-    return alg
-
-
 def test_cuda_graph_act_is_the_eager_act_on_the_cpu():
     """On the CPU ``cuda_graph_act`` changes nothing: the same samples, statistics and stored fields."""
     runs = {}
     for graph in (False, True):
-        alg, g = _acting_ppo("cpu", graph, anchor=True), torch.Generator().manual_seed(1)
+        alg, g = _small_ppo("cpu", True, cuda_graph_act=graph), torch.Generator().manual_seed(1)
         torch.manual_seed(5)
         outs = []
         for _ in range(3):
@@ -483,7 +479,7 @@ def test_cuda_graph_act_matches_the_eager_act(anchor):
     replay."""
     if not torch.cuda.is_available():
         pytest.skip("torch has no CUDA")
-    algs = {graph: _acting_ppo("cuda", graph, anchor) for graph in (False, True)}
+    algs = {graph: _small_ppo("cuda", anchor, cuda_graph_act=graph) for graph in (False, True)}
     g = torch.Generator().manual_seed(3)
     z = []
     for _ in range(8):
