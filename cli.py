@@ -1198,6 +1198,15 @@ def _recommend_sampling(args: argparse.Namespace) -> int:
     return 0
 
 
+def _same_file(a: str, b: str) -> bool:
+    from pathlib import Path
+
+    try:
+        return Path(a).resolve() == Path(b).resolve()
+    except OSError:
+        return False
+
+
 @command("track")
 def _track(args: argparse.Namespace) -> int:
     from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
@@ -1210,6 +1219,9 @@ def _track(args: argparse.Namespace) -> int:
     line = ", ".join(f"{k} {v:.3f}" for k, v in res.errors.items())
     fell = f"at {res.fall_time_s:.2f} s" if res.fell else "no"
     print(f"{args.motion}: {line}; fell {fell}; mean reward {res.mean_reward:.3f}")
+    if res.fell and "retarget" in motion.meta and _same_file(args.policy, DEFAULT_POLICY):
+        print(f"note: imported mocap; the default policy has seen only the procedural library: try --policy "
+              f"{MOCAP_POLICY} (fine-tuned on real mocap; docs/TRACKING.md)")  # fmt: skip
     if args.critic:
         from robotmdm.learn.rl.critic import load_critic, realism
 

@@ -9,7 +9,9 @@ import pytest
 from test_mocap_bvh import CMU
 
 import cli
+from robotmdm.robot.dataset import load_dataset
 from robotmdm.robot.fileio import sha256_file
+from robotmdm.robot.motion import Motion
 
 MOCAP_POLICY = cli.MOCAP_POLICY
 
@@ -50,3 +52,13 @@ def test_mocap_policy_falls_less_on_the_shared_cmu_clips(tmp_path, capsys):
         falls[name] = json.loads(out.read_text())["fall_rate"]["mean"]
     # Measured (docs/TRACKING.md, session 30): the default policy falls in every episode, the mocap one in 75-83 %.
     assert falls["default"] > 0.9 and falls["mocap"] < falls["default"] - 0.1, falls
+    # `track` on an imported clip that the default policy drops points the user to the mocap policy.
+    clip = load_dataset(ds).split("train")[0]
+    motion = tmp_path / "131_01.npz"
+    Motion(clip.features, clip.fps, ["a walk"], dict(clip.meta)).save(motion)
+    track = ["track", "--motion", str(motion), "--seconds", "5", "--device", "cpu"]
+    assert cli.main(track) == 0
+    out = capsys.readouterr().out
+    assert "fell at" in out and f"try --policy {MOCAP_POLICY}" in out
+    assert cli.main([*track, "--policy", MOCAP_POLICY]) == 0
+    assert "try --policy" not in capsys.readouterr().out
