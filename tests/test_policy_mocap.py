@@ -50,8 +50,8 @@ def test_mocap_policy_falls_less_on_the_shared_cmu_clips(tmp_path, capsys):
         assert cli.main(argv) == 0
         capsys.readouterr()
         falls[name] = json.loads(out.read_text())["fall_rate"]["mean"]
-    # Measured (docs/TRACKING.md, session 30): the default policy falls in every episode, the mocap one in 75-83 %.
-    assert falls["default"] > 0.9 and falls["mocap"] < falls["default"] - 0.1, falls
+    # Measured (docs/TRACKING.md, session 30): the default policy falls in every episode, the mocap one in 16 %.
+    assert falls["default"] > 0.9 and falls["mocap"] < 0.3, falls
     # `track` on an imported clip that the default policy drops points the user to the mocap policy.
     clip = load_dataset(ds).split("train")[0]
     motion = tmp_path / "131_01.npz"
