@@ -203,21 +203,34 @@ def _collect(env, alg, obs, steps: int, timer=None):
     return obs
 
 
+@contextlib.contextmanager
+def _ppo_flags(pcfg, **flags):
+    """PPOConfig fields set for a block and restored after it, also when the block raises (``run`` goes on with the
+    same runner after a stage fails)."""
+    was = {k: getattr(pcfg, k) for k in flags}
+    for k, v in flags.items():
+        setattr(pcfg, k, v)
+    try:
+        yield
+    finally:
+        for k, v in was.items():
+            setattr(pcfg, k, v)
+
+
 def bench_collection(env, runner, cfg: PpoBenchConfig, graph_act: bool = False) -> dict:
     """The rollout loop; ``graph_act``: with PPOConfig.cuda_graph_act on (the stage ``collection_graph``)."""
     alg, T = runner.alg, runner.cfg.num_steps_per_env
-    was, alg.cfg.cuda_graph_act = alg.cfg.cuda_graph_act, graph_act
-    obs = env.reset()
-    obs = _collect(env, alg, obs, T)  # warm-up rollout
-    alg.storage.clear()
-    _sync(cfg.device)
-    t0 = time.perf_counter()
-    for _ in range(cfg.rollouts):
-        obs = _collect(env, alg, obs, T)
+    with _ppo_flags(alg.cfg, cuda_graph_act=graph_act):
+        obs = env.reset()
+        obs = _collect(env, alg, obs, T)  # warm-up rollout
         alg.storage.clear()
-    _sync(cfg.device)
-    rate = cfg.rollouts * T * env.num_envs / (time.perf_counter() - t0)
-    alg.cfg.cuda_graph_act = was
+        _sync(cfg.device)
+        t0 = time.perf_counter()
+        for _ in range(cfg.rollouts):
+            obs = _collect(env, alg, obs, T)
+            alg.storage.clear()
+        _sync(cfg.device)
+        rate = cfg.rollouts * T * env.num_envs / (time.perf_counter() - t0)
     return {"stage": "collection_graph" if graph_act else "collection", "env_steps_per_s": rate, "num_steps_per_env": T}
 
 
@@ -230,19 +243,18 @@ def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
     alg.compute_returns(obs)
     modes = (False, True) if str(cfg.device).startswith("cuda") else (False,)
     times: dict[bool, list[float]] = {m: [] for m in modes}
-    was = alg.cfg.cuda_graph_update
-    for block in range(4):
-        for m in modes:
-            alg.cfg.cuda_graph_update = m
-            if block == 0:
-                alg.update()  # warm-up (and, graphed, the capture)
-            _sync(cfg.device)
-            t0 = time.perf_counter()
-            for _ in range(2):
-                alg.update()
-            _sync(cfg.device)
-            times[m].append((time.perf_counter() - t0) / 2)
-    alg.cfg.cuda_graph_update = was
+    with _ppo_flags(alg.cfg, cuda_graph_update=False):
+        for block in range(4):
+            for m in modes:
+                alg.cfg.cuda_graph_update = m
+                if block == 0:
+                    alg.update()  # warm-up (and, graphed, the capture)
+                _sync(cfg.device)
+                t0 = time.perf_counter()
+                for _ in range(2):
+                    alg.update()
+                _sync(cfg.device)
+                times[m].append((time.perf_counter() - t0) / 2)
     eager = float(np.median(times[False]))
     rec = {
         "stage": "update",
@@ -261,21 +273,18 @@ def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
 def bench_iterations(env, runner, cfg: PpoBenchConfig, graph_update: bool = False, graph_act: bool = False) -> dict:
     """Whole iterations; ``graph_update``: with PPOConfig.cuda_graph_update on (the stage ``iteration_graph``), and
     ``graph_act`` as well: with PPOConfig.cuda_graph_act on (``iteration_graph_act``)."""
-    pcfg = runner.alg.cfg
-    was = (pcfg.cuda_graph_update, pcfg.cuda_graph_act)
-    pcfg.cuda_graph_update, pcfg.cuda_graph_act = graph_update, graph_act
-    runner.obs = None  # fresh episodes
-    runner.cfg.max_iterations = runner.iteration + 1  # warm-up iteration
-    runner.learn()
-    w0, i0 = runner.wall_time_s, runner.iteration
-    runner.cfg.max_iterations = runner.iteration + cfg.iterations
-    t0 = time.perf_counter()
-    runner.learn()
-    wall = time.perf_counter() - t0
+    with _ppo_flags(runner.alg.cfg, cuda_graph_update=graph_update, cuda_graph_act=graph_act):
+        runner.obs = None  # fresh episodes
+        runner.cfg.max_iterations = runner.iteration + 1  # warm-up iteration
+        runner.learn()
+        w0, i0 = runner.wall_time_s, runner.iteration
+        runner.cfg.max_iterations = runner.iteration + cfg.iterations
+        t0 = time.perf_counter()
+        runner.learn()
+        wall = time.perf_counter() - t0
     n = runner.iteration - i0
     iter_s = runner.wall_time_s - w0
     steps = n * env.num_envs * runner.cfg.num_steps_per_env
-    pcfg.cuda_graph_update, pcfg.cuda_graph_act = was
     return {
         "stage": ("iteration_graph_act" if graph_act else "iteration_graph") if graph_update else "iteration",
         "env_steps_per_s": steps / iter_s,

@@ -167,7 +167,7 @@ class PPO:
         if not (self.cfg.cuda_graph_act and self.device.type == "cuda" and not ddp.context().enabled):
             return None
         if self._act_graph is None or self._act_graph.input.shape != obs.shape:
-            self._act_graph = GraphedStep(self._act_step, obs.to(self.device, torch.float32))
+            self._act_graph = GraphedStep(self._act_step, torch.empty(obs.shape, device=self.device))
         return self._act_graph
 
     @torch.no_grad()
