@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 import subprocess
 import sys
@@ -10,11 +11,13 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "bench"))
-from progress_summary import summarize  # noqa: E402
+from robotmdm.robot.errors import InputError
 
-from robotmdm.robot.errors import InputError  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_progress_summary", ROOT / "bench" / "progress_summary.py")
+bench = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench)
+summarize = bench.summarize
 
 COLUMNS = ["iteration", "env_steps", "wall_time_s", "steps_per_s", "episode/fall_rate"]
 
