@@ -788,6 +788,7 @@ def _dataset_augment(args: argparse.Namespace) -> int:
 def _import_config(args: argparse.Namespace):
     from robotmdm.robot.mocap.feasibility import FeasibilityConfig
     from robotmdm.robot.mocap.importer import ImportConfig
+    from robotmdm.robot.mocap.retarget import RetargetConfig
 
     return ImportConfig(
         min_seconds=args.min_seconds,
@@ -796,6 +797,7 @@ def _import_config(args: argparse.Namespace):
         up_axis=getattr(args, "up_axis", "auto"),
         progress=not args.quiet,
         repeat_loops=not getattr(args, "no_repeat_loops", False),
+        retarget=RetargetConfig(w_foot_flat=args.flat_feet),
         feasibility=FeasibilityConfig(enabled=not args.no_project, balance=args.rebalance),
     )
 
@@ -813,6 +815,11 @@ def _add_dataset_import(s) -> None:
         p.add_argument(
             "--rebalance", action="store_true",
             help="before the projection, shift the body over the feet where the robot's CoM leaves them (IK again)",
+        )  # fmt: skip
+        p.add_argument(
+            "--flat-feet", type=nonneg_float, default=0.01, metavar="W",
+            help="weight of the IK's flat-sole residual on the source's contact frames (default: 0.01; 0.3 keeps "
+            "stance feet flat on the ground, as the robot's rigid soles stand, for about 0.15 cm more keypoint error)",
         )  # fmt: skip
         p.add_argument("--quiet", action="store_true", help="no progress bars")
 
