@@ -451,6 +451,25 @@ def test_graphed_step_needs_cuda():
         GraphedStep(lambda idx: None, torch.zeros(8, dtype=torch.long))
 
 
+def test_act_step_with_given_noise_is_the_reparameterised_sample():
+    """The graphed act's arithmetic, checked on the CPU: with standard-normal ``noise`` the step draws nothing and
+    acts a = mu + sigma * noise, whose stored log-probability is that of N(mu, sigma) at a."""
+    alg = _small_ppo("cpu", False)
+    obs, noise = torch.randn(16, 20, generator=torch.Generator().manual_seed(2)), torch.randn(16, 3)
+    state = torch.get_rng_state()
+    alg._act_step(obs, True, noise)
+    assert torch.equal(torch.get_rng_state(), state)  # no draw from the global generator
+    out = alg._act_out
+    torch.testing.assert_close(out["actions"], out["mu"] + out["sigma"] * noise)
+    lp = torch.distributions.Normal(out["mu"], out["sigma"]).log_prob(out["actions"]).sum(-1)
+    torch.testing.assert_close(out["log_probs"], lp)
+
+
+def test_graphed_step_checks_its_inputs():
+    with pytest.raises(ValueError, match="at least one input"):
+        GraphedStep(lambda: None)
+
+
 def test_cuda_graph_act_is_the_eager_act_on_the_cpu():
     """On the CPU ``cuda_graph_act`` changes nothing: the same samples, statistics and stored fields."""
     runs = {}

@@ -128,14 +128,17 @@ class PPO:
         to keep them (the env and the storage do)."""
         graphed = self._graphed_act(obs) if update_normalizer else None
         if graphed is not None:
-            graphed(obs)
+            # The noise is drawn here, eagerly, and read by the graph: no sampler inside the capture (GraphedStep).
+            graphed(obs, torch.randn(graphed.inputs[1].shape, device=self.device))
         else:
             self._act_step(obs, update_normalizer)
         self._pending = dict(self._act_out)
         return self._pending["actions"]
 
-    def _act_step(self, obs: torch.Tensor, update_normalizer: bool = True) -> None:
-        """The work of :meth:`act` on the device, its outputs in ``self._act_out`` (no host reads: capturable)."""
+    def _act_step(self, obs: torch.Tensor, update_normalizer: bool = True, noise: torch.Tensor | None = None) -> None:
+        """The work of :meth:`act` on the device, its outputs in ``self._act_out`` (no host reads). ``noise``
+        (W, num_actions): standard-normal draws, a = mu + sigma * noise (the graphed act, which draws nothing
+        itself: capturable); None: a ~ N(mu, sigma) drawn here (the eager act)."""
         ac = self.actor_critic
         if update_normalizer:
             if ddp.context().enabled and isinstance(ac.obs_normalizer, EmpiricalNormalizer):
@@ -144,7 +147,7 @@ class PPO:
                 ac.update_normalizer(obs)
         nobs = ac.normalize(obs)
         dist, values = ac.evaluate(nobs)
-        actions = dist.sample()
+        actions = dist.sample() if noise is None else dist.mean + dist.stddev * noise
         out = dict(
             obs=nobs,
             actions=actions,
@@ -167,7 +170,10 @@ class PPO:
         if not (self.cfg.cuda_graph_act and self.device.type == "cuda" and not ddp.context().enabled):
             return None
         if self._act_graph is None or self._act_graph.input.shape != obs.shape:
-            self._act_graph = GraphedStep(self._act_step, torch.empty(obs.shape, device=self.device))
+            noise = torch.empty(obs.shape[0], self.actor_critic.num_actions, device=self.device)
+            self._act_graph = GraphedStep(
+                lambda o, eps: self._act_step(o, True, eps), torch.empty(obs.shape, device=self.device), noise
+            )
         return self._act_graph
 
     @torch.no_grad()
