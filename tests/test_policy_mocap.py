@@ -28,6 +28,8 @@ def test_card_traces_the_mocap_policy_to_the_default_one():
     assert (card["num_obs"], card["num_actions"]) == (default["num_obs"], default["num_actions"])
     shipped = card["shipped_as"]
     assert default["sha256"] in shipped["trained_from"][0] and card["iterations"] > default["iterations"]
+    # Each later stage names the checkpoint it was warm-started from; the last one is this policy's warm start.
+    assert card["config"]["warm_start"]["sha256"] in shipped["trained_from"][-1]
     assert "critic" in shipped["not_the_default_because"]
 
 
@@ -50,8 +52,9 @@ def test_mocap_policy_falls_less_on_the_shared_cmu_clips(tmp_path, capsys):
         assert cli.main(argv) == 0
         capsys.readouterr()
         falls[name] = json.loads(out.read_text())["fall_rate"]["mean"]
-    # Measured (docs/TRACKING.md, session 30): the default policy falls in every episode, the mocap one in 16 %.
-    assert falls["default"] > 0.9 and falls["mocap"] < 0.3, falls
+    # Measured (docs/TRACKING.md, session 31): the default policy falls in every episode, the mocap one in none;
+    # issue 17's target is <= 10 %.
+    assert falls["default"] > 0.9 and falls["mocap"] <= 0.1, falls
     # `track` on an imported clip that the default policy drops points the user to the mocap policy.
     clip = load_dataset(ds).split("train")[0]
     motion = tmp_path / "131_01.npz"
