@@ -6,7 +6,9 @@ For every set ``NAME=DATASET`` (its train split, clips without injected defects;
   p99 [rad/s] over all frames, the heading range max - min per clip (median) [deg], and, over frames where the root
   travels faster than 0.2 m/s over 1 s (a gait cycle), how far that travel direction is off the heading (p50 /
   p90) [deg], and how far a planted foot pivots: its heading change over each stance (sole within 1 cm of the
-  ground for at least 3 frames), p50 / p90 [deg];
+  ground for at least 3 frames), p50 / p90 [deg]; and how flat a planted sole stands: its tilt from the ground plane
+  on planted frames, p50 / p95 [deg], and the share of planted frames over 3 deg (the robot's rigid soles stand flat;
+  retargeted human feet roll over heel and toes, ``import-bvh --flat-feet``);
 * with ``--policies``: per motion, tracked once from its first frame on the nominal robot (seed 0), the fall time
   [s] or None when it stands (:func:`robotmdm.learn.rl.track.simulate_tracking`), and the fall rate over
   ``--episodes`` 5-s episodes (:func:`robotmdm.learn.rl.track.evaluate_tracking`, as `evaluate tracking` prints).
@@ -43,6 +45,8 @@ PLANTED_M = 0.01
 """A sole within this height of the ground [m] is planted (the pivot statistic)."""
 TRAVEL_WINDOW_S = 1.0
 """Window [s] of the travel direction (about a gait cycle)."""
+SOLE_TILTED_DEG = 3.0
+"""A planted sole tilted more than this from the ground plane [deg] counts as not flat."""
 
 
 def variant_configs() -> dict:
@@ -67,7 +71,7 @@ def heading_stats(clips) -> dict:
     from robotmdm.robot.motion import heading_decompose, runs_of, states_from_features
 
     robot = load_robot()
-    rates, off, ranges, pivots = [], [], [], []
+    rates, off, ranges, pivots, sole_tilt = [], [], [], [], []
     for c in clips:
         st = states_from_features(c.features, c.fps)
         psi = np.unwrap(heading_decompose(st.root_quat)[0])
@@ -77,6 +81,10 @@ def heading_stats(clips) -> dict:
         for k, body in enumerate(robot.foot_bodies):
             foot_psi = np.unwrap(heading_decompose(body_quat[:, body])[0])
             pivots += [abs(foot_psi[b - 1] - foot_psi[a]) for a, b in runs_of(down[:, k]) if b - a >= 3]
+            # The sole's tilt from the ground plane on planted frames: the angle of the foot's z axis from the
+            # vertical (the robot's rigid sole stands flat; a human foot rolls over heel, edge and toes).
+            qb = body_quat[down[:, k], body]  # (m, 4) w, x, y, z
+            sole_tilt.append(np.arccos(np.clip(1.0 - 2.0 * (qb[:, 1] ** 2 + qb[:, 2] ** 2), -1.0, 1.0)))
         rates.append(np.abs(np.diff(psi)) * c.fps)
         ranges.append(np.degrees(psi.max() - psi.min()))
         # Travel over a gait cycle, (p(t + h) - p(t - h)) / 2h with 2h = TRAVEL_WINDOW_S: the instantaneous velocity of
@@ -89,6 +97,7 @@ def heading_stats(clips) -> dict:
         ang = np.angle(np.exp(1j * (np.arctan2(v[:, 1], v[:, 0]) - psi)))[moving]
         off.append(np.degrees(np.abs(ang)))
     r, o, pv = np.concatenate(rates), np.concatenate(off), np.degrees(np.asarray(pivots))
+    st = np.degrees(np.concatenate(sole_tilt)) if sole_tilt else np.zeros(0)
     pct = lambda x, q: float(np.percentile(x, q)) if len(x) else float("nan")  # noqa: E731
     return {
         "clips": len(clips),
@@ -97,6 +106,8 @@ def heading_stats(clips) -> dict:
         "heading_range_deg_median": float(np.median(ranges)),
         "stances": len(pv),
         "pivot_per_stance_deg": {"p50": pct(pv, 50), "p90": pct(pv, 90)},
+        "planted_sole_tilt_deg": {"p50": pct(st, 50), "p95": pct(st, 95)},
+        "planted_sole_tilted_frac": float((st > SOLE_TILTED_DEG).mean()) if len(st) else float("nan"),
     }
 
 
@@ -155,7 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name} ({row['clips']} clips): yaw rate p50/p95/p99 {y['p50']:.2f}/{y['p95']:.2f}/{y['p99']:.2f} rad/s;"
               f" travel off heading p50/p90 {o['p50']:.0f}/{o['p90']:.0f} deg; heading range median "
               f"{row['heading_range_deg_median']:.0f} deg; planted-foot pivot per stance p50/p90 "
-              f"{row['pivot_per_stance_deg']['p50']:.1f}/{row['pivot_per_stance_deg']['p90']:.1f} deg")  # fmt: skip
+              f"{row['pivot_per_stance_deg']['p50']:.1f}/{row['pivot_per_stance_deg']['p90']:.1f} deg; planted sole "
+              f"tilt p50/p95 {row['planted_sole_tilt_deg']['p50']:.1f}/{row['planted_sole_tilt_deg']['p95']:.1f} deg, "
+              f"{row['planted_sole_tilted_frac']:.2f} of planted frames over {SOLE_TILTED_DEG:g} deg")  # fmt: skip
         for pol, p in row.get("policies", {}).items():
             times = " ".join(f"{i}:{'stands' if t is None else f'{t:.2f}'}" for i, t in p["fall_time_s"].items())
             print(

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from test_mocap_bvh import CMU, write_walk
@@ -12,6 +14,8 @@ from robotmdm.robot.mirror import mirror_features
 from robotmdm.robot.mocap.importer import ImportConfig, import_humanml3d
 from robotmdm.robot.mocap.keypoints import SMPL22_INDEX
 from robotmdm.robot.mocap.synthetic import robot_source
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _smpl(kp_zup: np.ndarray) -> np.ndarray:
@@ -120,3 +124,33 @@ def test_real_cmu_import(tmp_path, capsys):
     s = ds.info["summary"]
     assert s["keypoint_error_cm"] < 3.0 and s["skate_robot_cm_s"] <= s["skate_source_cm_s"]
     assert "clips kept           6" in text
+
+
+@pytest.mark.skipif(not CMU.is_dir(), reason="shared CMU BVH clips absent")
+def test_flat_feet_keeps_planted_soles_flat(tmp_path, capsys):
+    """``--flat-feet 0.3`` (the IK's flat-sole weight on contact frames, default 0.01) puts more of the planted soles
+    of a real walk flat on the ground, at a small cost in keypoint error, and the manifest records the weight.
+    Measured on the shared clips (docs/TRACKING.md, session 31): planted soles tilted over 3 deg in 95 % of planted
+    frames by default, 76 % with --flat-feet 0.3 --rebalance; the library's 11 %."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_mocap_turns", ROOT / "bench" / "mocap_turns.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    src = tmp_path / "bvh"
+    src.mkdir()
+    (src / "131_01.bvh").write_bytes((CMU / "131_01.bvh").read_bytes())
+    caps = tmp_path / "caps.csv"
+    caps.write_text("131_01,a person starts walking and stops\n")
+    stats, err = {}, {}
+    for w in ("0.01", "0.3"):
+        out = tmp_path / f"flat{w}"
+        argv = ["dataset", "import-bvh", str(src), "--captions", str(caps), "--out", str(out), "--quiet"]
+        assert cli.main([*argv, "--flat-feet", w, "--no-mirror"]) == 0
+        capsys.readouterr()
+        ds = load_dataset(out)
+        assert ds.info["retarget"]["w_foot_flat"] == float(w)
+        stats[w] = bench.heading_stats(ds.split("train"))["planted_sole_tilted_frac"]
+        err[w] = ds.info["summary"]["keypoint_error_cm"]
+    assert stats["0.3"] < stats["0.01"] - 0.1, stats
+    assert err["0.01"] < err["0.3"] < err["0.01"] + 0.5, err

@@ -62,3 +62,21 @@ def test_rows_per_motion_and_bad_input(tmp_path):
     assert 0.0 <= row["policies"]["p"]["fall_rate_5s"]["mean"] <= 1.0
     with pytest.raises(InputError, match="give --sets"):
         bench.main(["--out", str(out)])
+
+
+def test_sole_tilt_statistic_knows_a_flat_stance_from_a_tilted_one():
+    """A library stand plants flat soles; the same stand with both ankles pitched by 0.2 rad (11.5 deg) stands on
+    tilted ones (the lowest sole point within 1 cm of the ground: still planted)."""
+    from robotmdm.robot.description import load_robot
+    from robotmdm.robot.motion import features_from_states, states_from_features
+
+    stand = _clip("stand_idle", 1, "s")
+    flat = bench.heading_stats([stand])
+    robot = load_robot()
+    st = states_from_features(stand.features, stand.fps)
+    for name in ("left_ankle_pitch", "right_ankle_pitch"):
+        st.joint_pos[:, list(robot.joint_names).index(name)] += 0.2
+    tilted = bench.heading_stats([Clip(features_from_states(st), ["s"], "train", {}, stand.fps)])
+    assert flat["planted_sole_tilted_frac"] < 0.05 and flat["planted_sole_tilt_deg"]["p95"] < 1.0
+    assert tilted["planted_sole_tilted_frac"] > 0.95
+    assert tilted["planted_sole_tilt_deg"]["p50"] == pytest.approx(np.degrees(0.2), abs=1.0)
