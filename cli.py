@@ -774,11 +774,17 @@ def _dataset_augment(args: argparse.Namespace) -> int:
     for flag, (lo, hi), unit in (("--twist-hz", args.twist_hz, "Hz"), ("--turn-window-s", args.turn_window_s, "s")):
         if not 0.0 < lo <= hi:
             raise InputError(f"{flag} {lo} {hi}: give 0 < LO <= HI [{unit}]")
+    lo, hi = args.bend_crouch_rad
+    if not 0.0 <= lo <= hi:
+        raise InputError(f"--bend-crouch-rad {lo} {hi}: give 0 <= LO <= HI [rad]")
+    if args.bend_deg > 90.0:
+        raise InputError(f"--bend-deg {args.bend_deg}: give at most 90 [deg] (the torso horizontal)")
     if not 0.0 <= args.turn_pivot <= 1.0:
         raise InputError(f"--turn-pivot {args.turn_pivot}: give a share in [0, 1]")
     cfg = AugmentConfig(
         copies=args.copies, seed=args.seed, twist_deg=args.twist_deg, twist_hz=tuple(args.twist_hz),
         turn_deg=args.turn_deg, turn_window_s=tuple(args.turn_window_s), turn_pivot=args.turn_pivot,
+        bend_deg=args.bend_deg, bend_crouch_rad=tuple(args.bend_crouch_rad),
     )  # fmt: skip
     res = augment_dataset(args.src, args.out, cfg, not args.only_augmented, not args.quiet, args.workers)
     print(json.dumps(res, indent=2))
@@ -886,6 +892,19 @@ def _add_dataset_import(s) -> None:
             0.0,
             None,
             "up to this share of each step's turn pivots the planted foot, the rest at the hip (default: 0)",
+        ),
+        (
+            "--bend-deg",
+            0.0,
+            None,
+            "bend forward at the hips by up to this [deg] once, with bent knees, over a window of double support, the "
+            "body moved back over the feet (default: 0, none)",
+        ),
+        (
+            "--bend-crouch-rad",
+            [0.0, 1.2],
+            ("LO", "HI"),
+            "knee bend U(LO, HI) [rad] that goes with the bend (default: 0 1.2)",
         ),
     ):
         nargs = 2 if metavar else None  # LO HI pairs

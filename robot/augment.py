@@ -42,6 +42,16 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
   feet, as for the twist. Real mocap turns while it steps (the shared CMU clips: 135 deg of heading within their
   first steps, the hop 345 deg) where the library turns at most 0.5 rad per step (``turn_in_place``, ``spin``). Its
   draws come from a stream of their own too (a second ``rng.spawn``, after the twist's);
+* with ``bend_deg`` > 0 (off by default), a bend at the hips: over one window of double support (both feet down
+  throughout; a clip without one long enough gets no bend) the root pitches forward by b(t) = B e(t) with B
+  =U(B_max / 3, B_max) and e(t) an eased envelope (rise, hold, return) about the hips (the root moved so that the
+  midpoint of the hip-pitch hinges stays where it was), compensated at both hip pitches (-b, so the thighs keep their
+  orientation and the feet their place), together with a crouch d(t) = D e(t) (knee +d, hip and ankle pitch -d / 2
+  each, as the crouch above); then the body is moved back over the feet where the robot's CoM leaves them
+  (robot.mocap.retarget.rebalance: a smooth horizontal shift of the upper body, feet pinned, IK re-solved). Real mocap
+  bends the pelvis 65-76 deg forward to pick something up or wash (the CMU held-out subjects), fast and with the knees
+  bent; the library's deepest bow is 46 deg, slow and straight-legged (docs/TRACKING.md, session 31). Its draws come
+  from a stream of its own (a third ``rng.spawn``, after the turn's);
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
 
 Then the feet are put back on the ground where the clip had them (the source's contacts: soles
@@ -112,6 +122,14 @@ class AugmentConfig:
     """Share p =U(0, this) of each stance's turn taken by pivoting the planted foot with the pelvis (only the rest,
     1 - p, goes to the hip yaw): real mocap pivots its stance foot (the shared CMU clips: 51 deg per stance at the
     90th percentile, the CMU training set 18)."""
+    bend_deg: float = 0.0
+    """Bend at the hips: peak B =U(this / 3, this) [deg] (0: no bend; see the module docstring)."""
+    bend_rise_s: tuple[float, float] = (0.3, 1.2)
+    """Time =U(a, b) [s] the bend takes to reach its peak, and to return."""
+    bend_hold_s: tuple[float, float] = (0.2, 1.5)
+    """Time =U(a, b) [s] the bend is held at its peak."""
+    bend_crouch_rad: tuple[float, float] = (0.0, 1.2)
+    """Knee bend D =U(a, b) [rad] that goes with the bend (hip and ankle pitch take -D / 2 each)."""
     mirror_prob: float = 0.5
     """Probability that a copy is also mirrored left/right."""
     contact_height: float = 0.01
@@ -229,6 +247,42 @@ def _turn(
     return psi, keep * delta, keep
 
 
+def _bend(contacts: np.ndarray, fps: float, rng: np.random.Generator, cfg: AugmentConfig) -> tuple | None:
+    """The bend at the hips (module docstring): its envelope e (n,) in [0, 1], peak B [rad] and crouch D [rad]; None
+    when ``cfg.bend_deg`` is 0 or no run of double support (contacts (n, 2) bool, both True) holds the window."""
+    from robotmdm.robot.library.base import envelope
+
+    if cfg.bend_deg <= 0.0:
+        return None
+    peak = np.deg2rad(rng.uniform(cfg.bend_deg / 3.0, cfg.bend_deg))
+    rise, hold = rng.uniform(*cfg.bend_rise_s), rng.uniform(*cfg.bend_hold_s)
+    crouch = rng.uniform(*cfg.bend_crouch_rad)
+    pick = rng.uniform()  # where the window sits in its run of double support
+    width = int(np.ceil((2.0 * rise + hold) * fps)) + 1  # [frames]
+    runs = [(a, b) for a, b in runs_of(contacts.all(axis=1)) if b - a >= width]
+    if not runs:
+        return None
+    a, b = max(runs, key=lambda r: r[1] - r[0])  # the longest run (the draws above do not depend on the clip)
+    start = a + int(pick * (b - a - width))
+    t = np.arange(contacts.shape[0]) / fps
+    t0 = start / fps
+    return envelope(t, t0, t0 + 2.0 * rise + hold, rise), peak, crouch
+
+
+def _hip_pitch_anchors(robot: RobotDescription, root_pos, root_quat, joint_pos) -> np.ndarray:
+    """Midpoint (n, 3) [m] of the two hip-pitch hinges in the world (forward kinematics of the states)."""
+    from robotmdm.robot.kinematics import forward_kinematics
+    from robotmdm.robot.rotations import quat_rotate
+
+    bp, bq = forward_kinematics(robot, root_pos, root_quat, joint_pos)
+    anchors = []
+    for side in ("left", "right"):
+        k = _joint(robot, f"{side}_hip_pitch")
+        body = robot.joint_body[k]
+        anchors.append(bp[:, body] + quat_rotate(bq[:, body], np.broadcast_to(robot.joint_pos[k], bp[:, body].shape)))
+    return 0.5 * (anchors[0] + anchors[1])
+
+
 def swing_bump(swing: np.ndarray, min_frames: int) -> np.ndarray:
     """b(t) (n,) in [0, 1]: sin^2(pi (t - t0 + 1) / (L + 1)) over each run t0 <= t < t0 + L of True
     frames of ``swing`` (n,) bool at least ``min_frames`` long, 0 elsewhere (it would be zero one frame
@@ -298,9 +352,33 @@ def augment_features(
         psi_turn, delta, _ = turn
         quat = quat_mul(quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), psi_turn), quat)
         q[:, hy] += delta
-    q = np.clip(q, lo, hi)
+    bend = _bend(contacts, fps, rng.spawn(1)[0], cfg)  # its own stream, after the turn's
     pos = st.root_pos.copy()
+    if bend is not None:
+        e, peak, crouch_b = bend
+        hips = _hip_pitch_anchors(robot, pos, quat, q)  # (n, 3): where the thighs hinge, before the bend
+        quat = quat_mul(quat, quat_from_axis_angle(e_y, peak * e))  # pitch about the root's own lateral axis
+        for side in ("left", "right"):
+            q[:, j(f"{side}_hip_pitch")] += -peak * e
+        pos += hips - _hip_pitch_anchors(robot, pos, quat, q)  # the torso turns about the hips: the legs stay put
+        for side in ("left", "right"):
+            q[:, j(f"{side}_hip_pitch")] += -crouch_b * e / 2
+            q[:, j(f"{side}_knee")] += crouch_b * e
+            q[:, j(f"{side}_ankle_pitch")] += -crouch_b * e / 2
+    q = np.clip(q, lo, hi)
     pos[:, 2] -= ground_offset(sole_heights(robot, pos, quat, q), contacts)
+    if bend is not None:  # the body back over the feet where the bend took the CoM out of them
+        from robotmdm.robot.mocap.retarget import RetargetConfig, RetargetResult, rebalance
+
+        feats = features_from_states(MotionStates(pos, quat, q, joint_velocities(q, fps), fps))
+        r, report = rebalance(RetargetResult(feats, pos, quat, q, contacts), robot, RetargetConfig(fps=fps))
+        # The shift moves the whole upper body alike, so the arms' and neck's angles to the torso stay as they were
+        # (the IK's own arm solution can differ where the arm's keypoints leave an angle free): only the root and the
+        # legs come from the re-solve.
+        legs = np.array([any(k in name for k in ("hip", "knee", "ankle")) for name in robot.joint_names])
+        pos, quat, q = r.root_pos, r.root_quat, np.where(legs, r.joint_pos, q)
+        params.update(bend_deg=float(np.degrees(peak)), bend_crouch_rad=float(crouch_b),
+                      bend_shift_cm=report["max_shift_cm"])  # fmt: skip
     if cfg.project:
         new, _ = project_motion(pos, quat, q, contacts, fps, robot, FeasibilityConfig())
     else:

@@ -345,3 +345,44 @@ def test_turn_pivot_turns_the_planted_foot_by_its_share(robot):
             pivots += abs(share * turned) > np.deg2rad(5.0)
     assert pivots >= 2
     assert foot_slide(out, FPS)["planted_speed_mps"] < foot_slide(feats, FPS)["planted_speed_mps"] + 0.01
+
+
+def test_bend_pitches_the_torso_forward_over_the_planted_feet(robot):
+    """The bend augmentation alone: a standing clip's root pitches forward by the drawn peak within its window, the
+    hips by its negative (and the crouch's half), the feet stay where they were, the robot's CoM stays over them, the
+    arms keep their angles, and its own stream leaves every other draw of a copy as it was; a walk (no window of
+    double support long enough) gets no bend."""
+    from robotmdm.robot.augment import augment_features
+    from robotmdm.robot.library import LibraryConfig, generate_clip
+    from robotmdm.robot.mocap.feasibility import com_and_support, com_correction
+    from robotmdm.robot.motion import JOINT_POS
+    from robotmdm.robot.plant_feet import foot_slide
+
+    cfg = LibraryConfig(min_duration=6.0, max_duration=6.0)
+    stand = generate_clip("stand_idle", np.random.default_rng(1), cfg).solved.features
+    out, p = augment_features(stand, FPS, np.random.default_rng(4), _only(bend_deg=75.0), robot)
+    assert 25.0 <= p["bend_deg"] <= 75.0 and 0.0 <= p["bend_crouch_rad"] <= 1.2
+    s0, s1 = states_from_features(stand, FPS), states_from_features(out, FPS)
+    tilt = lambda q: np.degrees(np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)))  # noqa: E731
+    assert abs(tilt(s1.root_quat).max() - tilt(s0.root_quat).max() - p["bend_deg"]) < 3.0
+    assert tilt(s1.root_quat)[0] < 1.0 and tilt(s1.root_quat)[-1] < 1.0  # the window starts and ends upright
+    names = list(robot.joint_names)
+    deep = int(np.argmax(tilt(s1.root_quat)))
+    for side in ("left", "right"):
+        hp = names.index(f"{side}_hip_pitch")
+        assert out[deep, JOINT_POS][hp] - stand[deep, JOINT_POS][hp] < -np.deg2rad(p["bend_deg"]) * 0.8
+    arms = [i for i, n in enumerate(names) if not any(k in n for k in ("hip", "knee", "ankle"))]
+    np.testing.assert_allclose(out[:, JOINT_POS][:, arms], stand[:, JOINT_POS][:, arms], atol=1e-5)
+    assert foot_slide(out, FPS)["planted_speed_mps"] < foot_slide(stand, FPS)["planted_speed_mps"] + 0.01
+    com, support = com_and_support(robot, s1.root_pos, s1.root_quat, s1.joint_pos)
+    assert np.linalg.norm(com_correction(com, support, 0.0), axis=1).max() < 0.005  # [m]
+    # A walk has no window of double support long enough: no bend, the copy as without it.
+    walk = generate_clip("walk_forward", np.random.default_rng(3), cfg).solved.features
+    w_on, q_w = augment_features(walk, FPS, np.random.default_rng(4), _only(bend_deg=75.0), robot)
+    w_off, _ = augment_features(walk, FPS, np.random.default_rng(4), _only(), robot)
+    assert "bend_deg" not in q_w
+    np.testing.assert_allclose(w_on, w_off, atol=1e-6)
+    # With every default draw on, the bend changes none of the other parameters a copy draws.
+    _, q_on = augment_features(stand, FPS, np.random.default_rng(5), AugmentConfig(bend_deg=75.0), robot)
+    _, q_off = augment_features(stand, FPS, np.random.default_rng(5), AugmentConfig(), robot)
+    assert {k: v for k, v in q_on.items() if not k.startswith("bend_")} == q_off
