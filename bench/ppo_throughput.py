@@ -19,6 +19,8 @@ procedural clips (robot/library):
   minibatches of updates, logging), env-steps/s = iterations x worlds x num_steps_per_env / the
   runner's own iteration wall time (checkpoint writes excluded); ``iteration_graph`` (CUDA): the same
   with the update replayed from a CUDA graph; ``iteration_graph_act`` (CUDA): with ``act`` replayed as well.
+  The two act-graph rows run after every other row of every size (a failed capture takes the process's CUDA
+  state down with it).
 
 These headline passes are unsynchronised inside (one synchronisation at the end). A separate
 profiled pass times each stage with a synchronisation around it (the rollout's stages through
@@ -404,30 +406,36 @@ def run(cfg: PpoBenchConfig, save) -> list[dict]:
         add(rec, world_count, time.perf_counter() - t0)
 
     timed("graph_check", 256, graph_check, cfg, clips)
-    for w in cfg.worlds:
-        T = 24
-        timed("physics", w, bench_physics, cfg, w, cfg.rollouts * T)
-        if time.perf_counter() - start > cfg.budget_s:
-            continue
-        with tempfile.TemporaryDirectory() as log_dir:
-            t0 = time.perf_counter()
-            env, runner = _runner(clips, w, cfg.device, log_dir)
-            print(f"  built env + runner for {w} worlds ({time.perf_counter() - t0:.0f} s)", flush=True)
-            timed("env", w, bench_env, env, cfg, cfg.rollouts * T)
-            timed("env_self_collision", w, bench_env_self_collision, env, clips, cfg, cfg.rollouts * T)
-            timed("collection", w, bench_collection, env, runner, cfg)
-            if str(cfg.device).startswith("cuda"):
-                timed("collection_graph", w, bench_collection, env, runner, cfg, True)
-            timed("update", w, bench_update, env, runner, cfg)
-            timed("iteration", w, bench_iterations, env, runner, cfg)
-            if str(cfg.device).startswith("cuda"):
-                timed("iteration_graph", w, bench_iterations, env, runner, cfg, True)
-                timed("iteration_graph_act", w, bench_iterations, env, runner, cfg, True, True)
-            if cfg.profile_rollouts > 0:
-                timed("profile", w, profile, env, runner, cfg)
-            del env, runner
-        if str(cfg.device).startswith("cuda"):
-            torch.cuda.empty_cache()
+    cuda = str(cfg.device).startswith("cuda")
+    # The act-graph rows run last, after every other row of every size: a capture that fails leaves the process's
+    # CUDA state unusable for whatever follows it (session 31: the act's capture took every later row down with it).
+    for phase in ("main", "graph_act") if cuda else ("main",):
+        for w in cfg.worlds:
+            T = 24
+            if phase == "main":
+                timed("physics", w, bench_physics, cfg, w, cfg.rollouts * T)
+            if time.perf_counter() - start > cfg.budget_s:
+                continue
+            with tempfile.TemporaryDirectory() as log_dir:
+                t0 = time.perf_counter()
+                env, runner = _runner(clips, w, cfg.device, log_dir)
+                print(f"  built env + runner for {w} worlds ({time.perf_counter() - t0:.0f} s)", flush=True)
+                if phase == "main":
+                    timed("env", w, bench_env, env, cfg, cfg.rollouts * T)
+                    timed("env_self_collision", w, bench_env_self_collision, env, clips, cfg, cfg.rollouts * T)
+                    timed("collection", w, bench_collection, env, runner, cfg)
+                    timed("update", w, bench_update, env, runner, cfg)
+                    timed("iteration", w, bench_iterations, env, runner, cfg)
+                    if cuda:
+                        timed("iteration_graph", w, bench_iterations, env, runner, cfg, True)
+                    if cfg.profile_rollouts > 0:
+                        timed("profile", w, profile, env, runner, cfg)
+                else:
+                    timed("collection_graph", w, bench_collection, env, runner, cfg, True)
+                    timed("iteration_graph_act", w, bench_iterations, env, runner, cfg, True, True)
+                del env, runner
+            if cuda:
+                torch.cuda.empty_cache()
     return records
 
 
