@@ -8,6 +8,7 @@
 #      4096 worlds x 64 steps) for CRITIC_MIN minutes (default 1.2);
 #   3. RobotMDM fine-tuned (paper form, Eq. 7) from MDM (default checkpoints/mdm.pt) against that critic for
 #      FT_MIN minutes (default 1.0), lr 3e-5, beta 1e-3, seed 1.
+# POLICY=P skips step 1: P is the policy (issue 17 scope 4: the critic for checkpoints/policy_mocap.pt).
 # The three belong together: the critic predicts this policy's tracking, and RobotMDM is shaped by that critic.
 # $OUT gets policy.pt, critic.pt, robotmdm.pt (each with its .json card) and chain_logs.tgz (timings, logs,
 # progress.csv). Nothing replaces checkpoints/ on the machine; shipping is a decision made on the CPU afterwards
@@ -15,6 +16,7 @@
 # CPU rehearsal (106 s, 7 files, session 14): CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 P_END_S=90 CRITIC_WORLDS=16 CRITIC_STEPS=16
 #   CRITIC_MIN=0.2 FT_MIN=0.1 BATCH=4 TEXTS=runs/full_local/texts.npz POLICY_INIT=checkpoints/policy.pt \
 #   MOCAP=runs/cmu_train NO_ENCODER= OUT=/tmp/chain bash bench/gpu_policy_chain.sh
+# With POLICY=checkpoints/policy_mocap.pt instead of POLICY_INIT/MOCAP/P_END_S (session 31): 30 s, 7 files.
 # (NO_ENCODER= lets the finetune embed the 40-clip library's captions with the local sentence encoder; the GPU
 # machine has none, and the caption cache .gpu/texts.npz holds the 3,600-clip library's.)
 set -uo pipefail
@@ -29,16 +31,25 @@ TORCH_DEV=${DEVICE%%:*}
 LOGS=$W/logs
 mkdir -p "$LOGS"
 POLICY_INIT=${POLICY_INIT:-runs/gpu14/5/policy.pt}
-[ -f "$POLICY_INIT" ] || { echo "POLICY_INIT=$POLICY_INIT: no such file (carry it)"; exit 2; }
+[ -n "${POLICY:-}" ] || [ -f "$POLICY_INIT" ] || { echo "POLICY_INIT=$POLICY_INIT: no such file (carry it)"; exit 2; }
 TEXTS=${TEXTS:-.gpu/texts.npz}
 [ -f "$TEXTS" ] || { echo "TEXTS=$TEXTS: no caption cache (carry .gpu/texts.npz)"; exit 2; }
 
-# 1. Policy.
+# 1. Policy (POLICY=P: take P as it is, e.g. checkpoints/policy_mocap.pt, and only build the library for the critic).
 PW=$W/broad  # the policy script's work folder (library, augmented copies, PPO run)
 PO=$W/p      # and its outputs
-W=$PW OUT=$PO POLICY_INIT="$POLICY_INIT" ANCHOR=${ANCHOR:-1} MOCAP=${MOCAP:-runs/cmu_train} \
-  MOCAP_SHARE=${MOCAP_SHARE:-0.3} END_S=${P_END_S:-300} bash bench/gpu_policy_broad.sh > "$LOGS/policy.log" 2>&1
-echo "policy: exit $? at $(el) s" | tee -a "$LOGS/timing.txt"
+if [ -n "${POLICY:-}" ]; then
+    [ -f "$POLICY" ] || { echo "POLICY=$POLICY: no such file"; exit 2; }
+    mkdir -p "$PO"
+    python cli.py dataset build --out "$PW/lib" --clips "${CLIPS:-3600}" --workers "${WORKERS:-16}" --quiet \
+        > "$LOGS/policy.log" 2>&1 || { echo "dataset build failed"; exit 1; }
+    cp "$POLICY" "$PO/policy.pt" && cp "$POLICY.json" "$PO/policy.pt.json"
+    echo "policy: $POLICY as it is, library built at $(el) s" | tee -a "$LOGS/timing.txt"
+else
+    W=$PW OUT=$PO POLICY_INIT="$POLICY_INIT" ANCHOR=${ANCHOR:-1} MOCAP=${MOCAP:-runs/cmu_train} \
+      MOCAP_SHARE=${MOCAP_SHARE:-0.3} END_S=${P_END_S:-300} bash bench/gpu_policy_broad.sh > "$LOGS/policy.log" 2>&1
+    echo "policy: exit $? at $(el) s" | tee -a "$LOGS/timing.txt"
+fi
 [ -f "$PO/policy.pt" ] || { echo "no policy.pt in $PO"; exit 1; }
 cp "$PO/policy.pt" "$PO/policy.pt.json" "$OUT/"
 LIB=$PW/lib
