@@ -1235,7 +1235,7 @@ def _same_file(a: str, b: str) -> bool:
 
 @command("track")
 def _track(args: argparse.Namespace) -> int:
-    from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
+    from robotmdm.learn.rl.track import TrackConfig, describe_fall, simulate_tracking
     from robotmdm.robot.motion import Motion
 
     motion = Motion.load(args.motion)
@@ -1245,6 +1245,8 @@ def _track(args: argparse.Namespace) -> int:
     line = ", ".join(f"{k} {v:.3f}" for k, v in res.errors.items())
     fell = f"at {res.fall_time_s:.2f} s" if res.fell else "no"
     print(f"{args.motion}: {line}; fell {fell}; mean reward {res.mean_reward:.3f}")
+    if res.fell:
+        print(f"why: {describe_fall(res, motion.features, motion.fps, cfg.task)}")
     if res.fell and "retarget" in motion.meta and _same_file(args.policy, DEFAULT_POLICY):
         print(f"note: imported mocap; the default policy has seen only the procedural library: try --policy "
               f"{MOCAP_POLICY} (fine-tuned on real mocap; docs/TRACKING.md)")  # fmt: skip

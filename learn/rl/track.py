@@ -201,6 +201,44 @@ def simulate_tracking(
     return results
 
 
+FALL_CAUSE_WORDS = {
+    "nonfoot_contact": "a body other than the feet touched the ground",
+    "nan_reset": "the simulation diverged (NaN) and was reset",
+    "height_error": "the root was more than {h:g} m above or below the reference's",
+    "rotation_error": "the root's tilt was more than {r:.0f} deg off the reference's",
+}
+"""What each of ``kernels.tracking.TERMINATION_CAUSES`` means, in words ({h}, {r}: the task's thresholds)."""
+
+
+def describe_fall(result: TrackResult, reference: np.ndarray, fps: float, task: TrackingConfig | None = None) -> str:
+    """Why a tracked motion's first termination happened, in words, with the robot's and the reference's root at that
+    moment: tilt from upright [deg] (the heading-free part of the root's rotation, the quantity the rotation criterion
+    compares), the angle between the two tilts [deg] and root height [m]. ``reference``: the (n, 47) motion tracked,
+    at ``fps``; "" when the robot did not fall."""
+    if not result.fell or result.fall_time_s is None:
+        return ""
+    from robotmdm.robot.motion import ROOT_HEIGHT, ROOT_ROT
+    from robotmdm.robot.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_to_rotvec
+
+    task = task or TrackingConfig()
+    sim = result.features
+    k = min(int(round(result.fall_time_s * fps)), len(sim) - 1)
+    ended = k >= len(reference)  # past the reference's end the environment had moved on to a clip's first frame
+    j = min(k, len(reference) - 1)
+    words = [
+        FALL_CAUSE_WORDS.get(c, c).format(h=task.max_height_error, r=math.degrees(task.max_rot_error))
+        for c in result.fall_causes
+    ] or ["the episode ended"]
+    r_sim, r_ref = sim[k, ROOT_ROT].astype(np.float64), reference[j, ROOT_ROT].astype(np.float64)
+    apart = quat_to_rotvec(quat_mul(quat_conj(quat_from_rotvec(r_sim)), quat_from_rotvec(r_ref)))
+    deg = lambda v: math.degrees(float(np.linalg.norm(v)))  # noqa: E731
+    where = "its last frame, " if ended else ""
+    return (
+        f"{'; '.join(words)} (robot: tilt {deg(r_sim):.0f} deg, root {sim[k, ROOT_HEIGHT]:.2f} m; reference, "
+        f"{where}tilt {deg(r_ref):.0f} deg, root {reference[j, ROOT_HEIGHT]:.2f} m; tilts {deg(apart):.0f} deg apart)"
+    )
+
+
 @dataclass
 class EvaluateTrackingConfig:
     """Table 3 protocol."""
