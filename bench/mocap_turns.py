@@ -1,7 +1,8 @@
 """How real mocap turns, and where a policy falls on it (issue #17): heading statistics per motion set, and per
 motion the fall time of each policy, optionally over the shared BVH clips imported with each projection variant.
 
-For every set ``NAME=DATASET`` (its train split, clips without injected defects; ``@N``: the first N):
+For every set ``NAME=DATASET`` (its train split, clips without injected defects or, with ``--with-flagged``, all;
+``@N``: the first N):
 * the root's heading psi(t) (heading_decompose of the root orientation, unwrapped): yaw rate |dpsi/dt| p50 / p95 /
   p99 [rad/s] over all frames, the heading range max - min per clip (median) [deg], and, over frames where the root
   travels faster than 0.2 m/s over 1 s (a gait cycle), how far that travel direction is off the heading (p50 /
@@ -9,9 +10,10 @@ For every set ``NAME=DATASET`` (its train split, clips without injected defects;
   ground for at least 3 frames), p50 / p90 [deg]; and how flat a planted sole stands: its tilt from the ground plane
   on planted frames, p50 / p95 [deg], and the share of planted frames over 3 deg (the robot's rigid soles stand flat;
   retargeted human feet roll over heel and toes, ``import-bvh --flat-feet``);
-* with ``--policies``: per motion, tracked once from its first frame on the nominal robot (seed 0), the fall time
-  [s] or None when it stands (:func:`robotmdm.learn.rl.track.simulate_tracking`), and the fall rate over
-  ``--episodes`` 5-s episodes (:func:`robotmdm.learn.rl.track.evaluate_tracking`, as `evaluate tracking` prints).
+* with ``--policies``: per motion, tracked once from its first frame on the nominal robot (seed 0; ``--track-seconds``
+  long, default its own duration; :func:`robotmdm.learn.rl.track.simulate_tracking`), the fall time [s] or None when
+  it stands, why it ended (:func:`robotmdm.learn.rl.track.describe_fall`), and the fall rate over ``--episodes``
+  5-s episodes (:func:`robotmdm.learn.rl.track.evaluate_tracking`, as `evaluate tracking` prints).
 
 ``--import-variants BVH_DIR CAPTIONS OUT`` first imports the BVH files once per projection variant (default,
 ``no_project``, ``no_smoothing``, ``speed_accel_off``, ``rebalance``; robot/mocap/feasibility.py FeasibilityConfig)
@@ -121,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policies", nargs="*", default=[], help="NAME=CHECKPOINT ... (per-motion fall times)")
     ap.add_argument("--import-variants", nargs=3, metavar=("BVH_DIR", "CAPTIONS", "OUT"), default=None)
     ap.add_argument("--episodes", type=int, default=256, help="5-s episodes of each fall rate (default: 256)")
+    ap.add_argument("--track-seconds", type=float, default=None,
+                    help="per-motion tracking this long [s] (default: each motion's own duration)")  # fmt: skip
+    ap.add_argument("--with-flagged", action="store_true",
+                    help="keep the clips an import flagged (meta 'defects'), statistics and rows alike")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "mocap_turns_cpu.json"))
     args = ap.parse_args(argv)
     sets = name_value_pairs(args.sets, "--sets", "NAME=DATASET[@N]") if args.sets else {}
@@ -134,18 +140,25 @@ def main(argv: list[str] | None = None) -> int:
     if not sets:
         raise InputError("give --sets NAME=DATASET ... or --import-variants BVH_DIR CAPTIONS OUT")
     policies = name_value_pairs(args.policies, "--policies", "NAME=CHECKPOINT") if args.policies else {}
+    if policies:
+        from robotmdm.learn.rl.track import check_track_seconds
+
+        check_track_seconds(args.track_seconds, "--track-seconds")
     doc: dict = {"command": "python bench/mocap_turns.py " + " ".join(sys.argv[1:] if argv is None else argv),
                  "sets": {}}  # fmt: skip
     for name, spec in sets.items():
         path, _, n = spec.partition("@")
-        clips = [c for c in load_dataset(path).split("train") if not c.meta.get("defects")][: int(n) if n else None]
+        clips = [c for c in load_dataset(path).split("train") if args.with_flagged or not c.meta.get("defects")]
+        clips = clips[: int(n) if n else None]
         if not clips:
-            raise InputError(f"--sets {name}={spec}: no train clips without defects")
+            which = "" if args.with_flagged else " without defects"
+            raise InputError(f"--sets {name}={spec}: no train clips{which}")
         row = heading_stats(clips)
         if policies:
             from robotmdm.learn.rl.track import (
                 EvaluateTrackingConfig,
                 TrackConfig,
+                describe_fall,
                 evaluate_tracking,
                 simulate_tracking,
             )
@@ -153,11 +166,12 @@ def main(argv: list[str] | None = None) -> int:
             fs, fps = [c.features for c in clips], clips[0].fps
             ids = [str(c.meta.get("clip_id", k)) for k, c in enumerate(clips)]
             for pol, ckpt in policies.items():
-                res = simulate_tracking(ckpt, fs, fps, TrackConfig(device="cpu", seed=0))
+                res = simulate_tracking(ckpt, fs, fps, TrackConfig(device="cpu", seed=0, seconds=args.track_seconds))
                 ev = evaluate_tracking(ckpt, fs, fps, EvaluateTrackingConfig(
                     episodes=args.episodes, episode_seconds=5.0, device="cpu", seed=0, progress=False))  # fmt: skip
                 row.setdefault("policies", {})[pol] = {
                     "fall_time_s": {i: (r.fall_time_s if r.fell else None) for i, r in zip(ids, res)},
+                    "why": {i: describe_fall(r, f, fps) for i, r, f in zip(ids, res, fs) if r.fell},
                     "fall_rate_5s": ev["fall_rate"],
                 }
         doc["sets"][name] = row

@@ -49,8 +49,8 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
   orientation and the feet their place), together with a crouch d(t) = D e(t) (knee +d, hip and ankle pitch -d / 2
   each, as the crouch above); then the body is moved back over the feet where the robot's CoM leaves them
   (robot.mocap.retarget.rebalance: a smooth horizontal shift of the upper body, feet pinned, IK re-solved). Real mocap
-  bends the pelvis 65-76 deg forward to pick something up or wash (the CMU held-out subjects), fast and with the knees
-  bent; the library's deepest bow is 46 deg, slow and straight-legged (docs/TRACKING.md, session 31). Its draws come
+  bends the pelvis about 80 deg forward to pick something up or wash (the CMU held-out subjects), fast, knees bent;
+  the library's deepest bow is 46 deg, slow and straight-legged (docs/TRACKING.md, session 31). Its draws come
   from a stream of its own (a third ``rng.spawn``, after the turn's);
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
 

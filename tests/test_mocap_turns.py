@@ -60,8 +60,17 @@ def test_rows_per_motion_and_bad_input(tmp_path):
     row = json.loads(out.read_text())["sets"]["lib"]
     assert row["clips"] == 2 and set(row["policies"]["p"]["fall_time_s"]) == {"s", "t"}
     assert 0.0 <= row["policies"]["p"]["fall_rate_5s"]["mean"] <= 1.0
+    assert set(row["policies"]["p"]["why"]) == {i for i, t in row["policies"]["p"]["fall_time_s"].items() if t}
     with pytest.raises(InputError, match="give --sets"):
         bench.main(["--out", str(out)])
+    # A flagged clip is left out unless --with-flagged; the per-motion tracking runs --track-seconds long.
+    flagged = Clip(clips[0].features, ["s"], "train", {"clip_id": "f", "defects": ["joint_limits"]}, 30.0)
+    write_dataset(tmp_path / "ds2", [clips[1], flagged], {})
+    two = ["--sets", f"lib={tmp_path / 'ds2'}", "--out", str(out)]
+    assert bench.main(two) == 0 and json.loads(out.read_text())["sets"]["lib"]["clips"] == 1
+    assert bench.main([*two, "--with-flagged"]) == 0 and json.loads(out.read_text())["sets"]["lib"]["clips"] == 2
+    with pytest.raises(InputError, match="--track-seconds"):
+        bench.main([*two, "--policies", "p=checkpoints/policy.pt", "--track-seconds", "-1"])
 
 
 def test_sole_tilt_statistic_knows_a_flat_stance_from_a_tilted_one():

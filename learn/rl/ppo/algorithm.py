@@ -128,8 +128,8 @@ class PPO:
         to keep them (the env and the storage do)."""
         graphed = self._graphed_act(obs) if update_normalizer else None
         if graphed is not None:
-            # The noise is drawn here, eagerly, and read by the graph: no sampler inside the capture (GraphedStep).
-            graphed(obs, torch.randn(graphed.inputs[1].shape, device=self.device))
+            # The noise is drawn here, eagerly, straight into the graph's input (no sampler inside the capture).
+            graphed(obs, graphed.inputs[1].normal_())
         else:
             self._act_step(obs, update_normalizer)
         self._pending = dict(self._act_out)

@@ -67,7 +67,8 @@ class GraphedStep:
         for x, buf in zip(xs, self.inputs):
             if x.shape != buf.shape:
                 raise ValueError(f"GraphedStep: input shape {tuple(x.shape)}, captured for {tuple(buf.shape)}")
-            buf.copy_(x)
+            if x is not buf:  # a caller may fill an input in place (the act's noise): nothing to copy then
+                buf.copy_(x)
         device = self.inputs[0].device
         if self.graph is None and self._eager_calls < self.warmup:
             # Warm-up on a side stream: lazy initialisations (cuBLAS workspaces, autograd's and the optimiser's
