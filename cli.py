@@ -1376,8 +1376,10 @@ def _add_controller(sub) -> None:
     )
     x.add_argument("--opset", type=positive_int, default=17, help="ONNX opset")
 
-    x = sub.add_parser("export-model", help="slim MDM / RobotMDM / evaluator checkpoint (weights only) to ship")
-    x.add_argument("checkpoint", help="training checkpoint (train-mdm, finetune or train-evaluator)")
+    x = sub.add_parser(
+        "export-model", help="slim MDM / RobotMDM / evaluator / critic checkpoint (weights only) to ship"
+    )
+    x.add_argument("checkpoint", help="training checkpoint (train-mdm, finetune, train-evaluator or train-critic)")
     x.add_argument("--out", type=output_file, required=True, help="slim checkpoint to write (a .json card beside it)")
     x.add_argument(
         "--dtype",

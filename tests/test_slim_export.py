@@ -1,17 +1,26 @@
-"""Slim exports (learn/app/export.py) of MDM, RobotMDM and the evaluator: smaller, load with the same
+"""Slim exports (learn/app/export.py) of MDM, RobotMDM, the evaluator and the critic: smaller, load with the same
 loaders, give the same outputs to float16 rounding, and refuse to be resumed."""
 
 from __future__ import annotations
 
 import pytest
 import torch
-from test_finetune import mdm_and_finetune, save_critic, velocity_critic
+from test_critic import synthetic
+from test_finetune import mdm_and_finetune
 
 import cli
 from robotmdm.learn.app.export import export_slim
-from robotmdm.learn.checkpoint import INT8_MIN_NUMEL, dequantize_int8, load_checkpoint, quantize_int8, read_card
+from robotmdm.learn.checkpoint import (
+    INT8_MIN_NUMEL,
+    dequantize_int8,
+    load_checkpoint,
+    quantize_int8,
+    read_card,
+    save_checkpoint,
+)
 from robotmdm.learn.diffusion.train_mdm import load_mdm, train_mdm
 from robotmdm.learn.evaluation.evaluator import EvaluatorConfig, TrainEvaluatorConfig, load_evaluator, train_evaluator
+from robotmdm.learn.rl.critic import CriticConfig, load_critic, train_critic
 from robotmdm.robot.errors import InputError
 
 
@@ -75,10 +84,46 @@ def test_slim_refuses_resume_and_bad_inputs(trained, tmp_path):
         train_mdm(cfg, clips=clips)
     with pytest.raises(InputError, match="float16"):
         export_slim(base.out, tmp_path / "x.pt", dtype="int4")
-    save_critic(tmp_path / "critic.pt", velocity_critic())
-    with pytest.raises(InputError, match="motion_critic"):
-        export_slim(tmp_path / "critic.pt", tmp_path / "y.pt")
     assert read_card(dst)["exported_from"]["file"] == "mdm.pt"
+    save_checkpoint(tmp_path / "policy.pt", "ppo_policy", {"model": {}}, {})
+    with pytest.raises(InputError, match="not 'ppo_policy'"):
+        export_slim(tmp_path / "policy.pt", tmp_path / "y.pt")
+
+
+def _small_critic(log_dir, **kw) -> CriticConfig:
+    return CriticConfig(future_frames=1, hidden=(32, 32), batch_size=64, num_epochs=2, log_dir=str(log_dir),
+                        progress=False, **kw)  # fmt: skip
+
+
+def test_critic_export_is_smaller_matches_and_refuses_resume(tmp_path):
+    """A trained critic (with Adam's moments) exports to about a third of its size; the export loads with
+    load_critic and predicts the same returns to float16 rounding (float32: exactly), its normaliser kept bit for
+    bit; train-critic refuses to resume from it and warm-starts from it."""
+    torch.set_num_threads(1)
+    cfg = _small_critic(tmp_path / "run", max_iterations=2)
+    full_path = train_critic(cfg, synthetic(8, 16, 1, seed=0)).checkpoint
+    windows = synthetic(4, 8, 1, seed=1).windows
+    full = load_critic(full_path)
+    for dtype, tol in (("float16", 5e-3), ("float32", 0.0)):
+        dst = export_slim(full_path, tmp_path / f"critic_{dtype}.pt", dtype=dtype)
+        assert dst.stat().st_size < 0.45 * full_path.stat().st_size
+        card = read_card(dst)
+        assert (
+            card["slim"]
+            and card["parameter_dtype"] == dtype
+            and card["iterations"] == read_card(full_path)["iterations"]
+        )
+        slim = load_critic(dst)
+        for (name, b_full), (_, b_slim) in zip(full.named_buffers(), slim.named_buffers(), strict=True):
+            assert torch.equal(b_full, b_slim), name
+        with torch.no_grad():
+            a, b = full(windows), slim(windows)
+        err = float((a - b).abs().max() / a.abs().max())
+        assert err <= tol and (dtype == "float32" or err > 0), (dtype, err)
+    with pytest.raises(InputError, match="slim export"):
+        train_critic(_small_critic(tmp_path / "run", max_iterations=4), synthetic(8, 16, 1, seed=0), resume=dst)
+    warm = train_critic(_small_critic(tmp_path / "warm", max_iterations=1, init=str(dst)), synthetic(8, 16, 1, seed=0))
+    assert warm.checkpoint.is_file() and card["exported_from"]["file"] == full_path.name
 
 
 def test_cli_export_model(trained, tmp_path, capsys):

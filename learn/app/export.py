@@ -7,7 +7,9 @@ weights they read:
 
 - ``mdm`` (MDM and RobotMDM): the EMA weights (``state['ema']['model']``), the model and diffusion
   configs, the data hash and the step count;
-- ``evaluator``: the weights and the model config.
+- ``evaluator``: the weights and the model config;
+- ``motion_critic`` (the critic of Eq. 7): the weights with its feature normaliser and the architecture (a training
+  checkpoint also holds Adam's two moments, twice the weights again: 2.5 MB of which 0.8 MB are the weights).
 
 Floating-point *parameters* are stored as float16 by default (half the size; the relative rounding
 error 2^-11 ~ 5e-4 is far below the spread between training runs); buffers (the feature
@@ -29,6 +31,8 @@ from typing import Any
 import torch
 
 from robotmdm.learn.checkpoint import load_checkpoint, quantize_int8, read_card, save_checkpoint
+from robotmdm.learn.rl.critic import CHECKPOINT_KIND as CRITIC_KIND
+from robotmdm.learn.rl.critic import MotionCritic, full_arch
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, sha256_file
 
@@ -51,6 +55,9 @@ def _param_names(kind: str, state: dict[str, Any]) -> set[str]:
         from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 
         module = MDM(MDMConfig.from_dict(state["model_config"]))
+    elif kind == CRITIC_KIND:
+        a = full_arch(state["arch"])
+        module = MotionCritic(a["future_frames"], tuple(a["hidden"]), a["activation"], a["members"], a["kappa"])
     else:
         from robotmdm.learn.evaluation.evaluator import Evaluator, EvaluatorConfig
 
@@ -59,7 +66,8 @@ def _param_names(kind: str, state: dict[str, Any]) -> set[str]:
 
 
 def export_slim(src: str | Path, dst: str | Path, dtype: str = "float16", captions: bool = True) -> Path:
-    """Write the slim export of an ``mdm`` or ``evaluator`` checkpoint ``src`` to ``dst`` (atomic, with card).
+    """Write the slim export of an ``mdm``, ``evaluator`` or ``motion_critic`` checkpoint ``src`` to ``dst`` (atomic,
+    with card).
 
     ``captions``: also copy the training-caption index ``<src>.captions.npz`` (train-mdm's, read by
     ``generate`` for a prompt's nearest captions) to ``<dst>.captions.npz`` when it exists.
@@ -67,13 +75,13 @@ def export_slim(src: str | Path, dst: str | Path, dtype: str = "float16", captio
     if dtype not in DTYPES:
         raise InputError(f"--dtype {dtype}: must be one of {', '.join(DTYPES)}")
     kind = read_card(src).get("kind")
-    if kind not in ("mdm", "evaluator"):
-        raise InputError(f"{src}: slim export handles 'mdm' and 'evaluator' checkpoints, not {kind!r}")
+    if kind not in ("mdm", "evaluator", CRITIC_KIND):
+        raise InputError(f"{src}: slim export handles 'mdm', 'evaluator' and '{CRITIC_KIND}' checkpoints, not {kind!r}")
     state, card = load_checkpoint(src, kind)
     if "refiner" in state:
         raise InputError(f"{src}: a composed checkpoint (compose-models) is already slim; export its parts instead")
     names = _param_names(kind, state)
-    keep = ("model_config", "data_hash", "step", "wall_time_s")
+    keep = ("model_config", "data_hash", "step", "wall_time_s", "arch", "iteration", "samples")
     slim: dict[str, Any] = {k: state[k] for k in keep if k in state}
     weights = state["ema"]["model"] if kind == "mdm" else state["model"]
     if dtype == "int8":

@@ -40,7 +40,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, save_checkpoint
+from robotmdm.learn.checkpoint import check_shapes, load_checkpoint, refuse_slim_resume, save_checkpoint
 from robotmdm.learn.normalization import FeatureNormalizer
 from robotmdm.learn.rl.ppo.networks import MLP
 from robotmdm.learn.rl.ppo.runner import latest_checkpoint, rng_state, seed_everything, set_rng_state
@@ -539,6 +539,7 @@ def train_critic(
                 raise InputError(f"{path}: no critic checkpoint to resume from")
             path = found
         state, card = _load_weights(critic, path, device)
+        refuse_slim_resume(path, state)
         opt.load_state_dict(state["optimizer"])
         iteration, samples = int(state["iteration"]), int(state["samples"])
         wall_time_s, metrics = float(state["wall_time_s"]), dict(card.get("metrics", {}))
