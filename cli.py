@@ -1326,8 +1326,9 @@ def _add_controller(sub) -> None:
         "default on, --no-cuda-graph-update for the eager update)",
     )  # fmt: skip
     t.add_argument(
-        "--cuda-graph-act", action=argparse.BooleanOptionalAction, default=False,
-        help="on CUDA, replay the rollout's policy inference from a CUDA graph (default off: not yet measured)",
+        "--cuda-graph-act", action=argparse.BooleanOptionalAction, default=True,
+        help="on CUDA, replay the rollout's policy inference from a CUDA graph (the same actions' distribution, "
+        "less launch overhead; default on, --no-cuda-graph-act for the eager act)",
     )  # fmt: skip
     t.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")

@@ -78,9 +78,9 @@ class TrainPolicyConfig:
     cuda_graph_update: bool = True
     """On CUDA, replay PPO's minibatch steps from a CUDA graph (PPOConfig.cuda_graph_update): the same updates,
     less host overhead (bench/ppo_throughput.py's ``update`` row measures it). False: the eager update."""
-    cuda_graph_act: bool = False
-    """On CUDA, replay the rollout's inference (PPO.act) from a CUDA graph (PPOConfig.cuda_graph_act; off until a
-    card has measured it: bench/ppo_throughput.py's ``collection_graph`` row)."""
+    cuda_graph_act: bool = True
+    """On CUDA, replay the rollout's inference (PPO.act) from a CUDA graph (PPOConfig.cuda_graph_act;
+    bench/ppo_throughput.py's ``collection_graph`` row). False: the eager act."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, reward, terminations, episode length."""
     runner: Any = field(default_factory=_default_runner)

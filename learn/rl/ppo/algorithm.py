@@ -61,10 +61,11 @@ class PPOConfig:
     """On CUDA (one process), replay each minibatch step of the update from a CUDA graph (learn/rl/ppo/
     graphed_step.py): the same maths without the host's per-kernel launch cost (3.9x faster updates at 4,096
     worlds on an H200, docs/RESULTS.md session 30). No effect on the CPU or in a process group."""
-    cuda_graph_act: bool = False
+    cuda_graph_act: bool = True
     """On CUDA (one process), replay the rollout's ``act`` (normaliser update, actor and critic forward, sampling,
-    log-probabilities, the anchor's mean) from a CUDA graph: each policy step's inference at one launch. Off until
-    a card has measured it (bench/ppo_throughput.py's ``collection_graph`` row). No effect on the CPU."""
+    log-probabilities, the anchor's mean) from a CUDA graph: each policy step's inference at one launch (collection
+    1.27x faster at 4,096 worlds on an H100, fine-tunes 1.30x: docs/RESULTS.md, session 32). No effect on the CPU or
+    in a process group."""
     anchor_coef: float = 0.0
     """Weight c_a of the anchor term (a behaviour-regularised fine-tune, see :meth:`PPO.set_anchor`):
     L += c_a E_w[KL(pi_anchor(.|s) || pi(.|s))] over the samples the anchor's mask selects. 0: off."""
