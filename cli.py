@@ -1118,8 +1118,8 @@ def _add_robotmdm(sub) -> None:
 # ----------------------------------------------------------------------------------------------
 # tracking controller (PPO) and critic (Alg. 1)
 # ----------------------------------------------------------------------------------------------
-DEFAULT_POLICY = _shipped("policy.pt")
-MOCAP_POLICY = _shipped("policy_mocap.pt")  # fine-tuned on real mocap (issue 17); not yet the critic's policy
+DEFAULT_POLICY = _shipped("policy.pt")  # fine-tuned on the library, augmented copies and real mocap (issue 17)
+LIBRARY_POLICY = _shipped("policy_library.pt")  # the paper's recipe: the procedural library only (default until s32)
 
 
 @command("train-policy")
@@ -1247,9 +1247,9 @@ def _track(args: argparse.Namespace) -> int:
     print(f"{args.motion}: {line}; fell {fell}; mean reward {res.mean_reward:.3f}")
     if res.fell:
         print(f"why: {describe_fall(res, motion.features, motion.fps, cfg.task)}")
-    if res.fell and "retarget" in motion.meta and _same_file(args.policy, DEFAULT_POLICY):
-        print(f"note: imported mocap; the default policy has seen only the procedural library: try --policy "
-              f"{MOCAP_POLICY} (fine-tuned on real mocap; docs/TRACKING.md)")  # fmt: skip
+    if res.fell and "retarget" in motion.meta and _same_file(args.policy, LIBRARY_POLICY):
+        print(f"note: imported mocap; this policy has seen only the procedural library: the default --policy "
+              f"{DEFAULT_POLICY} was fine-tuned on real mocap (docs/TRACKING.md)")  # fmt: skip
     if args.critic:
         from robotmdm.learn.rl.critic import load_critic, realism
 

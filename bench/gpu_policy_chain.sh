@@ -8,7 +8,7 @@
 #      4096 worlds x 64 steps) for CRITIC_MIN minutes (default 1.2);
 #   3. RobotMDM fine-tuned (paper form, Eq. 7) from MDM (default checkpoints/mdm.pt) against that critic for
 #      FT_MIN minutes (default 1.0), lr 3e-5, beta 1e-3, seed 1.
-# POLICY=P skips step 1: P is the policy (issue 17 scope 4: the critic for checkpoints/policy_mocap.pt).
+# POLICY=P skips step 1: P is the policy (issue 17 scope 4: session 32's critic_mocap.pt for the mocap policy).
 # The three belong together: the critic predicts this policy's tracking, and RobotMDM is shaped by that critic.
 # $OUT gets policy.pt, critic.pt, robotmdm.pt (each with its .json card) and chain_logs.tgz (timings, logs,
 # progress.csv). Nothing replaces checkpoints/ on the machine; shipping is a decision made on the CPU afterwards
@@ -16,7 +16,7 @@
 # CPU rehearsal (106 s, 7 files, session 14): CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 P_END_S=90 CRITIC_WORLDS=16 CRITIC_STEPS=16
 #   CRITIC_MIN=0.2 FT_MIN=0.1 BATCH=4 TEXTS=runs/full_local/texts.npz POLICY_INIT=checkpoints/policy.pt \
 #   MOCAP=runs/cmu_train NO_ENCODER= OUT=/tmp/chain bash bench/gpu_policy_chain.sh
-# With POLICY=checkpoints/policy_mocap.pt instead of POLICY_INIT/MOCAP/P_END_S (session 31): 30 s, 7 files.
+# With POLICY=checkpoints/policy.pt instead of POLICY_INIT/MOCAP/P_END_S (session 31): 30 s, 7 files.
 # (NO_ENCODER= lets the finetune embed the 40-clip library's captions with the local sentence encoder; the GPU
 # machine has none, and the caption cache .gpu/texts.npz holds the 3,600-clip library's.)
 set -uo pipefail
@@ -35,7 +35,7 @@ POLICY_INIT=${POLICY_INIT:-runs/gpu14/5/policy.pt}
 TEXTS=${TEXTS:-.gpu/texts.npz}
 [ -f "$TEXTS" ] || { echo "TEXTS=$TEXTS: no caption cache (carry .gpu/texts.npz)"; exit 2; }
 
-# 1. Policy (POLICY=P: take P as it is, e.g. checkpoints/policy_mocap.pt, and only build the library for the critic).
+# 1. Policy (POLICY=P: take P as it is, e.g. checkpoints/policy.pt, and only build the library for the critic).
 PW=$W/broad  # the policy script's work folder (library, augmented copies, PPO run)
 PO=$W/p      # and its outputs
 if [ -n "${POLICY:-}" ]; then

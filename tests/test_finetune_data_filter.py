@@ -134,5 +134,9 @@ def test_policy_tracker_is_simulate_tracking():
     expected = simulate_tracking(str(POLICY), motions, config=TrackConfig(device="cpu"))
     fell, reward = policy_tracker(str(POLICY), "cpu", batch=2)(motions)
     assert fell.tolist() == [r.fell for r in expected] and not fell[0]  # the robot stands
-    # Other batch sizes round the float32 simulation differently (1e-6 relative here).
-    np.testing.assert_allclose(reward, [r.mean_reward for r in expected], rtol=1e-4)
+    # Other batch sizes round the float32 simulation (and the policy's matrix products) differently: 1e-6 relative on
+    # the motions the robot stands through, 2e-4 on the defective jump it falls on (rounding grows along a fall).
+    want = np.array([r.mean_reward for r in expected])
+    stands = ~fell
+    np.testing.assert_allclose(reward[stands], want[stands], rtol=1e-5)
+    np.testing.assert_allclose(reward[~stands], want[~stands], rtol=2e-3)
