@@ -1131,7 +1131,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         seed=args.seed, minutes=args.minutes, max_iterations=args.max_iterations, resume=not args.no_resume,
         randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init, extra_motions=args.extra_motions,
         extra_repeat=args.extra_repeat, anchor_coef=args.anchor_coef, cuda_graph_update=args.cuda_graph_update,
-        cuda_graph_act=args.cuda_graph_act,
+        cuda_graph_act=args.cuda_graph_act, cuda_graph_store=args.cuda_graph_store,
     )  # fmt: skip
     res = train_policy(cfg)
     print(
@@ -1329,6 +1329,10 @@ def _add_controller(sub) -> None:
         "--cuda-graph-act", action=argparse.BooleanOptionalAction, default=True,
         help="on CUDA, replay the rollout's policy inference from a CUDA graph (the same actions' distribution, "
         "less launch overhead; default on, --no-cuda-graph-act for the eager act)",
+    )  # fmt: skip
+    t.add_argument(
+        "--cuda-graph-store", action=argparse.BooleanOptionalAction, default=False,
+        help="with the graphed act, write its outputs into the rollout storage inside the graph (default off)",
     )  # fmt: skip
     t.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0 (default: CUDA where present)")
     t.add_argument("--seed", type=nonneg_int, default=0, help="random seed")

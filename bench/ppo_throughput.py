@@ -11,7 +11,8 @@ procedural clips (robot/library):
 - ``collection``: the rollout loop with the policy in it (``PPO.act``: normaliser update,
   inference, sampling; ``env.step``; ``PPO.process_env_step``: storage), num_steps_per_env steps
   per rollout, storage cleared between rollouts; ``collection_graph`` (CUDA): the same with ``act`` replayed from
-  a CUDA graph (``PPOConfig.cuda_graph_act``);
+  a CUDA graph (``PPOConfig.cuda_graph_act``); ``collection_graph_store`` (CUDA): and the storage's writes of the
+  act's outputs inside that graph (``PPOConfig.cuda_graph_store``);
 - ``update``: ``PPO.update`` alone on one rollout (5 epochs x 4 minibatches), eager and, on CUDA, replayed
   from a CUDA graph (``PPOConfig.cuda_graph_update``) in alternating blocks; env-steps/s = rollout samples /
   update time;
@@ -219,10 +220,11 @@ def _ppo_flags(pcfg, **flags):
             setattr(pcfg, k, v)
 
 
-def bench_collection(env, runner, cfg: PpoBenchConfig, graph_act: bool = False) -> dict:
-    """The rollout loop; ``graph_act``: with PPOConfig.cuda_graph_act on (the stage ``collection_graph``)."""
+def bench_collection(env, runner, cfg: PpoBenchConfig, graph_act: bool = False, graph_store: bool = False) -> dict:
+    """The rollout loop; ``graph_act``: with PPOConfig.cuda_graph_act on (the stage ``collection_graph``), and
+    ``graph_store`` with PPOConfig.cuda_graph_store too (``collection_graph_store``)."""
     alg, T = runner.alg, runner.cfg.num_steps_per_env
-    with _ppo_flags(alg.cfg, cuda_graph_act=graph_act):
+    with _ppo_flags(alg.cfg, cuda_graph_act=graph_act, cuda_graph_store=graph_store):
         obs = env.reset()
         obs = _collect(env, alg, obs, T)  # warm-up rollout
         alg.storage.clear()
@@ -233,7 +235,8 @@ def bench_collection(env, runner, cfg: PpoBenchConfig, graph_act: bool = False) 
             alg.storage.clear()
         _sync(cfg.device)
         rate = cfg.rollouts * T * env.num_envs / (time.perf_counter() - t0)
-    return {"stage": "collection_graph" if graph_act else "collection", "env_steps_per_s": rate, "num_steps_per_env": T}
+    stage = ("collection_graph_store" if graph_store else "collection_graph") if graph_act else "collection"
+    return {"stage": stage, "env_steps_per_s": rate, "num_steps_per_env": T}
 
 
 def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
@@ -241,11 +244,12 @@ def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
     (PPOConfig.cuda_graph_update), in alternating blocks: ms per update and the ratio. The parameters move
     (each update is a real one, on the same rollout), the work per update does not."""
     alg, T = runner.alg, runner.cfg.num_steps_per_env
-    obs = _collect(env, alg, env.reset(), T)
+    with _ppo_flags(alg.cfg, cuda_graph_act=False):
+        obs = _collect(env, alg, env.reset(), T)
     alg.compute_returns(obs)
     modes = (False, True) if str(cfg.device).startswith("cuda") else (False,)
     times: dict[bool, list[float]] = {m: [] for m in modes}
-    with _ppo_flags(alg.cfg, cuda_graph_update=False):
+    with _ppo_flags(alg.cfg, cuda_graph_update=False, cuda_graph_act=False):  # act graphs: the last phase only
         for block in range(4):
             for m in modes:
                 alg.cfg.cuda_graph_update = m
@@ -312,7 +316,7 @@ def profile(env, runner, cfg: PpoBenchConfig) -> dict:
     alg, T = runner.alg, runner.cfg.num_steps_per_env
     obs = env.reset()
     steps = cfg.profile_rollouts * T
-    with env.rollout.profiling() as sim_times:
+    with env.rollout.profiling() as sim_times, _ppo_flags(alg.cfg, cuda_graph_act=False):
         for _ in range(cfg.profile_rollouts):
             obs = _collect(env, alg, obs, T, timer)
             with timer("compute_returns (GAE)"):
@@ -432,6 +436,7 @@ def run(cfg: PpoBenchConfig, save) -> list[dict]:
                         timed("profile", w, profile, env, runner, cfg)
                 else:
                     timed("collection_graph", w, bench_collection, env, runner, cfg, True)
+                    timed("collection_graph_store", w, bench_collection, env, runner, cfg, True, True)
                     timed("iteration_graph_act", w, bench_iterations, env, runner, cfg, True, True)
                 del env, runner
             if cuda:
@@ -446,6 +451,7 @@ def print_table(records: list[dict]) -> None:
         "env_self_collision",
         "collection",
         "collection_graph",
+        "collection_graph_store",
         "update",
         "iteration",
         "iteration_graph",

@@ -126,3 +126,5 @@ def test_train_policy_graph_update_flag():
     assert parse(["train-policy", "--no-cuda-graph-update"]).cuda_graph_update is False
     assert parse(["train-policy"]).cuda_graph_act is True
     assert parse(["train-policy", "--no-cuda-graph-act"]).cuda_graph_act is False
+    assert parse(["train-policy"]).cuda_graph_store is False
+    assert parse(["train-policy", "--cuda-graph-store"]).cuda_graph_store is True

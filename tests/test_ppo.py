@@ -177,6 +177,34 @@ def test_storage_minibatches_cover_rollout():
     assert sorted(torch.cat([b.observations[:, 0] for b in batches[:3]]).tolist()) == [0.0] * 4 + [1.0] * 4 + [2.0] * 4
 
 
+@pytest.mark.parametrize("anchor", [False, True])
+def test_storage_written_in_two_parts_is_the_one_part_storage(anchor):
+    """write_act at the device-side cursor then add_outcome (the graphed act with cuda_graph_store) fills every
+    buffer as add does, over a whole rollout and after a clear; a full storage refuses more."""
+    g = torch.Generator().manual_seed(0)
+    one, two = (RolloutStorage(num_envs=5, num_steps=4, num_obs=3, num_actions=2) for _ in range(2))
+    if anchor:
+        one.enable_anchor(), two.enable_anchor()
+    names = ["observations", "actions", "values", "log_probs", "mu", "sigma", "rewards", "dones"]
+    names += ["anchor_mu", "anchor_w"] if anchor else []
+    for rollout in range(2):
+        for _ in range(4):
+            obs, act, mu, sigma = (torch.randn(5, k, generator=g) for k in (3, 2, 2, 2))
+            values, log_probs, rewards, dones, w = (torch.randn(5, generator=g) for _ in range(5))
+            extra = (torch.randn(5, 2, generator=g), w) if anchor else (None, None)
+            one.add(obs, act, rewards, dones, values, log_probs, mu, sigma, *extra)
+            assert int(two.cursor) == two.step
+            two.write_act(obs, act, values, log_probs, mu, sigma, *extra)
+            two.add_outcome(rewards, dones)
+        assert one.step == two.step == 4 and not two.has_room() and int(two.cursor) == 4
+        for name in names:
+            assert torch.equal(getattr(one, name), getattr(two, name)), (rollout, name)
+        with pytest.raises(RuntimeError, match="full"):
+            two.add_outcome(rewards, dones)
+        one.clear(), two.clear()
+        assert two.step == 0 and int(two.cursor) == 0 and two.has_room()
+
+
 # ---------------------------------------------------------------------------------------------
 # learning, resume, budget, checkpoints
 # ---------------------------------------------------------------------------------------------
@@ -487,6 +515,40 @@ def test_cuda_graph_act_is_the_eager_act_on_the_cpu():
         for k in a:
             assert torch.equal(a[k], b[k]), k
     assert torch.equal(runs[False][1], runs[True][1])
+
+
+@pytest.mark.cuda
+@pytest.mark.parametrize("anchor", [False, True])
+def test_cuda_graph_store_fills_the_storage_as_the_eager_step(anchor):
+    """The act graph that also writes the storage (PPOConfig.cuda_graph_store): after a rollout with the same
+    observations, rewards and dones, its storage holds what the eager act and process_env_step store, to the
+    graph's rounding (actions and log-probabilities: of its own noise, so compared with the stored means, stds and
+    each other), over two rollouts (the cursor restarts at the clear)."""
+    if not torch.cuda.is_available():
+        pytest.skip("torch has no CUDA")
+    algs = {graph: _small_ppo("cuda", anchor, cuda_graph_act=graph, cuda_graph_store=graph) for graph in (False, True)}
+    g = torch.Generator().manual_seed(4)
+    for _rollout in range(2):
+        for _ in range(8):
+            obs = torch.randn(64, 20, generator=g).cuda()
+            rewards, dones = torch.randn(64, generator=g).cuda(), (torch.rand(64, generator=g) < 0.1).float().cuda()
+            infos = {"time_outs": (torch.rand(64, generator=g) < 0.05).float().cuda()}
+            for alg in algs.values():
+                alg.act(obs)
+                alg.process_env_step(rewards, dones, infos)
+        eager, graphed = algs[False].storage, algs[True].storage
+        assert graphed.step == eager.step == 8 and int(graphed.cursor) == 8
+        names = ["observations", "values", "mu", "sigma", "rewards", "dones"] + (
+            ["anchor_mu", "anchor_w"] if anchor else []
+        )
+        for name in names:
+            torch.testing.assert_close(getattr(graphed, name), getattr(eager, name), rtol=1e-5, atol=1e-5)
+        lp = torch.distributions.Normal(graphed.mu, graphed.sigma).log_prob(graphed.actions).sum(-1)
+        torch.testing.assert_close(graphed.log_probs, lp, rtol=1e-5, atol=1e-5)
+        assert not torch.equal(graphed.actions[-1], graphed.actions[-2])  # each replay's own row
+        for alg in algs.values():
+            alg.storage.clear()
+    assert algs[True]._act_graph.replays == 16 - 3
 
 
 @pytest.mark.cuda

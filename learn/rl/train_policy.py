@@ -81,6 +81,9 @@ class TrainPolicyConfig:
     cuda_graph_act: bool = True
     """On CUDA, replay the rollout's inference (PPO.act) from a CUDA graph (PPOConfig.cuda_graph_act;
     bench/ppo_throughput.py's ``collection_graph`` row). False: the eager act."""
+    cuda_graph_store: bool = False
+    """With the graphed act, also the storage's writes of its outputs inside the graph (PPOConfig.cuda_graph_store;
+    ``collection_graph_store`` row)."""
     task: TrackingConfig = field(default_factory=TrackingConfig)
     """Tracking task: reference window, reward, terminations, episode length."""
     runner: Any = field(default_factory=_default_runner)
@@ -193,7 +196,7 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
         dataset_hash=data_hash, warm_start=warm, ppo=dataclasses.replace(
             cfg.runner.ppo, anchor_coef=float(cfg.anchor_coef), cuda_graph_update=bool(cfg.cuda_graph_update),
-            cuda_graph_act=bool(cfg.cuda_graph_act),
+            cuda_graph_act=bool(cfg.cuda_graph_act), cuda_graph_store=bool(cfg.cuda_graph_store),
         ),
     )  # fmt: skip
     runner = OnPolicyRunner(env, rcfg)

@@ -66,6 +66,11 @@ class PPOConfig:
     log-probabilities, the anchor's mean) from a CUDA graph: each policy step's inference at one launch (collection
     1.27x faster at 4,096 worlds on an H100, fine-tunes 1.30x: docs/RESULTS.md, session 32). No effect on the CPU or
     in a process group."""
+    cuda_graph_store: bool = False
+    """With the graphed act: its graph also writes the step's observations, actions, values, log-probabilities,
+    means, stds (and anchor fields) into the rollout storage, at the storage's device-side cursor, so that
+    :meth:`process_env_step` is left the rewards and dones (about ten small eager launches fewer per policy step;
+    bench/ppo_throughput.py's ``collection_graph_store`` row). Off until a card has measured it."""
     anchor_coef: float = 0.0
     """Weight c_a of the anchor term (a behaviour-regularised fine-tune, see :meth:`PPO.set_anchor`):
     L += c_a E_w[KL(pi_anchor(.|s) || pi(.|s))] over the samples the anchor's mask selects. 0: off."""
@@ -92,11 +97,13 @@ class PPO:
         self.optimizer = torch.optim.Adam(self.actor_critic.parameters(), lr=self._lr, fused=True)
         self.storage = RolloutStorage(num_envs, num_steps, actor_critic.num_obs, actor_critic.num_actions, self.device)
         self._pending: dict[str, torch.Tensor] | None = None
+        self._pending_stored = False  # the last act's graph wrote its outputs into the storage (cuda_graph_store)
         self.anchor: ActorCritic | None = None
         self._anchor_mask = None
         self._sums: torch.Tensor | None = None
         self._graph: GraphedStep | None = None
         self._act_graph: GraphedStep | None = None
+        self._act_graph_stores = False  # the act graph writes into the storage (cuda_graph_store at its capture)
         self._act_out: dict[str, torch.Tensor] = {}
 
     def set_anchor(self, anchor: ActorCritic, mask_fn=None) -> None:
@@ -128,7 +135,10 @@ class PPO:
         :meth:`process_env_step` stores) are the graph's output tensors, overwritten by the next ``act``: copy them
         to keep them (the env and the storage do)."""
         graphed = self._graphed_act(obs) if update_normalizer else None
+        self._pending_stored = graphed is not None and self._act_graph_stores
         if graphed is not None:
+            if self._pending_stored and not self.storage.has_room():  # the graph would write past the last row
+                raise RuntimeError("RolloutStorage is full: call clear() after update()")
             # The noise is drawn here, eagerly, straight into the graph's input (no sampler inside the capture).
             graphed(obs, graphed.inputs[1].normal_())
         else:
@@ -170,11 +180,19 @@ class PPO:
         captured)."""
         if not (self.cfg.cuda_graph_act and self.device.type == "cuda" and not ddp.context().enabled):
             return None
-        if self._act_graph is None or self._act_graph.input.shape != obs.shape:
+        store = bool(self.cfg.cuda_graph_store)
+        if self._act_graph is None or self._act_graph.input.shape != obs.shape or self._act_graph_stores != store:
             noise = torch.empty(obs.shape[0], self.actor_critic.num_actions, device=self.device)
-            self._act_graph = GraphedStep(
-                lambda o, eps: self._act_step(o, True, eps), torch.empty(obs.shape, device=self.device), noise
-            )
+
+            def step(o: torch.Tensor, eps: torch.Tensor) -> None:
+                self._act_step(o, True, eps)
+                if store:  # the storage rows at its device-side cursor: written by every replay
+                    out = self._act_out
+                    self.storage.write_act(out["obs"], out["actions"], out["values"], out["log_probs"], out["mu"],
+                                           out["sigma"], out.get("anchor_mu"), out.get("anchor_w"))  # fmt: skip
+
+            self._act_graph = GraphedStep(step, torch.empty(obs.shape, device=self.device), noise)
+            self._act_graph_stores = store
         return self._act_graph
 
     @torch.no_grad()
@@ -192,6 +210,10 @@ class PPO:
         time_outs = infos.get("time_outs") if infos else None
         if time_outs is not None:
             rewards += self.cfg.gamma * p["values"] * time_outs.to(self.device, torch.float32)
+        if self._pending_stored:  # the act graph wrote the policy's part of the step already
+            self.storage.add_outcome(rewards, dones.to(self.device, torch.float32))
+            self._pending = None
+            return
         self.storage.add(
             p["obs"],
             p["actions"],

@@ -63,7 +63,10 @@ class Batch:
 class RolloutStorage:
     """Fixed-size (num_steps, num_envs) buffers for one rollout of the current policy.
 
-    Observations are stored as the policy saw them (already normalised).
+    Observations are stored as the policy saw them (already normalised). A step is written either at once
+    (:meth:`add`) or in two parts: what the policy produced (:meth:`write_act`, at the device-side :attr:`cursor`, so
+    that a CUDA graph can replay it), then what the environment returned (:meth:`add_outcome`, which advances both
+    counters).
     """
 
     def __init__(self, num_envs: int, num_steps: int, num_obs: int, num_actions: int, device="cpu"):
@@ -82,6 +85,9 @@ class RolloutStorage:
         self.anchor_mu: torch.Tensor | None = None
         self.anchor_w: torch.Tensor | None = None
         self.step = 0
+        self.cursor = torch.zeros(1, dtype=torch.long, device=self.device)
+        """The next step's index on the device (== :attr:`step`): where :meth:`write_act` writes without a host
+        value, so that a captured step writes each replay to the next row."""
 
     def enable_anchor(self) -> None:
         """Also keep the anchor policy's mean action and the anchor weight of every sample."""
@@ -90,13 +96,11 @@ class RolloutStorage:
         self.anchor_w = torch.zeros(self.num_steps, self.num_envs, device=self.device)
 
     def add(self, obs, actions, rewards, dones, values, log_probs, mu, sigma, anchor_mu=None, anchor_w=None) -> None:
-        if self.step >= self.num_steps:
-            raise RuntimeError("RolloutStorage is full: call clear() after update()")
+        """Store one whole step: (num_envs, ...) tensors of the policy's step and the environment's outcome."""
+        self._check_room()
         t = self.step
         self.observations[t].copy_(obs)
         self.actions[t].copy_(actions)
-        self.rewards[t].copy_(rewards)
-        self.dones[t].copy_(dones)
         self.values[t].copy_(values)
         self.log_probs[t].copy_(log_probs)
         self.mu[t].copy_(mu)
@@ -106,10 +110,41 @@ class RolloutStorage:
                 raise RuntimeError("RolloutStorage: anchor enabled, add() needs anchor_mu and anchor_w")
             self.anchor_mu[t].copy_(anchor_mu)
             self.anchor_w[t].copy_(anchor_w)
+        self.add_outcome(rewards, dones)
+
+    def write_act(self, obs, actions, values, log_probs, mu, sigma, anchor_mu=None, anchor_w=None) -> None:
+        """The policy's part of the next step, written at :attr:`cursor` (no host value read: capturable); the step
+        counts once :meth:`add_outcome` stores its rewards and dones. The caller checks for room first
+        (:meth:`has_room`, on the host, before a replay)."""
+        at = self.cursor
+        fields = [(self.observations, obs), (self.actions, actions), (self.values, values),
+                  (self.log_probs, log_probs), (self.mu, mu), (self.sigma, sigma)]  # fmt: skip
+        if self.anchor_mu is not None:
+            if anchor_mu is None or anchor_w is None:
+                raise RuntimeError("RolloutStorage: anchor enabled, write_act() needs anchor_mu and anchor_w")
+            fields += [(self.anchor_mu, anchor_mu), (self.anchor_w, anchor_w)]
+        for buf, x in fields:
+            buf.index_copy_(0, at, x.unsqueeze(0))
+
+    def add_outcome(self, rewards, dones) -> None:
+        """The environment's part of the step (num_envs,) at :attr:`step`, after its policy part; advances the step."""
+        self._check_room()
+        t = self.step
+        self.rewards[t].copy_(rewards)
+        self.dones[t].copy_(dones)
         self.step += 1
+        self.cursor.fill_(self.step)
+
+    def has_room(self) -> bool:
+        return self.step < self.num_steps
+
+    def _check_room(self) -> None:
+        if not self.has_room():
+            raise RuntimeError("RolloutStorage is full: call clear() after update()")
 
     def clear(self) -> None:
         self.step = 0
+        self.cursor.zero_()
 
     def compute_returns(self, last_values: torch.Tensor, gamma: float, lam: float, normalize: bool = True) -> None:
         """GAE over the whole rollout (see :func:`compute_gae`); optionally standardise advantages."""
