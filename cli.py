@@ -1152,7 +1152,8 @@ def _train_critic(args: argparse.Namespace) -> int:
         rollout_steps=args.rollout_steps, device=args.device, seed=args.seed, minutes=args.minutes,
         max_iterations=args.max_iterations, resume=not args.no_resume, max_clips=args.max_clips,
         validate_clips=args.validate_clips, init=args.init, extra_motions=args.extra_motions,
-        members=args.members, kappa=args.kappa, num_epochs=args.epochs, num_minibatches=args.minibatches,
+        extra_repeat=args.extra_repeat, members=args.members, kappa=args.kappa, num_epochs=args.epochs,
+        num_minibatches=args.minibatches,
         input_noise=args.input_noise, fall_penalty=args.fall_penalty, adversarial_eps=args.adversarial_eps,
         adversarial_steps=args.adversarial_steps,
     )  # fmt: skip
@@ -1350,8 +1351,13 @@ def _add_controller(sub) -> None:
     c.add_argument("--validate-clips", type=nonneg_int, default=256, help="held-out clips for Spearman/AUC (0: skip)")
     c.add_argument("--init", default=None, help="warm start from this critic checkpoint (weights and normaliser)")
     c.add_argument(
-        "--extra-motions", default=None,
-        help="folder of .npz motions (e.g. from generate) tracked besides the split's clips",
+        "--extra-motions", action="append", default=[], metavar="DIR",
+        help="also track these motions: a folder of .npz files (robotmdm generate) or a dataset folder (its "
+        "--split clips: e.g. the mocap the policy was fine-tuned on); repeatable",
+    )  # fmt: skip
+    c.add_argument(
+        "--extra-repeat", action="append", type=positive_int, default=[], metavar="K",
+        help="list the i-th --extra-motions source K times (K times its share of the rollouts' clips); repeatable",
     )  # fmt: skip
     c.add_argument("--no-resume", action="store_true", help="start afresh")
     c.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")

@@ -4,7 +4,8 @@ Per critic (the shipped one under the legacy input rule and under the shared rul
 learn/normalization.py, and every variant trained here with ``--train``):
 
 * ``spearman``: Spearman(v(m_t), realised discounted return) on rollouts of the frozen policy over
-  held-out clips (val + test splits; the value the critic was trained to predict);
+  held-out clips (val + test splits, or ``--splits``, e.g. ``train`` for an imported mocap set; the value the
+  critic was trained to predict);
 * ``auc_defective``: AUC of ranking the held-out clips with injected defects below the clean ones
   by the critic's (pessimistic) Realism;
 * ``auc_fell``: AUC of ranking generated motions that fell below those that did not, each tracked once
@@ -175,10 +176,16 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.learn.rl.ppo.runner import load_policy
     from robotmdm.learn.rl.tracking_env import make_tracking_env
     from robotmdm.robot.dataset import load_dataset
+    from robotmdm.robot.errors import InputError
     from robotmdm.robot.fileio import atomic_write_json
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--dataset", required=True, help="dataset folder (held-out clips: val + test)")
+    ap.add_argument("--dataset", required=True, help="dataset folder (held-out clips: --splits)")
+    ap.add_argument(
+        "--splits", nargs="+", default=["val", "test"],
+        help="splits of --dataset whose clips the critics are validated on (default: val test; an imported mocap "
+        "set: train, its only split)",
+    )  # fmt: skip
     ap.add_argument("--policy", default=shipped("policy.pt"))
     ap.add_argument("--critics", nargs="*", default=[f"shipped={shipped('critic.pt')}"], help="NAME=CHECKPOINT")
     ap.add_argument("--no-legacy", action="store_true", help="skip the shipped critic under the legacy input rule")
@@ -221,7 +228,9 @@ def main(argv: list[str] | None = None) -> int:
                 shutil.copy(f, Path(args.keep) / f"critic_{name}{''.join(f.suffixes)}")
 
     ds = load_dataset(args.dataset)
-    held = (ds.split("val") + ds.split("test"))[: args.val_clips]
+    held = [c for split in args.splits for c in ds.split(split)][: args.val_clips]
+    if not held:
+        raise InputError(f"--dataset {args.dataset}: no clips in split(s) {', '.join(args.splits)}")
     fps = float(held[0].fps)
     defective = np.array([bool(c.meta.get("defects")) for c in held])
     held_feats = [c.features for c in held]

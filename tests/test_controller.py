@@ -75,7 +75,15 @@ def test_train_critic_records_policy_rollouts(tiny, capsys):
     assert cli.main(args) == 0
     warm = json.loads(capsys.readouterr().out)
     card = json.loads(Path(warm["checkpoint"] + ".json").read_text())
-    assert warm["iterations"] == 1 and card["config"]["extra_motions"] == str(extra)
+    assert warm["iterations"] == 1 and card["config"]["extra_motions"] == [str(extra)]
+    # A dataset folder as a source (the mocap a policy was fine-tuned on), listed twice: named with its count, and
+    # the data hash on the card combines the sources'.
+    mixed = [*args[:6], str(tiny / "critic4"), *args[7:], "--extra-motions", ds,
+             "--extra-repeat", "1", "--extra-repeat", "2"]  # fmt: skip
+    assert cli.main(mixed) == 0
+    mixed_card = json.loads(Path(json.loads(capsys.readouterr().out)["checkpoint"] + ".json").read_text())
+    assert mixed_card["config"]["extra_motions"] == [str(extra), ds, "x1", "x2"]
+    assert mixed_card["config"]["dataset_hash"] not in (card["config"]["dataset_hash"], load_dataset(ds).data_hash)
     (tiny / "extra50").mkdir()
     Motion(clip.features, 50.0).save(tiny / "extra50" / "other_rate.npz")
     assert cli.main(args[:6] + [str(tiny / "critic3")] + args[7:-1] + [str(tiny / "extra50")]) == 2

@@ -100,8 +100,9 @@ class CriticConfig:
     init: str | None = None
     """Warm start: weights and input normaliser of this critic checkpoint (not its optimiser or
     counters); the normaliser is then kept as loaded."""
-    extra_motions: str | None = None
-    """Recorded on the card only: the folder of extra motions the rollouts tracked (train-critic)."""
+    extra_motions: list[str] | None = None
+    """Recorded on the card only: the extra motion sources the rollouts tracked, then their repeat counts
+    (``xK``; train-critic)."""
     max_iterations: int = 1000
     """Train until this many trajectory batches in total (counting those of a resumed checkpoint)."""
     minutes: float | None = None

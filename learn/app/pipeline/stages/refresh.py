@@ -107,7 +107,7 @@ def run(cfg: PipelineConfig, run: RunDir, minutes: float | None) -> StageOutcome
             c = dataclasses.replace(
                 cfg.critic, policy=str(run.policy), dataset=str(run.dataset), out=str(rdir / "critic"),
                 seed=cfg.seed + k, minutes=left(r.critic_minutes), resume=True, init=str(critic),
-                extra_motions=str(rdir / "motions"), max_iterations=r.critic_iterations,
+                extra_motions=[str(rdir / "motions")], max_iterations=r.critic_iterations,
             )  # fmt: skip
             res = train_motion_critic(c)
             val = res.get("validation") or {}
