@@ -1292,6 +1292,20 @@ def _motion_set(args: argparse.Namespace):
     return load_dataset_motions(args.dataset, args.split, getattr(args, "clean_only", False))
 
 
+def _add_extra_motion_args(parser: argparse.ArgumentParser) -> None:
+    """--extra-motions / --extra-repeat of train-policy and train-critic (learn.rl.train_policy.load_extra_motions)."""
+    parser.add_argument(
+        "--extra-motions", action="append", default=[], metavar="DIR",
+        help="also track these motions: a folder of .npz files (robotmdm generate) or a dataset folder (its "
+        "--split clips: dataset augment, import-bvh, the mocap a policy was fine-tuned on); repeatable",
+    )  # fmt: skip
+    parser.add_argument(
+        "--extra-repeat", action="append", type=positive_int, default=[], metavar="K",
+        help="list the i-th --extra-motions source K times (clips are drawn uniformly, so K times its share of "
+        "episodes); one per source in order, missing ones 1; repeatable",
+    )  # fmt: skip
+
+
 def _add_controller(sub) -> None:
     t = sub.add_parser("train-policy", help="train the PPO tracking controller in the Warp simulator")
     t.add_argument("--dataset", default="runs/dataset", help="dataset folder (robotmdm dataset build)")
@@ -1306,16 +1320,7 @@ def _add_controller(sub) -> None:
     t.add_argument("--no-resume", action="store_true", help="start afresh even if checkpoints exist")
     t.add_argument("--init", default=None, help="warm start from this policy checkpoint when --out holds none")
     t.add_argument("--no-randomize", action="store_true", help="no domain randomisation or pushes")
-    t.add_argument(
-        "--extra-motions", action="append", default=[], metavar="DIR",
-        help="also track these motions: a folder of .npz files (robotmdm generate) or a dataset folder (its "
-        "--split clips: dataset augment, import-bvh); repeatable",
-    )  # fmt: skip
-    t.add_argument(
-        "--extra-repeat", action="append", type=positive_int, default=[], metavar="K",
-        help="list the i-th --extra-motions source K times (clips are drawn uniformly, so K times its share of "
-        "episodes); one per source in order, missing ones 1; repeatable",
-    )  # fmt: skip
+    _add_extra_motion_args(t)
     t.add_argument(
         "--anchor-coef", type=nonneg_float, default=0.0, metavar="C",
         help="with --init: keep the policy near it on the --split clips (C KL(pi_init || pi) on the worlds "
@@ -1350,15 +1355,7 @@ def _add_controller(sub) -> None:
     c.add_argument("--max-clips", type=positive_int, default=None, help="use only the first N clips")
     c.add_argument("--validate-clips", type=nonneg_int, default=256, help="held-out clips for Spearman/AUC (0: skip)")
     c.add_argument("--init", default=None, help="warm start from this critic checkpoint (weights and normaliser)")
-    c.add_argument(
-        "--extra-motions", action="append", default=[], metavar="DIR",
-        help="also track these motions: a folder of .npz files (robotmdm generate) or a dataset folder (its "
-        "--split clips: e.g. the mocap the policy was fine-tuned on); repeatable",
-    )  # fmt: skip
-    c.add_argument(
-        "--extra-repeat", action="append", type=positive_int, default=[], metavar="K",
-        help="list the i-th --extra-motions source K times (K times its share of the rollouts' clips); repeatable",
-    )  # fmt: skip
+    _add_extra_motion_args(c)
     c.add_argument("--no-resume", action="store_true", help="start afresh")
     c.add_argument("--device", type=device_name, default=None, help="cpu or cuda:0")
     c.add_argument("--seed", type=nonneg_int, default=0, help="random seed")
