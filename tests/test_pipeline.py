@@ -32,7 +32,8 @@ import torch
 
 import cli
 from robotmdm.learn.app.pipeline import STAGES, config_hash, full_config, preset, run_pipeline, tiny_config
-from robotmdm.learn.app.pipeline.rundir import strip_budgets
+from robotmdm.learn.app.pipeline.rundir import RunDir, open_run, strip_budgets
+from robotmdm.robot.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -279,6 +280,26 @@ def test_other_config_in_run_dir_is_refused(tmp_path, capsys):
     assert len(err) == 1 and "(differs in finetune.beta)" in err[0]
 
 
+def test_run_folder_of_an_older_version_resumes(tmp_path):
+    """A run folder whose stored config predates fields that say how a stage runs (the CUDA-graph flags, stripped from
+    the hash) or that were added at a neutral default (train-critic --extra-repeat), under another stored hash, is
+    the same configuration: it resumes. A real change is still refused, naming the setting."""
+    cfg = full_config()
+    old = json.loads(json.dumps(asdict(cfg), default=str))
+    for key in ("cuda_graph_update", "cuda_graph_act", "cuda_graph_store"):
+        del old["policy"][key], old["policy"]["runner"]["ppo"][key]
+    del old["critic"]["extra_repeat"]
+    run = RunDir(tmp_path / "run")
+    run.root.mkdir()
+    (run.root / "pipeline.json").write_text(json.dumps({"preset": "full", "config_sha256": "old", "config": old}))
+    assert open_run(cfg, run) == config_hash(cfg)
+    cfg.policy.cuda_graph_act = False  # how it runs, not what: the same configuration
+    assert open_run(cfg, run) == config_hash(cfg)
+    cfg.critic.extra_repeat = (2,)
+    with pytest.raises(InputError, match=r"differs in critic\.extra_repeat"):
+        open_run(cfg, run)
+
+
 def test_later_fields_at_their_defaults_keep_the_hash():
     """A field added to a stage config later (finetune and train-mdm --data-filter) leaves the hash of a config at
     its default unchanged, so run folders made before it still resume; any other value is another configuration."""
@@ -295,6 +316,7 @@ def test_later_fields_at_their_defaults_keep_the_hash():
     ):
         del before["finetune"][key]  # the config as the code wrote it before the fields existed
     del before["mdm"]["data_filter"]  # train-mdm --data-filter (session 20)
+    del before["critic"]["extra_repeat"]  # train-critic --extra-repeat (session 32)
     old_hash = hashlib.sha256(json.dumps(before, sort_keys=True, default=str).encode()).hexdigest()
     assert config_hash(cfg) == old_hash
     cfg.finetune.data_filter = "clean"

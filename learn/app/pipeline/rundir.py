@@ -26,9 +26,12 @@ PIPELINE_FORMAT = 1
 
 
 def strip_budgets(obj: Any) -> Any:
-    """The config without its budget fields (those may change between the calls of one run)."""
+    """The config without its budget fields (those may change between the calls of one run), nor the fields that say
+    how a stage runs rather than what it computes (progress bars, threads, CUDA graphs: a run folder made before
+    one of them existed, or with another value, resumes)."""
     if isinstance(obj, dict):
         skip = {"minutes", "total_minutes", "progress", "torch_threads", "finish_on_budget"}
+        skip |= {"cuda_graph_update", "cuda_graph_act", "cuda_graph_store"}
         return {k: strip_budgets(v) for k, v in obj.items() if k not in skip}
     if isinstance(obj, list | tuple):
         return [strip_budgets(v) for v in obj]
@@ -51,7 +54,8 @@ def hashed_config(config: PipelineConfig | dict[str, Any]) -> dict[str, Any]:
     neutral default."""
     d = strip_budgets(asdict(config) if isinstance(config, PipelineConfig) else config)
     for section, key, neutral in _neutral_defaults():
-        if isinstance(d.get(section), dict) and key in d[section] and d[section][key] == neutral:
+        # strip_budgets writes tuples as lists: compare the neutral default the same way
+        if isinstance(d.get(section), dict) and key in d[section] and d[section][key] == strip_budgets(neutral):
             del d[section][key]
     return d
 
@@ -59,6 +63,11 @@ def hashed_config(config: PipelineConfig | dict[str, Any]) -> dict[str, Any]:
 def config_hash(config: PipelineConfig) -> str:
     text = json.dumps(hashed_config(config), sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def _as_json(d: dict[str, Any]) -> Any:
+    """``d`` as JSON would give it back (tuples as lists, paths as strings)."""
+    return json.loads(json.dumps(d, default=str))
 
 
 def _differences(old: Any, new: Any, prefix: str = "") -> list[str]:
@@ -282,14 +291,22 @@ def open_run(cfg: PipelineConfig, run: RunDir) -> str:
             meta = json.loads(meta_path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError):
             raise InputError(f"{meta_path}: not valid JSON; choose a new --out") from None
+        stored = meta.get("config")
         if meta.get("config_sha256") != chash:
-            stored = meta.get("config")
-            diff = _differences(hashed_config(stored), hashed_config(cfg)) if isinstance(stored, dict) else []
-            where = f" (differs in {', '.join(diff[:4])}{', ...' if len(diff) > 4 else ''})" if diff else ""
-            raise InputError(
-                f"{run.root}: holds a run of another configuration (preset {meta.get('preset')!r}){where}; "
-                f"choose a new --out for preset {cfg.name!r}"
+            # The stored config against this one as the code hashes configs now (fields made since with
+            # added_later, or stripped since, drop out of both sides; JSON's lists and numbers as Python's): a folder
+            # that differs in nothing resumes; without a stored config, the hashes decide.
+            diff = (
+                _differences(_as_json(hashed_config(stored)), _as_json(hashed_config(cfg)))
+                if isinstance(stored, dict)
+                else None
             )
+            if diff is None or diff:
+                where = f" (differs in {', '.join(diff[:4])}{', ...' if len(diff) > 4 else ''})" if diff else ""
+                raise InputError(
+                    f"{run.root}: holds a run of another configuration (preset {meta.get('preset')!r}){where}; "
+                    f"choose a new --out for preset {cfg.name!r}"
+                )
     else:
         run.root.mkdir(parents=True, exist_ok=True)
         atomic_write_json(
