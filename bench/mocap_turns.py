@@ -9,7 +9,8 @@ For every set ``NAME=DATASET`` (its train split, clips without injected defects 
   p90) [deg], and how far a planted foot pivots: its heading change over each stance (sole within 1 cm of the
   ground for at least 3 frames), p50 / p90 [deg]; and how flat a planted sole stands: its tilt from the ground plane
   on planted frames, p50 / p95 [deg], and the share of planted frames over 3 deg (the robot's rigid soles stand flat;
-  retargeted human feet roll over heel and toes, ``import-bvh --flat-feet``);
+  retargeted human feet roll over heel and toes, ``import-bvh --flat-feet``); per motion, its root tilt from upright:
+  the peak and when, the number of bends past 45 deg and the fastest forward and backward tilt rates;
 * with ``--policies``: per motion, tracked once from its first frame on the nominal robot (seed 0; ``--track-seconds``
   long, default its own duration; :func:`robotmdm.learn.rl.track.simulate_tracking`), the fall time [s] or None when
   it stands, why it ended (:func:`robotmdm.learn.rl.track.describe_fall`), and the fall rate over ``--episodes``
@@ -49,6 +50,28 @@ TRAVEL_WINDOW_S = 1.0
 """Window [s] of the travel direction (about a gait cycle)."""
 SOLE_TILTED_DEG = 3.0
 """A planted sole tilted more than this from the ground plane [deg] counts as not flat."""
+BEND_DEG = 45.0
+"""A root tilt past this [deg] counts as a bend (the per-motion tilt statistics)."""
+
+
+def tilt_stats(clips) -> dict:
+    """Per motion (by clip id), its root tilt from upright (robot.motion.root_tilt_deg): the peak [deg] and when [s],
+    how many times it bends past BEND_DEG, and the fastest it bends forward and rises back [deg/s]."""
+    from robotmdm.robot.motion import root_tilt_deg
+
+    out = {}
+    for k, c in enumerate(clips):
+        tilt = root_tilt_deg(c.features)
+        rate = np.diff(tilt) * c.fps
+        over = tilt > BEND_DEG
+        out[str(c.meta.get("clip_id", k))] = {
+            "peak_deg": float(tilt.max()),
+            "peak_time_s": float(np.argmax(tilt) / c.fps),
+            "bends": int(over[0]) + int((over[1:] & ~over[:-1]).sum()),
+            "fastest_bend_deg_s": float(max(rate.max(), 0.0)) if len(rate) else 0.0,
+            "fastest_rise_deg_s": float(max(-rate.min(), 0.0)) if len(rate) else 0.0,
+        }
+    return out
 
 
 def variant_configs() -> dict:
@@ -154,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
             which = "" if args.with_flagged else " without defects"
             raise InputError(f"--sets {name}={spec}: no train clips{which}")
         row = heading_stats(clips)
+        row["root_tilt"] = tilt_stats(clips)
         if policies:
             from robotmdm.learn.rl.track import (
                 EvaluateTrackingConfig,

@@ -244,12 +244,11 @@ def bench_update(env, runner, cfg: PpoBenchConfig) -> dict:
     (PPOConfig.cuda_graph_update), in alternating blocks: ms per update and the ratio. The parameters move
     (each update is a real one, on the same rollout), the work per update does not."""
     alg, T = runner.alg, runner.cfg.num_steps_per_env
-    with _ppo_flags(alg.cfg, cuda_graph_act=False):
-        obs = _collect(env, alg, env.reset(), T)
-    alg.compute_returns(obs)
     modes = (False, True) if str(cfg.device).startswith("cuda") else (False,)
     times: dict[bool, list[float]] = {m: [] for m in modes}
     with _ppo_flags(alg.cfg, cuda_graph_update=False, cuda_graph_act=False):  # act graphs: the last phase only
+        obs = _collect(env, alg, env.reset(), T)
+        alg.compute_returns(obs)
         for block in range(4):
             for m in modes:
                 alg.cfg.cuda_graph_update = m

@@ -375,8 +375,9 @@ def augment_features(
         # The shift moves the whole upper body alike, so the arms' and neck's angles to the torso stay as they were
         # (the IK's own arm solution can differ where the arm's keypoints leave an angle free): only the root and the
         # legs come from the re-solve.
-        legs = np.array([any(k in name for k in ("hip", "knee", "ankle")) for name in robot.joint_names])
-        pos, quat, q = r.root_pos, r.root_quat, np.where(legs, r.joint_pos, q)
+        legs = robot.lower_body_dofs
+        pos, quat = r.root_pos, r.root_quat
+        q[:, legs] = r.joint_pos[:, legs]
         params.update(bend_deg=float(np.degrees(peak)), bend_crouch_rad=float(crouch_b),
                       bend_shift_cm=report["max_shift_cm"])  # fmt: skip
     if cfg.project:

@@ -63,6 +63,12 @@ FEATURE_COLUMN_GROUPS = ("all", "lower", "upper")
 """Names of the feature-column groups of :func:`feature_columns`."""
 
 
+def root_tilt_deg(features: np.ndarray) -> np.ndarray:
+    """(n,) angle of the root from upright [deg] of (n, 47) motion features: the norm of its heading-free rotation
+    (ROOT_ROT, a rotation vector), the quantity the tracking task's rotation criterion compares."""
+    return np.degrees(np.linalg.norm(np.asarray(features, dtype=np.float64)[:, ROOT_ROT], axis=1))
+
+
 def feature_columns(group: str) -> np.ndarray:
     """Bool (FEATURE_DIM,) mask of a group of feature columns: 'all'; 'lower', the root block (ROOT_HEIGHT,
     ROOT_VEL_XY, ROOT_YAW_RATE, ROOT_ROT) and the leg DoFs' JOINT_POS and JOINT_VEL columns (the robot's

@@ -24,6 +24,22 @@ def _clip(family: str, seed: int, cid: str) -> Clip:
     return Clip(g.solved.features, [family], "train", {"clip_id": cid}, 30.0)
 
 
+def test_tilt_stats_count_two_bends_and_their_rates():
+    """A stand whose root pitches forward to 60 deg twice (linear ramps of 0.5 s at 30 fps): two bends, the peak,
+    and 120 deg/s down and up."""
+    stand = _clip("stand_idle", 1, "s")
+    f = stand.features.copy()
+    ramp = np.linspace(0.0, 60.0, 16)
+    tilt = np.concatenate([np.zeros(10), ramp, ramp[::-1], np.zeros(10), ramp, ramp[::-1]])
+    f, tilt = f[: len(tilt)], np.radians(tilt)
+    f[:, 4:7] = 0.0
+    f[:, 5] = tilt  # ROOT_ROT: a pitch about y
+    stats = bench.tilt_stats([Clip(f, ["bends"], "train", {"clip_id": "b"}, 30.0)])["b"]
+    assert stats["bends"] == 2 and stats["peak_deg"] == pytest.approx(60.0)
+    assert stats["fastest_bend_deg_s"] == pytest.approx(120.0) and stats["fastest_rise_deg_s"] == pytest.approx(120.0)
+    assert bench.tilt_stats([stand])["s"]["bends"] == 0
+
+
 def test_heading_stats_know_a_turn_from_a_stand():
     stand, turn = _clip("stand_idle", 1, "s"), _clip("turn_in_place", 1, "t")
     s, t = bench.heading_stats([stand]), bench.heading_stats([turn])

@@ -217,7 +217,7 @@ def describe_fall(result: TrackResult, reference: np.ndarray, fps: float, task: 
     at ``fps``; "" when the robot did not fall."""
     if not result.fell or result.fall_time_s is None:
         return ""
-    from robotmdm.robot.motion import ROOT_HEIGHT, ROOT_ROT
+    from robotmdm.robot.motion import ROOT_HEIGHT, ROOT_ROT, root_tilt_deg
     from robotmdm.robot.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_to_rotvec
 
     task = task or TrackingConfig()
@@ -230,12 +230,13 @@ def describe_fall(result: TrackResult, reference: np.ndarray, fps: float, task: 
         for c in result.fall_causes
     ] or ["the episode ended"]
     r_sim, r_ref = sim[k, ROOT_ROT].astype(np.float64), reference[j, ROOT_ROT].astype(np.float64)
-    apart = quat_to_rotvec(quat_mul(quat_conj(quat_from_rotvec(r_sim)), quat_from_rotvec(r_ref)))
-    deg = lambda v: math.degrees(float(np.linalg.norm(v)))  # noqa: E731
+    apart = math.degrees(float(np.linalg.norm(quat_to_rotvec(quat_mul(quat_conj(quat_from_rotvec(r_sim)),
+                                                                      quat_from_rotvec(r_ref))))))  # fmt: skip
+    tilt_sim, tilt_ref = root_tilt_deg(sim[k : k + 1])[0], root_tilt_deg(reference[j : j + 1])[0]
     where = "its last frame, " if ended else ""
     return (
-        f"{'; '.join(words)} (robot: tilt {deg(r_sim):.0f} deg, root {sim[k, ROOT_HEIGHT]:.2f} m; reference, "
-        f"{where}tilt {deg(r_ref):.0f} deg, root {reference[j, ROOT_HEIGHT]:.2f} m; tilts {deg(apart):.0f} deg apart)"
+        f"{'; '.join(words)} (robot: tilt {tilt_sim:.0f} deg, root {sim[k, ROOT_HEIGHT]:.2f} m; reference, "
+        f"{where}tilt {tilt_ref:.0f} deg, root {reference[j, ROOT_HEIGHT]:.2f} m; tilts {apart:.0f} deg apart)"
     )
 
 

@@ -47,11 +47,11 @@ from robotmdm.robot.motion import (
     JOINT_POS,
     JOINT_VEL,
     ROOT_HEIGHT,
-    ROOT_ROT,
     MotionStates,
     features_from_states,
     heading_decompose,
     joint_velocities,
+    root_tilt_deg,
 )
 
 CLASS_NAMES = {ACTUATOR_CLASS_LEG: "leg", ACTUATOR_CLASS_ARM: "arm"}
@@ -341,7 +341,7 @@ def motion_feasibility(
     q = f[:, JOINT_POS]
     lo, hi = robot.joint_range[:, 0], robot.joint_range[:, 1]
     acc = np.abs(np.diff(f[:, JOINT_VEL], axis=0)) * fps if len(f) > 1 else np.zeros((1, qd.shape[1]))
-    tilt = np.degrees(np.linalg.norm(f[:, ROOT_ROT], axis=1))
+    tilt = root_tilt_deg(f)
     out: dict = {}
     for cls, name in CLASS_NAMES.items():
         cols = robot.actuator_class == cls

@@ -137,8 +137,8 @@ class PPO:
         graphed = self._graphed_act(obs) if update_normalizer else None
         self._pending_stored = graphed is not None and self._act_graph_stores
         if graphed is not None:
-            if self._pending_stored and not self.storage.has_room():  # the graph would write past the last row
-                raise RuntimeError("RolloutStorage is full: call clear() after update()")
+            if self._pending_stored:  # the graph writes the next row: there must be one
+                self.storage.check_room()
             # The noise is drawn here, eagerly, straight into the graph's input (no sampler inside the capture).
             graphed(obs, graphed.inputs[1].normal_())
         else:

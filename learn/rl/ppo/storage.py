@@ -97,7 +97,7 @@ class RolloutStorage:
 
     def add(self, obs, actions, rewards, dones, values, log_probs, mu, sigma, anchor_mu=None, anchor_w=None) -> None:
         """Store one whole step: (num_envs, ...) tensors of the policy's step and the environment's outcome."""
-        self._check_room()
+        self.check_room()
         t = self.step
         self.observations[t].copy_(obs)
         self.actions[t].copy_(actions)
@@ -115,7 +115,7 @@ class RolloutStorage:
     def write_act(self, obs, actions, values, log_probs, mu, sigma, anchor_mu=None, anchor_w=None) -> None:
         """The policy's part of the next step, written at :attr:`cursor` (no host value read: capturable); the step
         counts once :meth:`add_outcome` stores its rewards and dones. The caller checks for room first
-        (:meth:`has_room`, on the host, before a replay)."""
+        (:meth:`check_room`, on the host, before a replay)."""
         at = self.cursor
         fields = [(self.observations, obs), (self.actions, actions), (self.values, values),
                   (self.log_probs, log_probs), (self.mu, mu), (self.sigma, sigma)]  # fmt: skip
@@ -128,7 +128,7 @@ class RolloutStorage:
 
     def add_outcome(self, rewards, dones) -> None:
         """The environment's part of the step (num_envs,) at :attr:`step`, after its policy part; advances the step."""
-        self._check_room()
+        self.check_room()
         t = self.step
         self.rewards[t].copy_(rewards)
         self.dones[t].copy_(dones)
@@ -138,7 +138,8 @@ class RolloutStorage:
     def has_room(self) -> bool:
         return self.step < self.num_steps
 
-    def _check_room(self) -> None:
+    def check_room(self) -> None:
+        """RuntimeError when every step of the rollout is stored."""
         if not self.has_room():
             raise RuntimeError("RolloutStorage is full: call clear() after update()")
 
