@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from robotmdm.robot.devices import default_device
 from robotmdm.robot.errors import run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=160)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--device", default=default_device(), help="torch device (default: cuda where present)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "augment_difficulty_cpu.json"))
     args = ap.parse_args(argv)
     if args.clips < 1 or args.episodes < 1:

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robotmdm.robot.devices import default_device
 from robotmdm.robot.errors import run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--count", type=int, default=128, help="captions (motions per model) for --generate")
     ap.add_argument("--critics", nargs="*", default=[shipped("critic.pt")], help="critic checkpoints to check")
     ap.add_argument("--policy", default=shipped("policy.pt"))
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--device", default=default_device(), help="torch device (default: cuda where present)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="JSON results")
     args = ap.parse_args(argv)

@@ -47,6 +47,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from robotmdm.robot.devices import default_device
 from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -210,7 +211,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nudge-steps", type=int, default=20)
     ap.add_argument("--nudge-clips", type=int, default=64)
     ap.add_argument("--mdm", default=shipped("mdm.pt"), help="MDM whose normaliser std scales the nudge")
-    ap.add_argument("--device", default="cpu", help="torch device of sampling and critics")
+    ap.add_argument(
+        "--device", default=default_device(), help="torch device of sampling and critics (default: cuda where present)"
+    )
     ap.add_argument("--sim-device", default=None, help="Warp device (default: CUDA where present)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "critic_robustness_cpu.json"))

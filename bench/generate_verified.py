@@ -24,6 +24,7 @@ from pathlib import Path
 
 import torch
 
+from robotmdm.robot.devices import default_device
 from robotmdm.robot.errors import run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--top-k", type=int, default=4, help="candidates tracked")
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--steps", type=int, nargs="+", default=[50], help="sampling steps per case")
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--device", default=default_device(), help="torch device (default: cuda where present)")
     ap.add_argument("--sim-device", default="cpu")
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "generate_verified_cpu.json"))

@@ -41,6 +41,7 @@ from robotmdm.learn.evaluation import metrics
 from robotmdm.learn.evaluation.evaluator import load_evaluator
 from robotmdm.learn.evaluation.table2 import load_test_clips, sample_in_length_order
 from robotmdm.robot.description import load_robot
+from robotmdm.robot.devices import default_device
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import write_benchmark_json
 
@@ -71,7 +72,7 @@ def main(argv=None) -> int:
     p.add_argument("--max-motions", type=int, default=256, help="first N test clips with captions")
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--seed", type=int, default=0, help="seed of the caption draw and the metrics' random pairs")
-    p.add_argument("--device", default="cpu")
+    p.add_argument("--device", default=default_device(), help="torch device (default: cuda where present)")
     p.add_argument("--budget-min", type=float, default=None, help="stop between rows after this many minutes")
     p.add_argument(
         "--project-limits", action="store_true",

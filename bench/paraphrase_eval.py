@@ -44,6 +44,7 @@ from robotmdm.learn.evaluation.paraphrases import (
     per_family_top1,
 )
 from robotmdm.robot.dataset import load_dataset
+from robotmdm.robot.devices import default_device
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import atomic_write_json
 from robotmdm.robot.library.caption_language import families_that_can_caption
@@ -89,7 +90,7 @@ def main() -> int:
         help="guidance only at noise fractions in (LO, HI] (generate --guidance-interval; default: every step)",
     )  # fmt: skip
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--device", default=default_device(), help="torch device (default: cuda where present)")
     ap.add_argument("--text-cache", default="runs/paraphrase_texts.npz", help="embedding cache (.npz)")
     ap.add_argument("--no-encoder", action="store_true", help="cache only (a machine without the encoder)")
     ap.add_argument(

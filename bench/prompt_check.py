@@ -26,6 +26,7 @@ from robotmdm.learn.diffusion.text_encoder import TextEmbedder
 from robotmdm.learn.evaluation.evaluator import load_evaluator
 from robotmdm.learn.evaluation.paraphrases import RETRIEVAL_RULES, FamilyRetriever
 from robotmdm.robot.dataset import load_dataset
+from robotmdm.robot.devices import default_device
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.fileio import write_benchmark_json
 
@@ -45,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=None, help="sampling steps (default: all 50)")
     ap.add_argument("--guidance", type=float, default=2.5)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--device", default=default_device(), help="torch device (default: cuda where present)")
     ap.add_argument("--text-cache", default=None, help="embedding cache (.npz)")
     ap.add_argument("--no-encoder", action="store_true", help="cache only")
     ap.add_argument("--retrieval", choices=RETRIEVAL_RULES, default="nearest", help="family rule (paraphrases.py)")

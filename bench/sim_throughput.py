@@ -70,6 +70,10 @@ class BenchConfig:
     """Policy steps of the equal-accuracy check."""
     block_sweep: bool = False
     """On CUDA, also time the no-self-collision path at 32, 64 and 128 threads per block."""
+    paths: tuple[str, ...] | None = None
+    """Our step paths to time (names of OUR_PATHS; None: every path of the device). A run for the other engines'
+    rows keeps only what their ratios need, e.g. ('default', 'no-self-collision'): Newton's rows then get the time
+    the other paths' compiles and timings take (session 33's call ran out in Newton's tuning)."""
     out: Path = DEFAULT_OUT
     """JSON output path."""
 
@@ -323,6 +327,8 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
         + ("fused-tree-no-self-collision", "tree-no-self-collision")
         + (("no-self-collision-block32", "no-self-collision-block64", "no-self-collision-block128") * cfg.block_sweep)
     )
+    if cfg.paths is not None:
+        paths = tuple(cfg.paths)
     for name in paths:
         for w in cfg.worlds:
             rec, dt = timed(bench_ours, cfg, w, name)
@@ -455,6 +461,10 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     p.add_argument("--accuracy-steps", type=int, default=50, help="policy steps of the accuracy check")
     p.add_argument("--robustness-world-steps", type=int, default=None, help="0 skips the robustness run")
     p.add_argument("--block-sweep", action="store_true", help="CUDA: no-self-collision at 32/64/128 per block too")
+    p.add_argument(
+        "--paths", nargs="+", choices=sorted(OUR_PATHS), default=None, metavar="PATH",
+        help=f"only these of our step paths (default: every path of the device; one of {sorted(OUR_PATHS)})",
+    )  # fmt: skip
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON output")
     a = p.parse_args(argv)
     import warp as wp
@@ -476,6 +486,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
         device=device, worlds=worlds, steps=steps, repeats=repeats, robustness_world_steps=rob,
         newton=not a.no_newton, out=a.out, mujoco_warp=not a.no_mujoco_warp, engine_worlds=a.engine_worlds,
         accuracy_worlds=a.accuracy_worlds, accuracy_steps=a.accuracy_steps, block_sweep=a.block_sweep,
+        paths=None if a.paths is None else tuple(dict.fromkeys(a.paths)),
     )  # fmt: skip
 
 

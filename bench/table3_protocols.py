@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from robotmdm.robot.devices import default_device
 from robotmdm.robot.errors import name_value_pairs, run_reporting_user_errors
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -83,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=2048)
     ap.add_argument("--seconds", type=float, default=30.0, help="episode length [s]")
     ap.add_argument("--protocols", nargs="*", default=list(PROTOCOLS), help=f"some of {list(PROTOCOLS)}")
-    ap.add_argument("--device", default="cpu", help="torch device of sampling")
+    ap.add_argument("--device", default=default_device(), help="torch device of sampling (default: cuda where present)")
     ap.add_argument("--sim-device", default=None, help="Warp device (default: CUDA where present)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--critic", default=None, help="also score every model's motions by this critic's Realism")

@@ -39,6 +39,13 @@ def cuda_device_count() -> int | None:
         return None
 
 
+def default_device() -> str:
+    """``cuda`` where this machine has an NVIDIA driver and a card (as :func:`cuda_device_count` finds them), else
+    ``cpu``: the default of the ``--device`` flags of the GPU-minded scripts (bench/table3_protocols.py and the
+    others that sample or score), so a run on a GPU machine that forgets the flag does not sample on its CPU."""
+    return "cpu" if cuda_device_count() == 0 else "cuda"
+
+
 def check_device(device: str | None, flag: str = "--device") -> str | None:
     """``device`` unchanged if this machine can run on it; None (the caller's default) passes."""
     if device is None:

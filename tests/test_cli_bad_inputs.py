@@ -217,3 +217,19 @@ def test_demo_prompt_in_help_is_the_demo_default():
     from robotmdm.learn.app.demo import DEMO_PROMPT
 
     assert cli.DEMO_PROMPT_HELP == DEMO_PROMPT
+
+
+def test_gpu_minded_scripts_sample_on_the_card_where_there_is_one(monkeypatch):
+    """bench/table3_protocols.py and the other sampling scripts default --device to robot.devices.default_device():
+    cuda where the driver finds a card (session 33 lost a GPU call sampling Table 3 on the card's host CPU)."""
+    import robotmdm.robot.devices as devices
+
+    monkeypatch.setattr(devices, "cuda_device_count", lambda: 0)
+    assert devices.default_device() == "cpu"
+    monkeypatch.setattr(devices, "cuda_device_count", lambda: 2)
+    assert devices.default_device() == "cuda"
+    monkeypatch.setattr(devices, "cuda_device_count", lambda: None)  # a driver, no /proc listing
+    assert devices.default_device() == "cuda"
+    for script in ("table3_protocols", "critic_robustness", "generate_verified", "paraphrase_eval", "prompt_check"):
+        text = (ROOT / "bench" / f"{script}.py").read_text()
+        assert '"--device", default=default_device()' in text, script
