@@ -21,7 +21,9 @@
 #   SIM_ARGS (extra sim_throughput.py flags), MJW_WHEEL (a mujoco_warp wheel to install into /tmp/site with
 #   --no-deps when it is not importable).
 # Session 14 ran out of the sim part's time before Newton's rows (MuJoCo Warp's compile and tuning took most of
-# it); Newton's rows alone, beside ours and MuJoCo C in the same run: PPO_S=0 SIM_ARGS=--no-mujoco-warp.
+# it); Newton's rows alone, beside ours and MuJoCo C in the same run: PPO_S=0 ROB=0
+# SIM_ARGS="--no-mujoco-warp --paths default no-self-collision" (session 33, on an H200, ran out of a 261-s sim part in
+# Newton's solver tuning with all seven of our paths timed first; --paths keeps the two its ratios need).
 set -u
 OUT=${OUT:?set OUT}
 export PYTHONPATH=${PYTHONPATH:-/tmp/site}:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
