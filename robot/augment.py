@@ -44,12 +44,13 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
   draws come from a stream of their own too (a second ``rng.spawn``, after the twist's);
 * with ``bend_deg`` > 0 (off by default), a bend at the hips: over one window of double support (both feet down
   throughout; a clip without one long enough gets no bend) the root pitches forward by b(t) = B e(t) with B
-  =U(B_max / 3, B_max) and e(t) an eased envelope (rise, hold, return) about the hips (the root moved so that the
-  midpoint of the hip-pitch hinges stays where it was), compensated at both hip pitches (-b, so the thighs keep their
+  =U(B_max / 3, B_max), cut where the clip already leans so that the root stays within B_max of upright, and e(t)
+  an eased envelope (rise, hold, return) about the hips (the root moved so that the midpoint of the hip-pitch hinges
+  stays where it was), compensated at both hip pitches (-b, so the thighs keep their
   orientation and the feet their place), together with a crouch d(t) = D e(t) (knee +d, hip and ankle pitch -d / 2
   each, as the crouch above); then the body is moved back over the feet where the robot's CoM leaves them
   (robot.mocap.retarget.rebalance: a smooth horizontal shift of the upper body, feet pinned, IK re-solved). Real mocap
-  bends the pelvis about 80 deg forward to pick something up or wash (the CMU held-out subjects), fast, knees bent;
+  bends the pelvis about 75 deg forward to pick something up or wash (the CMU held-out subjects), fast, knees bent;
   the library's deepest bow is 46 deg, slow and straight-legged (docs/TRACKING.md, session 31). Its draws come
   from a stream of its own (a third ``rng.spawn``, after the turn's);
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
@@ -123,7 +124,8 @@ class AugmentConfig:
     1 - p, goes to the hip yaw): real mocap pivots its stance foot (the shared CMU clips: 51 deg per stance at the
     90th percentile, the CMU training set 18)."""
     bend_deg: float = 0.0
-    """Bend at the hips: peak B =U(this / 3, this) [deg] (0: no bend; see the module docstring)."""
+    """Bend at the hips: peak B =U(this / 3, this) [deg], and the root's tilt from upright with it at most this (0: no
+    bend; see the module docstring)."""
     bend_rise_s: tuple[float, float] = (0.3, 1.2)
     """Time =U(a, b) [s] the bend takes to reach its peak, and to return."""
     bend_hold_s: tuple[float, float] = (0.2, 1.5)
@@ -269,6 +271,11 @@ def _bend(contacts: np.ndarray, fps: float, rng: np.random.Generator, cfg: Augme
     return envelope(t, t0, t0 + 2.0 * rise + hold, rise), peak, crouch
 
 
+def _tilt_rad(quat: np.ndarray) -> np.ndarray:
+    """(n,) angle [rad] between the root's up axis and the world's of (n, 4) root quaternions (w, x, y, z)."""
+    return np.arccos(np.clip(1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2), -1.0, 1.0))
+
+
 def _hip_pitch_anchors(robot: RobotDescription, root_pos, root_quat, joint_pos) -> np.ndarray:
     """Midpoint (n, 3) [m] of the two hip-pitch hinges in the world (forward kinematics of the states)."""
     from robotmdm.robot.kinematics import forward_kinematics
@@ -354,6 +361,17 @@ def augment_features(
         q[:, hy] += delta
     bend = _bend(contacts, fps, rng.spawn(1)[0], cfg)  # its own stream, after the turn's
     pos = st.root_pos.copy()
+    if bend is not None:
+        # The bend leaves the root within B_max of upright, whatever the clip already leans (a bow, a sit, the tilt
+        # above): the tilt after the bend is at most the clip's own plus b(t) (the angle between the up vectors,
+        # triangle inequality), so B is cut to min over the window of (B_max - own(t)) / e(t), and a clip that leans
+        # B_max already gets none (the rebalance and the projection below move the root by up to 4 deg more).
+        # Uncut, a 42-deg bow under a bend went past horizontal, head down (session 33: 179 of the 1,351 bent
+        # copies of the 3,600-clip library with --bend-deg 90, up to 150 deg; none trackable).
+        e, peak, crouch_b = bend
+        on = e > 1e-3
+        room = float(np.min((np.deg2rad(cfg.bend_deg) - _tilt_rad(quat[on])) / e[on]))
+        bend = (e, min(peak, room), crouch_b) if room > 0.0 else None
     if bend is not None:
         e, peak, crouch_b = bend
         hips = _hip_pitch_anchors(robot, pos, quat, q)  # (n, 3): where the thighs hinge, before the bend

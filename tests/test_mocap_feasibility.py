@@ -347,6 +347,25 @@ def test_turn_pivot_turns_the_planted_foot_by_its_share(robot):
     assert foot_slide(out, FPS)["planted_speed_mps"] < foot_slide(feats, FPS)["planted_speed_mps"] + 0.01
 
 
+def test_bend_keeps_the_root_within_bend_deg_of_upright(robot):
+    """On a clip that leans already (a 42-deg bow), the bend is cut so that the root stays within ``bend_deg`` of
+    upright (uncut: 119 deg, head down), and a clip that leans ``bend_deg`` already gets none."""
+    from robotmdm.robot.augment import augment_features
+    from robotmdm.robot.library import LibraryConfig, generate_clip
+    from robotmdm.robot.motion import root_tilt_deg
+
+    bow = generate_clip("bow", np.random.default_rng(0), LibraryConfig(min_duration=6.0, max_duration=6.0))
+    feats = bow.solved.features
+    own = root_tilt_deg(feats).max()
+    assert own > 35.0
+    out, p = augment_features(feats, FPS, np.random.default_rng(0), _only(bend_deg=90.0), robot)
+    assert 0.0 < p["bend_deg"] < 90.0, p
+    assert root_tilt_deg(out).max() <= 90.0 + 0.5
+    assert root_tilt_deg(out).max() > own + 10.0  # still bent, as far as the cap allows
+    _, p = augment_features(feats, FPS, np.random.default_rng(0), _only(bend_deg=own - 5.0), robot)
+    assert "bend_deg" not in p
+
+
 def test_bend_pitches_the_torso_forward_over_the_planted_feet(robot):
     """The bend augmentation alone: a standing clip's root pitches forward by the drawn peak within its window, the
     hips by its negative (and the crouch's half), the feet stay where they were, the robot's CoM stays over them, the

@@ -105,3 +105,25 @@ def test_sole_tilt_statistic_knows_a_flat_stance_from_a_tilted_one():
     assert flat["planted_sole_tilted_frac"] < 0.05 and flat["planted_sole_tilt_deg"]["p95"] < 1.0
     assert tilted["planted_sole_tilted_frac"] > 0.95
     assert tilted["planted_sole_tilt_deg"]["p50"] == pytest.approx(np.degrees(0.2), abs=1.0)
+
+
+def test_root_tilt_is_the_up_axis_angle_whatever_the_twist():
+    """robot.motion.root_tilt_deg is the angle between the root's up axis and the world's (the rotated e_z of
+    robot.rotations as the reference): a pitch of 76 deg with a twist about the pitched body's own axis reads 76,
+    where the heading-free rotation's norm (its old definition) reads more; a pure yaw-free roll reads its angle."""
+    from robotmdm.robot.motion import FEATURE_DIM, ROOT_ROT, root_tilt_deg
+    from robotmdm.robot.rotations import quat_from_axis_angle, quat_mul, quat_rotate, quat_to_rotvec
+
+    rng = np.random.default_rng(0)
+    pitch = quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), np.radians(76.0))
+    twist = quat_from_axis_angle(np.array([0.0, 0.0, 1.0]), np.radians(rng.uniform(-40.0, 40.0, 8)))
+    q = quat_mul(np.broadcast_to(pitch, twist.shape), twist)  # the body twisted about its own up axis, then pitched
+    f = np.zeros((len(q), FEATURE_DIM))
+    f[:, ROOT_ROT] = quat_to_rotvec(q)
+    up = quat_rotate(q, np.broadcast_to(np.array([0.0, 0.0, 1.0]), (len(q), 3)))
+    want = np.degrees(np.arccos(np.clip(up[:, 2], -1.0, 1.0)))
+    np.testing.assert_allclose(want, 76.0, atol=1e-6)
+    np.testing.assert_allclose(root_tilt_deg(f), want, atol=1e-4)
+    assert np.degrees(np.linalg.norm(f[:, ROOT_ROT], axis=1)).max() > 80.0  # what the norm read
+    f[:, ROOT_ROT] = [np.radians(30.0), 0.0, 0.0]
+    np.testing.assert_allclose(root_tilt_deg(f), 30.0, atol=1e-4)
