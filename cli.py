@@ -784,7 +784,7 @@ def _dataset_augment(args: argparse.Namespace) -> int:
     cfg = AugmentConfig(
         copies=args.copies, seed=args.seed, twist_deg=args.twist_deg, twist_hz=tuple(args.twist_hz),
         turn_deg=args.turn_deg, turn_window_s=tuple(args.turn_window_s), turn_pivot=args.turn_pivot,
-        bend_deg=args.bend_deg, bend_crouch_rad=tuple(args.bend_crouch_rad),
+        bend_deg=args.bend_deg, bend_crouch_rad=tuple(args.bend_crouch_rad), bend_count=args.bend_count,
     )  # fmt: skip
     res = augment_dataset(args.src, args.out, cfg, not args.only_augmented, not args.quiet, args.workers)
     print(json.dumps(res, indent=2))
@@ -909,6 +909,11 @@ def _add_dataset_import(s) -> None:
     ):
         nargs = 2 if metavar else None  # LO HI pairs
         a.add_argument(flag, type=nonneg_float, default=default, metavar=metavar, nargs=nargs, help=text)
+    a.add_argument(
+        "--bend-count", type=positive_int, default=1,
+        help="up to this many bends in a row, U{1..N}, upright in between, each after the first 0.6-1 of its depth, "
+        "as many as the window holds (default: 1)",
+    )  # fmt: skip
     a.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

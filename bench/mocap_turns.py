@@ -52,6 +52,8 @@ SOLE_TILTED_DEG = 3.0
 """A planted sole tilted more than this from the ground plane [deg] counts as not flat."""
 BEND_DEG = 45.0
 """A root tilt past this [deg] counts as a bend (the per-motion tilt statistics)."""
+DEEP_BEND_DEG = 60.0
+"""Motions whose reference tilts this far [deg] are where the printed summary says how deep the robot followed."""
 
 
 def tilt_stats(clips) -> dict:
@@ -72,6 +74,23 @@ def tilt_stats(clips) -> dict:
             "fastest_rise_deg_s": float(max(-rate.min(), 0.0)) if len(rate) else 0.0,
         }
     return out
+
+
+def followed_tilt(result, reference: np.ndarray, fps: float) -> dict:
+    """How deep the robot followed a motion's bends: over the frames it tracked (up to its fall), the reference's and
+    the simulated root's tilt peaks from upright [deg] (robot.motion.root_tilt_deg) and the largest gap between the
+    two tilts at one frame [deg]. ``result``: a TrackResult of ``reference`` (n, 47) at ``fps``."""
+    from robotmdm.robot.motion import root_tilt_deg
+
+    n = min(len(result.features), len(reference))
+    if result.fell and result.fall_time_s is not None:
+        n = max(1, min(n, int(result.fall_time_s * fps)))
+    ref, sim = root_tilt_deg(reference[:n]), root_tilt_deg(result.features[:n])
+    return {
+        "ref_peak_deg": float(ref.max()),
+        "sim_peak_deg": float(sim.max()),
+        "max_gap_deg": float(np.abs(ref - sim).max()),
+    }
 
 
 def variant_configs() -> dict:
@@ -197,6 +216,7 @@ def main(argv: list[str] | None = None) -> int:
                     "fall_time_s": {i: (r.fall_time_s if r.fell else None) for i, r in zip(ids, res)},
                     "why": {i: describe_fall(r, f, fps) for i, r, f in zip(ids, res, fs) if r.fell},
                     "fall_rate_5s": ev["fall_rate"],
+                    "tilt_followed": {i: followed_tilt(r, f, fps) for i, r, f in zip(ids, res, fs)},
                 }
         doc["sets"][name] = row
         atomic_write_json(Path(args.out), doc)
@@ -212,6 +232,14 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"  {pol}: falls {p['fall_rate_5s']['mean']:.3f} +- {p['fall_rate_5s']['ci95']:.3f}; fall times {times}"
             )
+            deep = [t for t in p["tilt_followed"].values() if t["ref_peak_deg"] >= DEEP_BEND_DEG]
+            if deep:
+                share = np.median([t["sim_peak_deg"] / t["ref_peak_deg"] for t in deep])
+                gap = max(t["max_gap_deg"] for t in deep)
+                print(
+                    f"  {pol}: on the {len(deep)} motions bent {DEEP_BEND_DEG:g} deg or more, the robot's tilt peak is "
+                    f"{share:.2f} of the reference's (median), the gap at most {gap:.0f} deg"
+                )
     print(f"wrote {args.out}")
     return 0
 

@@ -45,14 +45,15 @@ human timing. Each augmented copy of a clip draws, from the distributions writte
 * with ``bend_deg`` > 0 (off by default), a bend at the hips: over one window of double support (both feet down
   throughout; a clip without one long enough gets no bend) the root pitches forward by b(t) = B e(t) with B
   =U(B_max / 3, B_max), cut where the clip already leans so that the root stays within B_max of upright, and e(t)
-  an eased envelope (rise, hold, return) about the hips (the root moved so that the midpoint of the hip-pitch hinges
-  stays where it was), compensated at both hip pitches (-b, so the thighs keep their
-  orientation and the feet their place), together with a crouch d(t) = D e(t) (knee +d, hip and ankle pitch -d / 2
-  each, as the crouch above); then the body is moved back over the feet where the robot's CoM leaves them
-  (robot.mocap.retarget.rebalance: a smooth horizontal shift of the upper body, feet pinned, IK re-solved). Real mocap
-  bends the pelvis about 75 deg forward to pick something up or wash (the CMU held-out subjects), fast, knees bent;
-  the library's deepest bow is 46 deg, slow and straight-legged (docs/TRACKING.md, session 31). Its draws come
-  from a stream of its own (a third ``rng.spawn``, after the turn's);
+  an eased envelope (rise, hold, return; with ``bend_count`` N > 1, up to N such bends in a row, upright in between,
+  each after the first to a share of B) about the hips (the root moved so that the midpoint of the hip-pitch hinges
+  stays where it was), compensated at both hip pitches (-b, so the thighs keep their orientation and the feet their
+  place), together with a crouch d(t) = D e(t) (knee +d, hip and ankle pitch -d / 2 each, as the crouch above); then
+  the body is moved back over the feet where the robot's CoM leaves them (robot.mocap.retarget.rebalance: a smooth
+  horizontal shift of the upper body, feet pinned, IK re-solved). Real mocap bends the pelvis about 75 deg forward
+  to pick something up or wash (the CMU held-out subjects), fast, knees bent, and again and again (4-6 times past
+  45 deg a motion); the library's deepest bow is 46 deg, slow and straight-legged (docs/TRACKING.md, sessions 31
+  and 33). Its draws come from a stream of its own (a third ``rng.spawn``, after the turn's);
 * a left/right mirror (robot/mirror.py) with probability ``mirror_prob``.
 
 Then the feet are put back on the ground where the clip had them (the source's contacts: soles
@@ -132,6 +133,13 @@ class AugmentConfig:
     """Time =U(a, b) [s] the bend is held at its peak."""
     bend_crouch_rad: tuple[float, float] = (0.0, 1.2)
     """Knee bend D =U(a, b) [rad] that goes with the bend (hip and ankle pitch take -D / 2 each)."""
+    bend_count: int = 1
+    """Up to this many bends in a row, =U{1, ..., this} drawn, each back to upright before the next (as many as the
+    window of double support holds): the CMU held-out subjects bend past 45 deg 4-6 times a motion."""
+    bend_gap_s: tuple[float, float] = (0.2, 1.0)
+    """Time =U(a, b) [s] upright between two bends in a row."""
+    bend_repeat_depth: tuple[float, float] = (0.6, 1.0)
+    """Depth of each bend after the first, as a share =U(a, b) of the first's peak B."""
     mirror_prob: float = 0.5
     """Probability that a copy is also mirrored left/right."""
     contact_height: float = 0.01
@@ -250,8 +258,10 @@ def _turn(
 
 
 def _bend(contacts: np.ndarray, fps: float, rng: np.random.Generator, cfg: AugmentConfig) -> tuple | None:
-    """The bend at the hips (module docstring): its envelope e (n,) in [0, 1], peak B [rad] and crouch D [rad]; None
-    when ``cfg.bend_deg`` is 0 or no run of double support (contacts (n, 2) bool, both True) holds the window."""
+    """The bends at the hips (module docstring): their envelope e (n,) in [0, 1] (one eased rise, hold and return per
+    bend, the first to 1, each one after it to its depth share, upright in between), the peak B [rad] and crouch D
+    [rad]; None when ``cfg.bend_deg`` is 0 or no run of double support (contacts (n, 2) bool, both True) holds the
+    first bend. With ``bend_count`` 1 the draws are those of a single bend only, so such copies are as before."""
     from robotmdm.robot.library.base import envelope
 
     if cfg.bend_deg <= 0.0:
@@ -259,16 +269,27 @@ def _bend(contacts: np.ndarray, fps: float, rng: np.random.Generator, cfg: Augme
     peak = np.deg2rad(rng.uniform(cfg.bend_deg / 3.0, cfg.bend_deg))
     rise, hold = rng.uniform(*cfg.bend_rise_s), rng.uniform(*cfg.bend_hold_s)
     crouch = rng.uniform(*cfg.bend_crouch_rad)
-    pick = rng.uniform()  # where the window sits in its run of double support
-    width = int(np.ceil((2.0 * rise + hold) * fps)) + 1  # [frames]
-    runs = [(a, b) for a, b in runs_of(contacts.all(axis=1)) if b - a >= width]
+    pick = rng.uniform()  # where the bends sit in their run of double support
+    bends = [(0.0, rise, hold, 1.0)]  # (gap before [s], rise [s], hold [s], depth share)
+    if cfg.bend_count > 1:
+        for _ in range(int(rng.integers(1, cfg.bend_count + 1)) - 1):
+            gap, r, h = rng.uniform(*cfg.bend_gap_s), rng.uniform(*cfg.bend_rise_s), rng.uniform(*cfg.bend_hold_s)
+            bends.append((gap, r, h, rng.uniform(*cfg.bend_repeat_depth)))
+    frames = lambda bs: int(np.ceil(sum(g + 2.0 * r + h for g, r, h, _ in bs) * fps)) + 1  # noqa: E731
+    runs = [(a, b) for a, b in runs_of(contacts.all(axis=1)) if b - a >= frames(bends[:1])]
     if not runs:
         return None
     a, b = max(runs, key=lambda r: r[1] - r[0])  # the longest run (the draws above do not depend on the clip)
-    start = a + int(pick * (b - a - width))
+    while frames(bends) > b - a:  # as many bends as the run holds
+        bends.pop()
+    start = a + int(pick * (b - a - frames(bends)))
     t = np.arange(contacts.shape[0]) / fps
-    t0 = start / fps
-    return envelope(t, t0, t0 + 2.0 * rise + hold, rise), peak, crouch
+    e, t0 = np.zeros_like(t), start / fps
+    for gap, r, h, depth in bends:
+        t0 += gap
+        e += depth * envelope(t, t0, t0 + 2.0 * r + h, r)
+        t0 += 2.0 * r + h
+    return e, peak, crouch, len(bends)
 
 
 def _tilt_rad(quat: np.ndarray) -> np.ndarray:
@@ -368,12 +389,12 @@ def augment_features(
         # B_max already gets none (the rebalance and the projection below move the root by up to 4 deg more).
         # Uncut, a 42-deg bow under a bend went past horizontal, head down (session 33: 179 of the 1,351 bent
         # copies of the 3,600-clip library with --bend-deg 90, up to 150 deg; none trackable).
-        e, peak, crouch_b = bend
+        e, peak, crouch_b, n_bends = bend
         on = e > 1e-3
         room = float(np.min((np.deg2rad(cfg.bend_deg) - _tilt_rad(quat[on])) / e[on]))
-        bend = (e, min(peak, room), crouch_b) if room > 0.0 else None
+        bend = (e, min(peak, room), crouch_b, n_bends) if room > 0.0 else None
     if bend is not None:
-        e, peak, crouch_b = bend
+        e, peak, crouch_b, n_bends = bend
         hips = _hip_pitch_anchors(robot, pos, quat, q)  # (n, 3): where the thighs hinge, before the bend
         quat = quat_mul(quat, quat_from_axis_angle(e_y, peak * e))  # pitch about the root's own lateral axis
         for side in ("left", "right"):
@@ -398,6 +419,8 @@ def augment_features(
         q[:, legs] = r.joint_pos[:, legs]
         params.update(bend_deg=float(np.degrees(peak)), bend_crouch_rad=float(crouch_b),
                       bend_shift_cm=report["max_shift_cm"])  # fmt: skip
+        if cfg.bend_count > 1:
+            params["bend_count"] = n_bends
     if cfg.project:
         new, _ = project_motion(pos, quat, q, contacts, fps, robot, FeasibilityConfig())
     else:

@@ -21,7 +21,7 @@ def test_describe_fall_names_the_cause_and_the_tilts():
     text = describe_fall(_result(sim, 1.0, ("rotation_error",)), ref, 30.0)
     assert text.startswith(f"the root's tilt was more than {math.degrees(1.0):.0f} deg off the reference's"), text
     assert "robot: tilt 11 deg, root 0.31 m" in text and "reference, tilt 69 deg, root 0.30 m" in text
-    assert "tilts 57 deg apart" in text
+    assert "rotations without heading 57 deg apart" in text
     both = describe_fall(_result(sim, 1.0, ("nonfoot_contact", "height_error")), ref, 30.0)
     assert both.startswith("a body other than the feet touched the ground; the root was more than 0.25 m")
     assert describe_fall(_result(sim, None, ()), ref, 30.0) == ""

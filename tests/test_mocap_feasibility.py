@@ -366,6 +366,31 @@ def test_bend_keeps_the_root_within_bend_deg_of_upright(robot):
     assert "bend_deg" not in p
 
 
+def test_bends_in_a_row_return_upright_between_and_keep_the_com_over_the_feet(robot):
+    """With ``bend_count`` 4 a 12-s stand bends 3-4 times (as many as drawn and as fit), each bend a separate
+    excursion of the root's tilt, the first to the drawn peak, the robot's CoM over the feet throughout."""
+    from robotmdm.robot.augment import augment_features
+    from robotmdm.robot.library import LibraryConfig, generate_clip
+    from robotmdm.robot.mocap.feasibility import com_and_support, com_correction
+    from robotmdm.robot.motion import root_tilt_deg
+
+    cfg = LibraryConfig(min_duration=12.0, max_duration=12.0)
+    stand = generate_clip("stand_idle", np.random.default_rng(1), cfg).solved.features
+    counts = []
+    for seed in range(4):
+        out, p = augment_features(stand, FPS, np.random.default_rng(seed), _only(bend_deg=60.0, bend_count=4), robot)
+        tilt = root_tilt_deg(out)
+        above = tilt > 0.5 * 0.6 * p["bend_deg"]  # half the shallowest bend's depth
+        excursions = int(above[0]) + int(np.sum(above[1:] & ~above[:-1]))
+        assert excursions == p["bend_count"], (seed, p)
+        assert abs(tilt.max() - p["bend_deg"]) < 3.0 and tilt[0] < 1.0 and tilt[-1] < 1.0
+        s1 = states_from_features(out, FPS)
+        com, support = com_and_support(robot, s1.root_pos, s1.root_quat, s1.joint_pos)
+        assert np.linalg.norm(com_correction(com, support, 0.0), axis=1).max() < 0.005  # [m]
+        counts.append(p["bend_count"])
+    assert max(counts) >= 3 and min(counts) >= 2
+
+
 def test_bend_pitches_the_torso_forward_over_the_planted_feet(robot):
     """The bend augmentation alone: a standing clip's root pitches forward by the drawn peak within its window, the
     hips by its negative (and the crouch's half), the feet stay where they were, the robot's CoM stays over them, the

@@ -127,3 +127,20 @@ def test_root_tilt_is_the_up_axis_angle_whatever_the_twist():
     assert np.degrees(np.linalg.norm(f[:, ROOT_ROT], axis=1)).max() > 80.0  # what the norm read
     f[:, ROOT_ROT] = [np.radians(30.0), 0.0, 0.0]
     np.testing.assert_allclose(root_tilt_deg(f), 30.0, atol=1e-4)
+
+
+def test_followed_tilt_compares_the_peaks_up_to_the_fall():
+    """bench/mocap_turns.followed_tilt: a reference pitched to 60 deg tracked by a robot that pitches half as far has
+    peaks 60 and 30 and a gap of 30 deg; a fall cuts both at the fall's frame."""
+    from types import SimpleNamespace
+
+    from robotmdm.robot.motion import FEATURE_DIM, ROOT_ROT
+
+    tilt = np.radians(np.concatenate([np.linspace(0.0, 60.0, 31), np.linspace(60.0, 0.0, 31)]))
+    ref, sim = np.zeros((len(tilt), FEATURE_DIM)), np.zeros((len(tilt), FEATURE_DIM))
+    ref[:, ROOT_ROT.start + 1], sim[:, ROOT_ROT.start + 1] = tilt, tilt / 2.0
+    got = bench.followed_tilt(SimpleNamespace(features=sim, fell=False, fall_time_s=None), ref, 30.0)
+    assert got["ref_peak_deg"] == pytest.approx(60.0) and got["sim_peak_deg"] == pytest.approx(30.0)
+    assert got["max_gap_deg"] == pytest.approx(30.0)
+    cut = bench.followed_tilt(SimpleNamespace(features=sim, fell=True, fall_time_s=0.5), ref, 30.0)  # frame 15
+    assert cut["ref_peak_deg"] == pytest.approx(28.0) and cut["sim_peak_deg"] == pytest.approx(14.0)

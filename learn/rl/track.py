@@ -212,9 +212,9 @@ FALL_CAUSE_WORDS = {
 
 def describe_fall(result: TrackResult, reference: np.ndarray, fps: float, task: TrackingConfig | None = None) -> str:
     """Why a tracked motion's first termination happened, in words, with the robot's and the reference's root at that
-    moment: tilt from upright [deg] (the heading-free part of the root's rotation, the quantity the rotation criterion
-    compares), the angle between the two tilts [deg] and root height [m]. ``reference``: the (n, 47) motion tracked,
-    at ``fps``; "" when the robot did not fall."""
+    moment: tilt from upright [deg] (robot.motion.root_tilt_deg: the root's up axis against the world's), the angle
+    between their heading-free rotations [deg] (what the rotation criterion compares) and root height [m].
+    ``reference``: the (n, 47) motion tracked, at ``fps``; "" when the robot did not fall."""
     if not result.fell or result.fall_time_s is None:
         return ""
     from robotmdm.robot.motion import ROOT_HEIGHT, ROOT_ROT, root_tilt_deg
@@ -236,7 +236,8 @@ def describe_fall(result: TrackResult, reference: np.ndarray, fps: float, task: 
     where = "its last frame, " if ended else ""
     return (
         f"{'; '.join(words)} (robot: tilt {tilt_sim:.0f} deg, root {sim[k, ROOT_HEIGHT]:.2f} m; reference, "
-        f"{where}tilt {tilt_ref:.0f} deg, root {reference[j, ROOT_HEIGHT]:.2f} m; tilts {apart:.0f} deg apart)"
+        f"{where}tilt {tilt_ref:.0f} deg, root {reference[j, ROOT_HEIGHT]:.2f} m; "
+        f"rotations without heading {apart:.0f} deg apart)"
     )
 
 
