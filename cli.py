@@ -1129,6 +1129,7 @@ LIBRARY_POLICY = _shipped("policy_library.pt")  # the paper's recipe: the proced
 
 @command("train-policy")
 def _train_policy(args: argparse.Namespace) -> int:
+    from robotmdm.kernels.tracking import TrackingConfig
     from robotmdm.learn.rl.train_policy import TrainPolicyConfig, train_policy
 
     cfg = TrainPolicyConfig(
@@ -1137,6 +1138,7 @@ def _train_policy(args: argparse.Namespace) -> int:
         randomize=not args.no_randomize, max_clips=args.max_clips, init=args.init, extra_motions=args.extra_motions,
         extra_repeat=args.extra_repeat, anchor_coef=args.anchor_coef, cuda_graph_update=args.cuda_graph_update,
         cuda_graph_act=args.cuda_graph_act, cuda_graph_store=args.cuda_graph_store,
+        task=TrackingConfig(rot_reward_wide=args.rot_reward_wide),
     )  # fmt: skip
     res = train_policy(cfg)
     print(
@@ -1330,6 +1332,11 @@ def _add_controller(sub) -> None:
         "--anchor-coef", type=nonneg_float, default=0.0, metavar="C",
         help="with --init: keep the policy near it on the --split clips (C KL(pi_init || pi) on the worlds "
         "tracking them) so that a fine-tune on --extra-motions does not forget them; 0: off",
+    )  # fmt: skip
+    t.add_argument(
+        "--rot-reward-wide", type=unit_float, default=0.0, metavar="W",
+        help="share W of the root-rotation reward paid by a 0.8-rad kernel beside the 0.3-rad one, so that a large "
+        "tilt error still pays to close (kernels/tracking.py; default 0: the narrow kernel alone)",
     )  # fmt: skip
     t.add_argument(
         "--cuda-graph-update", action=argparse.BooleanOptionalAction, default=True,

@@ -21,7 +21,8 @@ Reward (weights sum to 1; errors e_x; each term is logged on its own):
     r = 0.35 exp(-sum_j (q_j - q_ref_j)^2 / 1.0 rad^2)
       + 0.10 exp(-sum_j (qd_j - qd_ref_j)^2 / 40 (rad/s)^2)
       + 0.10 exp(-(h - h_ref)^2 / 0.05^2 m^2)
-      + 0.15 exp(-theta^2 / 0.3^2 rad^2)          theta: angle between q_rel and q_rel_ref
+      + 0.15 [(1 - w) exp(-theta^2 / 0.3^2 rad^2)   theta: angle between q_rel and q_rel_ref; w =
+              + w exp(-theta^2 / 0.8^2 rad^2)]     ``rot_reward_wide`` (0 by default: the first kernel alone)
       + 0.15 exp(-|v_xy - v_xy_ref|^2 / 0.3^2 (m/s)^2)   heading-frame root velocity
       + 0.15 exp(-|w - w_ref|^2 / 0.7^2 (rad/s)^2)        heading-frame root angular velocity
       - 0.01 |a_t - a_{t-1}|^2 - 0.01 sum_j (tau_j / tau_max_j)^2
@@ -39,6 +40,7 @@ import numpy as np
 import warp as wp
 
 from robotmdm.kernels.warp_util import launch
+from robotmdm.robot.config_fields import added_later
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM
 
@@ -61,6 +63,9 @@ REWARD_TERMS = (
 ERROR_TERMS = ("root_lin_vel_mps", "root_ang_vel_radps", "root_rot_deg", "upper_dof_deg", "lower_dof_deg")
 """Table 3's tracking errors, accumulated per world and policy step."""
 
+ROT_WIDE_RAD = wp.constant(0.8)
+"""Width [rad] of the root-rotation reward's wide kernel (``TrackingConfig.rot_reward_wide``)."""
+
 TERMINATION_CAUSES = ("nonfoot_contact", "nan_reset", "height_error", "rotation_error")
 """Bit k of ``termination_cause`` set: cause k ended the episode this step (several may fire)."""
 
@@ -82,6 +87,11 @@ class TrackingConfig:
     """Terminate when |h - h_ref| exceeds this [m]."""
     max_rot_error: float = 1.0
     """Terminate when the root orientation error exceeds this [rad]."""
+    rot_reward_wide: float = added_later(0.0)
+    """Share w in [0, 1] of the root-rotation reward paid by a kernel of ROT_WIDE_RAD instead of 0.3 rad (module
+    docstring). The narrow one is 0.007 of 0.15 at 30 deg of error: a robot bent 40 deg less than a deep bend gains
+    next to nothing from the root's term by bending deeper (docs/TRACKING.md, session 33); the wide one still pays
+    there (0.36 of its share at 40 deg). 0: the task as trained before session 33."""
     rsi_height_clearance: float = 0.005
     """Extra root height at reference-state initialisation [m], avoids starting in penetration."""
     seed: int = 0
@@ -262,6 +272,7 @@ def observe_kernel(
     max_episode_steps: int,
     max_height_error: float,
     max_rot_error: float,
+    rot_reward_wide: float,
     # State in:
     clip: wp.array(dtype=wp.int32),
     time: wp.array(dtype=wp.float32),
@@ -359,7 +370,10 @@ def observe_kernel(
     r_q = 0.35 * wp.exp(-e_q / 1.0)
     r_qd = 0.10 * wp.exp(-e_qd / 40.0)
     r_h = 0.10 * wp.exp(-dh * dh / (0.05 * 0.05))
-    r_rot = 0.15 * wp.exp(-theta * theta / (0.3 * 0.3))
+    r_rot = 0.15 * (
+        (1.0 - rot_reward_wide) * wp.exp(-theta * theta / (0.3 * 0.3))
+        + rot_reward_wide * wp.exp(-theta * theta / (ROT_WIDE_RAD * ROT_WIDE_RAD))
+    )
     r_v = 0.15 * wp.exp(-wp.dot(dv, dv) / (0.3 * 0.3))
     r_w = 0.15 * wp.exp(-wp.dot(dw, dw) / (0.7 * 0.7))
     p_rate = -0.01 * e_rate
@@ -538,6 +552,8 @@ class TrackingTask:
     def __init__(self, rollout, clips: list[np.ndarray], fps: float, config: TrackingConfig | None = None):
         self.rollout = rollout
         self.config = cfg = config or TrackingConfig()
+        if not 0.0 <= cfg.rot_reward_wide <= 1.0:
+            raise InputError(f"tracking: rot_reward_wide {cfg.rot_reward_wide}: give a share in [0, 1]")
         d = rollout.device
         W, J = rollout.world_count, rollout.robot.joint_count
         self.refs = ReferenceMotions(clips, fps, d)
@@ -663,6 +679,7 @@ class TrackingTask:
                 cfg.max_episode_steps,
                 cfg.max_height_error,
                 cfg.max_rot_error,
+                cfg.rot_reward_wide,
                 self.clip,
                 self.time,
                 self.episode_step,

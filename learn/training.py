@@ -25,9 +25,8 @@ import copy
 import csv
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -36,16 +35,6 @@ from torch import nn
 from robotmdm.learn import distributed as ddp
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import pad_motions
-
-HASH_NEUTRAL = "hash_neutral"
-"""Metadata key of a config field made with :func:`added_later`."""
-
-
-def added_later(default: Any) -> Any:
-    """A config field added after run folders were made with its config. At this default, which must do what the code
-    did before the field existed, the pipeline's config hash leaves the field out, so those folders still resume
-    (learn/app/pipeline/rundir.py); any other value is another configuration."""
-    return field(default=default, metadata={HASH_NEUTRAL: True})
 
 
 @dataclass

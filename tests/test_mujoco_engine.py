@@ -15,12 +15,13 @@ def _clips():
     return [generate_clip(f, rng, defective=False).solved.features for f in ("walk_forward", "wave_one_hand", "spin")]
 
 
-def test_numpy_observe_matches_the_warp_kernel(robot):
+@pytest.mark.parametrize("rot_reward_wide", [0.0, 0.6])
+def test_numpy_observe_matches_the_warp_kernel(robot, rot_reward_wide):
     from robotmdm.learn.rl.mujoco_engine import ReferenceTable, observe
     from robotmdm.learn.rl.tracking_env import make_tracking_env
 
     clips = _clips()
-    task = TrackingConfig(auto_reset=False, max_episode_steps=1 << 30)
+    task = TrackingConfig(auto_reset=False, max_episode_steps=1 << 30, rot_reward_wide=rot_reward_wide)
     env = make_tracking_env(clips, 30.0, task, 3, "cpu", False, 0)
     env.task.start_clips(np.arange(3))
     refs = ReferenceTable(clips, 30.0)

@@ -317,8 +317,15 @@ def test_later_fields_at_their_defaults_keep_the_hash():
         del before["finetune"][key]  # the config as the code wrote it before the fields existed
     del before["mdm"]["data_filter"]  # train-mdm --data-filter (session 20)
     del before["critic"]["extra_repeat"]  # train-critic --extra-repeat (session 32)
+    # Nested a level or two down (session 33): the task's wide rotation reward, the task a policy card records.
+    for section in (before["policy"]["task"], before["critic"]["task"], before["evaluation"]["tracking"]["task"]):
+        del section["rot_reward_wide"]
+    del before["policy"]["runner"]["task"]
     old_hash = hashlib.sha256(json.dumps(before, sort_keys=True, default=str).encode()).hexdigest()
     assert config_hash(cfg) == old_hash
+    cfg.policy.task.rot_reward_wide = 0.5  # train-policy --rot-reward-wide
+    assert config_hash(cfg) != old_hash
+    cfg.policy.task.rot_reward_wide = 0.0
     cfg.finetune.data_filter = "clean"
     assert config_hash(cfg) != old_hash
     cfg.finetune.data_filter = "all"

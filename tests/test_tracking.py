@@ -245,3 +245,37 @@ def test_self_collision_detection_off_by_default_changes_nothing(robot, device):
     # Only the detecting env computed the smallest pair distance (reset to 1e9 and lowered by every pose).
     assert np.all(on.rollout.self_collision_min_dist.numpy() < 1.0)
     assert np.all(off.rollout.self_collision_min_dist.numpy() == 0.0)
+
+
+def test_wide_rotation_reward_still_pays_forty_degrees_off(robot):
+    """TrackingConfig.rot_reward_wide = w: the root-rotation term is 0.15 [(1 - w) exp(-theta^2 / 0.3^2) + w
+    exp(-theta^2 / 0.8^2)]. The robot pitched 40 deg off an upright reference: the narrow kernel alone pays next to
+    nothing, the wide one a third of its weight, w = 0.5 their mean, and theta read back from the narrow term gives
+    the wide one. A share outside [0, 1] is refused."""
+    from robotmdm.kernels.rollout import RolloutConfig
+    from robotmdm.kernels.tracking import TrackingConfig
+    from robotmdm.learn.rl.tracking_env import TrackingEnv, TrackingEnvConfig
+    from robotmdm.robot.errors import InputError
+
+    clips = [_standing_clip(robot)]
+    half = np.radians(40.0) / 2.0
+    tilted = np.tile(np.array([0.0, np.sin(half), 0.0, np.cos(half)], np.float32), (2, 1))  # xyzw, 40 deg about y
+    terms = {}
+    for w in (0.0, 0.5, 1.0):
+        cfg = TrackingEnvConfig(
+            rollout=RolloutConfig(world_count=2, device="cpu", randomize=False),
+            task=TrackingConfig(max_episode_steps=1000, rot_reward_wide=w, rsi_random_heading=False),
+        )
+        env = TrackingEnv(clips, 30.0, cfg)
+        env.reset()
+        env.rollout.state.root_quat.assign(tilted)
+        env.step(torch.zeros(2, robot.joint_count))
+        terms[w] = env.task.views["reward_terms"].cpu().numpy()[:, 3].astype(np.float64)
+    theta_sq = -0.09 * np.log(terms[0.0] / 0.15)
+    assert (terms[0.0] < 0.005).all() and (terms[1.0] > 0.04).all()
+    np.testing.assert_allclose(terms[1.0], 0.15 * np.exp(-theta_sq / 0.64), rtol=1e-4)
+    np.testing.assert_allclose(terms[0.5], 0.5 * (terms[0.0] + terms[1.0]), rtol=1e-5)
+    with pytest.raises(InputError, match="rot_reward_wide"):
+        TrackingEnv(clips, 30.0, TrackingEnvConfig(
+            rollout=RolloutConfig(world_count=2, device="cpu", randomize=False),
+            task=TrackingConfig(rot_reward_wide=1.5)))  # fmt: skip

@@ -67,7 +67,8 @@ from robotmdm.learn.diffusion.train_mdm import (
     training_loss,
 )
 from robotmdm.learn.rl.critic import MotionCritic, load_critic, realism_of_motions, realism_per_motion
-from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock, added_later
+from robotmdm.learn.training import EMA, MotionBatcher, TrainerConfig, WallClock
+from robotmdm.robot.config_fields import added_later
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
 from robotmdm.robot.motion import feature_columns

@@ -46,7 +46,8 @@ from robotmdm.learn.diffusion.caption_index import CaptionIndex
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.text_encoder import TextEmbedder
-from robotmdm.learn.training import EMA, DeviceBatcher, MotionBatcher, TrainerConfig, WallClock, added_later
+from robotmdm.learn.training import EMA, DeviceBatcher, MotionBatcher, TrainerConfig, WallClock
+from robotmdm.robot.config_fields import added_later
 from robotmdm.robot.console import progress
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import JOINT_POS, JOINT_VEL, pad_motions

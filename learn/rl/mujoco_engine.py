@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from robotmdm.kernels.tracking import ERROR_TERMS, REWARD_TERMS, TrackingConfig
+from robotmdm.kernels.tracking import ERROR_TERMS, REWARD_TERMS, ROT_WIDE_RAD, TrackingConfig
 from robotmdm.robot.description import RobotDescription, load_robot
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM
@@ -163,6 +163,7 @@ def observe(
     w_ref[at_end] = np.stack([np.zeros(at_end.sum()), np.zeros(at_end.sum()), ref[at_end, 3]], axis=1)
     dq = quat_mul(quat_conj(quat_from_rotvec(ref[:, 4:7])), q_rel)
     theta = np.linalg.norm(quat_to_rotvec(dq), axis=-1)
+    w_rot = task.rot_reward_wide
 
     dqj = joint_q - ref[:, 7 : 7 + J]
     dqdj = joint_qd - ref[:, 7 + J : 7 + 2 * J]
@@ -179,7 +180,7 @@ def observe(
             0.35 * np.exp(-(dqj**2).sum(1) / 1.0),
             0.10 * np.exp(-(dqdj**2).sum(1) / 40.0),
             0.10 * np.exp(-(dh**2) / 0.05**2),
-            0.15 * np.exp(-(theta**2) / 0.3**2),
+            0.15 * ((1.0 - w_rot) * np.exp(-(theta**2) / 0.3**2) + w_rot * np.exp(-(theta**2) / ROT_WIDE_RAD**2)),
             0.15 * np.exp(-(dv**2).sum(1) / 0.3**2),
             0.15 * np.exp(-(dw**2).sum(1) / 0.7**2),
             -0.01 * ((action - prev_action) ** 2).sum(1),

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from robotmdm.kernels.tracking import PROPRIO_DIM, TrackingConfig
-from robotmdm.learn.training import added_later
+from robotmdm.robot.config_fields import added_later
 from robotmdm.robot.errors import InputError
 
 
@@ -200,7 +200,7 @@ def train_policy(config: TrainPolicyConfig) -> dict[str, Any]:
     data_hash = combined_data_hash(ds.data_hash, extra_hashes)
     rcfg = dataclasses.replace(
         cfg.runner, seed=cfg.seed, minutes=cfg.minutes, log_dir=cfg.out, max_iterations=cfg.max_iterations,
-        dataset_hash=data_hash, warm_start=warm, ppo=dataclasses.replace(
+        dataset_hash=data_hash, warm_start=warm, task=dataclasses.asdict(cfg.task), ppo=dataclasses.replace(
             cfg.runner.ppo, anchor_coef=float(cfg.anchor_coef), cuda_graph_update=bool(cfg.cuda_graph_update),
             cuda_graph_act=bool(cfg.cuda_graph_act), cuda_graph_store=bool(cfg.cuda_graph_store),
         ),

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from robotmdm.learn.app.pipeline.config import PipelineConfig
-from robotmdm.learn.training import HASH_NEUTRAL
+from robotmdm.robot.config_fields import HASH_NEUTRAL
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import atomic_write_bytes, atomic_write_json, sha256_file
 
@@ -38,14 +38,17 @@ def strip_budgets(obj: Any) -> Any:
     return obj
 
 
-def _neutral_defaults() -> list[tuple[str, str, Any]]:
-    """(stage, field, default) of every stage-config field made with
-    :func:`~robotmdm.learn.training.added_later`, read from the stage configs' field metadata."""
+def _neutral_fields(cls: type, path: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], Any]]:
+    """(path, default) of every field made with :func:`~robotmdm.robot.config_fields.added_later` in the dataclass
+    ``cls`` and in the dataclasses its fields default to, at any depth (e.g. ('policy', 'task', 'rot_reward_wide'))."""
     out = []
-    for f in fields(PipelineConfig):
-        section = f.default_factory() if f.default_factory is not MISSING else None
-        if is_dataclass(section):
-            out += [(f.name, g.name, g.default) for g in fields(section) if g.metadata.get(HASH_NEUTRAL)]
+    for g in fields(cls):
+        if g.metadata.get(HASH_NEUTRAL):
+            out.append(((*path, g.name), g.default))
+        elif g.default_factory is not MISSING:
+            value = g.default_factory()
+            if is_dataclass(value):
+                out += _neutral_fields(type(value), (*path, g.name))
     return out
 
 
@@ -53,10 +56,13 @@ def hashed_config(config: PipelineConfig | dict[str, Any]) -> dict[str, Any]:
     """The part of a config (or of its stored dict) that the hash covers: no budgets, no later field left at its
     neutral default."""
     d = strip_budgets(asdict(config) if isinstance(config, PipelineConfig) else config)
-    for section, key, neutral in _neutral_defaults():
+    for path, neutral in _neutral_fields(PipelineConfig):
+        parent = d
+        for key in path[:-1]:
+            parent = parent.get(key) if isinstance(parent, dict) else None
         # strip_budgets writes tuples as lists: compare the neutral default the same way
-        if isinstance(d.get(section), dict) and key in d[section] and d[section][key] == strip_budgets(neutral):
-            del d[section][key]
+        if isinstance(parent, dict) and path[-1] in parent and parent[path[-1]] == strip_budgets(neutral):
+            del parent[path[-1]]
     return d
 
 

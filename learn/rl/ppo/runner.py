@@ -37,6 +37,7 @@ from robotmdm.learn.rl.ppo.algorithm import PPO, PPOConfig
 from robotmdm.learn.rl.ppo.env_api import VecEnv
 from robotmdm.learn.rl.ppo.networks import ActorCritic, PolicyConfig
 from robotmdm.learn.training import CsvLog, WallClock, small_batch_threads
+from robotmdm.robot.config_fields import added_later
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.fileio import sha256_file
 
@@ -64,6 +65,9 @@ class RunnerConfig:
     warm_start: dict | None = None
     """The checkpoint the run started from, ``{"file": path, "sha256": hex}`` (None: from scratch), copied into
     every checkpoint card so that a chain of fine-tunes can be traced back to its first policy."""
+    task: dict | None = added_later(None)
+    """The tracking task the environment was built with (``dataclasses.asdict`` of kernels.tracking.TrackingConfig:
+    its reward shape, terminations and window), copied into every checkpoint card; None: not recorded."""
     progress: bool = True
     """Show a tqdm progress bar."""
     tensorboard: bool = True
