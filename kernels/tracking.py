@@ -91,7 +91,7 @@ class TrackingConfig:
     """Share w in [0, 1] of the root-rotation reward paid by a kernel of ROT_WIDE_RAD instead of 0.3 rad (module
     docstring). The narrow one is 0.007 of 0.15 at 30 deg of error: a robot bent 40 deg less than a deep bend gains
     next to nothing from the root's term by bending deeper (docs/TRACKING.md, session 33); the wide one still pays
-    there (0.36 of its share at 40 deg). 0: the task as trained before session 33."""
+    there (0.47 of its share at 40 deg). 0: the task as trained before session 33."""
     rsi_height_clearance: float = 0.005
     """Extra root height at reference-state initialisation [m], avoids starting in penetration."""
     seed: int = 0

@@ -250,7 +250,7 @@ def test_self_collision_detection_off_by_default_changes_nothing(robot, device):
 def test_wide_rotation_reward_still_pays_forty_degrees_off(robot):
     """TrackingConfig.rot_reward_wide = w: the root-rotation term is 0.15 [(1 - w) exp(-theta^2 / 0.3^2) + w
     exp(-theta^2 / 0.8^2)]. The robot pitched 40 deg off an upright reference: the narrow kernel alone pays next to
-    nothing, the wide one a third of its weight, w = 0.5 their mean, and theta read back from the narrow term gives
+    nothing, the wide one almost half its weight, w = 0.5 their mean, and theta read back from the narrow term gives
     the wide one. A share outside [0, 1] is refused."""
     from robotmdm.kernels.rollout import RolloutConfig
     from robotmdm.kernels.tracking import TrackingConfig
