@@ -26,6 +26,7 @@
 # from a CUDA graph). GRAPH_ACT=0 passes --no-cuda-graph-act (the eager act; by default the rollout's inference is
 # replayed from a CUDA graph, since session 32). GRAPH_STORE=1 passes --cuda-graph-store (its storage writes in the graph).
 # ROT_WIDE=W passes --rot-reward-wide W (a share of the root-rotation reward on a 0.8-rad kernel; session 33).
+# SEED=S passes --seed S (another draw of the same recipe).
 # CPU rehearsal: CLIPS=40 WORLDS=16 DEVICE=cpu WORKERS=2 END_S=150 OUT=/tmp/o bash bench/gpu_policy_broad.sh
 set -uo pipefail
 : "${OUT:?set OUT}"
@@ -110,7 +111,7 @@ SAVER=$!
 [ "${GRAPH_ACT:-1}" = 0 ] && GRAPH_FLAGS="${GRAPH_FLAGS:-} --no-cuda-graph-act"
 [ "${GRAPH_STORE:-0}" = 1 ] && GRAPH_FLAGS="${GRAPH_FLAGS:-} --cuda-graph-store"
 python cli.py train-policy --dataset "$LIB" "${SRC[@]}" "${REP[@]}" --init "${POLICY_INIT:-checkpoints/policy.pt}" ${ANCHOR:+--anchor-coef "$ANCHOR"} \
-    ${ROT_WIDE:+--rot-reward-wide "$ROT_WIDE"} ${GRAPH_FLAGS:-} --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
+    ${ROT_WIDE:+--rot-reward-wide "$ROT_WIDE"} ${SEED:+--seed "$SEED"} ${GRAPH_FLAGS:-} --out "$W/policy" --device "$DEVICE" --worlds "$WORLDS" --minutes "$MIN" --max-iterations 100000 \
     > "$W/train.log" 2>&1
 RC=$?
 kill "$SAVER" 2> /dev/null
