@@ -27,18 +27,14 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from robotmdm.robot.errors import InputError, run_reporting_user_errors
+from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 from robotmdm.robot.motion import ROOT_HEIGHT, ROOT_ROT
-from robotmdm.robot.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_normalize
-
-
-def _angle(q: np.ndarray) -> np.ndarray:
-    """(n,) rotation angle [rad] of (n, 4) unit quaternions (w, x, y, z)."""
-    return 2.0 * np.arccos(np.clip(np.abs(q[:, 0]), 0.0, 1.0))
+from robotmdm.robot.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_normalize, quat_to_rotvec
 
 
 def swing(q: np.ndarray) -> np.ndarray:
@@ -56,7 +52,8 @@ def rotation_errors(sim: np.ndarray, ref: np.ndarray) -> tuple[np.ndarray, np.nd
     rotations (ROOT_ROT), what the task compares, and between those rotations' swings."""
     qs = quat_from_rotvec(sim[:, ROOT_ROT].astype(np.float64))
     qr = quat_from_rotvec(ref[:, ROOT_ROT].astype(np.float64))
-    return _angle(quat_mul(quat_conj(qr), qs)), _angle(quat_mul(quat_conj(swing(qr)), swing(qs)))
+    angle = lambda q: np.linalg.norm(quat_to_rotvec(q), axis=1)  # noqa: E731
+    return angle(quat_mul(quat_conj(qr), qs)), angle(quat_mul(quat_conj(swing(qr)), swing(qs)))
 
 
 def _first(mask: np.ndarray, fps: float) -> float | None:
@@ -87,16 +84,6 @@ def motion_times(result, reference: np.ndarray, fps: float, task) -> dict:
     return out
 
 
-def _pairs(items: list[str], flag: str) -> dict[str, str]:
-    out = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep or not name or not value:
-            raise InputError(f"{flag} {item!r}: expected NAME=PATH")
-        out[name] = value
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sets", nargs="+", required=True, help="NAME=DATASET ... (its 'train' split)")
@@ -106,7 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if not (math.isfinite(args.seconds) and args.seconds > 0.0):
         raise InputError(f"--seconds {args.seconds}: give a positive number of seconds")
-    sets, policies = _pairs(args.sets, "--sets"), _pairs(args.policies, "--policies")
+    sets = name_value_pairs(args.sets, "--sets", "NAME=DATASET")
+    policies = name_value_pairs(args.policies, "--policies", "NAME=CHECKPOINT")
 
     from robotmdm.kernels.tracking import TrackingConfig
     from robotmdm.learn.rl.track import TrackConfig, simulate_tracking
@@ -114,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
     from robotmdm.robot.fileio import atomic_write_json
 
     task = TrackingConfig()
-    doc = {"command": "python bench/rotation_criterion.py " + " ".join(argv or __import__("sys").argv[1:]), "sets": {}}
+    given = sys.argv[1:] if argv is None else argv
+    doc = {"command": "python bench/rotation_criterion.py " + " ".join(given), "sets": {}}
     for set_name, folder in sets.items():
         clips = load_dataset(folder).split("train")
         if not clips:

@@ -292,11 +292,6 @@ def _bend(contacts: np.ndarray, fps: float, rng: np.random.Generator, cfg: Augme
     return e, peak, crouch, len(bends)
 
 
-def _tilt_rad(quat: np.ndarray) -> np.ndarray:
-    """(n,) angle [rad] between the root's up axis and the world's of (n, 4) root quaternions (w, x, y, z)."""
-    return np.arccos(np.clip(1.0 - 2.0 * (quat[:, 1] ** 2 + quat[:, 2] ** 2), -1.0, 1.0))
-
-
 def _hip_pitch_anchors(robot: RobotDescription, root_pos, root_quat, joint_pos) -> np.ndarray:
     """Midpoint (n, 3) [m] of the two hip-pitch hinges in the world (forward kinematics of the states)."""
     from robotmdm.robot.kinematics import forward_kinematics
@@ -331,7 +326,7 @@ def augment_features(
     from robotmdm.robot.mirror import mirror_features
     from robotmdm.robot.mocap.feasibility import FeasibilityConfig, ground_offset, project_motion, sole_heights
     from robotmdm.robot.motion import MotionStates, features_from_states, joint_velocities, states_from_features
-    from robotmdm.robot.rotations import quat_from_axis_angle, quat_mul
+    from robotmdm.robot.rotations import quat_from_axis_angle, quat_mul, tilt_rad
 
     st = states_from_features(features, fps)
     st, params = _warp_states(st, rng, cfg)
@@ -391,7 +386,7 @@ def augment_features(
         # copies of the 3,600-clip library with --bend-deg 90, up to 150 deg; none trackable).
         e, peak, crouch_b, n_bends = bend
         on = e > 1e-3
-        room = float(np.min((np.deg2rad(cfg.bend_deg) - _tilt_rad(quat[on])) / e[on]))
+        room = float(np.min((np.deg2rad(cfg.bend_deg) - tilt_rad(quat[on])) / e[on]))
         bend = (e, min(peak, room), crouch_b, n_bends) if room > 0.0 else None
     if bend is not None:
         e, peak, crouch_b, n_bends = bend

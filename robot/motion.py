@@ -44,6 +44,7 @@ from robotmdm.robot.rotations import (
     quat_normalize,
     quat_to_rotvec,
     rotate_z,
+    tilt_rad,
     yaw_from_quat,
 )
 
@@ -65,15 +66,11 @@ FEATURE_COLUMN_GROUPS = ("all", "lower", "upper")
 
 def root_tilt_deg(features: np.ndarray) -> np.ndarray:
     """(n,) angle of the root from upright [deg] of (n, 47) motion features: the angle between the root's up axis and
-    the world's, arccos(1 - 2 (x^2 + y^2)) of its heading-free rotation (ROOT_ROT as a quaternion w, x, y, z; the
-    heading leaves the up axis where it is). Not the norm of ROOT_ROT: in a deep bend the heading of the pitched
-    body's x axis leaves a twist in the heading-free rotation, and its norm read the held-out CMU subjects' 74-76-deg
-    bends as 80-83 deg (session 33)."""
-    r = np.asarray(features, dtype=np.float64)[:, ROOT_ROT]
-    angle = np.linalg.norm(r, axis=1)
-    axis_xy = np.linalg.norm(r[:, :2], axis=1) / np.maximum(angle, 1e-12)  # |horizontal part| of the unit axis
-    s = np.sin(angle / 2.0) * axis_xy  # sqrt(x^2 + y^2) of the quaternion
-    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * s * s, -1.0, 1.0)))
+    the world's (robot.rotations.tilt_rad) of its heading-free rotation ROOT_ROT (the heading leaves the up axis's
+    tilt as it is). Not the norm of ROOT_ROT: in a deep bend the heading of the pitched body's x axis leaves a twist
+    in the heading-free rotation, and its norm read the held-out CMU subjects' 74-76-deg bends as 80-83 deg (session
+    33)."""
+    return np.degrees(tilt_rad(quat_from_rotvec(np.asarray(features, dtype=np.float64)[:, ROOT_ROT])))
 
 
 def feature_columns(group: str) -> np.ndarray:

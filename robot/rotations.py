@@ -81,6 +81,13 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     return k * q[..., 1:]
 
 
+def tilt_rad(q: np.ndarray) -> np.ndarray:
+    """Angle [rad] (...) between the up axis of rotations q (..., 4) and the world's: arccos of the rotated e_z's z
+    component, 1 - 2 (x^2 + y^2). A turn about the world's vertical leaves it as it is."""
+    q = np.asarray(q, dtype=np.float64)
+    return np.arccos(np.clip(1.0 - 2.0 * (q[..., 1] ** 2 + q[..., 2] ** 2), -1.0, 1.0))
+
+
 def quat_from_yaw(yaw: np.ndarray) -> np.ndarray:
     """Rotation about +z by yaw [rad], shape (..., 4)."""
     yaw = np.asarray(yaw, dtype=np.float64)
