@@ -32,7 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-CONFIGS = ("shipped", "floor_only", "floor_only_tuned")
+# Timing order: the floor-only rows first (the accuracy check has compiled their kernels already), the shipped MJCF
+# last. Its self-collision pairs need collision kernels that nothing else uses (MuJoCo Warp's convex CCD and
+# primitive narrowphase: 12 s of its first step's 13 s on the 2-core CPU, session 34); on an H100 in session 34 the
+# part ran some 430 s past the solver tuning without finishing the shipped row at 4,096 worlds, so no Newton row came.
+CONFIGS = ("floor_only", "floor_only_tuned", "shipped")
 
 
 @dataclass(frozen=True)
@@ -266,8 +270,10 @@ def time_policy_steps(sim, steps: int) -> dict:
     """World-steps/s of ``steps`` policy steps: one CUDA graph per policy step on GPU (two when
     an odd decimation swaps Newton's two states), plain launches on the CPU."""
     wp = sim.wp
+    t_first = time.perf_counter()
     sim.policy_step()  # compile and load every module
     wp.synchronize_device(sim.device)
+    first_step_s = time.perf_counter() - t_first
     cuda = wp.get_device(sim.device).is_cuda
     per_launch = 2 if isinstance(sim, NewtonSim) and sim.decimation % 2 == 1 else 1
     if cuda:
@@ -292,6 +298,7 @@ def time_policy_steps(sim, steps: int) -> dict:
         "world_steps_per_s": env_steps * sim.decimation,
         "env_steps_per_s": env_steps,
         "cuda_graph": bool(cuda),
+        "first_step_s": first_step_s,
         "finite": bool(np.isfinite(q).all()),
         "root_height_m_mean": float(q[:, 2].mean()),
         **sim.contacts(),
