@@ -1170,9 +1170,13 @@ def _train_critic(args: argparse.Namespace) -> int:
 
 @command("export-policy")
 def _export_policy(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from robotmdm.learn.rl.ppo.runner import export_policy
 
-    path = export_policy(args.checkpoint, args.out)
+    # Beside the run's checkpoints by default: the shipped checkpoints/policy.pt is replaced only when asked for.
+    out = args.out if args.out is not None else Path(args.checkpoint).with_name("policy.pt")
+    path = export_policy(args.checkpoint, out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return 0
 
@@ -1386,7 +1390,10 @@ def _add_controller(sub) -> None:
     x = sub.add_parser("export-policy", help="write a slim policy checkpoint (weights only) to ship or warm-start")
     x.add_argument("checkpoint", help="full ppo_policy checkpoint (runs/policy/model_XXXXXX.pt)")
     x.add_argument(
-        "--out", type=output_file, default=DEFAULT_POLICY, help=f"slim checkpoint (default {DEFAULT_POLICY})"
+        "--out",
+        type=output_file,
+        default=None,
+        help=f"slim checkpoint (default: policy.pt beside CHECKPOINT; --out {DEFAULT_POLICY} replaces the shipped one)",
     )
 
     x = sub.add_parser("export-onnx", help="the policy as ONNX (normaliser inside) with a JSON of its I/O layout")

@@ -27,6 +27,14 @@ def test_train_policy_resume_track_and_evaluate(tiny, capsys):
     ckpt = tiny / "pol" / "model_000003.pt"
     card = json.loads((tiny / "pol" / "model_000003.pt.json").read_text())
     assert card["dataset_hash"] == load_dataset(ds).data_hash and card["iterations"] == 3
+    # export-policy writes its slim copy beside the checkpoint, never over the shipped checkpoints/policy.pt.
+    shipped = Path(cli.__file__).resolve().parent / "checkpoints" / "policy.pt"
+    before = shipped.stat().st_mtime_ns, shipped.read_bytes()[:4096]
+    assert cli.main(["export-policy", str(ckpt)]) == 0
+    assert f"wrote {tiny / 'pol' / 'policy.pt'}" in capsys.readouterr().out
+    assert (shipped.stat().st_mtime_ns, shipped.read_bytes()[:4096]) == before
+    slim = json.loads((tiny / "pol" / "policy.pt.json").read_text())
+    assert slim["slim"] and slim["exported_from"]["file"] == "model_000003.pt"
 
     clip = load_dataset(ds).split("train")[0]
     Motion(clip.features, clip.fps, clip.captions, clip.meta).save(tiny / "m.npz")
