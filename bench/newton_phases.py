@@ -1,0 +1,128 @@
+"""Where Newton's time goes before its first timed step (issue 22): per MJCF configuration and world count, the wall
+time of add_mjcf, replicate, finalize, the SolverMuJoCo constructor, the first step (compiles what the model needs)
+and a second step, then the eager rate of a few more steps.
+
+bench/sim_throughput.py's Newton rows come after all of this; on a fresh card the compiles dominate (session 34:
+the constructor took 80 s at 1,024 worlds on an H200, and the shipped MJCF's first step compiles MuJoCo Warp's convex
+collision kernels, which the floor-only one never needs). Prints one line per phase as it ends (so a run cut short by
+a timeout still says where it was) and writes the table as JSON after every configuration.
+
+    python bench/newton_phases.py --device cuda:0 --worlds 1024 4096 --configs floor_only shipped
+
+Needs newton and mujoco_warp (the GPU machine's /tmp/site; on the CPU, mujoco_warp from the devcarry bundle).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from robotmdm.robot.errors import InputError, run_reporting_user_errors  # noqa: E402
+
+CONFIGS = ("floor_only", "shipped")
+
+
+def phases(mjcf: Path, world_count: int, device: str, steps: int, log) -> dict:
+    """Wall time [s] of each phase of building and first stepping Newton's SolverMuJoCo on ``mjcf`` replicated
+    ``world_count`` times, and the eager world-steps/s of ``steps`` physics steps after them."""
+    import newton
+    import warp as wp
+
+    rec: dict = {}
+    t = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal t
+        now = time.perf_counter()
+        rec[f"{name}_s"] = now - t
+        log(f"    {name}: {now - t:.2f} s")
+        t = now
+
+    robot = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
+    robot.add_mjcf(str(mjcf))
+    lap("add_mjcf")
+    scene = newton.ModelBuilder()
+    newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
+    scene.replicate(robot, world_count)
+    lap("replicate")
+    model = scene.finalize(device=device)
+    lap("finalize")
+    solver = newton.solvers.SolverMuJoCo(model)  # Newton's defaults, as sim_throughput's "shipped" row
+    lap("solver_init")
+    s0, s1, control = model.state(), model.state(), model.control()
+    newton.eval_fk(model, model.joint_q, model.joint_qd, s0)
+    dt_s = 0.004
+    for name in ("first_step", "second_step"):
+        solver.step(s0, s1, control, None, dt_s)
+        s0, s1 = s1, s0
+        wp.synchronize_device(device)
+        lap(name)
+    for _ in range(steps):
+        solver.step(s0, s1, control, None, dt_s)
+        s0, s1 = s1, s0
+    wp.synchronize_device(device)
+    rec["eager_world_steps_per_s"] = steps * world_count / (time.perf_counter() - t)
+    log(f"    {steps} eager steps: {rec['eager_world_steps_per_s']:,.0f} world-steps/s")
+    return rec
+
+
+def main(argv: list[str] | None = None) -> int:
+    from robotmdm.robot.fileio import atomic_write_json
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--device", default="cuda:0", help="Warp device (cuda:0 or cpu)")
+    ap.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096], help="world counts")
+    ap.add_argument("--configs", nargs="+", default=list(CONFIGS), help=f"some of {', '.join(CONFIGS)}")
+    ap.add_argument("--steps", type=int, default=20, help="eager physics steps timed after the first two")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench" / "newton_phases.json")
+    args = ap.parse_args(argv)
+    bad = [c for c in args.configs if c not in CONFIGS]
+    if bad:
+        raise InputError(f"--configs: {', '.join(bad)} not among {', '.join(CONFIGS)}")
+    if any(w < 1 for w in args.worlds) or args.steps < 1:
+        raise InputError("--worlds and --steps must be positive")
+    try:
+        import mujoco_warp  # noqa: F401
+        import newton  # noqa: F401
+    except ImportError as err:
+        raise InputError(f"needs newton and mujoco_warp: {err}") from None
+    import warp as wp
+    from gpu_engines import floor_only_mjcf
+
+    from robotmdm.robot.description import MJCF_PATH
+
+    wp.config.quiet = True
+    floor = floor_only_mjcf(MJCF_PATH, Path(tempfile.mkdtemp(prefix="robotmdm_newton_phases_")))
+    rows: list[dict] = []
+    for w in args.worlds:
+        for config in args.configs:
+            print(f"  {config} at {w} worlds on {args.device}", flush=True)
+            row = {"config": config, "world_count": w, "device": args.device, "newton": newton.__version__}
+            try:
+                row.update(phases(MJCF_PATH if config == "shipped" else floor, w, args.device, args.steps, print))
+            except Exception as err:  # noqa: BLE001 - record and go on to the next configuration
+                row["error"] = f"{type(err).__name__}: {err}"
+                print(f"    {row['error']}", flush=True)
+            rows.append(row)
+            atomic_write_json(args.out, {"command": "python bench/newton_phases.py " + " ".join(argv or sys.argv[1:]),
+                                         "rows": rows})  # fmt: skip
+    cols = ("add_mjcf", "replicate", "finalize", "solver_init", "first_step", "second_step")
+    print(f"{'config':<12}{'worlds':>8}" + "".join(f"{c:>13}" for c in cols) + f"{'world-steps/s':>16}")
+    for r in rows:
+        cells = "".join(f"{r[c + '_s']:>12.2f}s" if c + "_s" in r else f"{'-':>13}" for c in cols)
+        rate = r.get("eager_world_steps_per_s")
+        print(f"{r['config']:<12}{r['world_count']:>8}{cells}{(f'{rate:,.0f}' if rate else '-'):>16}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run_reporting_user_errors(main, "newton_phases"))
