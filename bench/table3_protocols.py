@@ -71,6 +71,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset", required=True, help="dataset folder (test captions)")
     ap.add_argument("--models", nargs="*", default=[f"MDM={shipped('mdm.pt')}", f"RobotMDM={shipped('robotmdm.pt')}"])
     ap.add_argument("--policy", default=shipped("policy.pt"))
+    ap.add_argument(
+        "--policies", nargs="+", default=None, metavar="NAME=CHECKPOINT",
+        help="track every row with each of these policies, on the same generated motions (rows 'ROW PROTOCOL @NAME'; "
+        "instead of --policy): a candidate against the default without sampling twice",
+    )  # fmt: skip
     ap.add_argument("--texts", default=None, help="text-embedding cache of the captions")
     ap.add_argument("--no-encoder", action="store_true", help="cache only (the GPU machine)")
     ap.add_argument("--motions", type=int, default=64, help="generated motions per model")
@@ -116,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--verified {args.verified}: give N >= 2 candidates per prompt (or 0 for none)")
     if args.verify_draws < 1 or (args.verify_draws > 1 and not args.verify_randomize):
         ap.error(f"--verify-draws {args.verify_draws}: give K >= 1, and K > 1 only with --verify-randomize")
+    if args.policies is not None and args.verified:
+        ap.error("--policies with --verified: the verified pick is certified by one policy; give --policy")
+    policies = name_value_pairs(args.policies, "--policies", "NAME=CHECKPOINT") if args.policies else {"": args.policy}
     dataset = load_dataset(args.dataset)
     test = dataset.split("test")
     captions = [c.captions[0] for c in test if c.captions]
@@ -153,15 +161,17 @@ def main(argv: list[str] | None = None) -> int:
         out.setdefault("joint_limit_frames_mean", {})[row_name] = float(np.mean(jl))
         out["times_s"][f"{row_name}/foot_slide_and_limits"] = time.perf_counter() - t
         for proto in args.protocols:
-            t = time.perf_counter()
-            cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,
-                                         device=args.sim_device, seed=args.seed, progress=False,
-                                         **PROTOCOLS[proto])  # fmt: skip
-            res = evaluate_tracking(args.policy, fs, fps, cfg)
-            keys = (*ERROR_TERMS, "fall_rate", "falls_per_episode")
-            out["rows"][f"{row_name} {proto}"] = {k: res[k] for k in keys}
-            out["times_s"][f"{row_name}/{proto}"] = time.perf_counter() - t
-            atomic_write_json(Path(args.out), out)
+            for tag, policy in policies.items():  # one policy unnamed (--policy): the rows as they always were
+                t = time.perf_counter()
+                cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,
+                                             device=args.sim_device, seed=args.seed, progress=False,
+                                             **PROTOCOLS[proto])  # fmt: skip
+                res = evaluate_tracking(policy, fs, fps, cfg)
+                keys = (*ERROR_TERMS, "fall_rate", "falls_per_episode")
+                at = f" @{tag}" if tag else ""
+                out["rows"][f"{row_name} {proto}{at}"] = {k: res[k] for k in keys}
+                out["times_s"][f"{row_name}/{proto}{at}"] = time.perf_counter() - t
+                atomic_write_json(Path(args.out), out)
 
     for name, ckpt in name_value_pairs(args.models, "--models", "NAME=CHECKPOINT").items():
         t0 = time.perf_counter()

@@ -483,6 +483,49 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
         bench.main([*argv[:-2], "--verify-draws", "2", "--out", str(out)])
 
 
+def test_bench_table3_policies_track_the_same_motions(tiny, tmp_path, monkeypatch):
+    """``bench/table3_protocols.py --policies A=P B=Q``: each policy tracks the same generated motions (sampled once),
+    rows 'ROW PROTOCOL @NAME', and each row is the row ``--policy`` alone writes; --verified needs one policy."""
+    import importlib.util
+
+    import robotmdm.learn.rl.track as track
+    from robotmdm.robot.clip import Clip
+    from robotmdm.robot.dataset import write_dataset
+
+    standing = np.zeros((60, 47), np.float32)
+    standing[:, 0] = 0.45
+    write_dataset(tmp_path / "ds", [Clip(standing, [p], "test", {"clip_id": f"c{k}"}) for k, p in enumerate(PROMPTS)],
+                  {})  # fmt: skip
+    library = REPO / "checkpoints" / "policy_library.pt"
+    if not library.is_file():
+        pytest.skip("checkpoints/policy_library.pt is needed")
+    tracked, real = [], track.evaluate_tracking
+    monkeypatch.setattr(track, "evaluate_tracking", lambda policy, fs, fps, cfg: tracked.append((str(policy), fs))
+                        or real(policy, fs, fps, cfg))  # fmt: skip
+    spec = importlib.util.spec_from_file_location("bench_table3_policies", REPO / "bench" / "table3_protocols.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    common = ["--dataset", str(tmp_path / "ds"), "--models", f"tiny={tiny['mdm']}", "--texts",
+              tiny["mdm"] + ".texts.npz", "--no-encoder", "--motions", "2", "--gen-seconds", "1", "--gen-steps", "3",
+              "--episodes", "4", "--seconds", "1", "--protocols", "first_frame/nominal", "random_frame/nominal",
+              "--sim-device", "cpu"]  # fmt: skip
+    both = tmp_path / "both.json"
+    assert bench.main([*common, "--policies", f"a={POLICY}", f"b={library}", "--out", str(both)]) == 0
+    rows = json.loads(both.read_text())["rows"]
+    assert set(rows) == {f"tiny {p} @{n}" for p in ("first_frame/nominal", "random_frame/nominal") for n in "ab"}
+    assert [p for p, _ in tracked] == [str(POLICY), str(library)] * 2
+    for _, fs in tracked[1:]:  # one sampling: every policy and protocol tracks the same motions
+        assert all(np.array_equal(f, g) for f, g in zip(fs, tracked[0][1]))
+    one = tmp_path / "one.json"
+    assert bench.main([*common, "--policy", str(library), "--out", str(one)]) == 0
+    alone = json.loads(one.read_text())["rows"]
+    assert set(alone) == {"tiny first_frame/nominal", "tiny random_frame/nominal"}
+    for proto in ("first_frame/nominal", "random_frame/nominal"):
+        assert alone[f"tiny {proto}"] == rows[f"tiny {proto} @b"]
+    with pytest.raises(SystemExit):
+        bench.main([*common, "--policies", f"a={POLICY}", "--verified", "2", "--out", str(one)])
+
+
 def test_bench_table3_project_limits_rows(tiny, tmp_path, monkeypatch):
     """``bench/table3_protocols.py --project-limits``: a NAME+limits row tracks the same motions projected onto the
     joint limits, and every row records its joint-limit frames (none for the projected row)."""
