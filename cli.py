@@ -1173,9 +1173,15 @@ def _export_policy(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from robotmdm.learn.rl.ppo.runner import export_policy
+    from robotmdm.robot.errors import InputError
 
     # Beside the run's checkpoints by default: the shipped checkpoints/policy.pt is replaced only when asked for.
-    out = args.out if args.out is not None else Path(args.checkpoint).with_name("policy.pt")
+    out = Path(args.out) if args.out is not None else Path(args.checkpoint).with_name("policy.pt")
+    if out.resolve() == Path(args.checkpoint).resolve():
+        raise InputError(f"export-policy: --out {out} is CHECKPOINT itself; give another --out")
+    if args.out is None and out.resolve() == Path(DEFAULT_POLICY).resolve():
+        raise InputError(f"export-policy: policy.pt beside {args.checkpoint} is the shipped {DEFAULT_POLICY}; give "
+                         f"--out (--out {DEFAULT_POLICY} replaces it on purpose)")  # fmt: skip
     path = export_policy(args.checkpoint, out)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.1f} MB)")
     return 0

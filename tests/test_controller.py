@@ -18,7 +18,7 @@ def tiny(tmp_path_factory):
     return root
 
 
-def test_train_policy_resume_track_and_evaluate(tiny, capsys):
+def test_train_policy_resume_track_and_evaluate(tiny, capsys, monkeypatch):
     ds, pol = str(tiny / "ds"), str(tiny / "pol")
     args = ["train-policy", "--dataset", ds, "--out", pol, "--worlds", "8", "--device", "cpu"]
     assert cli.main(args + ["--max-iterations", "2"]) == 0
@@ -35,6 +35,13 @@ def test_train_policy_resume_track_and_evaluate(tiny, capsys):
     assert (shipped.stat().st_mtime_ns, shipped.read_bytes()[:4096]) == before
     slim = json.loads((tiny / "pol" / "policy.pt.json").read_text())
     assert slim["slim"] and slim["exported_from"]["file"] == "model_000003.pt"
+    assert cli.main(["export-policy", str(tiny / "pol" / "policy.pt")]) == 2  # would write over its own input
+    assert "CHECKPOINT itself" in capsys.readouterr().err
+    with monkeypatch.context() as m:  # a run folder that is checkpoints/: the default would be the shipped file
+        m.setattr(cli, "DEFAULT_POLICY", str(tiny / "pol" / "policy.pt"))
+        assert cli.main(["export-policy", str(ckpt)]) == 2
+        assert "replaces it on purpose" in capsys.readouterr().err
+    assert (shipped.stat().st_mtime_ns, shipped.read_bytes()[:4096]) == before
 
     clip = load_dataset(ds).split("train")[0]
     Motion(clip.features, clip.fps, clip.captions, clip.meta).save(tiny / "m.npz")
