@@ -34,8 +34,9 @@ import numpy as np
 
 # Timing order: the floor-only rows first (the accuracy check has compiled their kernels already), the shipped MJCF
 # last. Its self-collision pairs need collision kernels that nothing else uses (MuJoCo Warp's convex CCD and
-# primitive narrowphase: 12 s of its first step's 13 s on the 2-core CPU, session 34); on an H100 in session 34 the
-# part ran some 430 s past the solver tuning without finishing the shipped row at 4,096 worlds, so no Newton row came.
+# primitive narrowphase: its first step took 12.2 s on the 2-core CPU after the floor-only rows had compiled the rest,
+# docs/bench/newton_phases_session34_cpu.json); on an H100 in session 34 the part ran some 430 s past the solver
+# tuning without finishing the shipped row at 4,096 worlds, so no Newton row came.
 CONFIGS = ("floor_only", "floor_only_tuned", "shipped")
 
 
@@ -208,10 +209,13 @@ class NewtonSim:
     engine = "newton-SolverMuJoCo"
     _models: dict = {}  # (mjcf, W, device) -> Newton model: the slow part, shared by the tunings
 
-    def __init__(self, mjcf: Path, world_count: int, tuning: SolverTuning, cfg: EngineBenchConfig):
+    def __init__(self, mjcf: Path, world_count: int, tuning: SolverTuning, cfg: EngineBenchConfig, lap=None):
+        """``lap(name)``, when given, is called as each phase ends ('add_mjcf', 'replicate', 'finalize' when the model
+        is built here, then 'solver_init'): bench/newton_phases.py times Newton's start with it."""
         import newton
         import warp as wp
 
+        lap = lap or (lambda name: None)
         self.newton, self.wp, self.device = newton, wp, cfg.device
         key = (str(mjcf), world_count, cfg.device)
         if key not in NewtonSim._models:
@@ -219,10 +223,13 @@ class NewtonSim:
             robot = newton.ModelBuilder()
             newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
             robot.add_mjcf(str(mjcf))
+            lap("add_mjcf")
             scene = newton.ModelBuilder()
             newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
             scene.replicate(robot, world_count)  # the MJCF brings its own floor plane
+            lap("replicate")
             NewtonSim._models[key] = scene.finalize(device=cfg.device)
+            lap("finalize")
         self.model = model = NewtonSim._models[key]
         # Newton sizes its own contact buffers (it raises nconmax to what MuJoCo Warp requires).
         self.solver = newton.solvers.SolverMuJoCo(
@@ -235,6 +242,7 @@ class NewtonSim:
         self.control = model.control()
         newton.eval_fk(model, model.joint_q, model.joint_qd, self.s0)
         self.W, self.decimation, self.dt = world_count, cfg.decimation, cfg.dt
+        lap("solver_init")
 
     def perturb_joint_rates(self, qd: np.ndarray) -> None:
         v = self.s0.joint_qd.numpy().reshape(self.W, -1)

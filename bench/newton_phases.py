@@ -1,11 +1,11 @@
-"""Where Newton's time goes before its first timed step (issue 22): per MJCF configuration and world count, the wall
-time of add_mjcf, replicate, finalize, the SolverMuJoCo constructor, the first step (compiles what the model needs)
-and a second step, then the eager rate of a few more steps.
+"""Where Newton's time goes before its first timed step (issue 22): bench/gpu_engines.py's NewtonSim, phase by phase,
+per MJCF configuration and world count: add_mjcf, replicate, finalize, the solver's set-up, the first policy step
+(it compiles what the model needs) and a second one, then the eager rate of a few more.
 
-bench/sim_throughput.py's Newton rows come after all of this; on a fresh card the compiles dominate (session 34:
-the constructor took 80 s at 1,024 worlds on an H200, and the shipped MJCF's first step compiles MuJoCo Warp's convex
-collision kernels, which the floor-only one never needs). Prints one line per phase as it ends (so a run cut short by
-a timeout still says where it was) and writes the table as JSON after every configuration.
+bench/sim_throughput.py's Newton rows come after all of this, and on a fresh card the compiles dominate (session 34,
+an H200: the solver's set-up took 80 s at 1,024 worlds; the shipped MJCF's first step compiles MuJoCo Warp's convex
+collision kernels, which the floor-only one never needs). Prints one line per phase as it ends (a run cut short by a
+timeout still says where it was) and writes the JSON after every configuration.
 
     python bench/newton_phases.py --device cuda:0 --worlds 1024 4096 --configs floor_only shipped
 
@@ -30,10 +30,12 @@ CONFIGS = ("floor_only", "shipped")
 
 
 def phases(mjcf: Path, world_count: int, device: str, steps: int, log) -> dict:
-    """Wall time [s] of each phase of building and first stepping Newton's SolverMuJoCo on ``mjcf`` replicated
-    ``world_count`` times, and the eager world-steps/s of ``steps`` physics steps after them."""
-    import newton
+    """Wall time [s] of each phase of bench/gpu_engines.py's NewtonSim on ``mjcf`` replicated ``world_count`` times
+    with Newton's default solver (the ``shipped`` rows' DEFAULT_TUNING): the model's build, the solver's set-up, the
+    first and second policy steps (decimation physics steps each), and the eager world-steps/s of ``steps`` policy
+    steps after them."""
     import warp as wp
+    from gpu_engines import DEFAULT_TUNING, EngineBenchConfig, NewtonSim
 
     rec: dict = {}
     t = time.perf_counter()
@@ -45,32 +47,18 @@ def phases(mjcf: Path, world_count: int, device: str, steps: int, log) -> dict:
         log(f"    {name}: {now - t:.2f} s")
         t = now
 
-    robot = newton.ModelBuilder()
-    newton.solvers.SolverMuJoCo.register_custom_attributes(robot)
-    robot.add_mjcf(str(mjcf))
-    lap("add_mjcf")
-    scene = newton.ModelBuilder()
-    newton.solvers.SolverMuJoCo.register_custom_attributes(scene)
-    scene.replicate(robot, world_count)
-    lap("replicate")
-    model = scene.finalize(device=device)
-    lap("finalize")
-    solver = newton.solvers.SolverMuJoCo(model)  # Newton's defaults, as sim_throughput's "shipped" row
-    lap("solver_init")
-    s0, s1, control = model.state(), model.state(), model.control()
-    newton.eval_fk(model, model.joint_q, model.joint_qd, s0)
-    dt_s = 0.004
+    NewtonSim._models.clear()  # every row builds its model: the build is one of the phases
+    cfg = EngineBenchConfig(device=device, worlds=[world_count], steps=steps)
+    sim = NewtonSim(mjcf, world_count, DEFAULT_TUNING, cfg, lap)
     for name in ("first_step", "second_step"):
-        solver.step(s0, s1, control, None, dt_s)
-        s0, s1 = s1, s0
+        sim.policy_step()
         wp.synchronize_device(device)
         lap(name)
     for _ in range(steps):
-        solver.step(s0, s1, control, None, dt_s)
-        s0, s1 = s1, s0
+        sim.policy_step()
     wp.synchronize_device(device)
-    rec["eager_world_steps_per_s"] = steps * world_count / (time.perf_counter() - t)
-    log(f"    {steps} eager steps: {rec['eager_world_steps_per_s']:,.0f} world-steps/s")
+    rec["eager_world_steps_per_s"] = steps * sim.decimation * world_count / (time.perf_counter() - t)
+    log(f"    {steps} eager policy steps: {rec['eager_world_steps_per_s']:,.0f} world-steps/s")
     return rec
 
 
@@ -81,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default="cuda:0", help="Warp device (cuda:0 or cpu)")
     ap.add_argument("--worlds", type=int, nargs="+", default=[1024, 4096], help="world counts")
     ap.add_argument("--configs", nargs="+", default=list(CONFIGS), help=f"some of {', '.join(CONFIGS)}")
-    ap.add_argument("--steps", type=int, default=20, help="eager physics steps timed after the first two")
+    ap.add_argument("--steps", type=int, default=4, help="eager policy steps timed after the first two")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "bench" / "newton_phases.json")
     args = ap.parse_args(argv)
     bad = [c for c in args.configs if c not in CONFIGS]
