@@ -15,9 +15,9 @@
 # its Table 3), TEXTS (.gpu/texts_test.npz: the test captions' embeddings, carried in; the card has no sentence
 # encoder), LIB (runs/ship/lib), CRITIC_RUN (runs/ship/critic, train-critic's folder), T3_S (timeout of Table 3,
 # 240), CRITIC_MIN (1.2), END_S (560), DEVICE (cuda), EPISODE_S (30; not SECONDS, which bash keeps for itself).
-# CPU rehearsal (2 cores, about 4 minutes): DEVICE=cpu CLIPS=40 MOTIONS=4 EPISODES=8 EPISODE_S=2 GEN_STEPS=4 WORLDS=16 \
-#   CRITIC_ITERS=2 POLICY=checkpoints/policy.pt TEXTS=.gpu/texts_test.npz LIB=/tmp/ship_lib OUT=/tmp/ship \
-#   bash bench/gpu_policy_ship.sh
+# CPU rehearsal (2 cores, 17 s), on a 3,600-clip library of seed 0 already built (the test captions must be in TEXTS):
+#   DEVICE=cpu MOTIONS=4 EPISODES=8 EPISODE_S=2 GEN_STEPS=4 WORLDS=16 CRITIC_ITERS=2 POLICY=<candidate> \
+#   TEXTS=.gpu/texts_test.npz LIB=runs/full_local/dataset CRITIC_RUN=/tmp/ship_critic OUT=/tmp/ship bash bench/gpu_policy_ship.sh
 set -uo pipefail
 : "${OUT:?set OUT}" "${POLICY:?set POLICY (the candidate policy.pt)}"
 export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD${PYTHONPATH:+:$PYTHONPATH} PYTHONUNBUFFERED=1
