@@ -97,6 +97,13 @@ class EngineBenchConfig:
     Newton sizes its own)."""
     njmax: int = 192
     """MuJoCo Warp: constraint rows allocated per world."""
+    cuda_graph: bool = True
+    """On CUDA, capture each policy step in a CUDA graph and time its replays; False times eager launches only.
+    Every row also records the eager rate of a few steps before any capture (sessions 34-35: Newton 1.8's rows at
+    4,096 worlds on an H100 and an H200 never returned from the capture or its replays within 270-430 s, while the
+    same steps ran eagerly in seconds; bench/newton_phases.py times the capture and its first replay on their own)."""
+    eager_steps: int = 3
+    """Eager policy steps timed after the first one (``eager_world_steps_per_s``), before the capture."""
 
 
 def floor_only_mjcf(src: Path, dst_dir: Path) -> Path:
@@ -274,26 +281,44 @@ ENGINES = {MujocoWarpSim.engine: MujocoWarpSim, NewtonSim.engine: NewtonSim}
 # ----------------------------------------------------------------------------------------------
 # measurements
 # ----------------------------------------------------------------------------------------------
-def time_policy_steps(sim, steps: int) -> dict:
-    """World-steps/s of ``steps`` policy steps: one CUDA graph per policy step on GPU (two when
-    an odd decimation swaps Newton's two states), plain launches on the CPU."""
+def time_policy_steps(sim, steps: int, cfg: EngineBenchConfig | None = None, log=None) -> dict:
+    """World-steps/s of ``steps`` policy steps: one CUDA graph per policy step on GPU (two when an odd decimation swaps
+    Newton's two states) unless ``cfg.cuda_graph`` is off, plain launches on the CPU. Before any capture: the first step
+    (it compiles and loads every module; ``first_step_s``) and ``cfg.eager_steps`` eager steps
+    (``eager_world_steps_per_s``). ``log(message)``, when given, hears each phase as it ends, so a run cut short by a
+    timeout says where it was."""
     wp = sim.wp
+    cfg = cfg or EngineBenchConfig(device=sim.device, worlds=[sim.W], steps=steps)
+    log = log or (lambda message: None)
     t_first = time.perf_counter()
     sim.policy_step()  # compile and load every module
     wp.synchronize_device(sim.device)
     first_step_s = time.perf_counter() - t_first
-    cuda = wp.get_device(sim.device).is_cuda
+    t0 = time.perf_counter()
+    for _ in range(cfg.eager_steps):
+        sim.policy_step()
+    wp.synchronize_device(sim.device)
+    eager = cfg.eager_steps * sim.W * sim.decimation / max(time.perf_counter() - t0, 1e-9)
+    rec = {"first_step_s": first_step_s, "eager_world_steps_per_s": eager}
+    graph = wp.get_device(sim.device).is_cuda and cfg.cuda_graph
+    log(f"      first step {first_step_s:.1f} s, {cfg.eager_steps} eager steps {eager:,.0f} world-steps/s"
+        + ("; capturing a CUDA graph" if graph else ""))  # fmt: skip
     per_launch = 2 if isinstance(sim, NewtonSim) and sim.decimation % 2 == 1 else 1
-    if cuda:
+    if graph:
+        t0 = time.perf_counter()
         with wp.ScopedCapture(device=sim.device, force_module_load=True) as cap:
             for _ in range(per_launch):
                 sim.policy_step()
+        rec["graph_capture_s"] = time.perf_counter() - t0
         launch = lambda: wp.capture_launch(cap.graph)  # noqa: E731
+        t0 = time.perf_counter()
         launch()
+        wp.synchronize_device(sim.device)
+        rec["first_graph_launch_s"] = time.perf_counter() - t0
+        log(f"      captured in {rec['graph_capture_s']:.1f} s, first replay {rec['first_graph_launch_s']:.2f} s")
     else:
         per_launch = 1
         launch = sim.policy_step
-    wp.synchronize_device(sim.device)
     launches = max(steps // per_launch, 1)
     t0 = time.perf_counter()
     for _ in range(launches):
@@ -305,8 +330,8 @@ def time_policy_steps(sim, steps: int) -> dict:
     return {
         "world_steps_per_s": env_steps * sim.decimation,
         "env_steps_per_s": env_steps,
-        "cuda_graph": bool(cuda),
-        "first_step_s": first_step_s,
+        "cuda_graph": bool(graph),
+        **rec,
         "finite": bool(np.isfinite(q).all()),
         "root_height_m_mean": float(q[:, 2].mean()),
         **sim.contacts(),
@@ -365,7 +390,8 @@ def fastest_tuning(cls, mjcf: Path, world_count: int, cands, tried: list[dict], 
     best, best_rate = None, 0.0
     for cand in cands:
         try:
-            rate = time_policy_steps(cls(mjcf, world_count, cand, cfg), max(cfg.steps // 4, 5))["world_steps_per_s"]
+            sim = cls(mjcf, world_count, cand, cfg)
+            rate = time_policy_steps(sim, max(cfg.steps // 4, 5), cfg, log)["world_steps_per_s"]
         except Exception as err:
             rate, note = 0.0, f"{type(err).__name__}: {err}"
         else:
@@ -439,7 +465,8 @@ def bench_engines(cfg: EngineBenchConfig, add, log=print) -> None:
                     rec = {**base, "skipped": "no tuning candidate within tolerance (see tuning_candidates)"}
                 else:
                     try:
-                        rec = {**base, **time_policy_steps(cls(mjcf, w, tuning, cfg), cfg.steps)}
+                        log(f"    {engine} {config} at {w} worlds")
+                        rec = {**base, **time_policy_steps(cls(mjcf, w, tuning, cfg), cfg.steps, cfg, log)}
                     except Exception as err:  # one failed configuration must not lose the others
                         rec = {**base, "skipped": f"{type(err).__name__}: {err}"}
                 add(rec, w, time.perf_counter() - t0)

@@ -74,6 +74,9 @@ class BenchConfig:
     """Our step paths to time (names of OUR_PATHS; None: every path of the device). A run for the other engines'
     rows keeps only what their ratios need, e.g. ('default', 'no-self-collision'): Newton's rows then get the time
     the other paths' compiles and timings take (session 33's call ran out in Newton's tuning)."""
+    engine_graph: bool = True
+    """MuJoCo Warp and Newton: time CUDA-graph replays (False: eager launches; every row records its eager rate of a
+    few steps before the capture either way)."""
     out: Path = DEFAULT_OUT
     """JSON output path."""
 
@@ -355,7 +358,7 @@ def run(cfg: BenchConfig, save=None) -> list[dict]:
         ecfg = EngineBenchConfig(
             device=cfg.device, worlds=list(engine_worlds), steps=cfg.steps,
             decimation=cfg.decimation, dt=cfg.dt, engines=engines, accuracy_worlds=cfg.accuracy_worlds,
-            accuracy_steps=cfg.accuracy_steps,
+            accuracy_steps=cfg.accuracy_steps, cuda_graph=cfg.engine_graph,
         )  # fmt: skip
         bench_engines(ecfg, add)
     # bench/roofline.py: FLOPs and bytes per world-step, and each CUDA row's fraction of the H100's limits.
@@ -457,6 +460,10 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
         "--engine-worlds", type=int, nargs="+", default=None,
         help="MuJoCo Warp / Newton world counts (default: --worlds on CUDA, none on the CPU)",
     )  # fmt: skip
+    p.add_argument(
+        "--no-engine-graph", action="store_true",
+        help="MuJoCo Warp / Newton: time eager launches, no CUDA graph (Newton's capture at 4,096 worlds hung twice)",
+    )  # fmt: skip
     p.add_argument("--accuracy-worlds", type=int, default=64, help="worlds of the tuned solver's accuracy check")
     p.add_argument("--accuracy-steps", type=int, default=50, help="policy steps of the accuracy check")
     p.add_argument("--robustness-world-steps", type=int, default=None, help="0 skips the robustness run")
@@ -486,7 +493,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
         device=device, worlds=worlds, steps=steps, repeats=repeats, robustness_world_steps=rob,
         newton=not a.no_newton, out=a.out, mujoco_warp=not a.no_mujoco_warp, engine_worlds=a.engine_worlds,
         accuracy_worlds=a.accuracy_worlds, accuracy_steps=a.accuracy_steps, block_sweep=a.block_sweep,
-        paths=None if a.paths is None else tuple(dict.fromkeys(a.paths)),
+        paths=None if a.paths is None else tuple(dict.fromkeys(a.paths)), engine_graph=not a.no_engine_graph,
     )  # fmt: skip
 
 

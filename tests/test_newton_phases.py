@@ -29,6 +29,7 @@ def test_phases_on_the_cpu(tmp_path):
     assert r.returncode == 0, r.stderr[-2000:]
     (row,) = json.loads(out.read_text())["rows"]
     assert row["config"] == "floor_only" and row["world_count"] == 2 and "error" not in row
-    for phase in ("add_mjcf", "replicate", "finalize", "solver_init", "first_step", "second_step"):
+    for phase in ("add_mjcf", "replicate", "finalize", "solver_init", "first_step"):
         assert row[f"{phase}_s"] >= 0.0
-    assert row["eager_world_steps_per_s"] > 0.0
+    assert row["eager_world_steps_per_s"] > 0.0 and row["world_steps_per_s"] > 0.0
+    assert row["cuda_graph"] is False and "graph_capture_s" not in row  # the CPU has no CUDA graph to capture
