@@ -99,9 +99,9 @@ class EngineBenchConfig:
     """MuJoCo Warp: constraint rows allocated per world."""
     cuda_graph: bool = True
     """On CUDA, capture each policy step in a CUDA graph and time its replays; False times eager launches only.
-    Every row also records the eager rate of a few steps before any capture (sessions 34-35: Newton 1.8's rows at
-    4,096 worlds on an H100 and an H200 never returned from the capture or its replays within 270-430 s, while the
-    same steps ran eagerly in seconds; bench/newton_phases.py times the capture and its first replay on their own)."""
+    Every row also records the eager rate of a few steps before the capture, and the capture's and first replay's
+    time (sessions 34-35: Newton's rows at 4,096 worlds never returned from a capture that loaded every imported
+    module, while the same steps ran eagerly in seconds; bench/newton_phases.py times the phases on their own)."""
     eager_steps: int = 3
     """Eager policy steps timed after the first one (``eager_world_steps_per_s``), before the capture."""
 
@@ -306,7 +306,12 @@ def time_policy_steps(sim, steps: int, cfg: EngineBenchConfig | None = None, log
     per_launch = 2 if isinstance(sim, NewtonSim) and sim.decimation % 2 == 1 else 1
     if graph:
         t0 = time.perf_counter()
-        with wp.ScopedCapture(device=sim.device, force_module_load=True) as cap:
+        # force_module_load=False: the steps above loaded every module a policy step launches. True (Warp's default)
+        # loads every module of every imported package first: with Newton imported, all of its solvers' kernels,
+        # compiled for the card. That is the likely reason why Newton's first row never returned within 270-430 s in
+        # sessions 34-35, where one eager step of the same model took 1 s (bench/newton_phases.py); not yet confirmed
+        # on a card.
+        with wp.ScopedCapture(device=sim.device, force_module_load=False) as cap:
             for _ in range(per_launch):
                 sim.policy_step()
         rec["graph_capture_s"] = time.perf_counter() - t0

@@ -413,7 +413,12 @@ class Rollout:
         use_graph = self._timer is None and (cfg.cuda_graph if self.device.is_cuda else cfg.cpu_graph)
         if use_graph:
             if self._graph is None:
-                with wp.ScopedCapture(device=self.device, force_module_load=True) as capture:
+                # Warp's own rule for the modules (force_module_load=None): CPU graphs and CUDA drivers >= 12.3 load
+                # what the step launches as it is captured; forced (True), a capture first loads every imported
+                # module with Warp code, e.g. all of Newton's solvers when a script imported newton: the first step
+                # then took 1.4 s instead of 0.04 s on the CPU with a warm kernel cache, and minutes on a cold one
+                # (bench/capture_module_load.py; docs/GPU.md, session 35).
+                with wp.ScopedCapture(device=self.device) as capture:
                     self._policy_step()
                 self._graph = capture.graph
             wp.capture_launch(self._graph)

@@ -215,3 +215,25 @@ def test_block_size_does_not_change_the_rollout(robot):
         finally:
             set_block_dim(None)
     np.testing.assert_allclose(states[0], states[1], atol=1e-5)
+
+
+def test_graph_capture_leaves_module_loading_to_warp(robot, monkeypatch):
+    """The first step captures the policy step as a graph. Forced (force_module_load=True), that capture first loads
+    every imported module with Warp code, e.g. all of Newton's solvers after `import newton`
+    (bench/capture_module_load.py: minutes on a cold kernel cache); left to Warp's own rule (None), CPU graphs and CUDA
+    drivers >= 12.3 load only what the step launches."""
+    import warp as wp
+
+    seen = []
+    real = wp.ScopedCapture
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("force_module_load"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(wp, "ScopedCapture", spy)
+    sim = _sim(robot, "cpu")
+    sim.step()
+    sim.step()
+    assert seen == [None]  # one capture, at the first step, and Warp decides what it loads
+    assert np.isfinite(sim.numpy_states()["joint_q"]).all()
