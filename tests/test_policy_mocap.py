@@ -31,7 +31,9 @@ def test_card_traces_the_default_policy_to_the_library_one():
     shipped_as = card["shipped_as"]
     assert library["sha256"] in shipped_as["trained_from"][0] and card["iterations"] > library["iterations"]
     assert library["sha256"] in shipped_as["replaces"] and "policy.pt" in library["replaced_by"]
-    # Each later stage names the checkpoint it was warm-started from; the last one is this policy's warm start.
+    # Each later stage names the checkpoint it was warm-started from; the last one is this policy's warm start (stage 9,
+    # the default it replaces, named in "replaces" by its sha256).
+    assert card["config"]["warm_start"]["sha256"] in shipped_as["replaces"]
     assert card["config"]["warm_start"]["sha256"] in shipped_as["trained_from"][-1]
     # The critic kept as the default was checked against this policy's returns; the retrained one ships beside it.
     critic = _card(shipped("critic_mocap.pt"))
@@ -60,8 +62,8 @@ def test_default_policy_tracks_the_shared_cmu_clips(tmp_path, capsys):
         capsys.readouterr()
         res = json.loads(out.read_text())
         falls[name], errors[name] = res["fall_rate"]["mean"], res["lower_dof_deg"]["mean"]
-    # Measured (docs/TRACKING.md, session 32): the library policy falls in every episode, the default one in none,
-    # lower DoFs 3.57 deg; issue 17's targets are <= 10 % and <= 4 deg.
+    # Measured (docs/TRACKING.md, sessions 32 and 35): the library policy falls in every episode, the default one in
+    # none, lower DoFs 3.48 deg (stage 9, the default of sessions 32-34: 3.57); issue 17's targets are <= 10 % and <= 4.
     assert falls["library"] > 0.9 and falls["default"] <= 0.1, falls
     assert errors["default"] <= 4.0, errors
     # `track` on an imported clip that the library policy drops points the user to the default policy.
