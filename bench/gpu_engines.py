@@ -306,11 +306,11 @@ def time_policy_steps(sim, steps: int, cfg: EngineBenchConfig | None = None, log
     per_launch = 2 if isinstance(sim, NewtonSim) and sim.decimation % 2 == 1 else 1
     if graph:
         t0 = time.perf_counter()
-        # force_module_load=False: the steps above loaded every module a policy step launches. True (Warp's default)
-        # loads every module of every imported package first: with Newton imported, all of its solvers' kernels,
-        # compiled for the card. That is the likely reason why Newton's first row never returned within 270-430 s in
-        # sessions 34-35, where one eager step of the same model took 1 s (bench/newton_phases.py); not yet confirmed
-        # on a card.
+        # force_module_load=False: the steps above loaded every module a policy step launches. True (what this row
+        # passed until session 35) loads every module of every imported package first: with Newton imported, all of
+        # its solvers' kernels, compiled for the card. That is the likely reason why Newton's first row never returned
+        # within 270-430 s in sessions 34-35, where one eager step of the same model took 1 s (bench/newton_phases.py);
+        # not yet confirmed on a card.
         with wp.ScopedCapture(device=sim.device, force_module_load=False) as cap:
             for _ in range(per_launch):
                 sim.policy_step()
