@@ -281,14 +281,13 @@ ENGINES = {MujocoWarpSim.engine: MujocoWarpSim, NewtonSim.engine: NewtonSim}
 # ----------------------------------------------------------------------------------------------
 # measurements
 # ----------------------------------------------------------------------------------------------
-def time_policy_steps(sim, steps: int, cfg: EngineBenchConfig | None = None, log=None) -> dict:
+def time_policy_steps(sim, steps: int, cfg: EngineBenchConfig, log=None) -> dict:
     """World-steps/s of ``steps`` policy steps: one CUDA graph per policy step on GPU (two when an odd decimation swaps
     Newton's two states) unless ``cfg.cuda_graph`` is off, plain launches on the CPU. Before any capture: the first step
     (it compiles and loads every module; ``first_step_s``) and ``cfg.eager_steps`` eager steps
     (``eager_world_steps_per_s``). ``log(message)``, when given, hears each phase as it ends, so a run cut short by a
     timeout says where it was."""
     wp = sim.wp
-    cfg = cfg or EngineBenchConfig(device=sim.device, worlds=[sim.W], steps=steps)
     log = log or (lambda message: None)
     t_first = time.perf_counter()
     sim.policy_step()  # compile and load every module

@@ -8,7 +8,7 @@ an H200: the solver's set-up took 80 s at 1,024 worlds; the shipped MJCF's first
 collision kernels, which the floor-only one never needs; session 35, an H200 with a warm kernel cache: both MJCFs
 stepped eagerly at 4,096 worlds within 36 s, while sim_throughput's first Newton row, which captured a graph with
 ``force_module_load=True`` (load every imported module: all of Newton's solvers), did not return in 270 s; the capture
-now loads nothing). Prints one line per phase as it ends (a run cut short by a timeout still says where it was) and
+no longer forces it). Prints one line per phase as it ends (a run cut short by a timeout still says where it was) and
 writes the JSON after every configuration.
 
     python bench/newton_phases.py --device cuda:0 --worlds 1024 4096 --configs floor_only shipped

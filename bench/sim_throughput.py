@@ -462,7 +462,7 @@ def parse_args(argv: list[str] | None = None) -> BenchConfig:
     )  # fmt: skip
     p.add_argument(
         "--no-engine-graph", action="store_true",
-        help="MuJoCo Warp / Newton: time eager launches, no CUDA graph (Newton's capture at 4,096 worlds hung twice)",
+        help="MuJoCo Warp / Newton: time eager launches only, no CUDA-graph capture and replays",
     )  # fmt: skip
     p.add_argument("--accuracy-worlds", type=int, default=64, help="worlds of the tuned solver's accuracy check")
     p.add_argument("--accuracy-steps", type=int, default=50, help="policy steps of the accuracy check")

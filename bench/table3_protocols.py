@@ -160,14 +160,13 @@ def main(argv: list[str] | None = None) -> int:
         jl = [joint_limit_violation(f, joint_range) for f in fs]
         out.setdefault("joint_limit_frames_mean", {})[row_name] = float(np.mean(jl))
         out["times_s"][f"{row_name}/foot_slide_and_limits"] = time.perf_counter() - t
+        keys = (*ERROR_TERMS, "fall_rate", "falls_per_episode")
         for proto in args.protocols:
+            cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds, device=args.sim_device,
+                                         seed=args.seed, progress=False, **PROTOCOLS[proto])  # fmt: skip
             for tag, policy in policies.items():  # one policy unnamed (--policy): the rows as they always were
                 t = time.perf_counter()
-                cfg = EvaluateTrackingConfig(episodes=args.episodes, episode_seconds=args.seconds,
-                                             device=args.sim_device, seed=args.seed, progress=False,
-                                             **PROTOCOLS[proto])  # fmt: skip
                 res = evaluate_tracking(policy, fs, fps, cfg)
-                keys = (*ERROR_TERMS, "fall_rate", "falls_per_episode")
                 at = f" @{tag}" if tag else ""
                 out["rows"][f"{row_name} {proto}{at}"] = {k: res[k] for k in keys}
                 out["times_s"][f"{row_name}/{proto}{at}"] = time.perf_counter() - t

@@ -416,8 +416,8 @@ class Rollout:
                 # Warp's own rule for the modules (force_module_load=None): CPU graphs and CUDA drivers >= 12.3 load
                 # what the step launches as it is captured; forced (True), a capture first loads every imported
                 # module with Warp code, e.g. all of Newton's solvers when a script imported newton: the first step
-                # then took 1.4 s instead of 0.04 s on the CPU with a warm kernel cache, and minutes on a cold one
-                # (bench/capture_module_load.py; docs/GPU.md, session 35).
+                # then took 0.56 s instead of 0.02 s on the CPU with a warm kernel cache, and the forced load took 265 s
+                # on a cold one (bench/capture_module_load.py; docs/GPU.md, session 35).
                 with wp.ScopedCapture(device=self.device) as capture:
                     self._policy_step()
                 self._graph = capture.graph
