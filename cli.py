@@ -616,7 +616,10 @@ def _add_mdm(sub) -> None:
     t.add_argument("--ff-dim", type=positive_int, default=None, help="feed-forward width (default: the preset's)")
     t.add_argument("--init", default=None, help="warm start from this MDM checkpoint or slim export (same shape)")
     t.add_argument("--lr-warmup-steps", type=nonneg_int, default=0, help="linear lr warm-up of this run [steps]")
-    t.add_argument("--compile", action="store_true", help="torch.compile the denoiser (CUDA, long runs)")
+    t.add_argument(
+        "--compile", action="store_true",
+        help="torch.compile the denoiser (experimental: it failed on an H100 with torch 2.11; docs/RESULTS.md)",
+    )  # fmt: skip
     t.add_argument(
         "--data-filter", choices=["all", "clean"], default="all",
         help="training clips: all (the paper), or clean: only those without a defect label (unlabelled data keeps all)",

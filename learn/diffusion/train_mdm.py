@@ -79,7 +79,9 @@ class TrainMDMConfig(TrainerConfig):
     length_buckets: int = 4
     """Length buckets of the fast path (1: every batch padded to the longest clip)."""
     compile: bool = False
-    """torch.compile the denoiser (fast path, one process; pays on CUDA for long runs)."""
+    """torch.compile the denoiser (fast path, one process). Experimental: never measured to pay; on an H100 with
+    torch 2.11 it failed (RuntimeError from a reshape), on the CPU it runs at about the eager speed (docs/RESULTS.md,
+    MDM training throughput, session 36)."""
     log_every: int = 50
     """Steps between loss read-backs of the fast path (each one a device synchronisation)."""
     init: str | None = None
