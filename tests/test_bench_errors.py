@@ -98,3 +98,22 @@ def test_bench_script_bad_name_checkpoint_is_one_line(tmp_path):
     res = subprocess.run([*argv, "--sets", "a=b"], capture_output=True, text=True, timeout=300, cwd=tmp_path)
     assert res.returncode == 2
     assert res.stderr.strip() == "tracking_real: error: --policies 'checkpoints/policy.pt': expected NAME=CHECKPOINT"
+
+
+def test_mdm_recipe_ab_reads_its_arms_and_refuses_bad_ones(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_mdm_recipe_ab", ROOT / "bench" / "mdm_recipe_ab.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.parse_arm("32:1500") == (32, 1500)
+    for bad in ("32", "a:b", "0:10", "32:1500:2"):
+        with pytest.raises(InputError, match="--arms"):
+            mod.parse_arm(bad)
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "bench" / "mdm_recipe_ab.py"), "--dataset", str(tmp_path / "none"),
+         "--text-cache", str(tmp_path / "t.npz")],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )  # fmt: skip
+    assert res.returncode == 2
+    assert res.stderr.strip() == f"mdm_recipe_ab: error: --dataset {tmp_path / 'none'}: not found"
