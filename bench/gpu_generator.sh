@@ -54,10 +54,7 @@ VARIANTS=${FT_VARIANTS:-paper guided}
 MDM_PRESETS=${MDM_PRESETS:-shipped}
 FT_BASE=${FT_BASE:-shipped}
 mkdir -p "$OUT" "$RUN/slim"
-. bench/gpu_env.sh
-if ! python -c "import mujoco" 2> /dev/null && ls .whl/*.whl > /dev/null 2>&1; then
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl 2>&1 | tail -1
-fi
+. bench/gpu_env.sh  # installs carried .whl wheels
 
 # 1. MDM (its script builds the dataset, trains, exports the slim copy to $RUN/slim and $OUT). MDM_MIN=0: no
 #    MDM training; the fine-tunes start from INIT (default checkpoints/mdm.pt) itself, so MDM's rows measured

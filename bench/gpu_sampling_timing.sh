@@ -4,19 +4,14 @@
 # seam statistics need Warp and are skipped). The dataset is built only for its test captions (mujoco from the
 # carried .whl wheels). Writes $OUT/timeline_timing.json and $OUT/timeline_timing.log.
 # CPU rehearsal: DEV=cpu TL_N=1 STEPS=4 TEXTS=runs/full_local/texts.npz DS=runs/full_local/dataset OUT=/tmp/o \
-#   bash bench/gpu_timeline_timing.sh
+#   bash bench/gpu_sampling_timing.sh
 set -u
 OUT=${OUT:?set OUT}
 DEV=${DEV:-cuda}
 DS=${DS:-runs/full/dataset}
 TEXTS=${TEXTS:-.gpu/texts.npz}
-mkdir -p "$OUT" /tmp/pkg /tmp/site
-ln -sfn "$PWD" /tmp/pkg/robotmdm
-export PYTHONPATH=/tmp/site:/tmp/pkg:$PWD PYTHONUNBUFFERED=1
-if ! python -c "import mujoco" 2> /dev/null && ls .whl/*.whl > /dev/null 2>&1; then
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl 2>&1 | tail -1
-fi
-nvidia-smi --query-gpu=name --format=csv,noheader 2> /dev/null || true
+mkdir -p "$OUT"
+. bench/gpu_env.sh  # the package link, PYTHONPATH, the card's name, carried .whl wheels
 [ -f "$DS/manifest.json" ] || python cli.py dataset build --out "$DS" --clips 3600 --seed 0 --workers "$(nproc)" --quiet
 python bench/timeline.py --dataset "$DS" --texts "$TEXTS" --device "$DEV" --timelines "${TL_N:-4}" \
   --methods blend,blend@1 --timing-only ${STEPS:+--steps "$STEPS"} --out "$OUT/timeline_timing.json" \

@@ -39,11 +39,8 @@ DEV=${DEV:-cuda}
 SHAPE_ARGS=${SHAPE_ARGS:-}
 mkdir -p "$OUT" "$RUN"
 . bench/gpu_env.sh
-# Torch only: one call carrying [".whl", ".gpu/texts.npz"] (bench/whl_from_devcarry.sh makes .whl: the mujoco and trimesh
-# wheels the dataset build needs; tests/test_torch_only_jobs.py keeps warp and newton out of these jobs).
-if ! python -c "import mujoco" 2> /dev/null && ls .whl/*.whl > /dev/null 2>&1; then
-  python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --target /tmp/site .whl/*.whl 2>&1 | tail -1
-fi
+# Torch only: one call carrying [".whl", ".gpu/texts.npz"] (gpu_env.sh installs the wheels the dataset build needs;
+# tests/test_torch_only_jobs.py keeps warp and newton out of these jobs).
 
 [ -f "$TEXTS" ] || { echo "no caption embeddings at $TEXTS (carry .gpu/texts.npz)"; exit 2; }
 cp "$TEXTS" "$RUN/texts.npz"

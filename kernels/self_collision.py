@@ -413,6 +413,30 @@ def self_collision_distances(
     return dist.numpy(), model.pair_shape.numpy().reshape(-1, 2)
 
 
+def bounding_sphere_gaps(
+    robot: RobotDescription | KinematicsModel | None,
+    body_pos: np.ndarray,
+    body_quat: np.ndarray,
+    device: str | None = "cpu",
+) -> tuple[np.ndarray, np.ndarray]:
+    """The first test of :func:`pair_contact_kernel`: per pose and pair, the distance of the two shapes' centres minus
+    their bounding radii [m] (sphere r, capsule r + h, box |half extents|), a lower bound on the pair's signed distance;
+    only pairs at or below the margin go on to the exact distance.
+
+    Args:
+        body_pos: body frames (N, body_count, 3) [m]; body_quat: (N, body_count, 4) (w, x, y, z).
+
+    Returns:
+        gaps (N, pair_count) [m] and pairs (pair_count, 2) shape ids.
+    """
+    model = kinematics_model(robot, device)
+    centres = _shape_tf_array(model, body_pos, body_quat).numpy()[..., :3]  # (N, shapes, 3)
+    radius = model.shape_radius.numpy()
+    pairs = model.pair_shape.numpy().reshape(-1, 2)
+    a, b = pairs[:, 0], pairs[:, 1]
+    return np.linalg.norm(centres[:, a] - centres[:, b], axis=-1) - radius[a] - radius[b], pairs
+
+
 def self_collision_contacts(
     robot: RobotDescription | KinematicsModel | None,
     body_pos: np.ndarray,

@@ -8,6 +8,7 @@ from conftest import warp_devices
 
 from robotmdm.kernels.fk import forward_kinematics_batch
 from robotmdm.kernels.self_collision import (
+    bounding_sphere_gaps,
     colliding_bodies,
     self_collision_contacts,
     self_collision_distances,
@@ -166,6 +167,24 @@ def test_robot_pairs_match_numpy_on_random_poses(robot, device):
             assert abs(dist[i, k] - ref) < 2e-4, (robot.shape_names[a], robot.shape_names[b])
             checked += 1
     assert checked > 100
+
+
+@pytest.mark.parametrize("device", warp_devices())
+def test_bounding_sphere_gaps_bound_the_exact_distances_from_below(robot, device):
+    """The pair test's cheap first stage may only let through: its gap never exceeds the exact signed distance, so a
+    pair it sends on at margin m holds every pair closer than m."""
+    rng = np.random.default_rng(5)
+    n = 32
+    root_pos = np.tile(robot.default_root_pos, (n, 1))
+    root_quat = np.tile(robot.default_root_quat, (n, 1))
+    joint_pos = rng.uniform(-np.pi, np.pi, size=(n, robot.joint_count))
+    bp, bq = forward_kinematics_batch(robot, root_pos, root_quat, joint_pos, device=device)
+    gaps, pairs = bounding_sphere_gaps(robot, bp, bq, device=device)
+    dist, exact_pairs = self_collision_distances(robot, bp, bq, device=device)
+    np.testing.assert_array_equal(pairs, exact_pairs)
+    assert gaps.shape == dist.shape
+    assert np.all(gaps <= dist + 1e-5)
+    assert 0 < np.count_nonzero(gaps <= 0.0) < gaps.size  # some pairs go on to the exact distance, most do not
 
 
 # ---------------------------------------------------------------- robot poses
