@@ -1,7 +1,7 @@
 """How many self-collision pairs per pose reach the exact distance (issue 22: what the rollout's self-collision check
 costs per world).
 
-The rollout's check (kernels/self_collision.py, ``pair_contact_kernel``, once per policy step) tests every allowed
+The rollout's check (kernels/self_collision.py, ``pair_contacts_warp``, once per policy step) tests every allowed
 shape pair by its bounding spheres first and computes the exact distance only where that lower bound is at or below
 the margin (the rollout's ``self_collision_margin``, 0 m). This script counts, over dataset poses, the pairs that pass
 that first test, per pose and per shape-type pair (``kernels.self_collision.bounding_sphere_gaps``).

@@ -33,7 +33,7 @@ import numpy as np
 import warp as wp
 
 from robotmdm.kernels.fk import KinematicsModel, forward_kinematics_warp, kinematics_model, shape_transforms_warp
-from robotmdm.kernels.self_collision import pair_contacts_warp
+from robotmdm.kernels.self_collision import pair_contact_scratch, pair_contacts_warp
 from robotmdm.kernels.warp_util import launch, np_float, wxyz_to_xyzw
 from robotmdm.robot.description import RobotDescription
 from robotmdm.robot.errors import InputError
@@ -209,6 +209,7 @@ def check_motions(
     }
     shape_foot = _shape_foot(model)
     step = max(int(cfg.chunk_frames), 1)
+    pair_scratch = pair_contact_scratch(model, min(step, total))
     for lo in range(0, total, step):
         hi = min(lo + step, total)
         n = hi - lo
@@ -230,7 +231,7 @@ def check_motions(
 
         forward_kinematics_warp(model, rp, rq, jq, body_tf)
         shape_transforms_warp(model, body_tf, shape_tf)
-        pair_contacts_warp(model, shape_tf, cfg.collision_margin, count, min_dist, flags)
+        pair_contacts_warp(model, shape_tf, cfg.collision_margin, count, min_dist, flags, pair_scratch)
         launch(
             frame_checks_kernel,
             dim=n,

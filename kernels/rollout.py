@@ -311,6 +311,9 @@ class Rollout:
             self._kin = kinematics_model(self.robot, d)
             # World frames of the collision shapes (the pair test reads shapes, not bodies).
             self._shape_tf = wp.zeros((W, self.robot.shape_count), dtype=wp.transform, device=d)
+            from robotmdm.kernels.self_collision import pair_contact_scratch
+
+            self._pair_scratch = pair_contact_scratch(self._kin, W)  # allocated here: the test runs in the graph
 
         self._post_step_hooks: list[Callable[[Rollout], None]] = []
         # On the CPU, a numpy view of the PD targets (the same memory; _set_targets writes it).
@@ -664,6 +667,7 @@ class Rollout:
                     self.self_collision_count,
                     self.self_collision_min_dist,
                     self.self_collision_body,
+                    self._pair_scratch,
                 )
 
     def _make_views(self) -> dict:

@@ -24,12 +24,15 @@ Accuracy, per pair type (float32 arithmetic adds about 1e-6 m everywhere):
 Culling: with ``cull`` finite, a capsule-box or box-box pair whose cheap lower bound (centre
 distance minus bounding radii, or the largest separating-axis gap) already exceeds ``cull``
 returns that lower bound instead of the exact distance. Results at or below ``cull`` are exact;
-the motion checks use this to skip the expensive cases. ``pair_contact_kernel`` (counts and
+the motion checks use this to skip the expensive cases. ``pair_contacts_warp`` (counts and
 flags below a margin) also skips every pair whose bounding spheres are farther apart than the
-margin, reporting the bounding-sphere gap (a lower bound) for it.
+margin, reporting the bounding-sphere gap (a lower bound) for it: ``pair_sphere_kernel`` tests
+every (pose, pair) and lists the rest, which ``candidate_contact_kernel`` then measures exactly.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
@@ -280,31 +283,65 @@ def pair_distance_kernel(
 
 
 @wp.kernel
-def pair_contact_kernel(
+def pair_sphere_kernel(
     # Model:
     pair_shape: wp.array(dtype=wp.vec2i),
-    shape_body: wp.array(dtype=wp.int32),
-    shape_type: wp.array(dtype=wp.int32),
-    shape_size: wp.array(dtype=wp.vec3),
     shape_radius: wp.array(dtype=wp.float32),
     # Inputs:
     shape_tf_in: wp.array2d(dtype=wp.transform),
     margin: float,
     # Outputs (zeroed / min_dist_out set large by the caller):
+    min_dist_out: wp.array(dtype=wp.float32),
+    candidate_count_out: wp.array(dtype=wp.int32),
+    candidate_out: wp.array(dtype=wp.int32),
+):
+    """Pass 1 of the pair test: the bounding-sphere gap |c_a - c_b| - r_a - r_b, a lower bound on the pair's distance.
+    Pairs above the margin only need to be known as "above" (their gap goes into the pose's minimum); the rest are
+    appended to ``candidate_out`` as pose * pair_count + pair for pass 2."""
+    worldid, pairid = wp.tid()
+    a = pair_shape[pairid][0]
+    b = pair_shape[pairid][1]
+    ca = wp.transform_get_translation(shape_tf_in[worldid, a])
+    cb = wp.transform_get_translation(shape_tf_in[worldid, b])
+    gap = wp.length(ca - cb) - shape_radius[a] - shape_radius[b]
+    if gap <= margin:
+        slot = wp.atomic_add(candidate_count_out, 0, 1)
+        candidate_out[slot] = worldid * pair_shape.shape[0] + pairid
+    else:
+        wp.atomic_min(min_dist_out, worldid, gap)
+
+
+@wp.kernel
+def candidate_contact_kernel(
+    # Model:
+    pair_shape: wp.array(dtype=wp.vec2i),
+    shape_body: wp.array(dtype=wp.int32),
+    shape_type: wp.array(dtype=wp.int32),
+    shape_size: wp.array(dtype=wp.vec3),
+    # Inputs:
+    shape_tf_in: wp.array2d(dtype=wp.transform),
+    margin: float,
+    candidate_count_in: wp.array(dtype=wp.int32),
+    candidate_in: wp.array(dtype=wp.int32),
+    # Outputs:
     count_out: wp.array(dtype=wp.int32),
     min_dist_out: wp.array(dtype=wp.float32),
     body_flag_out: wp.array2d(dtype=wp.int32),
 ):
-    worldid, pairid = wp.tid()
+    """Pass 2: the exact distance (culled at the margin) of each candidate of pass 1. The launch covers every
+    (pose, pair), so no candidate list can overflow; threads past the list's length return at once, and the ones
+    that work sit side by side in whole warps instead of one per warp among cheap rejections."""
+    slotid = wp.tid()
+    if slotid >= candidate_count_in[0]:
+        return
+    pair_count = pair_shape.shape[0]
+    worldid = candidate_in[slotid] // pair_count
+    pairid = candidate_in[slotid] - worldid * pair_count
     a = pair_shape[pairid][0]
     b = pair_shape[pairid][1]
     tfa = shape_tf_in[worldid, a]
     tfb = shape_tf_in[worldid, b]
-    # Bounding spheres first: distances above the margin only need to be known as "above".
-    d = wp.length(wp.transform_get_translation(tfa) - wp.transform_get_translation(tfb))
-    d = d - shape_radius[a] - shape_radius[b]
-    if d <= margin:
-        d = ordered_shape_distance(shape_type[a], tfa, shape_size[a], shape_type[b], tfb, shape_size[b], margin)
+    d = ordered_shape_distance(shape_type[a], tfa, shape_size[a], shape_type[b], tfb, shape_size[b], margin)
     wp.atomic_min(min_dist_out, worldid, d)
     if d < margin:
         wp.atomic_add(count_out, worldid, 1)
@@ -361,6 +398,28 @@ def pair_distances_warp(model: KinematicsModel, shape_tf: wp.array, dist_out: wp
     return dist_out
 
 
+@dataclass
+class PairContactScratch:
+    """Work buffers of :func:`pair_contacts_warp` for N poses: ``candidate_count`` (1,) int32 and ``candidate``
+    (N * pair_count,) int32, the flattened (pose, pair) ids that pass the bounding-sphere test. Allocate once
+    (:func:`pair_contact_scratch`) where the test runs inside a CUDA graph."""
+
+    candidate_count: wp.array
+    candidate: wp.array
+
+    @property
+    def poses(self) -> int:
+        return self.candidate.shape[0]
+
+
+def pair_contact_scratch(model: KinematicsModel, poses: int) -> PairContactScratch:
+    """Scratch for :func:`pair_contacts_warp` on up to ``poses`` poses."""
+    return PairContactScratch(
+        candidate_count=wp.zeros(1, dtype=wp.int32, device=model.device),
+        candidate=wp.zeros(max(int(poses), 1) * model.pair_count, dtype=wp.int32, device=model.device),
+    )
+
+
 def pair_contacts_warp(
     model: KinematicsModel,
     shape_tf: wp.array,
@@ -368,24 +427,43 @@ def pair_contacts_warp(
     count_out: wp.array,
     min_dist_out: wp.array,
     body_flag_out: wp.array,
+    scratch: PairContactScratch | None = None,
 ) -> None:
     """Device-level: per pose, the number of pairs closer than ``margin``, the smallest distance
     (exact where below ``margin``, else a lower bound) and per-body flags; resets the outputs.
-    ``shape_tf`` holds the shapes' world frames (N, shape_count) (``fk.shape_transforms_warp``)."""
+    ``shape_tf`` holds the shapes' world frames (N, shape_count) (``fk.shape_transforms_warp``).
+
+    Two passes: the bounding-sphere gap of every (pose, pair), then the exact distance of the few that pass
+    (5.8 of 223 pairs per library pose at margin 0: bench/self_collision_pairs.py). ``scratch`` holds the
+    candidate list (allocated here when None; pass one made for at least N poses inside a CUDA graph)."""
+    n = shape_tf.shape[0]
+    if scratch is None:
+        scratch = pair_contact_scratch(model, n)
+    elif scratch.candidate.shape[0] < n * model.pair_count:
+        raise ValueError(f"pair_contacts_warp: scratch for {scratch.candidate.shape[0]} (pose, pair) ids, {n} poses")
     count_out.zero_()
     body_flag_out.zero_()
     min_dist_out.fill_(NO_CULL)
+    scratch.candidate_count.zero_()
     launch(
-        pair_contact_kernel,
-        dim=(shape_tf.shape[0], model.pair_count),
+        pair_sphere_kernel,
+        dim=(n, model.pair_count),
+        inputs=[model.pair_shape, model.shape_radius, shape_tf, float(margin)],
+        outputs=[min_dist_out, scratch.candidate_count, scratch.candidate],
+        device=model.device,
+    )
+    launch(
+        candidate_contact_kernel,
+        dim=n * model.pair_count,
         inputs=[
             model.pair_shape,
             model.shape_body,
             model.shape_type,
             model.shape_size,
-            model.shape_radius,
             shape_tf,
             float(margin),
+            scratch.candidate_count,
+            scratch.candidate,
         ],
         outputs=[count_out, min_dist_out, body_flag_out],
         device=model.device,
@@ -419,9 +497,9 @@ def bounding_sphere_gaps(
     body_quat: np.ndarray,
     device: str | None = "cpu",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The first test of :func:`pair_contact_kernel`: per pose and pair, the distance of the two shapes' centres minus
-    their bounding radii [m] (sphere r, capsule r + h, box |half extents|), a lower bound on the pair's signed distance;
-    only pairs at or below the margin go on to the exact distance.
+    """The first pass of :func:`pair_contacts_warp` (``pair_sphere_kernel``): per pose and pair, the distance of the
+    two shapes' centres minus their bounding radii [m] (sphere r, capsule r + h, box |half extents|), a lower bound
+    on the pair's signed distance; only pairs at or below the margin go on to the exact distance.
 
     Args:
         body_pos: body frames (N, body_count, 3) [m]; body_quat: (N, body_count, 4) (w, x, y, z).

@@ -187,6 +187,59 @@ def test_bounding_sphere_gaps_bound_the_exact_distances_from_below(robot, device
     assert 0 < np.count_nonzero(gaps <= 0.0) < gaps.size  # some pairs go on to the exact distance, most do not
 
 
+@pytest.mark.parametrize("device", warp_devices())
+@pytest.mark.parametrize("margin", [0.0, 0.03])
+def test_two_pass_contacts_match_the_exact_distances(robot, device, margin):
+    """pair_contacts_warp (bounding spheres, then exact distances of the candidate list) against every pair's exact
+    distance: the same counts and body flags, the exact minimum where a pair is closer than the margin and otherwise a
+    value between the smallest bounding-sphere gap and the exact minimum; a second call on the same scratch (the
+    rollout's graph replays it) gives the same outputs."""
+    import warp as wp
+
+    from robotmdm.kernels.fk import kinematics_model, shape_transforms_warp
+    from robotmdm.kernels.self_collision import pair_contact_scratch, pair_contacts_warp
+    from robotmdm.kernels.warp_util import transforms_from_numpy
+
+    rng = np.random.default_rng(11)
+    n = 48
+    root_pos = np.tile(robot.default_root_pos, (n, 1))
+    root_quat = np.tile(robot.default_root_quat, (n, 1))
+    joint_pos = robot.default_joint_pos + rng.normal(0.0, 0.8, size=(n, robot.joint_count))
+    bp, bq = forward_kinematics_batch(robot, root_pos, root_quat, joint_pos, device=device)
+    dist, pairs = self_collision_distances(robot, bp, bq, device=device)
+    gaps, _ = bounding_sphere_gaps(robot, bp, bq, device=device)
+    close = dist < margin
+    assert 0 < np.count_nonzero(close.any(axis=1)) < n  # poses with and without contacts
+
+    model = kinematics_model(robot, device)
+    body_tf = wp.array(transforms_from_numpy(bp, bq), dtype=wp.transform, device=model.device)
+    shape_tf = wp.empty((n, model.shape_count), dtype=wp.transform, device=device)
+    shape_transforms_warp(model, body_tf, shape_tf)
+    count = wp.empty(n, dtype=wp.int32, device=device)
+    min_dist = wp.empty(n, dtype=wp.float32, device=device)
+    flags = wp.empty((n, model.body_count), dtype=wp.int32, device=device)
+    scratch = pair_contact_scratch(model, n)
+    runs = []
+    for _ in range(2):
+        pair_contacts_warp(model, shape_tf, margin, count, min_dist, flags, scratch)
+        runs.append((count.numpy(), min_dist.numpy(), flags.numpy()))
+        assert scratch.candidate_count.numpy()[0] == np.count_nonzero(gaps <= margin)
+    for a, b in zip(*runs):
+        np.testing.assert_array_equal(a, b)
+    got_count, got_min, got_flags = runs[0]
+    np.testing.assert_array_equal(got_count, close.sum(axis=1))
+    want_flags = np.zeros((n, robot.body_count), dtype=bool)
+    for i, k in zip(*np.nonzero(close)):
+        want_flags[i, robot.shape_body[pairs[k]]] = True
+    np.testing.assert_array_equal(got_flags.astype(bool), want_flags)
+    touching = close.any(axis=1)
+    np.testing.assert_allclose(got_min[touching], dist.min(axis=1)[touching], atol=1e-5)
+    assert np.all(got_min[~touching] >= margin - 1e-6) and np.all(got_min <= dist.min(axis=1) + 1e-5)
+    assert np.all(got_min >= gaps.min(axis=1) - 1e-5)
+    with pytest.raises(ValueError, match="scratch"):
+        pair_contacts_warp(model, shape_tf, margin, count, min_dist, flags, pair_contact_scratch(model, n - 1))
+
+
 # ---------------------------------------------------------------- robot poses
 
 
