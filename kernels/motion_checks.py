@@ -209,7 +209,7 @@ def check_motions(
     }
     shape_foot = _shape_foot(model)
     step = max(int(cfg.chunk_frames), 1)
-    pair_scratch = pair_contact_scratch(model, min(step, total))
+    pair_scratch = pair_contact_scratch(model, min(step, total)) if wp.get_device(dev).is_cuda else None
     for lo in range(0, total, step):
         hi = min(lo + step, total)
         n = hi - lo

@@ -313,7 +313,8 @@ class Rollout:
             self._shape_tf = wp.zeros((W, self.robot.shape_count), dtype=wp.transform, device=d)
             from robotmdm.kernels.self_collision import pair_contact_scratch
 
-            self._pair_scratch = pair_contact_scratch(self._kin, W)  # allocated here: the test runs in the graph
+            # The two-pass test's candidate list (CUDA), allocated here because the test runs in the graph.
+            self._pair_scratch = pair_contact_scratch(self._kin, W) if d.is_cuda else None
 
         self._post_step_hooks: list[Callable[[Rollout], None]] = []
         # On the CPU, a numpy view of the PD targets (the same memory; _set_targets writes it).

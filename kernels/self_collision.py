@@ -26,8 +26,9 @@ distance minus bounding radii, or the largest separating-axis gap) already excee
 returns that lower bound instead of the exact distance. Results at or below ``cull`` are exact;
 the motion checks use this to skip the expensive cases. ``pair_contacts_warp`` (counts and
 flags below a margin) also skips every pair whose bounding spheres are farther apart than the
-margin, reporting the bounding-sphere gap (a lower bound) for it: ``pair_sphere_kernel`` tests
-every (pose, pair) and lists the rest, which ``candidate_contact_kernel`` then measures exactly.
+margin, reporting the bounding-sphere gap (a lower bound) for it: in one kernel on the CPU
+(``pair_contact_kernel``), in two on CUDA (``pair_sphere_kernel`` tests every (pose, pair) and
+lists the rest, which ``candidate_contact_kernel`` then measures exactly in packed warps).
 """
 
 from __future__ import annotations
@@ -283,6 +284,41 @@ def pair_distance_kernel(
 
 
 @wp.kernel
+def pair_contact_kernel(
+    # Model:
+    pair_shape: wp.array(dtype=wp.vec2i),
+    shape_body: wp.array(dtype=wp.int32),
+    shape_type: wp.array(dtype=wp.int32),
+    shape_size: wp.array(dtype=wp.vec3),
+    shape_radius: wp.array(dtype=wp.float32),
+    # Inputs:
+    shape_tf_in: wp.array2d(dtype=wp.transform),
+    margin: float,
+    # Outputs (zeroed / min_dist_out set large by the caller):
+    count_out: wp.array(dtype=wp.int32),
+    min_dist_out: wp.array(dtype=wp.float32),
+    body_flag_out: wp.array2d(dtype=wp.int32),
+):
+    """The pair test in one pass (the CPU's): each (pose, pair) thread takes the bounding-sphere test and, where it
+    passes, the exact distance. Threads run one after another on the CPU, so the few that pass cost only their own
+    time; on CUDA a warp pays for its costliest lane, hence the two passes below there."""
+    worldid, pairid = wp.tid()
+    a = pair_shape[pairid][0]
+    b = pair_shape[pairid][1]
+    tfa = shape_tf_in[worldid, a]
+    tfb = shape_tf_in[worldid, b]
+    d = wp.length(wp.transform_get_translation(tfa) - wp.transform_get_translation(tfb))
+    d = d - shape_radius[a] - shape_radius[b]
+    if d <= margin:
+        d = ordered_shape_distance(shape_type[a], tfa, shape_size[a], shape_type[b], tfb, shape_size[b], margin)
+    wp.atomic_min(min_dist_out, worldid, d)
+    if d < margin:
+        wp.atomic_add(count_out, worldid, 1)
+        body_flag_out[worldid, shape_body[a]] = 1
+        body_flag_out[worldid, shape_body[b]] = 1
+
+
+@wp.kernel
 def pair_sphere_kernel(
     # Model:
     pair_shape: wp.array(dtype=wp.vec2i),
@@ -295,9 +331,9 @@ def pair_sphere_kernel(
     candidate_count_out: wp.array(dtype=wp.int32),
     candidate_out: wp.array(dtype=wp.int32),
 ):
-    """Pass 1 of the pair test: the bounding-sphere gap |c_a - c_b| - r_a - r_b, a lower bound on the pair's distance.
-    Pairs above the margin only need to be known as "above" (their gap goes into the pose's minimum); the rest are
-    appended to ``candidate_out`` as pose * pair_count + pair for pass 2."""
+    """Pass 1 of the pair test on CUDA: the bounding-sphere gap |c_a - c_b| - r_a - r_b, a lower bound on the pair's
+    distance. Pairs above the margin only need to be known as "above" (their gap goes into the pose's minimum); the
+    rest are appended to ``candidate_out`` as pose * pair_count + pair for pass 2."""
     worldid, pairid = wp.tid()
     a = pair_shape[pairid][0]
     b = pair_shape[pairid][1]
@@ -400,9 +436,9 @@ def pair_distances_warp(model: KinematicsModel, shape_tf: wp.array, dist_out: wp
 
 @dataclass
 class PairContactScratch:
-    """Work buffers of :func:`pair_contacts_warp` for N poses: ``candidate_count`` (1,) int32 and ``candidate``
-    (N * pair_count,) int32, the flattened (pose, pair) ids that pass the bounding-sphere test. Allocate once
-    (:func:`pair_contact_scratch`) where the test runs inside a CUDA graph."""
+    """Work buffers of the two-pass :func:`pair_contacts_warp` for N poses: ``candidate_count`` (1,) int32 and
+    ``candidate`` (N * pair_count,) int32, the flattened (pose, pair) ids that pass the bounding-sphere test.
+    Allocate once (:func:`pair_contact_scratch`) where the test runs inside a CUDA graph."""
 
     candidate_count: wp.array
     candidate: wp.array
@@ -428,22 +464,44 @@ def pair_contacts_warp(
     min_dist_out: wp.array,
     body_flag_out: wp.array,
     scratch: PairContactScratch | None = None,
+    two_pass: bool | None = None,
 ) -> None:
     """Device-level: per pose, the number of pairs closer than ``margin``, the smallest distance
     (exact where below ``margin``, else a lower bound) and per-body flags; resets the outputs.
     ``shape_tf`` holds the shapes' world frames (N, shape_count) (``fk.shape_transforms_warp``).
 
-    Two passes: the bounding-sphere gap of every (pose, pair), then the exact distance of the few that pass
-    (5.8 of 223 pairs per library pose at margin 0: bench/self_collision_pairs.py). ``scratch`` holds the
-    candidate list (allocated here when None; pass one made for at least N poses inside a CUDA graph)."""
+    ``two_pass`` (default: on CUDA devices) runs the bounding-sphere gap of every (pose, pair), then the exact
+    distance of the few that pass (5.8 of 223 pairs per library pose at margin 0: bench/self_collision_pairs.py),
+    packed into whole warps; otherwise one kernel does both (``pair_contact_kernel``). Same outputs either way.
+    ``scratch`` holds the two-pass candidate list (allocated here when None; pass one made for at least N poses
+    where the call is captured in a CUDA graph)."""
     n = shape_tf.shape[0]
+    if two_pass is None:
+        two_pass = wp.get_device(model.device).is_cuda
+    count_out.zero_()
+    body_flag_out.zero_()
+    min_dist_out.fill_(NO_CULL)
+    if not two_pass:
+        launch(
+            pair_contact_kernel,
+            dim=(n, model.pair_count),
+            inputs=[
+                model.pair_shape,
+                model.shape_body,
+                model.shape_type,
+                model.shape_size,
+                model.shape_radius,
+                shape_tf,
+                float(margin),
+            ],
+            outputs=[count_out, min_dist_out, body_flag_out],
+            device=model.device,
+        )
+        return
     if scratch is None:
         scratch = pair_contact_scratch(model, n)
     elif scratch.candidate.shape[0] < n * model.pair_count:
         raise ValueError(f"pair_contacts_warp: scratch for {scratch.candidate.shape[0]} (pose, pair) ids, {n} poses")
-    count_out.zero_()
-    body_flag_out.zero_()
-    min_dist_out.fill_(NO_CULL)
     scratch.candidate_count.zero_()
     launch(
         pair_sphere_kernel,
@@ -497,7 +555,7 @@ def bounding_sphere_gaps(
     body_quat: np.ndarray,
     device: str | None = "cpu",
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The first pass of :func:`pair_contacts_warp` (``pair_sphere_kernel``): per pose and pair, the distance of the
+    """The first test of :func:`pair_contacts_warp` (its bounding spheres): per pose and pair, the distance of the
     two shapes' centres minus their bounding radii [m] (sphere r, capsule r + h, box |half extents|), a lower bound
     on the pair's signed distance; only pairs at or below the margin go on to the exact distance.
 

@@ -189,11 +189,12 @@ def test_bounding_sphere_gaps_bound_the_exact_distances_from_below(robot, device
 
 @pytest.mark.parametrize("device", warp_devices())
 @pytest.mark.parametrize("margin", [0.0, 0.03])
-def test_two_pass_contacts_match_the_exact_distances(robot, device, margin):
-    """pair_contacts_warp (bounding spheres, then exact distances of the candidate list) against every pair's exact
-    distance: the same counts and body flags, the exact minimum where a pair is closer than the margin and otherwise a
-    value between the smallest bounding-sphere gap and the exact minimum; a second call on the same scratch (the
-    rollout's graph replays it) gives the same outputs."""
+@pytest.mark.parametrize("two_pass", [False, True])
+def test_pair_contacts_match_the_exact_distances(robot, device, margin, two_pass):
+    """pair_contacts_warp in one pass (the CPU's default) and in two (CUDA's: bounding spheres, then exact distances
+    of the candidate list) against every pair's exact distance: the same counts and body flags, the exact minimum
+    where a pair is closer than the margin and otherwise a value between the smallest bounding-sphere gap and the
+    exact minimum; a second call on the same scratch (the rollout's graph replays it) gives the same outputs."""
     import warp as wp
 
     from robotmdm.kernels.fk import kinematics_model, shape_transforms_warp
@@ -221,9 +222,9 @@ def test_two_pass_contacts_match_the_exact_distances(robot, device, margin):
     scratch = pair_contact_scratch(model, n)
     runs = []
     for _ in range(2):
-        pair_contacts_warp(model, shape_tf, margin, count, min_dist, flags, scratch)
+        pair_contacts_warp(model, shape_tf, margin, count, min_dist, flags, scratch, two_pass=two_pass)
         runs.append((count.numpy(), min_dist.numpy(), flags.numpy()))
-        assert scratch.candidate_count.numpy()[0] == np.count_nonzero(gaps <= margin)
+        assert scratch.candidate_count.numpy()[0] == (np.count_nonzero(gaps <= margin) if two_pass else 0)
     for a, b in zip(*runs):
         np.testing.assert_array_equal(a, b)
     got_count, got_min, got_flags = runs[0]
@@ -236,8 +237,10 @@ def test_two_pass_contacts_match_the_exact_distances(robot, device, margin):
     np.testing.assert_allclose(got_min[touching], dist.min(axis=1)[touching], atol=1e-5)
     assert np.all(got_min[~touching] >= margin - 1e-6) and np.all(got_min <= dist.min(axis=1) + 1e-5)
     assert np.all(got_min >= gaps.min(axis=1) - 1e-5)
-    with pytest.raises(ValueError, match="scratch"):
-        pair_contacts_warp(model, shape_tf, margin, count, min_dist, flags, pair_contact_scratch(model, n - 1))
+    if two_pass:
+        with pytest.raises(ValueError, match="scratch"):
+            small = pair_contact_scratch(model, n - 1)
+            pair_contacts_warp(model, shape_tf, margin, count, min_dist, flags, small, two_pass=True)
 
 
 # ---------------------------------------------------------------- robot poses
