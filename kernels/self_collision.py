@@ -283,6 +283,27 @@ def pair_distance_kernel(
     )
 
 
+@wp.func
+def record_pair_distance(
+    worldid: int,
+    a: int,
+    b: int,
+    d: float,
+    margin: float,
+    shape_body: wp.array(dtype=wp.int32),
+    count_out: wp.array(dtype=wp.int32),
+    min_dist_out: wp.array(dtype=wp.float32),
+    body_flag_out: wp.array2d(dtype=wp.int32),
+):
+    """Pose ``worldid``'s outputs of the pair (shape a, shape b) at distance d [m]: the minimum, and where d is below
+    the margin, the count and both bodies' flags."""
+    wp.atomic_min(min_dist_out, worldid, d)
+    if d < margin:
+        wp.atomic_add(count_out, worldid, 1)
+        body_flag_out[worldid, shape_body[a]] = 1
+        body_flag_out[worldid, shape_body[b]] = 1
+
+
 @wp.kernel
 def pair_contact_kernel(
     # Model:
@@ -311,11 +332,7 @@ def pair_contact_kernel(
     d = d - shape_radius[a] - shape_radius[b]
     if d <= margin:
         d = ordered_shape_distance(shape_type[a], tfa, shape_size[a], shape_type[b], tfb, shape_size[b], margin)
-    wp.atomic_min(min_dist_out, worldid, d)
-    if d < margin:
-        wp.atomic_add(count_out, worldid, 1)
-        body_flag_out[worldid, shape_body[a]] = 1
-        body_flag_out[worldid, shape_body[b]] = 1
+    record_pair_distance(worldid, a, b, d, margin, shape_body, count_out, min_dist_out, body_flag_out)
 
 
 @wp.kernel
@@ -378,11 +395,7 @@ def candidate_contact_kernel(
     tfa = shape_tf_in[worldid, a]
     tfb = shape_tf_in[worldid, b]
     d = ordered_shape_distance(shape_type[a], tfa, shape_size[a], shape_type[b], tfb, shape_size[b], margin)
-    wp.atomic_min(min_dist_out, worldid, d)
-    if d < margin:
-        wp.atomic_add(count_out, worldid, 1)
-        body_flag_out[worldid, shape_body[a]] = 1
-        body_flag_out[worldid, shape_body[b]] = 1
+    record_pair_distance(worldid, a, b, d, margin, shape_body, count_out, min_dist_out, body_flag_out)
 
 
 @wp.kernel
