@@ -448,6 +448,13 @@ def _generate(args: argparse.Namespace) -> int:
     if args.timeline or args.keyframe or args.root_path or args.keep_body or args.body_from:
         from robotmdm.learn.diffusion.timeline import ComposeConfig, generate_composed
 
+        if args.bf16:
+            from robotmdm.robot.errors import InputError
+
+            raise InputError(
+                "--bf16: single prompts only (not with --timeline, --keyframe, --root-path or --keep-body)"
+            )
+
         config = ComposeConfig(
             checkpoint=checkpoint,
             timeline=args.timeline,
@@ -493,7 +500,7 @@ def _generate(args: argparse.Namespace) -> int:
             **vars(_select_config(args)), checkpoint=checkpoint, prompts=args.prompt, seconds=args.seconds,
             guidance=args.guidance, steps=args.steps, sampler=args.sampler, text_cache=args.text_cache,
             use_ema=not args.no_ema, allow_encoder=not args.no_encoder, plant_feet=_plant_feet(args),
-            guidance_interval=args.guidance_interval, project_limits=args.project_limits,
+            guidance_interval=args.guidance_interval, project_limits=args.project_limits, bf16=args.bf16,
         )  # fmt: skip
         return _write_verified(lambda: generate_verified(cfg), args)
     motions = generate(
@@ -512,6 +519,7 @@ def _generate(args: argparse.Namespace) -> int:
         plant_feet=_plant_feet(args),
         guidance_interval=args.guidance_interval,
         project_limits=args.project_limits,
+        bf16=args.bf16,
     )
     for path, m in zip(save_motions(motions, args.out), motions):
         print(f"wrote {path} (joint-limit violations in {100 * m.meta['joint_limit_violation']:.1f}% of frames)")
@@ -675,6 +683,10 @@ def _add_mdm(sub) -> None:
     )
     g.add_argument("--no-encoder", action="store_true", help="never load the sentence encoder (cache only)")
     g.add_argument("--no-ema", action="store_true", help="use the raw weights instead of their EMA")
+    g.add_argument(
+        "--bf16", action="store_true",
+        help="sample under bfloat16 autocast: about 1.9x faster on CPUs with AVX-512 BF16 or AMX, x0 within ~2e-2",
+    )  # fmt: skip
     g.add_argument("--candidates", type=positive_int, default=None, help="sample N per prompt, keep the critic's best")
     g.add_argument(
         "--verify", action="store_true", help="track the best candidates in simulation, keep one that stands"

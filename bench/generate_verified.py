@@ -8,6 +8,7 @@ The shipped RobotMDM, critic and policy; one warm-up call first (model loading, 
 Warp's kernel compile), then ``--repeats`` timed calls (median).
 
     python bench/generate_verified.py --steps 50 10 --out docs/bench/generate_verified_cpu.json
+    python bench/generate_verified.py --steps 50 10 --precisions fp32 bf16   # and generate --bf16
     python bench/generate_verified.py --device cuda --sim-device cuda:0 --texts .gpu/texts.npz --no-encoder \\
         --prompt "<a caption in the cache>" --out $OUT/generate_verified_gpu.json
 
@@ -49,6 +50,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--device", default=default_device(), help="torch device (default: cuda where present)")
     ap.add_argument("--sim-device", default="cpu")
     ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument(
+        "--precisions", nargs="+", choices=["fp32", "bf16"], default=["fp32"],
+        help="sampling precision per case (bf16: generate --bf16)",
+    )  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "generate_verified_cpu.json"))
     args = ap.parse_args(argv)
     if args.prompt_from:
@@ -56,11 +61,11 @@ def main(argv: list[str] | None = None) -> int:
 
         args.prompt = next(c.captions[0] for c in load_dataset(args.prompt_from).split("test") if c.captions)
     records = []
-    for steps in args.steps:
+    for steps, precision in ((s, p) for s in args.steps for p in args.precisions):
         cfg = VerifiedGenerateConfig(
             checkpoint=args.checkpoint, prompts=[args.prompt], candidates=args.candidates, verify=True,
             top_k=args.top_k, seconds=args.seconds, steps=steps, device=args.device, sim_device=args.sim_device,
-            text_cache=args.texts, allow_encoder=not args.no_encoder,
+            text_cache=args.texts, allow_encoder=not args.no_encoder, bf16=precision == "bf16",
         )  # fmt: skip
         t = time.perf_counter()
         generate_verified(cfg)  # warm-up
@@ -74,14 +79,16 @@ def main(argv: list[str] | None = None) -> int:
         cert = res.motions[0].meta["certificate"]
         records.append({
             "device": args.device, "sim_device": args.sim_device, "candidates": args.candidates,
-            "top_k": args.top_k, "seconds_per_motion": args.seconds, "steps": steps, "threads": torch.get_num_threads(),
+            "top_k": args.top_k, "seconds_per_motion": args.seconds, "steps": steps, "precision": precision,
+            "threads": torch.get_num_threads(),
             "card": torch.cuda.get_device_name(0) if args.device.startswith("cuda") else (platform.processor()
                                                                                         or platform.machine()),
             **med, "warmup_s": warm, "repeats": args.repeats, "passed": cert["passed"],
         })  # fmt: skip
-    print(f"{'device':<8}{'steps':>6}{'N':>4}{'k':>3}{'sample s':>10}{'rank s':>8}{'verify s':>10}{'total s':>9}")
+    head = f"{'device':<8}{'steps':>6}{'prec':>6}{'N':>4}{'k':>3}"
+    print(head + f"{'sample s':>10}{'rank s':>8}{'verify s':>10}{'total s':>9}")
     for r in records:
-        print(f"{r['device']:<8}{r['steps']:>6}{r['candidates']:>4}{r['top_k']:>3}{r['sample_s']:>10.2f}"
+        print(f"{r['device']:<8}{r['steps']:>6}{r['precision']:>6}{r['candidates']:>4}{r['top_k']:>3}{r['sample_s']:>10.2f}"
               f"{r['rank_s']:>8.2f}{r['verify_s']:>10.2f}{r['total_s']:>9.2f}")  # fmt: skip
     doc = {
         "what": "generate --candidates N --verify for one prompt: sample, rank, verify [s]", "host": platform.node(),

@@ -102,6 +102,10 @@ def main() -> int:
         help="control: N training captions per family (drawn with --seed) instead of the paraphrases",
     )  # fmt: skip
     ap.add_argument("--plant-feet", action="store_true", help="also score each model's motions planted (MODEL+plant)")
+    ap.add_argument(
+        "--bf16", action="store_true",
+        help="also sample each model under bfloat16 autocast from the same draws (MODEL+bf16, generate --bf16)",
+    )  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "paraphrase_cpu.json"))
     args = ap.parse_args()
     t_start = time.perf_counter()
@@ -169,20 +173,28 @@ def main() -> int:
         }
 
     models = {} if args.models == "none" else name_value_pairs(args.models.split(","), "--models", "NAME=CHECKPOINT")
-    for name, ckpt in models.items():
+
+    def sample(ckpt: str, bf16: bool) -> tuple[list, float]:
         t0 = time.perf_counter()
         motions = generate(
             ckpt, prompts, seconds=args.seconds, samples=args.samples, seed=args.seed, guidance=args.guidance,
             device=args.device, text_cache=args.text_cache, steps=args.steps, allow_encoder=not args.no_encoder,
-            guidance_interval=args.guidance_interval,
+            guidance_interval=args.guidance_interval, bf16=bf16,
         )  # fmt: skip
-        gen_s = time.perf_counter() - t0
+        return motions, time.perf_counter() - t0
+
+    for name, ckpt in models.items():
+        motions, gen_s = sample(ckpt, False)
         labels = [f for f in truth for _ in range(args.samples)]
-        variants = [(name, [m.features for m in motions])]
+        variants = [(name, [m.features for m in motions], motions, gen_s)]
         if args.plant_feet:  # the same samples with the root path from the planted feet (generate --plant-feet)
             planted = plant_feet_many([m.features for m in motions], motions[0].fps)
-            variants.append((name + "+plant", [f for f, _ in planted]))
-        for row_name, feats in variants:
+            variants.append((name + "+plant", [f for f, _ in planted], motions, gen_s))
+        if args.bf16:  # the same draws, the denoiser under bfloat16 autocast
+            half, half_s = sample(ckpt, True)
+            variants.append((name + "+bf16", [m.features for m in half], half, half_s))
+        fp32 = np.concatenate([m.features for m in motions])
+        for row_name, feats, motions, gen_s in variants:
             pred, by_rule = retrieve(evaluator.embed_motions(feats))
             confusions: dict[str, dict[str, int]] = {}
             for t, p in zip(labels, pred):
@@ -202,7 +214,10 @@ def main() -> int:
                 "generation_s": round(gen_s, 1),
                 "per_prompt": {p: pred[k * args.samples : (k + 1) * args.samples] for k, p in enumerate(prompts)},
             }  # fmt: skip
-        print(f"{name}: {len(motions)} motions in {gen_s:.0f} s", file=sys.stderr, flush=True)
+            if row_name.endswith("+bf16"):  # how far the same draws moved: RMS of the difference over that of fp32
+                diff = np.concatenate(feats) - fp32
+                rows[row_name]["feature_rms_vs_fp32"] = float(np.sqrt((diff**2).mean() / (fp32**2).mean()))
+        print(f"{name}: {len(variants[0][2])} motions in {variants[0][3]:.0f} s", file=sys.stderr, flush=True)
 
     for r in rows.values():
         v = list(r["top1"].values())

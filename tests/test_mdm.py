@@ -294,6 +294,22 @@ def test_sample_motions_lengths_none_keeps_the_random_draws():
     torch.testing.assert_close(plain, given, rtol=0, atol=0)
 
 
+def test_bf16_sampling_stays_close_to_float32_and_really_runs_in_bf16():
+    """sample_motions(bf16=True): the denoiser under bfloat16 autocast, the chain in float32. Same noise, 4 DDIM steps:
+    the motions agree to a few percent of their scale, yet differ (autocast was on), and come back as float32."""
+    model, sched = _random_mdm()
+    emb = torch.randn(3, EMBED_DIM)
+    x_T = torch.randn(3, 30, FEATURE_DIM)
+    kw = dict(guidance=2.5, steps=4, sampler="ddim", x_T=x_T)
+    fp32 = sample_motions(model, sched, emb, 30, **kw)
+    bf16 = sample_motions(model, sched, emb, 30, bf16=True, **kw)
+    assert bf16.dtype == torch.float32
+    rel = ((bf16 - fp32).pow(2).mean() / fp32.pow(2).mean()).sqrt().item()
+    assert 0 < rel < 0.03
+    again = sample_motions(model, sched, emb, 30, **kw)  # float32 after the bf16 call: autocast did not leak
+    torch.testing.assert_close(again, fp32, rtol=0, atol=0)
+
+
 def test_sample_motions_bad_lengths():
     model, sched = _random_mdm()
     emb = torch.randn(3, EMBED_DIM)
@@ -380,6 +396,14 @@ def test_cli_train_and_generate_end_to_end(tmp_path, capsys):
     assert code == 0
     files = sorted((tmp_path / "gen").glob("*.npz"))
     assert len(files) == 2 and Motion.load(files[0]).n_frames == 60
+    assert Motion.load(files[0]).meta["bf16"] is False
+    argv = ["generate", "--checkpoint", str(ckpt), "--prompt", PROMPTS[0], "--seconds", "2", "--bf16"]
+    argv += ["--out", str(tmp_path / "gen_bf16"), "--text-cache", str(tmp_path / "texts.npz"), "--no-encoder"]
+    assert cli.main(argv) == 0
+    half = Motion.load(sorted((tmp_path / "gen_bf16").glob("*.npz"))[0])
+    assert half.meta["bf16"] is True and half.n_frames == 60
+    assert cli.main(argv + ["--timeline", "0-2: " + PROMPTS[0]]) == 2  # timelines do not take it: one line, status 2
+    assert "--bf16: single prompts only" in capsys.readouterr().err
 
 
 def test_cli_bad_inputs(tmp_path, capsys):

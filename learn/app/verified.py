@@ -110,6 +110,8 @@ class VerifiedGenerateConfig(SelectConfig):
     project_limits: bool | None = None
     """Project each candidate onto the robot's joint limits before ranking (generate's ``project_limits``; None: the
     model card's recommendation, else off)."""
+    bf16: bool = False
+    """Sample under bfloat16 autocast (generate's ``bf16``)."""
 
 
 @dataclass
@@ -345,7 +347,7 @@ def generate_verified(config: VerifiedGenerateConfig) -> VerifiedResult:
             seed=cfg.seed + k * ROUND_SEED_STRIDE, guidance=cfg.guidance, device=cfg.device,
             text_cache=cfg.text_cache, steps=cfg.steps, sampler=cfg.sampler, use_ema=cfg.use_ema,
             allow_encoder=cfg.allow_encoder, plant_feet=cfg.plant_feet, guidance_interval=cfg.guidance_interval,
-            project_limits=cfg.project_limits,
+            project_limits=cfg.project_limits, bf16=cfg.bf16,
         )  # fmt: skip
 
     return select_in_rounds(sample, [repr(p) for p in cfg.prompts], cfg)

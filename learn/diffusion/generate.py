@@ -192,6 +192,19 @@ def fast_matmul(device: torch.device | str) -> Iterator[None]:
         torch.set_float32_matmul_precision(old)
 
 
+def bf16_autocast(device: torch.device | str, enabled: bool = True) -> contextlib.AbstractContextManager:
+    """bfloat16 autocast of the denoiser's matrix products on ``device`` (CPU or CUDA) when ``enabled``.
+
+    Sampling only, and opt-in (``generate --bf16``): bfloat16 keeps 8 bits of mantissa, so one x0 prediction moves by
+    up to a few 1e-2 of its normalised scale (the development CPU: max 0.02 against an RMS of 0.27); on CPUs with
+    AVX-512 BF16 or AMX it is about 1.9x the float32 rate (docs/RESULTS.md, "bf16 sampling on the CPU"), on others
+    it may be slower.
+    """
+    if not enabled:
+        return contextlib.nullcontext()
+    return torch.autocast(torch.device(device).type, dtype=torch.bfloat16)
+
+
 def frame_mask(lengths: np.ndarray, n_frames: int, device: torch.device | str) -> torch.Tensor:
     """Key-padding mask (B, n_frames) bool: mask[b, f] = f < lengths[b] (True on valid frames)."""
     frames = torch.arange(n_frames, device=device)
@@ -212,6 +225,7 @@ def sample_motions(
     x_T: torch.Tensor | None = None,
     progress: tqdm | None = None,
     guidance_interval: tuple[float, float] | None = None,
+    bf16: bool = False,
 ) -> torch.Tensor:
     """Sample B motions for text embeddings ``text_emb`` (B, 384) in one padded batch of ``n_frames``.
 
@@ -220,7 +234,8 @@ def sample_motions(
     noise in the normalised space (None: drawn from ``generator``). Returns de-normalised (B, n_frames, 47)
     features, zero on padded frames f >= lengths[b]. ``progress``: a tqdm bar advanced once per reverse step.
     ``guidance_interval``: (lo, hi) noise fractions where ``guidance`` applies (scheduler.guidance_at; None:
-    every step).
+    every step). ``bf16``: the denoiser's passes under bfloat16 autocast (:func:`bf16_autocast`); the guidance
+    combination and the reverse chain stay float32.
     """
     dev = text_emb.device
     B = text_emb.shape[0]
@@ -230,7 +245,8 @@ def sample_motions(
 
     def x0_fn(x: torch.Tensor, t: int) -> torch.Tensor:
         tt = torch.full((B,), t, dtype=torch.long, device=dev)
-        return model.guided_x0(x, tt, text_emb, mask, guidance_at(t, n_train, guidance, interval))
+        with bf16_autocast(dev, bf16):
+            return model.guided_x0(x, tt, text_emb, mask, guidance_at(t, n_train, guidance, interval))
 
     shape = (B, n_frames, model.config.feature_dim)
     x = reverse_loop(scheduler, x0_fn, shape, dev, generator, steps, sampler, x_T=x_T, progress=progress)
@@ -261,6 +277,7 @@ def generate(
     guidance_interval: Sequence[float] | None = None,
     project_limits: bool | None = None,
     workers: int | None = 1,
+    bf16: bool = False,
 ) -> list[Motion]:
     """``samples`` motions of ``seconds`` for every prompt (prompt-major order), as Motion objects.
 
@@ -278,6 +295,7 @@ def generate(
     ``workers``: host processes for the projection and the planting (:func:`finish_motions`; 1: this process; None:
     the usable cores, for many motions: the calling script then needs the ``if __name__ == "__main__":`` guard of
     spawned processes).
+    ``bf16``: the denoiser under bfloat16 autocast (:func:`bf16_autocast`; the meta records it as ``bf16``).
     """
     prompts = check_texts(prompts, "prompt")
     if not prompts:
@@ -328,6 +346,7 @@ def generate(
                 sampler,
                 progress=bar,
                 guidance_interval=interval,
+                bf16=bf16,
             )
             for i in starts
         ]
@@ -346,6 +365,7 @@ def generate(
             "project_limits_from": project_from,
             "steps": int(len(scheduler.timesteps)),
             "sampler": sampler or scheduler.config.sampler,
+            "bf16": bool(bf16),
             "checkpoint": str(model_ckpt),
             "checkpoint_steps": card.get("steps"),
             **finished,

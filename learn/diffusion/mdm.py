@@ -246,13 +246,13 @@ class MDM(nn.Module):
     ) -> torch.Tensor:
         """Classifier-free guidance x0 = x0_u + s (x0_c - x0_u), both passes in one batched forward."""
         if guidance == 1.0:
-            return self(x_t, t, text_emb, mask)
+            return self(x_t, t, text_emb, mask).to(x_t.dtype)
         B = x_t.shape[0]
         t = torch.as_tensor(t, device=x_t.device).reshape(-1).expand(B)
         keep = torch.cat([torch.ones(B, dtype=torch.bool), torch.zeros(B, dtype=torch.bool)]).to(x_t.device)
         out = self(
             torch.cat([x_t, x_t]), torch.cat([t, t]), torch.cat([text_emb, text_emb]), torch.cat([mask, mask]), keep
-        )
+        ).to(x_t.dtype)  # under autocast the passes may be bfloat16; the combination stays in x_t's precision
         x0_c, x0_u = out[:B], out[B:]
         return x0_u + guidance * (x0_c - x0_u)
 
