@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -94,3 +96,12 @@ def train_tiny_mdm(tmp, captions: list[str], seed: int = 0):
     )  # fmt: skip
     train_mdm(cfg, clips=clips)
     return cfg, clips, cache_path
+
+
+def load_bench(name: str):
+    """The benchmark script bench/<name>.py as a module (bench/ is not a package): its functions under test."""
+    path = Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

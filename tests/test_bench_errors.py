@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import load_bench
 
 from robotmdm.robot.errors import InputError, name_value_pairs, run_reporting_user_errors
 
@@ -101,11 +102,8 @@ def test_bench_script_bad_name_checkpoint_is_one_line(tmp_path):
 
 
 def test_mdm_recipe_ab_reads_its_arms_and_refuses_bad_ones(tmp_path):
-    import importlib.util
 
-    spec = importlib.util.spec_from_file_location("bench_mdm_recipe_ab", ROOT / "bench" / "mdm_recipe_ab.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_bench("mdm_recipe_ab")
     assert mod.parse_arm("32:1500") == (32, 1500)
     for bad in ("32", "a:b", "0:10", "32:1500:2"):
         with pytest.raises(InputError, match="--arms"):

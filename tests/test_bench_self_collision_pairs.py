@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_bench
 from test_finetune import synthetic_clips
 
 from robotmdm.robot.errors import InputError
@@ -16,11 +16,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location(
-        "bench_self_collision_pairs", REPO / "bench" / "self_collision_pairs.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_bench("self_collision_pairs")
     return mod
 
 

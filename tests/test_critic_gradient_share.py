@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import torch
+from conftest import load_bench
 from test_finetune import synthetic_clips, velocity_critic
 
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_VEL
@@ -15,11 +15,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location(
-        "bench_critic_gradient_share", REPO / "bench" / "critic_gradient_share.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_bench("critic_gradient_share")
     return mod
 
 

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
+from conftest import load_bench
 from test_finetune import synthetic_clips
 
 from robotmdm.robot.errors import InputError
@@ -16,9 +16,7 @@ EVALUATOR = REPO / "checkpoints" / "evaluator.pt"
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_fid_floor", REPO / "bench" / "fid_floor.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_bench("fid_floor")
     return mod
 
 

@@ -4,13 +4,13 @@ timeline sampler's agreement with the plain one, and the clear refusal of a bad 
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from conftest import load_bench
 from test_mdm import PROMPTS, TINY, fake_cache, synthetic_clips, tiny_config, tiny_sampler
 
 import cli
@@ -152,11 +152,7 @@ EVALUATOR = Path(__file__).resolve().parents[1] / "checkpoints" / "evaluator.pt"
 
 
 def _bench():
-    path = Path(__file__).resolve().parents[1] / "bench" / "guidance_interval.py"
-    spec = importlib.util.spec_from_file_location("bench_guidance_interval", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("guidance_interval")
 
 
 def test_bench_parse_setting():

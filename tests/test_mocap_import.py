@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_bench
 from test_mocap_bvh import CMU, write_walk
 
 import cli
@@ -132,11 +133,8 @@ def test_flat_feet_keeps_planted_soles_flat(tmp_path, capsys):
     of a real walk flat on the ground, at a small cost in keypoint error, and the manifest records the weight.
     Measured on the shared clips (docs/TRACKING.md, session 31): planted soles tilted over 3 deg in 95 % of planted
     frames by default, 76 % with --flat-feet 0.3 --rebalance; the library's 11 %."""
-    import importlib.util
 
-    spec = importlib.util.spec_from_file_location("bench_mocap_turns", ROOT / "bench" / "mocap_turns.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("mocap_turns")
     src = tmp_path / "bvh"
     src.mkdir()
     (src / "131_01.bvh").write_bytes((CMU / "131_01.bvh").read_bytes())

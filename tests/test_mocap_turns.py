@@ -1,11 +1,11 @@
 """bench/mocap_turns.py: heading statistics against library clips whose turn is known, and its per-motion rows."""
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_bench
 
 from robotmdm.robot.clip import Clip
 from robotmdm.robot.dataset import write_dataset
@@ -13,9 +13,7 @@ from robotmdm.robot.errors import InputError
 from robotmdm.robot.library import LibraryConfig, generate_clip
 
 ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("bench_mocap_turns", ROOT / "bench" / "mocap_turns.py")
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+bench = load_bench("mocap_turns")
 CFG = LibraryConfig(min_duration=4.0, max_duration=4.0)
 
 

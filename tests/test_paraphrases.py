@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import load_bench
 
 from robotmdm.learn.diffusion.caption_index import CaptionIndex, caption_index_path, prompt_familiarity
 from robotmdm.learn.evaluation.paraphrases import (
@@ -111,9 +111,7 @@ def test_caption_index_round_trip_nearest_and_warning(tmp_path, capsys):
 
 
 def _paraphrase_eval():
-    spec = importlib.util.spec_from_file_location("paraphrase_eval", REPO / "bench" / "paraphrase_eval.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_bench("paraphrase_eval")
     return mod
 
 

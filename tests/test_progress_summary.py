@@ -3,20 +3,18 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 import json
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import load_bench
 
 from robotmdm.robot.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bench_progress_summary", ROOT / "bench" / "progress_summary.py")
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+bench = load_bench("progress_summary")
 summarize = bench.summarize
 
 COLUMNS = ["iteration", "env_steps", "wall_time_s", "steps_per_s", "episode/fall_rate"]

@@ -4,13 +4,12 @@ the motions `generate` makes from the same seed."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import train_tiny_mdm
+from conftest import load_bench, train_tiny_mdm
 
 REPO = Path(__file__).resolve().parents[1]
 EVALUATOR = REPO / "checkpoints" / "evaluator.pt"
@@ -18,9 +17,7 @@ PROMPTS = ["a robot waves", "a robot squats"]
 
 
 def _bench():
-    spec = importlib.util.spec_from_file_location("bench_prompt_check", REPO / "bench" / "prompt_check.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_bench("prompt_check")
     return mod
 
 

@@ -1,20 +1,18 @@
 """bench/rotation_criterion.py: the twist-free swing of a root rotation, and the two rotation errors it compares."""
 
-import importlib.util
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from conftest import load_bench
 
 from robotmdm.kernels.tracking import TrackingConfig
 from robotmdm.robot.motion import FEATURE_DIM, ROOT_HEIGHT, ROOT_ROT, heading_decompose
 from robotmdm.robot.rotations import quat_from_axis_angle, quat_mul, quat_rotate, quat_to_rotvec
 
 ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("bench_rotation_criterion", ROOT / "bench" / "rotation_criterion.py")
-bench = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(bench)
+bench = load_bench("rotation_criterion")
 Z = np.array([0.0, 0.0, 1.0])
 
 

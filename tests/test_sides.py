@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import load_bench
 
 from robotmdm.learn.evaluation.sides import ARM_JOINTS, LEG_JOINTS, RULES, side_named_in, side_of_motion
 from robotmdm.robot.description import load_robot
@@ -60,16 +61,10 @@ def test_bad_input_is_refused():
 def test_side_accuracy_bench_picks_prompts_that_name_a_side():
     """bench/side_accuracy.py's prompt choice and scoring on library clips: one-arm variants only, captions that name
     a side, at most N per family, the real clips read as built; accuracy is the share of matches per family."""
-    import importlib.util
-    from pathlib import Path
 
     from robotmdm.robot.clip import Clip
 
-    spec = importlib.util.spec_from_file_location(
-        "side_bench", Path(__file__).parents[1] / "bench" / "side_accuracy.py"
-    )
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("side_accuracy")
     rng = np.random.default_rng(3)
     clips = []
     for family in ("raise_arms", "spin", "clap"):

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import train_tiny_mdm
+from conftest import load_bench, train_tiny_mdm
 
 import cli
 from robotmdm.learn.app.verified import select_verified
@@ -315,15 +315,12 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
     """``bench/timeline.py --track-candidates``'s function on the tiny MDM: the picks, the proof rate equal to
     the certificates, the nominal re-run of the verified picks agreeing with them, both robots' rows."""
     import argparse
-    import importlib.util
 
     from robotmdm.learn.diffusion.text_encoder import TextEmbedder
     from robotmdm.learn.diffusion.timeline import Segment
     from robotmdm.learn.diffusion.train_mdm import load_mdm
 
-    spec = importlib.util.spec_from_file_location("bench_timeline", REPO / "bench" / "timeline.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("timeline")
     model, sched, _ = load_mdm(tiny["mdm"], "cpu")
     tls = [[Segment(0.0, 1.0, PROMPTS[0]), Segment(1.0, 2.5, PROMPTS[1])],
            [Segment(0.0, 1.5, PROMPTS[1]), Segment(1.5, 2.5, PROMPTS[0])]]  # fmt: skip
@@ -382,11 +379,8 @@ def test_bench_timeline_track_verified(tiny, tmp_path):
 
 def test_fall_interval_wilson():
     """Wilson's interval against hand-computed values (0 of 20: [0, 0.161]; 4 of 20: [0.081, 0.416])."""
-    import importlib.util
 
-    spec = importlib.util.spec_from_file_location("bench_timeline", REPO / "bench" / "timeline.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("timeline")
     lo, hi = bench.fall_interval(np.zeros(20))["wilson95"]
     assert lo == pytest.approx(0.0, abs=1e-12) and hi == pytest.approx(0.1611, abs=1e-4)
     r = bench.fall_interval(np.r_[np.ones(4), np.zeros(16)])
@@ -428,7 +422,6 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
     """``bench/table3_protocols.py --verified N`` on the tiny MDM: the plain row tracks each prompt's first of its N
     candidates, the NAME+verifiedN row one of that prompt's critic's best k (what select_candidates returns), and the
     JSON counts the certificates."""
-    import importlib.util
 
     import robotmdm.learn.rl.track as track
     from robotmdm.learn.diffusion.generate import generate_for_prompts
@@ -442,9 +435,7 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
     tracked, real = [], track.evaluate_tracking
     monkeypatch.setattr(track, "evaluate_tracking", lambda policy, fs, fps, cfg: tracked.append(fs) or real(
         policy, fs, fps, cfg))  # fmt: skip
-    spec = importlib.util.spec_from_file_location("bench_table3", REPO / "bench" / "table3_protocols.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("table3_protocols")
     out, texts = tmp_path / "t3.json", tiny["mdm"] + ".texts.npz"
     argv = ["--dataset", str(tmp_path / "ds"), "--models", f"tiny={tiny['mdm']}", "--texts", texts, "--no-encoder",
             "--motions", "2", "--verified", "3", "--verify-top-k", "2", "--gen-seconds", "1", "--gen-steps", "3",
@@ -486,7 +477,6 @@ def test_bench_table3_verified_rows(tiny, tmp_path, monkeypatch):
 def test_bench_table3_policies_track_the_same_motions(tiny, tmp_path, monkeypatch):
     """``bench/table3_protocols.py --policies A=P B=Q``: each policy tracks the same generated motions (sampled once),
     rows 'ROW PROTOCOL @NAME', and each row is the row ``--policy`` alone writes; --verified needs one policy."""
-    import importlib.util
 
     import robotmdm.learn.rl.track as track
     from robotmdm.robot.clip import Clip
@@ -502,9 +492,7 @@ def test_bench_table3_policies_track_the_same_motions(tiny, tmp_path, monkeypatc
     tracked, real = [], track.evaluate_tracking
     monkeypatch.setattr(track, "evaluate_tracking", lambda policy, fs, fps, cfg: tracked.append((str(policy), fs))
                         or real(policy, fs, fps, cfg))  # fmt: skip
-    spec = importlib.util.spec_from_file_location("bench_table3_policies", REPO / "bench" / "table3_protocols.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("table3_protocols")
     common = ["--dataset", str(tmp_path / "ds"), "--models", f"tiny={tiny['mdm']}", "--texts",
               tiny["mdm"] + ".texts.npz", "--no-encoder", "--motions", "2", "--gen-seconds", "1", "--gen-steps", "3",
               "--episodes", "4", "--seconds", "1", "--protocols", "first_frame/nominal", "random_frame/nominal",
@@ -529,7 +517,6 @@ def test_bench_table3_policies_track_the_same_motions(tiny, tmp_path, monkeypatc
 def test_bench_table3_project_limits_rows(tiny, tmp_path, monkeypatch):
     """``bench/table3_protocols.py --project-limits``: a NAME+limits row tracks the same motions projected onto the
     joint limits, and every row records its joint-limit frames (none for the projected row)."""
-    import importlib.util
 
     from robotmdm.robot.clip import Clip
     from robotmdm.robot.dataset import write_dataset
@@ -538,9 +525,7 @@ def test_bench_table3_project_limits_rows(tiny, tmp_path, monkeypatch):
     standing[:, 0] = 0.45
     write_dataset(tmp_path / "ds", [Clip(standing, [p], "test", {"clip_id": f"c{k}"}) for k, p in enumerate(PROMPTS)],
                   {})  # fmt: skip
-    spec = importlib.util.spec_from_file_location("bench_table3_limits", REPO / "bench" / "table3_protocols.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("table3_protocols")
     out = tmp_path / "t3.json"
     argv = ["--dataset", str(tmp_path / "ds"), "--models", f"tiny={tiny['mdm']}", "--texts", tiny["mdm"] + ".texts.npz",
             "--no-encoder", "--motions", "2", "--project-limits", "--gen-seconds", "1", "--gen-steps", "3",
@@ -568,7 +553,6 @@ def test_bench_table3_project_limits_rows(tiny, tmp_path, monkeypatch):
 def test_bench_table3_realism_range_of_every_split(tiny, tmp_path):
     """Issue 16's range check in ``bench/table3_protocols.py --critic``: generated Realism against the best test clip
     and against the best clip of any split (the data the critic learnt on), each the critic's own value."""
-    import importlib.util
 
     from robotmdm.learn.rl.critic import load_critic, realism_of_motions
     from robotmdm.robot.clip import Clip
@@ -582,9 +566,7 @@ def test_bench_table3_realism_range_of_every_split(tiny, tmp_path):
         f[:, 7:27] = 0.1 * k * np.sin(2 * np.pi * t)[:, None]  # joint positions: each clip its own amplitude
         clips.append(Clip(f, [PROMPTS[k % 2]], split, {"clip_id": f"c{k}"}))
     write_dataset(tmp_path / "ds", clips, {})
-    spec = importlib.util.spec_from_file_location("bench_table3", REPO / "bench" / "table3_protocols.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = load_bench("table3_protocols")
     out = tmp_path / "t3.json"
     argv = ["--dataset", str(tmp_path / "ds"), "--models", f"tiny={tiny['mdm']}", "--texts",
             tiny["mdm"] + ".texts.npz", "--no-encoder", "--motions", "2", "--gen-seconds", "1", "--gen-steps", "3",
