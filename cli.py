@@ -452,7 +452,7 @@ def _generate(args: argparse.Namespace) -> int:
             from robotmdm.robot.errors import InputError
 
             raise InputError(
-                "--bf16: single prompts only (not with --timeline, --keyframe, --root-path or --keep-body)"
+                "--bf16: single prompts only (not with --timeline, --keyframe, --root-path, --keep-body or --body-from)"
             )
 
         config = ComposeConfig(
@@ -685,7 +685,7 @@ def _add_mdm(sub) -> None:
     g.add_argument("--no-ema", action="store_true", help="use the raw weights instead of their EMA")
     g.add_argument(
         "--bf16", action="store_true",
-        help="sample under bfloat16 autocast: about 1.9x faster on CPUs with AVX-512 BF16 or AMX, x0 within ~2e-2",
+        help="sample under bfloat16 autocast (1.3-1.9x faster on a CPU with AVX-512 BF16, motions within ~1 %% RMS)",
     )  # fmt: skip
     g.add_argument("--candidates", type=positive_int, default=None, help="sample N per prompt, keep the critic's best")
     g.add_argument(

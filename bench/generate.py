@@ -57,8 +57,7 @@ def bench_one(device: str, batch: int, seconds: float, steps: int, repeats: int,
     sync = torch.cuda.synchronize if is_cuda else (lambda: None)
 
     def run():
-        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=half and is_cuda):
-            return sample_motions(model, sched, emb, n_frames, 2.5, g, steps)
+        return sample_motions(model, sched, emb, n_frames, 2.5, g, steps, bf16=half and is_cuda)
 
     t_compile = time.perf_counter()
     median, best = _time(run, repeats, sync)

@@ -193,7 +193,7 @@ def main() -> int:
         if args.bf16:  # the same draws, the denoiser under bfloat16 autocast
             half, half_s = sample(ckpt, True)
             variants.append((name + "+bf16", [m.features for m in half], half, half_s))
-        fp32 = np.concatenate([m.features for m in motions])
+            fp32 = np.concatenate([m.features for m in motions])
         for row_name, feats, motions, gen_s in variants:
             pred, by_rule = retrieve(evaluator.embed_motions(feats))
             confusions: dict[str, dict[str, int]] = {}

@@ -456,10 +456,6 @@ class PairContactScratch:
     candidate_count: wp.array
     candidate: wp.array
 
-    @property
-    def poses(self) -> int:
-        return self.candidate.shape[0]
-
 
 def pair_contact_scratch(model: KinematicsModel, poses: int) -> PairContactScratch:
     """Scratch for :func:`pair_contacts_warp` on up to ``poses`` poses."""

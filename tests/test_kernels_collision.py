@@ -142,13 +142,17 @@ def test_box_box_separated_matches_brute_force_and_penetration_is_exact(device):
     np.testing.assert_allclose(got, [-0.2, -0.1], atol=1e-5)
 
 
+def standing_root(robot, n):
+    """The default root position (n, 3) and orientation (n, 4) for n poses."""
+    return np.tile(robot.default_root_pos, (n, 1)), np.tile(robot.default_root_quat, (n, 1))
+
+
 @pytest.mark.parametrize("device", warp_devices())
 def test_robot_pairs_match_numpy_on_random_poses(robot, device):
     """Every sphere/capsule pair of the robot against the closed-form numpy reference."""
     rng = np.random.default_rng(3)
     n = 16
-    root_pos = np.tile(robot.default_root_pos, (n, 1))
-    root_quat = np.tile(robot.default_root_quat, (n, 1))
+    root_pos, root_quat = standing_root(robot, n)
     joint_pos = rng.uniform(-np.pi, np.pi, size=(n, robot.joint_count))
     bp, bq = forward_kinematics_batch(robot, root_pos, root_quat, joint_pos, device=device)
     dist, pairs = self_collision_distances(robot, bp, bq, device=device)
@@ -175,8 +179,7 @@ def test_bounding_sphere_gaps_bound_the_exact_distances_from_below(robot, device
     pair it sends on at margin m holds every pair closer than m."""
     rng = np.random.default_rng(5)
     n = 32
-    root_pos = np.tile(robot.default_root_pos, (n, 1))
-    root_quat = np.tile(robot.default_root_quat, (n, 1))
+    root_pos, root_quat = standing_root(robot, n)
     joint_pos = rng.uniform(-np.pi, np.pi, size=(n, robot.joint_count))
     bp, bq = forward_kinematics_batch(robot, root_pos, root_quat, joint_pos, device=device)
     gaps, pairs = bounding_sphere_gaps(robot, bp, bq, device=device)
@@ -203,8 +206,7 @@ def test_pair_contacts_match_the_exact_distances(robot, device, margin, two_pass
 
     rng = np.random.default_rng(11)
     n = 48
-    root_pos = np.tile(robot.default_root_pos, (n, 1))
-    root_quat = np.tile(robot.default_root_quat, (n, 1))
+    root_pos, root_quat = standing_root(robot, n)
     joint_pos = robot.default_joint_pos + rng.normal(0.0, 0.8, size=(n, robot.joint_count))
     bp, bq = forward_kinematics_batch(robot, root_pos, root_quat, joint_pos, device=device)
     dist, pairs = self_collision_distances(robot, bp, bq, device=device)

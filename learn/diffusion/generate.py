@@ -195,10 +195,9 @@ def fast_matmul(device: torch.device | str) -> Iterator[None]:
 def bf16_autocast(device: torch.device | str, enabled: bool = True) -> contextlib.AbstractContextManager:
     """bfloat16 autocast of the denoiser's matrix products on ``device`` (CPU or CUDA) when ``enabled``.
 
-    Sampling only, and opt-in (``generate --bf16``): bfloat16 keeps 8 bits of mantissa, so one x0 prediction moves by
-    up to a few 1e-2 of its normalised scale (the development CPU: max 0.02 against an RMS of 0.27); on CPUs with
-    AVX-512 BF16 or AMX it is about 1.9x the float32 rate (docs/RESULTS.md, "bf16 sampling on the CPU"), on others
-    it may be slower.
+    Sampling only, and opt-in (``generate --bf16``): bfloat16 keeps 8 bits of mantissa. On the 2-core development CPU
+    (AVX-512 BF16) the shipped models' motions came out within 1.2 % RMS of float32's from the same draws, sampled
+    1.3-1.9x faster (docs/RESULTS.md, "bf16 sampling on the CPU"); CPUs without native bf16 may be slower.
     """
     if not enabled:
         return contextlib.nullcontext()
