@@ -432,6 +432,8 @@ def _train_mdm(args: argparse.Namespace) -> int:
         diffusion=SchedulerConfig(num_train_timesteps=args.diffusion_steps),
         init=args.init,
         lr_warmup_steps=args.lr_warmup_steps,
+        lr_decay=args.lr_decay,
+        lr_final_fraction=args.lr_final_fraction,
         compile=args.compile,
         data_filter=args.data_filter,
     )
@@ -624,6 +626,13 @@ def _add_mdm(sub) -> None:
     t.add_argument("--ff-dim", type=positive_int, default=None, help="feed-forward width (default: the preset's)")
     t.add_argument("--init", default=None, help="warm start from this MDM checkpoint or slim export (same shape)")
     t.add_argument("--lr-warmup-steps", type=nonneg_int, default=0, help="linear lr warm-up of this run [steps]")
+    t.add_argument(
+        "--lr-decay", choices=["none", "linear", "cosine"], default="none",
+        help="decay the lr from --lr at this run's start to --lr-final-fraction x --lr at --max-steps (needs it)",
+    )  # fmt: skip
+    t.add_argument(
+        "--lr-final-fraction", type=unit_float, default=0.0, help="lr at --max-steps as a fraction of --lr (decay)"
+    )
     t.add_argument(
         "--compile", action="store_true",
         help="torch.compile the denoiser (experimental: it failed on an H100 with torch 2.11; docs/RESULTS.md)",

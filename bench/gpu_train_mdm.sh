@@ -24,6 +24,8 @@
 # equal-compute pair of all-data and clean-data continuations).
 # Rehearsal on the CPU: CLIPS=240 DEV=cpu BATCH=4 SHIPPED_MIN=0.3 PAPER_MIN=0.3 SAMPLES=1 PER_FAMILY=1 PARA_S=900
 # TEXTS=<cache of those captions>.
+# TRAIN_ARGS: more train-mdm flags for every preset, e.g. the annealing run of the multi-run recipe
+# TRAIN_ARGS="--max-steps <init steps + N> --lr-decay linear" (the lr falls to 0 over those N steps).
 set -u
 OUT=${OUT:-/tmp/gpu_out}
 RUN=${RUN:-/tmp/mdm_run}
@@ -52,7 +54,7 @@ train() { # name preset minutes init [extra train-mdm args...]
   shift 4
   python cli.py train-mdm --dataset "$RUN/dataset" --out "$RUN/mdm_$name.pt" --text-cache "$RUN/texts.npz" \
     --no-encoder --preset "$preset" $SHAPE_ARGS --minutes "$minutes" --batch-size "$BATCH" --lr "$LR" \
-    --checkpoint-minutes 1 --device "$DEV" ${init:+--init "$init" --lr-warmup-steps "$LR_WARMUP"} "$@" \
+    --checkpoint-minutes 1 --device "$DEV" ${init:+--init "$init" --lr-warmup-steps "$LR_WARMUP"} ${TRAIN_ARGS:-} "$@" \
     > "$RUN/train_$name.log" 2>&1
   tail -c 600 "$RUN/train_$name.log" | tr '\r' '\n' | tail -2
   python cli.py export-model "$RUN/mdm_$name.pt" --out "$RUN/slim/mdm_$name.pt" | tail -1
@@ -100,7 +102,14 @@ for name in ("shipped", "clean", "paper"):
         "data_hash": card["data_hash"], "train_clips": card.get("train_clips"), "data_filter": card.get("data_filter"),
     }
     r = rows[name]
-    r["steps_per_s_this_run"] = r["steps_this_run"] / (60.0 * r["minutes_this_run"]) if r["minutes_this_run"] else None
+    init_card = Path(str(r["init"]) + ".json") if r["init"] else None  # its wall time: this run's seconds
+    if init_card is not None and init_card.is_file():
+        r["seconds_this_run"] = r["wall_time_s_total"] - json.loads(init_card.read_text())["wall_time_s"]
+    else:
+        r["seconds_this_run"] = r["wall_time_s_total"] if not r["init"] else None
+    secs = r["seconds_this_run"] or (60.0 * r["minutes_this_run"] if r["minutes_this_run"] else None)
+    r["steps_per_s_this_run"] = r["steps_this_run"] / secs if secs else None
+    r["lr_decay"], r["final_lr"] = card["config"].get("lr_decay", "none"), card["metrics"].get("final_lr")
 out.write_text(json.dumps(rows, indent=2) + "\n")
 print(json.dumps({k: {kk: v[kk] for kk in ("steps_this_run", "train_loss_last100", "val_loss")} for k, v in rows.items()}))
 EOF

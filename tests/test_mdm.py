@@ -20,7 +20,14 @@ from robotmdm.learn.diffusion.generate import (
 from robotmdm.learn.diffusion.mdm import MDM, MDMConfig
 from robotmdm.learn.diffusion.scheduler import DiffusionScheduler, SchedulerConfig
 from robotmdm.learn.diffusion.text_encoder import EMBED_DIM, EmbeddingCache
-from robotmdm.learn.diffusion.train_mdm import TrainClip, TrainMDMConfig, load_mdm, train_mdm, training_loss
+from robotmdm.learn.diffusion.train_mdm import (
+    TrainClip,
+    TrainMDMConfig,
+    load_mdm,
+    lr_factor,
+    train_mdm,
+    training_loss,
+)
 from robotmdm.learn.training import EMA
 from robotmdm.robot.errors import InputError
 from robotmdm.robot.motion import FEATURE_DIM, JOINT_POS, JOINT_VEL, Motion
@@ -540,6 +547,50 @@ def test_fast_path_trains_on_cuda(tmp_path):
     assert train_mdm(cfg, clips=synthetic_clips())["steps"] == 210
     model, _, _ = load_mdm(cfg.out, "cuda")
     assert next(model.parameters()).device.type == "cuda"
+
+
+def test_lr_factor_warm_up_and_decay_to_max_steps():
+    """lr_factor against the closed forms: warm-up ramp, linear and cosine decay from the run's start to max_steps."""
+    lin = TrainMDMConfig(max_steps=110, lr_decay="linear", lr_final_fraction=0.1)
+    assert lr_factor(lin, 10, 10) == pytest.approx(1.0)
+    assert lr_factor(lin, 60, 10) == pytest.approx(1.0 - 0.9 * 0.5)
+    assert lr_factor(lin, 110, 10) == pytest.approx(0.1) and lr_factor(lin, 500, 10) == pytest.approx(0.1)
+    cos = TrainMDMConfig(max_steps=110, lr_decay="cosine", lr_final_fraction=0.0, lr_warmup_steps=20)
+    assert lr_factor(cos, 10, 10) == pytest.approx(1 / 20)  # warm-up first step
+    assert lr_factor(cos, 35, 10) == pytest.approx(0.5 * (1 + np.cos(np.pi * 0.25)))  # warm-up over
+    assert lr_factor(cos, 60, 10) == pytest.approx(0.5) and lr_factor(cos, 110, 10) == pytest.approx(0.0)
+    assert lr_factor(TrainMDMConfig(max_steps=110, lr_warmup_steps=4), 90, 10) == 1.0  # 'none': warm-up only
+
+
+def test_lr_decay_run_ends_annealed_and_refuses_bad_settings(tmp_path):
+    """A warm-started run with --lr-decay linear ends at the closed-form rate (the optimiser's last lr in the
+    checkpoint); a decay without --max-steps, an unknown decay and a fraction outside [0, 1] are one-line errors."""
+    from robotmdm.learn.app.export import export_slim
+    from robotmdm.learn.checkpoint import load_checkpoint
+
+    fake_cache(tmp_path / "texts.npz")
+    clips = synthetic_clips()
+    a = tiny_config(tmp_path / "a", max_steps=3, text_cache=str(tmp_path / "texts.npz"))
+    train_mdm(a, clips=clips)
+    slim = export_slim(a.out, tmp_path / "slim.pt")
+    b = tiny_config(tmp_path / "b", max_steps=11, init=str(slim), lr_decay="linear", lr_final_fraction=0.2,
+                    text_cache=str(tmp_path / "texts.npz"))  # fmt: skip
+    res = train_mdm(b, clips=clips)
+    state, card = load_checkpoint(b.out, "mdm")
+    last_lr = state["optimizer"]["param_groups"][0]["lr"]
+    assert last_lr == pytest.approx(b.lr * (1 - 0.8 * 7 / 8))  # update k = 10 of the run 3 -> 11
+    assert res["final_lr"] == pytest.approx(last_lr) and card["metrics"]["final_lr"] == pytest.approx(last_lr)
+    for kw, msg in [
+        (dict(lr_decay="linear", max_steps=None, minutes=1.0), "give max_steps"),
+        (dict(lr_decay="step"), "lr_decay must be one of"),
+        (dict(lr_decay="cosine", lr_final_fraction=1.5), "lr_final_fraction must be in"),
+    ]:
+        with pytest.raises(InputError, match=msg):
+            train_mdm(tiny_config(tmp_path / "c", **kw), clips=clips)
+    args = cli.build_parser().parse_args(
+        ["train-mdm", "--dataset", "d", "--lr-decay", "cosine", "--lr-final-fraction", "0.1"]
+    )
+    assert (args.lr_decay, args.lr_final_fraction) == ("cosine", 0.1)
 
 
 def test_preset_flags_and_warm_start_from_a_slim_export(tmp_path):

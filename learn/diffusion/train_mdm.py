@@ -32,6 +32,7 @@ one process's with the same global batch. EMA, checkpoints and logs live on rank
 from __future__ import annotations
 
 import hashlib
+import math
 import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -92,6 +93,13 @@ class TrainMDMConfig(TrainerConfig):
     lr_warmup_steps: int = 0
     """Linear learning-rate warm-up over this many steps from the start of a fresh or warm-started run
     (a fresh Adam's first updates are full-size; 0: none)."""
+    lr_decay: str = added_later("none")
+    """Learning-rate decay of this run: 'none' (constant ``lr``), 'linear' or 'cosine' from ``lr`` at the run's first
+    step to ``lr * lr_final_fraction`` at ``max_steps`` (which it needs). The run is counted from its warm start (or
+    from step 0), so a run resumed after an interruption continues the same schedule; the warm-up multiplies it. The
+    multi-run recipe's last run anneals what the constant-rate runs before it learnt (see :func:`lr_factor`)."""
+    lr_final_fraction: float = added_later(0.0)
+    """Learning rate at ``max_steps`` as a fraction of ``lr`` (0 <= f <= 1; ``lr_decay`` other than 'none')."""
     data_filter: str = added_later("all")
     """Which training clips Eq. 6 learns from. 'all': every clip (the paper's MDM). 'clean': only the clips without a
     defect label (the procedural library labels the infeasible variants it injects under the same captions as the
@@ -259,6 +267,25 @@ def clips_from_dataset(dataset_dir: str | Path, split: str = "train") -> tuple[l
 
 TRAIN_DATA_FILTERS = ("all", "clean")
 """``train-mdm --data-filter`` choices (finetune has more: learn/diffusion/finetune.py DATA_FILTERS)."""
+LR_DECAYS = ("none", "linear", "cosine")
+
+
+def lr_factor(config: TrainMDMConfig, step: int, run_start: int) -> float:
+    """Multiplier of ``config.lr`` for the update at ``step`` of a run that began at ``run_start``.
+
+    Warm-up w = min(1, (k - k_0 + 1) / W) over W = ``lr_warmup_steps`` (1 when W = 0), times the decay with
+    progress p = clip((k - k_0) / (K - k_0), 0, 1) to K = ``max_steps`` and final fraction f:
+    linear 1 - (1 - f) p, cosine f + (1 - f) (1 + cos(pi p)) / 2, none 1.
+    """
+    w = min(1.0, (step - run_start + 1) / config.lr_warmup_steps) if config.lr_warmup_steps > 0 else 1.0
+    if config.lr_decay == "none" or config.max_steps is None:
+        return w
+    span = max(1, config.max_steps - run_start)
+    p = min(1.0, max(0.0, (step - run_start) / span))
+    f = config.lr_final_fraction
+    if config.lr_decay == "linear":
+        return w * (1.0 - (1.0 - f) * p)
+    return w * (f + (1.0 - f) * 0.5 * (1.0 + math.cos(math.pi * p)))
 
 
 def clean_clips(clips: list[TrainClip]) -> list[TrainClip]:
@@ -287,6 +314,12 @@ def _validate(config: TrainMDMConfig) -> None:
         raise InputError("length_buckets and log_every must be >= 1")
     if config.lr_warmup_steps < 0:
         raise InputError(f"lr_warmup_steps must be >= 0, got {config.lr_warmup_steps}")
+    if config.lr_decay not in LR_DECAYS:
+        raise InputError(f"lr_decay must be one of {', '.join(LR_DECAYS)}, got {config.lr_decay!r}")
+    if config.lr_decay != "none" and config.max_steps is None:
+        raise InputError(f"lr_decay {config.lr_decay!r} decays to max_steps: give max_steps (--max-steps)")
+    if not 0.0 <= config.lr_final_fraction <= 1.0:
+        raise InputError(f"lr_final_fraction must be in [0, 1], got {config.lr_final_fraction}")
     if config.data_filter not in TRAIN_DATA_FILTERS:
         raise InputError(f"data_filter must be one of {', '.join(TRAIN_DATA_FILTERS)}, got {config.data_filter!r}")
     config.diffusion.validate()
@@ -458,10 +491,10 @@ class MDMTrainer:
                     self.forward_net, self.scheduler, x, text, mask, self.g, velocity_weight=c.velocity_weight
                 )
                 loss = out.loss
-        if c.lr_warmup_steps > 0:  # lr_k = lr min(1, (k - k_0 + 1) / warm-up steps)
-            frac = min(1.0, (self.step_count - self.warmup_start + 1) / c.lr_warmup_steps)
+        if c.lr_warmup_steps > 0 or c.lr_decay != "none":  # lr_k = lr * warm-up * decay (lr_factor)
+            lr_k = c.lr * lr_factor(c, self.step_count, self.warmup_start)
             for group in self.opt.param_groups:
-                group["lr"] = c.lr * frac
+                group["lr"] = lr_k
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         if c.grad_clip > 0:
@@ -614,6 +647,11 @@ def train_mdm(
     flush()
     bar.close()
     final_loss = float(np.mean(losses[-100:])) if losses else None
+    if config.lr_decay != "none":
+        extra_metrics["final_lr"] = config.lr * lr_factor(config, max(tr.step_count - 1, 0), tr.warmup_start)
+        if config.max_steps is not None and tr.step_count < config.max_steps and ctx.is_main:
+            msg = f"the {config.lr_decay} decay stopped at lr {extra_metrics['final_lr']:.3g}"
+            print(f"train-mdm: time budget ended at step {tr.step_count} of {config.max_steps}: {msg}", file=sys.stderr)
     if val_clips and ctx.is_main:
         try:
             extra_metrics["val_loss"] = held_out_loss(ema.model, tr.scheduler, val_clips, embedder, seed=0)
