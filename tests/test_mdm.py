@@ -317,6 +317,60 @@ def test_bf16_sampling_stays_close_to_float32_and_really_runs_in_bf16():
     torch.testing.assert_close(again, fp32, rtol=0, atol=0)
 
 
+def test_blocked_attention_matches_fused_attention_with_padding():
+    """blocked_attention (the CPU bf16 sampling path) against float32 scaled_dot_product_attention: exact up to
+    float32 rounding on float32 inputs, to bfloat16's resolution on bfloat16 ones; padded keys get no weight (changing
+    their values changes nothing) for every block size, including one that does not divide the batch."""
+    import torch.nn.functional as F
+
+    from robotmdm.learn.diffusion.mdm import blocked_attention
+
+    g = torch.Generator().manual_seed(3)
+    q, k, v = (torch.randn(5, 2, 13, 8, generator=g) for _ in range(3))
+    attend = torch.ones(5, 1, 1, 13, dtype=torch.bool)
+    attend[1, ..., 9:] = False
+    attend[4, ..., 2:] = False
+    ref = F.scaled_dot_product_attention(q, k, v, attn_mask=attend)
+    for chunk in (1, 2, 5, 8):
+        torch.testing.assert_close(blocked_attention(q, k, v, attend, chunk=chunk), ref, rtol=1e-5, atol=1e-5)
+    v2 = v.clone()
+    v2[1, :, 9:] += 100.0
+    v2[4, :, 2:] -= 50.0
+    torch.testing.assert_close(blocked_attention(q, k, v2, attend), ref, rtol=1e-5, atol=1e-5)
+    out = blocked_attention(q.bfloat16(), k.bfloat16(), v.bfloat16(), attend)
+    assert out.dtype == torch.bfloat16
+    torch.testing.assert_close(out.float(), ref, rtol=0, atol=0.05)
+    torch.testing.assert_close(blocked_attention(q, k, v, torch.ones_like(attend)), blocked_attention(q, k, v, None))
+
+
+def test_mdm_under_cpu_bf16_inference_takes_the_blocked_path():
+    """Under CPU bf16 autocast without grad the denoiser's attention is blocked_attention (its prediction equals a
+    forward with the fused kernel to bf16 resolution); with grad (training, fine-tuning) it keeps the fused kernel."""
+    from unittest import mock
+
+    import robotmdm.learn.diffusion.mdm as mdm_mod
+
+    model, _ = _random_mdm()
+    x, t, emb = torch.randn(2, 20, FEATURE_DIM), torch.tensor([3, 7]), torch.randn(2, EMBED_DIM)
+    mask = torch.ones(2, 20, dtype=torch.bool)
+    mask[1, 15:] = False
+    calls = []
+    real = mdm_mod.blocked_attention
+
+    def spy(*a, **kw):
+        calls.append(1)
+        return real(*a, **kw)
+
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        with torch.no_grad(), mock.patch.object(mdm_mod, "blocked_attention", spy):
+            blocked = model(x, t, emb, mask).float()
+        assert len(calls) == model.config.num_layers
+        with mock.patch.object(mdm_mod, "blocked_attention", side_effect=AssertionError):
+            fused = model(x, t, emb, mask).float()  # grad enabled: the fused kernel
+    scale = fused.pow(2).mean().sqrt()
+    assert ((blocked - fused).pow(2).mean().sqrt() / scale).item() < 0.02
+
+
 def test_sample_motions_bad_lengths():
     model, sched = _random_mdm()
     emb = torch.randn(3, EMBED_DIM)

@@ -122,6 +122,37 @@ class Normalizer(nn.Module):
         return torch.where(self._live(), x * self.std + self.mean, self.mean.expand_as(x))
 
 
+CPU_BF16_ATTENTION_CHUNK = 2
+"""Motions per score block of :func:`blocked_attention` (B x heads x L x L floats; 2 keeps a 300-frame block in
+the cache of one core; bench/mdm_attention_cpu.py)."""
+
+
+def blocked_attention(
+    q: torch.Tensor,
+    k: torch.Tensor,
+    v: torch.Tensor,
+    attend: torch.Tensor | None,
+    chunk: int = CPU_BF16_ATTENTION_CHUNK,
+) -> torch.Tensor:
+    """softmax(Q K^T / sqrt(d_h) + mask) V as two matmuls per block of ``chunk`` motions, the softmax in float32.
+
+    q, k, v: (B, heads, L, d_h); attend: (B, 1, 1, L) bool, True on keys that may be attended (None: all). The
+    inference path of bfloat16 on the CPU, where PyTorch's fused kernel runs at a fraction of its matmuls' rate
+    (2.13 on AVX-512 BF16: 37 ms against 17 ms for 32 x 4 heads x 302 tokens; bench/mdm_attention_cpu.py);
+    the probabilities are rounded to q's dtype before the second matmul.
+    """
+    scale = q.shape[-1] ** -0.5
+    if attend is not None and bool(attend.all()):  # no padded key (one length for the batch): skip the fill
+        attend = None
+    out = []
+    for b in range(0, q.shape[0], chunk):
+        s = torch.matmul(q[b : b + chunk] * scale, k[b : b + chunk].transpose(-1, -2))
+        if attend is not None:
+            s = s.masked_fill(~attend[b : b + chunk], float("-inf"))
+        out.append(torch.matmul(torch.softmax(s, -1, dtype=torch.float32).to(q.dtype), v[b : b + chunk]))
+    return torch.cat(out)
+
+
 class SelfAttention(nn.Module):
     """Multi-head self-attention softmax(Q K^T / sqrt(d_h)) V (Vaswani et al. Eq. 1) on
     ``F.scaled_dot_product_attention`` (flash / memory-efficient kernels on CUDA).
@@ -144,8 +175,11 @@ class SelfAttention(nn.Module):
         B, L, D = x.shape
         qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias).view(B, L, 3, self.num_heads, D // self.num_heads)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, heads, L, d_h)
-        p = self.dropout if self.training else 0.0  # dropout on the attention weights, as nn.MultiheadAttention
-        o = F.scaled_dot_product_attention(q, k, v, attn_mask=attend, dropout_p=p)
+        if q.device.type == "cpu" and q.dtype == torch.bfloat16 and not torch.is_grad_enabled():
+            o = blocked_attention(q, k, v, attend)  # sampling under generate --bf16 (no dropout out of training)
+        else:
+            p = self.dropout if self.training else 0.0  # dropout on the attention weights, as nn.MultiheadAttention
+            o = F.scaled_dot_product_attention(q, k, v, attn_mask=attend, dropout_p=p)
         return self.out_proj(o.transpose(1, 2).reshape(B, L, D))
 
 
