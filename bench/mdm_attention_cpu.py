@@ -1,7 +1,9 @@
 """MDM's self-attention on the CPU under bfloat16 (issue #16 scope 5: verified generation's sampling): PyTorch's
 fused ``scaled_dot_product_attention`` against :func:`robotmdm.learn.diffusion.mdm.blocked_attention` (two matmuls
 per block of motions, float32 softmax), at the denoiser's shapes (classifier-free guidance doubles the batch), in
-one run. Errors are against float32 SDPA on the same inputs.
+one run. Errors are against float32 SDPA on the same inputs. Then end to end: ``generate --bf16`` of the shipped
+RobotMDM, N motions of one prompt at ``--e2e-steps`` steps, with either attention (``mdm.CPU_BF16_BLOCKED_ATTENTION``)
+in alternation (A B A B ...: a shared machine's drifting speed hits both), medians and their ratio.
 
     python bench/mdm_attention_cpu.py --out docs/bench/mdm_attention_cpu.json
 
@@ -44,6 +46,33 @@ def variants(q32, k32, v32, chunks, blocked_attention) -> dict:
     return cases
 
 
+def end_to_end(args) -> dict:
+    """Seconds of generate(..., bf16=True) with the blocked and the fused attention, alternated."""
+    import robotmdm.learn.diffusion.mdm as mdm
+    from robotmdm.learn.checkpoint import shipped
+    from robotmdm.learn.diffusion.generate import generate
+
+    def call() -> float:
+        t0 = time.perf_counter()
+        generate(shipped("robotmdm.pt"), [args.prompt], seconds=10.0, samples=args.e2e_motions, seed=args.seed,
+                 steps=args.e2e_steps, bf16=True, progress=False, warn_unknown=False)  # fmt: skip
+        return time.perf_counter() - t0
+
+    call()  # warm-up: loading, the sentence encoder
+    times: dict[bool, list[float]] = {True: [], False: []}
+    try:
+        for _ in range(args.e2e_repeats):
+            for blocked in (True, False):
+                mdm.CPU_BF16_BLOCKED_ATTENTION = blocked
+                times[blocked].append(call())
+    finally:
+        mdm.CPU_BF16_BLOCKED_ATTENTION = True
+    med = {k: sorted(v)[len(v) // 2] for k, v in times.items()}
+    return {"steps": args.e2e_steps, "motions": args.e2e_motions, "seconds_per_motion": 10.0, "prompt": args.prompt,
+            "blocked_s": times[True], "sdpa_s": times[False], "blocked_median_s": med[True],
+            "sdpa_median_s": med[False], "speedup": med[False] / med[True]}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     from robotmdm.learn.diffusion.mdm import blocked_attention
@@ -57,6 +86,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--chunks", type=int, nargs="+", default=[1, 2, 4, 8], help="blocked_attention block sizes")
     ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--e2e-steps", type=int, default=20, help="sampling steps of the end-to-end rows (0: skipped)")
+    ap.add_argument("--e2e-motions", type=int, default=16, help="10-s motions per end-to-end call")
+    ap.add_argument("--e2e-repeats", type=int, default=3, help="calls per attention path, alternated")
+    ap.add_argument("--prompt", default="a person walks forward")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "mdm_attention_cpu.json"))
     args = ap.parse_args(argv)
     g = torch.Generator().manual_seed(args.seed)
@@ -78,9 +111,14 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"{r['batch']:>5}  {r['variant']:<24} {r['ms']:>8.2f} {r['speedup_vs_sdpa_bf16']:>11.2f} "
               f"{r['max_abs_err']:>9.4f} {r['rms_err']:>9.5f}")  # fmt: skip
+    e2e = end_to_end(args) if args.e2e_steps > 0 else None
+    if e2e:
+        what = f"generate --bf16, {args.e2e_motions} x 10 s, {args.e2e_steps} steps"
+        print(f"{what}: fused {e2e['sdpa_median_s']:.2f} s, blocked {e2e['blocked_median_s']:.2f} s "
+              f"({e2e['speedup']:.2f}x)")  # fmt: skip
     meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "cpu": platform.processor(),
             "tokens": args.tokens, "heads": args.heads, "head_dim": args.head_dim, "repeats": args.repeats}  # fmt: skip
-    atomic_write_json(args.out, {"meta": meta, "rows": rows})
+    atomic_write_json(args.out, {"meta": meta, "rows": rows, "end_to_end": e2e})
     print(f"wrote {args.out}")
     return 0
 

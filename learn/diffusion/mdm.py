@@ -127,6 +127,11 @@ CPU_BF16_ATTENTION_CHUNK = 2
 the cache of one core; bench/mdm_attention_cpu.py)."""
 
 
+CPU_BF16_BLOCKED_ATTENTION = True
+"""Route inference attention under CPU bfloat16 through :func:`blocked_attention` (False: PyTorch's fused kernel;
+bench/mdm_attention_cpu.py times both)."""
+
+
 def blocked_attention(
     q: torch.Tensor,
     k: torch.Tensor,
@@ -175,7 +180,12 @@ class SelfAttention(nn.Module):
         B, L, D = x.shape
         qkv = F.linear(x, self.in_proj_weight, self.in_proj_bias).view(B, L, 3, self.num_heads, D // self.num_heads)
         q, k, v = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # each (B, heads, L, d_h)
-        if q.device.type == "cpu" and q.dtype == torch.bfloat16 and not torch.is_grad_enabled():
+        if (
+            CPU_BF16_BLOCKED_ATTENTION
+            and q.device.type == "cpu"
+            and q.dtype == torch.bfloat16
+            and not torch.is_grad_enabled()
+        ):
             o = blocked_attention(q, k, v, attend)  # sampling under generate --bf16 (no dropout out of training)
         else:
             p = self.dropout if self.training else 0.0  # dropout on the attention weights, as nn.MultiheadAttention
