@@ -7,6 +7,10 @@ Options: ``--compile`` (torch.compile of the denoiser, mode 'max-autotune-no-cud
 ``--cuda-graphs``, then 'reduce-overhead', which captures CUDA graphs), ``--half`` (bf16 autocast
 on the GPU).
 
+``--shipped`` adds the user's view on the CPU: ``generate()`` of one 10-s motion with each shipped model (its card's
+guidance interval, projection onto the limits; float32 and ``--bf16``), end to end after a warm-up (issue 18's
+one motion <= 3 s on the 2-core CPU): ``python bench/generate.py --cpu-only --cpu-batches --shipped``.
+
 Writes docs/bench/generate.json and prints a table. CPU only: ``python bench/generate.py --cpu-only``.
 """
 
@@ -81,11 +85,28 @@ def bench_one(device: str, batch: int, seconds: float, steps: int, repeats: int,
     }
 
 
+def bench_shipped(name: str, bf16: bool, seconds: float, repeats: int, prompt: str) -> dict:
+    """Seconds of ``generate()`` of one motion with checkpoints/<name> on the CPU (median after a warm-up)."""
+    from robotmdm.learn.checkpoint import shipped
+    from robotmdm.learn.diffusion.generate import generate
+
+    def run():
+        return generate(shipped(name), [prompt], seconds=seconds, progress=False, warn_unknown=False, bf16=bf16)
+
+    median, best = _time(run, repeats, lambda: None)
+    return {"device": "cpu", "card": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
+            "batch": 1, "seconds_per_motion": seconds, "steps": "the model's", "compile": None, "bf16": bf16,
+            "model": name, "prompt": prompt, "what": "generate() end to end", "s_per_batch": median,
+            "s_per_batch_min": best, "ms_per_motion": 1000.0 * median, "repeats": repeats}  # fmt: skip
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cpu-only", action="store_true", help="skip the GPU part")
     ap.add_argument("--gpu-batches", type=int, nargs="+", default=[1, 64, 1024], help="GPU batch sizes")
-    ap.add_argument("--cpu-batches", type=int, nargs="+", default=[1], help="CPU batch sizes")
+    ap.add_argument("--cpu-batches", type=int, nargs="*", default=[1], help="CPU batch sizes (none: skipped)")
+    ap.add_argument("--shipped", action="store_true", help="also generate() one motion per shipped model on the CPU")
+    ap.add_argument("--prompt", default="a person walks forward", help="prompt of the --shipped rows")
     ap.add_argument("--seconds", type=float, default=10.0, help="motion length [s]")
     ap.add_argument("--steps", type=int, default=50, help="sampling steps")
     ap.add_argument("--repeats", type=int, default=3, help="timed runs per case (after one warm-up)")
@@ -100,6 +121,10 @@ def main(argv=None) -> int:
     records = []
     for b in args.cpu_batches:
         records.append(bench_one("cpu", b, args.seconds, args.steps, args.repeats, None, False))
+    if args.shipped:
+        for name in ("mdm.pt", "robotmdm.pt"):
+            for bf16 in (False, True):
+                records.append(bench_shipped(name, bf16, args.seconds, args.repeats, args.prompt))
     if torch.cuda.is_available() and not args.cpu_only:
         modes = [None]
         if args.compile:
@@ -108,16 +133,16 @@ def main(argv=None) -> int:
             for half in [False] + ([True] if args.half else []):
                 for b in args.gpu_batches:
                     records.append(bench_one("cuda", b, args.seconds, args.steps, args.repeats, mode, half))
-    print(f"{'device':<8}{'batch':>7}{'compile':>28}{'bf16':>6}{'s/batch':>10}{'ms/motion':>11}")
+    print(f"{'device':<8}{'model':<14}{'batch':>7}{'compile':>28}{'bf16':>6}{'s/batch':>10}{'ms/motion':>11}")
     for r in records:
         print(
-            f"{r['device']:<8}{r['batch']:>7}{str(r['compile']):>28}{str(r['bf16']):>6}"
+            f"{r['device']:<8}{r.get('model', 'random'):<14}{r['batch']:>7}{str(r['compile']):>28}{str(r['bf16']):>6}"
             f"{r['s_per_batch']:>10.3f}{r['ms_per_motion']:>11.1f}"
         )
     doc = {
         "what": f"seconds per batch of {args.seconds:g}-second motions, {args.steps} denoiser steps (DDPM over an "
         f"evenly spaced schedule; DDIM costs the same per step), classifier-free guidance 2.5",
-        "weights": "random (default MDMConfig shape); timing does not depend on the weights",
+        "weights": "random (default MDMConfig shape) except the rows with a 'model' (--shipped)",
         "torch": torch.__version__,
         "host": platform.node(),
         "records": records,
