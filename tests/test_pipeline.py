@@ -316,6 +316,7 @@ def test_later_fields_at_their_defaults_keep_the_hash():
     ):
         del before["finetune"][key]  # the config as the code wrote it before the fields existed
     del before["mdm"]["data_filter"]  # train-mdm --data-filter (session 20)
+    del before["mdm"]["lr_decay"], before["mdm"]["lr_final_fraction"]  # train-mdm --lr-decay (session 38)
     del before["critic"]["extra_repeat"]  # train-critic --extra-repeat (session 32)
     # Nested a level or two down (session 33): the task's wide rotation reward, the task a policy card records.
     for section in (before["policy"]["task"], before["critic"]["task"], before["evaluation"]["tracking"]["task"]):
