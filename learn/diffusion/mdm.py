@@ -123,8 +123,8 @@ class Normalizer(nn.Module):
 
 
 CPU_BF16_ATTENTION_CHUNK = 2
-"""Motions per score block of :func:`blocked_attention` (B x heads x L x L floats; 2 keeps a 300-frame block in
-the cache of one core; bench/mdm_attention_cpu.py)."""
+"""Motions per score block of :func:`blocked_attention` (a block's scores are chunk x heads x L x L floats); blocks of
+1-2 motions timed fastest or within the noise at batches 16 and 32 (docs/bench/mdm_attention_session38_cpu.json)."""
 
 
 CPU_BF16_BLOCKED_ATTENTION = True
@@ -143,8 +143,8 @@ def blocked_attention(
 
     q, k, v: (B, heads, L, d_h); attend: (B, 1, 1, L) bool, True on keys that may be attended (None: all). The
     inference path of bfloat16 on the CPU, where PyTorch's fused kernel runs at a fraction of its matmuls' rate
-    (2.13 on AVX-512 BF16: 37 ms against 17 ms for 32 x 4 heads x 302 tokens; bench/mdm_attention_cpu.py);
-    the probabilities are rounded to q's dtype before the second matmul.
+    (torch 2.13, AVX-512 BF16, 2 threads: 70.7 ms against 27.9 ms for 32 motions x 4 heads x 302 tokens;
+    docs/bench/mdm_attention_session38_cpu.json); the probabilities are rounded to q's dtype before the second matmul.
     """
     scale = q.shape[-1] ** -0.5
     if attend is not None and bool(attend.all()):  # no padded key (one length for the batch): skip the fill
