@@ -284,6 +284,12 @@ def pair_distance_kernel(
 
 
 @wp.func
+def bounding_sphere_gap(tfa: wp.transform, tfb: wp.transform, radius_a: float, radius_b: float) -> float:
+    """|c_a - c_b| - r_a - r_b [m]: the gap of the two shapes' bounding spheres, a lower bound on their distance."""
+    return wp.length(wp.transform_get_translation(tfa) - wp.transform_get_translation(tfb)) - radius_a - radius_b
+
+
+@wp.func
 def record_pair_distance(
     worldid: int,
     a: int,
@@ -328,8 +334,7 @@ def pair_contact_kernel(
     b = pair_shape[pairid][1]
     tfa = shape_tf_in[worldid, a]
     tfb = shape_tf_in[worldid, b]
-    d = wp.length(wp.transform_get_translation(tfa) - wp.transform_get_translation(tfb))
-    d = d - shape_radius[a] - shape_radius[b]
+    d = bounding_sphere_gap(tfa, tfb, shape_radius[a], shape_radius[b])
     if d <= margin:
         d = ordered_shape_distance(shape_type[a], tfa, shape_size[a], shape_type[b], tfb, shape_size[b], margin)
     record_pair_distance(worldid, a, b, d, margin, shape_body, count_out, min_dist_out, body_flag_out)
@@ -354,9 +359,7 @@ def pair_sphere_kernel(
     worldid, pairid = wp.tid()
     a = pair_shape[pairid][0]
     b = pair_shape[pairid][1]
-    ca = wp.transform_get_translation(shape_tf_in[worldid, a])
-    cb = wp.transform_get_translation(shape_tf_in[worldid, b])
-    gap = wp.length(ca - cb) - shape_radius[a] - shape_radius[b]
+    gap = bounding_sphere_gap(shape_tf_in[worldid, a], shape_tf_in[worldid, b], shape_radius[a], shape_radius[b])
     if gap <= margin:
         slot = wp.atomic_add(candidate_count_out, 0, 1)
         candidate_out[slot] = worldid * pair_shape.shape[0] + pairid
