@@ -694,7 +694,7 @@ def _add_mdm(sub) -> None:
     g.add_argument("--no-ema", action="store_true", help="use the raw weights instead of their EMA")
     g.add_argument(
         "--bf16", action="store_true",
-        help="sample under bfloat16 autocast (1.3-1.9x faster on a CPU with AVX-512 BF16, motions within ~1 %% RMS)",
+        help="sample under bfloat16 autocast (1.6-2.7x faster on a CPU with AVX-512 BF16, motions within ~1 %% RMS)",
     )  # fmt: skip
     g.add_argument("--candidates", type=positive_int, default=None, help="sample N per prompt, keep the critic's best")
     g.add_argument(

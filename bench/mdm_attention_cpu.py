@@ -6,6 +6,10 @@ RobotMDM, N motions of one prompt at ``--e2e-steps`` steps, with either attentio
 in alternation (A B A B ...: a shared machine's drifting speed hits both), medians and their ratio.
 
     python bench/mdm_attention_cpu.py --out docs/bench/mdm_attention_cpu.json
+    python bench/mdm_attention_cpu.py --profile --e2e-steps 0   # also: where a bf16 denoiser pass spends its time
+
+``--profile``: torch.profiler over three passes of the shipped MDM under CPU bf16 autocast (``--profile-batch``
+sequences of 300 frames), with either attention; the self-time share of the top operators goes into the JSON.
 
 Prints a table and writes JSON.
 """
@@ -44,6 +48,42 @@ def variants(q32, k32, v32, chunks, blocked_attention) -> dict:
     for c in chunks:
         cases[f"blocked bf16 (chunk {c})"] = lambda c=c: blocked_attention(q, k, v, None, chunk=c)
     return cases
+
+
+def profile_pass(args) -> dict:
+    """Self-CPU-time shares [fraction] of the top operators over three bf16 passes of the shipped MDM, per attention."""
+    from torch.profiler import ProfilerActivity, profile
+
+    import robotmdm.learn.diffusion.mdm as mdm
+    from robotmdm.learn.checkpoint import shipped
+    from robotmdm.learn.diffusion.train_mdm import load_mdm
+
+    model, _, _ = load_mdm(shipped("mdm.pt"))
+    g = torch.Generator().manual_seed(args.seed)
+    B, n = args.profile_batch, 300
+    x, text = (
+        torch.randn(B, n, model.config.feature_dim, generator=g),
+        torch.randn(B, model.config.text_dim, generator=g),
+    )
+    t, mask = torch.full((B,), 25), torch.ones(B, n, dtype=torch.bool)
+    out = {}
+    try:
+        for blocked in (False, True):
+            mdm.CPU_BF16_BLOCKED_ATTENTION = blocked
+            with torch.inference_mode(), torch.autocast("cpu", dtype=torch.bfloat16):
+                model(x, t, text, mask)  # warm-up
+                with profile(activities=[ProfilerActivity.CPU]) as prof:
+                    for _ in range(3):
+                        model(x, t, text, mask)
+            rows = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+            total = sum(e.self_cpu_time_total for e in rows)
+            out["blocked" if blocked else "sdpa"] = {
+                "ms_per_pass": total / 3e3,
+                "self_share": {e.key: e.self_cpu_time_total / total for e in rows[:8]},
+            }
+    finally:
+        mdm.CPU_BF16_BLOCKED_ATTENTION = True
+    return out
 
 
 def end_to_end(args) -> dict:
@@ -90,6 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--e2e-motions", type=int, default=16, help="10-s motions per end-to-end call")
     ap.add_argument("--e2e-repeats", type=int, default=3, help="calls per attention path, alternated")
     ap.add_argument("--prompt", default="a person walks forward")
+    ap.add_argument("--profile", action="store_true", help="also profile a bf16 denoiser pass with either attention")
+    ap.add_argument("--profile-batch", type=int, default=32, help="sequences per profiled pass (32: 16 guided)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "bench" / "mdm_attention_cpu.json"))
     args = ap.parse_args(argv)
     g = torch.Generator().manual_seed(args.seed)
@@ -111,6 +153,11 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"{r['batch']:>5}  {r['variant']:<24} {r['ms']:>8.2f} {r['speedup_vs_sdpa_bf16']:>11.2f} "
               f"{r['max_abs_err']:>9.4f} {r['rms_err']:>9.5f}")  # fmt: skip
+    prof = profile_pass(args) if args.profile else None
+    for name, r in (prof or {}).items():
+        print(f"profile, {name} attention: {r['ms_per_pass']:.1f} ms per pass (profiled); self-time shares:")
+        for op, share in r["self_share"].items():
+            print(f"  {op:<52}{100 * share:>6.1f} %")
     e2e = end_to_end(args) if args.e2e_steps > 0 else None
     if e2e:
         what = f"generate --bf16, {args.e2e_motions} x 10 s, {args.e2e_steps} steps"
@@ -118,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
               f"({e2e['speedup']:.2f}x)")  # fmt: skip
     meta = {"torch": torch.__version__, "threads": torch.get_num_threads(), "cpu": platform.processor(),
             "tokens": args.tokens, "heads": args.heads, "head_dim": args.head_dim, "repeats": args.repeats}  # fmt: skip
-    atomic_write_json(args.out, {"meta": meta, "rows": rows, "end_to_end": e2e})
+    atomic_write_json(args.out, {"meta": meta, "rows": rows, "end_to_end": e2e, "profile": prof})
     print(f"wrote {args.out}")
     return 0
 
